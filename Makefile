@@ -1,0 +1,50 @@
+# Every target that .ci/run uses lives here; CI runs `make test` and nothing else.
+SHELL := bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := test
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+ARGS ?=
+BENCHMARKS := $(sort $(wildcard benchmarks/*.py))
+
+.PHONY: install run test lint format typecheck bench clean
+
+# The stamp is rebuilt whenever pyproject.toml changes, so dependency edits reach the venv.
+$(STAMP): pyproject.toml
+	@test -n "$(PYTHON)" || { echo "error: neither python3.11 nor python3 found" >&2; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -e '.[dev]'
+	@touch $@
+
+install: $(STAMP)
+
+run: install
+	$(BIN)/firmware-sim $(ARGS)
+
+test: install
+	$(MAKE) --no-print-directory lint
+	$(MAKE) --no-print-directory typecheck
+	$(BIN)/python -m pytest
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: install
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+typecheck: install
+	$(BIN)/mypy
+
+bench: install
+	@test -n "$(BENCHMARKS)" || echo "no benchmarks/*.py yet"
+	@for f in $(BENCHMARKS); do echo "== $$f"; $(BIN)/python "$$f"; done
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info .mypy_cache .ruff_cache .pytest_cache
+	find . -path ./.git -prune -o \( -name __pycache__ -o -name '*.nbi' -o -name '*.nbc' \) \
+		-print0 | xargs -0 rm -rf

@@ -1,0 +1,60 @@
+"""A typed face for numba's compiler, and a compile cache that cannot go stale.
+
+numba ships no type stubs: a bare ``@numba.njit`` would make every kernel ``Any``, so the
+decorators here are cast back to the decorated function's type.
+
+Kernels are compiled with ``cache=True`` so that a process started after the first compile
+(the plant, the firmware, every test process) pays no compile time. numba keys its cache on
+the timestamp of the file that defines a kernel only, not on the kernels it calls from other
+files, nor on the compiler flags here; an edit to ``dynamics.py`` would leave ``sim.simulate``
+running stale machine code. So the cache lives in a directory named after a hash of every
+source file of ``firmware_sim.core``: any edit starts a fresh cache. ``FCSIM_JIT_CACHE``
+overrides the parent directory (default ``~/.cache/fcsim``).
+
+Must not import: anything of the project.
+"""
+
+import hashlib
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar, cast
+
+import numba
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+FAST_MATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+"""LLVM fast-math flags: every one but 'nnan' and 'ninf', because fault start times use inf
+for "never" and a NaN must stay visible. Results stay bit-identical from run to run."""
+
+
+def _cache_directory() -> Path:
+    digest = hashlib.sha256()
+    digest.update(repr(sorted(FAST_MATH)).encode())
+    digest.update(numba.__version__.encode())
+    for source in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(source.name.encode())
+        digest.update(source.read_bytes())
+    parent = Path(os.environ.get("FCSIM_JIT_CACHE", Path.home() / ".cache" / "fcsim"))
+    return parent / f"jit-{digest.hexdigest()[:16]}"
+
+
+numba.config.CACHE_DIR = str(_cache_directory())
+
+
+def kernel(function: F) -> F:
+    """Compile ``function`` in nopython mode; the result is callable from Python and kernels."""
+    compiled = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH)
+    return cast(F, compiled(function))
+
+
+def parallel_kernel(function: F) -> F:
+    """Like :func:`kernel`, with ``numba.prange`` loops spread over the machine's cores."""
+    compiled = numba.njit(
+        cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH, parallel=True
+    )
+    return cast(F, compiled(function))
+
+
+prange = numba.prange

@@ -1,0 +1,148 @@
+"""One controller tick: setpoint → position PD → selected SMC → mixer → motor speeds.
+
+This is the whole flight controller's math, used as is by the firmware loop (B = 1) and by
+batch simulation (tuning, envelopes). The controller gain vector is the SMC gains of
+``smc`` (``SMC_GAIN_SIZE``) and the position gains of ``guidance`` behind a controller kind.
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+import numpy as np
+
+from firmware_sim.core._jit import kernel
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.guidance import (
+    P_VZ,
+    P_Z,
+    POSITION_GAIN_SIZE,
+    attitude_target_one,
+)
+from firmware_sim.core.mixer import MOTOR_COUNT, mix_one
+from firmware_sim.core.model import M_GRAVITY
+from firmware_sim.core.smc import (
+    CHANNEL_COUNT,
+    DIAGNOSTIC_SIZE,
+    MEMORY_SIZE,
+    SMC_GAIN_SIZE,
+    cascaded_smc_one,
+    regular_smc_one,
+)
+from firmware_sim.core.state import STATE_SIZE
+
+CONTROLLER_REGULAR = 0
+CONTROLLER_CASCADED = 1
+CONTROLLER_KINDS = {"regular": CONTROLLER_REGULAR, "cascaded": CONTROLLER_CASCADED}
+
+CG_KIND = 0
+CG_SMC = 1
+CG_POSITION = CG_SMC + SMC_GAIN_SIZE
+CONTROLLER_GAIN_SIZE = CG_POSITION + POSITION_GAIN_SIZE
+
+O_MOTOR = 0
+"""Commanded rotor speeds (4) rad/s."""
+O_CONTROLS = O_MOTOR + MOTOR_COUNT
+"""Commanded U1..U4 (4): N, N, N, N·m, before the mixer's speed clamp."""
+O_ATTITUDE_TARGET = O_CONTROLS + CHANNEL_COUNT
+"""φ_d, θ_d, ψ_d (3) rad from the position loop."""
+O_DIAGNOSTICS = O_ATTITUDE_TARGET + 3
+"""The SMC's diagnostic slots (``smc.D_*``)."""
+CONTROL_OUTPUT_SIZE = O_DIAGNOSTICS + DIAGNOSTIC_SIZE
+
+
+@kernel
+def controller_tick_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    dt: float,
+    memory: FloatArray,
+    output: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """One tick for one vehicle: fills ``output`` (31,) and advances ``memory`` (8,) in place.
+
+    ``scratch`` is (6, 4).
+    """
+    attitude = output[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
+    attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude)
+    target = scratch[4]
+    target_rate = scratch[5]
+    target[0] = setpoint[P_Z]
+    target[1] = attitude[0]
+    target[2] = attitude[1]
+    target[3] = attitude[2]
+    target_rate[0] = setpoint[P_VZ]
+    target_rate[1] = 0.0  # the paper takes the attitude references as slowly varying
+    target_rate[2] = 0.0
+    target_rate[3] = 0.0
+    controls = output[O_CONTROLS : O_CONTROLS + CHANNEL_COUNT]
+    diagnostics = output[O_DIAGNOSTICS : O_DIAGNOSTICS + DIAGNOSTIC_SIZE]
+    smc_gains = gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE]
+    if gains[CG_KIND] == CONTROLLER_CASCADED:
+        cascaded_smc_one(
+            state,
+            target,
+            target_rate,
+            smc_gains,
+            model,
+            dt,
+            memory,
+            controls,
+            diagnostics,
+            scratch[0:4],
+        )
+    else:
+        regular_smc_one(
+            state,
+            target,
+            target_rate,
+            smc_gains,
+            model,
+            dt,
+            memory,
+            controls,
+            diagnostics,
+            scratch[0:4],
+        )
+    mix_one(controls, model, output[O_MOTOR : O_MOTOR + MOTOR_COUNT])
+
+
+@kernel
+def controller_tick(
+    states: FloatArray,
+    setpoints: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    dt: float,
+    memory: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Batch form of :func:`controller_tick_one`.
+
+    States (B, 12), setpoints (B, 10), gains (B, 36), memory (B, 8) → (outputs (B, 31),
+    memory after the tick (B, 8)). The memory passed in is not modified.
+    """
+    batch = states.shape[0]
+    output = np.zeros((batch, CONTROL_OUTPUT_SIZE))
+    memory_after = memory.copy()
+    scratch = np.empty((6, CHANNEL_COUNT))
+    for row in range(batch):
+        controller_tick_one(
+            states[row],
+            setpoints[row],
+            gains[row],
+            model,
+            dt,
+            memory_after[row],
+            output[row],
+            scratch,
+        )
+    return output, memory_after
+
+
+def new_memory(batch: int = 1) -> FloatArray:
+    """(B, 8) controller memory of a vehicle that has not flown yet: all integrals zero."""
+    return np.zeros((batch, MEMORY_SIZE))
+
+
+assert STATE_SIZE == 12  # the slot constants above assume the 12-state model

@@ -1,0 +1,139 @@
+"""References and the position loop: where the vehicle should be, and which attitude gets it there.
+
+A *setpoint* (the ``P_*`` slots, ``SETPOINT_SIZE``) is what guidance hands the controller each
+tick: position and velocity in the world frame (z up), a yaw, and optionally an attitude given
+directly (the tuning step test of section 3.2 bypasses the position loop).
+
+References (``REF_*``), each a function of time with a small parameter vector:
+- hover at a point;
+- step: hold a start point, then jump by an offset at a step time;
+- helix of eqs (31)-(33): x = 10 cos(0.1 t) + 10, y = 10 sin(0.1 t) + 10, z = 0.1 t (centre,
+  radius, angular rate, climb rate and start height are parameters);
+- attitude step, the paper's tuning test: z steps by 1 m and φ, θ, ψ by 0.3 rad at once.
+
+Position loop, eqs (34)-(37): ï = k_p (i_d − i) − k_d i̇ for i in x, y, z (the paper feeds back
+the vehicle's velocity, not the velocity error, so the vehicle lags a moving reference by
+k_d·v/k_p: 1.5 m on the helix at 1 m/s), then
+    φ_d = atan(−ÿ / √(ẍ² + (z̈ + g)²)),  θ_d = atan(ẍ / (z̈ + g)),  ψ_d = 0,
+each limited to ±0.31 rad. These follow from eqs (1)-(2) at ψ = 0. One guard the paper does
+not need on its helix: z̈ + g is kept at or above g/2, so that a large downward command cannot
+flip the sign of the tilt.
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+import math
+
+import numpy as np
+
+from firmware_sim.core._jit import kernel
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
+
+P_X, P_Y, P_Z = 0, 1, 2
+P_VX, P_VY, P_VZ = 3, 4, 5
+P_YAW = 6
+P_DIRECT = 7
+"""1.0 when P_ROLL and P_PITCH give the attitude directly and the position loop is bypassed."""
+P_ROLL = 8
+P_PITCH = 9
+SETPOINT_SIZE = 10
+
+REF_HOVER = 0
+"""Parameters: x, y, z (m), yaw (rad)."""
+REF_STEP = 1
+"""Parameters: start x, y, z (m), offset x, y, z (m), step time (s), yaw (rad)."""
+REF_HELIX = 2
+"""Parameters: centre x, centre y (m), radius (m), angular rate (rad/s), climb rate (m/s),
+start height (m), yaw (rad)."""
+REF_ATTITUDE_STEP = 3
+"""Parameters: height (m), height step (m), roll, pitch, yaw steps (rad), step time (s)."""
+REFERENCE_KINDS = {
+    "hover": REF_HOVER,
+    "step": REF_STEP,
+    "helix": REF_HELIX,
+    "attitude-step": REF_ATTITUDE_STEP,
+}
+REFERENCE_PARAM_SIZE = 8
+
+PAPER_HELIX = np.array([10.0, 10.0, 10.0, 0.1, 0.1, 0.0, 0.0, 0.0])
+"""Eqs (31)-(33)."""
+PAPER_TUNING_STEP = np.array([1.0, 1.0, 0.3, 0.3, 0.3, 0.0, 0.0, 0.0])
+"""Section 3.2: from hover at 1 m, +1 m in z and +0.3 rad in φ, θ, ψ at t = 0."""
+
+G_POSITION_KP = 0
+G_POSITION_KD = 3
+G_TILT_MAX = 6
+POSITION_GAIN_SIZE = 7
+
+
+@kernel
+def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: FloatArray) -> None:
+    """Fill ``setpoint_out`` (10,) with reference ``kind`` at ``time_s``."""
+    for i in range(SETPOINT_SIZE):
+        setpoint_out[i] = 0.0
+    if kind == REF_HOVER:
+        setpoint_out[P_X] = params[0]
+        setpoint_out[P_Y] = params[1]
+        setpoint_out[P_Z] = params[2]
+        setpoint_out[P_YAW] = params[3]
+    elif kind == REF_STEP:
+        stepped = 1.0 if time_s >= params[6] else 0.0
+        setpoint_out[P_X] = params[0] + stepped * params[3]
+        setpoint_out[P_Y] = params[1] + stepped * params[4]
+        setpoint_out[P_Z] = params[2] + stepped * params[5]
+        setpoint_out[P_YAW] = params[7]
+    elif kind == REF_HELIX:
+        radius = params[2]
+        rate = params[3]
+        angle = rate * time_s
+        setpoint_out[P_X] = params[0] + radius * math.cos(angle)
+        setpoint_out[P_Y] = params[1] + radius * math.sin(angle)
+        setpoint_out[P_Z] = params[5] + params[4] * time_s
+        setpoint_out[P_VX] = -radius * rate * math.sin(angle)
+        setpoint_out[P_VY] = radius * rate * math.cos(angle)
+        setpoint_out[P_VZ] = params[4]
+        setpoint_out[P_YAW] = params[6]
+    else:  # REF_ATTITUDE_STEP
+        stepped = 1.0 if time_s >= params[5] else 0.0
+        setpoint_out[P_Z] = params[0] + stepped * params[1]
+        setpoint_out[P_DIRECT] = 1.0
+        setpoint_out[P_ROLL] = stepped * params[2]
+        setpoint_out[P_PITCH] = stepped * params[3]
+        setpoint_out[P_YAW] = stepped * params[4]
+
+
+@kernel
+def attitude_target_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    position_gains: FloatArray,
+    gravity: float,
+    attitude_out: FloatArray,
+) -> None:
+    """Desired roll, pitch, yaw (3,) rad from the position PD loop of eqs (34)-(37)."""
+    attitude_out[2] = setpoint[P_YAW]
+    if setpoint[P_DIRECT] != 0.0:
+        attitude_out[0] = setpoint[P_ROLL]
+        attitude_out[1] = setpoint[P_PITCH]
+        return
+    kp = position_gains[G_POSITION_KP : G_POSITION_KP + 3]
+    kd = position_gains[G_POSITION_KD : G_POSITION_KD + 3]
+    ax = kp[0] * (setpoint[P_X] - state[S_X]) - kd[0] * state[S_VX]
+    ay = kp[1] * (setpoint[P_Y] - state[S_Y]) - kd[1] * state[S_VY]
+    az = kp[2] * (setpoint[P_Z] - state[S_Z]) - kd[2] * state[S_VZ]
+    lift = max(az + gravity, 0.5 * gravity)
+    tilt = position_gains[G_TILT_MAX]
+    roll = math.atan(-ay / math.sqrt(ax * ax + lift * lift))
+    pitch = math.atan(ax / lift)
+    attitude_out[0] = min(max(roll, -tilt), tilt)
+    attitude_out[1] = min(max(pitch, -tilt), tilt)
+
+
+@kernel
+def reference(kind: int, params: FloatArray, time_s: float) -> FloatArray:
+    """Batch form of :func:`reference_one`: parameters (B, 8) to setpoints (B, 10)."""
+    setpoints = np.empty((params.shape[0], SETPOINT_SIZE))
+    for row in range(params.shape[0]):
+        reference_one(kind, params[row], time_s, setpoints[row])
+    return setpoints

@@ -1,0 +1,90 @@
+"""Eq. (8): between the four controls U1..U4 and the four rotor speeds Ω1..Ω4.
+
+    U1 = b(Ω1² + Ω2² + Ω3² + Ω4²)      collective thrust, N
+    U2 = b(Ω4² − Ω2²)                  roll force, N (acts with lever arm l in eq. 4)
+    U3 = b(Ω3² − Ω1²)                  pitch force, N (lever arm l in eq. 5)
+    U4 = d(Ω1² − Ω2² + Ω3² − Ω4²)      yaw torque, N·m
+
+The mixer solves this for Ω² in closed form and clamps each Ω to [Ω_min, Ω_max]: the paper
+clips the speeds, never the controls, so the 15.7 N thrust bound is applied by the plant to the
+thrust the rotors deliver (see ``dynamics``). The forward map takes a per-rotor effectiveness,
+which is where eq. (9)'s loss of thrust effectiveness enters.
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+import math
+
+import numpy as np
+
+from firmware_sim.core._jit import kernel
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.model import (
+    M_DRAG_FACTOR,
+    M_SPEED_MAX,
+    M_SPEED_MIN,
+    M_THRUST_FACTOR,
+    M_THRUST_MAX,
+)
+
+MOTOR_COUNT = 4
+
+
+@kernel
+def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> None:
+    """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped."""
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    total = controls[0] / b  # Σ Ω²
+    roll = controls[1] / b  # Ω4² − Ω2²
+    pitch = controls[2] / b  # Ω3² − Ω1²
+    yaw = controls[3] / d  # (Ω1² + Ω3²) − (Ω2² + Ω4²)
+    odd = 0.5 * (total + yaw)  # Ω1² + Ω3²
+    even = 0.5 * (total - yaw)  # Ω2² + Ω4²
+    low = model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
+    squares = (0.5 * (odd - pitch), 0.5 * (even - roll), 0.5 * (odd + pitch), 0.5 * (even + roll))
+    for i in range(MOTOR_COUNT):
+        speed_out[i] = math.sqrt(min(max(squares[i], low), high))
+
+
+@kernel
+def rotor_controls_one(
+    speed: FloatArray, effectiveness: FloatArray, model: FloatArray, controls_out: FloatArray
+) -> float:
+    """Controls (4,) that rotors at ``speed`` (4,) rad/s deliver; returns γ = Ω1 − Ω2 + Ω3 − Ω4.
+
+    ``effectiveness`` (4,) in [0, 1] scales each rotor's thrust and reaction torque (eq. 9).
+    Collective thrust is bounded to the model's maximum (15.7 N for the Pelican).
+    """
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    t1 = effectiveness[0] * speed[0] * speed[0]
+    t2 = effectiveness[1] * speed[1] * speed[1]
+    t3 = effectiveness[2] * speed[2] * speed[2]
+    t4 = effectiveness[3] * speed[3] * speed[3]
+    controls_out[0] = min(b * (t1 + t2 + t3 + t4), model[M_THRUST_MAX])
+    controls_out[1] = b * (t4 - t2)
+    controls_out[2] = b * (t3 - t1)
+    controls_out[3] = d * (t1 - t2 + t3 - t4)
+    gamma: float = speed[0] - speed[1] + speed[2] - speed[3]
+    return gamma
+
+
+@kernel
+def mix(controls: FloatArray, model: FloatArray) -> FloatArray:
+    """Batch form of :func:`mix_one`: controls (B, 4) to rotor speeds (B, 4) rad/s."""
+    speeds = np.empty_like(controls)
+    for row in range(controls.shape[0]):
+        mix_one(controls[row], model, speeds[row])
+    return speeds
+
+
+@kernel
+def rotor_controls(speed: FloatArray, model: FloatArray) -> FloatArray:
+    """Batch form of :func:`rotor_controls_one` for healthy rotors: (B, 4) speeds to controls."""
+    controls = np.empty_like(speed)
+    healthy = np.ones(MOTOR_COUNT)
+    for row in range(speed.shape[0]):
+        rotor_controls_one(speed[row], healthy, model, controls[row])
+    return controls

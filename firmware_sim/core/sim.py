@@ -1,0 +1,178 @@
+"""Batch closed-loop simulation: controller and plant for B vehicles, all in compiled code.
+
+This is the flight loop of the firmware and the plant with the network taken out: each tick
+reads the state, evaluates the reference at the tick's time, runs :func:`controller_tick_one`,
+holds its motor command over ``substeps`` RK4 steps of :func:`plant_tick_one`. The firmware and
+the plant processes call the same two kernels in the same order, so a batch run and a flight
+agree. Vehicles are independent and simulated in parallel over the machine's cores.
+
+It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
+every ``record_every`` ticks.
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+import math
+
+import numpy as np
+
+from firmware_sim.core._jit import parallel_kernel, prange
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.control import (
+    CONTROL_OUTPUT_SIZE,
+    O_ATTITUDE_TARGET,
+    controller_tick_one,
+)
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
+from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
+from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
+from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_Y, S_YAW, S_Z, STATE_SIZE
+
+MT_SQUARED_ERROR = 0
+"""Σ e² over all ticks for z, φ, θ, ψ (4): eq. (25)'s sum, against the tick's targets."""
+MT_MAX_POSITION_ERROR = 4
+"""max |p − p_d| (m) over ticks at or after the settle time."""
+MT_SQUARED_POSITION_ERROR = 5
+"""Σ |p − p_d|² (m²) over ticks at or after the settle time."""
+MT_SETTLED_TICKS = 6
+"""How many ticks are at or after the settle time."""
+MT_MAX_TILT = 7
+"""max(|φ|, |θ|) (rad) over all ticks."""
+MT_MIN_HEIGHT = 8
+"""min z (m) over all ticks."""
+MT_UPRIGHT = 9
+"""1.0 if |φ|, |θ| < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every tick, else 0.0."""
+METRIC_SIZE = 10
+
+UPRIGHT_TILT = 1.2
+"""rad: beyond this roll or pitch the vehicle counts as fallen."""
+UPRIGHT_MIN_HEIGHT = -1.0
+"""m: below this height (only possible without a ground) it counts as fallen."""
+
+RECORD_LAYOUT: dict[str, tuple[int, int]] = {}
+"""Field name → (first column, width) of a record row; see :func:`split_record`."""
+
+
+def _declare(fields: list[tuple[str, int]]) -> int:
+    column = 0
+    for name, width in fields:
+        RECORD_LAYOUT[name] = (column, width)
+        column += width
+    return column
+
+
+RECORD_SIZE = _declare(
+    [
+        ("time", 1),  # s, the tick's time
+        ("state", STATE_SIZE),  # at the tick's start (``state.S_*`` slots)
+        ("setpoint", SETPOINT_SIZE),  # ``guidance.P_*`` slots
+        ("control", CONTROL_OUTPUT_SIZE),  # ``control.O_*`` slots
+        ("plant", PLANT_OUTPUT_SIZE),  # delivered speeds (4), delivered controls (4), on ground
+        ("faults", ACTIVE_SIZE),  # active speed loss (4), thrust loss (4), supply drop
+    ]
+)
+
+
+def split_record(record: FloatArray) -> dict[str, FloatArray]:
+    """Named views of a record (..., RECORD_SIZE), one per ``RECORD_LAYOUT`` field."""
+    return {name: record[..., a : a + w] for name, (a, w) in RECORD_LAYOUT.items()}
+
+
+@parallel_kernel
+def simulate(
+    initial_states: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    faults: FloatArray,
+    reference_kind: int,
+    reference_params: FloatArray,
+    loop_rate_hz: float,
+    substeps: int,
+    ticks: int,
+    settle_s: float,
+    record_every: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Fly B vehicles for ``ticks`` control ticks at ``loop_rate_hz``.
+
+    initial_states (B, 12), gains (B, 36), faults (B, 18), reference_params (B, 8); the plant
+    takes ``substeps`` RK4 steps per tick (its rate is loop_rate_hz·substeps). Returns the
+    final states (B, 12), metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the
+    last empty when ``record_every`` is 0.
+    """
+    batch = initial_states.shape[0]
+    dt = 1.0 / loop_rate_hz
+    sim_rate_hz = loop_rate_hz * substeps
+    rows = (ticks + record_every - 1) // record_every if record_every > 0 else 0
+    states = initial_states.copy()
+    metrics = np.zeros((batch, METRIC_SIZE))
+    records = np.zeros((batch, rows, RECORD_SIZE))
+    for vehicle in prange(batch):
+        state = states[vehicle]
+        memory = np.zeros(MEMORY_SIZE)
+        setpoint = np.empty(SETPOINT_SIZE)
+        control = np.empty(CONTROL_OUTPUT_SIZE)
+        plant = np.zeros(PLANT_OUTPUT_SIZE)
+        active = np.zeros(ACTIVE_SIZE)
+        control_scratch = np.empty((6, CHANNEL_COUNT))
+        plant_scratch = np.empty((8, STATE_SIZE))
+        metric = metrics[vehicle]
+        metric[MT_MIN_HEIGHT] = math.inf
+        upright = True
+        for tick in range(ticks):
+            time_s = tick * dt
+            reference_one(reference_kind, reference_params[vehicle], time_s, setpoint)
+            controller_tick_one(
+                state, setpoint, gains[vehicle], model, dt, memory, control, control_scratch
+            )
+            # Metrics and record describe the tick's start: state, targets, fresh command.
+            attitude_target = control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
+            errors = (
+                setpoint[P_Z] - state[S_Z],
+                attitude_target[0] - state[S_ROLL],
+                attitude_target[1] - state[S_PITCH],
+                wrap_angle(attitude_target[2] - state[S_YAW]),
+            )
+            for channel in range(CHANNEL_COUNT):
+                metric[MT_SQUARED_ERROR + channel] += errors[channel] * errors[channel]
+            if time_s >= settle_s:
+                dx = setpoint[P_X] - state[S_X]
+                dy = setpoint[P_Y] - state[S_Y]
+                dz = setpoint[P_Z] - state[S_Z]
+                distance_sq = dx * dx + dy * dy + dz * dz
+                metric[MT_SQUARED_POSITION_ERROR] += distance_sq
+                metric[MT_MAX_POSITION_ERROR] = max(
+                    metric[MT_MAX_POSITION_ERROR], math.sqrt(distance_sq)
+                )
+                metric[MT_SETTLED_TICKS] += 1.0
+            tilt = max(abs(state[S_ROLL]), abs(state[S_PITCH]))
+            metric[MT_MAX_TILT] = max(metric[MT_MAX_TILT], tilt)
+            metric[MT_MIN_HEIGHT] = min(metric[MT_MIN_HEIGHT], state[S_Z])
+            if tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
+                upright = False
+            if record_every > 0 and tick % record_every == 0:
+                row = records[vehicle, tick // record_every]
+                active_faults_one(faults[vehicle], time_s, active)
+                row[0] = time_s
+                row[1 : 1 + STATE_SIZE] = state
+                offset = 1 + STATE_SIZE
+                row[offset : offset + SETPOINT_SIZE] = setpoint
+                offset += SETPOINT_SIZE
+                row[offset : offset + CONTROL_OUTPUT_SIZE] = control
+                offset += CONTROL_OUTPUT_SIZE
+                row[offset : offset + PLANT_OUTPUT_SIZE] = plant
+                offset += PLANT_OUTPUT_SIZE
+                row[offset : offset + ACTIVE_SIZE] = active
+            plant_tick_one(
+                state,
+                control[0:4],
+                faults[vehicle],
+                model,
+                tick * substeps,
+                sim_rate_hz,
+                substeps,
+                plant_scratch,
+                plant,
+            )
+        metric[MT_UPRIGHT] = 1.0 if upright else 0.0
+    return states, metrics, records

@@ -1,0 +1,228 @@
+r"""The paper's two sliding-mode controllers of height and attitude, X = [z, φ, θ, ψ].
+
+The model in the controllers' form is Ẍ = f(X) + g(X)·u (eq. 7), with the rotor imbalance γ
+and the aerodynamic friction left out of f, because the controller cannot measure them
+(section 4's f̃):
+
+    f̃ = [−g, (I_y − I_z)/I_x θ̇ψ̇, (I_z − I_x)/I_y φ̇ψ̇, (I_x − I_y)/I_z φ̇θ̇]
+    g  = [cos φ cos θ / m, l/I_x, l/I_y, 1/I_z]
+
+The paper prints the yaw entry of g as 1/I_y; eq. (6) says 1/I_z, and so do we.
+
+**Regular SMC with integrator (eq. 15), signs derived.** With e = X_d − X and
+s = ė + c·e (c > 0),
+
+    ṡ = Ẍ_d − Ẍ + c ė = Ẍ_d + c ė − f − g u.
+
+Take u = g⁻¹(Ẍ_d + c ė − f̃) + u_sw. Then ṡ = −(f − f̃) − g·u_sw, and the reachability
+condition s·ṡ < 0 asks for g·u_sw to have the sign of s. Since g > 0 (|φ|, |θ| < π/2), that
+is u_sw = **+**k·sat(s), k > 0, which gives s·ṡ = −k g s·sat(s) − s (f − f̃) < 0 whenever
+k g > |f − f̃| outside the boundary layer, exactly the bound section 4 derives. The paper
+prints u_dis = −k·sat(s) (eqs 12, 14, 15); with that sign s·ṡ = +k g s·sat(s) > 0, the surface
+repels the state and the vehicle diverges, which contradicts the paper's own proof
+(V̇ = −k g |s|). The integrator term +k_i ∫e also pushes X toward X_d (e > 0 raises u, and g > 0
+raises Ẍ), so its printed sign is consistent; k_i sits outside g⁻¹ as printed, in control
+units per unit of integrated error. As the paper does, Ẍ_d = 0.
+
+**Cascaded SMC (eqs 16-23), signs derived.** Outer loop on X with s_o = e + c_o ∫e: its control
+is the desired velocity u_o. If the inner loop makes Ẋ follow u_o, ṡ_o = Ẋ_d − u_o + c_o e,
+so u_o = Ẋ_d + c_o e + k_o sat(s_o) gives ṡ_o = −k_o sat(s_o) and s_o ṡ_o < 0. The paper's
+eq. (22), u_o = Ẋ − c_o e − k_o sat(s_o), has the velocity of the vehicle where the reference
+velocity belongs and both signs reversed; its velocity error e_v = u_o − Ẋ = −c_o e − k_o sat
+then drives the vehicle away from the reference. Inner loop on e_v = u_o − Ẋ with
+s_i = e_v + c_i ∫e_v: ṡ_i = u̇_o + c_i e_v − f − g u, so u = g⁻¹(c_i e_v − f̃) + k_i sat(s_i)
+with u̇_o taken as zero (the paper's "Ẍ_d = 0" in eq. 23). The printed −k_i sat(s_i) of eq. (18)
+has the same sign defect as the regular controller.
+
+Yaw errors are wrapped to (−π, π]. Integrals advance by forward Euler over one control tick,
+after the control of the tick has been computed from the integral at its start.
+
+Controller memory (``MEMORY_SIZE``) is passed in and returned: the regular controller keeps
+∫e (4); the cascaded one keeps ∫e (4) and ∫e_v (4).
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+import math
+
+from firmware_sim.core._jit import kernel
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.model import (
+    M_ARM_LENGTH,
+    M_GRAVITY,
+    M_INERTIA_X,
+    M_INERTIA_Y,
+    M_INERTIA_Z,
+    M_MASS,
+)
+from firmware_sim.core.state import (
+    S_PITCH,
+    S_PITCH_RATE,
+    S_ROLL,
+    S_ROLL_RATE,
+    S_VZ,
+    S_YAW,
+    S_YAW_RATE,
+    S_Z,
+)
+
+CHANNELS = ("z", "roll", "pitch", "yaw")
+CHANNEL_COUNT = 4
+
+# Gain slots, four channels each in the order z, φ, θ, ψ.
+G_C = 0
+G_K = 4
+G_KI = 8
+G_C_INNER = 12
+G_K_INNER = 16
+G_C_OUTER = 20
+G_K_OUTER = 24
+SMC_GAIN_SIZE = 28
+
+MEMORY_INTEGRAL = 0
+"""∫e over [z, φ, θ, ψ] (both controllers)."""
+MEMORY_INNER_INTEGRAL = 4
+"""∫e_v over [ż, φ̇, θ̇, ψ̇] (cascaded only)."""
+MEMORY_SIZE = 8
+
+# Diagnostic slots, four channels each.
+D_SURFACE = 0
+"""s (regular) or s_inner (cascaded)."""
+D_SURFACE_OUTER = 4
+"""s_outer (cascaded; zero for regular)."""
+D_EQUIVALENT = 8
+"""Equivalent control part, in control units (N, N, N, N·m)."""
+D_SWITCHING = 12
+"""Switching part k·sat(s), in control units."""
+D_INTEGRAL = 16
+"""Integrator part k_i ∫e (regular; zero for cascaded), in control units."""
+DIAGNOSTIC_SIZE = 20
+
+
+@kernel
+def saturate(value: float) -> float:
+    """sat(s) of eq. (13): s clipped to [−1, 1]."""
+    return min(max(value, -1.0), 1.0)
+
+
+@kernel
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped to (−π, π]."""
+    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+
+
+@kernel
+def model_terms_one(
+    state: FloatArray, model: FloatArray, f_out: FloatArray, g_inverse_out: FloatArray
+) -> None:
+    """f̃(X) (4,) and g(X)⁻¹ (4,) of the controllers' model at ``state``."""
+    ix = model[M_INERTIA_X]
+    iy = model[M_INERTIA_Y]
+    iz = model[M_INERTIA_Z]
+    p = state[S_ROLL_RATE]
+    q = state[S_PITCH_RATE]
+    r = state[S_YAW_RATE]
+    f_out[0] = -model[M_GRAVITY]
+    f_out[1] = (iy - iz) / ix * q * r
+    f_out[2] = (iz - ix) / iy * p * r
+    f_out[3] = (ix - iy) / iz * p * q
+    g_inverse_out[0] = model[M_MASS] / (math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]))
+    g_inverse_out[1] = ix / model[M_ARM_LENGTH]
+    g_inverse_out[2] = iy / model[M_ARM_LENGTH]
+    g_inverse_out[3] = iz
+
+
+@kernel
+def tracking_errors_one(
+    state: FloatArray,
+    target: FloatArray,
+    target_rate: FloatArray,
+    error_out: FloatArray,
+    rate_error_out: FloatArray,
+) -> None:
+    """e = X_d − X and ė = Ẋ_d − Ẋ over [z, φ, θ, ψ]; yaw wrapped."""
+    error_out[0] = target[0] - state[S_Z]
+    error_out[1] = target[1] - state[S_ROLL]
+    error_out[2] = target[2] - state[S_PITCH]
+    error_out[3] = wrap_angle(target[3] - state[S_YAW])
+    rate_error_out[0] = target_rate[0] - state[S_VZ]
+    rate_error_out[1] = target_rate[1] - state[S_ROLL_RATE]
+    rate_error_out[2] = target_rate[2] - state[S_PITCH_RATE]
+    rate_error_out[3] = target_rate[3] - state[S_YAW_RATE]
+
+
+@kernel
+def regular_smc_one(
+    state: FloatArray,
+    target: FloatArray,
+    target_rate: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    dt: float,
+    memory: FloatArray,
+    controls_out: FloatArray,
+    diagnostics_out: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """Eq. (15) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
+
+    ``memory`` (8,) is read and advanced in place; ``scratch`` is (4, 4).
+    """
+    f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
+    model_terms_one(state, model, f, g_inverse)
+    tracking_errors_one(state, target, target_rate, error, rate_error)
+    for i in range(CHANNEL_COUNT):
+        c = gains[G_C + i]
+        surface = rate_error[i] + c * error[i]
+        equivalent = g_inverse[i] * (c * rate_error[i] - f[i])
+        switching = gains[G_K + i] * saturate(surface)
+        integral = gains[G_KI + i] * memory[MEMORY_INTEGRAL + i]
+        controls_out[i] = equivalent + switching + integral
+        diagnostics_out[D_SURFACE + i] = surface
+        diagnostics_out[D_SURFACE_OUTER + i] = 0.0
+        diagnostics_out[D_EQUIVALENT + i] = equivalent
+        diagnostics_out[D_SWITCHING + i] = switching
+        diagnostics_out[D_INTEGRAL + i] = integral
+        memory[MEMORY_INTEGRAL + i] += error[i] * dt
+
+
+@kernel
+def cascaded_smc_one(
+    state: FloatArray,
+    target: FloatArray,
+    target_rate: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    dt: float,
+    memory: FloatArray,
+    controls_out: FloatArray,
+    diagnostics_out: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """Eqs (16)-(23) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
+
+    ``memory`` (8,) is read and advanced in place; ``scratch`` is (4, 4).
+    """
+    f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
+    model_terms_one(state, model, f, g_inverse)
+    tracking_errors_one(state, target, target_rate, error, rate_error)
+    for i in range(CHANNEL_COUNT):
+        c_outer = gains[G_C_OUTER + i]
+        c_inner = gains[G_C_INNER + i]
+        surface_outer = error[i] + c_outer * memory[MEMORY_INTEGRAL + i]
+        desired_rate = (
+            target_rate[i] + c_outer * error[i] + gains[G_K_OUTER + i] * saturate(surface_outer)
+        )
+        # e_v = u_outer − Ẋ; rate_error holds Ẋ_d − Ẋ, so Ẋ = Ẋ_d − rate_error.
+        velocity_error = desired_rate - (target_rate[i] - rate_error[i])
+        surface_inner = velocity_error + c_inner * memory[MEMORY_INNER_INTEGRAL + i]
+        equivalent = g_inverse[i] * (c_inner * velocity_error - f[i])
+        switching = gains[G_K_INNER + i] * saturate(surface_inner)
+        controls_out[i] = equivalent + switching
+        diagnostics_out[D_SURFACE + i] = surface_inner
+        diagnostics_out[D_SURFACE_OUTER + i] = surface_outer
+        diagnostics_out[D_EQUIVALENT + i] = equivalent
+        diagnostics_out[D_SWITCHING + i] = switching
+        diagnostics_out[D_INTEGRAL + i] = 0.0
+        memory[MEMORY_INTEGRAL + i] += error[i] * dt
+        memory[MEMORY_INNER_INTEGRAL + i] += velocity_error * dt
