@@ -40,7 +40,7 @@ def _cache_directory() -> Path:
     return parent / f"jit-{digest.hexdigest()[:16]}"
 
 
-numba.config.CACHE_DIR = str(_cache_directory())
+numba.config.CACHE_DIR = str(_cache_directory())  # type: ignore[attr-defined]
 
 
 def kernel(function: F) -> F:

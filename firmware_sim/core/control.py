@@ -2,10 +2,25 @@
 
 This is the whole flight controller's math, used as is by the firmware loop (B = 1) and by
 batch simulation (tuning, envelopes). The controller gain vector is the SMC gains of
-``smc`` (``SMC_GAIN_SIZE``) and the position gains of ``guidance`` behind a controller kind.
+``smc`` (``SMC_GAIN_SIZE``) and the position gains of ``guidance`` behind a controller kind
+and an anti-windup switch.
+
+**Anti-windup** (not in the paper, on by default): the mixer clamps rotor speeds to
+[Ω_min, Ω_max], so a channel's control can exceed what the rotors deliver. While it does, the
+paper's integrators (∫e of eq. 15, ∫e and ∫e_v of eqs 16 and 19) keep growing, and on release
+the stored excess becomes overshoot: with the paper's controllers as printed, the cascaded SMC
+turns a 0.5 m height error into a ±1 m limit cycle with the motors banging between their
+limits, and falls after the paper's 55 % supply drop, which the paper reports it survives.
+So each tick the controller compares each channel's commanded control with the control the
+clamped speeds deliver (healthy rotors, no thrust bound: the controller knows neither faults
+nor the plant's bound) and, where they differ, keeps that channel's integrals unless the
+increment reduces the excess (conditional integration). With the switch off, the integrals
+run free as in the paper.
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
+
+import math
 
 import numpy as np
 
@@ -17,26 +32,32 @@ from firmware_sim.core.guidance import (
     POSITION_GAIN_SIZE,
     attitude_target_one,
 )
-from firmware_sim.core.mixer import MOTOR_COUNT, mix_one
+from firmware_sim.core.mixer import MOTOR_COUNT, mix_one, rotor_controls_one
 from firmware_sim.core.model import M_GRAVITY
 from firmware_sim.core.smc import (
     CHANNEL_COUNT,
     DIAGNOSTIC_SIZE,
+    MEMORY_INNER_INTEGRAL,
+    MEMORY_INTEGRAL,
     MEMORY_SIZE,
     SMC_GAIN_SIZE,
     cascaded_smc_one,
     regular_smc_one,
 )
-from firmware_sim.core.state import STATE_SIZE
 
 CONTROLLER_REGULAR = 0
 CONTROLLER_CASCADED = 1
 CONTROLLER_KINDS = {"regular": CONTROLLER_REGULAR, "cascaded": CONTROLLER_CASCADED}
 
 CG_KIND = 0
-CG_SMC = 1
+CG_ANTI_WINDUP = 1
+"""1.0: hold the integrals of a channel the mixer cannot deliver; 0.0: the paper's free run."""
+CG_SMC = 2
 CG_POSITION = CG_SMC + SMC_GAIN_SIZE
 CONTROLLER_GAIN_SIZE = CG_POSITION + POSITION_GAIN_SIZE
+
+SATURATION_TOLERANCE = 1e-9
+"""Relative difference between commanded and deliverable control that counts as clamped."""
 
 O_MOTOR = 0
 """Commanded rotor speeds (4) rad/s."""
@@ -62,7 +83,7 @@ def controller_tick_one(
 ) -> None:
     """One tick for one vehicle: fills ``output`` (31,) and advances ``memory`` (8,) in place.
 
-    ``scratch`` is (6, 4).
+    ``scratch`` is (9, 4).
     """
     attitude = output[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
     attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude)
@@ -79,6 +100,7 @@ def controller_tick_one(
     controls = output[O_CONTROLS : O_CONTROLS + CHANNEL_COUNT]
     diagnostics = output[O_DIAGNOSTICS : O_DIAGNOSTICS + DIAGNOSTIC_SIZE]
     smc_gains = gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE]
+    increment = scratch[6:8]  # this tick's ∫e (row 0) and ∫e_v (row 1) increments
     if gains[CG_KIND] == CONTROLLER_CASCADED:
         cascaded_smc_one(
             state,
@@ -90,6 +112,7 @@ def controller_tick_one(
             memory,
             controls,
             diagnostics,
+            increment,
             scratch[0:4],
         )
     else:
@@ -103,9 +126,28 @@ def controller_tick_one(
             memory,
             controls,
             diagnostics,
+            increment,
             scratch[0:4],
         )
-    mix_one(controls, model, output[O_MOTOR : O_MOTOR + MOTOR_COUNT])
+    speeds = output[O_MOTOR : O_MOTOR + MOTOR_COUNT]
+    mix_one(controls, model, speeds)
+    anti_windup = gains[CG_ANTI_WINDUP] != 0.0
+    if anti_windup:
+        delivered = scratch[8]
+        healthy = scratch[5]  # target_rate is no longer needed
+        for i in range(MOTOR_COUNT):
+            healthy[i] = 1.0
+        rotor_controls_one(speeds, healthy, model, math.inf, delivered)
+    for i in range(CHANNEL_COUNT):
+        hold = False
+        if anti_windup:
+            excess = controls[i] - delivered[i]
+            if abs(excess) > SATURATION_TOLERANCE * (1.0 + abs(controls[i])):
+                # Integrating on is allowed only where it pulls the command back in.
+                hold = excess * increment[0, i] >= 0.0
+        if not hold:
+            memory[MEMORY_INTEGRAL + i] += increment[0, i]
+            memory[MEMORY_INNER_INTEGRAL + i] += increment[1, i]
 
 
 @kernel
@@ -125,7 +167,7 @@ def controller_tick(
     batch = states.shape[0]
     output = np.zeros((batch, CONTROL_OUTPUT_SIZE))
     memory_after = memory.copy()
-    scratch = np.empty((6, CHANNEL_COUNT))
+    scratch = np.empty((9, CHANNEL_COUNT))
     for row in range(batch):
         controller_tick_one(
             states[row],
@@ -143,6 +185,3 @@ def controller_tick(
 def new_memory(batch: int = 1) -> FloatArray:
     """(B, 8) controller memory of a vehicle that has not flown yet: all integrals zero."""
     return np.zeros((batch, MEMORY_SIZE))
-
-
-assert STATE_SIZE == 12  # the slot constants above assume the 12-state model

@@ -43,6 +43,7 @@ from firmware_sim.core.model import (
     M_INERTIA_Z,
     M_MASS,
     M_ROTOR_INERTIA,
+    M_THRUST_MAX,
 )
 from firmware_sim.core.state import (
     S_PITCH,
@@ -236,7 +237,7 @@ def plant_tick_one(
     for step in range(substeps):
         time_s = (start_step + step) / sim_rate_hz
         faulted_speeds_one(motor_command, faults, time_s, speed, effectiveness)
-        gamma = rotor_controls_one(speed, effectiveness, model, controls)
+        gamma = rotor_controls_one(speed, effectiveness, model, model[M_THRUST_MAX], controls)
         rk4_step_one(state, controls, gamma, model, dt, scratch)
         on_ground = ground_contact_one(state, model)
     output[2 * MOTOR_COUNT] = 1.0 if on_ground else 0.0

@@ -101,34 +101,43 @@ class FaultSpec:
                 raise ConfigError(f"motor {motor} is not one of 1..{MOTOR_COUNT}")
 
 
-_SPEC_PATTERN = re.compile(
-    r"^(?P<target>motor[1-4]|all)?:?(?P<kind>[a-z]+):(?P<magnitude>[^@]+)(?:@(?P<start>.+))?$"
-)
-
-
 def parse_fault(text: str) -> FaultSpec:
     """Parse ``motor2:speed:0.54@20``, ``all:thrust:0.3``, ``supply:0.55@40``.
 
-    The target is ``motor1``..``motor4`` or ``all``; the kind ``speed``, ``thrust`` or
-    ``supply``; the magnitude in [0, 1]; ``@T`` the start in simulated seconds (default 0).
+    The target is ``motor1``..``motor4`` or ``all`` (a supply drop takes none); the kind
+    ``speed``, ``thrust`` or ``supply``; the magnitude in [0, 1]; ``@T`` the start in simulated
+    seconds (default 0). ConfigError names the part that is wrong.
     """
-    match = _SPEC_PATTERN.match(text.strip())
-    if match is None:
+    body, _, start_text = text.strip().partition("@")
+    parts = body.split(":")
+    if len(parts) == 2 and parts[0] == "supply":
+        target, kind, magnitude_text = "all", "supply", parts[1]
+    elif len(parts) == 3:
+        target, kind, magnitude_text = parts
+    else:
         raise ConfigError(
-            f"fault {text!r} is not of the form motorN:KIND:MAGNITUDE[@SECONDS] "
-            "(KIND speed|thrust|supply, e.g. motor2:speed:0.54@20)"
+            f"fault {text!r} is not of the form motorN:KIND:MAGNITUDE[@SECONDS] or "
+            "supply:MAGNITUDE[@SECONDS] (KIND speed|thrust, e.g. motor2:speed:0.54@20)"
         )
-    target = match.group("target") or "all"
-    kind = match.group("kind")
+    if kind not in FAULT_KINDS:
+        raise ConfigError(f"fault {text!r}: kind {kind!r} is not one of {', '.join(FAULT_KINDS)}")
+    if kind == "supply" and target != "all":
+        raise ConfigError(f"fault {text!r}: a supply drop hits all motors, not {target!r}")
+    if target == "all":
+        motors = tuple(range(1, MOTOR_COUNT + 1))
+    elif re.fullmatch(r"motor[0-9]+", target):
+        motors = (int(target[5:]),)
+    else:
+        raise ConfigError(f"fault {text!r}: target {target!r} is not motor1..motor4 or all")
     try:
-        magnitude = float(match.group("magnitude"))
-        start = float(match.group("start")) if match.group("start") else 0.0
+        magnitude = float(magnitude_text)
+        start = float(start_text) if start_text else 0.0
     except ValueError as error:
         raise ConfigError(f"fault {text!r}: {error}") from None
-    if kind == "supply" and target != "all":
-        raise ConfigError(f"fault {text!r}: a supply drop hits all motors, not {target}")
-    motors = tuple(range(1, MOTOR_COUNT + 1)) if target == "all" else (int(target[-1]),)
-    return FaultSpec(motors=motors, kind=kind, magnitude=magnitude, start_s=start)
+    try:
+        return FaultSpec(motors=motors, kind=kind, magnitude=magnitude, start_s=start)
+    except ConfigError as error:
+        raise ConfigError(f"fault {text!r}: {error}") from None
 
 
 def fault_vector(specs: list[FaultSpec] | tuple[FaultSpec, ...]) -> FloatArray:

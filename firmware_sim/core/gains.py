@@ -14,6 +14,7 @@ import numpy as np
 
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import (
+    CG_ANTI_WINDUP,
     CG_KIND,
     CG_POSITION,
     CG_SMC,
@@ -93,6 +94,9 @@ class ControllerGains:
     regular: RegularSmcGains = TABLE2_REGULAR
     cascaded: CascadedSmcGains = TABLE2_CASCADED
     position: PositionGains = field(default_factory=PositionGains)
+    anti_windup: bool = True
+    """Hold integrals while the mixer cannot deliver a channel (``control``); False runs them
+    free, as the paper does."""
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLER_KINDS:
@@ -108,6 +112,7 @@ class ControllerGains:
         """The (36,) vector the controller kernel reads."""
         vector = np.zeros(CONTROLLER_GAIN_SIZE)
         vector[CG_KIND] = CONTROLLER_KINDS[self.controller]
+        vector[CG_ANTI_WINDUP] = 1.0 if self.anti_windup else 0.0
         smc = vector[CG_SMC:CG_POSITION]
         smc[G_C : G_C + 4] = self.regular.c
         smc[G_K : G_K + 4] = self.regular.k

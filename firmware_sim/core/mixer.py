@@ -50,12 +50,16 @@ def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> N
 
 @kernel
 def rotor_controls_one(
-    speed: FloatArray, effectiveness: FloatArray, model: FloatArray, controls_out: FloatArray
+    speed: FloatArray,
+    effectiveness: FloatArray,
+    model: FloatArray,
+    thrust_max: float,
+    controls_out: FloatArray,
 ) -> float:
     """Controls (4,) that rotors at ``speed`` (4,) rad/s deliver; returns γ = Ω1 − Ω2 + Ω3 − Ω4.
 
     ``effectiveness`` (4,) in [0, 1] scales each rotor's thrust and reaction torque (eq. 9).
-    Collective thrust is bounded to the model's maximum (15.7 N for the Pelican).
+    Collective thrust is bounded to ``thrust_max`` N (the plant passes the model's 15.7 N).
     """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
@@ -63,7 +67,7 @@ def rotor_controls_one(
     t2 = effectiveness[1] * speed[1] * speed[1]
     t3 = effectiveness[2] * speed[2] * speed[2]
     t4 = effectiveness[3] * speed[3] * speed[3]
-    controls_out[0] = min(b * (t1 + t2 + t3 + t4), model[M_THRUST_MAX])
+    controls_out[0] = min(b * (t1 + t2 + t3 + t4), thrust_max)
     controls_out[1] = b * (t4 - t2)
     controls_out[2] = b * (t3 - t1)
     controls_out[3] = d * (t1 - t2 + t3 - t4)
@@ -86,5 +90,5 @@ def rotor_controls(speed: FloatArray, model: FloatArray) -> FloatArray:
     controls = np.empty_like(speed)
     healthy = np.ones(MOTOR_COUNT)
     for row in range(speed.shape[0]):
-        rotor_controls_one(speed[row], healthy, model, controls[row])
+        rotor_controls_one(speed[row], healthy, model, model[M_THRUST_MAX], controls[row])
     return controls

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import parallel_kernel, prange
+from firmware_sim.core._jit import kernel, parallel_kernel, prange
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import (
     CONTROL_OUTPUT_SIZE,
@@ -79,6 +79,77 @@ def split_record(record: FloatArray) -> dict[str, FloatArray]:
     return {name: record[..., a : a + w] for name, (a, w) in RECORD_LAYOUT.items()}
 
 
+def new_metrics(batch: int = 1) -> FloatArray:
+    """(B, 10) metrics before the first tick: sums zero, minimum height +inf, upright."""
+    metrics = np.zeros((batch, METRIC_SIZE))
+    metrics[:, MT_MIN_HEIGHT] = math.inf
+    metrics[:, MT_UPRIGHT] = 1.0
+    return metrics
+
+
+@kernel
+def update_metrics_one(
+    metric: FloatArray,
+    time_s: float,
+    settle_s: float,
+    state: FloatArray,
+    setpoint: FloatArray,
+    control: FloatArray,
+) -> None:
+    """Fold one tick into ``metric`` (10,): the state at the tick's start against its targets."""
+    attitude_target = control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
+    errors = (
+        setpoint[P_Z] - state[S_Z],
+        attitude_target[0] - state[S_ROLL],
+        attitude_target[1] - state[S_PITCH],
+        wrap_angle(attitude_target[2] - state[S_YAW]),
+    )
+    for channel in range(CHANNEL_COUNT):
+        metric[MT_SQUARED_ERROR + channel] += errors[channel] * errors[channel]
+    if time_s >= settle_s:
+        dx = setpoint[P_X] - state[S_X]
+        dy = setpoint[P_Y] - state[S_Y]
+        dz = setpoint[P_Z] - state[S_Z]
+        distance_sq = dx * dx + dy * dy + dz * dz
+        metric[MT_SQUARED_POSITION_ERROR] += distance_sq
+        metric[MT_MAX_POSITION_ERROR] = max(metric[MT_MAX_POSITION_ERROR], math.sqrt(distance_sq))
+        metric[MT_SETTLED_TICKS] += 1.0
+    tilt = max(abs(state[S_ROLL]), abs(state[S_PITCH]))
+    metric[MT_MAX_TILT] = max(metric[MT_MAX_TILT], tilt)
+    metric[MT_MIN_HEIGHT] = min(metric[MT_MIN_HEIGHT], state[S_Z])
+    if tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
+        metric[MT_UPRIGHT] = 0.0
+
+
+@kernel
+def fill_record_one(
+    row: FloatArray,
+    time_s: float,
+    state: FloatArray,
+    setpoint: FloatArray,
+    control: FloatArray,
+    plant: FloatArray,
+    active_faults: FloatArray,
+) -> None:
+    """Write one tick into a record row (72,) laid out as ``RECORD_LAYOUT``."""
+    row[0] = time_s
+    offset = 1
+    for i in range(STATE_SIZE):
+        row[offset + i] = state[i]
+    offset += STATE_SIZE
+    for i in range(SETPOINT_SIZE):
+        row[offset + i] = setpoint[i]
+    offset += SETPOINT_SIZE
+    for i in range(CONTROL_OUTPUT_SIZE):
+        row[offset + i] = control[i]
+    offset += CONTROL_OUTPUT_SIZE
+    for i in range(PLANT_OUTPUT_SIZE):
+        row[offset + i] = plant[i]
+    offset += PLANT_OUTPUT_SIZE
+    for i in range(ACTIVE_SIZE):
+        row[offset + i] = active_faults[i]
+
+
 @parallel_kernel
 def simulate(
     initial_states: FloatArray,
@@ -114,11 +185,11 @@ def simulate(
         control = np.empty(CONTROL_OUTPUT_SIZE)
         plant = np.zeros(PLANT_OUTPUT_SIZE)
         active = np.zeros(ACTIVE_SIZE)
-        control_scratch = np.empty((6, CHANNEL_COUNT))
+        control_scratch = np.empty((9, CHANNEL_COUNT))
         plant_scratch = np.empty((8, STATE_SIZE))
         metric = metrics[vehicle]
         metric[MT_MIN_HEIGHT] = math.inf
-        upright = True
+        metric[MT_UPRIGHT] = 1.0
         for tick in range(ticks):
             time_s = tick * dt
             reference_one(reference_kind, reference_params[vehicle], time_s, setpoint)
@@ -126,43 +197,18 @@ def simulate(
                 state, setpoint, gains[vehicle], model, dt, memory, control, control_scratch
             )
             # Metrics and record describe the tick's start: state, targets, fresh command.
-            attitude_target = control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
-            errors = (
-                setpoint[P_Z] - state[S_Z],
-                attitude_target[0] - state[S_ROLL],
-                attitude_target[1] - state[S_PITCH],
-                wrap_angle(attitude_target[2] - state[S_YAW]),
-            )
-            for channel in range(CHANNEL_COUNT):
-                metric[MT_SQUARED_ERROR + channel] += errors[channel] * errors[channel]
-            if time_s >= settle_s:
-                dx = setpoint[P_X] - state[S_X]
-                dy = setpoint[P_Y] - state[S_Y]
-                dz = setpoint[P_Z] - state[S_Z]
-                distance_sq = dx * dx + dy * dy + dz * dz
-                metric[MT_SQUARED_POSITION_ERROR] += distance_sq
-                metric[MT_MAX_POSITION_ERROR] = max(
-                    metric[MT_MAX_POSITION_ERROR], math.sqrt(distance_sq)
-                )
-                metric[MT_SETTLED_TICKS] += 1.0
-            tilt = max(abs(state[S_ROLL]), abs(state[S_PITCH]))
-            metric[MT_MAX_TILT] = max(metric[MT_MAX_TILT], tilt)
-            metric[MT_MIN_HEIGHT] = min(metric[MT_MIN_HEIGHT], state[S_Z])
-            if tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
-                upright = False
+            update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
             if record_every > 0 and tick % record_every == 0:
-                row = records[vehicle, tick // record_every]
                 active_faults_one(faults[vehicle], time_s, active)
-                row[0] = time_s
-                row[1 : 1 + STATE_SIZE] = state
-                offset = 1 + STATE_SIZE
-                row[offset : offset + SETPOINT_SIZE] = setpoint
-                offset += SETPOINT_SIZE
-                row[offset : offset + CONTROL_OUTPUT_SIZE] = control
-                offset += CONTROL_OUTPUT_SIZE
-                row[offset : offset + PLANT_OUTPUT_SIZE] = plant
-                offset += PLANT_OUTPUT_SIZE
-                row[offset : offset + ACTIVE_SIZE] = active
+                fill_record_one(
+                    records[vehicle, tick // record_every],
+                    time_s,
+                    state,
+                    setpoint,
+                    control,
+                    plant,
+                    active,
+                )
             plant_tick_one(
                 state,
                 control[0:4],
@@ -174,5 +220,4 @@ def simulate(
                 plant_scratch,
                 plant,
             )
-        metric[MT_UPRIGHT] = 1.0 if upright else 0.0
     return states, metrics, records

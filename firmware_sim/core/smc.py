@@ -35,7 +35,9 @@ with u̇_o taken as zero (the paper's "Ẍ_d = 0" in eq. 23). The printed −k_i
 has the same sign defect as the regular controller.
 
 Yaw errors are wrapped to (−π, π]. Integrals advance by forward Euler over one control tick,
-after the control of the tick has been computed from the integral at its start.
+after the control of the tick has been computed from the integral at its start; the caller
+applies the increment, so that it can hold a channel's integrals while the mixer cannot
+deliver that channel's control (anti-windup, in ``control``).
 
 Controller memory (``MEMORY_SIZE``) is passed in and returned: the regular controller keeps
 ∫e (4); the cascaded one keeps ∫e (4) and ∫e_v (4).
@@ -162,11 +164,14 @@ def regular_smc_one(
     memory: FloatArray,
     controls_out: FloatArray,
     diagnostics_out: FloatArray,
+    increment_out: FloatArray,
     scratch: FloatArray,
 ) -> None:
     """Eq. (15) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
 
-    ``memory`` (8,) is read and advanced in place; ``scratch`` is (4, 4).
+    Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
+    what this tick adds to it (e·dt), which the caller applies (see ``control``'s
+    anti-windup): row 0 for ∫e, row 1 for ∫e_v, both (2, 4). ``scratch`` is (4, 4).
     """
     f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
     model_terms_one(state, model, f, g_inverse)
@@ -183,7 +188,8 @@ def regular_smc_one(
         diagnostics_out[D_EQUIVALENT + i] = equivalent
         diagnostics_out[D_SWITCHING + i] = switching
         diagnostics_out[D_INTEGRAL + i] = integral
-        memory[MEMORY_INTEGRAL + i] += error[i] * dt
+        increment_out[0, i] = error[i] * dt
+        increment_out[1, i] = 0.0
 
 
 @kernel
@@ -197,11 +203,13 @@ def cascaded_smc_one(
     memory: FloatArray,
     controls_out: FloatArray,
     diagnostics_out: FloatArray,
+    increment_out: FloatArray,
     scratch: FloatArray,
 ) -> None:
     """Eqs (16)-(23) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
 
-    ``memory`` (8,) is read and advanced in place; ``scratch`` is (4, 4).
+    Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
+    what this tick adds to it: row 0 e·dt, row 1 e_v·dt, (2, 4). ``scratch`` is (4, 4).
     """
     f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
     model_terms_one(state, model, f, g_inverse)
@@ -224,5 +232,5 @@ def cascaded_smc_one(
         diagnostics_out[D_EQUIVALENT + i] = equivalent
         diagnostics_out[D_SWITCHING + i] = switching
         diagnostics_out[D_INTEGRAL + i] = 0.0
-        memory[MEMORY_INTEGRAL + i] += error[i] * dt
-        memory[MEMORY_INNER_INTEGRAL + i] += velocity_error * dt
+        increment_out[0, i] = error[i] * dt
+        increment_out[1, i] = velocity_error * dt
