@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
-BENCHMARKS := $(sort $(wildcard benchmarks/*.py))
+BENCHMARKS := $(sort $(basename $(notdir $(filter-out benchmarks/_%,$(wildcard benchmarks/[a-z]*.py)))))
 
 .PHONY: install run test lint format typecheck bench clean
 
@@ -42,7 +42,7 @@ typecheck: install
 
 bench: install
 	@test -n "$(BENCHMARKS)" || echo "no benchmarks/*.py yet"
-	@for f in $(BENCHMARKS); do echo "== $$f"; $(BIN)/python "$$f"; done
+	@for name in $(BENCHMARKS); do echo "== benchmarks/$$name.py"; $(BIN)/python -m benchmarks.$$name; done
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .mypy_cache .ruff_cache .pytest_cache

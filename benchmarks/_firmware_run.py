@@ -1,0 +1,48 @@
+"""Shared by the benchmarks that run ``firmware-sim``: start it on a free loopback endpoint and
+read the figures it prints."""
+
+import re
+import socket
+import subprocess
+import sys
+
+FLEW = re.compile(
+    r"flew (?P<simulated>[\d.]+) s \((?P<ticks>\d+) ticks at (?P<rate>\d+) Hz\) in "
+    r"(?P<wall>[\d.]+) s wall: (?P<speed>[\d.]+)x real time; firmware CPU (?P<cpu>\d+) %"
+)
+JITTER = re.compile(
+    r"tick start error: p50 (?P<p50>-?\d+) µs, p99 (?P<p99>-?\d+) µs, max (?P<max>-?\d+) µs; "
+    r"overruns (?P<overruns>\d+), skipped (?P<skipped>\d+), stale (?P<stale>\d+)"
+)
+
+
+def free_endpoint() -> str:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+
+
+def run_firmware(arguments: list[str], timeout_s: float = 900.0) -> dict[str, float]:
+    """Run firmware-sim with ``arguments``; the figures of its summary lines."""
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "firmware_sim.autopilot.main",
+            "--zenoh-listen",
+            free_endpoint(),
+            *arguments,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+    if result.returncode != 0:
+        raise RuntimeError(f"firmware-sim exited {result.returncode}:\n{result.stderr}")
+    figures: dict[str, float] = {}
+    for pattern in (FLEW, JITTER):
+        match = pattern.search(result.stdout)
+        if match is not None:
+            figures.update({name: float(value) for name, value in match.groupdict().items()})
+    return figures

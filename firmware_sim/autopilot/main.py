@@ -1,0 +1,299 @@
+"""``firmware-sim``: the emulated flight controller, by default with its plant as a child.
+
+Until missions arrive over MAVLink, the paper's experiment runs from the command line:
+
+    firmware-sim --lockstep --trajectory helix --duration 100 --controller cascaded \\
+        --gains table2 --fault motor2:speed:0.54@20 --fault motor1:speed:0.55@40 \\
+        --out logs/run.npz
+
+Must not import: ``firmware_sim.plant`` (started as a separate program) or ``gcs_tools``.
+"""
+
+import argparse
+import logging
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from firmware_sim import __version__
+from firmware_sim.autopilot.clock import WAIT_METHODS
+from firmware_sim.autopilot.flight import FlightConfig, FlightLoop, FlightSummary
+from firmware_sim.autopilot.plant_link import PlantLink
+from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
+from firmware_sim.autopilot.recorder import RunRecorder
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.errors import ConfigError, FcsimError
+from firmware_sim.core.faults import parse_fault
+from firmware_sim.core.gains import PRESETS, preset
+from firmware_sim.core.guidance import (
+    PAPER_HELIX,
+    REF_HELIX,
+    REF_HOVER,
+    REF_STEP,
+    REFERENCE_PARAM_SIZE,
+    reference,
+)
+from firmware_sim.core.model import PELICAN
+from firmware_sim.core.sim import (
+    MT_MAX_POSITION_ERROR,
+    MT_MAX_TILT,
+    MT_MIN_HEIGHT,
+    MT_SETTLED_TICKS,
+    MT_SQUARED_POSITION_ERROR,
+    MT_UPRIGHT,
+)
+from firmware_sim.wire import transport
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
+"""Where a plant started on its own (``plant-sim --zenoh-listen``) is looked for with
+``--no-plant``, besides this firmware's own listening endpoint."""
+
+TRAJECTORIES = ("none", "hover", "step", "helix")
+
+log = logging.getLogger("firmware")
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        x, y, z = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers X,Y,Z") from None
+    return x, y, z
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``firmware-sim``."""
+    parser = argparse.ArgumentParser(
+        prog="firmware-sim",
+        description="Emulated quadrotor flight controller (sliding-mode control) with its plant.",
+    )
+    mode = parser.add_argument_group("clock")
+    mode.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulated time only: the plant advances one tick per motor command (deterministic)",
+    )
+    mode.add_argument("--duration", type=float, default=None, help="seconds to fly, then exit")
+    mode.add_argument("--loop-rate-hz", type=int, default=400, help="LOOP_RATE_HZ (default 400)")
+    mode.add_argument("--sim-rate-hz", type=int, default=1200, help="SIM_RATE_HZ (default 1200)")
+    mode.add_argument(
+        "--wait",
+        choices=WAIT_METHODS,
+        default="hybrid",
+        help="realtime waiting method (default hybrid: sleep, then spin the last 300 µs)",
+    )
+    flight = parser.add_argument_group("flight")
+    flight.add_argument(
+        "--trajectory",
+        choices=TRAJECTORIES,
+        default="none",
+        help="reference to fly (default none: stay disarmed on the ground)",
+    )
+    flight.add_argument(
+        "--target",
+        type=_triple,
+        default=(0.0, 0.0, 1.0),
+        metavar="X,Y,Z",
+        help="hover point, and start of the step (m, world frame z up; default 0,0,1)",
+    )
+    flight.add_argument("--controller", choices=("regular", "cascaded"), default="cascaded")
+    flight.add_argument("--gains", choices=tuple(PRESETS), default="table2")
+    flight.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="motorN:speed|thrust:F[@T] or supply:F[@T], F in [0, 1], T in s (repeatable)",
+    )
+    flight.add_argument("--settle", type=float, default=10.0, help="errors count from (s)")
+    flight.add_argument("--out", type=Path, default=None, help="write the run file (.npz)")
+    network = parser.add_argument_group("plant and zenoh")
+    network.add_argument("--vehicle", default="1", help="vehicle id in the zenoh keys")
+    network.add_argument(
+        "--no-plant", action="store_true", help="do not start a plant; use one started elsewhere"
+    )
+    network.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint to listen on (repeatable; default {DEFAULT_LISTEN})",
+    )
+    network.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint to connect to (with --no-plant default {DEFAULT_PLANT_ENDPOINT})",
+    )
+    network.add_argument("--zenoh-config", default=None, help="zenoh JSON5 config file")
+    network.add_argument(
+        "--plant-timeout",
+        type=float,
+        default=2.0,
+        help="seconds without a plant answer before the plant counts as lost (default 2)",
+    )
+    network.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=60.0,
+        help="seconds to wait for the plant to come up (default 60)",
+    )
+    parser.add_argument("--log-level", default="WARNING")
+    parser.add_argument("--version", action="version", version=__version__)
+    return parser
+
+
+def _reference(
+    arguments: argparse.Namespace,
+) -> tuple[int | None, FloatArray, tuple[float, float, float]]:
+    """Reference kind, its parameters and the start point on the ground below it."""
+    params = np.zeros(REFERENCE_PARAM_SIZE)
+    kind: int | None
+    if arguments.trajectory == "helix":
+        kind = REF_HELIX
+        params[:] = PAPER_HELIX
+    elif arguments.trajectory == "hover":
+        kind = REF_HOVER
+        params[0:3] = arguments.target
+    elif arguments.trajectory == "step":
+        kind = REF_STEP
+        params[0:3] = arguments.target
+        params[3] = 1.0  # +1 m in x
+        params[6] = 5.0  # at t = 5 s
+    else:
+        kind = None
+        params[0:3] = arguments.target
+    start = reference(kind if kind is not None else REF_HOVER, params[None], 0.0)[0]
+    return kind, params, (float(start[0]), float(start[1]), 0.0)
+
+
+def _print_summary(summary: FlightSummary, config: FlightConfig) -> None:
+    metrics = summary.metrics
+    simulated = summary.ticks / config.loop_rate_hz
+    speed = simulated / summary.wall_s if summary.wall_s > 0 else math.inf
+    cpu = 100.0 * summary.cpu_s / summary.wall_s if summary.wall_s > 0 else 0.0
+    print(
+        f"flew {simulated:.1f} s ({summary.ticks} ticks at {config.loop_rate_hz} Hz) in "
+        f"{summary.wall_s:.2f} s wall: {speed:.1f}x real time; firmware CPU {cpu:.0f} % of a core"
+    )
+    if config.reference_kind is not None and metrics[MT_SETTLED_TICKS] > 0:
+        rms = math.sqrt(metrics[MT_SQUARED_POSITION_ERROR] / metrics[MT_SETTLED_TICKS])
+        worst = metrics[MT_MAX_POSITION_ERROR]
+        print(f"position error after t = {config.settle_s:g} s: max {worst:.3f} m, RMS {rms:.3f} m")
+    upright = "yes" if metrics[MT_UPRIGHT] == 1.0 else "NO"
+    print(
+        f"upright: {upright} (max tilt {metrics[MT_MAX_TILT]:.3f} rad, limit 1.2; "
+        f"min height {metrics[MT_MIN_HEIGHT]:.3f} m, limit -1)"
+    )
+    if not config.lockstep and summary.start_errors_us:
+        errors = np.asarray(summary.start_errors_us)
+        print(
+            f"tick start error: p50 {np.percentile(errors, 50):.0f} µs, p99 "
+            f"{np.percentile(errors, 99):.0f} µs, max {errors.max()} µs; overruns "
+            f"{summary.overruns}, skipped {summary.skipped}, stale {summary.stale_ticks}"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Exit status 0 after a flight, 1 when the plant failed, 2 on a bad option."""
+    parser = build_parser()
+    arguments = parser.parse_args(argv)
+    logging.basicConfig(level=arguments.log_level, format="firmware-sim: %(levelname)s %(message)s")
+    try:
+        kind, params, start = _reference(arguments)
+        config = FlightConfig(
+            gains=preset(arguments.gains, arguments.controller),
+            model=PELICAN,
+            reference_kind=kind,
+            reference_params=params,
+            faults=tuple(parse_fault(spec) for spec in arguments.fault),
+            loop_rate_hz=arguments.loop_rate_hz,
+            sim_rate_hz=arguments.sim_rate_hz,
+            lockstep=arguments.lockstep,
+            duration_s=arguments.duration,
+            settle_s=arguments.settle,
+            wait_method=arguments.wait,
+            plant_timeout_s=arguments.plant_timeout,
+        )
+    except ConfigError as error:
+        parser.error(str(error))
+    listen = arguments.zenoh_listen if arguments.zenoh_listen is not None else [DEFAULT_LISTEN]
+    connect = list(arguments.zenoh_connect)
+    if arguments.no_plant and not connect:
+        connect = [DEFAULT_PLANT_ENDPOINT]
+    stop = StopFlag()
+    stop.install()
+    plant: subprocess.Popen[bytes] | None = None
+    try:
+        session = transport.open_session(listen, connect, arguments.zenoh_config)
+    except FcsimError as error:
+        print(f"firmware-sim: {error}", file=sys.stderr)
+        return 2
+    link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
+    try:
+        if not arguments.no_plant:
+            plant = start_plant(
+                [
+                    "--vehicle",
+                    arguments.vehicle,
+                    "--sim-rate-hz",
+                    str(config.sim_rate_hz),
+                    "--loop-rate-hz",
+                    str(config.loop_rate_hz),
+                    "--initial-position",
+                    ",".join(f"{v:.17g}" for v in start),
+                    *(["--lockstep"] if config.lockstep else []),
+                    *[option for endpoint in listen for option in ("--zenoh-connect", endpoint)],
+                    "--log-level",
+                    arguments.log_level,
+                ]
+            )
+        info = link.wait_for_plant(arguments.startup_timeout)
+        if bool(info.lockstep) != config.lockstep or info.loop_rate_hz != config.loop_rate_hz:
+            raise ConfigError(
+                f"the plant runs {'lockstep' if info.lockstep else 'realtime'} at loop rate "
+                f"{info.loop_rate_hz} Hz, this firmware "
+                f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
+            )
+        recorder = RunRecorder() if arguments.out is not None else None
+        summary = FlightLoop(config, link, recorder).run(stop)
+        _print_summary(summary, config)
+        if recorder is not None and arguments.out is not None:
+            recorder.save(
+                arguments.out,
+                summary.metrics,
+                {
+                    "version": __version__,
+                    "controller": arguments.controller,
+                    "gains": arguments.gains,
+                    "gain_vector": config.gains.to_vector().tolist(),
+                    "faults": list(arguments.fault),
+                    "trajectory": arguments.trajectory,
+                    "loop_rate_hz": config.loop_rate_hz,
+                    "sim_rate_hz": config.sim_rate_hz,
+                    "lockstep": config.lockstep,
+                    "settle_s": config.settle_s,
+                },
+            )
+            print(f"run file: {arguments.out}")
+    except FcsimError as error:
+        print(f"firmware-sim: {error}", file=sys.stderr)
+        return 1
+    finally:
+        link.close()
+        if plant is not None:
+            stop_process(plant)
+        transport.close_session(session)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

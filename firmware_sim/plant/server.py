@@ -1,0 +1,174 @@
+"""The plant's side of the zenoh contract: answer info and fault queries, turn motor commands
+into states.
+
+Lockstep: each motor command of tick n advances the simulation by exactly
+``SIM_RATE_HZ / LOOP_RATE_HZ`` sub-steps and is answered with the state of tick n+1; tick 0
+resets the vehicle to rest at its initial pose (a new flight). Realtime: the simulation follows
+the wall clock, integrating the sub-steps that are due with the newest motor command, and
+publishes at the loop rate.
+
+Must not import: ``firmware_sim.autopilot``.
+"""
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from firmware_sim import __version__
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.plant.simulator import PlantSimulator
+from firmware_sim.wire import keys, records
+from firmware_sim.wire.convert import fault_vector_from_command, plant_state_record
+from firmware_sim.wire.errors import WireFormatError, WireTimeoutError
+from firmware_sim.wire.transport import Inbox, Outbox, undeclare
+
+log = logging.getLogger("plant")
+
+IDLE_POLL_S = 0.25
+"""How often a waiting plant looks up from its inbox to check whether it should stop."""
+
+
+class PlantServer:
+    """Serves one simulated vehicle on an open zenoh session."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        vehicle: str,
+        simulator: PlantSimulator,
+        loop_rate_hz: int,
+        lockstep: bool,
+    ) -> None:
+        if simulator.sim_rate_hz % loop_rate_hz != 0:
+            raise ConfigError(
+                f"SIM_RATE_HZ {simulator.sim_rate_hz} must be a multiple of LOOP_RATE_HZ "
+                f"{loop_rate_hz}"
+            )
+        self.session = session
+        self.vehicle = vehicle
+        self.simulator = simulator
+        self.loop_rate_hz = loop_rate_hz
+        self.substeps = simulator.sim_rate_hz // loop_rate_hz
+        self.period_us = 1_000_000 // loop_rate_hz
+        self.lockstep = lockstep
+        self.motors_key = keys.motors_key(vehicle)
+        self.state_key = keys.state_key(vehicle)
+        self._inbox = Inbox(session, self.motors_key)
+        self._state = Outbox(session, self.state_key, lockstep=lockstep)
+        self._command = np.zeros(MOTOR_COUNT)
+        self.frames_served = 0
+        self._fault = session.declare_queryable(keys.fault_key(vehicle), self._answer_fault)
+        # Declared last: a firmware that hears from the info queryable can rely on the rest.
+        self._info = session.declare_queryable(keys.info_key(vehicle), self._answer_info)
+
+    def close(self) -> None:
+        """Undeclare everything (the session stays open)."""
+        self._inbox.close()
+        self._state.close()
+        undeclare(self._info)
+        undeclare(self._fault)
+
+    def serve(self, should_stop: Callable[[], bool]) -> None:
+        """Run until ``should_stop()`` is true (checked at least every ``IDLE_POLL_S``)."""
+        if self.lockstep:
+            self._serve_lockstep(should_stop)
+        else:
+            self._serve_realtime(should_stop)
+
+    def _serve_lockstep(self, should_stop: Callable[[], bool]) -> None:
+        while not should_stop():
+            try:
+                payload = self._inbox.receive(IDLE_POLL_S)
+            except WireTimeoutError:
+                continue
+            command = self._decode_command(payload)
+            if command is None:
+                continue
+            header, motors = command
+            if header.frame == 0:
+                self.simulator.reset()
+            elif header.frame != self.frames_served:
+                log.warning(
+                    "%s: tick %d received, tick %d expected; following the firmware",
+                    self.motors_key,
+                    header.frame,
+                    self.frames_served,
+                )
+                self.simulator.step = header.frame * self.substeps
+            self.simulator.advance(motors.motor_speed, self.substeps)
+            self.frames_served = header.frame + 1
+            self._publish(self.frames_served, self.frames_served * self.period_us)
+
+    def _serve_realtime(self, should_stop: Callable[[], bool]) -> None:
+        started_ns = time.monotonic_ns()
+        next_ns = started_ns
+        frame = 0
+        while not should_stop():
+            next_ns += self.period_us * 1000
+            delay = (next_ns - time.monotonic_ns()) / 1e9
+            if delay > 0:
+                time.sleep(delay)
+            payload = self._inbox.latest()
+            if payload is not None:
+                command = self._decode_command(payload)
+                if command is not None:
+                    self._command[:] = command[1].motor_speed
+            due = (time.monotonic_ns() - started_ns) * self.simulator.sim_rate_hz // 1_000_000_000
+            steps = int(due - self.simulator.step)
+            if steps > 0:
+                self.simulator.advance(self._command, steps)
+            frame += 1
+            self._publish(frame, self.simulator.time_us)
+
+    def _decode_command(self, payload: bytes) -> tuple[records.Header, records.MotorCommand] | None:
+        try:
+            header, motors = records.decode(self.motors_key, payload, records.MotorCommand)
+        except WireFormatError as error:
+            log.error("%s", error)  # a bad packet is dropped, never fatal
+            return None
+        speeds = motors.motor_speed
+        if not bool(np.all(np.isfinite(speeds))) or bool(np.any(speeds < 0.0)):
+            log.error(
+                "%s: motor command %s dropped (not finite or negative)", self.motors_key, speeds
+            )
+            return None
+        return header, motors
+
+    def _publish(self, frame: int, time_us: int) -> None:
+        record = plant_state_record(
+            self.simulator.state, self.simulator.output, self.simulator.active_faults()
+        )
+        self._state.publish(record, frame, time_us)
+
+    def _answer_info(self, query: Any) -> None:
+        info = records.PlantInfo(
+            sim_rate_hz=self.simulator.sim_rate_hz,
+            loop_rate_hz=self.loop_rate_hz,
+            lockstep=self.lockstep,
+            plant_version=__version__,
+            position=self.simulator.initial[0:3].copy(),
+            attitude=self.simulator.initial[6:9].copy(),
+        )
+        query.reply(query.key_expr, records.encode(info, 0, self.simulator.time_us))
+
+    def _answer_fault(self, query: Any) -> None:
+        key = keys.fault_key(self.vehicle)
+        try:
+            if query.payload is None:
+                raise WireFormatError(f"{key}: a fault query needs a FaultCommand payload")
+            header, command = records.decode(
+                key, bytes(query.payload.to_bytes()), records.FaultCommand
+            )
+            faults: FloatArray = fault_vector_from_command(command)
+        except (WireFormatError, ConfigError) as error:
+            query.reply_err(str(error))
+            return
+        self.simulator.set_faults(faults)
+        log.info("%s: fault schedule %d applied", key, command.sequence)
+        query.reply(query.key_expr, records.encode(command, header.frame, self.simulator.time_us))

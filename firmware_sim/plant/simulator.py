@@ -1,0 +1,87 @@
+"""One vehicle's physical truth: its state, its fault schedule and its sub-step counter.
+
+No I/O: ``server`` feeds it motor commands and fault schedules from zenoh and publishes what it
+returns. Each advance is one call of the core's ``plant_tick_one`` kernel, the same code batch
+simulation runs.
+
+Must not import: ``firmware_sim.autopilot``.
+"""
+
+import threading
+
+import numpy as np
+
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one, fault_vector
+from firmware_sim.core.model import QuadrotorModel
+from firmware_sim.core.state import STATE_SIZE, VehicleState
+
+
+class PlantSimulator:
+    """State (12,), faults (18,) and time of one simulated quadrotor.
+
+    Fault schedules arrive on another thread (a zenoh query), so they are swapped under a lock
+    and read once per advance: a schedule takes effect whole, at a sub-step boundary.
+    """
+
+    def __init__(
+        self,
+        model: QuadrotorModel,
+        sim_rate_hz: int,
+        initial_position: tuple[float, float, float],
+        initial_yaw: float = 0.0,
+    ) -> None:
+        self.model = model
+        self.model_vector = model.to_vector()
+        self.sim_rate_hz = sim_rate_hz
+        self.initial = VehicleState.at_rest(initial_position, initial_yaw).vector[0].copy()
+        self.state = self.initial.copy()
+        self.step = 0
+        self.output = np.zeros(PLANT_OUTPUT_SIZE)
+        self._faults = fault_vector([])
+        self._faults_lock = threading.Lock()
+        self._scratch = np.empty((8, STATE_SIZE))
+        self._active = np.zeros(ACTIVE_SIZE)
+
+    def reset(self) -> None:
+        """Back to rest at the initial pose, time zero; the fault schedule is kept."""
+        self.state[:] = self.initial
+        self.step = 0
+        self.output[:] = 0.0
+
+    def set_faults(self, faults: FloatArray) -> None:
+        """Replace the fault schedule (18,) (start times in simulated seconds)."""
+        with self._faults_lock:
+            self._faults = faults.copy()
+
+    def faults(self) -> FloatArray:
+        """A copy of the fault schedule in force."""
+        with self._faults_lock:
+            return self._faults.copy()
+
+    def advance(self, motor_command: FloatArray, substeps: int) -> None:
+        """Integrate ``substeps`` RK4 steps under ``motor_command`` (4,) rad/s."""
+        faults = self.faults()
+        plant_tick_one(
+            self.state,
+            motor_command,
+            faults,
+            self.model_vector,
+            self.step,
+            float(self.sim_rate_hz),
+            substeps,
+            self._scratch,
+            self.output,
+        )
+        self.step += substeps
+
+    @property
+    def time_us(self) -> int:
+        """Simulated time of the current state, µs (rounded to the nearest µs)."""
+        return (self.step * 1_000_000 + self.sim_rate_hz // 2) // self.sim_rate_hz
+
+    def active_faults(self) -> FloatArray:
+        """(9,) magnitudes in force now: speed loss (4), thrust loss (4), supply drop."""
+        active_faults_one(self.faults(), self.step / self.sim_rate_hz, self._active)
+        return self._active

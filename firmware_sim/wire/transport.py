@@ -1,0 +1,417 @@
+"""zenoh sessions, publishers and a fast timed receive for the plant <-> firmware contract.
+
+``open_session`` opens a peer-mode session on explicit endpoints (loopback by default) with
+multicast scouting off, so that nothing leaves the host unless asked to; a zenoh config file
+may be given for anything else (router, TLS, other interfaces).
+
+``Inbox`` is the receiving end of one key. zenoh-python 1.x offers no receive with a timeout
+(``Handler.recv()`` blocks until a sample arrives, ``try_recv()`` never blocks). Ways for a
+Python thread to wait, measured with ``benchmarks/zenoh_roundtrip.py --waiters`` (median
+round trip between two processes on a 2-vCPU VM, same run):
+
+* ``Handler.recv()`` of a ``RingChannel``, no timeout possible: 137 µs (the floor);
+* a ``Callback`` feeding ``queue.SimpleQueue.get(timeout)``: 177-183 µs, direct
+  (``indirect=False``) or not: one more thread wake-up plus a GIL hand-over per sample;
+* spinning on ``try_recv()``: 53 µs median but 2.8-3.4 ms p99 and two cores burnt: the
+  spinning threads starve zenoh's own threads and the other process.
+
+So ``Inbox.receive`` blocks in the Rust ``RingChannel`` (no GIL held, one wake-up per sample;
+141 µs in the same run) and a per-inbox watchdog thread enforces the deadline: when it
+expires, the watchdog publishes a session-local DELETE sample on the same key carrying a
+wake-up token, which unblocks ``recv()``; ``receive`` recognises the token and raises
+``WireTimeoutError``. The watchdog sleeps until the deadline of the receive in progress, so
+in a steady loop it wakes about once per timeout, not once per sample. ``spin_s`` adds a
+bounded ``try_recv()`` poll before blocking, for a host with cores to spare (200 µs of spin:
+59 µs median, 410 µs p99 on the same VM); it is off by default.
+
+A ``RingChannel`` (drop oldest when full) is used rather than a ``FifoChannel`` because a full
+FIFO blocks the zenoh network thread, which would stall every other key on the link; lockstep
+detects any loss from the frame counters.
+
+Must not import: anything of the project but ``firmware_sim.wire``; numpy is not needed.
+"""
+
+import itertools
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import zenoh
+
+from firmware_sim.wire.errors import WireClosedError, WireConfigError, WireTimeoutError
+from firmware_sim.wire.keys import parse_key
+from firmware_sim.wire.qos import publisher_options
+from firmware_sim.wire.records import Record, encode
+
+DEFAULT_LISTEN: Final = ("tcp/127.0.0.1:0",)
+"""Where a session listens when neither the caller nor a config file says: loopback only, on
+an ephemeral port (peers that connect to it learn it through gossip)."""
+
+RUNTIME_ENV: Final = "ZENOH_RUNTIME"
+"""Environment variable with which zenoh sizes its tokio runtimes, read once per process."""
+
+
+@dataclass(frozen=True)
+class TransportTuning:
+    """Transport settings, chosen with ``benchmarks/zenoh_roundtrip.py --sweep``.
+
+    Measured on a 2-vCPU VM (64 B ping / 264 B pong, paired runs): lowlatency with QoS off
+    took 0.82 of the round trip of zenoh's defaults, and adding one RX runtime thread 0.72;
+    ``express`` made no measurable difference. Both peers of a link should use the same
+    values; mismatched peers still connect, on a transport without lowlatency and QoS.
+    """
+
+    lowlatency: bool = True
+    """``transport/unicast/lowlatency``: no TX queue and batching task, no priorities. It does
+    not fragment: a message must fit one batch (64 KiB), which every record does."""
+    qos: bool = False
+    """``transport/unicast/qos/enabled``: per-priority queues; zenoh refuses it together with
+    ``lowlatency``."""
+    runtime: str | None = "(rx: (worker_threads: 1))"
+    """Default for ``ZENOH_RUNTIME`` (RON) if the environment does not set it; None: leave
+    zenoh's default. It only takes effect if set before the process opens its first session
+    (zenoh reads it once); an empty ``ZENOH_RUNTIME`` makes zenoh panic."""
+
+    def __post_init__(self) -> None:
+        if self.lowlatency and self.qos:
+            raise WireConfigError("zenoh cannot combine lowlatency with qos: disable one")
+
+
+DEFAULT_TUNING: Final = TransportTuning()
+
+
+def _json_of(config: zenoh.Config, key: str) -> Any:
+    return json.loads(config.get_json(key))
+
+
+def _insert(config: zenoh.Config, key: str, value: Any) -> None:
+    config.insert_json5(key, json.dumps(value))
+
+
+def _endpoint_list(value: Any, mode: str) -> list[str]:
+    """An endpoints value of a config (a list, or a per-mode dict) as the list for ``mode``."""
+    if isinstance(value, dict):
+        value = value.get(mode) or []
+    return [str(endpoint) for endpoint in value]
+
+
+def build_config(
+    listen: Sequence[str] | None = (),
+    connect: Sequence[str] | None = (),
+    config_file: str | None = None,
+    *,
+    tuning: TransportTuning = DEFAULT_TUNING,
+) -> zenoh.Config:
+    """The zenoh config of ``open_session``; see there. Raises WireConfigError."""
+    listen, connect = list(listen or ()), list(connect or ())
+    try:
+        config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+        # Our defaults fill only what the file leaves unset (null), so a file can choose
+        # client mode, multicast scouting or anything else.
+        if _json_of(config, "mode") is None:
+            _insert(config, "mode", "peer")
+        mode = str(_json_of(config, "mode"))
+        if _json_of(config, "scouting/multicast/enabled") is None:
+            _insert(config, "scouting/multicast/enabled", False)
+        if _json_of(config, "scouting/gossip/enabled") is None:
+            # Gossip lets a third peer (a ground tool, another vehicle) that connects to one
+            # of two linked peers learn the other; it needs no multicast.
+            _insert(config, "scouting/gossip/enabled", True)
+        if _json_of(config, "connect/retry") is None:
+            # Plant and firmware may start in either order: retry fast, then every second.
+            _insert(
+                config,
+                "connect/retry",
+                {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2},
+            )
+
+        if listen:
+            _insert(config, "listen/endpoints", list(listen))
+        elif isinstance(_json_of(config, "listen/endpoints"), dict):
+            # Still zenoh's per-mode default (all interfaces): restrict it to loopback.
+            _insert(config, "listen/endpoints", list(DEFAULT_LISTEN))
+        if connect:
+            merged = _endpoint_list(_json_of(config, "connect/endpoints"), mode)
+            merged += [endpoint for endpoint in connect if endpoint not in merged]
+            _insert(config, "connect/endpoints", merged)
+
+        _insert(config, "transport/unicast/lowlatency", tuning.lowlatency)
+        _insert(config, "transport/unicast/qos/enabled", tuning.qos)
+    except zenoh.ZError as err:
+        raise WireConfigError(
+            f"zenoh config (file {config_file!r}, listen {listen}, connect {connect}) "
+            f"is not acceptable: {err}"
+        ) from err
+    return config
+
+
+def open_session(
+    listen: Sequence[str] | None = (),
+    connect: Sequence[str] | None = (),
+    config_file: str | None = None,
+    *,
+    tuning: TransportTuning = DEFAULT_TUNING,
+) -> zenoh.Session:
+    """Open a zenoh session for the contract.
+
+    Peer mode, multicast scouting off, gossip on, listening on ``listen`` (default
+    ``tcp/127.0.0.1:0``) and connecting to ``connect`` (retried in the background until the
+    other side is up). A ``config_file`` (JSON5) is loaded first: explicit ``listen`` replaces
+    its listen endpoints, explicit ``connect`` is added to its connect endpoints, and our
+    defaults fill only what it leaves unset (mode, multicast, gossip, connect retry).
+    ``tuning`` always sets ``transport/unicast/lowlatency`` and ``qos/enabled`` (pass
+    ``TransportTuning(lowlatency=False, qos=True, runtime=None)`` for zenoh's own defaults)
+    and ``ZENOH_RUNTIME`` unless the environment already does.
+    Raises WireConfigError for an unreadable file, a bad endpoint or a port already in use.
+    """
+    listen, connect = list(listen or ()), list(connect or ())
+    config = build_config(listen, connect, config_file, tuning=tuning)
+    if tuning.runtime is not None:
+        # Measured: one RX worker thread instead of two saves a thread hand-over per sample.
+        os.environ.setdefault(RUNTIME_ENV, tuning.runtime)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as err:
+        raise WireConfigError(
+            f"cannot open a zenoh session (listen {listen or 'default'}, connect {connect}, "
+            f"file {config_file!r}): {err}"
+        ) from err
+
+
+class Outbox:
+    """The publisher of one key, with the QoS of its topic from the table in ``qos``."""
+
+    def __init__(self, session: zenoh.Session, key: str, *, lockstep: bool) -> None:
+        _vehicle, topic = parse_key(key)
+        self._key = key
+        self._publisher = session.declare_publisher(
+            key, **publisher_options(topic, lockstep=lockstep)
+        )
+
+    @property
+    def key(self) -> str:
+        """The key this outbox writes."""
+        return self._key
+
+    def publish(self, record: Record, frame: int, time_us: int) -> None:
+        """Encode ``record`` with header ``frame`` and ``time_us`` and put it."""
+        self._publisher.put(encode(record, frame, time_us))
+
+    def put(self, payload: bytes) -> None:
+        """Put already encoded bytes."""
+        self._publisher.put(payload)
+
+    def close(self) -> None:
+        """Undeclare the publisher (a no-op once the session is closed)."""
+        self._publisher.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub lacks -> None
+
+    def __enter__(self) -> "Outbox":
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+_WAKE_PREFIX: Final = b"fcsim-inbox-wake:"
+_inbox_ids = itertools.count(1)
+
+
+class Inbox:
+    """The receiving end of one key: a timed blocking ``receive`` and a non-blocking ``latest``.
+
+    Samples queue in a ring of ``capacity`` (the oldest is dropped when it is full). One
+    thread at a time may receive; ``close`` may be called from any thread and wakes a
+    receiver with WireClosedError.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, key: str, capacity: int = 16, *, spin_s: float = 0.0
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"Inbox capacity must be at least 1, got {capacity}")
+        if not 0.0 <= spin_s < 1.0:
+            raise ValueError(f"Inbox spin_s must be in [0, 1) s, got {spin_s}")
+        self._spin_s = spin_s
+        self._session = session
+        self._key = key
+        self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        # Receive on the handler, not on the Subscriber: Subscriber.recv() keeps the subscriber
+        # borrowed while it blocks, so another thread could not undeclare it ("Already
+        # borrowed"); a blocked Handler.recv() is woken by the undeclare instead.
+        self._handler = self._subscriber.handler
+        self._prefix = _WAKE_PREFIX + b"%d:" % next(_inbox_ids)
+        self._closed = False
+        # Watchdog state, shared under the GIL; see the module docstring.
+        self._generation = 0
+        self._armed = 0  # generation of the receive in progress, 0 when none
+        self._fired = 0  # generation the watchdog last woke
+        self._deadline = 0.0
+        self._sleep_until = math.inf  # deadline the watchdog sleeps to, inf when idle
+        self._cond = threading.Condition()
+        self._watchdog: threading.Thread | None = None
+
+    @property
+    def key(self) -> str:
+        """The key this inbox receives."""
+        return self._key
+
+    def receive(self, timeout_s: float) -> bytes:
+        """The payload of the next sample, waiting at most ``timeout_s`` of wall-clock time.
+
+        Raises WireTimeoutError naming the key and the timeout, or WireClosedError.
+        """
+        if self._closed:
+            raise WireClosedError(f"{self._key}: inbox is closed")
+        deadline = time.monotonic() + timeout_s
+        if timeout_s <= 0 or self._spin_s > 0:
+            payload = self.next_nowait()
+            if payload is not None:
+                return payload
+            if timeout_s <= 0:
+                raise WireTimeoutError(f"{self._key}: no sample within {timeout_s} s")
+            payload = self._spin(min(self._spin_s, timeout_s))
+            if payload is not None:
+                return payload
+        self._generation = generation = self._generation + 1
+        self._deadline = deadline
+        self._armed = generation  # after the deadline: the watchdog reads them the other way
+        if self._watchdog is None:
+            self._start_watchdog()
+        elif deadline < self._sleep_until:
+            # The watchdog sleeps past our deadline (idle, or a longer earlier timeout). In a
+            # steady loop every deadline is later than the last, so this lock is rarely taken.
+            with self._cond:
+                self._cond.notify()
+        handler = self._handler
+        try:
+            while True:
+                sample = handler.recv()
+                attachment = sample.attachment
+                if attachment is None:
+                    return sample.payload.to_bytes()
+                token = attachment.to_bytes()
+                if not token.startswith(_WAKE_PREFIX):
+                    return sample.payload.to_bytes()  # someone else's attachment
+                if token == self._prefix + b"%d" % generation:
+                    raise WireTimeoutError(
+                        f"{self._key}: no sample within {timeout_s} s (wall clock)"
+                    )
+                # A stale wake-up of an earlier receive, or another inbox's: keep waiting.
+        except zenoh.ZError as err:
+            raise WireClosedError(
+                f"{self._key}: inbox closed while waiting ({'by close()' if self._closed else err})"
+            ) from err
+        finally:
+            self._armed = 0
+
+    def _spin(self, spin_s: float) -> bytes | None:
+        """Poll for up to ``spin_s``; try_recv() releases the GIL on every call."""
+        clock = time.perf_counter
+        end = clock() + spin_s
+        while clock() < end:
+            payload = self.next_nowait()
+            if payload is not None:
+                return payload
+        return None
+
+    def next_nowait(self) -> bytes | None:
+        """The payload of the next queued sample, or None at once if there is none."""
+        handler = self._handler
+        try:
+            while True:
+                sample = handler.try_recv()
+                if sample is None:
+                    return None
+                payload = self._payload_of(sample)
+                if payload is not None:
+                    return payload
+        except zenoh.ZError as err:
+            raise WireClosedError(f"{self._key}: inbox is closed") from err
+
+    def latest(self) -> bytes | None:
+        """The newest queued payload, discarding older ones; None if none arrived since the
+        last receive/latest call. Never blocks (for the realtime loop)."""
+        if self._closed:
+            raise WireClosedError(f"{self._key}: inbox is closed")
+        newest: bytes | None = None
+        while True:
+            payload = self.next_nowait()
+            if payload is None:
+                return newest
+            newest = payload
+
+    def _payload_of(self, sample: zenoh.Sample) -> bytes | None:
+        attachment = sample.attachment
+        if attachment is not None and attachment.to_bytes().startswith(_WAKE_PREFIX):
+            return None  # a wake-up token, not data
+        return sample.payload.to_bytes()
+
+    def close(self) -> None:
+        """Stop the watchdog and undeclare the subscriber; a blocked receive raises
+        WireClosedError. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        with self._cond:
+            self._cond.notify_all()
+        watchdog = self._watchdog
+        if watchdog is not None and watchdog is not threading.current_thread():
+            watchdog.join()
+        self._subscriber.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub lacks -> None
+
+    def __enter__(self) -> "Inbox":
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _start_watchdog(self) -> None:
+        self._watchdog = threading.Thread(
+            target=self._watch, name=f"inbox-watchdog {self._key}", daemon=True
+        )
+        self._watchdog.start()
+
+    def _watch(self) -> None:
+        """Watchdog thread: wake the receive in progress when its deadline passes."""
+        cond = self._cond
+        with cond:
+            while not self._closed:
+                generation = self._armed
+                waiting = generation not in (0, self._fired)
+                deadline = self._deadline if waiting else math.inf
+                # Announce the sleep target, then look again: a receiver that arms after the
+                # second look reads this target and notifies if its deadline is earlier.
+                self._sleep_until = deadline
+                if generation != self._armed or (waiting and deadline != self._deadline):
+                    continue
+                if not waiting:
+                    cond.wait()
+                    continue
+                remaining = deadline - time.monotonic()
+                if remaining > 0:
+                    cond.wait(remaining)
+                    continue
+                self._fired = generation
+                try:
+                    self._session.delete(
+                        self._key,
+                        attachment=self._prefix + b"%d" % generation,
+                        allowed_destination=zenoh.Locality.SESSION_LOCAL,
+                    )
+                except zenoh.ZError:
+                    return  # the session is closed: the receiver's recv() fails on its own
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close ``session`` and everything declared on it."""
+    session.close()  # type: ignore[no-untyped-call]  # zenoh stub lacks -> None
+
+
+def undeclare(entity: zenoh.Queryable[Any] | zenoh.Subscriber[Any]) -> None:
+    """Undeclare a queryable or subscriber (a no-op once its session is closed)."""
+    entity.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub lacks -> None

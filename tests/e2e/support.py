@@ -1,0 +1,81 @@
+"""Helpers of the end-to-end tests: free loopback ports, and firmware and plant runs as real
+processes that are always stopped, also when a test fails."""
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
+PLANT = [sys.executable, "-m", "firmware_sim.plant.main"]
+RUN_BOUND_S = 300.0
+"""A bound so that a broken build fails instead of hanging CI; never a speed assertion."""
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def zenoh_endpoint() -> str:
+    """A fresh loopback zenoh endpoint."""
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+def child_pids(pid: int) -> list[int]:
+    """Direct children of ``pid`` (Linux /proc)."""
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    try:
+        return [int(p) for p in path.read_text().split()]
+    except FileNotFoundError:
+        return []
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` exists and is not a zombie."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "State:\tZ" not in status
+
+
+class Processes:
+    """Every process a test starts; all are killed at teardown."""
+
+    def __init__(self) -> None:
+        self.started: list[subprocess.Popen[str]] = []
+
+    def start(self, command: list[str], **options: object) -> subprocess.Popen[str]:
+        process = subprocess.Popen(  # type: ignore[call-overload]
+            command, stdin=subprocess.DEVNULL, text=True, **options
+        )
+        self.started.append(process)
+        return process
+
+    def stop_all(self) -> None:
+        for process in self.started:
+            for pid in child_pids(process.pid):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            if process.poll() is None:
+                process.kill()
+            process.wait()
+
+
+def run_firmware(
+    processes: Processes, arguments: list[str], timeout_s: float = RUN_BOUND_S
+) -> subprocess.CompletedProcess[str]:
+    """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint."""
+    process = processes.start(
+        [*FIRMWARE, "--zenoh-listen", zenoh_endpoint(), *arguments],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    stdout, stderr = process.communicate(timeout=timeout_s)
+    return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
