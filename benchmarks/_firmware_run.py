@@ -22,27 +22,30 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
 
 
-def run_firmware(arguments: list[str], timeout_s: float = 900.0) -> dict[str, float]:
-    """Run firmware-sim with ``arguments``; the figures of its summary lines."""
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "firmware_sim.autopilot.main",
-            "--zenoh-listen",
-            free_endpoint(),
-            *arguments,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        check=False,
-    )
-    if result.returncode != 0:
-        raise RuntimeError(f"firmware-sim exited {result.returncode}:\n{result.stderr}")
+def firmware_command(arguments: list[str]) -> list[str]:
+    """The command line of firmware-sim on a fresh zenoh endpoint."""
+    return [
+        sys.executable, "-m", "firmware_sim.autopilot.main", "--zenoh-listen", free_endpoint(),
+        *arguments,
+    ]  # fmt: skip
+
+
+def figures_of(stdout: str) -> dict[str, float]:
+    """The figures of firmware-sim's summary lines."""
     figures: dict[str, float] = {}
     for pattern in (FLEW, JITTER):
-        match = pattern.search(result.stdout)
+        match = pattern.search(stdout)
         if match is not None:
             figures.update({name: float(value) for name, value in match.groupdict().items()})
     return figures
+
+
+def run_firmware(arguments: list[str], timeout_s: float = 900.0) -> dict[str, float]:
+    """Run firmware-sim with ``arguments`` to its end; the figures of its summary lines."""
+    result = subprocess.run(
+        firmware_command(arguments), capture_output=True, text=True, timeout=timeout_s,
+        check=False,
+    )  # fmt: skip
+    if result.returncode != 0:
+        raise RuntimeError(f"firmware-sim exited {result.returncode}:\n{result.stderr}")
+    return figures_of(result.stdout)

@@ -25,7 +25,15 @@ def main() -> int:
     for _ in range(arguments.repeats):
         floors.append(measure_roundtrip_us(5000)["median"])
         run = run_firmware(
-            ["--lockstep", "--trajectory", "helix", "--duration", str(arguments.seconds)]
+            [
+                "--lockstep",
+                "--mavlink",
+                "none",
+                "--trajectory",
+                "helix",
+                "--duration",
+                str(arguments.seconds),
+            ]
         )
         speeds.append(run["speed"])
         ticks_us.append(run["wall"] / run["ticks"] * 1e6)

@@ -1,19 +1,31 @@
-"""Realtime jitter: tick-start error of the firmware loop at 400 Hz against a bare loop.
+"""Realtime jitter: tick-start error of the firmware loop at 400 Hz against a bare loop, and
+the same loop while ground stations load it.
 
-The firmware flies a hover in realtime with its plant for ``--seconds`` (default 60); the bare
-loop is the same ``Pacer`` (same rate, same waiting method) with no work, run just before it in
-this process. Goal: the firmware's p99 ≤ 1.5× the bare loop's, no overruns on an idle machine.
-Prints p50/p99/max, overruns and CPU for both, and the p99 ratio.
+1. The bare loop: the same ``Pacer`` (same rate, same waiting method) with no work, in this
+   process, for ``--seconds`` (default 60).
+2. The firmware flying a hover in realtime with its plant, MAVLink off. Goal: p99 ≤ 1.5× the
+   bare loop's, no overruns on an idle machine.
+3. With ``--load``: the firmware again with MAVLink on (free loopback ports) while two
+   pymavlink ground stations (TCP and UDP) take the default telemetry streams and one of them
+   re-downloads every parameter each second. Goal: p99 ≤ 1.5× the same loop's idle p99 with
+   MAVLink on and nobody connected (measured too), no overruns.
 
-    .venv/bin/python -m benchmarks.realtime_jitter [--seconds 60] [--wait hybrid]
+    .venv/bin/python -m benchmarks.realtime_jitter [--seconds 60] [--wait hybrid] [--load]
 """
 
 import argparse
+import shutil
+import socket
+import subprocess
+import tempfile
+import threading
 import time
+from typing import Any
 
 import numpy as np
+from pymavlink import mavutil
 
-from benchmarks._firmware_run import run_firmware
+from benchmarks._firmware_run import figures_of, firmware_command, run_firmware
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
 
 RATE_HZ = 400
@@ -35,24 +47,119 @@ def bare_loop(seconds: float, method: str) -> dict[str, float]:
     }
 
 
+def _port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _ground_station(url: str, stop: threading.Event, download_params: bool) -> None:
+    """Take every message; beat at 1 Hz; optionally re-download all parameters each second."""
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            connection: Any = mavutil.mavlink_connection(url, source_system=255)
+            break
+        except OSError:
+            if time.monotonic() > deadline or stop.is_set():
+                return
+            time.sleep(0.2)
+    next_beat = 0.0
+    while not stop.is_set():
+        now = time.monotonic()
+        if now >= next_beat:
+            next_beat = now + 1.0
+            connection.mav.heartbeat_send(
+                mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+            if download_params:
+                connection.mav.param_request_list_send(1, 1)
+        connection.recv_match(blocking=True, timeout=0.1)
+    connection.close()
+
+
+def loaded_runs(seconds: float, method: str) -> tuple[dict[str, float], dict[str, float]]:
+    """(idle with MAVLink on, loaded by two ground stations) figures of the firmware."""
+    results = []
+    for load in (False, True):
+        tcp, udp = _port(socket.SOCK_STREAM), _port(socket.SOCK_DGRAM)
+        state = tempfile.mkdtemp(prefix="fcsim-bench-")
+        command = firmware_command(
+            [
+                "--trajectory",
+                "hover",
+                "--duration",
+                str(seconds),
+                "--wait",
+                method,
+                "--mavlink",
+                f"tcpin:127.0.0.1:{tcp}",
+                "--mavlink",
+                f"udpin:127.0.0.1:{udp}",
+            ]
+        )
+        stop = threading.Event()
+        stations = []
+        if load:
+            stations = [
+                threading.Thread(target=_ground_station, args=(f"tcp:127.0.0.1:{tcp}", stop, True)),
+                threading.Thread(
+                    target=_ground_station, args=(f"udpout:127.0.0.1:{udp}", stop, False)
+                ),
+            ]
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
+        )
+        for station in stations:
+            station.start()
+        stdout, _ = process.communicate(timeout=seconds + 120)
+        stop.set()
+        for station in stations:
+            station.join()
+        shutil.rmtree(state, ignore_errors=True)
+        results.append(figures_of(stdout))
+    return results[0], results[1]
+
+
+def _line(name: str, figures: dict[str, float], method: str, seconds: float) -> str:
+    return (
+        f"{name:26s} ({method}, {RATE_HZ} Hz, {seconds:g} s): p50 {figures['p50']:.0f} µs, "
+        f"p99 {figures['p99']:.0f} µs, max {figures['max']:.0f} µs, overruns "
+        f"{figures['overruns']:.0f}, CPU {figures['cpu']:.0f} % of a core"
+    )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--wait", choices=WAIT_METHODS, default="hybrid")
+    parser.add_argument("--load", action="store_true", help="also measure under MAVLink load")
     arguments = parser.parse_args()
     floor = bare_loop(arguments.seconds, arguments.wait)
     loop = run_firmware(
-        ["--trajectory", "hover", "--duration", str(arguments.seconds), "--wait", arguments.wait]
+        [
+            "--trajectory",
+            "hover",
+            "--duration",
+            str(arguments.seconds),
+            "--wait",
+            arguments.wait,
+            "--mavlink",
+            "none",
+        ]
     )
-    for name, figures in (("bare loop", floor), ("firmware", loop)):
-        print(
-            f"{name:9s} ({arguments.wait}, {RATE_HZ} Hz, {arguments.seconds:g} s): "
-            f"p50 {figures['p50']:.0f} µs, p99 {figures['p99']:.0f} µs, max {figures['max']:.0f} "
-            f"µs, overruns {figures['overruns']:.0f}, CPU {figures['cpu']:.0f} % of a core"
-        )
+    print(_line("bare loop", floor, arguments.wait, arguments.seconds))
+    print(_line("firmware, MAVLink off", loop, arguments.wait, arguments.seconds))
     ratio = loop["p99"] / max(floor["p99"], 1.0)
     verdict = "met" if ratio <= 1.5 and loop["overruns"] == 0 else "NOT met"
     print(f"p99 ratio firmware / bare loop: {ratio:.2f} (goal ≤ 1.5 and no overruns: {verdict})")
+    if arguments.load:
+        idle, loaded = loaded_runs(arguments.seconds, arguments.wait)
+        print(_line("firmware, MAVLink idle", idle, arguments.wait, arguments.seconds))
+        print(_line("firmware, 2 GCS + params/s", loaded, arguments.wait, arguments.seconds))
+        ratio = loaded["p99"] / max(idle["p99"], 1.0)
+        verdict = "met" if ratio <= 1.5 and loaded["overruns"] == 0 else "NOT met"
+        print(f"p99 ratio loaded / idle: {ratio:.2f} (goal ≤ 1.5 and no overruns: {verdict})")
     return 0
 
 

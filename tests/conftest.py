@@ -1,8 +1,12 @@
-"""Shared pytest configuration: every test gets the marker of the folder it lives in."""
+"""Shared pytest configuration: every test gets the marker of the folder it lives in, and the
+``processes`` fixture stops every process a test started, pass or fail."""
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from tests.support import Processes
 
 TESTS_DIR = Path(__file__).resolve().parent
 FOLDER_MARKERS = ("unit", "protocol", "e2e")
@@ -17,3 +21,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             continue
         if folder in FOLDER_MARKERS:
             item.add_marker(getattr(pytest.mark, folder))
+
+
+@pytest.fixture
+def processes() -> Iterator[Processes]:
+    """Start processes through this; they are killed when the test ends, pass or fail."""
+    tracker = Processes()
+    try:
+        yield tracker
+    finally:
+        tracker.stop_all()

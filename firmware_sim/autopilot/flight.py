@@ -1,10 +1,21 @@
-"""The fixed-rate flight loop: read the plant state, run the controller tick, send the motors.
+"""The fixed-rate flight loop: read the plant state, serve the ground stations, run the
+controller tick, send the motors.
 
 In lockstep it waits for the plant's answer to tick n before running tick n+1, and time is the
-tick counter; in realtime it ticks on absolute wall-clock deadlines with the newest state the
-plant has published. Either way each tick runs the core's ``controller_tick_one`` on the same
-setpoint the batch simulation would use, folds the tick into the run's metrics and, when
-recording, into the run file.
+tick counter (``--speedup`` caps it at N× the wall clock); in realtime it ticks on absolute
+wall-clock deadlines with the newest state the plant has published. Each tick:
+
+1. the plant state of this tick (lockstep: the answer to the last command; realtime: the
+   newest, with a staleness check that feeds the plant-lost failsafe);
+2. if a parameter changed, the whole gain set is rebuilt, so the controller sees either the
+   old set or the new one, switching at this tick boundary;
+3. the setpoint source (the commander, or a scripted reference) gives the setpoint and says
+   whether the motors are stopped, idle or flying;
+4. the core's ``controller_tick_one``, the metrics and the run-file row; the motor command
+   goes out;
+5. then, and only then, the MAVLink endpoint reads and answers what arrived and streams what
+   is due: its work never delays a motor command, in lockstep it overlaps the plant's
+   integration, and what it changes takes effect at the next tick's boundary.
 
 Must not import: ``firmware_sim.plant``.
 """
@@ -13,47 +24,78 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from firmware_sim.autopilot.clock import Clock, Pacer
+from firmware_sim.autopilot.commander import Motors
 from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_MOTOR, controller_tick_one
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
-from firmware_sim.core.gains import ControllerGains
 from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import QuadrotorModel
 from firmware_sim.core.sim import fill_record_one, new_metrics, update_metrics_one
 from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE
+from firmware_sim.parameters.controller import controller_gains
+from firmware_sim.parameters.store import ParameterStore
 
 log = logging.getLogger("firmware")
+
+
+class SetpointSource(Protocol):
+    """Gives each tick's setpoint and what to do with the motors."""
+
+    def update(self, time_us: int, state: FloatArray, setpoint_out: FloatArray) -> Motors:
+        """Fill ``setpoint_out`` (10,) for ``time_us`` given ``state`` (12,)."""
+
+
+class ScriptedReference:
+    """A ``core.guidance`` reference flown from t = 0, armed throughout (the paper's runs)."""
+
+    def __init__(self, kind: int, params: FloatArray) -> None:
+        self.kind = kind
+        self.params = params
+
+    def update(self, time_us: int, state: FloatArray, setpoint_out: FloatArray) -> Motors:
+        reference_one(self.kind, self.params, time_us / 1e6, setpoint_out)
+        return Motors.FLYING
+
+
+class TickObserver(Protocol):
+    """Called once per tick, after the motor command went out: the MAVLink endpoint and the
+    failsafes that depend on it."""
+
+    def on_tick(
+        self, loop: "FlightLoop", sample: PlantSample, time_us: int, plant_fresh: bool
+    ) -> None:
+        """See the tick's state; may change parameters, modes and setpoints."""
 
 
 @dataclass(frozen=True)
 class FlightConfig:
     """Everything a flight needs that is fixed for its whole duration."""
 
-    gains: ControllerGains
     model: QuadrotorModel
-    reference_kind: int | None
-    """A ``guidance.REF_*`` kind, or None to stay idle on the ground (motors stopped)."""
-    reference_params: FloatArray
     faults: tuple[FaultSpec, ...] = ()
     loop_rate_hz: int = 400
     sim_rate_hz: int = 1200
     lockstep: bool = True
     duration_s: float | None = None
     """Simulated seconds in lockstep, wall seconds in realtime; None runs until stopped."""
+    speedup: float | None = None
+    """Lockstep: at most this many simulated seconds per wall second; None: as fast as it goes."""
     settle_s: float = 10.0
     """Position errors count from this time on (the take-off transient is excluded)."""
     wait_method: str = "hybrid"
     plant_timeout_s: float = 2.0
-    """Lockstep: how long to wait for the plant's answer to one tick. Realtime: how old the
-    newest state may be before the plant counts as lost."""
+    """Lockstep: how long to wait for the plant's answer to one tick."""
+    plant_stale_s: float = 0.5
+    """Realtime: how old the newest state may be before the plant counts as lost."""
 
     def __post_init__(self) -> None:
         if self.loop_rate_hz <= 0 or 1_000_000 % self.loop_rate_hz != 0:
@@ -65,6 +107,8 @@ class FlightConfig:
                 f"SIM_RATE_HZ {self.sim_rate_hz} must be a multiple of LOOP_RATE_HZ "
                 f"{self.loop_rate_hz}"
             )
+        if self.speedup is not None and not self.speedup > 0:
+            raise ConfigError(f"speedup {self.speedup} must be positive")
 
     @property
     def period_us(self) -> int:
@@ -100,29 +144,39 @@ class FlightLoop:
         self,
         config: FlightConfig,
         link: PlantLink,
+        store: ParameterStore,
+        source: SetpointSource,
+        observer: TickObserver | None = None,
         recorder: RunRecorder | None = None,
     ) -> None:
         self.config = config
         self.link = link
+        self.store = store
+        self.source = source
+        self.observer = observer
         self.recorder = recorder
         self.clock = Clock(simulated=config.lockstep)
-        self.gains = config.gains.to_vector()
         self.model = config.model.to_vector()
         self.dt = 1.0 / config.loop_rate_hz
         self.memory = np.zeros(MEMORY_SIZE)
         self.setpoint = np.zeros(SETPOINT_SIZE)
         self.control = np.zeros(CONTROL_OUTPUT_SIZE)
         self.metrics = new_metrics(1)[0]
+        self.tick_jitter_us = 0
+        self.overruns = 0
+        self.motors = Motors.STOPPED
+        self._gains_version = -1
+        self.gains = np.zeros(0)
         self._scratch = np.empty((9, CHANNEL_COUNT))
-        self._idle = np.zeros(MOTOR_COUNT)
+        self._stopped = np.zeros(MOTOR_COUNT)
+        self._idle = np.full(MOTOR_COUNT, config.model.motor_speed_min)
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""
         applied = self.link.send_faults(fault_vector(list(self.config.faults)))
         log.info(
-            "flight started: %s, %s SMC, fault schedule %d applied by the plant",
+            "flight started: %s, fault schedule %d applied by the plant",
             "lockstep" if self.config.lockstep else "realtime",
-            self.config.gains.controller,
             applied.sequence,
         )
         if self.config.lockstep:
@@ -136,6 +190,9 @@ class FlightLoop:
 
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> FlightSummary:
         limit = self._ticks_limit()
+        pacer = None
+        if self.config.speedup is not None:
+            pacer = Pacer(max(1, round(self.config.period_us / self.config.speedup)), "sleep")
         started = time.perf_counter()
         cpu_started = time.process_time()
         sample = self.link.initial_sample()
@@ -143,12 +200,14 @@ class FlightLoop:
         while (limit is None or tick < limit) and not should_stop():
             time_us = tick * self.config.period_us
             self.clock.advance_to(time_us)
-            command = self._control(sample, time_us)
-            self.link.send_motors(
-                tick, time_us, command, armed=self.config.reference_kind is not None
-            )
+            command = self.tick(sample, time_us, plant_fresh=True)
+            self.link.send_motors(tick, time_us, command, armed=self.motors != Motors.STOPPED)
+            if self.observer is not None:
+                self.observer.on_tick(self, sample, time_us, True)
             sample = self.link.receive_state(tick + 1, self.config.plant_timeout_s)
             tick += 1
+            if pacer is not None:
+                pacer.wait()
         return FlightSummary(
             self.metrics, tick, time.perf_counter() - started, time.process_time() - cpu_started
         )
@@ -163,20 +222,19 @@ class FlightLoop:
         stale = 0
         tick = 0
         while (limit is None or tick < limit) and not should_stop():
-            pacer.wait()
+            self.tick_jitter_us = pacer.wait()
+            self.overruns = pacer.stats.overruns
             time_us = self.clock.now_us()
             newest = self.link.latest_state()
             if newest is not None:
                 sample = newest
                 fresh_us = time_us
-            if time_us - fresh_us > self.config.plant_timeout_s * 1e6:
-                stale += 1
-                command = self._idle  # plant lost: motors to idle (failsafes come with MAVLink)
-            else:
-                command = self._control(sample, time_us)
-            self.link.send_motors(
-                tick, time_us, command, armed=self.config.reference_kind is not None
-            )
+            fresh = time_us - fresh_us <= self.config.plant_stale_s * 1e6
+            stale += 0 if fresh else 1
+            command = self.tick(sample, time_us, plant_fresh=fresh)
+            self.link.send_motors(tick, time_us, command, armed=self.motors != Motors.STOPPED)
+            if self.observer is not None:
+                self.observer.on_tick(self, sample, time_us, fresh)
             tick += 1
         return FlightSummary(
             self.metrics,
@@ -189,16 +247,16 @@ class FlightLoop:
             stale_ticks=stale,
         )
 
-    def _control(self, sample: PlantSample, time_us: int) -> FloatArray:
-        """One controller tick on ``sample``: returns the motor command (4,) rad/s."""
+    def tick(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> FloatArray:
+        """One control tick on ``sample``: returns the motor command (4,) rad/s."""
         time_s = time_us / 1e6
-        if self.config.reference_kind is None:
-            self.control[:] = 0.0
-            command = self._idle
-        else:
-            reference_one(
-                self.config.reference_kind, self.config.reference_params, time_s, self.setpoint
-            )
+        if self.store.version != self._gains_version:
+            self._gains_version = self.store.version
+            self.gains = controller_gains(self.store.snapshot()).to_vector()
+        self.motors = self.source.update(time_us, sample.state, self.setpoint)
+        if not plant_fresh and self.motors == Motors.FLYING:
+            self.motors = Motors.IDLE
+        if self.motors == Motors.FLYING:
             controller_tick_one(
                 sample.state,
                 self.setpoint,
@@ -209,15 +267,17 @@ class FlightLoop:
                 self.control,
                 self._scratch,
             )
+            settle_s = self.config.settle_s
             update_metrics_one(
-                self.metrics,
-                time_s,
-                self.config.settle_s,
-                sample.state,
-                self.setpoint,
-                self.control,
+                self.metrics, time_s, settle_s, sample.state, self.setpoint, self.control
             )
             command = self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT]
+        else:
+            # On the ground the integrators must not wind up against the ground.
+            self.memory[:] = 0.0
+            self.control[:] = 0.0
+            command = self._idle if self.motors == Motors.IDLE else self._stopped
+            self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
         if self.recorder is not None:
             fill_record_one(
                 self.recorder.next_row(time_us),

@@ -20,7 +20,15 @@ import numpy as np
 
 from firmware_sim import __version__
 from firmware_sim.autopilot.clock import WAIT_METHODS
-from firmware_sim.autopilot.flight import FlightConfig, FlightLoop, FlightSummary
+from firmware_sim.autopilot.commander import Commander
+from firmware_sim.autopilot.flight import (
+    FlightConfig,
+    FlightLoop,
+    FlightSummary,
+    ScriptedReference,
+    SetpointSource,
+)
+from firmware_sim.autopilot.ground import GroundStations, ScriptedControl
 from firmware_sim.autopilot.plant_link import PlantLink
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
@@ -45,6 +53,11 @@ from firmware_sim.core.sim import (
     MT_SQUARED_POSITION_ERROR,
     MT_UPRIGHT,
 )
+from firmware_sim.mavlink.link import MavlinkLinks
+from firmware_sim.mavlink.server import MavlinkServer
+from firmware_sim.parameters.controller import parameter_values
+from firmware_sim.parameters.definitions import PARAMETERS
+from firmware_sim.parameters.store import ParameterStore
 from firmware_sim.wire import transport
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -53,6 +66,7 @@ DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
 ``--no-plant``, besides this firmware's own listening endpoint."""
 
 TRAJECTORIES = ("none", "hover", "step", "helix")
+DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
 
 log = logging.getLogger("firmware")
 
@@ -81,8 +95,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulated time only: the plant advances one tick per motor command (deterministic)",
     )
     mode.add_argument("--duration", type=float, default=None, help="seconds to fly, then exit")
-    mode.add_argument("--loop-rate-hz", type=int, default=400, help="LOOP_RATE_HZ (default 400)")
-    mode.add_argument("--sim-rate-hz", type=int, default=1200, help="SIM_RATE_HZ (default 1200)")
+    mode.add_argument(
+        "--loop-rate-hz", type=int, default=None, help="overrides parameter LOOP_RATE_HZ (400)"
+    )
+    mode.add_argument(
+        "--sim-rate-hz", type=int, default=None, help="overrides parameter SIM_RATE_HZ (1200)"
+    )
+    mode.add_argument(
+        "--speedup",
+        type=float,
+        default=None,
+        metavar="N",
+        help="lockstep: at most N simulated seconds per wall second (1 flies along in QGC)",
+    )
     mode.add_argument(
         "--wait",
         choices=WAIT_METHODS,
@@ -103,8 +128,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="X,Y,Z",
         help="hover point, and start of the step (m, world frame z up; default 0,0,1)",
     )
-    flight.add_argument("--controller", choices=("regular", "cascaded"), default="cascaded")
-    flight.add_argument("--gains", choices=tuple(PRESETS), default="table2")
+    flight.add_argument(
+        "--controller",
+        choices=("regular", "cascaded"),
+        default=None,
+        help="with --trajectory: the SMC to fly (default cascaded); otherwise SMC_TYPE decides",
+    )
+    flight.add_argument(
+        "--gains",
+        choices=tuple(PRESETS),
+        default=None,
+        help="with --trajectory: the paper's gain table (default table2); otherwise parameters",
+    )
     flight.add_argument(
         "--fault",
         action="append",
@@ -114,6 +149,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     flight.add_argument("--settle", type=float, default=10.0, help="errors count from (s)")
     flight.add_argument("--out", type=Path, default=None, help="write the run file (.npz)")
+    ground = parser.add_argument_group("MAVLink")
+    ground.add_argument(
+        "--mavlink",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="udpout:H:P, udpin:H:P or tcpin:H:P (repeatable), or none; default "
+        + ", ".join(DEFAULT_MAVLINK),
+    )
+    ground.add_argument(
+        "--params-file",
+        type=Path,
+        default=None,
+        help="where accepted parameters persist (default logs/params-<vehicle>.parm)",
+    )
+    ground.add_argument("--wipe-params", action="store_true", help="start from default parameters")
     network = parser.add_argument_group("plant and zenoh")
     network.add_argument("--vehicle", default="1", help="vehicle id in the zenoh keys")
     network.add_argument(
@@ -175,7 +226,7 @@ def _reference(
     return kind, params, (float(start[0]), float(start[1]), 0.0)
 
 
-def _print_summary(summary: FlightSummary, config: FlightConfig) -> None:
+def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool) -> None:
     metrics = summary.metrics
     simulated = summary.ticks / config.loop_rate_hz
     speed = simulated / summary.wall_s if summary.wall_s > 0 else math.inf
@@ -184,7 +235,7 @@ def _print_summary(summary: FlightSummary, config: FlightConfig) -> None:
         f"flew {simulated:.1f} s ({summary.ticks} ticks at {config.loop_rate_hz} Hz) in "
         f"{summary.wall_s:.2f} s wall: {speed:.1f}x real time; firmware CPU {cpu:.0f} % of a core"
     )
-    if config.reference_kind is not None and metrics[MT_SETTLED_TICKS] > 0:
+    if scripted and metrics[MT_SETTLED_TICKS] > 0:
         rms = math.sqrt(metrics[MT_SQUARED_POSITION_ERROR] / metrics[MT_SETTLED_TICKS])
         worst = metrics[MT_MAX_POSITION_ERROR]
         print(f"position error after t = {config.settle_s:g} s: max {worst:.3f} m, RMS {rms:.3f} m")
@@ -202,27 +253,58 @@ def _print_summary(summary: FlightSummary, config: FlightConfig) -> None:
         )
 
 
+def _store(arguments: argparse.Namespace) -> ParameterStore:
+    """The parameter store: persisted for an interactive vehicle; for a scripted flight the
+    defaults with the chosen gain table on top, not persisted (a run must not change the
+    next one)."""
+    if arguments.trajectory != "none":
+        store = ParameterStore(PARAMETERS, None)
+        gains = preset(arguments.gains or "table2", arguments.controller or "cascaded")
+        for name, value in parameter_values(gains).items():
+            store.set(name, value)
+        return store
+    path = arguments.params_file or Path("logs") / f"params-{arguments.vehicle}.parm"
+    if arguments.wipe_params:
+        path.unlink(missing_ok=True)
+    store = ParameterStore(PARAMETERS, path)
+    for warning in store.load_warnings:
+        log.warning("%s", warning)
+    return store
+
+
+def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> FlightConfig:
+    return FlightConfig(
+        model=PELICAN,
+        faults=tuple(parse_fault(spec) for spec in arguments.fault),
+        loop_rate_hz=arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ")),
+        sim_rate_hz=arguments.sim_rate_hz or int(store.get("SIM_RATE_HZ")),
+        lockstep=arguments.lockstep,
+        duration_s=arguments.duration,
+        speedup=arguments.speedup,
+        settle_s=arguments.settle,
+        wait_method=arguments.wait,
+        plant_timeout_s=arguments.plant_timeout,
+        plant_stale_s=float(store.get("FS_PLANT_TIMEOUT")),
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Exit status 0 after a flight, 1 when the plant failed, 2 on a bad option."""
+    """Exit status 0 after a flight, 1 when the plant or a link failed, 2 on a bad option."""
     parser = build_parser()
     arguments = parser.parse_args(argv)
     logging.basicConfig(level=arguments.log_level, format="firmware-sim: %(levelname)s %(message)s")
+    if arguments.trajectory == "none" and (arguments.gains or arguments.controller):
+        parser.error("--gains and --controller go with --trajectory; otherwise use parameters")
     try:
         kind, params, start = _reference(arguments)
-        config = FlightConfig(
-            gains=preset(arguments.gains, arguments.controller),
-            model=PELICAN,
-            reference_kind=kind,
-            reference_params=params,
-            faults=tuple(parse_fault(spec) for spec in arguments.fault),
-            loop_rate_hz=arguments.loop_rate_hz,
-            sim_rate_hz=arguments.sim_rate_hz,
-            lockstep=arguments.lockstep,
-            duration_s=arguments.duration,
-            settle_s=arguments.settle,
-            wait_method=arguments.wait,
-            plant_timeout_s=arguments.plant_timeout,
-        )
+        store = _store(arguments)
+        config = _flight_config(arguments, store)
+        specs = arguments.mavlink if arguments.mavlink is not None else list(DEFAULT_MAVLINK)
+        specs = [] if specs == ["none"] else specs
+        home = (
+            float(store.get("HOME_LAT")), float(store.get("HOME_LON")),
+            float(store.get("HOME_ALT")),
+        )  # fmt: skip
     except ConfigError as error:
         parser.error(str(error))
     listen = arguments.zenoh_listen if arguments.zenoh_listen is not None else [DEFAULT_LISTEN]
@@ -232,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     stop.install()
     plant: subprocess.Popen[bytes] | None = None
+    links: MavlinkLinks | None = None
     try:
         session = transport.open_session(listen, connect, arguments.zenoh_config)
     except FcsimError as error:
@@ -239,23 +322,34 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
+        home_world = np.asarray(start, dtype=np.float64)
+        vehicle: Commander | ScriptedControl
+        source: SetpointSource
+        if kind is None:
+            vehicle = Commander(store, home_world)
+            source = vehicle
+        else:
+            vehicle = ScriptedControl()
+            source = ScriptedReference(kind, params)
+        observer = None
+        if specs:
+            links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")))
+            server = MavlinkServer(
+                links, store, vehicle, int(store.get("SYSID_THISMAV")), __version__
+            )
+            observer = GroundStations(server, vehicle, home, home_world)
         if not arguments.no_plant:
             plant = start_plant(
                 [
-                    "--vehicle",
-                    arguments.vehicle,
-                    "--sim-rate-hz",
-                    str(config.sim_rate_hz),
-                    "--loop-rate-hz",
-                    str(config.loop_rate_hz),
-                    "--initial-position",
-                    ",".join(f"{v:.17g}" for v in start),
+                    "--vehicle", arguments.vehicle,
+                    "--sim-rate-hz", str(config.sim_rate_hz),
+                    "--loop-rate-hz", str(config.loop_rate_hz),
+                    "--initial-position", ",".join(f"{v:.17g}" for v in start),
                     *(["--lockstep"] if config.lockstep else []),
                     *[option for endpoint in listen for option in ("--zenoh-connect", endpoint)],
-                    "--log-level",
-                    arguments.log_level,
+                    "--log-level", arguments.log_level,
                 ]
-            )
+            )  # fmt: skip
         info = link.wait_for_plant(arguments.startup_timeout)
         if bool(info.lockstep) != config.lockstep or info.loop_rate_hz != config.loop_rate_hz:
             raise ConfigError(
@@ -264,17 +358,16 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
             )
         recorder = RunRecorder() if arguments.out is not None else None
-        summary = FlightLoop(config, link, recorder).run(stop)
-        _print_summary(summary, config)
+        loop = FlightLoop(config, link, store, source, observer, recorder)
+        summary = loop.run(stop)
+        _print_summary(summary, config, scripted=kind is not None)
         if recorder is not None and arguments.out is not None:
             recorder.save(
                 arguments.out,
                 summary.metrics,
                 {
                     "version": __version__,
-                    "controller": arguments.controller,
-                    "gains": arguments.gains,
-                    "gain_vector": config.gains.to_vector().tolist(),
+                    "parameters": dict(store.snapshot()),
                     "faults": list(arguments.fault),
                     "trajectory": arguments.trajectory,
                     "loop_rate_hz": config.loop_rate_hz,
@@ -289,6 +382,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         link.close()
+        if links is not None:
+            links.close()
         if plant is not None:
             stop_process(plant)
         transport.close_session(session)

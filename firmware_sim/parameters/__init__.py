@@ -1,7 +1,56 @@
 """Parameters: ParamSpec declarations, validation, the runtime store and .parm read/write.
 
-The same declarations feed the MAVLink parameter table, the generated ``params/PARAMETERS.md``
-and the ``.parm`` validator. This package may import from the project only ``firmware_sim.core``
-(for its types); it must not import ``pymavlink``, ``zenoh``, ``firmware_sim.wire``,
+The same declarations (``definitions.PARAMETERS``) feed the MAVLink parameter table, the
+generated ``params/PARAMETERS.md`` and the ``.parm`` validator. Modules:
+
+- ``spec``: ParamSpec, ParamType, Registry (the rules of a declaration and of a value);
+- ``definitions``: the one declaration of every parameter;
+- ``store``: the runtime ParameterStore (checked sets, version, snapshots, persistence);
+- ``parm``: MAVProxy/ArduPilot ``.parm`` read, atomic write, validation;
+- ``controller``: parameter values ↔ ``core.gains.ControllerGains``;
+- ``reference``: ``python -m firmware_sim.parameters.reference [--check]``.
+
+This package may import from the project only ``firmware_sim.core`` (for its types) and from
+third parties only numpy; it must not import ``pymavlink``, ``zenoh``, ``firmware_sim.wire``,
 ``firmware_sim.mavlink``, ``firmware_sim.autopilot``, ``firmware_sim.plant`` or ``gcs_tools``.
+``reference`` is not imported here, so that running it with ``-m`` does not import it twice.
 """
+
+from firmware_sim.parameters.controller import controller_gains, parameter_values
+from firmware_sim.parameters.definitions import PARAMETERS
+from firmware_sim.parameters.errors import (
+    ParameterFileError,
+    ParameterPersistError,
+    ParameterRangeError,
+    ParamSpecError,
+    UnknownParameterError,
+)
+from firmware_sim.parameters.parm import read_parm, validate_parm, write_parm
+from firmware_sim.parameters.spec import ParamSpec, ParamType, Registry
+from firmware_sim.parameters.store import (
+    ParameterSnapshot,
+    ParameterStore,
+    SetResult,
+    SetStatus,
+)
+
+__all__ = [
+    "PARAMETERS",
+    "ParamSpec",
+    "ParamSpecError",
+    "ParamType",
+    "ParameterFileError",
+    "ParameterPersistError",
+    "ParameterRangeError",
+    "ParameterSnapshot",
+    "ParameterStore",
+    "Registry",
+    "SetResult",
+    "SetStatus",
+    "UnknownParameterError",
+    "controller_gains",
+    "parameter_values",
+    "read_parm",
+    "validate_parm",
+    "write_parm",
+]

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.e2e.support import (
+from tests.support import (
     FIRMWARE,
     RUN_BOUND_S,
     Processes,
@@ -142,6 +142,8 @@ def _start_long_flight(processes: Processes) -> tuple[subprocess.Popen[str], int
             *FIRMWARE,
             "--zenoh-listen",
             zenoh_endpoint(),
+            "--mavlink",
+            "none",
             "--lockstep",
             "--trajectory",
             "helix",

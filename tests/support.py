@@ -1,5 +1,5 @@
-"""Helpers of the end-to-end tests: free loopback ports, and firmware and plant runs as real
-processes that are always stopped, also when a test fails."""
+"""Helpers of the protocol and end-to-end tests: free loopback ports, and firmware and plant
+runs as real processes that are always stopped, also when a test fails."""
 
 import contextlib
 import os
@@ -73,9 +73,63 @@ def run_firmware(
 ) -> subprocess.CompletedProcess[str]:
     """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint."""
     process = processes.start(
-        [*FIRMWARE, "--zenoh-listen", zenoh_endpoint(), *arguments],
+        [*FIRMWARE, "--zenoh-listen", zenoh_endpoint(), "--mavlink", "none", *arguments],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
     stdout, stderr = process.communicate(timeout=timeout_s)
     return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+class VehicleProcess:
+    """A running firmware-sim (with its plant) serving MAVLink on free loopback ports."""
+
+    def __init__(
+        self, process: subprocess.Popen[str], tcp_port: int, udp_port: int, log_path: Path
+    ) -> None:
+        self.process = process
+        self.log_path = log_path
+        """Where the firmware's (and plant's) stderr goes: read it in assertion messages."""
+        self.tcp_port = tcp_port
+        """firmware-sim serves ``tcpin`` here: connect with ``tcp:127.0.0.1:PORT``."""
+        self.udp_port = udp_port
+        """firmware-sim serves ``udpin`` here: connect with ``udpout:127.0.0.1:PORT``."""
+
+    @property
+    def tcp_url(self) -> str:
+        return f"tcp:127.0.0.1:{self.tcp_port}"
+
+    @property
+    def udp_url(self) -> str:
+        return f"udpout:127.0.0.1:{self.udp_port}"
+
+
+def start_vehicle(
+    processes: Processes, params_file: Path, arguments: list[str] | None = None
+) -> VehicleProcess:
+    """Start an interactive vehicle (lockstep at 5x real time unless ``arguments`` say
+    otherwise) with its parameters persisted in ``params_file``. Stopped by ``processes``."""
+    tcp_port, udp_port = free_tcp_port(), free_udp_port()
+    chosen = arguments if arguments is not None else ["--lockstep", "--speedup", "5"]
+    log_path = params_file.with_suffix(".log")
+    with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
+        process = processes.start(
+            [
+                *FIRMWARE,
+                "--zenoh-listen", zenoh_endpoint(),
+                "--mavlink", f"tcpin:127.0.0.1:{tcp_port}",
+                "--mavlink", f"udpin:127.0.0.1:{udp_port}",
+                "--params-file", str(params_file),
+                *chosen,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+        )  # fmt: skip
+    return VehicleProcess(process, tcp_port, udp_port, log_path)

@@ -1,0 +1,282 @@
+"""The commander: arming, flight modes, failsafes, and the setpoint each mode flies.
+
+Modes (ArduCopter numbers): GUIDED (hold, take off, go to targets), LOITER (hold where the
+mode was entered), LAND (descend at LAND_SPEED, detect touchdown, disarm), RTL (climb to
+RTL_ALT if lower, fly home, land). AUTO arrives with missions.
+
+The setpoint never jumps: a reference point moves toward the target at WPNAV_SPEED
+horizontally and WPNAV_SPEED_UP / WPNAV_SPEED_DN vertically, and its velocity is handed on as
+the setpoint velocity, so the position PD loop and the SMC's height channel follow a smooth
+path (as ArduPilot's waypoint navigation does). Everything here runs on vehicle time (the
+simulated clock in lockstep); only the ground-station failsafe uses the wall clock, because a
+ground station beats on its own clock.
+
+Armed on the ground before a take-off, the motors turn at idle (Ω_min); disarmed they stop.
+
+Must not import: ``firmware_sim.plant``.
+"""
+
+import math
+from enum import Enum
+
+import numpy as np
+
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.guidance import P_VX, P_X, P_YAW, SETPOINT_SIZE
+from firmware_sim.core.state import S_VZ, S_X, S_YAW, S_Z
+from firmware_sim.mavlink import interface as mavlink
+from firmware_sim.mavlink.interface import (
+    MODE_AUTO,
+    MODE_GUIDED,
+    MODE_LAND,
+    MODE_LOITER,
+    MODE_NAMES,
+    MODE_RTL,
+    Outcome,
+)
+from firmware_sim.parameters.store import ParameterStore
+
+TOUCHDOWN_HEIGHT_M = 0.05
+TOUCHDOWN_SPEED_M_S = 0.15
+TOUCHDOWN_HOLD_US = 1_000_000
+"""Height and climb rate must stay under these for this long to count as landed."""
+LIFTOFF_HEIGHT_M = 0.2
+ARRIVAL_M = 0.01
+
+
+class Motors(Enum):
+    """What the flight loop does with the motors this tick."""
+
+    STOPPED = "stopped"
+    IDLE = "idle"
+    FLYING = "flying"
+
+
+class Commander:
+    """Arming state, mode and navigation of one vehicle; implements ``VehicleControl``."""
+
+    def __init__(self, store: ParameterStore, home_world: FloatArray) -> None:
+        self.store = store
+        self.home_world = np.asarray(home_world, dtype=np.float64).copy()
+        self.armed = False
+        self.mode = MODE_LOITER
+        self.landed = True
+        self.plant_connected = False
+        self.critical = False
+        self.messages: list[tuple[int, str]] = []
+        """STATUSTEXT (severity, text) for the ground stations, taken by the flight loop."""
+        self._position = self.home_world.copy()  # the moving reference point
+        self._velocity = np.zeros(3)
+        self._target = self.home_world.copy()
+        self._yaw = 0.0
+        self._rtl_phase = 0
+        self._low_since_us: int | None = None
+        self._time_us = 0
+        self._state = np.zeros(12)
+        self._gcs_failsafe = False
+
+    # -- VehicleControl ---------------------------------------------------------------------
+
+    def arm(self, force: bool) -> Outcome:
+        if self.armed:
+            return Outcome(mavlink.RESULT_ACCEPTED)
+        if not force:
+            if not self.plant_connected:
+                return Outcome(mavlink.RESULT_DENIED, "PreArm: plant not connected")
+            if self.store.load_warnings:
+                problem = self.store.load_warnings[0]
+                return Outcome(mavlink.RESULT_DENIED, f"PreArm: bad parameters: {problem}")
+            if self.mode not in (MODE_GUIDED, MODE_LOITER):
+                return Outcome(
+                    mavlink.RESULT_DENIED, f"PreArm: cannot arm in {MODE_NAMES[self.mode]}"
+                )
+        self.armed = True
+        self.landed = self._state[S_Z] < LIFTOFF_HEIGHT_M
+        self._hold_here()
+        self._say(mavlink.SEVERITY_INFO, "Arming motors" + (" (forced)" if force else ""))
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def disarm(self, force: bool) -> Outcome:
+        if not self.armed:
+            return Outcome(mavlink.RESULT_ACCEPTED)
+        if not self.landed and not force:
+            return Outcome(mavlink.RESULT_DENIED, "Disarm refused: flying (force: 21196)")
+        self._disarm("Disarming motors")
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def set_mode(self, mode: int) -> Outcome:
+        if mode not in MODE_NAMES:
+            return Outcome(mavlink.RESULT_UNSUPPORTED, f"mode {mode} does not exist here")
+        if mode == MODE_AUTO:
+            return Outcome(mavlink.RESULT_DENIED, "AUTO: no mission loaded")
+        self.mode = mode
+        self._rtl_phase = 0
+        self._low_since_us = None
+        if mode in (MODE_GUIDED, MODE_LOITER):
+            self._hold_here()
+        self._say(mavlink.SEVERITY_INFO, f"Mode {MODE_NAMES[mode]}")
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def takeoff(self, altitude_m: float) -> Outcome:
+        if self.mode != MODE_GUIDED:
+            return Outcome(mavlink.RESULT_DENIED, "takeoff needs GUIDED")
+        if not self.armed:
+            return Outcome(mavlink.RESULT_DENIED, "takeoff needs the vehicle armed")
+        if not self.landed:
+            return Outcome(mavlink.RESULT_TEMPORARILY_REJECTED, "already flying")
+        self.landed = False
+        self._position = self._state[S_X : S_X + 3].copy()
+        self._target = self._position.copy()
+        self._target[2] = self.home_world[2] + altitude_m
+        self._say(mavlink.SEVERITY_INFO, f"Takeoff to {altitude_m:g} m")
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def goto(self, position: FloatArray, yaw: float | None) -> Outcome:
+        if self.mode != MODE_GUIDED:
+            return Outcome(mavlink.RESULT_DENIED, "position targets need GUIDED")
+        if not self.armed or self.landed:
+            return Outcome(mavlink.RESULT_DENIED, "position targets need the vehicle flying")
+        self._target = np.asarray(position, dtype=np.float64).copy()
+        if yaw is not None:
+            self._yaw = yaw
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def reset_parameters(self) -> Outcome:
+        if self.armed:
+            return Outcome(mavlink.RESULT_DENIED, "parameters can be reset only disarmed")
+        self.store.reset_to_defaults()
+        self._say(mavlink.SEVERITY_INFO, "Parameters reset to defaults")
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    # -- each tick --------------------------------------------------------------------------
+
+    @property
+    def system_status(self) -> int:
+        """MAV_STATE for the heartbeat."""
+        if not self.plant_connected and self._time_us == 0:
+            return mavlink.STATE_BOOT
+        if self.critical or self._gcs_failsafe:
+            return mavlink.STATE_CRITICAL
+        return mavlink.STATE_ACTIVE if self.armed else mavlink.STATE_STANDBY
+
+    def plant_link(self, connected: bool) -> None:
+        """Report whether the plant's state is fresh; losing it is a failsafe."""
+        if connected == self.plant_connected:
+            return
+        self.plant_connected = connected
+        if connected and self.critical:
+            self.critical = False
+            self._say(mavlink.SEVERITY_NOTICE, "Plant link restored")
+        elif not connected and self._time_us > 0:
+            self.critical = True
+            self._say(mavlink.SEVERITY_CRITICAL, "Failsafe: plant state lost, motors idle")
+
+    def ground_station(self, silent_s: float | None) -> None:
+        """Apply the ground-station failsafe given how long no GCS heartbeat arrived."""
+        timeout = float(self.store.get("FS_GCS_TIMEOUT"))
+        action = int(self.store.get("FS_GCS_ENABLE"))
+        lost = silent_s is not None and silent_s > timeout
+        if lost and not self._gcs_failsafe and self.armed and not self.landed and action:
+            self._gcs_failsafe = True
+            mode = MODE_RTL if action == 1 else MODE_LAND
+            self.set_mode(mode)
+            self._say(mavlink.SEVERITY_CRITICAL, f"Failsafe: GCS lost, {MODE_NAMES[mode]}")
+        elif not lost and self._gcs_failsafe:
+            self._gcs_failsafe = False
+            self._say(mavlink.SEVERITY_NOTICE, "GCS link restored")
+
+    def update(self, time_us: int, state: FloatArray, setpoint_out: FloatArray) -> Motors:
+        """Advance navigation to ``time_us`` given the vehicle ``state`` (12,); fills the
+        setpoint (10,) and says what to do with the motors."""
+        dt = max(0, time_us - self._time_us) / 1e6
+        self._time_us = time_us
+        self._state = state
+        if not self.armed:
+            self._fill(setpoint_out, state[S_X : S_X + 3], np.zeros(3))
+            return Motors.STOPPED
+        if self.critical:
+            self._fill(setpoint_out, state[S_X : S_X + 3], np.zeros(3))
+            return Motors.IDLE
+        if self._landing:
+            self._descend(time_us, state)
+        elif self.mode == MODE_RTL:
+            self._return(state)
+        if self.landed:
+            self._fill(setpoint_out, state[S_X : S_X + 3], np.zeros(3))
+            return Motors.IDLE if self.armed else Motors.STOPPED
+        self._advance(dt)
+        self._fill(setpoint_out, self._position, self._velocity)
+        return Motors.FLYING
+
+    # -- internals --------------------------------------------------------------------------
+
+    @property
+    def _landing(self) -> bool:
+        return self.mode == MODE_LAND or (self.mode == MODE_RTL and self._rtl_phase == 2)
+
+    def _advance(self, dt: float) -> None:
+        """Move the reference point toward the target at the navigation speeds."""
+        offset = self._target - self._position
+        horizontal = math.hypot(offset[0], offset[1])
+        speed_xy = float(self.store.get("WPNAV_SPEED"))
+        if offset[2] > 0:
+            speed_z = float(self.store.get("WPNAV_SPEED_UP"))
+        elif self._landing:
+            speed_z = float(self.store.get("LAND_SPEED"))
+        else:
+            speed_z = float(self.store.get("WPNAV_SPEED_DN"))
+        velocity = np.zeros(3)
+        if horizontal > ARRIVAL_M * 1e-3 and dt > 0:
+            step = min(horizontal, speed_xy * dt)
+            velocity[0:2] = offset[0:2] / horizontal * (step / dt)
+        if abs(offset[2]) > 0 and dt > 0:
+            velocity[2] = math.copysign(min(abs(offset[2]), speed_z * dt), offset[2]) / dt
+        self._position = self._position + velocity * dt
+        self._velocity = velocity
+
+    def _fill(self, setpoint: FloatArray, position: FloatArray, velocity: FloatArray) -> None:
+        for i in range(SETPOINT_SIZE):
+            setpoint[i] = 0.0
+        setpoint[P_X : P_X + 3] = position
+        setpoint[P_VX : P_VX + 3] = velocity
+        setpoint[P_YAW] = self._yaw
+
+    def _hold_here(self) -> None:
+        self._position = self._state[S_X : S_X + 3].copy()
+        self._target = self._position.copy()
+        self._velocity = np.zeros(3)
+        self._yaw = float(self._state[S_YAW])
+
+    def _descend(self, time_us: int, state: FloatArray) -> None:
+        if self.landed:
+            return
+        self._target = self._position.copy()
+        self._target[2] = self.home_world[2] - 10.0  # through the ground: keep descending
+        height = state[S_Z] - self.home_world[2]
+        if height < TOUCHDOWN_HEIGHT_M and abs(state[S_VZ]) < TOUCHDOWN_SPEED_M_S:
+            if self._low_since_us is None:
+                self._low_since_us = time_us
+            elif time_us - self._low_since_us >= TOUCHDOWN_HOLD_US:
+                self.landed = True
+                self._disarm("Landed: disarming")
+        else:
+            self._low_since_us = None
+
+    def _return(self, state: FloatArray) -> None:
+        altitude = max(float(self.store.get("RTL_ALT")) + self.home_world[2], state[S_Z])
+        if self._rtl_phase == 0:
+            self._target = np.array([state[S_X], state[S_X + 1], altitude])
+            self._rtl_phase = 1
+        elif self._rtl_phase == 1 and np.linalg.norm(self._position - self._target) < ARRIVAL_M:
+            if math.hypot(*(self._target[0:2] - self.home_world[0:2])) > ARRIVAL_M:
+                self._target = np.array([self.home_world[0], self.home_world[1], self._target[2]])
+            else:
+                self._rtl_phase = 2
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self._gcs_failsafe = False
+        self._say(mavlink.SEVERITY_INFO, text)
+
+    def _say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text))  # logged when the endpoint sends it

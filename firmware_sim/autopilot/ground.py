@@ -1,0 +1,95 @@
+"""Glue between the flight loop and the MAVLink endpoint: builds the vehicle's view each tick,
+lets the endpoint serve the ground stations, and applies the failsafes that depend on them.
+
+Must not import: ``firmware_sim.plant``.
+"""
+
+import numpy as np
+
+from firmware_sim.autopilot.commander import Commander
+from firmware_sim.autopilot.flight import FlightLoop
+from firmware_sim.autopilot.plant_link import PlantSample
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.mavlink import interface as mavlink
+from firmware_sim.mavlink.interface import MODE_GUIDED, Outcome, VehicleView
+from firmware_sim.mavlink.server import MavlinkServer
+
+SCRIPTED = "scripted flight (--trajectory): ground-station commands are disabled"
+
+
+class ScriptedControl:
+    """The vehicle's answers while it flies a scripted reference: it reports, it obeys no one."""
+
+    def __init__(self) -> None:
+        self.armed = True
+        self.mode = MODE_GUIDED
+        self.landed = False
+        self.plant_connected = True
+        self.system_status = mavlink.STATE_ACTIVE
+        self.messages: list[tuple[int, str]] = []
+
+    def arm(self, force: bool) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
+    def disarm(self, force: bool) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
+    def set_mode(self, mode: int) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
+    def takeoff(self, altitude_m: float) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
+    def goto(self, position: FloatArray, yaw: float | None) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
+    def reset_parameters(self) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
+    def plant_link(self, connected: bool) -> None:
+        self.plant_connected = connected
+
+    def ground_station(self, silent_s: float | None) -> None:
+        """No failsafe in a scripted flight."""
+
+
+class GroundStations:
+    """The flight loop's tick observer when a MAVLink endpoint is open."""
+
+    def __init__(
+        self,
+        server: MavlinkServer,
+        vehicle: Commander | ScriptedControl,
+        home: tuple[float, float, float],
+        home_world: FloatArray,
+    ) -> None:
+        self.server = server
+        self.vehicle = vehicle
+        self.home = home
+        self.home_world = np.asarray(home_world, dtype=np.float64)
+
+    def on_tick(
+        self, loop: FlightLoop, sample: PlantSample, time_us: int, plant_fresh: bool
+    ) -> None:
+        self.vehicle.plant_link(plant_fresh)
+        view = VehicleView(
+            time_us=time_us,
+            state=sample.state,
+            setpoint=loop.setpoint,
+            control=loop.control,
+            plant_output=sample.plant_output,
+            armed=self.vehicle.armed,
+            mode=self.vehicle.mode,
+            system_status=self.vehicle.system_status,
+            landed=self.vehicle.landed,
+            plant_connected=self.vehicle.plant_connected,
+            home=self.home,
+            home_world=self.home_world,
+            tick_jitter_us=loop.tick_jitter_us,
+            overruns=loop.overruns,
+        )
+        self.server.service(view)
+        self.vehicle.ground_station(self.server.gcs_silent_s())
+        for severity, text in self.vehicle.messages:
+            self.server.statustext(severity, text)
+        self.vehicle.messages.clear()

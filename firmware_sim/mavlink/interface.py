@@ -1,0 +1,147 @@
+"""What the MAVLink endpoint sees of the vehicle, and what it may ask of it.
+
+The endpoint never reaches into the flight loop: each tick the autopilot hands it a
+:class:`VehicleView` (core-typed, world frame z up) and implements :class:`VehicleControl`,
+the commands a ground station may give. Results are MAV_RESULT numbers with a reason that the
+endpoint turns into COMMAND_ACK and STATUSTEXT.
+
+Must not import: ``firmware_sim.autopilot`` (it implements this), ``firmware_sim.plant``.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from firmware_sim.core.arrays import FloatArray
+
+# MAVLink numbers the rest of the firmware needs, so that only this package imports pymavlink.
+RESULT_ACCEPTED: int = mavlink.MAV_RESULT_ACCEPTED
+RESULT_TEMPORARILY_REJECTED: int = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+RESULT_DENIED: int = mavlink.MAV_RESULT_DENIED
+RESULT_UNSUPPORTED: int = mavlink.MAV_RESULT_UNSUPPORTED
+RESULT_FAILED: int = mavlink.MAV_RESULT_FAILED
+SEVERITY_CRITICAL: int = mavlink.MAV_SEVERITY_CRITICAL
+SEVERITY_ERROR: int = mavlink.MAV_SEVERITY_ERROR
+SEVERITY_WARNING: int = mavlink.MAV_SEVERITY_WARNING
+SEVERITY_NOTICE: int = mavlink.MAV_SEVERITY_NOTICE
+SEVERITY_INFO: int = mavlink.MAV_SEVERITY_INFO
+STATE_BOOT: int = mavlink.MAV_STATE_BOOT
+STATE_STANDBY: int = mavlink.MAV_STATE_STANDBY
+STATE_ACTIVE: int = mavlink.MAV_STATE_ACTIVE
+STATE_CRITICAL: int = mavlink.MAV_STATE_CRITICAL
+
+# ArduCopter custom-mode numbers of the modes the emulator has (DESIGN.md section 4 point 5).
+MODE_AUTO = 3
+MODE_GUIDED = 4
+MODE_LOITER = 5
+MODE_RTL = 6
+MODE_LAND = 9
+MODE_NAMES = {
+    MODE_AUTO: "AUTO",
+    MODE_GUIDED: "GUIDED",
+    MODE_LOITER: "LOITER",
+    MODE_RTL: "RTL",
+    MODE_LAND: "LAND",
+}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The answer to a command: a MAV_RESULT number and, for anything but success, why."""
+
+    result: int
+    reason: str = ""
+
+
+@dataclass
+class VehicleView:
+    """The vehicle as the endpoint reports it at one tick. Arrays are the core's slots."""
+
+    time_us: int
+    """Vehicle time (simulated in lockstep), µs since boot."""
+    state: FloatArray
+    """(12,) ``core.state`` slots: world frame, x North, y West, z Up."""
+    setpoint: FloatArray
+    """(10,) ``core.guidance.P_*`` slots."""
+    control: FloatArray
+    """(31,) ``core.control.O_*`` slots: motor command, controls, attitude target, diagnostics."""
+    plant_output: FloatArray
+    """(9,) delivered motor speeds, delivered controls, on-ground flag."""
+    armed: bool
+    mode: int
+    """ArduCopter custom mode."""
+    system_status: int
+    """MAV_STATE."""
+    landed: bool
+    plant_connected: bool
+    home: tuple[float, float, float]
+    """Home latitude (deg), longitude (deg), altitude (m AMSL)."""
+    home_world: FloatArray
+    """(3,) home in the world frame, m."""
+    tick_jitter_us: int = 0
+    overruns: int = 0
+
+
+class VehicleControl(Protocol):
+    """Commands a ground station may give; implemented by the autopilot's commander."""
+
+    def arm(self, force: bool) -> Outcome:
+        """Arm (pre-arm checks unless ``force``)."""
+
+    def disarm(self, force: bool) -> Outcome:
+        """Disarm (only on the ground unless ``force``)."""
+
+    def set_mode(self, mode: int) -> Outcome:
+        """Switch to ArduCopter custom mode ``mode``."""
+
+    def takeoff(self, altitude_m: float) -> Outcome:
+        """GUIDED: climb to ``altitude_m`` above home."""
+
+    def goto(self, position: FloatArray, yaw: float | None) -> Outcome:
+        """GUIDED: fly to ``position`` (3,), world frame, m; ``yaw`` in the world frame, rad."""
+
+    def reset_parameters(self) -> Outcome:
+        """Every parameter back to its default (MAV_CMD_PREFLIGHT_STORAGE)."""
+
+
+class ParameterSpec(Protocol):
+    """What the parameter protocol needs of one declared parameter."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def type(self) -> int:
+        """MAV_PARAM_TYPE number."""
+        ...
+
+
+class SetOutcome(Protocol):
+    """What the parameter protocol needs to know of an accepted set."""
+
+    @property
+    def changed(self) -> bool: ...
+
+
+class ParameterTable(Protocol):
+    """The vehicle's parameters as the endpoint uses them (the autopilot hands it the store).
+
+    ``index_of`` raises a ``ConfigError`` for an unknown name; ``set`` raises a
+    ``ConfigError`` for a rejected value (old value kept) and another ``FcsimError`` if the
+    value could not be persisted.
+    """
+
+    @property
+    def count(self) -> int: ...
+
+    def spec_at(self, index: int) -> ParameterSpec: ...
+
+    def index_of(self, name: str) -> int: ...
+
+    def get(self, name: str) -> float | int: ...
+
+    def set(self, name: str, value: float) -> SetOutcome: ...
+
+    def subscribe(self, callback: Callable[[str, float | int], None]) -> Callable[[], None]: ...

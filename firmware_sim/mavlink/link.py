@@ -1,0 +1,850 @@
+"""The MAVLink transport of the vehicle: its UDP and TCP endpoints, peers and framing.
+
+What it is for: the emulated flight controller is a MAVLink *server*. It opens the endpoints a
+user names (``udpout:HOST:PORT``, ``udpin:HOST:PORT``, ``tcpin:HOST:PORT``), learns every remote
+that talks to it as a :class:`Peer`, decodes what they send and sends telemetry and replies to
+one peer or to all of them. pymavlink's ``mavutil`` is built for clients (one remote per
+connection, blocking reads, a process-global dialect), so we use only the generated dialect
+module (``pymavlink.dialects.v20.ardupilotmega``) to encode and parse, on our own non-blocking
+sockets. Services above it (parameters, missions, commands, telemetry) see only
+:meth:`MavlinkLinks.poll` and :meth:`MavlinkLinks.send`.
+
+Must not import: anything of the project but ``firmware_sim.core``; no zenoh, no
+``firmware_sim.parameters``, ``.wire``, ``.autopilot`` or ``.plant``. Third-party: pymavlink only.
+
+Rules it keeps (DESIGN.md section 4 points 5, 6 and 8):
+
+- No bad packet and no socket error escapes the link or stops the loop. Garbage, truncated
+  frames, bad CRCs and unknown message ids are dropped and counted per peer; a failed send to
+  one peer (nothing listening on a UDP port, a broken TCP pipe) does not affect the others.
+- Never block: sockets are non-blocking; a TCP client whose send buffer is full loses that
+  message (counted), never the framing of the stream.
+- One sequence number for our (system, component), incremented once per message sent,
+  however many peers and wire versions it goes to.
+- A peer that has only ever sent MAVLink 1 frames is answered in MAVLink 1 (payload cut to the
+  MAVLink 1 length, without extension fields); messages with ids above 255 cannot be framed in
+  MAVLink 1 and go out as MAVLink 2, as the version handshake expects (PROTOCOL_VERSION, 300).
+
+Peers' liveness uses the wall clock (``time.monotonic``), not the simulated clock: whether a
+ground station is still there is a real-world question even in lockstep. Not thread-safe: the
+flight loop owns it.
+
+Signing is not implemented yet. The hook: give each peer's parser (``Peer._parser``) the
+secret key in ``signing.secret_key`` (pymavlink then checks signatures in ``decode`` and
+returns BAD_DATA "Invalid signature", which :meth:`MavlinkLinks._account` counts as dropped)
+and set ``signing.sign_outgoing`` on ``MavlinkLinks._encoder``; MAVLink 1 peers cannot be
+signed, which is where a policy (refuse them) belongs, in :meth:`MavlinkLinks._frames_for`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import ipaddress
+import selectors
+import socket
+import struct
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v10 import ardupilotmega as mavlink1
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from firmware_sim.core.errors import ConfigError, FcsimError
+
+MAVLink_message = mavlink2.MAVLink_message
+"""Base class of every decoded or encodable message (pymavlink's)."""
+
+Address = tuple[Any, ...]
+"""A socket address as the socket module gives it: (host, port) or the IPv6 4-tuple."""
+
+MAX_UDP_PEERS_PER_ENDPOINT = 32
+"""Distinct remotes one UDP endpoint keeps; datagrams from more are dropped (and counted)."""
+UDP_PEER_TIMEOUT_S = 30.0
+"""A UDP peer we learned (not a udpout target) is forgotten after this long silent (wall s)."""
+MAX_READS_PER_SOCKET = 256
+"""Datagrams or TCP reads taken from one socket per poll, so a flood cannot starve the loop."""
+READ_BUDGET_BYTES = 8192
+"""Bytes parsed per poll over all sockets; the rest waits in the kernel for the next poll.
+pymavlink parses hostile bytes at 1.4 to 5 MB/s (measured; worst: runs of tiny frames of
+unknown ids), so this bounds a flood's cost to about 6 ms a poll, while a ground station sends
+well under a kilobyte a tick. A UDP datagram longer than this (MAVLink datagrams carry a frame
+or a few) is parsed up to it; the rest is dropped."""
+MAX_ACCEPTS_PER_POLL = 16
+"""TCP connections accepted from one listener per poll."""
+RESYNC_BUDGET_BYTES = 4096
+"""Bytes of bad frames re-scanned for a frame start per read (see :meth:`MavlinkLinks._feed`)."""
+RECEIVE_BUFFER_BYTES = 65536
+"""One UDP datagram at most; also the TCP read size."""
+TCP_BACKLOG = 16
+
+_SEND_FLAGS = getattr(socket, "MSG_NOSIGNAL", 0)
+"""No SIGPIPE on a TCP peer that went away (Python ignores it anyway; belt and braces)."""
+_V1_MARKER = mavlink2.PROTOCOL_MARKER_V1
+_V1_HEADER = struct.Struct("<BBBBBB")
+_CRC = struct.Struct("<H")
+_CRC_REASON = "invalid MAVLink CRC"
+"""Start of the reason pymavlink gives a BAD_DATA frame whose checksum is wrong."""
+_PREFIX_REASON = "Bad prefix"
+"""Reason pymavlink gives bytes skipped while looking for a start-of-frame marker."""
+
+
+def _v1_payload_lengths() -> dict[int, int]:
+    """MAVLink 1 payload length of every message id that exists in MAVLink 1.
+
+    pymavlink's MAVLink 2 ``pack(force_mavlink1=True)`` keeps the extension fields, which a
+    MAVLink 1 frame must not carry; the MAVLink 1 dialect generated from the same XML knows
+    the base length (its struct has no extensions).
+    """
+    return {
+        message_id: int(message_class.unpacker.size)
+        for message_id, message_class in mavlink1.mavlink_map.items()
+    }
+
+
+_V1_PAYLOAD_LENGTH = _v1_payload_lengths()
+
+
+# --- errors ---------------------------------------------------------------------------------
+
+
+class EndpointSpecError(ConfigError):
+    """An endpoint spec string is malformed; the message names the spec and what is wrong."""
+
+
+class EndpointOpenError(FcsimError, OSError):
+    """An endpoint could not be opened (name not resolved, address in use); names the spec."""
+
+
+class MessageEncodeError(FcsimError, ValueError):
+    """A message we were asked to send cannot be packed (a field out of range or of the wrong
+    type): a bug in the sender, named with the message and pymavlink's reason."""
+
+
+# --- endpoint specs -------------------------------------------------------------------------
+
+
+class EndpointKind(enum.StrEnum):
+    """How an endpoint meets its peers."""
+
+    UDPOUT = "udpout"
+    """We send to HOST:PORT (a ground station listening there) and hear whoever answers."""
+    UDPIN = "udpin"
+    """We bind HOST:PORT and answer every remote that sends to us."""
+    TCPIN = "tcpin"
+    """We listen on HOST:PORT; every accepted connection is a peer."""
+
+
+SPEC_FORMS = "udpout:HOST:PORT, udpin:HOST:PORT or tcpin:HOST:PORT ([IPv6] in brackets)"
+
+
+@dataclass(frozen=True)
+class EndpointSpec:
+    """A parsed endpoint string, such as ``udpout:127.0.0.1:14550``."""
+
+    kind: EndpointKind
+    host: str
+    """Host name or address as written (IPv6 without its brackets)."""
+    port: int
+    """0 binds a free port (udpin, tcpin); udpout needs a real one."""
+    text: str
+    """The spec as the user wrote it, for messages."""
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def parse_endpoint(text: str) -> EndpointSpec:
+    """Parse ``KIND:HOST:PORT``; raise :class:`EndpointSpecError` naming the spec and the fault."""
+
+    def fail(problem: str) -> EndpointSpecError:
+        return EndpointSpecError(f"MAVLink endpoint {text!r}: {problem}; expected {SPEC_FORMS}")
+
+    if not isinstance(text, str):
+        raise fail(f"is a {type(text).__name__}, not a string")
+    if text != text.strip() or any(c.isspace() for c in text):
+        raise fail("contains white space")
+    kind_text, sep, rest = text.partition(":")
+    if not sep:
+        raise fail("has no ':'")
+    try:
+        kind = EndpointKind(kind_text.lower())
+    except ValueError:
+        raise fail(f"unknown kind {kind_text!r}") from None
+    host, sep, port_text = rest.rpartition(":")
+    if not sep:
+        raise fail("has no port")
+    if host.startswith("[") or host.endswith("]"):
+        if not (host.startswith("[") and host.endswith("]")) or len(host) < 3:
+            raise fail(f"unbalanced brackets in host {host!r}")
+        host = host[1:-1]
+    elif ":" in host:
+        raise fail(f"host {host!r} has ':'; write an IPv6 address in brackets")
+    if not host:
+        raise fail("has an empty host")
+    if not (port_text.isascii() and port_text.isdigit()):
+        raise fail(f"port {port_text!r} is not a number")
+    port = int(port_text)
+    if port > 65535:
+        raise fail(f"port {port} is above 65535")
+    if port == 0 and kind is EndpointKind.UDPOUT:
+        raise fail("udpout needs the port a ground station listens on, not 0")
+    return EndpointSpec(kind, host, port, text)
+
+
+def _resolve(spec: EndpointSpec, kind: socket.SocketKind, passive: bool) -> tuple[int, Address]:
+    """(address family, socket address) of ``spec``, preferring IPv4 (``localhost`` → 127.0.0.1,
+    where most ground stations listen)."""
+    flags = socket.AI_PASSIVE if passive else 0
+    try:
+        found = socket.getaddrinfo(spec.host, spec.port, socket.AF_UNSPEC, kind, 0, flags)
+    except OSError as error:
+        raise EndpointOpenError(
+            f"MAVLink endpoint {spec.text!r}: cannot resolve: {error}"
+        ) from None
+    found.sort(key=lambda info: 0 if info[0] == socket.AF_INET else 1)
+    family, _, _, _, address = found[0]
+    return int(family), tuple(address)
+
+
+def _local_for(family: int, target: Address) -> Address:
+    """Where a udpout socket binds: loopback for a loopback target, else every interface."""
+    try:
+        loopback = ipaddress.ip_address(str(target[0]).split("%")[0]).is_loopback
+    except ValueError:
+        loopback = False
+    if family == socket.AF_INET6:
+        return ("::1" if loopback else "::", 0)
+    return ("127.0.0.1" if loopback else "0.0.0.0", 0)
+
+
+# --- peers ----------------------------------------------------------------------------------
+
+
+@dataclass
+class PeerCounters:
+    """What happened on one peer. Counts are of frames or chunks, not bytes."""
+
+    received: int = 0
+    """Messages decoded and returned by poll()."""
+    bad_crc: int = 0
+    """Frames of a known message whose checksum was wrong."""
+    unknown: int = 0
+    """Well-formed frames of a message id the dialect does not know (no CRC can be checked)."""
+    dropped: int = 0
+    """Everything else thrown away: garbage between frames, truncated frames, bad lengths or
+    flags, and bytes pymavlink failed on."""
+    sent: int = 0
+    """Messages handed to the socket for this peer."""
+    send_dropped: int = 0
+    """Messages not sent: socket buffer full, or the network refused them."""
+
+
+class Peer:
+    """One remote: a UDP address on one of our UDP endpoints, or one accepted TCP connection.
+
+    Identity is the object: services may use peers as dictionary keys. A peer removed from the
+    link (TCP disconnect, UDP silence) has ``connected`` False and sends to it do nothing.
+    """
+
+    def __init__(
+        self, endpoint: EndpointSpec, address: Address, sock: socket.socket, permanent: bool
+    ) -> None:
+        self.endpoint = endpoint
+        """The endpoint this peer talks to us through."""
+        self.address = address
+        """Its socket address."""
+        self.permanent = permanent
+        """True for a udpout target: sent to whether or not it ever answers, never forgotten."""
+        self.counters = PeerCounters()
+        self.last_heard_s: float | None = None
+        """Wall-clock (monotonic) time of its last good message; None if never."""
+        self.connected = True
+        self._socket = sock
+        # One parser per peer, so that half a frame from one remote never joins another's.
+        self._parser = _new_parser()
+        self._seen_v1 = False
+        self._seen_v2 = False
+        self._tx_pending = bytearray()
+        """TCP: the unsent tail of a partly written frame, sent before anything else."""
+
+    @property
+    def kind(self) -> EndpointKind:
+        return self.endpoint.kind
+
+    @property
+    def mavlink_version(self) -> int:
+        """1 if every good message it sent was MAVLink 1 (and it sent some), else 2."""
+        return 1 if self._seen_v1 and not self._seen_v2 else 2
+
+    def __repr__(self) -> str:
+        state = "" if self.connected else ", gone"
+        return f"Peer({self.endpoint.text} <-> {self.address!r}, v{self.mavlink_version}{state})"
+
+
+def _new_parser() -> Any:
+    parser = mavlink2.MAVLink(None)
+    # Return BAD_DATA objects for garbage instead of raising MAVError.
+    parser.robust_parsing = True
+    return parser
+
+
+def _reset_parser(parser: Any, pending: bytes | bytearray = b"") -> None:
+    """Forget any partial frame and restart the parser on ``pending``."""
+    parser.buf = bytearray(pending)
+    parser.buf_index = 0
+    parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+
+
+class _UdpEndpoint:
+    """A UDP socket and the peers heard on it (udpout: the target, plus any other answerer)."""
+
+    def __init__(self, spec: EndpointSpec, sock: socket.socket, target: Address | None) -> None:
+        self.spec = spec
+        self.socket = sock
+        self.peers: dict[Address, Peer] = {}
+        self.target = target
+        if target is not None:
+            self.peers[target] = Peer(spec, target, sock, permanent=True)
+
+
+class _TcpListener:
+    """A listening TCP socket; its peers live in :attr:`MavlinkLinks._tcp_peers`."""
+
+    def __init__(self, spec: EndpointSpec, sock: socket.socket) -> None:
+        self.spec = spec
+        self.socket = sock
+
+
+@dataclass
+class LinkCounters:
+    """Link-wide events that belong to no peer."""
+
+    udp_peers_refused: int = 0
+    """Datagrams from a new remote while its endpoint already had its maximum of peers."""
+    accept_errors: int = 0
+    """TCP accepts that failed (out of file descriptors, connection aborted)."""
+    peers_expired: int = 0
+    """UDP peers forgotten after :data:`UDP_PEER_TIMEOUT_S` of silence."""
+    tcp_disconnects: int = 0
+    """TCP peers removed (closed by the client, reset, or a failed send)."""
+
+
+@dataclass(frozen=True)
+class EndpointInfo:
+    """An opened endpoint as the caller may see it."""
+
+    spec: EndpointSpec
+    local_address: Address
+    """Where our socket is bound (the real port when the spec said 0)."""
+
+
+# --- the link -------------------------------------------------------------------------------
+
+
+class MavlinkLinks:
+    """All MAVLink endpoints of one vehicle (one system id, one component id).
+
+    ``specs`` are endpoint strings (see :func:`parse_endpoint`); they are all opened at once,
+    non-blocking, and closed by :meth:`close` (or on leaving a ``with`` block). Opening stops at
+    the first failure, closes what it had opened and raises
+    :class:`EndpointSpecError` / :class:`EndpointOpenError`.
+    """
+
+    def __init__(
+        self,
+        specs: Sequence[str] | str,
+        system_id: int,
+        component_id: int = 1,
+        *,
+        udp_peer_timeout_s: float | None = UDP_PEER_TIMEOUT_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if isinstance(specs, str):
+            specs = [specs]
+        for name, value in (("system id", system_id), ("component id", component_id)):
+            if not isinstance(value, int) or not 1 <= value <= 255:
+                raise ConfigError(f"MAVLink {name} {value!r} must be an integer in 1..255")
+        parsed = [parse_endpoint(text) for text in specs]
+        if not parsed:
+            raise EndpointSpecError(f"no MAVLink endpoint given; expected {SPEC_FORMS}")
+        self.system_id = system_id
+        self.component_id = component_id
+        self.counters = LinkCounters()
+        self._clock = clock
+        self._udp_peer_timeout_s = udp_peer_timeout_s
+        self._next_expiry_s = 0.0
+        # The encoder only packs; its seq is the one sequence of our (system, component).
+        self._encoder = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._selector = selectors.DefaultSelector()
+        self._udp: list[_UdpEndpoint] = []
+        self._listeners: list[_TcpListener] = []
+        self._tcp_peers: dict[int, Peer] = {}
+        self._endpoints: list[EndpointInfo] = []
+        self._broadcast: tuple[Peer, ...] = ()
+        self._buffer = bytearray(RECEIVE_BUFFER_BYTES)
+        self._read_budget = READ_BUDGET_BYTES
+        self._view = memoryview(self._buffer)
+        self._closed = False
+        try:
+            for spec in parsed:
+                self._open(spec)
+        except BaseException:
+            self.close()
+            raise
+        self._peers_changed()
+
+    # --- opening and closing -------------------------------------------------------------
+
+    def _open(self, spec: EndpointSpec) -> None:
+        if spec.kind is EndpointKind.TCPIN:
+            family, address = _resolve(spec, socket.SOCK_STREAM, passive=True)
+            sock = socket.socket(family, socket.SOCK_STREAM)
+            try:
+                # Restarting the firmware must not wait for TIME_WAIT of the last run.
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.bind(address)
+                sock.listen(TCP_BACKLOG)
+                sock.setblocking(False)
+            except OSError as error:
+                sock.close()
+                raise EndpointOpenError(f"MAVLink endpoint {spec.text!r}: {error}") from None
+            listener = _TcpListener(spec, sock)
+            self._listeners.append(listener)
+            self._selector.register(sock, selectors.EVENT_READ, listener)
+        else:
+            passive = spec.kind is EndpointKind.UDPIN
+            family, address = _resolve(spec, socket.SOCK_DGRAM, passive=passive)
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            try:
+                sock.setblocking(False)
+                if passive:
+                    # No SO_REUSEADDR: two firmwares on one port would silently split traffic.
+                    sock.bind(address)
+                    target = None
+                else:
+                    # A broadcast target (x.x.x.255) is allowed; bind now so that answers
+                    # arrive and the socket's number is stable for the caller's select, and
+                    # to loopback only when the target is there (nobody else may answer).
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+                    sock.bind(_local_for(family, address))
+                    target = address
+            except OSError as error:
+                sock.close()
+                raise EndpointOpenError(f"MAVLink endpoint {spec.text!r}: {error}") from None
+            endpoint = _UdpEndpoint(spec, sock, target)
+            self._udp.append(endpoint)
+            self._selector.register(sock, selectors.EVENT_READ, endpoint)
+        self._endpoints.append(EndpointInfo(spec, tuple(sock.getsockname())))
+
+    def close(self) -> None:
+        """Close every socket and forget every peer. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        for peer in list(self._tcp_peers.values()):
+            self._remove_tcp(peer, counted=False)
+        for endpoint in self._udp:
+            for peer in endpoint.peers.values():
+                peer.connected = False
+            endpoint.peers.clear()
+        sockets = [e.socket for e in self._udp] + [listener.socket for listener in self._listeners]
+        for sock in sockets:
+            with contextlib.suppress(KeyError, ValueError):
+                self._selector.unregister(sock)
+            sock.close()
+        self._udp.clear()
+        self._listeners.clear()
+        self._selector.close()
+        self._broadcast = ()
+
+    def __enter__(self) -> MavlinkLinks:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # --- what the caller may look at -----------------------------------------------------
+
+    @property
+    def endpoints(self) -> tuple[EndpointInfo, ...]:
+        """The opened endpoints, in the order of the specs, with their bound addresses."""
+        return tuple(self._endpoints)
+
+    @property
+    def peers(self) -> tuple[Peer, ...]:
+        """The peers a broadcast reaches: udpout targets, UDP remotes that have sent at least one
+        well-formed MAVLink frame, and every connected TCP client."""
+        return self._broadcast
+
+    @property
+    def all_peers(self) -> tuple[Peer, ...]:
+        """Every peer the link knows, with UDP remotes that sent nothing decodable yet."""
+        found: list[Peer] = []
+        for endpoint in self._udp:
+            found.extend(endpoint.peers.values())
+        found.extend(self._tcp_peers.values())
+        return tuple(found)
+
+    @property
+    def sequence(self) -> int:
+        """The sequence number the next message will carry."""
+        return int(self._encoder.seq)
+
+    def sockets(self) -> list[socket.socket]:
+        """Every socket to watch for reading (changes as TCP clients come and go)."""
+        found = [e.socket for e in self._udp] + [listener.socket for listener in self._listeners]
+        found.extend(peer._socket for peer in self._tcp_peers.values())
+        return found
+
+    def filenos(self) -> list[int]:
+        """File numbers of :meth:`sockets`, for a caller's own ``select``."""
+        return [sock.fileno() for sock in self.sockets()]
+
+    # --- receiving -----------------------------------------------------------------------
+
+    def poll(self, timeout_s: float = 0.0) -> list[tuple[Peer, mavlink2.MAVLink_message]]:
+        """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable, read all that
+        is there, accept new TCP clients, and return the messages decoded, in arrival order.
+
+        Returns as soon as something was read, which may decode to no message. Idle, this is
+        one ``epoll``/``select`` call and a clock read.
+        """
+        if self._closed:
+            return []
+        events = self._selector.select(max(0.0, timeout_s))
+        if self._udp_peer_timeout_s is not None:
+            self._expire_silent_peers()
+        if not events:
+            return []
+        self._read_budget = READ_BUDGET_BYTES
+        received: list[tuple[Peer, mavlink2.MAVLink_message]] = []
+        for key, _mask in events:
+            source = key.data
+            if isinstance(source, _UdpEndpoint):
+                self._read_udp(source, received)
+            elif isinstance(source, Peer):
+                if source.connected:
+                    self._read_tcp(source, received)
+            else:
+                self._accept(source)
+        return received
+
+    def _read_udp(self, endpoint: _UdpEndpoint, received: list[tuple[Peer, Any]]) -> None:
+        for _ in range(MAX_READS_PER_SOCKET):
+            if self._read_budget <= 0:
+                return
+            try:
+                size, address = endpoint.socket.recvfrom_into(self._buffer)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                # An ICMP error reported on this socket (some systems do for unconnected UDP);
+                # reading it clears it, and the next datagram is still there.
+                continue
+            peer = endpoint.peers.get(address)
+            if peer is None:
+                if len(endpoint.peers) >= MAX_UDP_PEERS_PER_ENDPOINT:
+                    self.counters.udp_peers_refused += 1
+                    continue
+                peer = Peer(endpoint.spec, address, endpoint.socket, permanent=False)
+                endpoint.peers[address] = peer
+                self._peers_changed()
+            if size > READ_BUDGET_BYTES:
+                peer.counters.dropped += 1
+                size = READ_BUDGET_BYTES
+            self._read_budget -= size
+            self._feed(peer, self._view[:size], datagram=True, received=received)
+
+    def _read_tcp(self, peer: Peer, received: list[tuple[Peer, Any]]) -> None:
+        for _ in range(MAX_READS_PER_SOCKET):
+            if self._read_budget <= 0 or not peer.connected:
+                return
+            try:
+                size = peer._socket.recv_into(self._buffer, self._read_budget)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self._remove_tcp(peer)
+                return
+            if size == 0:
+                self._remove_tcp(peer)
+                return
+            self._read_budget -= size
+            self._feed(peer, self._view[:size], datagram=False, received=received)
+
+    def _accept(self, listener: _TcpListener) -> None:
+        for _ in range(MAX_ACCEPTS_PER_POLL):
+            try:
+                sock, address = listener.socket.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.counters.accept_errors += 1
+                return
+            try:
+                sock.setblocking(False)
+                # Telemetry is many small frames: send each now rather than coalescing.
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError:
+                self.counters.accept_errors += 1
+                sock.close()
+                continue
+            peer = Peer(listener.spec, tuple(address), sock, permanent=False)
+            self._tcp_peers[sock.fileno()] = peer
+            self._selector.register(sock, selectors.EVENT_READ, peer)
+            self._peers_changed()
+
+    def _feed(
+        self,
+        peer: Peer,
+        data: memoryview,
+        *,
+        datagram: bool,
+        received: list[tuple[Peer, Any]],
+    ) -> None:
+        """Parse ``data`` from ``peer`` and append its messages to ``received``.
+
+        Resynchronisation: pymavlink drops a frame with a bad checksum or length whole, by the
+        length its header claims, which can swallow the start of a good frame behind it (a
+        truncated frame followed by a whole one). Frames of unknown ids are no safer: without
+        the message's CRC_EXTRA their checksum cannot be checked, so garbage that starts with a
+        marker byte is one. So the bytes of such a frame from its next marker byte on are
+        parsed again, up to :data:`RESYNC_BUDGET_BYTES` per read; past the budget, frames are
+        dropped whole, as the C library does. (A genuine frame of an unknown message with a
+        marker byte inside may so add a few bad_crc/unknown/dropped counts.) A UDP datagram
+        holds whole frames, so bytes left over at its end are a truncated frame: they are
+        dropped, after the same re-scan, and never wait to swallow the next datagram.
+        """
+        parser = peer._parser
+        budget = RESYNC_BUDGET_BYTES
+        chunk: memoryview | bytes = data
+        while True:
+            try:
+                message = parser.parse_char(chunk)
+                while message is not None:
+                    frame = self._account(peer, message, received)
+                    start = _next_marker(frame) if frame is not None and budget > 0 else -1
+                    if frame is not None and start > 0:
+                        budget -= len(frame) - start
+                        rest = parser.buf[parser.buf_index :]
+                        _reset_parser(parser, bytes(frame[start:]) + rest)
+                    message = parser.parse_char(b"")
+            except Exception:
+                # Whatever pymavlink raises on hostile bytes must not stop the flight loop.
+                peer.counters.dropped += 1
+                _reset_parser(parser)
+            if not datagram or parser.buf_len() == 0:
+                return
+            leftover = bytes(parser.buf[parser.buf_index :])
+            peer.counters.dropped += 1
+            _reset_parser(parser)
+            start = _next_marker(leftover) if budget > 0 else -1
+            if start < 0:
+                return
+            budget -= len(leftover) - start
+            chunk = leftover[start:]
+
+    def _account(
+        self, peer: Peer, message: Any, received: list[tuple[Peer, Any]]
+    ) -> bytes | bytearray | None:
+        """Count ``message`` for ``peer``; keep it if good. Returns the bytes of a frame worth
+        re-scanning (bad CRC, bad length or flags, unknown id), else None."""
+        if isinstance(message, mavlink2.MAVLink_bad_data):
+            reason = str(message.reason)
+            if reason.startswith(_PREFIX_REASON):
+                peer.counters.dropped += 1
+                return None
+            if reason.startswith(_CRC_REASON):
+                peer.counters.bad_crc += 1
+            else:
+                peer.counters.dropped += 1
+            data: bytes | bytearray = message.data
+            return data
+        if isinstance(message, mavlink2.MAVLink_unknown):
+            peer.counters.unknown += 1
+            unknown: bytes | bytearray = message.get_msgbuf()
+            return unknown
+        if message.get_header().mlen > message.unpacker.size:
+            # pymavlink accepts a payload longer than the message and ignores the excess; no
+            # sender makes one, and refusing it removes most CRC collisions of garbage.
+            peer.counters.dropped += 1
+            oversized: bytes | bytearray = message.get_msgbuf()
+            return oversized
+        # Only a frame whose checksum held says anything about the peer.
+        if message.get_msgbuf()[0] == _V1_MARKER:
+            peer._seen_v1 = True
+        else:
+            peer._seen_v2 = True
+        first_frame = peer.last_heard_s is None
+        peer.last_heard_s = self._clock()
+        if first_frame and not peer.permanent:
+            # A UDP remote joins broadcasts only once it has sent a good MAVLink frame, so
+            # that a forged source address cannot make us stream telemetry at someone.
+            self._peers_changed()
+        peer.counters.received += 1
+        received.append((peer, message))
+        return None
+
+    # --- peers coming and going ----------------------------------------------------------
+
+    def _remove_tcp(self, peer: Peer, *, counted: bool = True) -> None:
+        if not peer.connected:
+            return
+        peer.connected = False
+        sock = peer._socket
+        self._tcp_peers.pop(sock.fileno(), None)
+        with contextlib.suppress(KeyError, ValueError):
+            self._selector.unregister(sock)
+        sock.close()
+        if counted:
+            self.counters.tcp_disconnects += 1
+        self._peers_changed()
+
+    def _expire_silent_peers(self) -> None:
+        """Forget UDP remotes silent for the timeout; checked at most once a second."""
+        now = self._clock()
+        if now < self._next_expiry_s or self._udp_peer_timeout_s is None:
+            return
+        self._next_expiry_s = now + 1.0
+        limit = now - self._udp_peer_timeout_s
+        changed = False
+        for endpoint in self._udp:
+            silent = [
+                address
+                for address, peer in endpoint.peers.items()
+                if not peer.permanent and (peer.last_heard_s is None or peer.last_heard_s < limit)
+            ]
+            for address in silent:
+                endpoint.peers.pop(address).connected = False
+                self.counters.peers_expired += 1
+                changed = True
+        if changed:
+            self._peers_changed()
+
+    def _peers_changed(self) -> None:
+        peers: list[Peer] = []
+        for endpoint in self._udp:
+            peers.extend(
+                peer
+                for peer in endpoint.peers.values()
+                if peer.permanent or peer.last_heard_s is not None
+            )
+        peers.extend(self._tcp_peers.values())
+        self._broadcast = tuple(peers)
+
+    # --- sending -------------------------------------------------------------------------
+
+    def send(self, message: mavlink2.MAVLink_message, peer: Peer | None = None) -> int:
+        """Send ``message`` to ``peer``, or to every peer when None; return how many took it.
+
+        Packed at most once per wire version, with one sequence number. Never raises for a
+        peer's trouble (counted in its ``counters``); raises :class:`MessageEncodeError` if the
+        message itself cannot be packed.
+        """
+        if self._closed:
+            return 0
+        targets: Iterable[Peer] = self._broadcast if peer is None else (peer,)
+        frames: dict[int, bytes] = {}
+        delivered = 0
+        for target in targets:
+            if not target.connected:
+                continue
+            frame = self._frames_for(message, target, frames)
+            if self._write(target, frame):
+                target.counters.sent += 1
+                delivered += 1
+        if frames:
+            self._encoder.seq = (self._encoder.seq + 1) % 256
+        return delivered
+
+    def _frames_for(self, message: Any, peer: Peer, frames: dict[int, bytes]) -> bytes:
+        """The frame of ``message`` for ``peer``'s wire version, packed on first need."""
+        version = 1 if peer.mavlink_version == 1 and message.id <= 255 else 2
+        frame = frames.get(version)
+        if frame is None:
+            frame = self._pack(message, version)
+            frames[version] = frame
+        return frame
+
+    def _pack(self, message: Any, version: int) -> bytes:
+        try:
+            frame = bytes(message.pack(self._encoder, force_mavlink1=version == 1))
+        except (struct.error, TypeError, ValueError, AttributeError, OverflowError) as error:
+            name = getattr(message, "msgname", type(message).__name__)
+            raise MessageEncodeError(f"cannot pack {name} as MAVLink {version}: {error}") from None
+        if version == 1:
+            frame = _without_extensions(frame, message)
+        return frame
+
+    def _write(self, peer: Peer, frame: bytes) -> bool:
+        if peer.kind is EndpointKind.TCPIN:
+            return self._write_tcp(peer, frame)
+        try:
+            peer._socket.sendto(frame, peer.address)
+        except OSError:
+            # Buffer full, nobody listening (ECONNREFUSED where reported), no route: this
+            # peer misses this message and nothing else happens.
+            peer.counters.send_dropped += 1
+            return False
+        return True
+
+    def _write_tcp(self, peer: Peer, frame: bytes) -> bool:
+        sock = peer._socket
+        pending = peer._tx_pending
+        try:
+            if pending:
+                sent = sock.send(pending, _SEND_FLAGS)
+                del pending[:sent]
+                if pending:
+                    peer.counters.send_dropped += 1
+                    return False
+            sent = sock.send(frame, _SEND_FLAGS)
+        except (BlockingIOError, InterruptedError):
+            peer.counters.send_dropped += 1
+            return False
+        except OSError:
+            self._remove_tcp(peer)
+            return False
+        if sent < len(frame):
+            # Keep the stream framed: the rest of this frame goes first next time.
+            pending.extend(frame[sent:])
+        return True
+
+
+def _next_marker(frame: bytes | bytearray) -> int:
+    """Index of the first start-of-frame marker after the first byte of ``frame``, or -1."""
+    found = [i for i in (frame.find(b"\xfd", 1), frame.find(b"\xfe", 1)) if i > 0]
+    return min(found) if found else -1
+
+
+def _without_extensions(frame: bytes, message: Any) -> bytes:
+    """A MAVLink 1 frame from pymavlink cut to the MAVLink 1 payload length, CRC redone."""
+    base = _V1_PAYLOAD_LENGTH.get(int(message.id))
+    length = frame[1]
+    if base is None or length <= base:
+        return frame
+    header = _V1_HEADER.pack(_V1_MARKER, base, frame[2], frame[3], frame[4], frame[5])
+    payload = frame[6 : 6 + base]
+    crc = mavlink2.x25crc(header[1:] + payload)
+    crc.accumulate(bytes([int(message.crc_extra)]))
+    return header + payload + _CRC.pack(crc.crc)
+
+
+__all__ = [
+    "SPEC_FORMS",
+    "EndpointInfo",
+    "EndpointKind",
+    "EndpointOpenError",
+    "EndpointSpec",
+    "EndpointSpecError",
+    "LinkCounters",
+    "MAVLink_message",
+    "MavlinkLinks",
+    "MessageEncodeError",
+    "Peer",
+    "PeerCounters",
+    "parse_endpoint",
+]

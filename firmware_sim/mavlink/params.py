@@ -1,0 +1,134 @@
+"""The MAVLink parameter protocol over the vehicle's parameter store.
+
+PARAM_REQUEST_LIST queues every index once for the requester, drained a budget at a time
+each tick so that a download never stalls the control loop; PARAM_REQUEST_READ answers by
+name or index; PARAM_SET stores the value with the *stored* type (MAVProxy always sends
+REAL32), answers with PARAM_VALUE and broadcasts the change on every link. A rejected set
+(unknown name, out of range, not finite, not an integer for an integer parameter) keeps the
+old value: the requester gets PARAM_VALUE with the old value (if the name exists), PARAM_ERROR
+and a STATUSTEXT that names the limit. Values travel C-cast: an integer parameter's value is
+the float of the integer.
+
+Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
+"""
+
+from collections import deque
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from firmware_sim.core.errors import ConfigError, FcsimError
+from firmware_sim.mavlink.interface import ParameterTable
+from firmware_sim.mavlink.link import Peer
+
+Send = Callable[[mavlink.MAVLink_message, Peer | None], None]
+StatusText = Callable[[int, str, Peer | None], None]
+
+
+def _name(raw: str | bytes) -> str:
+    text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else raw
+    return text.split("\0", 1)[0]
+
+
+class ParameterService:
+    """Answers the parameter messages of every ground station."""
+
+    def __init__(self, store: ParameterTable, send: Send, statustext: StatusText) -> None:
+        self.store = store
+        self._send = send
+        self._statustext = statustext
+        self._queue: deque[tuple[Peer, int]] = deque()
+
+    def value_message(self, index: int) -> mavlink.MAVLink_message:
+        """PARAM_VALUE of the parameter at ``index``."""
+        spec = self.store.spec_at(index)
+        return mavlink.MAVLink_param_value_message(
+            spec.name.encode("ascii"),
+            float(self.store.get(spec.name)),
+            int(spec.type),
+            self.store.count,
+            index,
+        )
+
+    def broadcast(self, name: str) -> None:
+        """Tell every link the current value of ``name`` (after any change)."""
+        self._send(self.value_message(self.store.index_of(name)), None)
+
+    def queue_all(self, peer: Peer) -> None:
+        """Queue every parameter for ``peer``."""
+        # A repeated request restarts the download instead of doubling it.
+        self._queue = deque(item for item in self._queue if item[0] is not peer)
+        self._queue.extend((peer, index) for index in range(self.store.count))
+
+    @property
+    def pending(self) -> int:
+        """PARAM_VALUE messages still queued."""
+        return len(self._queue)
+
+    def pump(self, budget: int) -> None:
+        """Send up to ``budget`` queued PARAM_VALUE messages."""
+        for _ in range(min(budget, len(self._queue))):
+            peer, index = self._queue.popleft()
+            self._send(self.value_message(index), peer)
+
+    def handle_param_request_list(self, peer: Peer, message: mavlink.MAVLink_message) -> None:
+        self.queue_all(peer)
+
+    def handle_param_request_read(self, peer: Peer, message: mavlink.MAVLink_message) -> None:
+        index = int(message.param_index)
+        name = _name(message.param_id)
+        if index < 0:
+            try:
+                index = self.store.index_of(name)
+            except ConfigError:
+                self._reject(peer, message, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                             f"PARAM {name!r} does not exist")  # fmt: skip
+                return
+        elif index >= self.store.count:
+            self._reject(peer, message, name, index, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                         f"PARAM index {index} beyond {self.store.count - 1}")  # fmt: skip
+            return
+        self._send(self.value_message(index), peer)
+
+    def handle_param_set(self, peer: Peer, message: mavlink.MAVLink_message) -> None:
+        name = _name(message.param_id)
+        try:
+            index = self.store.index_of(name)
+        except ConfigError:
+            self._reject(peer, message, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                         f"PARAM_SET {name!r}: no such parameter")  # fmt: skip
+            return
+        try:
+            result = self.store.set(name, float(message.param_value))
+        except ConfigError as error:
+            self._send(self.value_message(index), peer)  # the old value, unchanged
+            self._reject(
+                peer, message, name, index, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, str(error)
+            )
+            return
+        except FcsimError as error:  # valid, but it could not be persisted: refused, kept
+            self._send(self.value_message(index), peer)
+            self._reject(
+                peer, message, name, index, mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED, str(error)
+            )
+            return
+        if not result.changed:
+            self._send(self.value_message(index), peer)  # no change, so no broadcast
+
+    def _reject(
+        self,
+        peer: Peer,
+        request: mavlink.MAVLink_message,
+        name: str,
+        index: int,
+        error: int,
+        text: str,
+    ) -> None:
+        self._send(
+            mavlink.MAVLink_param_error_message(
+                request.get_srcSystem(), request.get_srcComponent(),
+                name.encode("ascii", "replace")[:16], index, error,
+            ),
+            peer,
+        )  # fmt: skip
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, text, peer)

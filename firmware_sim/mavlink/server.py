@@ -1,0 +1,133 @@
+"""The vehicle's MAVLink endpoint: dispatch, heartbeat, streams, parameter download pacing.
+
+The flight loop calls :meth:`MavlinkServer.service` once per tick with the vehicle's view:
+it reads whatever arrived on every link (non-blocking), hands each message to the
+``handle_<message_name>`` method of the service that owns it, sends the heartbeat and the
+streams that are due in vehicle time, and sends a budget of queued parameter values. Because
+this all happens between two control ticks, a parameter change always takes effect at a tick
+boundary, and there is no second thread to compete with the control loop.
+
+Messages addressed to another system are dropped, as the spec says; an error while handling a
+message is logged and reported in STATUSTEXT, and never escapes into the control loop.
+
+Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
+"""
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from firmware_sim.mavlink.commands import CommandService
+from firmware_sim.mavlink.identity import heartbeat_message
+from firmware_sim.mavlink.interface import ParameterTable, VehicleControl, VehicleView
+from firmware_sim.mavlink.link import MavlinkLinks, Peer
+from firmware_sim.mavlink.params import ParameterService
+from firmware_sim.mavlink.telemetry import BUILDERS, StreamScheduler
+
+log = logging.getLogger("mavlink")
+
+HEARTBEAT_INTERVAL_US = 1_000_000
+PARAM_BUDGET_PER_TICK = 8
+"""PARAM_VALUE messages sent per tick: 3200 a second at 400 Hz (the whole table in tens of
+milliseconds) while a tick's MAVLink work stays a small part of its period."""
+STATUSTEXT_CHUNK = 50
+
+
+class MavlinkServer:
+    """Every ground station's view of one vehicle."""
+
+    def __init__(
+        self,
+        links: MavlinkLinks,
+        store: ParameterTable,
+        vehicle: VehicleControl,
+        system_id: int,
+        software_version: str,
+        wall_clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.links = links
+        self.system_id = system_id
+        self.streams = StreamScheduler()
+        self.params = ParameterService(store, self.send, self.statustext)
+        self.commands = CommandService(
+            vehicle,
+            self.streams,
+            lambda: self.system_id,
+            self.send,
+            self.statustext,
+            software_version,
+        )
+        self._wall_clock = wall_clock
+        self.gcs_heard_at: float | None = None
+        """Wall-clock time of the last ground-station HEARTBEAT, None before the first."""
+        self._next_heartbeat_us = 0
+        self._statustext_id = 0
+        self._handlers: dict[str, Callable[[Peer, Any], None]] = {}
+        for service in (self.params, self.commands):
+            for attribute in dir(service):
+                if attribute.startswith("handle_"):
+                    self._handlers[attribute[len("handle_") :].upper()] = getattr(
+                        service, attribute
+                    )
+        store.subscribe(lambda name, value: self.params.broadcast(name))
+
+    def service(self, view: VehicleView) -> None:
+        """Once per tick: read and dispatch, then heartbeat, due streams, parameter values."""
+        self.commands.view = view
+        for peer, message in self.links.poll(0.0):
+            self.dispatch(peer, message)
+        if view.time_us >= self._next_heartbeat_us:
+            self.send(heartbeat_message(view))
+            self._next_heartbeat_us = max(self._next_heartbeat_us + HEARTBEAT_INTERVAL_US,
+                                          view.time_us)  # fmt: skip
+        for message_id in self.streams.due(view.time_us):
+            for message in BUILDERS[message_id](view):
+                self.send(message)
+        self.params.pump(PARAM_BUDGET_PER_TICK)
+
+    def dispatch(self, peer: Peer, message: Any) -> None:
+        """Hand one received message to its handler."""
+        name = message.get_type()
+        target = getattr(message, "target_system", 0)
+        if target not in (0, self.system_id):
+            return  # for another vehicle
+        if name == "HEARTBEAT":
+            if message.type == mavlink.MAV_TYPE_GCS:
+                self.gcs_heard_at = self._wall_clock()
+            return
+        handler = self._handlers.get(name)
+        if handler is None:
+            return  # a message this vehicle does not use
+        try:
+            handler(peer, message)
+        except Exception as error:
+            log.exception("handling %s from %s", name, peer)
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"{name} failed: {error}", peer)
+
+    def gcs_silent_s(self) -> float | None:
+        """Wall seconds since the last ground-station heartbeat; None if none was ever heard."""
+        if self.gcs_heard_at is None:
+            return None
+        return self._wall_clock() - self.gcs_heard_at
+
+    def send(self, message: mavlink.MAVLink_message, peer: Peer | None = None) -> None:
+        """Send to ``peer``, or to every link."""
+        self.links.send(message, peer)
+
+    def statustext(self, severity: int, text: str, peer: Peer | None = None) -> None:
+        """STATUSTEXT to every link (the requester too); long texts in 50-character chunks."""
+        log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
+                "%s", text)  # fmt: skip
+        raw = text.encode("ascii", "replace")
+        chunks = [raw[i : i + STATUSTEXT_CHUNK] for i in range(0, len(raw), STATUSTEXT_CHUNK)]
+        self._statustext_id = (self._statustext_id % 65535) + 1
+        multi = len(chunks) > 1
+        for sequence, chunk in enumerate(chunks or [b""]):
+            self.send(
+                mavlink.MAVLink_statustext_message(
+                    severity, chunk, self._statustext_id if multi else 0, sequence
+                )
+            )

@@ -1,0 +1,299 @@
+"""Outgoing telemetry: one function per MAVLink message, and the stream scheduler.
+
+Each ``<message>_message(view)`` builds one message from a :class:`VehicleView`; frames are
+converted by ``frames`` only. Stream rates follow vehicle time (simulated in lockstep), so a
+lockstep run sends the same telemetry per simulated second at any speed.
+
+Motor speeds are reported in SERVO_OUTPUT_RAW as PWM-like microseconds, 1000 + 1000·Ω/Ω_max
+(ArduPilot's range), so ground stations draw them on their usual scale.
+
+Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
+"""
+
+import math
+from collections.abc import Callable
+from typing import Any, TypeAlias
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.control import O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
+from firmware_sim.core.model import PELICAN
+from firmware_sim.core.state import S_PITCH, S_ROLL, S_ROLL_RATE, S_VX, S_X, S_YAW
+from firmware_sim.mavlink import frames
+from firmware_sim.mavlink.interface import VehicleView
+
+Message: TypeAlias = Any
+"""A pymavlink message object (pymavlink ships no type information)."""
+Builder: TypeAlias = Callable[[VehicleView], list[Message]]
+
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+"""Simulated sensors: all present, enabled and healthy, so ground stations' checks pass."""
+
+BATTERY_VOLTAGE_V = 12.0
+"""The Pelican's 12 V supply (section 2.1); the model has no battery discharge."""
+
+
+def _ms(view: VehicleView) -> int:
+    return view.time_us // 1000
+
+
+def _ned(view: VehicleView) -> tuple[FloatArray, FloatArray]:
+    position = frames.ned_from_world(view.state[S_X : S_X + 3])
+    velocity = frames.ned_from_world(view.state[S_VX : S_VX + 3])
+    return position, velocity
+
+
+def _global(view: VehicleView) -> tuple[float, float, float]:
+    position, _ = _ned(view)
+    home_ned = frames.ned_from_world(view.home_world)
+    return frames.global_from_ned(frames.Home(*view.home), position - home_ned)
+
+
+def attitude_message(view: VehicleView) -> list[Message]:
+    """ATTITUDE: FRD Euler angles and rates."""
+    roll, pitch, yaw = frames.frd_attitude(
+        view.state[S_ROLL], view.state[S_PITCH], view.state[S_YAW]
+    )
+    p, q, r = frames.frd_rates(*view.state[S_ROLL_RATE : S_ROLL_RATE + 3])
+    return [mavlink.MAVLink_attitude_message(_ms(view), roll, pitch, yaw, p, q, r)]
+
+
+def local_position_ned_message(view: VehicleView) -> list[Message]:
+    """LOCAL_POSITION_NED relative to home."""
+    position, velocity = _ned(view)
+    position = position - frames.ned_from_world(view.home_world)
+    return [mavlink.MAVLink_local_position_ned_message(_ms(view), *position, *velocity)]
+
+
+def global_position_int_message(view: VehicleView) -> list[Message]:
+    """GLOBAL_POSITION_INT around the home position."""
+    lat, lon, alt = _global(view)
+    _, velocity = _ned(view)
+    relative = view.state[S_X + 2] - view.home_world[2]
+    yaw = frames.frd_attitude(0.0, 0.0, view.state[S_YAW])[2]
+    return [
+        mavlink.MAVLink_global_position_int_message(
+            _ms(view),
+            frames.deg_e7(lat),
+            frames.deg_e7(lon),
+            frames.mm_from_m(alt),
+            frames.mm_from_m(relative),
+            frames.cm_s_from_m_s(velocity[0]),
+            frames.cm_s_from_m_s(velocity[1]),
+            frames.cm_s_from_m_s(velocity[2]),
+            frames.heading_cdeg(yaw),
+        )
+    ]
+
+
+def gps_raw_int_message(view: VehicleView) -> list[Message]:
+    """GPS_RAW_INT: a perfect 3-D fix (the plant's truth)."""
+    lat, lon, alt = _global(view)
+    _, velocity = _ned(view)
+    speed = math.hypot(velocity[0], velocity[1])
+    course = math.degrees(math.atan2(velocity[1], velocity[0])) % 360.0
+    return [
+        mavlink.MAVLink_gps_raw_int_message(
+            view.time_us,
+            mavlink.GPS_FIX_TYPE_3D_FIX,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000),
+            80,  # eph, cm: a good fix
+            120,
+            round(speed * 100),
+            round(course * 100) % 36000,
+            16,
+        )
+    ]
+
+
+def vfr_hud_message(view: VehicleView) -> list[Message]:
+    """VFR_HUD: speeds, heading, throttle (collective thrust command over its maximum)."""
+    _, velocity = _ned(view)
+    _, _, alt = _global(view)
+    speed = math.hypot(velocity[0], velocity[1])
+    yaw = frames.frd_attitude(0.0, 0.0, view.state[S_YAW])[2]
+    thrust = view.control[O_CONTROLS]
+    throttle = round(100 * min(max(thrust / PELICAN.max_collective_thrust, 0.0), 1.0))
+    return [
+        mavlink.MAVLink_vfr_hud_message(
+            speed, speed, frames.heading_cdeg(yaw) // 100, throttle, alt, -velocity[2]
+        )
+    ]
+
+
+def sys_status_message(view: VehicleView) -> list[Message]:
+    """SYS_STATUS: every simulated sensor healthy; the 12 V supply."""
+    health = SENSORS if view.plant_connected else 0
+    return [
+        mavlink.MAVLink_sys_status_message(
+            SENSORS, SENSORS, health, 0, round(BATTERY_VOLTAGE_V * 1000), -1, 100,
+            0, 0, 0, 0, 0, 0,
+        )
+    ]  # fmt: skip
+
+
+def battery_status_message(view: VehicleView) -> list[Message]:
+    """BATTERY_STATUS: one 3-cell 12 V pack, full."""
+    cells = [4000, 4000, 4000] + [65535] * 7
+    return [
+        mavlink.MAVLink_battery_status_message(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+            -1, -1, -1, 100,
+        )
+    ]  # fmt: skip
+
+
+def servo_output_raw_message(view: VehicleView) -> list[Message]:
+    """SERVO_OUTPUT_RAW: the commanded motor speeds as 1000-2000 µs."""
+    speeds = view.control[O_MOTOR : O_MOTOR + 4]
+    pwm = [round(1000 + 1000 * min(max(s / PELICAN.motor_speed_max, 0.0), 1.0)) for s in speeds]
+    return [
+        mavlink.MAVLink_servo_output_raw_message(view.time_us & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
+    ]
+
+
+def home_position_message(view: VehicleView) -> list[Message]:
+    """HOME_POSITION: the home parameters, local origin at home."""
+    lat, lon, alt = view.home
+    return [
+        mavlink.MAVLink_home_position_message(
+            round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, view.time_us,
+        )
+    ]  # fmt: skip
+
+
+def extended_sys_state_message(view: VehicleView) -> list[Message]:
+    """EXTENDED_SYS_STATE: landed state."""
+    if view.landed:
+        landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+    elif view.setpoint[5] > 0.05:  # P_VZ: climbing to a target
+        landed = mavlink.MAV_LANDED_STATE_TAKEOFF
+    else:
+        landed = mavlink.MAV_LANDED_STATE_IN_AIR
+    return [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)]
+
+
+DEBUG_NAMES = ("S_Z", "S_RLL", "S_PIT", "S_YAW")
+
+
+def named_value_float_message(view: VehicleView) -> list[Message]:
+    """NAMED_VALUE_FLOAT: sliding surfaces per channel, tick jitter and overruns."""
+    surfaces = view.control[O_DIAGNOSTICS : O_DIAGNOSTICS + 4]
+    values = [*zip(DEBUG_NAMES, surfaces, strict=True)]
+    values += [("JITTER_US", float(view.tick_jitter_us)), ("OVERRUNS", float(view.overruns))]
+    return [
+        mavlink.MAVLink_named_value_float_message(_ms(view), name.encode(), float(value))
+        for name, value in values
+    ]
+
+
+def debug_float_array_message(view: VehicleView) -> list[Message]:
+    """DEBUG_FLOAT_ARRAY "SMC": s, s_outer, equivalent, switching, integral parts (4 each,
+    channels z, φ, θ, ψ), then tick jitter (µs) and overruns."""
+    data = [float(v) for v in view.control[O_DIAGNOSTICS : O_DIAGNOSTICS + 20]]
+    data += [float(view.tick_jitter_us), float(view.overruns)]
+    data += [0.0] * (58 - len(data))
+    return [mavlink.MAVLink_debug_float_array_message(view.time_us, b"SMC", 1, data)]
+
+
+BUILDERS: dict[int, Builder] = {
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: sys_status_message,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: attitude_message,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned_message,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int_message,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int_message,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: vfr_hud_message,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw_message,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: home_position_message,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state_message,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status_message,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: named_value_float_message,
+    mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: debug_float_array_message,
+}
+"""Every message the vehicle can stream, by id."""
+
+DEFAULT_RATES_HZ: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 4.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 0.0,  # controller internals: off until requested
+    mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 0.0,
+}
+
+DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    ),
+    mavlink.MAV_DATA_STREAM_POSITION: (
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    ),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: (mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
+    mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+        mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    ),
+}
+"""REQUEST_DATA_STREAM groups, as ArduCopter maps them onto messages."""
+
+
+class StreamScheduler:
+    """Which streamed messages are due at a vehicle time; intervals in µs (0 = off)."""
+
+    def __init__(self) -> None:
+        self.intervals_us: dict[int, int] = {}
+        self._next_us: dict[int, int] = {}
+        for message_id, rate in DEFAULT_RATES_HZ.items():
+            self.set_rate(message_id, rate)
+
+    def set_interval(self, message_id: int, interval_us: int, now_us: int = 0) -> None:
+        """Stream ``message_id`` every ``interval_us`` (0 stops it)."""
+        self.intervals_us[message_id] = max(0, interval_us)
+        self._next_us[message_id] = now_us
+
+    def set_rate(self, message_id: int, rate_hz: float, now_us: int = 0) -> None:
+        """Stream ``message_id`` at ``rate_hz`` (0 stops it)."""
+        interval = round(1e6 / rate_hz) if rate_hz > 0 else 0
+        self.set_interval(message_id, interval, now_us)
+
+    def reset(self, message_id: int, now_us: int = 0) -> None:
+        """Back to the default rate."""
+        self.set_rate(message_id, DEFAULT_RATES_HZ.get(message_id, 0.0), now_us)
+
+    def due(self, now_us: int) -> list[int]:
+        """Message ids due at ``now_us``; each is then scheduled one interval later."""
+        due = []
+        for message_id, interval in self.intervals_us.items():
+            if interval > 0 and now_us >= self._next_us[message_id]:
+                due.append(message_id)
+                # Catch up without bursts after a pause: never schedule in the past.
+                self._next_us[message_id] = max(self._next_us[message_id] + interval, now_us)
+        return due
