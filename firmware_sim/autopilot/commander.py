@@ -2,7 +2,7 @@
 
 Modes (ArduCopter numbers): GUIDED (hold, take off, go to targets), LOITER (hold where the
 mode was entered), LAND (descend at LAND_SPEED, detect touchdown, disarm), RTL (climb to
-RTL_ALT if lower, fly home, land). AUTO arrives with missions.
+RTL_ALT if lower, fly home, land), AUTO (the uploaded mission, run by ``mission``).
 
 The setpoint never jumps: a reference point moves toward the target at WPNAV_SPEED
 horizontally and WPNAV_SPEED_UP / WPNAV_SPEED_DN vertically, and its velocity is handed on as
@@ -21,9 +21,12 @@ from enum import Enum
 
 import numpy as np
 
+from firmware_sim.autopilot.mission import MissionRunner, Report
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.errors import FcsimError
 from firmware_sim.core.guidance import P_VX, P_X, P_YAW, SETPOINT_SIZE
 from firmware_sim.core.state import S_VZ, S_X, S_YAW, S_Z
+from firmware_sim.mavlink import frames
 from firmware_sim.mavlink import interface as mavlink
 from firmware_sim.mavlink.interface import (
     MODE_AUTO,
@@ -34,6 +37,7 @@ from firmware_sim.mavlink.interface import (
     MODE_RTL,
     Outcome,
 )
+from firmware_sim.mavlink.missions import MissionItem
 from firmware_sim.parameters.store import ParameterStore
 
 TOUCHDOWN_HEIGHT_M = 0.05
@@ -55,9 +59,16 @@ class Motors(Enum):
 class Commander:
     """Arming state, mode and navigation of one vehicle; implements ``VehicleControl``."""
 
-    def __init__(self, store: ParameterStore, home_world: FloatArray) -> None:
+    def __init__(self, store: ParameterStore, home_world: FloatArray, home: frames.Home) -> None:
         self.store = store
         self.home_world = np.asarray(home_world, dtype=np.float64).copy()
+        self.home = home
+        self.mission: list[MissionItem] = []
+        """The mission in force (item 0 is home), kept current by the mission protocol."""
+        self.mission_current = 1
+        self.mission_report: Report | None = None
+        self._runner: MissionRunner | None = None
+        self._speed_override: float | None = None
         self.armed = False
         self.mode = MODE_LOITER
         self.landed = True
@@ -74,6 +85,8 @@ class Commander:
         self._time_us = 0
         self._state = np.zeros(12)
         self._gcs_failsafe = False
+        self._mission_landing = False
+        self._mission_return = False
 
     # -- VehicleControl ---------------------------------------------------------------------
 
@@ -108,13 +121,36 @@ class Commander:
         if mode not in MODE_NAMES:
             return Outcome(mavlink.RESULT_UNSUPPORTED, f"mode {mode} does not exist here")
         if mode == MODE_AUTO:
-            return Outcome(mavlink.RESULT_DENIED, "AUTO: no mission loaded")
+            return self.start_mission(self.mission_current)
+        self._runner = None
+        self._speed_override = None
+        self._mission_landing = self._mission_return = False
         self.mode = mode
         self._rtl_phase = 0
         self._low_since_us = None
         if mode in (MODE_GUIDED, MODE_LOITER):
             self._hold_here()
         self._say(mavlink.SEVERITY_INFO, f"Mode {MODE_NAMES[mode]}")
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def start_mission(self, first: int) -> Outcome:
+        """AUTO from item ``first``; the vehicle must be armed."""
+        if len(self.mission) < 2:
+            return Outcome(mavlink.RESULT_DENIED, "AUTO: no mission loaded")
+        if not self.armed:
+            return Outcome(mavlink.RESULT_DENIED, "AUTO: arm first")
+        if self.mission_report is None:
+            return Outcome(mavlink.RESULT_FAILED, "AUTO: no mission endpoint")
+        self.mode = MODE_AUTO
+        self._mission_landing = self._mission_return = False
+        self._rtl_phase = 0
+        self._low_since_us = None
+        if not self.landed:
+            self._hold_here()
+        self._runner = MissionRunner(
+            self.mission, self.home, self.home_world, self, self.mission_report, first
+        )
+        self._say(mavlink.SEVERITY_INFO, f"Mode AUTO from item {first}")
         return Outcome(mavlink.RESULT_ACCEPTED)
 
     def takeoff(self, altitude_m: float) -> Outcome:
@@ -197,9 +233,15 @@ class Commander:
         if self.critical:
             self._fill(setpoint_out, state[S_X : S_X + 3], np.zeros(3))
             return Motors.IDLE
+        if self._runner is not None:
+            self._runner.step(time_us)
+            if self._runner is not None and self._runner.finished:
+                self._runner = None
+                if not self.landed:
+                    self.set_mode(MODE_LOITER)  # a mission that ends in the air holds there
         if self._landing:
             self._descend(time_us, state)
-        elif self.mode == MODE_RTL:
+        elif self._returning:
             self._return(state)
         if self.landed:
             self._fill(setpoint_out, state[S_X : S_X + 3], np.zeros(3))
@@ -211,14 +253,65 @@ class Commander:
     # -- internals --------------------------------------------------------------------------
 
     @property
+    def _returning(self) -> bool:
+        return self.mode == MODE_RTL or (self.mode == MODE_AUTO and self._mission_return)
+
+    @property
     def _landing(self) -> bool:
-        return self.mode == MODE_LAND or (self.mode == MODE_RTL and self._rtl_phase == 2)
+        return (
+            self.mode == MODE_LAND
+            or (self.mode == MODE_AUTO and self._mission_landing)
+            or (self._returning and self._rtl_phase == 2)
+        )
+
+    # -- mission.Navigation -------------------------------------------------------------------
+
+    def reference(self) -> FloatArray:
+        return self._position.copy()
+
+    def vehicle_position(self) -> FloatArray:
+        return self._state[S_X : S_X + 3].copy()
+
+    def fly_to(self, target: FloatArray) -> None:
+        self._target = np.asarray(target, dtype=np.float64).copy()
+
+    def arrived(self) -> bool:
+        return bool(np.linalg.norm(self._target - self._position) < ARRIVAL_M)
+
+    def is_landed(self) -> bool:
+        return self.landed
+
+    def start_takeoff(self, altitude_world: float) -> None:
+        self.landed = False
+        self._position = self._state[S_X : S_X + 3].copy()
+        self._target = self._position.copy()
+        self._target[2] = altitude_world
+
+    def start_landing(self) -> None:
+        self._mission_landing = True
+
+    def start_return(self) -> None:
+        self._mission_return = True
+        self._rtl_phase = 0
+
+    def set_speed(self, speed_m_s: float | None) -> None:
+        self._speed_override = speed_m_s
+
+    def set_parameter(self, index: int, value: float) -> None:
+        name = self.store.spec_at(index).name
+        try:
+            self.store.set(name, value)
+        except FcsimError as error:
+            self._say(mavlink.SEVERITY_WARNING, f"Mission: {error}")
+
+    def acceptance_radius(self) -> float:
+        return float(self.store.get("WPNAV_RADIUS"))
 
     def _advance(self, dt: float) -> None:
         """Move the reference point toward the target at the navigation speeds."""
         offset = self._target - self._position
         horizontal = math.hypot(offset[0], offset[1])
-        speed_xy = float(self.store.get("WPNAV_SPEED"))
+        speed_xy = self._speed_override or float(self.store.get("WPNAV_SPEED"))
         if offset[2] > 0:
             speed_z = float(self.store.get("WPNAV_SPEED_UP"))
         elif self._landing:
@@ -258,6 +351,8 @@ class Commander:
                 self._low_since_us = time_us
             elif time_us - self._low_since_us >= TOUCHDOWN_HOLD_US:
                 self.landed = True
+                if self._runner is not None:
+                    self._runner.step(time_us)  # the landing item is reached on touchdown
                 self._disarm("Landed: disarming")
         else:
             self._low_since_us = None

@@ -46,6 +46,9 @@ class ScriptedControl:
     def reset_parameters(self) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
+    def start_mission(self, first: int) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
     def plant_link(self, connected: bool) -> None:
         self.plant_connected = connected
 
@@ -93,3 +96,19 @@ class GroundStations:
         for severity, text in self.vehicle.messages:
             self.server.statustext(severity, text)
         self.vehicle.messages.clear()
+
+
+class MissionEvents:
+    """Mission progress from the commander's runner to every ground station."""
+
+    def __init__(self, server: MavlinkServer) -> None:
+        self.server = server
+
+    def current(self, seq: int) -> None:
+        self.server.missions.set_current(seq)
+
+    def reached(self, seq: int) -> None:
+        self.server.missions.reached(seq)
+
+    def say(self, text: str) -> None:
+        self.server.statustext(mavlink.SEVERITY_INFO, text)

@@ -14,6 +14,7 @@ import logging
 import math
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,8 @@ from firmware_sim.autopilot.flight import (
     ScriptedReference,
     SetpointSource,
 )
-from firmware_sim.autopilot.ground import GroundStations, ScriptedControl
+from firmware_sim.autopilot.ground import GroundStations, MissionEvents, ScriptedControl
+from firmware_sim.autopilot.mission import load_mission, save_mission
 from firmware_sim.autopilot.plant_link import PlantLink
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
@@ -53,7 +55,9 @@ from firmware_sim.core.sim import (
     MT_SQUARED_POSITION_ERROR,
     MT_UPRIGHT,
 )
+from firmware_sim.mavlink.frames import Home
 from firmware_sim.mavlink.link import MavlinkLinks
+from firmware_sim.mavlink.missions import MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.controller import parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS
@@ -272,6 +276,32 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
     return store
 
 
+def _mission_file(arguments: argparse.Namespace) -> Path | None:
+    """Where the mission persists: beside the parameters; a scripted flight keeps none."""
+    if arguments.trajectory != "none":
+        return None
+    parameters = arguments.params_file or Path("logs") / f"params-{arguments.vehicle}.parm"
+    path = parameters.with_name(f"mission-{arguments.vehicle}.json")
+    if arguments.wipe_params:
+        path.unlink(missing_ok=True)
+    return path
+
+
+def _mission_keeper(
+    vehicle: Commander | ScriptedControl, path: Path | None
+) -> Callable[[list[MissionItem]], None]:
+    """What happens to an accepted mission: the commander flies it, the file keeps it."""
+
+    def keep(items: list[MissionItem]) -> None:
+        if isinstance(vehicle, Commander):
+            vehicle.mission = list(items)
+            vehicle.mission_current = 1
+        if path is not None:
+            save_mission(path, items)
+
+    return keep
+
+
 def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> FlightConfig:
     return FlightConfig(
         model=PELICAN,
@@ -326,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         vehicle: Commander | ScriptedControl
         source: SetpointSource
         if kind is None:
-            vehicle = Commander(store, home_world)
+            vehicle = Commander(store, home_world, Home(*home))
             source = vehicle
         else:
             vehicle = ScriptedControl()
@@ -334,9 +364,22 @@ def main(argv: list[str] | None = None) -> int:
         observer = None
         if specs:
             links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")))
+            mission_file = _mission_file(arguments)
             server = MavlinkServer(
-                links, store, vehicle, int(store.get("SYSID_THISMAV")), __version__
+                links,
+                store,
+                vehicle,
+                int(store.get("SYSID_THISMAV")),
+                __version__,
+                on_mission_change=_mission_keeper(vehicle, mission_file),
             )
+            if isinstance(vehicle, Commander) and mission_file is not None:
+                items, warning = load_mission(mission_file)
+                if warning:
+                    log.warning("%s", warning)
+                server.missions.load(items)
+                vehicle.mission = items
+                vehicle.mission_report = MissionEvents(server)
             observer = GroundStations(server, vehicle, home, home_world)
         if not arguments.no_plant:
             plant = start_plant(

@@ -179,7 +179,14 @@ def simulate(
     metrics = np.zeros((batch, METRIC_SIZE))
     records = np.zeros((batch, rows, RECORD_SIZE))
     for vehicle in prange(batch):
-        state = states[vehicle]
+        # Thread-local copies: a view of a shared array bumps the shared array's reference
+        # count (an atomic on one cache line that both cores then fight over) every time a
+        # kernel slices it; copies keep every tick's slicing on this thread's own memory.
+        state = states[vehicle].copy()
+        vehicle_gains = gains[vehicle].copy()
+        vehicle_faults = faults[vehicle].copy()
+        vehicle_params = reference_params[vehicle].copy()
+        vehicle_model = model.copy()
         memory = np.zeros(MEMORY_SIZE)
         setpoint = np.empty(SETPOINT_SIZE)
         control = np.empty(CONTROL_OUTPUT_SIZE)
@@ -192,14 +199,14 @@ def simulate(
         metric[MT_UPRIGHT] = 1.0
         for tick in range(ticks):
             time_s = tick * dt
-            reference_one(reference_kind, reference_params[vehicle], time_s, setpoint)
+            reference_one(reference_kind, vehicle_params, time_s, setpoint)
             controller_tick_one(
-                state, setpoint, gains[vehicle], model, dt, memory, control, control_scratch
+                state, setpoint, vehicle_gains, vehicle_model, dt, memory, control, control_scratch
             )
             # Metrics and record describe the tick's start: state, targets, fresh command.
             update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
             if record_every > 0 and tick % record_every == 0:
-                active_faults_one(faults[vehicle], time_s, active)
+                active_faults_one(vehicle_faults, time_s, active)
                 fill_record_one(
                     records[vehicle, tick // record_every],
                     time_s,
@@ -212,12 +219,13 @@ def simulate(
             plant_tick_one(
                 state,
                 control[0:4],
-                faults[vehicle],
-                model,
+                vehicle_faults,
+                vehicle_model,
                 tick * substeps,
                 sim_rate_hz,
                 substeps,
                 plant_scratch,
                 plant,
             )
+        states[vehicle] = state
     return states, metrics, records

@@ -49,9 +49,13 @@ class CommandService:
         send: Send,
         statustext: StatusText,
         software_version: str,
+        mission_current: Callable[[], int],
+        set_mission_current: Callable[[int], Outcome],
     ) -> None:
         self.vehicle = vehicle
         self.software_version = software_version
+        self.mission_current = mission_current
+        self.set_mission_current = set_mission_current
         self.streams = streams
         self._system_id = system_id
         self._send = send
@@ -160,6 +164,13 @@ class CommandService:
             return ACCEPTED  # parameters are always persisted; read/write are no-ops
         return Outcome(mavlink.MAV_RESULT_UNSUPPORTED, f"storage action {p[0]} unsupported")
 
+    def _mission_start(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+        first = round(p[0])
+        return self.vehicle.start_mission(first if first > 0 else self.mission_current())
+
+    def _set_mission_current(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+        return self.set_mission_current(round(p[0]))
+
     _COMMANDS: ClassVar[
         dict[int, Callable[["CommandService", Peer, list[float], int | None], Outcome]]
     ] = {
@@ -174,6 +185,8 @@ class CommandService:
         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
         mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
         mavlink.MAV_CMD_PREFLIGHT_STORAGE: _storage,
+        mavlink.MAV_CMD_MISSION_START: _mission_start,
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
     }
     _NO_NAN: ClassVar[frozenset[int]] = frozenset(
         {

@@ -105,6 +105,9 @@ class VehicleControl(Protocol):
     def reset_parameters(self) -> Outcome:
         """Every parameter back to its default (MAV_CMD_PREFLIGHT_STORAGE)."""
 
+    def start_mission(self, first: int) -> Outcome:
+        """AUTO from mission item ``first`` (MAV_CMD_MISSION_START, mode AUTO)."""
+
 
 class ParameterSpec(Protocol):
     """What the parameter protocol needs of one declared parameter."""

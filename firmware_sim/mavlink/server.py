@@ -22,8 +22,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.mavlink.commands import CommandService
 from firmware_sim.mavlink.identity import heartbeat_message
-from firmware_sim.mavlink.interface import ParameterTable, VehicleControl, VehicleView
+from firmware_sim.mavlink.interface import (
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    Outcome,
+    ParameterTable,
+    VehicleControl,
+    VehicleView,
+)
 from firmware_sim.mavlink.link import MavlinkLinks, Peer
+from firmware_sim.mavlink.missions import MissionItem, MissionProtocol
 from firmware_sim.mavlink.params import ParameterService
 from firmware_sim.mavlink.telemetry import BUILDERS, StreamScheduler
 
@@ -46,12 +54,16 @@ class MavlinkServer:
         vehicle: VehicleControl,
         system_id: int,
         software_version: str,
+        on_mission_change: Callable[[list[MissionItem]], None] = lambda items: None,
         wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.links = links
         self.system_id = system_id
         self.streams = StreamScheduler()
         self.params = ParameterService(store, self.send, self.statustext)
+        self.missions = MissionProtocol(
+            self.send, self.statustext, lambda: store.count, on_mission_change, wall_clock
+        )
         self.commands = CommandService(
             vehicle,
             self.streams,
@@ -59,6 +71,8 @@ class MavlinkServer:
             self.send,
             self.statustext,
             software_version,
+            lambda: self.missions.current,
+            self._set_mission_current,
         )
         self._wall_clock = wall_clock
         self.gcs_heard_at: float | None = None
@@ -66,7 +80,7 @@ class MavlinkServer:
         self._next_heartbeat_us = 0
         self._statustext_id = 0
         self._handlers: dict[str, Callable[[Peer, Any], None]] = {}
-        for service in (self.params, self.commands):
+        for service in (self.params, self.commands, self.missions):
             for attribute in dir(service):
                 if attribute.startswith("handle_"):
                     self._handlers[attribute[len("handle_") :].upper()] = getattr(
@@ -79,8 +93,10 @@ class MavlinkServer:
         self.commands.view = view
         for peer, message in self.links.poll(0.0):
             self.dispatch(peer, message)
+        self.missions.service()
         if view.time_us >= self._next_heartbeat_us:
             self.send(heartbeat_message(view))
+            self.missions.send_current()
             self._next_heartbeat_us = max(self._next_heartbeat_us + HEARTBEAT_INTERVAL_US,
                                           view.time_us)  # fmt: skip
         for message_id in self.streams.due(view.time_us):
@@ -106,6 +122,12 @@ class MavlinkServer:
         except Exception as error:
             log.exception("handling %s from %s", name, peer)
             self.statustext(mavlink.MAV_SEVERITY_ERROR, f"{name} failed: {error}", peer)
+
+    def _set_mission_current(self, seq: int) -> Outcome:
+        if not 0 < seq < len(self.missions.items):
+            return Outcome(RESULT_DENIED, f"mission item {seq} does not exist")
+        self.missions.set_current(seq)
+        return Outcome(RESULT_ACCEPTED)
 
     def gcs_silent_s(self) -> float | None:
         """Wall seconds since the last ground-station heartbeat; None if none was ever heard."""
