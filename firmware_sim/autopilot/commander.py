@@ -70,6 +70,8 @@ class Commander:
         self._runner: MissionRunner | None = None
         self._speed_override: float | None = None
         self.armed = False
+        self.armed_at_us: int | None = None
+        """Vehicle time of the last arming (fault start times count from it)."""
         self.mode = MODE_LOITER
         self.landed = True
         self.plant_connected = False
@@ -104,6 +106,7 @@ class Commander:
                     mavlink.RESULT_DENIED, f"PreArm: cannot arm in {MODE_NAMES[self.mode]}"
                 )
         self.armed = True
+        self.armed_at_us = self._time_us
         self.landed = self._state[S_Z] < LIFTOFF_HEIGHT_M
         self._hold_here()
         self._say(mavlink.SEVERITY_INFO, "Arming motors" + (" (forced)" if force else ""))
@@ -175,6 +178,28 @@ class Commander:
         self._target = np.asarray(position, dtype=np.float64).copy()
         if yaw is not None:
             self._yaw = yaw
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+        """MAV_CMD_INJECT_FAILURE for motors: OFF stops motor ``instance`` (0: all), OK heals
+        it; set through the FLT_* parameters, so there is one path to the plant."""
+        if not int(self.store.get("FAULT_ENABLE")):
+            return Outcome(mavlink.RESULT_DENIED, "fault injection disabled (FAULT_ENABLE 0)")
+        if unit != mavlink.FAILURE_UNIT_MOTOR:
+            return Outcome(mavlink.RESULT_UNSUPPORTED, f"failure unit {unit}: motors only")
+        if kind not in (mavlink.FAILURE_OK, mavlink.FAILURE_OFF):
+            return Outcome(mavlink.RESULT_UNSUPPORTED, f"failure type {kind}: OK and OFF only")
+        if not 0 <= instance <= 4:
+            return Outcome(mavlink.RESULT_DENIED, f"motor {instance} is not 0 (all) or 1..4")
+        motors = range(1, 5) if instance == 0 else [instance]
+        try:
+            self.store.set("FLT_START", -1.0)
+            for motor in motors:
+                self.store.set(f"FLT_SPD_M{motor}", 1.0 if kind == mavlink.FAILURE_OFF else 0.0)
+                if kind == mavlink.FAILURE_OK:
+                    self.store.set(f"FLT_THR_M{motor}", 0.0)
+        except FcsimError as error:
+            return Outcome(mavlink.RESULT_FAILED, str(error))
         return Outcome(mavlink.RESULT_ACCEPTED)
 
     def reset_parameters(self) -> Outcome:

@@ -7,6 +7,7 @@ Must not import: ``firmware_sim.plant``.
 import numpy as np
 
 from firmware_sim.autopilot.commander import Commander
+from firmware_sim.autopilot.faults import FaultTracker, describe
 from firmware_sim.autopilot.flight import FlightLoop
 from firmware_sim.autopilot.plant_link import PlantSample
 from firmware_sim.core.arrays import FloatArray
@@ -49,6 +50,9 @@ class ScriptedControl:
     def start_mission(self, first: int) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
     def plant_link(self, connected: bool) -> None:
         self.plant_connected = connected
 
@@ -70,6 +74,7 @@ class GroundStations:
         self.vehicle = vehicle
         self.home = home
         self.home_world = np.asarray(home_world, dtype=np.float64)
+        self.faults = FaultTracker()
 
     def on_tick(
         self, loop: FlightLoop, sample: PlantSample, time_us: int, plant_fresh: bool
@@ -88,14 +93,33 @@ class GroundStations:
             plant_connected=self.vehicle.plant_connected,
             home=self.home,
             home_world=self.home_world,
+            active_faults=sample.active_faults,
             tick_jitter_us=loop.tick_jitter_us,
             overruns=loop.overruns,
         )
         self.server.service(view)
         self.vehicle.ground_station(self.server.gcs_silent_s())
+        if isinstance(self.vehicle, Commander):
+            self._apply_faults(loop, time_us)
         for severity, text in self.vehicle.messages:
             self.server.statustext(severity, text)
         self.vehicle.messages.clear()
+
+    def _apply_faults(self, loop: FlightLoop, time_us: int) -> None:
+        """Hand the plant a new fault schedule when the fault parameters or arming changed;
+        announce what the plant acknowledged."""
+        assert isinstance(self.vehicle, Commander)
+        armed_at = self.vehicle.armed_at_us
+        change = self.faults.update(
+            loop.store.snapshot(), None if armed_at is None else armed_at / 1e6, time_us / 1e6
+        )
+        if change is None:
+            return
+        vector, specs = change
+        applied = loop.link.send_faults(vector)
+        self.server.statustext(
+            mavlink.SEVERITY_WARNING, f"{describe(specs)} (plant ack #{applied.sequence})"
+        )
 
 
 class MissionEvents:

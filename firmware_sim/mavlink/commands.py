@@ -137,7 +137,7 @@ class CommandService:
 
     def _set_interval(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
         message_id, interval = int(p[0]), int(p[1])
-        if message_id not in BUILDERS:
+        if message_id not in BUILDERS or message_id < 0:
             return Outcome(mavlink.MAV_RESULT_DENIED, f"message {message_id} cannot be streamed")
         now = self.view.time_us if self.view is not None else 0
         if interval == 0:
@@ -171,6 +171,9 @@ class CommandService:
     def _set_mission_current(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
         return self.set_mission_current(round(p[0]))
 
+    def _inject_failure(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+        return self.vehicle.inject_failure(round(p[0]), round(p[1]), round(p[2]))
+
     _COMMANDS: ClassVar[
         dict[int, Callable[["CommandService", Peer, list[float], int | None], Outcome]]
     ] = {
@@ -187,6 +190,7 @@ class CommandService:
         mavlink.MAV_CMD_PREFLIGHT_STORAGE: _storage,
         mavlink.MAV_CMD_MISSION_START: _mission_start,
         mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
+        mavlink.MAV_CMD_INJECT_FAILURE: _inject_failure,
     }
     _NO_NAN: ClassVar[frozenset[int]] = frozenset(
         {

@@ -31,6 +31,9 @@ STATE_BOOT: int = mavlink.MAV_STATE_BOOT
 STATE_STANDBY: int = mavlink.MAV_STATE_STANDBY
 STATE_ACTIVE: int = mavlink.MAV_STATE_ACTIVE
 STATE_CRITICAL: int = mavlink.MAV_STATE_CRITICAL
+FAILURE_UNIT_MOTOR: int = mavlink.FAILURE_UNIT_SYSTEM_MOTOR
+FAILURE_OK: int = mavlink.FAILURE_TYPE_OK
+FAILURE_OFF: int = mavlink.FAILURE_TYPE_OFF
 
 # ArduCopter custom-mode numbers of the modes the emulator has (DESIGN.md section 4 point 5).
 MODE_AUTO = 3
@@ -80,6 +83,9 @@ class VehicleView:
     """Home latitude (deg), longitude (deg), altitude (m AMSL)."""
     home_world: FloatArray
     """(3,) home in the world frame, m."""
+    active_faults: FloatArray | None = None
+    """(9,) fault magnitudes the plant reports in force (speed loss ×4, thrust loss ×4, supply
+    drop): telemetry and logs only, never fed to the controller."""
     tick_jitter_us: int = 0
     overruns: int = 0
 
@@ -107,6 +113,9 @@ class VehicleControl(Protocol):
 
     def start_mission(self, first: int) -> Outcome:
         """AUTO from mission item ``first`` (MAV_CMD_MISSION_START, mode AUTO)."""
+
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+        """MAV_CMD_INJECT_FAILURE: FAILURE_UNIT, FAILURE_TYPE, instance (0 = all)."""
 
 
 class ParameterSpec(Protocol):

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from typing import Any, TypeAlias
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.core.arrays import FloatArray
@@ -213,7 +214,21 @@ def debug_float_array_message(view: VehicleView) -> list[Message]:
     return [mavlink.MAVLink_debug_float_array_message(view.time_us, b"SMC", 1, data)]
 
 
+FAULT_STREAM = -350
+"""Stream key of the "FAULTS" DEBUG_FLOAT_ARRAY (array_id 2), on at 1 Hz; negative so that it
+never collides with a message id (SET_MESSAGE_INTERVAL 350 controls the "SMC" array)."""
+
+
+def fault_array_message(view: VehicleView) -> list[Message]:
+    """DEBUG_FLOAT_ARRAY "FAULTS": active speed loss (motors 1-4), thrust loss (1-4), supply
+    drop, as the plant applies them."""
+    active = view.active_faults if view.active_faults is not None else np.zeros(9)
+    data = [float(v) for v in active] + [0.0] * (58 - len(active))
+    return [mavlink.MAVLink_debug_float_array_message(view.time_us, b"FAULTS", 2, data)]
+
+
 BUILDERS: dict[int, Builder] = {
+    FAULT_STREAM: fault_array_message,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: sys_status_message,
     mavlink.MAVLINK_MSG_ID_ATTITUDE: attitude_message,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned_message,
@@ -230,6 +245,7 @@ BUILDERS: dict[int, Builder] = {
 """Every message the vehicle can stream, by id."""
 
 DEFAULT_RATES_HZ: dict[int, float] = {
+    FAULT_STREAM: 1.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
