@@ -1,11 +1,82 @@
-"""Entry point of the ``gcs`` command.
+"""Entry point of the ``gcs`` command: a ground station on the command line, over MAVLink.
 
-Subcommands (params, mission, fault, logs, plot, tune) are registered here as they are written.
-Only ``main`` prints or chooses an exit status.
+    gcs [--connect URL] [--timeout S] params list [--filter GLOB]
+    gcs params get NAME | params set NAME VALUE | params load FILE [--dry-run]
+    gcs params save FILE | params diff FILE
+    gcs arm [--force] | disarm [--force] | mode NAME | takeoff ALT | land | rtl
+    gcs goto LAT LON ALT | goto-local N E D | watch [--count N]
+
+Each run connects (``--connect``, default ``tcp:127.0.0.1:5760``), does one thing through
+:class:`gcs_tools.client.Vehicle` and exits. Results go to stdout, errors to stderr. Exit
+status: 0 success; 1 the vehicle refused or the command failed (the message says what was
+refused and why); 2 a usage error; 3 a timeout (the message says what was waited for).
+
+While it runs, the client sends the ground-station HEARTBEAT; once it exits, the vehicle may
+count the ground station as lost (FS_GCS_ENABLE, FS_GCS_TIMEOUT) if it is flying and no other
+ground station is connected, as ArduCopter does.
+
+Only ``main`` prints or chooses an exit status. Must not import: ``firmware_sim`` beyond
+``core``, ``parameters`` and ``wire``.
 """
 
 import argparse
+import math
+import sys
+import threading
 from collections.abc import Sequence
+from typing import TextIO
+
+from firmware_sim.core.errors import FcsimError
+from gcs_tools.client import (
+    DEFAULT_TIMEOUT_S,
+    MODES,
+    Change,
+    Vehicle,
+    check_url,
+    filter_params,
+    shortest_float32,
+)
+from gcs_tools.errors import GcsTimeoutError, GcsUsageError
+
+DEFAULT_URL = "tcp:127.0.0.1:5760"
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_TIMEOUT = 3
+EXIT_INTERRUPTED = 130
+
+
+def _url(text: str) -> str:
+    try:
+        return check_url(text)
+    except GcsUsageError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def _mode(text: str) -> str:
+    if text.upper() not in MODES:
+        raise argparse.ArgumentTypeError(f"{text!r} unknown; modes are {', '.join(MODES)}")
+    return text.upper()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -13,22 +84,186 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gcs",
         description=(
-            "Ground-station tools for the fcsim flight-controller emulator: parameters, "
-            "missions, faults, logs, plots and the ESA tuner, all over MAVLink."
+            "Ground-station tools for the fcsim flight-controller emulator (or any "
+            "ArduCopter-like vehicle), over MAVLink. Exit status: 0 success, 1 refused or "
+            "failed, 2 usage error, 3 timeout."
         ),
     )
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.add_argument(
+        "--connect",
+        type=_url,
+        default=DEFAULT_URL,
+        metavar="URL",
+        help=f"tcp:H:P, udpout:H:P, udpin:H:P or udp:H:P (default {DEFAULT_URL})",
+    )
+    parser.add_argument(
+        "--timeout",
+        type=_positive,
+        default=DEFAULT_TIMEOUT_S,
+        metavar="S",
+        help=f"seconds to wait for the vehicle and for each answer (default {DEFAULT_TIMEOUT_S:g})",
+    )
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    params = commands.add_parser("params", help="list, get, set, load, save, diff parameters")
+    actions = params.add_subparsers(dest="action", metavar="ACTION")
+    listing = actions.add_parser("list", help="every parameter, NAME VALUE per line")
+    listing.add_argument("--filter", metavar="GLOB", help="only names matching GLOB (SMC_*)")
+    get = actions.add_parser("get", help="one parameter's value")
+    get.add_argument("name", metavar="NAME")
+    put = actions.add_parser("set", help="set a parameter; prints the value the vehicle echoed")
+    put.add_argument("name", metavar="NAME")
+    put.add_argument("value", type=float, metavar="VALUE")
+    load = actions.add_parser("load", help="set the values of a .parm file that differ")
+    load.add_argument("file", metavar="FILE")
+    load.add_argument("--dry-run", action="store_true", help="print the diff, set nothing")
+    save = actions.add_parser("save", help="write every parameter to a .parm file")
+    save.add_argument("file", metavar="FILE")
+    diff = actions.add_parser("diff", help="the values of a .parm file that differ (read-only)")
+    diff.add_argument("file", metavar="FILE")
+
+    arm = commands.add_parser("arm", help="arm the motors")
+    arm.add_argument("--force", action="store_true", help="skip the pre-arm checks (2989)")
+    disarm = commands.add_parser("disarm", help="disarm the motors")
+    disarm.add_argument("--force", action="store_true", help="even in flight (21196)")
+    mode = commands.add_parser("mode", help="switch flight mode: " + ", ".join(MODES))
+    mode.add_argument("name", type=_mode, metavar="NAME")
+    takeoff = commands.add_parser("takeoff", help="GUIDED, armed: climb to ALT m above home")
+    takeoff.add_argument("altitude", type=float, metavar="ALT")
+    goto = commands.add_parser("goto", help="GUIDED, flying: fly to LAT LON at ALT m above home")
+    goto.add_argument("lat", type=float, metavar="LAT")
+    goto.add_argument("lon", type=float, metavar="LON")
+    goto.add_argument("alt", type=float, metavar="ALT")
+    local = commands.add_parser("goto-local", help="GUIDED, flying: fly to N E D m from home")
+    local.add_argument("north", type=float, metavar="N")
+    local.add_argument("east", type=float, metavar="E")
+    local.add_argument("down", type=float, metavar="D")
+    commands.add_parser("land", help="land where the vehicle is")
+    commands.add_parser("rtl", help="return to launch and land")
+    watch = commands.add_parser("watch", help="print a line of telemetry per second")
+    watch.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N")
+    watch.add_argument(
+        "--interval", type=_positive, default=1.0, metavar="S", help="seconds between lines"
+    )
+    parser.set_defaults(params_parser=params)
     return parser
 
 
+def _value(value: float) -> str:
+    if math.isfinite(value) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return repr(shortest_float32(value))
+
+
+def _print_changes(changes: list[Change], out: TextIO, verb: str) -> None:
+    for change in changes:
+        print(f"{change.name:<16} {_value(change.old)} -> {_value(change.new)}", file=out)
+    print(f"{len(changes)} parameter(s) {verb}", file=out)
+
+
+def _watch(vehicle: Vehicle, count: int | None, interval: float, out: TextIO) -> None:
+    vehicle.wait_for(
+        lambda t: not math.isnan(t.relative_alt_m), vehicle.timeout_s, "GLOBAL_POSITION_INT"
+    )
+    pace = threading.Event()  # never set: wait() paces the output on the wall clock
+    printed = 0
+    texts = vehicle.statustexts()
+    seen = texts[-1].number if texts else 0
+    while count is None or printed < count:
+        if printed:
+            pace.wait(interval)
+        for text in vehicle.statustexts(after=seen):
+            print(f"STATUSTEXT {text.severity_name}: {text.text}", file=out)
+            seen = text.number
+        print(vehicle.telemetry().summary(), file=out, flush=True)
+        printed += 1
+
+
+def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    """Do what ``args`` ask of ``vehicle``; print the result on ``out``."""
+    command = args.command
+    if command == "params":
+        action = args.action
+        if action == "list":
+            for name, value in filter_params(vehicle.params(), args.filter).items():
+                print(f"{name:<16} {_value(value)}", file=out)
+        elif action == "get":
+            print(_value(vehicle.param(args.name)), file=out)
+        elif action == "set":
+            echoed = vehicle.set_param(args.name, args.value)
+            print(f"{args.name.upper()} = {_value(echoed)}", file=out)
+        elif action == "load":
+            changes = vehicle.load_params(args.file, dry_run=args.dry_run)
+            _print_changes(changes, out, "would change (dry run)" if args.dry_run else "changed")
+        elif action == "diff":
+            _print_changes(vehicle.diff_params(args.file), out, "differ")
+        elif action == "save":
+            values = vehicle.save_params(args.file)
+            print(f"saved {len(values)} parameters to {args.file}", file=out)
+        return
+    if command == "watch":
+        _watch(vehicle, args.count, args.interval, out)
+        return
+    if command == "arm":
+        vehicle.arm(force=args.force)
+        result = "armed"
+    elif command == "disarm":
+        vehicle.disarm(force=args.force)
+        result = "disarmed"
+    elif command == "mode":
+        vehicle.set_mode(args.name)
+        result = f"mode {args.name}"
+    elif command == "takeoff":
+        vehicle.takeoff(args.altitude)
+        result = f"taking off to {args.altitude:g} m"
+    elif command == "goto":
+        vehicle.goto(args.lat, args.lon, args.alt)
+        result = f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m"
+    elif command == "goto-local":
+        vehicle.goto_local(args.north, args.east, args.down)
+        result = f"going to NED {args.north:g}, {args.east:g}, {args.down:g} m"
+    elif command == "land":
+        vehicle.land()
+        result = "landing"
+    else:
+        vehicle.rtl()
+        result = "returning to launch"
+    print(result, file=out)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``gcs`` CLI; return the process exit status."""
+    """Run the ``gcs`` CLI; return the process exit status (0, 1 failed, 2 usage, 3 timeout)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
+        return exit_.code if isinstance(exit_.code, int) else EXIT_USAGE
     if args.command is None:
-        parser.print_help()
-        return 2
-    parser.error(f"unknown command {args.command!r}")  # unreachable until subcommands exist
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    if args.command == "params" and args.action is None:
+        args.params_parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.command == "params" and args.action in ("load", "diff"):
+            from firmware_sim.parameters import parm  # heavy import: only when needed
+
+            parm.read_parm(args.file)  # a malformed file fails before connecting
+        with Vehicle.connect(args.connect, timeout_s=args.timeout) as vehicle:
+            _run(args, vehicle, sys.stdout)
+    except GcsTimeoutError as error:
+        print(f"gcs: {error}", file=sys.stderr)
+        return EXIT_TIMEOUT
+    except GcsUsageError as error:
+        print(f"gcs: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except (FcsimError, OSError) as error:
+        # FcsimError: refused, rejected, lost link, a bad .parm file; OSError: a file.
+        print(f"gcs: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -390,7 +390,11 @@ class Commander:
         elif self._rtl_phase == 1 and np.linalg.norm(self._position - self._target) < ARRIVAL_M:
             if math.hypot(*(self._target[0:2] - self.home_world[0:2])) > ARRIVAL_M:
                 self._target = np.array([self.home_world[0], self.home_world[1], self._target[2]])
-            else:
+            elif math.hypot(*(state[S_X : S_X + 2] - self.home_world[0:2])) <= float(
+                self.store.get("WPNAV_RADIUS")
+            ):
+                # Descend once the vehicle, not only its reference point, is over home: the
+                # position loop trails a moving reference by k_d·v/k_p.
                 self._rtl_phase = 2
 
     def _disarm(self, text: str) -> None:

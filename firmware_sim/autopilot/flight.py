@@ -170,6 +170,22 @@ class FlightLoop:
         self._scratch = np.empty((9, CHANNEL_COUNT))
         self._stopped = np.zeros(MOTOR_COUNT)
         self._idle = np.full(MOTOR_COUNT, config.model.motor_speed_min)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the tick's kernels once on scratch copies: on a cold compile cache that takes
+        seconds, which must not happen inside the first lockstep tick (the plant would wait)."""
+        state = np.zeros(12)
+        state[2] = 1.0
+        setpoint = self.setpoint.copy()
+        reference_one(0, np.zeros(8), 0.0, setpoint)
+        gains = controller_gains(self.store.snapshot()).to_vector()
+        control = self.control.copy()
+        controller_tick_one(
+            state, setpoint, gains, self.model, self.dt, self.memory.copy(), control, self._scratch
+        )
+        update_metrics_one(new_metrics(1)[0], 0.0, 0.0, state, setpoint, control)
+        fill_record_one(np.zeros(72), 0.0, state, setpoint, control, np.zeros(9), np.zeros(9))
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""

@@ -150,11 +150,11 @@ class CommandService:
 
     def _get_interval(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
         message_id = int(p[0])
-        interval = self.streams.intervals_us.get(message_id, 0)
-        self._send(
-            mavlink.MAVLink_message_interval_message(message_id, interval if interval else -1),
-            peer,
-        )
+        if message_id not in BUILDERS or message_id < 0:
+            interval = 0  # the spec's "not available": this vehicle cannot stream it
+        else:
+            interval = self.streams.intervals_us.get(message_id, 0) or -1  # -1: "disabled"
+        self._send(mavlink.MAVLink_message_interval_message(message_id, interval), peer)
         return ACCEPTED
 
     def _storage(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
@@ -248,7 +248,12 @@ class CommandService:
             )
             return
         ned = np.array([message.x, message.y, message.z], dtype=np.float64)
-        if not np.all(np.isfinite(ned)) or self.view is None:
+        if not np.all(np.isfinite(ned)):
+            self._statustext(
+                mavlink.MAV_SEVERITY_WARNING, f"position target {ned.tolist()} not finite", peer
+            )
+            return
+        if self.view is None:
             return
         world = frames.world_from_ned(ned) + self.view.home_world
         self._report(peer, self.vehicle.goto(world, None))
@@ -258,6 +263,12 @@ class CommandService:
     ) -> None:
         if int(message.type_mask) & POSITION_IGNORED:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, "position targets need x, y and z", peer)
+            return
+        if not math.isfinite(message.alt):
+            self._statustext(
+                mavlink.MAV_SEVERITY_WARNING, f"position target altitude {message.alt} not finite",
+                peer,
+            )  # fmt: skip
             return
         outcome = self._goto_global(
             message.lat_int / 1e7, message.lon_int / 1e7, float(message.alt),

@@ -145,6 +145,8 @@ class MavlinkServer:
                 "%s", text)  # fmt: skip
         raw = text.encode("ascii", "replace")
         chunks = [raw[i : i + STATUSTEXT_CHUNK] for i in range(0, len(raw), STATUSTEXT_CHUNK)]
+        if len(chunks) > 1 and len(chunks[-1]) == STATUSTEXT_CHUNK:
+            chunks.append(b"")  # a full last chunk needs an empty one to mark the end
         self._statustext_id = (self._statustext_id % 65535) + 1
         multi = len(chunks) > 1
         for sequence, chunk in enumerate(chunks or [b""]):

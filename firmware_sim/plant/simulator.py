@@ -43,6 +43,14 @@ class PlantSimulator:
         self._faults_lock = threading.Lock()
         self._scratch = np.empty((8, STATE_SIZE))
         self._active = np.zeros(ACTIVE_SIZE)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run every kernel once now: on a cold compile cache that takes seconds, which must
+        happen before the plant answers anyone, not inside the first lockstep tick."""
+        self.advance(np.zeros(4), 1)
+        self.active_faults()
+        self.reset()
 
     def reset(self) -> None:
         """Back to rest at the initial pose, time zero; the fault schedule is kept."""

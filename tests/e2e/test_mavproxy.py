@@ -1,0 +1,337 @@
+"""MAVProxy as a real peer of the running vehicle, over TCP and over UDP: set and show a
+parameter, GUIDED, arm, take off to 5 m, LAND, disarm on touchdown.
+
+MAVProxy runs headless: interactive mode reading commands from a pipe (``--daemon`` and
+``--non-interactive`` never read stdin), only the modules the sequence needs
+(``--default-modules=param,mode,arm,cmdlong``; ``link`` always loads; no wx or matplotlib
+module), HOME, working directory and ``--state-basedir`` in the test's tmp dir so that it writes
+nothing into the repository, and unbuffered output so its prints can be waited for. It forwards
+the vehicle's traffic to ``--out``, where a pymavlink observer listens (``udpin``); a second
+pymavlink station on the vehicle's other endpoint reads the parameter from the vehicle itself.
+
+Synchronisation is never a sleep: every wait polls MAVProxy's output and the observer until a
+condition holds, inside a wall-clock bound that only a broken build reaches.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import select
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from firmware_sim.parameters.definitions import PARAMETERS
+from tests.support import Processes, VehicleProcess, free_udp_port, start_vehicle
+
+MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
+MODULES = "param,mode,arm,cmdlong"
+"""MAVProxy modules the sequence uses: parameters, modes, arming, take-off."""
+BOUND_S = 60.0
+"""Wall-clock bound of any one wait: generous, reached only when something is broken."""
+STOP_S = 10.0
+VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
+GUIDED, LAND = 4, 9
+ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+ALTITUDE_BAND_M = 0.3
+
+
+@pytest.fixture(autouse=True)
+def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
+    # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
+    monkeypatch.setenv("MAVLINK20", "1")
+
+
+def log_tail(vehicle: VehicleProcess, lines: int = 20) -> str:
+    """Whether the vehicle still runs and the end of its stderr, for assertion messages."""
+    code = vehicle.process.poll()
+    state = "vehicle running" if code is None else f"vehicle exited with {code}"
+    try:
+        text = vehicle.log_path.read_text(errors="replace")
+    except FileNotFoundError:
+        return f"{state}; no vehicle log"
+    return f"{state}; log tail:\n" + "\n".join(text.splitlines()[-lines:])
+
+
+class MavProxy:
+    """A headless MAVProxy fed commands on its stdin; its output goes to a file we read."""
+
+    def __init__(self, processes: Processes, master: str, out_port: int, home: Path) -> None:
+        home.mkdir()
+        self.output_path = home / "mavproxy.out"
+        command = [
+            sys.executable, str(MAVPROXY),
+            f"--master={master}",
+            f"--out=udpout:127.0.0.1:{out_port}",
+            f"--default-modules={MODULES}",
+            f"--state-basedir={home}",
+        ]  # fmt: skip
+        environment = {**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"}
+        with self.output_path.open("w") as output:
+            self.process: subprocess.Popen[str] = subprocess.Popen(
+                command, stdin=subprocess.PIPE, stdout=output, stderr=subprocess.STDOUT,
+                text=True, cwd=home, env=environment,
+            )  # fmt: skip
+        # The processes fixture kills it (and any child) whatever happens to the test.
+        processes.started.append(self.process)
+        self.read_to = 0
+
+    @property
+    def output(self) -> str:
+        return self.output_path.read_text(errors="replace")
+
+    def send(self, line: str) -> None:
+        assert self.process.stdin is not None
+        self.process.stdin.write(line + "\n")
+        self.process.stdin.flush()
+
+    def printed(self, pattern: str) -> re.Match[str] | None:
+        """``pattern`` in the output printed since the last match (which then moves on)."""
+        text = self.output
+        found = re.compile(pattern, re.MULTILINE).search(text, self.read_to)
+        if found is not None:
+            self.read_to = found.end()
+        return found
+
+    def stop(self) -> int | None:
+        """EOF on stdin ends MAVProxy's input loop; kill it if it does not go."""
+        if self.process.poll() is None:
+            assert self.process.stdin is not None
+            self.process.stdin.close()
+            try:
+                self.process.wait(STOP_S)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+
+class Observer:
+    """pymavlink on a udpin port: what MAVProxy forwards from the vehicle (``--out``), or a
+    direct station on one of the vehicle's endpoints."""
+
+    def __init__(self, url: str, vehicle: VehicleProcess, beating: bool) -> None:
+        self.vehicle = vehicle
+        self.beating = beating
+        self.conn: Any = mavutil.mavlink_connection(
+            url, source_system=254, source_component=191, dialect="ardupilotmega", retries=0
+        )
+        if url.startswith("udpout:"):
+            # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
+            # run, also system 1) may still send to a port number the kernel just reused.
+            host, port = url.split(":")[1:]
+            self.conn.port.connect((host, int(port)))
+        self.pending: deque[Any] = deque()
+        """Messages read from the socket that no wait on this station has looked at yet."""
+        self.texts: list[str] = []
+        self._beat_at = -math.inf
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def drain(self) -> None:
+        """Move every vehicle message waiting on the socket to :attr:`pending` (beating
+        first, if beating)."""
+        now = time.monotonic()
+        if self.beating and now - self._beat_at >= 0.2:
+            self.conn.mav.heartbeat_send(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+            self._beat_at = now
+        while (message := self.conn.recv_match(blocking=False)) is not None:
+            if message.get_type() == "BAD_DATA" or message.get_srcSystem() != VEHICLE_SYSTEM:
+                continue
+            self.pending.append(message)
+            if message.get_type() == "STATUSTEXT":
+                self.texts.append(str(message.text))
+
+
+class Scene:
+    """MAVProxy and the two pymavlink stations; every wait reads both stations, so that no
+    socket buffer overflows while the test looks at the other."""
+
+    def __init__(self, vehicle: VehicleProcess, direct: Observer, observer: Observer) -> None:
+        self.vehicle = vehicle
+        self.direct = direct
+        self.observer = observer
+        self.mavproxy: MavProxy | None = None
+
+    def wait(
+        self,
+        what: str,
+        station: Observer | None,
+        condition: Callable[[Any], bool],
+        types: tuple[str, ...] = (),
+    ) -> Any:
+        """Read both stations until the next message of ``types`` at ``station`` that
+        satisfies ``condition`` (with no station, until ``condition(None)``); what the other
+        station receives meanwhile waits in its :attr:`Observer.pending`. Fails naming
+        ``what``."""
+        deadline = time.monotonic() + BOUND_S
+        stations = (self.direct, self.observer)
+        while time.monotonic() < deadline:
+            if self.mavproxy is not None:
+                assert self.mavproxy.process.poll() is None, (
+                    f"{what}: MAVProxy exited with {self.mavproxy.process.returncode}:\n"
+                    f"{self.mavproxy.output}"
+                )
+            select.select([s.conn.fd for s in stations], [], [], 0.05)
+            for source in stations:
+                source.drain()
+            while station is not None and station.pending:
+                message = station.pending.popleft()
+                if message.get_type() in types and condition(message):
+                    return message
+            if station is None and condition(None):
+                return None
+        output = self.mavproxy.output[-3000:] if self.mavproxy is not None else "(not started)"
+        raise AssertionError(
+            f"{what}: not seen within {BOUND_S} s wall.\nMAVProxy output:\n{output}\n"
+            f"vehicle STATUSTEXT: {self.observer.texts or self.direct.texts}\n"
+            f"{log_tail(self.vehicle)}"
+        )
+
+    def printed(self, what: str, pattern: str) -> re.Match[str]:
+        """Wait for MAVProxy to print ``pattern`` (both stations keep being read)."""
+        assert self.mavproxy is not None
+        mavproxy = self.mavproxy
+        found: list[re.Match[str]] = []
+
+        def seen(_: Any) -> bool:
+            match = mavproxy.printed(pattern)
+            if match is not None:
+                found.append(match)
+            return bool(found)
+
+        self.wait(f"MAVProxy printing {pattern!r} ({what})", None, seen)
+        return found[0]
+
+
+@pytest.fixture
+def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
+    return start_vehicle(processes, tmp_path / "vehicle.parm")
+
+
+@pytest.fixture
+def stations(vehicle: VehicleProcess) -> Iterator[list[Observer]]:
+    made: list[Observer] = []
+    yield made
+    for station in made:
+        station.close()
+
+
+@pytest.mark.parametrize("transport", ["tcp", "udp"])
+def test_mavproxy_sets_a_parameter_takes_off_and_lands(
+    processes: Processes,
+    tmp_path: Path,
+    vehicle: VehicleProcess,
+    stations: list[Observer],
+    transport: str,
+) -> None:
+    assert MAVPROXY.exists(), f"no {MAVPROXY}: MAVProxy is a dev dependency (pip install .[dev])"
+    # A direct station on the other endpoint: the vehicle is up before MAVProxy starts, and
+    # parameters are read from the vehicle itself, not from MAVProxy's copy.
+    direct_url = vehicle.udp_url if transport == "tcp" else vehicle.tcp_url
+    deadline = time.monotonic() + BOUND_S
+    while True:
+        try:
+            direct = Observer(direct_url, vehicle, beating=True)
+            break
+        except ConnectionRefusedError:
+            assert vehicle.process.poll() is None, log_tail(vehicle)
+            assert time.monotonic() < deadline, f"{direct_url} not listening within {BOUND_S} s"
+            time.sleep(0.05)  # the firmware opens its listener after its imports
+    stations.append(direct)
+    out_port = free_udp_port()
+    observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
+    stations.append(observer)
+    scene = Scene(vehicle, direct, observer)
+    scene.wait(
+        "a STANDBY vehicle heartbeat on the direct station", direct,
+        lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, ("HEARTBEAT",),
+    )  # fmt: skip
+    master = (
+        f"tcp:127.0.0.1:{vehicle.tcp_port}" if transport == "tcp"
+        else f"udpout:127.0.0.1:{vehicle.udp_port}"
+    )  # fmt: skip
+    mavproxy = MavProxy(processes, master, out_port, tmp_path / "mavproxy")
+    scene.mavproxy = mavproxy
+    try:
+        fetched = scene.printed("parameter download", r"Received (\d+) parameters")
+        assert int(fetched.group(1)) == len(PARAMETERS), (
+            f"MAVProxy received {fetched.group(1)} parameters, the vehicle has {len(PARAMETERS)}"
+        )
+
+        mavproxy.send("param set SMC_Z_K 150")
+        scene.wait(
+            "the vehicle's PARAM_VALUE SMC_Z_K = 150 forwarded by MAVProxy", observer,
+            lambda m: m.param_id == "SMC_Z_K" and m.param_value == 150.0, ("PARAM_VALUE",),
+        )  # fmt: skip
+        scene.wait(
+            "the PARAM_VALUE SMC_Z_K = 150 broadcast to the direct station", direct,
+            lambda m: m.param_id == "SMC_Z_K" and m.param_value == 150.0, ("PARAM_VALUE",),
+        )  # fmt: skip
+        direct.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, b"SMC_Z_K", -1)
+        own = scene.wait(
+            "the vehicle's answer to PARAM_REQUEST_READ SMC_Z_K", direct,
+            lambda m: m.param_id == "SMC_Z_K", ("PARAM_VALUE",),
+        )  # fmt: skip
+        assert own.param_value == 150.0, f"vehicle reports SMC_Z_K = {own.param_value}"
+        mavproxy.send("param show SMC_Z_K")
+        shown = scene.printed("param show", r"^.*SMC_Z_K\s+(\S+)\s*$")
+        assert float(shown.group(1)) == 150.0, f"MAVProxy shows {shown.group(0)!r}"
+
+        mavproxy.send("mode GUIDED")
+        scene.wait("a GUIDED heartbeat", observer,
+                   lambda m: m.custom_mode == GUIDED, ("HEARTBEAT",))  # fmt: skip
+        scene.printed("mode ack", r"COMMAND_ACK: DO_SET_MODE: ACCEPTED")
+        mavproxy.send("arm throttle")
+        scene.wait("an armed heartbeat", observer,
+                   lambda m: bool(m.base_mode & ARMED), ("HEARTBEAT",))  # fmt: skip
+        scene.printed("arm ack", r"COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED")
+        mavproxy.send("takeoff 5")
+        scene.printed("take-off ack", r"COMMAND_ACK: NAV_TAKEOFF: ACCEPTED")
+        reached = scene.wait(
+            "relative_alt within 0.3 m of 5 m", observer,
+            lambda m: abs(m.relative_alt / 1000 - 5.0) <= ALTITUDE_BAND_M,
+            ("GLOBAL_POSITION_INT",),
+        )  # fmt: skip
+        # Hold for 2 vehicle seconds inside the band.
+        until_ms = reached.time_boot_ms + 2000
+        held: list[float] = []
+
+        def hold(m: Any) -> bool:
+            held.append(m.relative_alt / 1000)
+            return bool(m.time_boot_ms >= until_ms)
+
+        scene.wait("2 vehicle s at 5 m", observer, hold, ("GLOBAL_POSITION_INT",))
+        worst = max(abs(h - 5.0) for h in held)
+        assert worst <= ALTITUDE_BAND_M, (
+            f"after reaching 5 m the height varied {min(held):.2f}..{max(held):.2f} m, "
+            f"band ±{ALTITUDE_BAND_M} m"
+        )
+
+        mavproxy.send("mode LAND")
+        scene.wait("a LAND heartbeat", observer,
+                   lambda m: m.custom_mode == LAND, ("HEARTBEAT",))  # fmt: skip
+        scene.wait("a disarmed heartbeat after touchdown", observer,
+                   lambda m: not m.base_mode & ARMED, ("HEARTBEAT",))  # fmt: skip
+        landed = scene.wait("GLOBAL_POSITION_INT after touchdown", observer,
+                            lambda m: True, ("GLOBAL_POSITION_INT",))  # fmt: skip
+        assert landed.relative_alt < 100, f"disarmed at {landed.relative_alt} mm above home"
+        scene.printed("MAVProxy noticing the disarm", r"DISARMED")
+    finally:
+        code = mavproxy.stop()
+    assert code is not None, "MAVProxy still running after stop"
+    home = tmp_path / "mavproxy"
+    assert (home / "mav.tlog").exists(), f"MAVProxy wrote no telemetry log in {home}"
