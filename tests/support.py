@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from firmware_sim.testing import VehicleProcess, launch_vehicle
+
 FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
 PLANT = [sys.executable, "-m", "firmware_sim.plant.main"]
 RUN_BOUND_S = 300.0
@@ -88,48 +90,11 @@ def free_udp_port() -> int:
         return int(probe.getsockname()[1])
 
 
-class VehicleProcess:
-    """A running firmware-sim (with its plant) serving MAVLink on free loopback ports."""
-
-    def __init__(
-        self, process: subprocess.Popen[str], tcp_port: int, udp_port: int, log_path: Path
-    ) -> None:
-        self.process = process
-        self.log_path = log_path
-        """Where the firmware's (and plant's) stderr goes: read it in assertion messages."""
-        self.tcp_port = tcp_port
-        """firmware-sim serves ``tcpin`` here: connect with ``tcp:127.0.0.1:PORT``."""
-        self.udp_port = udp_port
-        """firmware-sim serves ``udpin`` here: connect with ``udpout:127.0.0.1:PORT``."""
-
-    @property
-    def tcp_url(self) -> str:
-        return f"tcp:127.0.0.1:{self.tcp_port}"
-
-    @property
-    def udp_url(self) -> str:
-        return f"udpout:127.0.0.1:{self.udp_port}"
-
-
 def start_vehicle(
     processes: Processes, params_file: Path, arguments: list[str] | None = None
 ) -> VehicleProcess:
     """Start an interactive vehicle (lockstep at 5x real time unless ``arguments`` say
     otherwise) with its parameters persisted in ``params_file``. Stopped by ``processes``."""
-    tcp_port, udp_port = free_tcp_port(), free_udp_port()
-    chosen = arguments if arguments is not None else ["--lockstep", "--speedup", "5"]
-    log_path = params_file.with_suffix(".log")
-    with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
-        process = processes.start(
-            [
-                *FIRMWARE,
-                "--zenoh-listen", zenoh_endpoint(),
-                "--mavlink", f"tcpin:127.0.0.1:{tcp_port}",
-                "--mavlink", f"udpin:127.0.0.1:{udp_port}",
-                "--params-file", str(params_file),
-                *chosen,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=log,
-        )  # fmt: skip
-    return VehicleProcess(process, tcp_port, udp_port, log_path)
+    vehicle = launch_vehicle(params_file, arguments)
+    processes.started.append(vehicle.process)
+    return vehicle

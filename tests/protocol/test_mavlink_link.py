@@ -650,8 +650,8 @@ def test_a_tcp_client_vanishing_while_we_send_is_dropped_without_raising(
 def test_sending_to_an_unreachable_udpout_target_does_not_raise(
     links: Callable[..., MavlinkLinks],
 ) -> None:
-    # Nothing listens on the first; the second is TEST-NET-1 (RFC 5737), unroutable or dropped.
-    link = links(f"udpout:127.0.0.1:{free_udp_port()}", "udpout:192.0.2.1:14550")
+    # Nothing listens on either (tests send only to loopback addresses).
+    link = links(f"udpout:127.0.0.1:{free_udp_port()}", f"udpout:127.0.0.1:{free_udp_port()}")
     for _ in range(20):
         link.send(vehicle_heartbeat())
         assert link.poll(0.01) == []

@@ -49,7 +49,11 @@ RULE_GCS = (
     "gcs_tools imports from firmware_sim only firmware_sim.core, .parameters and .wire "
     "(never firmware_sim.testing)"
 )
-RULE_NO_GCS = "firmware_sim never imports gcs_tools (gcs_tools talks to it over MAVLink)"
+RULE_NO_GCS = (
+    "firmware_sim never imports gcs_tools (gcs_tools talks to it over MAVLink), but for "
+    "firmware_sim.testing, the users' pytest plugin, which drives a vehicle with the client"
+)
+TEST_HARNESS = "firmware_sim.testing"
 RULE_RELATIVE = "a relative import must resolve inside the project"
 RULE_SYNTAX = "every project module must parse"
 
@@ -171,7 +175,7 @@ def broken_rules(importer: str, imported: str) -> list[str]:
         rules.append(RULE_PLANT_AUTOPILOT)
     if unit == GCS and within(imported, "firmware_sim") and target not in GCS_MAY_USE:
         rules.append(RULE_GCS)
-    if within(importer, "firmware_sim") and target == GCS:
+    if within(importer, "firmware_sim") and target == GCS and not within(importer, TEST_HARNESS):
         rules.append(RULE_NO_GCS)
     return rules
 

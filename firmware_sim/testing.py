@@ -1,0 +1,171 @@
+"""A pytest plugin for users' mission tests: a real vehicle in a few lines.
+
+Registered as the pytest entry point ``fcsim``, so installing the project is enough:
+
+    def test_takeoff(vehicle):
+        vehicle.set_mode("GUIDED")
+        vehicle.arm()
+        vehicle.takeoff(5)
+        vehicle.wait_altitude(5, tolerance=0.3, timeout_s=60)
+
+``vehicle`` starts plant and firmware in lockstep on free loopback ports (faster than real
+time, deterministic), yields a connected ``gcs_tools`` client, and stops both processes on
+teardown, also when the test fails. ``vehicle_factory(...)`` does the same with options: the
+controller, a gain preset or ``.parm`` file, faults, seed, speed-up. ``wait_vehicle_time``
+waits on simulated time, with a wall-clock bound.
+
+This module is the one place in ``firmware_sim`` that uses ``gcs_tools``: it is a test harness
+for users, not flight code.
+"""
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from gcs_tools.client import Vehicle
+from gcs_tools.errors import GcsTimeoutError
+
+FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
+CONNECT_BOUND_S = 120.0
+"""How long a vehicle may take to come up (a cold compile cache takes tens of seconds)."""
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port on 127.0.0.1 that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+@dataclass
+class VehicleProcess:
+    """A running firmware-sim (with its plant child) serving MAVLink on loopback."""
+
+    process: subprocess.Popen[str]
+    tcp_port: int
+    """``tcpin`` endpoint: connect with ``tcp:127.0.0.1:PORT``."""
+    udp_port: int
+    """``udpin`` endpoint: connect with ``udpout:127.0.0.1:PORT``."""
+    log_path: Path
+    """The firmware's and plant's stderr."""
+
+    @property
+    def tcp_url(self) -> str:
+        return f"tcp:127.0.0.1:{self.tcp_port}"
+
+    @property
+    def udp_url(self) -> str:
+        return f"udpout:127.0.0.1:{self.udp_port}"
+
+    def stop(self) -> None:
+        """Kill the firmware and its plant (the plant also stops by itself when orphaned)."""
+        children = Path(f"/proc/{self.process.pid}/task/{self.process.pid}/children")
+        with contextlib.suppress(OSError):
+            for pid in children.read_text().split():
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(int(pid), signal.SIGKILL)
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+
+
+def launch_vehicle(params_file: Path, arguments: list[str] | None = None) -> VehicleProcess:
+    """Start firmware-sim (lockstep at 5x real time unless ``arguments`` say otherwise) with
+    its parameters and mission persisted beside ``params_file``, on free loopback ports."""
+    tcp_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
+    chosen = arguments if arguments is not None else ["--lockstep", "--speedup", "5"]
+    log_path = params_file.with_suffix(".log")
+    with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
+        process = subprocess.Popen(
+            [
+                *FIRMWARE,
+                "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+                "--mavlink", f"tcpin:127.0.0.1:{tcp_port}",
+                "--mavlink", f"udpin:127.0.0.1:{udp_port}",
+                "--params-file", str(params_file),
+                *chosen,
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+            text=True,
+        )  # fmt: skip
+    return VehicleProcess(process, tcp_port, udp_port, log_path)
+
+
+def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT_BOUND_S) -> None:
+    """Wait until ``seconds`` more of vehicle (simulated) time have passed."""
+    start = vehicle.telemetry().time_boot_ms
+    vehicle.wait_for(
+        lambda t: t.time_boot_ms - start >= seconds * 1000,
+        bound_s,
+        f"{seconds:g} s of vehicle time",
+    )
+
+
+VehicleFactory = Callable[..., Vehicle]
+
+
+@pytest.fixture
+def vehicle_factory(tmp_path: Path) -> Iterator[VehicleFactory]:
+    """Make vehicles with options; every one is stopped when the test ends.
+
+    Options: ``controller`` ("regular" or "cascaded"), ``gains`` (a ``.parm`` file loaded
+    before the test flies), ``faults`` (``FLT_*`` parameter values, e.g. {"FLT_SPD_M2": 0.3,
+    "FLT_START": 20}), ``seed`` (SIM_SEED), ``speedup`` (lockstep cap, default 5; None runs
+    as fast as it goes), ``realtime`` (False).
+    """
+    started: list[tuple[VehicleProcess, Vehicle | None]] = []
+
+    def make(
+        controller: str | None = None,
+        gains: Path | str | None = None,
+        faults: dict[str, float] | None = None,
+        seed: int | None = None,
+        speedup: float | None = 5.0,
+        realtime: bool = False,
+    ) -> Vehicle:
+        arguments = [] if realtime else ["--lockstep"]
+        if speedup is not None and not realtime:
+            arguments += ["--speedup", str(speedup)]
+        index = len(started)
+        process = launch_vehicle(tmp_path / f"vehicle{index}.parm", arguments)
+        started.append((process, None))
+        try:
+            client = Vehicle.connect(process.tcp_url, timeout_s=CONNECT_BOUND_S)
+        except GcsTimeoutError as error:
+            raise GcsTimeoutError(
+                error.what, error.timeout_s, f"vehicle log: {process.log_path.read_text()}"
+            ) from error
+        started[index] = (process, client)
+        if controller is not None:
+            client.set_param("SMC_TYPE", {"regular": 0, "cascaded": 1}[controller])
+        if gains is not None:
+            client.load_params(gains)
+        if seed is not None:
+            client.set_param("SIM_SEED", seed)
+        for name, value in (faults or {}).items():
+            client.set_param(name, value)
+        return client
+
+    try:
+        yield make
+    finally:
+        for process, client in started:
+            if client is not None:
+                client.close()
+            process.stop()
+
+
+@pytest.fixture
+def vehicle(vehicle_factory: VehicleFactory) -> Vehicle:
+    """A vehicle with default parameters, connected, stopped when the test ends."""
+    return vehicle_factory()
