@@ -5,6 +5,15 @@
     gcs params save FILE | params diff FILE
     gcs arm [--force] | disarm [--force] | mode NAME | takeoff ALT | land | rtl
     gcs goto LAT LON ALT | goto-local N E D | watch [--count N]
+    gcs mission upload FILE | download FILE | clear | show | start
+    gcs mission helix FILE [--centre X Y] [--radius R] [--rate W] [--climb V] [--duration T]
+        [--start-height H] [--home LAT LON ALT] [--max-chord-error M]
+    gcs fault inject --motor N --type speed|thrust|supply --loss F [--at S]
+    gcs fault clear | fault show
+
+Mission files are QGC WPL 110 (``.txt``, ``.waypoints``, any other extension) or
+QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the paper's helix
+(eqs 31-33) as a mission file and needs no vehicle.
 
 Each run connects (``--connect``, default ``tcp:127.0.0.1:5760``), does one thing through
 :class:`gcs_tools.client.Vehicle` and exits. Results go to stdout, errors to stderr. Exit
@@ -24,19 +33,28 @@ import math
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TextIO
 
 from firmware_sim.core.errors import FcsimError
 from gcs_tools.client import (
     DEFAULT_TIMEOUT_S,
+    FAULT_KINDS,
+    FAULT_PARAMETERS,
+    GLOBAL_FRAMES,
     MODES,
+    MOTOR_COUNT,
     Change,
     Vehicle,
     check_url,
+    fault_parameter_names,
     filter_params,
+    mission_command_name,
+    mission_frame_name,
     shortest_float32,
 )
 from gcs_tools.errors import GcsTimeoutError, GcsUsageError
+from gcs_tools.missions import Helix, Mission, helix_mission, read_mission, write_mission
 
 DEFAULT_URL = "tcp:127.0.0.1:5760"
 EXIT_OK = 0
@@ -70,6 +88,40 @@ def _count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be 0 or more")
+    return value
+
+
+def _loss(text: str) -> float:
+    value = _finite(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"loss {text} is not in [0, 1]")
+    return value
+
+
+def _motor(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"motor {text!r} is not a whole number") from None
+    if not 0 <= value <= MOTOR_COUNT:
+        raise argparse.ArgumentTypeError(f"motor {text} is not 0 (all) or 1-{MOTOR_COUNT}")
     return value
 
 
@@ -145,7 +197,109 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument(
         "--interval", type=_positive, default=1.0, metavar="S", help="seconds between lines"
     )
-    parser.set_defaults(params_parser=params)
+    mission = commands.add_parser("mission", help="upload, download, clear, show, start, helix")
+    steps = mission.add_subparsers(dest="action", metavar="ACTION")
+    upload = steps.add_parser("upload", help="replace the vehicle's mission with FILE")
+    upload.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints (QGC WPL), .plan")
+    download = steps.add_parser("download", help="write the vehicle's mission to FILE")
+    download.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints, .plan")
+    steps.add_parser("clear", help="delete the vehicle's mission")
+    steps.add_parser("show", help="one line per item: seq, command, frame, params, lat, lon, alt")
+    steps.add_parser("start", help="fly the mission (MAV_CMD_MISSION_START, mode AUTO)")
+    helix = steps.add_parser("helix", help="write the paper's helix as a mission file (offline)")
+    defaults = Helix()
+    helix.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints, .plan")
+    helix.add_argument(
+        "--centre",
+        type=_finite,
+        nargs=2,
+        metavar=("X", "Y"),
+        default=[defaults.centre_x, defaults.centre_y],
+        help="centre in the world frame (x North, y West), m "
+        f"(default {defaults.centre_x:g} {defaults.centre_y:g})",
+    )
+    helix.add_argument(
+        "--radius",
+        type=_positive,
+        default=defaults.radius,
+        metavar="R",
+        help=f"m (default {defaults.radius:g})",
+    )
+    helix.add_argument(
+        "--rate",
+        type=_positive,
+        default=defaults.rate,
+        metavar="W",
+        help=f"angular rate, rad/s (default {defaults.rate:g})",
+    )
+    helix.add_argument(
+        "--climb",
+        type=_finite,
+        default=defaults.climb,
+        metavar="V",
+        help=f"climb rate, m/s (default {defaults.climb:g})",
+    )
+    helix.add_argument(
+        "--duration",
+        type=_positive,
+        default=defaults.duration,
+        metavar="T",
+        help=f"s (default {defaults.duration:g})",
+    )
+    helix.add_argument(
+        "--start-height",
+        type=_non_negative,
+        default=defaults.start_height,
+        metavar="H",
+        help=f"m above home (default {defaults.start_height:g})",
+    )
+    helix.add_argument(
+        "--home",
+        type=_finite,
+        nargs=3,
+        metavar=("LAT", "LON", "ALT"),
+        default=None,
+        help="home and start of the helix (default: the vehicle's default HOME_LAT, HOME_LON, "
+        "HOME_ALT)",
+    )
+    helix.add_argument(
+        "--max-chord-error",
+        type=_positive,
+        default=0.005,
+        metavar="M",
+        help="largest departure of a chord from the helix, m (default 0.005)",
+    )
+
+    fault = commands.add_parser("fault", help="inject, clear, show motor faults")
+    deeds = fault.add_subparsers(dest="action", metavar="ACTION")
+    inject = deeds.add_parser("inject", help="inject a motor fault (FLT_* parameters)")
+    inject.add_argument(
+        "--motor",
+        type=_motor,
+        required=True,
+        metavar="N",
+        help=f"1-{MOTOR_COUNT}, 0 all (a supply drop is always all)",
+    )
+    inject.add_argument(
+        "--type",
+        dest="kind",
+        choices=FAULT_KINDS,
+        required=True,
+        help="speed loss, thrust-effectiveness loss, or supply drop",
+    )
+    inject.add_argument(
+        "--loss", type=_loss, required=True, metavar="F", help="magnitude in [0, 1]"
+    )
+    inject.add_argument(
+        "--at",
+        type=_non_negative,
+        default=None,
+        metavar="SECONDS",
+        help="start this long after arming (FLT_START; default: now)",
+    )
+    deeds.add_parser("clear", help="heal every motor")
+    deeds.add_parser("show", help="the FLT_* parameters and the faults the plant applies")
+    parser.set_defaults(params_parser=params, mission_parser=mission, fault_parser=fault)
     return parser
 
 
@@ -179,6 +333,85 @@ def _watch(vehicle: Vehicle, count: int | None, interval: float, out: TextIO) ->
         printed += 1
 
 
+def mission_lines(mission: Mission) -> list[str]:
+    """One line per item, home first: seq, command name, frame name, param1-4, lat (x), lon
+    (y), alt (z)."""
+    lines = []
+    for seq, item in enumerate(mission.all_items()):
+        position = (
+            f"{item.x:.7f} {item.y:.7f}"
+            if item.frame in GLOBAL_FRAMES
+            else f"{item.x:g} {item.y:g}"
+        )
+        lines.append(
+            f"{seq:>4} {mission_command_name(item.command):<20} "
+            f"{mission_frame_name(item.frame):<20} "
+            + " ".join(_value(p) for p in item.params)
+            + f" {position} {item.z:.3f}"
+        )
+    return lines
+
+
+def _helix(args: argparse.Namespace, out: TextIO) -> None:
+    """Write the helix mission of ``args``; no vehicle involved."""
+    if args.home is None:
+        # The vehicle's defaults, from the one declaration (imported here: it pulls numba).
+        from firmware_sim.parameters import PARAMETERS
+
+        defaults = {spec.name: float(spec.default) for spec in PARAMETERS}
+        home = (defaults["HOME_LAT"], defaults["HOME_LON"], defaults["HOME_ALT"])
+    else:
+        home = (args.home[0], args.home[1], args.home[2])
+        if abs(home[0]) > 90 or abs(home[1]) > 180:
+            raise GcsUsageError(f"home {home[0]:g} {home[1]:g} is not a latitude and longitude")
+    helix = Helix(
+        centre_x=args.centre[0], centre_y=args.centre[1], radius=args.radius, rate=args.rate,
+        climb=args.climb, duration=args.duration, start_height=args.start_height,
+    )  # fmt: skip
+    mission = helix_mission(helix, *home, max_chord_error_m=args.max_chord_error)
+    write_mission(args.file, mission)
+    print(f"wrote {len(mission.all_items())} items (home, then the helix) to {args.file}", file=out)
+
+
+def _mission(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    action = args.action
+    if action == "upload":
+        mission = read_mission(args.file)
+        vehicle.upload_mission(mission)
+        print(f"uploaded {len(mission.all_items())} items from {args.file}", file=out)
+    elif action == "download":
+        mission = vehicle.download_mission()
+        write_mission(args.file, mission)
+        print(f"downloaded {vehicle.mission_count} items to {args.file}", file=out)
+    elif action == "clear":
+        vehicle.clear_mission()
+        print("mission cleared", file=out)
+    elif action == "show":
+        mission = vehicle.download_mission()
+        if vehicle.mission_count:
+            for line in mission_lines(mission):
+                print(line, file=out)
+    else:
+        vehicle.start_mission()
+        print(f"mission started (AUTO, item {vehicle.mission_progress().current})", file=out)
+
+
+def _fault(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    action = args.action
+    if action == "inject":
+        applied = vehicle.inject_fault(args.motor, args.kind, args.loss, args.at)
+        print(", ".join(f"{name} = {_value(v)}" for name, v in applied.items()), file=out)
+    elif action == "clear":
+        vehicle.clear_faults()
+        print("faults cleared: every FLT_* magnitude 0, SIM_ENGINE_MUL 1", file=out)
+    else:
+        state = vehicle.faults()
+        for name in FAULT_PARAMETERS:
+            print(f"{name:<16} {_value(state[name])}", file=out)
+        active = vehicle.active_faults()
+        print("active: " + (active.summary() if active else "no FAULTS array received"), file=out)
+
+
 def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     """Do what ``args`` ask of ``vehicle``; print the result on ``out``."""
     command = args.command
@@ -203,6 +436,12 @@ def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
         return
     if command == "watch":
         _watch(vehicle, args.count, args.interval, out)
+        return
+    if command == "mission":
+        _mission(args, vehicle, out)
+        return
+    if command == "fault":
+        _fault(args, vehicle, out)
         return
     if command == "arm":
         vehicle.arm(force=args.force)
@@ -241,14 +480,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    if args.command == "params" and args.action is None:
-        args.params_parser.print_help(sys.stderr)
+    if args.command in ("params", "mission", "fault") and args.action is None:
+        getattr(args, f"{args.command}_parser").print_help(sys.stderr)
         return EXIT_USAGE
     try:
         if args.command == "params" and args.action in ("load", "diff"):
             from firmware_sim.parameters import parm  # heavy import: only when needed
 
             parm.read_parm(args.file)  # a malformed file fails before connecting
+        if args.command == "mission" and args.action == "upload":
+            read_mission(args.file)  # a malformed file fails before connecting
+        if args.command == "fault" and args.action == "inject":
+            fault_parameter_names(args.motor, args.kind)  # a usage error needs no vehicle
+        if args.command == "mission" and args.action == "helix":
+            _helix(args, sys.stdout)
+            return EXIT_OK
         with Vehicle.connect(args.connect, timeout_s=args.timeout) as vehicle:
             _run(args, vehicle, sys.stdout)
     except GcsTimeoutError as error:
@@ -258,7 +504,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"gcs: {error}", file=sys.stderr)
         return EXIT_USAGE
     except (FcsimError, OSError) as error:
-        # FcsimError: refused, rejected, lost link, a bad .parm file; OSError: a file.
+        # FcsimError: refused, rejected, lost link, a bad .parm or mission file; OSError: a
+        # file.
         print(f"gcs: {error}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:

@@ -1,4 +1,5 @@
-"""A Python ground-station client of one MAVLink vehicle: parameters, arming, modes, flight.
+"""A Python ground-station client of one MAVLink vehicle: parameters, arming, modes, flight,
+missions and motor faults.
 
 What it is for: scripts, tests and the ``gcs`` CLI drive a vehicle (this project's emulator, or
 any ArduCopter-like autopilot) through :class:`Vehicle`::
@@ -18,6 +19,13 @@ How it works:
   reassembles chunked STATUSTEXT, and hands every message to the waiters that asked for it
   (a waiter subscribes *before* it sends its request, so no answer can slip past). Nothing
   else reads the socket, so no call can swallow another's message.
+- The reader also keeps mission progress (the newest MISSION_CURRENT and the seqs of
+  MISSION_ITEM_REACHED, :meth:`Vehicle.mission_progress`) and the newest "FAULTS"
+  DEBUG_FLOAT_ARRAY (the faults the plant applies, :meth:`Vehicle.active_faults`).
+- Missions follow the MAVLink mission protocol for mission_type MISSION (upload with
+  MISSION_COUNT and MISSION_ITEM_INT answers, download with MISSION_REQUEST_INT, each step
+  repeated after MISSION_RESEND_S); faults are set through the vehicle's FLT_* parameters, so
+  every refusal comes back as a parameter refusal with the vehicle's reason.
 - A second thread sends the ground station's HEARTBEAT at 1 Hz of wall clock for as long as
   the client is open (the vehicle's ground-station-loss failsafe depends on it), until
   :meth:`Vehicle.close`.
@@ -52,13 +60,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_tools.errors import (
     CommandRefusedError,
+    FaultInjectionDisabledError,
     GcsConnectionError,
     GcsError,
     GcsTimeoutError,
     GcsUsageError,
+    MissionRefusedError,
     ParameterNotFoundError,
     ParameterRejectedError,
 )
+from gcs_tools.missions import CMD_WAYPOINT, FRAME_GLOBAL, Mission, Waypoint
 
 Message: TypeAlias = Any
 """A pymavlink message object (pymavlink ships no type information)."""
@@ -113,6 +124,55 @@ INTEGER_PARAM_TYPES = frozenset(
 )
 URL_SCHEMES = ("tcp", "udp", "udpin", "udpout")
 PARAM_ID_LENGTH = 16
+
+MISSION_RESEND_S = 1.0
+"""A mission transfer step unanswered this long is sent again (MISSION_COUNT, an item
+request, MISSION_CLEAR_ALL), inside its timeout."""
+MISSION_COUNT_SENDS = 5
+"""How many times an upload sends MISSION_COUNT before it gives up on a vehicle that never
+asks for an item."""
+MISSION_TYPE = mavlink2.MAV_MISSION_TYPE_MISSION
+GLOBAL_FRAMES = frozenset(
+    {
+        mavlink2.MAV_FRAME_GLOBAL,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        mavlink2.MAV_FRAME_GLOBAL_INT,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+        mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+)
+"""Frames whose x and y are latitude and longitude (degE7 in MISSION_ITEM_INT)."""
+WIRE_FRAMES = {
+    mavlink2.MAV_FRAME_GLOBAL: mavlink2.MAV_FRAME_GLOBAL_INT,
+    mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+"""The frame a MISSION_ITEM_INT carries for a file's frame (files use the float frames)."""
+FILE_FRAMES = {wire: file for file, wire in WIRE_FRAMES.items()}
+LOCAL_SCALE = 1e4
+"""MISSION_ITEM_INT x and y of a non-global frame: metres times 1e4 (the spec's scaling)."""
+
+MOTOR_COUNT = 4
+"""Motors of the quadrotor (FLT_*_M1..4); not imported from ``firmware_sim.core.mixer``, whose
+numba import a CLI run should not pay for."""
+FAULT_KINDS = ("speed", "thrust", "supply")
+FAULT_MAGNITUDES = (
+    *(f"FLT_SPD_M{m}" for m in range(1, MOTOR_COUNT + 1)),
+    *(f"FLT_THR_M{m}" for m in range(1, MOTOR_COUNT + 1)),
+    "FLT_SUPPLY",
+)
+"""The fault magnitudes, in the order of the "FAULTS" array."""
+FAULT_PARAMETERS = (
+    "FAULT_ENABLE", "FLT_START", *FAULT_MAGNITUDES, "SIM_ENGINE_MUL", "SIM_ENGINE_FAIL",
+)  # fmt: skip
+"""Every parameter that shapes the vehicle's motor faults."""
+FAULTS_ARRAY = ("FAULTS", 2)
+"""name and array_id of the vehicle's DEBUG_FLOAT_ARRAY of active faults."""
+FAULTS_WAIT_S = 2.5
+"""How long :meth:`Vehicle.faults` waits for a first "FAULTS" array (the emulator sends it at
+1 Hz of vehicle time; another autopilot never does)."""
+FAULT_START_NOW = -1.0
 
 
 # --- values ---------------------------------------------------------------------------------
@@ -200,6 +260,60 @@ class Change:
         return f"{self.name}: {_number(self.old)} -> {_number(self.new)}"
 
 
+@dataclass(frozen=True)
+class MissionProgress:
+    """Mission progress as the vehicle reports it: MISSION_CURRENT and MISSION_ITEM_REACHED."""
+
+    current: int = -1
+    """seq of the newest MISSION_CURRENT; -1 before the first."""
+    total: int = 0
+    """MISSION_CURRENT ``total`` (items the vehicle holds, home included); 0 if not sent."""
+    reached: frozenset[int] = frozenset()
+    """seqs of the MISSION_ITEM_REACHED received since the client connected or since the last
+    :meth:`Vehicle.start_mission`, :meth:`Vehicle.upload_mission` or
+    :meth:`Vehicle.clear_mission`."""
+    order: tuple[int, ...] = ()
+    """The same, in the order they arrived (a DO_JUMP loop reaches a seq more than once)."""
+
+    def summary(self) -> str:
+        """One line for a person."""
+        return f"current item {self.current} of {self.total}, reached {list(self.order)}"
+
+
+@dataclass(frozen=True)
+class ActiveFaults:
+    """The motor faults the plant applies, from the vehicle's DEBUG_FLOAT_ARRAY "FAULTS"
+    (array_id 2): losses in [0, 1], 0 healthy."""
+
+    speed_loss: tuple[float, ...]
+    """Speed loss of motors 1-4."""
+    thrust_loss: tuple[float, ...]
+    """Thrust-effectiveness loss of motors 1-4."""
+    supply_drop: float
+    """All-motor supply drop."""
+    time_us: int
+    """Vehicle time of the array (its ``time_usec``)."""
+    number: int = 0
+    """1 for the first array the client received, then counting up."""
+
+    def values(self) -> tuple[float, ...]:
+        """The nine values in array order (speed m1-m4, thrust m1-m4, supply)."""
+        return (*self.speed_loss, *self.thrust_loss, self.supply_drop)
+
+    def healthy(self, tolerance: float = 1e-6) -> bool:
+        """Whether every loss is 0 (within ``tolerance``)."""
+        return all(abs(value) <= tolerance for value in self.values())
+
+    def summary(self) -> str:
+        """One line for a person."""
+        speed = " ".join(f"{v:.3g}" for v in self.speed_loss)
+        thrust = " ".join(f"{v:.3g}" for v in self.thrust_loss)
+        return (
+            f"speed loss m1-m4 {speed}; thrust loss m1-m4 {thrust}; supply drop "
+            f"{self.supply_drop:.3g} (vehicle time {self.time_us / 1e6:.1f} s)"
+        )
+
+
 # --- helpers --------------------------------------------------------------------------------
 
 
@@ -285,6 +399,92 @@ def _ranges(indices: list[int]) -> str:
     if start is not None:
         parts.append(f"{start}" if start == previous else f"{start}-{previous}")
     return ", ".join(parts)
+
+
+def fault_parameter_names(motor: int, kind: str) -> list[str]:
+    """The FLT_* magnitudes a fault of ``kind`` (speed, thrust, supply) on ``motor`` (1-4, 0
+    all) sets; raises GcsUsageError naming a bad motor or kind."""
+    if kind not in FAULT_KINDS:
+        raise GcsUsageError(f"fault type {kind!r} unknown; types are {', '.join(FAULT_KINDS)}")
+    if isinstance(motor, bool) or not isinstance(motor, int) or not 0 <= motor <= MOTOR_COUNT:
+        raise GcsUsageError(f"motor {motor!r} is not 0 (all) or 1-{MOTOR_COUNT}")
+    if kind == "supply":
+        if motor != 0:
+            raise GcsUsageError(
+                f"a supply drop affects all motors: motor {motor} given, use motor 0 (all)"
+            )
+        return ["FLT_SUPPLY"]
+    prefix = "FLT_SPD_M" if kind == "speed" else "FLT_THR_M"
+    motors = range(1, MOTOR_COUNT + 1) if motor == 0 else [motor]
+    return [f"{prefix}{m}" for m in motors]
+
+
+def check_loss(loss: float) -> float:
+    """``loss`` if it is a fault magnitude (a number in [0, 1]); GcsUsageError otherwise."""
+    if not (isinstance(loss, int | float) and math.isfinite(loss) and 0.0 <= loss <= 1.0):
+        raise GcsUsageError(f"fault loss {loss!r} is not a number in [0, 1]")
+    return float(loss)
+
+
+def mission_command_name(command: int) -> str:
+    """MAV_CMD name without its prefix (``NAV_WAYPOINT``), ``MAV_CMD(n)`` if unknown."""
+    return _enum_name("MAV_CMD", command)
+
+
+def mission_frame_name(frame: int) -> str:
+    """MAV_FRAME name without its prefix (``GLOBAL_RELATIVE_ALT``), ``MAV_FRAME(n)`` if
+    unknown."""
+    return _enum_name("MAV_FRAME", frame)
+
+
+def _is_item(seq: int) -> Callable[[Message], bool]:
+    """Match MISSION_ITEM_INT or MISSION_ITEM of ``seq``."""
+
+    def match(message: Message) -> bool:
+        return (
+            message.get_type() in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(message.seq) == seq
+        )
+
+    return match
+
+
+def _waypoint(message: Message) -> Waypoint:
+    """A file's Waypoint from MISSION_ITEM_INT (degE7 or metres·1e4) or MISSION_ITEM."""
+    frame = int(message.frame)
+    x, y = float(message.x), float(message.y)
+    if message.get_type() == "MISSION_ITEM_INT":
+        scale = 1e7 if frame in GLOBAL_FRAMES else LOCAL_SCALE
+        x, y = x / scale, y / scale
+    return Waypoint(
+        command=int(message.command),
+        frame=FILE_FRAMES.get(frame, frame),
+        params=(
+            float(message.param1), float(message.param2),
+            float(message.param3), float(message.param4),
+        ),
+        x=x,
+        y=y,
+        z=float(message.z),
+        autocontinue=bool(int(message.autocontinue)),
+    )  # fmt: skip
+
+
+def _wire_xy(seq: int, item: Waypoint, frame: int) -> tuple[int, int]:
+    """MISSION_ITEM_INT x and y of ``item``; GcsUsageError if they cannot be sent."""
+    if frame in GLOBAL_FRAMES:
+        if not (math.isfinite(item.x) and abs(item.x) <= 90.0):
+            raise GcsUsageError(f"mission item {seq}: latitude {item.x!r} is not in [-90, 90]")
+        if not (math.isfinite(item.y) and abs(item.y) <= 180.0):
+            raise GcsUsageError(f"mission item {seq}: longitude {item.y!r} is not in [-180, 180]")
+        return round(item.x * 1e7), round(item.y * 1e7)
+    limit = (2**31 - 1) / LOCAL_SCALE
+    for label, value in (("x", item.x), ("y", item.y)):
+        if not (math.isfinite(value) and abs(value) <= limit):
+            raise GcsUsageError(
+                f"mission item {seq}: {label} {value!r} does not fit MISSION_ITEM_INT "
+                f"(|{label}| <= {limit:g} in frame {mission_frame_name(frame)})"
+            )
+    return round(item.x * LOCAL_SCALE), round(item.y * LOCAL_SCALE)
 
 
 def check_url(url: str) -> str:
@@ -397,6 +597,10 @@ class Vehicle:
         self.param_count: int | None = None
         """``param_count`` of the newest PARAM_VALUE (None before the first)."""
         self.heartbeats_sent = 0
+        self.mission_count: int | None = None
+        """``count`` of the newest MISSION_COUNT a download received (None before the first)."""
+        self._progress = MissionProgress()
+        self._active_faults: ActiveFaults | None = None
         self._reader = threading.Thread(target=self._read_loop, name="gcs-reader", daemon=True)
         self._beater = threading.Thread(
             target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True
@@ -939,7 +1143,364 @@ class Vehicle:
                 "; ".join(t.text for t in warnings),
             )  # fmt: skip
 
+    # -- missions ---------------------------------------------------------------------------
+
+    def upload_mission(self, mission: Mission, timeout_s: float | None = None) -> None:
+        """Replace the vehicle's mission with ``mission`` (home as item 0, then its items).
+
+        MISSION_COUNT (mission_type MISSION), sent again every MISSION_RESEND_S until the first
+        request (MISSION_COUNT_SENDS times at most); each MISSION_REQUEST_INT or MISSION_REQUEST
+        is answered with MISSION_ITEM_INT (global frames as their ``_INT`` forms, latitude and
+        longitude in degE7). Done on MISSION_ACK ACCEPTED; any other result raises
+        MissionRefusedError with the MAV_MISSION_RESULT name, the item the vehicle refused and
+        its STATUSTEXT reason (the vehicle keeps its old mission). An item that cannot be
+        encoded raises GcsUsageError before anything is sent.
+        """
+        items = mission.all_items()
+        messages = [self._item_message(seq, item) for seq, item in enumerate(items)]
+        count = len(messages)
+        timeout = self._timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        mark = self._text_mark()
+        what = f"upload of a {count}-item mission to {self.url}"
+        with self._subscribe(
+            {"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}, self._mission_ours
+        ) as subscription:
+            announce = mavlink2.MAVLink_mission_count_message(
+                self.target_system, self.target_component, count, MISSION_TYPE
+            )
+            self._send(announce)
+            counts_sent = 1
+            requested: list[int] = []
+            while True:
+                message = self._next(
+                    subscription, min(deadline, time.monotonic() + MISSION_RESEND_S)
+                )
+                if message is None:
+                    if time.monotonic() >= deadline:
+                        detail = (
+                            f"MISSION_COUNT sent {counts_sent} times, no request came"
+                            if not requested
+                            else f"items requested: {_ranges(sorted(set(requested)))}; "
+                            "no MISSION_ACK"
+                        )
+                        raise GcsTimeoutError(f"the MISSION_ACK of the {what}", timeout, detail)
+                    if not requested:
+                        if counts_sent >= MISSION_COUNT_SENDS:
+                            raise GcsTimeoutError(
+                                f"a MISSION_REQUEST of the {what}",
+                                counts_sent * MISSION_RESEND_S,
+                                f"MISSION_COUNT sent {counts_sent} times",
+                            )
+                        self._send(announce)
+                        counts_sent += 1
+                    else:
+                        # Quiet: our item (or the ACK) was lost. A vehicle repeats its own
+                        # requests; sending the last item again also recovers a lost ACK.
+                        self._send(messages[requested[-1]])
+                    continue
+                if message.get_type() == "MISSION_ACK":
+                    result = int(message.type)
+                    if result == mavlink2.MAV_MISSION_ACCEPTED:
+                        self._reset_progress()
+                        return
+                    refused = requested[-1] if requested else None
+                    raise MissionRefusedError(
+                        what,
+                        _enum_name("MAV_MISSION_RESULT", result, strip=False),
+                        self._reason(mark),
+                        refused,
+                        "" if refused is None else mission_command_name(items[refused].command),
+                    )
+                seq = int(message.seq)
+                if 0 <= seq < count:
+                    requested.append(seq)
+                    self._send(messages[seq])
+
+    def download_mission(self, timeout_s: float | None = None) -> Mission:
+        """The vehicle's mission: item 0 (home) and the items after it.
+
+        MISSION_REQUEST_LIST, then MISSION_REQUEST_INT for each item, each request sent again
+        if its answer has not come within MISSION_RESEND_S; MISSION_ACK ACCEPTED at the end.
+        :attr:`mission_count` keeps the count the vehicle gave. A vehicle that holds no mission
+        answers count 0: the Mission then has no items and a home of zeros (frame GLOBAL),
+        since the vehicle sent none. A MISSION_ACK error raises MissionRefusedError.
+        """
+        timeout = self._timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        mark = self._text_mark()
+        what = f"mission download from {self.url}"
+        with self._subscribe(
+            {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"},
+            self._mission_ours,
+        ) as subscription:
+            answer = self._mission_request(
+                subscription,
+                mavlink2.MAVLink_mission_request_list_message(
+                    self.target_system, self.target_component, MISSION_TYPE
+                ),
+                lambda m: m.get_type() == "MISSION_COUNT",
+                deadline, timeout, f"the MISSION_COUNT of the {what}", what, mark,
+            )  # fmt: skip
+            count = int(answer.count)
+            self.mission_count = count
+            waypoints: list[Waypoint] = []
+            for seq in range(count):
+                item = self._mission_request(
+                    subscription,
+                    mavlink2.MAVLink_mission_request_int_message(
+                        self.target_system, self.target_component, seq, MISSION_TYPE
+                    ),
+                    _is_item(seq),
+                    deadline, timeout, f"mission item {seq} of {count} of the {what}", what,
+                    mark, seq,
+                )  # fmt: skip
+                waypoints.append(_waypoint(item))
+            self._send(
+                mavlink2.MAVLink_mission_ack_message(
+                    self.target_system, self.target_component,
+                    mavlink2.MAV_MISSION_ACCEPTED, MISSION_TYPE,
+                )
+            )  # fmt: skip
+        if not waypoints:
+            return Mission(Waypoint(CMD_WAYPOINT, FRAME_GLOBAL), [])
+        return Mission(waypoints[0], waypoints[1:])
+
+    def clear_mission(self, timeout_s: float | None = None) -> None:
+        """Delete the vehicle's mission (MISSION_CLEAR_ALL, mission_type MISSION), confirmed
+        by MISSION_ACK ACCEPTED; another result raises MissionRefusedError."""
+        timeout = self._timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        mark = self._text_mark()
+        what = f"mission clear on {self.url}"
+        with self._subscribe({"MISSION_ACK"}, self._mission_ours) as subscription:
+            self._mission_request(
+                subscription,
+                mavlink2.MAVLink_mission_clear_all_message(
+                    self.target_system, self.target_component, MISSION_TYPE
+                ),
+                lambda m: int(m.type) == mavlink2.MAV_MISSION_ACCEPTED,
+                deadline, timeout, f"the MISSION_ACK of the {what}", what, mark,
+            )  # fmt: skip
+        self._reset_progress()
+
+    def set_current_item(self, seq: int, timeout_s: float | None = None) -> None:
+        """Make mission item ``seq`` the current one (MISSION_SET_CURRENT), confirmed by a
+        MISSION_CURRENT of ``seq``. A vehicle that sends none but a warning STATUSTEXT (no
+        such item) raises CommandRefusedError with that text."""
+        if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+            raise GcsUsageError(f"mission item {seq!r} is not a sequence number (0 or more)")
+        timeout = self._timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        mark = self._text_mark()
+        request = mavlink2.MAVLink_mission_set_current_message(
+            self.target_system, self.target_component, seq
+        )
+        with self._subscribe({"MISSION_CURRENT"}, lambda m: int(m.seq) == seq) as subscription:
+            sends = 0
+            while True:
+                self._send(request)
+                sends += 1
+                if self._next(subscription, min(deadline, time.monotonic() + RESEND_S)):
+                    return
+                with self._condition:
+                    warnings = [t for t in self._texts.since(mark) if t.severity <= _WARNING]
+                if warnings:
+                    raise CommandRefusedError(
+                        f"current mission item {seq}", "MISSION_SET_CURRENT",
+                        "STATUSTEXT " + warnings[0].severity_name,
+                        "; ".join(t.text for t in warnings),
+                    )  # fmt: skip
+                if time.monotonic() >= deadline:
+                    raise GcsTimeoutError(
+                        f"a MISSION_CURRENT of item {seq} from {self.url}",
+                        timeout,
+                        f"MISSION_SET_CURRENT sent {sends} times",
+                    )
+
+    def start_mission(self, first_item: int = 0, timeout_s: float | None = None) -> None:
+        """Fly the mission (MAV_CMD_MISSION_START; ``first_item`` 0: from the current item),
+        confirmed by a HEARTBEAT in AUTO. Forgets the items reached before."""
+        if isinstance(first_item, bool) or not isinstance(first_item, int) or first_item < 0:
+            raise GcsUsageError(f"first mission item {first_item!r} is not 0 or more")
+        timeout = self._timeout(timeout_s)
+        self._reset_progress()
+        self.command(
+            mavlink2.MAV_CMD_MISSION_START,
+            (float(first_item), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            "mission start" + (f" from item {first_item}" if first_item else ""),
+            timeout,
+        )
+        self.wait_mode("AUTO", timeout)
+
+    def mission_progress(self) -> MissionProgress:
+        """The newest MISSION_CURRENT and the MISSION_ITEM_REACHED seqs, from the reader."""
+        with self._condition:
+            return self._progress
+
+    def wait_reached(self, seq: int, timeout_s: float | None = None) -> MissionProgress:
+        """Wait for a MISSION_ITEM_REACHED of ``seq`` (one received since the last start,
+        upload or clear counts); return the progress then."""
+        timeout = self._timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        with self._condition:
+            self._wait_locked(
+                lambda: seq in self._progress.reached,
+                deadline,
+                timeout,
+                f"MISSION_ITEM_REACHED of item {seq} from {self.url}",
+                lambda: f"{self._progress.summary()}; last telemetry: {self._telemetry.summary()}",
+            )
+            return self._progress
+
+    # -- faults -----------------------------------------------------------------------------
+
+    def inject_fault(
+        self,
+        motor: int,
+        kind: str,
+        loss: float,
+        at_s: float | None = None,
+        timeout_s: float | None = None,
+    ) -> dict[str, float]:
+        """Inject a motor fault through the vehicle's FLT_* parameters; return the values the
+        vehicle echoed, by name.
+
+        ``kind``: ``speed`` (FLT_SPD_M<motor>), ``thrust`` (FLT_THR_M<motor>) or ``supply``
+        (FLT_SUPPLY, all motors: ``motor`` 0); ``motor`` 1-4, 0 all; ``loss`` in [0, 1];
+        ``at_s`` seconds after arming at which the faults start (FLT_START, shared by every
+        FLT_* fault), None now (FLT_START -1). FAULT_ENABLE 0 raises
+        FaultInjectionDisabledError before anything is set; a value the vehicle refuses raises
+        ParameterRejectedError with its reason.
+        """
+        names = fault_parameter_names(motor, kind)
+        magnitude = check_loss(loss)
+        if at_s is not None and not (isinstance(at_s, int | float) and math.isfinite(at_s)):
+            raise GcsUsageError(f"fault start {at_s!r} s is not a finite number")
+        if at_s is not None and at_s < 0:
+            raise GcsUsageError(f"fault start {at_s!r} s is before arming (must be 0 or more)")
+        who = "all motors" if motor == 0 else f"motor {motor}"
+        when = "now" if at_s is None else f"{at_s:g} s after arming"
+        what = f"{kind} loss {magnitude:g} on {who} {when}"
+        timeout = self._timeout(timeout_s)
+        if self.param("FAULT_ENABLE", timeout) == 0:
+            raise FaultInjectionDisabledError(f"fault injection ({what})")
+        start = FAULT_START_NOW if at_s is None else float(at_s)
+        applied = {"FLT_START": self.set_param("FLT_START", start, timeout)}
+        for name in names:
+            applied[name] = self.set_param(name, magnitude, timeout)
+        return applied
+
+    def clear_faults(self, timeout_s: float | None = None) -> dict[str, float]:
+        """Heal every motor: every FLT_* magnitude 0 and SIM_ENGINE_MUL 1 (allowed whatever
+        FAULT_ENABLE says); return the echoed values, by name."""
+        timeout = self._timeout(timeout_s)
+        applied = {name: self.set_param(name, 0.0, timeout) for name in FAULT_MAGNITUDES}
+        applied["SIM_ENGINE_MUL"] = self.set_param("SIM_ENGINE_MUL", 1.0, timeout)
+        return applied
+
+    def active_faults(self) -> ActiveFaults | None:
+        """The newest "FAULTS" DEBUG_FLOAT_ARRAY, from the reader (None before the first)."""
+        with self._condition:
+            return self._active_faults
+
+    def wait_active_faults(
+        self,
+        predicate: Callable[[ActiveFaults], bool],
+        timeout_s: float | None = None,
+        what: str = "the active faults",
+    ) -> ActiveFaults:
+        """Wait for a "FAULTS" array for which ``predicate`` holds; return it."""
+        timeout = self._timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+
+        def holds() -> bool:
+            return self._active_faults is not None and predicate(self._active_faults)
+
+        def last() -> str:
+            seen = self._active_faults
+            return "no FAULTS array came" if seen is None else f"last: {seen.summary()}"
+
+        with self._condition:
+            self._wait_locked(holds, deadline, timeout, f"{what} (FAULTS array)", last)
+            assert self._active_faults is not None
+            return self._active_faults
+
+    def faults(self, timeout_s: float | None = None) -> dict[str, float]:
+        """The fault state: every parameter of FAULT_PARAMETERS by name, then the faults the
+        plant applies from the newest "FAULTS" array as ``ACTIVE_SPD_M1``-``4``,
+        ``ACTIVE_THR_M1``-``4``, ``ACTIVE_SUPPLY`` and ``ACTIVE_TIME_S`` (its vehicle time);
+        NaN if no array came within FAULTS_WAIT_S (a vehicle that does not send one)."""
+        timeout = self._timeout(timeout_s)
+        state = {name: self.param(name, timeout) for name in FAULT_PARAMETERS}
+        deadline = time.monotonic() + min(timeout, FAULTS_WAIT_S)
+        with self._condition:
+            while self._active_faults is None and time.monotonic() < deadline:
+                self._check_link()
+                self._condition.wait(max(0.0, deadline - time.monotonic()))
+            active = self._active_faults
+        names = [f"ACTIVE_{name[4:]}" for name in FAULT_MAGNITUDES]
+        values = active.values() if active is not None else (math.nan,) * len(names)
+        state.update(zip(names, values, strict=True))
+        state["ACTIVE_TIME_S"] = active.time_us / 1e6 if active is not None else math.nan
+        return state
+
     # -- internals --------------------------------------------------------------------------
+
+    def _mission_ours(self, message: Message) -> bool:
+        """A mission message for us (or for everyone) about mission_type MISSION."""
+        target = int(getattr(message, "target_system", 0))
+        return target in (0, self.source_system) and (
+            int(getattr(message, "mission_type", MISSION_TYPE)) == MISSION_TYPE
+        )
+
+    def _item_message(self, seq: int, item: Waypoint) -> Message:
+        frame = WIRE_FRAMES.get(item.frame, item.frame)
+        x, y = _wire_xy(seq, item, frame)
+        return mavlink2.MAVLink_mission_item_int_message(
+            self.target_system, self.target_component, seq, frame, item.command, 0,
+            int(item.autocontinue), *(float(p) for p in item.params), x, y, float(item.z),
+            MISSION_TYPE,
+        )  # fmt: skip
+
+    def _mission_request(
+        self,
+        subscription: _Subscription,
+        request: Message,
+        wanted: Callable[[Message], bool],
+        deadline: float,
+        timeout: float,
+        waited_for: str,
+        what: str,
+        mark: int,
+        seq: int | None = None,
+    ) -> Message:
+        """Send ``request`` (again every MISSION_RESEND_S) until a message ``wanted`` takes
+        arrives; a MISSION_ACK that is not ACCEPTED (and not wanted) raises
+        MissionRefusedError."""
+        sends = 0
+        while True:
+            self._send(request)
+            sends += 1
+            resend_at = min(deadline, time.monotonic() + MISSION_RESEND_S)
+            while (message := self._next(subscription, resend_at)) is not None:
+                if wanted(message):
+                    return message
+                if message.get_type() == "MISSION_ACK":
+                    result = int(message.type)
+                    if result != mavlink2.MAV_MISSION_ACCEPTED:
+                        raise MissionRefusedError(
+                            what,
+                            _enum_name("MAV_MISSION_RESULT", result, strip=False),
+                            self._reason(mark),
+                            seq,
+                        )
+            if time.monotonic() >= deadline:
+                raise GcsTimeoutError(waited_for, timeout, f"request sent {sends} times")
+
+    def _reset_progress(self) -> None:
+        with self._condition:
+            self._progress = replace(self._progress, reached=frozenset(), order=())
 
     def _timeout(self, timeout_s: float | None) -> float:
         return self.timeout_s if timeout_s is None else timeout_s
@@ -1186,6 +1747,30 @@ class Vehicle:
                 roll_rad=float(m.roll),
                 pitch_rad=float(m.pitch),
                 yaw_rad=float(m.yaw),
+            )
+        elif kind == "MISSION_CURRENT":
+            self._progress = replace(
+                self._progress, current=int(m.seq), total=int(getattr(m, "total", 0))
+            )
+        elif kind == "MISSION_ITEM_REACHED":
+            seq = int(m.seq)
+            progress = self._progress
+            self._progress = replace(
+                progress, reached=progress.reached | {seq}, order=(*progress.order, seq)
+            )
+        elif (
+            kind == "DEBUG_FLOAT_ARRAY"
+            and (_message_name(m.name), int(m.array_id)) == FAULTS_ARRAY
+            and len(m.data) >= len(FAULT_MAGNITUDES)
+        ):
+            data = [float(v) for v in m.data[: len(FAULT_MAGNITUDES)]]
+            previous = self._active_faults
+            self._active_faults = ActiveFaults(
+                speed_loss=tuple(data[0:MOTOR_COUNT]),
+                thrust_loss=tuple(data[MOTOR_COUNT : 2 * MOTOR_COUNT]),
+                supply_drop=data[2 * MOTOR_COUNT],
+                time_us=int(m.time_usec),
+                number=1 if previous is None else previous.number + 1,
             )
 
 

@@ -83,3 +83,40 @@ class ParameterRejectedError(GcsError, ValueError):
 
 class ParameterNotFoundError(GcsError, LookupError):
     """The vehicle has no parameter of that name (or at that index)."""
+
+
+class MissionRefusedError(GcsError, RuntimeError):
+    """The vehicle answered a mission transfer with a MISSION_ACK other than ACCEPTED.
+
+    ``result`` is the MAV_MISSION_RESULT name (``MAV_MISSION_UNSUPPORTED``), ``seq`` the item
+    the vehicle last asked for when it refused (None if it refused the transfer itself) and
+    ``command`` that item's MAV_CMD name ("" if unknown), ``reason`` the STATUSTEXT the vehicle
+    sent with the refusal ("" if none arrived).
+    """
+
+    def __init__(
+        self, what: str, result: str, reason: str, seq: int | None = None, command: str = ""
+    ) -> None:
+        message = f"{what} refused by the vehicle: MISSION_ACK {result}"
+        if seq is not None:
+            message += f" at item {seq}" + (f" ({command})" if command else "")
+        message += f": {reason}" if reason else " (no reason given)"
+        super().__init__(message)
+        self.what = what
+        self.result = result
+        self.reason = reason
+        self.seq = seq
+        self.command = command
+
+
+class FaultInjectionDisabledError(CommandRefusedError):
+    """A fault injection asked of a vehicle whose FAULT_ENABLE is 0 (it would keep every motor
+    healthy whatever the FLT_* parameters say, so the client refuses to set them)."""
+
+    def __init__(self, what: str) -> None:
+        reason = "fault injection is disabled on the vehicle (FAULT_ENABLE 0; set it to 1 first)"
+        GcsError.__init__(self, f"{what} refused: {reason}")
+        self.what = what
+        self.command = "FAULT_ENABLE"
+        self.result = "FAULT_ENABLE 0"
+        self.reason = reason

@@ -57,7 +57,7 @@ from firmware_sim.core.sim import (
 )
 from firmware_sim.mavlink.frames import Home
 from firmware_sim.mavlink.link import MavlinkLinks
-from firmware_sim.mavlink.missions import MissionItem
+from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.controller import parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS
@@ -372,6 +372,9 @@ def main(argv: list[str] | None = None) -> int:
                 int(store.get("SYSID_THISMAV")),
                 __version__,
                 on_mission_change=_mission_keeper(vehicle, mission_file),
+            )
+            server.missions.home = MissionItem(
+                command=NAV_WAYPOINT, frame=MAV_FRAME_GLOBAL, x=home[0], y=home[1], z=home[2]
             )
             if isinstance(vehicle, Commander) and mission_file is not None:
                 items, warning = load_mission(mission_file)

@@ -51,6 +51,7 @@ DO_COMMANDS = frozenset({DO_JUMP, DO_CHANGE_SPEED, DO_SET_PARAMETER})
 POSITION_COMMANDS = frozenset({NAV_WAYPOINT, NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_TAKEOFF})
 """Commands whose x, y, z give a place (zero latitude and longitude mean "here")."""
 
+MAV_FRAME_GLOBAL: int = mavlink.MAV_FRAME_GLOBAL
 GLOBAL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset(
     {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
@@ -185,6 +186,7 @@ class MissionProtocol:
         """The mission in force; item 0 is home."""
         self.current = 0
         self.home = MissionItem(command=NAV_WAYPOINT, frame=mavlink.MAV_FRAME_GLOBAL)
+        """Item 0 of every download: the vehicle's home (set by the autopilot at boot)."""
         self._upload: _Upload | None = None
         self._legacy: set[Peer] = set()
 
