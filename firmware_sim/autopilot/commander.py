@@ -125,6 +125,7 @@ class Commander:
             return Outcome(mavlink.RESULT_UNSUPPORTED, f"mode {mode} does not exist here")
         if mode == MODE_AUTO:
             return self.start_mission(self.mission_current)
+
         self._runner = None
         self._speed_override = None
         self._mission_landing = self._mission_return = False
@@ -135,6 +136,12 @@ class Commander:
             self._hold_here()
         self._say(mavlink.SEVERITY_INFO, f"Mode {MODE_NAMES[mode]}")
         return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def jump_to(self, seq: int) -> None:
+        """The current mission item is now ``seq``: AUTO flies on from there."""
+        self.mission_current = seq
+        if self._runner is not None and self.mode == MODE_AUTO:
+            self.start_mission(seq)
 
     def start_mission(self, first: int) -> Outcome:
         """AUTO from item ``first``; the vehicle must be armed."""

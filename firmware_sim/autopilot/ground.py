@@ -125,11 +125,15 @@ class GroundStations:
 class MissionEvents:
     """Mission progress from the commander's runner to every ground station."""
 
-    def __init__(self, server: MavlinkServer) -> None:
+    def __init__(self, server: MavlinkServer, vehicle: "Commander") -> None:
         self.server = server
+        self.vehicle = vehicle
+        server.missions.on_set_current = vehicle.jump_to
 
     def current(self, seq: int) -> None:
         self.server.missions.set_current(seq)
+        if isinstance(self.vehicle, Commander):
+            self.vehicle.mission_current = seq
 
     def reached(self, seq: int) -> None:
         self.server.missions.reached(seq)

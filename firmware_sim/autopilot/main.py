@@ -382,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                     log.warning("%s", warning)
                 server.missions.load(items)
                 vehicle.mission = items
-                vehicle.mission_report = MissionEvents(server)
+                vehicle.mission_report = MissionEvents(server, vehicle)
             observer = GroundStations(server, vehicle, home, home_world)
         if not arguments.no_plant:
             plant = start_plant(

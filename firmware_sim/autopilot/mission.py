@@ -12,7 +12,8 @@ acceptance radius. Items:
 - NAV_WAYPOINT: go there; param1 hold seconds, param2 acceptance radius (0: WPNAV_RADIUS).
 - NAV_LOITER_TIME: go there, hold param1 seconds.
 - NAV_LOITER_TURNS: go to the circle (radius param3, default 5 m), fly param1 turns around it.
-- NAV_LAND: go above the point (if given), then land like LAND; the mission ends on touchdown.
+- NAV_LAND: go above the point (if given) at the present height, then land like LAND; the
+  mission ends on touchdown.
 - NAV_RETURN_TO_LAUNCH: RTL.
 - NAV_DELAY: wait param1 seconds.
 - DO_CHANGE_SPEED: param2 m/s horizontal speed from now on (-1: back to WPNAV_SPEED).
@@ -152,6 +153,10 @@ class MissionRunner:
         item = self.items[seq]
         if item.command in POSITION_COMMANDS and item.command != NAV_TAKEOFF:
             self.nav.fly_to(self.target_of(item))
+        elif item.command == NAV_LAND and not (item.x == 0.0 and item.y == 0.0):
+            above = self.target_of(item)
+            above[2] = self.nav.reference()[2]  # go over the point at the height it has now
+            self.nav.fly_to(above)
 
     def _next(self, time_us: int) -> None:
         assert self._active is not None

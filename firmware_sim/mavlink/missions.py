@@ -52,6 +52,8 @@ POSITION_COMMANDS = frozenset({NAV_WAYPOINT, NAV_LOITER_TURNS, NAV_LOITER_TIME, 
 """Commands whose x, y, z give a place (zero latitude and longitude mean "here")."""
 
 MAV_FRAME_GLOBAL: int = mavlink.MAV_FRAME_GLOBAL
+PLACELESS_COMMANDS = frozenset({NAV_RETURN_TO_LAUNCH, NAV_DELAY})
+"""Navigation commands without a place, which may come in MAV_FRAME_MISSION."""
 GLOBAL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset(
     {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
@@ -134,6 +136,8 @@ def validate(item: MissionItem, seq: int, count: int, parameter_count: int) -> i
             return int(mavlink.MAV_MISSION_INVALID_PARAM1) + index
     if item.command in NAV_COMMANDS:
         if item.frame == mavlink.MAV_FRAME_MISSION:
+            if item.command in PLACELESS_COMMANDS:
+                return int(mavlink.MAV_MISSION_ACCEPTED)  # QGroundControl sends these so
             return int(mavlink.MAV_MISSION_UNSUPPORTED_FRAME)
         for index, value in enumerate((item.x, item.y, item.z)):
             if not math.isfinite(value):
@@ -177,6 +181,8 @@ class MissionProtocol:
         on_change: Callable[[list[MissionItem]], None],
         wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        self.on_set_current: Callable[[int], None] = lambda seq: None
+        """Called when a ground station picks the current item (the vehicle jumps there)."""
         self._send = send
         self._statustext = statustext
         self._parameter_count = parameter_count
@@ -321,7 +327,14 @@ class MissionProtocol:
         self._send(build(seq, seq == self.current, target), peer)
 
     def handle_mission_ack(self, peer: Peer, message: Any) -> None:
-        """A ground station's ACK ends its download; nothing to do."""
+        """A ground station's ACK ends its download; during its own upload, a refusal (for
+        instance OPERATION_CANCELLED) cancels the upload and keeps the old mission."""
+        upload = self._upload
+        refused = int(message.type) != mavlink.MAV_MISSION_ACCEPTED
+        if upload is not None and upload.peer is peer and refused:
+            self._upload = None
+            self._statustext(mavlink.MAV_SEVERITY_INFO,
+                             "Mission upload cancelled; old mission kept", peer)  # fmt: skip
 
     def handle_mission_clear_all(self, peer: Peer, message: Any) -> None:
         target = (message.get_srcSystem(), message.get_srcComponent())
@@ -339,6 +352,7 @@ class MissionProtocol:
                              peer)  # fmt: skip
             return
         self.set_current(seq)
+        self.on_set_current(seq)
 
     def set_current(self, seq: int) -> None:
         """Make ``seq`` the current item and tell every ground station."""

@@ -127,6 +127,7 @@ class MavlinkServer:
         if not 0 < seq < len(self.missions.items):
             return Outcome(RESULT_DENIED, f"mission item {seq} does not exist")
         self.missions.set_current(seq)
+        self.missions.on_set_current(seq)
         return Outcome(RESULT_ACCEPTED)
 
     def gcs_silent_s(self) -> float | None:
