@@ -179,14 +179,11 @@ def simulate(
     metrics = np.zeros((batch, METRIC_SIZE))
     records = np.zeros((batch, rows, RECORD_SIZE))
     for vehicle in prange(batch):
-        # Thread-local copies: a view of a shared array bumps the shared array's reference
-        # count (an atomic on one cache line that both cores then fight over) every time a
-        # kernel slices it; copies keep every tick's slicing on this thread's own memory.
-        state = states[vehicle].copy()
-        vehicle_gains = gains[vehicle].copy()
-        vehicle_faults = faults[vehicle].copy()
-        vehicle_params = reference_params[vehicle].copy()
-        vehicle_model = model.copy()
+        state = states[vehicle]
+        vehicle_gains = gains[vehicle]
+        vehicle_faults = faults[vehicle]
+        vehicle_params = reference_params[vehicle]
+        vehicle_model = model
         memory = np.zeros(MEMORY_SIZE)
         setpoint = np.empty(SETPOINT_SIZE)
         control = np.empty(CONTROL_OUTPUT_SIZE)
@@ -227,5 +224,4 @@ def simulate(
                 plant_scratch,
                 plant,
             )
-        states[vehicle] = state
     return states, metrics, records
