@@ -1,5 +1,9 @@
-"""The users' pytest plugin (``firmware_sim.testing``), used as a user would: a mission test in
-a few lines, with the ``vehicle`` and ``vehicle_factory`` fixtures and nothing else."""
+"""A mission test to copy: the ``vehicle`` and ``vehicle_factory`` fixtures come from the
+``fcsim`` pytest plugin (``firmware_sim.testing``), installed with the project; nothing else
+is needed. Each test gets its own vehicle (plant + firmware, lockstep, free loopback ports),
+stopped when the test ends, pass or fail.
+
+Run it with ``.venv/bin/python -m pytest examples``; the project's suite runs it too."""
 
 import math
 
