@@ -41,8 +41,10 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
-"""Simulated sensors: all present, enabled and healthy, so ground stations' checks pass."""
+"""Simulated sensors: all present, enabled and healthy, so ground stations' checks pass; the
+pre-arm bit is healthy while the plant is connected (MAVSDK's ``is_armable`` reads it)."""
 
 BATTERY_VOLTAGE_V = 12.0
 """The Pelican's 12 V supply (section 2.1); the model has no battery discharge."""
