@@ -1,8 +1,9 @@
-"""A pymavlink ground station for the mission tests (protocol and AUTO flights): one class,
-:class:`Gcs`, that reads everything the vehicle sends, beats a GCS HEARTBEAT, keeps a history,
-reassembles STATUSTEXT, and speaks the mission protocol one message at a time, so that a test
-can break a transfer wherever it wants (lose a request, send an item out of sequence, go
-silent) or run a whole upload or download in one call.
+"""A pymavlink ground station for the vehicle tests (identity, parameters, commands, hostile
+input, missions and AUTO flights; the MAVProxy end-to-end run uses its helpers): one class,
+:class:`Gcs`, that reads everything the vehicle sends, beats a GCS HEARTBEAT, keeps a
+history, reassembles STATUSTEXT, and speaks the mission protocol one message at a time, so
+that a test can break a transfer wherever it wants (lose a request, send an item out of
+sequence, go silent) or run a whole upload or download in one call.
 
 Mission items on the test side are :class:`Item`: latitude and longitude in degrees (metres
 north and east in MAV_FRAME_LOCAL_NED), altitude in metres, as a user writes them;
@@ -17,6 +18,7 @@ last message of that kind, the STATUSTEXT seen and the end of the vehicle's log.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -39,6 +41,7 @@ EARTH_RADIUS_M = 6378137.0
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 RELATIVE_INT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 REQUESTS = ("MISSION_REQUEST_INT", "MISSION_REQUEST")
 
 FLOAT_FRAMES = {
@@ -65,6 +68,25 @@ def log_tail(vehicle: VehicleProcess, lines: int = 25) -> str:
     except FileNotFoundError:
         return f"{state}; no vehicle log"
     return f"{state}; log tail:\n" + "\n".join(text.splitlines()[-lines:])
+
+
+def float32(value: float) -> float:
+    """``value`` as a float32 on the wire would carry it."""
+    return float(struct.unpack("<f", struct.pack("<f", value))[0])
+
+
+def send_heartbeat(conn: Any) -> None:
+    """One GCS HEARTBEAT on ``conn``."""
+    conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+def pin_udpout(conn: Any, url: str) -> None:
+    """On a ``udpout:`` ``url``, accept only datagrams from that address."""
+    if url.startswith("udpout:"):
+        # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
+        # run, also system 1) may still send to a port number the kernel just reused.
+        host, port = url.split(":")[1:]
+        conn.port.connect((host, int(port)))
 
 
 # --- mission items --------------------------------------------------------------------------
@@ -129,11 +151,24 @@ class Gcs:
     :data:`HEARTBEAT_PERIOD_S` wall seconds while :attr:`beating`, keeps the newest vehicle
     time (``time_boot_ms``), the newest vehicle HEARTBEAT and every message in
     :attr:`history`, and reassembles STATUSTEXT chunks into :attr:`texts`.
+
+    ``bound_s`` is the wall-clock bound of every wait (connecting included) unless a wait
+    names its own; with ``standby`` the constructor waits for a STANDBY heartbeat (past
+    BOOT), otherwise for the vehicle's first HEARTBEAT of any state.
     """
 
-    def __init__(self, vehicle: VehicleProcess, url: str, component: int = GCS_COMPONENT) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleProcess,
+        url: str,
+        component: int = GCS_COMPONENT,
+        bound_s: float = BOUND_S,
+        standby: bool = True,
+    ) -> None:
         self.vehicle = vehicle
+        self.url = url
         self.component = component
+        self.bound_s = bound_s
         self.beating = True
         self.beat_at = -math.inf
         """Wall (monotonic) time of our last HEARTBEAT."""
@@ -143,7 +178,7 @@ class Gcs:
         """Wall (monotonic) time at which each message of :attr:`history` was read."""
         self.vehicle_ms = -1
         self._chunks: dict[int, dict[int, str]] = {}
-        deadline = time.monotonic() + BOUND_S
+        deadline = time.monotonic() + bound_s
         while True:
             assert vehicle.process.poll() is None, (
                 f"vehicle exited with {vehicle.process.returncode} before {url} opened\n"
@@ -159,14 +194,13 @@ class Gcs:
                 )
                 break
             except ConnectionRefusedError:
-                assert time.monotonic() < deadline, f"{url} not listening within {BOUND_S} s"
+                assert time.monotonic() < deadline, f"{url} not listening within {bound_s} s"
                 time.sleep(0.05)  # the firmware opens its listener after its imports
         assert self.conn.mavlink20(), "the client is not MAVLink 2: set MAVLINK20 before connecting"
-        if url.startswith("udpout:"):
-            # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
-            # run, also system 1) may still send to a port number the kernel just reused.
-            host, port = url.split(":")[1:]
-            self.conn.port.connect((host, int(port)))
+        pin_udpout(self.conn, url)
+        if not standby:
+            self.heartbeat = self.wait("the vehicle's first HEARTBEAT", "HEARTBEAT")
+            return
         # Past BOOT: the plant is connected, so arming and flying are possible.
         self.heartbeat = self.wait(
             "a STANDBY heartbeat",
@@ -183,9 +217,7 @@ class Gcs:
         """A GCS HEARTBEAT if one is due."""
         now = time.monotonic()
         if self.beating and now - self.beat_at >= HEARTBEAT_PERIOD_S:
-            self.conn.mav.heartbeat_send(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
+            send_heartbeat(self.conn)
             self.beat_at = now
 
     def receive(self, timeout_s: float = 0.05) -> Any:
@@ -232,11 +264,14 @@ class Gcs:
         what: str,
         types: str | tuple[str, ...],
         condition: Callable[[Any], bool] = lambda m: True,
-        bound_s: float = BOUND_S,
+        bound_s: float | None = None,
         since: int | None = None,
     ) -> Any:
         """The first message of ``types`` for which ``condition`` holds, looking back to
-        :meth:`mark` ``since`` first if given, then reading on; fails naming ``what``."""
+        :meth:`mark` ``since`` first if given, then reading on, for ``bound_s`` (default
+        :attr:`bound_s`); fails naming ``what``."""
+        if bound_s is None:
+            bound_s = self.bound_s
         names = (types,) if isinstance(types, str) else types
         for message in self.history[since:] if since is not None else ():
             if message.get_type() in names and condition(message):
@@ -269,7 +304,7 @@ class Gcs:
         if self.vehicle_ms < 0:
             self.wait("a time-stamped message", ("ATTITUDE", "LOCAL_POSITION_NED"))
         end_ms = self.vehicle_ms + vehicle_s * 1000
-        deadline = time.monotonic() + BOUND_S
+        deadline = time.monotonic() + self.bound_s
         found = []
         while self.vehicle_ms < end_ms:
             assert time.monotonic() < deadline, (
@@ -283,13 +318,13 @@ class Gcs:
 
     def text_containing(self, fragment: str, start_texts: int = 0) -> str:
         """The first reassembled STATUSTEXT from index ``start_texts`` containing ``fragment``."""
-        deadline = time.monotonic() + BOUND_S
+        deadline = time.monotonic() + self.bound_s
         while True:
             found = [t for t in self.texts[start_texts:] if fragment in t]
             if found:
                 return found[0]
             assert time.monotonic() < deadline, (
-                f"no STATUSTEXT containing {fragment!r} within {BOUND_S} s; "
+                f"no STATUSTEXT containing {fragment!r} within {self.bound_s} s; "
                 f"got {self.texts[start_texts:]}"
             )
             self.receive()
@@ -328,6 +363,11 @@ class Gcs:
         )
         self.wait(f"a heartbeat in mode {mode}", "HEARTBEAT", lambda m: m.custom_mode == mode)
 
+    def armed(self) -> bool:
+        """The armed bit of the next vehicle heartbeat."""
+        beat = self.wait("a vehicle heartbeat", "HEARTBEAT", lambda m: m.get_srcComponent() == 1)
+        return bool(beat.base_mode & ARMED)
+
     def arm(self) -> None:
         self.expect(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
@@ -336,12 +376,54 @@ class Gcs:
         self.expect(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                     message_id, round(1e6 / rate_hz))  # fmt: skip
 
-    def read_param(self, name: str) -> Any:
-        """PARAM_VALUE answering PARAM_REQUEST_READ by ``name`` (index -1)."""
+    def read_param(self, name: str | None = None, index: int = -1) -> Any:
+        """PARAM_VALUE answering PARAM_REQUEST_READ by ``name`` (index -1) or by ``index``."""
         start = self.mark()
-        self.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, name.encode(), -1)
-        return self.wait(f"PARAM_VALUE {name}", "PARAM_VALUE", lambda m: m.param_id == name,
-                         since=start)  # fmt: skip
+        raw = (name or "").encode()
+        self.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, raw, index)
+        if name is not None:
+            return self.wait(f"PARAM_VALUE {name}", "PARAM_VALUE", lambda m: m.param_id == name,
+                             since=start)  # fmt: skip
+        return self.wait(f"PARAM_VALUE #{index}", "PARAM_VALUE",
+                         lambda m: m.param_index == index, since=start)  # fmt: skip
+
+    def value(self, name: str) -> float:
+        """The vehicle's value of ``name`` (:meth:`read_param` by name)."""
+        return float(self.read_param(name).param_value)
+
+    def send_set(
+        self, name: str | bytes, value: float, param_type: int = REAL32, target: int = 1
+    ) -> None:
+        """PARAM_SET ``name`` = ``value`` to system ``target``, not waiting for the echo."""
+        raw = name.encode() if isinstance(name, str) else name
+        self.conn.mav.param_set_send(target, VEHICLE_COMPONENT, raw, value, param_type)
+
+    def set_param(self, name: str, value: float, param_type: int = REAL32) -> Any:
+        """PARAM_SET accepted: the PARAM_VALUE carrying the new value."""
+        start = self.mark()
+        self.send_set(name, value, param_type)
+        return self.wait(
+            f"PARAM_VALUE {name} = {value}",
+            "PARAM_VALUE",
+            lambda m: m.param_id == name and m.param_value == float32(value),
+            since=start,
+        )
+
+    def table(self) -> dict[str, float]:
+        """Every parameter by PARAM_REQUEST_LIST: name -> value."""
+        self.conn.mav.param_request_list_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT)
+        values: dict[int, Any] = {}
+
+        def complete(message: Any) -> bool:
+            values.setdefault(message.param_index, message)
+            return len(values) == message.param_count
+
+        self.wait("the whole parameter list", "PARAM_VALUE", complete)
+        return {str(m.param_id): float(m.param_value) for m in values.values()}
+
+    def attitude_ms(self) -> int:
+        """``time_boot_ms`` of the next ATTITUDE."""
+        return int(self.wait("ATTITUDE", "ATTITUDE").time_boot_ms)
 
     def home(self) -> tuple[float, float]:
         """(lat, lon) in degrees of HOME_POSITION, asked for with MAV_CMD_REQUEST_MESSAGE."""

@@ -32,6 +32,14 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
+from tests.mavlink_client import (
+    HEARTBEAT_PERIOD_S,
+    VEHICLE_COMPONENT,
+    VEHICLE_SYSTEM,
+    log_tail,
+    pin_udpout,
+    send_heartbeat,
+)
 from tests.support import Processes, VehicleProcess, free_udp_port, start_vehicle
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -40,7 +48,6 @@ MODULES = "param,mode,arm,cmdlong"
 BOUND_S = 60.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
 STOP_S = 10.0
-VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
 GUIDED, LAND = 4, 9
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 ALTITUDE_BAND_M = 0.3
@@ -52,15 +59,8 @@ def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MAVLINK20", "1")
 
 
-def log_tail(vehicle: VehicleProcess, lines: int = 20) -> str:
-    """Whether the vehicle still runs and the end of its stderr, for assertion messages."""
-    code = vehicle.process.poll()
-    state = "vehicle running" if code is None else f"vehicle exited with {code}"
-    try:
-        text = vehicle.log_path.read_text(errors="replace")
-    except FileNotFoundError:
-        return f"{state}; no vehicle log"
-    return f"{state}; log tail:\n" + "\n".join(text.splitlines()[-lines:])
+LOG_LINES = 20
+"""Lines of the vehicle's log in assertion messages."""
 
 
 class MavProxy:
@@ -126,11 +126,7 @@ class Observer:
         self.conn: Any = mavutil.mavlink_connection(
             url, source_system=254, source_component=191, dialect="ardupilotmega", retries=0
         )
-        if url.startswith("udpout:"):
-            # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
-            # run, also system 1) may still send to a port number the kernel just reused.
-            host, port = url.split(":")[1:]
-            self.conn.port.connect((host, int(port)))
+        pin_udpout(self.conn, url)
         self.pending: deque[Any] = deque()
         """Messages read from the socket that no wait on this station has looked at yet."""
         self.texts: list[str] = []
@@ -143,10 +139,8 @@ class Observer:
         """Move every vehicle message waiting on the socket to :attr:`pending` (beating
         first, if beating)."""
         now = time.monotonic()
-        if self.beating and now - self._beat_at >= 0.2:
-            self.conn.mav.heartbeat_send(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
+        if self.beating and now - self._beat_at >= HEARTBEAT_PERIOD_S:
+            send_heartbeat(self.conn)
             self._beat_at = now
         while (message := self.conn.recv_match(blocking=False)) is not None:
             if message.get_type() == "BAD_DATA" or message.get_srcSystem() != VEHICLE_SYSTEM:
@@ -198,7 +192,7 @@ class Scene:
         raise AssertionError(
             f"{what}: not seen within {BOUND_S} s wall.\nMAVProxy output:\n{output}\n"
             f"vehicle STATUSTEXT: {self.observer.texts or self.direct.texts}\n"
-            f"{log_tail(self.vehicle)}"
+            f"{log_tail(self.vehicle, LOG_LINES)}"
         )
 
     def printed(self, what: str, pattern: str) -> re.Match[str]:
@@ -248,7 +242,7 @@ def test_mavproxy_sets_a_parameter_takes_off_and_lands(
             direct = Observer(direct_url, vehicle, beating=True)
             break
         except ConnectionRefusedError:
-            assert vehicle.process.poll() is None, log_tail(vehicle)
+            assert vehicle.process.poll() is None, log_tail(vehicle, LOG_LINES)
             assert time.monotonic() < deadline, f"{direct_url} not listening within {BOUND_S} s"
             time.sleep(0.05)  # the firmware opens its listener after its imports
     stations.append(direct)

@@ -11,7 +11,6 @@ a condition holds, inside a wall-clock bound that only a broken build reaches.
 
 from __future__ import annotations
 
-import math
 import random
 import socket
 import struct
@@ -21,18 +20,22 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from tests.mavlink_client import (
+    GCS_COMPONENT,
+    GCS_SYSTEM,
+    VEHICLE_COMPONENT,
+    VEHICLE_SYSTEM,
+    Gcs,
+    log_tail,
+)
 from tests.support import Processes, VehicleProcess, start_vehicle
 
 BOUND_S = 30.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
-GCS_SYSTEM, GCS_COMPONENT = 255, 190
 HOSTILE_COMPONENT = 191
-VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
-HEARTBEAT_PERIOD_S = 0.2
 RETRY_S = 0.2
 """How often a raw socket repeats its request while waiting for the answer."""
 ADVANCE_MS = 2000
@@ -51,132 +54,6 @@ def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MAVLINK20", "1")
 
 
-def log_tail(vehicle: VehicleProcess, lines: int = 25) -> str:
-    """Whether the vehicle still runs and the end of its stderr, for assertion messages."""
-    code = vehicle.process.poll()
-    state = "vehicle running" if code is None else f"vehicle exited with {code}"
-    try:
-        text = vehicle.log_path.read_text(errors="replace")
-    except FileNotFoundError:
-        return f"{state}; no vehicle log"
-    return f"{state}; log tail:\n" + "\n".join(text.splitlines()[-lines:])
-
-
-class Gcs:
-    """A pymavlink ground station (system 255) on one of the vehicle's endpoints; every read
-    beats a GCS HEARTBEAT every :data:`HEARTBEAT_PERIOD_S` and keeps :attr:`history`."""
-
-    def __init__(self, vehicle: VehicleProcess, url: str, component: int = GCS_COMPONENT) -> None:
-        self.vehicle = vehicle
-        self.url = url
-        self.component = component
-        self.history: list[Any] = []
-        self._beat_at = -math.inf
-        deadline = time.monotonic() + BOUND_S
-        while True:
-            assert vehicle.process.poll() is None, (
-                f"vehicle exited with {vehicle.process.returncode} before {url} opened\n"
-                f"{log_tail(vehicle)}"
-            )
-            try:
-                self.conn: Any = mavutil.mavlink_connection(
-                    url,
-                    source_system=GCS_SYSTEM,
-                    source_component=component,
-                    dialect="ardupilotmega",
-                    retries=0,
-                )
-                break
-            except ConnectionRefusedError:
-                assert time.monotonic() < deadline, f"{url} not listening within {BOUND_S} s"
-                time.sleep(0.05)  # the firmware opens its listener after its imports
-        if url.startswith("udpout:"):
-            # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
-            # run, also system 1) may still send to a port number the kernel just reused.
-            host, port = url.split(":")[1:]
-            self.conn.port.connect((host, int(port)))
-        self.wait("the vehicle's first HEARTBEAT", "HEARTBEAT")
-
-    def close(self) -> None:
-        self.conn.close()
-
-    def receive(self, timeout_s: float = 0.05) -> Any:
-        now = time.monotonic()
-        if now - self._beat_at >= HEARTBEAT_PERIOD_S:
-            self.conn.mav.heartbeat_send(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
-            self._beat_at = now
-        message = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if message is None or message.get_type() == "BAD_DATA":
-            return None
-        if message.get_srcSystem() != VEHICLE_SYSTEM:
-            return None
-        self.history.append(message)
-        return message
-
-    def mark(self) -> int:
-        return len(self.history)
-
-    def wait(
-        self,
-        what: str,
-        types: str | tuple[str, ...],
-        condition: Callable[[Any], bool] = lambda m: True,
-        since: int | None = None,
-    ) -> Any:
-        """The first message of ``types`` for which ``condition`` holds, looking back to
-        :meth:`mark` ``since`` first if given, then reading on; fails naming ``what``."""
-        names = (types,) if isinstance(types, str) else types
-        for message in self.history[since:] if since is not None else ():
-            if message.get_type() in names and condition(message):
-                return message
-        last = None
-        deadline = time.monotonic() + BOUND_S
-        while time.monotonic() < deadline:
-            message = self.receive()
-            if message is not None and message.get_type() in names:
-                last = message
-                if condition(message):
-                    return message
-        raise AssertionError(
-            f"{what}: not seen within {BOUND_S} s wall; last {names}: {last}\n"
-            f"{log_tail(self.vehicle)}"
-        )
-
-    def read(self, name: str) -> Any:
-        self.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, name.encode(), -1)
-        return self.wait(f"PARAM_VALUE {name}", "PARAM_VALUE", lambda m: m.param_id == name)
-
-    def set(self, name: str, value: float) -> Any:
-        start = self.mark()
-        self.conn.mav.param_set_send(
-            VEHICLE_SYSTEM, VEHICLE_COMPONENT, name.encode(), value,
-            mavlink.MAV_PARAM_TYPE_REAL32,
-        )  # fmt: skip
-        return self.wait(
-            f"PARAM_VALUE {name} = {value}",
-            "PARAM_VALUE",
-            lambda m: m.param_id == name and m.param_value == value,
-            since=start,
-        )
-
-    def table(self) -> dict[str, float]:
-        """Every parameter by PARAM_REQUEST_LIST."""
-        self.conn.mav.param_request_list_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT)
-        values: dict[int, Any] = {}
-
-        def complete(message: Any) -> bool:
-            values.setdefault(message.param_index, message)
-            return len(values) == message.param_count
-
-        self.wait("the whole parameter list", "PARAM_VALUE", complete)
-        return {str(m.param_id): float(m.param_value) for m in values.values()}
-
-    def attitude_ms(self) -> int:
-        return int(self.wait("ATTITUDE", "ATTITUDE").time_boot_ms)
-
-
 @pytest.fixture
 def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
     return start_vehicle(processes, tmp_path / "vehicle.parm")
@@ -188,7 +65,9 @@ def gcs_factory(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
 
     def make(transport: str) -> Gcs:
         url = vehicle.tcp_url if transport == "tcp" else vehicle.udp_url
-        made.append(Gcs(vehicle, url, component=GCS_COMPONENT + len(made)))
+        made.append(
+            Gcs(vehicle, url, component=GCS_COMPONENT + len(made), bound_s=BOUND_S, standby=False)
+        )
         return made[-1]
 
     yield make
@@ -327,7 +206,7 @@ def test_hostile_input_changes_nothing_and_the_vehicle_keeps_serving(
     after = watcher.table()
     changed = {n: (before[n], after[n]) for n in before if after.get(n) != before[n]}
     assert not changed, f"parameters changed by hostile input on {transport}: {changed}"
-    assert watcher.read("SYSID_THISMAV").param_value == 1.0
+    assert watcher.read_param("SYSID_THISMAV").param_value == 1.0
 
 
 @pytest.mark.parametrize("transport", ["tcp", "udp"])
@@ -370,7 +249,7 @@ def test_two_ground_stations_both_get_heartbeats_and_both_set(
             since=start,
         )
     watched = second.mark()
-    first.set("SMC_Z_K", 150.0)
+    first.set_param("SMC_Z_K", 150.0)
     second.wait(
         "the first GCS's change broadcast to the second",
         "PARAM_VALUE",
@@ -378,12 +257,12 @@ def test_two_ground_stations_both_get_heartbeats_and_both_set(
         since=watched,
     )
     watched = first.mark()
-    second.set("WPNAV_SPEED", 3.0)
+    second.set_param("WPNAV_SPEED", 3.0)
     first.wait(
         "the second GCS's change broadcast to the first",
         "PARAM_VALUE",
         lambda m: m.param_id == "WPNAV_SPEED" and m.param_value == 3.0,
         since=watched,
     )
-    assert first.read("WPNAV_SPEED").param_value == 3.0
-    assert second.read("SMC_Z_K").param_value == 150.0
+    assert first.read_param("WPNAV_SPEED").param_value == 3.0
+    assert second.read_param("SMC_Z_K").param_value == 150.0

@@ -20,19 +20,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim import __version__
+from tests.mavlink_client import VEHICLE_COMPONENT, VEHICLE_SYSTEM, Gcs
 from tests.support import Processes, VehicleProcess, start_vehicle
 
 BOUND_S = 30.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
-GCS_SYSTEM, GCS_COMPONENT = 255, 190
-VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
-HEARTBEAT_PERIOD_S = 0.2
-"""Wall seconds between our GCS heartbeats (the vehicle's failsafe beats on the wall clock)."""
-STATUSTEXT_CHUNK = 50
 
 MODE_LOITER = 5
 REQUIRED_CAPABILITIES = (
@@ -75,167 +70,6 @@ def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MAVLINK20", "1")
 
 
-def log_tail(vehicle: VehicleProcess, lines: int = 25) -> str:
-    """Whether the vehicle still runs and the end of its stderr, for assertion messages."""
-    code = vehicle.process.poll()
-    state = "vehicle running" if code is None else f"vehicle exited with {code}"
-    try:
-        text = vehicle.log_path.read_text(errors="replace")
-    except FileNotFoundError:
-        return f"{state}; no vehicle log"
-    return f"{state}; log tail:\n" + "\n".join(text.splitlines()[-lines:])
-
-
-class Gcs:
-    """A pymavlink ground station (system 255) on one of the vehicle's endpoints.
-
-    Every read goes through :meth:`receive`, which beats a GCS HEARTBEAT every
-    :data:`HEARTBEAT_PERIOD_S` wall seconds, keeps the newest vehicle time (``time_boot_ms``)
-    and every message in :attr:`history`, and reassembles STATUSTEXT chunks into
-    :attr:`texts`.
-    """
-
-    def __init__(self, vehicle: VehicleProcess, url: str, component: int = GCS_COMPONENT) -> None:
-        self.vehicle = vehicle
-        self.url = url
-        self.component = component
-        self.texts: list[str] = []
-        self.history: list[Any] = []
-        """Every message the vehicle sent us, in order (see :meth:`mark`)."""
-        self.vehicle_ms = -1
-        self._chunks: dict[int, dict[int, str]] = {}
-        self._beat_at = -math.inf
-        deadline = time.monotonic() + BOUND_S
-        while True:
-            assert vehicle.process.poll() is None, (
-                f"vehicle exited with {vehicle.process.returncode} before {url} opened\n"
-                f"{log_tail(vehicle)}"
-            )
-            try:
-                self.conn: Any = mavutil.mavlink_connection(
-                    url,
-                    source_system=GCS_SYSTEM,
-                    source_component=component,
-                    dialect="ardupilotmega",
-                    retries=0,
-                )
-                break
-            except ConnectionRefusedError:
-                assert time.monotonic() < deadline, f"{url} not listening within {BOUND_S} s"
-                time.sleep(0.05)  # the firmware opens its listener after its imports
-        if url.startswith("udpout:"):
-            # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
-            # run, also system 1) may still send to a port number the kernel just reused.
-            host, port = url.split(":")[1:]
-            self.conn.port.connect((host, int(port)))
-        self.wait("the vehicle's first HEARTBEAT", "HEARTBEAT")
-
-    def close(self) -> None:
-        self.conn.close()
-
-    def beat(self) -> None:
-        now = time.monotonic()
-        if now - self._beat_at >= HEARTBEAT_PERIOD_S:
-            self.conn.mav.heartbeat_send(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
-            self._beat_at = now
-
-    def receive(self, timeout_s: float = 0.05) -> Any:
-        """The next message from the vehicle, or None after ``timeout_s``."""
-        self.beat()
-        message = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if message is None or message.get_type() == "BAD_DATA":
-            return None
-        if message.get_srcSystem() != VEHICLE_SYSTEM:
-            return None
-        self.history.append(message)
-        if hasattr(message, "time_boot_ms"):
-            self.vehicle_ms = max(self.vehicle_ms, int(message.time_boot_ms))
-        if message.get_type() == "STATUSTEXT":
-            self._statustext(message)
-        return message
-
-    def _statustext(self, message: Any) -> None:
-        text = str(message.text)
-        if message.id == 0:
-            self.texts.append(text)
-            return
-        parts = self._chunks.setdefault(int(message.id), {})
-        parts[int(message.chunk_seq)] = text
-        if len(text) < STATUSTEXT_CHUNK:
-            self.texts.append("".join(parts[i] for i in sorted(parts)))
-            del self._chunks[int(message.id)]
-
-    def wait(
-        self,
-        what: str,
-        types: str | tuple[str, ...],
-        condition: Callable[[Any], bool] = lambda m: True,
-        bound_s: float = BOUND_S,
-        since: int | None = None,
-    ) -> Any:
-        """The first message of ``types`` for which ``condition`` holds, looking back to
-        :meth:`mark` ``since`` first if given, then reading on; fails naming ``what``."""
-        names = (types,) if isinstance(types, str) else types
-        last = None
-        for message in self.history[since:] if since is not None else ():
-            if message.get_type() in names and condition(message):
-                return message
-        deadline = time.monotonic() + bound_s
-        while time.monotonic() < deadline:
-            message = self.receive()
-            if message is not None and message.get_type() in names:
-                last = message
-                if condition(message):
-                    return message
-        raise AssertionError(
-            f"{what}: not seen within {bound_s} s wall; last {names}: {last}\n"
-            f"{log_tail(self.vehicle)}"
-        )
-
-    def mark(self) -> int:
-        """A position in :attr:`history` to look back to with ``wait(since=...)``."""
-        return len(self.history)
-
-    def collect(self, vehicle_s: float, types: tuple[str, ...]) -> list[Any]:
-        """Every message of ``types`` until the vehicle's clock advanced ``vehicle_s``."""
-        if self.vehicle_ms < 0:
-            self.wait("a time-stamped message", ("ATTITUDE", "LOCAL_POSITION_NED"))
-        end_ms = self.vehicle_ms + vehicle_s * 1000
-        deadline = time.monotonic() + BOUND_S
-        found = []
-        while self.vehicle_ms < end_ms:
-            assert time.monotonic() < deadline, (
-                f"vehicle time stuck at {self.vehicle_ms} ms, waiting for {end_ms:.0f} ms\n"
-                f"{log_tail(self.vehicle)}"
-            )
-            message = self.receive()
-            if message is not None and message.get_type() in types:
-                found.append(message)
-        return found
-
-    def command(self, command: int, *params: float) -> Any:
-        """COMMAND_LONG ``command`` with up to 7 params; its COMMAND_ACK."""
-        values = [*params, *[0.0] * (7 - len(params))]
-        self.conn.mav.command_long_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, command, 0, *values)
-        return self.ack(command)
-
-    def ack(self, command: int) -> Any:
-        ack = self.wait(f"COMMAND_ACK of {command}", "COMMAND_ACK", lambda m: m.command == command)
-        assert (ack.target_system, ack.target_component) == (GCS_SYSTEM, self.component), (
-            f"COMMAND_ACK of {command} addressed to {ack.target_system}/{ack.target_component}, "
-            f"expected the requester {GCS_SYSTEM}/{self.component}"
-        )
-        return ack
-
-    def param(self, name: str) -> float:
-        """The vehicle's value of ``name`` (PARAM_REQUEST_READ by name)."""
-        self.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, name.encode(), -1)
-        reply = self.wait(f"PARAM_VALUE {name}", "PARAM_VALUE", lambda m: m.param_id == name)
-        return float(reply.param_value)
-
-
 @pytest.fixture
 def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
     return start_vehicle(processes, tmp_path / "vehicle.parm")
@@ -247,7 +81,7 @@ def gcs_factory(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
 
     def make(transport: str) -> Gcs:
         url = vehicle.tcp_url if transport == "tcp" else vehicle.udp_url
-        made.append(Gcs(vehicle, url))
+        made.append(Gcs(vehicle, url, bound_s=BOUND_S, standby=False))
         return made[-1]
 
     yield make
@@ -364,7 +198,7 @@ def test_default_streams_arrive_with_a_vehicle_at_home_on_the_ground(
     gcs_factory: Callable[[str], Gcs],
 ) -> None:
     gcs = gcs_factory("udp")
-    home_lat, home_lon, home_alt = (gcs.param(n) for n in ("HOME_LAT", "HOME_LON", "HOME_ALT"))
+    home_lat, home_lon, home_alt = (gcs.value(n) for n in ("HOME_LAT", "HOME_LON", "HOME_ALT"))
     gcs.wait("a STANDBY heartbeat", "HEARTBEAT", lambda m: m.system_status == 3)
     newest: dict[str, Any] = {}
     deadline = time.monotonic() + BOUND_S
@@ -541,7 +375,7 @@ def test_request_data_stream_changes_and_stops_rates(gcs_factory: Callable[[str]
     request(mavlink.MAV_DATA_STREAM_EXTRA1, 2, 1)  # ATTITUDE
     request(mavlink.MAV_DATA_STREAM_POSITION, 20, 1)  # LOCAL_POSITION_NED, GLOBAL_POSITION_INT
     # REQUEST_DATA_STREAM has no acknowledgement: a round trip tells when it was handled.
-    gcs.param("SYSID_THISMAV")
+    gcs.value("SYSID_THISMAV")
     seen = gcs.collect(4.0, ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"))
     for name, expected in (
         ("ATTITUDE", 2.0),
@@ -551,7 +385,7 @@ def test_request_data_stream_changes_and_stops_rates(gcs_factory: Callable[[str]
         assert_rate([m for m in seen if m.get_type() == name], expected, f"{name} after request")
 
     request(mavlink.MAV_DATA_STREAM_EXTRA1, 0, 0)
-    gcs.param("SYSID_THISMAV")
+    gcs.value("SYSID_THISMAV")
     seen = gcs.collect(3.0, ("ATTITUDE", "LOCAL_POSITION_NED"))
     attitudes = [m for m in seen if m.get_type() == "ATTITUDE"]
     assert not attitudes, f"{len(attitudes)} ATTITUDE in 3 vehicle s after stopping EXTRA1"
@@ -585,5 +419,5 @@ def test_set_message_interval_applies_only_to_the_requesting_link(
     ack = requester.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 20_000)  # ATTITUDE
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED, f"SET_MESSAGE_INTERVAL result {ack.result}"
     assert_rate(requester.collect(2.0, ("ATTITUDE",)), 50.0, "ATTITUDE on the requesting link")
-    other.param("SYSID_THISMAV")  # a round trip: what follows was sent after the change
+    other.value("SYSID_THISMAV")  # a round trip: what follows was sent after the change
     assert_rate(other.collect(2.0, ("ATTITUDE",)), ATTITUDE_DEFAULT_HZ, "ATTITUDE on the UDP link")

@@ -20,32 +20,29 @@ from __future__ import annotations
 import math
 import os
 import signal
-import struct
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
+from tests.mavlink_client import (
+    GCS_COMPONENT,
+    GCS_SYSTEM,
+    REAL32,
+    VEHICLE_COMPONENT,
+    VEHICLE_SYSTEM,
+    Gcs,
+    float32,
+)
 from tests.support import Processes, VehicleProcess, alive, child_pids, start_vehicle
 
 BOUND_S = 30.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
-GCS_SYSTEM, GCS_COMPONENT = 255, 190
-VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
-HEARTBEAT_PERIOD_S = 0.2
-STATUSTEXT_CHUNK = 50
-REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT8 = mavlink.MAV_PARAM_TYPE_INT8
-
-
-def float32(value: float) -> float:
-    """``value`` as a float32 on the wire would carry it."""
-    return float(struct.unpack("<f", struct.pack("<f", value))[0])
 
 
 DEFAULTS = {spec.name: float32(float(spec.default)) for spec in PARAMETERS}
@@ -59,183 +56,6 @@ DEFAULTS = {spec.name: float32(float(spec.default)) for spec in PARAMETERS}
 def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
     # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
     monkeypatch.setenv("MAVLINK20", "1")
-
-
-def log_tail(vehicle: VehicleProcess, lines: int = 25) -> str:
-    """Whether the vehicle still runs and the end of its stderr, for assertion messages."""
-    code = vehicle.process.poll()
-    state = "vehicle running" if code is None else f"vehicle exited with {code}"
-    try:
-        text = vehicle.log_path.read_text(errors="replace")
-    except FileNotFoundError:
-        return f"{state}; no vehicle log"
-    return f"{state}; log tail:\n" + "\n".join(text.splitlines()[-lines:])
-
-
-class Gcs:
-    """A pymavlink ground station (system 255) on one of the vehicle's endpoints.
-
-    Every read goes through :meth:`receive`, which beats a GCS HEARTBEAT every
-    :data:`HEARTBEAT_PERIOD_S` wall seconds, keeps every message in :attr:`history` and
-    reassembles STATUSTEXT chunks into :attr:`texts`.
-    """
-
-    def __init__(self, vehicle: VehicleProcess, url: str, component: int = GCS_COMPONENT) -> None:
-        self.vehicle = vehicle
-        self.url = url
-        self.component = component
-        self.texts: list[str] = []
-        self.history: list[Any] = []
-        self._chunks: dict[int, dict[int, str]] = {}
-        self._beat_at = -math.inf
-        deadline = time.monotonic() + BOUND_S
-        while True:
-            assert vehicle.process.poll() is None, (
-                f"vehicle exited with {vehicle.process.returncode} before {url} opened\n"
-                f"{log_tail(vehicle)}"
-            )
-            try:
-                self.conn: Any = mavutil.mavlink_connection(
-                    url,
-                    source_system=GCS_SYSTEM,
-                    source_component=component,
-                    dialect="ardupilotmega",
-                    retries=0,
-                )
-                break
-            except ConnectionRefusedError:
-                assert time.monotonic() < deadline, f"{url} not listening within {BOUND_S} s"
-                time.sleep(0.05)  # the firmware opens its listener after its imports
-        if url.startswith("udpout:"):
-            # Only this vehicle's datagrams: another vehicle on the host (a concurrent test
-            # run, also system 1) may still send to a port number the kernel just reused.
-            host, port = url.split(":")[1:]
-            self.conn.port.connect((host, int(port)))
-        self.wait("the vehicle's first HEARTBEAT", "HEARTBEAT")
-
-    def close(self) -> None:
-        self.conn.close()
-
-    def beat(self) -> None:
-        now = time.monotonic()
-        if now - self._beat_at >= HEARTBEAT_PERIOD_S:
-            self.conn.mav.heartbeat_send(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
-            self._beat_at = now
-
-    def receive(self, timeout_s: float = 0.05) -> Any:
-        """The next message from the vehicle, or None after ``timeout_s``."""
-        self.beat()
-        message = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if message is None or message.get_type() == "BAD_DATA":
-            return None
-        if message.get_srcSystem() != VEHICLE_SYSTEM:
-            return None
-        self.history.append(message)
-        if message.get_type() == "STATUSTEXT":
-            self._statustext(message)
-        return message
-
-    def _statustext(self, message: Any) -> None:
-        text = str(message.text)
-        if message.id == 0:
-            self.texts.append(text)
-            return
-        parts = self._chunks.setdefault(int(message.id), {})
-        parts[int(message.chunk_seq)] = text
-        if len(text) < STATUSTEXT_CHUNK:
-            self.texts.append("".join(parts[i] for i in sorted(parts)))
-            del self._chunks[int(message.id)]
-
-    def mark(self) -> int:
-        """A position in :attr:`history` to look back to with ``wait(since=...)``."""
-        return len(self.history)
-
-    def wait(
-        self,
-        what: str,
-        types: str | tuple[str, ...],
-        condition: Callable[[Any], bool] = lambda m: True,
-        bound_s: float = BOUND_S,
-        since: int | None = None,
-    ) -> Any:
-        """The first message of ``types`` for which ``condition`` holds, looking back to
-        :meth:`mark` ``since`` first if given, then reading on; fails naming ``what``."""
-        names = (types,) if isinstance(types, str) else types
-        last = None
-        for message in self.history[since:] if since is not None else ():
-            if message.get_type() in names and condition(message):
-                return message
-        deadline = time.monotonic() + bound_s
-        while time.monotonic() < deadline:
-            message = self.receive()
-            if message is not None and message.get_type() in names:
-                last = message
-                if condition(message):
-                    return message
-        raise AssertionError(
-            f"{what}: not seen within {bound_s} s wall; last {names}: {last}\n"
-            f"{log_tail(self.vehicle)}"
-        )
-
-    def since(self, start: int, name: str) -> list[Any]:
-        """Messages called ``name`` received since :meth:`mark` ``start``."""
-        return [m for m in self.history[start:] if m.get_type() == name]
-
-    def text_containing(self, fragment: str, start_texts: int = 0) -> str:
-        """The first reassembled STATUSTEXT from index ``start_texts`` containing ``fragment``."""
-        deadline = time.monotonic() + BOUND_S
-        while True:
-            found = [t for t in self.texts[start_texts:] if fragment in t]
-            if found:
-                return found[0]
-            assert time.monotonic() < deadline, (
-                f"no STATUSTEXT containing {fragment!r} within {BOUND_S} s; "
-                f"got {self.texts[start_texts:]}"
-            )
-            self.receive()
-
-    def command(self, command: int, *params: float) -> Any:
-        """COMMAND_LONG ``command`` with up to 7 params; its COMMAND_ACK (to us)."""
-        values = [*params, *[0.0] * (7 - len(params))]
-        self.conn.mav.command_long_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, command, 0, *values)
-        ack = self.wait(f"COMMAND_ACK of {command}", "COMMAND_ACK", lambda m: m.command == command)
-        assert (ack.target_system, ack.target_component) == (GCS_SYSTEM, self.component), (
-            f"COMMAND_ACK of {command} addressed to {ack.target_system}/{ack.target_component}, "
-            f"expected the requester {GCS_SYSTEM}/{self.component}"
-        )
-        return ack
-
-    # -- parameters -------------------------------------------------------------------------
-
-    def read(self, name: str | None = None, index: int = -1) -> Any:
-        """PARAM_VALUE answering PARAM_REQUEST_READ by ``name`` (or by ``index``)."""
-        raw = (name or "").encode()
-        self.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, raw, index)
-        if name is not None:
-            return self.wait(f"PARAM_VALUE {name}", "PARAM_VALUE", lambda m: m.param_id == name)
-        return self.wait(f"PARAM_VALUE #{index}", "PARAM_VALUE", lambda m: m.param_index == index)
-
-    def value(self, name: str) -> float:
-        return float(self.read(name).param_value)
-
-    def send_set(
-        self, name: str | bytes, value: float, param_type: int = REAL32, target: int = 1
-    ) -> None:
-        raw = name.encode() if isinstance(name, str) else name
-        self.conn.mav.param_set_send(target, VEHICLE_COMPONENT, raw, value, param_type)
-
-    def set(self, name: str, value: float, param_type: int = REAL32) -> Any:
-        """PARAM_SET accepted: the PARAM_VALUE carrying the new value."""
-        start = self.mark()
-        self.send_set(name, value, param_type)
-        return self.wait(
-            f"PARAM_VALUE {name} = {value}",
-            "PARAM_VALUE",
-            lambda m: m.param_id == name and m.param_value == float32(value),
-            since=start,
-        )
 
 
 # --- vehicles -------------------------------------------------------------------------------
@@ -254,7 +74,13 @@ def shared_vehicle(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Vehicle
 @pytest.fixture
 def shared(shared_vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
     """Ground stations on the shared vehicle, whose table must be at its defaults."""
-    checker = Gcs(shared_vehicle, shared_vehicle.tcp_url, component=GCS_COMPONENT + 9)
+    checker = Gcs(
+        shared_vehicle,
+        shared_vehicle.tcp_url,
+        component=GCS_COMPONENT + 9,
+        bound_s=BOUND_S,
+        standby=False,
+    )
     table = download(checker)
     checker.close()
     changed = {n: v for n, (v, _, _) in table.items() if v != DEFAULTS[n]}
@@ -263,7 +89,15 @@ def shared(shared_vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
 
     def make(transport: str) -> Gcs:
         url = shared_vehicle.tcp_url if transport == "tcp" else shared_vehicle.udp_url
-        made.append(Gcs(shared_vehicle, url, component=GCS_COMPONENT + len(made)))
+        made.append(
+            Gcs(
+                shared_vehicle,
+                url,
+                component=GCS_COMPONENT + len(made),
+                bound_s=BOUND_S,
+                standby=False,
+            )
+        )
         return made[-1]
 
     yield make
@@ -295,7 +129,7 @@ def download(gcs: Gcs) -> dict[str, tuple[float, int, int]]:
     count = len(PARAMETERS)
     gcs.wait(f"all {count} parameters", "PARAM_VALUE", all_indices(count))
     # Nothing more may follow: a read round-trip flushes what the download could still send.
-    gcs.read("SYSID_THISMAV")
+    gcs.read_param("SYSID_THISMAV")
     values = [m for m in gcs.since(start, "PARAM_VALUE")][:-1]  # the read's answer last
     counts = {m.param_count for m in values}
     assert counts == {count}, f"param_count {sorted(counts)}, expected {count} (declared)"
@@ -328,7 +162,7 @@ def test_param_request_list_yields_every_index_once(
 
 def test_param_request_read_by_name_and_by_index(shared: Callable[[str], Gcs]) -> None:
     gcs = shared("udp")
-    by_name = gcs.read("SMC_Z_K")
+    by_name = gcs.read_param("SMC_Z_K")
     assert by_name.param_index == PARAMETERS.index_of("SMC_Z_K"), (
         f"SMC_Z_K read by name reports index {by_name.param_index}"
     )
@@ -338,13 +172,13 @@ def test_param_request_read_by_name_and_by_index(shared: Callable[[str], Gcs]) -
     )
     assert by_name.param_count == len(PARAMETERS)
     index = PARAMETERS.index_of("FS_GCS_ENABLE")
-    by_index = gcs.read(index=index)
+    by_index = gcs.read_param(index=index)
     assert by_index.param_id == "FS_GCS_ENABLE", f"index {index} answered {by_index.param_id!r}"
     assert (by_index.param_value, by_index.param_type) == (1.0, INT8), (
         f"FS_GCS_ENABLE = {by_index.param_value} type {by_index.param_type}, expected 1.0 INT8"
     )
     # A name of the full 16 characters travels without a NUL terminator.
-    sixteen = gcs.read("FS_PLANT_TIMEOUT")
+    sixteen = gcs.read_param("FS_PLANT_TIMEOUT")
     assert sixteen.param_index == PARAMETERS.index_of("FS_PLANT_TIMEOUT")
     assert sixteen.param_value == DEFAULTS["FS_PLANT_TIMEOUT"]
 
@@ -365,7 +199,7 @@ def test_accepted_set_is_echoed_and_broadcast_to_a_second_ground_station(
     setter, watcher = shared("tcp"), shared("udp")
     watched = watcher.mark()
     try:
-        echo = setter.set("SMC_Z_K", 150.0)
+        echo = setter.set_param("SMC_Z_K", 150.0)
         assert echo.param_value == 150.0 and echo.param_type == REAL32
         assert echo.param_index == PARAMETERS.index_of("SMC_Z_K")
         seen = watcher.wait(
@@ -377,21 +211,21 @@ def test_accepted_set_is_echoed_and_broadcast_to_a_second_ground_station(
         assert seen.param_count == len(PARAMETERS)
         assert watcher.value("SMC_Z_K") == 150.0, "SMC_Z_K read back by the second GCS"
     finally:
-        setter.set("SMC_Z_K", DEFAULTS["SMC_Z_K"])
+        setter.set_param("SMC_Z_K", DEFAULTS["SMC_Z_K"])
 
 
 def test_stored_type_wins_over_the_type_sent(shared: Callable[[str], Gcs]) -> None:
     gcs = shared("tcp")
     try:
         # MAVProxy sends every PARAM_SET as REAL32; SMC_TYPE is stored as INT8.
-        echo = gcs.set("SMC_TYPE", 0.0, REAL32)
+        echo = gcs.set_param("SMC_TYPE", 0.0, REAL32)
         assert echo.param_type == INT8, (
             f"PARAM_VALUE SMC_TYPE param_type {echo.param_type}, expected the stored INT8 ({INT8})"
         )
         assert echo.param_value == 0.0
-        assert gcs.read("SMC_TYPE").param_type == INT8
+        assert gcs.read_param("SMC_TYPE").param_type == INT8
     finally:
-        gcs.set("SMC_TYPE", 1.0, INT8)
+        gcs.set_param("SMC_TYPE", 1.0, INT8)
 
 
 REJECTIONS = [
@@ -444,7 +278,7 @@ def test_set_of_an_unknown_name_is_refused(shared: Callable[[str], Gcs], name: s
         f"PARAM_ERROR error {error.error}, expected DOES_NOT_EXIST"
     )
     gcs.text_containing(name, texts)
-    gcs.read("SYSID_THISMAV")  # everything the set caused has arrived before this answer
+    gcs.read_param("SYSID_THISMAV")  # everything the set caused has arrived before this answer
     values = [m.param_id for m in gcs.since(start, "PARAM_VALUE")]
     assert values == ["SYSID_THISMAV"], f"PARAM_VALUE {values} for an unknown name"
 
@@ -474,14 +308,14 @@ def test_set_during_a_list_download_completes_both(shared: Callable[[str], Gcs])
             f"WPNAV_SPEED values {speeds}: expected the set's 3.5 (and its list entry)"
         )
     finally:
-        gcs.set("WPNAV_SPEED", DEFAULTS["WPNAV_SPEED"])
+        gcs.set_param("WPNAV_SPEED", DEFAULTS["WPNAV_SPEED"])
 
 
 def test_set_for_another_system_changes_nothing(shared: Callable[[str], Gcs]) -> None:
     gcs = shared("tcp")
     start = gcs.mark()
     gcs.send_set("SMC_Z_K", 150.0, target=42)
-    answer = gcs.read("SMC_Z_K")
+    answer = gcs.read_param("SMC_Z_K")
     assert answer.param_value == DEFAULTS["SMC_Z_K"], (
         f"SMC_Z_K = {answer.param_value} after a PARAM_SET to system 42"
     )
@@ -509,14 +343,14 @@ def kill(vehicle: VehicleProcess) -> None:
 def test_accepted_values_persist_across_a_restart(processes: Processes, tmp_path: Path) -> None:
     params_file = tmp_path / "vehicle.parm"
     first = start_vehicle(processes, params_file)
-    gcs = Gcs(first, first.tcp_url)
-    gcs.set("SMC_Z_K", 150.0)
-    gcs.set("FS_GCS_ENABLE", 2.0, INT8)
+    gcs = Gcs(first, first.tcp_url, bound_s=BOUND_S, standby=False)
+    gcs.set_param("SMC_Z_K", 150.0)
+    gcs.set_param("FS_GCS_ENABLE", 2.0, INT8)
     gcs.close()
     kill(first)
 
     second = start_vehicle(processes, params_file)
-    gcs = Gcs(second, second.udp_url)
+    gcs = Gcs(second, second.udp_url, bound_s=BOUND_S, standby=False)
     table = download(gcs)
     changed = {n: v for n, (v, _, _) in table.items() if v != DEFAULTS[n]}
     assert changed == {"SMC_Z_K": 150.0, "FS_GCS_ENABLE": 2.0}, (
@@ -528,9 +362,9 @@ def test_accepted_values_persist_across_a_restart(processes: Processes, tmp_path
 def test_preflight_storage_reset_restores_defaults_only_disarmed(
     own_vehicle: VehicleProcess,
 ) -> None:
-    gcs = Gcs(own_vehicle, own_vehicle.tcp_url)
-    gcs.set("SMC_Z_K", 150.0)
-    gcs.set("RTL_ALT", 8.0)
+    gcs = Gcs(own_vehicle, own_vehicle.tcp_url, bound_s=BOUND_S, standby=False)
+    gcs.set_param("SMC_Z_K", 150.0)
+    gcs.set_param("RTL_ALT", 8.0)
     reset = mavlink.MAV_CMD_PREFLIGHT_STORAGE
 
     ack = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -544,7 +378,7 @@ def test_preflight_storage_reset_restores_defaults_only_disarmed(
     start = gcs.mark()
     ack = gcs.command(reset, 2)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED, f"reset while disarmed: result {ack.result}"
-    gcs.read("SYSID_THISMAV")
+    gcs.read_param("SYSID_THISMAV")
     told = {m.param_id: m.param_value for m in gcs.since(start, "PARAM_VALUE")}
     assert told.get("SMC_Z_K") == DEFAULTS["SMC_Z_K"] and told.get("RTL_ALT") == 15.0, (
         f"PARAM_VALUE broadcasts after the reset: {told}, expected SMC_Z_K and RTL_ALT defaults"
