@@ -75,11 +75,3 @@ class RunRecorder:
         except BaseException:
             Path(temporary).unlink(missing_ok=True)
             raise
-
-
-def load_run(path: Path) -> dict[str, Any]:
-    """A run file's arrays by name, with ``metadata`` parsed from JSON."""
-    with np.load(path, allow_pickle=False) as data:
-        run: dict[str, Any] = {name: data[name] for name in data.files}
-    run["metadata"] = json.loads(str(run["metadata"]))
-    return run
