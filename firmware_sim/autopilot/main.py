@@ -243,11 +243,12 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
         rms = math.sqrt(metrics[MT_SQUARED_POSITION_ERROR] / metrics[MT_SETTLED_TICKS])
         worst = metrics[MT_MAX_POSITION_ERROR]
         print(f"position error after t = {config.settle_s:g} s: max {worst:.3f} m, RMS {rms:.3f} m")
-    upright = "yes" if metrics[MT_UPRIGHT] == 1.0 else "NO"
-    print(
-        f"upright: {upright} (max tilt {metrics[MT_MAX_TILT]:.3f} rad, limit 1.2; "
-        f"min height {metrics[MT_MIN_HEIGHT]:.3f} m, limit -1)"
-    )
+    if math.isfinite(metrics[MT_MIN_HEIGHT]):  # the metrics count flying ticks only
+        upright = "yes" if metrics[MT_UPRIGHT] == 1.0 else "NO"
+        print(
+            f"upright: {upright} (max tilt {metrics[MT_MAX_TILT]:.3f} rad, limit 1.2; "
+            f"min height {metrics[MT_MIN_HEIGHT]:.3f} m, limit -1)"
+        )
     if not config.lockstep and summary.start_errors_us:
         errors = np.asarray(summary.start_errors_us)
         print(
