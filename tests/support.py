@@ -98,3 +98,28 @@ def start_vehicle(
     vehicle = launch_vehicle(params_file, arguments)
     processes.started.append(vehicle.process)
     return vehicle
+
+
+GCS_BOUND_S = 90.0
+"""Bound on one ``gcs`` CLI run, so that a hang fails the test instead of the suite."""
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
+    """Run ``gcs ARGUMENTS`` (the ground-station CLI) to completion, from the repository root."""
+    return subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", *arguments],
+        capture_output=True,
+        text=True,
+        timeout=GCS_BOUND_S,
+        cwd=REPO_ROOT,
+        check=False,
+    )
+
+
+def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
+    """Assert that a ``gcs`` run exited with ``status``, showing its output if not."""
+    assert result.returncode == status, (
+        f"gcs {' '.join(result.args[3:])} exited {result.returncode}, expected {status}\n"
+        f"stdout: {result.stdout}\nstderr: {result.stderr}"
+    )

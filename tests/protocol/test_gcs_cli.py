@@ -2,47 +2,25 @@
 against a real vehicle (``tests.support.start_vehicle``), and its exit statuses: 0 success,
 1 refused or failed (the message names what was refused and why), 2 usage, 3 timeout.
 
-Every run has a bound (``RUN_BOUND_S``) so that a hang fails the test instead of the suite;
-the bound is never a speed assertion.
+Every run has a bound (``tests.support.GCS_BOUND_S``) so that a hang fails the test instead
+of the suite; the bound is never a speed assertion.
 """
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from firmware_sim.parameters import read_parm
-from tests.support import Processes, VehicleProcess, free_tcp_port, start_vehicle
+from tests.support import Processes, VehicleProcess, expect, free_tcp_port, gcs, start_vehicle
 
 pytestmark = pytest.mark.protocol
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 TABLE6 = REPO_ROOT / "params" / "table6-cascaded.parm"
-RUN_BOUND_S = 90.0
 CONNECT_S = "60"
 """--timeout of the first run against a fresh vehicle (it may still be starting)."""
-
-
-def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
-    """Run ``gcs ARGUMENTS`` to completion."""
-    return subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", *arguments],
-        capture_output=True,
-        text=True,
-        timeout=RUN_BOUND_S,
-        cwd=REPO_ROOT,
-        check=False,
-    )
-
-
-def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
-    assert result.returncode == status, (
-        f"gcs {' '.join(result.args[3:])} exited {result.returncode}, expected {status}\n"
-        f"stdout: {result.stdout}\nstderr: {result.stderr}"
-    )
 
 
 @pytest.fixture

@@ -15,8 +15,6 @@ Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,14 +27,13 @@ from gcs_tools.errors import (
     GcsTimeoutError,
     GcsUsageError,
 )
-from tests.support import Processes, VehicleProcess, start_vehicle
+from tests.support import Processes, VehicleProcess, expect, gcs, start_vehicle
 
 pytestmark = pytest.mark.protocol
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CONNECT_S = 60.0
 BOUND_S = 20.0
-RUN_BOUND_S = 90.0
 HOVER_M = 5.0
 SPEED_LOSS = 0.3
 REPORT_LIMIT_S = 3.0
@@ -68,25 +65,6 @@ def client(vehicle: VehicleProcess) -> Iterator[Vehicle]:
     connected.timeout_s = BOUND_S
     with connected:
         yield connected
-
-
-def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
-    """Run ``gcs ARGUMENTS`` to completion."""
-    return subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", *arguments],
-        capture_output=True,
-        text=True,
-        timeout=RUN_BOUND_S,
-        cwd=REPO_ROOT,
-        check=False,
-    )
-
-
-def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
-    assert result.returncode == status, (
-        f"gcs {' '.join(result.args[3:])} exited {result.returncode}, expected {status}\n"
-        f"stdout: {result.stdout}\nstderr: {result.stderr}"
-    )
 
 
 def _position(t: Telemetry) -> tuple[float, float, float]:

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import math
 import signal
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -37,7 +35,7 @@ from gcs_tools.missions import (
     read_mission,
     write_mission,
 )
-from tests.support import Processes, VehicleProcess, start_vehicle
+from tests.support import Processes, VehicleProcess, expect, gcs, start_vehicle
 
 pytestmark = pytest.mark.protocol
 
@@ -48,7 +46,6 @@ BOUND_S = 20.0
 """Bound of every other wait."""
 FLIGHT_BOUND_S = 60.0
 """Bound of the whole AUTO flight (about 25 vehicle seconds, 5 s of wall clock at 5x)."""
-RUN_BOUND_S = 90.0
 LAT_LON_TOLERANCE_DEG = 1e-7
 ALT_TOLERANCE_M = 1e-3
 DO_DIGICAM_CONTROL = 203
@@ -125,25 +122,6 @@ def assert_same_items(got: list[Waypoint], expected: list[Waypoint], label: str)
         assert abs(a.z - b.z) <= ALT_TOLERANCE_M, (
             f"{where}: altitude {a.z} m, expected {b.z} (limit {ALT_TOLERANCE_M:g} m)"
         )
-
-
-def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
-    """Run ``gcs ARGUMENTS`` to completion."""
-    return subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", *arguments],
-        capture_output=True,
-        text=True,
-        timeout=RUN_BOUND_S,
-        cwd=REPO_ROOT,
-        check=False,
-    )
-
-
-def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
-    assert result.returncode == status, (
-        f"gcs {' '.join(result.args[3:])} exited {result.returncode}, expected {status}\n"
-        f"stdout: {result.stdout}\nstderr: {result.stderr}"
-    )
 
 
 # --- upload, download, persistence ------------------------------------------------------------
