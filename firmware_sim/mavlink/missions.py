@@ -6,7 +6,8 @@ force is replaced only when the last item has arrived and MISSION_ACK ACCEPTED g
 broken or timed-out upload leaves the old mission untouched. An out-of-sequence item is not
 fatal: the expected item is requested again. A lost request is repeated after a wall-clock
 timeout, a few times, then the transfer is cancelled. While one ground station uploads, another
-one's MISSION_COUNT is DENIED. Fence and rally missions are UNSUPPORTED.
+one's MISSION_COUNT is DENIED. A MISSION_COUNT above the capacity (parameter ``MIS_CAPACITY``,
+home included) is NO_SPACE. Fence and rally missions are UNSUPPORTED.
 
 Item 0 is home (ArduPilot convention): a download reports the vehicle's home as item 0, and an
 uploaded item 0 is kept but never flown. Old clients' MISSION_ITEM / MISSION_REQUEST are
@@ -28,7 +29,9 @@ from firmware_sim.mavlink.link import Peer
 Send = Callable[[Any, Peer | None], None]
 StatusText = Callable[[int, str, Peer | None], None]
 
-MAX_ITEMS = 1000
+DEFAULT_CAPACITY = 1000
+"""Items a MISSION_COUNT may announce when no parameter says otherwise (the vehicle passes
+``MIS_CAPACITY``)."""
 REQUEST_TIMEOUT_S = 1.0
 REQUEST_RETRIES = 5
 
@@ -180,6 +183,7 @@ class MissionProtocol:
         parameter_count: Callable[[], int],
         on_change: Callable[[list[MissionItem]], None],
         wall_clock: Callable[[], float] = time.monotonic,
+        capacity: Callable[[], int] = lambda: DEFAULT_CAPACITY,
     ) -> None:
         self.on_set_current: Callable[[int], None] = lambda seq: None
         """Called when a ground station picks the current item (the vehicle jumps there)."""
@@ -188,6 +192,7 @@ class MissionProtocol:
         self._parameter_count = parameter_count
         self._on_change = on_change
         self._clock = wall_clock
+        self._capacity = capacity
         self.items: list[MissionItem] = []
         """The mission in force; item 0 is home."""
         self.current = 0
@@ -214,8 +219,12 @@ class MissionProtocol:
                              peer)  # fmt: skip
             return
         count = int(message.count)
-        if count > MAX_ITEMS:
+        capacity = self._capacity()
+        if count > capacity:
             self._ack(peer, target, mavlink.MAV_MISSION_NO_SPACE)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"Mission of {count} items refused: room for {capacity} "
+                             "(MIS_CAPACITY)", peer)  # fmt: skip
             return
         if count == 0:
             self._replace([])

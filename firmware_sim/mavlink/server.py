@@ -62,7 +62,12 @@ class MavlinkServer:
         self.streams = StreamScheduler()
         self.params = ParameterService(store, self.send, self.statustext)
         self.missions = MissionProtocol(
-            self.send, self.statustext, lambda: store.count, on_mission_change, wall_clock
+            self.send,
+            self.statustext,
+            lambda: store.count,
+            on_mission_change,
+            wall_clock,
+            capacity=lambda: int(store.get("MIS_CAPACITY")),
         )
         self.commands = CommandService(
             vehicle,

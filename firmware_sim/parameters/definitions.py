@@ -79,6 +79,7 @@ GROUP_TITLES: Mapping[str, str] = MappingProxyType(
         "RTL": "Return to launch",
         "FS": "Failsafes",
         "FAULT": "Motor faults applied by the plant (eq. 9, section 5.3)",
+        "MIS": "Mission storage",
     }
 )
 """Every group a parameter may belong to, with the heading of its PARAMETERS.md section."""
@@ -548,6 +549,24 @@ def _simulation_specs() -> list[ParamSpec]:
     ]
 
 
+def _mission_specs() -> list[ParamSpec]:
+    return [
+        ParamSpec(
+            "MIS_CAPACITY",
+            INT32,
+            1000,
+            1,
+            65535,
+            "items",
+            "MIS",
+            "Most items a mission upload may announce in MISSION_COUNT, home (item 0) "
+            "included; a larger count is refused with MAV_MISSION_NO_SPACE and the mission in "
+            "force stays. Lowering it does not shorten the mission in force. 65535 is the most "
+            "MISSION_COUNT can carry.",
+        ),
+    ]
+
+
 PARAMETERS = Registry(
     _controller_specs()
     + _regular_specs()
@@ -558,5 +577,6 @@ PARAMETERS = Registry(
     + _failsafe_specs()
     + _fault_specs()
     + _simulation_specs()
+    + _mission_specs()
 )
 """Every parameter, in ``param_index`` order."""

@@ -1,9 +1,10 @@
 """The MAVLink mission protocol of the running vehicle, driven by a real pymavlink ground
 station (MAVLink 2): upload and download round trip, item 0 as home, the atomic upload (a
 silent uploader is retried, then cancelled, and the old mission stays), a lost request
-repeated, an out-of-sequence item re-requested, a second uploader DENIED, NO_SPACE, fence and
-rally UNSUPPORTED, refused items (command, frame, NaN latitude, DO_JUMP target), the legacy
-MISSION_ITEM / MISSION_REQUEST client, clear, set-current, and persistence across a restart.
+repeated, an out-of-sequence item re-requested, a second uploader DENIED, NO_SPACE over the
+MIS_CAPACITY parameter, fence and rally UNSUPPORTED, refused items (command, frame, NaN
+latitude, DO_JUMP target), the legacy MISSION_ITEM / MISSION_REQUEST client, clear,
+set-current, and persistence across a restart.
 
 Each test has its own vehicle (firmware + plant in lockstep at 5x real time), because
 starting one costs about a second and a mission left behind by one test must not be another's
@@ -335,17 +336,39 @@ def test_an_uploader_can_cancel_and_another_may_upload_at_once(
 # --- refusals ------------------------------------------------------------------------------
 
 
-def test_more_than_1000_items_is_no_space(gcs: Gcs, home: tuple[float, float]) -> None:
+def no_space(gcs: Gcs, count: int) -> None:
+    """MISSION_COUNT ``count`` is answered NO_SPACE, and no item is requested."""
+    start = gcs.mark()
+    gcs.send_count(count)
+    ack = gcs.mission_ack(f"MISSION_ACK of MISSION_COUNT {count}", since=start)
+    assert ack.type == mavlink.MAV_MISSION_NO_SPACE, (
+        f"MISSION_COUNT {count}: MISSION_ACK {result_name(ack.type)}, expected NO_SPACE"
+    )
+    asked = gcs.since(start, REQUESTS)
+    assert not asked, f"items of a refused {count}-item upload were requested: {asked}"
+
+
+def test_a_count_over_mis_capacity_is_no_space_and_a_count_at_it_fits(
+    gcs: Gcs, home: tuple[float, float]
+) -> None:
     old = mission(home, 1)
     gcs.accept(old)
-    start = gcs.mark()
-    gcs.send_count(1001)
-    ack = gcs.mission_ack("MISSION_ACK of MISSION_COUNT 1001", since=start)
-    assert ack.type == mavlink.MAV_MISSION_NO_SPACE, (
-        f"MISSION_COUNT 1001: MISSION_ACK {result_name(ack.type)}, expected NO_SPACE"
-    )
-    assert not gcs.since(start, REQUESTS), "items of a refused 1001-item upload were requested"
-    assert_mission(gcs.download(), old, "download after NO_SPACE")
+    default = gcs.value("MIS_CAPACITY")
+    assert default == 1000.0, f"MIS_CAPACITY default {default}, expected 1000 items"
+    no_space(gcs, 1001)
+    assert_mission(gcs.download(), old, "download after NO_SPACE at the default capacity")
+
+    capacity = 6
+    echo = gcs.set_param("MIS_CAPACITY", capacity, mavlink.MAV_PARAM_TYPE_INT32)
+    assert echo.param_type == mavlink.MAV_PARAM_TYPE_INT32, f"MIS_CAPACITY echo {echo}"
+    texts = len(gcs.texts)
+    no_space(gcs, capacity + 1)
+    gcs.text_containing("MIS_CAPACITY", texts)
+    assert_mission(gcs.download(), old, f"download after NO_SPACE at capacity {capacity}")
+    fits = mission(home, capacity - 3)
+    assert len(fits) == capacity
+    gcs.accept(fits)
+    assert_mission(gcs.download(), fits, f"download of a mission of exactly {capacity} items")
 
 
 @pytest.mark.parametrize("mission_type", [FENCE, RALLY], ids=["fence", "rally"])

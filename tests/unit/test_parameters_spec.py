@@ -23,7 +23,7 @@ from firmware_sim.parameters.spec import INTEGER_RANGES, ParamSpec, ParamType, R
 pytestmark = pytest.mark.unit
 
 NAME_RULE = re.compile(r"^[A-Z][A-Z0-9_]*$")
-EXPECTED_COUNT = 64
+EXPECTED_COUNT = 65
 """2 selectors + 12 regular + 16 cascaded + 5 position + 2 rates + 1 sysid + 3 home + 6 nav
 + 3 failsafe + 13 fault + 1 seed."""
 
