@@ -1,0 +1,205 @@
+"""The tuning fitness of eqs (24)-(25) on the step test of section 3.2, for B gain sets at once.
+
+The paper measures a gain set by flying a step test and scoring each controlled variable
+i ∈ {z, φ, θ, ψ} by
+
+    Fitness_i = 1 / (MSE_i + 0.1),   MSE_i = (1 / size(E_i)) Σ_t e_it²        (24), (25)
+
+with e_it = X_d − X at each control tick. The step test starts from rest at 1 m and steps the
+height by 1 m and φ, θ, ψ by 0.3 rad at t = 0 (``guidance.REF_ATTITUDE_STEP``: the attitude is
+commanded directly, the position loop is bypassed). Every gain set is flown by one call of
+``sim.simulate``, the kernels the firmware flies, so the fitness of a gain set here equals the
+fitness of the same set flown by ``firmware-sim --lockstep --trajectory attitude-step`` to
+rounding (``fitness_from_metrics`` turns the run file's metrics into the same numbers).
+
+What the paper leaves open is a field of :class:`StepTest`:
+
+- **duration** (``duration_s``, default 5 s): the paper never says; 5 s holds the transient
+  (which settles within about 1 s for a well-tuned set) and enough of the hold that a set with
+  a slow integrator or a limit cycle scores worse. MSE divides by the tick count, so figures
+  for different durations are not comparable.
+- **simultaneous or separate steps** (``steps``): ``simultaneous`` is the paper's Fig. 6 (one
+  flight, all four steps at once, each channel scored on that flight); ``separate`` flies four
+  flights per gain set, each stepping one channel alone from hover, and scores channel i on the
+  flight that stepped i (4× the cost; no cross-coupling between the steps).
+- **the step sizes** (``height_step_m``, ``angle_step_rad``), kept at the paper's 1 m and 0.3 rad.
+
+Why the paper's step test is hard to fly as printed (measured at 400 Hz, 2 s flights): each
+step alone is flown well by both controllers with Table 2 and Table 6 gains (every channel's
+fitness 3.5-10), and so is any pair of angle steps; it is the **height step together with a
+tilt step** that fails. The 1 m height step saturates the collective thrust (regular: k_z =
+155.5 N of switching thrust; cascaded: the outer z loop asks for c_o·e + k_o = 30 m/s), so the
+mixer clamps the rotors at their speed limits and no speed difference is left for the 0.3 rad
+roll and pitch steps; the commanded tilt is missed and overshot while the vehicle climbs, and
+the cascaded SMC (both tables) and the regular SMC with Table 2 gains fall (|φ| or |θ| > 1.2
+rad). A 0.3 rad yaw step adds to it: k_ψ of Tables 2 and 6 (2.68, 1.36 N·m) is 10-20 times the
+yaw torque the rotors can give at hover thrust (about 0.13 N·m). Only the regular SMC with
+Table 6 gains flies the simultaneous step. The fitness is still defined for a fallen flight
+(its errors are large); ``fall_penalty`` gives it zero instead, and ``steps="separate"`` flies
+the four steps one at a time, which every preset flies.
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.faults import FAULT_SIZE, no_faults
+from firmware_sim.core.guidance import REF_ATTITUDE_STEP, REFERENCE_PARAM_SIZE
+from firmware_sim.core.model import PELICAN, QuadrotorModel
+from firmware_sim.core.sim import MT_SQUARED_ERROR, MT_UPRIGHT, simulate
+from firmware_sim.core.smc import CHANNEL_COUNT
+from firmware_sim.core.state import VehicleState
+
+STEP_MODES = ("simultaneous", "separate")
+
+MSE_OFFSET = 0.1
+"""The 0.1 of eq. (24): the largest fitness of one channel is 1/0.1 = 10."""
+
+
+@dataclass(frozen=True)
+class StepTest:
+    """The step test of section 3.2 and the choices the paper leaves open (module docstring)."""
+
+    duration_s: float = 5.0
+    """Simulated seconds per flight."""
+    steps: str = "simultaneous"
+    """``simultaneous`` (one flight, the paper's) or ``separate`` (one flight per channel)."""
+    height_m: float = 1.0
+    """Start height (m, z up): the vehicle starts at rest there."""
+    height_step_m: float = 1.0
+    angle_step_rad: float = 0.3
+    """Step of φ, θ and ψ."""
+    loop_rate_hz: int = 400
+    """Controller rate, as the vehicle's LOOP_RATE_HZ."""
+    sim_rate_hz: int = 1200
+    """Plant RK4 rate, as the vehicle's SIM_RATE_HZ."""
+    fall_penalty: bool = False
+    """True: a flight that falls (``sim.MT_UPRIGHT`` 0) scores 0 on every channel."""
+
+    def __post_init__(self) -> None:
+        if self.steps not in STEP_MODES:
+            raise ConfigError(f"step mode {self.steps!r} is not one of {', '.join(STEP_MODES)}")
+        if not (np.isfinite(self.duration_s) and self.duration_s > 0.0):
+            raise ConfigError(f"step test duration {self.duration_s!r} s must be positive")
+        if self.loop_rate_hz <= 0 or self.sim_rate_hz % self.loop_rate_hz != 0:
+            raise ConfigError(
+                f"sim rate {self.sim_rate_hz} Hz must be a positive multiple of the loop rate "
+                f"{self.loop_rate_hz} Hz"
+            )
+        if self.ticks < 1:
+            raise ConfigError(f"step test duration {self.duration_s!r} s is under one tick")
+
+    @property
+    def ticks(self) -> int:
+        """Control ticks per flight: size(E_i) of eq. (25)."""
+        return round(self.duration_s * self.loop_rate_hz)
+
+    @property
+    def substeps(self) -> int:
+        """Plant RK4 steps per control tick."""
+        return self.sim_rate_hz // self.loop_rate_hz
+
+    @property
+    def flights_per_set(self) -> int:
+        """Flights per gain set: 1 simultaneous, 4 separate."""
+        return 1 if self.steps == "simultaneous" else CHANNEL_COUNT
+
+    def reference_params(self) -> FloatArray:
+        """(flights_per_set, 8) ``REF_ATTITUDE_STEP`` parameters; row i of ``separate``
+        steps channel i (z, φ, θ, ψ) alone."""
+        full = np.zeros(REFERENCE_PARAM_SIZE)
+        full[0] = self.height_m
+        full[1] = self.height_step_m
+        full[2:5] = self.angle_step_rad
+        if self.steps == "simultaneous":
+            return full[None].copy()
+        rows = np.zeros((CHANNEL_COUNT, REFERENCE_PARAM_SIZE))
+        rows[:, 0] = self.height_m
+        for channel in range(CHANNEL_COUNT):
+            rows[channel, 1 + channel] = full[1 + channel]
+        return rows
+
+
+@dataclass(frozen=True)
+class StepFitness:
+    """What the step test measured for B gain sets."""
+
+    mse: FloatArray
+    """(B, 4) MSE_i of eq. (25) over z (m²), φ, θ, ψ (rad²)."""
+    fitness: FloatArray
+    """(B, 4) Fitness_i of eq. (24) (0 for a fallen flight under ``fall_penalty``)."""
+    upright: FloatArray
+    """(B,) bool: every flight of the set stayed upright (``sim.MT_UPRIGHT``)."""
+
+    @property
+    def total(self) -> FloatArray:
+        """(B,) Σ_i Fitness_i, at most 40."""
+        return np.asarray(self.fitness.sum(axis=1))
+
+
+def fitness_from_mse(mse: FloatArray) -> FloatArray:
+    """Eq. (24) elementwise."""
+    return np.asarray(1.0 / (np.asarray(mse) + MSE_OFFSET))
+
+
+def fitness_from_metrics(metrics: FloatArray, ticks: int) -> FloatArray:
+    """(…, 4) Fitness_i from ``sim`` metrics (…, 10) of a ``ticks``-tick step flight, e.g. the
+    metrics a firmware run file stores; no fall penalty."""
+    squared = np.asarray(metrics)[..., MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT]
+    return fitness_from_mse(squared / ticks)
+
+
+def step_test_fitness(
+    gains: FloatArray,
+    test: StepTest | None = None,
+    faults: FloatArray | None = None,
+    model: QuadrotorModel = PELICAN,
+) -> StepFitness:
+    """Fly the step test with each of B gain vectors (B, 36) in one batched simulation.
+
+    ``faults`` is one schedule (18,) for every set or one per set (B, 18); default healthy.
+    """
+    test = test if test is not None else StepTest()
+    gains = np.ascontiguousarray(np.atleast_2d(gains), dtype=np.float64)
+    batch = gains.shape[0]
+    if faults is None:
+        fault_rows = no_faults(batch)
+    else:
+        fault_rows = np.broadcast_to(np.asarray(faults, dtype=np.float64), (batch, FAULT_SIZE))
+    flights = test.flights_per_set
+    params = test.reference_params()
+    # Flight f of set b is row b·flights + f: a set's flights sit together.
+    all_gains = np.repeat(gains, flights, axis=0)
+    all_faults = np.ascontiguousarray(np.repeat(fault_rows, flights, axis=0))
+    all_params = np.ascontiguousarray(np.tile(params, (batch, 1)))
+    initial = VehicleState.at_rest((0.0, 0.0, test.height_m), batch=batch * flights).vector
+    _, metrics, _ = simulate(
+        initial,
+        all_gains,
+        model.to_vector(),
+        all_faults,
+        REF_ATTITUDE_STEP,
+        all_params,
+        float(test.loop_rate_hz),
+        test.substeps,
+        test.ticks,
+        0.0,
+        0,
+    )
+    squared = metrics[:, MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT].reshape(
+        batch, flights, CHANNEL_COUNT
+    )
+    if flights == 1:
+        per_channel = squared[:, 0, :]
+    else:  # channel i is scored on the flight that stepped it
+        per_channel = squared[:, np.arange(CHANNEL_COUNT), np.arange(CHANNEL_COUNT)]
+    mse = per_channel / test.ticks
+    upright = metrics[:, MT_UPRIGHT].reshape(batch, flights).min(axis=1) == 1.0
+    fitness = fitness_from_mse(mse)
+    if test.fall_penalty:
+        fitness = np.where(upright[:, None], fitness, 0.0)
+    return StepFitness(mse=mse, fitness=fitness, upright=upright)
