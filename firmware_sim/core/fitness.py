@@ -14,10 +14,10 @@ rounding (``fitness_from_metrics`` turns the run file's metrics into the same nu
 
 What the paper leaves open is a field of :class:`StepTest`:
 
-- **duration** (``duration_s``, default 5 s): the paper never says; 5 s holds the transient
-  (which settles within about 1 s for a well-tuned set) and enough of the hold that a set with
-  a slow integrator or a limit cycle scores worse. MSE divides by the tick count, so figures
-  for different durations are not comparable.
+- **duration** (``duration_s``, default 2 s): the paper never says; 2 s holds the transient
+  (which settles within about 1 s for a well-tuned set) and a second of hold, in which a limit
+  cycle or a fall shows, at the cost of 800 ticks per flight (the tuner flies thousands). MSE
+  divides by the tick count, so figures for different durations are not comparable.
 - **simultaneous or separate steps** (``steps``): ``simultaneous`` is the paper's Fig. 6 (one
   flight, all four steps at once, each channel scored on that flight); ``separate`` flies four
   flights per gain set, each stepping one channel alone from hover, and scores channel i on the
@@ -64,7 +64,7 @@ MSE_OFFSET = 0.1
 class StepTest:
     """The step test of section 3.2 and the choices the paper leaves open (module docstring)."""
 
-    duration_s: float = 5.0
+    duration_s: float = 2.0
     """Simulated seconds per flight."""
     steps: str = "simultaneous"
     """``simultaneous`` (one flight, the paper's) or ``separate`` (one flight per channel)."""
