@@ -24,7 +24,7 @@ from firmware_sim.mavlink.interface import (
     VehicleView,
 )
 from firmware_sim.mavlink.link import Peer
-from firmware_sim.mavlink.telemetry import BUILDERS, DATA_STREAMS, StreamScheduler
+from firmware_sim.mavlink.telemetry import BUILDERS, DATA_STREAMS, LinkStreams
 
 Send = Callable[[mavlink.MAVLink_message, Peer | None], None]
 StatusText = Callable[[int, str, Peer | None], None]
@@ -44,7 +44,7 @@ class CommandService:
     def __init__(
         self,
         vehicle: VehicleControl,
-        streams: StreamScheduler,
+        streams: LinkStreams,
         system_id: Callable[[], int],
         send: Send,
         statustext: StatusText,
@@ -140,12 +140,13 @@ class CommandService:
         if message_id not in BUILDERS or message_id < 0:
             return Outcome(mavlink.MAV_RESULT_DENIED, f"message {message_id} cannot be streamed")
         now = self.view.time_us if self.view is not None else 0
+        streams = self.streams.of(peer)  # the requesting link only (message-rates guide)
         if interval == 0:
-            self.streams.reset(message_id, now)
+            streams.reset(message_id, now)
         elif interval < 0:
-            self.streams.set_interval(message_id, 0, now)
+            streams.set_interval(message_id, 0, now)
         else:
-            self.streams.set_interval(message_id, interval, now)
+            streams.set_interval(message_id, interval, now)
         return ACCEPTED
 
     def _get_interval(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
@@ -153,7 +154,7 @@ class CommandService:
         if message_id not in BUILDERS or message_id < 0:
             interval = 0  # the spec's "not available": this vehicle cannot stream it
         else:
-            interval = self.streams.intervals_us.get(message_id, 0) or -1  # -1: "disabled"
+            interval = self.streams.of(peer).intervals_us.get(message_id, 0) or -1  # -1: "disabled"
         self._send(mavlink.MAVLink_message_interval_message(message_id, interval), peer)
         return ACCEPTED
 
@@ -230,9 +231,10 @@ class CommandService:
             else ([DATA_STREAMS[stream]] if stream in DATA_STREAMS else [])
         )
         now = self.view.time_us if self.view is not None else 0
+        streams = self.streams.of(peer)  # the requesting link only, as ArduPilot's SRn_ rates
         for group in groups:
             for message_id in group:
-                self.streams.set_rate(message_id, rate, now)
+                streams.set_rate(message_id, rate, now)
 
     def handle_set_position_target_local_ned(
         self, peer: Peer, message: mavlink.MAVLink_message

@@ -744,12 +744,15 @@ class MavlinkLinks:
         peer's trouble (counted in its ``counters``); raises :class:`MessageEncodeError` if the
         message itself cannot be packed.
         """
+        return self.send_to(message, self._broadcast if peer is None else (peer,))
+
+    def send_to(self, message: mavlink2.MAVLink_message, peers: Iterable[Peer]) -> int:
+        """Send ``message`` to each of ``peers``; as :meth:`send`, packed once per version."""
         if self._closed:
             return 0
-        targets: Iterable[Peer] = self._broadcast if peer is None else (peer,)
         frames: dict[int, bytes] = {}
         delivered = 0
-        for target in targets:
+        for target in peers:
             if not target.connected:
                 continue
             frame = self._frames_for(message, target, frames)

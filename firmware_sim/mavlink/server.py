@@ -2,10 +2,10 @@
 
 The flight loop calls :meth:`MavlinkServer.service` once per tick with the vehicle's view:
 it reads whatever arrived on every link (non-blocking), hands each message to the
-``handle_<message_name>`` method of the service that owns it, sends the heartbeat and the
-streams that are due in vehicle time, and sends a budget of queued parameter values. Because
-this all happens between two control ticks, a parameter change always takes effect at a tick
-boundary, and there is no second thread to compete with the control loop.
+``handle_<message_name>`` method of the service that owns it, sends the heartbeat and, to
+each link, the streams due on it in vehicle time, and sends a budget of queued parameter
+values. Because this all happens between two control ticks, a parameter change always takes
+effect at a tick boundary, and there is no second thread to compete with the control loop.
 
 Messages addressed to another system are dropped, as the spec says; an error while handling a
 message is logged and reported in STATUSTEXT, and never escapes into the control loop.
@@ -33,7 +33,7 @@ from firmware_sim.mavlink.interface import (
 from firmware_sim.mavlink.link import MavlinkLinks, Peer
 from firmware_sim.mavlink.missions import MissionItem, MissionProtocol
 from firmware_sim.mavlink.params import ParameterService
-from firmware_sim.mavlink.telemetry import BUILDERS, StreamScheduler
+from firmware_sim.mavlink.telemetry import BUILDERS, LinkStreams
 
 log = logging.getLogger("mavlink")
 
@@ -59,7 +59,7 @@ class MavlinkServer:
     ) -> None:
         self.links = links
         self.system_id = system_id
-        self.streams = StreamScheduler()
+        self.streams = LinkStreams()
         self.params = ParameterService(store, self.send, self.statustext)
         self.missions = MissionProtocol(
             self.send,
@@ -104,9 +104,9 @@ class MavlinkServer:
             self.missions.send_current()
             self._next_heartbeat_us = max(self._next_heartbeat_us + HEARTBEAT_INTERVAL_US,
                                           view.time_us)  # fmt: skip
-        for message_id in self.streams.due(view.time_us):
+        for message_id, peers in self.streams.due(self.links.peers, view.time_us).items():
             for message in BUILDERS[message_id](view):
-                self.send(message)
+                self.links.send_to(message, peers)
         self.params.pump(PARAM_BUDGET_PER_TICK)
 
     def dispatch(self, peer: Peer, message: Any) -> None:

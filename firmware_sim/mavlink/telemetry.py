@@ -1,8 +1,13 @@
-"""Outgoing telemetry: one function per MAVLink message, and the stream scheduler.
+"""Outgoing telemetry: one function per MAVLink message, and the per-link stream schedulers.
 
 Each ``<message>_message(view)`` builds one message from a :class:`VehicleView`; frames are
 converted by ``frames`` only. Stream rates follow vehicle time (simulated in lockstep), so a
 lockstep run sends the same telemetry per simulated second at any speed.
+
+Every link (a :class:`~firmware_sim.mavlink.link.Peer`: one UDP remote or one TCP client) has
+its own rates, as the MAVLink message-rates guide asks: MAV_CMD_SET_MESSAGE_INTERVAL and
+REQUEST_DATA_STREAM change what the link they came in on receives, and nothing else. A new
+link starts at the default rates.
 
 Motor speeds are reported in SERVO_OUTPUT_RAW as PWM-like microseconds, 1000 + 1000·Ω/Ω_max
 (ArduPilot's range), so ground stations draw them on their usual scale.
@@ -11,7 +16,7 @@ Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 """
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, TypeAlias
 
 import numpy as np
@@ -23,6 +28,7 @@ from firmware_sim.core.model import PELICAN
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_ROLL_RATE, S_VX, S_X, S_YAW
 from firmware_sim.mavlink import frames
 from firmware_sim.mavlink.interface import VehicleView
+from firmware_sim.mavlink.link import Peer
 
 Message: TypeAlias = Any
 """A pymavlink message object (pymavlink ships no type information)."""
@@ -314,4 +320,32 @@ class StreamScheduler:
                 due.append(message_id)
                 # Catch up without bursts after a pause: never schedule in the past.
                 self._next_us[message_id] = max(self._next_us[message_id] + interval, now_us)
+        return due
+
+
+class LinkStreams:
+    """One :class:`StreamScheduler` per link, created at the default rates when first needed."""
+
+    def __init__(self) -> None:
+        self._by_peer: dict[Peer, StreamScheduler] = {}
+
+    def of(self, peer: Peer) -> StreamScheduler:
+        """The rates of ``peer``'s link."""
+        scheduler = self._by_peer.get(peer)
+        if scheduler is None:
+            scheduler = self._by_peer[peer] = StreamScheduler()
+        return scheduler
+
+    def due(self, peers: Iterable[Peer], now_us: int) -> dict[int, list[Peer]]:
+        """For each message id due at ``now_us`` on any of ``peers``, the peers it is due on.
+
+        Each message is then built once and sent to all of them. Links that are gone are
+        forgotten here, so a ground station that reconnects starts at the defaults again.
+        """
+        due: dict[int, list[Peer]] = {}
+        for peer in peers:
+            for message_id in self.of(peer).due(now_us):
+                due.setdefault(message_id, []).append(peer)
+        if any(not known.connected for known in self._by_peer):
+            self._by_peer = {p: s for p, s in self._by_peer.items() if p.connected}
         return due

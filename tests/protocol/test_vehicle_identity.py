@@ -404,14 +404,6 @@ def test_get_message_interval_of_a_message_it_cannot_send_says_not_available(
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="vehicle defect: stream rates are one table for the whole vehicle, so "
-    "MAV_CMD_SET_MESSAGE_INTERVAL (and REQUEST_DATA_STREAM) from a ground station on the TCP "
-    "endpoint also changes what the UDP endpoint gets (ATTITUDE 50 Hz on both); the MAVLink "
-    "message-rates guide says the interval applies only to the link the command came in on "
-    "(telemetry.StreamScheduler is shared by every link)",
-)
 def test_set_message_interval_applies_only_to_the_requesting_link(
     gcs_factory: Callable[[str], Gcs],
 ) -> None:
@@ -421,3 +413,16 @@ def test_set_message_interval_applies_only_to_the_requesting_link(
     assert_rate(requester.collect(2.0, ("ATTITUDE",)), 50.0, "ATTITUDE on the requesting link")
     other.value("SYSID_THISMAV")  # a round trip: what follows was sent after the change
     assert_rate(other.collect(2.0, ("ATTITUDE",)), ATTITUDE_DEFAULT_HZ, "ATTITUDE on the UDP link")
+
+
+def test_request_data_stream_applies_only_to_the_requesting_link(
+    gcs_factory: Callable[[str], Gcs],
+) -> None:
+    requester, other = gcs_factory("udp"), gcs_factory("tcp")
+    requester.conn.mav.request_data_stream_send(
+        VEHICLE_SYSTEM, VEHICLE_COMPONENT, mavlink.MAV_DATA_STREAM_EXTRA1, 0, 0
+    )
+    requester.value("SYSID_THISMAV")  # a round trip: the request has been handled
+    stopped = requester.collect(2.0, ("ATTITUDE",))
+    assert not stopped, f"{len(stopped)} ATTITUDE in 2 vehicle s on the link that stopped EXTRA1"
+    assert_rate(other.collect(2.0, ("ATTITUDE",)), ATTITUDE_DEFAULT_HZ, "ATTITUDE on the TCP link")
