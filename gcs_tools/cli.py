@@ -10,6 +10,7 @@
         [--start-height H] [--home LAT LON ALT] [--max-chord-error M]
     gcs fault inject --motor N --type speed|thrust|supply --loss F [--at S]
     gcs fault clear | fault show
+    gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
 
 Mission files are QGC WPL 110 (``.txt``, ``.waypoints``, any other extension) or
 QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the paper's helix
@@ -37,6 +38,7 @@ from pathlib import Path
 from typing import TextIO
 
 from firmware_sim.core.errors import FcsimError
+from gcs_tools import envelope_cli
 from gcs_tools.client import (
     DEFAULT_TIMEOUT_S,
     FAULT_KINDS,
@@ -299,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     deeds.add_parser("clear", help="heal every motor")
     deeds.add_parser("show", help="the FLT_* parameters and the faults the plant applies")
+    envelope_cli.add_parser(commands)
     parser.set_defaults(params_parser=params, mission_parser=mission, fault_parser=fault)
     return parser
 
@@ -494,6 +497,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             fault_parameter_names(args.motor, args.kind)  # a usage error needs no vehicle
         if args.command == "mission" and args.action == "helix":
             _helix(args, sys.stdout)
+            return EXIT_OK
+        if args.command == "envelope":  # offline: the flight core, no vehicle
+            envelope_cli.run(args, sys.stdout)
             return EXIT_OK
         with Vehicle.connect(args.connect, timeout_s=args.timeout) as vehicle:
             _run(args, vehicle, sys.stdout)

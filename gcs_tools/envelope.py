@@ -1,0 +1,642 @@
+"""Fault-tolerance envelope: the largest motor fault at which a controller still tracks the helix.
+
+Section 5.3 of the paper reports, for each controller and gain set, the largest motor fault
+it survives on the helix of eqs (31)-(33). This module measures that figure with the flight
+core itself (``firmware_sim.core.sim.simulate``, the code path the firmware and the plant
+run, at their default rates of 400 Hz and 3 RK4 sub-steps): there is no second model.
+
+- **Scenarios** (:data:`SCENARIOS`), those of section 5.3: motor 2 at 20 s and motor 1 at
+  40 s with equal magnitudes (``pair``), motor 2 fixed at 40 % and motor 1 searched
+  (``pair-m2-40``), motor 1 alone at 40 s, motor 2 alone at 20 s, and all motors at 40 s
+  (``all``: the paper's supply drop in the speed model). Each is searched in both fault models
+  of ``core.faults``: ``speed`` (Ω_i ← (1 − f)Ω_i, thrust falls with (1 − f)²) and ``thrust``
+  (thrust effectiveness × (1 − f), eq. 9).
+- **Pass criterion** (:class:`TrackingCriterion`): the vehicle stays upright for the whole
+  flight (``MT_UPRIGHT``: tilt under 1.2 rad, not below −1 m) and its largest distance from the
+  reference after the take-off transient (``MT_MAX_POSITION_ERROR`` after ``settle_s`` = 10 s,
+  as ``firmware-sim`` prints it) is at most ``max_error_m`` = 3 m. Why 3 m: fault-free, both
+  controllers fly the helix 1.49 m behind the reference (the lag k_d·v/k_p of the position PD
+  of eq. 37), and a vehicle that loses a fault is far off (tens of metres) or on the ground,
+  so the verdict is insensitive to the threshold between about 2 and 10 m; 3 m is twice the
+  fault-free lag. Non-finite metrics fail.
+- **Search** (:func:`multisection_search`): per case, a first round on an even grid of
+  ``grid_points`` magnitudes over [0, 1] (17: steps of 6.25 %), which also checks
+  monotonicity; then rounds of ``candidates`` evenly spaced magnitudes inside the bracket
+  [last pass, first failure], until the bracket is at most ``resolution`` (0.002, i.e. 0.2 %)
+  wide. Every case of a table and every candidate of a round go into **one** ``simulate`` call
+  per round. Bisection assumes that a fault the vehicle survives is survived at every smaller
+  magnitude; a grid point (or a candidate) that passes above a failure is reported as
+  non-monotone, never hidden, and the envelope is the edge of the *first* failure.
+
+Result: :class:`EnvelopeRow` per case (tolerated magnitude = largest passing one found below
+the first failure, the first failure, non-monotone magnitudes, the flight's error there), a
+markdown table (:func:`markdown_table`) and a heat map of the tracking error over a grid of
+(motor 1, motor 2) magnitudes (:func:`tracking_grid`, :func:`write_heatmap`).
+
+Must not import: ``firmware_sim`` beyond ``core`` and ``parameters``; pymavlink. matplotlib is
+imported only inside :func:`write_heatmap` (Agg backend, no display).
+"""
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.faults import FaultSpec, fault_vector
+from firmware_sim.core.gains import ControllerGains, preset
+from firmware_sim.core.guidance import PAPER_HELIX, REF_HELIX, reference
+from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.core.model import PELICAN, QuadrotorModel
+from firmware_sim.core.sim import (
+    METRIC_SIZE,
+    MT_MAX_POSITION_ERROR,
+    MT_SETTLED_TICKS,
+    MT_SQUARED_POSITION_ERROR,
+    MT_UPRIGHT,
+    simulate,
+)
+from firmware_sim.core.state import VehicleState
+
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+
+FAULT_MODELS = ("speed", "thrust")
+"""``speed``: loss of motor speed (the paper's); ``thrust``: loss of thrust effectiveness."""
+
+ALL_MOTORS: tuple[int, ...] = tuple(range(1, MOTOR_COUNT + 1))
+
+
+# --- scenarios ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FaultPart:
+    """One fault of a scenario: which motors, from when, and a fixed or the searched magnitude."""
+
+    motors: tuple[int, ...]
+    """Motors 1..4; all four means the all-motor fault (a supply drop in the speed model)."""
+    start_s: float
+    fixed: float | None = None
+    """Magnitude in [0, 1] that does not change with the search; None: the searched one."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A fault schedule with one free magnitude f."""
+
+    name: str
+    """Short name on the command line (``pair``, ``motor1``, ...)."""
+    title: str
+    """What it is, for tables."""
+    parts: tuple[FaultPart, ...]
+
+    def specs(self, fault_model: str, magnitude: float) -> list[FaultSpec]:
+        """The fault schedule at searched magnitude ``magnitude`` in ``fault_model``."""
+        if fault_model not in FAULT_MODELS:
+            raise ConfigError(
+                f"fault model {fault_model!r} is not one of {', '.join(FAULT_MODELS)}"
+            )
+        specs = []
+        for part in self.parts:
+            value = magnitude if part.fixed is None else part.fixed
+            kind = fault_model
+            if fault_model == "speed" and part.motors == ALL_MOTORS:
+                kind = "supply"  # the paper's "loss in voltage supply": every speed × (1 − f)
+            specs.append(FaultSpec(part.motors, kind, value, part.start_s))
+        return specs
+
+    def vector(self, fault_model: str, magnitude: float) -> FloatArray:
+        """The (18,) kernel fault vector of :meth:`specs`."""
+        return fault_vector(self.specs(fault_model, magnitude))
+
+
+SCENARIOS: tuple[Scenario, ...] = (
+    Scenario(
+        "pair",
+        "motor 2 at 20 s + motor 1 at 40 s, equal",
+        (FaultPart((2,), 20.0), FaultPart((1,), 40.0)),
+    ),
+    Scenario(
+        "pair-m2-40",
+        "motor 2 40 % at 20 s + motor 1 at 40 s",
+        (FaultPart((2,), 20.0, fixed=0.40), FaultPart((1,), 40.0)),
+    ),
+    Scenario("motor1", "motor 1 at 40 s", (FaultPart((1,), 40.0),)),
+    Scenario("motor2", "motor 2 at 20 s", (FaultPart((2,), 20.0),)),
+    Scenario("all", "all motors at 40 s", (FaultPart(ALL_MOTORS, 40.0),)),
+)
+"""The scenarios of section 5.3, in the order of the tables."""
+
+
+def scenario(name: str) -> Scenario:
+    """The scenario called ``name``; ConfigError lists the known names."""
+    for candidate in SCENARIOS:
+        if candidate.name == name:
+            return candidate
+    names = ", ".join(s.name for s in SCENARIOS)
+    raise ConfigError(f"scenario {name!r} is not one of {names}")
+
+
+# --- flights and the pass criterion -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrackingCriterion:
+    """When a flight counts as still tracking the helix (the module docstring says why)."""
+
+    max_error_m: float = 3.0
+    """Largest allowed distance from the reference after ``settle_s``, m."""
+    settle_s: float = 10.0
+    """End of the take-off transient, s: errors count from here (``firmware-sim --settle``)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.max_error_m) and self.max_error_m > 0.0):
+            raise ConfigError(f"maximum tracking error {self.max_error_m!r} m must be > 0")
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0.0):
+            raise ConfigError(f"settle time {self.settle_s!r} s must be finite and >= 0")
+
+    def passes(self, metrics: FloatArray) -> BoolArray:
+        """Per flight of ``metrics`` (..., 10): upright, finite, and close to the reference."""
+        used = metrics[..., [MT_UPRIGHT, MT_MAX_POSITION_ERROR, MT_SQUARED_POSITION_ERROR]]
+        finite = np.isfinite(used).all(axis=-1)
+        settled = metrics[..., MT_SETTLED_TICKS] > 0.0
+        upright = metrics[..., MT_UPRIGHT] == 1.0
+        close = metrics[..., MT_MAX_POSITION_ERROR] <= self.max_error_m
+        return np.asarray(finite & settled & upright & close)
+
+
+@dataclass(frozen=True)
+class HelixFlight:
+    """The flight every envelope case flies: the paper's helix from rest on the ground."""
+
+    duration_s: float = 100.0
+    """Simulated seconds (the paper's figures span 100 s)."""
+    loop_rate_hz: float = 400.0
+    """The firmware's LOOP_RATE_HZ default."""
+    substeps: int = 3
+    """SIM_RATE_HZ / LOOP_RATE_HZ with the defaults (1200 / 400)."""
+    reference_params: FloatArray = field(default_factory=lambda: PAPER_HELIX.copy())
+    """Helix parameters (``guidance.REF_HELIX``), eqs (31)-(33) by default."""
+    model: QuadrotorModel = PELICAN
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
+            raise ConfigError(f"flight duration {self.duration_s!r} s must be > 0")
+        if self.loop_rate_hz <= 0.0 or self.substeps < 1:
+            raise ConfigError(
+                f"loop rate {self.loop_rate_hz!r} Hz and sub-steps {self.substeps!r} must be > 0"
+            )
+
+    @property
+    def ticks(self) -> int:
+        """Control ticks of one flight."""
+        return round(self.duration_s * self.loop_rate_hz)
+
+    def start(self) -> FloatArray:
+        """(12,) initial state: at rest on the ground below the reference at t = 0."""
+        first = reference(REF_HELIX, self.reference_params[None], 0.0)[0]
+        start = VehicleState.at_rest((float(first[0]), float(first[1]), 0.0)).vector
+        return np.array(start[0], dtype=np.float64)
+
+    def fly(self, gains: FloatArray, faults: FloatArray, settle_s: float) -> FloatArray:
+        """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 18): one batched call."""
+        count = gains.shape[0]
+        if count == 0:
+            return np.zeros((0, METRIC_SIZE))
+        _, metrics, _ = simulate(
+            np.tile(self.start(), (count, 1)),
+            np.ascontiguousarray(gains),
+            self.model.to_vector(),
+            np.ascontiguousarray(faults),
+            REF_HELIX,
+            np.tile(self.reference_params, (count, 1)),
+            self.loop_rate_hz,
+            self.substeps,
+            self.ticks,
+            settle_s,
+            0,
+        )
+        return metrics
+
+
+# --- the search ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SearchOptions:
+    """How finely and in how many rounds the magnitudes are searched."""
+
+    resolution: float = 0.002
+    """Width of the final bracket [last pass, first failure]: 0.2 % of magnitude."""
+    grid_points: int = 17
+    """First round: this many magnitudes evenly over [low, high] (also the monotonicity check)."""
+    candidates: int = 3
+    """Later rounds: this many evenly spaced magnitudes inside each bracket (1: bisection)."""
+    low: float = 0.0
+    high: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.low < self.high <= 1.0):
+            raise ConfigError(f"search interval [{self.low}, {self.high}] is not inside [0, 1]")
+        if not (math.isfinite(self.resolution) and self.resolution > 0.0):
+            raise ConfigError(f"resolution {self.resolution!r} must be > 0")
+        if self.grid_points < 2 or self.candidates < 1:
+            raise ConfigError(
+                f"grid points {self.grid_points} must be >= 2 and candidates {self.candidates} >= 1"
+            )
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """What the search found for one case."""
+
+    tolerated: float | None
+    """Largest magnitude that passed below the first failure; None if even ``low`` failed."""
+    first_failure: float | None
+    """Smallest magnitude seen to fail; None if every magnitude tried passed."""
+    non_monotone: tuple[float, ...]
+    """Magnitudes that passed although a smaller one failed (bisection's assumption broken)."""
+    evaluations: int
+    """Flights this case took."""
+
+    @property
+    def bracket(self) -> float:
+        """Width of the final bracket (0 when the search ended at an end of the interval)."""
+        if self.tolerated is None or self.first_failure is None:
+            return 0.0
+        return self.first_failure - self.tolerated
+
+
+Evaluate = Callable[[FloatArray, IntArray], BoolArray]
+"""(magnitudes (n,), case index (n,)) → passed (n,): one batched evaluation of many cases."""
+
+
+def multisection_search(
+    evaluate: Evaluate, cases: int, options: SearchOptions | None = None
+) -> tuple[list[SearchResult], int]:
+    """Search ``cases`` independent pass/fail edges at once; returns results and rounds.
+
+    Each round calls ``evaluate`` once with every case's magnitudes of that round. A case's
+    bracket [lo, hi] always holds a passing lo and a failing hi; a magnitude that passes above
+    a failing one is recorded as non-monotone and does not move the bracket up.
+    """
+    opts = options or SearchOptions()
+    grid = np.linspace(opts.low, opts.high, opts.grid_points)
+    owners = np.repeat(np.arange(cases, dtype=np.int64), grid.size)
+    passed = np.asarray(evaluate(np.tile(grid, cases), owners), dtype=bool).reshape(cases, -1)
+    evaluations = [grid.size] * cases
+    brackets: dict[int, tuple[float, float]] = {}
+    tolerated: list[float | None] = [None] * cases
+    first_failure: list[float | None] = [None] * cases
+    strays: list[list[float]] = [[] for _ in range(cases)]
+    for case in range(cases):
+        fails = np.flatnonzero(~passed[case])
+        if fails.size == 0:
+            tolerated[case] = float(grid[-1])
+            continue
+        edge = int(fails[0])
+        first_failure[case] = float(grid[edge])
+        strays[case] = [float(m) for m in grid[edge + 1 :][passed[case, edge + 1 :]]]
+        if edge > 0:
+            tolerated[case] = float(grid[edge - 1])
+            brackets[case] = (float(grid[edge - 1]), float(grid[edge]))
+    rounds = 1
+    steps = np.arange(1, opts.candidates + 1) / (opts.candidates + 1)
+    while True:
+        active = [c for c, (lo, hi) in brackets.items() if hi - lo > opts.resolution]
+        if not active:
+            break
+        magnitudes = np.concatenate(
+            [brackets[c][0] + (brackets[c][1] - brackets[c][0]) * steps for c in active]
+        )
+        owners = np.repeat(np.asarray(active, dtype=np.int64), steps.size)
+        verdicts = np.asarray(evaluate(magnitudes, owners), dtype=bool).reshape(len(active), -1)
+        rounds += 1
+        for row, case in enumerate(active):
+            lo, hi = brackets[case]
+            tried = lo + (hi - lo) * steps
+            evaluations[case] += steps.size
+            fails = np.flatnonzero(~verdicts[row])
+            edge = int(fails[0]) if fails.size else steps.size
+            if edge > 0:
+                lo = float(tried[edge - 1])
+            if edge < steps.size:
+                hi = float(tried[edge])
+                strays[case].extend(float(m) for m in tried[edge + 1 :][verdicts[row, edge + 1 :]])
+            brackets[case] = (lo, hi)
+            tolerated[case], first_failure[case] = lo, hi
+    results = [
+        SearchResult(
+            tolerated=tolerated[c],
+            first_failure=first_failure[c],
+            non_monotone=tuple(sorted(strays[c])),
+            evaluations=evaluations[c],
+        )
+        for c in range(cases)
+    ]
+    return results, rounds
+
+
+# --- the envelope -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """A controller and its gains, with the label tables show (``table2``, a file name)."""
+
+    label: str
+    gains: ControllerGains
+
+    @property
+    def controller(self) -> str:
+        """``regular`` or ``cascaded``."""
+        return self.gains.controller
+
+
+def preset_gain_sets(
+    tables: Sequence[str] = ("table2", "table6"),
+    controllers: Sequence[str] = ("regular", "cascaded"),
+) -> list[GainSet]:
+    """The paper's presets, each table with each controller."""
+    return [GainSet(t, preset(t, c)) for c in controllers for t in tables]
+
+
+@dataclass(frozen=True)
+class EnvelopeCase:
+    """One search: a gain set, a scenario and a fault model."""
+
+    gain_set: GainSet
+    scenario: Scenario
+    fault_model: str
+
+
+@dataclass(frozen=True)
+class EnvelopeRow:
+    """A searched case and what was found."""
+
+    case: EnvelopeCase
+    result: SearchResult
+    error_at_tolerated_m: float
+    """Max distance from the reference after the settle time, flying at the tolerated
+    magnitude (NaN when nothing was tolerated)."""
+
+
+@dataclass(frozen=True)
+class EnvelopeTable:
+    """Every row of one envelope computation and what it cost."""
+
+    rows: list[EnvelopeRow]
+    rounds: int
+    flights: int
+    flight: HelixFlight
+    criterion: TrackingCriterion
+    options: SearchOptions
+
+    @property
+    def vehicle_seconds(self) -> float:
+        """Simulated vehicle-seconds of every flight flown."""
+        return self.flights * self.flight.duration_s
+
+
+def envelope_cases(
+    gain_sets: Sequence[GainSet],
+    scenarios: Sequence[Scenario] = SCENARIOS,
+    fault_models: Sequence[str] = ("speed",),
+) -> list[EnvelopeCase]:
+    """Every combination, fault model slowest, then gain set, then scenario."""
+    return [EnvelopeCase(g, s, m) for m in fault_models for g in gain_sets for s in scenarios]
+
+
+def compute_envelope(
+    cases: Sequence[EnvelopeCase],
+    flight: HelixFlight | None = None,
+    criterion: TrackingCriterion | None = None,
+    options: SearchOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> EnvelopeTable:
+    """Search every case at once: one batched ``simulate`` call per round for all of them.
+
+    ``progress(round, flights)`` is called after each round.
+    """
+    flight = flight or HelixFlight()
+    criterion = criterion or TrackingCriterion()
+    options = options or SearchOptions()
+    gain_vectors = np.stack([case.gain_set.gains.to_vector() for case in cases])
+    seen: dict[tuple[int, float], FloatArray] = {}
+    counter = {"rounds": 0, "flights": 0}
+
+    def evaluate(magnitudes: FloatArray, owners: IntArray) -> BoolArray:
+        faults = np.stack(
+            [
+                cases[int(c)].scenario.vector(cases[int(c)].fault_model, float(m))
+                for m, c in zip(magnitudes, owners, strict=True)
+            ]
+        )
+        metrics = flight.fly(gain_vectors[owners], faults, criterion.settle_s)
+        for m, c, row in zip(magnitudes, owners, metrics, strict=True):
+            seen[(int(c), float(m))] = row
+        counter["rounds"] += 1
+        counter["flights"] += magnitudes.size
+        if progress is not None:
+            progress(counter["rounds"], counter["flights"])
+        return criterion.passes(metrics)
+
+    results, rounds = multisection_search(evaluate, len(cases), options)
+    rows = []
+    for index, (case, result) in enumerate(zip(cases, results, strict=True)):
+        error = math.nan
+        if result.tolerated is not None:
+            error = float(seen[(index, result.tolerated)][MT_MAX_POSITION_ERROR])
+        rows.append(EnvelopeRow(case, result, error))
+    return EnvelopeTable(rows, rounds, counter["flights"], flight, criterion, options)
+
+
+def fly_case(
+    case: EnvelopeCase,
+    magnitude: float,
+    flight: HelixFlight | None = None,
+    criterion: TrackingCriterion | None = None,
+) -> tuple[bool, FloatArray]:
+    """One direct flight (B = 1) of ``case`` at ``magnitude``: (passes, metrics (10,))."""
+    flight = flight or HelixFlight()
+    criterion = criterion or TrackingCriterion()
+    metrics = flight.fly(
+        case.gain_set.gains.to_vector()[None],
+        case.scenario.vector(case.fault_model, magnitude)[None],
+        criterion.settle_s,
+    )
+    return bool(criterion.passes(metrics)[0]), metrics[0]
+
+
+# --- output -------------------------------------------------------------------------------------
+
+
+def percent(value: float) -> str:
+    """A magnitude in [0, 1] as a percentage with one decimal."""
+    return f"{100.0 * value:.1f} %"
+
+
+def cell_text(result: SearchResult) -> str:
+    """The table cell of one result: the tolerated magnitude, or what prevented one."""
+    if result.tolerated is None:
+        return "fails at 0 %"
+    if result.first_failure is None:
+        return f"≥ {percent(result.tolerated)}"
+    mark = " (non-monotone)" if result.non_monotone else ""
+    return f"{percent(result.tolerated)}{mark}"
+
+
+def markdown_table(table: EnvelopeTable) -> str:
+    """Markdown: one table per fault model, a row per gain set, a column per scenario, then
+    the non-monotone cases and how the figures were measured."""
+    lines: list[str] = []
+    models = list(dict.fromkeys(row.case.fault_model for row in table.rows))
+    scenarios = list(dict.fromkeys(row.case.scenario for row in table.rows))
+    for model in models:
+        rows = [row for row in table.rows if row.case.fault_model == model]
+        gain_sets = list(dict.fromkeys(row.case.gain_set for row in rows))
+        lines.append(f"Fault model **{model}** (largest tolerated magnitude):")
+        lines.append("")
+        lines.append("| controller | gains | " + " | ".join(s.title for s in scenarios) + " |")
+        lines.append("|---|---|" + "---|" * len(scenarios))
+        for gain_set in gain_sets:
+            cells = []
+            for s in scenarios:
+                found = [r for r in rows if r.case.gain_set == gain_set and r.case.scenario == s]
+                cells.append(cell_text(found[0].result) if found else "")
+            lines.append(
+                f"| {gain_set.controller} | {gain_set.label} | " + " | ".join(cells) + " |"
+            )
+        lines.append("")
+    strays = [row for row in table.rows if row.result.non_monotone]
+    if strays:
+        lines.append("Non-monotone cases (a larger fault passed although a smaller one failed):")
+        lines.append("")
+        for row in strays:
+            passed = ", ".join(percent(m) for m in row.result.non_monotone)
+            failure = row.result.first_failure
+            lines.append(
+                f"- {row.case.gain_set.controller} {row.case.gain_set.label}, "
+                f"{row.case.scenario.title}, {row.case.fault_model}: fails at "
+                f"{percent(failure or 0.0)} but passes at {passed}"
+            )
+        lines.append("")
+    else:
+        lines.append("Every case was monotone on the grid and in every refinement round.")
+        lines.append("")
+    lines.append(
+        f"Pass: upright throughout and within {table.criterion.max_error_m:g} m of the helix "
+        f"after t = {table.criterion.settle_s:g} s; {table.flight.duration_s:g} s flights at "
+        f"{table.flight.loop_rate_hz:g} Hz with {table.flight.substeps} RK4 sub-steps; "
+        f"bracket at most {percent(table.options.resolution)} wide; {table.flights} flights "
+        f"in {table.rounds} batched rounds."
+    )
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class TrackingGrid:
+    """Flights over a grid of (motor 1, motor 2) magnitudes of the ``pair`` schedule."""
+
+    gain_set: GainSet
+    fault_model: str
+    motor1: FloatArray
+    """(n1,) magnitudes of motor 1 (at 40 s)."""
+    motor2: FloatArray
+    """(n2,) magnitudes of motor 2 (at 20 s)."""
+    metrics: FloatArray
+    """(n2, n1, 10) metrics, motor 2 along the first axis."""
+    passed: BoolArray
+    """(n2, n1) the criterion's verdict."""
+
+
+def tracking_grid(
+    gain_set: GainSet,
+    fault_model: str = "speed",
+    steps: int = 21,
+    flight: HelixFlight | None = None,
+    criterion: TrackingCriterion | None = None,
+) -> TrackingGrid:
+    """Fly motor 2 (at 20 s) × motor 1 (at 40 s) magnitudes on [0, 1]² in one batched call."""
+    if steps < 2:
+        raise ConfigError(f"heat-map steps {steps} must be >= 2")
+    flight = flight or HelixFlight()
+    criterion = criterion or TrackingCriterion()
+    values = np.linspace(0.0, 1.0, steps)
+    if fault_model not in FAULT_MODELS:
+        raise ConfigError(f"fault model {fault_model!r} is not one of {', '.join(FAULT_MODELS)}")
+    faults = [
+        fault_vector(
+            [
+                FaultSpec((2,), fault_model, float(m2), 20.0),
+                FaultSpec((1,), fault_model, float(m1), 40.0),
+            ]
+        )
+        for m2 in values
+        for m1 in values
+    ]
+    gains = np.tile(gain_set.gains.to_vector(), (len(faults), 1))
+    metrics = flight.fly(gains, np.stack(faults), criterion.settle_s)
+    metrics = metrics.reshape(steps, steps, METRIC_SIZE)
+    return TrackingGrid(gain_set, fault_model, values, values, metrics, criterion.passes(metrics))
+
+
+def write_heatmap(
+    grids: Sequence[TrackingGrid], path: Path | str, criterion: TrackingCriterion | None = None
+) -> None:
+    """Write a PNG: per grid, the max tracking error (log colour) with failed cells marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    criterion = criterion or TrackingCriterion()
+    count = len(grids)
+    figure, axes = plt.subplots(1, count, figsize=(4.6 * count, 4.2), squeeze=False)
+    image = None
+    for axis, grid in zip(axes[0], grids, strict=True):
+        error = np.where(
+            np.isfinite(grid.metrics[..., MT_MAX_POSITION_ERROR]),
+            grid.metrics[..., MT_MAX_POSITION_ERROR],
+            1e3,
+        )
+        step = grid.motor1[1] - grid.motor1[0]
+        extent = (
+            100 * (grid.motor1[0] - step / 2),
+            100 * (grid.motor1[-1] + step / 2),
+            100 * (grid.motor2[0] - step / 2),
+            100 * (grid.motor2[-1] + step / 2),
+        )
+        image = axis.imshow(
+            np.clip(error, 1.0, 100.0),
+            origin="lower",
+            extent=extent,
+            norm=LogNorm(vmin=1.0, vmax=100.0),
+            cmap="viridis",
+            aspect="equal",
+        )
+        fallen = grid.metrics[..., MT_UPRIGHT] != 1.0
+        m1, m2 = np.meshgrid(100 * grid.motor1, 100 * grid.motor2)
+        axis.scatter(m1[fallen], m2[fallen], marker="x", s=10, c="white", linewidths=0.7)
+        axis.contour(
+            100 * grid.motor1, 100 * grid.motor2, grid.passed.astype(float), levels=[0.5],
+            colors="red", linewidths=1.2,
+        )  # fmt: skip
+        axis.set_title(f"{grid.gain_set.controller} {grid.gain_set.label} ({grid.fault_model})")
+        axis.set_xlabel("motor 1 fault at 40 s (%)")
+        axis.set_ylabel("motor 2 fault at 20 s (%)")
+    if image is not None:
+        bar = figure.colorbar(image, ax=axes[0].tolist(), shrink=0.85)
+        bar.set_label(f"max distance from helix after {criterion.settle_s:g} s (m)")
+    figure.suptitle(
+        f"tracking error; red: pass boundary ({criterion.max_error_m:g} m, upright); x: fell",
+        fontsize=10,
+    )
+    figure.savefig(path, dpi=110)
+    plt.close(figure)

@@ -1,0 +1,297 @@
+"""``gcs envelope``: the fault-tolerance envelope of section 5.3 on the command line (offline).
+
+    gcs envelope [--controller regular|cascaded ...] [--gains table2|table6|FILE.parm ...]
+        [--fault-model speed|thrust|both] [--scenario NAME ...] [--max-error M] [--settle S]
+        [--duration S] [--resolution F] [--grid N] [--candidates K]
+        [--markdown FILE] [--json FILE] [--heatmap FILE.png] [--heatmap-steps N]
+
+Every controller × gain set × scenario × fault model is searched at once, one batched
+simulation per round (``gcs_tools.envelope``). No vehicle is involved: this is the flight core
+run in process, the same kernels the firmware and the plant run. The markdown table goes to
+stdout (and ``--markdown``), progress to stderr.
+
+A ``.parm`` file is read over the vehicle's parameter defaults (as the vehicle would load it),
+so a file holding only one controller's gains (``params/table6-regular.parm``) is enough; its
+SMC_TYPE selects the controller unless ``--controller`` is given, and its LOOP_RATE_HZ and
+SIM_RATE_HZ set the flight's rates.
+
+Must not import: ``firmware_sim`` beyond ``core`` and ``parameters``; pymavlink.
+"""
+
+import argparse
+import functools
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+from gcs_tools.errors import GcsUsageError
+
+if TYPE_CHECKING:  # the flight core pulls numba; ``gcs`` imports this module for every command
+    from gcs_tools.envelope import EnvelopeTable, GainSet, HelixFlight
+
+CONTROLLERS = ("regular", "cascaded")
+PRESET_NAMES = ("table2", "table6")
+"""``core.gains.PRESETS`` (a unit test pins the copy: importing it here would pull numba)."""
+FAULT_MODEL_NAMES = ("speed", "thrust")
+"""``envelope.FAULT_MODELS``."""
+SCENARIO_HELP = {
+    "pair": "motor 2 at 20 s + motor 1 at 40 s, equal",
+    "pair-m2-40": "motor 2 40 %% at 20 s + motor 1 at 40 s",
+    "motor1": "motor 1 at 40 s",
+    "motor2": "motor 2 at 20 s",
+    "all": "all motors at 40 s",
+}
+"""``envelope.SCENARIOS`` by name (pinned by a unit test)."""
+
+
+def _number(kind: type[float] | type[int], lower: float, text: str) -> float:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value >= lower):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite and >= {lower:g}")
+    return value
+
+
+def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    """Register ``envelope`` under the ``gcs`` subcommands; unset options mean the library's
+    defaults (``TrackingCriterion``, ``HelixFlight``, ``SearchOptions``), which the help quotes."""
+    parser = commands.add_parser(
+        "envelope",
+        help="largest motor fault each controller survives on the helix (offline, section 5.3)",
+        description=(
+            "Batched bisection of the largest fault magnitude at which the vehicle still "
+            "tracks the paper's helix, per controller, gain set, scenario and fault model."
+        ),
+    )
+    parser.add_argument(
+        "--controller",
+        action="append",
+        choices=CONTROLLERS,
+        default=None,
+        help="SMC to search (repeatable; default cascaded, or a .parm file's SMC_TYPE)",
+    )
+    parser.add_argument(
+        "--gains",
+        action="append",
+        default=None,
+        metavar="SET",
+        help=f"{' or '.join(PRESET_NAMES)} or a .parm file (repeatable; default table2)",
+    )
+    parser.add_argument(
+        "--fault-model",
+        choices=(*FAULT_MODEL_NAMES, "both"),
+        default="speed",
+        help="speed: loss of motor speed (the paper's); thrust: loss of thrust effectiveness",
+    )
+    parser.add_argument(
+        "--scenario",
+        action="append",
+        choices=tuple(SCENARIO_HELP),
+        default=None,
+        help="; ".join(f"{k}: {v}" for k, v in SCENARIO_HELP.items())
+        + " (repeatable; default all)",
+    )
+    numbers = (
+        (
+            "--max-error",
+            float,
+            1e-9,
+            "M",
+            "pass: within M m of the helix after the settle time (default 3)",
+        ),
+        ("--settle", float, 0.0, "S", "end of the take-off transient, s (default 10)"),
+        ("--duration", float, 1e-3, "S", "seconds of helix per flight (default 100)"),
+        ("--resolution", float, 1e-6, "F", "final bracket width as a fraction (default 0.002)"),
+        (
+            "--grid",
+            int,
+            2,
+            "N",
+            "first-round grid points over [0, 1], the monotonicity check (default 17)",
+        ),
+        (
+            "--candidates",
+            int,
+            1,
+            "K",
+            "magnitudes per bracket in later rounds, 1 is bisection (default 3)",
+        ),
+        ("--heatmap-steps", int, 2, "N", "heat-map grid points per axis over [0, 1] (default 21)"),
+    )
+    for flag, kind, lower, metavar, text in numbers:
+        parser.add_argument(
+            flag,
+            type=functools.partial(_number, kind, lower),
+            default=None,
+            metavar=metavar,
+            help=text,
+        )
+    parser.add_argument("--markdown", type=Path, default=None, help="also write the table here")
+    parser.add_argument("--json", type=Path, default=None, help="write every result as JSON")
+    parser.add_argument(
+        "--heatmap",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="write a heat map of tracking error over (motor 1, motor 2) magnitudes",
+    )
+
+
+def load_gain_sets(
+    gains: Sequence[str], controllers: Sequence[str] | None
+) -> tuple[list["GainSet"], dict[str, float]]:
+    """Gain sets for every (gain source, controller), and the loop and sim rates of the files.
+
+    A preset without ``controllers`` gives the cascaded SMC; a ``.parm`` file is read over the
+    parameter defaults and gives its SMC_TYPE's. Raises GcsUsageError for a source that is
+    neither, or for files whose rates disagree; ConfigError (ParameterFileError,
+    ParameterRangeError) names a bad line or value; OSError a file that cannot be read.
+    """
+    from firmware_sim.core.gains import PRESETS, preset
+    from firmware_sim.parameters import PARAMETERS, controller_gains, read_parm
+    from gcs_tools.envelope import GainSet
+
+    sets: list[GainSet] = []
+    rates: dict[str, float] = {}
+    defaults: dict[str, float] = {spec.name: float(spec.default) for spec in PARAMETERS}
+    for source in gains:
+        if source in PRESETS:
+            for controller in controllers or ("cascaded",):
+                sets.append(GainSet(source, preset(source, controller)))
+            continue
+        path = Path(source)
+        if path.suffix != ".parm":
+            raise GcsUsageError(
+                f"gain set {source!r} is neither {' nor '.join(PRESETS)} nor a .parm file"
+            )
+        values = dict(defaults)
+        values.update({entry.name: entry.value for entry in read_parm(path)})
+        for name in ("LOOP_RATE_HZ", "SIM_RATE_HZ"):
+            if rates.setdefault(name, values[name]) != values[name]:
+                raise GcsUsageError(
+                    f"{source}: {name} {values[name]:g} differs from {rates[name]:g} of another set"
+                )
+        from_file = controller_gains(values)
+        for controller in controllers or (from_file.controller,):
+            sets.append(GainSet(path.name, from_file.with_controller(controller)))
+    return sets, rates
+
+
+def table_json(table: "EnvelopeTable") -> dict[str, object]:
+    """Every row of ``table`` and the options that produced it, for ``--json``."""
+    return {
+        "criterion": {
+            "max_error_m": table.criterion.max_error_m,
+            "settle_s": table.criterion.settle_s,
+        },
+        "flight": {
+            "duration_s": table.flight.duration_s,
+            "loop_rate_hz": table.flight.loop_rate_hz,
+            "substeps": table.flight.substeps,
+        },
+        "search": {
+            "resolution": table.options.resolution,
+            "grid_points": table.options.grid_points,
+            "candidates": table.options.candidates,
+        },
+        "rounds": table.rounds,
+        "flights": table.flights,
+        "rows": [
+            {
+                "controller": row.case.gain_set.controller,
+                "gains": row.case.gain_set.label,
+                "scenario": row.case.scenario.name,
+                "fault_model": row.case.fault_model,
+                "tolerated": row.result.tolerated,
+                "first_failure": row.result.first_failure,
+                "non_monotone": list(row.result.non_monotone),
+                "error_at_tolerated_m": (
+                    None if math.isnan(row.error_at_tolerated_m) else row.error_at_tolerated_m
+                ),
+                "flights": row.result.evaluations,
+            }
+            for row in table.rows
+        ],
+    }
+
+
+def _given(args: argparse.Namespace, **names: str) -> dict[str, Any]:
+    """The options the user set, under the dataclass field names given as ``field="arg"``."""
+    return {
+        field: getattr(args, arg) for field, arg in names.items() if getattr(args, arg) is not None
+    }
+
+
+def _flight(args: argparse.Namespace, rates: dict[str, float]) -> "HelixFlight":
+    from gcs_tools.envelope import HelixFlight
+
+    loop = rates.get("LOOP_RATE_HZ")
+    sim = rates.get("SIM_RATE_HZ")
+    options = _given(args, duration_s="duration")
+    if loop is not None and sim is not None:
+        if sim % loop != 0:
+            raise GcsUsageError(f"SIM_RATE_HZ {sim:g} is not a multiple of LOOP_RATE_HZ {loop:g}")
+        options.update(loop_rate_hz=loop, substeps=int(sim // loop))
+    return HelixFlight(**options)
+
+
+def run(args: argparse.Namespace, out: TextIO, err: TextIO = sys.stderr) -> None:
+    """Compute and print the envelope table of ``args``; write the files it names.
+
+    Raises GcsUsageError for a bad combination of options, ConfigError for a bad gain file.
+    """
+    from firmware_sim.core.errors import ConfigError
+    from gcs_tools.envelope import (
+        FAULT_MODELS,
+        SCENARIOS,
+        SearchOptions,
+        TrackingCriterion,
+        compute_envelope,
+        envelope_cases,
+        markdown_table,
+        scenario,
+        tracking_grid,
+        write_heatmap,
+    )
+
+    try:
+        criterion = TrackingCriterion(**_given(args, max_error_m="max_error", settle_s="settle"))
+        options = SearchOptions(
+            **_given(args, resolution="resolution", grid_points="grid", candidates="candidates")
+        )
+    except ConfigError as error:
+        raise GcsUsageError(str(error)) from None
+    gain_sets, rates = load_gain_sets(args.gains or ["table2"], args.controller)
+    flight = _flight(args, rates)
+    models = FAULT_MODELS if args.fault_model == "both" else (args.fault_model,)
+    scenarios = [scenario(name) for name in args.scenario] if args.scenario else list(SCENARIOS)
+    cases = envelope_cases(gain_sets, scenarios, models)
+    began = time.perf_counter()
+
+    def progress(round_: int, flights: int) -> None:
+        elapsed = time.perf_counter() - began
+        print(f"round {round_}: {flights} flights, {elapsed:.1f} s", file=err, flush=True)
+
+    table = compute_envelope(cases, flight, criterion, options, progress)
+    text = markdown_table(table)
+    print(text, end="", file=out)
+    if args.markdown is not None:
+        args.markdown.write_text(text, encoding="utf-8")
+    if args.json is not None:
+        args.json.write_text(json.dumps(table_json(table), indent=2) + "\n", encoding="utf-8")
+    if args.heatmap is not None:
+        steps = _given(args, steps="heatmap_steps")
+        grids = [
+            tracking_grid(g, model, flight=flight, criterion=criterion, **steps)
+            for model in models
+            for g in gain_sets
+        ]
+        write_heatmap(grids, args.heatmap, criterion)
+        print(f"wrote the heat map to {args.heatmap}", file=err)
+    print(f"{table.flights} flights in {time.perf_counter() - began:.1f} s", file=err)

@@ -1,0 +1,212 @@
+"""The fault-tolerance envelope (``gcs_tools.envelope``, ``gcs envelope``).
+
+Covers the batched multi-section search on synthetic pass functions whose edges are known
+(found to the resolution, one evaluation call per round for every case, non-monotone cases
+reported), the pass criterion on hand-made metrics, the scenarios' fault schedules, and the
+envelope of one scenario against direct flights (B = 1) at the found magnitude (passes) and
+1 % above it (fails). The same check against the firmware flown in lockstep is in
+``tests/e2e/test_envelope_firmware.py``.
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_sim.core import faults
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.gains import PRESETS, preset
+from firmware_sim.core.sim import (
+    MT_MAX_POSITION_ERROR,
+    MT_SETTLED_TICKS,
+    MT_SQUARED_POSITION_ERROR,
+    MT_UPRIGHT,
+    new_metrics,
+)
+from gcs_tools import envelope_cli
+from gcs_tools.cli import build_parser
+from gcs_tools.envelope import (
+    FAULT_MODELS,
+    SCENARIOS,
+    EnvelopeCase,
+    GainSet,
+    HelixFlight,
+    SearchOptions,
+    TrackingCriterion,
+    compute_envelope,
+    fly_case,
+    markdown_table,
+    multisection_search,
+    scenario,
+)
+from gcs_tools.errors import GcsUsageError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class Threshold:
+    """A synthetic monotone pass function per case, counting its calls."""
+
+    def __init__(self, edges: list[float]) -> None:
+        self.edges = np.asarray(edges)
+        self.calls: list[int] = []
+
+    def __call__(self, magnitudes: np.ndarray, owners: np.ndarray) -> np.ndarray:
+        self.calls.append(magnitudes.size)
+        return np.asarray(magnitudes <= self.edges[owners])
+
+
+@pytest.mark.parametrize("candidates", [1, 3, 7])
+def test_search_finds_every_edge_to_the_resolution(candidates: int) -> None:
+    edges = [0.31415, 0.0625, 0.999, 0.5001, 0.17]
+    threshold = Threshold(edges)
+    options = SearchOptions(resolution=0.002, grid_points=17, candidates=candidates)
+    results, rounds = multisection_search(threshold, len(edges), options)
+    for edge, result in zip(edges, results, strict=True):
+        assert result.tolerated is not None and result.first_failure is not None
+        assert result.tolerated <= edge < result.first_failure, (
+            f"edge {edge}: bracket [{result.tolerated}, {result.first_failure}] misses it"
+        )
+        assert result.bracket <= 0.002 + 1e-12, f"edge {edge}: bracket {result.bracket} > 0.002"
+        assert result.non_monotone == (), f"edge {edge}: monotone case reported {result}"
+    # 1/16 wide after the grid, divided by candidates + 1 per round until <= 0.002.
+    expected_rounds = 1 + math.ceil(math.log(0.0625 / 0.002) / math.log(candidates + 1))
+    assert rounds == expected_rounds == len(threshold.calls), (
+        f"{rounds} rounds and {len(threshold.calls)} calls, expected {expected_rounds}"
+    )
+    assert threshold.calls[0] == 17 * len(edges), f"first round evaluated {threshold.calls[0]}"
+
+
+def test_search_reports_the_ends_of_the_interval() -> None:
+    # Fails at 0 (even the healthy vehicle fails), passes everywhere, fails just above 0.
+    results, _ = multisection_search(Threshold([-1.0, 2.0, 0.0005]), 3)
+    fails_at_zero, passes_all, tiny = results
+    assert fails_at_zero.tolerated is None and fails_at_zero.first_failure == 0.0
+    assert passes_all.tolerated == 1.0 and passes_all.first_failure is None
+    assert tiny.tolerated == 0.0 and tiny.first_failure is not None
+    assert tiny.first_failure <= 0.002, f"edge 0.0005 found at {tiny.first_failure}"
+
+
+def test_search_reports_non_monotone_cases_and_keeps_the_first_edge() -> None:
+    # Passes below 0.3 and again on [0.5, 0.6]: the grid sees 0.5 and 0.5625 pass.
+    def evaluate(magnitudes: np.ndarray, owners: np.ndarray) -> np.ndarray:
+        return np.asarray((magnitudes <= 0.3) | ((magnitudes >= 0.5) & (magnitudes <= 0.6)))
+
+    (result,), _ = multisection_search(evaluate, 1)
+    assert result.tolerated is not None and result.tolerated <= 0.3 < (result.first_failure or 0)
+    assert result.non_monotone == (0.5, 0.5625), f"non-monotone magnitudes {result.non_monotone}"
+
+
+def test_search_options_reject_nonsense() -> None:
+    for bad in (
+        {"resolution": 0.0},
+        {"grid_points": 1},
+        {"candidates": 0},
+        {"low": 0.5, "high": 0.4},
+    ):
+        with pytest.raises(ConfigError):
+            SearchOptions(**bad)  # type: ignore[arg-type]
+
+
+def metrics_row(upright: float, max_error: float, settled: float = 100.0) -> np.ndarray:
+    row = new_metrics(1)[0]
+    row[MT_UPRIGHT] = upright
+    row[MT_MAX_POSITION_ERROR] = max_error
+    row[MT_SQUARED_POSITION_ERROR] = max_error**2 * settled
+    row[MT_SETTLED_TICKS] = settled
+    return row
+
+
+def test_criterion_needs_upright_close_finite_and_settled() -> None:
+    criterion = TrackingCriterion(max_error_m=3.0)
+    rows = np.stack(
+        [
+            metrics_row(1.0, 1.49),  # the fault-free helix
+            metrics_row(1.0, 3.0),  # on the limit
+            metrics_row(1.0, 3.01),  # too far
+            metrics_row(0.0, 1.49),  # close but tilted past 1.2 rad at some tick
+            metrics_row(1.0, math.nan),  # diverged numerically
+            metrics_row(1.0, 0.0, settled=0.0),  # flew less than the settle time
+        ]
+    )
+    verdicts = criterion.passes(rows).tolist()
+    assert verdicts == [True, True, False, False, False, False], f"verdicts {verdicts}"
+    with pytest.raises(ConfigError):
+        TrackingCriterion(max_error_m=0.0)
+
+
+def test_scenarios_schedule_the_papers_faults() -> None:
+    vector = scenario("pair-m2-40").vector("speed", 0.55)
+    expected = faults.fault_vector(
+        [faults.parse_fault("motor2:speed:0.4@20"), faults.parse_fault("motor1:speed:0.55@40")]
+    )
+    assert np.array_equal(vector, expected), f"pair-m2-40 at 0.55: {vector}"
+    supply = scenario("all").vector("speed", 0.55)
+    assert np.array_equal(supply, faults.fault_vector([faults.parse_fault("supply:0.55@40")]))
+    thrust = scenario("all").vector("thrust", 0.3)
+    assert np.array_equal(thrust, faults.fault_vector([faults.parse_fault("all:thrust:0.3@40")]))
+    with pytest.raises(ConfigError, match="pair-m2-40"):
+        scenario("motor3")
+    with pytest.raises(ConfigError, match="speed"):
+        scenario("pair").vector("voltage", 0.1)
+
+
+def test_envelope_matches_direct_flights_at_and_above_the_found_magnitude() -> None:
+    # Regular SMC, Table 2, motor 2 at 20 s: it falls beyond ~17.5 % (its roll switching gain
+    # k = 0.916 N covers the roll demand up to 14.7 %). 30 s flights keep the test short.
+    case = EnvelopeCase(GainSet("table2", preset("table2", "regular")), scenario("motor2"), "speed")
+    flight = HelixFlight(duration_s=30.0)
+    table = compute_envelope([case], flight)
+    (row,) = table.rows
+    found = row.result.tolerated
+    assert found is not None and row.result.first_failure is not None
+    assert 0.147 <= found <= 0.25, f"regular Table 2 tolerates {found} of motor 2 speed"
+    assert row.result.bracket <= 0.002, f"bracket {row.result.bracket}"
+    passes, metrics = fly_case(case, found, flight)
+    assert passes, f"direct flight at the found {found:.4f} fails: {metrics}"
+    assert metrics[MT_MAX_POSITION_ERROR] == row.error_at_tolerated_m, (
+        f"direct flight's max error {metrics[MT_MAX_POSITION_ERROR]} differs from the "
+        f"envelope's {row.error_at_tolerated_m} at the same magnitude"
+    )
+    above, metrics_above = fly_case(case, found + 0.01, flight)
+    assert not above, f"direct flight 1 % above the found {found:.4f} passes: {metrics_above}"
+    text = markdown_table(table)
+    assert f"| regular | table2 | {100 * found:.1f} % |" in text, text
+
+
+def test_cli_copies_of_the_library_names_agree(capsys: pytest.CaptureFixture[str]) -> None:
+    # gcs imports envelope_cli for every command, so it keeps copies instead of importing numba.
+    assert tuple(PRESETS) == envelope_cli.PRESET_NAMES
+    assert envelope_cli.FAULT_MODEL_NAMES == FAULT_MODELS
+    titles = {name: text.replace("%%", "%") for name, text in envelope_cli.SCENARIO_HELP.items()}
+    assert titles == {s.name: s.title for s in SCENARIOS}
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["envelope", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    for quoted in (
+        f"(default {TrackingCriterion().max_error_m:g})",
+        f"(default {TrackingCriterion().settle_s:g})",
+        f"(default {HelixFlight().duration_s:g})",
+        f"(default {SearchOptions().resolution:g})",
+        f"(default {SearchOptions().grid_points})",
+        f"(default {SearchOptions().candidates})",
+    ):
+        assert quoted in help_text, f"gcs envelope --help does not quote {quoted}"
+
+
+def test_gain_sets_from_a_parm_file_equal_the_preset(tmp_path: Path) -> None:
+    sets, rates = envelope_cli.load_gain_sets([str(REPO / "params" / "table6-regular.parm")], None)
+    (gain_set,) = sets
+    assert gain_set.controller == "regular", f"SMC_TYPE of the file gave {gain_set.controller}"
+    # The file holds the regular SMC's gains only; the rest keeps the parameter defaults.
+    assert gain_set.gains.regular == preset("table6", "regular").regular, gain_set.gains.regular
+    assert rates == {"LOOP_RATE_HZ": 400.0, "SIM_RATE_HZ": 1200.0}
+    both, _ = envelope_cli.load_gain_sets(["table2"], ["regular", "cascaded"])
+    assert [s.controller for s in both] == ["regular", "cascaded"]
+    with pytest.raises(GcsUsageError, match="table7"):
+        envelope_cli.load_gain_sets(["table7"], None)
+    bad = tmp_path / "bad.parm"
+    bad.write_text("SMC_RLL_K -5\n")
+    with pytest.raises(ConfigError, match="SMC_RLL_K"):
+        envelope_cli.load_gain_sets([str(bad)], None)
