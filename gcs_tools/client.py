@@ -24,8 +24,9 @@ How it works:
   DEBUG_FLOAT_ARRAY (the faults the plant applies, :meth:`Vehicle.active_faults`).
 - Missions follow the MAVLink mission protocol for mission_type MISSION (upload with
   MISSION_COUNT and MISSION_ITEM_INT answers, download with MISSION_REQUEST_INT, each step
-  repeated after MISSION_RESEND_S); faults are set through the vehicle's FLT_* parameters, so
-  every refusal comes back as a parameter refusal with the vehicle's reason.
+  repeated after MISSION_RESEND_S, at most MISSION_RETRIES times); faults are set through the
+  vehicle's FLT_* parameters, so every refusal comes back as a parameter refusal with the
+  vehicle's reason.
 - A second thread sends the ground station's HEARTBEAT at 1 Hz of wall clock for as long as
   the client is open (the vehicle's ground-station-loss failsafe depends on it), until
   :meth:`Vehicle.close`.
@@ -125,12 +126,14 @@ INTEGER_PARAM_TYPES = frozenset(
 URL_SCHEMES = ("tcp", "udp", "udpin", "udpout")
 PARAM_ID_LENGTH = 16
 
-MISSION_RESEND_S = 1.0
-"""A mission transfer step unanswered this long is sent again (MISSION_COUNT, an item
-request, MISSION_CLEAR_ALL), inside its timeout."""
-MISSION_COUNT_SENDS = 5
-"""How many times an upload sends MISSION_COUNT before it gives up on a vehicle that never
-asks for an item."""
+MISSION_RESEND_S = 0.5
+"""A mission transfer step unanswered this long is sent again (MISSION_COUNT, an uploaded item,
+an item request, MISSION_CLEAR_ALL), inside its timeout: the default of
+:attr:`Vehicle.mission_resend_s`."""
+MISSION_RETRIES = 5
+"""How many times one step of a mission transfer is sent again without the vehicle moving on
+before the transfer gives up with a GcsTimeoutError naming the item (MAVSDK and QGroundControl
+also stop after a handful)."""
 MISSION_TYPE = mavlink2.MAV_MISSION_TYPE_MISSION
 GLOBAL_FRAMES = frozenset(
     {
@@ -599,6 +602,10 @@ class Vehicle:
         self.heartbeats_sent = 0
         self.mission_count: int | None = None
         """``count`` of the newest MISSION_COUNT a download received (None before the first)."""
+        self.mission_resend_s = MISSION_RESEND_S
+        """Wall seconds a mission transfer step may go unanswered before it is sent again."""
+        self.mission_resends = 0
+        """Steps the last mission transfer sent again (0 on a clean link)."""
         self._progress = MissionProgress()
         self._active_faults: ActiveFaults | None = None
         self._reader = threading.Thread(target=self._read_loop, name="gcs-reader", daemon=True)
@@ -1148,13 +1155,19 @@ class Vehicle:
     def upload_mission(self, mission: Mission, timeout_s: float | None = None) -> None:
         """Replace the vehicle's mission with ``mission`` (home as item 0, then its items).
 
-        MISSION_COUNT (mission_type MISSION), sent again every MISSION_RESEND_S until the first
-        request (MISSION_COUNT_SENDS times at most); each MISSION_REQUEST_INT or MISSION_REQUEST
+        MISSION_COUNT (mission_type MISSION), then each MISSION_REQUEST_INT or MISSION_REQUEST
         is answered with MISSION_ITEM_INT (global frames as their ``_INT`` forms, latitude and
         longitude in degE7). Done on MISSION_ACK ACCEPTED; any other result raises
         MissionRefusedError with the MAV_MISSION_RESULT name, the item the vehicle refused and
         its STATUSTEXT reason (the vehicle keeps its old mission). An item that cannot be
         encoded raises GcsUsageError before anything is sent.
+
+        On a lossy link: silent for :attr:`mission_resend_s`, it sends MISSION_COUNT again
+        (before the first request) or the item last asked for (our item, the vehicle's next
+        request or its MISSION_ACK was lost; the vehicle answers a repeat with the request or
+        the ACK). After MISSION_RETRIES repeats of one step without the vehicle moving on, or
+        at ``timeout_s``, it raises GcsTimeoutError naming the item.
+        :attr:`mission_resends` counts the repeats.
         """
         items = mission.all_items()
         messages = [self._item_message(seq, item) for seq, item in enumerate(items)]
@@ -1163,6 +1176,7 @@ class Vehicle:
         deadline = time.monotonic() + timeout
         mark = self._text_mark()
         what = f"upload of a {count}-item mission to {self.url}"
+        self.mission_resends = 0
         with self._subscribe(
             {"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}, self._mission_ours
         ) as subscription:
@@ -1170,58 +1184,55 @@ class Vehicle:
                 self.target_system, self.target_component, count, MISSION_TYPE
             )
             self._send(announce)
-            counts_sent = 1
-            requested: list[int] = []
+            last: int | None = None  # the item the vehicle last asked for
+            sends = 1  # times the current step (MISSION_COUNT, or item ``last``) went out
             while True:
-                message = self._next(
-                    subscription, min(deadline, time.monotonic() + MISSION_RESEND_S)
-                )
+                resend_at = min(deadline, time.monotonic() + self.mission_resend_s)
+                message = self._next(subscription, resend_at)
                 if message is None:
+                    step = "MISSION_COUNT" if last is None else f"item {last}"
+                    waited = (
+                        f"a MISSION_REQUEST of the {what}"
+                        if last is None
+                        else f"the vehicle to take item {last} of the {what}"
+                    )
                     if time.monotonic() >= deadline:
-                        detail = (
-                            f"MISSION_COUNT sent {counts_sent} times, no request came"
-                            if not requested
-                            else f"items requested: {_ranges(sorted(set(requested)))}; "
-                            "no MISSION_ACK"
+                        raise GcsTimeoutError(waited, timeout, f"{step} sent {sends} times")
+                    if sends > MISSION_RETRIES:
+                        raise GcsTimeoutError(
+                            waited,
+                            sends * self.mission_resend_s,
+                            f"{step} sent {sends} times, no request for the next item and no "
+                            "MISSION_ACK came",
                         )
-                        raise GcsTimeoutError(f"the MISSION_ACK of the {what}", timeout, detail)
-                    if not requested:
-                        if counts_sent >= MISSION_COUNT_SENDS:
-                            raise GcsTimeoutError(
-                                f"a MISSION_REQUEST of the {what}",
-                                counts_sent * MISSION_RESEND_S,
-                                f"MISSION_COUNT sent {counts_sent} times",
-                            )
-                        self._send(announce)
-                        counts_sent += 1
-                    else:
-                        # Quiet: our item (or the ACK) was lost. A vehicle repeats its own
-                        # requests; sending the last item again also recovers a lost ACK.
-                        self._send(messages[requested[-1]])
+                    self._send(announce if last is None else messages[last])
+                    sends += 1
+                    self.mission_resends += 1
                     continue
                 if message.get_type() == "MISSION_ACK":
                     result = int(message.type)
                     if result == mavlink2.MAV_MISSION_ACCEPTED:
                         self._reset_progress()
                         return
-                    refused = requested[-1] if requested else None
                     raise MissionRefusedError(
                         what,
                         _enum_name("MAV_MISSION_RESULT", result, strip=False),
                         self._reason(mark),
-                        refused,
-                        "" if refused is None else mission_command_name(items[refused].command),
+                        last,
+                        "" if last is None else mission_command_name(items[last].command),
                     )
                 seq = int(message.seq)
                 if 0 <= seq < count:
-                    requested.append(seq)
+                    sends = sends + 1 if seq == last else 1
+                    last = seq
                     self._send(messages[seq])
 
     def download_mission(self, timeout_s: float | None = None) -> Mission:
         """The vehicle's mission: item 0 (home) and the items after it.
 
         MISSION_REQUEST_LIST, then MISSION_REQUEST_INT for each item, each request sent again
-        if its answer has not come within MISSION_RESEND_S; MISSION_ACK ACCEPTED at the end.
+        if its answer has not come within :attr:`mission_resend_s` (MISSION_RETRIES times at
+        most, then GcsTimeoutError naming the item); MISSION_ACK ACCEPTED at the end.
         :attr:`mission_count` keeps the count the vehicle gave. A vehicle that holds no mission
         answers count 0: the Mission then has no items and a home of zeros (frame GLOBAL),
         since the vehicle sent none. A MISSION_ACK error raises MissionRefusedError.
@@ -1230,6 +1241,7 @@ class Vehicle:
         deadline = time.monotonic() + timeout
         mark = self._text_mark()
         what = f"mission download from {self.url}"
+        self.mission_resends = 0
         with self._subscribe(
             {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"},
             self._mission_ours,
@@ -1475,14 +1487,16 @@ class Vehicle:
         mark: int,
         seq: int | None = None,
     ) -> Message:
-        """Send ``request`` (again every MISSION_RESEND_S) until a message ``wanted`` takes
-        arrives; a MISSION_ACK that is not ACCEPTED (and not wanted) raises
-        MissionRefusedError."""
+        """Send ``request`` (again every :attr:`mission_resend_s`, MISSION_RETRIES times at
+        most) until a message ``wanted`` takes arrives; a MISSION_ACK that is not ACCEPTED (and
+        not wanted) raises MissionRefusedError, giving up raises GcsTimeoutError naming
+        ``waited_for``."""
         sends = 0
         while True:
             self._send(request)
             sends += 1
-            resend_at = min(deadline, time.monotonic() + MISSION_RESEND_S)
+            self.mission_resends += sends > 1
+            resend_at = min(deadline, time.monotonic() + self.mission_resend_s)
             while (message := self._next(subscription, resend_at)) is not None:
                 if wanted(message):
                     return message
@@ -1497,6 +1511,10 @@ class Vehicle:
                         )
             if time.monotonic() >= deadline:
                 raise GcsTimeoutError(waited_for, timeout, f"request sent {sends} times")
+            if sends > MISSION_RETRIES:
+                raise GcsTimeoutError(
+                    waited_for, sends * self.mission_resend_s, f"request sent {sends} times"
+                )
 
     def _reset_progress(self) -> None:
         with self._condition:

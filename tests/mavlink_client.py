@@ -474,48 +474,108 @@ class Gcs:
             since=since,
         )
 
-    def upload(self, items: list[Item], legacy: bool = False) -> Any:
+    def poll(
+        self, types: str | tuple[str, ...], condition: Callable[[Any], bool], wall_s: float
+    ) -> Any:
+        """The first message of ``types`` read within ``wall_s`` for which ``condition``
+        holds, or None: for a ground station's own resend timer."""
+        names = (types,) if isinstance(types, str) else types
+        deadline = time.monotonic() + wall_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            message = self.receive(min(0.05, remaining))
+            if message is not None and message.get_type() in names and condition(message):
+                return message
+        return None
+
+    def _ours(self, message: Any) -> bool:
+        return (message.target_system, message.target_component) == (GCS_SYSTEM, self.component)
+
+    def upload(self, items: list[Item], legacy: bool = False, resend_s: float | None = None) -> Any:
         """Upload ``items`` (seq 0 first), answering every request with the item it asks for;
         the MISSION_ACK that ends the transfer. Requests arriving meanwhile are in
-        :attr:`history`."""
+        :attr:`history`.
+
+        With ``resend_s`` it behaves as a ground station on a lossy link does: silent for
+        that long, it sends MISSION_COUNT again (before the first request) or the item last
+        asked for (which also recovers a lost MISSION_ACK), within :attr:`bound_s`.
+        """
         start = self.mark()
         self.send_count(len(items))
         if not items:
             return self.mission_ack("MISSION_ACK of an empty upload", since=start)
+        what = f"a request or MISSION_ACK uploading {len(items)} items"
+        deadline = time.monotonic() + self.bound_s
+        last: int | None = None
         while True:
-            message = self.request(f"a request or MISSION_ACK uploading {len(items)} items")
+            if resend_s is None:
+                message = self.request(what)
+            else:
+                message = self.poll((*REQUESTS, "MISSION_ACK"), self._ours, resend_s)
+                if message is None:
+                    assert time.monotonic() < deadline, f"{what}: none within {self.bound_s} s"
+                    if last is None:
+                        self.send_count(len(items))
+                    else:
+                        self.send_item(last, items[last], legacy)
+                    continue
             if message.get_type() == "MISSION_ACK":
                 return message
             assert 0 <= message.seq < len(items), (
                 f"{message.get_type()} for seq {message.seq} of a {len(items)}-item upload"
             )
+            last = message.seq
             self.send_item(message.seq, items[message.seq], legacy)
 
-    def accept(self, items: list[Item], legacy: bool = False) -> None:
+    def accept(
+        self, items: list[Item], legacy: bool = False, resend_s: float | None = None
+    ) -> None:
         """:meth:`upload`, asserted to end in MISSION_ACK ACCEPTED."""
-        ack = self.upload(items, legacy)
+        ack = self.upload(items, legacy, resend_s)
         assert ack.type == mavlink.MAV_MISSION_ACCEPTED, (
             f"upload of {len(items)} items ended in MISSION_ACK {result_name(ack.type)}, "
             f"expected ACCEPTED; STATUSTEXT {self.texts[-3:]}"
         )
 
-    def download(self, legacy: bool = False, mission_type: int = MISSION) -> list[Any]:
+    def download(
+        self, legacy: bool = False, mission_type: int = MISSION, resend_s: float | None = None
+    ) -> list[Any]:
         """MISSION_REQUEST_LIST, then every item by MISSION_REQUEST_INT (MISSION_REQUEST if
-        ``legacy``), then our MISSION_ACK; the items received, in order."""
-        start = self.mark()
-        self.conn.mav.mission_request_list_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mission_type)
-        count = self.wait("MISSION_COUNT", "MISSION_COUNT", since=start).count
-        kind = "MISSION_ITEM" if legacy else "MISSION_ITEM_INT"
+        ``legacy``), then our MISSION_ACK; the items received, in order. With ``resend_s``,
+        each request unanswered that long is sent again (a lossy link), within
+        :attr:`bound_s`."""
         mav = self.conn.mav
+
+        def ask_until(what: str, send: Callable[[], None], types: str, match: Any) -> Any:
+            start = self.mark()
+            send()
+            if resend_s is None:
+                return self.wait(what, types, match, since=start)
+            deadline = time.monotonic() + self.bound_s
+            while (answer := self.poll(types, match, resend_s)) is None:
+                assert time.monotonic() < deadline, f"{what}: not within {self.bound_s} s"
+                send()
+            return answer
+
+        count = ask_until(
+            "MISSION_COUNT",
+            lambda: mav.mission_request_list_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mission_type),
+            "MISSION_COUNT",
+            lambda m: True,
+        ).count
+        kind = "MISSION_ITEM" if legacy else "MISSION_ITEM_INT"
         ask = mav.mission_request_send if legacy else mav.mission_request_int_send
         items = []
         for seq in range(count):
-            start = self.mark()
-            ask(VEHICLE_SYSTEM, VEHICLE_COMPONENT, seq, mission_type)
-            what = f"{kind} {seq} of {count}"
-            items.append(self.wait(what, kind, lambda m, s=seq: m.seq == s, since=start))
-        self.conn.mav.mission_ack_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT,
-                                       mavlink.MAV_MISSION_ACCEPTED, mission_type)  # fmt: skip
+            items.append(
+                ask_until(
+                    f"{kind} {seq} of {count}",
+                    lambda s=seq: ask(VEHICLE_SYSTEM, VEHICLE_COMPONENT, s, mission_type),
+                    kind,
+                    lambda m, s=seq: m.seq == s,
+                )
+            )
+        mav.mission_ack_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mavlink.MAV_MISSION_ACCEPTED,
+                             mission_type)  # fmt: skip
         return items
 
 

@@ -5,7 +5,15 @@ on arrival (command supported, frame supported, parameters finite and in range);
 force is replaced only when the last item has arrived and MISSION_ACK ACCEPTED goes out. A
 broken or timed-out upload leaves the old mission untouched. An out-of-sequence item is not
 fatal: the expected item is requested again. A lost request is repeated after a wall-clock
-timeout, a few times, then the transfer is cancelled. While one ground station uploads, another
+timeout, a few times, then the transfer is cancelled.
+
+On a lossy link (what a ground station's retries look like): a copy of an item already stored
+that arrives within :data:`DUPLICATE_WINDOW_S` of our request for the next one is a duplicate
+the network made, and is ignored (re-requesting on every copy would double the traffic for the
+rest of the transfer); a later one is the ground station repeating itself because our request
+was lost, and the expected item is requested again at once. A repeat of the last item of a
+completed upload from the same ground station means our MISSION_ACK was lost: it is sent
+again. While one ground station uploads, another
 one's MISSION_COUNT is DENIED. A MISSION_COUNT above the capacity (parameter ``MIS_CAPACITY``,
 home included) is NO_SPACE. Fence and rally missions are UNSUPPORTED.
 
@@ -34,6 +42,10 @@ DEFAULT_CAPACITY = 1000
 ``MIS_CAPACITY``)."""
 REQUEST_TIMEOUT_S = 1.0
 REQUEST_RETRIES = 5
+DUPLICATE_WINDOW_S = 0.05
+"""An old item this soon after our request for the next one is a network duplicate (wall s):
+far longer than a loopback or radio round trip's jitter, far shorter than any ground
+station's resend timeout (MAVSDK, QGroundControl and ``gcs_tools`` wait hundreds of ms)."""
 
 NAV_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
 NAV_LOITER_TURNS = mavlink.MAV_CMD_NAV_LOITER_TURNS
@@ -199,6 +211,8 @@ class MissionProtocol:
         self.home = MissionItem(command=NAV_WAYPOINT, frame=mavlink.MAV_FRAME_GLOBAL)
         """Item 0 of every download: the vehicle's home (set by the autopilot at boot)."""
         self._upload: _Upload | None = None
+        self._finished: tuple[Peer, int, int, int] | None = None
+        """The last completed upload: its peer, count and target, for re-sending a lost ACK."""
         self._legacy: set[Peer] = set()
 
     def load(self, items: list[MissionItem]) -> None:
@@ -226,6 +240,7 @@ class MissionProtocol:
                              f"Mission of {count} items refused: room for {capacity} "
                              "(MIS_CAPACITY)", peer)  # fmt: skip
             return
+        self._finished = None
         if count == 0:
             self._replace([])
             self._ack(peer, target, mavlink.MAV_MISSION_ACCEPTED)
@@ -241,14 +256,21 @@ class MissionProtocol:
         self._receive_item(peer, message)
 
     def _receive_item(self, peer: Peer, message: Any) -> None:
-        upload = self._upload
-        if upload is None or upload.peer is not peer:
-            return  # not in a transfer with this peer: the spec says ignore
         if int(message.mission_type) != mavlink.MAV_MISSION_TYPE_MISSION:
             return
         seq = int(message.seq)
+        upload = self._upload
+        if upload is None or upload.peer is not peer:
+            finished = self._finished
+            if finished is not None and finished[0] is peer and seq == finished[1] - 1:
+                # The last item again: our ACCEPTED was lost on the way.
+                self._ack(peer, (finished[2], finished[3]), mavlink.MAV_MISSION_ACCEPTED)
+            return  # otherwise not in a transfer with this peer: the spec says ignore
         expected = len(upload.items)
+        if seq < expected and self._clock() - upload.requested_at < DUPLICATE_WINDOW_S:
+            return  # a network copy of an item we have; our request for the next is on its way
         if seq != expected:
+            upload.requested_at = self._clock()
             self._request(upload)  # out of sequence: ask again for the one we need
             return
         item = item_from_message(message)
@@ -264,6 +286,7 @@ class MissionProtocol:
         upload.items.append(item)
         if len(upload.items) == upload.count:
             self._upload = None
+            self._finished = (peer, upload.count, upload.system, upload.component)
             self._replace(upload.items)
             self._ack(peer, target, mavlink.MAV_MISSION_ACCEPTED)
             self._statustext(mavlink.MAV_SEVERITY_INFO,
@@ -351,6 +374,7 @@ class MissionProtocol:
                                              mavlink.MAV_MISSION_TYPE_ALL):  # fmt: skip
             self._ack(peer, target, mavlink.MAV_MISSION_UNSUPPORTED, int(message.mission_type))
             return
+        self._finished = None
         self._replace([])
         self._ack(peer, target, mavlink.MAV_MISSION_ACCEPTED)
 

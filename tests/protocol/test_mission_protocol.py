@@ -1,10 +1,11 @@
 """The MAVLink mission protocol of the running vehicle, driven by a real pymavlink ground
 station (MAVLink 2): upload and download round trip, item 0 as home, the atomic upload (a
 silent uploader is retried, then cancelled, and the old mission stays), a lost request
-repeated, an out-of-sequence item re-requested, a second uploader DENIED, NO_SPACE over the
-MIS_CAPACITY parameter, fence and rally UNSUPPORTED, refused items (command, frame, NaN
-latitude, DO_JUMP target), the legacy MISSION_ITEM / MISSION_REQUEST client, clear,
-set-current, and persistence across a restart.
+repeated, an out-of-sequence item re-requested, duplicated items and a lost MISSION_ACK, a
+second uploader DENIED, NO_SPACE over the MIS_CAPACITY parameter, fence and rally
+UNSUPPORTED, refused items (command, frame, NaN latitude, DO_JUMP target), the legacy
+MISSION_ITEM / MISSION_REQUEST client, clear, set-current, and persistence across a restart.
+Random loss, duplication and reordering together are in ``test_mission_loss.py``.
 
 Each test has its own vehicle (firmware + plant in lockstep at 5x real time), because
 starting one costs about a second and a mission left behind by one test must not be another's
@@ -274,6 +275,31 @@ def test_an_out_of_sequence_item_is_requested_again(gcs: Gcs, home: tuple[float,
     ack = gcs.mission_ack("MISSION_ACK after the out-of-sequence item")
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED, f"MISSION_ACK {result_name(ack.type)}"
     assert_mission(gcs.download(), items, "download after the out-of-sequence item")
+
+
+def test_duplicated_items_are_not_fatal_and_a_lost_ack_is_sent_again(
+    gcs: Gcs, home: tuple[float, float]
+) -> None:
+    items = mission(home, 3)
+    gcs.send_count(len(items))
+    for seq in range(len(items)):
+        gcs.request(f"request {seq}", seq)
+        gcs.send_item(seq, items[seq])
+        if seq < len(items) - 1:  # the last once, so that one ACK answers it
+            gcs.send_item(seq, items[seq])  # the network's copy
+    ack = gcs.mission_ack("MISSION_ACK of an upload with its items sent twice")
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED, (
+        f"items sent twice: MISSION_ACK {result_name(ack.type)}, expected ACCEPTED"
+    )
+    # A ground station that missed the ACK repeats the last item: the vehicle acks again.
+    start = gcs.mark()
+    last = len(items) - 1
+    gcs.send_item(last, items[last])
+    again = gcs.mission_ack("MISSION_ACK to the repeated last item", since=start)
+    assert again.type == mavlink.MAV_MISSION_ACCEPTED, (
+        f"last item repeated after the upload: MISSION_ACK {result_name(again.type)}"
+    )
+    assert_mission(gcs.download(), items, "download after duplicated items")
 
 
 def test_a_second_uploader_is_denied_while_the_first_completes(
