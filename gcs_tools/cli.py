@@ -271,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="largest departure of a chord from the helix, m (default 0.005)",
     )
+    helix.add_argument("--land", action="store_true", help="end with NAV_LAND where it ends")
 
     fault = commands.add_parser("fault", help="inject, clear, show motor faults")
     deeds = fault.add_subparsers(dest="action", metavar="ACTION")
@@ -297,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_non_negative,
         default=None,
         metavar="SECONDS",
-        help="start this long after arming (FLT_START; default: now)",
+        help="start this long after arming (FLT_START_M<N>, FLT_START for supply; default: now)",
     )
     deeds.add_parser("clear", help="heal every motor")
     deeds.add_parser("show", help="the FLT_* parameters and the faults the plant applies")
@@ -371,7 +372,7 @@ def _helix(args: argparse.Namespace, out: TextIO) -> None:
         centre_x=args.centre[0], centre_y=args.centre[1], radius=args.radius, rate=args.rate,
         climb=args.climb, duration=args.duration, start_height=args.start_height,
     )  # fmt: skip
-    mission = helix_mission(helix, *home, max_chord_error_m=args.max_chord_error)
+    mission = helix_mission(helix, *home, max_chord_error_m=args.max_chord_error, land=args.land)
     write_mission(args.file, mission)
     print(f"wrote {len(mission.all_items())} items (home, then the helix) to {args.file}", file=out)
 

@@ -166,8 +166,10 @@ FAULT_MAGNITUDES = (
     "FLT_SUPPLY",
 )
 """The fault magnitudes, in the order of the "FAULTS" array."""
+FAULT_STARTS = ("FLT_START", *(f"FLT_START_M{m}" for m in range(1, MOTOR_COUNT + 1)))
+"""The start times: shared (FLT_SUPPLY, and motors whose own start is -2), then per motor."""
 FAULT_PARAMETERS = (
-    "FAULT_ENABLE", "FLT_START", *FAULT_MAGNITUDES, "SIM_ENGINE_MUL", "SIM_ENGINE_FAIL",
+    "FAULT_ENABLE", *FAULT_STARTS, *FAULT_MAGNITUDES, "SIM_ENGINE_MUL", "SIM_ENGINE_FAIL",
 )  # fmt: skip
 """Every parameter that shapes the vehicle's motor faults."""
 FAULTS_ARRAY = ("FAULTS", 2)
@@ -1380,8 +1382,10 @@ class Vehicle:
 
         ``kind``: ``speed`` (FLT_SPD_M<motor>), ``thrust`` (FLT_THR_M<motor>) or ``supply``
         (FLT_SUPPLY, all motors: ``motor`` 0); ``motor`` 1-4, 0 all; ``loss`` in [0, 1];
-        ``at_s`` seconds after arming at which the faults start (FLT_START, shared by every
-        FLT_* fault), None now (FLT_START -1). FAULT_ENABLE 0 raises
+        ``at_s`` seconds after arming at which the faults start, None now (-1); it is set as
+        the start of exactly the faults this call sets (FLT_START_M<motor> for each motor hit,
+        FLT_START for a supply drop), so that faults injected one after the other keep their
+        own times (the paper's motor 2 at 20 s, motor 1 at 40 s). FAULT_ENABLE 0 raises
         FaultInjectionDisabledError before anything is set; a value the vehicle refuses raises
         ParameterRejectedError with its reason.
         """
@@ -1398,7 +1402,10 @@ class Vehicle:
         if self.param("FAULT_ENABLE", timeout) == 0:
             raise FaultInjectionDisabledError(f"fault injection ({what})")
         start = FAULT_START_NOW if at_s is None else float(at_s)
-        applied = {"FLT_START": self.set_param("FLT_START", start, timeout)}
+        motors = range(1, MOTOR_COUNT + 1) if motor == 0 else [motor]
+        starts = ["FLT_START"] if kind == "supply" else [f"FLT_START_M{m}" for m in motors]
+        # Starts first: a magnitude set before its start would begin at once.
+        applied = {name: self.set_param(name, start, timeout) for name in starts}
         for name in names:
             applied[name] = self.set_param(name, magnitude, timeout)
         return applied

@@ -184,9 +184,10 @@ class Helix:
 
 def helix_mission(
     helix: Helix, home_lat: float, home_lon: float, home_alt: float,
-    max_chord_error_m: float = 0.005,
+    max_chord_error_m: float = 0.005, land: bool = False,
 ) -> Mission:  # fmt: skip
-    """The helix as DO_CHANGE_SPEED, TAKEOFF and dense waypoints around home = its start."""
+    """The helix as DO_CHANGE_SPEED, TAKEOFF and dense waypoints around home = its start;
+    with ``land``, a NAV_LAND where the helix ends (latitude and longitude 0: "here")."""
     if not (helix.radius > 0 and helix.rate > 0 and helix.duration > 0):
         raise ConfigError(f"helix {helix} needs positive radius, rate and duration")
     if not max_chord_error_m > 0:
@@ -206,5 +207,7 @@ def helix_mission(
         y = helix.centre_y + helix.radius * math.sin(helix.rate * t) - start_y
         lat, lon = offset(home_lat, home_lon, north_m=x, east_m=-y)
         items.append(Waypoint(CMD_WAYPOINT, x=lat, y=lon, z=helix.start_height + helix.climb * t))
+    if land:
+        items.append(Waypoint(CMD_LAND))
     home = Waypoint(CMD_WAYPOINT, FRAME_GLOBAL, x=home_lat, y=home_lon, z=home_alt)
     return Mission(home, items)

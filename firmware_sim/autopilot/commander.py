@@ -4,6 +4,12 @@ Modes (ArduCopter numbers): GUIDED (hold, take off, go to targets), LOITER (hold
 mode was entered), LAND (descend at LAND_SPEED, detect touchdown, disarm), RTL (climb to
 RTL_ALT if lower, fly home, land), AUTO (the uploaded mission, run by ``mission``).
 
+AUTO may be entered disarmed on the ground; arming in AUTO then starts the mission on the
+arming tick (from item 1 again once a mission has been completed), as ArduCopter does with
+AUTO_OPTIONS "allow arming" and "allow take-off without raising throttle" (there is no
+throttle stick here). That is what makes a lockstep mission flight deterministic relative to
+arming: nothing that a ground station sends after the arming command changes when it starts.
+
 The setpoint never jumps: a reference point moves toward the target at WPNAV_SPEED
 horizontally and WPNAV_SPEED_UP / WPNAV_SPEED_DN vertically, and its velocity is handed on as
 the setpoint velocity, so the position PD loop and the SMC's height channel follow a smooth
@@ -101,15 +107,23 @@ class Commander:
             if self.store.load_warnings:
                 problem = self.store.load_warnings[0]
                 return Outcome(mavlink.RESULT_DENIED, f"PreArm: bad parameters: {problem}")
-            if self.mode not in (MODE_GUIDED, MODE_LOITER):
+            if self.mode not in (MODE_GUIDED, MODE_LOITER, MODE_AUTO):
                 return Outcome(
                     mavlink.RESULT_DENIED, f"PreArm: cannot arm in {MODE_NAMES[self.mode]}"
                 )
+            if self.mode == MODE_AUTO and len(self.mission) < 2:
+                return Outcome(mavlink.RESULT_DENIED, "PreArm: AUTO: no mission loaded")
         self.armed = True
         self.armed_at_us = self._time_us
         self.landed = self._state[S_Z] < LIFTOFF_HEIGHT_M
         self._hold_here()
         self._say(mavlink.SEVERITY_INFO, "Arming motors" + (" (forced)" if force else ""))
+        if self.mode == MODE_AUTO:
+            # Armed in AUTO, the mission starts on the arming tick (ArduCopter with
+            # AUTO_OPTIONS "allow arming" and "take off without raising throttle"): the flight
+            # then depends on the arming time alone, not on when a later command arrives.
+            done = self._runner is not None and self._runner.finished
+            return self.start_mission(1 if done else self.mission_current)
         return Outcome(mavlink.RESULT_ACCEPTED)
 
     def disarm(self, force: bool) -> Outcome:
@@ -124,7 +138,7 @@ class Commander:
         if mode not in MODE_NAMES:
             return Outcome(mavlink.RESULT_UNSUPPORTED, f"mode {mode} does not exist here")
         if mode == MODE_AUTO:
-            return self.start_mission(self.mission_current)
+            return self.start_mission(self.mission_current, on_mode_change=True)
 
         self._runner = None
         self._speed_override = None
@@ -143,14 +157,22 @@ class Commander:
         if self._runner is not None and self.mode == MODE_AUTO:
             self.start_mission(seq)
 
-    def start_mission(self, first: int) -> Outcome:
-        """AUTO from item ``first``; the vehicle must be armed."""
+    def start_mission(self, first: int, on_mode_change: bool = False) -> Outcome:
+        """AUTO from item ``first``. Armed, the mission starts now. Disarmed, MISSION_START
+        is refused, while a mode change to AUTO (``on_mode_change``) is accepted and the
+        mission starts when the vehicle arms (as ArduCopter does on the ground)."""
         if len(self.mission) < 2:
             return Outcome(mavlink.RESULT_DENIED, "AUTO: no mission loaded")
-        if not self.armed:
-            return Outcome(mavlink.RESULT_DENIED, "AUTO: arm first")
         if self.mission_report is None:
             return Outcome(mavlink.RESULT_FAILED, "AUTO: no mission endpoint")
+        if not self.armed:
+            if not on_mode_change:
+                return Outcome(mavlink.RESULT_DENIED, "AUTO: arm first")
+            self._speed_override = None
+            self.mode = MODE_AUTO
+            self.mission_current = first
+            self._say(mavlink.SEVERITY_INFO, f"Mode AUTO: item {first} on, from arming")
+            return Outcome(mavlink.RESULT_ACCEPTED)
         self.mode = MODE_AUTO
         self._mission_landing = self._mission_return = False
         self._rtl_phase = 0
@@ -200,8 +222,9 @@ class Commander:
             return Outcome(mavlink.RESULT_DENIED, f"motor {instance} is not 0 (all) or 1..4")
         motors = range(1, 5) if instance == 0 else [instance]
         try:
-            self.store.set("FLT_START", -1.0)
             for motor in motors:
+                # Its own start, now: the other motors' scheduled faults keep their times.
+                self.store.set(f"FLT_START_M{motor}", -1.0)
                 self.store.set(f"FLT_SPD_M{motor}", 1.0 if kind == mavlink.FAILURE_OFF else 0.0)
                 if kind == mavlink.FAILURE_OK:
                     self.store.set(f"FLT_THR_M{motor}", 0.0)

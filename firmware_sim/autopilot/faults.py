@@ -5,11 +5,19 @@ ArduPilot SITL's SIM_ENGINE_MUL / SIM_ENGINE_FAIL.
   FLT_SUPPLY: all-motor supply drop; each a magnitude in [0, 1].
 - FLT_START: seconds after arming at which they begin; -1 starts them when they are set (or
   at arming, if set while disarmed).
+- FLT_START_M<i>: the same for motor i's faults alone (FLT_SPD_M<i>, FLT_THR_M<i>, and
+  SIM_ENGINE_MUL when it names motor i), so that the paper's motor 2 at 20 s and motor 1 at
+  40 s is one schedule; -2 (the default) follows FLT_START.
 - SIM_ENGINE_MUL scales the thrust of engine SIM_ENGINE_FAIL (0-based), as in ArduPilot SITL,
   so existing SITL scripts work: it combines with FLT_THR_M<i> as a product of effectiveness.
 - FAULT_ENABLE = 0 keeps every motor healthy whatever the rest says.
 
 The firmware hands the plant the schedule; the controllers never see it (passive control).
+Start times are computed in integer microseconds (arming tick + delay rounded to 1 µs) and
+only then turned into seconds, so that a fault due on a sub-step boundary starts on that
+sub-step whatever the arming time: the plant's sub-step time k / SIM_RATE_HZ and the start
+µs / 1e6 are then the same correctly rounded double. That keeps a lockstep flight bit-identical
+relative to arming.
 
 Must not import: ``firmware_sim.plant``.
 """
@@ -21,35 +29,46 @@ from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.mixer import MOTOR_COUNT
 
 NOW = -1.0
+AT_FLT_START = -2.0
+"""FLT_START_M<i> value that defers to FLT_START."""
+
+
+def _start_us(delay_s: float, armed_at_us: int | None, set_at_us: int) -> int | None:
+    """When a fault with this FLT_START* value begins, µs of vehicle time; None: not yet
+    scheduled (it counts from arming and the vehicle is not armed)."""
+    if delay_s == NOW:
+        return set_at_us if armed_at_us is None else max(set_at_us, armed_at_us)
+    if armed_at_us is None:
+        return None
+    return armed_at_us + round(delay_s * 1e6)
 
 
 def fault_specs(
-    values: Mapping[str, float | int], armed_at_s: float | None, set_at_s: float
+    values: Mapping[str, float | int], armed_at_us: int | None, set_at_us: int
 ) -> list[FaultSpec]:
-    """The fault schedule the parameters describe; ``armed_at_s`` is when the vehicle armed
-    (None: not armed), ``set_at_s`` when the parameters were last changed (vehicle time)."""
+    """The fault schedule the parameters describe; ``armed_at_us`` is when the vehicle armed
+    (None: not armed), ``set_at_us`` when the parameters were last changed (vehicle time)."""
     if not int(values["FAULT_ENABLE"]):
         return []
-    delay = float(values["FLT_START"])
-    if delay == NOW:
-        start = set_at_s if armed_at_s is None else max(set_at_s, armed_at_s)
-    elif armed_at_s is None:
-        return []  # scheduled after arming, and not armed yet
-    else:
-        start = armed_at_s + delay
+    shared = float(values["FLT_START"])
     specs = []
     for motor in range(1, MOTOR_COUNT + 1):
+        own = float(values[f"FLT_START_M{motor}"])
+        start_us = _start_us(shared if own == AT_FLT_START else own, armed_at_us, set_at_us)
+        if start_us is None:
+            continue
         speed = float(values[f"FLT_SPD_M{motor}"])
         effectiveness = 1.0 - float(values[f"FLT_THR_M{motor}"])
         if int(values["SIM_ENGINE_FAIL"]) == motor - 1:
             effectiveness *= float(values["SIM_ENGINE_MUL"])
         if speed > 0:
-            specs.append(FaultSpec((motor,), "speed", speed, start))
+            specs.append(FaultSpec((motor,), "speed", speed, start_us / 1e6))
         if effectiveness < 1.0:
-            specs.append(FaultSpec((motor,), "thrust", 1.0 - effectiveness, start))
+            specs.append(FaultSpec((motor,), "thrust", 1.0 - effectiveness, start_us / 1e6))
     supply = float(values["FLT_SUPPLY"])
-    if supply > 0:
-        specs.append(FaultSpec(tuple(range(1, MOTOR_COUNT + 1)), "supply", supply, start))
+    supply_us = _start_us(shared, armed_at_us, set_at_us)
+    if supply > 0 and supply_us is not None:
+        specs.append(FaultSpec(tuple(range(1, MOTOR_COUNT + 1)), "supply", supply, supply_us / 1e6))
     return specs
 
 
@@ -68,6 +87,7 @@ FAULT_PARAMETERS = (
     "FAULT_ENABLE", "FLT_START", "FLT_SUPPLY", "SIM_ENGINE_MUL", "SIM_ENGINE_FAIL",
     *(f"FLT_SPD_M{m}" for m in range(1, MOTOR_COUNT + 1)),
     *(f"FLT_THR_M{m}" for m in range(1, MOTOR_COUNT + 1)),
+    *(f"FLT_START_M{m}" for m in range(1, MOTOR_COUNT + 1)),
 )  # fmt: skip
 
 
@@ -76,21 +96,22 @@ class FaultTracker:
 
     def __init__(self) -> None:
         self._signature: tuple[float | int, ...] | None = None
-        self._armed_at_s: float | None = None
-        self._set_at_s = 0.0
+        self._armed_at_us: int | None = None
+        self._set_at_us = 0
         self.sent: FloatArray = fault_vector([])
 
     def update(
-        self, values: Mapping[str, float | int], armed_at_s: float | None, now_s: float
+        self, values: Mapping[str, float | int], armed_at_us: int | None, now_us: int
     ) -> tuple[FloatArray, list[FaultSpec]] | None:
-        """The new schedule if it differs from the one last sent, else None."""
+        """The new schedule if it differs from the one last sent, else None (times in µs of
+        vehicle time)."""
         signature = tuple(values[name] for name in FAULT_PARAMETERS)
-        if signature == self._signature and armed_at_s == self._armed_at_s:
+        if signature == self._signature and armed_at_us == self._armed_at_us:
             return None
         if signature != self._signature:
-            self._set_at_s = now_s
-        self._signature, self._armed_at_s = signature, armed_at_s
-        specs = fault_specs(values, armed_at_s, self._set_at_s)
+            self._set_at_us = now_us
+        self._signature, self._armed_at_us = signature, armed_at_us
+        specs = fault_specs(values, armed_at_us, self._set_at_us)
         vector = fault_vector(specs)
         if (vector == self.sent).all():
             return None

@@ -110,9 +110,7 @@ class GroundStations:
         announce what the plant acknowledged."""
         assert isinstance(self.vehicle, Commander)
         armed_at = self.vehicle.armed_at_us
-        change = self.faults.update(
-            loop.store.snapshot(), None if armed_at is None else armed_at / 1e6, time_us / 1e6
-        )
+        change = self.faults.update(loop.store.snapshot(), armed_at, time_us)
         if change is None:
             return
         vector, specs = change

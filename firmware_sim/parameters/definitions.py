@@ -504,8 +504,9 @@ def _fault_specs() -> list[ParamSpec]:
             100000.0,
             "s",
             "FAULT",
-            "Time after arming at which the FLT_* faults start; -1 starts them as soon as "
-            "they are set.",
+            "Time after arming at which the FLT_* faults start (the motor faults of a motor "
+            "whose FLT_START_M<i> is -2, and FLT_SUPPLY); -1 starts them as soon as they are "
+            "set.",
         ),
         ParamSpec(
             "SIM_ENGINE_MUL",
@@ -530,6 +531,21 @@ def _fault_specs() -> list[ParamSpec]:
             "(0 is motor 1).",
         ),
     ]
+    for motor in MOTORS:
+        specs.append(
+            ParamSpec(
+                f"FLT_START_M{motor}",
+                REAL32,
+                -2.0,
+                -2.0,
+                100000.0,
+                "s",
+                "FAULT",
+                f"Time after arming at which the faults of motor {motor} (FLT_SPD_M{motor}, "
+                f"FLT_THR_M{motor}, SIM_ENGINE_MUL on it) start, so that motors fail at "
+                "different times; -1 as soon as they are set; -2 at FLT_START.",
+            )
+        )
     return specs
 
 

@@ -89,7 +89,7 @@ def test_speed_loss_in_hover_is_reported_held_by_the_cascaded_smc_and_cleared(
 
     applied = client.inject_fault(2, "speed", SPEED_LOSS)
     assert applied["FLT_SPD_M2"] == pytest.approx(SPEED_LOSS, abs=FLOAT32_TOLERANCE), applied
-    assert applied["FLT_START"] == -1.0, f"FLT_START of an injection now: {applied}"
+    assert applied["FLT_START_M2"] == -1.0, f"FLT_START_M2 of an injection now: {applied}"
 
     def shows_loss(f: ActiveFaults) -> bool:
         return abs(f.speed_loss[1] - SPEED_LOSS) <= FLOAT32_TOLERANCE
@@ -149,7 +149,9 @@ def test_cli_inject_show_clear_and_fault_enable_0_refuses(
     scheduled = gcs(*url, "fault", "inject", "--motor", "0", "--type", "thrust", "--loss", "0.2",
                     "--at", "30")  # fmt: skip
     expect(scheduled, 0)
-    assert "FLT_START = 30" in scheduled.stdout, scheduled.stdout
+    assert all(f"FLT_START_M{m} = 30" in scheduled.stdout for m in range(1, 5)), (
+        f"each motor's own start: {scheduled.stdout}"
+    )
     shown = gcs(*url, "fault", "show")
     expect(shown, 0)
     rows = dict(line.split(maxsplit=1) for line in shown.stdout.splitlines())
@@ -157,7 +159,7 @@ def test_cli_inject_show_clear_and_fault_enable_0_refuses(
         assert float(rows[f"FLT_THR_M{motor}"]) == pytest.approx(0.2, abs=FLOAT32_TOLERANCE), (
             f"FLT_THR_M{motor} shown as {rows.get(f'FLT_THR_M{motor}')}:\n{shown.stdout}"
         )
-    assert rows["FLT_START"] == "30", shown.stdout
+    assert rows["FLT_START_M3"] == "30", shown.stdout
     assert "thrust loss m1-m4 0 0 0 0" in rows["active:"], (
         f"disarmed, a fault 30 s after arming is not active yet:\n{shown.stdout}"
     )
