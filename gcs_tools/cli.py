@@ -11,6 +11,8 @@
     gcs fault inject --motor N --type speed|thrust|supply --loss F [--at S]
     gcs fault clear | fault show
     gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
+    gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
+        (ESA gain tuning; see gcs_tools.tune_cli)
 
 Mission files are QGC WPL 110 (``.txt``, ``.waypoints``, any other extension) or
 QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the paper's helix
@@ -38,7 +40,7 @@ from pathlib import Path
 from typing import TextIO
 
 from firmware_sim.core.errors import FcsimError
-from gcs_tools import envelope_cli
+from gcs_tools import envelope_cli, tune_cli
 from gcs_tools.client import (
     DEFAULT_TIMEOUT_S,
     FAULT_KINDS,
@@ -303,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     deeds.add_parser("clear", help="heal every motor")
     deeds.add_parser("show", help="the FLT_* parameters and the faults the plant applies")
     envelope_cli.add_parser(commands)
+    tune_cli.add_parser(commands)
     parser.set_defaults(params_parser=params, mission_parser=mission, fault_parser=fault)
     return parser
 
@@ -484,6 +487,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    if args.command == "tune":
+        return tune_cli.run(args, list(argv) if argv is not None else sys.argv[1:])
     if args.command in ("params", "mission", "fault") and args.action is None:
         getattr(args, f"{args.command}_parser").print_help(sys.stderr)
         return EXIT_USAGE

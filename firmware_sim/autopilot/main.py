@@ -40,6 +40,8 @@ from firmware_sim.core.faults import parse_fault
 from firmware_sim.core.gains import PRESETS, preset
 from firmware_sim.core.guidance import (
     PAPER_HELIX,
+    PAPER_TUNING_STEP,
+    REF_ATTITUDE_STEP,
     REF_HELIX,
     REF_HOVER,
     REF_STEP,
@@ -60,7 +62,8 @@ from firmware_sim.mavlink.link import MavlinkLinks
 from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.controller import parameter_values
-from firmware_sim.parameters.definitions import PARAMETERS
+from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
+from firmware_sim.parameters.parm import read_parm
 from firmware_sim.parameters.store import ParameterStore
 from firmware_sim.wire import transport
 
@@ -69,7 +72,7 @@ DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
 """Where a plant started on its own (``plant-sim --zenoh-listen``) is looked for with
 ``--no-plant``, besides this firmware's own listening endpoint."""
 
-TRAJECTORIES = ("none", "hover", "step", "helix")
+TRAJECTORIES = ("none", "hover", "step", "helix", "attitude-step")
 DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
 
 log = logging.getLogger("firmware")
@@ -123,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--trajectory",
         choices=TRAJECTORIES,
         default="none",
-        help="reference to fly (default none: stay disarmed on the ground)",
+        help="reference to fly (default none: stay disarmed on the ground); attitude-step is "
+        "the tuning step test of section 3.2, from rest at 1 m (core.fitness)",
     )
     flight.add_argument(
         "--target",
@@ -142,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--gains",
         choices=tuple(PRESETS),
         default=None,
-        help="with --trajectory: the paper's gain table (default table2); otherwise parameters",
+        help="with --trajectory: the paper's gain table (default table2, or the gains of "
+        "--params-file when given); otherwise parameters",
     )
     flight.add_argument(
         "--fault",
@@ -223,6 +228,11 @@ def _reference(
         params[0:3] = arguments.target
         params[3] = 1.0  # +1 m in x
         params[6] = 5.0  # at t = 5 s
+    elif arguments.trajectory == "attitude-step":
+        # The tuner's step test (core.fitness.StepTest): it starts at rest in the air.
+        kind = REF_ATTITUDE_STEP
+        params[:] = PAPER_TUNING_STEP
+        return kind, params, (0.0, 0.0, float(params[0]))
     else:
         kind = None
         params[0:3] = arguments.target
@@ -260,10 +270,22 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
 
 def _store(arguments: argparse.Namespace) -> ParameterStore:
     """The parameter store: persisted for an interactive vehicle; for a scripted flight the
-    defaults with the chosen gain table on top, not persisted (a run must not change the
-    next one)."""
+    defaults with the chosen gain table on top, or the values of ``--params-file`` (e.g. a
+    ``gcs tune`` result) when no table is named, not persisted (a run must not change the next
+    one, nor the file)."""
     if arguments.trajectory != "none":
         store = ParameterStore(PARAMETERS, None)
+        if arguments.params_file is not None and arguments.gains is None:
+            try:
+                entries = read_parm(arguments.params_file)
+            except OSError as error:
+                raise ConfigError(f"--params-file {arguments.params_file}: {error}") from None
+            for entry in entries:
+                store.set(entry.name, entry.value)
+            if arguments.controller is not None:
+                numbers = {label: number for number, label in SMC_TYPE_VALUES.items()}
+                store.set("SMC_TYPE", numbers[arguments.controller])
+            return store
         gains = preset(arguments.gains or "table2", arguments.controller or "cascaded")
         for name, value in parameter_values(gains).items():
             store.set(name, value)

@@ -1,0 +1,55 @@
+"""The tuner's result flies as reported: ``gcs tune`` writes a ``.parm``, ``firmware-sim`` (with
+its plant, over zenoh, in lockstep) flies the step test with that file, and the fitness of the
+flight (eqs 24-25 from the run file's metrics) equals the one in the tuner's report to 1e-9:
+same kernels, same float32-rounded gains, same ticks. Tuned under the paper's motor-1 fault of
+section 5.2, flown with it.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_sim.core.fitness import fitness_from_metrics
+from firmware_sim.core.smc import CHANNELS
+from tests.support import Processes, expect, gcs, run_firmware
+
+pytestmark = pytest.mark.e2e
+
+FAULT = "motor1:speed:0.3"
+DURATION_S = 1.0
+LOOP_RATE_HZ = 400
+
+
+@pytest.mark.parametrize("controller", ["regular", "cascaded"])
+def test_the_tuned_parm_flies_the_reported_fitness(
+    processes: Processes, tmp_path: Path, controller: str
+) -> None:
+    parm, report = tmp_path / "tuned.parm", tmp_path / "tuned.json"
+    tuned = gcs(
+        "tune", "--controller", controller, "--seed", "5", "--fault", FAULT,
+        "--duration", str(DURATION_S), "--generations", "4", "--esa", "prey_population=16",
+        "--out", str(parm), "--report", str(report), "--quiet",
+    )  # fmt: skip
+    expect(tuned, 0)
+    reported = json.loads(report.read_text())
+    assert reported["seed"] == 5 and reported["options"]["controller"] == controller
+    assert reported["options"]["faults"][0]["magnitude"] == 0.3
+    expected = np.array([reported["fitness"][c] for c in CHANNELS])
+
+    run = tmp_path / "run.npz"
+    flown = run_firmware(
+        processes,
+        [
+            "--lockstep", "--trajectory", "attitude-step", "--duration", str(DURATION_S),
+            "--params-file", str(parm), "--fault", FAULT, "--out", str(run),
+        ],
+    )  # fmt: skip
+    assert flown.returncode == 0, flown.stderr
+    with np.load(run) as data:
+        metrics = data["metrics"]
+        metadata = json.loads(str(data["metadata"]))
+    assert metadata["parameters"]["SMC_TYPE"] == (0 if controller == "regular" else 1)
+    measured = fitness_from_metrics(metrics, round(DURATION_S * LOOP_RATE_HZ))
+    np.testing.assert_allclose(measured, expected, rtol=0.0, atol=1e-9)
