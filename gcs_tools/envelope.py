@@ -24,9 +24,14 @@ run, at their default rates of 400 Hz and 3 RK4 sub-steps): there is no second m
   monotonicity; then rounds of ``candidates`` evenly spaced magnitudes inside the bracket
   [last pass, first failure], until the bracket is at most ``resolution`` (0.002, i.e. 0.2 %)
   wide. Every case of a table and every candidate of a round go into **one** ``simulate`` call
-  per round. Bisection assumes that a fault the vehicle survives is survived at every smaller
-  magnitude; a grid point (or a candidate) that passes above a failure is reported as
-  non-monotone, never hidden, and the envelope is the edge of the *first* failure.
+  per round. By default (``candidates`` 0) a round tries just enough magnitudes per bracket to
+  give every core a flight: bisection (1) for a whole table, whose 20 cases already fill the
+  cores, more for a single case. A flight costs the same whether it passes or falls, so fewer
+  flights is what saves time once the cores are busy (measured: the table takes 430 flights
+  by bisection, 502 with 3 candidates a round, 592 with 7; wall time follows the flights).
+  Bisection assumes that a fault the vehicle survives is survived at every smaller magnitude;
+  a grid point (or a candidate) that passes above a failure is reported as non-monotone,
+  never hidden, and the envelope is the edge of the *first* failure.
 
 Result: :class:`EnvelopeRow` per case (tolerated magnitude = largest passing one found below
 the first failure, the first failure, non-monotone magnitudes, the flight's error there), a
@@ -38,6 +43,7 @@ imported only inside :func:`write_heatmap` (Agg backend, no display).
 """
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -235,20 +241,30 @@ class SearchOptions:
     """Width of the final bracket [last pass, first failure]: 0.2 % of magnitude."""
     grid_points: int = 17
     """First round: this many magnitudes evenly over [low, high] (also the monotonicity check)."""
-    candidates: int = 3
-    """Later rounds: this many evenly spaced magnitudes inside each bracket (1: bisection)."""
+    candidates: int = 0
+    """Later rounds: this many evenly spaced magnitudes inside each bracket (1: bisection);
+    0: ⌈workers / open brackets⌉, so that each round has a flight for every worker."""
     low: float = 0.0
     high: float = 1.0
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    """Parallel flights the machine runs at once (for ``candidates`` 0)."""
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.low < self.high <= 1.0):
             raise ConfigError(f"search interval [{self.low}, {self.high}] is not inside [0, 1]")
         if not (math.isfinite(self.resolution) and self.resolution > 0.0):
             raise ConfigError(f"resolution {self.resolution!r} must be > 0")
-        if self.grid_points < 2 or self.candidates < 1:
+        if self.grid_points < 2 or self.candidates < 0 or self.workers < 1:
             raise ConfigError(
-                f"grid points {self.grid_points} must be >= 2 and candidates {self.candidates} >= 1"
+                f"grid points {self.grid_points} must be >= 2, candidates {self.candidates} "
+                f">= 0 and workers {self.workers} >= 1"
             )
+
+    def per_bracket(self, open_brackets: int) -> int:
+        """Magnitudes to try in each of ``open_brackets`` brackets this round."""
+        if self.candidates > 0:
+            return self.candidates
+        return max(1, -(-self.workers // max(open_brackets, 1)))
 
 
 @dataclass(frozen=True)
@@ -306,11 +322,12 @@ def multisection_search(
             tolerated[case] = float(grid[edge - 1])
             brackets[case] = (float(grid[edge - 1]), float(grid[edge]))
     rounds = 1
-    steps = np.arange(1, opts.candidates + 1) / (opts.candidates + 1)
     while True:
         active = [c for c, (lo, hi) in brackets.items() if hi - lo > opts.resolution]
         if not active:
             break
+        count = opts.per_bracket(len(active))
+        steps = np.arange(1, count + 1) / (count + 1)
         magnitudes = np.concatenate(
             [brackets[c][0] + (brackets[c][1] - brackets[c][0]) * steps for c in active]
         )

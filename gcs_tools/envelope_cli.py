@@ -118,9 +118,10 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         (
             "--candidates",
             int,
-            1,
+            0,
             "K",
-            "magnitudes per bracket in later rounds, 1 is bisection (default 3)",
+            "magnitudes per bracket in later rounds, 1 is bisection (default 0: enough to "
+            "give every core a flight)",
         ),
         ("--heatmap-steps", int, 2, "N", "heat-map grid points per axis over [0, 1] (default 21)"),
     )

@@ -78,6 +78,14 @@ def test_search_finds_every_edge_to_the_resolution(candidates: int) -> None:
     assert threshold.calls[0] == 17 * len(edges), f"first round evaluated {threshold.calls[0]}"
 
 
+def test_automatic_candidates_give_every_worker_a_flight() -> None:
+    threshold = Threshold([0.31415])
+    (result,), rounds = multisection_search(threshold, 1, SearchOptions(workers=4))
+    assert threshold.calls[1:] == [4] * (rounds - 1), f"flights per round {threshold.calls}"
+    assert result.tolerated is not None and result.tolerated <= 0.31415
+    assert SearchOptions(workers=2).per_bracket(20) == 1, "20 open brackets fill 2 workers"
+
+
 def test_search_reports_the_ends_of_the_interval() -> None:
     # Fails at 0 (even the healthy vehicle fails), passes everywhere, fails just above 0.
     results, _ = multisection_search(Threshold([-1.0, 2.0, 0.0005]), 3)
@@ -102,7 +110,7 @@ def test_search_options_reject_nonsense() -> None:
     for bad in (
         {"resolution": 0.0},
         {"grid_points": 1},
-        {"candidates": 0},
+        {"candidates": -1},
         {"low": 0.5, "high": 0.4},
     ):
         with pytest.raises(ConfigError):
@@ -190,7 +198,7 @@ def test_cli_copies_of_the_library_names_agree(capsys: pytest.CaptureFixture[str
         f"(default {HelixFlight().duration_s:g})",
         f"(default {SearchOptions().resolution:g})",
         f"(default {SearchOptions().grid_points})",
-        f"(default {SearchOptions().candidates})",
+        f"(default {SearchOptions().candidates}:",
     ):
         assert quoted in help_text, f"gcs envelope --help does not quote {quoted}"
 
