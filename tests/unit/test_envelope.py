@@ -5,7 +5,8 @@ Covers the batched multi-section search on synthetic pass functions whose edges 
 reported), the pass criterion on hand-made metrics, the scenarios' fault schedules, and the
 envelope of one scenario against direct flights (B = 1) at the found magnitude (passes) and
 1 % above it (fails). The same check against the firmware flown in lockstep is in
-``tests/e2e/test_envelope_firmware.py``.
+``tests/e2e/test_envelope_firmware.py``. Also the analytic bounds of ``gcs_tools.authority``
+(rotor headroom, per-channel authority) on figures worked by hand.
 """
 
 import math
@@ -17,6 +18,7 @@ import pytest
 from firmware_sim.core import faults
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.gains import PRESETS, preset
+from firmware_sim.core.model import PELICAN
 from firmware_sim.core.sim import (
     MT_MAX_POSITION_ERROR,
     MT_SETTLED_TICKS,
@@ -24,7 +26,7 @@ from firmware_sim.core.sim import (
     MT_UPRIGHT,
     new_metrics,
 )
-from gcs_tools import envelope_cli
+from gcs_tools import authority, envelope_cli
 from gcs_tools.cli import build_parser
 from gcs_tools.envelope import (
     FAULT_MODELS,
@@ -218,3 +220,37 @@ def test_gain_sets_from_a_parm_file_equal_the_preset(tmp_path: Path) -> None:
     bad.write_text("SMC_RLL_K -5\n")
     with pytest.raises(ConfigError, match="SMC_RLL_K"):
         envelope_cli.load_gain_sets([str(bad)], None)
+
+
+# --- analytic bounds (gcs_tools.authority) -------------------------------------------------------
+
+
+def test_headroom_bound_is_hover_over_maximum_speed() -> None:
+    hover = PELICAN.hover_motor_speed()  # 212.6 rad/s
+    gains = preset("table2", "cascaded")
+    for name in ("motor1", "pair", "all"):
+        bound = authority.scenario_bound(scenario(name), "speed", gains)
+        assert bound.headroom is not None
+        assert abs(bound.headroom - (1.0 - hover / 523.0)) < 2e-5, f"{name}: {bound}"
+    thrust = authority.scenario_bound(scenario("motor2"), "thrust", gains)
+    assert thrust.headroom is not None
+    assert abs(thrust.headroom - (1.0 - (hover / 523.0) ** 2)) < 2e-5, f"thrust: {thrust}"
+
+
+def test_authority_bound_of_the_regular_roll_channel() -> None:
+    # k_φ = 0.916 N against T_h((1 − f)⁻² − 1), T_h = 2.45 N: f ≤ 1 − 1/√(1 + 0.916/2.45).
+    closed = authority.single_motor_bound(0.916, "speed")
+    assert abs(closed - 0.14685) < 1e-4, f"closed form {closed}"
+    bound = authority.scenario_bound(scenario("motor2"), "speed", preset("table2", "regular"))
+    assert bound.binding == "roll" and bound.authority is not None
+    assert abs(bound.authority - closed) < 2e-5, f"scan {bound.authority} vs closed {closed}"
+    # Motor 2 at 40 % alone needs 2.45·(0.6⁻² − 1) = 4.36 N of roll: nothing is tolerated.
+    fixed = authority.scenario_bound(scenario("pair-m2-40"), "speed", preset("table2", "regular"))
+    assert fixed.authority is None and fixed.binding == "roll", f"{fixed}"
+
+
+def test_cascaded_authority_adds_the_inner_proportional_part() -> None:
+    # Table 2 roll: k_inner 13 + (I_x/l)·c_inner·k_outer = 13 + 0.03375·10·4 = 14.35 N.
+    values = authority.steady_authority(preset("table2", "cascaded"))
+    assert abs(values[1] - 14.35) < 1e-9, f"cascaded Table 2 authority {values}"
+    assert abs(values[0] - (15.0 + 1.0 * 16.0 * 4.0)) < 1e-9, f"z authority {values[0]}"
