@@ -13,6 +13,8 @@
     gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
     gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
         (ESA gain tuning; see gcs_tools.tune_cli)
+    gcs logs list | logs pull [ID ...|--latest|--all] [--out DIR] | logs erase
+    gcs plot LOG [--out DIR] [--figure NAME]      (gcs_tools.logs_cli)
 
 Mission files are QGC WPL 110 (``.txt``, ``.waypoints``, any other extension) or
 QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the paper's helix
@@ -27,6 +29,9 @@ While it runs, the client sends the ground-station HEARTBEAT; once it exits, the
 count the ground station as lost (FS_GCS_ENABLE, FS_GCS_TIMEOUT) if it is flying and no other
 ground station is connected, as ArduCopter does.
 
+Every session with a vehicle is recorded as a MAVProxy-format ``.tlog`` (``--tlog``; default a
+fresh timestamped file under ``logs/`` of the current directory, ``--tlog none`` for none).
+
 Only ``main`` prints or chooses an exit status. Must not import: ``firmware_sim`` beyond
 ``core``, ``parameters`` and ``wire``.
 """
@@ -40,7 +45,7 @@ from pathlib import Path
 from typing import TextIO
 
 from firmware_sim.core.errors import FcsimError
-from gcs_tools import envelope_cli, tune_cli
+from gcs_tools import envelope_cli, logs_cli, tune_cli
 from gcs_tools.client import (
     DEFAULT_TIMEOUT_S,
     FAULT_KINDS,
@@ -59,6 +64,7 @@ from gcs_tools.client import (
 )
 from gcs_tools.errors import GcsTimeoutError, GcsUsageError
 from gcs_tools.missions import Helix, Mission, helix_mission, read_mission, write_mission
+from gcs_tools.tlog import DEFAULT_TLOG_DIR
 
 DEFAULT_URL = "tcp:127.0.0.1:5760"
 EXIT_OK = 0
@@ -158,6 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_TIMEOUT_S,
         metavar="S",
         help=f"seconds to wait for the vehicle and for each answer (default {DEFAULT_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--tlog",
+        default=DEFAULT_TLOG_DIR,
+        metavar="PATH|DIR|none",
+        help="record the session's MAVLink as a .tlog: a .tlog file (appended), a directory "
+        f"for a timestamped file, or none (default {DEFAULT_TLOG_DIR}/)",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -306,6 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     deeds.add_parser("show", help="the FLT_* parameters and the faults the plant applies")
     envelope_cli.add_parser(commands)
     tune_cli.add_parser(commands)
+    logs_cli.add_parser(commands)
     parser.set_defaults(params_parser=params, mission_parser=mission, fault_parser=fault)
     return parser
 
@@ -450,6 +464,9 @@ def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     if command == "fault":
         _fault(args, vehicle, out)
         return
+    if command in logs_cli.COMMANDS:
+        logs_cli.run(args, vehicle, out, sys.stderr)
+        return
     if command == "arm":
         vehicle.arm(force=args.force)
         result = "armed"
@@ -489,7 +506,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     if args.command == "tune":
         return tune_cli.run(args, list(argv) if argv is not None else sys.argv[1:])
-    if args.command in ("params", "mission", "fault") and args.action is None:
+    if args.command in ("params", "mission", "fault", "logs") and args.action is None:
         getattr(args, f"{args.command}_parser").print_help(sys.stderr)
         return EXIT_USAGE
     try:
@@ -507,7 +524,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "envelope":  # offline: the flight core, no vehicle
             envelope_cli.run(args, sys.stdout)
             return EXIT_OK
-        with Vehicle.connect(args.connect, timeout_s=args.timeout) as vehicle:
+        if args.command in logs_cli.COMMANDS:
+            logs_cli.check(args)
+            if not logs_cli.needs_vehicle(args):
+                logs_cli.run(args, None, sys.stdout, sys.stderr)
+                return EXIT_OK
+        with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
             _run(args, vehicle, sys.stdout)
     except GcsTimeoutError as error:
         print(f"gcs: {error}", file=sys.stderr)

@@ -59,6 +59,7 @@ from typing import Any, TypeAlias
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from gcs_tools import logs
 from gcs_tools.errors import (
     CommandRefusedError,
     FaultInjectionDisabledError,
@@ -70,7 +71,9 @@ from gcs_tools.errors import (
     ParameterNotFoundError,
     ParameterRejectedError,
 )
+from gcs_tools.logs import LogEntry
 from gcs_tools.missions import CMD_WAYPOINT, FRAME_GLOBAL, Mission, Waypoint
+from gcs_tools.tlog import TlogWriter, open_tlog
 
 Message: TypeAlias = Any
 """A pymavlink message object (pymavlink ships no type information)."""
@@ -574,10 +577,13 @@ class Vehicle:
         source_system: int,
         source_component: int,
         timeout_s: float,
+        tlog: TlogWriter | None = None,
     ) -> None:
         """Use :meth:`connect`; this takes an opened ``mavutil`` connection and starts the
         reader and heartbeat threads."""
         self.url = url
+        self.tlog = tlog
+        """Where the session's packets are recorded (None: not recorded)."""
         self.timeout_s = timeout_s
         self.source_system = source_system
         self.source_component = source_component
@@ -626,19 +632,29 @@ class Vehicle:
         timeout_s: float = DEFAULT_TIMEOUT_S,
         source_system: int = 255,
         source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER,
+        tlog: str | Path | None = None,
     ) -> Vehicle:
         """Open ``url`` and wait for the vehicle's HEARTBEAT.
 
         ``timeout_s`` bounds the whole connect (a TCP port that refuses is retried until
-        then) and is the default timeout of every later call. Raises GcsTimeoutError naming
-        the url and the timeout, GcsUsageError for a malformed url.
+        then) and is the default timeout of every later call. ``tlog``: record the session's
+        packets, both ways, in MAVProxy's ``.tlog`` format (a ``.tlog`` file to append to, a
+        directory for a fresh timestamped file, or None / ``none`` for no recording; see
+        :func:`gcs_tools.tlog.open_tlog`). Raises GcsTimeoutError naming the url and the
+        timeout, GcsUsageError for a malformed url or a tlog that cannot be written.
         """
         check_url(url)
         if not timeout_s > 0:
             raise GcsUsageError(f"timeout {timeout_s!r} s must be positive")
         deadline = time.monotonic() + timeout_s
-        connection = cls._open(url, timeout_s, deadline, source_system, source_component)
-        vehicle = cls(connection, url, source_system, source_component, timeout_s)
+        recorder = open_tlog(tlog)
+        try:
+            connection = cls._open(url, timeout_s, deadline, source_system, source_component)
+        except BaseException:
+            if recorder is not None:
+                recorder.close()
+            raise
+        vehicle = cls(connection, url, source_system, source_component, timeout_s, recorder)
         try:
             with vehicle._condition:
                 vehicle._wait_locked(
@@ -694,6 +710,8 @@ class Vehicle:
             if self._failure is None:
                 self._failure = "closed by the client"
             self._condition.notify_all()
+        if self.tlog is not None:
+            self.tlog.close()
 
     def __enter__(self) -> Vehicle:
         return self
@@ -1464,6 +1482,64 @@ class Vehicle:
         state["ACTIVE_TIME_S"] = active.time_us / 1e6 if active is not None else math.nan
         return state
 
+    # -- onboard logs -----------------------------------------------------------------------
+
+    def log_entries(self, timeout_s: float | None = None) -> list[LogEntry]:
+        """Every onboard log the vehicle lists (LOG_REQUEST_LIST / LOG_ENTRY), by id."""
+        return logs.log_entries(self, timeout_s)
+
+    def download_log(
+        self,
+        entry: LogEntry,
+        directory: Path | str,
+        progress: logs.ProgressCallback | None = None,
+        timeout_s: float | None = None,
+    ) -> logs.Download:
+        """Download ``entry`` into ``directory`` (LOG_REQUEST_DATA / LOG_DATA), resuming an
+        interrupted download of it, re-requesting lost ranges, checking the size; see
+        :func:`gcs_tools.logs.download_log`. ``timeout_s`` bounds the silence."""
+        return logs.download_log(self, entry, Path(directory), progress, timeout_s)
+
+    def erase_logs(self, timeout_s: float | None = None) -> list[LogEntry]:
+        """Erase the onboard logs (LOG_ERASE); return what the vehicle lists afterwards."""
+        return logs.erase_logs(self, timeout_s)
+
+    def end_log_transfer(self) -> None:
+        """LOG_REQUEST_END: the log transfer is over."""
+        logs.end_log_transfer(self)
+
+    # -- raw messages -----------------------------------------------------------------------
+
+    def send(self, message: Message) -> None:
+        """Send a pymavlink message of the ``ardupilotmega`` dialect (MAVLink 2 framing, the
+        client's system and component ids); recorded in the tlog like every packet."""
+        self._send(message)
+
+    @contextmanager
+    def messages(
+        self, types: set[str], match: Callable[[Message], bool] | None = None
+    ) -> Iterator[_Subscription]:
+        """Within this block, collect every message from the vehicle of ``types`` (names
+        such as ``LOG_DATA``) for which ``match`` holds; :meth:`take` returns them. Subscribe
+        before sending the request, so no answer slips past."""
+        with self._subscribe(types, match) as subscription:
+            yield subscription
+
+    def take(self, subscription: _Subscription, deadline: float) -> list[Message]:
+        """Every message ``subscription`` collected, oldest first, waiting until the
+        monotonic ``deadline`` for at least one; [] then. Raises GcsConnectionError once the
+        link is lost."""
+        with self._condition:
+            while not subscription.items:
+                self._check_link()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return []
+                self._condition.wait(remaining)
+            items = list(subscription.items)
+            subscription.items.clear()
+            return items
+
     # -- internals --------------------------------------------------------------------------
 
     def _mission_ours(self, message: Message) -> bool:
@@ -1639,6 +1715,8 @@ class Vehicle:
                 raise GcsConnectionError(f"link to {self.url} lost: {self._failure}")
             frame = bytes(message.pack(self._codec))
             self._codec.seq = (self._codec.seq + 1) % 256
+            if self.tlog is not None:
+                self.tlog.record(frame)
             try:
                 if self._tcp:
                     self._socket.sendall(frame)
@@ -1688,6 +1766,10 @@ class Vehicle:
                 except Exception:  # hostile bytes: pymavlink may raise anything; resync
                     self._codec.buf = bytearray()
                     self._codec.buf_index = 0
+            if self.tlog is not None:
+                for message in messages:
+                    if message.get_type() != "BAD_DATA":
+                        self.tlog.record(bytes(message.get_msgbuf()))
             now = time.monotonic()
             with self._condition:
                 changed = self._texts.flush_stale(now)

@@ -106,9 +106,12 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
-    """Run ``gcs ARGUMENTS`` (the ground-station CLI) to completion, from the repository root."""
+    """Run ``gcs ARGUMENTS`` (the ground-station CLI) to completion, from the repository root.
+
+    Records no tlog (``--tlog none`` goes first, so the repository's ``logs/`` stays clean);
+    a test that wants one passes its own ``--tlog``, which argparse takes as the later one."""
     return subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", *arguments],
+        [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", *arguments],
         capture_output=True,
         text=True,
         timeout=GCS_BOUND_S,
@@ -120,6 +123,6 @@ def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
 def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
     """Assert that a ``gcs`` run exited with ``status``, showing its output if not."""
     assert result.returncode == status, (
-        f"gcs {' '.join(result.args[3:])} exited {result.returncode}, expected {status}\n"
+        f"gcs {' '.join(result.args[5:])} exited {result.returncode}, expected {status}\n"
         f"stdout: {result.stdout}\nstderr: {result.stderr}"
     )

@@ -1,0 +1,225 @@
+"""The ``gcs logs`` and ``gcs plot`` commands: onboard logs over MAVLink, and their figures.
+
+    gcs logs list
+    gcs logs pull [ID|N-M ...] [--latest] [--all] [--out DIR]
+    gcs logs erase
+    gcs plot LOG [--out DIR] [--figure NAME ...]
+
+``logs pull`` downloads into ``--out`` (default: the current directory, as MAVProxy's
+``log download`` does) as ``log_<id>_<UTC time>.bin``, with a progress bar on stderr (bytes,
+rate, time left), re-requesting lost ranges and resuming an interrupted download of the same
+log (``gcs_tools.logs``); without ids or ``--all`` it fetches the latest log. A file already
+complete is not fetched again. ``logs erase`` erases every log and says what the vehicle still
+lists. ``plot`` needs no vehicle: it draws a DataFlash ``.BIN``, a lockstep run file
+(``.npz``) or a ``.tlog`` (``gcs_tools.plot``).
+
+Registered in ``gcs_tools.cli`` through :func:`add_parser` and :func:`run`; exit statuses are
+the CLI's (0, 1 refused/failed, e.g. a log id the vehicle does not list, 2 usage, 3 timeout).
+Only prints on the streams it is given.
+
+Must not import: ``firmware_sim`` beyond ``core``, ``parameters`` and ``wire``; matplotlib
+only when plotting (a download should not pay for it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
+
+from gcs_tools import logs
+from gcs_tools.errors import GcsUsageError
+from gcs_tools.logs import Download, Progress
+
+if TYPE_CHECKING:
+    from gcs_tools.client import Vehicle
+
+COMMANDS = ("logs", "plot")
+BAR_WIDTH = 30
+MB = 1e6
+
+
+def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register ``logs`` and ``plot`` under the ``gcs`` subcommands."""
+    group = commands.add_parser("logs", help="list, pull, erase the vehicle's onboard logs")
+    actions = group.add_subparsers(dest="action", metavar="ACTION")
+    actions.add_parser("list", help="one line per log: id, size in bytes, start time (UTC)")
+    pull = actions.add_parser("pull", help="download logs (default: the latest)")
+    pull.add_argument("ids", nargs="*", metavar="ID", help="log ids or ranges N-M")
+    choice = pull.add_mutually_exclusive_group()
+    choice.add_argument("--latest", action="store_true", help="the newest log (the default)")
+    choice.add_argument("--all", action="store_true", help="every log the vehicle lists")
+    pull.add_argument(
+        "--out",
+        type=Path,
+        default=Path("."),
+        metavar="DIR",
+        help="directory to write log_<id>_<time>.bin into (default: the current directory)",
+    )
+    actions.add_parser("erase", help="erase every onboard log (LOG_ERASE)")
+    group.set_defaults(logs_parser=group)
+
+    plot = commands.add_parser(
+        "plot", help="PNG figures of a flight: .BIN log, .npz run file or .tlog (no vehicle)"
+    )
+    plot.add_argument("log", type=Path, metavar="LOG", help=".bin, .npz or .tlog")
+    plot.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="directory for the PNGs (default: LOG's name without suffix + '-plots' beside it)",
+    )
+    plot.add_argument(
+        "--figure",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="only this figure (repeatable); default every figure the log has data for",
+    )
+
+
+def needs_vehicle(args: argparse.Namespace) -> bool:
+    """Whether the command talks to a vehicle (``plot`` does not)."""
+    return bool(args.command == "logs")
+
+
+def check(args: argparse.Namespace) -> None:
+    """Usage errors found before connecting (GcsUsageError)."""
+    if args.command == "logs" and args.action == "pull":
+        ids = logs.parse_log_ids(args.ids)
+        if ids and (args.latest or args.all):
+            raise GcsUsageError("give log ids, or --latest, or --all, not both")
+    if args.command == "plot" and not args.log.is_file():
+        raise GcsUsageError(f"log {str(args.log)!r} is not a file")
+
+
+def run(args: argparse.Namespace, vehicle: Vehicle | None, out: TextIO, err: TextIO) -> None:
+    """Do ``logs ACTION`` with ``vehicle``, or ``plot`` (no vehicle); results on ``out``,
+    the progress bar on ``err``."""
+    if args.command == "plot":
+        _plot(args, out)
+        return
+    assert vehicle is not None
+    if args.action == "list":
+        entries = vehicle.log_entries()
+        for entry in entries:
+            print(f"{entry.id:>5} {entry.size:>12} {entry.when()}", file=out)
+        total = sum(entry.size for entry in entries)
+        print(f"{len(entries)} log(s), {total} bytes", file=out)
+    elif args.action == "erase":
+        left = vehicle.erase_logs()
+        print(
+            "logs erased" + (f"; the vehicle still lists {len(left)} log(s)" if left else ""),
+            file=out,
+        )
+    else:
+        _pull(args, vehicle, out, err)
+
+
+def _pull(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) -> None:
+    entries = vehicle.log_entries()
+    ids = logs.parse_log_ids(args.ids)
+    if args.all:
+        wanted = entries
+    elif ids:
+        wanted = [logs.find_entry(entries, identifier, vehicle.url) for identifier in ids]
+    else:
+        if not entries:
+            raise logs.LogNotFoundError(f"{vehicle.url} lists no logs")
+        wanted = [entries[-1]]
+    bar = ProgressBar(err)
+    try:
+        for entry in wanted:
+            try:
+                done = vehicle.download_log(entry, args.out, bar.update)
+            except KeyboardInterrupt:
+                bar.finish()
+                _, part, _ = logs.partial_paths(args.out, entry)
+                print(
+                    f"gcs: download of log {entry.id} interrupted; what arrived is kept in "
+                    f"{part}: the same command resumes it",
+                    file=err,
+                )
+                raise
+            print(describe(done), file=out, flush=True)
+    finally:
+        bar.finish()
+        vehicle.end_log_transfer()
+
+
+def describe(done: Download) -> str:
+    """One line for a person about a finished download."""
+    entry = done.entry
+    if done.skipped:
+        return f"log {entry.id}: {done.path} already complete ({entry.size} bytes)"
+    rate = done.fetched / done.seconds / MB if done.seconds > 0 else math.inf
+    resumed = f", resumed after {done.resumed} bytes" if done.resumed else ""
+    return (
+        f"log {entry.id}: {entry.size} bytes to {done.path} in {done.seconds:.2f} s "
+        f"({rate:.2f} MB/s{resumed})"
+    )
+
+
+class ProgressBar:
+    """A progress line on a stream: bar, bytes, rate, time left. Redrawn in place on a
+    terminal; elsewhere (a pipe, a test) only the last state of each log is written."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._pending: str | None = None
+        self._log: int | None = None
+
+    def update(self, progress: Progress) -> None:
+        """Draw ``progress`` (the download's callback)."""
+        if self._log is not None and self._log != progress.entry.id:
+            self._end_line()
+        self._log = progress.entry.id
+        self._pending = line(progress)
+        if self.tty:
+            print("\r" + self._pending, end="", file=self.stream, flush=True)
+        if progress.done:
+            self._end_line()
+
+    def finish(self) -> None:
+        """End the current line (an interrupted download keeps its last state)."""
+        self._end_line()
+
+    def _end_line(self) -> None:
+        if self._pending is None:
+            return
+        print(("\r" if self.tty else "") + self._pending, file=self.stream, flush=True)
+        self._pending = None
+
+
+def line(progress: Progress) -> str:
+    """``log 3 [#####.....]  4.20/10.00 MB  1.31 MB/s  0:04 left``."""
+    size = progress.entry.size
+    fraction = progress.received / size if size else 1.0
+    filled = round(fraction * BAR_WIDTH)
+    remaining = progress.remaining_s
+    if progress.done:
+        left = f"done in {_clock(progress.elapsed_s)}"
+    else:
+        left = "--:-- left" if math.isinf(remaining) else f"{_clock(remaining)} left"
+    return (
+        f"log {progress.entry.id} [{'#' * filled}{'.' * (BAR_WIDTH - filled)}] "
+        f"{progress.received / MB:.2f}/{size / MB:.2f} MB  "
+        f"{progress.rate_bytes_s / MB:.2f} MB/s  {left}"
+    )
+
+
+def _clock(seconds: float) -> str:
+    whole = round(seconds)
+    return f"{whole // 60}:{whole % 60:02d}"
+
+
+def _plot(args: argparse.Namespace, out: TextIO) -> None:
+    from gcs_tools import plot  # matplotlib: only when plotting
+
+    directory = args.out if args.out is not None else args.log.with_name(args.log.stem + "-plots")
+    written = plot.plot_log(args.log, directory, args.figure)
+    for path in written:
+        print(path, file=out)
