@@ -217,9 +217,9 @@ def _clock(seconds: float) -> str:
 
 
 def _plot(args: argparse.Namespace, out: TextIO) -> None:
-    from gcs_tools import plot  # matplotlib: only when plotting
+    from gcs_tools.plot import plot_log  # matplotlib: only when plotting
 
     directory = args.out if args.out is not None else args.log.with_name(args.log.stem + "-plots")
-    written = plot.plot_log(args.log, directory, args.figure)
+    written = plot_log(args.log, directory, args.figure)
     for path in written:
         print(path, file=out)
