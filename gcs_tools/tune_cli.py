@@ -347,7 +347,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             raise TuneUsageError("--start and --from-vehicle both name the start gains; give one")
         vehicle_values: dict[str, float] | None = None
         if args.from_vehicle:
-            with Vehicle.connect(args.connect, timeout_s=args.timeout) as vehicle:
+            with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
                 vehicle_values = vehicle.params()
             start = controller_gains(vehicle_values)
             start_source = f"vehicle {args.connect}"
@@ -415,7 +415,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     print(f"wrote {out} and {report_path}")
     if args.apply:
         try:
-            with Vehicle.connect(args.connect, timeout_s=args.timeout) as vehicle:
+            with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
                 changes = vehicle.load_params(out)
         except GcsTimeoutError as error:
             print(f"gcs tune: {error}", file=sys.stderr)
