@@ -79,7 +79,8 @@ class VehicleProcess:
 
 def launch_vehicle(params_file: Path, arguments: list[str] | None = None) -> VehicleProcess:
     """Start firmware-sim (lockstep at 5x real time unless ``arguments`` say otherwise) with
-    its parameters and mission persisted beside ``params_file``, on free loopback ports."""
+    its parameters and mission persisted beside ``params_file`` and its onboard logs in
+    ``<params_file stem>-logs/`` beside it, on free loopback ports."""
     tcp_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
     chosen = arguments if arguments is not None else ["--lockstep", "--speedup", "5"]
     log_path = params_file.with_suffix(".log")
@@ -91,6 +92,7 @@ def launch_vehicle(params_file: Path, arguments: list[str] | None = None) -> Veh
                 "--mavlink", f"tcpin:127.0.0.1:{tcp_port}",
                 "--mavlink", f"udpin:127.0.0.1:{udp_port}",
                 "--params-file", str(params_file),
+                "--log-dir", str(params_file.with_name(f"{params_file.stem}-logs")),
                 *chosen,
             ],
             stdin=subprocess.DEVNULL,

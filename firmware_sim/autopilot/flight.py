@@ -11,8 +11,8 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
    old set or the new one, switching at this tick boundary;
 3. the setpoint source (the commander, or a scripted reference) gives the setpoint and says
    whether the motors are stopped, idle or flying;
-4. the core's ``controller_tick_one``, the metrics and the run-file row; the motor command
-   goes out;
+4. the core's ``controller_tick_one``, the metrics, the run-file row and the onboard log's
+   records (``logger``); the motor command goes out;
 5. then, and only then, the MAVLink endpoint reads and answers what arrived and streams what
    is due: its work never delays a motor command, in lockstep it overlaps the plant's
    integration, and what it changes takes effect at the next tick's boundary.
@@ -30,6 +30,7 @@ import numpy as np
 
 from firmware_sim.autopilot.clock import Clock, Pacer
 from firmware_sim.autopilot.commander import Motors
+from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.arrays import FloatArray
@@ -148,6 +149,7 @@ class FlightLoop:
         source: SetpointSource,
         observer: TickObserver | None = None,
         recorder: RunRecorder | None = None,
+        logger: OnboardLogger | None = None,
     ) -> None:
         self.config = config
         self.link = link
@@ -155,6 +157,7 @@ class FlightLoop:
         self.source = source
         self.observer = observer
         self.recorder = recorder
+        self.logger = logger
         self.clock = Clock(simulated=config.lockstep)
         self.model = config.model.to_vector()
         self.dt = 1.0 / config.loop_rate_hz
@@ -190,6 +193,8 @@ class FlightLoop:
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""
         applied = self.link.send_faults(fault_vector(list(self.config.faults)))
+        if self.logger is not None and self.config.faults:
+            self.logger.faults_scheduled(list(self.config.faults))
         log.info(
             "flight started: %s, fault schedule %d applied by the plant",
             "lockstep" if self.config.lockstep else "realtime",
@@ -265,6 +270,7 @@ class FlightLoop:
 
     def tick(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> FloatArray:
         """One control tick on ``sample``: returns the motor command (4,) rad/s."""
+        started_ns = time.perf_counter_ns()
         time_s = time_us / 1e6
         if self.store.version != self._gains_version:
             self._gains_version = self.store.version
@@ -303,5 +309,20 @@ class FlightLoop:
                 self.control,
                 sample.plant_output,
                 sample.active_faults,
+            )
+        if self.logger is not None:
+            self.logger.tick(
+                time_us,
+                sample.state,
+                self.setpoint,
+                self.control,
+                sample.plant_output,
+                sample.active_faults,
+                self.memory,
+                (time.perf_counter_ns() - started_ns) / 1e3,
+                self.tick_jitter_us,
+                self.overruns,
+                not plant_fresh,
+                self.motors.value,
             )
         return command

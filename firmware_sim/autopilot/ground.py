@@ -9,10 +9,11 @@ import numpy as np
 from firmware_sim.autopilot.commander import Commander
 from firmware_sim.autopilot.faults import FaultTracker, describe
 from firmware_sim.autopilot.flight import FlightLoop
+from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantSample
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.mavlink import interface as mavlink
-from firmware_sim.mavlink.interface import MODE_GUIDED, Outcome, VehicleView
+from firmware_sim.mavlink.interface import MODE_GUIDED, MODE_NAMES, Outcome, VehicleView
 from firmware_sim.mavlink.server import MavlinkServer
 
 SCRIPTED = "scripted flight (--trajectory): ground-station commands are disabled"
@@ -69,12 +70,16 @@ class GroundStations:
         vehicle: Commander | ScriptedControl,
         home: tuple[float, float, float],
         home_world: FloatArray,
+        logger: OnboardLogger | None = None,
     ) -> None:
         self.server = server
         self.vehicle = vehicle
         self.home = home
         self.home_world = np.asarray(home_world, dtype=np.float64)
         self.faults = FaultTracker()
+        self.logger = logger
+        if logger is not None:
+            server.text_listeners.append(lambda severity, text: logger.statustext(text))
 
     def on_tick(
         self, loop: FlightLoop, sample: PlantSample, time_us: int, plant_fresh: bool
@@ -104,6 +109,12 @@ class GroundStations:
         for severity, text in self.vehicle.messages:
             self.server.statustext(severity, text)
         self.vehicle.messages.clear()
+        if self.logger is not None:
+            mode = self.vehicle.mode
+            self.logger.mode(mode, MODE_NAMES.get(mode, str(mode)))
+            for text in self.logger.messages:
+                self.server.statustext(mavlink.SEVERITY_WARNING, text)
+            self.logger.messages.clear()
 
     def _apply_faults(self, loop: FlightLoop, time_us: int) -> None:
         """Hand the plant a new fault schedule when the fault parameters or arming changed;
@@ -115,6 +126,8 @@ class GroundStations:
             return
         vector, specs = change
         applied = loop.link.send_faults(vector)
+        if self.logger is not None:
+            self.logger.faults_scheduled(specs)
         self.server.statustext(
             mavlink.SEVERITY_WARNING, f"{describe(specs)} (plant ack #{applied.sequence})"
         )
@@ -123,15 +136,31 @@ class GroundStations:
 class MissionEvents:
     """Mission progress from the commander's runner to every ground station."""
 
-    def __init__(self, server: MavlinkServer, vehicle: "Commander") -> None:
+    def __init__(
+        self, server: MavlinkServer, vehicle: "Commander", logger: OnboardLogger | None = None
+    ) -> None:
         self.server = server
         self.vehicle = vehicle
+        self.logger = logger
         server.missions.on_set_current = vehicle.jump_to
 
     def current(self, seq: int) -> None:
         self.server.missions.set_current(seq)
         if isinstance(self.vehicle, Commander):
             self.vehicle.mission_current = seq
+            mission = self.vehicle.mission
+            if self.logger is not None and 0 <= seq < len(mission):
+                item = mission[seq]
+                self.logger.mission_item(
+                    seq,
+                    len(mission) - 1,
+                    item.command,
+                    (item.param1, item.param2, item.param3, item.param4),
+                    item.x,
+                    item.y,
+                    item.z,
+                    item.frame,
+                )
 
     def reached(self, seq: int) -> None:
         self.server.missions.reached(seq)

@@ -30,6 +30,7 @@ from firmware_sim.autopilot.flight import (
     SetpointSource,
 )
 from firmware_sim.autopilot.ground import GroundStations, MissionEvents, ScriptedControl
+from firmware_sim.autopilot.logger import LogDirectory, LogHeader, OnboardLogger
 from firmware_sim.autopilot.mission import load_mission, save_mission
 from firmware_sim.autopilot.plant_link import PlantLink
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
@@ -158,6 +159,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     flight.add_argument("--settle", type=float, default=10.0, help="errors count from (s)")
     flight.add_argument("--out", type=Path, default=None, help="write the run file (.npz)")
+    flight.add_argument(
+        "--log-dir",
+        type=Path,
+        default=Path("logs"),
+        help="where the onboard logs go (NNNNNNNN.BIN, LASTLOG.TXT; default logs/); "
+        "LOG_BACKEND_TYPE 0 writes none",
+    )
     ground = parser.add_argument_group("MAVLink")
     ground.add_argument(
         "--mavlink",
@@ -341,6 +349,24 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
     )
 
 
+def _onboard_logger(
+    arguments: argparse.Namespace, store: ParameterStore, config: FlightConfig
+) -> OnboardLogger | None:
+    """The onboard logger the parameters ask for (LOG_*), subscribed to parameter changes."""
+    if int(store.get("LOG_BACKEND_TYPE")) == 0:
+        return None
+    directory = LogDirectory(arguments.log_dir, int(store.get("LOG_MAX_MB")) * 1_000_000)
+    logger = OnboardLogger(
+        directory,
+        store.snapshot,
+        {spec.name: spec.default for spec in PARAMETERS},
+        LogHeader(__version__, config.lockstep, config.loop_rate_hz, config.sim_rate_hz),
+        int(store.get("LOG_FILE_BUFSIZE")) * 1_000_000,
+    )
+    store.subscribe(lambda name, value: logger.parameter(name, float(value)))
+    return logger
+
+
 def main(argv: list[str] | None = None) -> int:
     """Exit status 0 after a flight, 1 when the plant or a link failed, 2 on a bad option."""
     parser = build_parser()
@@ -368,6 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     stop.install()
     plant: subprocess.Popen[bytes] | None = None
     links: MavlinkLinks | None = None
+    logger: OnboardLogger | None = None
     try:
         session = transport.open_session(listen, connect, arguments.zenoh_config)
     except FcsimError as error:
@@ -375,6 +402,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
+        logger = _onboard_logger(arguments, store, config)
         home_world = np.asarray(start, dtype=np.float64)
         vehicle: Commander | ScriptedControl
         source: SetpointSource
@@ -395,6 +423,7 @@ def main(argv: list[str] | None = None) -> int:
                 int(store.get("SYSID_THISMAV")),
                 __version__,
                 on_mission_change=_mission_keeper(vehicle, mission_file),
+                log_storage=logger.directory if logger is not None else None,
             )
             server.missions.home = MissionItem(
                 command=NAV_WAYPOINT, frame=MAV_FRAME_GLOBAL, x=home[0], y=home[1], z=home[2]
@@ -405,8 +434,8 @@ def main(argv: list[str] | None = None) -> int:
                     log.warning("%s", warning)
                 server.missions.load(items)
                 vehicle.mission = items
-                vehicle.mission_report = MissionEvents(server, vehicle)
-            observer = GroundStations(server, vehicle, home, home_world)
+                vehicle.mission_report = MissionEvents(server, vehicle, logger)
+            observer = GroundStations(server, vehicle, home, home_world, logger)
         if not arguments.no_plant:
             plant = start_plant(
                 [
@@ -427,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
             )
         recorder = RunRecorder() if arguments.out is not None else None
-        loop = FlightLoop(config, link, store, source, observer, recorder)
+        loop = FlightLoop(config, link, store, source, observer, recorder, logger)
         summary = loop.run(stop)
         _print_summary(summary, config, scripted=kind is not None)
         if recorder is not None and arguments.out is not None:
@@ -450,6 +479,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 1
     finally:
+        if logger is not None:
+            logger.stop()
         link.close()
         if links is not None:
             links.close()

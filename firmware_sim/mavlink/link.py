@@ -85,6 +85,7 @@ _SEND_FLAGS = getattr(socket, "MSG_NOSIGNAL", 0)
 _V1_MARKER = mavlink2.PROTOCOL_MARKER_V1
 _V1_HEADER = struct.Struct("<BBBBBB")
 _CRC = struct.Struct("<H")
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC_REASON = "invalid MAVLink CRC"
 """Start of the reason pymavlink gives a BAD_DATA frame whose checksum is wrong."""
 _PREFIX_REASON = "Bad prefix"
@@ -763,6 +764,22 @@ class MavlinkLinks:
             self._encoder.seq = (self._encoder.seq + 1) % 256
         return delivered
 
+    def send_packed(self, message_id: int, crc_extra: int, payload: bytes, peer: Peer) -> bool:
+        """Send a payload packed by the caller (fields in wire order) to ``peer``: the fast
+        path of bulk output (LOG_DATA), byte for byte what pymavlink would send (tested), at a
+        tenth of the cost of building a pymavlink message. True if the peer took it."""
+        if self._closed or not peer.connected:
+            return False
+        seq = self._encoder.seq
+        version = 1 if peer.mavlink_version == 1 and message_id <= 255 else 2
+        frame = pack_frame(message_id, crc_extra, payload, seq, self.system_id,
+                           self.component_id, version)  # fmt: skip
+        self._encoder.seq = (seq + 1) % 256
+        if self._write(peer, frame):
+            peer.counters.sent += 1
+            return True
+        return False
+
     def _frames_for(self, message: Any, peer: Peer, frames: dict[int, bytes]) -> bytes:
         """The frame of ``message`` for ``peer``'s wire version, packed on first need."""
         version = 1 if peer.mavlink_version == 1 and message.id <= 255 else 2
@@ -817,6 +834,28 @@ class MavlinkLinks:
         return True
 
 
+def pack_frame(
+    message_id: int,
+    crc_extra: int,
+    payload: bytes,
+    seq: int,
+    system_id: int,
+    component_id: int,
+    version: int,
+) -> bytes:
+    """One unsigned MAVLink frame of ``payload``; MAVLink 2 drops trailing zero bytes of the
+    payload (keeping one), as the spec and pymavlink do."""
+    if version == 1:
+        header = _V1_HEADER.pack(_V1_MARKER, len(payload), seq, system_id, component_id,
+                                 message_id)  # fmt: skip
+    else:
+        payload = payload.rstrip(b"\0") or payload[:1]
+        header = _V2_HEADER.pack(mavlink2.PROTOCOL_MARKER_V2, len(payload), 0, 0, seq, system_id,
+                                 component_id, message_id & 0xFFFF, message_id >> 16)  # fmt: skip
+    crc = mavlink2.x25crc(header[1:] + payload + bytes((crc_extra,))).crc
+    return header + payload + _CRC.pack(crc)
+
+
 def _next_marker(frame: bytes | bytearray) -> int:
     """Index of the first start-of-frame marker after the first byte of ``frame``, or -1."""
     found = [i for i in (frame.find(b"\xfd", 1), frame.find(b"\xfe", 1)) if i > 0]
@@ -849,5 +888,6 @@ __all__ = [
     "MessageEncodeError",
     "Peer",
     "PeerCounters",
+    "pack_frame",
     "parse_endpoint",
 ]

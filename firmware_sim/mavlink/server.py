@@ -31,6 +31,7 @@ from firmware_sim.mavlink.interface import (
     VehicleView,
 )
 from firmware_sim.mavlink.link import MavlinkLinks, Peer
+from firmware_sim.mavlink.logs import LogService, LogStorage
 from firmware_sim.mavlink.missions import MissionItem, MissionProtocol
 from firmware_sim.mavlink.params import ParameterService
 from firmware_sim.mavlink.telemetry import BUILDERS, LinkStreams
@@ -41,6 +42,9 @@ HEARTBEAT_INTERVAL_US = 1_000_000
 PARAM_BUDGET_PER_TICK = 8
 """PARAM_VALUE messages sent per tick: 3200 a second at 400 Hz (the whole table in tens of
 milliseconds) while a tick's MAVLink work stays a small part of its period."""
+LOG_BUDGET_PER_SERVICE = 32
+"""LOG_DATA packets sent per service call: 12800 a second (1.15 MB/s) at 400 Hz, about 100 µs
+of a tick's idle time; ``output_pending`` tells a caller with more idle time to call again."""
 STATUSTEXT_CHUNK = 50
 
 
@@ -56,6 +60,7 @@ class MavlinkServer:
         software_version: str,
         on_mission_change: Callable[[list[MissionItem]], None] = lambda items: None,
         wall_clock: Callable[[], float] = time.monotonic,
+        log_storage: LogStorage | None = None,
     ) -> None:
         self.links = links
         self.system_id = system_id
@@ -84,8 +89,16 @@ class MavlinkServer:
         """Wall-clock time of the last ground-station HEARTBEAT, None before the first."""
         self._next_heartbeat_us = 0
         self._statustext_id = 0
+        self.text_listeners: list[Callable[[int, str], None]] = []
+        """Called with (severity, text) of every STATUSTEXT sent (the onboard log)."""
+        self.logs: LogService | None = None
+        if log_storage is not None:
+            self.logs = LogService(log_storage, links, self.send, self.statustext)
         self._handlers: dict[str, Callable[[Peer, Any], None]] = {}
-        for service in (self.params, self.commands, self.missions):
+        services: list[object] = [self.params, self.commands, self.missions]
+        if self.logs is not None:
+            services.append(self.logs)
+        for service in services:
             for attribute in dir(service):
                 if attribute.startswith("handle_"):
                     self._handlers[attribute[len("handle_") :].upper()] = getattr(
@@ -108,6 +121,17 @@ class MavlinkServer:
             for message in BUILDERS[message_id](view):
                 self.links.send_to(message, peers)
         self.params.pump(PARAM_BUDGET_PER_TICK)
+        if self.logs is not None:
+            self.logs.pump(LOG_BUDGET_PER_SERVICE)
+
+    def output_pending(self) -> bool:
+        """Whether bulk output (log data) is waiting: a caller with idle time may call
+        :meth:`pump_output` until this is False."""
+        return self.logs is not None and self.logs.pending
+
+    def pump_output(self) -> bool:
+        """Send one more budget of bulk output; True if more is pending."""
+        return self.logs is not None and self.logs.pump(LOG_BUDGET_PER_SERVICE)
 
     def dispatch(self, peer: Peer, message: Any) -> None:
         """Hand one received message to its handler."""
@@ -149,6 +173,8 @@ class MavlinkServer:
         """STATUSTEXT to every link (the requester too); long texts in 50-character chunks."""
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
                 "%s", text)  # fmt: skip
+        for listener in self.text_listeners:
+            listener(severity, text)
         raw = text.encode("ascii", "replace")
         chunks = [raw[i : i + STATUSTEXT_CHUNK] for i in range(0, len(raw), STATUSTEXT_CHUNK)]
         if len(chunks) > 1 and len(chunks[-1]) == STATUSTEXT_CHUNK:

@@ -80,6 +80,7 @@ GROUP_TITLES: Mapping[str, str] = MappingProxyType(
         "FS": "Failsafes",
         "FAULT": "Motor faults applied by the plant (eq. 9, section 5.3)",
         "MIS": "Mission storage",
+        "LOG": "Onboard log (DataFlash .BIN files in the log directory)",
     }
 )
 """Every group a parameter may belong to, with the heading of its PARAMETERS.md section."""
@@ -583,6 +584,46 @@ def _mission_specs() -> list[ParamSpec]:
     ]
 
 
+def _log_specs() -> list[ParamSpec]:
+    return [
+        ParamSpec(
+            "LOG_BACKEND_TYPE",
+            INT8,
+            1,
+            0,
+            1,
+            "",
+            "LOG",
+            "Onboard log: 0 none, 1 files in the log directory (ArduPilot's name; its other "
+            "backends do not exist here). Read at start.",
+            values={0: "none", 1: "file"},
+        ),
+        ParamSpec(
+            "LOG_MAX_MB",
+            INT32,
+            500,
+            1,
+            1_000_000,
+            "MB",
+            "LOG",
+            "Most space the logs may take: when a new log starts, and every few seconds while "
+            "one is written, the oldest logs are removed until the total is under this "
+            "(the log being written is never removed).",
+        ),
+        ParamSpec(
+            "LOG_FILE_BUFSIZE",
+            INT32,
+            16,
+            1,
+            1024,
+            "MB",
+            "LOG",
+            "Most log data waiting for the writer thread; what arrives while it is full is "
+            "dropped and counted (the control loop never waits for the disk). Read at start.",
+        ),
+    ]
+
+
 PARAMETERS = Registry(
     _controller_specs()
     + _regular_specs()
@@ -594,5 +635,6 @@ PARAMETERS = Registry(
     + _fault_specs()
     + _simulation_specs()
     + _mission_specs()
+    + _log_specs()
 )
 """Every parameter, in ``param_index`` order."""

@@ -1,0 +1,734 @@
+"""The onboard logger: DataFlash ``.BIN`` logs in a directory, written without slowing the loop.
+
+**Files.** As ArduPilot names them: ``<dir>/00000001.BIN`` and up, the last number in
+``LASTLOG.TXT``. Numbers are never reused (an erase keeps counting), so a download that names
+a number can never get another log. A *boot log* starts when the firmware starts and ends at
+the first arming; each *flight log* runs from arming to disarming (a vehicle armed from its
+first tick, a scripted flight, has only that one log). Between a disarming and the next
+arming nothing is logged. Every log starts with the format description, the ``HDR`` record
+(code version, parameter hash, lockstep seed, rates, controller), every parameter (PARM), the
+mode, the arming state and the fault schedule in force, so each file stands alone. Past
+LOG_MAX_MB the oldest logs are removed (never the one being written).
+
+**Never blocking the loop.** The loop thread encodes: one compiled call packs the whole tick
+(``ATT EUL TRK MOT CTL SMC×4 TICK``, see ``wire.dataflash``) into a preallocated byte buffer,
+events are packed with ``struct`` into the same buffer, so their order is the order they
+happened. The buffer goes to a writer thread as one ``bytes`` object when it fills, or at least
+every ``HANDOFF_S`` of wall time. The hand-off never waits: past LOG_FILE_BUFSIZE of data
+queued, a chunk is dropped and counted (and told in STATUSTEXT and the log once the writer
+catches up). The writer does all file I/O (numbering, opening, writing, pruning) and calls
+``fsync`` at least every ``SYNC_S``; a kill therefore loses at most the last
+``HANDOFF_S + SYNC_S`` (< 1 s), and the cut record at the end is reported by the reader as a
+torn tail, not misread.
+
+Must not import: ``firmware_sim.plant``.
+"""
+
+import contextlib
+import logging
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from firmware_sim.core._jit import kernel
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.control import O_ATTITUDE_TARGET, O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
+from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec
+from firmware_sim.core.guidance import P_VX, P_VY, P_VZ, P_X, P_Y, P_Z
+from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.core.sim import RECORD_LAYOUT, RECORD_SIZE, fill_record_one
+from firmware_sim.core.smc import (
+    CHANNEL_COUNT,
+    D_EQUIVALENT,
+    D_INTEGRAL,
+    D_SURFACE,
+    D_SURFACE_OUTER,
+    D_SWITCHING,
+    MEMORY_INNER_INTEGRAL,
+    MEMORY_INTEGRAL,
+    MEMORY_SIZE,
+)
+from firmware_sim.core.state import (
+    S_PITCH,
+    S_PITCH_RATE,
+    S_ROLL,
+    S_ROLL_RATE,
+    S_VX,
+    S_VY,
+    S_VZ,
+    S_X,
+    S_Y,
+    S_YAW,
+    S_YAW_RATE,
+    S_Z,
+)
+from firmware_sim.wire import dataflash
+from firmware_sim.wire.dataflash import SCHEMA, TICK_MESSAGES
+
+log = logging.getLogger("firmware")
+
+LOG_SUFFIX = ".BIN"
+LASTLOG = "LASTLOG.TXT"
+HANDOFF_S = 0.2
+"""Wall seconds at most between two hand-offs of the loop's buffer to the writer."""
+SYNC_S = 0.5
+"""Wall seconds at most between two fsyncs of the log being written."""
+PRUNE_S = 5.0
+"""Wall seconds between two size checks of the log directory while a log is written."""
+BUFFER_BYTES = 64 * 1024
+"""The loop's encode buffer; handed off when less than one tick and a large event fit."""
+
+# -- where each per-tick column comes from -------------------------------------------------
+
+_ROW = {name: start for name, (start, _width) in RECORD_LAYOUT.items()}
+TI_MEMORY = RECORD_SIZE
+"""Tick inputs: the record row (``core.sim.RECORD_LAYOUT``), the controller memory, timing."""
+TI_DURATION = TI_MEMORY + MEMORY_SIZE
+TI_JITTER = TI_DURATION + 1
+TI_OVERRUNS = TI_DURATION + 2
+TI_STALE = TI_DURATION + 3
+TI_MOTORS = TI_DURATION + 4
+TIMING_SIZE = 5
+"""duration µs, start error µs, overruns, stale (0/1), motors (0 stopped, 1 idle, 2 flying)."""
+
+_DEG = 180.0 / np.pi
+_STATE = _ROW["state"]
+_SETPOINT = _ROW["setpoint"]
+_CONTROL = _ROW["control"]
+_PLANT = _ROW["plant"]
+_TARGET = _CONTROL + O_ATTITUDE_TARGET
+_DIAG = _CONTROL + O_DIAGNOSTICS
+
+
+def _sources(name: str, channel: int) -> list[tuple[int, float, bool]]:
+    """(tick-input index, factor, wrap to [0, 360)) of each float column of one tick message."""
+    s, p = _STATE, _SETPOINT
+    if name == "ATT":  # ArduPilot's NED/FRD degrees: roll φ, pitch −θ, yaw −ψ
+        return [
+            (_TARGET + 0, _DEG, False), (s + S_ROLL, _DEG, False),
+            (_TARGET + 1, -_DEG, False), (s + S_PITCH, -_DEG, False),
+            (_TARGET + 2, -_DEG, True), (s + S_YAW, -_DEG, True),
+        ]  # fmt: skip
+    if name == "EUL":
+        columns = [s + S_ROLL, s + S_PITCH, s + S_YAW, _TARGET, _TARGET + 1, _TARGET + 2,
+                   s + S_ROLL_RATE, s + S_PITCH_RATE, s + S_YAW_RATE]  # fmt: skip
+    elif name == "TRK":
+        columns = [s + S_X, s + S_Y, s + S_Z, p + P_X, p + P_Y, p + P_Z,
+                   s + S_VX, s + S_VY, s + S_VZ, p + P_VX, p + P_VY, p + P_VZ]  # fmt: skip
+    elif name == "MOT":  # plant output: delivered speeds (4), delivered controls (4), ground
+        columns = [_CONTROL + O_MOTOR + i for i in range(MOTOR_COUNT)]
+        columns += [_PLANT + i for i in range(MOTOR_COUNT)] + [_PLANT + 8]
+    elif name == "CTL":
+        columns = [_CONTROL + O_CONTROLS + i for i in range(CHANNEL_COUNT)]
+        columns += [_PLANT + MOTOR_COUNT + i for i in range(CHANNEL_COUNT)]
+    elif name == "SMC":
+        columns = [
+            _DIAG + slot + channel
+            for slot in (D_SURFACE, D_SURFACE_OUTER, D_EQUIVALENT, D_SWITCHING, D_INTEGRAL)
+        ]
+        columns += [TI_MEMORY + MEMORY_INTEGRAL + channel,
+                    TI_MEMORY + MEMORY_INNER_INTEGRAL + channel]  # fmt: skip
+    elif name == "TICK":
+        columns = [TI_DURATION, TI_JITTER, TI_OVERRUNS, TI_STALE, TI_MOTORS]
+    else:
+        raise KeyError(name)
+    return [(column, 1.0, False) for column in columns]
+
+
+TI_FAULTS_SEEN = TI_DURATION + TIMING_SIZE
+"""Tick inputs: the active-fault record of the previous tick (to see onsets and ends)."""
+TICK_INPUT_SIZE = TI_FAULTS_SEEN + ACTIVE_SIZE
+
+T_FLOAT_OFFSET = 0
+T_SOURCE = 1
+T_WRAP = 2
+T_TIME_OFFSET = 3
+"""Rows of the tick layout table: per float value its byte offset, its tick-input index,
+whether it wraps to [0, 360); per record (the first columns) the offset of its TimeUS."""
+
+
+@dataclass(frozen=True)
+class TickLayout:
+    """The bytes of one tick: a template (headers, SMC channel numbers) and where each value
+    goes, for :func:`pack_tick_one`."""
+
+    template: npt.NDArray[np.uint8]
+    table: npt.NDArray[np.int64]
+    """(4, values): rows ``T_*``; the TimeUS row holds one offset per record, then -1."""
+    factors: FloatArray
+    records: int
+
+    @property
+    def values(self) -> int:
+        """Float values per tick."""
+        return int(self.table.shape[1])
+
+
+def tick_layout() -> TickLayout:
+    """Built from ``wire.dataflash.SCHEMA`` and :func:`_sources`: one place for each."""
+    template = bytearray()
+    time_offsets: list[int] = []
+    float_offsets: list[int] = []
+    table: list[tuple[int, float, bool]] = []
+    channel = 0
+    for name in TICK_MESSAGES:
+        spec = SCHEMA[name]
+        values: list[int | float] = [0] + [0.0] * (len(spec.columns) - 1)
+        if name == "SMC":
+            values[1] = channel
+        start = len(template)
+        template += spec.encode(*values)
+        time_offsets.append(start + spec.offset_of("TimeUS"))
+        floats = [c for c, char in zip(spec.columns, spec.format, strict=True) if char == "f"]
+        sources = _sources(name, channel)
+        assert len(floats) == len(sources), f"{name}: {len(floats)} floats, {len(sources)} sources"
+        float_offsets += [start + spec.offset_of(c) for c in floats]
+        table += sources
+        channel += name == "SMC"
+    rows = np.full((4, len(table)), -1, dtype=np.int64)
+    rows[T_FLOAT_OFFSET] = float_offsets
+    rows[T_SOURCE] = [source for source, _, _ in table]
+    rows[T_WRAP] = [wrap for _, _, wrap in table]
+    rows[T_TIME_OFFSET, : len(time_offsets)] = time_offsets
+    return TickLayout(
+        np.frombuffer(bytes(template), dtype=np.uint8).copy(),
+        rows,
+        np.array([factor for _, factor, _ in table]),
+        len(time_offsets),
+    )
+
+
+@kernel
+def pack_tick_one(
+    out: npt.NDArray[np.uint8],
+    start: int,
+    template: npt.NDArray[np.uint8],
+    table: npt.NDArray[np.int64],
+    factors: FloatArray,
+    time_us: int,
+    inputs: FloatArray,
+    state: FloatArray,
+    setpoint: FloatArray,
+    control: FloatArray,
+    plant: FloatArray,
+    faults: FloatArray,
+    memory: FloatArray,
+    timing: FloatArray,
+    scratch: npt.NDArray[np.float32],
+) -> tuple[int, bool]:
+    """Write one tick's records into ``out`` from ``start``: returns where they end and whether
+    the active faults differ from the previous tick's.
+
+    ``inputs`` (TICK_INPUT_SIZE,) receives the record row, the memory and the timing; values go
+    out as little-endian float32 through ``scratch``, float32 (values + 2,), whose last two
+    slots carry the time. Few arguments on purpose: each costs ~0.1 µs of dispatch.
+    """
+    fill_record_one(inputs[:RECORD_SIZE], time_us * 1e-6, state, setpoint, control, plant, faults)
+    for i in range(MEMORY_SIZE):
+        inputs[TI_MEMORY + i] = memory[i]
+    for i in range(TIMING_SIZE):
+        inputs[TI_DURATION + i] = timing[i]
+    changed = False
+    for i in range(ACTIVE_SIZE):
+        if inputs[TI_FAULTS_SEEN + i] != faults[i]:
+            changed = True
+    size = template.size
+    out[start : start + size] = template
+    count = factors.size
+    for i in range(count):
+        value = inputs[table[T_SOURCE, i]] * factors[i]
+        if table[T_WRAP, i] != 0:
+            value = value % 360.0
+        scratch[i] = value
+    words = scratch.view(np.uint32)
+    words[count] = time_us & 0xFFFFFFFF
+    words[count + 1] = time_us >> 32
+    raw = scratch.view(np.uint8)
+    for i in range(count):
+        at = start + table[T_FLOAT_OFFSET, i]
+        for b in range(4):
+            out[at + b] = raw[4 * i + b]
+    for r in range(table.shape[1]):
+        offset = table[T_TIME_OFFSET, r]
+        if offset < 0:
+            break
+        at = start + offset
+        for b in range(8):
+            out[at + b] = raw[4 * count + b]
+    return start + size, changed
+
+
+# -- the log directory ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LogFile:
+    """One log on disk."""
+
+    number: int
+    path: Path
+    size: int
+    time_utc: int
+    """Seconds since 1970 of its last write (what LOG_ENTRY reports)."""
+
+
+class LogDirectory:
+    """The log files of one vehicle: numbering, listing, reading, pruning, erasing.
+
+    Shared by the writer thread (creates, prunes) and the MAVLink endpoint (lists, reads,
+    erases); a lock keeps the two apart.
+    """
+
+    def __init__(self, directory: Path, max_bytes: int) -> None:
+        self.directory = directory
+        self.max_bytes = max_bytes
+        self.active: int | None = None
+        """The number of the log being written, None between logs."""
+        self._lock = threading.Lock()
+        directory.mkdir(parents=True, exist_ok=True)
+
+    def _numbers(self) -> list[int]:
+        numbers = []
+        for path in self.directory.glob("*" + LOG_SUFFIX):
+            if path.stem.isdigit():
+                numbers.append(int(path.stem))
+        return sorted(numbers)
+
+    def path_of(self, number: int) -> Path:
+        """Where log ``number`` lives."""
+        return self.directory / f"{number:08d}{LOG_SUFFIX}"
+
+    def logs(self) -> list[LogFile]:
+        """Every log, oldest (lowest number) first."""
+        with self._lock:
+            found = []
+            for number in self._numbers():
+                path = self.path_of(number)
+                try:
+                    status = path.stat()
+                except FileNotFoundError:
+                    continue
+                found.append(LogFile(number, path, status.st_size, int(status.st_mtime)))
+            return found
+
+    def create(self) -> tuple[int, int]:
+        """Number and open file descriptor of a new log (LASTLOG.TXT updated); it becomes the
+        active one. Exclusive creation: two firmwares sharing a directory never share a file."""
+        with self._lock:
+            last = 0
+            with contextlib.suppress(FileNotFoundError, ValueError):
+                last = int((self.directory / LASTLOG).read_text().strip() or 0)
+            number = max([last, *self._numbers()]) + 1
+            while True:
+                try:
+                    handle = os.open(
+                        self.path_of(number), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644
+                    )
+                    break
+                except FileExistsError:
+                    number += 1
+            temporary = self.directory / f".{LASTLOG}.{os.getpid()}"
+            temporary.write_text(f"{number}\n")
+            os.replace(temporary, self.directory / LASTLOG)
+            self.active = number
+            return number, handle
+
+    def prune(self) -> list[int]:
+        """Remove the oldest logs while the total exceeds ``max_bytes``; returns their numbers."""
+        removed = []
+        logs = self.logs()
+        total = sum(entry.size for entry in logs)
+        with self._lock:
+            for entry in logs:
+                if total <= self.max_bytes:
+                    break
+                if entry.number == self.active:
+                    continue
+                entry.path.unlink(missing_ok=True)
+                total -= entry.size
+                removed.append(entry.number)
+        return removed
+
+    def erase(self) -> int:
+        """Remove every log but the one being written; returns how many went."""
+        with self._lock:
+            removed = 0
+            for number in self._numbers():
+                if number != self.active:
+                    self.path_of(number).unlink(missing_ok=True)
+                    removed += 1
+            return removed
+
+    def read(self, number: int, offset: int, count: int) -> bytes | None:
+        """Up to ``count`` bytes of log ``number`` from ``offset`` (fewer at its end); None if
+        the log does not exist."""
+        try:
+            with self.path_of(number).open("rb") as stream:
+                stream.seek(offset)
+                return stream.read(count)
+        except FileNotFoundError:
+            return None
+
+
+# -- the writer thread ---------------------------------------------------------------------
+
+_OPEN = "open"
+_DATA = "data"
+_CLOSE = "close"
+_STOP = "stop"
+
+
+class LogWriter:
+    """The thread that owns every log file operation; fed through a queue that never blocks."""
+
+    def __init__(self, directory: LogDirectory, limit_bytes: int) -> None:
+        self.directory = directory
+        self.limit_bytes = limit_bytes
+        self.dropped_chunks = 0
+        self.dropped_bytes = 0
+        self.written_bytes = 0
+        self.failed: str | None = None
+        """Why writing stopped (disk full, permissions), None while it works."""
+        self._queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._queued = 0
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name="log-writer", daemon=True)
+        self._thread.start()
+
+    def open(self, first: bytes) -> None:
+        """Start a new log with ``first`` as its beginning (never dropped)."""
+        self._put(_OPEN, first, droppable=False)
+
+    def write(self, chunk: bytes) -> bool:
+        """Append ``chunk`` to the log being written; False if it was dropped (queue full)."""
+        return self._put(_DATA, chunk, droppable=True)
+
+    def close(self) -> None:
+        """End the log being written (fsync, close)."""
+        self._put(_CLOSE, b"", droppable=False)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Close what is open, write what is queued, end the thread."""
+        self._put(_STOP, b"", droppable=False)
+        self._thread.join(timeout_s)
+
+    def _put(self, kind: str, payload: bytes, droppable: bool) -> bool:
+        with self._lock:
+            if droppable and self._queued + len(payload) > self.limit_bytes:
+                self.dropped_chunks += 1
+                self.dropped_bytes += len(payload)
+                return False
+            self._queued += len(payload)
+        self._queue.put((kind, payload))
+        return True
+
+    def _run(self) -> None:
+        handle: int | None = None
+        synced_at = pruned_at = time.monotonic()
+        dirty = False
+        while True:
+            try:
+                kind, payload = self._queue.get(timeout=SYNC_S / 2)
+            except queue.Empty:
+                kind, payload = "", b""
+            with self._lock:
+                self._queued -= len(payload)
+            try:
+                if kind in (_OPEN, _CLOSE, _STOP) and handle is not None:
+                    os.fsync(handle)
+                    os.close(handle)
+                    handle, dirty = None, False
+                    self.directory.active = None
+                if kind == _OPEN:
+                    _number, handle = self.directory.create()
+                    self.directory.prune()
+                if kind in (_OPEN, _DATA) and handle is not None and payload:
+                    view = memoryview(payload)
+                    while view:
+                        view = view[os.write(handle, view) :]
+                    self.written_bytes += len(payload)
+                    dirty = True
+                now = time.monotonic()
+                if dirty and handle is not None and now - synced_at >= SYNC_S:
+                    os.fsync(handle)
+                    synced_at, dirty = now, False
+                if now - pruned_at >= PRUNE_S:
+                    self.directory.prune()
+                    pruned_at = now
+            except OSError as error:
+                if self.failed is None:
+                    self.failed = str(error)
+                    log.error("onboard log: %s; logging stops", error)
+                if handle is not None:
+                    os.close(handle)
+                    handle = None
+                self.directory.active = None
+            if kind == _STOP:
+                return
+
+
+# -- the logger ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LogHeader:
+    """What the HDR record says about the run (the parameter hash is computed at each log)."""
+
+    version: str
+    lockstep: bool
+    loop_rate_hz: int
+    sim_rate_hz: int
+
+
+_MOTOR_CODES = {"stopped": 0, "idle": 1, "flying": 2}
+_FAULT_KINDS = ["speed"] * MOTOR_COUNT + ["thrust"] * MOTOR_COUNT + ["supply"]
+_FAULT_MOTORS = [*range(1, MOTOR_COUNT + 1), *range(1, MOTOR_COUNT + 1), 0]
+
+
+class OnboardLogger:
+    """Logs every tick and event of the vehicle; all methods run on the flight-loop thread."""
+
+    def __init__(
+        self,
+        directory: LogDirectory,
+        parameters: Callable[[], Mapping[str, float | int]],
+        defaults: Mapping[str, float | int],
+        header: LogHeader,
+        queue_limit_bytes: int,
+        wall_clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.directory = directory
+        self.parameters = parameters
+        self.defaults = dict(defaults)
+        self.header = header
+        self.writer = LogWriter(directory, queue_limit_bytes)
+        self.layout = tick_layout()
+        self._wall_clock = wall_clock
+        self._buffer = np.zeros(BUFFER_BYTES, dtype=np.uint8)
+        self._used = 0
+        self._handoff_at = wall_clock()
+        self._inputs = np.zeros(TICK_INPUT_SIZE)
+        self._timing = np.zeros(TIMING_SIZE)
+        self._scratch = np.zeros(self.layout.values + 2, dtype=np.float32)
+        self._tick_bytes = int(self.layout.template.size)
+        self._open = False
+        self._flight = False
+        self._ticks = 0
+        self._time_us = 0
+        self._mode: tuple[int, str] | None = None
+        self._armed = False
+        self._schedule: list[FaultSpec] | None = None
+        self._reported_drops = 0
+        self.messages: list[str] = []
+        """Warnings for STATUSTEXT (dropped log data), taken by whoever serves the GCS."""
+        self._warm_up()
+        self._start_log(flight=False)
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the packing kernel now, not inside the first lockstep tick."""
+        zeros = np.zeros(12)
+        self._pack(0, zeros, np.zeros(10), np.zeros(31), np.zeros(9), np.zeros(9), np.zeros(8))
+        self._used = 0
+
+    # -- per tick ---------------------------------------------------------------------------
+
+    def tick(
+        self,
+        time_us: int,
+        state: FloatArray,
+        setpoint: FloatArray,
+        control: FloatArray,
+        plant_output: FloatArray,
+        active_faults: FloatArray,
+        memory: FloatArray,
+        duration_us: float,
+        jitter_us: float,
+        overruns: int,
+        stale: bool,
+        motors: str,
+    ) -> None:
+        """Log one control tick; starts and ends flight logs at arming and disarming."""
+        self._time_us = time_us
+        armed = motors != "stopped"
+        if armed != self._armed:
+            self._arming(time_us, armed)
+        if not self._open:
+            return
+        timing = self._timing
+        timing[0] = duration_us
+        timing[1] = jitter_us
+        timing[2] = overruns
+        timing[3] = 1.0 if stale else 0.0
+        timing[4] = _MOTOR_CODES[motors]
+        if self._used + self._tick_bytes > BUFFER_BYTES:
+            self._handoff()
+        if self._pack(time_us, state, setpoint, control, plant_output, active_faults, memory):
+            self._fault_onsets(time_us, active_faults)
+        self._ticks += 1
+        if self._wall_clock() - self._handoff_at >= HANDOFF_S:
+            self._handoff()
+
+    def _pack(
+        self,
+        time_us: int,
+        state: FloatArray,
+        setpoint: FloatArray,
+        control: FloatArray,
+        plant_output: FloatArray,
+        active_faults: FloatArray,
+        memory: FloatArray,
+    ) -> bool:
+        """Pack one tick; True if the active faults changed since the last one."""
+        layout = self.layout
+        self._used, changed = pack_tick_one(
+            self._buffer,
+            self._used,
+            layout.template,
+            layout.table,
+            layout.factors,
+            time_us,
+            self._inputs,
+            state,
+            setpoint,
+            control,
+            plant_output,
+            active_faults,
+            memory,
+            self._timing,
+            self._scratch,
+        )
+        return changed
+
+    def _fault_onsets(self, time_us: int, active: FloatArray) -> None:
+        seen = self._inputs[TI_FAULTS_SEEN : TI_FAULTS_SEEN + ACTIVE_SIZE]
+        for slot, (old, new) in enumerate(zip(seen, active, strict=True)):
+            if old != new:
+                state = dataflash.FAULT_ACTIVE if new > 0 else dataflash.FAULT_ENDED
+                magnitude = float(new if new > 0 else old)
+                self._event("FLT", time_us, _FAULT_MOTORS[slot], _FAULT_KINDS[slot], magnitude,
+                            time_us / 1e6, state)  # fmt: skip
+        seen[:] = active
+
+    # -- events -----------------------------------------------------------------------------
+
+    def parameter(self, name: str, value: float) -> None:
+        """A parameter changed."""
+        self._event("PARM", self._time_us, name, float(value), float(self.defaults.get(name, 0)))
+
+    def mode(self, number: int, name: str) -> None:
+        """The flight mode (called every tick; logs changes)."""
+        if self._mode != (number, name):
+            self._mode = (number, name)
+            self._event("MODE", self._time_us, number, number, 0)
+
+    def statustext(self, text: str) -> None:
+        """A STATUSTEXT the vehicle sent."""
+        self._event("MSG", self._time_us, text)
+
+    def mission_item(self, seq: int, total: int, command: int, params: tuple[float, ...],
+                     x: float, y: float, z: float, frame: int) -> None:  # fmt: skip
+        """Mission item ``seq`` of ``total`` (home excluded) started."""
+        self._event("CMD", self._time_us, total, seq, command, *params, x, y, z, frame)
+
+    def faults_scheduled(self, specs: list[FaultSpec]) -> None:
+        """The firmware handed the plant a new fault schedule (empty: all healthy)."""
+        self._schedule = list(specs)
+        self._log_schedule()
+
+    def _log_schedule(self) -> None:
+        if self._schedule is None:
+            return  # none was ever set: all motors healthy
+        if not self._schedule:
+            self._event("FLT", self._time_us, 0, "none", 0.0, self._time_us / 1e6,
+                        dataflash.FAULT_SCHEDULED)  # fmt: skip
+        for spec in self._schedule:
+            motor = 0 if len(spec.motors) == MOTOR_COUNT else spec.motors[0]
+            self._event("FLT", self._time_us, motor, spec.kind, spec.magnitude, spec.start_s,
+                        dataflash.FAULT_SCHEDULED)  # fmt: skip
+
+    def _event(self, name: str, *values: int | float | str) -> None:
+        if not self._open:
+            return
+        record = SCHEMA[name].encode(*values)
+        if self._used + len(record) > BUFFER_BYTES:
+            self._handoff()
+        end = self._used + len(record)
+        self._buffer[self._used : end] = np.frombuffer(record, dtype=np.uint8)
+        self._used = end
+
+    # -- log boundaries ---------------------------------------------------------------------
+
+    def _arming(self, time_us: int, armed: bool) -> None:
+        self._armed = armed
+        if armed:
+            if self._ticks > 0 or not self._open:  # armed from the first tick: one log
+                self._end_log()
+                self._start_log(flight=True)
+            self._event("ARM", time_us, 1, 0, 0, 0)
+        else:
+            self._event("ARM", time_us, 0, 0, 0, 0)
+            self._end_log()
+
+    def _start_log(self, flight: bool) -> None:
+        values = self.parameters()
+        header = self.header
+        self.writer.open(
+            dataflash.preamble(self._time_us)
+            + SCHEMA["HDR"].encode(
+                self._time_us,
+                header.version,
+                dataflash.parameter_hash(values),
+                int(values.get("SIM_SEED", 0)),
+                int(header.lockstep),
+                header.loop_rate_hz,
+                header.sim_rate_hz,
+                int(values.get("SMC_TYPE", 0)),
+            )
+        )
+        self._open = True
+        self._flight = flight
+        self._ticks = 0
+        self._event("MSG", self._time_us, f"fcsim {header.version}")
+        for name in sorted(values):
+            self.parameter(name, float(values[name]))
+        if self._mode is not None:
+            self._event("MODE", self._time_us, self._mode[0], self._mode[0], 0)
+        self._log_schedule()
+        self._handoff()
+
+    def _end_log(self) -> None:
+        if self._open:
+            self._handoff()
+            self.writer.close()
+        self._open = False
+
+    def _handoff(self) -> None:
+        self._handoff_at = self._wall_clock()
+        if self._used == 0:
+            return
+        chunk = self._buffer[: self._used].tobytes()
+        self._used = 0
+        if self.writer.write(chunk) and self.writer.dropped_chunks != self._reported_drops:
+            # Told once the writer takes data again, so that the log itself says it has a gap.
+            self._reported_drops = self.writer.dropped_chunks
+            text = f"Log: {self._reported_drops} chunks dropped so far (disk behind)"
+            self.messages.append(text)
+            self._event("MSG", self._time_us, text)
+
+    def stop(self) -> None:
+        """End the log being written and wait for the writer (at exit)."""
+        self._end_log()
+        self.writer.stop()
+        if self.writer.dropped_chunks:
+            log.warning(
+                "onboard log: %d chunks (%d bytes) dropped because the disk was behind",
+                self.writer.dropped_chunks,
+                self.writer.dropped_bytes,
+            )

@@ -1,0 +1,202 @@
+"""The onboard logger: the compiled tick packer against the schema, log files per flight,
+the writer queue that drops instead of blocking, pruning, and pymavlink reading the result."""
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import DFReader
+
+from firmware_sim.autopilot.logger import (
+    LASTLOG,
+    LogDirectory,
+    LogHeader,
+    LogWriter,
+    OnboardLogger,
+    pack_tick_one,
+    tick_layout,
+)
+from firmware_sim.core.control import O_ATTITUDE_TARGET, O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
+from firmware_sim.core.faults import FaultSpec
+from firmware_sim.core.smc import D_SURFACE, MEMORY_INNER_INTEGRAL
+from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_YAW, S_Z
+from firmware_sim.wire.dataflash import SCHEMA, preamble, read_log
+
+HEADER = LogHeader("9.9.9", True, 400, 1200)
+
+
+def _arrays(seed: int = 3) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {
+        "state": rng.normal(size=12),
+        "setpoint": rng.normal(size=10),
+        "control": rng.normal(size=31),
+        "plant": rng.normal(size=9),
+        "faults": np.zeros(9),
+        "memory": rng.normal(size=8),
+    }
+
+
+def _pack(arrays: dict[str, np.ndarray], time_us: int, timing: np.ndarray) -> bytes:
+    layout = tick_layout()
+    out = np.zeros(4096, dtype=np.uint8)
+    inputs = np.zeros(200)
+    scratch = np.zeros(layout.values + 2, dtype=np.float32)
+    end, _changed = pack_tick_one(
+        out, 0, layout.template, layout.table, layout.factors, time_us, inputs,
+        arrays["state"], arrays["setpoint"], arrays["control"], arrays["plant"],
+        arrays["faults"], arrays["memory"], timing, scratch,
+    )  # fmt: skip
+    return out[:end].tobytes()
+
+
+def test_packed_tick_equals_the_schema_encoding_of_the_documented_sources() -> None:
+    a = _arrays()
+    s, p, c, pl, m = a["state"], a["setpoint"], a["control"], a["plant"], a["memory"]
+    timing = np.array([12.5, 3.0, 7.0, 1.0, 2.0])
+    t = O_ATTITUDE_TARGET
+    deg = math.degrees
+    expected = [
+        SCHEMA["ATT"].encode(5, deg(c[t]), deg(s[6]), -deg(c[t + 1]), -deg(s[7]),
+                             (-deg(c[t + 2])) % 360, (-deg(s[8])) % 360),
+        SCHEMA["EUL"].encode(5, *s[6:9], *c[t : t + 3], *s[9:12]),
+        SCHEMA["TRK"].encode(5, *s[0:3], *p[0:3], *s[3:6], *p[3:6]),
+        SCHEMA["MOT"].encode(5, *c[O_MOTOR : O_MOTOR + 4], *pl[0:4], pl[8]),
+        SCHEMA["CTL"].encode(5, *c[O_CONTROLS : O_CONTROLS + 4], *pl[4:8]),
+    ]  # fmt: skip
+    d = O_DIAGNOSTICS
+    for ch in range(4):
+        parts = [c[d + slot + ch] for slot in (0, 4, 8, 12, 16)]
+        expected.append(SCHEMA["SMC"].encode(5, ch, *parts, m[ch], m[4 + ch]))
+    expected.append(SCHEMA["TICK"].encode(5, *timing))
+    packed = _pack(a, 5, timing)
+    assert packed == b"".join(expected), "the packed tick differs from the schema's encoding"
+
+
+def test_att_is_in_degrees_ned_and_the_paper_frame_stays_in_eul() -> None:
+    a = _arrays()
+    a["state"][:] = 0.0
+    a["state"][S_ROLL] = 0.1  # right wing down: positive in both frames
+    a["state"][S_PITCH] = 0.1  # paper pitch up (z up frame) is nose down in NED: negative
+    a["state"][S_YAW] = math.pi / 2  # facing West: heading 270°
+    a["state"][S_X], a["state"][S_Z] = 2.0, 1.5
+    a["control"][O_DIAGNOSTICS + D_SURFACE + 2] = 0.25
+    a["memory"][MEMORY_INNER_INTEGRAL + 3] = -0.5
+    log = read_log(preamble() + _pack(a, 7, np.zeros(5)))
+    att = log.named("ATT")[0]
+    assert att["Roll"] == pytest.approx(5.7296, abs=1e-4)
+    assert att["Pitch"] == pytest.approx(-5.7296, abs=1e-4)
+    assert att["Yaw"] == pytest.approx(270.0, abs=1e-4)
+    eul = log.named("EUL")[0]
+    assert eul["P"] == pytest.approx(0.1) and eul["Y"] == pytest.approx(math.pi / 2)
+    trk = log.named("TRK")[0]
+    assert (trk["X"], trk["Z"]) == (2.0, 1.5)
+    smc = log.named("SMC")
+    assert [m["C"] for m in smc] == [0, 1, 2, 3]
+    assert smc[2]["S"] == 0.25 and smc[3]["IV"] == -0.5
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _logger(tmp_path: Path, params: dict[str, float]) -> tuple[OnboardLogger, FakeClock]:
+    clock = FakeClock()
+    directory = LogDirectory(tmp_path / "logs", 10**9)
+    logger = OnboardLogger(directory, lambda: dict(params), {"A_PARAM": 1.0}, HEADER, 10**7, clock)
+    return logger, clock
+
+
+def _tick(
+    logger: OnboardLogger, time_us: int, motors: str, faults: np.ndarray | None = None
+) -> None:
+    a = _arrays()
+    logger.tick(time_us, a["state"], a["setpoint"], a["control"], a["plant"],
+                np.zeros(9) if faults is None else faults, a["memory"], 10.0, 0.0, 0, False,
+                motors)  # fmt: skip
+
+
+def test_a_boot_log_and_one_log_per_flight_readable_by_pymavlink(tmp_path: Path) -> None:
+    params = {"A_PARAM": 2.0, "SIM_SEED": 42.0, "SMC_TYPE": 1.0}
+    logger, _clock = _logger(tmp_path, params)
+    logger.mode(5, "LOITER")
+    for tick in range(10):
+        _tick(logger, tick * 2500, "stopped")
+    _tick(logger, 25_000, "idle")  # armed on the ground
+    logger.faults_scheduled([FaultSpec((2,), "speed", 0.54, 20.0)])
+    faults = np.zeros(9)
+    faults[1] = 0.54
+    for tick in range(11, 31):
+        _tick(logger, tick * 2500, "flying", faults if tick >= 20 else None)
+    logger.parameter("A_PARAM", 3.0)
+    logger.mode(4, "GUIDED")
+    logger.statustext("Hello log")
+    _tick(logger, 31 * 2500, "stopped")  # disarmed: the flight log ends
+    _tick(logger, 32 * 2500, "stopped")
+    logger.stop()
+    directory = tmp_path / "logs"
+    assert sorted(p.name for p in directory.iterdir()) == ["00000001.BIN", "00000002.BIN", LASTLOG]
+    assert (directory / LASTLOG).read_text().strip() == "2"
+    boot = read_log((directory / "00000001.BIN").read_bytes())
+    assert len(boot.named("TICK")) == 10 and boot.torn_tail_bytes == 0
+    flight_path = directory / "00000002.BIN"
+    flight = read_log(flight_path.read_bytes())
+    assert flight.torn_tail_bytes == 0
+    assert len(flight.named("TICK")) == 21, "ticks from arming (idle) to the last armed tick"
+    reader = DFReader.DFReader_binary(str(flight_path))
+    found: dict[str, list[object]] = {}
+    while (message := reader.recv_msg()) is not None:
+        found.setdefault(message.get_type(), []).append(message)
+    (hdr,) = found["HDR"]
+    assert (hdr.Version, hdr.Seed, hdr.LoopHz, hdr.Ctrl) == ("9.9.9", 42, 400, 1)
+    parm = [(m.Name, m.Value, m.Default) for m in found["PARM"]]
+    assert ("A_PARAM", 2.0, 1.0) in parm and parm[-1] == ("A_PARAM", 3.0, 1.0)
+    assert [m.ModeNum for m in found["MODE"]] == [5, 4]
+    assert [m.ArmState for m in found["ARM"]] == [1, 0]
+    assert [m.Message for m in found["MSG"]][-1] == "Hello log"
+    flt = [(m.Motor, m.Kind, round(m.Mag, 6), round(m.Start, 6), m.State) for m in found["FLT"]]
+    assert flt == [(2, "speed", 0.54, 20.0, 0), (2, "speed", 0.54, 0.05, 1)], flt
+
+
+def test_armed_from_the_first_tick_is_one_log(tmp_path: Path) -> None:
+    logger, _ = _logger(tmp_path, {"A_PARAM": 1.0})
+    for tick in range(5):
+        _tick(logger, tick * 2500, "flying")
+    logger.stop()
+    assert [p.name for p in sorted((tmp_path / "logs").glob("*.BIN"))] == ["00000001.BIN"]
+
+
+def test_a_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
+    directory = LogDirectory(tmp_path, 10**9)
+    writer = LogWriter(directory, limit_bytes=1000)
+    with directory._lock:  # the writer thread stalls in create(), like a disk that hangs
+        writer.open(b"")
+        accepted = [writer.write(b"x" * 400) for _ in range(5)]
+        assert accepted == [True, True, False, False, False], "1000 bytes queue: 2 of 400 fit"
+        assert (writer.dropped_chunks, writer.dropped_bytes) == (3, 1200)
+    writer.stop()
+    (log,) = directory.logs()
+    assert log.size == 800, "the two accepted chunks were written once the disk came back"
+
+
+def test_prune_removes_the_oldest_but_never_the_active_log(tmp_path: Path) -> None:
+    directory = LogDirectory(tmp_path, max_bytes=2500)
+    for _ in range(4):
+        number, handle = directory.create()
+        os.write(handle, b"y" * 1000)
+        os.close(handle)
+    directory.active = 1  # pretend the oldest is being written
+    removed = directory.prune()
+    assert removed == [2, 3], f"total 4000 over 2500: removed {removed}"
+    assert [entry.number for entry in directory.logs()] == [1, 4]
+    directory.active = None
+    assert directory.erase() == 2 and directory.logs() == []
+    number, handle = directory.create()
+    os.close(handle)
+    assert number == 5, "numbers are never reused after an erase"
