@@ -5,7 +5,8 @@
 a number can never get another log. A *boot log* starts when the firmware starts and ends at
 the first arming; each *flight log* runs from arming to disarming (a vehicle armed from its
 first tick, a scripted flight, has only that one log). Between a disarming and the next
-arming nothing is logged. Every log starts with the format description, the ``HDR`` record
+arming nothing is logged. Armed, every tick is logged; in the boot log, disarmed, one tick
+every ``DISARMED_PERIOD_US`` (events always). Every log starts with the format description, the ``HDR`` record
 (code version, parameter hash, lockstep seed, rates, controller), every parameter (PARM), the
 mode, the arming state and the fault schedule in force, so each file stands alone. Past
 LOG_MAX_MB the oldest logs are removed (never the one being written).
@@ -82,6 +83,9 @@ SYNC_S = 0.5
 """Wall seconds at most between two fsyncs of the log being written."""
 PRUNE_S = 5.0
 """Wall seconds between two size checks of the log directory while a log is written."""
+DISARMED_PERIOD_US = 100_000
+"""While disarmed (the boot log), one tick in 100 ms of vehicle time is logged: 10 Hz instead
+of 400 Hz, so that a vehicle waiting on the ground does not fill the disk (170 kB a second)."""
 BUFFER_BYTES = 64 * 1024
 """The loop's encode buffer; handed off when less than one tick and a large event fit."""
 
@@ -521,6 +525,7 @@ class OnboardLogger:
         self._open = False
         self._flight = False
         self._ticks = 0
+        self._next_disarmed_us = 0
         self._time_us = 0
         self._mode: tuple[int, str] | None = None
         self._armed = False
@@ -561,6 +566,10 @@ class OnboardLogger:
             self._arming(time_us, armed)
         if not self._open:
             return
+        if not armed:
+            if time_us < self._next_disarmed_us:
+                return
+            self._next_disarmed_us = time_us + DISARMED_PERIOD_US
         timing = self._timing
         timing[0] = duration_us
         timing[1] = jitter_us

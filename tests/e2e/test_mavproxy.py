@@ -66,14 +66,21 @@ LOG_LINES = 20
 class MavProxy:
     """A headless MAVProxy fed commands on its stdin; its output goes to a file we read."""
 
-    def __init__(self, processes: Processes, master: str, out_port: int, home: Path) -> None:
+    def __init__(
+        self,
+        processes: Processes,
+        master: str,
+        out_port: int,
+        home: Path,
+        modules: str = MODULES,
+    ) -> None:
         home.mkdir()
         self.output_path = home / "mavproxy.out"
         command = [
             sys.executable, str(MAVPROXY),
             f"--master={master}",
             f"--out=udpout:127.0.0.1:{out_port}",
-            f"--default-modules={MODULES}",
+            f"--default-modules={modules}",
             f"--state-basedir={home}",
         ]  # fmt: skip
         environment = {**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"}

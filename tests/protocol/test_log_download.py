@@ -11,7 +11,6 @@ bytes (the service does not care what is in them).
 from __future__ import annotations
 
 import os
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,22 +29,17 @@ from firmware_sim.mavlink.logs import DATA_LENGTH, TO_THE_END
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.store import ParameterStore
+from tests.support import free_udp_port
 
 BOUND_S = 10.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 class Harness:
     """A vehicle's log service and a pymavlink ground station, stepped by the test."""
 
     def __init__(self, directory: LogDirectory) -> None:
-        port = _free_udp_port()
+        port = free_udp_port()
         self.directory = directory
         self.links = MavlinkLinks([f"udpin:127.0.0.1:{port}"], 1)
         store = ParameterStore(PARAMETERS, None)

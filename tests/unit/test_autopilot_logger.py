@@ -126,25 +126,26 @@ def test_a_boot_log_and_one_log_per_flight_readable_by_pymavlink(tmp_path: Path)
     params = {"A_PARAM": 2.0, "SIM_SEED": 42.0, "SMC_TYPE": 1.0}
     logger, _clock = _logger(tmp_path, params)
     logger.mode(5, "LOITER")
-    for tick in range(10):
-        _tick(logger, tick * 2500, "stopped")
-    _tick(logger, 25_000, "idle")  # armed on the ground
+    for tick in range(10):  # disarmed: 10 Hz of the 400 Hz
+        _tick(logger, tick * 25_000, "stopped")
+    _tick(logger, 250_000, "idle")  # armed on the ground
     logger.faults_scheduled([FaultSpec((2,), "speed", 0.54, 20.0)])
     faults = np.zeros(9)
     faults[1] = 0.54
     for tick in range(11, 31):
-        _tick(logger, tick * 2500, "flying", faults if tick >= 20 else None)
+        _tick(logger, 250_000 + (tick - 10) * 2500, "flying", faults if tick >= 20 else None)
     logger.parameter("A_PARAM", 3.0)
     logger.mode(4, "GUIDED")
     logger.statustext("Hello log")
-    _tick(logger, 31 * 2500, "stopped")  # disarmed: the flight log ends
-    _tick(logger, 32 * 2500, "stopped")
+    _tick(logger, 400_000, "stopped")  # disarmed: the flight log ends
+    _tick(logger, 500_000, "stopped")
     logger.stop()
     directory = tmp_path / "logs"
     assert sorted(p.name for p in directory.iterdir()) == ["00000001.BIN", "00000002.BIN", LASTLOG]
     assert (directory / LASTLOG).read_text().strip() == "2"
     boot = read_log((directory / "00000001.BIN").read_bytes())
-    assert len(boot.named("TICK")) == 10 and boot.torn_tail_bytes == 0
+    assert [m["TimeUS"] for m in boot.named("TICK")] == [0, 100_000, 200_000]
+    assert boot.torn_tail_bytes == 0
     flight_path = directory / "00000002.BIN"
     flight = read_log(flight_path.read_bytes())
     assert flight.torn_tail_bytes == 0
@@ -161,7 +162,7 @@ def test_a_boot_log_and_one_log_per_flight_readable_by_pymavlink(tmp_path: Path)
     assert [m.ArmState for m in found["ARM"]] == [1, 0]
     assert [m.Message for m in found["MSG"]][-1] == "Hello log"
     flt = [(m.Motor, m.Kind, round(m.Mag, 6), round(m.Start, 6), m.State) for m in found["FLT"]]
-    assert flt == [(2, "speed", 0.54, 20.0, 0), (2, "speed", 0.54, 0.05, 1)], flt
+    assert flt == [(2, "speed", 0.54, 20.0, 0), (2, "speed", 0.54, 0.275, 1)], flt
 
 
 def test_armed_from_the_first_tick_is_one_log(tmp_path: Path) -> None:
