@@ -6,9 +6,10 @@ a number can never get another log. A *boot log* starts when the firmware starts
 the first arming; each *flight log* runs from arming to disarming (a vehicle armed from its
 first tick, a scripted flight, has only that one log). Between a disarming and the next
 arming nothing is logged. Armed, every tick is logged; in the boot log, disarmed, one tick
-every ``DISARMED_PERIOD_US`` (events always). Every log starts with the format description, the ``HDR`` record
-(code version, parameter hash, lockstep seed, rates, controller), every parameter (PARM), the
-mode, the arming state and the fault schedule in force, so each file stands alone. Past
+every ``DISARMED_PERIOD_US`` (events always). Every log starts with the format description,
+the ``HDR`` record (code version, parameter hash, lockstep seed, rates, controller), every
+parameter (PARM), the mode, the arming state and the fault schedule in force, so each file
+stands alone. Past
 LOG_MAX_MB the oldest logs are removed (never the one being written).
 
 **Never blocking the loop.** The loop thread encodes: one compiled call packs the whole tick

@@ -68,18 +68,34 @@ def _entries(gcs: Gcs) -> list[Any]:
 
 
 def _download(gcs: Gcs, log_id: int) -> bytes:
-    """Log ``log_id`` from offset 0 to its end, as pymavlink receives it."""
-    start = gcs.mark()
-    gcs.conn.mav.log_request_data_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, log_id, 0, TO_THE_END)
-    gcs.wait("the short last LOG_DATA", "LOG_DATA",
-             lambda m: m.id == log_id and m.count < DATA_LENGTH, since=start)  # fmt: skip
-    data = bytearray()
-    for packet in gcs.since(start, "LOG_DATA"):
-        assert packet.ofs == len(data), f"LOG_DATA at {packet.ofs} after {len(data)} bytes"
-        data += bytes(packet.data[: packet.count])
-        if packet.count < DATA_LENGTH:
-            break
-    return bytes(data)
+    """Log ``log_id`` from offset 0 to its end, as a ground station does it: packets lost on
+    a busy machine (UDP, a full socket buffer) are asked for again once the stream pauses."""
+    chunks: dict[int, bytes] = {}
+    end: int | None = None
+    requests = [(0, TO_THE_END)]
+    deadline = time.monotonic() + BOUND_S
+    while True:
+        for offset, count in requests:
+            gcs.conn.mav.log_request_data_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, log_id,
+                                               offset, count)  # fmt: skip
+        quiet_since = time.monotonic()
+        while time.monotonic() - quiet_since < 0.5:  # the stream paused: all sent has arrived
+            assert time.monotonic() < deadline, f"log {log_id}: {len(chunks)} packets, end {end}"
+            message = gcs.receive(0.05)
+            if message is not None and message.get_type() == "LOG_DATA" and message.id == log_id:
+                quiet_since = time.monotonic()
+                chunks[message.ofs] = bytes(message.data[: message.count])
+                if message.count < DATA_LENGTH:
+                    end = message.ofs + message.count
+        if end is None:
+            top = max(chunks, default=-DATA_LENGTH) + DATA_LENGTH
+            requests = [(top, TO_THE_END)]
+        else:
+            requests = [(o, DATA_LENGTH) for o in range(0, end, DATA_LENGTH) if o not in chunks]
+        missing = [o for o in range(0, end or 1, DATA_LENGTH) if o not in chunks]
+        if end is not None and not missing:
+            return b"".join(chunks[o] for o in range(0, end, DATA_LENGTH))
+        requests = requests[:200]
 
 
 def _arm_and_disarm_on_the_ground(gcs: Gcs) -> None:
