@@ -78,7 +78,8 @@ class StepTest:
     sim_rate_hz: int = 1200
     """Plant RK4 rate, as the vehicle's SIM_RATE_HZ."""
     fall_penalty: bool = False
-    """True: a flight that falls (``sim.MT_UPRIGHT`` 0) scores 0 on every channel."""
+    """True: a channel scored on a flight that fell (``sim.MT_UPRIGHT`` 0) scores 0 (every
+    channel with simultaneous steps, the stepped channel with separate steps)."""
 
     def __post_init__(self) -> None:
         if self.steps not in STEP_MODES:
@@ -131,7 +132,7 @@ class StepFitness:
     mse: FloatArray
     """(B, 4) MSE_i of eq. (25) over z (m²), φ, θ, ψ (rad²)."""
     fitness: FloatArray
-    """(B, 4) Fitness_i of eq. (24) (0 for a fallen flight under ``fall_penalty``)."""
+    """(B, 4) Fitness_i of eq. (24) (0 for a fallen flight's channels under ``fall_penalty``)."""
     upright: FloatArray
     """(B,) bool: every flight of the set stayed upright (``sim.MT_UPRIGHT``)."""
 
@@ -198,8 +199,12 @@ def step_test_fitness(
     else:  # channel i is scored on the flight that stepped it
         per_channel = squared[:, np.arange(CHANNEL_COUNT), np.arange(CHANNEL_COUNT)]
     mse = per_channel / test.ticks
-    upright = metrics[:, MT_UPRIGHT].reshape(batch, flights).min(axis=1) == 1.0
+    flight_upright = metrics[:, MT_UPRIGHT].reshape(batch, flights) == 1.0
+    upright = flight_upright.all(axis=1)
     fitness = fitness_from_mse(mse)
     if test.fall_penalty:
-        fitness = np.where(upright[:, None], fitness, 0.0)
+        # A channel scores 0 when the flight it is scored on fell: with separate steps only
+        # the channel whose step made the vehicle fall, so the others keep their gradient.
+        scored_on = flight_upright if flights > 1 else np.repeat(flight_upright, CHANNEL_COUNT, 1)
+        fitness = np.where(scored_on, fitness, 0.0)
     return StepFitness(mse=mse, fitness=fitness, upright=upright)

@@ -41,7 +41,15 @@ Choices where the paper is silent, each a field of :class:`TuneOptions`:
   is that of exactly the gains written to the ``.parm``.
 
 Tuning under a fault (section 5.2): ``faults`` is a schedule every flight of the search and the
-final evaluation carries (``--fault motor1:speed:0.3`` is the paper's, from t = 0).
+final evaluation carries (``--fault motor1:speed:0.3`` is the paper's, from t = 0). Measured
+with that fault: every preset of Tables 2 and 6 falls on the simultaneous step test and on
+the separate height step (a switching thrust k_z of 155-177 N drives every rotor to its
+limit, and motor 1, at (1 − 0.3)² = 49 % of its thrust there, leaves an uncorrectable pitch
+torque; k_z up to about 30 N flies it), and the regular SMC's yaw step flips the vehicle in
+the separate yaw flight, which eq. (25) does not see (only ψ is scored on it). With
+``steps="separate"`` and ``fall_penalty`` (a channel whose flight fell scores 0) the regular
+SMC tunes to a set that flies all four steps under the fault; with the simultaneous test no
+set was found that does.
 
 Must not import: pymavlink, zenoh, or ``firmware_sim`` packages other than ``core`` and
 ``parameters``.

@@ -97,3 +97,19 @@ def test_a_motor_fault_lowers_the_fitness() -> None:
 def test_bad_options_are_refused_by_name(options: dict[str, object], named: str) -> None:
     with pytest.raises(ConfigError, match=named):
         fitness.StepTest(**options)  # type: ignore[arg-type]
+
+
+def test_fall_penalty_with_separate_steps_zeroes_only_the_channel_that_fell() -> None:
+    # Under a 30 % speed loss of motor 1 from t = 0, Table 2's regular SMC falls on the height
+    # step (k_z saturates the collective thrust) and holds the angle steps one at a time.
+    fault = faults.fault_vector([faults.parse_fault("motor1:speed:0.3")])
+    table2 = gains.stack([gains.preset("table2", "regular")])
+    test = fitness.StepTest(duration_s=1.0, steps="separate")
+    plain = fitness.step_test_fitness(table2, test, fault)
+    penalized = fitness.step_test_fitness(
+        table2, fitness.StepTest(duration_s=1.0, steps="separate", fall_penalty=True), fault
+    )
+    assert not bool(plain.upright[0])
+    assert penalized.fitness[0, 0] == 0.0 < plain.fitness[0, 0]
+    np.testing.assert_array_equal(penalized.fitness[0, 1:3], plain.fitness[0, 1:3])
+    assert np.all(penalized.fitness[0, 1:3] > 5.0), penalized.fitness
