@@ -2,7 +2,8 @@
 evaluation and tuning under a fault, on short step tests and small populations.
 
 The sampled-data limit of the angle loops, (c + g k)·T < 2, is pinned against the numbers a
-person can redo by hand (g = l/I_x = 0.24/8.1e-3 for roll, 1/I_z = 1/14.2e-3 for yaw).
+person can redo by hand (g = l/I_x = 0.24/8.1e-3 for roll, 1/I_z = 1/14.2e-3 for yaw), and
+against a flight: just above it the roll force chatters tick by tick, just below it does not.
 """
 
 from dataclasses import replace
@@ -10,8 +11,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from firmware_sim.core import faults, gains
+from firmware_sim.core import faults, gains, guidance, sim
+from firmware_sim.core.control import O_CONTROLS
 from firmware_sim.core.fitness import StepTest, step_test_fitness
+from firmware_sim.core.model import PELICAN
+from firmware_sim.core.state import VehicleState
 from gcs_tools.tuning.esa import EsaError
 from gcs_tools.tuning.tuner import (
     TuneOptions,
@@ -111,3 +115,34 @@ def test_tuning_under_a_fault_flies_every_flight_with_it() -> None:
 def test_bad_options_are_refused_by_name(options: dict[str, object], named: str) -> None:
     with pytest.raises(EsaError, match=named):
         TuneOptions(**options)  # type: ignore[arg-type]
+
+
+def test_beyond_the_sampled_data_limit_the_roll_loop_chatters() -> None:
+    # Roll step alone, regular SMC at 400 Hz: U2 is steady once the step is held just below
+    # the limit, and jumps tick by tick just above it.
+    c = gains.TABLE2_REGULAR.c[1]
+    limit = switching_gain_limit(1, c, 400.0)
+    sets = []
+    for k in (0.97 * limit, 1.05 * limit):
+        regular = replace(gains.TABLE2_REGULAR, k=(155.5, k, 7.86, 2.68))
+        sets.append(replace(gains.preset("table2", "regular"), regular=regular))
+    params = np.zeros((2, 8))
+    params[:, 0] = 1.0
+    params[:, 2] = 0.3  # roll step only
+    _, _, records = sim.simulate(
+        VehicleState.at_rest((0.0, 0.0, 1.0), batch=2).vector,
+        gains.stack(sets),
+        PELICAN.to_vector(),
+        faults.no_faults(2),
+        guidance.REF_ATTITUDE_STEP,
+        params,
+        400.0,
+        3,
+        400,
+        0.0,
+        1,
+    )
+    roll_force = sim.split_record(records)["control"][:, 200:, O_CONTROLS + 1]
+    below, above = roll_force.std(axis=1)
+    assert below < 0.01, f"U2 rms {below:.4f} N below the limit"
+    assert above > 1.0, f"U2 rms {above:.4f} N above the limit"
