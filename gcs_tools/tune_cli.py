@@ -283,7 +283,7 @@ def report_data(
 
     return {
         "version": importlib.metadata.version("fcsim"),
-        "command": ["gcs", "tune", *argv],
+        "command": ["gcs", *argv],
         "seed": seed,
         "options": options.describe(),
         "start": {

@@ -33,6 +33,8 @@ def test_from_vehicle_then_apply(processes: Processes, tmp_path: Path) -> None:
     expect(tuned, 0)
     data = json.loads(report.read_text())
     assert data["options"]["controller"] == "regular", "the vehicle's SMC_TYPE 0"
+    command = data["command"]
+    assert command[0] == "gcs" and "tune" in command and vehicle.tcp_url in command, command
     assert data["start"]["source"].startswith("vehicle ")
     assert data["start"]["gains"]["roll"]["k"] == 1.5, data["start"]["gains"]
     assert data["start"]["gains"]["z"]["ki"] == 3.0, "untuned gains come from the vehicle"
