@@ -161,10 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     flight.add_argument("--out", type=Path, default=None, help="write the run file (.npz)")
     flight.add_argument(
         "--log-dir",
-        type=Path,
-        default=Path("logs"),
-        help="where the onboard logs go (NNNNNNNN.BIN, LASTLOG.TXT; default logs/); "
-        "LOG_BACKEND_TYPE 0 writes none",
+        default="logs",
+        metavar="DIR",
+        help="where the onboard logs go (NNNNNNNN.BIN, LASTLOG.TXT; default logs/), or none; "
+        "LOG_BACKEND_TYPE 0 also writes none",
     )
     ground = parser.add_argument_group("MAVLink")
     ground.add_argument(
@@ -353,9 +353,12 @@ def _onboard_logger(
     arguments: argparse.Namespace, store: ParameterStore, config: FlightConfig
 ) -> OnboardLogger | None:
     """The onboard logger the parameters ask for (LOG_*), subscribed to parameter changes."""
-    if int(store.get("LOG_BACKEND_TYPE")) == 0:
+    if int(store.get("LOG_BACKEND_TYPE")) == 0 or arguments.log_dir == "none":
         return None
-    directory = LogDirectory(arguments.log_dir, int(store.get("LOG_MAX_MB")) * 1_000_000)
+    try:
+        directory = LogDirectory(Path(arguments.log_dir), int(store.get("LOG_MAX_MB")) * 10**6)
+    except OSError as error:
+        raise ConfigError(f"--log-dir {arguments.log_dir}: {error}") from None
     logger = OnboardLogger(
         directory,
         store.snapshot,

@@ -21,7 +21,7 @@ Output is budgeted: :meth:`LogService.pump` sends at most ``budget`` LOG_DATA pe
 says whether more is pending, so the caller can call again in idle time between ticks without
 a download ever delaying the control loop. LOG_DATA frames are packed directly (a ``struct``
 header and pymavlink's fast CRC) rather than through a pymavlink message object: ~3 µs instead
-of ~27 µs per packet (``benchmarks/log_download.py``), tested byte-identical to pymavlink.
+of ~27 µs per packet (``benchmarks/log_data_encode.py``), tested byte-identical to pymavlink.
 
 Must not import: ``firmware_sim.autopilot`` (it provides the storage), ``firmware_sim.plant``.
 """
