@@ -10,9 +10,10 @@
 
 The search (``gcs_tools.tuning.tuner``) starts from a gain set: a preset, a ``.parm`` file, or,
 with ``--from-vehicle``, the gains the vehicle at ``--connect`` holds now (read with the
-parameter protocol; its LOOP_RATE_HZ and SIM_RATE_HZ become the step test's rates unless given,
-and its SMC_TYPE the controller unless given). The result is written as a ``.parm`` holding
-SMC_TYPE, SMC_ANTIWINDUP and the tuned controller's gains (``gcs params load`` or
+parameter protocol; its LOOP_RATE_HZ and SIM_RATE_HZ become the step test's rates unless
+given). The SMC_TYPE of the vehicle or of the ``--start`` file is the controller unless
+``--controller`` says otherwise (for a preset: regular). The result is written as a ``.parm``
+holding SMC_TYPE, SMC_ANTIWINDUP and the tuned controller's gains (``gcs params load`` or
 ``firmware-sim --params-file`` take it), and a JSON report beside it (seed, options, start and
 best gains, fitness per channel, generations, extinctions, wall time). ``--apply`` then sets the
 values that differ on the vehicle with PARAM_SET (``Vehicle.load_params``).
@@ -353,7 +354,8 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             start_source = f"vehicle {args.connect}"
         else:
             start, start_source = _start_gains(args.start)
-        controller = args.controller or (start.controller if args.from_vehicle else "regular")
+        from_preset = not args.from_vehicle and start_source in PRESETS
+        controller = args.controller or ("regular" if from_preset else start.controller)
         known = vehicle_values or {}
         loop_rate = rates[0] or int(known.get("LOOP_RATE_HZ", 400))
         sim_rate = rates[1] or int(known.get("SIM_RATE_HZ", 1200))
