@@ -103,6 +103,8 @@ class GroundStations:
             overruns=loop.overruns,
         )
         self.server.service(view)
+        if self.logger is not None:
+            self.logger.armed(self.vehicle.armed)
         self.vehicle.ground_station(self.server.gcs_silent_s())
         if isinstance(self.vehicle, Commander):
             self._apply_faults(loop, time_us)

@@ -524,6 +524,7 @@ class OnboardLogger:
         self._scratch = np.zeros(self.layout.values + 2, dtype=np.float32)
         self._tick_bytes = int(self.layout.template.size)
         self._open = False
+        self._closing = False
         self._flight = False
         self._ticks = 0
         self._next_disarmed_us = 0
@@ -562,10 +563,12 @@ class OnboardLogger:
     ) -> None:
         """Log one control tick; starts and ends flight logs at arming and disarming."""
         self._time_us = time_us
+        if self._closing:
+            self._end_log()
         armed = motors != "stopped"
         if armed != self._armed:
             self._arming(time_us, armed)
-        if not self._open:
+        if not self._open or self._closing:
             return
         if not armed:
             if time_us < self._next_disarmed_us:
@@ -675,16 +678,24 @@ class OnboardLogger:
 
     # -- log boundaries ---------------------------------------------------------------------
 
+    def armed(self, armed: bool) -> None:
+        """The arming state as soon as the commander changed it (before the tick that flies
+        it), so that the flight log starts before "Arming motors" is told."""
+        if armed != self._armed:
+            self._arming(self._time_us, armed)
+
     def _arming(self, time_us: int, armed: bool) -> None:
         self._armed = armed
         if armed:
-            if self._ticks > 0 or not self._open:  # armed from the first tick: one log
+            if self._closing or self._ticks > 0 or not self._open:  # armed from tick 0: one log
                 self._end_log()
                 self._start_log(flight=True)
             self._event("ARM", time_us, 1, 0, 0, 0)
         else:
             self._event("ARM", time_us, 0, 0, 0, 0)
-            self._end_log()
+            # The log ends at the next tick, so that what is told about the disarming (its
+            # STATUSTEXT comes after this tick's controller) is still in it.
+            self._closing = True
 
     def _start_log(self, flight: bool) -> None:
         values = self.parameters()
@@ -718,6 +729,7 @@ class OnboardLogger:
             self._handoff()
             self.writer.close()
         self._open = False
+        self._closing = False
 
     def _handoff(self) -> None:
         self._handoff_at = self._wall_clock()

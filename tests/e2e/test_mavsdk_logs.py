@@ -33,11 +33,17 @@ def wait_until(condition: Any, what: str) -> None:
 
 
 def _closed(path: Path) -> bool:
-    """The flight log is complete once its last record is the disarming."""
+    """The flight log is complete once it ends with the disarming."""
     if not path.exists():
         return False
-    messages = read_log(path.read_bytes()).messages
-    return bool(messages) and messages[-1].name == "ARM" and messages[-1]["ArmState"] == 0
+    log = read_log(path.read_bytes())
+    names = [m.name for m in log.messages]
+    if log.torn_tail_bytes or "ARM" not in names:
+        return False
+    # The disarming and what is told about it are written together, as the log's last chunk.
+    last_arm = len(names) - 1 - names[::-1].index("ARM")
+    tail = names[last_arm + 1 :]
+    return log.messages[last_arm]["ArmState"] == 0 and set(tail) <= {"MSG"}
 
 
 def test_mavsdk_lists_and_downloads_a_log_byte_identical(

@@ -52,11 +52,17 @@ def _wait_for(gcs: Gcs, what: str, condition: Callable[[], bool]) -> None:
 
 
 def _ends_disarmed(path: Path) -> bool:
-    """Whether the log at ``path`` is complete: its last record is the disarming."""
+    """Whether the log at ``path`` is complete: it ends with the disarming."""
     if not path.exists():
         return False
-    messages = read_log(path.read_bytes()).messages
-    return bool(messages) and messages[-1].name == "ARM" and messages[-1]["ArmState"] == 0
+    log = read_log(path.read_bytes())
+    names = [m.name for m in log.messages]
+    if log.torn_tail_bytes or "ARM" not in names:
+        return False
+    # The disarming and what is told about it are written together, as the log's last chunk.
+    last_arm = len(names) - 1 - names[::-1].index("ARM")
+    tail = names[last_arm + 1 :]
+    return log.messages[last_arm]["ArmState"] == 0 and set(tail) <= {"MSG"}
 
 
 def _entries(gcs: Gcs) -> list[Any]:
@@ -174,6 +180,7 @@ def test_download_while_armed_and_a_kill_loses_at_most_the_last_second(
         assert len(live) >= entries[1].size and on_disk.startswith(live), (
             "the log being written, up to where the download caught up with the writer"
         )
+        gcs.set_param("LAND_SPEED", 0.75)
         downloaded_ms = gcs.vehicle_ms
         gcs.wait("5 more s of flight", "GLOBAL_POSITION_INT",
                  lambda m: m.time_boot_ms > downloaded_ms + 5000)  # fmt: skip
@@ -202,3 +209,7 @@ def test_download_while_armed_and_a_kill_loses_at_most_the_last_second(
         modes.append((message.get_type(), message.ModeNum if message.get_type() == "MODE"
                       else message.ArmState))  # fmt: skip
     assert ("MODE", GUIDED) in modes and ("ARM", 1) in modes, modes
+    texts = [str(m["Message"]) for m in ours.named("MSG")]
+    assert "Arming motors" in texts and "Takeoff to 2 m" in texts, f"MSG records: {texts}"
+    changes = [m["Value"] for m in ours.named("PARM") if m["Name"] == "LAND_SPEED"]
+    assert changes[-1] == 0.75 and len(changes) >= 2, f"LAND_SPEED in PARM: {changes}"

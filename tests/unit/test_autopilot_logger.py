@@ -4,6 +4,7 @@ the writer queue that drops instead of blocking, pruning, and pymavlink reading 
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -201,3 +202,37 @@ def test_prune_removes_the_oldest_but_never_the_active_log(tmp_path: Path) -> No
     number, handle = directory.create()
     os.close(handle)
     assert number == 5, "numbers are never reused after an erase"
+
+
+def test_mission_progress_and_statustext_reach_the_log(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from firmware_sim.autopilot.commander import Commander
+    from firmware_sim.autopilot.ground import MissionEvents
+    from firmware_sim.mavlink.frames import Home
+    from firmware_sim.mavlink.missions import MissionItem
+    from firmware_sim.parameters.definitions import PARAMETERS
+    from firmware_sim.parameters.store import ParameterStore
+
+    logger, _ = _logger(tmp_path, {"A_PARAM": 1.0})
+    _tick(logger, 0, "flying")
+    commander = Commander(ParameterStore(PARAMETERS, None), np.zeros(3), Home(47.0, 8.0, 400.0))
+    commander.mission = [
+        MissionItem(16, x=47.0, y=8.0, z=400.0),
+        MissionItem(22, z=5.0),
+        MissionItem(16, param1=2.0, x=47.001, y=8.002, z=10.0, frame=3),
+    ]
+    server: Any = SimpleNamespace(missions=SimpleNamespace(set_current=lambda seq: None))
+    events = MissionEvents(server, commander, logger)
+    _tick(logger, 2500, "flying")
+    events.current(1)
+    _tick(logger, 5000, "flying")
+    events.current(2)
+    logger.stop()
+    log = read_log((tmp_path / "logs" / "00000001.BIN").read_bytes())
+    cmd = [(m["TimeUS"], m["CNum"], m["CTot"], m["CId"], m["Prm1"], m["Lat"], m["Lng"], m["Alt"],
+            m["Frame"]) for m in log.named("CMD")]  # fmt: skip
+    assert cmd == [
+        (2500, 1, 2, 22, 0.0, 0.0, 0.0, 5.0, 3),
+        (5000, 2, 2, 16, 2.0, 47.001, 8.002, 10.0, 3),
+    ], cmd
