@@ -127,6 +127,8 @@ INTEGER_PARAM_TYPES = frozenset(
     }
 )
 URL_SCHEMES = ("tcp", "udp", "udpin", "udpout")
+UDP_RECEIVE_BUFFER = 4 << 20
+"""Bytes of socket receive buffer asked for on a UDP link (see ``Vehicle._open``)."""
 PARAM_ID_LENGTH = 16
 
 MISSION_RESEND_S = 0.5
@@ -677,13 +679,22 @@ class Vehicle:
             try:
                 # retries=0: one attempt per call (mavutil would print and sleep between its
                 # own); this loop retries a refused TCP port until the deadline instead.
-                return mavutil.mavlink_connection(
+                connection = mavutil.mavlink_connection(
                     url,
                     source_system=source_system,
                     source_component=source_component,
                     retries=0,
                     autoreconnect=False,
                 )
+                if not url.startswith("tcp:"):
+                    # A log download streams thousands of datagrams a second: a receive
+                    # buffer of the default 208 KB overflows whenever the reader thread is
+                    # descheduled for a few ms. The kernel caps this at net.core.rmem_max.
+                    with suppress(OSError):
+                        connection.port.setsockopt(
+                            socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER
+                        )
+                return connection
             except OSError as error:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or not url.startswith("tcp:"):

@@ -12,8 +12,10 @@ PX4 serve it:
   90 bytes each (``count`` 0: the offset is at or past the end). Each packet is written at its
   offset straight into ``<file>.part``; which ranges have arrived is kept in memory and, at
   least every SIDECAR_PERIOD_S and whenever the download stops, in the small sidecar
-  ``<file>.part.json`` (after the data it describes is on disk). When the stream goes quiet for
-  GAP_QUIET_S, the ranges still missing (lost datagrams) are requested again. Done when every
+  ``<file>.part.json`` (after the data it describes is on disk). The ranges still missing (lost
+  datagrams) are requested again as soon as the last packet of the last request arrives (a
+  vehicle answers requests in order), or when the stream goes quiet for GAP_QUIET_S (that
+  packet was lost too). Done when every
   byte of the LOG_ENTRY size has arrived; the file is then checked against that size, synced
   and renamed to its final name, and the sidecar removed. An interrupted or timed-out download
   leaves the partial file and its sidecar: the same download later fetches only what is
@@ -134,6 +136,8 @@ class Progress:
     """Monotonic time the download started."""
     requests: int = 0
     """LOG_REQUEST_DATA sent."""
+    retries: int = 0
+    """Of them, those that asked again for data lost on the way."""
     done: bool = False
 
     @property
@@ -171,6 +175,8 @@ class Download:
     seconds: float
     requests: int
     """LOG_REQUEST_DATA sent."""
+    retries: int
+    """Of them, those that asked again for data lost on the way."""
 
     @property
     def skipped(self) -> bool:
@@ -360,7 +366,7 @@ def download_log(
     final, part, sidecar = partial_paths(directory, entry)
     started = time.monotonic()
     if final.exists() and final.stat().st_size == entry.size:
-        return Download(entry, final, 0, entry.size, 0.0, 0)
+        return Download(entry, final, 0, entry.size, 0.0, 0, 0)
     ranges = _read_sidecar(sidecar, part, entry)
     if ranges is None:
         ranges = Ranges()
@@ -400,6 +406,7 @@ def download_log(
         state.resumed,
         time.monotonic() - started,
         state.requests,
+        state.retries,
     )
 
 
@@ -416,7 +423,11 @@ def _fetch(
     """Request and store every missing byte of ``entry``; see :func:`download_log`."""
     size = entry.size
 
-    def request_missing() -> None:
+    def request_missing() -> int:
+        """Request the first missing ranges; the end of the last one (the round's end)."""
+        if state.requests:
+            state.retries += len(ranges.missing(size)[:MAX_GAP_REQUESTS])
+        last = 0
         for start, end in ranges.missing(size)[:MAX_GAP_REQUESTS]:
             link.send(
                 mavlink2.MAVLink_log_request_data_message(
@@ -424,11 +435,13 @@ def _fetch(
                 )
             )
             state.requests += 1
+            last = end
+        return last
 
     with link.messages({"LOG_DATA"}, lambda m: int(m.id) == entry.id) as subscription:
         if ranges.total >= size:
             return
-        request_missing()
+        round_end = request_missing()
         now = time.monotonic()
         last_data = now
         quiet_at = now + GAP_QUIET_S
@@ -437,6 +450,7 @@ def _fetch(
         while ranges.total < size:
             batch = link.take(subscription, min(quiet_at, last_data + timeout))
             now = time.monotonic()
+            round_over = False
             for message in batch:
                 count = int(message.count)
                 offset = int(message.ofs)
@@ -453,7 +467,13 @@ def _fetch(
                 stream.seek(offset)
                 stream.write(bytes(message.data[: end - offset]))
                 ranges.add(offset, end)
+                # The vehicle answers requests in order: the last packet of the round's last
+                # request means the round is over, and what is still missing was lost.
+                round_over = round_over or end == round_end
             state.received = ranges.total
+            if round_over and ranges.total < size:
+                round_end = request_missing()
+                quiet_at = now + GAP_QUIET_S
             if batch:
                 last_data = now
                 quiet_at = now + GAP_QUIET_S
@@ -476,7 +496,7 @@ def _fetch(
                     "again resumes it",
                 )
             if now >= quiet_at:
-                request_missing()
+                round_end = request_missing()
                 quiet_at = now + GAP_QUIET_S
 
 

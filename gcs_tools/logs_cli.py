@@ -156,9 +156,10 @@ def describe(done: Download) -> str:
         return f"log {entry.id}: {done.path} already complete ({entry.size} bytes)"
     rate = done.fetched / done.seconds / MB if done.seconds > 0 else math.inf
     resumed = f", resumed after {done.resumed} bytes" if done.resumed else ""
+    lost = f", {done.retries} re-request(s) for lost data" if done.retries else ""
     return (
         f"log {entry.id}: {entry.size} bytes to {done.path} in {done.seconds:.2f} s "
-        f"({rate:.2f} MB/s{resumed})"
+        f"({rate:.2f} MB/s{resumed}{lost})"
     )
 
 

@@ -130,7 +130,7 @@ def test_download_is_byte_exact_with_a_short_final_packet(tmp_path: Path) -> Non
     done = logs.download_log(vehicle, entry, tmp_path)
     assert done.path.read_bytes() == data
     assert done.path.name == entry.filename == "log_1_2023-11-14_22-13-20.bin"
-    assert done.fetched == len(data) and done.resumed == 0
+    assert done.fetched == len(data) and done.resumed == 0 and done.retries == 0
     assert vehicle.requests() == [(0, len(data))], "one request for a clean link"
     assert sorted(p.name for p in tmp_path.iterdir()) == [entry.filename], "no .part left"
 
@@ -144,6 +144,7 @@ def test_lost_packets_are_requested_again_until_the_file_is_whole(tmp_path: Path
     assert done.path.read_bytes() == data
     requests = vehicle.requests()
     assert len(requests) > 1, "20 % loss must have needed re-requests"
+    assert done.retries == len(requests) - 1 and done.requests == len(requests)
     # Every re-request asks only for bytes that were missing: the data delivered stays near
     # the size (each lost packet costs one more delivery, not a restart).
     assert vehicle.delivered_bytes == len(data), (
