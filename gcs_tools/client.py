@@ -1,5 +1,5 @@
 """A Python ground-station client of one MAVLink vehicle: parameters, arming, modes, flight,
-missions and motor faults.
+missions, motor faults and onboard logs.
 
 What it is for: scripts, tests and the ``gcs`` CLI drive a vehicle (this project's emulator, or
 any ArduCopter-like autopilot) through :class:`Vehicle`::
@@ -27,6 +27,12 @@ How it works:
   repeated after MISSION_RESEND_S, at most MISSION_RETRIES times); faults are set through the
   vehicle's FLT_* parameters, so every refusal comes back as a parameter refusal with the
   vehicle's reason.
+- Onboard logs (:meth:`Vehicle.log_entries`, :meth:`Vehicle.download_log`,
+  :meth:`Vehicle.erase_logs`) follow the MAVLink log protocol, in :mod:`gcs_tools.logs`, which
+  reaches the link through :meth:`Vehicle.send`, :meth:`Vehicle.messages` and
+  :meth:`Vehicle.take` (public: a script can speak any other protocol the same way).
+- ``connect(..., tlog=PATH)`` records every packet of the session, both ways, as a
+  MAVProxy-format ``.tlog`` (:mod:`gcs_tools.tlog`); off unless asked.
 - A second thread sends the ground station's HEARTBEAT at 1 Hz of wall clock for as long as
   the client is open (the vehicle's ground-station-loss failsafe depends on it), until
   :meth:`Vehicle.close`.

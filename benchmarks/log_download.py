@@ -1,0 +1,267 @@
+"""Onboard-log download throughput on loopback: ``gcs logs pull`` of a 10 MB log, MAVProxy's
+``log download`` of the same log beside it, against a floor measured in the same run.
+
+Setup (stated, not flown): a valid 10 MB DataFlash log (``firmware_sim.wire.dataflash``: the
+preamble, a header, then per-tick EUL, TRK, MOT and CTL records of a synthetic helix) is
+placed as ``00000001.BIN`` in the log directory of a realtime vehicle (400 Hz, idle on the
+ground) before it starts; flying lockstep long enough would give the same file size, slower.
+The vehicle serves MAVLink on TCP and UDP loopback ports.
+
+Measured, each download checked byte-identical to the file:
+
+- ``gcs logs pull 1`` over TCP and over UDP (its own figure: bytes over the seconds from the
+  first request to the last byte, as it prints them; the whole command's wall time beside);
+- MAVProxy ``log download 1`` over TCP (the seconds it prints when it finishes).
+
+Floor: raw loopback UDP throughput of the same LOG_DATA frames (MAVLink 2, 90 data bytes,
+packed once) from a bare sender process to a bare receiver, counting data bytes: what a
+Python socket pair moves with no protocol work at all. Goal: ``gcs logs pull`` ≥ 1 MB/s.
+
+    .venv/bin/python -m benchmarks.log_download [--size-mb 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from benchmarks._firmware_run import firmware_command
+from firmware_sim.wire import dataflash
+
+MB = 1e6
+GOAL_MB_S = 1.0
+BOUND_S = 300.0
+"""Wall-clock bound of any one step (a broken build, not a speed limit)."""
+MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
+GCS_LINE = re.compile(r"log 1: (?P<size>\d+) bytes to .* in (?P<seconds>[\d.]+) s")
+MAVPROXY_DONE = re.compile(r"Finished downloading .* \((?P<size>\d+) bytes (?P<seconds>[\d.]+) sec")
+FLOOR_PORT_ENV = "LOG_DOWNLOAD_FLOOR_PORT"
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def synthetic_log(size: int) -> bytes:
+    """A valid DataFlash log of at least ``size`` bytes: a helix flown at 400 Hz."""
+    parts = [dataflash.preamble(0), dataflash.encode("HDR", 0, "bench", "0" * 16, 0, 1, 400,
+                                                        1200, 1)]  # fmt: skip
+    total = sum(len(p) for p in parts)
+    tick = 0
+    while total < size:
+        t = tick / 400.0
+        us = tick * 2500
+        x, y, z = 10 * math.cos(0.1 * t) + 10, 10 * math.sin(0.1 * t) + 10, 0.1 * t
+        records = (
+            dataflash.encode("EUL", us, 0.01, -0.01, 0.0, 0.01, -0.01, 0.0, 0.0, 0.0, 0.0),
+            dataflash.encode("TRK", us, x, y, z, x, y, z, -math.sin(0.1 * t), math.cos(0.1 * t),
+                             0.1, -math.sin(0.1 * t), math.cos(0.1 * t), 0.1),  # fmt: skip
+            dataflash.encode("MOT", us, *([212.0] * 8), 0.0),
+            dataflash.encode("CTL", us, 9.8, 0.0, 0.0, 0.0, 9.8, 0.0, 0.0, 0.0),
+        )
+        parts.extend(records)
+        total += sum(len(r) for r in records)
+        tick += 1
+    return b"".join(parts)
+
+
+def log_data_frames(data: bytes) -> list[bytes]:
+    codec = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = []
+    for offset in range(0, len(data), 90):
+        chunk = data[offset : offset + 90]
+        message = mavlink.MAVLink_log_data_message(1, offset, len(chunk), list(chunk.ljust(90)))
+        frames.append(bytes(message.pack(codec)))
+    return frames
+
+
+def floor_sender(port: int, size: int) -> None:
+    """The floor's bare sender (run in a process of its own): every frame once, as fast as
+    the socket takes them."""
+    frames = log_data_frames(bytes(size))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+        sender.connect(("127.0.0.1", port))
+        for frame in frames:
+            while True:
+                try:
+                    sender.send(frame)
+                    break
+                except (BlockingIOError, ConnectionRefusedError):
+                    continue
+
+
+def floor_mb_s(size: int) -> tuple[float, float]:
+    """MB/s of LOG_DATA data bytes a bare UDP pair moves on loopback, and the fraction lost."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as receiver:
+        receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        receiver.bind(("127.0.0.1", 0))
+        port = receiver.getsockname()[1]
+        sender = subprocess.Popen(
+            [sys.executable, "-m", "benchmarks.log_download", "--floor-sender", str(port),
+             "--size-mb", str(size / MB)],
+            env={**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", "")},
+        )  # fmt: skip
+        expected = math.ceil(size / 90)
+        received = 0
+        receiver.settimeout(30.0)  # the sender's start-up (packing the frames) first
+        buffer = bytearray(512)
+        started = 0.0
+        last = 0.0
+        try:
+            while received < expected:
+                receiver.recv_into(buffer)
+                last = time.perf_counter()
+                if received == 0:
+                    started = last
+                    receiver.settimeout(1.0)
+                received += 1
+        except TimeoutError:
+            pass
+        sender.wait(BOUND_S)
+    seconds = last - started
+    return (received - 1) * 90 / seconds / MB, 1 - received / expected
+
+
+def run_gcs(url: str, out: Path, cwd: Path) -> tuple[float, float, str]:
+    """``gcs logs pull 1``: its own MB/s, the command's wall seconds, its output line."""
+    began = time.perf_counter()
+    result = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect", url,
+         "--timeout", "30", "logs", "pull", "1", "--out", str(out)],
+        capture_output=True, text=True, timeout=BOUND_S, cwd=cwd, check=False,
+    )  # fmt: skip
+    wall = time.perf_counter() - began
+    match = GCS_LINE.search(result.stdout)
+    if result.returncode != 0 or match is None:
+        raise RuntimeError(f"gcs logs pull failed ({result.returncode}): {result.stderr}")
+    return int(match["size"]) / float(match["seconds"]) / MB, wall, result.stdout.strip()
+
+
+def run_mavproxy(url: str, out: Path, home: Path) -> tuple[float, str]:
+    """MAVProxy ``log list`` then ``log download 1``: its MB/s and its final line."""
+    home.mkdir()
+    output = home / "mavproxy.out"
+    with output.open("w") as stream:
+        process = subprocess.Popen(
+            [sys.executable, str(MAVPROXY), f"--master={url}", "--default-modules=log",
+             f"--state-basedir={home}"],
+            stdin=subprocess.PIPE, stdout=stream, stderr=subprocess.STDOUT, text=True,
+            cwd=home, env={**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+    assert process.stdin is not None
+    try:
+        deadline = time.monotonic() + BOUND_S
+        wait_for(output, r"online system", deadline)
+        process.stdin.write("log list\n")
+        process.stdin.flush()
+        wait_for(output, r"Log 1 ", deadline)
+        process.stdin.write(f"log download 1 {out}\n")
+        process.stdin.flush()
+        done = wait_for(output, MAVPROXY_DONE.pattern, deadline)
+    finally:
+        process.kill()
+        process.wait()
+    return int(done["size"]) / float(done["seconds"]) / MB, done[0]
+
+
+def wait_for(path: Path, pattern: str, deadline: float) -> re.Match[str]:
+    """Poll MAVProxy's output for ``pattern`` (its prints are the only completion signal)."""
+    compiled = re.compile(pattern)
+    pause = 0.05
+    while time.monotonic() < deadline:
+        found = compiled.search(path.read_text(errors="replace"))
+        if found is not None:
+            return found
+        time.sleep(pause)  # a benchmark's poll interval, not a synchronisation in a test
+    raise RuntimeError(f"MAVProxy never printed {pattern!r}:\n{path.read_text()[-2000:]}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size-mb", type=float, default=10.0)
+    parser.add_argument("--floor-sender", type=int, default=None, help=argparse.SUPPRESS)
+    arguments = parser.parse_args()
+    size = int(arguments.size_mb * MB)
+    if arguments.floor_sender is not None:
+        floor_sender(arguments.floor_sender, size)
+        return 0
+    work = Path(tempfile.mkdtemp(prefix="fcsim-logbench-"))
+    log_dir = work / "vehicle-logs"
+    log_dir.mkdir()
+    original = log_dir / "00000001.BIN"
+    original.write_bytes(synthetic_log(size))
+    data = original.read_bytes()
+    assert dataflash.read_log(data).torn_tail_bytes == 0
+    tcp, udp = free_port(), free_port(socket.SOCK_DGRAM)
+    vehicle = subprocess.Popen(
+        firmware_command(
+            ["--mavlink", f"tcpin:127.0.0.1:{tcp}", "--mavlink", f"udpin:127.0.0.1:{udp}",
+             "--params-file", str(work / "params.parm"), "--log-dir", str(log_dir)]
+        ),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        ready = subprocess.run(
+            [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
+             f"tcp:127.0.0.1:{tcp}", "--timeout", "60", "logs", "list"],
+            capture_output=True, text=True, timeout=BOUND_S, check=False,
+        )  # fmt: skip
+        if ready.returncode != 0:
+            raise RuntimeError(f"the vehicle did not list its logs: {ready.stderr}")
+        figures: dict[str, float] = {}
+        lines: list[str] = []
+        for name, url in (("gcs TCP", f"tcp:127.0.0.1:{tcp}"), ("gcs UDP", f"udpout:127.0.0.1:{udp}")):
+            out = work / name.replace(" ", "-")
+            rate, wall, line = run_gcs(url, out, work)
+            if next(out.iterdir()).read_bytes() != data:
+                raise RuntimeError(f"{name}: the download differs from the file")
+            figures[name] = rate
+            lines.append(f"{name}: {rate:.2f} MB/s (command wall time {wall:.2f} s) [{line}]")
+        mp_out = work / "mavproxy.bin"
+        rate, line = run_mavproxy(f"tcp:127.0.0.1:{tcp}", mp_out, work / "mavproxy")
+        if mp_out.read_bytes() != data:
+            raise RuntimeError("MAVProxy: the download differs from the file")
+        figures["MAVProxy TCP"] = rate
+        lines.append(f"MAVProxy TCP: {rate:.2f} MB/s [{line}]")
+    finally:
+        vehicle.terminate()
+        vehicle.wait(10)
+    floor, lost = floor_mb_s(size)
+    load = os.getloadavg()
+    print(
+        f"log download of a {len(data) / MB:.2f} MB DataFlash log on loopback, realtime vehicle "
+        f"at 400 Hz (load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}):"
+    )
+    for line in lines:
+        print("  " + line)
+    best = figures["gcs TCP"]
+    print(
+        f"goal gcs logs pull >= {GOAL_MB_S:g} MB/s: "
+        f"{'met' if min(figures['gcs TCP'], figures['gcs UDP']) >= GOAL_MB_S else 'NOT met'} "
+        f"(TCP {figures['gcs TCP']:.2f}, UDP {figures['gcs UDP']:.2f}); "
+        f"gcs TCP / MAVProxy TCP {best / figures['MAVProxy TCP']:.2f}"
+    )
+    print(
+        f"floor: bare loopback UDP of the same LOG_DATA frames {floor:.2f} MB/s of data "
+        f"({lost:.1%} lost); ratios gcs TCP {figures['gcs TCP'] / floor:.3f}, gcs UDP "
+        f"{figures['gcs UDP'] / floor:.3f}, MAVProxy TCP {figures['MAVProxy TCP'] / floor:.3f}"
+    )
+    shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
