@@ -65,10 +65,10 @@ def synthetic_log(size: int) -> bytes:
         t = tick / 400.0
         us = tick * 2500
         x, y, z = 10 * math.cos(0.1 * t) + 10, 10 * math.sin(0.1 * t) + 10, 0.1 * t
+        velocity = (-math.sin(0.1 * t), math.cos(0.1 * t), 0.1)
         records = (
             dataflash.encode("EUL", us, 0.01, -0.01, 0.0, 0.01, -0.01, 0.0, 0.0, 0.0, 0.0),
-            dataflash.encode("TRK", us, x, y, z, x, y, z, -math.sin(0.1 * t), math.cos(0.1 * t),
-                             0.1, -math.sin(0.1 * t), math.cos(0.1 * t), 0.1),  # fmt: skip
+            dataflash.encode("TRK", us, x, y, z, x, y, z, *velocity, *velocity),
             dataflash.encode("MOT", us, *([212.0] * 8), 0.0),
             dataflash.encode("CTL", us, 9.8, 0.0, 0.0, 0.0, 9.8, 0.0, 0.0, 0.0),
         )
@@ -223,7 +223,10 @@ def main() -> int:
             raise RuntimeError(f"the vehicle did not list its logs: {ready.stderr}")
         figures: dict[str, float] = {}
         lines: list[str] = []
-        for name, url in (("gcs TCP", f"tcp:127.0.0.1:{tcp}"), ("gcs UDP", f"udpout:127.0.0.1:{udp}")):
+        for name, url in (
+            ("gcs TCP", f"tcp:127.0.0.1:{tcp}"),
+            ("gcs UDP", f"udpout:127.0.0.1:{udp}"),
+        ):
             out = work / name.replace(" ", "-")
             rate, wall, line = run_gcs(url, out, work)
             if next(out.iterdir()).read_bytes() != data:

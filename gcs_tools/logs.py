@@ -357,8 +357,9 @@ def download_log(
     ``timeout_s`` (default the link's) bounds the silence, not the whole download: it raises
     GcsTimeoutError once no data has come for that long, keeping the partial file and its
     sidecar for a later resume. A file of the entry's name and size already in ``directory``
-    is taken as done (``progress`` is not called). ``progress`` is called as data arrives (at
-    most every 0.1 s) and once at the end. Raises LogDownloadError if the vehicle ends the log
+    is taken as done (``progress`` is not called). ``progress`` is called after each batch of
+    data that arrives (a batch is what queued since the last; keep it cheap) and once at the
+    end. Raises LogDownloadError if the vehicle ends the log
     before its listed size.
     """
     timeout = link.timeout_s if timeout_s is None else timeout_s
@@ -446,7 +447,6 @@ def _fetch(
         last_data = now
         quiet_at = now + GAP_QUIET_S
         saved_at = now
-        shown_at = 0.0
         while ranges.total < size:
             batch = link.take(subscription, min(quiet_at, last_data + timeout))
             now = time.monotonic()
@@ -477,9 +477,8 @@ def _fetch(
             if batch:
                 last_data = now
                 quiet_at = now + GAP_QUIET_S
-                if progress is not None and now - shown_at >= 0.1:
+                if progress is not None:
                     progress(state)
-                    shown_at = now
                 if now - saved_at >= SIDECAR_PERIOD_S:
                     stream.flush()
                     os.fsync(stream.fileno())

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
@@ -37,6 +38,8 @@ if TYPE_CHECKING:
 
 COMMANDS = ("logs", "plot")
 BAR_WIDTH = 30
+REDRAW_S = 0.1
+"""The bar is redrawn at most this often (a download reports every batch)."""
 MB = 1e6
 
 
@@ -172,17 +175,24 @@ class ProgressBar:
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self._pending: str | None = None
         self._log: int | None = None
+        self._drawn_at = -math.inf
 
     def update(self, progress: Progress) -> None:
-        """Draw ``progress`` (the download's callback)."""
+        """Draw ``progress`` (the download's callback): at most every REDRAW_S, and the end."""
         if self._log is not None and self._log != progress.entry.id:
             self._end_line()
         self._log = progress.entry.id
+        if progress.done:
+            self._pending = line(progress)
+            self._end_line()
+            return
+        now = time.monotonic()
+        if now - self._drawn_at < REDRAW_S:
+            return
+        self._drawn_at = now
         self._pending = line(progress)
         if self.tty:
             print("\r" + self._pending, end="", file=self.stream, flush=True)
-        if progress.done:
-            self._end_line()
 
     def finish(self) -> None:
         """End the current line (an interrupted download keeps its last state)."""

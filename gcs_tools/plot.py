@@ -41,6 +41,9 @@ ACTUAL_STYLE: dict[str, Any] = {"color": "tab:blue", "linewidth": 1.2}
 PHASE_FIRST = 50
 """The paper's Figs 7-8 mark the first 50 points of the portrait as open discs."""
 ANGLE_UNIT = "rad"
+TIME_LABEL = "vehicle time (s)"
+"""Every source stamps in vehicle time (simulated in lockstep): a run file from its first
+tick, an onboard log and a tlog from the vehicle's boot."""
 CONTROL_UNITS = ("U1 (N)", "U2 (N)", "U3 (N)", "U4 (N·m)")
 
 
@@ -151,7 +154,7 @@ def states_figure(trace: Trace) -> Figure | None:
             f"{name} ({ANGLE_UNIT})", False,
         )  # fmt: skip
     axes[0].legend(fontsize=8, loc="lower right")
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(TIME_LABEL)
     figure.align_ylabels(axes)
     return figure
 
@@ -185,8 +188,8 @@ def controls_figure(trace: Trace) -> Figure | None:
         _mark_events(right, trace, row == 0)
     if trace.motor_commanded is not None or trace.motor_delivered is not None:
         axes[0, 1].legend(fontsize=8, loc="lower right")
-    axes[-1, 0].set_xlabel("time (s)")
-    axes[-1, 1].set_xlabel("time (s)")
+    axes[-1, 0].set_xlabel(TIME_LABEL)
+    axes[-1, 1].set_xlabel(TIME_LABEL)
     axes[0, 0].set_title("control signals", fontsize=9)
     axes[0, 1].set_title("rotor speeds", fontsize=9)
     return figure

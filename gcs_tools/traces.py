@@ -13,7 +13,9 @@ one drawing path for every source:
 - a ``.tlog`` (what telemetry carries, at stream rates): position (LOCAL_POSITION_NED),
   attitude (ATTITUDE), commanded motor speeds (SERVO_OUTPUT_RAW, 1000 + 1000·Ω/Ω_max µs),
   U1..U4 and sliding surfaces if the "SMC" DEBUG_FLOAT_ARRAY was streamed, fault onsets from
-  the "FAULTS" array, modes from HEARTBEAT. No references, so no tracking errors.
+  the "FAULTS" array (streamed at 1 Hz: an onset shows up to a second late), modes from
+  HEARTBEAT (placed at the vehicle time of the telemetry around them). No references, so no
+  tracking errors.
 
 Tracking errors are the controller's (``core.smc.tracking_errors_one``): e = X_d − X over
 [z, φ, θ, ψ] (yaw wrapped) and ė = [ż_d − ż, −φ̇, −θ̇, −ψ̇] (the attitude references are
@@ -309,7 +311,9 @@ def read_dataflash(path: Path) -> Trace:
         text = f"{who} {record['Kind']} {float(record['Mag']):.0%}"
         trace.events.append(Event(record["TimeUS"] / 1e6, "fault", text))
     for record in columns.get("MODE", []):
-        trace.events.append(Event(record["TimeUS"] / 1e6, "mode", str(record["Mode"])))
+        number = int(record["ModeNum"])
+        name = MODE_NAMES.get(number, f"MODE{number}")
+        trace.events.append(Event(record["TimeUS"] / 1e6, "mode", name))
     trace.events.sort(key=lambda event: event.time_s)
     header = columns.get("HDR", [])
     if header:
@@ -332,7 +336,10 @@ def read_tlog(path: Path) -> Trace:
     except OSError as error:
         raise TraceError(f"cannot read {path}: {error}") from None
     vehicle: int | None = None
-    now_s = 0.0
+    now_s: float | None = None
+    """Vehicle time of the newest time-stamped message; None before the first."""
+    unstamped: list[str] = []
+    """Modes seen before any time stamp: placed at the first one."""
     position: list[tuple[float, list[float]]] = []
     attitude: list[tuple[float, list[float]]] = []
     servo: list[tuple[float, list[float]]] = []
@@ -355,6 +362,13 @@ def read_tlog(path: Path) -> Trace:
                 continue
             if hasattr(message, "time_boot_ms"):
                 now_s = message.time_boot_ms / 1e3
+                events += [Event(now_s, "mode", name) for name in unstamped]
+                unstamped.clear()
+            if now_s is None:
+                if kind == "HEARTBEAT" and int(message.custom_mode) != mode:
+                    mode = int(message.custom_mode)
+                    unstamped.append(MODE_NAMES.get(mode, f"MODE{mode}"))
+                continue
             if kind == "LOCAL_POSITION_NED":
                 position.append((now_s, [message.x, -message.y, -message.z]))
             elif kind == "ATTITUDE":

@@ -27,7 +27,7 @@ from tests.support import GCS_BOUND_S, Processes, VehicleProcess, expect, gcs, s
 pytestmark = pytest.mark.protocol
 
 CONNECT_S = "60"
-SIZES = (250_000, 12_345)
+SIZES = (1_000_000, 12_345)
 """The placed logs, ids 1 and 2 (the boot log is id 3)."""
 
 
@@ -62,7 +62,7 @@ def test_list_and_pull_are_byte_exact(
     listed = gcs(*url, "logs", "list")
     expect(listed, 0)
     rows = [line.split() for line in listed.stdout.splitlines()[:-1]]
-    assert [(row[0], row[1]) for row in rows[:2]] == [("1", "250000"), ("2", "12345")], rows
+    assert [(row[0], row[1]) for row in rows[:2]] == [("1", "1000000"), ("2", "12345")], rows
     assert [row[0] for row in rows] == ["1", "2", "3"], "ids 1..N: the boot log is third"
     assert listed.stdout.splitlines()[-1].startswith("3 log(s), ")
 
@@ -71,9 +71,9 @@ def test_list_and_pull_are_byte_exact(
     expect(two, 0)
     files = sorted(out.iterdir())
     assert [f.read_bytes() for f in files] == placed, "a download differs from the file on disk"
-    assert re.match(r"log 1: 250000 bytes to .*log_1_[\d_-]+\.bin in [\d.]+ s \([\d.]+ MB/s\)$",
+    assert re.match(r"log 1: 1000000 bytes to .*log_1_[\d_-]+\.bin in [\d.]+ s \([\d.]+ MB/s\)$",
                     two.stdout.splitlines()[0]), two.stdout  # fmt: skip
-    assert "log 1 [##############################] 0.25/0.25 MB" in two.stderr, two.stderr
+    assert "log 1 [##############################] 1.00/1.00 MB" in two.stderr, two.stderr
 
     latest = gcs(*url, "logs", "pull", "--out", str(tmp_path / "latest"))
     expect(latest, 0)
@@ -85,7 +85,7 @@ def test_list_and_pull_are_byte_exact(
 
     again = gcs(*url, "logs", "pull", "--all", "--out", str(out))
     expect(again, 0)
-    assert "log 1: " in again.stdout and "already complete (250000 bytes)" in again.stdout
+    assert "log 1: " in again.stdout and "already complete (1000000 bytes)" in again.stdout
 
 
 def test_bad_log_ids_are_named(vehicle: VehicleProcess) -> None:
