@@ -15,12 +15,14 @@ PX4 serve it:
   ``<file>.part.json`` (after the data it describes is on disk). The ranges still missing (lost
   datagrams) are requested again as soon as the last packet of the last request arrives (a
   vehicle answers requests in order), or when the stream goes quiet for GAP_QUIET_S (that
-  packet was lost too). Done when every
-  byte of the LOG_ENTRY size has arrived; the file is then checked against that size, synced
-  and renamed to its final name, and the sidecar removed. An interrupted or timed-out download
-  leaves the partial file and its sidecar: the same download later fetches only what is
-  missing, if the vehicle still lists a log of that id, size and time (otherwise it starts
-  over).
+  packet was lost too): then the holes behind the furthest byte received, which are lost for
+  sure, and after TAIL_QUIET_S of silence a short probe beyond it (asking again for data that
+  is only late would have the vehicle send it twice: requests are queued, not replaced). Done
+  when every byte of the LOG_ENTRY size has arrived; the file is then checked against that
+  size, synced and renamed to its final name, and the sidecar removed. An interrupted or
+  timed-out download leaves the partial file and its sidecar: the same download later fetches
+  only what is missing, if the vehicle still lists a log of that id, size and time (otherwise
+  it starts over).
 - **erase**: LOG_ERASE (the protocol has no answer), confirmed by listing again.
 - **end**: LOG_REQUEST_END, which lets a vehicle resume logging it paused for the transfer.
 
@@ -64,6 +66,11 @@ GAP_QUIET_S = 0.5
 MAX_GAP_REQUESTS = 64
 """At most this many ranges are requested at once (the first ones missing): a lossy link
 that left thousands of holes is mended over several rounds instead of flooding the vehicle."""
+TAIL_QUIET_S = 2.0
+"""Beyond the furthest byte received, data is asked for again only after this long without
+any (the vehicle may just be busy: a second request would have it all sent twice)."""
+TAIL_PROBE = 16 * DATA_CHUNK
+"""Bytes of that probe; once it is answered, the round is over and the rest is asked for."""
 SIDECAR_PERIOD_S = 1.0
 """The partial file is synced and the sidecar rewritten at least this often, so a killed
 download loses at most this much of what it received."""
@@ -424,17 +431,18 @@ def _fetch(
     """Request and store every missing byte of ``entry``; see :func:`download_log`."""
     size = entry.size
 
-    def request_missing() -> int:
-        """Request the first missing ranges; the end of the last one (the round's end)."""
-        if state.requests:
-            state.retries += len(ranges.missing(size)[:MAX_GAP_REQUESTS])
+    def request(wanted: list[tuple[int, int]]) -> int:
+        """Request ``wanted`` (the first MAX_GAP_REQUESTS); the end of the last (the round's
+        end), 0 if nothing was asked."""
         last = 0
-        for start, end in ranges.missing(size)[:MAX_GAP_REQUESTS]:
+        for start, end in wanted[:MAX_GAP_REQUESTS]:
             link.send(
                 mavlink2.MAVLink_log_request_data_message(
                     link.target_system, link.target_component, entry.id, start, end - start
                 )
             )
+            if state.requests:
+                state.retries += 1
             state.requests += 1
             last = end
         return last
@@ -442,7 +450,10 @@ def _fetch(
     with link.messages({"LOG_DATA"}, lambda m: int(m.id) == entry.id) as subscription:
         if ranges.total >= size:
             return
-        round_end = request_missing()
+        round_end = request(ranges.missing(size))
+        # End of the furthest byte received in this download: the vehicle answers in order,
+        # so a hole behind it was lost, while what lies beyond may still be on its way.
+        head = 0
         now = time.monotonic()
         last_data = now
         quiet_at = now + GAP_QUIET_S
@@ -467,13 +478,13 @@ def _fetch(
                 stream.seek(offset)
                 stream.write(bytes(message.data[: end - offset]))
                 ranges.add(offset, end)
-                # The vehicle answers requests in order: the last packet of the round's last
-                # request means the round is over, and what is still missing was lost.
+                head = max(head, end)
+                # The last packet of the round's last request: the round is over, and what is
+                # still missing was lost.
                 round_over = round_over or end == round_end
             state.received = ranges.total
             if round_over and ranges.total < size:
-                round_end = request_missing()
-                quiet_at = now + GAP_QUIET_S
+                round_end = request(ranges.missing(size))
             if batch:
                 last_data = now
                 quiet_at = now + GAP_QUIET_S
@@ -485,7 +496,8 @@ def _fetch(
                     _write_sidecar(sidecar, entry, ranges)
                     saved_at = now
                 continue
-            if now - last_data >= timeout:
+            silent = now - last_data
+            if silent >= timeout:
                 gaps = ranges.missing(size)
                 raise GcsTimeoutError(
                     f"LOG_DATA of log {entry.id} from {link.url}",
@@ -494,9 +506,23 @@ def _fetch(
                     f"from byte {gaps[0][0]}; the partial file is kept: the same download "
                     "again resumes it",
                 )
-            if now >= quiet_at:
-                round_end = request_missing()
-                quiet_at = now + GAP_QUIET_S
+            if now < quiet_at:
+                continue
+            missing = ranges.missing(size)
+            if head == 0:
+                wanted = missing  # nothing came at all: the requests themselves were lost
+            else:
+                # Holes behind the head are lost; the rest may only be late (a busy vehicle)
+                # and asking for it again would have it sent twice, so it is probed with a
+                # short request only after a long silence.
+                wanted = [(a, b) for a, b in missing if b <= head]
+                tail = [(a, b) for a, b in missing if b > head]
+                if tail and silent >= TAIL_QUIET_S:
+                    a, b = tail[0]
+                    wanted.append((a, min(b, a + TAIL_PROBE)))
+            if wanted:
+                round_end = request(wanted)
+            quiet_at = now + GAP_QUIET_S
 
 
 def erase_logs(link: MessageLink, timeout_s: float | None = None) -> list[LogEntry]:

@@ -117,6 +117,7 @@ def _quick_rounds(monkeypatch: pytest.MonkeyPatch) -> None:
     # The scripted vehicle answers at once: no need to wait out a real link's quiet time.
     monkeypatch.setattr(logs, "GAP_QUIET_S", 0.0)
     monkeypatch.setattr(logs, "LIST_QUIET_S", 0.0)
+    monkeypatch.setattr(logs, "TAIL_QUIET_S", 0.0)
 
 
 def blob(size: int, seed: int = 0) -> bytes:
