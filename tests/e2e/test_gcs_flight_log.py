@@ -5,8 +5,8 @@ plot`` draws every figure of that log and of the flight's session tlog.
 
 The flight (once per module): a 12 s piece of the paper's helix (``gcs mission helix``,
 cascaded SMC), RTL_ALT set to 12 before arming and to 11 in flight, a 30 % speed loss of
-motor 2 from 6 s after arming, AUTO entered disarmed and started by arming, LAND once the last
-waypoint is reached, disarmed on touchdown. The client records the session's tlog and asks for
+motor 2 from 6 s after arming, AUTO entered disarmed and started by arming, LAND three
+waypoints before the last, disarmed on touchdown. The client records the session's tlog and asks for
 the "SMC" DEBUG_FLOAT_ARRAY, so the tlog carries the controls and sliding surfaces too.
 
 Synchronisation is never a sleep: the client waits on the vehicle's own reports, inside
@@ -73,7 +73,9 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
             client.arm()  # arming in AUTO starts the mission
             client.wait_reached(4)
             client.set_param("RTL_ALT", RTL_ALT_DURING)
-            client.wait_reached(last_item)
+            # LAND before the last item: what a vehicle does at a mission's end by itself
+            # (ArduCopter: hold in LOITER) is not what this test is about.
+            client.wait_reached(last_item - 3)
             client.land()
             client.wait_disarmed()
         pulled = gcs(*url, "logs", "pull", "--latest", "--out", str(work / "pulled"))
