@@ -615,9 +615,16 @@ def write_heatmap(
 
     criterion = criterion or TrackingCriterion()
     count = len(grids)
-    figure, axes = plt.subplots(1, count, figsize=(4.6 * count, 4.2), squeeze=False)
+    columns = min(count, 2)
+    rows = -(-count // columns)
+    figure, axes = plt.subplots(
+        rows, columns, figsize=(4.4 * columns + 1.2, 4.0 * rows + 0.5), squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    for unused in axes.flat[count:]:
+        unused.set_visible(False)
     image = None
-    for axis, grid in zip(axes[0], grids, strict=True):
+    for axis, grid in zip(axes.flat, grids, strict=False):
         error = np.where(
             np.isfinite(grid.metrics[..., MT_MAX_POSITION_ERROR]),
             grid.metrics[..., MT_MAX_POSITION_ERROR],
@@ -649,7 +656,7 @@ def write_heatmap(
         axis.set_xlabel("motor 1 fault at 40 s (%)")
         axis.set_ylabel("motor 2 fault at 20 s (%)")
     if image is not None:
-        bar = figure.colorbar(image, ax=axes[0].tolist(), shrink=0.85)
+        bar = figure.colorbar(image, ax=axes.ravel().tolist(), shrink=0.85)
         bar.set_label(f"max distance from helix after {criterion.settle_s:g} s (m)")
     figure.suptitle(
         f"tracking error; red: pass boundary ({criterion.max_error_m:g} m, upright); x: fell",

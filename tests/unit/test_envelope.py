@@ -9,6 +9,7 @@ envelope of one scenario against direct flights (B = 1) at the found magnitude (
 (rotor headroom, per-channel authority) on figures worked by hand.
 """
 
+import json
 import math
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from firmware_sim.core.sim import (
     MT_UPRIGHT,
     new_metrics,
 )
-from gcs_tools import authority, envelope_cli
+from gcs_tools import authority, cli, envelope_cli
 from gcs_tools.cli import build_parser
 from gcs_tools.envelope import (
     FAULT_MODELS,
@@ -254,3 +255,44 @@ def test_cascaded_authority_adds_the_inner_proportional_part() -> None:
     values = authority.steady_authority(preset("table2", "cascaded"))
     assert abs(values[1] - 14.35) < 1e-9, f"cascaded Table 2 authority {values}"
     assert abs(values[0] - (15.0 + 1.0 * 16.0 * 4.0)) < 1e-9, f"z authority {values[0]}"
+
+
+# --- the command line ---------------------------------------------------------------------------
+
+
+def test_gcs_envelope_writes_table_json_and_heat_map(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    report, picture = tmp_path / "envelope.json", tmp_path / "envelope.png"
+    status = cli.main(
+        [
+            "envelope", "--controller", "regular", "--gains", "table2", "--scenario", "motor2",
+            "--duration", "25", "--json", str(report), "--heatmap", str(picture),
+            "--heatmap-steps", "3",
+        ]
+    )  # fmt: skip
+    printed = capsys.readouterr()
+    assert status == 0, f"gcs envelope exited {status}: {printed.err}"
+    (row,) = json.loads(report.read_text())["rows"]
+    assert row["controller"] == "regular" and row["scenario"] == "motor2", row
+    assert 0.147 <= row["tolerated"] < row["first_failure"] <= row["tolerated"] + 0.002, row
+    assert f"| regular | table2 | {100 * row['tolerated']:.1f} % |" in printed.out, printed.out
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", "the heat map is not a PNG"
+
+
+@pytest.mark.parametrize(
+    ("arguments", "named"),
+    [
+        (["--gains", "table7"], "table7"),
+        (["--max-error", "-1"], "-1"),
+        (["--scenario", "motor3"], "motor3"),
+        (["--gains", "missing.parm"], "missing.parm"),
+    ],
+)
+def test_gcs_envelope_rejects_bad_input_with_a_message(
+    arguments: list[str], named: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    status = cli.main(["envelope", *arguments])
+    err = capsys.readouterr().err
+    assert status in (cli.EXIT_USAGE, cli.EXIT_FAILED), f"exit {status} for {arguments}: {err}"
+    assert named in err, f"the message does not name {named!r}: {err}"
