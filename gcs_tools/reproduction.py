@@ -322,6 +322,21 @@ def render(
         "which fits the paper's remark that its results are 'the maximum fault value a passive "
         f"fault tolerant control SMC can handle'. Tuning under a fault (Table 6) {tuned} here."
     )
+    beyond = [
+        f"{g.controller} {g.label}, {s.title}"
+        for g in preset_gain_sets()
+        for s in SCENARIOS
+        if (b := scenario_bound(s, "speed", g.gains).authority) is not None
+        and (found[(g.controller, g.label, s.name, "speed")].tolerated or 0.0) > b + 0.002
+    ]
+    if beyond:
+        add(
+            "- **Above the authority bound**: "
+            + "; ".join(beyond)
+            + ". The regular SMC's integrator, or the cascaded SMC's outer loop asking for more "
+            "velocity while a position or angle error stands, adds command the bound does not "
+            "count (section 3's assumptions); none exceeds the headroom bound."
+        )
     add(
         "- **All motors (supply drop)**: every set flies the paper's 55 % (section 1); the "
         "envelope is the headroom bound whatever the controller, since the collective channel "
