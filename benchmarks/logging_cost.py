@@ -8,7 +8,9 @@
 2. **Compute** (for the record): ``FlightLoop.tick`` alone in this process on a recorded
    state (controller, metrics and, when on, the log's records and hand-off to the writer
    thread), with and without the logger; the floor is the tick without it. The zenoh round
-   trip is not in it, so this ratio is far above the flight's.
+   trip is not in it, so this ratio is far above the flight's. Their difference added to the
+   flight's tick without the log gives a third figure, the flight ratio estimated from
+   in-process times, which the load of other processes disturbs much less than wall time.
 
     .venv/bin/python -m benchmarks.logging_cost [--seconds 30] [--repeats 3]
 """
@@ -104,6 +106,12 @@ def main() -> int:
     print(
         f"compute tick (FlightLoop.tick in-process, {COMPUTE_TICKS} ticks): log on "
         f"{compute_on:.2f} µs, off {compute_off:.2f} µs: ratio {compute_on / compute_off:.2f}"
+    )
+    added = compute_on - compute_off
+    print(
+        f"estimated flight ratio: ({flight_off:.1f} + {added:.2f}) / {flight_off:.1f} = "
+        f"{(flight_off + added) / flight_off:.3f} (goal ≤ 1.05); against the best run without "
+        f"the log ({min(off):.1f} µs): {(min(off) + added) / min(off):.3f}"
     )
     return 0
 

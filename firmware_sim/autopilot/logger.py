@@ -210,63 +210,139 @@ def tick_layout() -> TickLayout:
     )
 
 
+WH_BUFFER = 0
+WH_TEMPLATE = 1
+WH_TEMPLATE_SIZE = 2
+WH_TABLE = 3
+WH_VALUES = 4
+WH_FACTORS = 5
+WH_INPUTS = 6
+WH_SCRATCH = 7
+WORK_HEADER_BYTES = 64
+"""The workspace starts with int64 slots ``WH_*``: the output buffer's size (the buffer
+follows the header), and the byte offsets of the template, its size, the table, the number of
+values, the factors, the tick inputs and the float32 scratch. Offsets are read at run time,
+not compiled in, because the layout comes from ``wire.dataflash`` (another file than the
+kernel's, which numba's cache would not watch)."""
+
+
+class TickWorkspace:
+    """Everything :func:`pack_tick_one` needs in one uint8 array (one argument to dispatch
+    instead of six), with numpy views of its parts."""
+
+    def __init__(self, layout: TickLayout, buffer_bytes: int) -> None:
+        n = layout.values
+        sections = [
+            ("buffer", buffer_bytes),
+            ("template", layout.template.size),
+            ("table", 8 * layout.table.size),
+            ("factors", 8 * n),
+            ("inputs", 8 * TICK_INPUT_SIZE),
+            ("scratch", 4 * (n + 2)),
+        ]
+        offsets: dict[str, int] = {}
+        at = WORK_HEADER_BYTES
+        for name, size in sections:
+            offsets[name] = at
+            at += (size + 7) // 8 * 8  # 8-byte aligned, for the int64 and float64 views
+        self.work = np.zeros(at, dtype=np.uint8)
+        header = self.work[:WORK_HEADER_BYTES].view(np.int64)
+        header[WH_BUFFER] = buffer_bytes
+        header[WH_TEMPLATE] = offsets["template"]
+        header[WH_TEMPLATE_SIZE] = layout.template.size
+        header[WH_TABLE] = offsets["table"]
+        header[WH_VALUES] = n
+        header[WH_FACTORS] = offsets["factors"]
+        header[WH_INPUTS] = offsets["inputs"]
+        header[WH_SCRATCH] = offsets["scratch"]
+        self.buffer = self.work[WORK_HEADER_BYTES : WORK_HEADER_BYTES + buffer_bytes]
+        self._place(offsets["template"], layout.template)
+        self._place(offsets["table"], layout.table.ravel().view(np.uint8))
+        self._place(offsets["factors"], layout.factors.view(np.uint8))
+        start = offsets["inputs"]
+        self.inputs = self.work[start : start + 8 * TICK_INPUT_SIZE].view(np.float64)
+        self.tick_bytes = int(layout.template.size)
+
+    def _place(self, at: int, data: npt.NDArray[np.uint8]) -> None:
+        self.work[at : at + data.size] = data
+
+
 @kernel
 def pack_tick_one(
-    out: npt.NDArray[np.uint8],
+    work: npt.NDArray[np.uint8],
     start: int,
-    template: npt.NDArray[np.uint8],
-    table: npt.NDArray[np.int64],
-    factors: FloatArray,
     time_us: int,
-    inputs: FloatArray,
     state: FloatArray,
     setpoint: FloatArray,
     control: FloatArray,
     plant: FloatArray,
     faults: FloatArray,
     memory: FloatArray,
-    timing: FloatArray,
-    scratch: npt.NDArray[np.float32],
+    duration_us: float,
+    jitter_us: float,
+    overruns: float,
+    stale: float,
+    motors: float,
 ) -> tuple[int, bool]:
-    """Write one tick's records into ``out`` from ``start``: returns where they end and whether
-    the active faults differ from the previous tick's.
+    """Write one tick's records into the workspace's buffer from ``start``: returns where they
+    end (-1 if they do not fit: hand the buffer off and call again) and whether the active
+    faults differ from the previous tick's.
 
-    ``inputs`` (TICK_INPUT_SIZE,) receives the record row, the memory and the timing; values go
-    out as little-endian float32 through ``scratch``, float32 (values + 2,), whose last two
-    slots carry the time. Few arguments on purpose: each costs ~0.1 µs of dispatch.
+    The tick inputs (TICK_INPUT_SIZE,) receive the record row, the memory and the timing;
+    values go out as little-endian float32 through the scratch, whose last two slots carry the
+    time. Few arguments on purpose: each costs ~0.1 µs of dispatch.
     """
+    header = work[:WORK_HEADER_BYTES].view(np.int64)
+    size = header[WH_TEMPLATE_SIZE]
+    if start + size > header[WH_BUFFER]:
+        return -1, False
+    count = header[WH_VALUES]
+    at = header[WH_TABLE]
+    table = work[at : at + 32 * count].view(np.int64)
+    at = header[WH_FACTORS]
+    factors = work[at : at + 8 * count].view(np.float64)
+    at = header[WH_INPUTS]
+    inputs = work[at : at + 8 * TICK_INPUT_SIZE].view(np.float64)
+    at = header[WH_SCRATCH]
+    scratch = work[at : at + 4 * (count + 2)].view(np.float32)
+    at = header[WH_TEMPLATE]
+    out = work[WORK_HEADER_BYTES + start : WORK_HEADER_BYTES + start + size]
+    out[:] = work[at : at + size]
     fill_record_one(inputs[:RECORD_SIZE], time_us * 1e-6, state, setpoint, control, plant, faults)
     for i in range(MEMORY_SIZE):
         inputs[TI_MEMORY + i] = memory[i]
-    for i in range(TIMING_SIZE):
-        inputs[TI_DURATION + i] = timing[i]
+    inputs[TI_DURATION] = duration_us
+    inputs[TI_JITTER] = jitter_us
+    inputs[TI_OVERRUNS] = overruns
+    inputs[TI_STALE] = stale
+    inputs[TI_MOTORS] = motors
     changed = False
     for i in range(ACTIVE_SIZE):
         if inputs[TI_FAULTS_SEEN + i] != faults[i]:
             changed = True
-    size = template.size
-    out[start : start + size] = template
-    count = factors.size
+    sources = T_SOURCE * count
+    wraps = T_WRAP * count
     for i in range(count):
-        value = inputs[table[T_SOURCE, i]] * factors[i]
-        if table[T_WRAP, i] != 0:
+        value = inputs[table[sources + i]] * factors[i]
+        if table[wraps + i] != 0:
             value = value % 360.0
         scratch[i] = value
     words = scratch.view(np.uint32)
     words[count] = time_us & 0xFFFFFFFF
     words[count + 1] = time_us >> 32
     raw = scratch.view(np.uint8)
+    offsets = T_FLOAT_OFFSET * count
     for i in range(count):
-        at = start + table[T_FLOAT_OFFSET, i]
+        place = table[offsets + i]
         for b in range(4):
-            out[at + b] = raw[4 * i + b]
-    for r in range(table.shape[1]):
-        offset = table[T_TIME_OFFSET, r]
-        if offset < 0:
+            out[place + b] = raw[4 * i + b]
+    times = T_TIME_OFFSET * count
+    for r in range(count):
+        place = table[times + r]
+        if place < 0:
             break
-        at = start + offset
         for b in range(8):
-            out[at + b] = raw[4 * count + b]
+            out[place + b] = raw[4 * count + b]
     return start + size, changed
 
 
@@ -492,7 +568,7 @@ class LogHeader:
     sim_rate_hz: int
 
 
-_MOTOR_CODES = {"stopped": 0, "idle": 1, "flying": 2}
+_MOTOR_CODES = {"stopped": 0.0, "idle": 1.0, "flying": 2.0}
 _FAULT_KINDS = ["speed"] * MOTOR_COUNT + ["thrust"] * MOTOR_COUNT + ["supply"]
 _FAULT_MOTORS = [*range(1, MOTOR_COUNT + 1), *range(1, MOTOR_COUNT + 1), 0]
 
@@ -516,13 +592,10 @@ class OnboardLogger:
         self.writer = LogWriter(directory, queue_limit_bytes)
         self.layout = tick_layout()
         self._wall_clock = wall_clock
-        self._buffer = np.zeros(BUFFER_BYTES, dtype=np.uint8)
+        self.workspace = TickWorkspace(self.layout, BUFFER_BYTES)
+        self._buffer = self.workspace.buffer
         self._used = 0
         self._handoff_at = wall_clock()
-        self._inputs = np.zeros(TICK_INPUT_SIZE)
-        self._timing = np.zeros(TIMING_SIZE)
-        self._scratch = np.zeros(self.layout.values + 2, dtype=np.float32)
-        self._tick_bytes = int(self.layout.template.size)
         self._open = False
         self._closing = False
         self._flight = False
@@ -540,9 +613,9 @@ class OnboardLogger:
 
     def _warm_up(self) -> None:
         """Compile (or load) the packing kernel now, not inside the first lockstep tick."""
-        zeros = np.zeros(12)
-        self._pack(0, zeros, np.zeros(10), np.zeros(31), np.zeros(9), np.zeros(9), np.zeros(8))
-        self._used = 0
+        zeros = np.zeros(31)
+        pack_tick_one(self.workspace.work, 0, 0, zeros[:12], zeros[:10], zeros, zeros[:9],
+                      zeros[:9], zeros[:8], 0.0, 0.0, 0.0, 0.0, 0.0)  # fmt: skip
 
     # -- per tick ---------------------------------------------------------------------------
 
@@ -574,53 +647,25 @@ class OnboardLogger:
             if time_us < self._next_disarmed_us:
                 return
             self._next_disarmed_us = time_us + DISARMED_PERIOD_US
-        timing = self._timing
-        timing[0] = duration_us
-        timing[1] = jitter_us
-        timing[2] = overruns
-        timing[3] = 1.0 if stale else 0.0
-        timing[4] = _MOTOR_CODES[motors]
-        if self._used + self._tick_bytes > BUFFER_BYTES:
+        # One type per argument (floats), so that one compiled specialization serves.
+        work = self.workspace.work
+        timing = (float(duration_us), float(jitter_us), float(overruns), 1.0 if stale else 0.0,
+                  _MOTOR_CODES[motors])  # fmt: skip
+        end, changed = pack_tick_one(work, self._used, time_us, state, setpoint, control,
+                                     plant_output, active_faults, memory, *timing)  # fmt: skip
+        if end < 0:  # the buffer is full
             self._handoff()
-        if self._pack(time_us, state, setpoint, control, plant_output, active_faults, memory):
+            end, changed = pack_tick_one(work, 0, time_us, state, setpoint, control,
+                                         plant_output, active_faults, memory, *timing)  # fmt: skip
+        self._used = end
+        if changed:
             self._fault_onsets(time_us, active_faults)
         self._ticks += 1
         if self._wall_clock() - self._handoff_at >= HANDOFF_S:
             self._handoff()
 
-    def _pack(
-        self,
-        time_us: int,
-        state: FloatArray,
-        setpoint: FloatArray,
-        control: FloatArray,
-        plant_output: FloatArray,
-        active_faults: FloatArray,
-        memory: FloatArray,
-    ) -> bool:
-        """Pack one tick; True if the active faults changed since the last one."""
-        layout = self.layout
-        self._used, changed = pack_tick_one(
-            self._buffer,
-            self._used,
-            layout.template,
-            layout.table,
-            layout.factors,
-            time_us,
-            self._inputs,
-            state,
-            setpoint,
-            control,
-            plant_output,
-            active_faults,
-            memory,
-            self._timing,
-            self._scratch,
-        )
-        return changed
-
     def _fault_onsets(self, time_us: int, active: FloatArray) -> None:
-        seen = self._inputs[TI_FAULTS_SEEN : TI_FAULTS_SEEN + ACTIVE_SIZE]
+        seen = self.workspace.inputs[TI_FAULTS_SEEN : TI_FAULTS_SEEN + ACTIVE_SIZE]
         for slot, (old, new) in enumerate(zip(seen, active, strict=True)):
             if old != new:
                 state = dataflash.FAULT_ACTIVE if new > 0 else dataflash.FAULT_ENDED

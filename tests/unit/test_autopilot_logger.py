@@ -16,6 +16,7 @@ from firmware_sim.autopilot.logger import (
     LogHeader,
     LogWriter,
     OnboardLogger,
+    TickWorkspace,
     pack_tick_one,
     tick_layout,
 )
@@ -41,16 +42,12 @@ def _arrays(seed: int = 3) -> dict[str, np.ndarray]:
 
 
 def _pack(arrays: dict[str, np.ndarray], time_us: int, timing: np.ndarray) -> bytes:
-    layout = tick_layout()
-    out = np.zeros(4096, dtype=np.uint8)
-    inputs = np.zeros(200)
-    scratch = np.zeros(layout.values + 2, dtype=np.float32)
+    workspace = TickWorkspace(tick_layout(), 4096)
     end, _changed = pack_tick_one(
-        out, 0, layout.template, layout.table, layout.factors, time_us, inputs,
-        arrays["state"], arrays["setpoint"], arrays["control"], arrays["plant"],
-        arrays["faults"], arrays["memory"], timing, scratch,
+        workspace.work, 0, time_us, arrays["state"], arrays["setpoint"], arrays["control"],
+        arrays["plant"], arrays["faults"], arrays["memory"], *(float(t) for t in timing),
     )  # fmt: skip
-    return out[:end].tobytes()
+    return workspace.buffer[:end].tobytes()
 
 
 def test_packed_tick_equals_the_schema_encoding_of_the_documented_sources() -> None:
@@ -236,3 +233,13 @@ def test_mission_progress_and_statustext_reach_the_log(tmp_path: Path) -> None:
         (2500, 1, 2, 22, 0.0, 0.0, 0.0, 5.0, 3),
         (5000, 2, 2, 16, 2.0, 47.001, 8.002, 10.0, 3),
     ], cmd
+
+
+def test_ticks_that_overflow_the_buffer_are_all_logged_in_order(tmp_path: Path) -> None:
+    logger, _clock = _logger(tmp_path, {"A_PARAM": 1.0})  # the clock never forces a hand-off
+    for tick in range(1000):  # 422 bytes a tick: the 64 KiB buffer fills six times
+        _tick(logger, tick * 2500, "flying")
+    logger.stop()
+    log = read_log((tmp_path / "logs" / "00000001.BIN").read_bytes())
+    assert [m["TimeUS"] for m in log.named("TICK")] == [t * 2500 for t in range(1000)]
+    assert len(log.named("SMC")) == 4000 and log.torn_tail_bytes == 0
