@@ -14,7 +14,8 @@ How it works:
 
 - ``mavutil`` opens the link (``tcp:H:P``, ``udpout:H:P``, ``udpin:H:P``, ``udp:H:P``); the
   client frames and parses with its own MAVLink 2 ``ardupilotmega`` codec, so it neither
-  depends on nor changes ``mavutil``'s process-wide dialect.
+  depends on nor changes ``mavutil``'s process-wide dialect (:mod:`gcs_tools.framing` splits
+  the frames and decodes LOG_DATA itself, the one message that comes by the ten thousand).
 - One reader thread receives everything. It keeps the latest :class:`Telemetry` snapshot,
   reassembles chunked STATUSTEXT, and hands every message to the waiters that asked for it
   (a waiter subscribes *before* it sends its request, so no answer can slip past). Nothing
@@ -77,6 +78,7 @@ from gcs_tools.errors import (
     ParameterNotFoundError,
     ParameterRejectedError,
 )
+from gcs_tools.framing import FrameReader
 from gcs_tools.logs import LogEntry
 from gcs_tools.missions import CMD_WAYPOINT, FRAME_GLOBAL, Mission, Waypoint
 from gcs_tools.tlog import TlogWriter, open_tlog
@@ -603,6 +605,7 @@ class Vehicle:
         self._socket: socket.socket = connection.port
         self._codec = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self._codec.robust_parsing = True
+        self._frames = FrameReader(self._codec)
         self._send_lock = threading.Lock()
         self._condition = threading.Condition()
         self._telemetry = Telemetry()
@@ -1776,13 +1779,7 @@ class Vehicle:
             if data is None:
                 self._lose("the vehicle closed the connection")
                 return
-            messages: list[Message] = []
-            if data:
-                try:
-                    messages = self._codec.parse_buffer(data) or []
-                except Exception:  # hostile bytes: pymavlink may raise anything; resync
-                    self._codec.buf = bytearray()
-                    self._codec.buf_index = 0
+            messages: list[Message] = self._frames.feed(data) if data else []
             if self.tlog is not None:
                 for message in messages:
                     if message.get_type() != "BAD_DATA":
