@@ -71,6 +71,7 @@ from firmware_sim.core.state import (
     S_YAW_RATE,
     S_Z,
 )
+from firmware_sim.mavlink import frames
 from firmware_sim.wire import dataflash
 from firmware_sim.wire.dataflash import SCHEMA, TICK_MESSAGES
 
@@ -87,6 +88,8 @@ PRUNE_S = 5.0
 DISARMED_PERIOD_US = 100_000
 """While disarmed (the boot log), one tick in 100 ms of vehicle time is logged: 10 Hz instead
 of 400 Hz, so that a vehicle waiting on the ground does not fill the disk (170 kB a second)."""
+POSITION_PERIOD_US = 100_000
+"""POS (latitude, longitude) records: 10 Hz of vehicle time, for map views."""
 BUFFER_BYTES = 64 * 1024
 """The loop's encode buffer; handed off when less than one tick and a large event fit."""
 
@@ -584,7 +587,10 @@ class OnboardLogger:
         header: LogHeader,
         queue_limit_bytes: int,
         wall_clock: Callable[[], float] = time.monotonic,
+        home: tuple[tuple[float, float, float], FloatArray] | None = None,
     ) -> None:
+        """``home``: (latitude °, longitude °, altitude m) and its world position (m), for the
+        POS records; None writes none."""
         self.directory = directory
         self.parameters = parameters
         self.defaults = dict(defaults)
@@ -592,6 +598,8 @@ class OnboardLogger:
         self.writer = LogWriter(directory, queue_limit_bytes)
         self.layout = tick_layout()
         self._wall_clock = wall_clock
+        self._home = None if home is None else (frames.Home(*home[0]), np.asarray(home[1]))
+        self._next_position_us = 0
         self.workspace = TickWorkspace(self.layout, BUFFER_BYTES)
         self._buffer = self.workspace.buffer
         self._used = 0
@@ -660,9 +668,21 @@ class OnboardLogger:
         self._used = end
         if changed:
             self._fault_onsets(time_us, active_faults)
+        if self._home is not None and time_us >= self._next_position_us:
+            self._next_position_us = time_us + POSITION_PERIOD_US
+            self._position(time_us, state)
         self._ticks += 1
         if self._wall_clock() - self._handoff_at >= HANDOFF_S:
             self._handoff()
+
+    def _position(self, time_us: int, state: FloatArray) -> None:
+        """POS: as GLOBAL_POSITION_INT places the vehicle (NED offset from home)."""
+        assert self._home is not None
+        home, home_world = self._home
+        offset = frames.ned_from_world(state[S_X : S_Z + 1] - home_world)
+        lat, lon, alt = frames.global_from_ned(home, offset)
+        above_home = float(state[S_Z] - home_world[2])
+        self._event("POS", time_us, lat, lon, alt, above_home, above_home)
 
     def _fault_onsets(self, time_us: int, active: FloatArray) -> None:
         seen = self.workspace.inputs[TI_FAULTS_SEEN : TI_FAULTS_SEEN + ACTIVE_SIZE]

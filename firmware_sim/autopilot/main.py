@@ -350,7 +350,10 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
 
 
 def _onboard_logger(
-    arguments: argparse.Namespace, store: ParameterStore, config: FlightConfig
+    arguments: argparse.Namespace,
+    store: ParameterStore,
+    config: FlightConfig,
+    home: tuple[tuple[float, float, float], FloatArray],
 ) -> OnboardLogger | None:
     """The onboard logger the parameters ask for (LOG_*), subscribed to parameter changes."""
     if int(store.get("LOG_BACKEND_TYPE")) == 0 or arguments.log_dir == "none":
@@ -365,6 +368,7 @@ def _onboard_logger(
         {spec.name: spec.default for spec in PARAMETERS},
         LogHeader(__version__, config.lockstep, config.loop_rate_hz, config.sim_rate_hz),
         int(store.get("LOG_FILE_BUFSIZE")) * 1_000_000,
+        home=home,
     )
     store.subscribe(lambda name, value: logger.parameter(name, float(value)))
     return logger
@@ -405,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
-        logger = _onboard_logger(arguments, store, config)
+        logger = _onboard_logger(arguments, store, config, (home, np.asarray(start)))
         home_world = np.asarray(start, dtype=np.float64)
         vehicle: Commander | ScriptedControl
         source: SetpointSource

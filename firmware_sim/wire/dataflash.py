@@ -27,6 +27,9 @@ Events (written when they happen):
 - ``FLT``  TimeUS, Motor (1-4; 0 all motors), Kind (speed, thrust, supply), Mag (0-1),
   Start (s of vehicle time), State (0 scheduled by the firmware, 1 active in the plant,
   2 ended in the plant): a fault as scheduled, and its onset and end as the plant reports them.
+- ``POS``  TimeUS, Lat, Lng, Alt, RelHomeAlt, RelOriginAlt: ArduPilot's position record
+  (degrees, m above sea level, m above home), at 10 Hz of vehicle time, so that map views
+  (UAV Log Viewer, MAVExplorer) show the path; the same conversion as GLOBAL_POSITION_INT.
 
 Per control tick, in this order:
 
@@ -124,8 +127,9 @@ UNITS: Final[Mapping[str, str]] = {
 }
 """UNIT records: ArduPilot's unit ids, and 'T' (N·m, which ArduPilot has no id for)."""
 
-MULTIPLIERS: Final[Mapping[str, float]] = {"-": 0.0, "0": 1.0, "F": 1e-6}
-"""MULT records: '-' no multiplier (strings, counts), '0' ×1, 'F' ×1e-6 (µs → s)."""
+MULTIPLIERS: Final[Mapping[str, float]] = {"-": 0.0, "0": 1.0, "F": 1e-6, "G": 1e-7}
+"""MULT records: '-' no multiplier (strings, counts), '0' ×1, 'F' ×1e-6 (µs → s), 'G' ×1e-7
+(degE7 of the 'L' format)."""
 
 
 class DataFlashError(FcsimError, ValueError):
@@ -226,6 +230,7 @@ SCHEMA: Final = _declare(
     ),
     _m("ARM", 6, "QBIBB", "TimeUS,ArmState,ArmChecks,Forced,Method", "s----", "F----"),
     _m("FLT", 7, "QBNffB", "TimeUS,Motor,Kind,Mag,Start,State", "s#--s-", "F---0-"),
+    _m("POS", 8, "QLLfff", "TimeUS,Lat,Lng,Alt,RelHomeAlt,RelOriginAlt", "sDUmmm", "FGG000"),
     # Per control tick.
     _m("ATT", 10, "Qffffff", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw", "sdddddd", "F000000"),
     _m("EUL", 11, "Qfffffffff", "TimeUS,R,P,Y,DR,DP,DY,RR,PR,YR", "srrrrrrEEE", "F000000000"),

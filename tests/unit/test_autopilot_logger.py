@@ -243,3 +243,22 @@ def test_ticks_that_overflow_the_buffer_are_all_logged_in_order(tmp_path: Path) 
     log = read_log((tmp_path / "logs" / "00000001.BIN").read_bytes())
     assert [m["TimeUS"] for m in log.named("TICK")] == [t * 2500 for t in range(1000)]
     assert len(log.named("SMC")) == 4000 and log.torn_tail_bytes == 0
+
+
+def test_position_records_place_the_vehicle_as_global_position_int_does(tmp_path: Path) -> None:
+    clock = FakeClock()
+    home_world = np.array([1.0, 2.0, 0.0])
+    logger = OnboardLogger(LogDirectory(tmp_path / "logs", 10**9), lambda: {}, {}, HEADER, 10**7,
+                           clock, home=((47.0, 8.0, 400.0), home_world))  # fmt: skip
+    state = np.zeros(12)
+    state[0:3] = [11.0, 2.0, 5.0]  # 10 m north of home, 5 m up
+    for tick in range(80):  # 0.2 s at 400 Hz: POS at 0 and 100 ms
+        logger.tick(tick * 2500, state, np.zeros(10), np.zeros(31), np.zeros(9), np.zeros(9),
+                    np.zeros(8), 1.0, 0, 0, False, "flying")  # fmt: skip
+    logger.stop()
+    positions = read_log((tmp_path / "logs" / "00000001.BIN").read_bytes()).named("POS")
+    assert [p["TimeUS"] for p in positions] == [0, 100_000]
+    north_deg = math.degrees(10.0 / 6378137.0)
+    assert positions[0]["Lat"] == pytest.approx(47.0 + north_deg, abs=2e-7)
+    assert positions[0]["Lng"] == pytest.approx(8.0, abs=2e-7)
+    assert (positions[0]["Alt"], positions[0]["RelHomeAlt"]) == (405.0, 5.0)
