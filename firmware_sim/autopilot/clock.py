@@ -10,13 +10,37 @@ and punctuality on this kind of machine, where a sleeping thread wakes up to ~1 
 ``sleep`` (no CPU, late wakes), ``spin`` (a busy core, ~µs punctual), or ``hybrid`` (sleep
 until ``spin_margin`` before the deadline, then spin).
 
+The pacer's wait is also where idle work runs (:class:`IdleWork`, the MAVLink endpoint): given
+one, it waits for the work's input instead of sleeping, and runs the work as input arrives
+and while it has output pending, until ``idle_margin`` before the deadline; from there on it
+waits as above. So a ground station's requests are answered within microseconds instead of
+at the next tick, and a tick starts as punctually as before: the margin is more than the
+hybrid spin margin, and more than one piece of the work takes.
+
 Must not import: ``firmware_sim.plant``.
 """
 
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 WAIT_METHODS = ("sleep", "hybrid", "spin")
+IDLE_MARGIN_US = 500
+"""Idle work starts nothing this close to a deadline: above the hybrid spin margin (so the
+late wake of a wait for input falls where a sleep's would) plus a message handler's time."""
+
+
+class IdleWork(Protocol):
+    """Work done between ticks as input arrives (the MAVLink endpoint)."""
+
+    def wait_input(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (0: not at all) for input; True if there is some."""
+        ...
+
+    def serve_idle(self, deadline_ns: int) -> bool:
+        """Do what input and queued output ask, starting nothing once ``time.monotonic_ns()``
+        reaches ``deadline_ns``; True while work is left that needs no new input."""
+        ...
 
 
 class Clock:
@@ -64,6 +88,7 @@ class Pacer:
         method: str = "hybrid",
         spin_margin_us: int = 300,
         keep_samples: int = 1_000_000,
+        idle_margin_us: int = IDLE_MARGIN_US,
     ) -> None:
         if method not in WAIT_METHODS:
             raise ValueError(f"wait method {method!r} is not one of {', '.join(WAIT_METHODS)}")
@@ -72,16 +97,18 @@ class Pacer:
         self.period_ns = period_us * 1000
         self.method = method
         self.spin_margin_ns = spin_margin_us * 1000
+        self.idle_margin_ns = idle_margin_us * 1000
         self.keep_samples = keep_samples
         self.stats = PacerStats()
         self._next_ns = time.monotonic_ns() + self.period_ns
 
-    def wait(self) -> int:
-        """Block until the next deadline; returns how late the tick starts, in µs.
+    def wait(self, idle: IdleWork | None = None) -> int:
+        """Block until the next deadline, doing ``idle`` work meanwhile; returns how late the
+        tick starts, in µs.
 
         Call it once per tick, after the tick's work. A tick whose work overran the next
-        deadline counts as an overrun; if it overran by whole periods, those deadlines are
-        skipped (counted) rather than run back to back.
+        deadline counts as an overrun (and gets no idle work); if it overran by whole periods,
+        those deadlines are skipped (counted) rather than run back to back.
         """
         now = time.monotonic_ns()
         if now > self._next_ns:
@@ -91,6 +118,8 @@ class Pacer:
                 self.stats.skipped += behind
                 self._next_ns += behind * self.period_ns
         else:
+            if idle is not None:
+                self._serve_until(idle, self._next_ns - self.idle_margin_ns)
             self._sleep_until(self._next_ns)
         started = time.monotonic_ns()
         error_us = (started - self._next_ns) // 1000
@@ -98,6 +127,18 @@ class Pacer:
             self.stats.start_errors_us.append(error_us)
         self._next_ns += self.period_ns
         return error_us
+
+    def _serve_until(self, idle: IdleWork, end_ns: int) -> None:
+        """Run ``idle`` as its input comes and while it has work left, until ``end_ns``."""
+        clock = time.monotonic_ns
+        pending = False
+        while (now := clock()) < end_ns:
+            if not pending:
+                # A busy-waiting pacer only looks; the others block until input or the end.
+                timeout_s = 0.0 if self.method == "spin" else (end_ns - now) / 1e9
+                if not idle.wait_input(timeout_s):
+                    continue
+            pending = idle.serve_idle(end_ns)
 
     def _sleep_until(self, deadline_ns: int) -> None:
         if self.method != "spin":

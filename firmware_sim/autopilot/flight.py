@@ -17,6 +17,15 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
    is due: its work never delays a motor command, in lockstep it overlaps the plant's
    integration, and what it changes takes effect at the next tick's boundary.
 
+Between ticks, the loop is also the one place that decides when the MAVLink endpoint serves
+requests (its :class:`~firmware_sim.autopilot.clock.IdleWork`, ``idle``): in realtime the
+pacer's wait for the next deadline waits for MAVLink input instead of sleeping and serves it
+as it comes, until ``IDLE_MARGIN_US`` before the deadline; in lockstep, where a tick has no
+idle time (the loop blocks on the plant's answer), it serves what arrived during that wait as
+soon as the answer is in, before the next tick, for at most ``LOCKSTEP_IDLE_BUDGET_US``. A
+request/response transfer (mission items) so advances many steps per tick instead of one.
+Everything it changes still lands between two ticks.
+
 Must not import: ``firmware_sim.plant``.
 """
 
@@ -28,7 +37,7 @@ from typing import Protocol
 
 import numpy as np
 
-from firmware_sim.autopilot.clock import Clock, Pacer
+from firmware_sim.autopilot.clock import Clock, IdleWork, Pacer
 from firmware_sim.autopilot.commander import Motors
 from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
@@ -46,6 +55,11 @@ from firmware_sim.parameters.controller import controller_gains
 from firmware_sim.parameters.store import ParameterStore
 
 log = logging.getLogger("firmware")
+
+LOCKSTEP_IDLE_BUDGET_US = 200
+"""Lockstep: wall time the MAVLink endpoint may take at a tick boundary beyond its per-tick
+service (about half a lockstep tick), so that a flood of requests slows simulated time by at
+most that much per tick."""
 
 
 class SetpointSource(Protocol):
@@ -150,12 +164,14 @@ class FlightLoop:
         observer: TickObserver | None = None,
         recorder: RunRecorder | None = None,
         logger: OnboardLogger | None = None,
+        idle: IdleWork | None = None,
     ) -> None:
         self.config = config
         self.link = link
         self.store = store
         self.source = source
         self.observer = observer
+        self.idle = idle
         self.recorder = recorder
         self.logger = logger
         self.clock = Clock(simulated=config.lockstep)
@@ -227,8 +243,10 @@ class FlightLoop:
                 self.observer.on_tick(self, sample, time_us, True)
             sample = self.link.receive_state(tick + 1, self.config.plant_timeout_s)
             tick += 1
+            if self.idle is not None:
+                self.idle.serve_idle(time.monotonic_ns() + LOCKSTEP_IDLE_BUDGET_US * 1000)
             if pacer is not None:
-                pacer.wait()
+                pacer.wait(self.idle)
         return FlightSummary(
             self.metrics, tick, time.perf_counter() - started, time.process_time() - cpu_started
         )
@@ -243,7 +261,7 @@ class FlightLoop:
         stale = 0
         tick = 0
         while (limit is None or tick < limit) and not should_stop():
-            self.tick_jitter_us = pacer.wait()
+            self.tick_jitter_us = pacer.wait(self.idle)
             self.overruns = pacer.stats.overruns
             time_us = self.clock.now_us()
             newest = self.link.latest_state()

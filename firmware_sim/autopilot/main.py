@@ -420,6 +420,7 @@ def main(argv: list[str] | None = None) -> int:
             vehicle = ScriptedControl()
             source = ScriptedReference(kind, params)
         observer = None
+        server = None
         if specs:
             links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")))
             mission_file = _mission_file(arguments)
@@ -463,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
             )
         recorder = RunRecorder() if arguments.out is not None else None
-        loop = FlightLoop(config, link, store, source, observer, recorder, logger)
+        loop = FlightLoop(config, link, store, source, observer, recorder, logger, idle=server)
         summary = loop.run(stop)
         _print_summary(summary, config, scripted=kind is not None)
         if recorder is not None and arguments.out is not None:

@@ -506,6 +506,14 @@ class MavlinkLinks:
 
     # --- receiving -----------------------------------------------------------------------
 
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable (a datagram,
+        TCP bytes or a connection to accept); True if one is. Reads nothing: :meth:`poll`
+        does. For a caller that waits for MAVLink input and something else in turn."""
+        if self._closed:
+            return False
+        return bool(self._selector.select(max(0.0, timeout_s)))
+
     def poll(self, timeout_s: float = 0.0) -> list[tuple[Peer, mavlink2.MAVLink_message]]:
         """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable, read all that
         is there, accept new TCP clients, and return the messages decoded, in arrival order.

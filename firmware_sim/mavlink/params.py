@@ -1,7 +1,8 @@
 """The MAVLink parameter protocol over the vehicle's parameter store.
 
-PARAM_REQUEST_LIST queues every index once for the requester, drained a budget at a time
-each tick so that a download never stalls the control loop; PARAM_REQUEST_READ answers by
+PARAM_REQUEST_LIST queues every index once for the requester, drained a budget at a time (an
+output pump of the server: each tick, and in the idle time between ticks) so that a download
+never stalls the control loop; PARAM_REQUEST_READ answers by
 name or index; PARAM_SET stores the value with the *stored* type (MAVProxy always sends
 REAL32), answers with PARAM_VALUE and broadcasts the change on every link. A rejected set
 (unknown name, out of range, not finite, not an integer for an integer parameter) keeps the
@@ -65,11 +66,12 @@ class ParameterService:
         """PARAM_VALUE messages still queued."""
         return len(self._queue)
 
-    def pump(self, budget: int) -> None:
-        """Send up to ``budget`` queued PARAM_VALUE messages."""
+    def pump(self, budget: int) -> bool:
+        """Send up to ``budget`` queued PARAM_VALUE messages; True while more are queued."""
         for _ in range(min(budget, len(self._queue))):
             peer, index = self._queue.popleft()
             self._send(self.value_message(index), peer)
+        return bool(self._queue)
 
     def handle_param_request_list(self, peer: Peer, message: mavlink.MAVLink_message) -> None:
         self.queue_all(peer)

@@ -1,11 +1,25 @@
-"""The vehicle's MAVLink endpoint: dispatch, heartbeat, streams, parameter download pacing.
+"""The vehicle's MAVLink endpoint: dispatch, heartbeat, streams, output pumps.
 
-The flight loop calls :meth:`MavlinkServer.service` once per tick with the vehicle's view:
-it reads whatever arrived on every link (non-blocking), hands each message to the
-``handle_<message_name>`` method of the service that owns it, sends the heartbeat and, to
-each link, the streams due on it in vehicle time, and sends a budget of queued parameter
-values. Because this all happens between two control ticks, a parameter change always takes
-effect at a tick boundary, and there is no second thread to compete with the control loop.
+Two entry points, both called by the flight loop between control ticks (never during one),
+so a parameter, command or mission change always takes effect at a tick boundary and there is
+no second thread to compete with the control loop:
+
+- :meth:`MavlinkServer.service`, once per tick with the vehicle's view: it reads whatever
+  arrived on every link (non-blocking), hands each message to the ``handle_<message_name>``
+  method of the service that owns it, sends the heartbeat and, to each link, the streams due
+  on it in vehicle time, repeats timed-out mission requests, and gives every output pump its
+  per-tick budget.
+- :meth:`MavlinkServer.serve_idle`, in the idle time before the next tick (the flight loop
+  decides when: see ``firmware_sim.autopilot.flight``): it reads and dispatches what arrived
+  and runs the output pumps, starting nothing after the deadline it is given, and says
+  whether output is still pending (so it wants to be called again without waiting for
+  input). :meth:`MavlinkServer.wait_input` waits for input in between. This is what lets a
+  request/response protocol (a mission transfer) advance many items per tick.
+
+An output pump is a queue of messages that a request started (the parameter list; a log
+download) and that goes out a budget at a time: ``pump(budget) -> bool`` sends at most
+``budget`` messages and returns whether more are queued. Register one with
+:meth:`MavlinkServer.add_pump`.
 
 Messages addressed to another system are dropped, as the spec says; an error while handling a
 message is logged and reported in STATUSTEXT, and never escapes into the control loop.
@@ -15,8 +29,9 @@ Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -41,10 +56,25 @@ log = logging.getLogger("mavlink")
 HEARTBEAT_INTERVAL_US = 1_000_000
 PARAM_BUDGET_PER_TICK = 8
 """PARAM_VALUE messages sent per tick: 3200 a second at 400 Hz (the whole table in tens of
-milliseconds) while a tick's MAVLink work stays a small part of its period."""
+milliseconds, even with no idle time) while a tick's MAVLink work stays a small part of its
+period."""
 LOG_BUDGET_PER_SERVICE = 32
-"""LOG_DATA packets sent per service call: 12800 a second (1.15 MB/s) at 400 Hz, about 100 µs
-of a tick's idle time; ``output_pending`` tells a caller with more idle time to call again."""
+"""LOG_DATA packets sent per tick: 12800 a second (1.15 MB/s) at 400 Hz, about 100 µs of a
+tick; more go out in the idle time between ticks."""
+IDLE_PUMP_BATCH = 4
+"""Messages each output pump sends per round in the idle time; the deadline is checked
+between rounds, so a round must stay well inside the idle margin (a PARAM_VALUE or LOG_DATA
+takes ~20 µs)."""
+
+
+class OutputPump(Protocol):
+    """Queued output sent a budget at a time (see the module docstring)."""
+
+    def __call__(self, budget: int) -> bool:
+        """Send at most ``budget`` queued messages; True while more are queued."""
+        ...
+
+
 STATUSTEXT_CHUNK = 50
 
 
@@ -105,12 +135,24 @@ class MavlinkServer:
                         service, attribute
                     )
         store.subscribe(lambda name, value: self.params.broadcast(name))
+        self._pumps: list[tuple[OutputPump, int]] = []
+        self._backlog: deque[tuple[Peer, Any]] = deque()
+        """Messages read but not yet dispatched when an idle call's deadline came."""
+        self.add_pump(self.params.pump, PARAM_BUDGET_PER_TICK)
+        if self.logs is not None:
+            self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE)
+
+    def add_pump(self, pump: OutputPump, per_tick: int) -> None:
+        """Run ``pump`` with ``per_tick`` messages each tick, and in rounds of
+        IDLE_PUMP_BATCH in the idle time (see the module docstring)."""
+        self._pumps.append((pump, per_tick))
 
     def service(self, view: VehicleView) -> None:
         """Once per tick: read and dispatch, then heartbeat, due streams, parameter values."""
         self.commands.view = view
-        for peer, message in self.links.poll(0.0):
-            self.dispatch(peer, message)
+        self._backlog.extend(self.links.poll(0.0))
+        while self._backlog:
+            self.dispatch(*self._backlog.popleft())
         self.missions.service()
         if view.time_us >= self._next_heartbeat_us:
             self.send(heartbeat_message(view))
@@ -120,9 +162,8 @@ class MavlinkServer:
         for message_id, peers in self.streams.due(self.links.peers, view.time_us).items():
             for message in BUILDERS[message_id](view):
                 self.links.send_to(message, peers)
-        self.params.pump(PARAM_BUDGET_PER_TICK)
-        if self.logs is not None:
-            self.logs.pump(LOG_BUDGET_PER_SERVICE)
+        for pump, budget in self._pumps:
+            pump(budget)
 
     def output_pending(self) -> bool:
         """Whether bulk output (log data) is waiting: a caller with idle time may call
@@ -130,8 +171,31 @@ class MavlinkServer:
         return self.logs is not None and self.logs.pending
 
     def pump_output(self) -> bool:
-        """Send one more budget of bulk output; True if more is pending."""
+        """Send one more per-tick budget of bulk output; True if more is pending."""
         return self.logs is not None and self.logs.pump(LOG_BUDGET_PER_SERVICE)
+
+    def wait_input(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` wall seconds for MAVLink input; True if some is there."""
+        return bool(self._backlog) or self.links.wait_readable(timeout_s)
+
+    def serve_idle(self, deadline_ns: int) -> bool:
+        """Between ticks: read and dispatch what arrived, then run the output pumps, starting
+        nothing once ``time.monotonic_ns()`` reaches ``deadline_ns``. Returns True while
+        something is left to do without new input (undispatched messages, queued output).
+
+        Each message handler and pump round is short (tens of µs), so the work ends at most
+        that long after the deadline; the caller leaves a margin for it."""
+        clock = time.monotonic_ns
+        if not self._backlog:
+            self._backlog.extend(self.links.poll(0.0))
+        while self._backlog:
+            if clock() >= deadline_ns:
+                return True
+            self.dispatch(*self._backlog.popleft())
+        pending = [pump for pump, _ in self._pumps]
+        while pending and clock() < deadline_ns:
+            pending = [pump for pump in pending if pump(IDLE_PUMP_BATCH)]
+        return bool(pending)
 
     def dispatch(self, peer: Peer, message: Any) -> None:
         """Hand one received message to its handler."""
