@@ -11,11 +11,12 @@ and punctuality on this kind of machine, where a sleeping thread wakes up to ~1 
 until ``spin_margin`` before the deadline, then spin).
 
 The pacer's wait is also where idle work runs (:class:`IdleWork`, the MAVLink endpoint): given
-one, it waits for the work's input instead of sleeping, and runs the work as input arrives
-and while it has output pending, until ``idle_margin`` before the deadline; from there on it
-waits as above. So a ground station's requests are answered within microseconds instead of
-at the next tick, and a tick starts as punctually as before: the margin is more than the
-hybrid spin margin, and more than one piece of the work takes.
+one, it waits for the work's input instead of sleeping (until the point where it would stop
+sleeping anyway), and runs the work as input arrives and while it has output pending,
+starting nothing within ``idle_margin`` of the deadline. So a ground station's requests are
+answered within microseconds instead of at the next tick, and a tick starts as punctually as
+before: the margin is more than the hybrid spin margin, and more than one piece of the work
+takes.
 
 Must not import: ``firmware_sim.plant``.
 """
@@ -119,7 +120,7 @@ class Pacer:
                 self._next_ns += behind * self.period_ns
         else:
             if idle is not None:
-                self._serve_until(idle, self._next_ns - self.idle_margin_ns)
+                self._serve_until(idle, self._next_ns)
             self._sleep_until(self._next_ns)
         started = time.monotonic_ns()
         error_us = (started - self._next_ns) // 1000
@@ -128,17 +129,29 @@ class Pacer:
         self._next_ns += self.period_ns
         return error_us
 
-    def _serve_until(self, idle: IdleWork, end_ns: int) -> None:
-        """Run ``idle`` as its input comes and while it has work left, until ``end_ns``."""
+    def _serve_until(self, idle: IdleWork, deadline_ns: int) -> None:
+        """Run ``idle`` as its input comes and while it has work left, starting nothing after
+        ``idle_margin`` before ``deadline_ns``. The wait for input ends where this method's
+        own sleep would (``spin_margin`` before the deadline for ``hybrid``), so it adds no
+        second, late-waking sleep; input that comes inside the margin waits for the tick."""
         clock = time.monotonic_ns
+        serve_end = deadline_ns - self.idle_margin_ns
+        if self.method == "hybrid":
+            wait_end = deadline_ns - self.spin_margin_ns
+        else:
+            wait_end = deadline_ns if self.method == "sleep" else serve_end
         pending = False
-        while (now := clock()) < end_ns:
+        while (now := clock()) < wait_end:
             if not pending:
                 # A busy-waiting pacer only looks; the others block until input or the end.
-                timeout_s = 0.0 if self.method == "spin" else (end_ns - now) / 1e9
+                timeout_s = 0.0 if self.method == "spin" else (wait_end - now) / 1e9
                 if not idle.wait_input(timeout_s):
                     continue
-            pending = idle.serve_idle(end_ns)
+                if clock() >= serve_end:
+                    return
+            pending = idle.serve_idle(serve_end)
+            if pending and clock() >= serve_end:
+                return
 
     def _sleep_until(self, deadline_ns: int) -> None:
         if self.method != "spin":

@@ -41,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import ipaddress
+import select
 import selectors
 import socket
 import struct
@@ -79,6 +80,8 @@ RESYNC_BUDGET_BYTES = 4096
 RECEIVE_BUFFER_BYTES = 65536
 """One UDP datagram at most; also the TCP read size."""
 TCP_BACKLOG = 16
+SELECT_FD_LIMIT = 1024
+"""FD_SETSIZE: select() cannot watch a descriptor number at or above it."""
 
 _SEND_FLAGS = getattr(socket, "MSG_NOSIGNAL", 0)
 """No SIGPIPE on a TCP peer that went away (Python ignores it anyway; belt and braces)."""
@@ -512,7 +515,15 @@ class MavlinkLinks:
         does. For a caller that waits for MAVLink input and something else in turn."""
         if self._closed:
             return False
-        return bool(self._selector.select(max(0.0, timeout_s)))
+        timeout_s = max(0.0, timeout_s)
+        descriptors = self.filenos()
+        if max(descriptors, default=0) < SELECT_FD_LIMIT:
+            # select() waits to the microsecond; epoll_wait() in whole milliseconds, which
+            # Python rounds up, so a wait that must end before the next tick would end up to
+            # 1 ms late (measured: ticks starting ~0.4 ms late at the median).
+            readable, _, _ = select.select(descriptors, [], [], timeout_s)
+            return bool(readable)
+        return bool(self._selector.select(timeout_s))
 
     def poll(self, timeout_s: float = 0.0) -> list[tuple[Peer, mavlink2.MAVLink_message]]:
         """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable, read all that

@@ -2,8 +2,8 @@
 
 A fake :class:`IdleWork` records every call. Checked: input that is there is served with the
 deadline ``IDLE_MARGIN_US`` before the tick's, pending output is served again without waiting
-for input, a wait for input never reaches past that deadline, and a tick that overran gets no
-idle work at all. No assertion is on how long anything took.
+for input, a wait for input never reaches past the point where the pacer would stop sleeping,
+and a tick that overran gets no idle work at all. No assertion is on how long anything took.
 """
 
 from __future__ import annotations
@@ -61,10 +61,11 @@ def test_input_is_served_with_the_deadline_a_margin_before_the_tick() -> None:
         f"serve_idle deadlines {idle.serves}, expected three at the tick's deadline minus "
         f"{IDLE_MARGIN_US} µs ({end_ns})"
     )
-    window_s = (end_ns - start_ns) / 1e9
+    # Waiting for input ends where the hybrid pacer would have stopped sleeping.
+    window_s = (deadline_ns - pacer.spin_margin_ns - start_ns) / 1e9
     longest = max(timeout for _, timeout in idle.waits)
     assert longest <= window_s, (
-        f"a wait for input of {longest:.6f} s, longer than the idle window {window_s:.6f} s"
+        f"a wait for input of {longest:.6f} s, past the hybrid sleep window {window_s:.6f} s"
     )
 
 
