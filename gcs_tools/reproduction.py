@@ -5,9 +5,11 @@ measured in this run with the flight core (``firmware_sim.core.sim.simulate``, t
 firmware and plant run; ``tests/e2e/test_envelope_firmware.py`` shows a lockstep flight gives
 the same metrics): the paper's fault-tolerance claims flown directly, the envelope of
 ``gcs envelope`` in both fault models, the analytic bounds of ``gcs_tools.authority``, the
-sensitivity to the pass criterion and to the anti-windup, and the step-test fitness of eqs
-(24)-(25) (``firmware_sim.core.fitness``) of the Table 2 and Table 6 gains. Each figure names
-the command that reproduces it alone.
+sensitivity to the pass criterion and to the anti-windup, the step-test fitness of eqs
+(24)-(25) (``firmware_sim.core.fitness``) of the Table 2 and Table 6 gains, and the envelope of
+gains the project's own ESA finds (``gcs tune``, seeded, fault-free and under the paper's 30 %
+motor-1 fault). Each figure names the command that reproduces it alone. It takes about 2
+minutes of CPU (wall time follows the machine's load).
 
     python -m gcs_tools.reproduction [--out docs/paper-reproduction.md] [--heatmap-steps 17]
 
@@ -48,6 +50,7 @@ from gcs_tools.envelope import (
     tracking_grid,
     write_heatmap,
 )
+from gcs_tools.tuning.tuner import TuneOptions, tune
 
 DEFAULT_OUT = Path("docs/paper-reproduction.md")
 COMMAND = "python -m gcs_tools.reproduction"
@@ -153,12 +156,55 @@ def envelope_command(fault_model: str, extra: str = "") -> str:
     )
 
 
+@dataclass(frozen=True)
+class TunedSet:
+    """Gains the project's own ESA found (``gcs tune``), and how they score."""
+
+    gain_set: GainSet
+    fault: str
+    """The fault tuned under (``parse_fault`` text), empty for none."""
+    seed: int
+    fitness: float
+    """Total step-test fitness the tuner reported for the result."""
+    start_fitness: float
+    """Total step-test fitness of its start set (Table 2)."""
+    wall_s: float
+
+
+TUNING_RUNS = (("regular", ""), ("cascaded", ""), ("regular", "motor1:speed:0.3"),
+               ("cascaded", "motor1:speed:0.3"))  # fmt: skip
+"""Section 5.2: each controller tuned fault-free and with 30 % speed loss on motor 1."""
+TUNING_SEED = 1
+
+
+def tune_sets() -> list[TunedSet]:
+    """Run ``gcs tune``'s search for each of ``TUNING_RUNS`` from Table 2, seeded."""
+    found = []
+    for controller, fault in TUNING_RUNS:
+        options = TuneOptions(controller=controller, faults=(parse_fault(fault),) if fault else ())
+        result = tune(preset("table2", controller), options, TUNING_SEED)
+        label = "esa" + ("-m1-30" if fault else "")
+        found.append(
+            TunedSet(
+                GainSet(label, result.gains),
+                fault,
+                TUNING_SEED,
+                float(result.fitness.total[0]),
+                float(result.start_fitness.total[0]),
+                result.wall_s,
+            )
+        )
+    return found
+
+
 def render(
     claims: list[tuple[Claim, np.ndarray]],
     table: EnvelopeTable,
     sensitivity: dict[float, EnvelopeTable],
     free_running: EnvelopeTable,
     fitness: dict[str, dict[tuple[str, str], tuple[np.ndarray, bool]]],
+    tuned: list[TunedSet],
+    tuned_table: EnvelopeTable,
     heatmap_name: str,
     steps: int,
     wall_s: float,
@@ -309,7 +355,7 @@ def render(
         "the regular SMC flies 40 % + 55 % (section 1, 'not the paper's' rows); its Table 6 "
         "claim (56 % + 57 %) fails under that reading too."
     )
-    tuned = (
+    tuned_verdict = (
         "raises it"
         if (cascaded6.tolerated or 0.0) > (cascaded2.tolerated or 0.0)
         else "does not raise it"
@@ -320,7 +366,8 @@ def render(
         "and 56 %, just under the rotors' headroom bound: its authority (table above) covers "
         "the demand up to or near the headroom, so the rotors' speed limit is what ends it, "
         "which fits the paper's remark that its results are 'the maximum fault value a passive "
-        f"fault tolerant control SMC can handle'. Tuning under a fault (Table 6) {tuned} here."
+        "fault tolerant control SMC can handle'. Tuning under a fault (Table 6) "
+        f"{tuned_verdict} here."
     )
     beyond = [
         f"{g.controller} {g.label}, {s.title}"
@@ -427,7 +474,62 @@ def render(
         "steps; see the docstring of `firmware_sim.core.fitness`."
     )
     add("")
-    add("## 6. What is not reproduced")
+    add("## 6. Gains found by this project's ESA (`gcs tune`)")
+    add("")
+    add(
+        "Section 5.2 asks whether tuning under a fault raises the tolerance. Here each controller "
+        f"is tuned from Table 2 with `gcs tune` (seed {TUNING_SEED}, default options: the step "
+        f"test above, {StepTest().duration_s:g} s, simultaneous) fault-free and with 30 % speed "
+        "loss on motor 1 from the start (the paper's Table 6 condition), and the result flown "
+        "through the envelope. Fitness: the tuner's total on its step test (Table 2's in "
+        "brackets)."
+    )
+    add("")
+    tuned_found = _row_lookup(tuned_table)
+    add(
+        "| controller | tuned under | fitness | "
+        + " | ".join(s.title for s in SCENARIOS)
+        + " | command |"
+    )
+    add("|---|---|---|" + "---|" * len(SCENARIOS) + "---|")
+    for entry in tuned:
+        g = entry.gain_set
+        cells = [
+            cell_text(tuned_found[(g.controller, g.label, s.name, "speed")]) for s in SCENARIOS
+        ]
+        fault_option = f" --fault {entry.fault}" if entry.fault else ""
+        add(
+            f"| {g.controller} | {entry.fault or 'no fault'} | {entry.fitness:.2f} "
+            f"({entry.start_fitness:.2f}) | " + " | ".join(cells) + f" | `gcs tune --controller "
+            f"{g.controller} --seed {entry.seed}{fault_option} --out {g.label}.parm && gcs "
+            f"envelope --gains {g.label}.parm` |"
+        )
+    add("")
+    strays = [
+        f"{r.case.gain_set.controller} {r.case.gain_set.label}, {r.case.scenario.title}: fails "
+        f"at {percent(r.result.first_failure or 0.0)} but passes at "
+        + ", ".join(percent(m) for m in r.result.non_monotone)
+        for r in tuned_table.rows
+        if r.result.non_monotone
+    ]
+    if strays:
+        add("Non-monotone (reported, not bisected over): " + "; ".join(strays) + ".")
+        add("")
+    regular_tuned = [t for t in tuned if t.gain_set.controller == "regular"]
+    if regular_tuned:
+        first = regular_tuned[0]
+        k = first.gain_set.gains.regular.k
+        result = tuned_found[("regular", first.gain_set.label, "motor2", "speed")]
+        add(
+            f"The ESA's regular set ({first.fault or 'fault-free'}) has k_φ = {k[1]:.3g} N and "
+            f"k_θ = {k[2]:.3g} N instead of Table 2's 0.916 and 7.86, and tolerates "
+            f"{cell_text(result)} on motor 2: the paper's regular-SMC figures are within reach "
+            "of its own method in this model, not of the gains it printed. Step-test fitness "
+            "and envelope need not move together (the step test scores tracking, the envelope "
+            "is bounded by switching authority and headroom)."
+        )
+        add("")
+    add("## 7. What is not reproduced")
     add("")
     add(
         "- The regular SMC's motor-2 tolerance (paper 40 % and 56 %; here "
@@ -491,6 +593,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             (g.controller, g.label): (measured.fitness[i], bool(measured.upright[i]))
             for i, g in enumerate(gain_sets)
         }
+    say("ESA tuning (gcs tune) and the tuned sets' envelope")
+    tuned = tune_sets()
+    tuned_table = compute_envelope(
+        envelope_cases([t.gain_set for t in tuned], SCENARIOS), flight, criterion
+    )
     say("heat maps")
     heatmap = args.out.with_name(args.out.stem + "-heatmap.png")
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -498,7 +605,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_heatmap(grids, heatmap, criterion)
     wall = time.perf_counter() - began
     text = render(
-        claims, table, sensitivity, free_running, fitness, heatmap.name, args.heatmap_steps, wall,
+        claims, table, sensitivity, free_running, fitness, tuned, tuned_table, heatmap.name,
+        args.heatmap_steps, wall,
         (load_before, os.getloadavg()[0]),
     )  # fmt: skip
     args.out.write_text(text, encoding="utf-8")
