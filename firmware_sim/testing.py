@@ -14,6 +14,27 @@ teardown, also when the test fails. ``vehicle_factory(...)`` does the same with 
 controller, a gain preset or ``.parm`` file, faults, seed, speed-up. ``wait_vehicle_time``
 waits on simulated time, with a wall-clock bound.
 
+Determinism: a lockstep flight is the same, bit for bit, relative to its arming tick, however
+long the vehicle waited on the ground and whenever the ground station's commands arrived
+before arming, given the same parameters, mission and fault schedule
+(``tests/e2e/test_helix_mission.py`` shows it on the paper's 100 s helix with two faults).
+What makes it hold, and what a test must do for it:
+
+- in lockstep, time is the tick counter; the wall clock paces nothing but ``--speedup``;
+- disarmed on the ground, the plant's state is exactly static (ground contact, motors
+  stopped) and the controller's integrators are held at zero, so the state at arming does
+  not depend on when arming happens;
+- set the mode to AUTO first, then arm: arming in AUTO starts the mission on the arming tick.
+  Arming in GUIDED and switching to AUTO later starts it at whatever tick the mode command
+  arrives, which depends on the wall clock;
+- schedule faults relative to arming (``FLT_START``, ``FLT_START_M<i>`` ≥ 0, ``gcs fault
+  inject --at``): start times count in whole microseconds from the arming tick, so a fault
+  begins on the same plant sub-step in every run. A fault set "now" (-1, MAV_CMD_INJECT_FAILURE)
+  starts when its command arrives, and so does anything else a ground station changes in
+  flight (parameters, modes, targets);
+- the plant draws no random numbers today (``SIM_SEED`` is reserved for sensor noise, which
+  will then be seeded at arming to keep this).
+
 This module is the one place in ``firmware_sim`` that uses ``gcs_tools``: it is a test harness
 for users, not flight code.
 """
@@ -64,6 +85,17 @@ class VehicleProcess:
     @property
     def udp_url(self) -> str:
         return f"udpout:127.0.0.1:{self.udp_port}"
+
+    def finish(self, bound_s: float = CONNECT_BOUND_S) -> int:
+        """Stop the firmware as Ctrl-C does (SIGTERM), so that it ends its flight and writes
+        its run file (``--out``); its exit status. Killed if it has not ended in ``bound_s``."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(bound_s)
+            except subprocess.TimeoutExpired:
+                self.stop()
+        return self.process.returncode
 
     def stop(self) -> None:
         """Kill the firmware and its plant (the plant also stops by itself when orphaned)."""

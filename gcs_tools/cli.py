@@ -58,6 +58,7 @@ from gcs_tools.client import (
     check_url,
     fault_parameter_names,
     filter_params,
+    float32,
     mission_command_name,
     mission_frame_name,
     shortest_float32,
@@ -379,7 +380,9 @@ def _helix(args: argparse.Namespace, out: TextIO) -> None:
         # The vehicle's defaults, from the one declaration (imported here: it pulls numba).
         from firmware_sim.parameters import PARAMETERS
 
-        defaults = {spec.name: float(spec.default) for spec in PARAMETERS}
+        # As the vehicle holds them: HOME_* are float32 parameters (0.4 m apart), and a
+        # helix around the unrounded default would start that far from the vehicle's home.
+        defaults = {spec.name: float32(float(spec.default)) for spec in PARAMETERS}
         home = (defaults["HOME_LAT"], defaults["HOME_LON"], defaults["HOME_ALT"])
     else:
         home = (args.home[0], args.home[1], args.home[2])

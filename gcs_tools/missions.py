@@ -196,7 +196,7 @@ def helix_mission(
     count = max(1, math.ceil(helix.rate * helix.duration / step))
     start_x = helix.centre_x + helix.radius
     start_y = helix.centre_y
-    speed = math.hypot(helix.radius * helix.rate, helix.climb)
+    speed = helix.radius * helix.rate  # horizontal, as WPNAV_SPEED: the climb follows the leg
     items = [
         Waypoint(CMD_CHANGE_SPEED, params=(1.0, speed, -1.0, 0.0)),
         Waypoint(CMD_TAKEOFF, z=helix.start_height),

@@ -363,7 +363,11 @@ class Commander:
         return float(self.store.get("WPNAV_RADIUS"))
 
     def _advance(self, dt: float) -> None:
-        """Move the reference point toward the target at the navigation speeds."""
+        """Move the reference point toward the target along the straight line to it, at
+        WPNAV_SPEED horizontally unless the climb or descent rate limit (WPNAV_SPEED_UP,
+        WPNAV_SPEED_DN, LAND_SPEED) is the slower, as ArduPilot's waypoint navigation does: a
+        leg that climbs a little climbs steadily all along, so a dense waypoint list of a
+        helix gives a smooth climb rate, not a staircase of climbs at the vertical limit."""
         offset = self._target - self._position
         horizontal = math.hypot(offset[0], offset[1])
         speed_xy = self._speed_override or float(self.store.get("WPNAV_SPEED"))
@@ -374,11 +378,12 @@ class Commander:
         else:
             speed_z = float(self.store.get("WPNAV_SPEED_DN"))
         velocity = np.zeros(3)
-        if horizontal > ARRIVAL_M * 1e-3 and dt > 0:
-            step = min(horizontal, speed_xy * dt)
-            velocity[0:2] = offset[0:2] / horizontal * (step / dt)
-        if abs(offset[2]) > 0 and dt > 0:
-            velocity[2] = math.copysign(min(abs(offset[2]), speed_z * dt), offset[2]) / dt
+        if dt > 0 and (horizontal > ARRIVAL_M * 1e-3 or offset[2] != 0):
+            # The time the leg's rest takes at the slower of the two limits.
+            needed = max(horizontal / speed_xy, abs(offset[2]) / speed_z)
+            velocity = offset * min(1.0, dt / needed) / dt
+            if horizontal <= ARRIVAL_M * 1e-3:
+                velocity[0:2] = 0.0
         self._position = self._position + velocity * dt
         self._velocity = velocity
 

@@ -48,7 +48,9 @@ def test_inner_height_gain_switches_at_one_tick_and_a_rejected_value_changes_not
         tmp_path / "params.parm",
         ["--lockstep", "--speedup", "10", "--duration", "30", "--out", str(out)],
     )
-    gcs = mavutil.mavlink_connection(vehicle.tcp_url, source_system=255)
+    # One connect attempt a second: the firmware listens once its imports are done, which
+    # on a loaded 2-core machine takes longer than pymavlink's default 6 attempts.
+    gcs = mavutil.mavlink_connection(vehicle.tcp_url, source_system=255, retries=60)
     try:
         gcs.wait_heartbeat(timeout=BOUND_S)
         command(gcs, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 4)  # GUIDED

@@ -32,6 +32,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
+from gcs_tools.missions import read_mission
 from tests.mavlink_client import (
     HEARTBEAT_PERIOD_S,
     VEHICLE_COMPONENT,
@@ -40,7 +41,14 @@ from tests.mavlink_client import (
     pin_udpout,
     send_heartbeat,
 )
-from tests.support import Processes, VehicleProcess, free_udp_port, start_vehicle
+from tests.support import (
+    Processes,
+    VehicleProcess,
+    expect,
+    free_udp_port,
+    gcs,
+    start_vehicle,
+)
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 MODULES = "param,mode,arm,cmdlong"
@@ -218,6 +226,18 @@ class Scene:
         return found[0]
 
 
+def direct_station(vehicle: VehicleProcess, url: str) -> Observer:
+    """A beating pymavlink station on one of the vehicle's endpoints, once it listens."""
+    deadline = time.monotonic() + BOUND_S
+    while True:
+        try:
+            return Observer(url, vehicle, beating=True)
+        except ConnectionRefusedError:
+            assert vehicle.process.poll() is None, log_tail(vehicle, LOG_LINES)
+            assert time.monotonic() < deadline, f"{url} not listening within {BOUND_S} s"
+            time.sleep(0.05)  # the firmware opens its listener after its imports
+
+
 @pytest.fixture
 def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
     return start_vehicle(processes, tmp_path / "vehicle.parm")
@@ -242,16 +262,7 @@ def test_mavproxy_sets_a_parameter_takes_off_and_lands(
     assert MAVPROXY.exists(), f"no {MAVPROXY}: MAVProxy is a dev dependency (pip install .[dev])"
     # A direct station on the other endpoint: the vehicle is up before MAVProxy starts, and
     # parameters are read from the vehicle itself, not from MAVProxy's copy.
-    direct_url = vehicle.udp_url if transport == "tcp" else vehicle.tcp_url
-    deadline = time.monotonic() + BOUND_S
-    while True:
-        try:
-            direct = Observer(direct_url, vehicle, beating=True)
-            break
-        except ConnectionRefusedError:
-            assert vehicle.process.poll() is None, log_tail(vehicle, LOG_LINES)
-            assert time.monotonic() < deadline, f"{direct_url} not listening within {BOUND_S} s"
-            time.sleep(0.05)  # the firmware opens its listener after its imports
+    direct = direct_station(vehicle, vehicle.udp_url if transport == "tcp" else vehicle.tcp_url)
     stations.append(direct)
     out_port = free_udp_port()
     observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
@@ -336,3 +347,84 @@ def test_mavproxy_sets_a_parameter_takes_off_and_lands(
     assert code is not None, "MAVProxy still running after stop"
     home = tmp_path / "mavproxy"
     assert (home / "mav.tlog").exists(), f"MAVProxy wrote no telemetry log in {home}"
+
+
+MISSION_MODULES = "param,mode,arm,wp"
+"""Modules of the mission sequence: parameters, modes, arming and ``wp``."""
+SHORT_HELIX_S = 20.0
+"""The paper's helix, shortened to 20 s (of 100) to keep the suite short; the whole 100 s is
+flown in tests/e2e/test_helix_mission.py."""
+MISSION_BOUND_S = 300.0
+AUTO = 3
+
+
+def test_mavproxy_flies_the_helix_mission_with_a_fault_parameter(
+    processes: Processes, tmp_path: Path, vehicle: VehicleProcess, stations: list[Observer]
+) -> None:
+    """``wp load`` of the ``gcs mission helix`` file, ``param set`` of motor 2's speed loss
+    (54 %, 5 s after arming), ``mode AUTO``, ``arm throttle``: the mission flies to touchdown
+    and the vehicle reports the fault in effect (FAULTS array and STATUSTEXT)."""
+    mission = tmp_path / "helix.waypoints"
+    written = gcs("mission", "helix", str(mission), "--duration", f"{SHORT_HELIX_S:g}", "--land")
+    expect(written, 0)
+    count = len(read_mission(mission).all_items())
+    direct = direct_station(vehicle, vehicle.udp_url)
+    stations.append(direct)
+    out_port = free_udp_port()
+    observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
+    stations.append(observer)
+    scene = Scene(vehicle, direct, observer)
+    scene.wait(
+        "a STANDBY vehicle heartbeat on the direct station", direct,
+        lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, ("HEARTBEAT",),
+    )  # fmt: skip
+    mavproxy = MavProxy(
+        processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port, tmp_path / "mavproxy",
+        MISSION_MODULES,
+    )  # fmt: skip
+    scene.mavproxy = mavproxy
+    try:
+        scene.printed("parameter download", r"Received (\d+) parameters")
+        mavproxy.send(f"wp load {mission}")
+        loaded = scene.printed("the upload", r"Loaded (\d+) waypoints in")
+        assert int(loaded.group(1)) == count, f"MAVProxy sent {loaded.group(1)} of {count} items"
+        scene.wait(
+            "MISSION_CURRENT counting the uploaded mission", direct,
+            lambda m: m.total == count, ("MISSION_CURRENT",),
+        )  # fmt: skip
+        for name, value in (("FLT_START_M2", 5.0), ("FLT_SPD_M2", 0.54)):
+            mavproxy.send(f"param set {name} {value:g}")
+            scene.wait(
+                f"the vehicle's PARAM_VALUE {name} = {value:g}", direct,
+                lambda m, n=name, v=value: m.param_id == n and abs(m.param_value - v) < 1e-6,
+                ("PARAM_VALUE",),
+            )  # fmt: skip
+        mavproxy.send("mode AUTO")
+        scene.wait("an AUTO heartbeat, disarmed", observer,
+                   lambda m: m.custom_mode == AUTO, ("HEARTBEAT",))  # fmt: skip
+        mavproxy.send("arm throttle")
+        armed = scene.wait("an armed heartbeat", observer,
+                           lambda m: bool(m.base_mode & ARMED), ("HEARTBEAT",))  # fmt: skip
+        assert armed.custom_mode == AUTO, f"armed in mode {armed.custom_mode}, not AUTO"
+        faulted = scene.wait(
+            "the FAULTS array showing motor 2's 54 % speed loss", direct,
+            lambda m: m.name == "FAULTS" and abs(m.data[1] - 0.54) < 1e-6,
+            ("DEBUG_FLOAT_ARRAY",),
+        )  # fmt: skip
+        others = [value for index, value in enumerate(faulted.data[:9]) if index != 1]
+        assert not any(others), f"FAULTS {list(faulted.data[:9])}: only motor 2 is faulted"
+        scene.wait(
+            f"MISSION_ITEM_REACHED of the NAV_LAND (item {count - 1})", direct,
+            lambda m: m.seq == count - 1, ("MISSION_ITEM_REACHED",),
+        )  # fmt: skip
+        scene.wait("a disarmed heartbeat after touchdown", observer,
+                   lambda m: not m.base_mode & ARMED, ("HEARTBEAT",))  # fmt: skip
+        landed = scene.wait("GLOBAL_POSITION_INT after touchdown", direct,
+                            lambda m: True, ("GLOBAL_POSITION_INT",))  # fmt: skip
+        assert landed.relative_alt < 100, f"disarmed at {landed.relative_alt} mm above home"
+        announced = [text for text in direct.texts if text.startswith("Fault:")]
+        assert any("m2 speed 0.54" in text for text in announced), (
+            f"no STATUSTEXT announced motor 2's fault: {direct.texts}"
+        )
+    finally:
+        mavproxy.stop()

@@ -1,15 +1,19 @@
 """MAVSDK (the 4.x native binding) as a real client: it finds the vehicle, its health checks
-pass, and it arms, takes off to 5 m and lands it with the Action plugin."""
+pass, and it arms, takes off to 5 m and lands it with the Action plugin; it uploads and starts
+the helix mission with MissionRaw and switches a motor off with the Failure plugin."""
 
 import time
 from pathlib import Path
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
+from mavsdk.plugins.failure import Failure, FailureResult, FailureType, FailureUnit
+from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 from mavsdk.plugins.telemetry import Telemetry
 
 from firmware_sim.testing import free_port
-from tests.support import Processes, start_vehicle
+from gcs_tools.missions import read_mission
+from tests.support import Processes, expect, gcs, start_vehicle
 
 BOUND_S = 60.0
 """Bound on each wait, so a broken build fails instead of hanging; not a speed assertion."""
@@ -47,3 +51,87 @@ def test_mavsdk_health_arm_takeoff_land(processes: Processes, tmp_path: Path) ->
     wait_until(lambda: not telemetry.armed(), "disarmed after landing")
     height = telemetry.position().relative_altitude_m
     assert height < 0.2, f"disarmed at {height:.2f} m, on the ground < 0.2 m"
+
+
+SHORT_HELIX_S = 20.0
+"""The paper's helix shortened to 20 s of its 100 (suite time); tests/e2e/test_helix_mission.py
+flies all of it."""
+FAILED_MOTOR = 3
+FAULT_AFTER_ITEM = 8
+"""The motor is switched off once the mission has reached this item (well into the helix)."""
+
+
+def mission_items(path: Path) -> list[MissionItem]:
+    """The mission file as MAVSDK's raw items (MISSION_ITEM_INT: degrees·1e7), home first."""
+    raw = []
+    for seq, item in enumerate(read_mission(path).all_items()):
+        p1, p2, p3, p4 = item.params
+        raw.append(
+            MissionItem(
+                seq=seq,
+                frame=item.frame,
+                command=item.command,
+                current=int(seq == 0),
+                autocontinue=int(item.autocontinue),
+                param1=p1,
+                param2=p2,
+                param3=p3,
+                param4=p4,
+                x=round(item.x * 1e7),
+                y=round(item.y * 1e7),
+                z=item.z,
+                mission_type=0,
+            )
+        )
+    return raw
+
+
+def test_mavsdk_uploads_the_helix_starts_it_and_switches_a_motor_off(
+    processes: Processes, tmp_path: Path
+) -> None:
+    """mission_raw uploads the ``gcs mission helix`` file, Action arms, mission_raw starts it
+    (AUTO), and the Failure plugin switches motor 3 off in flight: the command succeeds, the
+    vehicle says so in STATUSTEXT, and the vehicle, with three motors, comes down. Motor OK
+    then heals it, also announced. (A quadrotor does not fly on three motors, so this flight
+    ends on the ground, not at the mission's end.)"""
+    path = tmp_path / "helix.waypoints"
+    expect(gcs("mission", "helix", str(path), "--duration", f"{SHORT_HELIX_S:g}", "--land"), 0)
+    items = mission_items(path)
+    port = free_port()
+    vehicle = start_vehicle(
+        processes,
+        tmp_path / "params.parm",
+        ["--lockstep", "--speedup", "2", "--mavlink", f"udpout:127.0.0.1:{port}"],
+    )
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = sdk.first_autopilot(BOUND_S)
+    assert system is not None, f"MAVSDK found no autopilot: {vehicle.log_path.read_text()}"
+    telemetry, action = Telemetry(system), Action(system)
+    mission, failure = MissionRaw(system), Failure(system)
+    texts: list[str] = []
+    telemetry.subscribe_status_text(lambda status, _: texts.append(status.text))
+    progress: list[int] = []
+    mission.subscribe_mission_progress(lambda p, _: progress.append(p.current))
+    wait_until(telemetry.health_all_ok, "MAVSDK health_all_ok")
+    mission.upload_mission(items)
+    downloaded = mission.download_mission()
+    assert [(i.command, i.x, i.y) for i in downloaded[1:]] == [
+        (i.command, i.x, i.y) for i in items[1:]
+    ], "the mission MAVSDK downloads is not the one it uploaded"
+    action.arm()
+    mission.start_mission()
+    wait_until(lambda: bool(progress) and progress[-1] >= FAULT_AFTER_ITEM,
+               f"mission item {FAULT_AFTER_ITEM} (progress {progress[-1:]})")  # fmt: skip
+    flying = telemetry.position().relative_altitude_m
+    assert flying > 1.0, f"{flying:.2f} m at item {FAULT_AFTER_ITEM}: not flying the helix"
+    result = failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, FAILED_MOTOR)
+    assert result == FailureResult.SUCCESS, f"motor {FAILED_MOTOR} OFF: {result!r}"
+    wait_until(lambda: any(f"m{FAILED_MOTOR} speed 1@" in text for text in texts),
+               f"a STATUSTEXT announcing motor {FAILED_MOTOR} off")  # fmt: skip
+    wait_until(lambda: telemetry.position().relative_altitude_m < 0.3,
+               f"the vehicle down from {flying:.2f} m on three motors")  # fmt: skip
+    result = failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OK, FAILED_MOTOR)
+    assert result == FailureResult.SUCCESS, f"motor {FAILED_MOTOR} OK: {result!r}"
+    wait_until(lambda: any("Faults cleared" in text for text in texts),
+               "a STATUSTEXT announcing every motor healthy again")  # fmt: skip

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs_tools.client import MissionProgress, Vehicle
+from gcs_tools.client import MissionProgress, Vehicle, float32
 from gcs_tools.errors import CommandRefusedError, GcsTimeoutError, MissionRefusedError
 from gcs_tools.missions import (
     CMD_LAND,
@@ -246,7 +246,9 @@ def test_helix_file_chords_stay_within_1_cm_of_the_analytic_helix(tmp_path: Path
     expect(result, 0)
     mission = read_mission(path)
     home = mission.home
-    assert (home.x, home.y, home.z) == DEFAULT_HOME, f"default home {home}"
+    # The vehicle's HOME_* are float32: the helix is written around the home it really has.
+    vehicle_home = tuple(float32(value) for value in DEFAULT_HOME)
+    assert (home.x, home.y, home.z) == pytest.approx(vehicle_home, abs=1e-8), f"home {home}"
     waypoints = [item for item in mission.items if item.command == CMD_WAYPOINT]
     assert len(waypoints) > 10, f"only {len(waypoints)} waypoints"
 
@@ -271,10 +273,14 @@ def test_helix_file_chords_stay_within_1_cm_of_the_analytic_helix(tmp_path: Path
             z0 + climb * angle / rate,
         )
 
+    # The file carries 8 decimals of a degree (1.1 mm of latitude, 0.75 mm of longitude here)
+    # for each waypoint and for home (the vehicle's float32 home, not a round number): up to
+    # about 1.4 mm of quantisation between a waypoint and the analytic point.
     for k, point in enumerate(points):
         off = math.dist(point, helix(angles[k]))
-        assert off <= 1e-3, f"waypoint {k} is {off * 1e3:.2f} mm off the helix (limit 1 mm)"
-    assert angles[-1] == pytest.approx(rate * duration, abs=1e-4), (
+        assert off <= 1.5e-3, f"waypoint {k} is {off * 1e3:.2f} mm off the helix (limit 1.5 mm)"
+    # 2e-4 rad is 1.6 mm at this radius: the same 8-decimal quantisation as above.
+    assert angles[-1] == pytest.approx(rate * duration, abs=2e-4), (
         f"helix ends at angle {angles[-1]:.5f} rad, expected ω·T = {rate * duration:g}"
     )
     worst, where = 0.0, -1

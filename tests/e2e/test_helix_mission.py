@@ -1,0 +1,260 @@
+"""The paper's fault experiment as a user runs it over MAVLink, in lockstep: the helix of
+eqs (31)-(33) written by ``gcs mission helix``, uploaded by ``gcs mission upload``, the
+cascaded SMC with Table 2 gains loaded from ``params/table2-cascaded.parm``, the paper's
+faults injected by ``gcs fault inject`` (motor 2 loses 54 % of its speed 20 s after arming,
+motor 1 55 % at 40 s), ``gcs mode AUTO`` and ``gcs arm``: the mission starts on the arming
+tick, flies 100 s of helix and lands. The flown trajectory comes from the firmware's run file
+(``--out``), written when the firmware is stopped after touchdown.
+
+Tracking is measured as the distance from each recorded position to the nearest point of the
+analytic helix (the mission's reference moves along chords at the commanded speed, so it is
+not time-aligned with the analytic t), over the rows where the mission flies the helix (its
+setpoint is within 1 cm of the curve, which excludes the climb to the helix's start and the
+landing) and after the take-off transient, the first 10 s after arming (the same 10 s the
+scripted flights exclude).
+
+The same module flies the mission a second time through the client library instead of the
+CLI, armed at a later vehicle time: the two trajectories relative to arming must be identical
+bit for bit (the determinism the pytest plugin promises). Both flights are module-scoped, so
+each 100 s flight is flown once for all the assertions on it.
+"""
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from firmware_sim.testing import CONNECT_BOUND_S, launch_vehicle, wait_vehicle_time
+from gcs_tools.client import Vehicle
+from gcs_tools.missions import Helix, read_mission
+from tests.support import REPO_ROOT, expect, gcs
+
+HELIX = Helix()
+"""The paper's helix: centre (10, 10), radius 10 m, 0.1 rad/s, climb 0.1 m/s, 100 s."""
+PARAMS = REPO_ROOT / "params" / "table2-cascaded.parm"
+PAPER_FAULTS = (("2", "0.54", "20"), ("1", "0.55", "40"))
+"""(motor, speed loss, seconds after arming)."""
+FLIGHT_BOUND_S = 600.0
+"""Wall bound on one 100 s flight (about 20 s on an idle 2-core machine); not a speed test."""
+TRANSIENT_S = 10.0
+ON_HELIX_M = 0.01
+TRACKING_LIMIT_M = 3.0
+TILT_LIMIT_RAD = 1.2
+TICK_US = 2500
+EXTRA_GROUND_S = 3.0
+"""The second flight waits this much longer on the ground before arming."""
+
+
+@dataclass
+class Flight:
+    """One flight's run file, cut at arming: row 0 is the first tick after the arming tick."""
+
+    rows: dict[str, np.ndarray[Any, Any]]
+    armed_at_us: int
+    """Vehicle time of the tick that handled the arming command."""
+    statustexts: list[str]
+
+
+def analytic_helix(t: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    """Eqs (31)-(33) in the run file's world frame (x North, y West, z up; home at the
+    helix's start, 1 m up: the mission must take off before it flies)."""
+    angle = HELIX.rate * t
+    return np.stack(
+        [
+            HELIX.radius * np.cos(angle) - HELIX.radius,
+            HELIX.radius * np.sin(angle),
+            HELIX.start_height + HELIX.climb * t,
+        ],
+        axis=-1,
+    )
+
+
+def distance_to_helix(points: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    """Distance (m) from each point (N, 3) to the nearest point of the analytic helix over
+    t in [0, duration]: a coarse guess from the angle about the centre, refined on a 1 ms
+    grid ±3 s around it."""
+    centre = np.array([-HELIX.radius, 0.0])
+    angle = np.unwrap(np.arctan2(points[:, 1] - centre[1], points[:, 0] - centre[0]))
+    guess = angle / HELIX.rate
+    offsets = np.arange(-3.0, 3.0 + 1e-9, 1e-3)
+    best = np.empty(len(points))
+    for start in range(0, len(points), 2000):
+        chunk = slice(start, start + 2000)
+        t = np.clip(guess[chunk, None] + offsets[None, :], 0.0, HELIX.duration)
+        gaps = analytic_helix(t) - points[chunk, None, :]
+        best[chunk] = np.sqrt((gaps**2).sum(axis=-1)).min(axis=1)
+    return best
+
+
+def cut_at_arming(out: Path) -> tuple[dict[str, np.ndarray[Any, Any]], int]:
+    """The run file's rows from the first tick after arming to the last tick before the
+    motors stop at touchdown, and the arming tick's time. Before arming the motors are
+    stopped (command 0); armed, they turn (idle or flying) until the disarm."""
+    with np.load(out) as data:
+        run = {name: data[name] for name in data.files if name != "metadata"}
+    turning = np.flatnonzero(run["control"][:, 0:4].any(axis=1))
+    assert len(turning), f"the motors never turned in {out}"
+    first, last = int(turning[0]), int(turning[-1])
+    assert np.all(np.diff(turning) == 1), "the motors stopped and started again in flight"
+    rows = {name: value[first : last + 1] for name, value in run.items() if name != "metrics"}
+    return rows, int(run["time_us"][first]) - TICK_US
+
+
+def connect(url: str) -> Vehicle:
+    client = Vehicle.connect(url, timeout_s=CONNECT_BOUND_S)
+    client.timeout_s = 60.0
+    return client
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("helix-mission")
+
+
+@pytest.fixture(scope="module")
+def mission_file(workdir: Path) -> Path:
+    path = workdir / "helix.waypoints"
+    expect(gcs("mission", "helix", str(path), "--land"), 0)
+    return path
+
+
+@pytest.fixture(scope="module")
+def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
+    """The mission flown with the ``gcs`` CLI, as a user types it."""
+    out = workdir / "cli.npz"
+    vehicle = launch_vehicle(workdir / "cli.parm", ["--lockstep", "--out", str(out)])
+    watcher: Vehicle | None = None
+    try:
+        watcher = connect(vehicle.udp_url)  # watches; the CLI does everything
+        url = ("--connect", vehicle.tcp_url)
+        expect(gcs(*url, "params", "load", str(PARAMS)), 0)
+        expect(gcs(*url, "mission", "upload", str(mission_file)), 0)
+        for motor, loss, at in PAPER_FAULTS:
+            injected = gcs(*url, "fault", "inject", "--motor", motor, "--type", "speed",
+                           "--loss", loss, "--at", at)  # fmt: skip
+            expect(injected, 0)
+            assert f"FLT_START_M{motor} = {at}" in injected.stdout, injected.stdout
+        expect(gcs(*url, "mode", "AUTO"), 0)
+        expect(gcs(*url, "arm"), 0)
+        last = len(read_mission(mission_file).all_items()) - 1
+        watcher.wait_reached(last, FLIGHT_BOUND_S)  # NAV_LAND is reached on touchdown
+        watcher.wait_disarmed(60.0)
+        texts = [text.text for text in watcher.statustexts()]
+    finally:
+        if watcher is not None:
+            watcher.close()
+        status = vehicle.finish()
+        vehicle.stop()
+    assert status == 0, f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+    rows, armed_at_us = cut_at_arming(out)
+    yield Flight(rows, armed_at_us, texts)
+
+
+@pytest.fixture(scope="module")
+def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Iterator[Flight]:
+    """The same mission file, parameters and faults through the client library, armed
+    later in vehicle time."""
+    out = workdir / "library.npz"
+    vehicle = launch_vehicle(workdir / "library.parm", ["--lockstep", "--out", str(out)])
+    client: Vehicle | None = None
+    try:
+        client = connect(vehicle.tcp_url)
+        client.load_params(PARAMS)
+        client.upload_mission(read_mission(mission_file))
+        for motor, loss, at in PAPER_FAULTS:
+            client.inject_fault(int(motor), "speed", float(loss), float(at))
+        client.set_mode("AUTO")
+        # Arm later in vehicle time than the CLI flight did: the flight must not care.
+        ground_s = cli_flight.armed_at_us / 1e6 + EXTRA_GROUND_S
+        wait_vehicle_time(client, max(0.0, ground_s - client.telemetry().time_boot_ms / 1e3))
+        client.arm()
+        client.wait_reached(len(client.download_mission().all_items()) - 1, FLIGHT_BOUND_S)
+        client.wait_disarmed(60.0)
+        texts = [text.text for text in client.statustexts()]
+    finally:
+        if client is not None:
+            client.close()
+        status = vehicle.finish()
+        vehicle.stop()
+    assert status == 0, f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+    rows, armed_at_us = cut_at_arming(out)
+    yield Flight(rows, armed_at_us, texts)
+
+
+def test_cascaded_smc_flies_the_helix_mission_through_the_papers_faults(
+    cli_flight: Flight,
+) -> None:
+    rows = cli_flight.rows
+    since_arming_s = (rows["time_us"] - cli_flight.armed_at_us) / 1e6
+    position, setpoint = rows["state"][:, 0:3], rows["setpoint"][:, 0:3]
+    on_helix = distance_to_helix(setpoint) <= ON_HELIX_M
+    helix_s = on_helix.sum() * TICK_US / 1e6
+    assert abs(helix_s - HELIX.duration) < 5.0, (
+        f"the mission's setpoint was within {ON_HELIX_M} m of the helix for {helix_s:.1f} s, "
+        f"expected about {HELIX.duration:g} s"
+    )
+    judged = on_helix & (since_arming_s >= TRANSIENT_S)
+    errors = distance_to_helix(position[judged])
+    worst, rms = float(errors.max()), float(np.sqrt((errors**2).mean()))
+    print(f"distance to the analytic helix after {TRANSIENT_S:g} s: max {worst:.3f} m, "
+          f"RMS {rms:.3f} m over {judged.sum()} ticks")  # fmt: skip
+    assert worst < TRACKING_LIMIT_M, (
+        f"max distance to the analytic helix {worst:.3f} m (RMS {rms:.3f} m) after the first "
+        f"{TRANSIENT_S:g} s, limit {TRACKING_LIMIT_M} m"
+    )
+    roll, pitch = rows["state"][:, 6], rows["state"][:, 7]
+    tilt = float(np.maximum(np.abs(roll), np.abs(pitch)).max())
+    assert tilt < TILT_LIMIT_RAD, f"max tilt {tilt:.3f} rad, limit {TILT_LIMIT_RAD} (upright)"
+    landed = position[-1]
+    assert landed[2] < 0.05, f"the flight ended {landed[2]:.3f} m above the ground"
+    end = analytic_helix(np.array([HELIX.duration]))[0]
+    assert math.dist(landed[0:2], end[0:2]) < TRACKING_LIMIT_M, (
+        f"landed at {landed[0:2]}, the helix ends above {end[0:2]}"
+    )
+
+
+def test_the_faults_start_20_and_40_s_after_arming_and_are_announced(cli_flight: Flight) -> None:
+    rows = cli_flight.rows
+    since_arming_us = rows["time_us"] - cli_flight.armed_at_us
+    speed_loss = rows["faults"][:, 0:4]
+    for motor, loss, at in PAPER_FAULTS:
+        column = speed_loss[:, int(motor) - 1]
+        onset = int(np.flatnonzero(column > 0)[0])
+        assert since_arming_us[onset] == round(float(at) * 1e6), (
+            f"motor {motor}'s speed loss began {since_arming_us[onset] / 1e6} s after arming, "
+            f"scheduled at {at} s"
+        )
+        assert np.allclose(column[onset:], float(loss), atol=1e-6), f"motor {motor} magnitude"
+    assert not speed_loss[:, [2, 3]].any(), "motors 3 and 4 must stay healthy"
+    announced = [text for text in cli_flight.statustexts if text.startswith("Fault:")]
+    assert any("m1 speed 0.55" in text and "m2 speed 0.54" in text for text in announced), (
+        f"no STATUSTEXT announces both faults: {announced}"
+    )
+
+
+def test_two_flights_armed_at_different_times_are_identical_relative_to_arming(
+    cli_flight: Flight, library_flight: Flight
+) -> None:
+    first, second = cli_flight, library_flight
+    assert second.armed_at_us > first.armed_at_us, (
+        f"the second flight armed at {second.armed_at_us} µs, not after the first "
+        f"({first.armed_at_us} µs): the test would not show anything"
+    )
+    assert len(first.rows["time_us"]) == len(second.rows["time_us"]), (
+        f"flights of {len(first.rows['time_us'])} and {len(second.rows['time_us'])} ticks"
+    )
+    assert np.array_equal(
+        first.rows["time_us"] - first.armed_at_us, second.rows["time_us"] - second.armed_at_us
+    ), "tick times relative to arming differ"
+    for name in ("state", "setpoint", "control", "plant", "faults"):
+        same = first.rows[name] == second.rows[name]
+        if not same.all():
+            row = int(np.flatnonzero(~same.all(axis=1))[0])
+            pytest.fail(
+                f"{name} differs from {row * TICK_US / 1e6:.4f} s after arming: "
+                f"{first.rows[name][row]} vs {second.rows[name][row]}"
+            )
