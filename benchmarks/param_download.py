@@ -5,8 +5,9 @@ list ``--repeats`` times and times each download until every index has arrived (
 losses: indices that never arrived). Goal: ≤ 50 ms for the whole table, no loss.
 
 Floor, measured in the same run on the same connection: one PARAM_REQUEST_READ answered by one
-PARAM_VALUE, the round trip of a single parameter (it includes the wait for the next tick, up to
-2.5 ms, since the vehicle serves MAVLink between control ticks).
+PARAM_VALUE, the round trip of a single parameter (the vehicle answers in the idle time between
+control ticks, so it is a wait for the next tick only when the request lands in a tick or in
+the margin before one).
 
     .venv/bin/python -m benchmarks.param_download [--repeats 20]
 """
