@@ -38,6 +38,7 @@ FAULT_COLOUR = "tab:red"
 MODE_COLOUR = "0.55"
 REFERENCE_STYLE: dict[str, Any] = {"color": "tab:orange", "linestyle": "--", "linewidth": 1.2}
 ACTUAL_STYLE: dict[str, Any] = {"color": "tab:blue", "linewidth": 1.2}
+LABEL_BOX: dict[str, Any] = {"facecolor": "white", "alpha": 0.75, "edgecolor": "none", "pad": 1}
 PHASE_FIRST = 50
 """The paper's Figs 7-8 mark the first 50 points of the portrait as open discs."""
 ANGLE_UNIT = "rad"
@@ -76,6 +77,7 @@ def _mark_events(axes: Axes, trace: Trace, label: bool) -> None:
                 va="top",
                 fontsize=7,
                 color=FAULT_COLOUR if fault else MODE_COLOUR,
+                bbox=LABEL_BOX,  # legible over the curves
             )
 
 

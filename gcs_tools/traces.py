@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -259,9 +259,10 @@ def read_dataflash(path: Path) -> Trace:
         log = dataflash.read_log(path.read_bytes())
     except (OSError, dataflash.DataFlashError) as error:
         raise TraceError(f"{path} is not a readable DataFlash log: {error}") from None
-    columns: dict[str, list[dict[str, Any]]] = {}
+    columns: dict[str, list[Mapping[str, Any]]] = {}
     for message in log.messages:
-        columns.setdefault(message.name, []).append(dict(message.values))
+        columns.setdefault(message.name, []).append(message.values)
+    del log  # the records stay referenced by ``columns``; the rest can go
 
     def rows(name: str, fields: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
         records = columns.get(name, [])
