@@ -11,7 +11,9 @@ Measured, each download checked byte-identical to the file:
 
 - ``gcs logs pull 1`` over TCP and over UDP (its own figure: bytes over the seconds from the
   first request to the last byte, as it prints them; the whole command's wall time beside);
-- MAVProxy ``log download 1`` over TCP (the seconds it prints when it finishes).
+- MAVProxy ``log download 1`` over TCP (the seconds it prints when it finishes);
+- the vehicle's own send rate, to a bare TCP reader that parses nothing: the ceiling the
+  vehicle sets, so that a figure below the goal can be told apart from a slow ground station.
 
 Floor: raw loopback UDP throughput of the same LOG_DATA frames (MAVLink 2, 90 data bytes,
 packed once) from a bare sender process to a bare receiver, counting data bytes: what a
@@ -46,7 +48,7 @@ BOUND_S = 300.0
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 GCS_LINE = re.compile(r"log 1: (?P<size>\d+) bytes to .* in (?P<seconds>[\d.]+) s")
 MAVPROXY_DONE = re.compile(r"Finished downloading .* \((?P<size>\d+) bytes (?P<seconds>[\d.]+) sec")
-FLOOR_PORT_ENV = "LOG_DOWNLOAD_FLOOR_PORT"
+LOG_DATA_ID = mavlink.MAVLINK_MSG_ID_LOG_DATA
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -135,6 +137,38 @@ def floor_mb_s(size: int) -> tuple[float, float]:
     return (received - 1) * 90 / seconds / MB, 1 - received / expected
 
 
+def vehicle_send_rate(port: int, size: int) -> float:
+    """MB/s of log data the vehicle sends to a bare TCP reader: it walks the frames by their
+    length bytes and adds up LOG_DATA ``count`` fields, with no CRC, no decode, no file: the
+    ceiling the vehicle sets for any ground station."""
+    codec = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    with socket.create_connection(("127.0.0.1", port), timeout=BOUND_S) as reader:
+        reader.sendall(bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(codec)))
+        request = mavlink.MAVLink_log_request_data_message(1, 1, 1, 0, size)
+        began = time.perf_counter()
+        reader.sendall(bytes(request.pack(codec)))
+        pending = bytearray()
+        data_bytes = 0
+        while data_bytes < size:
+            chunk = reader.recv(1 << 20)
+            if not chunk:
+                raise RuntimeError("the vehicle closed the connection")
+            pending += chunk
+            position = 0
+            while len(pending) - position >= 12:
+                if pending[position] != 0xFD:
+                    raise RuntimeError(f"not a MAVLink 2 frame at {position}: a desynced stream")
+                frame = 12 + pending[position + 1] + (13 if pending[position + 2] & 1 else 0)
+                if len(pending) - position < frame:
+                    break
+                message_id = int.from_bytes(pending[position + 7 : position + 10], "little")
+                if message_id == LOG_DATA_ID and frame > 16:
+                    data_bytes += pending[position + 16]  # payload byte 6: count
+                position += frame
+            del pending[:position]
+        return data_bytes / (time.perf_counter() - began) / MB
+
+
 def run_gcs(url: str, out: Path, cwd: Path) -> tuple[float, float, str]:
     """``gcs logs pull 1``: its own MB/s, the command's wall seconds, its output line."""
     began = time.perf_counter()
@@ -198,6 +232,7 @@ def main() -> int:
     if arguments.floor_sender is not None:
         floor_sender(arguments.floor_sender, size)
         return 0
+    load_before = os.getloadavg()
     work = Path(tempfile.mkdtemp(prefix="fcsim-logbench-"))
     log_dir = work / "vehicle-logs"
     log_dir.mkdir()
@@ -233,6 +268,8 @@ def main() -> int:
                 raise RuntimeError(f"{name}: the download differs from the file")
             figures[name] = rate
             lines.append(f"{name}: {rate:.2f} MB/s (command wall time {wall:.2f} s) [{line}]")
+        sent = vehicle_send_rate(tcp, len(data))
+        lines.append(f"vehicle's send rate to a bare TCP reader (no parsing): {sent:.2f} MB/s")
         mp_out = work / "mavproxy.bin"
         rate, line = run_mavproxy(f"tcp:127.0.0.1:{tcp}", mp_out, work / "mavproxy")
         if mp_out.read_bytes() != data:
@@ -246,7 +283,7 @@ def main() -> int:
     load = os.getloadavg()
     print(
         f"log download of a {len(data) / MB:.2f} MB DataFlash log on loopback, realtime vehicle "
-        f"at 400 Hz (load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}):"
+        f"at 400 Hz (1-min load average {load_before[0]:.2f} before, {load[0]:.2f} after):"
     )
     for line in lines:
         print("  " + line)
