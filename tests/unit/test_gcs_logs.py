@@ -265,3 +265,34 @@ def test_file_names_without_a_time_and_the_progress_line() -> None:
     text = line(progress)
     # 42 % of 30 columns; 4.2 MB in 2 s is 2.1 MB/s, so 5.8 MB take about 2.8 s more.
     assert re.fullmatch(r"log 3 \[#{13}\.{17}\] 4\.20/10\.00 MB  2\.10 MB/s  0:03 left", text), text
+
+
+def test_the_sidecar_on_disk_never_claims_more_than_the_partial_file_holds(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A kill can come at any moment: whatever the sidecar says then must be on disk. With the
+    # sidecar rewritten after every batch, check it at every progress call (one packet each).
+    monkeypatch.setattr(logs, "SIDECAR_PERIOD_S", 0.0)
+    data = blob(40 * CHUNK + 7, seed=5)
+
+    class OneAtATime(ScriptedVehicle):
+        def take(self, subscription: deque[Any], deadline: float) -> list[Any]:
+            return [subscription.popleft()] if subscription else []
+
+    vehicle = OneAtATime([data])
+    [entry] = logs.log_entries(vehicle)
+    _, part, sidecar = logs.partial_paths(tmp_path, entry)
+    checked = []
+
+    def check(progress: logs.Progress) -> None:
+        if progress.done or not sidecar.exists():
+            return
+        claimed = json.loads(sidecar.read_text())["received"]
+        on_disk = part.read_bytes()
+        for start, end in claimed:
+            assert on_disk[start:end] == data[start:end], f"sidecar claims {start}-{end}"
+        checked.append(sum(end - start for start, end in claimed))
+
+    done = logs.download_log(vehicle, entry, tmp_path, check)
+    assert done.path.read_bytes() == data
+    assert len(checked) >= 39 and checked == sorted(checked), checked
