@@ -37,6 +37,9 @@ if TYPE_CHECKING:
     from gcs_tools.client import Vehicle
 
 COMMANDS = ("logs", "plot")
+FIGURE_NAMES = ("path", "states", "controls", "phase", "surface")
+"""``gcs_tools.plot.FIGURES``, named here so that ``--help`` does not import matplotlib (a unit
+test pins the copy)."""
 BAR_WIDTH = 30
 REDRAW_S = 0.1
 """The bar is redrawn at most this often (a download reports every batch)."""
@@ -79,7 +82,8 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         action="append",
         default=None,
         metavar="NAME",
-        help="only this figure (repeatable); default every figure the log has data for",
+        help=f"only this figure (repeatable): {', '.join(FIGURE_NAMES)}; default every "
+        "figure the log has data for",
     )
 
 

@@ -1,6 +1,7 @@
 """Session tlogs (``gcs_tools.tlog``) in MAVProxy's format, read back by pymavlink, and the
 tlog half of ``gcs_tools.traces``: where each ``--tlog`` option records, the big-endian µs
-stamps, appending, and what a plot gets out of a tlog's telemetry."""
+stamps, appending, and what a plot gets out of a tlog's telemetry (and the figure names the
+CLI offers)."""
 
 from __future__ import annotations
 
@@ -126,3 +127,10 @@ def test_a_tlog_trace_has_the_vehicles_telemetry_in_the_papers_frame(tmp_path: P
 
 def test_the_servo_scale_is_the_models() -> None:
     assert math.isclose(traces.MOTOR_SPEED_MAX, PELICAN.motor_speed_max)
+
+
+def test_the_cli_names_the_figures_plot_draws() -> None:
+    from gcs_tools import plot
+    from gcs_tools.logs_cli import FIGURE_NAMES
+
+    assert tuple(plot.FIGURES) == FIGURE_NAMES
