@@ -1,5 +1,6 @@
 """``gcs plot`` of real flights: every figure of a lockstep run file (a short helix with a
-motor fault), written as a PNG that is not blank and shows the data.
+motor fault), written as a PNG that is not blank and shows the data; and the onboard log of
+the same flight reads into the same trace as its run file (both sources, one plotting path).
 
 "Not blank" is measured on the pixels: the image varies, enough of it is not background,
 and the colours the figures draw with are there (the flight in blue, the reference in
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 from matplotlib import image
 
+from gcs_tools.traces import read_trace
 from tests.support import Processes, expect, gcs, run_firmware
 
 RUN_FIGURES = ("path", "states", "controls", "phase", "surface")
@@ -48,7 +50,8 @@ def check_png(path: Path, reference: bool, faults: bool) -> None:
 
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 12 s helix (cascaded SMC) with motor 2 losing 40 % of its speed at 6 s."""
+    """A 12 s helix (cascaded SMC) with motor 2 losing 40 % of its speed at 6 s; its onboard
+    log in ``logs/`` beside the run file."""
     out = tmp_path_factory.mktemp("run") / "helix.npz"
     processes = Processes()
     try:
@@ -57,7 +60,8 @@ def run_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
             # --plant-timeout: a loaded machine (the suite in parallel) may take longer than
             # the 2 s default to answer the first tick; this test is not about the failsafe.
             ["--lockstep", "--trajectory", "helix", "--duration", "12", "--fault",
-             "motor2:speed:0.4@6", "--out", str(out), "--plant-timeout", "30"],
+             "motor2:speed:0.4@6", "--out", str(out), "--plant-timeout", "30",
+             "--log-dir", str(out.parent / "logs")],
         )  # fmt: skip
     finally:
         processes.stop_all()
@@ -99,3 +103,19 @@ def test_one_figure_by_name_and_bad_input_named(run_file: Path, tmp_path: Path) 
     unreadable = gcs("plot", str(broken))
     expect(unreadable, 1)
     assert "broken.npz" in unreadable.stderr, unreadable.stderr
+
+
+def test_the_onboard_log_and_the_run_file_give_the_same_trace(run_file: Path) -> None:
+    [log] = (run_file.parent / "logs").glob("*.BIN")
+    from_log, from_run = read_trace(log), read_trace(run_file)
+    for name in ("position", "position_reference", "attitude", "attitude_reference",
+                 "controls", "motor_commanded", "motor_delivered", "errors", "error_rates",
+                 "surfaces"):  # fmt: skip
+        logged, recorded = getattr(from_log, name), getattr(from_run, name)
+        assert logged is not None and recorded is not None, name
+        np.testing.assert_array_equal(logged.time_s, recorded.time_s, err_msg=name)
+        # The log stores float32: the same numbers to float32 rounding.
+        np.testing.assert_allclose(logged.values, recorded.values, rtol=1e-6, atol=1e-6,
+                                   err_msg=name)  # fmt: skip
+    assert [(e.time_s, e.text) for e in from_log.faults()] == [(6.0, "motor2 speed 40%")]
+    assert [(e.time_s, e.text) for e in from_run.faults()] == [(6.0, "motor2 speed 40%")]
