@@ -32,7 +32,8 @@ late wake of a wait for input falls where a sleep's would) plus a message handle
 
 
 class IdleWork(Protocol):
-    """Work done between ticks as input arrives (the MAVLink endpoint)."""
+    """Work done between ticks: queued output, and input as it arrives (the MAVLink
+    endpoint)."""
 
     def wait_input(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` (0: not at all) for input; True if there is some."""
@@ -130,7 +131,8 @@ class Pacer:
         return error_us
 
     def _serve_until(self, idle: IdleWork, deadline_ns: int) -> None:
-        """Run ``idle`` as its input comes and while it has work left, starting nothing after
+        """Run ``idle`` once at once (output the tick queued, such as a log download, needs no
+        input), then as its input comes and while it has work left, starting nothing after
         ``idle_margin`` before ``deadline_ns``. The wait for input ends where this method's
         own sleep would (``spin_margin`` before the deadline for ``hybrid``), so it adds no
         second, late-waking sleep; input that comes inside the margin waits for the tick."""
@@ -140,7 +142,9 @@ class Pacer:
             wait_end = deadline_ns - self.spin_margin_ns
         else:
             wait_end = deadline_ns if self.method == "sleep" else serve_end
-        pending = False
+        # Output queued without new input (a log download) goes out now, not only once some
+        # input wakes the wait below.
+        pending = idle.serve_idle(serve_end)
         while (now := clock()) < wait_end:
             if not pending:
                 # A busy-waiting pacer only looks; the others block until input or the end.

@@ -1,9 +1,11 @@
 """The pacer's idle work (``firmware_sim.autopilot.clock``): what it is handed and when.
 
-A fake :class:`IdleWork` records every call. Checked: input that is there is served with the
-deadline ``IDLE_MARGIN_US`` before the tick's, pending output is served again without waiting
-for input, a wait for input never reaches past the point where the pacer would stop sleeping,
-and a tick that overran gets no idle work at all. No assertion is on how long anything took.
+A fake :class:`IdleWork` records every call. Checked: idle work is served once at the start
+of the idle window whatever the input (output queued by the tick, a log download, goes out
+without waiting for input), input that is there is served with the deadline
+``IDLE_MARGIN_US`` before the tick's, pending output is served again without waiting for
+input, a wait for input never reaches past the point where the pacer would stop sleeping, and
+a tick that overran gets no idle work at all. No assertion is on how long anything took.
 """
 
 from __future__ import annotations
@@ -57,9 +59,9 @@ def test_input_is_served_with_the_deadline_a_margin_before_the_tick() -> None:
     idle = FakeIdle(inputs=3)
     pacer.wait(idle)
     end_ns = deadline_ns - IDLE_MARGIN_US * 1000
-    assert idle.serves == [end_ns] * 3, (
-        f"serve_idle deadlines {idle.serves}, expected three at the tick's deadline minus "
-        f"{IDLE_MARGIN_US} µs ({end_ns})"
+    assert idle.serves == [end_ns] * 4, (
+        f"serve_idle deadlines {idle.serves}, expected four (one at once, one per input) at "
+        f"the tick's deadline minus {IDLE_MARGIN_US} µs ({end_ns})"
     )
     # Waiting for input ends where the hybrid pacer would have stopped sleeping.
     window_s = (deadline_ns - pacer.spin_margin_ns - start_ns) / 1e9
@@ -73,9 +75,9 @@ def test_pending_output_is_served_again_without_waiting_for_input() -> None:
     pacer = Pacer(PERIOD_US, "sleep")
     idle = FakeIdle(inputs=1, pending_rounds=4)
     pacer.wait(idle)
-    assert len(idle.serves) == 5, (
+    assert len(idle.serves) == 6, (
         f"{len(idle.serves)} serve_idle calls for one input with 4 rounds of pending output, "
-        "expected 5"
+        "expected 6 (one at once, then the input and its 4 rounds)"
     )
     # One wait that found the input, then only the final waits that found nothing.
     assert idle.waits[0][1] > 0
@@ -88,6 +90,17 @@ def test_a_spinning_pacer_only_looks_for_input() -> None:
     pacer.wait(idle)
     assert idle.serves and all(timeout == 0.0 for _, timeout in idle.waits), (
         f"spin pacer waited for input with timeouts {sorted({t for _, t in idle.waits})}"
+    )
+
+
+def test_output_queued_by_the_tick_goes_out_without_input() -> None:
+    pacer = Pacer(PERIOD_US, "sleep")
+    idle = FakeIdle(inputs=0, pending_rounds=0)
+    idle._left = 3  # a log download queued by the tick: no input will come
+    pacer.wait(idle)
+    assert len(idle.serves) == 4, (
+        f"{len(idle.serves)} serve_idle calls for 3 rounds of queued output and no input, "
+        "expected 4 (until nothing was left)"
     )
 
 
