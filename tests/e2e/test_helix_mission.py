@@ -75,19 +75,25 @@ def analytic_helix(t: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
 
 def distance_to_helix(points: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
     """Distance (m) from each point (N, 3) to the nearest point of the analytic helix over
-    t in [0, duration]: a coarse guess from the angle about the centre, refined on a 1 ms
-    grid ±3 s around it."""
+    t in [0, duration]: a first guess of t from the angle about the centre, then the nearest
+    of a 10 ms grid ±1 s around it, then of a 0.1 ms grid ±10 ms around that (at 1 m/s, a
+    0.1 ms grid is 0.05 mm from the true nearest point)."""
     centre = np.array([-HELIX.radius, 0.0])
     angle = np.unwrap(np.arctan2(points[:, 1] - centre[1], points[:, 0] - centre[0]))
     guess = angle / HELIX.rate
-    offsets = np.arange(-3.0, 3.0 + 1e-9, 1e-3)
-    best = np.empty(len(points))
-    for start in range(0, len(points), 2000):
-        chunk = slice(start, start + 2000)
-        t = np.clip(guess[chunk, None] + offsets[None, :], 0.0, HELIX.duration)
-        gaps = analytic_helix(t) - points[chunk, None, :]
-        best[chunk] = np.sqrt((gaps**2).sum(axis=-1)).min(axis=1)
-    return best
+    distance = np.empty(len(points))
+    for first in range(0, len(points), 5000):  # bounded memory: 5000 x 201 candidates
+        chunk = points[first : first + 5000]
+        best_t = guess[first : first + 5000]
+        rows = np.arange(len(chunk))
+        for half_width, step in ((1.0, 1e-2), (1e-2, 1e-4)):
+            offsets = np.arange(-half_width, half_width + step / 2, step)
+            t = np.clip(best_t[:, None] + offsets[None, :], 0.0, HELIX.duration)
+            gaps = np.sqrt(((analytic_helix(t) - chunk[:, None, :]) ** 2).sum(axis=-1))
+            nearest = gaps.argmin(axis=1)
+            best_t = t[rows, nearest]
+        distance[first : first + len(chunk)] = gaps[rows, nearest]
+    return distance
 
 
 def cut_at_arming(out: Path) -> tuple[dict[str, np.ndarray[Any, Any]], int]:
