@@ -32,7 +32,7 @@ from firmware_sim.mavlink.link import (
     parse_endpoint,
 )
 
-pytestmark = pytest.mark.protocol
+pytestmark = [pytest.mark.protocol, pytest.mark.usefixtures("mavlink2_clients")]
 
 SYSTEM_ID = 7
 BOUND_S = 5.0
@@ -43,13 +43,6 @@ Received = list[tuple[Peer, Any]]
 
 
 # --- fixtures and helpers -------------------------------------------------------------------
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    # mavutil picks its dialect module from this process-wide variable when a connection is
-    # made; without it a client starts as a MAVLink 1 (v10) one.
-    monkeypatch.setenv("MAVLINK20", "1")
 
 
 @pytest.fixture

@@ -30,6 +30,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from tests.mavlink_client import ARMED, Gcs, Item, home_item, offset, waypoint
 from tests.support import Processes, VehicleProcess, start_vehicle
 
+pytestmark = pytest.mark.usefixtures("mavlink2_clients")
+
 GUIDED, AUTO = 4, 3
 POSITION_RATE_HZ = 50.0
 STAMP_SLACK_MS = 25
@@ -60,17 +62,6 @@ TAKEOFF, WP_A, LOITER_C, SPEED, WP_B, JUMP, DELAY, SET_PARAM, RTL = range(1, 10)
 FLOWN = [TAKEOFF, WP_A, LOITER_C, SPEED, WP_B, JUMP, WP_A, LOITER_C, SPEED, WP_B, JUMP,
          DELAY, SET_PARAM, RTL]  # fmt: skip
 """MISSION_ITEM_REACHED of ``mission_flight``: DO_JUMP repeats items 2..6 once."""
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
-    monkeypatch.setenv("MAVLINK20", "1")
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "vehicle.parm")
 
 
 @pytest.fixture

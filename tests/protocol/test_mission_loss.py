@@ -39,9 +39,9 @@ from gcs_tools.missions import (
 from gcs_tools.missions import offset as gcs_offset
 from tests.lossy_proxy import DirectionCounters, LossyProxy, Rates
 from tests.mavlink_client import Gcs, Item, assert_mission, home_item, result_name, waypoint
-from tests.support import Processes, VehicleProcess, expect, gcs, start_vehicle
+from tests.support import VehicleProcess, expect, gcs
 
-pytestmark = pytest.mark.protocol
+pytestmark = [pytest.mark.protocol, pytest.mark.usefixtures("mavlink2_clients")]
 
 LOSS = Rates(drop=0.08, duplicate=0.08, reorder=0.08)
 """Per datagram and direction: about one exchange in four meets one of the three."""
@@ -52,16 +52,6 @@ RESEND_S = 0.2
 the tests spend little wall time waiting out losses; still far above a loopback round trip."""
 CONNECT_S = 60.0
 BOUND_S = 60.0
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("MAVLINK20", "1")
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "vehicle.parm")
 
 
 @pytest.fixture

@@ -49,6 +49,8 @@ from tests.mavlink_client import (
 )
 from tests.support import Processes, VehicleProcess, start_vehicle
 
+pytestmark = pytest.mark.usefixtures("mavlink2_clients")
+
 REQUEST_TIMEOUT_S = 1.0
 """The vehicle's wall-clock wait for a requested item before it asks again."""
 REQUEST_RETRIES = 5
@@ -61,17 +63,6 @@ PROMPT_S = 0.5
 """An answer to a message (not a timer) comes within this: half the request timeout."""
 
 FENCE, RALLY = mavlink.MAV_MISSION_TYPE_FENCE, mavlink.MAV_MISSION_TYPE_RALLY
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
-    monkeypatch.setenv("MAVLINK20", "1")
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "vehicle.parm")
 
 
 @pytest.fixture

@@ -19,7 +19,6 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from itertools import pairwise
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -27,6 +26,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from tests.mavlink_client import ARMED, EARTH_RADIUS_M, VEHICLE_COMPONENT, VEHICLE_SYSTEM, Gcs
 from tests.support import Processes, VehicleProcess, start_vehicle
+
+pytestmark = pytest.mark.usefixtures("mavlink2_clients")
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 FORCE_ARM, FORCE_DISARM = 2989, 21196
@@ -40,17 +41,6 @@ SETTLE_S = 2.0
 
 
 # --- a ground station -----------------------------------------------------------------------
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
-    monkeypatch.setenv("MAVLINK20", "1")
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "vehicle.parm")
 
 
 @pytest.fixture

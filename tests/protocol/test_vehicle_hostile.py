@@ -16,7 +16,6 @@ import socket
 import struct
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -31,7 +30,9 @@ from tests.mavlink_client import (
     Gcs,
     log_tail,
 )
-from tests.support import Processes, VehicleProcess, start_vehicle
+from tests.support import VehicleProcess
+
+pytestmark = pytest.mark.usefixtures("mavlink2_clients")
 
 BOUND_S = 30.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
@@ -46,17 +47,6 @@ id would apply the payload."""
 
 
 # --- a ground station -----------------------------------------------------------------------
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
-    monkeypatch.setenv("MAVLINK20", "1")
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "vehicle.parm")
 
 
 @pytest.fixture

@@ -40,6 +40,8 @@ from tests.mavlink_client import (
 )
 from tests.support import Processes, VehicleProcess, alive, child_pids, start_vehicle
 
+pytestmark = pytest.mark.usefixtures("mavlink2_clients")
+
 BOUND_S = 30.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
 INT8 = mavlink.MAV_PARAM_TYPE_INT8
@@ -47,15 +49,6 @@ INT8 = mavlink.MAV_PARAM_TYPE_INT8
 
 DEFAULTS = {spec.name: float32(float(spec.default)) for spec in PARAMETERS}
 """Every parameter's default as PARAM_VALUE carries it (C-cast: integers as floats)."""
-
-
-# --- a ground station -----------------------------------------------------------------------
-
-
-@pytest.fixture(autouse=True)
-def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
-    # mavutil picks its dialect (v10 or v20) from this process-wide variable per connection.
-    monkeypatch.setenv("MAVLINK20", "1")
 
 
 # --- vehicles -------------------------------------------------------------------------------
