@@ -13,6 +13,7 @@ from firmware_sim.testing import VehicleProcess, launch_vehicle
 
 FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
 PLANT = [sys.executable, "-m", "firmware_sim.plant.main"]
+NO_LOGS = ["--log-dir", "none"]
 RUN_BOUND_S = 300.0
 """A bound so that a broken build fails instead of hanging CI; never a speed assertion."""
 
@@ -73,9 +74,12 @@ class Processes:
 def run_firmware(
     processes: Processes, arguments: list[str], timeout_s: float = RUN_BOUND_S
 ) -> subprocess.CompletedProcess[str]:
-    """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint."""
+    """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint, writing
+    no onboard log unless ``arguments`` give a ``--log-dir``."""
     process = processes.start(
-        [*FIRMWARE, "--zenoh-listen", zenoh_endpoint(), "--mavlink", "none", *arguments],
+        # --log-dir none: no onboard logs in the repository's logs/; a test that wants them
+        # passes its own --log-dir, which argparse takes as the later one.
+        [*FIRMWARE, "--zenoh-listen", zenoh_endpoint(), "--mavlink", "none", *NO_LOGS, *arguments],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )

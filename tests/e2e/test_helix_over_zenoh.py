@@ -16,6 +16,7 @@ import pytest
 
 from tests.support import (
     FIRMWARE,
+    NO_LOGS,
     RUN_BOUND_S,
     Processes,
     alive,
@@ -144,6 +145,7 @@ def _start_long_flight(processes: Processes) -> tuple[subprocess.Popen[str], int
             zenoh_endpoint(),
             "--mavlink",
             "none",
+            *NO_LOGS,
             "--lockstep",
             "--trajectory",
             "helix",
