@@ -64,8 +64,13 @@ def _ground_station(url: str, stop: threading.Event, download_params: bool) -> N
             if time.monotonic() > deadline or stop.is_set():
                 return
             time.sleep(0.2)
+    # When the run ends the vehicle closes the TCP link; pymavlink would then print "EOF on
+    # TCP socket" on every read until this thread is told to stop. End at the hang-up instead.
+    hung_up = threading.Event()
+    connection.handle_eof = hung_up.set
+    connection.handle_disconnect = hung_up.set
     next_beat = 0.0
-    while not stop.is_set():
+    while not stop.is_set() and not hung_up.is_set():
         now = time.monotonic()
         if now >= next_beat:
             next_beat = now + 1.0
