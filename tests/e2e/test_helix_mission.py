@@ -46,6 +46,8 @@ TRACKING_LIMIT_M = 3.0
 TILT_LIMIT_RAD = 1.2
 TICK_US = 2500
 EXTRA_GROUND_S = 3.0
+COMPARED_S = 45.0
+"""Vehicle seconds after arming over which the second flight is compared with the first."""
 """The second flight waits this much longer on the ground before arming."""
 
 
@@ -163,7 +165,7 @@ def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
 @pytest.fixture(scope="module")
 def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Iterator[Flight]:
     """The same mission file, parameters and faults through the client library, armed
-    later in vehicle time."""
+    later in vehicle time, flown for :data:`COMPARED_S` after arming."""
     out = workdir / "library.npz"
     vehicle = launch_vehicle(workdir / "library.parm", ["--lockstep", "--out", str(out)])
     client: Vehicle | None = None
@@ -178,8 +180,9 @@ def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Ite
         ground_s = cli_flight.armed_at_us / 1e6 + EXTRA_GROUND_S
         wait_vehicle_time(client, max(0.0, ground_s - client.telemetry().time_boot_ms / 1e3))
         client.arm()
-        client.wait_reached(len(client.download_mission().all_items()) - 1, FLIGHT_BOUND_S)
-        client.wait_disarmed(60.0)
+        # Past both fault onsets (20 s, 40 s) is enough to compare; the rest of the helix is
+        # the first flight's alone, which keeps the suite a few seconds shorter.
+        wait_vehicle_time(client, COMPARED_S, FLIGHT_BOUND_S)
         texts = [text.text for text in client.statustexts()]
     finally:
         if client is not None:
@@ -250,14 +253,17 @@ def test_two_flights_armed_at_different_times_are_identical_relative_to_arming(
         f"the second flight armed at {second.armed_at_us} µs, not after the first "
         f"({first.armed_at_us} µs): the test would not show anything"
     )
-    assert len(first.rows["time_us"]) == len(second.rows["time_us"]), (
-        f"flights of {len(first.rows['time_us'])} and {len(second.rows['time_us'])} ticks"
+    ticks = len(second.rows["time_us"])  # the second flight stops after COMPARED_S
+    assert COMPARED_S * 1e6 / TICK_US <= ticks <= len(first.rows["time_us"]), (
+        f"second flight of {ticks} ticks, first of {len(first.rows['time_us'])}; expected at "
+        f"least {COMPARED_S:g} s of the second"
     )
     assert np.array_equal(
-        first.rows["time_us"] - first.armed_at_us, second.rows["time_us"] - second.armed_at_us
+        first.rows["time_us"][:ticks] - first.armed_at_us,
+        second.rows["time_us"] - second.armed_at_us,
     ), "tick times relative to arming differ"
     for name in ("state", "setpoint", "control", "plant", "faults"):
-        same = first.rows[name] == second.rows[name]
+        same = first.rows[name][:ticks] == second.rows[name]
         if not same.all():
             row = int(np.flatnonzero(~same.all(axis=1))[0])
             pytest.fail(

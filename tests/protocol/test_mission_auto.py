@@ -131,7 +131,10 @@ def fly(
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("MAVLINK20", "1")
         try:
-            vehicle = start_vehicle(tracker, tmp_path / "vehicle.parm")
+            # 10x: every check here reads vehicle time, so the cap only sets the suite's pace.
+            vehicle = start_vehicle(
+                tracker, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "10"]
+            )
             gcs = Gcs(vehicle, vehicle.tcp_url)
             try:
                 gcs.stream(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, POSITION_RATE_HZ)
