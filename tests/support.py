@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from firmware_sim.testing import VehicleProcess, launch_vehicle
+from firmware_sim.wire.dataflash import read_log
 
 FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
 PLANT = [sys.executable, "-m", "firmware_sim.plant.main"]
@@ -130,3 +131,17 @@ def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
         f"gcs {' '.join(result.args[5:])} exited {result.returncode}, expected {status}\n"
         f"stdout: {result.stdout}\nstderr: {result.stderr}"
     )
+
+
+def log_ends_disarmed(path: Path) -> bool:
+    """Whether the onboard log at ``path`` is complete: it ends with the disarming."""
+    if not path.exists():
+        return False
+    log = read_log(path.read_bytes())
+    names = [m.name for m in log.messages]
+    if log.torn_tail_bytes or "ARM" not in names:
+        return False
+    # The disarming and what is told about it are written together, as the log's last chunk.
+    last_arm = len(names) - 1 - names[::-1].index("ARM")
+    tail = names[last_arm + 1 :]
+    return log.messages[last_arm]["ArmState"] == 0 and set(tail) <= {"MSG"}

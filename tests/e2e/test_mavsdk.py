@@ -2,43 +2,20 @@
 pass, and it arms, takes off to 5 m and lands it with the Action plugin; it uploads and starts
 the helix mission with MissionRaw and switches a motor off with the Failure plugin."""
 
-import time
 from pathlib import Path
 
-from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.failure import Failure, FailureResult, FailureType, FailureUnit
 from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 from mavsdk.plugins.telemetry import Telemetry
 
-from firmware_sim.testing import free_port
 from gcs_tools.missions import read_mission
-from tests.support import Processes, expect, gcs, start_vehicle
-
-BOUND_S = 60.0
-"""Bound on each wait, so a broken build fails instead of hanging; not a speed assertion."""
-
-
-def wait_until(condition: object, what: str) -> None:
-    deadline = time.monotonic() + BOUND_S
-    while time.monotonic() < deadline:
-        if condition():  # type: ignore[operator]
-            return
-        time.sleep(0.1)  # polling MAVSDK's latest-value getters; the bound is the deadline
-    raise AssertionError(f"{what} not within {BOUND_S:g} s")
+from tests.mavsdk_client import mavsdk_vehicle, wait_until
+from tests.support import Processes, expect, gcs
 
 
 def test_mavsdk_health_arm_takeoff_land(processes: Processes, tmp_path: Path) -> None:
-    port = free_port()
-    vehicle = start_vehicle(
-        processes,
-        tmp_path / "params.parm",
-        ["--lockstep", "--speedup", "2", "--mavlink", f"udpout:127.0.0.1:{port}"],
-    )
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-    system = sdk.first_autopilot(BOUND_S)
-    assert system is not None, f"MAVSDK found no autopilot: {vehicle.log_path.read_text()}"
+    _vehicle, _sdk, system = mavsdk_vehicle(processes, tmp_path / "params.parm")
     telemetry, action = Telemetry(system), Action(system)
     wait_until(telemetry.health_all_ok, "MAVSDK health_all_ok")
     health = telemetry.health()
@@ -97,16 +74,7 @@ def test_mavsdk_uploads_the_helix_starts_it_and_switches_a_motor_off(
     path = tmp_path / "helix.waypoints"
     expect(gcs("mission", "helix", str(path), "--duration", f"{SHORT_HELIX_S:g}", "--land"), 0)
     items = mission_items(path)
-    port = free_port()
-    vehicle = start_vehicle(
-        processes,
-        tmp_path / "params.parm",
-        ["--lockstep", "--speedup", "2", "--mavlink", f"udpout:127.0.0.1:{port}"],
-    )
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-    system = sdk.first_autopilot(BOUND_S)
-    assert system is not None, f"MAVSDK found no autopilot: {vehicle.log_path.read_text()}"
+    _vehicle, _sdk, system = mavsdk_vehicle(processes, tmp_path / "params.parm")
     telemetry, action = Telemetry(system), Action(system)
     mission, failure = MissionRaw(system), Failure(system)
     texts: list[str] = []

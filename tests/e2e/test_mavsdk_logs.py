@@ -6,66 +6,28 @@ boot log and a short flight log that are both closed: their files no longer chan
 """
 
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
-from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.log_files import LogFiles, LogFilesResult
 from mavsdk.plugins.telemetry import Telemetry
 
-from firmware_sim.testing import free_port
-from firmware_sim.wire.dataflash import read_log
-from tests.support import Processes, start_vehicle
-
-BOUND_S = 60.0
-"""Bound on each wait, so a broken build fails instead of hanging; not a speed assertion."""
-
-
-def wait_until(condition: Any, what: str) -> None:
-    deadline = time.monotonic() + BOUND_S
-    while time.monotonic() < deadline:
-        if condition():
-            return
-        time.sleep(0.1)  # polling MAVSDK's latest-value getters and a file; bounded
-    raise AssertionError(f"{what} not within {BOUND_S:g} s")
-
-
-def _closed(path: Path) -> bool:
-    """The flight log is complete once it ends with the disarming."""
-    if not path.exists():
-        return False
-    log = read_log(path.read_bytes())
-    names = [m.name for m in log.messages]
-    if log.torn_tail_bytes or "ARM" not in names:
-        return False
-    # The disarming and what is told about it are written together, as the log's last chunk.
-    last_arm = len(names) - 1 - names[::-1].index("ARM")
-    tail = names[last_arm + 1 :]
-    return log.messages[last_arm]["ArmState"] == 0 and set(tail) <= {"MSG"}
+from tests.mavsdk_client import BOUND_S, mavsdk_vehicle, wait_until
+from tests.support import Processes, log_ends_disarmed
 
 
 def test_mavsdk_lists_and_downloads_a_log_byte_identical(
     processes: Processes, tmp_path: Path
 ) -> None:
-    port = free_port()
-    vehicle = start_vehicle(
-        processes,
-        tmp_path / "params.parm",
-        ["--lockstep", "--speedup", "2", "--mavlink", f"udpout:127.0.0.1:{port}"],
-    )
+    _vehicle, _sdk, system = mavsdk_vehicle(processes, tmp_path / "params.parm")
     logs = tmp_path / "params-logs"  # testing.launch_vehicle: <params stem>-logs
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-    system = sdk.first_autopilot(BOUND_S)
-    assert system is not None, f"MAVSDK found no autopilot: {vehicle.log_path.read_text()}"
     telemetry, action, log_files = Telemetry(system), Action(system), LogFiles(system)
     wait_until(telemetry.health_all_ok, "MAVSDK health_all_ok")
     action.arm()
     wait_until(telemetry.armed, "armed")
     action.disarm()
-    wait_until(lambda: _closed(logs / "00000002.BIN"), "the flight log closed")
+    wait_until(lambda: log_ends_disarmed(logs / "00000002.BIN"), "the flight log closed")
 
     entries = log_files.get_entries()
     sizes = [(logs / f"{n:08d}.BIN").stat().st_size for n in (1, 2)]

@@ -26,7 +26,13 @@ from firmware_sim.mavlink.logs import DATA_LENGTH, TO_THE_END
 from firmware_sim.wire.dataflash import read_log
 from tests.e2e.test_mavproxy import MAVPROXY, MavProxy
 from tests.mavlink_client import VEHICLE_COMPONENT, VEHICLE_SYSTEM, Gcs
-from tests.support import Processes, VehicleProcess, free_udp_port, start_vehicle
+from tests.support import (
+    Processes,
+    VehicleProcess,
+    free_udp_port,
+    log_ends_disarmed,
+    start_vehicle,
+)
 
 BOUND_S = 60.0
 GUIDED = 4
@@ -49,20 +55,6 @@ def _wait_for(gcs: Gcs, what: str, condition: Callable[[], bool]) -> None:
     while not condition():
         assert time.monotonic() < deadline, f"{what}: not within {BOUND_S} s"
         gcs.receive(0.05)
-
-
-def _ends_disarmed(path: Path) -> bool:
-    """Whether the log at ``path`` is complete: it ends with the disarming."""
-    if not path.exists():
-        return False
-    log = read_log(path.read_bytes())
-    names = [m.name for m in log.messages]
-    if log.torn_tail_bytes or "ARM" not in names:
-        return False
-    # The disarming and what is told about it are written together, as the log's last chunk.
-    last_arm = len(names) - 1 - names[::-1].index("ARM")
-    tail = names[last_arm + 1 :]
-    return log.messages[last_arm]["ArmState"] == 0 and set(tail) <= {"MSG"}
 
 
 def _entries(gcs: Gcs) -> list[Any]:
@@ -120,7 +112,7 @@ def test_mavproxy_lists_and_downloads_logs_byte_identical(
     try:
         _arm_and_disarm_on_the_ground(gcs)
         flight = _log_dir(tmp_path) / "00000002.BIN"
-        _wait_for(gcs, "the flight log closed", lambda: _ends_disarmed(flight))
+        _wait_for(gcs, "the flight log closed", lambda: log_ends_disarmed(flight))
         mavproxy = MavProxy(processes, vehicle.tcp_url, free_udp_port(), tmp_path / "mavproxy",
                             modules="log")  # fmt: skip
 
