@@ -11,6 +11,8 @@ from pathlib import Path
 
 from firmware_sim.testing import VehicleProcess, launch_vehicle
 from firmware_sim.wire.dataflash import read_log
+from gcs_tools.client import Vehicle
+from gcs_tools.errors import GcsTimeoutError
 
 FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
 PLANT = [sys.executable, "-m", "firmware_sim.plant.main"]
@@ -145,3 +147,33 @@ def log_ends_disarmed(path: Path) -> bool:
     last_arm = len(names) - 1 - names[::-1].index("ARM")
     tail = names[last_arm + 1 :]
     return log.messages[last_arm]["ArmState"] == 0 and set(tail) <= {"MSG"}
+
+
+CLIENT_CONNECT_S = 60.0
+"""Bound of a client's connect (the vehicle's start included): reached only when broken."""
+CLIENT_BOUND_S = 20.0
+"""Bound of every other wait of a client."""
+
+
+def vehicle_log(vehicle: VehicleProcess) -> str:
+    """The end of the firmware's stderr log, for a failure message."""
+    return vehicle.log_path.read_text(errors="replace")[-2000:]
+
+
+def connect_client(vehicle: VehicleProcess, url: str | None = None) -> Vehicle:
+    """A ``gcs_tools`` client of ``vehicle`` (TCP unless ``url``); a vehicle that never
+    answers fails the test with its exit status and log."""
+    try:
+        connected = Vehicle.connect(url or vehicle.tcp_url, timeout_s=CLIENT_CONNECT_S)
+    except GcsTimeoutError as error:
+        raise AssertionError(
+            f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{vehicle_log(vehicle)}"
+        ) from None
+    connected.timeout_s = CLIENT_BOUND_S
+    return connected
+
+
+def stop_gracefully(vehicle: VehicleProcess) -> None:
+    """Stop a vehicle as an operator would (SIGTERM: it stops its plant, then exits)."""
+    vehicle.process.send_signal(signal.SIGTERM)
+    vehicle.process.wait(timeout=CLIENT_BOUND_S)

@@ -1,11 +1,13 @@
 """Fixtures shared by the protocol tests: MAVLink 2 pymavlink clients, one vehicle per test."""
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from firmware_sim.testing import VehicleProcess
-from tests.support import Processes, start_vehicle
+from gcs_tools.client import Vehicle
+from tests.support import Processes, connect_client, start_vehicle
 
 
 @pytest.fixture
@@ -19,3 +21,10 @@ def mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
 def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
     """A lockstep vehicle with its parameters in ``tmp_path / "vehicle.parm"``."""
     return start_vehicle(processes, tmp_path / "vehicle.parm")
+
+
+@pytest.fixture
+def client(vehicle: VehicleProcess) -> Iterator[Vehicle]:
+    """A ``gcs_tools`` client of :func:`vehicle` over TCP, closed at the end."""
+    with connect_client(vehicle) as connected:
+        yield connected

@@ -36,48 +36,22 @@ from gcs_tools.errors import (
     ParameterNotFoundError,
     ParameterRejectedError,
 )
-from tests.support import Processes, VehicleProcess, free_tcp_port, start_vehicle
+from tests.support import (
+    REPO_ROOT,
+    Processes,
+    VehicleProcess,
+    connect_client,
+    free_tcp_port,
+    start_vehicle,
+    stop_gracefully,
+    vehicle_log,
+)
 
 pytestmark = pytest.mark.protocol
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 TABLE6 = REPO_ROOT / "params" / "table6-cascaded.parm"
-CONNECT_S = 60.0
-"""Bound of a connect (the vehicle's start included): generous, reached only when broken."""
 BOUND_S = 20.0
 """Bound of every other wait."""
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "params.parm")
-
-
-@pytest.fixture
-def client(vehicle: VehicleProcess) -> Iterator[Vehicle]:
-    with connect(vehicle) as connected:
-        yield connected
-
-
-def _log(vehicle: VehicleProcess) -> str:
-    return vehicle.log_path.read_text(errors="replace")[-2000:]
-
-
-def connect(vehicle: VehicleProcess, url: str | None = None) -> Vehicle:
-    """A client of ``vehicle`` (TCP unless ``url``); a vehicle that never answers fails the
-    test with its exit status and log."""
-    try:
-        connected = Vehicle.connect(url or vehicle.tcp_url, timeout_s=CONNECT_S)
-    except GcsTimeoutError as error:
-        pytest.fail(f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{_log(vehicle)}")
-    connected.timeout_s = BOUND_S
-    return connected
-
-
-def _stop(vehicle: VehicleProcess) -> None:
-    """Stop a vehicle as an operator would (SIGTERM: it stops its plant, then exits)."""
-    vehicle.process.send_signal(signal.SIGTERM)
-    vehicle.process.wait(timeout=BOUND_S)
 
 
 # --- identity ---------------------------------------------------------------------------------
@@ -87,8 +61,8 @@ def test_connect_over_tcp_and_udp_reports_arducopter_identity(
     vehicle: VehicleProcess,
 ) -> None:
     with (
-        connect(vehicle) as tcp,
-        connect(vehicle, vehicle.udp_url) as udp,
+        connect_client(vehicle) as tcp,
+        connect_client(vehicle, vehicle.udp_url) as udp,
     ):
         for link in (tcp, udp):
             seen = link.telemetry()
@@ -130,7 +104,7 @@ def test_malformed_urls_are_usage_errors() -> None:
 
 
 def test_close_stops_the_heartbeat_and_reader(vehicle: VehicleProcess) -> None:
-    link = connect(vehicle)
+    link = connect_client(vehicle)
     threads = [link._beater, link._reader]
     assert all(t.is_alive() for t in threads), "heartbeat and reader threads run while open"
     link.close()
@@ -188,14 +162,16 @@ def test_set_param_is_accepted_and_persists_across_a_restart(
 ) -> None:
     params_file = tmp_path / "params.parm"
     first = start_vehicle(processes, params_file)
-    with connect(first) as link:
+    with connect_client(first) as link:
         assert link.set_param("SMC_Z_K", 201.25) == 201.25
         assert link.set_param("WPNAV_SPEED", 0.7) == float32(0.7)
         assert link.param("SMC_Z_K") == 201.25
-    _stop(first)
+    stop_gracefully(first)
     second = start_vehicle(processes, params_file)
-    with connect(second) as link:
-        assert link.param("SMC_Z_K") == 201.25, f"SMC_Z_K after a restart; log:\n{_log(second)}"
+    with connect_client(second) as link:
+        assert link.param("SMC_Z_K") == 201.25, (
+            f"SMC_Z_K after a restart; log:\n{vehicle_log(second)}"
+        )
         assert link.param("WPNAV_SPEED") == float32(0.7), "WPNAV_SPEED after a restart"
 
 
@@ -267,7 +243,9 @@ def diagnosed(vehicle: VehicleProcess) -> Iterator[None]:
     try:
         yield
     except GcsConnectionError as error:
-        pytest.fail(f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{_log(vehicle)}")
+        pytest.fail(
+            f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{vehicle_log(vehicle)}"
+        )
 
 
 def test_guided_takeoff_goto_rtl_land(client: Vehicle, vehicle: VehicleProcess) -> None:
@@ -354,7 +332,7 @@ def test_ground_station_heartbeat_holds_off_the_failsafe(
     """While the client is open its 1 Hz HEARTBEAT keeps the vehicle flying GUIDED; once it
     closes, the vehicle (FS_GCS_TIMEOUT 1 s) goes RTL, seen by a silent second link."""
     monkeypatch.setenv("MAVLINK20", "1")  # mavutil picks its dialect from this
-    link = connect(vehicle)  # waits for the vehicle
+    link = connect_client(vehicle)  # waits for the vehicle
     observer = mavutil.mavlink_connection(
         vehicle.tcp_url, source_system=254, dialect="ardupilotmega", retries=0
     )
@@ -381,7 +359,7 @@ def test_ground_station_heartbeat_holds_off_the_failsafe(
 
 
 def test_a_lost_link_fails_waiters_instead_of_hanging(vehicle: VehicleProcess) -> None:
-    with connect(vehicle) as link:
+    with connect_client(vehicle) as link:
         vehicle.process.send_signal(signal.SIGTERM)  # it closes its links, then exits
         with pytest.raises(GcsConnectionError, match="closed the connection"):
             link.wait_for(lambda t: False, BOUND_S, "something that never happens")
@@ -416,7 +394,7 @@ def _refusal(client: Vehicle, vehicle: VehicleProcess) -> str:
     if len(reason) % 50 or not reason.startswith("PreArm: bad parameters"):
         raise RuntimeError(
             f"premise: refusal {reason!r} ({len(reason)} characters) is not the expected "
-            f"multiple of 50; update PREARM_TEXT. Log:\n{_log(vehicle)}"
+            f"multiple of 50; update PREARM_TEXT. Log:\n{vehicle_log(vehicle)}"
         )
     return reason
 
@@ -425,7 +403,7 @@ def test_a_chunked_reason_without_an_end_marker_still_arrives_whole(
     processes: Processes, tmp_path: Path
 ) -> None:
     vehicle = _vehicle_with_a_50k_character_refusal(processes, tmp_path)
-    with connect(vehicle) as client:
+    with connect_client(vehicle) as client:
         reason = _refusal(client, vehicle)
         expected = PREARM_TEXT.format(path=vehicle.log_path.with_suffix(".parm"))
         assert reason == expected, f"reassembled {reason!r}, vehicle sent {expected!r}"
@@ -436,7 +414,7 @@ def test_a_statustext_of_50k_characters_marks_its_last_chunk(
 ) -> None:
     monkeypatch.setenv("MAVLINK20", "1")
     vehicle = _vehicle_with_a_50k_character_refusal(processes, tmp_path)
-    with connect(vehicle) as client:
+    with connect_client(vehicle) as client:
         observer = mavutil.mavlink_connection(
             vehicle.tcp_url, source_system=253, dialect="ardupilotmega", retries=0
         )
@@ -483,7 +461,7 @@ def test_non_finite_position_targets_are_refused_with_a_warning(
     vehicle: VehicleProcess, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("MAVLINK20", "1")
-    connect(vehicle).close()  # waits until the vehicle is up
+    connect_client(vehicle).close()  # waits until the vehicle is up
     raw = mavutil.mavlink_connection(
         vehicle.tcp_url, source_system=252, dialect="ardupilotmega", retries=0
     )

@@ -15,8 +15,6 @@ Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
@@ -24,15 +22,12 @@ from gcs_tools.client import ActiveFaults, Telemetry, Vehicle, check_loss
 from gcs_tools.errors import (
     CommandRefusedError,
     FaultInjectionDisabledError,
-    GcsTimeoutError,
     GcsUsageError,
 )
-from tests.support import Processes, VehicleProcess, expect, gcs, start_vehicle
+from tests.support import VehicleProcess, expect, gcs
 
 pytestmark = pytest.mark.protocol
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-CONNECT_S = 60.0
 BOUND_S = 20.0
 HOVER_M = 5.0
 SPEED_LOSS = 0.3
@@ -48,23 +43,6 @@ CASCADED = 1.0
 MAV_CMD_INJECT_FAILURE = 420
 FAILURE_UNIT_SYSTEM_MOTOR = 101
 FAILURE_TYPE_OFF = 1
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "params.parm")
-
-
-@pytest.fixture
-def client(vehicle: VehicleProcess) -> Iterator[Vehicle]:
-    try:
-        connected = Vehicle.connect(vehicle.tcp_url, timeout_s=CONNECT_S)
-    except GcsTimeoutError as error:
-        log = vehicle.log_path.read_text(errors="replace")[-2000:]
-        pytest.fail(f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{log}")
-    connected.timeout_s = BOUND_S
-    with connected:
-        yield connected
 
 
 def _position(t: Telemetry) -> tuple[float, float, float]:

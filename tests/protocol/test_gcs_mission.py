@@ -15,14 +15,12 @@ Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 from __future__ import annotations
 
 import math
-import signal
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from gcs_tools.client import MissionProgress, Vehicle, float32
-from gcs_tools.errors import CommandRefusedError, GcsTimeoutError, MissionRefusedError
+from gcs_tools.errors import CommandRefusedError, MissionRefusedError
 from gcs_tools.missions import (
     CMD_LAND,
     CMD_TAKEOFF,
@@ -35,13 +33,19 @@ from gcs_tools.missions import (
     read_mission,
     write_mission,
 )
-from tests.support import Processes, VehicleProcess, expect, gcs, start_vehicle
+from tests.support import (
+    Processes,
+    VehicleProcess,
+    connect_client,
+    expect,
+    gcs,
+    start_vehicle,
+    stop_gracefully,
+    vehicle_log,
+)
 
 pytestmark = pytest.mark.protocol
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-CONNECT_S = 60.0
-"""Bound of a connect (the vehicle's start included): generous, reached only when broken."""
 BOUND_S = 20.0
 """Bound of every other wait."""
 FLIGHT_BOUND_S = 60.0
@@ -51,37 +55,6 @@ ALT_TOLERANCE_M = 1e-3
 DO_DIGICAM_CONTROL = 203
 """A command this vehicle does not fly: its upload must be refused."""
 NORTH_M = 10.0
-
-
-@pytest.fixture
-def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
-    return start_vehicle(processes, tmp_path / "params.parm")
-
-
-@pytest.fixture
-def client(vehicle: VehicleProcess) -> Iterator[Vehicle]:
-    with connect(vehicle) as connected:
-        yield connected
-
-
-def _log(vehicle: VehicleProcess) -> str:
-    return vehicle.log_path.read_text(errors="replace")[-2000:]
-
-
-def connect(vehicle: VehicleProcess) -> Vehicle:
-    """A TCP client of ``vehicle``; a vehicle that never answers fails with its log."""
-    try:
-        connected = Vehicle.connect(vehicle.tcp_url, timeout_s=CONNECT_S)
-    except GcsTimeoutError as error:
-        pytest.fail(f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{_log(vehicle)}")
-    connected.timeout_s = BOUND_S
-    return connected
-
-
-def _stop(vehicle: VehicleProcess) -> None:
-    """Stop a vehicle as an operator would (SIGTERM: it stops its plant, then exits)."""
-    vehicle.process.send_signal(signal.SIGTERM)
-    vehicle.process.wait(timeout=BOUND_S)
 
 
 def home_of(client: Vehicle) -> tuple[float, float, float]:
@@ -132,7 +105,7 @@ def test_upload_then_download_gives_the_items_back_and_they_survive_a_restart(
 ) -> None:
     params_file = tmp_path / "params.parm"
     first = start_vehicle(processes, params_file)
-    with connect(first) as link:
+    with connect_client(first) as link:
         mission = four_items(home_of(link))
         link.upload_mission(mission)
         downloaded = link.download_mission()
@@ -143,17 +116,17 @@ def test_upload_then_download_gives_the_items_back_and_they_survive_a_restart(
             f"MISSION_CURRENT after the upload: seq {progress.current} of {progress.total}, "
             "expected 1 of 4"
         )
-    _stop(first)
+    stop_gracefully(first)
     kept = sorted(p.name for p in tmp_path.glob("mission-*.json"))
     assert kept, (
         f"no mission-*.json beside {params_file.name}: {sorted(p.name for p in tmp_path.iterdir())}"
     )
     second = start_vehicle(processes, params_file)
-    with connect(second) as link:
+    with connect_client(second) as link:
         after = link.download_mission()
         assert link.mission_count == 4, (
             f"MISSION_COUNT after a restart {link.mission_count}, expected 4 (kept in {kept}); "
-            f"log:\n{_log(second)}"
+            f"log:\n{vehicle_log(second)}"
         )
         assert_same_items(after.items, mission.items, "download after a restart")
 
