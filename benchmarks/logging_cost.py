@@ -1,18 +1,19 @@
 """Logging cost: tick time with the onboard log on against off. Goal: at most 5 % more.
 
 1. **Flight** (the figure of the goal): the two-process lockstep helix, 400 / 1200 Hz, MAVLink
-   off, ``--seconds`` simulated seconds (default 30), once writing the log to a temporary
-   directory and once with ``--log-dir none``, alternating, ``--repeats`` times (default 3);
-   the wall time per tick, medians and minimums (on a loaded machine the minimum is the run
-   least disturbed by others). The floor is the same flight without the log.
-2. **Compute** (for the record): ``FlightLoop.tick`` alone in this process on a recorded
-   state (controller, metrics and, when on, the log's records and hand-off to the writer
-   thread), with and without the logger; the floor is the tick without it. The zenoh round
-   trip is not in it, so this ratio is far above the flight's. Their difference added to the
-   flight's tick without the log gives a third figure, the flight ratio estimated from
-   in-process times, which the load of other processes disturbs much less than wall time.
+   off, ``--seconds`` simulated seconds (default 10), once writing the log to a temporary
+   directory and once with ``--log-dir none``, ``--repeats`` pairs (default 10), the order
+   within a pair alternating so that a drift of the machine's load favours neither side. The
+   figure is the median of the pairs' ratios (each pair ran within seconds, under about the
+   same load); the medians and minimums of the wall time per tick are printed beside it. The
+   floor is the same flight without the log.
+2. **Compute** (for the record): ``FlightLoop.tick`` and ``FlightLoop.record`` alone in this
+   process on a recorded state (controller, metrics and, when on, the log's records and
+   hand-off to the writer thread), with and without the logger; the floor is the tick
+   without it. The log's records are written after the motor command goes out, so in the
+   flight their cost overlaps the plant's integration: the flight ratio is far below this one.
 
-    .venv/bin/python -m benchmarks.logging_cost [--seconds 30] [--repeats 3]
+    .venv/bin/python -m benchmarks.logging_cost [--seconds 10] [--repeats 10]
 """
 
 import argparse
@@ -58,26 +59,32 @@ def _compute_tick_us(logger: OnboardLogger | None, store: ParameterStore) -> flo
     period = config.period_us
     for tick in range(200):  # warm: compile caches, first hand-offs
         loop.tick(sample, tick * period, True)
+        loop.record(sample, tick * period, True)
     started = time.perf_counter()
     for tick in range(200, 200 + COMPUTE_TICKS):
         loop.tick(sample, tick * period, True)
+        loop.record(sample, tick * period, True)
     return (time.perf_counter() - started) / COMPUTE_TICKS * 1e6
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=30.0)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--repeats", type=int, default=10)
     arguments = parser.parse_args()
     directory = Path(tempfile.mkdtemp(prefix="fcsim-logging-cost-"))
     try:
         on, off = [], []
-        for _ in range(arguments.repeats):
-            off.append(_flight_tick_us(arguments.seconds, "none"))
-            on.append(_flight_tick_us(arguments.seconds, str(directory / "flight")))
-        logs = sorted((directory / "flight").glob("*.BIN"))
+        for pair in range(arguments.repeats):
+            log_dir = str(directory / f"flight-{pair}")
+            if pair % 2 == 0:
+                off.append(_flight_tick_us(arguments.seconds, "none"))
+                on.append(_flight_tick_us(arguments.seconds, log_dir))
+            else:
+                on.append(_flight_tick_us(arguments.seconds, log_dir))
+                off.append(_flight_tick_us(arguments.seconds, "none"))
+        logs = sorted((directory / f"flight-{arguments.repeats - 1}").glob("*.BIN"))
         size = logs[-1].stat().st_size if logs else 0
-        flight_on, flight_off = statistics.median(on), statistics.median(off)
         store = ParameterStore(PARAMETERS, None)
         compute_off = _compute_tick_us(None, store)
         logger = OnboardLogger(
@@ -91,27 +98,24 @@ def main() -> int:
         logger.stop()
     finally:
         shutil.rmtree(directory, ignore_errors=True)
+    ratios = [a / b for a, b in zip(on, off, strict=True)]
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     print(
-        f"flight tick (lockstep helix, {arguments.seconds:g} s, median of "
-        f"{arguments.repeats}): log on {flight_on:.1f} µs, off {flight_off:.1f} µs: "
-        f"ratio {flight_on / flight_off:.3f} (goal ≤ 1.05); log {size / 1e6:.1f} MB, "
-        f"{size / arguments.seconds / 1e3:.0f} kB per simulated second"
+        f"flight tick (lockstep helix, {arguments.seconds:g} s, {arguments.repeats} pairs): "
+        f"ratio log on / off {statistics.median(ratios):.3f}, median of the pairs (goal ≤ 1.05); "
+        f"log {size / 1e6:.1f} MB, {size / arguments.seconds / 1e3:.0f} kB per simulated second"
+    )
+    print(f"  pair ratios {[round(r, 3) for r in ratios]}")
+    print(
+        f"  wall per tick: medians on {statistics.median(on):.1f} µs, off (floor) "
+        f"{statistics.median(off):.1f} µs: {statistics.median(on) / statistics.median(off):.3f}; "
+        f"minimums on {min(on):.1f} µs, off {min(off):.1f} µs: {min(on) / min(off):.3f}"
     )
     print(
-        f"  minimums: on {min(on):.1f} µs, off {min(off):.1f} µs: ratio {min(on) / min(off):.3f}; "
-        f"runs on {[round(v, 1) for v in on]} µs, off {[round(v, 1) for v in off]} µs"
-    )
-    print(
-        f"compute tick (FlightLoop.tick in-process, {COMPUTE_TICKS} ticks): log on "
-        f"{compute_on:.2f} µs, off {compute_off:.2f} µs: ratio {compute_on / compute_off:.2f}"
-    )
-    added = compute_on - compute_off
-    print(
-        f"estimated flight ratio: ({flight_off:.1f} + {added:.2f}) / {flight_off:.1f} = "
-        f"{(flight_off + added) / flight_off:.3f} (goal ≤ 1.05); against the best run without "
-        f"the log ({min(off):.1f} µs): {(min(off) + added) / min(off):.3f}"
+        f"compute (FlightLoop.tick + record in-process, {COMPUTE_TICKS} ticks): log on "
+        f"{compute_on:.2f} µs, off {compute_off:.2f} µs: ratio {compute_on / compute_off:.2f}, "
+        f"+{compute_on - compute_off:.2f} µs (overlapped with the plant in the flight)"
     )
     return 0
 

@@ -11,9 +11,12 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
    old set or the new one, switching at this tick boundary;
 3. the setpoint source (the commander, or a scripted reference) gives the setpoint and says
    whether the motors are stopped, idle or flying;
-4. the core's ``controller_tick_one``, the metrics, the run-file row and the onboard log's
-   records (``logger``); the motor command goes out;
-5. then, and only then, the MAVLink endpoint reads and answers what arrived and streams what
+4. the core's ``controller_tick_one`` and the metrics; the motor command goes out;
+5. then the run-file row and the onboard log's records of the tick (``record``): they read
+   what the tick computed and change nothing it uses, so they need not delay the motor
+   command, and in lockstep they overlap the plant's integration (the logging cost of a
+   tick drops from ~4 % of the tick's wall time to the noise, ``benchmarks/logging_cost``);
+6. then, and only then, the MAVLink endpoint reads and answers what arrived and streams what
    is due: its work never delays a motor command, in lockstep it overlaps the plant's
    integration, and what it changes takes effect at the next tick's boundary.
 
@@ -182,6 +185,8 @@ class FlightLoop:
         self.control = np.zeros(CONTROL_OUTPUT_SIZE)
         self.metrics = new_metrics(1)[0]
         self.tick_jitter_us = 0
+        self.tick_duration_us = 0.0
+        """The controller's part of the last tick (setpoint, control law, metrics), µs."""
         self.overruns = 0
         self.motors = Motors.STOPPED
         self._gains_version = -1
@@ -239,6 +244,7 @@ class FlightLoop:
             self.clock.advance_to(time_us)
             command = self.tick(sample, time_us, plant_fresh=True)
             self.link.send_motors(tick, time_us, command, armed=self.motors != Motors.STOPPED)
+            self.record(sample, time_us, plant_fresh=True)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, True)
             sample = self.link.receive_state(tick + 1, self.config.plant_timeout_s)
@@ -272,6 +278,7 @@ class FlightLoop:
             stale += 0 if fresh else 1
             command = self.tick(sample, time_us, plant_fresh=fresh)
             self.link.send_motors(tick, time_us, command, armed=self.motors != Motors.STOPPED)
+            self.record(sample, time_us, plant_fresh=fresh)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, fresh)
             tick += 1
@@ -318,10 +325,16 @@ class FlightLoop:
             self.control[:] = 0.0
             command = self._idle if self.motors == Motors.IDLE else self._stopped
             self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
+        self.tick_duration_us = (time.perf_counter_ns() - started_ns) / 1e3
+        return command
+
+    def record(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> None:
+        """The run-file row and the onboard log's records of the tick :meth:`tick` just ran on
+        ``sample``; called once its motor command is out (see the module docstring, step 5)."""
         if self.recorder is not None:
             fill_record_one(
                 self.recorder.next_row(time_us),
-                time_s,
+                time_us / 1e6,
                 sample.state,
                 self.setpoint,
                 self.control,
@@ -337,10 +350,9 @@ class FlightLoop:
                 sample.plant_output,
                 sample.active_faults,
                 self.memory,
-                (time.perf_counter_ns() - started_ns) / 1e3,
+                self.tick_duration_us,
                 self.tick_jitter_us,
                 self.overruns,
                 not plant_fresh,
                 self.motors.value,
             )
-        return command
