@@ -112,6 +112,10 @@ class FlightConfig:
     wait_method: str = "hybrid"
     plant_timeout_s: float = 2.0
     """Lockstep: how long to wait for the plant's answer to one tick."""
+    first_answer_timeout_s: float = 60.0
+    """Lockstep: how long to wait for the answer to the first tick, which alone may be slow on
+    a loaded machine (the first message on a fresh zenoh route, the plant's first step on
+    cold caches); it is not a plant lost in flight, which ``plant_timeout_s`` detects."""
     plant_stale_s: float = 0.5
     """Realtime: how old the newest state may be before the plant counts as lost."""
 
@@ -247,7 +251,10 @@ class FlightLoop:
             self.record(sample, time_us, plant_fresh=True)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, True)
-            sample = self.link.receive_state(tick + 1, self.config.plant_timeout_s)
+            timeout_s = self.config.plant_timeout_s
+            if tick == 0:
+                timeout_s = max(timeout_s, self.config.first_answer_timeout_s)
+            sample = self.link.receive_state(tick + 1, timeout_s)
             tick += 1
             if self.idle is not None:
                 self.idle.serve_idle(time.monotonic_ns() + LOCKSTEP_IDLE_BUDGET_US * 1000)

@@ -212,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--startup-timeout",
         type=float,
         default=60.0,
-        help="seconds to wait for the plant to come up (default 60)",
+        help="seconds to wait for the plant to come up and answer the first tick (default 60)",
     )
     parser.add_argument("--log-level", default="WARNING")
     parser.add_argument("--version", action="version", version=__version__)
@@ -345,6 +345,7 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
         settle_s=arguments.settle,
         wait_method=arguments.wait,
         plant_timeout_s=arguments.plant_timeout,
+        first_answer_timeout_s=arguments.startup_timeout,
         plant_stale_s=float(store.get("FS_PLANT_TIMEOUT")),
     )
 

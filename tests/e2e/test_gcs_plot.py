@@ -57,11 +57,8 @@ def run_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     try:
         result = run_firmware(
             processes,
-            # --plant-timeout: a loaded machine (the suite in parallel) may take longer than
-            # the 2 s default to answer the first tick; this test is not about the failsafe.
             ["--lockstep", "--trajectory", "helix", "--duration", "12", "--fault",
-             "motor2:speed:0.4@6", "--out", str(out), "--plant-timeout", "30",
-             "--log-dir", str(out.parent / "logs")],
+             "motor2:speed:0.4@6", "--out", str(out), "--log-dir", str(out.parent / "logs")],
         )  # fmt: skip
     finally:
         processes.stop_all()
