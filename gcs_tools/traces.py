@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -250,25 +250,45 @@ def read_run_file(path: Path) -> Trace:
 # --- DataFlash logs -----------------------------------------------------------------------------
 
 
+def record_columns(index: Any, name: str, fields: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
+    """TimeUS (s) and ``fields`` of every ``name`` record of a ``dataflash.LogIndex``, read
+    as arrays in one pass of numpy over the records' bytes (a 100 s log has 400 000 records:
+    decoding them one by one took seconds and hundreds of MB)."""
+    from firmware_sim.wire import dataflash
+
+    message = index.format_named(name)
+    if message is None:
+        return np.zeros(0), np.zeros((0, len(fields)))
+    layout: list[tuple[str, str]] = []
+    for char, column in zip(message.format, message.columns, strict=True):
+        code = dataflash.FORMAT_CHARS[char]
+        layout.append((column, f"S{code[:-1]}" if code.endswith("s") else f"<{code}"))
+    dtype = np.dtype(layout)
+    types = np.frombuffer(index.type_ids, dtype=np.uint8)
+    starts = np.frombuffer(index.offsets, dtype=np.uint64)[types == message.type_id]
+    raw = np.frombuffer(index.data, dtype=np.uint8)
+    spans = starts.astype(np.int64)[:, None] + dataflash.HEADER_SIZE + np.arange(dtype.itemsize)
+    records = raw[spans].view(dtype)[:, 0]
+    values = np.empty((records.size, len(fields)))
+    for k, column in enumerate(fields):
+        values[:, k] = records[column]
+        char = message.format[message.columns.index(column)]
+        values[:, k] *= dataflash.SCALED.get(char, 1.0)
+    return records["TimeUS"] / 1e6, values
+
+
 def read_dataflash(path: Path) -> Trace:
     """The trace of a DataFlash onboard log (``firmware_sim.wire.dataflash``'s schema). A
     torn tail (a log cut by a crash) is left out."""
     from firmware_sim.wire import dataflash
 
     try:
-        log = dataflash.read_log(path.read_bytes())
+        index = dataflash.index_log(path.read_bytes())
     except (OSError, dataflash.DataFlashError) as error:
         raise TraceError(f"{path} is not a readable DataFlash log: {error}") from None
-    columns: dict[str, list[Mapping[str, Any]]] = {}
-    for message in log.messages:
-        columns.setdefault(message.name, []).append(message.values)
-    del log  # the records stay referenced by ``columns``; the rest can go
 
     def rows(name: str, fields: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
-        records = columns.get(name, [])
-        times = np.asarray([r["TimeUS"] for r in records], dtype=np.float64) / 1e6
-        values = np.asarray([[r[f] for f in fields] for r in records], dtype=np.float64)
-        return times, values.reshape(len(records), len(fields))
+        return record_columns(index, name, fields)
 
     trace = Trace(f"DataFlash log {path.name}")
     t, track = rows("TRK", ("X", "Y", "Z", "DX", "DY", "DZ", "VZ", "DVZ"))
@@ -304,19 +324,19 @@ def read_dataflash(path: Path) -> Trace:
             trace.surfaces = Series(
                 times[0][:count], np.column_stack([p[:count, 1] for p in per_channel])
             )
-    for record in columns.get("FLT", []):
+    for record in index.messages("FLT"):
         if int(record["State"]) != 1:
             continue
         motor = int(record["Motor"])
         who = "all motors" if motor == 0 else f"motor{motor}"
         text = f"{who} {record['Kind']} {float(record['Mag']):.0%}"
-        trace.events.append(Event(record["TimeUS"] / 1e6, "fault", text))
-    for record in columns.get("MODE", []):
+        trace.events.append(Event(int(record["TimeUS"]) / 1e6, "fault", text))
+    for record in index.messages("MODE"):
         number = int(record["ModeNum"])
         name = MODE_NAMES.get(number, f"MODE{number}")
-        trace.events.append(Event(record["TimeUS"] / 1e6, "mode", name))
+        trace.events.append(Event(int(record["TimeUS"]) / 1e6, "mode", name))
     trace.events.sort(key=lambda event: event.time_s)
-    header = columns.get("HDR", [])
+    header = index.messages("HDR")
     if header:
         trace.controller = {0: "regular", 1: "cascaded"}.get(int(header[0]["Ctrl"]), "")
     if trace.position is None and trace.attitude is None:

@@ -67,6 +67,7 @@ pymavlink (ground tools read logs with this module alone).
 
 import hashlib
 import struct
+from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Final
@@ -362,12 +363,56 @@ def _decode(message: MessageFormat, body: bytes) -> dict[str, int | float | str]
     return values
 
 
-def read_log(data: bytes | bytearray | memoryview) -> LogRead:
-    """Every complete record of a log, decoded with the formats the log itself declares; see
-    :class:`LogRead` for the torn tail. Raises :class:`DataFlashError` on damage before it."""
+@dataclass(frozen=True)
+class LogIndex:
+    """Where every complete record of a log starts and what type it is, without decoding
+    them: for readers that decode only some types (a plot reads the per-tick types as
+    arrays, see ``gcs_tools.traces``, and the few events record by record)."""
+
+    data: memoryview
+    formats: dict[int, MessageFormat]
+    """The formats the log declares, by type id (FMT's own included)."""
+    offsets: "array[int]"
+    """Byte offset of each complete record ('Q')."""
+    type_ids: "array[int]"
+    """Type id of each complete record ('B'), in the same order."""
+    valid_bytes: int
+    torn_tail_bytes: int
+
+    def format_named(self, name: str) -> MessageFormat | None:
+        """The declared format of type ``name``, None if the log has none."""
+        for message in self.formats.values():
+            if message.name == name:
+                return message
+        return None
+
+    def messages(self, name: str | None = None) -> list[LogMessage]:
+        """The records of type ``name`` (every record: None), decoded, in order."""
+        wanted = None
+        if name is not None:
+            message = self.format_named(name)
+            if message is None:
+                return []
+            wanted = message.type_id
+        decoded = []
+        view, formats = self.data, self.formats
+        for offset, type_id in zip(self.offsets, self.type_ids, strict=True):
+            if wanted is None or type_id == wanted:
+                message = formats[type_id]
+                body = bytes(view[offset + HEADER_SIZE : offset + message.length])
+                decoded.append(LogMessage(message.name, offset, _decode(message, body)))
+        return decoded
+
+
+def index_log(data: bytes | bytearray | memoryview) -> LogIndex:
+    """The index of every complete record of a log, its formats learnt from its FMT records as
+    they come; see :class:`LogRead` for the torn tail. Raises :class:`DataFlashError` on
+    damage before it."""
     view = memoryview(data)
     formats: dict[int, MessageFormat] = {FMT_TYPE: SCHEMA["FMT"]}
-    messages: list[LogMessage] = []
+    lengths = [0] * 256
+    lengths[FMT_TYPE] = SCHEMA["FMT"].length
+    offsets, type_ids = array("Q"), array("B")
     offset = 0
     size = len(view)
     while offset < size:
@@ -378,17 +423,26 @@ def read_log(data: bytes | bytearray | memoryview) -> LogRead:
         head1, head2, type_id = view[offset], view[offset + 1], view[offset + 2]
         if head1 != HEAD1 or head2 != HEAD2:
             raise DataFlashError(f"bad record header 0x{head1:02x} 0x{head2:02x} at byte {offset}")
-        message = formats.get(type_id)
-        if message is None:
+        length = lengths[type_id]
+        if length == 0:
             raise DataFlashError(f"record of undeclared type {type_id} at byte {offset}")
-        end = offset + message.length
+        end = offset + length
         if end > size:
             break  # torn inside the body
-        body = bytes(view[offset + HEADER_SIZE : end])
         if type_id == FMT_TYPE:
-            declared = _format_from_fmt(message.packer.unpack(body))
+            body = bytes(view[offset + HEADER_SIZE : end])
+            declared = _format_from_fmt(SCHEMA["FMT"].packer.unpack(body))
             formats[declared.type_id] = declared
-        messages.append(LogMessage(message.name, offset, _decode(message, body)))
+            lengths[declared.type_id] = declared.length
+        offsets.append(offset)
+        type_ids.append(type_id)
         offset = end
-    del formats[FMT_TYPE]
-    return LogRead(messages, formats, offset, size - offset)
+    return LogIndex(view, formats, offsets, type_ids, offset, size - offset)
+
+
+def read_log(data: bytes | bytearray | memoryview) -> LogRead:
+    """Every complete record of a log, decoded with the formats the log itself declares; see
+    :class:`LogRead` for the torn tail. Raises :class:`DataFlashError` on damage before it."""
+    index = index_log(data)
+    formats = {type_id: f for type_id, f in index.formats.items() if type_id != FMT_TYPE}
+    return LogRead(index.messages(), formats, index.valid_bytes, index.torn_tail_bytes)

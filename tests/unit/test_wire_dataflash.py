@@ -19,10 +19,12 @@ from firmware_sim.wire.dataflash import (
     DataFlashError,
     MessageFormat,
     encode,
+    index_log,
     parameter_hash,
     preamble,
     read_log,
 )
+from gcs_tools.traces import record_columns
 
 SAMPLE_VALUES: dict[str, tuple[Any, ...]] = {
     "HDR": (1, "0.1.0", "0123456789abcdef", 42, 1, 400, 1200, 1),
@@ -94,6 +96,25 @@ def test_our_reader_reads_the_same_values() -> None:
             spec.columns, spec.format, SAMPLE_VALUES[name], strict=True
         ):
             assert _same(message[column], written, char), f"{name}.{column}"
+
+
+def test_the_array_reader_gives_what_the_record_reader_gives_and_skips_the_torn_tail() -> None:
+    # Two more ticks of TRK and SMC, and a TRK cut 5 bytes short at the end.
+    ticks = [encode(n, t, *SAMPLE_VALUES[n][1:]) for t in (100, 200) for n in ("TRK", "SMC")]
+    data = _sample_log() + b"".join(ticks) + encode("TRK", 300, *SAMPLE_VALUES["TRK"][1:])[:-5]
+    index, log = index_log(data), read_log(data)
+    assert index.torn_tail_bytes == SCHEMA["TRK"].length - 5
+    assert index.format_named("XYZ") is None and index.messages("XYZ") == []
+    for name, fields in (("TRK", SCHEMA["TRK"].columns[1:]), ("SMC", ("C", "S", "IV"))):
+        times, values = record_columns(index, name, fields)
+        expected = log.named(name)
+        assert [round(t * 1e6) for t in times] == [m["TimeUS"] for m in expected] == [
+            SAMPLE_VALUES[name][0], 100, 200
+        ]  # fmt: skip
+        assert values.tolist() == [[m[f] for f in fields] for m in expected], name
+    # CMD: float64 Lat next to a uint16.
+    times, cmd = record_columns(index, "CMD", ("Lat", "CTot"))
+    assert times.tolist() == [5e-6] and cmd.tolist() == [[47.397742, 3.0]]
 
 
 def test_a_log_cut_inside_its_last_record_reports_the_torn_tail() -> None:
