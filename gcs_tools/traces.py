@@ -31,12 +31,15 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from gcs_tools.errors import GcsError, GcsUsageError
+
+if TYPE_CHECKING:
+    from firmware_sim.wire.dataflash import LogIndex
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -250,8 +253,10 @@ def read_run_file(path: Path) -> Trace:
 # --- DataFlash logs -----------------------------------------------------------------------------
 
 
-def record_columns(index: Any, name: str, fields: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
-    """TimeUS (s) and ``fields`` of every ``name`` record of a ``dataflash.LogIndex``, read
+def record_columns(
+    index: LogIndex, name: str, fields: tuple[str, ...]
+) -> tuple[FloatArray, FloatArray]:
+    """TimeUS (s) and ``fields`` of every ``name`` record of a log's index, read
     as arrays in one pass of numpy over the records' bytes (a 100 s log has 400 000 records:
     decoding them one by one took seconds and hundreds of MB)."""
     from firmware_sim.wire import dataflash
