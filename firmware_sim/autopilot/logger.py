@@ -7,7 +7,8 @@ the first arming; each *flight log* runs from arming to disarming (a vehicle arm
 first tick, a scripted flight, has only that one log). Between a disarming and the next
 arming nothing is logged. Armed, every tick is logged; in the boot log, disarmed, one tick
 every ``DISARMED_PERIOD_US`` (events always). Every log starts with the format description,
-the ``HDR`` record (code version, parameter hash, lockstep seed, rates, controller), every
+the ``HDR`` record (code version, parameter hash, lockstep seed, rates, controller), ``VER``
+and a first MSG that name the vehicle a Copter to log viewers, every
 parameter (PARM), the mode, the arming state and the fault schedule in force, so each file
 stands alone. Past
 LOG_MAX_MB the oldest logs are removed (never the one being written).
@@ -576,6 +577,14 @@ _FAULT_KINDS = ["speed"] * MOTOR_COUNT + ["thrust"] * MOTOR_COUNT + ["supply"]
 _FAULT_MOTORS = [*range(1, MOTOR_COUNT + 1), *range(1, MOTOR_COUNT + 1), 0]
 
 
+def _version_numbers(version: str) -> tuple[int, int, int]:
+    """Major, minor, patch of a version such as ``0.1.0`` or ``0.2.dev3`` (0 where not a number;
+    modulo 256, VER's fields are bytes)."""
+    parts = [*version.split("."), "0", "0", "0"][:3]
+    numbers = [int(part) if part.isdigit() else 0 for part in parts]
+    return numbers[0] % 256, numbers[1] % 256, numbers[2] % 256
+
+
 class OnboardLogger:
     """Logs every tick and event of the vehicle; all methods run on the flight-loop thread."""
 
@@ -755,8 +764,10 @@ class OnboardLogger:
             if self._closing or self._ticks > 0 or not self._open:  # armed from tick 0: one log
                 self._end_log()
                 self._start_log(flight=True)
+            self._event("EV", time_us, dataflash.EVENT_ARMED)
             self._event("ARM", time_us, 1, 0, 0, 0)
         else:
+            self._event("EV", time_us, dataflash.EVENT_DISARMED)
             self._event("ARM", time_us, 0, 0, 0, 0)
             # The log ends at the next tick, so that what is told about the disarming (its
             # STATUSTEXT comes after this tick's controller) is still in it.
@@ -781,7 +792,11 @@ class OnboardLogger:
         self._open = True
         self._flight = flight
         self._ticks = 0
-        self._event("MSG", self._time_us, f"fcsim {header.version}")
+        major, minor, patch = _version_numbers(header.version)
+        self._event("VER", self._time_us, dataflash.BOARD_SITL, 0, major, minor, patch, 0, 0,
+                    f"fcsim {header.version}", 0, dataflash.BUILD_COPTER, 0)  # fmt: skip
+        # "ArduCopter" is what log viewers look for in the first MSG to name the vehicle.
+        self._event("MSG", self._time_us, f"fcsim {header.version} (ArduCopter-compatible)")
         for name in sorted(values):
             self.parameter(name, float(values[name]))
         if self._mode is not None:

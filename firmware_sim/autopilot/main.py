@@ -59,6 +59,7 @@ from firmware_sim.core.sim import (
     MT_UPRIGHT,
 )
 from firmware_sim.mavlink.frames import Home
+from firmware_sim.mavlink.interface import MODE_NAMES
 from firmware_sim.mavlink.link import MavlinkLinks
 from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
@@ -420,6 +421,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             vehicle = ScriptedControl()
             source = ScriptedReference(kind, params)
+        if logger is not None:
+            # Every log names its mode, also when no ground station link (which logs each
+            # change) is configured: log viewers draw the flight by mode.
+            logger.mode(vehicle.mode, MODE_NAMES.get(vehicle.mode, str(vehicle.mode)))
         observer = None
         server = None
         if specs:

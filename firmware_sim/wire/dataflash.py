@@ -27,6 +27,12 @@ Events (written when they happen):
 - ``FLT``  TimeUS, Motor (1-4; 0 all motors), Kind (speed, thrust, supply), Mag (0-1),
   Start (s of vehicle time), State (0 scheduled by the firmware, 1 active in the plant,
   2 ended in the plant): a fault as scheduled, and its onset and end as the plant reports them.
+- ``VER``  TimeUS, BT, BST, Maj, Min, Pat, FWT, GH, FWS, APJ, BU, FV: ArduPilot's version
+  record, once after HDR: the code version in Maj.Min.Pat and FWS, BU 2 (a Copter build), so
+  that pymavlink (hence MAVExplorer) decodes MODE with ArduCopter's mode names; the first MSG
+  names "ArduCopter" too, which UAV Log Viewer looks for. BT 3 (SITL), the rest 0.
+- ``EV``   TimeUS, Id: ArduCopter's event ids 10 (armed) and 11 (disarmed), beside ARM: UAV Log
+  Viewer and MAVExplorer show arming from EV (or STAT), not from ARM.
 - ``POS``  TimeUS, Lat, Lng, Alt, RelHomeAlt, RelOriginAlt: ArduPilot's position record
   (degrees, m above sea level, m above home), at 10 Hz of vehicle time, so that map views
   (UAV Log Viewer, MAVExplorer) show the path; the same conversion as GLOBAL_POSITION_INT.
@@ -232,6 +238,15 @@ SCHEMA: Final = _declare(
     _m("ARM", 6, "QBIBB", "TimeUS,ArmState,ArmChecks,Forced,Method", "s----", "F----"),
     _m("FLT", 7, "QBNffB", "TimeUS,Motor,Kind,Mag,Start,State", "s#--s-", "F---0-"),
     _m("POS", 8, "QLLfff", "TimeUS,Lat,Lng,Alt,RelHomeAlt,RelOriginAlt", "sDUmmm", "FGG000"),
+    _m(
+        "VER",
+        17,
+        "QBHBBBBIZHBB",
+        "TimeUS,BT,BST,Maj,Min,Pat,FWT,GH,FWS,APJ,BU,FV",
+        "s-----------",
+        "F-----------",
+    ),
+    _m("EV", 18, "QB", "TimeUS,Id", "s-", "F-"),
     # Per control tick.
     _m("ATT", 10, "Qffffff", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw", "sdddddd", "F000000"),
     _m("EUL", 11, "Qfffffffff", "TimeUS,R,P,Y,DR,DP,DY,RR,PR,YR", "srrrrrrEEE", "F000000000"),
@@ -254,6 +269,12 @@ TICK_MESSAGES: Final = ("ATT", "EUL", "TRK", "MOT", "CTL", "SMC", "SMC", "SMC", 
 """The records of one control tick, in order (SMC once per channel: z, roll, pitch, yaw)."""
 
 SMC_CHANNELS: Final = ("z", "roll", "pitch", "yaw")
+EVENT_ARMED: Final = 10
+EVENT_DISARMED: Final = 11
+"""``EV`` ids, ArduCopter's (LogEvent ARMED, DISARMED)."""
+BUILD_COPTER: Final = 2
+BOARD_SITL: Final = 3
+"""``VER`` BU and BT values, ArduPilot's (APM_BUILD_ArduCopter, HAL_BOARD_SITL)."""
 FAULT_SCHEDULED: Final = 0
 FAULT_ACTIVE: Final = 1
 FAULT_ENDED: Final = 2

@@ -116,3 +116,5 @@ def test_the_onboard_log_and_the_run_file_give_the_same_trace(run_file: Path) ->
                                    err_msg=name)  # fmt: skip
     assert [(e.time_s, e.text) for e in from_log.faults()] == [(6.0, "motor2 speed 40%")]
     assert [(e.time_s, e.text) for e in from_run.faults()] == [(6.0, "motor2 speed 40%")]
+    # A scripted flight (no ground-station link) still names its mode, for the log viewers.
+    assert [(e.time_s, e.text) for e in from_log.events if e.kind == "mode"] == [(0.0, "GUIDED")]

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from pymavlink import DFReader
+from pymavlink import DFReader, mavutil
 
 from firmware_sim.autopilot.logger import (
     LASTLOG,
@@ -158,6 +158,15 @@ def test_a_boot_log_and_one_log_per_flight_readable_by_pymavlink(tmp_path: Path)
     assert ("A_PARAM", 2.0, 1.0) in parm and parm[-1] == ("A_PARAM", 3.0, 1.0)
     assert [m.ModeNum for m in found["MODE"]] == [5, 4]
     assert [m.ArmState for m in found["ARM"]] == [1, 0]
+    # What log viewers need to show a Copter flight: arming as EV, the build in VER and MSG.
+    assert [m.Id for m in found["EV"]] == [10, 11]
+    (ver,) = found["VER"]
+    assert (ver.BU, ver.Maj, ver.Min, ver.Pat, ver.FWS) == (2, 9, 9, 9, "fcsim 9.9.9")
+    assert "ArduCopter" in found["MSG"][0].Message
+    assert reader.mav_type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+    modes = reader.flightmode_list()  # (name, start, end); before the first MODE "UNKNOWN"
+    assert [mode for mode, _, _ in modes if mode != "UNKNOWN"] == ["LOITER", "GUIDED"], modes
+    assert all(start == end for mode, start, end in modes if mode == "UNKNOWN"), modes
     assert [m.Message for m in found["MSG"]][-1] == "Hello log"
     flt = [(m.Motor, m.Kind, round(m.Mag, 6), round(m.Start, 6), m.State) for m in found["FLT"]]
     assert flt == [(2, "speed", 0.54, 20.0, 0), (2, "speed", 0.54, 0.275, 1)], flt
