@@ -243,6 +243,7 @@ class FlightLoop:
         cpu_started = time.process_time()
         sample = self.link.initial_sample()
         tick = 0
+        timeout_s = max(self.config.plant_timeout_s, self.config.first_answer_timeout_s)
         while (limit is None or tick < limit) and not should_stop():
             time_us = tick * self.config.period_us
             self.clock.advance_to(time_us)
@@ -251,10 +252,15 @@ class FlightLoop:
             self.record(sample, time_us, plant_fresh=True)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, True)
-            timeout_s = self.config.plant_timeout_s
-            if tick == 0:
-                timeout_s = max(timeout_s, self.config.first_answer_timeout_s)
             sample = self.link.receive_state(tick + 1, timeout_s)
+            if tick == 0:
+                log.info(
+                    "the plant answered the first tick after %.0f ms; from now on it must "
+                    "answer within %g s",
+                    (time.perf_counter() - started) * 1e3,
+                    self.config.plant_timeout_s,
+                )
+                timeout_s = self.config.plant_timeout_s
             tick += 1
             if self.idle is not None:
                 self.idle.serve_idle(time.monotonic_ns() + LOCKSTEP_IDLE_BUDGET_US * 1000)

@@ -137,7 +137,7 @@ def test_no_plant_gives_a_clear_startup_timeout(processes: Processes) -> None:
 
 def _start_long_flight(processes: Processes) -> tuple[subprocess.Popen[str], int]:
     """A lockstep flight that would take long; returns the firmware and its plant's pid once
-    the flight is under way."""
+    the flight is under way (the plant has answered the first tick)."""
     firmware = processes.start(
         [
             *FIRMWARE,
@@ -161,10 +161,11 @@ def _start_long_flight(processes: Processes) -> tuple[subprocess.Popen[str], int
     )
     assert firmware.stderr is not None
     for line in firmware.stderr:
-        if "flight started" in line:
+        # Past the first tick, whose answer may take the longer startup allowance.
+        if "the plant answered the first tick" in line:
             break
     else:
-        pytest.fail(f"firmware ended before the flight started, exit {firmware.wait()}")
+        pytest.fail(f"firmware ended before its first tick was answered, exit {firmware.wait()}")
     plants = child_pids(firmware.pid)
     assert len(plants) == 1, f"expected one plant child, found {plants}"
     return firmware, plants[0]
