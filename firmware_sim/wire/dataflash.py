@@ -57,9 +57,9 @@ The rest is in the paper's frame (world NWU, z up; roll φ, pitch θ, yaw ψ as 
   regular), equivalent and switching parts and the integrator part k_i∫e (control units), the
   integrator states ∫e and ∫e_v (controller memory). Units depend on the channel and the
   controller, so they are left unnamed ('-').
-- ``TICK`` TimeUS, Dur, Jit, Ovr, Stale, Mot: the tick's compute time up to logging (µs), its
-  start error against the deadline (µs; 0 in lockstep), overruns so far, 1 if it ran on a stale
-  plant state, motors 0 stopped / 1 idle / 2 flying.
+- ``TICK`` TimeUS, Dur, Jit, Ovr, Stale, Mot: the tick's compute time up to its motor command
+  (µs), its start error against the deadline (µs; 0 in lockstep), overruns so far, 1 if it ran
+  on a stale plant state, motors 0 stopped / 1 idle / 2 flying.
 
 A schema change that alters a type's columns gets a new name or id; readers rely on FMT.
 
