@@ -41,10 +41,11 @@ from firmware_sim.mavlink.interface import (
     MODE_LOITER,
     MODE_NAMES,
     MODE_RTL,
+    LaterOutcome,
     Outcome,
 )
 from firmware_sim.mavlink.missions import MissionItem
-from firmware_sim.parameters.store import ParameterStore
+from firmware_sim.parameters.store import Completion, ParameterStore
 
 TOUCHDOWN_HEIGHT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.15
@@ -209,9 +210,10 @@ class Commander:
             self._yaw = yaw
         return Outcome(mavlink.RESULT_ACCEPTED)
 
-    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome | LaterOutcome:
         """MAV_CMD_INJECT_FAILURE for motors: OFF stops motor ``instance`` (0: all), OK heals
-        it; set through the FLT_* parameters, so there is one path to the plant."""
+        it; set through the FLT_* parameters, so there is one path to the plant. Answered once
+        they are persisted (at once in lockstep; a write later in realtime, LaterOutcome)."""
         if not int(self.store.get("FAULT_ENABLE")):
             return Outcome(mavlink.RESULT_DENIED, "fault injection disabled (FAULT_ENABLE 0)")
         if unit != mavlink.FAILURE_UNIT_MOTOR:
@@ -221,23 +223,42 @@ class Commander:
         if not 0 <= instance <= 4:
             return Outcome(mavlink.RESULT_DENIED, f"motor {instance} is not 0 (all) or 1..4")
         motors = range(1, 5) if instance == 0 else [instance]
+        changes: dict[str, float] = {}
+        for motor in motors:
+            # Its own start, now: the other motors' scheduled faults keep their times.
+            changes[f"FLT_START_M{motor}"] = -1.0
+            changes[f"FLT_SPD_M{motor}"] = 1.0 if kind == mavlink.FAILURE_OFF else 0.0
+            if kind == mavlink.FAILURE_OK:
+                changes[f"FLT_THR_M{motor}"] = 0.0
+        later = LaterOutcome()
+
+        def done(completion: Completion) -> None:
+            if completion.error is not None:
+                later.resolve(Outcome(mavlink.RESULT_FAILED, str(completion.error)))
+            else:
+                later.resolve(Outcome(mavlink.RESULT_ACCEPTED))
+
+        # One request: every FLT_* value lands together (one write, one tick), or none does.
         try:
-            for motor in motors:
-                # Its own start, now: the other motors' scheduled faults keep their times.
-                self.store.set(f"FLT_START_M{motor}", -1.0)
-                self.store.set(f"FLT_SPD_M{motor}", 1.0 if kind == mavlink.FAILURE_OFF else 0.0)
-                if kind == mavlink.FAILURE_OK:
-                    self.store.set(f"FLT_THR_M{motor}", 0.0)
+            self.store.request(changes, done)
         except FcsimError as error:
             return Outcome(mavlink.RESULT_FAILED, str(error))
-        return Outcome(mavlink.RESULT_ACCEPTED)
+        return later.settled()
 
-    def reset_parameters(self) -> Outcome:
+    def reset_parameters(self) -> Outcome | LaterOutcome:
         if self.armed:
             return Outcome(mavlink.RESULT_DENIED, "parameters can be reset only disarmed")
-        self.store.reset_to_defaults()
-        self._say(mavlink.SEVERITY_INFO, "Parameters reset to defaults")
-        return Outcome(mavlink.RESULT_ACCEPTED)
+        later = LaterOutcome()
+
+        def done(completion: Completion) -> None:
+            if completion.error is not None:
+                later.resolve(Outcome(mavlink.RESULT_FAILED, str(completion.error)))
+                return
+            self._say(mavlink.SEVERITY_INFO, "Parameters reset to defaults")
+            later.resolve(Outcome(mavlink.RESULT_ACCEPTED))
+
+        self.store.request_reset(done)
+        return later.settled()
 
     # -- each tick --------------------------------------------------------------------------
 
@@ -353,9 +374,16 @@ class Commander:
         self._speed_override = speed_m_s
 
     def set_parameter(self, index: int, value: float) -> None:
+        """DO_SET_PARAMETER: takes effect once persisted (at once in lockstep, where the store
+        writes on the loop's thread; a write later in realtime)."""
         name = self.store.spec_at(index).name
+
+        def done(completion: Completion) -> None:
+            if completion.error is not None:
+                self._say(mavlink.SEVERITY_WARNING, f"Mission: {completion.error}")
+
         try:
-            self.store.set(name, value)
+            self.store.request_set(name, value, done)
         except FcsimError as error:
             self._say(mavlink.SEVERITY_WARNING, f"Mission: {error}")
 

@@ -13,7 +13,13 @@ from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantSample
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.mavlink import interface as mavlink
-from firmware_sim.mavlink.interface import MODE_GUIDED, MODE_NAMES, Outcome, VehicleView
+from firmware_sim.mavlink.interface import (
+    MODE_GUIDED,
+    MODE_NAMES,
+    LaterOutcome,
+    Outcome,
+    VehicleView,
+)
 from firmware_sim.mavlink.server import MavlinkServer
 
 SCRIPTED = "scripted flight (--trajectory): ground-station commands are disabled"
@@ -45,13 +51,13 @@ class ScriptedControl:
     def goto(self, position: FloatArray, yaw: float | None) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
-    def reset_parameters(self) -> Outcome:
+    def reset_parameters(self) -> Outcome | LaterOutcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
     def start_mission(self, first: int) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
-    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome | LaterOutcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
     def plant_link(self, connected: bool) -> None:

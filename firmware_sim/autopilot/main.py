@@ -471,6 +471,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         recorder = RunRecorder() if arguments.out is not None else None
         loop = FlightLoop(config, link, store, source, observer, recorder, logger, idle=server)
+        if not config.lockstep:
+            # Realtime: the parameter file is written off the loop's thread (a write is longer
+            # than a tick). Lockstep keeps writing on the loop's thread, so that a change's tick
+            # depends on simulated time only (DESIGN.md "Two clocks").
+            store.start_writer()
         summary = loop.run(stop)
         _print_summary(summary, config, scripted=kind is not None)
         if recorder is not None and arguments.out is not None:
@@ -493,6 +498,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 1
     finally:
+        # Pending parameter writes first: finished and applied (logged, broadcast) while the
+        # logger and the links are still open.
+        store.close()
         if logger is not None:
             logger.stop()
         link.close()

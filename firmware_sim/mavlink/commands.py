@@ -2,6 +2,9 @@
 
 Every command is answered with one COMMAND_ACK addressed to the requester (ACCEPTED, DENIED,
 UNSUPPORTED, FAILED or TEMPORARILY_REJECTED); a refusal also gets a STATUSTEXT saying why.
+A command that sets parameters (MAV_CMD_INJECT_FAILURE, MAV_CMD_PREFLIGHT_STORAGE reset) is
+answered once they are persisted (a ``LaterOutcome``): ACCEPTED then means durable, FAILED
+that the file could not be written and nothing changed.
 Commands the vehicle does not have are UNSUPPORTED, never silently ignored.
 
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
@@ -19,6 +22,7 @@ from firmware_sim.mavlink.identity import autopilot_version_message
 from firmware_sim.mavlink.interface import (
     MODE_LAND,
     MODE_RTL,
+    LaterOutcome,
     Outcome,
     VehicleControl,
     VehicleView,
@@ -84,12 +88,21 @@ class CommandService:
         frame: int | None,
     ) -> None:
         handler = self._COMMANDS.get(command)
+        outcome: Outcome | LaterOutcome
         if handler is None:
             outcome = Outcome(mavlink.MAV_RESULT_UNSUPPORTED, f"command {command} unsupported")
         elif any(math.isnan(p) for p in params[:4]) and command in self._NO_NAN:
             outcome = Outcome(mavlink.MAV_RESULT_DENIED, f"command {command}: NaN parameter")
         else:
             outcome = handler(self, peer, params, frame)
+        if isinstance(outcome, LaterOutcome):
+            outcome.then(lambda final: self._acknowledge(peer, message, command, final))
+        else:
+            self._acknowledge(peer, message, command, outcome)
+
+    def _acknowledge(
+        self, peer: Peer, message: mavlink.MAVLink_message, command: int, outcome: Outcome
+    ) -> None:
         self._send(
             mavlink.MAVLink_command_ack_message(
                 command, outcome.result, 0, 0, message.get_srcSystem(), message.get_srcComponent()
@@ -158,7 +171,7 @@ class CommandService:
         self._send(mavlink.MAVLink_message_interval_message(message_id, interval), peer)
         return ACCEPTED
 
-    def _storage(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+    def _storage(self, peer: Peer, p: list[float], frame: int | None) -> Outcome | LaterOutcome:
         if round(p[0]) == 2:
             return self.vehicle.reset_parameters()
         if round(p[0]) in (0, 1):
@@ -172,11 +185,16 @@ class CommandService:
     def _set_mission_current(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
         return self.set_mission_current(round(p[0]))
 
-    def _inject_failure(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+    def _inject_failure(
+        self, peer: Peer, p: list[float], frame: int | None
+    ) -> Outcome | LaterOutcome:
         return self.vehicle.inject_failure(round(p[0]), round(p[1]), round(p[2]))
 
     _COMMANDS: ClassVar[
-        dict[int, Callable[["CommandService", Peer, list[float], int | None], Outcome]]
+        dict[
+            int,
+            Callable[["CommandService", Peer, list[float], int | None], Outcome | LaterOutcome],
+        ]
     ] = {
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
         mavlink.MAV_CMD_NAV_TAKEOFF: _takeoff,

@@ -58,6 +58,40 @@ class Outcome:
     reason: str = ""
 
 
+class LaterOutcome:
+    """The Outcome of a command that is known only later: one that sets parameters, answered
+    once they are in the parameter file (``ParameterStore.request``), a write that in realtime
+    runs off the loop's thread and takes a few ms.
+
+    The endpoint sends the one COMMAND_ACK when :meth:`resolve` is called. It sends no
+    MAV_RESULT_IN_PROGRESS first: the MAVLink command protocol keeps IN_PROGRESS for commands
+    that run for seconds, and pymavlink, MAVProxy and MAVSDK scripts wait for the final ACK,
+    which comes well inside their ACK timeout (a write takes milliseconds).
+    """
+
+    def __init__(self) -> None:
+        self.outcome: Outcome | None = None
+        self._callbacks: list[Callable[[Outcome], None]] = []
+
+    def then(self, callback: Callable[[Outcome], None]) -> None:
+        """Call ``callback(outcome)`` when resolved (at once if it already is)."""
+        if self.outcome is not None:
+            callback(self.outcome)
+        else:
+            self._callbacks.append(callback)
+
+    def resolve(self, outcome: Outcome) -> None:
+        """The command's final outcome: tell whoever waits for it."""
+        self.outcome = outcome
+        callbacks, self._callbacks = self._callbacks, []
+        for callback in callbacks:
+            callback(outcome)
+
+    def settled(self) -> "Outcome | LaterOutcome":
+        """The Outcome itself if already known, else this."""
+        return self.outcome if self.outcome is not None else self
+
+
 @dataclass
 class VehicleView:
     """The vehicle as the endpoint reports it at one tick. Arrays are the core's slots."""
@@ -108,14 +142,16 @@ class VehicleControl(Protocol):
     def goto(self, position: FloatArray, yaw: float | None) -> Outcome:
         """GUIDED: fly to ``position`` (3,), world frame, m; ``yaw`` in the world frame, rad."""
 
-    def reset_parameters(self) -> Outcome:
-        """Every parameter back to its default (MAV_CMD_PREFLIGHT_STORAGE)."""
+    def reset_parameters(self) -> "Outcome | LaterOutcome":
+        """Every parameter back to its default (MAV_CMD_PREFLIGHT_STORAGE); answered once the
+        file is written."""
 
     def start_mission(self, first: int) -> Outcome:
         """AUTO from mission item ``first`` (MAV_CMD_MISSION_START, mode AUTO)."""
 
-    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
-        """MAV_CMD_INJECT_FAILURE: FAILURE_UNIT, FAILURE_TYPE, instance (0 = all)."""
+    def inject_failure(self, unit: int, kind: int, instance: int) -> "Outcome | LaterOutcome":
+        """MAV_CMD_INJECT_FAILURE: FAILURE_UNIT, FAILURE_TYPE, instance (0 = all); answered once
+        the FLT_* parameters it sets are written."""
 
 
 class ParameterSpec(Protocol):
@@ -130,19 +166,30 @@ class ParameterSpec(Protocol):
         ...
 
 
-class SetOutcome(Protocol):
-    """What the parameter protocol needs to know of an accepted set."""
+class SetCompletion(Protocol):
+    """What the parameter protocol needs to know of a finished set: applied or refused."""
 
     @property
-    def changed(self) -> bool: ...
+    def changed(self) -> bool:
+        """The set changed the value in force (False when refused or equal)."""
+        ...
+
+    @property
+    def error(self) -> Exception | None:
+        """Why the set was refused (it could not be persisted); None when applied."""
+        ...
 
 
 class ParameterTable(Protocol):
     """The vehicle's parameters as the endpoint uses them (the autopilot hands it the store).
 
-    ``index_of`` raises a ``ConfigError`` for an unknown name; ``set`` raises a
-    ``ConfigError`` for a rejected value (old value kept) and another ``FcsimError`` if the
-    value could not be persisted.
+    ``index_of`` raises a ``ConfigError`` for an unknown name; ``request_set`` raises a
+    ``ConfigError`` at once for a rejected value (old value kept), and otherwise calls its
+    ``on_done`` once the value is persisted and applied, or refused because it could not be
+    persisted (``error``), from ``apply_durable`` on the loop's thread (or at once when
+    nothing is written in the background). ``pending`` counts the sets not yet answered;
+    ``wait_written`` waits up to ``timeout_s`` for their write, True once nothing is left to
+    write (so ``apply_durable`` has work).
     """
 
     @property
@@ -154,6 +201,15 @@ class ParameterTable(Protocol):
 
     def get(self, name: str) -> float | int: ...
 
-    def set(self, name: str, value: float) -> SetOutcome: ...
+    def request_set(
+        self, name: str, value: float, on_done: Callable[[SetCompletion], None]
+    ) -> None: ...
+
+    def apply_durable(self) -> int: ...
+
+    @property
+    def pending(self) -> int: ...
+
+    def wait_written(self, timeout_s: float) -> bool: ...
 
     def subscribe(self, callback: Callable[[str, float | int], None]) -> Callable[[], None]: ...

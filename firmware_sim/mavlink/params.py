@@ -10,6 +10,15 @@ old value: the requester gets PARAM_VALUE with the old value (if the name exists
 and a STATUSTEXT that names the limit. Values travel C-cast: an integer parameter's value is
 the float of the integer.
 
+A set is two-phase (``ParameterStore.request``): the check and the rejections above are
+answered at once; an accepted value is echoed and broadcast only once it is in the parameter
+file, which in realtime a background thread writes while the loop keeps ticking, so the echo
+comes a write later (a few ms) from the loop's next service pass: a value a ground station has
+seen echoed survives a crash. A set that cannot be written is refused as a rejection is (old
+value, PARAM_ERROR PERMISSION_DENIED, STATUSTEXT). Until the pending sets are answered the
+server dispatches only further PARAM_SETs (see ``server``), so answers keep the order of the
+requests.
+
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 """
 
@@ -18,8 +27,8 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from firmware_sim.core.errors import ConfigError, FcsimError
-from firmware_sim.mavlink.interface import ParameterTable
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.mavlink.interface import ParameterTable, SetCompletion
 from firmware_sim.mavlink.link import Peer
 
 Send = Callable[[mavlink.MAVLink_message, Peer | None], None]
@@ -100,22 +109,23 @@ class ParameterService:
             self._reject(peer, message, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST,
                          f"PARAM_SET {name!r}: no such parameter")  # fmt: skip
             return
+
+        def done(completion: SetCompletion) -> None:
+            if completion.error is not None:  # valid, but it could not be persisted: refused
+                self._send(self.value_message(index), peer)  # the old value, kept
+                denied = mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED
+                self._reject(peer, message, name, index, denied, str(completion.error))
+            elif not completion.changed:
+                self._send(self.value_message(index), peer)  # no change, so no broadcast
+            # A change was broadcast to every link (the requester too) by the store's listener.
+
         try:
-            result = self.store.set(name, float(message.param_value))
+            self.store.request_set(name, float(message.param_value), done)
         except ConfigError as error:
             self._send(self.value_message(index), peer)  # the old value, unchanged
             self._reject(
                 peer, message, name, index, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, str(error)
             )
-            return
-        except FcsimError as error:  # valid, but it could not be persisted: refused, kept
-            self._send(self.value_message(index), peer)
-            self._reject(
-                peer, message, name, index, mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED, str(error)
-            )
-            return
-        if not result.changed:
-            self._send(self.value_message(index), peer)  # no change, so no broadcast
 
     def _reject(
         self,

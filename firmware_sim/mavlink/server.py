@@ -21,6 +21,16 @@ download) and that goes out a budget at a time: ``pump(budget) -> bool`` sends a
 ``budget`` messages and returns whether more are queued. Register one with
 :meth:`MavlinkServer.add_pump`.
 
+Parameter changes are two-phase (``ParameterStore.request``): in realtime a set is answered
+once a background thread has written it to the parameter file. Both entry points first apply
+what has become durable (``apply_durable``: the PARAM_VALUE echo and broadcast, the COMMAND_ACK
+of a command that set parameters), and while sets are pending the server dispatches only
+further PARAM_SETs (they join the same coalesced write) and keeps every other message until
+the sets are answered, so answers still come in the order of the requests (a PARAM_REQUEST_READ
+after a PARAM_SET sees the new value, after its echo). Meanwhile :meth:`wait_input` waits for
+the write rather than for input, so the echo goes out as soon as the write ends, not a tick
+later. In lockstep nothing is written in the background and none of this changes anything.
+
 Messages addressed to another system are dropped, as the spec says; an error while handling a
 message is logged and reported in STATUSTEXT, and never escapes into the control loop.
 
@@ -93,6 +103,7 @@ class MavlinkServer:
         log_storage: LogStorage | None = None,
     ) -> None:
         self.links = links
+        self.store = store
         self.system_id = system_id
         self.streams = LinkStreams()
         self.params = ParameterService(store, self.send, self.statustext)
@@ -150,8 +161,9 @@ class MavlinkServer:
     def service(self, view: VehicleView) -> None:
         """Once per tick: read and dispatch, then heartbeat, due streams, parameter values."""
         self.commands.view = view
+        self.store.apply_durable()
         self._backlog.extend(self.links.poll(0.0))
-        while self._backlog:
+        while self._backlog and self._may_dispatch():
             self.dispatch(*self._backlog.popleft())
         self.missions.service()
         if view.time_us >= self._next_heartbeat_us:
@@ -175,8 +187,17 @@ class MavlinkServer:
         return self.logs is not None and self.logs.pump(LOG_BUDGET_PER_SERVICE)
 
     def wait_input(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` wall seconds for MAVLink input; True if some is there."""
+        """Wait up to ``timeout_s`` wall seconds for MAVLink input; True if some is there.
+        While parameter sets are being written, wait for the write instead: True once it is
+        done (their answers, and the messages held behind them, are then due)."""
+        if self.store.pending:
+            return self.store.wait_written(timeout_s)
         return bool(self._backlog) or self.links.wait_readable(timeout_s)
+
+    def _may_dispatch(self) -> bool:
+        """Whether the next backlog message may be handled now: anything when no parameter
+        set is pending; only a further PARAM_SET while one is."""
+        return not self.store.pending or self._backlog[0][1].get_type() == "PARAM_SET"
 
     def serve_idle(self, deadline_ns: int) -> bool:
         """Between ticks: read and dispatch what arrived, then run the output pumps, starting
@@ -186,11 +207,14 @@ class MavlinkServer:
         Each message handler and pump round is short (tens of µs), so the work ends at most
         that long after the deadline; the caller leaves a margin for it."""
         clock = time.monotonic_ns
+        self.store.apply_durable()
         if not self._backlog:
             self._backlog.extend(self.links.poll(0.0))
         while self._backlog:
             if clock() >= deadline_ns:
                 return True
+            if not self._may_dispatch():
+                break  # held behind a pending parameter write: wait_input waits for it
             self.dispatch(*self._backlog.popleft())
         pending = [pump for pump, _ in self._pumps]
         while pending and clock() < deadline_ns:

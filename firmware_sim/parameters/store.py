@@ -12,9 +12,22 @@
   a gain set never lands halfway through a tick.
 - **Persistence**: with a ``persist_path``, every accepted change rewrites that ``.parm`` file
   atomically (temp file, fsync, ``os.replace``, directory fsync) with the values that differ
-  from their defaults. The write happens on the caller's thread before the change is applied;
-  if it fails the set is refused with ParameterPersistError, because an accepted value must
-  survive a restart.
+  from their defaults, and a change is applied only once it is in the file: if the write
+  fails the change is refused with ParameterPersistError and the old value stays in force,
+  because an accepted value must survive a restart (never a value in force that is not saved).
+- **Two-phase sets** (:meth:`request` and :meth:`apply_durable`). The write takes 1-9 ms, more
+  than a 400 Hz tick, so the flight loop does not make it on its own thread in realtime:
+  :meth:`request` checks and coerces at once on the caller's thread (a range error raises
+  there and then) and queues the change; a background writer (:meth:`start_writer`) writes
+  the newest complete candidate (the values in force plus every pending change, in order),
+  so a burst of sets costs one or two writes; and the loop thread's next
+  :meth:`apply_durable` applies every change that has become durable, in order (values,
+  ``version``, listeners, then the request's ``on_done``), or refuses every change a failed
+  write covered (``on_done`` gets the error, the old values stay). Without a running writer
+  (no ``persist_path``, lockstep, startup, tests) :meth:`request` writes and applies on the
+  caller's thread before it returns, exactly as :meth:`set` always did: that is what keeps a
+  lockstep run deterministic (a change lands at the tick after the message that made it,
+  whatever the disk's speed). :meth:`close` flushes the queue and stops the writer.
 - **Loading** at construction reads ``persist_path`` if it exists. A line that is malformed,
   names an unknown parameter or holds a value the parameter rejects is **skipped** with a
   message in :attr:`ParameterStore.load_warnings` (and the log), and that parameter keeps its
@@ -22,10 +35,13 @@
   reported the same way and the store boots on defaults. The file is left as it is until the
   next accepted change rewrites it.
 - **Listeners** (:meth:`subscribe`) are called with ``(name, value)`` after each change is
-  applied, on the thread that made it, outside the store's lock (so they may read the store).
+  applied, on the thread that applies it (the one calling :meth:`request`, :meth:`set` or
+  :meth:`apply_durable`: never the writer thread), outside the store's lock (so they may read
+  the store).
   A listener that raises is logged and does not undo the change or stop other listeners.
 
-The store is safe to use from several threads (MAVLink service, flight loop).
+The store is safe to use from several threads; with the writer running, :meth:`apply_durable`
+and :meth:`set` belong to one thread (the flight loop's).
 
 Must not import: anything of the project outside ``firmware_sim.core``; no third-party package
 but numpy.
@@ -33,6 +49,7 @@ but numpy.
 
 import logging
 import threading
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -81,6 +98,41 @@ class SetResult:
         return self.status is SetStatus.CHANGED
 
 
+@dataclass(frozen=True)
+class Completion:
+    """What became of a :meth:`ParameterStore.request`: applied, or refused with ``error``."""
+
+    results: tuple[SetResult, ...]
+    """One per change, in order: the value in force now (the kept one if refused)."""
+    error: ParameterPersistError | None = None
+    """Why the changes were refused (the file could not be written); None if applied."""
+
+    @property
+    def changed(self) -> bool:
+        """True when the request changed a value in force."""
+        return self.error is None and any(result.changed for result in self.results)
+
+
+Done = Callable[[Completion], None]
+
+
+class _Request:
+    """One accepted request waiting for its write (numbered in submission order)."""
+
+    __slots__ = ("changes", "completion", "done", "error", "on_done", "seq")
+
+    def __init__(
+        self, seq: int, changes: tuple[tuple[str, Value], ...], on_done: Done | None
+    ) -> None:
+        self.seq = seq
+        self.changes = changes
+        self.on_done = on_done
+        self.error: ParameterPersistError | None = None
+        """Set by the writer when a failed write covered this request."""
+        self.completion: Completion | None = None
+        self.done = threading.Event()
+
+
 class ParameterSnapshot(Mapping[str, Value]):
     """An immutable copy of every value at one ``version``, in declaration order."""
 
@@ -120,7 +172,20 @@ class ParameterStore:
         self._values: dict[str, Value] = dict(self._defaults)
         self._version = 0
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._write_lock = threading.Lock()
+        """Held across one whole write, so two writers (thread and caller) never interleave."""
         self._listeners: list[Listener] = []
+        self._pending: deque[_Request] = deque()
+        self._submitted = 0
+        """Number of the newest request."""
+        self._written = 0
+        """Newest request a finished write (successful or not) covered."""
+        self._durable = 0
+        """Newest request a successful write covered."""
+        self._writes = 0
+        self._writer: threading.Thread | None = None
+        self._stopping = False
         self._persist_path = None if persist_path is None else Path(persist_path)
         warnings: list[str] = []
         if self._persist_path is not None:
@@ -130,6 +195,10 @@ class ParameterStore:
                 )
             warnings = self._load(self._persist_path)
         self._load_warnings = tuple(warnings)
+        self._projected: dict[str, Value] = dict(self._values)
+        """The candidate: values in force plus every pending change, in order."""
+        self._durable_values: dict[str, Value] = dict(self._values)
+        """What the last successful write put in the file (or what was loaded)."""
         for warning in self._load_warnings:
             _LOG.warning("%s", warning)
 
@@ -224,49 +293,277 @@ class ParameterStore:
         return {name: value for name, value in values.items() if value != self._defaults[name]}
 
     def set(self, name: str, value: object) -> SetResult:
-        """Check, store and persist ``value`` for ``name``.
+        """Check, store and persist ``value`` for ``name``; returns once it is applied.
 
         Raises UnknownParameterError for an undeclared name, ParameterRangeError for a value
         the spec rejects (not a number, NaN, inf, out of range, non-integral for an integer
         type) and ParameterPersistError if the file cannot be written; in each case the stored
-        value is unchanged.
+        value is unchanged. With the writer running this waits for the write and applies every
+        durable change on the calling thread (startup and tests; the flight loop uses
+        :meth:`request`).
         """
-        spec = self._registry.spec(name)
-        with self._lock:
-            previous = self._values[name]
-            try:
-                coerced = spec.coerce(value)
-            except ParameterRangeError as error:
-                raise ParameterRangeError(name, value, error.reason, kept=previous) from None
-            if coerced == previous:
-                return SetResult(
-                    name, previous, previous, SetStatus.UNCHANGED, spec.reboot_required
-                )
-            updated = dict(self._values)
-            updated[name] = coerced
-            self._persist(updated)
-            self._values = updated
-            self._version += 1
-            listeners = tuple(self._listeners)
-        self._notify(listeners, [(name, coerced)])
-        return SetResult(name, coerced, previous, SetStatus.CHANGED, spec.reboot_required)
+        completion = self._wait(self.request({name: value}))
+        if completion.error is not None:
+            raise completion.error
+        return completion.results[0]
 
     def reset_to_defaults(self) -> tuple[str, ...]:
         """Put every parameter back to its default; returns the names that changed.
 
         Counts as one change for ``version`` and rewrites the file once (with no values).
+        ParameterPersistError (nothing changed) if the file cannot be written.
         """
+        completion = self._wait(self.request(self._defaults))
+        if completion.error is not None:
+            raise completion.error
+        return tuple(result.name for result in completion.results if result.changed)
+
+    def request(
+        self, changes: Mapping[str, object], on_done: Done | None = None
+    ) -> "_Request | Completion":
+        """Check ``changes`` now, apply them together once they are in the file.
+
+        A name or value the spec rejects raises UnknownParameterError or ParameterRangeError
+        at once and nothing is queued. Otherwise ``on_done(Completion)`` is called once, on
+        the thread that applies the changes: at once when they change nothing (no write) or
+        when no writer runs (the write happens here, as :meth:`set` always did), else from the
+        loop thread's :meth:`apply_durable` after the writer's write (applied) or its failure
+        (refused, ``Completion.error``, old values kept). The changes count as one for
+        ``version``. Returns the Completion when it is known at once, else the pending request.
+        """
+        coerced = self._check(changes)
+        request: _Request | None = None
         with self._lock:
-            changed = tuple(self._non_defaults(self._values))
-            if not changed:
-                return ()
-            updated = dict(self._defaults)
-            self._persist(updated)
-            self._values = updated
-            self._version += 1
+            if not self._pending and all(self._values[n] == v for n, v in coerced):
+                immediate = Completion(self._results(coerced, changed=False))
+            else:
+                self._submitted += 1
+                request = _Request(self._submitted, coerced, on_done)
+                self._pending.append(request)
+                self._projected.update(coerced)
+                if self._writer is not None:
+                    self._wake.notify_all()
+                    return request
+        if request is None:
+            self._finish(on_done, immediate)
+            return immediate
+        # No writer thread: write and apply here, before returning (lockstep, startup, tests).
+        self._write_step()
+        self.apply_durable()
+        return request
+
+    def request_set(self, name: str, value: object, on_done: Done | None = None) -> None:
+        """:meth:`request` of one value (the PARAM_SET handler's call)."""
+        self.request({name: value}, on_done)
+
+    def request_reset(self, on_done: Done | None = None) -> None:
+        """:meth:`request` of every default (MAV_CMD_PREFLIGHT_STORAGE)."""
+        self.request(self._defaults, on_done)
+
+    @property
+    def pending(self) -> int:
+        """Requests accepted but neither applied nor refused yet."""
+        return len(self._pending)
+
+    @property
+    def writes(self) -> int:
+        """File writes made so far (one may cover several requests)."""
+        with self._lock:
+            return self._writes
+
+    @property
+    def writer_running(self) -> bool:
+        """Whether writes happen on the background writer thread (:meth:`start_writer`)."""
+        with self._lock:
+            return self._writer is not None
+
+    def apply_durable(self) -> int:
+        """Apply, in order, every pending request whose write has finished: written ones take
+        effect (values, ``version``, listeners, ``on_done``), those a failed write covered are
+        refused (``on_done`` with the error). Call it from the flight loop's thread at a tick
+        boundary or service pass; returns the number of requests finished."""
+        if not self._pending:  # the loop's fast path: no lock when nothing is queued
+            return 0
+        finished: list[tuple[_Request, Completion, list[tuple[str, Value]]]] = []
+        with self._lock:
             listeners = tuple(self._listeners)
-        self._notify(listeners, [(name, self._defaults[name]) for name in changed])
-        return changed
+            while self._pending:
+                request = self._pending[0]
+                if request.error is not None:
+                    completion = Completion(self._results(request.changes, False), request.error)
+                    finished.append((request, completion, []))
+                elif request.seq <= self._durable:
+                    results = self._results(request.changes, changed=True)
+                    updated = dict(self._values)
+                    updated.update(request.changes)
+                    changes = [(r.name, r.value) for r in results if r.changed]
+                    if changes:
+                        self._values = updated
+                        self._version += 1
+                    finished.append((request, Completion(results), changes))
+                else:
+                    break
+                self._pending.popleft()
+        for request, completion, changes in finished:
+            self._notify(listeners, changes)
+            self._finish(request.on_done, completion)
+            request.completion = completion
+            request.done.set()
+        return len(finished)
+
+    def start_writer(self) -> None:
+        """Write the file on a background thread from now on (realtime); a no-op without a
+        ``persist_path`` or when it already runs. :meth:`close` stops it."""
+        if self._persist_path is None:
+            return
+        with self._lock:
+            if self._writer is not None:
+                return
+            self._stopping = False
+            self._writer = threading.Thread(
+                target=self._write_loop, name="param-writer", daemon=True
+            )
+            self._writer.start()
+        _LOG.info("parameter file writes run on thread param-writer")
+
+    def flush(self) -> None:
+        """Wait until every request made so far has been written (or its write failed)."""
+        with self._wake:
+            while self._written < self._submitted and self._writer is not None:
+                self._wake.wait()
+        if self._written < self._submitted:
+            self._write_step()
+
+    def wait_written(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the writer to finish every requested write; True once
+        it has (so :meth:`apply_durable` has pending requests to finish, if any)."""
+        with self._wake:
+            if self._written < self._submitted and self._writer is not None and timeout_s > 0:
+                self._wake.wait_for(lambda: self._written >= self._submitted, timeout_s)
+            return self._written >= self._submitted
+
+    def close(self) -> None:
+        """Flush pending writes, stop the writer thread, and apply what they made durable (on
+        the calling thread: the firmware's shutdown, on the loop's thread). Later requests are
+        written synchronously again."""
+        with self._wake:
+            writer = self._writer
+            self._stopping = True
+            self._wake.notify_all()
+        if writer is not None:
+            writer.join()
+        with self._lock:
+            self._writer = None
+            self._stopping = False
+        self._write_step()  # anything queued while the writer was stopping
+        self.apply_durable()
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _check(self, changes: Mapping[str, object]) -> tuple[tuple[str, Value], ...]:
+        """Every change coerced; UnknownParameterError or ParameterRangeError (naming the
+        value in force as kept) for the first bad one."""
+        coerced: list[tuple[str, Value]] = []
+        for name, value in changes.items():
+            spec = self._registry.spec(name)
+            try:
+                coerced.append((name, spec.coerce(value)))
+            except ParameterRangeError as error:
+                kept = self.get(name)
+                raise ParameterRangeError(name, value, error.reason, kept=kept) from None
+        return tuple(coerced)
+
+    def _results(
+        self, changes: tuple[tuple[str, Value], ...], changed: bool
+    ) -> tuple[SetResult, ...]:
+        """SetResults of ``changes`` against the values in force (caller holds the lock):
+        applied if ``changed``, else kept."""
+        results = []
+        for name, value in changes:
+            previous = self._values[name]
+            spec = self._registry.spec(name)
+            if changed and value != previous:
+                results.append(SetResult(name, value, previous, SetStatus.CHANGED,
+                                         spec.reboot_required))  # fmt: skip
+            else:
+                results.append(SetResult(name, previous, previous, SetStatus.UNCHANGED,
+                                         spec.reboot_required))  # fmt: skip
+        return tuple(results)
+
+    def _wait(self, outcome: "_Request | Completion") -> "Completion":
+        """The Completion of ``outcome``, waiting for the write and applying it here if need be."""
+        if isinstance(outcome, Completion):
+            return outcome
+        while outcome.completion is None:
+            if outcome in self._pending:
+                self.flush()
+                self.apply_durable()
+            if outcome.completion is None:
+                # Another thread is applying it (its on_done runs there): wait for that.
+                outcome.done.wait()
+        return outcome.completion
+
+    def _write_loop(self) -> None:
+        """The writer thread: write while requests are unwritten; end once stopping and idle."""
+        while True:
+            with self._wake:
+                while self._written == self._submitted and not self._stopping:
+                    self._wake.wait()
+                if self._written == self._submitted:
+                    return
+            self._write_step()
+
+    def _write_step(self) -> None:
+        """Write the newest candidate (values in force plus every pending change) if some
+        request is not yet written, and record the outcome for :meth:`apply_durable`."""
+        with self._write_lock:
+            with self._lock:
+                if self._written == self._submitted:
+                    return
+                seq = self._submitted
+                candidate = dict(self._projected)
+            error: ParameterPersistError | None = None
+            try:
+                self._persist(candidate)
+            except ParameterPersistError as failure:
+                error = failure
+            except Exception as failure:  # the writer must never die with requests waiting
+                _LOG.exception("writing the parameter file")
+                error = ParameterPersistError(
+                    f"cannot write parameter file {self._persist_path}: {failure}; "
+                    "the change was not applied"
+                )
+            with self._wake:
+                self._writes += 1
+                if error is None:
+                    self._durable_values = candidate
+                    self._durable = seq
+                else:
+                    # Every change this write covered is refused; later ones are written
+                    # next on top of what the file really holds.
+                    for request in self._pending:
+                        if self._durable < request.seq <= seq and request.error is None:
+                            request.error = error
+                    self._projected = dict(self._durable_values)
+                    for request in self._pending:
+                        if request.seq > seq:
+                            self._projected.update(request.changes)
+                self._written = seq
+                self._wake.notify_all()
+            _LOG.info(
+                "parameter file %s on thread %s (requests up to #%d)",
+                "written" if error is None else "NOT written",
+                threading.current_thread().name,
+                seq,
+            )
+
+    def _finish(self, on_done: Done | None, completion: "Completion") -> None:
+        if on_done is None:
+            return
+        try:
+            on_done(completion)
+        except Exception:
+            _LOG.exception("parameter request callback %r failed", on_done)
 
     def subscribe(self, callback: Listener) -> Callable[[], None]:
         """Call ``callback(name, value)`` after every change; returns a function to unsubscribe."""
