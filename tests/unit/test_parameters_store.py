@@ -3,19 +3,21 @@
 import math
 import os
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from firmware_sim.parameters import store as store_module
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.errors import (
     ParameterPersistError,
     ParameterRangeError,
     UnknownParameterError,
 )
-from firmware_sim.parameters.parm import read_parm
-from firmware_sim.parameters.store import ParameterStore, SetStatus
+from firmware_sim.parameters.parm import read_parm, write_parm
+from firmware_sim.parameters.store import Completion, ParameterStore, SetStatus
 
 pytestmark = pytest.mark.unit
 
@@ -256,3 +258,210 @@ def test_concurrent_sets_from_several_threads_each_count_once(store: ParameterSt
         f"version {store.version}, changes reported {sum(changed.values())}"
     )
     assert all(store.get(name) == 3.0 for name in names)
+
+
+# --- two-phase sets with the background writer ------------------------------------------------
+
+
+class GatedWriter:
+    """Stands in for ``write_parm``: records each write and the thread it ran on, blocks while
+    ``gate`` is clear, and fails the next ``failures`` writes; then writes the real file."""
+
+    def __init__(self) -> None:
+        self.gate = threading.Event()
+        self.gate.set()
+        self.entered = threading.Semaphore(0)
+        self.failures = 0
+        self.threads: list[str] = []
+        self.written: list[dict[str, float | int]] = []
+
+    def __call__(self, path: Path, values: dict[str, float | int], header: str) -> None:
+        self.threads.append(threading.current_thread().name)
+        failing = self.failures > 0
+        self.failures -= 1 if failing else 0
+        self.entered.release()
+        assert self.gate.wait(30), "the test never opened the gate"
+        if failing:
+            raise OSError("simulated read-only file system")
+        self.written.append(dict(values))
+        write_parm(path, values, header)
+
+
+@pytest.fixture
+def writer(monkeypatch: pytest.MonkeyPatch) -> GatedWriter:
+    fake = GatedWriter()
+    monkeypatch.setattr(store_module, "write_parm", fake)
+    return fake
+
+
+@pytest.fixture
+def background(tmp_path: Path) -> Iterator[ParameterStore]:
+    store = ParameterStore(PARAMETERS, tmp_path / "vehicle.parm")
+    store.start_writer()
+    assert store.writer_running
+    yield store
+    store.close()
+    assert not store.writer_running
+
+
+def _file(store: ParameterStore) -> dict[str, float]:
+    assert store.persist_path is not None
+    return {entry.name: entry.value for entry in read_parm(store.persist_path)}
+
+
+def test_a_requested_set_is_applied_only_after_its_write(
+    background: ParameterStore, writer: GatedWriter
+):
+    writer.gate.clear()
+    done: list[Completion] = []
+    background.request_set("RTL_ALT", 25.0, done.append)
+    assert writer.entered.acquire(timeout=30), "the writer never started the write"
+    assert background.apply_durable() == 0, "applied while the write was still running"
+    assert (background.get("RTL_ALT"), background.version, done) == (15.0, 0, [])
+    assert background.pending == 1
+    writer.gate.set()
+    background.flush()
+    assert background.get("RTL_ALT") == 15.0 and background.version == 0, (
+        "the written value took effect before the loop applied it"
+    )
+    assert background.apply_durable() == 1
+    assert background.get("RTL_ALT") == 25.0 and background.version == 1
+    assert [c.results[0].value for c in done] == [25.0] and done[0].changed
+    assert done[0].error is None and _file(background) == {"RTL_ALT": 25.0}
+
+
+def test_sets_made_during_a_write_are_coalesced_into_one_more_write(
+    background: ParameterStore, writer: GatedWriter
+):
+    writer.gate.clear()
+    done: list[str] = []
+    background.request_set("RTL_ALT", 20.0, lambda c: done.append("RTL_ALT 20"))
+    assert writer.entered.acquire(timeout=30)
+    # While the first write runs: four more requests, one of them several values at once.
+    background.request_set("WPNAV_SPEED", 4.0, lambda c: done.append("WPNAV_SPEED"))
+    background.request_set("RTL_ALT", 30.0, lambda c: done.append("RTL_ALT 30"))
+    background.request({"FLT_SPD_M3": 1.0, "FLT_START_M3": -1.0}, lambda c: done.append("M3"))
+    background.request_set("LAND_SPEED", 1.0, lambda c: done.append("LAND_SPEED"))
+    writer.gate.set()
+    background.flush()
+    assert len(writer.written) == 2, f"{len(writer.written)} writes for 5 requests, expected 2"
+    assert writer.written[0] == {"RTL_ALT": 20.0}
+    expected = {"RTL_ALT": 30.0, "WPNAV_SPEED": 4.0, "FLT_SPD_M3": 1.0, "FLT_START_M3": -1.0,
+                "LAND_SPEED": 1.0}  # fmt: skip
+    assert _file(background) == expected, "the last write lacks a pending change"
+    assert background.apply_durable() == 5
+    assert done == ["RTL_ALT 20", "WPNAV_SPEED", "RTL_ALT 30", "M3", "LAND_SPEED"], done
+    assert background.version == 5, "one version per request applied"
+    assert background.non_defaults() == expected
+
+
+def test_a_failed_write_refuses_every_change_it_covered_and_keeps_the_old_values(
+    background: ParameterStore, writer: GatedWriter
+):
+    background.set("RTL_ALT", 25.0)
+    assert writer.entered.acquire(timeout=0)  # that write's entry, so the next wait is the next's
+    heard: list[str] = []
+    background.subscribe(lambda name, value: heard.append(name))
+    writer.gate.clear()
+    writer.failures = 2  # the write of RTL_ALT and the one of the requests made meanwhile
+    done: list[Completion] = []
+    background.request_set("RTL_ALT", 50.0, done.append)
+    assert writer.entered.acquire(timeout=30)
+    background.request({"WPNAV_SPEED": 4.0, "LAND_SPEED": 1.0}, done.append)
+    background.request_set("SMC_Z_K", 150.0, done.append)
+    writer.gate.set()
+    background.flush()
+    background.apply_durable()
+    assert len(done) == 3 and all(c.error is not None and not c.changed for c in done), done
+    assert "simulated read-only" in str(done[0].error)
+    assert all(isinstance(c.error, ParameterPersistError) for c in done)
+    assert [r.value for c in done for r in c.results] == [25.0, 2.0, 0.5, 155.5], (
+        "a refused change must report the value kept"
+    )
+    assert background.non_defaults() == {"RTL_ALT": 25.0} and background.version == 1
+    assert heard == [], f"listeners heard refused changes: {heard}"
+    assert _file(background) == {"RTL_ALT": 25.0}, "the file no longer holds what is in force"
+    # The disk is back: the next change is written on top of what the file really holds.
+    background.request_set("LAND_SPEED", 1.0, done.append)
+    background.flush()
+    background.apply_durable()
+    assert done[-1].error is None and done[-1].changed
+    assert _file(background) == {"RTL_ALT": 25.0, "LAND_SPEED": 1.0}
+
+
+def test_a_failed_write_spares_the_requests_made_after_it_began(
+    background: ParameterStore, writer: GatedWriter
+):
+    writer.gate.clear()
+    writer.failures = 1
+    done: list[Completion] = []
+    background.request_set("RTL_ALT", 50.0, done.append)
+    assert writer.entered.acquire(timeout=30)  # this (failing) write covers RTL_ALT only
+    background.request_set("WPNAV_SPEED", 4.0, done.append)
+    writer.gate.set()
+    background.flush()
+    assert background.apply_durable() == 2
+    assert done[0].error is not None and done[1].error is None and done[1].changed
+    assert background.non_defaults() == {"WPNAV_SPEED": 4.0}
+    assert _file(background) == {"WPNAV_SPEED": 4.0}, "the refused RTL_ALT was written after all"
+    assert len(writer.threads) == 2
+
+
+def test_listeners_and_callbacks_run_on_the_applying_thread_never_the_writer(
+    background: ParameterStore, writer: GatedWriter
+):
+    threads: list[str] = []
+    background.subscribe(lambda name, value: threads.append(threading.current_thread().name))
+    background.request_set(
+        "RTL_ALT", 25.0, lambda c: threads.append(threading.current_thread().name)
+    )
+    background.flush()
+    applier = threading.Thread(target=background.apply_durable, name="the-loop")
+    applier.start()
+    applier.join()
+    assert writer.threads == ["param-writer"], f"written on {writer.threads}"
+    assert threads == ["the-loop", "the-loop"], f"listener and callback ran on {threads}"
+
+
+def test_an_unchanged_set_with_nothing_pending_is_answered_at_once_without_a_write(
+    background: ParameterStore, writer: GatedWriter
+):
+    done: list[Completion] = []
+    background.request_set("RTL_ALT", 15.0, done.append)
+    assert len(done) == 1 and not done[0].changed and done[0].error is None
+    assert writer.written == [] and background.pending == 0 and background.version == 0
+
+
+def test_a_range_error_is_raised_at_once_and_queues_nothing(background: ParameterStore):
+    with pytest.raises(ParameterRangeError, match=r"above maximum 500; kept 155\.5"):
+        background.request({"RTL_ALT": 20.0, "SMC_Z_K": 900.0})
+    assert background.pending == 0 and background.writes == 0
+
+
+def test_set_and_reset_still_apply_before_they_return_with_the_writer(
+    background: ParameterStore, writer: GatedWriter
+):
+    assert background.set("RTL_ALT", 25.0).changed and background.get("RTL_ALT") == 25.0
+    assert background.reset_to_defaults() == ("RTL_ALT",) and background.version == 2
+    assert writer.threads == ["param-writer", "param-writer"]
+    assert _file(background) == {}
+
+
+def test_close_flushes_pending_writes_and_applies_them(tmp_path: Path, writer: GatedWriter):
+    store = ParameterStore(PARAMETERS, tmp_path / "vehicle.parm")
+    store.start_writer()
+    writer.gate.clear()
+    done: list[Completion] = []
+    store.request_set("RTL_ALT", 25.0, done.append)
+    store.request_set("WPNAV_SPEED", 4.0, done.append)
+    writer.gate.set()
+    store.close()
+    assert not store.writer_running and store.pending == 0
+    assert [c.changed for c in done] == [True, True]
+    assert ParameterStore(PARAMETERS, tmp_path / "vehicle.parm").non_defaults() == {
+        "RTL_ALT": 25.0,
+        "WPNAV_SPEED": 4.0,
+    }
+    # After close, requests are written and applied on the caller's thread again.
+    store.request_set("LAND_SPEED", 1.0, done.append)
+    assert done[-1].changed and writer.threads[-1] == threading.current_thread().name
