@@ -533,6 +533,13 @@ class ParameterStore:
                     f"cannot write parameter file {self._persist_path}: {failure}; "
                     "the change was not applied"
                 )
+            # Logged before the outcome is recorded, so the line precedes any echo it allows.
+            _LOG.info(
+                "parameter file %s on thread %s (requests up to #%d)",
+                "written" if error is None else "NOT written",
+                threading.current_thread().name,
+                seq,
+            )
             with self._wake:
                 self._writes += 1
                 if error is None:
@@ -550,12 +557,6 @@ class ParameterStore:
                             self._projected.update(request.changes)
                 self._written = seq
                 self._wake.notify_all()
-            _LOG.info(
-                "parameter file %s on thread %s (requests up to #%d)",
-                "written" if error is None else "NOT written",
-                threading.current_thread().name,
-                seq,
-            )
 
     def _finish(self, on_done: Done | None, completion: "Completion") -> None:
         if on_done is None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -29,6 +30,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
+from firmware_sim.parameters.parm import read_parm
 from tests.mavlink_client import (
     GCS_COMPONENT,
     GCS_SYSTEM,
@@ -380,3 +382,25 @@ def test_preflight_storage_reset_restores_defaults_only_disarmed(
     changed = {n: v for n, (v, _, _) in table.items() if v != DEFAULTS[n]}
     assert not changed, f"non-default values after MAV_CMD_PREFLIGHT_STORAGE 2: {changed}"
     gcs.close()
+
+
+def test_a_realtime_set_is_written_off_the_loop_thread_before_its_echo(
+    processes: Processes, tmp_path: Path
+) -> None:
+    params_file = tmp_path / "vehicle.parm"
+    vehicle = start_vehicle(processes, params_file, ["--log-level", "INFO"])  # realtime
+    gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=False)
+    for value in (150.0, 151.5, 152.0, 153.25, 154.0):
+        gcs.set_param("SMC_Z_K", value)
+        # Read the file at once: the echo may only go out once the value is durable.
+        written = {entry.name: entry.value for entry in read_parm(params_file)}
+        assert written.get("SMC_Z_K") == value, (
+            f"PARAM_VALUE SMC_Z_K = {value} echoed, but {params_file.name} holds {written}"
+        )
+    gcs.close()
+    log = vehicle.log_path.read_text(errors="replace")
+    threads = set(re.findall(r"parameter file written on thread (\S+)", log))
+    assert threads == {"param-writer"}, (
+        f"parameter writes ran on threads {threads or 'none logged'}, expected only the "
+        f"background writer (the loop runs on MainThread):\n{log[-2000:]}"
+    )
