@@ -10,7 +10,13 @@ the same loop while ground stations load it.
    re-downloads every parameter each second. Goal: p99 ≤ 1.5× the same loop's idle p99 with
    MAVLink on and nobody connected (measured too), no overruns.
 
+4. With ``--param-sets N``: an interactive vehicle (parameters persisted to a ``.parm`` file)
+   idling on the ground in realtime while one pymavlink ground station sends N PARAM_SETs a
+   second and waits for each echo; prints the loop's figures and the PARAM_SET round trip.
+   Goal: no overruns caused by the parameter writes.
+
     .venv/bin/python -m benchmarks.realtime_jitter [--seconds 60] [--wait hybrid] [--load]
+        [--param-sets 10]
 """
 
 import argparse
@@ -126,6 +132,51 @@ def loaded_runs(seconds: float, method: str) -> tuple[dict[str, float], dict[str
     return results[0], results[1]
 
 
+def param_set_run(seconds: float, method: str, rate: float) -> tuple[dict[str, float], list[float]]:
+    """(figures, PARAM_SET round trips in ms) of an interactive vehicle taking ``rate``
+    PARAM_SETs a second, each waited for."""
+    tcp = _port(socket.SOCK_STREAM)
+    state = tempfile.mkdtemp(prefix="fcsim-bench-")
+    command = firmware_command(
+        ["--duration", str(seconds), "--wait", method, "--mavlink", f"tcpin:127.0.0.1:{tcp}",
+         "--params-file", f"{state}/vehicle.parm", "--log-dir", "none"]
+    )  # fmt: skip
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
+    )
+    round_trips: list[float] = []
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            connection: Any = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=255)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    connection.wait_heartbeat(timeout=60)
+    end = time.monotonic() + seconds - 3
+    value = 150.0
+    while time.monotonic() < end:
+        value = 150.0 if value != 150.0 else 151.0
+        sent = time.perf_counter()
+        connection.mav.param_set_send(
+            1, 1, b"SMC_Z_K", value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        )
+        while True:
+            message = connection.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            if message is None:
+                raise RuntimeError("no PARAM_VALUE echo within 5 s")
+            if message.param_id == "SMC_Z_K" and message.param_value == value:
+                break
+        round_trips.append((time.perf_counter() - sent) * 1e3)
+        time.sleep(max(0.0, 1.0 / rate - (time.perf_counter() - sent)))
+    stdout, _ = process.communicate(timeout=seconds + 120)
+    connection.close()
+    shutil.rmtree(state, ignore_errors=True)
+    return figures_of(stdout), round_trips
+
+
 def _line(name: str, figures: dict[str, float], method: str, seconds: float) -> str:
     return (
         f"{name:26s} ({method}, {RATE_HZ} Hz, {seconds:g} s): p50 {figures['p50']:.0f} µs, "
@@ -139,7 +190,21 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--wait", choices=WAIT_METHODS, default="hybrid")
     parser.add_argument("--load", action="store_true", help="also measure under MAVLink load")
+    parser.add_argument(
+        "--param-sets", type=float, default=None, metavar="N",
+        help="only measure an interactive vehicle taking N PARAM_SETs a second",
+    )  # fmt: skip
     arguments = parser.parse_args()
+    if arguments.param_sets is not None:
+        figures, trips = param_set_run(arguments.seconds, arguments.wait, arguments.param_sets)
+        name = f"firmware, {arguments.param_sets:g} PARAM_SET/s"
+        print(_line(name, figures, arguments.wait, arguments.seconds))
+        times = np.asarray(trips)
+        print(
+            f"PARAM_SET round trip ({len(times)} sets): p50 {np.percentile(times, 50):.2f} ms, "
+            f"p99 {np.percentile(times, 99):.2f} ms, max {times.max():.2f} ms"
+        )
+        return 0
     floor = bare_loop(arguments.seconds, arguments.wait)
     loop = run_firmware(
         [
