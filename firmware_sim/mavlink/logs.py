@@ -84,7 +84,7 @@ class LogStorage(Protocol):
 
 
 @dataclass
-class _Request:
+class PendingRequest:
     peer: Peer
     log_id: int
     number: int
@@ -109,7 +109,7 @@ class LogService:
         self.links = links
         self.send = send
         self.statustext = statustext
-        self.queue: deque[_Request] = deque()
+        self.queue: deque[PendingRequest] = deque()
         self.sent_packets = 0
 
     # -- handlers ---------------------------------------------------------------------------
@@ -146,7 +146,7 @@ class LogService:
             )
             return
         end = None if count == TO_THE_END else offset + count
-        self.queue.append(_Request(peer, log_id, logs[log_id - 1].number, offset, end))
+        self.queue.append(PendingRequest(peer, log_id, logs[log_id - 1].number, offset, end))
 
     def handle_log_erase(self, peer: Peer, message: Any) -> None:
         self.queue.clear()
@@ -173,7 +173,7 @@ class LogService:
                 self.queue.popleft()
         return bool(self.queue)
 
-    def _send_next(self, request: _Request) -> bool:
+    def _send_next(self, request: PendingRequest) -> bool:
         """Send the next packet of ``request``; True when it was its last."""
         offset = request.offset
         wanted = DATA_LENGTH if request.end is None else min(DATA_LENGTH, request.end - offset)
@@ -193,7 +193,7 @@ class LogService:
             return True  # short: the end of the log, or of the count
         return request.end is not None and request.offset >= request.end
 
-    def _send_data(self, request: _Request, offset: int, data: bytes) -> None:
+    def _send_data(self, request: PendingRequest, offset: int, data: bytes) -> None:
         payload = _LOG_DATA_HEAD.pack(offset, request.log_id, len(data)) + data
         if len(data) < DATA_LENGTH:
             payload += _PAD[len(data) :]

@@ -116,7 +116,7 @@ class Completion:
 Done = Callable[[Completion], None]
 
 
-class _Request:
+class PendingRequest:
     """One accepted request waiting for its write (numbered in submission order)."""
 
     __slots__ = ("changes", "completion", "done", "error", "on_done", "seq")
@@ -176,7 +176,7 @@ class ParameterStore:
         self._write_lock = threading.Lock()
         """Held across one whole write, so two writers (thread and caller) never interleave."""
         self._listeners: list[Listener] = []
-        self._pending: deque[_Request] = deque()
+        self._pending: deque[PendingRequest] = deque()
         self._submitted = 0
         """Number of the newest request."""
         self._written = 0
@@ -320,7 +320,7 @@ class ParameterStore:
 
     def request(
         self, changes: Mapping[str, object], on_done: Done | None = None
-    ) -> "_Request | Completion":
+    ) -> "PendingRequest | Completion":
         """Check ``changes`` now, apply them together once they are in the file.
 
         A name or value the spec rejects raises UnknownParameterError or ParameterRangeError
@@ -332,13 +332,13 @@ class ParameterStore:
         ``version``. Returns the Completion when it is known at once, else the pending request.
         """
         coerced = self._check(changes)
-        request: _Request | None = None
+        request: PendingRequest | None = None
         with self._lock:
             if not self._pending and all(self._values[n] == v for n, v in coerced):
                 immediate = Completion(self._results(coerced, changed=False))
             else:
                 self._submitted += 1
-                request = _Request(self._submitted, coerced, on_done)
+                request = PendingRequest(self._submitted, coerced, on_done)
                 self._pending.append(request)
                 self._projected.update(coerced)
                 if self._writer is not None:
@@ -384,7 +384,7 @@ class ParameterStore:
         boundary or service pass; returns the number of requests finished."""
         if not self._pending:  # the loop's fast path: no lock when nothing is queued
             return 0
-        finished: list[tuple[_Request, Completion, list[tuple[str, Value]]]] = []
+        finished: list[tuple[PendingRequest, Completion, list[tuple[str, Value]]]] = []
         with self._lock:
             listeners = tuple(self._listeners)
             while self._pending:
@@ -490,7 +490,7 @@ class ParameterStore:
                                          spec.reboot_required))  # fmt: skip
         return tuple(results)
 
-    def _wait(self, outcome: "_Request | Completion") -> "Completion":
+    def _wait(self, outcome: "PendingRequest | Completion") -> "Completion":
         """The Completion of ``outcome``, waiting for the write and applying it here if need be."""
         if isinstance(outcome, Completion):
             return outcome
