@@ -5,6 +5,11 @@ import re
 import socket
 import subprocess
 import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
 
 FLEW = re.compile(
     r"flew (?P<simulated>[\d.]+) s \((?P<ticks>\d+) ticks at (?P<rate>\d+) Hz\) in "
@@ -49,3 +54,21 @@ def run_firmware(arguments: list[str], timeout_s: float = 900.0) -> dict[str, fl
     if result.returncode != 0:
         raise RuntimeError(f"firmware-sim exited {result.returncode}:\n{result.stderr}")
     return figures_of(result.stdout)
+
+
+def connect_retrying(
+    url: str, timeout_s: float = 60.0, give_up: Callable[[], bool] = lambda: False
+) -> Any | None:
+    """A pymavlink ground-station connection to ``url``, retried while the vehicle is still
+    starting (a ``tcp:`` connection refused) for up to ``timeout_s``; None if ``give_up()``
+    says so first, OSError after the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return mavutil.mavlink_connection(url, source_system=255, autoreconnect=False)
+        except OSError:
+            if give_up():
+                return None
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)

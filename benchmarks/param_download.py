@@ -22,7 +22,7 @@ import time
 
 from pymavlink import mavutil
 
-from benchmarks._firmware_run import firmware_command
+from benchmarks._firmware_run import connect_retrying, firmware_command
 
 
 def free_port() -> int:
@@ -74,17 +74,7 @@ def main() -> int:
         stderr=subprocess.DEVNULL,
     )
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                connection = mavutil.mavlink_connection(
-                    f"tcp:127.0.0.1:{port}", autoreconnect=False
-                )
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
+        connection = connect_retrying(f"tcp:127.0.0.1:{port}")
         connection.wait_heartbeat(timeout=60)
         times, losses, floors = [], 0, []
         count = 0

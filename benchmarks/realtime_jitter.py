@@ -26,12 +26,11 @@ import subprocess
 import tempfile
 import threading
 import time
-from typing import Any
 
 import numpy as np
 from pymavlink import mavutil
 
-from benchmarks._firmware_run import figures_of, firmware_command, run_firmware
+from benchmarks._firmware_run import connect_retrying, figures_of, firmware_command, run_firmware
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
 
 RATE_HZ = 400
@@ -61,15 +60,12 @@ def _port(kind: int) -> int:
 
 def _ground_station(url: str, stop: threading.Event, download_params: bool) -> None:
     """Take every message; beat at 1 Hz; optionally re-download all parameters each second."""
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            connection: Any = mavutil.mavlink_connection(url, source_system=255)
-            break
-        except OSError:
-            if time.monotonic() > deadline or stop.is_set():
-                return
-            time.sleep(0.2)
+    try:
+        connection = connect_retrying(url, give_up=stop.is_set)
+    except OSError:
+        return
+    if connection is None:
+        return
     # When the run ends the vehicle closes the TCP link; pymavlink would then print "EOF on
     # TCP socket" on every read until this thread is told to stop. End at the hang-up instead.
     hung_up = threading.Event()
@@ -145,15 +141,7 @@ def param_set_run(seconds: float, method: str, rate: float) -> tuple[dict[str, f
         command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
     )
     round_trips: list[float] = []
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            connection: Any = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=255)
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    connection = connect_retrying(f"tcp:127.0.0.1:{tcp}")
     connection.wait_heartbeat(timeout=60)
     end = time.monotonic() + seconds - 3
     value = 150.0
