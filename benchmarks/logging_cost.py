@@ -90,7 +90,7 @@ def main() -> int:
         logger = OnboardLogger(
             LogDirectory(directory / "compute", 10**10),
             store.snapshot,
-            {spec.name: spec.default for spec in PARAMETERS},
+            PARAMETERS.defaults(),
             LogHeader(__version__, True, 400, 1200),
             10**9,
         )

@@ -63,16 +63,19 @@ from gcs_tools.client import (
     mission_frame_name,
     shortest_float32,
 )
-from gcs_tools.errors import GcsTimeoutError, GcsUsageError
+from gcs_tools.errors import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_TIMEOUT,
+    EXIT_USAGE,
+    GcsTimeoutError,
+    GcsUsageError,
+)
 from gcs_tools.missions import Helix, Mission, helix_mission, read_mission, write_mission
 from gcs_tools.tlog import DEFAULT_TLOG_DIR
 
 DEFAULT_URL = "tcp:127.0.0.1:5760"
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_TIMEOUT = 3
-EXIT_INTERRUPTED = 130
 
 
 def _url(text: str) -> str:

@@ -3,12 +3,19 @@
 Every error ``gcs_tools`` raises on purpose is a :class:`GcsError` (itself a
 ``firmware_sim.core.errors.FcsimError``), and also subclasses the builtin that describes it, so
 that a caller can catch ``TimeoutError`` or ``ValueError`` without knowing this package. The
-``gcs`` CLI maps them onto exit statuses: :class:`GcsTimeoutError` is 3, every other one 1.
+``gcs`` CLI maps them onto exit statuses (``EXIT_*``, shared by its commands):
+:class:`GcsTimeoutError` is 3, a usage error 2, every other one 1.
 
 Must not import: anything of the project but ``firmware_sim.core``; no third-party package.
 """
 
 from firmware_sim.core.errors import FcsimError
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_TIMEOUT = 3
+EXIT_INTERRUPTED = 130
 
 
 class GcsError(FcsimError):

@@ -292,15 +292,12 @@ def read_dataflash(path: Path) -> Trace:
     except (OSError, dataflash.DataFlashError) as error:
         raise TraceError(f"{path} is not a readable DataFlash log: {error}") from None
 
-    def rows(name: str, fields: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
-        return record_columns(index, name, fields)
-
     trace = Trace(f"DataFlash log {path.name}")
-    t, track = rows("TRK", ("X", "Y", "Z", "DX", "DY", "DZ", "VZ", "DVZ"))
+    t, track = record_columns(index, "TRK", ("X", "Y", "Z", "DX", "DY", "DZ", "VZ", "DVZ"))
     if t.size:
         trace.position = Series(t, track[:, 0:3])
         trace.position_reference = Series(t, track[:, 3:6])
-    t_att, euler = rows("EUL", ("R", "P", "Y", "DR", "DP", "DY", "RR", "PR", "YR"))
+    t_att, euler = record_columns(index, "EUL", ("R", "P", "Y", "DR", "DP", "DY", "RR", "PR", "YR"))
     if t_att.size:
         trace.attitude = Series(t_att, euler[:, 0:3])
         trace.attitude_reference = Series(t_att, euler[:, 3:6])
@@ -312,14 +309,14 @@ def read_dataflash(path: Path) -> Trace:
             trace.attitude_reference,  # type: ignore[arg-type]
         )
         trace.error_rates = Series(t, np.column_stack([track[:, 7] - track[:, 6], -euler[:, 6:9]]))
-    t, motors = rows("MOT", ("C1", "C2", "C3", "C4", "D1", "D2", "D3", "D4"))
+    t, motors = record_columns(index, "MOT", ("C1", "C2", "C3", "C4", "D1", "D2", "D3", "D4"))
     if t.size:
         trace.motor_commanded = Series(t, motors[:, 0:4])
         trace.motor_delivered = Series(t, motors[:, 4:8])
-    t, controls = rows("CTL", ("U1", "U2", "U3", "U4"))
+    t, controls = record_columns(index, "CTL", ("U1", "U2", "U3", "U4"))
     if t.size:
         trace.controls = Series(t, controls)
-    t, smc = rows("SMC", ("C", "S"))
+    t, smc = record_columns(index, "SMC", ("C", "S"))
     if t.size:
         # One record per channel and tick: keep the ticks that have all four.
         per_channel = [smc[smc[:, 0] == c] for c in range(4)]

@@ -44,7 +44,7 @@ from firmware_sim.core.smc import CHANNELS
 from firmware_sim.parameters.controller import controller_gains, parameter_values
 from firmware_sim.parameters.definitions import CASCADED_NAMES, PARAMETERS, REGULAR_NAMES
 from firmware_sim.parameters.parm import read_parm, write_parm
-from gcs_tools.errors import GcsTimeoutError
+from gcs_tools.errors import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE, GcsTimeoutError
 from gcs_tools.tuning.esa import EPS_MEANINGS, EsaError, GenerationReport
 from gcs_tools.tuning.tuner import (
     BOXES,
@@ -56,7 +56,6 @@ from gcs_tools.tuning.tuner import (
     tune,
 )
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TIMEOUT = 0, 1, 2, 3
 CONTROLLERS = ("regular", "cascaded")
 BAR_WIDTH = 20
 

@@ -10,7 +10,8 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
 2. if a parameter changed, the whole gain set is rebuilt, so the controller sees either the
    old set or the new one, switching at this tick boundary (a change counts once it is
    applied: in realtime, once the parameter store's writer thread has put it in the file and
-   the loop thread has applied it between two ticks, ``ParameterStore.apply_durable``; in
+   the MAVLink endpoint, between two ticks on this thread, has applied it
+   (``ParameterStore.apply_durable``; every request comes through the endpoint); in
    lockstep the store writes on this thread while the message is handled, so a change takes
    effect at the tick after the message, whatever the disk's speed, and runs stay
    deterministic);
@@ -299,9 +300,6 @@ class FlightLoop:
             self.record(sample, time_us, plant_fresh=fresh)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, fresh)
-            # Parameter writes that finished (the MAVLink endpoint applies them too, sooner):
-            # also without a ground-station link, off the path to the motor command.
-            self.store.apply_durable()
             tick += 1
         return FlightSummary(
             self.metrics,

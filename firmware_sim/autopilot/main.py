@@ -367,7 +367,7 @@ def _onboard_logger(
     logger = OnboardLogger(
         directory,
         store.snapshot,
-        {spec.name: spec.default for spec in PARAMETERS},
+        PARAMETERS.defaults(),
         LogHeader(__version__, config.lockstep, config.loop_rate_hz, config.sim_rate_hz),
         int(store.get("LOG_FILE_BUFSIZE")) * 1_000_000,
         home=home,

@@ -238,6 +238,25 @@ def direct_station(vehicle: VehicleProcess, url: str) -> Observer:
             time.sleep(0.05)  # the firmware opens its listener after its imports
 
 
+def standby_scene(
+    vehicle: VehicleProcess, stations: list[Observer], direct_url: str
+) -> tuple[Scene, int]:
+    """A direct station on ``direct_url`` and a silent observer on a free UDP port (where
+    MAVProxy is to send its output, the port returned), both in ``stations`` to be closed,
+    once the direct station sees the vehicle in STANDBY."""
+    direct = direct_station(vehicle, direct_url)
+    stations.append(direct)
+    out_port = free_udp_port()
+    observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
+    stations.append(observer)
+    scene = Scene(vehicle, direct, observer)
+    scene.wait(
+        "a STANDBY vehicle heartbeat on the direct station", direct,
+        lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, ("HEARTBEAT",),
+    )  # fmt: skip
+    return scene, out_port
+
+
 @pytest.fixture
 def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
     return start_vehicle(processes, tmp_path / "vehicle.parm")
@@ -262,16 +281,9 @@ def test_mavproxy_sets_a_parameter_takes_off_and_lands(
     assert MAVPROXY.exists(), f"no {MAVPROXY}: MAVProxy is a dev dependency (pip install .[dev])"
     # A direct station on the other endpoint: the vehicle is up before MAVProxy starts, and
     # parameters are read from the vehicle itself, not from MAVProxy's copy.
-    direct = direct_station(vehicle, vehicle.udp_url if transport == "tcp" else vehicle.tcp_url)
-    stations.append(direct)
-    out_port = free_udp_port()
-    observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
-    stations.append(observer)
-    scene = Scene(vehicle, direct, observer)
-    scene.wait(
-        "a STANDBY vehicle heartbeat on the direct station", direct,
-        lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, ("HEARTBEAT",),
-    )  # fmt: skip
+    direct_url = vehicle.udp_url if transport == "tcp" else vehicle.tcp_url
+    scene, out_port = standby_scene(vehicle, stations, direct_url)
+    direct, observer = scene.direct, scene.observer
     master = (
         f"tcp:127.0.0.1:{vehicle.tcp_port}" if transport == "tcp"
         else f"udpout:127.0.0.1:{vehicle.udp_port}"
@@ -368,16 +380,8 @@ def test_mavproxy_flies_the_helix_mission_with_a_fault_parameter(
     written = gcs("mission", "helix", str(mission), "--duration", f"{SHORT_HELIX_S:g}", "--land")
     expect(written, 0)
     count = len(read_mission(mission).all_items())
-    direct = direct_station(vehicle, vehicle.udp_url)
-    stations.append(direct)
-    out_port = free_udp_port()
-    observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
-    stations.append(observer)
-    scene = Scene(vehicle, direct, observer)
-    scene.wait(
-        "a STANDBY vehicle heartbeat on the direct station", direct,
-        lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, ("HEARTBEAT",),
-    )  # fmt: skip
+    scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
+    direct, observer = scene.direct, scene.observer
     mavproxy = MavProxy(
         processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port, tmp_path / "mavproxy",
         MISSION_MODULES,
