@@ -72,7 +72,7 @@ def _service(megabytes: float, directory: Path) -> tuple[float, int]:
             request: Any = mavlink.MAVLink_log_request_data_message(1, 1, 1, 0, TO_THE_END)
             server.logs.handle_log_request_data(links.peers[0], request)
             started = time.perf_counter()
-            while server.pump_output():
+            while server.logs.pump(LOG_BUDGET_PER_SERVICE):
                 pass
             elapsed = time.perf_counter() - started
         finally:

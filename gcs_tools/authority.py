@@ -39,7 +39,6 @@ Must not import: ``firmware_sim`` beyond ``core``; no matplotlib, no pymavlink.
 """
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,20 +177,6 @@ def scenario_bound(
     else:
         binding = "headroom"
     return Bound(headroom, authority, binding)
-
-
-def bound_table(
-    gain_sets: Sequence[tuple[str, ControllerGains]],
-    scenarios: Sequence[Scenario],
-    fault_model: str,
-    model: QuadrotorModel = PELICAN,
-) -> list[tuple[str, ControllerGains, Scenario, Bound]]:
-    """:func:`scenario_bound` for every gain set × scenario."""
-    return [
-        (label, gains, s, scenario_bound(s, fault_model, gains, model))
-        for label, gains in gain_sets
-        for s in scenarios
-    ]
 
 
 def single_motor_bound(

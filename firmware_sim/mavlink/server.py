@@ -177,15 +177,6 @@ class MavlinkServer:
         for pump, budget in self._pumps:
             pump(budget)
 
-    def output_pending(self) -> bool:
-        """Whether bulk output (log data) is waiting: a caller with idle time may call
-        :meth:`pump_output` until this is False."""
-        return self.logs is not None and self.logs.pending
-
-    def pump_output(self) -> bool:
-        """Send one more per-tick budget of bulk output; True if more is pending."""
-        return self.logs is not None and self.logs.pump(LOG_BUDGET_PER_SERVICE)
-
     def wait_input(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` wall seconds for MAVLink input; True if some is there.
         While parameter sets are being written, wait for the write instead: True once it is
