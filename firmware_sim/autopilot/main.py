@@ -6,7 +6,14 @@ Until missions arrive over MAVLink, the paper's experiment runs from the command
         --gains table2 --fault motor2:speed:0.54@20 --fault motor1:speed:0.55@40 \\
         --out logs/run.npz
 
-Must not import: ``firmware_sim.plant`` (started as a separate program) or ``gcs_tools``.
+``--plant process`` (the default) starts ``plant-sim`` as a child process; ``--plant inproc``
+hosts the same plant in this process, on this process's zenoh session
+(``firmware_sim.plant.hosted``): the same keys and records, no second process, and in
+lockstep no thread hand-over per tick.
+
+Must not import: ``gcs_tools``; of ``firmware_sim.plant`` only ``hosted`` (this module is the
+one place in the firmware that hosts a plant in process; the rest of the autopilot talks to
+the plant over zenoh only).
 """
 
 import argparse
@@ -67,6 +74,7 @@ from firmware_sim.parameters.controller import parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
 from firmware_sim.parameters.parm import read_parm
 from firmware_sim.parameters.store import ParameterStore
+from firmware_sim.plant.hosted import HostedPlant
 from firmware_sim.wire import transport
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -75,6 +83,8 @@ DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
 ``--no-plant``, besides this firmware's own listening endpoint."""
 
 TRAJECTORIES = ("none", "hover", "step", "helix", "attitude-step")
+PLANT_PLACEMENTS = ("process", "inproc")
+"""``--plant``: a ``plant-sim`` child process, or the plant hosted in this process."""
 DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
 
 log = logging.getLogger("firmware")
@@ -185,6 +195,13 @@ def build_parser() -> argparse.ArgumentParser:
     ground.add_argument("--wipe-params", action="store_true", help="start from default parameters")
     network = parser.add_argument_group("plant and zenoh")
     network.add_argument("--vehicle", default="1", help="vehicle id in the zenoh keys")
+    network.add_argument(
+        "--plant",
+        choices=PLANT_PLACEMENTS,
+        default="process",
+        help="where the plant runs: a plant-sim child process (default), or inproc: in this "
+        "process on the same zenoh session and keys (fastest; no plant-loss failsafe to test)",
+    )
     network.add_argument(
         "--no-plant", action="store_true", help="do not start a plant; use one started elsewhere"
     )
@@ -383,6 +400,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=arguments.log_level, format="firmware-sim: %(levelname)s %(message)s")
     if arguments.trajectory == "none" and (arguments.gains or arguments.controller):
         parser.error("--gains and --controller go with --trajectory; otherwise use parameters")
+    if arguments.no_plant and arguments.plant == "inproc":
+        parser.error("--no-plant uses a plant started elsewhere; it cannot go with --plant inproc")
     try:
         kind, params, start = _reference(arguments)
         store = _store(arguments)
@@ -402,6 +421,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     stop.install()
     plant: subprocess.Popen[bytes] | None = None
+    hosted: HostedPlant | None = None
     links: MavlinkLinks | None = None
     logger: OnboardLogger | None = None
     try:
@@ -450,7 +470,16 @@ def main(argv: list[str] | None = None) -> int:
                 vehicle.mission = items
                 vehicle.mission_report = MissionEvents(server, vehicle, logger)
             observer = GroundStations(server, vehicle, home, home_world, logger)
-        if not arguments.no_plant:
+        if arguments.plant == "inproc":
+            hosted = HostedPlant(
+                session,
+                arguments.vehicle,
+                sim_rate_hz=config.sim_rate_hz,
+                loop_rate_hz=config.loop_rate_hz,
+                lockstep=config.lockstep,
+                initial_position=start,
+            )
+        elif not arguments.no_plant:
             plant = start_plant(
                 [
                     "--vehicle", arguments.vehicle,
@@ -506,6 +535,8 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         if links is not None:
             links.close()
+        if hosted is not None:
+            hosted.close()
         if plant is not None:
             stop_process(plant)
         transport.close_session(session)

@@ -7,10 +7,30 @@ resets the vehicle to rest at its initial pose (a new flight). Realtime: the sim
 the wall clock, integrating the sub-steps that are due with the newest motor command, and
 publishes at the loop rate.
 
+**Where the lockstep work runs.** A lockstep motor command is handled in a zenoh callback
+(``Callback(indirect=False)``), on whichever thread delivers the sample, not on a Python thread
+of the plant's own that a queue would have to wake:
+
+- in its own process (``plant-sim``) that is zenoh's receive thread: the command is read off
+  the socket, integrated and answered on one thread, and the plant's only wake-up per tick is
+  the transport's own (``benchmarks/lockstep_speed`` measures what a queue and a second thread
+  cost);
+- hosted in the firmware's process (``firmware-sim --plant inproc``, ``local_only``), on the
+  same zenoh session, that is the firmware's own thread: zenoh delivers a publication to a
+  subscriber of the same session inside the ``put``, so the state of tick n+1 is queued for
+  the firmware before its ``put`` of tick n returns, with no thread hand-over at all. The
+  subscriber then takes samples of this session only, so that a second firmware elsewhere on
+  the network cannot drive the same simulator from zenoh's receive thread at the same time.
+
+Either way the records and keys are the same, so an observer on the zenoh network sees the
+same traffic whichever placement runs. A lock serialises commands in case zenoh ever delivers
+two at once (a user's ``ZENOH_RUNTIME`` with several receive threads).
+
 Must not import: ``firmware_sim.autopilot``.
 """
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -25,7 +45,7 @@ from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.plant.simulator import PlantSimulator
 from firmware_sim.wire import keys, records
 from firmware_sim.wire.convert import fault_vector_from_command, plant_state_record
-from firmware_sim.wire.errors import WireFormatError, WireTimeoutError
+from firmware_sim.wire.errors import WireFormatError
 from firmware_sim.wire.transport import Inbox, Outbox, undeclare
 
 log = logging.getLogger("plant")
@@ -44,7 +64,11 @@ class PlantServer:
         simulator: PlantSimulator,
         loop_rate_hz: int,
         lockstep: bool,
+        *,
+        local_only: bool = False,
     ) -> None:
+        """Serve ``vehicle`` on ``session``; ``local_only`` takes motor commands of this session
+        only (a plant hosted in its firmware's process)."""
         if simulator.sim_rate_hz % loop_rate_hz != 0:
             raise ConfigError(
                 f"SIM_RATE_HZ {simulator.sim_rate_hz} must be a multiple of LOOP_RATE_HZ "
@@ -59,38 +83,57 @@ class PlantServer:
         self.lockstep = lockstep
         self.motors_key = keys.motors_key(vehicle)
         self.state_key = keys.state_key(vehicle)
-        self._inbox = Inbox(session, self.motors_key)
         self._state = Outbox(session, self.state_key, lockstep=lockstep)
         self._command = np.zeros(MOTOR_COUNT)
         self.frames_served = 0
+        self._inbox: Inbox | None = None
+        self._motors: zenoh.Subscriber[None] | None = None
+        self._lockstep_lock = threading.Lock()
+        origin = zenoh.Locality.SESSION_LOCAL if local_only else zenoh.Locality.ANY
+        if lockstep:
+            # See the module docstring: the command is handled on the delivering thread.
+            self._motors = session.declare_subscriber(
+                self.motors_key,
+                zenoh.handlers.Callback(self._on_motor_sample, indirect=False),
+                allowed_origin=origin,
+            )
+        else:
+            self._inbox = Inbox(session, self.motors_key, allowed_origin=origin)
         self._fault = session.declare_queryable(keys.fault_key(vehicle), self._answer_fault)
         # Declared last: a firmware that hears from the info queryable can rely on the rest.
         self._info = session.declare_queryable(keys.info_key(vehicle), self._answer_info)
 
     def close(self) -> None:
-        """Undeclare everything (the session stays open)."""
-        self._inbox.close()
+        """Undeclare everything (the session stays open); a lockstep command being handled
+        finishes first."""
+        if self._motors is not None:
+            undeclare(self._motors)
+        with self._lockstep_lock:  # no command is half handled once this is taken
+            pass
+        if self._inbox is not None:
+            self._inbox.close()
         self._state.close()
         undeclare(self._info)
         undeclare(self._fault)
 
     def serve(self, should_stop: Callable[[], bool]) -> None:
-        """Run until ``should_stop()`` is true (checked at least every ``IDLE_POLL_S``)."""
+        """Run until ``should_stop()`` is true (checked at least every ``IDLE_POLL_S``).
+
+        In lockstep the work is done by zenoh's callbacks (see the module docstring) and this
+        only waits; a plant hosted in another process's lockstep loop need not call it."""
         if self.lockstep:
-            self._serve_lockstep(should_stop)
+            while not should_stop():
+                time.sleep(IDLE_POLL_S)
         else:
             self._serve_realtime(should_stop)
 
-    def _serve_lockstep(self, should_stop: Callable[[], bool]) -> None:
-        while not should_stop():
-            try:
-                payload = self._inbox.receive(IDLE_POLL_S)
-            except WireTimeoutError:
-                continue
-            command = self._decode_command(payload)
-            if command is None:
-                continue
-            header, motors = command
+    def _on_motor_sample(self, sample: zenoh.Sample) -> None:
+        """Lockstep: advance one tick on a motor command and publish the state it leads to."""
+        command = self._decode_command(sample.payload.to_bytes())
+        if command is None:
+            return
+        header, motors = command
+        with self._lockstep_lock:
             if header.frame == 0:
                 self.simulator.reset()
             elif header.frame != self.frames_served:
@@ -106,6 +149,7 @@ class PlantServer:
             self._publish(self.frames_served, self.frames_served * self.period_us)
 
     def _serve_realtime(self, should_stop: Callable[[], bool]) -> None:
+        assert self._inbox is not None  # declared for realtime in __init__
         started_ns = time.monotonic_ns()
         next_ns = started_ns
         frame = 0

@@ -230,7 +230,13 @@ class Inbox:
     """
 
     def __init__(
-        self, session: zenoh.Session, key: str, capacity: int = 16, *, spin_s: float = 0.0
+        self,
+        session: zenoh.Session,
+        key: str,
+        capacity: int = 16,
+        *,
+        spin_s: float = 0.0,
+        allowed_origin: zenoh.Locality = zenoh.Locality.ANY,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"Inbox capacity must be at least 1, got {capacity}")
@@ -239,7 +245,9 @@ class Inbox:
         self._spin_s = spin_s
         self._session = session
         self._key = key
-        self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self._subscriber = session.declare_subscriber(
+            key, zenoh.handlers.RingChannel(capacity), allowed_origin=allowed_origin
+        )
         # Receive on the handler, not on the Subscriber: Subscriber.recv() keeps the subscriber
         # borrowed while it blocks, so another thread could not undeclare it ("Already
         # borrowed"); a blocked Handler.recv() is woken by the undeclare instead.
@@ -267,13 +275,15 @@ class Inbox:
         """
         if self._closed:
             raise WireClosedError(f"{self._key}: inbox is closed")
+        # A sample may be queued already (always so for a publisher of the same session,
+        # which zenoh delivers inside its put): then no watchdog, no wait.
+        payload = self.next_nowait()
+        if payload is not None:
+            return payload
+        if timeout_s <= 0:
+            raise WireTimeoutError(f"{self._key}: no sample within {timeout_s} s")
         deadline = time.monotonic() + timeout_s
-        if timeout_s <= 0 or self._spin_s > 0:
-            payload = self.next_nowait()
-            if payload is not None:
-                return payload
-            if timeout_s <= 0:
-                raise WireTimeoutError(f"{self._key}: no sample within {timeout_s} s")
+        if self._spin_s > 0:
             payload = self._spin(min(self._spin_s, timeout_s))
             if payload is not None:
                 return payload

@@ -14,9 +14,11 @@ landing) and after the take-off transient, the first 10 s after arming (the same
 scripted flights exclude).
 
 The same module flies the mission a second time through the client library instead of the
-CLI, armed at a later vehicle time: the two trajectories relative to arming must be identical
-bit for bit (the determinism the pytest plugin promises). Both flights are module-scoped, so
-each 100 s flight is flown once for all the assertions on it.
+CLI, armed at a later vehicle time, with the plant in the firmware's process (``--plant
+inproc``) instead of a ``plant-sim`` child: the two trajectories relative to arming must be
+identical bit for bit (the determinism the pytest plugin promises, across plant placements).
+Both flights are module-scoped, so each 100 s flight is flown once for all the assertions on
+it.
 """
 
 import math
@@ -134,7 +136,9 @@ def mission_file(workdir: Path) -> Path:
 def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
     """The mission flown with the ``gcs`` CLI, as a user types it."""
     out = workdir / "cli.npz"
-    vehicle = launch_vehicle(workdir / "cli.parm", ["--lockstep", "--out", str(out)])
+    vehicle = launch_vehicle(
+        workdir / "cli.parm", ["--lockstep", "--plant", "process", "--out", str(out)]
+    )
     watcher: Vehicle | None = None
     try:
         watcher = connect(vehicle.udp_url)  # watches; the CLI does everything
@@ -165,9 +169,12 @@ def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
 @pytest.fixture(scope="module")
 def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Iterator[Flight]:
     """The same mission file, parameters and faults through the client library, armed
-    later in vehicle time, flown for :data:`COMPARED_S` after arming."""
+    later in vehicle time, with the plant in process, flown for :data:`COMPARED_S` after
+    arming."""
     out = workdir / "library.npz"
-    vehicle = launch_vehicle(workdir / "library.parm", ["--lockstep", "--out", str(out)])
+    vehicle = launch_vehicle(
+        workdir / "library.parm", ["--lockstep", "--plant", "inproc", "--out", str(out)]
+    )
     client: Vehicle | None = None
     try:
         client = connect(vehicle.tcp_url)

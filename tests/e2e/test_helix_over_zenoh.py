@@ -1,6 +1,9 @@
-"""The paper's helix flown by plant and firmware as two processes over zenoh, in lockstep.
+"""The paper's helix flown by ``firmware-sim`` over zenoh, in lockstep: with the plant hosted in
+its process (``--plant inproc``) where the test is about flight, as a ``plant-sim`` child where
+it is about the processes.
 
-Also: the run is deterministic, and neither process hangs when the other stops or stalls.
+Also: the two placements give the same run, bit for bit; a run in realtime with the plant in
+process flies; neither process hangs when the other stops or stalls.
 """
 
 import math
@@ -26,6 +29,7 @@ from tests.support import (
 )
 
 PAPER_FAULTS = ["--fault", "motor2:speed:0.54@20", "--fault", "motor1:speed:0.55@40"]
+IN_PROCESS = ["--plant", "inproc"]
 
 
 def load(path: Path) -> dict[str, Any]:
@@ -61,7 +65,7 @@ def test_fault_free_helix_tracks_within_two_metres(
         processes,
         tmp_path,
         controller,
-        ["--duration", "60", "--controller", controller, "--gains", "table2"],
+        ["--duration", "60", "--controller", controller, "--gains", "table2", *IN_PROCESS],
     )
     ticks = len(run["time_us"])
     assert ticks == 60 * 400, f"{ticks} ticks recorded, expected 24000 (60 s at 400 Hz)"
@@ -78,7 +82,16 @@ def test_cascaded_smc_survives_the_papers_faults(processes: Processes, tmp_path:
         processes,
         tmp_path,
         "faults",
-        ["--duration", "60", "--controller", "cascaded", "--gains", "table2", *PAPER_FAULTS],
+        [
+            "--duration",
+            "60",
+            "--controller",
+            "cascaded",
+            "--gains",
+            "table2",
+            *PAPER_FAULTS,
+            *IN_PROCESS,
+        ],
     )
     roll, pitch, height = run["state"][:, 6], run["state"][:, 7], run["state"][:, 2]
     tilt = np.maximum(np.abs(roll), np.abs(pitch)).max()
@@ -98,14 +111,52 @@ def test_cascaded_smc_survives_the_papers_faults(processes: Processes, tmp_path:
     assert after > 1.5 * before, f"motor 2 command {before:.1f} → {after:.1f} rad/s after fault"
 
 
-def test_two_identical_lockstep_runs_are_bit_identical(
+def test_plant_in_process_and_plant_process_give_bit_identical_runs(
     processes: Processes, tmp_path: Path
 ) -> None:
-    arguments = ["--duration", "25", "--controller", "cascaded", *PAPER_FAULTS]
-    first = fly(processes, tmp_path, "first", arguments)
-    second = fly(processes, tmp_path, "second", arguments)
+    """The README's experiment, the paper's 100 s helix with both faults, in both placements:
+    also a determinism test, since the two runs share no process, thread or timing."""
+    arguments = ["--duration", "100", "--controller", "cascaded", "--gains", "table2"]
+    child = fly(processes, tmp_path, "child", [*arguments, *PAPER_FAULTS, "--plant", "process"])
+    hosted = fly(processes, tmp_path, "hosted", [*arguments, *PAPER_FAULTS, *IN_PROCESS])
+    assert len(child["time_us"]) == 100 * 400, f"{len(child['time_us'])} ticks, expected 40000"
+    assert child["faults"][:, 0:4].any(), "no fault was active: the runs would show less"
     for name in ("time_us", "state", "setpoint", "control", "plant", "faults", "metrics"):
-        assert np.array_equal(first[name], second[name]), f"{name} differs between two runs"
+        same = child[name] == hosted[name]
+        if not same.all():
+            row = int(np.flatnonzero(~same.reshape(len(same), -1).all(axis=1))[0])
+            pytest.fail(f"{name} differs from row {row}: {child[name][row]} vs {hosted[name][row]}")
+
+
+def test_realtime_run_with_the_plant_in_process_hovers(
+    processes: Processes, tmp_path: Path
+) -> None:
+    out = tmp_path / "realtime.npz"
+    result = run_firmware(
+        processes, ["--trajectory", "hover", "--duration", "8", "--out", str(out), *IN_PROCESS]
+    )
+    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
+    run = load(out)
+    ticks = len(run["time_us"])
+    assert abs(ticks - 8 * 400) <= 8, f"{ticks} ticks in 8 s of realtime, expected about 3200"
+    # Realtime: the plant integrates on its own clock, so the run is not reproducible bit for
+    # bit; it must still climb from the ground to the hover point (it settles in about 6 s).
+    height = run["state"][:, 2]
+    target = run["setpoint"][-1, 2]
+    assert target > 0.5, f"hover target {target} m: the test would show nothing"
+    last_second = height[-400:]
+    worst = float(np.abs(last_second - target).max())
+    assert worst < 0.1, f"off the {target} m hover point by up to {worst:.3f} m in the last second"
+
+
+def test_bad_plant_placement_is_refused_naming_the_allowed_ones(processes: Processes) -> None:
+    result = run_firmware(processes, ["--plant", "thread", "--duration", "1"])
+    assert result.returncode == 2, f"exit {result.returncode}, expected 2:\n{result.stderr}"
+    for part in ("--plant", "'thread'", "'process'", "'inproc'"):
+        assert part in result.stderr, f"{part!r} not named in: {result.stderr}"
+    both = run_firmware(processes, ["--plant", "inproc", "--no-plant", "--duration", "1"])
+    assert both.returncode == 2, f"exit {both.returncode}, expected 2:\n{both.stderr}"
+    assert "--no-plant" in both.stderr and "--plant inproc" in both.stderr, both.stderr
 
 
 def test_run_file_is_readable_with_numpy_alone(processes: Processes, tmp_path: Path) -> None:

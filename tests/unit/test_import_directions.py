@@ -43,7 +43,12 @@ RULE_PYMAVLINK = "in firmware_sim only firmware_sim.mavlink imports pymavlink (g
 RULE_ZENOH = (
     "zenoh is imported only by firmware_sim.wire, firmware_sim.autopilot and firmware_sim.plant"
 )
-RULE_AUTOPILOT_PLANT = "firmware_sim.autopilot must not import firmware_sim.plant"
+RULE_AUTOPILOT_PLANT = (
+    "firmware_sim.autopilot must not import firmware_sim.plant, but for autopilot.main hosting "
+    "firmware_sim.plant.hosted (--plant inproc)"
+)
+PLANT_HOST = "firmware_sim.autopilot.main"
+HOSTED_PLANT = "firmware_sim.plant.hosted"
 RULE_PLANT_AUTOPILOT = "firmware_sim.plant must not import firmware_sim.autopilot"
 RULE_GCS = (
     "gcs_tools imports from firmware_sim only firmware_sim.core, .parameters and .wire "
@@ -169,7 +174,8 @@ def broken_rules(importer: str, imported: str) -> list[str]:
         rules.append(RULE_PYMAVLINK)
     if top == "zenoh" and unit not in ZENOH_USERS:
         rules.append(RULE_ZENOH)
-    if unit == AUTOPILOT and target == PLANT:
+    hosting = importer == PLANT_HOST and within(imported, HOSTED_PLANT)
+    if unit == AUTOPILOT and target == PLANT and not hosting:
         rules.append(RULE_AUTOPILOT_PLANT)
     if unit == PLANT and target == AUTOPILOT:
         rules.append(RULE_PLANT_AUTOPILOT)
@@ -270,6 +276,18 @@ def test_project_imports_point_down() -> None:
             RULE_AUTOPILOT_PLANT,
         ),
         (
+            "firmware_sim/autopilot/flight.py",
+            "from firmware_sim.plant.hosted import HostedPlant\n",
+            "firmware_sim.plant.hosted.HostedPlant",
+            RULE_AUTOPILOT_PLANT,
+        ),
+        (
+            "firmware_sim/autopilot/main.py",
+            "from firmware_sim.plant.server import PlantServer\n",
+            "firmware_sim.plant.server.PlantServer",
+            RULE_AUTOPILOT_PLANT,
+        ),
+        (
             "firmware_sim/plant/main.py",
             "from ..autopilot.clock import Clock\n",
             "firmware_sim.autopilot.clock.Clock",
@@ -322,6 +340,7 @@ def test_checker_accepts_allowed_imports() -> None:
         ),
         "firmware_sim/autopilot/main.py": (
             "import zenoh\nfrom firmware_sim import mavlink, parameters, wire\n"
+            "from firmware_sim.plant.hosted import HostedPlant\n"
         ),
         "firmware_sim/plant/main.py": "import zenoh\nfrom ..core import dynamics\n",
         "gcs_tools/cli.py": (
