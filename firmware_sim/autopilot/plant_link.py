@@ -20,12 +20,7 @@ from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE
 from firmware_sim.core.faults import ACTIVE_SIZE
 from firmware_sim.core.state import VehicleState
 from firmware_sim.wire import keys, records
-from firmware_sim.wire.convert import (
-    active_faults_from_state,
-    fault_command_from_vector,
-    plant_output_from_state,
-    state_vector_from_record,
-)
+from firmware_sim.wire.convert import fault_command_from_vector, plant_vectors_from_payload
 from firmware_sim.wire.errors import WireFormatError, WireTimeoutError
 from firmware_sim.wire.transport import Inbox, Outbox
 
@@ -134,14 +129,8 @@ class PlantLink:
         return None if payload is None else self._decode(payload)
 
     def _decode(self, payload: bytes) -> PlantSample:
-        header, state = records.decode(self.state_key, payload, records.PlantState)
-        return PlantSample(
-            frame=header.frame,
-            time_us=header.time_us,
-            state=state_vector_from_record(state),
-            plant_output=plant_output_from_state(state),
-            active_faults=active_faults_from_state(state),
-        )
+        header, state, output, active = plant_vectors_from_payload(self.state_key, payload)
+        return PlantSample(header.frame, header.time_us, state, output, active)
 
     def _query_until(self, key: str, payload: bytes | None, timeout_s: float) -> bytes | None:
         """Ask until someone answers or ``timeout_s`` passes: a queryable that has just been

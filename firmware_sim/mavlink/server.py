@@ -71,6 +71,11 @@ period."""
 LOG_BUDGET_PER_SERVICE = 32
 """LOG_DATA packets sent per tick: 12800 a second (1.15 MB/s) at 400 Hz, about 100 µs of a
 tick; more go out in the idle time between ticks."""
+INPUT_POLL_INTERVAL_NS = 200_000
+"""The sockets are read at most this often (wall clock). A realtime tick is longer, so it
+reads every tick; lockstep ticks faster than real time may be a few tens of µs apart, and
+reading on every one of them would cost more than the tick's control work. A message waits
+at most 0.2 ms more, far under any ground station's retry time."""
 IDLE_PUMP_BATCH = 4
 """Messages each output pump sends per round in the idle time; the deadline is checked
 between rounds, so a round must stay well inside the idle margin (a PARAM_VALUE or LOG_DATA
@@ -149,6 +154,7 @@ class MavlinkServer:
         self._pumps: list[tuple[OutputPump, int]] = []
         self._backlog: deque[tuple[Peer, Any]] = deque()
         """Messages read but not yet dispatched when an idle call's deadline came."""
+        self._polled_ns = -INPUT_POLL_INTERVAL_NS
         self.add_pump(self.params.pump, PARAM_BUDGET_PER_TICK)
         if self.logs is not None:
             self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE)
@@ -162,7 +168,7 @@ class MavlinkServer:
         """Once per tick: read and dispatch, then heartbeat, due streams, parameter values."""
         self.commands.view = view
         self.store.apply_durable()
-        self._backlog.extend(self.links.poll(0.0))
+        self._read_input()
         while self._backlog and self._may_dispatch():
             self.dispatch(*self._backlog.popleft())
         self.missions.service()
@@ -185,6 +191,14 @@ class MavlinkServer:
             return self.store.wait_written(timeout_s)
         return bool(self._backlog) or self.links.wait_readable(timeout_s)
 
+    def _read_input(self) -> None:
+        """Read what arrived, unless the sockets were read less than INPUT_POLL_INTERVAL_NS
+        ago."""
+        now_ns = time.monotonic_ns()
+        if now_ns - self._polled_ns >= INPUT_POLL_INTERVAL_NS:
+            self._polled_ns = now_ns
+            self._backlog.extend(self.links.poll(0.0))
+
     def _may_dispatch(self) -> bool:
         """Whether the next backlog message may be handled now: anything when no parameter
         set is pending; only a further PARAM_SET while one is."""
@@ -200,7 +214,7 @@ class MavlinkServer:
         clock = time.monotonic_ns
         self.store.apply_durable()
         if not self._backlog:
-            self._backlog.extend(self.links.poll(0.0))
+            self._read_input()
         while self._backlog:
             if clock() >= deadline_ns:
                 return True

@@ -295,6 +295,8 @@ class StreamScheduler:
     def __init__(self) -> None:
         self.intervals_us: dict[int, int] = {}
         self._next_us: dict[int, int] = {}
+        self._earliest_us = 0
+        """No stream is due before this vehicle time: most ticks end the check here."""
         for message_id, rate in DEFAULT_RATES_HZ.items():
             self.set_rate(message_id, rate)
 
@@ -302,6 +304,7 @@ class StreamScheduler:
         """Stream ``message_id`` every ``interval_us`` (0 stops it)."""
         self.intervals_us[message_id] = max(0, interval_us)
         self._next_us[message_id] = now_us
+        self._earliest_us = min(self._earliest_us, now_us)
 
     def set_rate(self, message_id: int, rate_hz: float, now_us: int = 0) -> None:
         """Stream ``message_id`` at ``rate_hz`` (0 stops it)."""
@@ -314,12 +317,20 @@ class StreamScheduler:
 
     def due(self, now_us: int) -> list[int]:
         """Message ids due at ``now_us``; each is then scheduled one interval later."""
+        if now_us < self._earliest_us:
+            return []
         due = []
+        earliest = None
         for message_id, interval in self.intervals_us.items():
-            if interval > 0 and now_us >= self._next_us[message_id]:
+            if interval <= 0:
+                continue
+            next_us = self._next_us[message_id]
+            if now_us >= next_us:
                 due.append(message_id)
                 # Catch up without bursts after a pause: never schedule in the past.
-                self._next_us[message_id] = max(self._next_us[message_id] + interval, now_us)
+                next_us = self._next_us[message_id] = max(next_us + interval, now_us)
+            earliest = next_us if earliest is None or next_us < earliest else earliest
+        self._earliest_us = earliest if earliest is not None else now_us + 1_000_000
         return due
 
 

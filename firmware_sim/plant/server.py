@@ -30,6 +30,7 @@ Must not import: ``firmware_sim.autopilot``.
 """
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -44,7 +45,7 @@ from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.plant.simulator import PlantSimulator
 from firmware_sim.wire import keys, records
-from firmware_sim.wire.convert import fault_vector_from_command, plant_state_record
+from firmware_sim.wire.convert import fault_vector_from_command, plant_state_payload
 from firmware_sim.wire.errors import WireFormatError
 from firmware_sim.wire.transport import Inbox, Outbox, undeclare
 
@@ -177,7 +178,8 @@ class PlantServer:
             log.error("%s", error)  # a bad packet is dropped, never fatal
             return None
         speeds = motors.motor_speed
-        if not bool(np.all(np.isfinite(speeds))) or bool(np.any(speeds < 0.0)):
+        # Per element in Python: a tenth of what np.isfinite and friends cost on 4 floats.
+        if not all(math.isfinite(speed) and speed >= 0.0 for speed in speeds.tolist()):
             log.error(
                 "%s: motor command %s dropped (not finite or negative)", self.motors_key, speeds
             )
@@ -185,10 +187,12 @@ class PlantServer:
         return header, motors
 
     def _publish(self, frame: int, time_us: int) -> None:
-        record = plant_state_record(
-            self.simulator.state, self.simulator.output, self.simulator.active_faults()
+        simulator = self.simulator
+        self._state.put(
+            plant_state_payload(
+                simulator.state, simulator.output, simulator.active_faults(), frame, time_us
+            )
         )
-        self._state.publish(record, frame, time_us)
 
     def _answer_info(self, query: Any) -> None:
         info = records.PlantInfo(

@@ -14,6 +14,7 @@ from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import (
+    ACTIVE_SIZE,
     F_SPEED_LOSS,
     F_SPEED_START,
     F_SUPPLY_DROP,
@@ -24,7 +25,8 @@ from firmware_sim.core.faults import (
 )
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.state import S_ROLL, S_ROLL_RATE, S_VX, S_X, STATE_SIZE
-from firmware_sim.wire.records import FaultCommand, PlantState
+from firmware_sim.wire import records
+from firmware_sim.wire.records import FaultCommand
 
 NEVER_US = np.iinfo(np.int64).max
 """Start time of a fault that is not scheduled."""
@@ -73,43 +75,34 @@ def fault_vector_from_command(command: FaultCommand) -> FloatArray:
     return vector
 
 
-def plant_state_record(
-    state: FloatArray, plant_output: FloatArray, active_faults: FloatArray
-) -> PlantState:
-    """The wire form of the plant's state (12,), output (9,) and active faults (9,)."""
-    return PlantState(
-        position=state[S_X : S_X + 3].copy(),
-        velocity=state[S_VX : S_VX + 3].copy(),
-        attitude=state[S_ROLL : S_ROLL + 3].copy(),
-        attitude_rate=state[S_ROLL_RATE : S_ROLL_RATE + 3].copy(),
-        motor_speed=plant_output[0:MOTOR_COUNT].copy(),
-        controls=plant_output[MOTOR_COUNT : 2 * MOTOR_COUNT].copy(),
-        speed_loss=active_faults[0:MOTOR_COUNT].copy(),
-        thrust_loss=active_faults[MOTOR_COUNT : 2 * MOTOR_COUNT].copy(),
-        supply_drop=float(active_faults[2 * MOTOR_COUNT]),
-        on_ground=bool(plant_output[2 * MOTOR_COUNT] != 0.0),
-    )
+# The plant's state travels as the PlantState body's 29 floats, which are the core vectors
+# back to back: the state (12,) in S_* order, the plant output's delivered speeds and
+# controls (its first 8), the active faults (9,). The flag word carries the output's last
+# slot, on-ground. Checked here once, so that the two conversions below are one copy each.
+assert (S_X, S_VX, S_ROLL, S_ROLL_RATE, STATE_SIZE) == (0, 3, 6, 9, 12), "state layout"
+assert PLANT_OUTPUT_SIZE == 2 * MOTOR_COUNT + 1 and ACTIVE_SIZE == 2 * MOTOR_COUNT + 1
+assert records.PLANT_STATE_FLOATS == STATE_SIZE + 2 * MOTOR_COUNT + ACTIVE_SIZE
+_ON_GROUND = 2 * MOTOR_COUNT
+"""The plant output's on-ground slot, which travels as a flag."""
 
 
-def state_vector_from_record(record: PlantState) -> FloatArray:
-    """The core state vector (12,) of a wire plant state."""
-    vector = np.empty(STATE_SIZE)
-    vector[S_X : S_X + 3] = record.position
-    vector[S_VX : S_VX + 3] = record.velocity
-    vector[S_ROLL : S_ROLL + 3] = record.attitude
-    vector[S_ROLL_RATE : S_ROLL_RATE + 3] = record.attitude_rate
-    return vector
+def plant_state_payload(
+    state: FloatArray, plant_output: FloatArray, active_faults: FloatArray, frame: int, time_us: int
+) -> bytes:
+    """The PlantState wire bytes of the plant's state (12,), output (9,) and active faults
+    (9,), with header ``frame`` and ``time_us``."""
+    values = np.concatenate((state, plant_output[:_ON_GROUND], active_faults))
+    return records.encode_plant_state(values, plant_output[_ON_GROUND] != 0.0, frame, time_us)
 
 
-def plant_output_from_state(record: PlantState) -> FloatArray:
-    """The core plant output (9,) of a wire plant state."""
+def plant_vectors_from_payload(
+    key: str, payload: bytes
+) -> tuple[records.Header, FloatArray, FloatArray, FloatArray]:
+    """A PlantState received on ``key`` as the header and fresh, writable core vectors: state
+    (12,), plant output (9,), active faults (9,). WireFormatError as ``records.decode``."""
+    header, values, on_ground = records.decode_plant_state(key, payload)
+    body = values.copy()
     output = np.empty(PLANT_OUTPUT_SIZE)
-    output[0:MOTOR_COUNT] = record.motor_speed
-    output[MOTOR_COUNT : 2 * MOTOR_COUNT] = record.controls
-    output[2 * MOTOR_COUNT] = 1.0 if record.on_ground else 0.0
-    return output
-
-
-def active_faults_from_state(record: PlantState) -> FloatArray:
-    """The (9,) active fault magnitudes a plant state reports."""
-    return np.concatenate([record.speed_loss, record.thrust_loss, [record.supply_drop]])
+    output[:_ON_GROUND] = body[STATE_SIZE : STATE_SIZE + _ON_GROUND]
+    output[_ON_GROUND] = 1.0 if on_ground else 0.0
+    return header, body[:STATE_SIZE], output, body[STATE_SIZE + _ON_GROUND :]

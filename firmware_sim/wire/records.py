@@ -66,7 +66,6 @@ assert _HEADER.size == HEADER_SIZE
 # Per-record structs. The arrays are written with ndarray.tobytes() and read with
 # np.frombuffer(); the scalar parts are packed by these structs (measured fastest).
 _U32_PAIR = struct.Struct("<II")  # flags word + reserved word
-_PS_TAIL = struct.Struct("<dII")  # PlantState: supply_drop, flags, reserved
 _FC_SEQ = struct.Struct("<II")  # FaultCommand: sequence, reserved
 _FC_TAIL = struct.Struct("<dq")  # FaultCommand: supply_drop, supply_drop_start_us
 _PI_HEAD = struct.Struct("<IIII16s")  # PlantInfo: sim, loop rates, flags, reserved, version
@@ -236,22 +235,24 @@ class PlantState(Record):
         _scalar(self, "on_ground", bool)
 
     def _encode_body(self) -> tuple[bytes, ...]:
-        return (
-            self.position.tobytes(),
-            self.velocity.tobytes(),
-            self.attitude.tobytes(),
-            self.attitude_rate.tobytes(),
-            self.motor_speed.tobytes(),
-            self.controls.tobytes(),
-            self.speed_loss.tobytes(),
-            self.thrust_loss.tobytes(),
-            _PS_TAIL.pack(self.supply_drop, _FLAG0 if self.on_ground else 0, 0),
+        values = np.concatenate(
+            (
+                self.position,
+                self.velocity,
+                self.attitude,
+                self.attitude_rate,
+                self.motor_speed,
+                self.controls,
+                self.speed_loss,
+                self.thrust_loss,
+                (self.supply_drop,),
+            )
         )
+        return (values.tobytes(), _U32_PAIR.pack(_FLAG0 if self.on_ground else 0, 0))
 
     @classmethod
     def _from_payload(cls, key: str, payload: bytes) -> "PlantState":
-        v = np.frombuffer(payload, _F64, 28, 24)
-        supply_drop, flags, _reserved = _PS_TAIL.unpack_from(payload, 248)
+        v, on_ground = _plant_state_body(payload)
         return _build(
             cls,
             {
@@ -263,10 +264,51 @@ class PlantState(Record):
                 "controls": v[16:20],
                 "speed_loss": v[20:24],
                 "thrust_loss": v[24:28],
-                "supply_drop": supply_drop,
-                "on_ground": bool(flags & _FLAG0),
+                "supply_drop": float(v[28]),
+                "on_ground": on_ground,
             },
         )
+
+
+PLANT_STATE_FLOATS: Final = 29
+"""PlantState's body up to its flags word is 29 consecutive f64 in layout order: position,
+velocity, attitude, attitude_rate (3 each), motor_speed, controls, speed_loss, thrust_loss (4
+each), supply_drop. The control loop moves the state as these 29 values, in one copy each way
+(``encode_plant_state``, ``decode_plant_state``), not as ten fields."""
+
+
+def _plant_state_body(payload: bytes) -> tuple[FloatArray, bool]:
+    flags, _reserved = _U32_PAIR.unpack_from(payload, 256)
+    return np.frombuffer(payload, _F64, PLANT_STATE_FLOATS, HEADER_SIZE), bool(flags & _FLAG0)
+
+
+def encode_plant_state(values: FloatArray, on_ground: bool, frame: int, time_us: int) -> bytes:
+    """The wire bytes of a PlantState given as its ``PLANT_STATE_FLOATS`` body values.
+
+    What ``encode(PlantState(...), frame, time_us)`` gives, without building the record.
+    Raises WireFormatError for a bad ``frame``/``time_us`` or a ``values`` of another length.
+    """
+    if values.shape != (PLANT_STATE_FLOATS,):
+        raise WireFormatError(
+            f"PlantState body must be {PLANT_STATE_FLOATS} floats, got shape {values.shape}"
+        )
+    return b"".join(
+        (
+            _header(PlantState, frame, time_us),
+            values.astype(_F64, copy=False).tobytes(),
+            _U32_PAIR.pack(_FLAG0 if on_ground else 0, 0),
+        )
+    )
+
+
+def decode_plant_state(
+    key: str, payload: bytes | bytearray | memoryview
+) -> tuple[Header, FloatArray, bool]:
+    """Check a payload received on ``key`` as ``decode`` does for a PlantState, and return its
+    header, its ``PLANT_STATE_FLOATS`` body values (a read-only view) and ``on_ground``."""
+    payload, header = _checked(key, payload, PlantState)
+    values, on_ground = _plant_state_body(payload)
+    return header, values, on_ground
 
 
 @dataclass(frozen=True, eq=False)
@@ -433,22 +475,21 @@ def _kind_name(kind: int) -> str:
     return f"kind {kind} ({cls.__name__ if cls is not None else 'unknown'})"
 
 
+def _header(cls: type[Record], frame: int, time_us: int) -> bytes:
+    try:
+        return _HEADER.pack(MAGIC, WIRE_MAJOR, WIRE_MINOR, cls.KIND, frame, time_us)
+    except struct.error as err:
+        raise WireFormatError(
+            f"cannot encode {cls.__name__} frame={frame!r} time_us={time_us!r}: {err}"
+        ) from err
+
+
 def encode(record: Record, frame: int, time_us: int) -> bytes:
     """The wire bytes of ``record`` with header ``frame`` (u64) and ``time_us`` (u64 µs).
 
     Raises WireFormatError if ``frame`` or ``time_us`` is not an integer in [0, 2**64).
     """
-    try:
-        out = b"".join(
-            (
-                _HEADER.pack(MAGIC, WIRE_MAJOR, WIRE_MINOR, record.KIND, frame, time_us),
-                *record._encode_body(),
-            )
-        )
-    except struct.error as err:
-        raise WireFormatError(
-            f"cannot encode {type(record).__name__} frame={frame!r} time_us={time_us!r}: {err}"
-        ) from err
+    out = b"".join((_header(type(record), frame, time_us), *record._encode_body()))
     if len(out) != record.SIZE:
         # Only possible if an array was resized in place after the record was built.
         raise WireFormatError(
@@ -492,6 +533,14 @@ def decode(
     longer one of our own minor version, is an error. The returned arrays are read-only views
     into an immutable copy of ``payload`` (no copy at all when ``payload`` is ``bytes``).
     """
+    payload, header = _checked(key, payload, expected)
+    return header, expected._from_payload(key, payload)
+
+
+def _checked(
+    key: str, payload: bytes | bytearray | memoryview, expected: type[Record]
+) -> tuple[bytes, Header]:
+    """``decode``'s checks: the payload as immutable bytes, and its header."""
     if type(payload) is not bytes:
         # A bytearray or memoryview may be reused by the caller: the record must not alias it.
         payload = bytes(payload)
@@ -517,7 +566,7 @@ def decode(
             f"this build (wire version {WIRE_MAJOR}.{WIRE_MINOR}) expects {size} bytes"
             + (" or more" if minor != WIRE_MINOR else "")
         )
-    return Header(major, minor, kind, frame, time_us), expected._from_payload(key, payload)
+    return payload, Header(major, minor, kind, frame, time_us)
 
 
 def decode_any(key: str, payload: bytes | bytearray | memoryview) -> tuple[Header, Record]:

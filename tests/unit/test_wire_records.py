@@ -9,6 +9,7 @@ import struct
 import numpy as np
 import pytest
 
+from firmware_sim.wire.convert import plant_state_payload, plant_vectors_from_payload
 from firmware_sim.wire.errors import WireFormatError
 from firmware_sim.wire.records import (
     HEADER_SIZE,
@@ -25,7 +26,9 @@ from firmware_sim.wire.records import (
     decode,
     decode_any,
     decode_header,
+    decode_plant_state,
     encode,
+    encode_plant_state,
 )
 
 pytestmark = pytest.mark.unit
@@ -287,3 +290,41 @@ def test_plant_info_rejects_a_non_ascii_version_on_the_wire():
     payload[40] = 0xFF
     with pytest.raises(WireFormatError, match=rf"^{KEY}: PlantInfo.plant_version is not ASCII"):
         decode(KEY, payload, PlantInfo)
+
+
+def test_plant_state_as_body_values_is_the_golden_record():
+    header, values, on_ground = decode_plant_state(KEY, STATE_GOLDEN)
+    assert header == Header(WIRE_MAJOR, WIRE_MINOR, PlantState.KIND, 2, 5000)
+    record = plant_state()
+    assert on_ground is record.on_ground
+    assert values[28] == record.supply_drop
+    np.testing.assert_array_equal(values[0:3], record.position)
+    np.testing.assert_array_equal(values[24:28], record.thrust_loss)
+    assert encode_plant_state(values, on_ground, 2, 5000) == STATE_GOLDEN
+    with pytest.raises(WireFormatError, match=r"29 floats, got shape \(28,\)"):
+        encode_plant_state(values[:28], on_ground, 2, 5000)
+    with pytest.raises(WireFormatError, match="expected kind 2"):
+        decode_plant_state(MOTORS_KEY, MOTOR_GOLDEN)
+
+
+def test_plant_vectors_travel_as_the_plant_state_record_and_come_back_writable():
+    state = np.arange(1.0, 13.0)
+    output = np.array([400.0, 401.0, 402.0, 403.0, 9.5, 0.1, -0.2, 0.01, 1.0])
+    active = np.array([0.0, 0.54, 0.0, 0.0, 0.0, 0.0, 0.25, 0.0, 0.1])
+    payload = plant_state_payload(state, output, active, 7, 17500)
+    _, record = decode(KEY, payload, PlantState)
+    np.testing.assert_array_equal(record.attitude, state[6:9])
+    np.testing.assert_array_equal(record.controls, output[4:8])
+    np.testing.assert_array_equal(record.speed_loss, active[0:4])
+    assert record.on_ground and record.supply_drop == 0.1
+    header, state_back, output_back, active_back = plant_vectors_from_payload(KEY, payload)
+    assert (header.frame, header.time_us) == (7, 17500)
+    for sent, back in ((state, state_back), (output, output_back), (active, active_back)):
+        np.testing.assert_array_equal(back, sent)
+        back[0] = -1.0  # the firmware's own copy, not a view of the payload
+    airborne = output.copy()
+    airborne[8] = 0.0
+    _, _, flag_back, _ = plant_vectors_from_payload(
+        KEY, plant_state_payload(state, airborne, active, 8, 20000)
+    )
+    assert flag_back[8] == 0.0
