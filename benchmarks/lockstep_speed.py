@@ -1,55 +1,122 @@
-"""Lockstep speed: simulated seconds per wall second of the two-process helix, 400 / 1200 Hz.
+"""Lockstep speed: simulated seconds per wall second of the paper's helix, both plant placements.
 
-The firmware flies the paper's helix in lockstep with its plant (cascaded SMC, Table 2) for
-``--seconds`` simulated seconds (default 60). The floor, measured in the same run, is a bare
-zenoh ping-pong between two processes with the same payload sizes (motor command out, plant
-state back), ``benchmarks/zenoh_roundtrip.py``. Goals: ≥ 25× real time (a whole tick under
-100 µs) and a tick ≤ 2× the bare round trip. Prints the median of ``--repeats`` runs.
+The firmware flies the README's experiment (the 100 s helix, cascaded SMC, Table 2 gains, the
+paper's two motor faults; 400 Hz loop, 1200 Hz RK4) in lockstep, for ``--seconds`` simulated
+seconds, in three set-ups, each beside its floor measured in the same run:
 
-    .venv/bin/python -m benchmarks.lockstep_speed [--seconds 60] [--repeats 3]
+- ``--plant inproc`` as the README types it (three MAVLink links, the onboard log), and bare
+  (``--mavlink none --log-dir none``): the floor is a bare zenoh round trip inside one session
+  of one process with the same payloads (``zenoh_roundtrip.measure_inprocess_roundtrip_us``).
+  Goal ≥ 50x real time (moonshot 100x);
+- ``--plant process`` (a ``plant-sim`` child), bare: the floor is the bare two-process zenoh
+  round trip with the same payloads (``zenoh_roundtrip.measure_roundtrip_us``). Goal: a tick
+  ≤ 1.5x that round trip.
+
+Speeds are the firmware's own steady-state figure (first tick to last, start-up excluded).
+Then the README command itself with ``--plant inproc``, start-up included, as wall time of the
+whole process (MAVLink on free loopback ports, logs in a temporary directory). Goal < 3 s.
+Medians of ``--repeats`` runs.
+
+    .venv/bin/python -m benchmarks.lockstep_speed [--seconds 100] [--repeats 3]
 """
 
 import argparse
+import socket
 import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
 
-from benchmarks._firmware_run import run_firmware
-from benchmarks.zenoh_roundtrip import measure_roundtrip_us
+from benchmarks._firmware_run import firmware_command, run_firmware
+from benchmarks.zenoh_roundtrip import measure_inprocess_roundtrip_us, measure_roundtrip_us
+
+README_FLIGHT = [
+    "--lockstep", "--trajectory", "helix", "--controller", "cascaded", "--gains", "table2",
+    "--fault", "motor2:speed:0.54@20", "--fault", "motor1:speed:0.55@40",
+]  # fmt: skip
+BARE = ["--mavlink", "none", "--log-dir", "none"]
+LOOP_RATE_HZ = 400
+SPEED_GOAL = 50.0
+TICK_RATIO_GOAL = 1.5
+END_TO_END_GOAL_S = 3.0
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def default_links() -> list[str]:
+    """The default MAVLink links (two UDP outputs, one TCP server) on free loopback ports."""
+    udp = [free_port(socket.SOCK_DGRAM) for _ in range(2)]
+    return [
+        "--mavlink", f"udpout:127.0.0.1:{udp[0]}", "--mavlink", f"udpout:127.0.0.1:{udp[1]}",
+        "--mavlink", f"tcpin:127.0.0.1:{free_port(socket.SOCK_STREAM)}",
+    ]  # fmt: skip
+
+
+def end_to_end_s(seconds: float, log_dir: Path) -> float:
+    """Wall seconds of the whole README command with the plant in process."""
+    command = firmware_command(
+        [*README_FLIGHT, "--duration", f"{seconds:g}", "--plant", "inproc", *default_links(),
+         "--log-dir", str(log_dir), "--out", str(log_dir / "run.npz")]
+    )  # fmt: skip
+    began = time.perf_counter()
+    subprocess.run(command, check=True, capture_output=True, timeout=900)
+    return time.perf_counter() - began
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--seconds", type=float, default=100.0)
     parser.add_argument("--repeats", type=int, default=3)
     arguments = parser.parse_args()
-    speeds, ticks_us, cpus, floors = [], [], [], []
-    for _ in range(arguments.repeats):
-        floors.append(measure_roundtrip_us(5000)["median"])
-        run = run_firmware(
-            [
-                "--lockstep",
-                "--mavlink",
-                "none",
-                "--trajectory",
-                "helix",
-                "--duration",
-                str(arguments.seconds),
-            ]
-        )
-        speeds.append(run["speed"])
-        ticks_us.append(run["wall"] / run["ticks"] * 1e6)
-        cpus.append(run["cpu"])
-    speed = statistics.median(speeds)
-    tick = statistics.median(ticks_us)
-    floor = statistics.median(floors)
+    duration = ["--duration", f"{arguments.seconds:g}"]
+    setups = {
+        "inproc, README (3 MAVLink links, onboard log)": ["--plant", "inproc", *default_links()],
+        "inproc, bare": ["--plant", "inproc", *BARE],
+        "process, bare": ["--plant", "process", *BARE],
+    }
+    speeds: dict[str, list[float]] = {name: [] for name in setups}
+    floors: dict[str, list[float]] = {"inproc": [], "process": []}
+    walls: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="lockstep-speed-") as temporary:
+        logs = Path(temporary)
+        for _ in range(arguments.repeats):  # interleaved: slow drifts of the host hit them all
+            floors["inproc"].append(measure_inprocess_roundtrip_us()["median"])
+            floors["process"].append(measure_roundtrip_us(5000)["median"])
+            for name, options in setups.items():
+                log_dir = ["--log-dir", str(logs)] if "README" in name else []
+                run = run_firmware([*README_FLIGHT, *duration, *options, *log_dir])
+                speeds[name].append(run["speed"])
+            walls.append(end_to_end_s(arguments.seconds, logs))
     print(
-        f"lockstep helix, 400 Hz loop / 1200 Hz RK4, {arguments.seconds:g} s simulated, median "
-        f"of {arguments.repeats}: {speed:.1f}x real time (goal ≥ 25: "
-        f"{'met' if speed >= 25 else 'NOT met'}), {tick:.1f} µs per tick, firmware CPU "
-        f"{statistics.median(cpus):.0f} %"
+        f"lockstep, the README's helix with two faults, 400 Hz loop / 1200 Hz RK4, "
+        f"{arguments.seconds:g} s simulated, median of {arguments.repeats}:"
     )
+    for name, runs in speeds.items():
+        speed = statistics.median(runs)
+        tick_us = 1e6 / (speed * LOOP_RATE_HZ)
+        placement = name.split(",")[0]
+        floor = statistics.median(floors[placement])
+        if placement == "inproc":
+            verdict = f"goal ≥ {SPEED_GOAL:g}x: {'met' if speed >= SPEED_GOAL else 'NOT met'}"
+        else:
+            ratio_met = tick_us / floor <= TICK_RATIO_GOAL
+            verdict = f"goal tick ≤ {TICK_RATIO_GOAL}x floor: {'met' if ratio_met else 'NOT met'}"
+        print(
+            f"  {name:47s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
+            f"{floor:6.1f} µs ({placement} zenoh round trip), ratio {tick_us / floor:5.2f}; "
+            f"{verdict}"
+        )
+    wall = statistics.median(walls)
     print(
-        f"floor: bare zenoh round trip {floor:.1f} µs (median); ratio tick / round trip "
-        f"{tick / floor:.2f} (goal ≤ 2: {'met' if tick / floor <= 2 else 'NOT met'})"
+        f"  README command with --plant inproc, start-up included: {wall:.2f} s wall for "
+        f"{arguments.seconds:g} s (goal < {END_TO_END_GOAL_S:g} s: "
+        f"{'met' if wall < END_TO_END_GOAL_S else 'NOT met'}); runs "
+        + " ".join(f"{w:.2f}" for w in walls)
     )
     return 0
 

@@ -5,10 +5,16 @@ reply (264 bytes) from a ponger process, over TCP on 127.0.0.1 (free ports), wit
 settings of ``firmware_sim.wire.transport`` and the publisher QoS of ``firmware_sim.wire.qos``;
 no codec runs, so this is the floor that the lockstep loop's round trip is compared to.
 
+The in-process floor (``measure_inprocess_roundtrip_us``, ``--inprocess``) is the same
+ping-pong inside one session of one process, the way ``firmware-sim --plant inproc`` runs: the
+ponger is a direct callback (zenoh calls it inside the pinger's ``put``), and the pinger takes
+the pong from its ring channel without waiting.
+
     python benchmarks/zenoh_roundtrip.py            # the floor with the project's settings
     python benchmarks/zenoh_roundtrip.py --sweep    # effect of express / lowlatency / qos / runtime
     python benchmarks/zenoh_roundtrip.py --waiters  # ways for a Python thread to wait for a sample
     python benchmarks/zenoh_roundtrip.py --codec    # encode / decode time of each record
+    python benchmarks/zenoh_roundtrip.py --inprocess  # the floor inside one process
 
 Another benchmark measures the floor in its own run with
 ``from benchmarks.zenoh_roundtrip import measure_roundtrip_us`` (repository root on sys.path).
@@ -253,6 +259,43 @@ def measure_roundtrip_us(
                 process.join(10.0)
                 if process.is_alive():
                     process.kill()
+    return _summary(samples_ns)
+
+
+def _inprocess_pinger(n: int, warmup: int, result: Connection) -> None:
+    session = _open([f"tcp/127.0.0.1:{free_tcp_port()}"], [], DEFAULT_TUNING)
+    try:
+        pong_publisher = _publisher(session, PONG_KEY, Topic.STATE, True)
+        pong = bytes(PlantState.SIZE)
+
+        def answer(sample: zenoh.Sample) -> None:
+            sample.payload.to_bytes()  # the plant reads its command
+            pong_publisher.put(pong)
+
+        ponger = session.declare_subscriber(
+            PING_KEY, zenoh.handlers.Callback(answer, indirect=False)
+        )
+        pongs = session.declare_subscriber(PONG_KEY, zenoh.handlers.RingChannel(16))
+        publisher = _publisher(session, PING_KEY, Topic.MOTORS, True)
+        ping = bytes(MotorCommand.SIZE)
+        put, try_recv, clock = publisher.put, pongs.handler.try_recv, time.perf_counter_ns
+        samples: list[int] = []
+        for _ in range(warmup + n):
+            start = clock()
+            put(ping)
+            sample = try_recv()
+            if sample is None:
+                raise RuntimeError("no pong queued when the ping's put returned")
+            sample.payload.to_bytes()
+            samples.append(clock() - start)
+        ponger.undeclare()
+        pongs.undeclare()
+        result.send(samples[warmup:])
+    finally:
+        session.close()  # type: ignore[no-untyped-call]  # zenoh stub lacks -> None
+
+
+def _summary(samples_ns: list[int]) -> dict[str, float]:
     samples = sorted(ns / 1000.0 for ns in samples_ns)
     return {
         "median": statistics.median(samples),
@@ -261,6 +304,23 @@ def measure_roundtrip_us(
         "min": samples[0],
         "mean": statistics.fmean(samples),
     }
+
+
+def measure_inprocess_roundtrip_us(n: int = 20000, warmup: int = 2000) -> dict[str, float]:
+    """Round-trip times in µs of ``n`` ping-pongs inside one session of one fresh process."""
+    ctx = mp.get_context("spawn")
+    receiver, sender = ctx.Pipe(duplex=False)
+    pinger = ctx.Process(target=_inprocess_pinger, args=(n, warmup, sender))
+    pinger.start()
+    try:
+        if not receiver.poll(60.0 + n * 0.001):
+            raise RuntimeError("the in-process pinger sent no result")
+        samples_ns: list[int] = receiver.recv()
+    finally:
+        pinger.join(10.0)
+        if pinger.is_alive():
+            pinger.kill()
+    return _summary(samples_ns)
 
 
 _RX1 = "(rx: (worker_threads: 1))"
@@ -332,7 +392,13 @@ def main() -> None:
     group.add_argument("--sweep", action="store_true", help="compare transport settings")
     group.add_argument("--waiters", action="store_true", help="compare ways to wait")
     group.add_argument("--codec", action="store_true", help="time encode / decode")
+    group.add_argument("--inprocess", action="store_true", help="the one-session floor")
     args = parser.parse_args()
+
+    if args.inprocess:
+        runs = [measure_inprocess_roundtrip_us(args.n, args.warmup) for _ in range(args.repeat)]
+        _report("in process, one session, direct callback", runs)
+        return
 
     if args.codec:
         for name, timings in measure_codec_us().items():

@@ -8,11 +8,14 @@ Registered as the pytest entry point ``fcsim``, so installing the project is eno
         vehicle.takeoff(5)
         vehicle.wait_altitude(5, tolerance=0.3, timeout_s=60)
 
-``vehicle`` starts plant and firmware in lockstep on free loopback ports (faster than real
-time, deterministic), yields a connected ``gcs_tools`` client, and stops both processes on
-teardown, also when the test fails. ``vehicle_factory(...)`` does the same with options: the
-controller, a gain preset or ``.parm`` file, faults, seed, speed-up. ``wait_vehicle_time``
-waits on simulated time, with a wall-clock bound.
+``vehicle`` starts a firmware with its plant in process (``--plant inproc``) in lockstep on free
+loopback ports, as fast as it goes (no ``--speedup`` cap), yields a connected ``gcs_tools``
+client, and stops the vehicle on teardown, also when the test fails. That is the fastest mode
+that keeps the promise below: the plant placement and the pace change nothing in a lockstep
+flight (``tests/e2e/test_helix_mission.py`` compares the two placements bit for bit).
+``vehicle_factory(...)`` does the same with options: the controller, a gain preset or ``.parm``
+file, faults, seed, a speed-up cap, realtime, a plant process. ``wait_vehicle_time`` waits on
+simulated time, with a wall-clock bound.
 
 Determinism: a lockstep flight is the same, bit for bit, relative to its arming tick, however
 long the vehicle waited on the ground and whenever the ground station's commands arrived
@@ -68,7 +71,8 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 @dataclass
 class VehicleProcess:
-    """A running firmware-sim (with its plant child) serving MAVLink on loopback."""
+    """A running firmware-sim (with its plant in process or as a child) serving MAVLink on
+    loopback."""
 
     process: subprocess.Popen[str]
     tcp_port: int
@@ -109,12 +113,21 @@ class VehicleProcess:
         self.process.wait()
 
 
-def launch_vehicle(params_file: Path, arguments: list[str] | None = None) -> VehicleProcess:
-    """Start firmware-sim (lockstep at 5x real time unless ``arguments`` say otherwise) with
-    its parameters and mission persisted beside ``params_file`` and its onboard logs in
-    ``<params_file stem>-logs/`` beside it, on free loopback ports."""
+PLANT_PLACEMENTS = ("inproc", "process")
+"""``launch_vehicle``'s ``plant``: in the firmware's process (default), or a plant-sim child."""
+
+
+def launch_vehicle(
+    params_file: Path, arguments: list[str] | None = None, *, plant: str = "inproc"
+) -> VehicleProcess:
+    """Start firmware-sim (lockstep, uncapped, unless ``arguments`` say otherwise) with its
+    plant placed as ``plant`` says, its parameters and mission persisted beside
+    ``params_file`` and its onboard logs in ``<params_file stem>-logs/`` beside it, on free
+    loopback ports."""
+    if plant not in PLANT_PLACEMENTS:
+        raise ValueError(f"plant must be one of {PLANT_PLACEMENTS}, got {plant!r}")
     tcp_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
-    chosen = arguments if arguments is not None else ["--lockstep", "--speedup", "5"]
+    chosen = ["--plant", plant, *(arguments if arguments is not None else ["--lockstep"])]
     log_path = params_file.with_suffix(".log")
     with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
         process = subprocess.Popen(
@@ -154,8 +167,9 @@ def vehicle_factory(tmp_path: Path) -> Iterator[VehicleFactory]:
 
     Options: ``controller`` ("regular" or "cascaded"), ``gains`` (a ``.parm`` file loaded
     before the test flies), ``faults`` (``FLT_*`` parameter values, e.g. {"FLT_SPD_M2": 0.3,
-    "FLT_START": 20}), ``seed`` (SIM_SEED), ``speedup`` (lockstep cap, default 5; None runs
-    as fast as it goes), ``realtime`` (False).
+    "FLT_START": 20}), ``seed`` (SIM_SEED), ``speedup`` (a lockstep cap; None, the default,
+    runs as fast as it goes), ``realtime`` (False), ``plant`` ("inproc", the default, or
+    "process" for a plant-sim child).
     """
     started: list[tuple[VehicleProcess, Vehicle | None]] = []
 
@@ -164,14 +178,15 @@ def vehicle_factory(tmp_path: Path) -> Iterator[VehicleFactory]:
         gains: Path | str | None = None,
         faults: dict[str, float] | None = None,
         seed: int | None = None,
-        speedup: float | None = 5.0,
+        speedup: float | None = None,
         realtime: bool = False,
+        plant: str = "inproc",
     ) -> Vehicle:
         arguments = [] if realtime else ["--lockstep"]
         if speedup is not None and not realtime:
             arguments += ["--speedup", str(speedup)]
         index = len(started)
-        process = launch_vehicle(tmp_path / f"vehicle{index}.parm", arguments)
+        process = launch_vehicle(tmp_path / f"vehicle{index}.parm", arguments, plant=plant)
         started.append((process, None))
         try:
             client = Vehicle.connect(process.tcp_url, timeout_s=CONNECT_BOUND_S)

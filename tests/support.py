@@ -98,11 +98,15 @@ def free_udp_port() -> int:
 
 
 def start_vehicle(
-    processes: Processes, params_file: Path, arguments: list[str] | None = None
+    processes: Processes,
+    params_file: Path,
+    arguments: list[str] | None = None,
+    *,
+    plant: str = "inproc",
 ) -> VehicleProcess:
-    """Start an interactive vehicle (lockstep at 5x real time unless ``arguments`` say
+    """Start an interactive vehicle (lockstep, uncapped, its plant in process, unless told
     otherwise) with its parameters persisted in ``params_file``. Stopped by ``processes``."""
-    vehicle = launch_vehicle(params_file, arguments)
+    vehicle = launch_vehicle(params_file, arguments, plant=plant)
     processes.started.append(vehicle.process)
     return vehicle
 

@@ -172,9 +172,7 @@ def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Ite
     later in vehicle time, with the plant in process, flown for :data:`COMPARED_S` after
     arming."""
     out = workdir / "library.npz"
-    vehicle = launch_vehicle(
-        workdir / "library.parm", ["--lockstep", "--plant", "inproc", "--out", str(out)]
-    )
+    vehicle = launch_vehicle(workdir / "library.parm", ["--lockstep", "--out", str(out)])
     client: Vehicle | None = None
     try:
         client = connect(vehicle.tcp_url)

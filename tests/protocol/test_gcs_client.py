@@ -327,11 +327,15 @@ def test_commands_out_of_place_are_refused_with_reasons(client: Vehicle) -> None
 
 
 def test_ground_station_heartbeat_holds_off_the_failsafe(
-    vehicle: VehicleProcess, monkeypatch: pytest.MonkeyPatch
+    processes: Processes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """While the client is open its 1 Hz HEARTBEAT keeps the vehicle flying GUIDED; once it
     closes, the vehicle (FS_GCS_TIMEOUT 1 s) goes RTL, seen by a silent second link."""
     monkeypatch.setenv("MAVLINK20", "1")  # mavutil picks its dialect from this
+    # Capped: the failsafe times the client's heartbeats on the wall clock, and an uncapped
+    # vehicle takes a whole core; on a busy 2-core machine that starved the client's beating
+    # thread past the 1 s timeout (seen once). At 5x the vehicle mostly waits.
+    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "5"])
     link = connect_client(vehicle)  # waits for the vehicle
     observer = mavutil.mavlink_connection(
         vehicle.tcp_url, source_system=254, dialect="ardupilotmega", retries=0

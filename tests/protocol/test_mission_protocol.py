@@ -196,11 +196,16 @@ def test_a_silent_uploader_is_retried_then_cancelled_and_the_old_mission_stays(
         f"item {answered} was requested {len(asked)} times before the cancel, expected "
         f"1 + {REQUEST_RETRIES} retries (gaps {gaps} s)"
     )
+    # The retry timer runs on the wall clock. One request read late by this client (a busy
+    # machine) makes its gap longer and the next one shorter by as much, so the span of all
+    # of them is what shows the timer's period; no gap may be a burst.
     low, high = REQUEST_TIMEOUT_S - TIMER_SLACK_S, REQUEST_TIMEOUT_S + TIMER_LATE_S
-    assert all(low <= gap <= high for gap in gaps), (
-        f"wall gaps between the requests for item {answered} and the cancel: {gaps} s, "
-        f"expected each {REQUEST_TIMEOUT_S} s (accepted {low}..{high} s)"
+    span = times[-1] - times[0]
+    assert len(gaps) * low <= span <= len(gaps) * high, (
+        f"{span:.3f} s from the first request for item {answered} to the cancel (gaps {gaps} "
+        f"s), expected {len(gaps)} x {REQUEST_TIMEOUT_S} s (accepted {low}..{high} s each)"
     )
+    assert min(gaps) >= REQUEST_TIMEOUT_S / 2, f"a retry came in a burst: gaps {gaps} s"
     others = {m.seq for m in gcs.since(start, REQUESTS)} - set(range(answered + 1))
     assert not others, f"requests for items {sorted(others)} we never got to"
 
