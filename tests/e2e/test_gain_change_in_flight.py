@@ -43,6 +43,8 @@ def test_inner_height_gain_switches_at_one_tick_and_a_rejected_value_changes_not
     processes: Processes, tmp_path: Path
 ) -> None:
     out = tmp_path / "hover.npz"
+    # Capped: the flight ends after 30 s of vehicle time, and the ground station's commands
+    # must land inside it (a climb after the change); uncapped it may be over before them.
     vehicle = start_vehicle(
         processes,
         tmp_path / "params.parm",

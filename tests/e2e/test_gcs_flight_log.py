@@ -54,7 +54,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     work = tmp_path_factory.mktemp("flight")
     processes = Processes()
     try:
-        vehicle = start_vehicle(processes, work / "vehicle.parm", ["--lockstep", "--speedup", "10"])
+        vehicle = start_vehicle(processes, work / "vehicle.parm")
         url = ["--connect", vehicle.tcp_url]
         mission = work / "helix.plan"
         expect(gcs("mission", "helix", str(mission), "--duration", "12"), 0)

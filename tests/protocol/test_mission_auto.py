@@ -131,10 +131,7 @@ def fly(
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("MAVLINK20", "1")
         try:
-            # 10x: every check here reads vehicle time, so the cap only sets the suite's pace.
-            vehicle = start_vehicle(
-                tracker, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "10"]
-            )
+            vehicle = start_vehicle(tracker, tmp_path / "vehicle.parm")
             gcs = Gcs(vehicle, vehicle.tcp_url)
             try:
                 gcs.stream(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, POSITION_RATE_HZ)
