@@ -32,37 +32,32 @@ ground station is connected, as ArduCopter does.
 Every session with a vehicle is recorded as a MAVProxy-format ``.tlog`` (``--tlog``; default a
 fresh timestamped file under ``logs/`` of the current directory, ``--tlog none`` for none).
 
-Only ``main`` prints or chooses an exit status. Must not import: ``firmware_sim`` beyond
-``core``, ``parameters`` and ``wire``.
+How a subcommand is run (one pattern for all of them): its parser is registered with
+``set_defaults(handler="module:function")``; after parsing, :func:`main` imports that module
+and calls ``function(args, argv) -> exit status``, mapping the errors it raises onto the exit
+statuses above. So the parser (``gcs --help``, every ``--help``, usage errors) is built from
+light modules only (this one, ``envelope_cli``, ``tune_cli``, ``logs_cli``, ``vocabulary``,
+``missions``, ``tlog``, ``errors``: standard library at module level), and a command imports
+what it uses, no more: the vehicle commands pymavlink (``gcs_tools.vehicle_cli``), ``tune`` and
+``envelope`` numpy, numba and the flight kernels, ``plot`` matplotlib. A unit test checks that
+importing this module and building the parser import none of numpy, numba, matplotlib or
+pymavlink.
+
+Only ``main`` and the handlers print; only ``main`` chooses an exit status. Must not import:
+``firmware_sim`` beyond ``core``, ``parameters`` and ``wire``; at module level nothing heavier
+than the standard library.
 """
 
 import argparse
+import importlib
 import math
 import sys
-import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import TextIO, cast
 
 from firmware_sim.core.errors import FcsimError
 from gcs_tools import envelope_cli, logs_cli, tune_cli
-from gcs_tools.client import (
-    DEFAULT_TIMEOUT_S,
-    FAULT_KINDS,
-    FAULT_PARAMETERS,
-    GLOBAL_FRAMES,
-    MODES,
-    MOTOR_COUNT,
-    Change,
-    Vehicle,
-    check_url,
-    fault_parameter_names,
-    filter_params,
-    float32,
-    mission_command_name,
-    mission_frame_name,
-    shortest_float32,
-)
 from gcs_tools.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -72,10 +67,12 @@ from gcs_tools.errors import (
     GcsTimeoutError,
     GcsUsageError,
 )
-from gcs_tools.missions import Helix, Mission, helix_mission, read_mission, write_mission
+from gcs_tools.missions import Helix, helix_mission, write_mission
 from gcs_tools.tlog import DEFAULT_TLOG_DIR
+from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S, FAULT_KINDS, MODES, MOTOR_COUNT, check_url
 
 DEFAULT_URL = "tcp:127.0.0.1:5760"
+VEHICLE_HANDLER = "gcs_tools.vehicle_cli:run"
 
 
 def _url(text: str) -> str:
@@ -177,6 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
         f"for a timestamped file, or none (default {DEFAULT_TLOG_DIR}/)",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    # Every command that talks to a vehicle; the others set their own handler below.
+    parser.set_defaults(handler=VEHICLE_HANDLER)
 
     params = commands.add_parser("params", help="list, get, set, load, save, diff parameters")
     actions = params.add_subparsers(dest="action", metavar="ACTION")
@@ -228,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     steps.add_parser("show", help="one line per item: seq, command, frame, params, lat, lon, alt")
     steps.add_parser("start", help="fly the mission (MAV_CMD_MISSION_START, mode AUTO)")
     helix = steps.add_parser("helix", help="write the paper's helix as a mission file (offline)")
+    helix.set_defaults(handler="gcs_tools.cli:mission_helix")
     defaults = Helix()
     helix.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints, .plan")
     helix.add_argument(
@@ -328,60 +328,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _value(value: float) -> str:
-    if math.isfinite(value) and value.is_integer() and abs(value) < 1e15:
-        return str(int(value))
-    return repr(shortest_float32(value))
-
-
-def _print_changes(changes: list[Change], out: TextIO, verb: str) -> None:
-    for change in changes:
-        print(f"{change.name:<16} {_value(change.old)} -> {_value(change.new)}", file=out)
-    print(f"{len(changes)} parameter(s) {verb}", file=out)
-
-
-def _watch(vehicle: Vehicle, count: int | None, interval: float, out: TextIO) -> None:
-    vehicle.wait_for(
-        lambda t: not math.isnan(t.relative_alt_m), vehicle.timeout_s, "GLOBAL_POSITION_INT"
-    )
-    pace = threading.Event()  # never set: wait() paces the output on the wall clock
-    printed = 0
-    texts = vehicle.statustexts()
-    seen = texts[-1].number if texts else 0
-    while count is None or printed < count:
-        if printed:
-            pace.wait(interval)
-        for text in vehicle.statustexts(after=seen):
-            print(f"STATUSTEXT {text.severity_name}: {text.text}", file=out)
-            seen = text.number
-        print(vehicle.telemetry().summary(), file=out, flush=True)
-        printed += 1
-
-
-def mission_lines(mission: Mission) -> list[str]:
-    """One line per item, home first: seq, command name, frame name, param1-4, lat (x), lon
-    (y), alt (z)."""
-    lines = []
-    for seq, item in enumerate(mission.all_items()):
-        position = (
-            f"{item.x:.7f} {item.y:.7f}"
-            if item.frame in GLOBAL_FRAMES
-            else f"{item.x:g} {item.y:g}"
-        )
-        lines.append(
-            f"{seq:>4} {mission_command_name(item.command):<20} "
-            f"{mission_frame_name(item.frame):<20} "
-            + " ".join(_value(p) for p in item.params)
-            + f" {position} {item.z:.3f}"
-        )
-    return lines
+def mission_helix(args: argparse.Namespace, argv: list[str]) -> int:
+    """The ``gcs mission helix`` handler: write the helix mission of ``args`` (no vehicle)."""
+    _helix(args, sys.stdout)
+    return EXIT_OK
 
 
 def _helix(args: argparse.Namespace, out: TextIO) -> None:
-    """Write the helix mission of ``args``; no vehicle involved."""
     if args.home is None:
         # The vehicle's defaults, from the one declaration (imported here: it pulls numba).
         from firmware_sim.parameters import PARAMETERS
+        from gcs_tools.client import float32
 
         # As the vehicle holds them: HOME_* are float32 parameters (0.4 m apart), and a
         # helix around the unrounded default would start that far from the vehicle's home.
@@ -400,104 +357,14 @@ def _helix(args: argparse.Namespace, out: TextIO) -> None:
     print(f"wrote {len(mission.all_items())} items (home, then the helix) to {args.file}", file=out)
 
 
-def _mission(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
-    action = args.action
-    if action == "upload":
-        mission = read_mission(args.file)
-        vehicle.upload_mission(mission)
-        print(f"uploaded {len(mission.all_items())} items from {args.file}", file=out)
-    elif action == "download":
-        mission = vehicle.download_mission()
-        write_mission(args.file, mission)
-        print(f"downloaded {vehicle.mission_count} items to {args.file}", file=out)
-    elif action == "clear":
-        vehicle.clear_mission()
-        print("mission cleared", file=out)
-    elif action == "show":
-        mission = vehicle.download_mission()
-        if vehicle.mission_count:
-            for line in mission_lines(mission):
-                print(line, file=out)
-    else:
-        vehicle.start_mission()
-        print(f"mission started (AUTO, item {vehicle.mission_progress().current})", file=out)
+Handler = Callable[[argparse.Namespace, list[str]], int]
+"""What a subcommand's ``handler="module:function"`` names: (parsed args, argv) -> exit status."""
 
 
-def _fault(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
-    action = args.action
-    if action == "inject":
-        applied = vehicle.inject_fault(args.motor, args.kind, args.loss, args.at)
-        print(", ".join(f"{name} = {_value(v)}" for name, v in applied.items()), file=out)
-    elif action == "clear":
-        vehicle.clear_faults()
-        print("faults cleared: every FLT_* magnitude 0, SIM_ENGINE_MUL 1", file=out)
-    else:
-        state = vehicle.faults()
-        for name in FAULT_PARAMETERS:
-            print(f"{name:<16} {_value(state[name])}", file=out)
-        active = vehicle.active_faults()
-        print("active: " + (active.summary() if active else "no FAULTS array received"), file=out)
-
-
-def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
-    """Do what ``args`` ask of ``vehicle``; print the result on ``out``."""
-    command = args.command
-    if command == "params":
-        action = args.action
-        if action == "list":
-            for name, value in filter_params(vehicle.params(), args.filter).items():
-                print(f"{name:<16} {_value(value)}", file=out)
-        elif action == "get":
-            print(_value(vehicle.param(args.name)), file=out)
-        elif action == "set":
-            echoed = vehicle.set_param(args.name, args.value)
-            print(f"{args.name.upper()} = {_value(echoed)}", file=out)
-        elif action == "load":
-            changes = vehicle.load_params(args.file, dry_run=args.dry_run)
-            _print_changes(changes, out, "would change (dry run)" if args.dry_run else "changed")
-        elif action == "diff":
-            _print_changes(vehicle.diff_params(args.file), out, "differ")
-        elif action == "save":
-            values = vehicle.save_params(args.file)
-            print(f"saved {len(values)} parameters to {args.file}", file=out)
-        return
-    if command == "watch":
-        _watch(vehicle, args.count, args.interval, out)
-        return
-    if command == "mission":
-        _mission(args, vehicle, out)
-        return
-    if command == "fault":
-        _fault(args, vehicle, out)
-        return
-    if command in logs_cli.COMMANDS:
-        logs_cli.run(args, vehicle, out, sys.stderr)
-        return
-    if command == "arm":
-        vehicle.arm(force=args.force)
-        result = "armed"
-    elif command == "disarm":
-        vehicle.disarm(force=args.force)
-        result = "disarmed"
-    elif command == "mode":
-        vehicle.set_mode(args.name)
-        result = f"mode {args.name}"
-    elif command == "takeoff":
-        vehicle.takeoff(args.altitude)
-        result = f"taking off to {args.altitude:g} m"
-    elif command == "goto":
-        vehicle.goto(args.lat, args.lon, args.alt)
-        result = f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m"
-    elif command == "goto-local":
-        vehicle.goto_local(args.north, args.east, args.down)
-        result = f"going to NED {args.north:g}, {args.east:g}, {args.down:g} m"
-    elif command == "land":
-        vehicle.land()
-        result = "landing"
-    else:
-        vehicle.rtl()
-        result = "returning to launch"
-    print(result, file=out)
+def resolve_handler(name: str) -> Handler:
+    """The function ``module:function`` names, its module imported now (not at parse time)."""
+    module_name, _, function = name.partition(":")
+    return cast(Handler, getattr(importlib.import_module(module_name), function))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -510,33 +377,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    if args.command == "tune":
-        return tune_cli.run(args, list(argv) if argv is not None else sys.argv[1:])
     if args.command in ("params", "mission", "fault", "logs") and args.action is None:
         getattr(args, f"{args.command}_parser").print_help(sys.stderr)
         return EXIT_USAGE
+    arguments = list(argv) if argv is not None else sys.argv[1:]
     try:
-        if args.command == "params" and args.action in ("load", "diff"):
-            from firmware_sim.parameters import parm  # heavy import: only when needed
-
-            parm.read_parm(args.file)  # a malformed file fails before connecting
-        if args.command == "mission" and args.action == "upload":
-            read_mission(args.file)  # a malformed file fails before connecting
-        if args.command == "fault" and args.action == "inject":
-            fault_parameter_names(args.motor, args.kind)  # a usage error needs no vehicle
-        if args.command == "mission" and args.action == "helix":
-            _helix(args, sys.stdout)
-            return EXIT_OK
-        if args.command == "envelope":  # offline: the flight core, no vehicle
-            envelope_cli.run(args, sys.stdout)
-            return EXIT_OK
-        if args.command in logs_cli.COMMANDS:
-            logs_cli.check(args)
-            if not logs_cli.needs_vehicle(args):
-                logs_cli.run(args, None, sys.stdout, sys.stderr)
-                return EXIT_OK
-        with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
-            _run(args, vehicle, sys.stdout)
+        return resolve_handler(args.handler)(args, arguments)
     except GcsTimeoutError as error:
         print(f"gcs: {error}", file=sys.stderr)
         return EXIT_TIMEOUT
@@ -550,7 +396,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_FAILED
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
-    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -83,11 +83,16 @@ from gcs_tools.logs import LogEntry
 from gcs_tools.missions import CMD_WAYPOINT, FRAME_GLOBAL, Mission, Waypoint
 from gcs_tools.tlog import TlogWriter, open_tlog
 
+# Re-exported: the client's names, shared with the gcs parser, which must not import pymavlink.
+from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S as DEFAULT_TIMEOUT_S
+from gcs_tools.vocabulary import FAULT_KINDS as FAULT_KINDS
+from gcs_tools.vocabulary import MODES as MODES
+from gcs_tools.vocabulary import MOTOR_COUNT as MOTOR_COUNT
+from gcs_tools.vocabulary import check_url as check_url
+
 Message: TypeAlias = Any
 """A pymavlink message object (pymavlink ships no type information)."""
 
-MODES: dict[str, int] = {"AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
-"""ArduCopter custom-mode numbers of the modes the emulator has, by name."""
 MODE_NAMES: dict[int, str] = {number: name for name, number in MODES.items()}
 
 FORCE_ARM = 2989
@@ -95,7 +100,6 @@ FORCE_ARM = 2989
 FORCE_DISARM = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that disarms even in flight (ArduPilot)."""
 
-DEFAULT_TIMEOUT_S = 10.0
 HEARTBEAT_PERIOD_S = 1.0
 """The ground station's own HEARTBEAT period, wall clock."""
 RESEND_S = 1.5
@@ -134,7 +138,6 @@ INTEGER_PARAM_TYPES = frozenset(
         mavlink2.MAV_PARAM_TYPE_INT32,
     }
 )
-URL_SCHEMES = ("tcp", "udp", "udpin", "udpout")
 UDP_RECEIVE_BUFFER = 4 << 20
 """Bytes of socket receive buffer asked for on a UDP link (see ``Vehicle._open``)."""
 PARAM_ID_LENGTH = 16
@@ -169,10 +172,6 @@ FILE_FRAMES = {wire: file for file, wire in WIRE_FRAMES.items()}
 LOCAL_SCALE = 1e4
 """MISSION_ITEM_INT x and y of a non-global frame: metres times 1e4 (the spec's scaling)."""
 
-MOTOR_COUNT = 4
-"""Motors of the quadrotor (FLT_*_M1..4); not imported from ``firmware_sim.core.mixer``, whose
-numba import a CLI run should not pay for."""
-FAULT_KINDS = ("speed", "thrust", "supply")
 FAULT_MAGNITUDES = (
     *(f"FLT_SPD_M{m}" for m in range(1, MOTOR_COUNT + 1)),
     *(f"FLT_THR_M{m}" for m in range(1, MOTOR_COUNT + 1)),
@@ -503,20 +502,6 @@ def _wire_xy(seq: int, item: Waypoint, frame: int) -> tuple[int, int]:
                 f"(|{label}| <= {limit:g} in frame {mission_frame_name(frame)})"
             )
     return round(item.x * LOCAL_SCALE), round(item.y * LOCAL_SCALE)
-
-
-def check_url(url: str) -> str:
-    """``url`` if it is a link this client opens (``tcp:H:P``, ``udpout:H:P``, ``udpin:H:P``,
-    ``udp:H:P``); raises GcsUsageError saying what is wrong otherwise."""
-    parts = url.split(":")
-    if len(parts) != 3 or parts[0] not in URL_SCHEMES or not parts[1]:
-        raise GcsUsageError(
-            f"connection {url!r} is not SCHEME:HOST:PORT with SCHEME one of "
-            + ", ".join(URL_SCHEMES)
-        )
-    if not parts[2].isdigit() or not 0 < int(parts[2]) < 65536:
-        raise GcsUsageError(f"connection {url!r}: port {parts[2]!r} is not 1-65535")
-    return url
 
 
 class _Subscription:

@@ -26,9 +26,9 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any
 
-from gcs_tools.errors import GcsUsageError
+from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:  # the flight core pulls numba; ``gcs`` imports this module for every command
     from gcs_tools.envelope import EnvelopeTable, GainSet, HelixFlight
@@ -142,6 +142,7 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         metavar="PNG",
         help="write a heat map of tracking error over (motor 1, motor 2) magnitudes",
     )
+    parser.set_defaults(handler="gcs_tools.envelope_cli:run")
 
 
 def load_gain_sets(
@@ -242,11 +243,13 @@ def _flight(args: argparse.Namespace, rates: dict[str, float]) -> "HelixFlight":
     return HelixFlight(**options)
 
 
-def run(args: argparse.Namespace, out: TextIO, err: TextIO = sys.stderr) -> None:
-    """Compute and print the envelope table of ``args``; write the files it names.
+def run(args: argparse.Namespace, argv: list[str]) -> int:
+    """The ``gcs envelope`` handler: compute and print the envelope table of ``args`` (stdout;
+    progress on stderr); write the files it names; exit status 0.
 
     Raises GcsUsageError for a bad combination of options, ConfigError for a bad gain file.
     """
+    out, err = sys.stdout, sys.stderr
     from firmware_sim.core.errors import ConfigError
     from gcs_tools.envelope import (
         FAULT_MODELS,
@@ -296,3 +299,4 @@ def run(args: argparse.Namespace, out: TextIO, err: TextIO = sys.stderr) -> None
         write_heatmap(grids, args.heatmap, criterion)
         print(f"wrote the heat map to {args.heatmap}", file=err)
     print(f"{table.flights} flights in {time.perf_counter() - began:.1f} s", file=err)
+    return EXIT_OK

@@ -13,28 +13,31 @@ complete is not fetched again. ``logs erase`` erases every log and says what the
 lists. ``plot`` needs no vehicle: it draws a DataFlash ``.BIN``, a lockstep run file
 (``.npz``) or a ``.tlog`` (``gcs_tools.plot``).
 
-Registered in ``gcs_tools.cli`` through :func:`add_parser` and :func:`run`; exit statuses are
-the CLI's (0, 1 refused/failed, e.g. a log id the vehicle does not list, 2 usage, 3 timeout).
-Only prints on the streams it is given.
+Registered in ``gcs_tools.cli`` through :func:`add_parser`: ``logs`` is dispatched to
+``gcs_tools.vehicle_cli.run`` (which connects and calls :func:`run`), ``plot`` to :func:`plot`.
+Exit statuses are the CLI's (0, 1 refused/failed, e.g. a log id the vehicle does not list, 2
+usage, 3 timeout). Only prints on the streams it is given.
 
-Must not import: ``firmware_sim`` beyond ``core``, ``parameters`` and ``wire``; matplotlib
-only when plotting (a download should not pay for it).
+Must not import: ``firmware_sim`` beyond ``core``, ``parameters`` and ``wire``; at module level
+nothing heavier than the standard library (``gcs`` builds its parser from this module, so
+``gcs_tools.logs``, which pulls pymavlink, is imported by the functions that use it), and
+matplotlib only when plotting (a download should not pay for it).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from gcs_tools import logs
-from gcs_tools.errors import GcsUsageError
-from gcs_tools.logs import Download, Progress
+from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:
     from gcs_tools.client import Vehicle
+    from gcs_tools.logs import Download, Progress
 
 COMMANDS = ("logs", "plot")
 FIGURE_NAMES = ("path", "states", "controls", "phase", "surface")
@@ -64,7 +67,7 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="directory to write log_<id>_<time>.bin into (default: the current directory)",
     )
     actions.add_parser("erase", help="erase every onboard log (LOG_ERASE)")
-    group.set_defaults(logs_parser=group)
+    group.set_defaults(logs_parser=group, handler="gcs_tools.vehicle_cli:run")
 
     plot = commands.add_parser(
         "plot", help="PNG figures of a flight: .BIN log, .npz run file or .tlog (no vehicle)"
@@ -85,16 +88,14 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help=f"only this figure (repeatable): {', '.join(FIGURE_NAMES)}; default every "
         "figure the log has data for",
     )
-
-
-def needs_vehicle(args: argparse.Namespace) -> bool:
-    """Whether the command talks to a vehicle (``plot`` does not)."""
-    return bool(args.command == "logs")
+    plot.set_defaults(handler="gcs_tools.logs_cli:plot")
 
 
 def check(args: argparse.Namespace) -> None:
     """Usage errors found before connecting (GcsUsageError)."""
     if args.command == "logs" and args.action == "pull":
+        from gcs_tools import logs
+
         ids = logs.parse_log_ids(args.ids)
         if ids and (args.latest or args.all):
             raise GcsUsageError("give log ids, or --latest, or --all, not both")
@@ -102,13 +103,8 @@ def check(args: argparse.Namespace) -> None:
         raise GcsUsageError(f"log {str(args.log)!r} is not a file")
 
 
-def run(args: argparse.Namespace, vehicle: Vehicle | None, out: TextIO, err: TextIO) -> None:
-    """Do ``logs ACTION`` with ``vehicle``, or ``plot`` (no vehicle); results on ``out``,
-    the progress bar on ``err``."""
-    if args.command == "plot":
-        _plot(args, out)
-        return
-    assert vehicle is not None
+def run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) -> None:
+    """Do ``logs ACTION`` with ``vehicle``; results on ``out``, the progress bar on ``err``."""
     if args.action == "list":
         entries = vehicle.log_entries()
         for entry in entries:
@@ -126,6 +122,8 @@ def run(args: argparse.Namespace, vehicle: Vehicle | None, out: TextIO, err: Tex
 
 
 def _pull(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) -> None:
+    from gcs_tools import logs
+
     entries = vehicle.log_entries()
     ids = logs.parse_log_ids(args.ids)
     if args.all:
@@ -229,6 +227,13 @@ def line(progress: Progress) -> str:
 def _clock(seconds: float) -> str:
     whole = round(seconds)
     return f"{whole // 60}:{whole % 60:02d}"
+
+
+def plot(args: argparse.Namespace, argv: list[str]) -> int:
+    """The ``gcs plot`` handler (no vehicle): the figures' paths on stdout; exit status 0."""
+    check(args)
+    _plot(args, sys.stdout)
+    return EXIT_OK
 
 
 def _plot(args: argparse.Namespace, out: TextIO) -> None:

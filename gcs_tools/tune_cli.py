@@ -22,45 +22,40 @@ Progress goes to stderr (a line rewritten per generation: phase, generation, pop
 space, best fitness per space); the summary to stdout. Exit status: 0 done, 1 failed (vehicle
 refused, file unwritable), 2 a bad option (the message names the value), 3 a timeout.
 
+``gcs`` registers the parser with :func:`add_parser` and calls :func:`run` after parsing
+(``gcs_tools.cli``'s handler pattern), so at module level this imports the standard library
+only: the flight core (numpy, numba), the parameters and the tuner are imported by the
+functions that use them, pymavlink only with ``--from-vehicle`` or ``--apply``.
+
 Must not import: ``firmware_sim`` beyond ``core`` and ``parameters``; prints only from ``run``.
 """
 
+from __future__ import annotations
+
 import argparse
-import importlib.metadata
 import json
 import math
 import sys
 import time
 from pathlib import Path
-from typing import TextIO
-
-import numpy as np
+from typing import TYPE_CHECKING, TextIO
 
 from firmware_sim.core.errors import ConfigError, FcsimError
-from firmware_sim.core.faults import parse_fault
-from firmware_sim.core.fitness import STEP_MODES, StepTest
-from firmware_sim.core.gains import PRESETS, ControllerGains
-from firmware_sim.core.smc import CHANNELS
-from firmware_sim.parameters.controller import controller_gains, parameter_values
-from firmware_sim.parameters.definitions import CASCADED_NAMES, PARAMETERS, REGULAR_NAMES
-from firmware_sim.parameters.parm import read_parm, write_parm
+from gcs_tools.envelope_cli import PRESET_NAMES
 from gcs_tools.errors import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE, GcsTimeoutError
-from gcs_tools.tuning.esa import EPS_MEANINGS, EsaError, GenerationReport
-from gcs_tools.tuning.tuner import (
-    BOXES,
-    PAIRINGS,
-    SCHEDULES,
-    TuneOptions,
-    TuneResult,
-    gains_summary,
-    tune,
-)
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from firmware_sim.core.gains import ControllerGains
+    from gcs_tools.tuning.esa import GenerationReport
+    from gcs_tools.tuning.tuner import TuneOptions, TuneResult
 
 CONTROLLERS = ("regular", "cascaded")
 BAR_WIDTH = 20
 
 
-def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``tune`` under the ``gcs`` subcommands."""
     tune_parser = commands.add_parser(
         "tune",
@@ -79,7 +74,7 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         "--start",
         default=None,
         metavar="PRESET|FILE",
-        help=f"start gains: {', '.join(PRESETS)} or a .parm file (default table2)",
+        help=f"start gains: {', '.join(PRESET_NAMES)} or a .parm file (default table2)",
     )
     add(
         "--from-vehicle",
@@ -139,6 +134,7 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     add("--out", type=Path, default=None, help="result .parm (default logs/tune-CTRL-SEED.parm)")
     add("--report", type=Path, default=None, help="JSON report (default beside --out)")
     add("--quiet", action="store_true", help="no progress bar")
+    tune_parser.set_defaults(handler="gcs_tools.tune_cli:run")
 
 
 class TuneUsageError(ConfigError):
@@ -187,6 +183,11 @@ def _esa_overrides(items: list[str]) -> tuple[tuple[str, float], ...]:
 
 def _start_gains(spec: str | None) -> tuple[ControllerGains, str]:
     """Start gains from a preset name or a .parm file (on top of the parameter defaults)."""
+    from firmware_sim.core.gains import PRESETS
+    from firmware_sim.parameters.controller import controller_gains
+    from firmware_sim.parameters.definitions import PARAMETERS
+    from firmware_sim.parameters.parm import read_parm
+
     name = spec or "table2"
     if name in PRESETS:
         return PRESETS[name], name
@@ -201,6 +202,11 @@ def _start_gains(spec: str | None) -> tuple[ControllerGains, str]:
 
 
 def _options(args: argparse.Namespace, controller: str, rates: tuple[int, int]) -> TuneOptions:
+    from firmware_sim.core.faults import parse_fault
+    from firmware_sim.core.fitness import STEP_MODES, StepTest
+    from gcs_tools.tuning.esa import EPS_MEANINGS
+    from gcs_tools.tuning.tuner import BOXES, PAIRINGS, SCHEDULES, TuneOptions
+
     test = StepTest(
         duration_s=_number(args.duration, "--duration") if args.duration else 2.0,
         steps=_choice(args.steps, "--steps", STEP_MODES),
@@ -260,6 +266,9 @@ class ProgressBar:
 
 def result_parameters(result: TuneResult, controller: str) -> dict[str, float | int]:
     """What the result ``.parm`` holds: SMC_TYPE, SMC_ANTIWINDUP, the tuned SMC's gains."""
+    from firmware_sim.parameters.controller import parameter_values
+    from firmware_sim.parameters.definitions import CASCADED_NAMES, REGULAR_NAMES
+
     values = parameter_values(result.gains)
     names = REGULAR_NAMES if controller == "regular" else CASCADED_NAMES
     wanted = {"SMC_TYPE", "SMC_ANTIWINDUP", *(n for group in names.values() for n in group)}
@@ -276,6 +285,11 @@ def report_data(
     argv: list[str],
 ) -> dict[str, object]:
     """The JSON report of a run."""
+    import importlib.metadata
+
+    from firmware_sim.core.smc import CHANNELS
+    from gcs_tools.tuning.tuner import gains_summary
+
     controller = options.controller
 
     def channels(values: np.ndarray) -> dict[str, float]:
@@ -330,8 +344,14 @@ def report_data(
 
 
 def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
-    """Run ``gcs tune``; return the exit status."""
-    from gcs_tools.client import Vehicle  # pymavlink: only once options are known to be good
+    """The ``gcs tune`` handler: tune, write the ``.parm`` and the report; the exit status."""
+    from firmware_sim.core.faults import parse_fault
+    from firmware_sim.core.gains import PRESETS
+    from firmware_sim.core.smc import CHANNELS
+    from firmware_sim.parameters.controller import controller_gains
+    from firmware_sim.parameters.parm import write_parm
+    from gcs_tools.tuning.esa import EsaError
+    from gcs_tools.tuning.tuner import tune
 
     try:
         seed = _integer(args.seed, "--seed", 0)
@@ -347,6 +367,8 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             raise TuneUsageError("--start and --from-vehicle both name the start gains; give one")
         vehicle_values: dict[str, float] | None = None
         if args.from_vehicle:
+            from gcs_tools.client import Vehicle  # pymavlink: only to talk to a vehicle
+
             with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
                 vehicle_values = vehicle.params()
             start = controller_gains(vehicle_values)
@@ -415,6 +437,8 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
                 )
     print(f"wrote {out} and {report_path}")
     if args.apply:
+        from gcs_tools.client import Vehicle
+
         try:
             with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
                 changes = vehicle.load_params(out)

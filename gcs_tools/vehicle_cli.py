@@ -1,0 +1,198 @@
+"""The ``gcs`` commands that talk to a vehicle: parameters, arming, modes, flight, watch,
+missions, faults and onboard logs (``gcs_tools.cli`` dispatches them here after parsing).
+
+:func:`run` checks what can be checked without a vehicle (a ``.parm`` or mission file parses,
+a fault names real parameters, log ids), connects with :class:`gcs_tools.client.Vehicle`,
+does one thing and prints the result on stdout. Errors propagate to ``gcs_tools.cli.main``,
+which maps them onto exit statuses.
+
+Must not import: ``firmware_sim`` beyond ``core``, ``parameters`` and ``wire``.
+"""
+
+import argparse
+import math
+import sys
+import threading
+from typing import TextIO
+
+from gcs_tools import logs_cli
+from gcs_tools.client import (
+    FAULT_PARAMETERS,
+    GLOBAL_FRAMES,
+    Change,
+    Vehicle,
+    fault_parameter_names,
+    filter_params,
+    mission_command_name,
+    mission_frame_name,
+    shortest_float32,
+)
+from gcs_tools.errors import EXIT_OK
+from gcs_tools.missions import Mission, read_mission, write_mission
+
+
+def _value(value: float) -> str:
+    if math.isfinite(value) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return repr(shortest_float32(value))
+
+
+def _print_changes(changes: list[Change], out: TextIO, verb: str) -> None:
+    for change in changes:
+        print(f"{change.name:<16} {_value(change.old)} -> {_value(change.new)}", file=out)
+    print(f"{len(changes)} parameter(s) {verb}", file=out)
+
+
+def _watch(vehicle: Vehicle, count: int | None, interval: float, out: TextIO) -> None:
+    vehicle.wait_for(
+        lambda t: not math.isnan(t.relative_alt_m), vehicle.timeout_s, "GLOBAL_POSITION_INT"
+    )
+    pace = threading.Event()  # never set: wait() paces the output on the wall clock
+    printed = 0
+    texts = vehicle.statustexts()
+    seen = texts[-1].number if texts else 0
+    while count is None or printed < count:
+        if printed:
+            pace.wait(interval)
+        for text in vehicle.statustexts(after=seen):
+            print(f"STATUSTEXT {text.severity_name}: {text.text}", file=out)
+            seen = text.number
+        print(vehicle.telemetry().summary(), file=out, flush=True)
+        printed += 1
+
+
+def mission_lines(mission: Mission) -> list[str]:
+    """One line per item, home first: seq, command name, frame name, param1-4, lat (x), lon
+    (y), alt (z)."""
+    lines = []
+    for seq, item in enumerate(mission.all_items()):
+        position = (
+            f"{item.x:.7f} {item.y:.7f}"
+            if item.frame in GLOBAL_FRAMES
+            else f"{item.x:g} {item.y:g}"
+        )
+        lines.append(
+            f"{seq:>4} {mission_command_name(item.command):<20} "
+            f"{mission_frame_name(item.frame):<20} "
+            + " ".join(_value(p) for p in item.params)
+            + f" {position} {item.z:.3f}"
+        )
+    return lines
+
+
+def _mission(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    action = args.action
+    if action == "upload":
+        mission = read_mission(args.file)
+        vehicle.upload_mission(mission)
+        print(f"uploaded {len(mission.all_items())} items from {args.file}", file=out)
+    elif action == "download":
+        mission = vehicle.download_mission()
+        write_mission(args.file, mission)
+        print(f"downloaded {vehicle.mission_count} items to {args.file}", file=out)
+    elif action == "clear":
+        vehicle.clear_mission()
+        print("mission cleared", file=out)
+    elif action == "show":
+        mission = vehicle.download_mission()
+        if vehicle.mission_count:
+            for line in mission_lines(mission):
+                print(line, file=out)
+    else:
+        vehicle.start_mission()
+        print(f"mission started (AUTO, item {vehicle.mission_progress().current})", file=out)
+
+
+def _fault(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    action = args.action
+    if action == "inject":
+        applied = vehicle.inject_fault(args.motor, args.kind, args.loss, args.at)
+        print(", ".join(f"{name} = {_value(v)}" for name, v in applied.items()), file=out)
+    elif action == "clear":
+        vehicle.clear_faults()
+        print("faults cleared: every FLT_* magnitude 0, SIM_ENGINE_MUL 1", file=out)
+    else:
+        state = vehicle.faults()
+        for name in FAULT_PARAMETERS:
+            print(f"{name:<16} {_value(state[name])}", file=out)
+        active = vehicle.active_faults()
+        print("active: " + (active.summary() if active else "no FAULTS array received"), file=out)
+
+
+def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    """Do what ``args`` ask of ``vehicle``; print the result on ``out``."""
+    command = args.command
+    if command == "params":
+        action = args.action
+        if action == "list":
+            for name, value in filter_params(vehicle.params(), args.filter).items():
+                print(f"{name:<16} {_value(value)}", file=out)
+        elif action == "get":
+            print(_value(vehicle.param(args.name)), file=out)
+        elif action == "set":
+            echoed = vehicle.set_param(args.name, args.value)
+            print(f"{args.name.upper()} = {_value(echoed)}", file=out)
+        elif action == "load":
+            changes = vehicle.load_params(args.file, dry_run=args.dry_run)
+            _print_changes(changes, out, "would change (dry run)" if args.dry_run else "changed")
+        elif action == "diff":
+            _print_changes(vehicle.diff_params(args.file), out, "differ")
+        elif action == "save":
+            values = vehicle.save_params(args.file)
+            print(f"saved {len(values)} parameters to {args.file}", file=out)
+        return
+    if command == "watch":
+        _watch(vehicle, args.count, args.interval, out)
+        return
+    if command == "mission":
+        _mission(args, vehicle, out)
+        return
+    if command == "fault":
+        _fault(args, vehicle, out)
+        return
+    if command in logs_cli.COMMANDS:
+        logs_cli.run(args, vehicle, out, sys.stderr)
+        return
+    if command == "arm":
+        vehicle.arm(force=args.force)
+        result = "armed"
+    elif command == "disarm":
+        vehicle.disarm(force=args.force)
+        result = "disarmed"
+    elif command == "mode":
+        vehicle.set_mode(args.name)
+        result = f"mode {args.name}"
+    elif command == "takeoff":
+        vehicle.takeoff(args.altitude)
+        result = f"taking off to {args.altitude:g} m"
+    elif command == "goto":
+        vehicle.goto(args.lat, args.lon, args.alt)
+        result = f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m"
+    elif command == "goto-local":
+        vehicle.goto_local(args.north, args.east, args.down)
+        result = f"going to NED {args.north:g}, {args.east:g}, {args.down:g} m"
+    elif command == "land":
+        vehicle.land()
+        result = "landing"
+    else:
+        vehicle.rtl()
+        result = "returning to launch"
+    print(result, file=out)
+
+
+def run(args: argparse.Namespace, argv: list[str]) -> int:
+    """Check ``args``, connect to the vehicle at ``--connect``, do the command; exit status 0
+    (failures raise: ``gcs_tools.cli.main`` maps them)."""
+    if args.command == "params" and args.action in ("load", "diff"):
+        from firmware_sim.parameters import parm  # heavy import (numba): only when needed
+
+        parm.read_parm(args.file)  # a malformed file fails before connecting
+    if args.command == "mission" and args.action == "upload":
+        read_mission(args.file)  # a malformed file fails before connecting
+    if args.command == "fault" and args.action == "inject":
+        fault_parameter_names(args.motor, args.kind)  # a usage error needs no vehicle
+    if args.command in logs_cli.COMMANDS:
+        logs_cli.check(args)
+    with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
+        _run(args, vehicle, sys.stdout)
+    return EXIT_OK
