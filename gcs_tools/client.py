@@ -925,8 +925,8 @@ class Vehicle:
         has (beyond float32 rounding), in file order; the later line wins for a name set
         twice. Raises ParameterFileError for a malformed file, ParameterNotFoundError naming
         every line whose name the vehicle does not have."""
-        # Imported here: the parameters package pulls in numba (0.3 s), which a CLI run that
-        # does not touch .parm files should not pay for.
+        # Imported here: a session that does not touch .parm files need not load it (``parm``
+        # alone, without the parameter declarations, whose flight-core imports pull numba).
         from firmware_sim.parameters import parm
 
         entries = parm.read_parm(path)

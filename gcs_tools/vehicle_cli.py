@@ -184,7 +184,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
     """Check ``args``, connect to the vehicle at ``--connect``, do the command; exit status 0
     (failures raise: ``gcs_tools.cli.main`` maps them)."""
     if args.command == "params" and args.action in ("load", "diff"):
-        from firmware_sim.parameters import parm  # heavy import (numba): only when needed
+        from firmware_sim.parameters import parm  # only when needed (no numba: parm alone)
 
         parm.read_parm(args.file)  # a malformed file fails before connecting
     if args.command == "mission" and args.action == "upload":

@@ -96,3 +96,13 @@ def test_a_vehicle_command_imports_pymavlink_but_not_numba(tmp_path: Path) -> No
     assert "pymavlink" in result["heavy"], f"fault inject did not reach the client: {result}"
     for name in ("numba", "matplotlib"):
         assert name not in result["heavy"], f"gcs fault inject imported {name}"
+
+
+def test_a_parm_file_is_read_without_numba(tmp_path: Path) -> None:
+    # A malformed .parm file fails before connecting; reading it needs no parameter
+    # declarations, so none of the flight core (firmware_sim.parameters exports lazily).
+    bad = tmp_path / "bad.parm"
+    bad.write_text("SMC_TYPE 1\nNOT A LINE\n")
+    result = imported_by(["--tlog", "none", "params", "diff", str(bad)], tmp_path)
+    assert result["status"] == 1 and "bad.parm" in str(result["output"]), result
+    assert "numba" not in result["heavy"], f"gcs params diff imported numba: {result}"
