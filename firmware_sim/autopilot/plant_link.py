@@ -104,7 +104,7 @@ class PlantLink:
 
     def send_motors(self, frame: int, time_us: int, speeds: FloatArray, armed: bool) -> None:
         """Publish the motor command of tick ``frame`` at ``time_us``."""
-        self._motors.publish(records.MotorCommand(motor_speed=speeds, armed=armed), frame, time_us)
+        self._motors.put(records.encode_motor_command(speeds, armed, frame, time_us))
 
     def receive_state(self, frame: int, timeout_s: float) -> PlantSample:
         """Lockstep: the plant's state of tick ``frame``; PlantTimeoutError after the wait."""

@@ -133,7 +133,7 @@ class PlantServer:
         command = self._decode_command(sample.payload.to_bytes())
         if command is None:
             return
-        header, motors = command
+        header, speeds = command
         with self._lockstep_lock:
             if header.frame == 0:
                 self.simulator.reset()
@@ -145,7 +145,8 @@ class PlantServer:
                     self.frames_served,
                 )
                 self.simulator.step = header.frame * self.substeps
-            self.simulator.advance(motors.motor_speed, self.substeps)
+            self._command[:] = speeds
+            self.simulator.advance(self._command, self.substeps)
             self.frames_served = header.frame + 1
             self._publish(self.frames_served, self.frames_served * self.period_us)
 
@@ -163,7 +164,7 @@ class PlantServer:
             if payload is not None:
                 command = self._decode_command(payload)
                 if command is not None:
-                    self._command[:] = command[1].motor_speed
+                    self._command[:] = command[1]
             due = (time.monotonic_ns() - started_ns) * self.simulator.sim_rate_hz // 1_000_000_000
             steps = int(due - self.simulator.step)
             if steps > 0:
@@ -171,20 +172,22 @@ class PlantServer:
             frame += 1
             self._publish(frame, self.simulator.time_us)
 
-    def _decode_command(self, payload: bytes) -> tuple[records.Header, records.MotorCommand] | None:
+    def _decode_command(
+        self, payload: bytes
+    ) -> tuple[records.Header, tuple[float, float, float, float]] | None:
+        """The header and motor speeds of a command; None (logged) if it is not one or a speed
+        is not finite or negative."""
         try:
-            header, motors = records.decode(self.motors_key, payload, records.MotorCommand)
+            header, speeds, _armed = records.decode_motor_command(self.motors_key, payload)
         except WireFormatError as error:
             log.error("%s", error)  # a bad packet is dropped, never fatal
             return None
-        speeds = motors.motor_speed
-        # Per element in Python: a tenth of what np.isfinite and friends cost on 4 floats.
-        if not all(math.isfinite(speed) and speed >= 0.0 for speed in speeds.tolist()):
+        if not all(math.isfinite(speed) and speed >= 0.0 for speed in speeds):
             log.error(
                 "%s: motor command %s dropped (not finite or negative)", self.motors_key, speeds
             )
             return None
-        return header, motors
+        return header, speeds
 
     def _publish(self, frame: int, time_us: int) -> None:
         simulator = self.simulator

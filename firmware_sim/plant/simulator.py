@@ -7,8 +7,6 @@ simulation runs.
 Must not import: ``firmware_sim.autopilot``.
 """
 
-import threading
-
 import numpy as np
 
 from firmware_sim.core.arrays import FloatArray
@@ -21,8 +19,10 @@ from firmware_sim.core.state import STATE_SIZE, VehicleState
 class PlantSimulator:
     """State (12,), faults (18,) and time of one simulated quadrotor.
 
-    Fault schedules arrive on another thread (a zenoh query), so they are swapped under a lock
-    and read once per advance: a schedule takes effect whole, at a sub-step boundary.
+    Fault schedules arrive on another thread (a zenoh query). Each is a fresh array that is
+    never written after it is set, and the attribute holding it is swapped in one step, so a
+    reader needs neither lock nor copy; it is read once per advance: a schedule takes effect
+    whole, at a sub-step boundary.
     """
 
     def __init__(
@@ -40,7 +40,6 @@ class PlantSimulator:
         self.step = 0
         self.output = np.zeros(PLANT_OUTPUT_SIZE)
         self._faults = fault_vector([])
-        self._faults_lock = threading.Lock()
         self._scratch = np.empty((8, STATE_SIZE))
         self._active = np.zeros(ACTIVE_SIZE)
         self._warm_up()
@@ -60,21 +59,20 @@ class PlantSimulator:
 
     def set_faults(self, faults: FloatArray) -> None:
         """Replace the fault schedule (18,) (start times in simulated seconds)."""
-        with self._faults_lock:
-            self._faults = faults.copy()
+        # A copy of its own, swapped in one step: readers see the old or the new whole. (Not
+        # flagged read-only: numba would compile the kernels again for read-only arrays.)
+        self._faults = faults.copy()
 
     def faults(self) -> FloatArray:
         """A copy of the fault schedule in force."""
-        with self._faults_lock:
-            return self._faults.copy()
+        return self._faults.copy()
 
     def advance(self, motor_command: FloatArray, substeps: int) -> None:
         """Integrate ``substeps`` RK4 steps under ``motor_command`` (4,) rad/s."""
-        faults = self.faults()
         plant_tick_one(
             self.state,
             motor_command,
-            faults,
+            self._faults,
             self.model_vector,
             self.step,
             float(self.sim_rate_hz),
@@ -91,5 +89,5 @@ class PlantSimulator:
 
     def active_faults(self) -> FloatArray:
         """(9,) magnitudes in force now: speed loss (4), thrust loss (4), supply drop."""
-        active_faults_one(self.faults(), self.step / self.sim_rate_hz, self._active)
+        active_faults_one(self._faults, self.step / self.sim_rate_hz, self._active)
         return self._active

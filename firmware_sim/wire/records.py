@@ -66,6 +66,7 @@ assert _HEADER.size == HEADER_SIZE
 # Per-record structs. The arrays are written with ndarray.tobytes() and read with
 # np.frombuffer(); the scalar parts are packed by these structs (measured fastest).
 _U32_PAIR = struct.Struct("<II")  # flags word + reserved word
+_MC_BODY = struct.Struct("<4dII")  # MotorCommand: motor_speed, flags, reserved
 _FC_SEQ = struct.Struct("<II")  # FaultCommand: sequence, reserved
 _FC_TAIL = struct.Struct("<dq")  # FaultCommand: supply_drop, supply_drop_start_us
 _PI_HEAD = struct.Struct("<IIII16s")  # PlantInfo: sim, loop rates, flags, reserved, version
@@ -175,18 +176,39 @@ class MotorCommand(Record):
         _scalar(self, "armed", bool)
 
     def _encode_body(self) -> tuple[bytes, ...]:
-        return (self.motor_speed.tobytes(), _U32_PAIR.pack(_FLAG0 if self.armed else 0, 0))
+        return (_MC_BODY.pack(*self.motor_speed.tolist(), _FLAG0 if self.armed else 0, 0),)
 
     @classmethod
     def _from_payload(cls, key: str, payload: bytes) -> "MotorCommand":
-        flags, _reserved = _U32_PAIR.unpack_from(payload, 56)
+        *_speeds, flags, _reserved = _MC_BODY.unpack_from(payload, HEADER_SIZE)
         return _build(
             cls,
             {
-                "motor_speed": np.frombuffer(payload, _F64, 4, 24),
+                "motor_speed": np.frombuffer(payload, _F64, 4, HEADER_SIZE),
                 "armed": bool(flags & _FLAG0),
             },
         )
+
+
+def encode_motor_command(speeds: FloatArray, armed: bool, frame: int, time_us: int) -> bytes:
+    """The wire bytes of ``MotorCommand(speeds, armed)`` (``speeds`` (4,) rad/s), without
+    building the record: what the control loop sends every tick."""
+    try:
+        body = _MC_BODY.pack(*speeds.tolist(), _FLAG0 if armed else 0, 0)
+    except struct.error as err:
+        raise WireFormatError(f"MotorCommand.motor_speed must be 4 floats, got {speeds!r}") from err
+    return _header(MotorCommand, frame, time_us) + body
+
+
+def decode_motor_command(
+    key: str, payload: bytes | bytearray | memoryview
+) -> tuple[Header, tuple[float, float, float, float], bool]:
+    """Check a payload received on ``key`` as ``decode`` does for a MotorCommand, and return
+    its header, its motor speeds as Python floats and ``armed``: what the plant reads every
+    tick."""
+    payload, header = _checked(key, payload, MotorCommand)
+    s1, s2, s3, s4, flags, _reserved = _MC_BODY.unpack_from(payload, HEADER_SIZE)
+    return header, (s1, s2, s3, s4), bool(flags & _FLAG0)
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,8 +26,10 @@ from firmware_sim.wire.records import (
     decode,
     decode_any,
     decode_header,
+    decode_motor_command,
     decode_plant_state,
     encode,
+    encode_motor_command,
     encode_plant_state,
 )
 
@@ -328,3 +330,15 @@ def test_plant_vectors_travel_as_the_plant_state_record_and_come_back_writable()
         KEY, plant_state_payload(state, airborne, active, 8, 20000)
     )
     assert flag_back[8] == 0.0
+
+
+def test_motor_command_as_floats_is_the_golden_record():
+    command = motor_command()
+    assert encode_motor_command(command.motor_speed, True, 1, 2500) == MOTOR_GOLDEN
+    header, speeds, armed = decode_motor_command(MOTORS_KEY, MOTOR_GOLDEN)
+    assert header == Header(WIRE_MAJOR, WIRE_MINOR, MotorCommand.KIND, 1, 2500)
+    assert speeds == (100.0, 200.5, -1.0, 0.25) and armed is True
+    with pytest.raises(WireFormatError, match="must be 4 floats"):
+        encode_motor_command(np.zeros(3), True, 1, 2500)
+    with pytest.raises(WireFormatError, match="expected kind 1"):
+        decode_motor_command(KEY, STATE_GOLDEN)
