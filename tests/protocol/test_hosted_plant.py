@@ -56,6 +56,30 @@ def session(endpoint: str) -> Iterator[zenoh.Session]:
         opened.close()
 
 
+@pytest.fixture
+def other_session(endpoint: str) -> Iterator[zenoh.Session]:
+    """A second participant on the network, connected to ``session``'s listener."""
+    opened = open_session([], [endpoint])
+    try:
+        yield opened
+    finally:
+        opened.close()
+
+
+@pytest.fixture
+def lockstep(session: zenoh.Session) -> Iterator[tuple[HostedPlant, PlantLink]]:
+    """A hosted lockstep plant and the firmware's link to it, which has heard from it."""
+    plant = hosted(session, lockstep=True)
+    link = PlantLink(session, VEHICLE, lockstep=True)
+    try:
+        info = link.wait_for_plant(5.0)
+        assert (info.lockstep, info.loop_rate_hz) == (1, LOOP_RATE_HZ)
+        yield plant, link
+    finally:
+        link.close()
+        plant.close()
+
+
 def hosted(session: zenoh.Session, *, lockstep: bool) -> HostedPlant:
     return HostedPlant(
         session,
@@ -73,116 +97,89 @@ def motor_speeds(tick: int) -> np.ndarray:
 
 
 def test_lockstep_state_is_ready_when_the_put_returns_and_equals_direct_calls(
-    session: zenoh.Session,
+    lockstep: tuple[HostedPlant, PlantLink],
 ) -> None:
-    plant = hosted(session, lockstep=True)
-    link = PlantLink(session, VEHICLE, lockstep=True)
+    _, link = lockstep
     reference = PlantSimulator(PELICAN, SIM_RATE_HZ, START)
-    try:
-        info = link.wait_for_plant(5.0)
-        assert (info.lockstep, info.loop_rate_hz) == (1, LOOP_RATE_HZ)
-        for tick in range(200):
-            link.send_motors(tick, tick * 2500, motor_speeds(tick), armed=True)
-            # A zero timeout: the state must already be queued, no waiting on any thread.
-            sample = link.receive_state(tick + 1, 0.0)
-            reference.advance(motor_speeds(tick), SUBSTEPS)
-            assert np.array_equal(sample.state, reference.state), f"tick {tick}: state differs"
-            assert np.array_equal(sample.plant_output[:8], reference.output[:8]), f"tick {tick}"
-            assert sample.time_us == reference.time_us, f"tick {tick}: time"
-        assert reference.state[2] > 0.0, "the commands never lifted the vehicle: a weak test"
-    finally:
-        link.close()
-        plant.close()
+    for tick in range(200):
+        link.send_motors(tick, tick * 2500, motor_speeds(tick), armed=True)
+        # A zero timeout: the state must already be queued, no waiting on any thread.
+        sample = link.receive_state(tick + 1, 0.0)
+        reference.advance(motor_speeds(tick), SUBSTEPS)
+        assert np.array_equal(sample.state, reference.state), f"tick {tick}: state differs"
+        assert np.array_equal(sample.plant_output[:8], reference.output[:8]), f"tick {tick}"
+        assert sample.time_us == reference.time_us, f"tick {tick}: time"
+    assert reference.state[2] > 0.0, "the commands never lifted the vehicle: a weak test"
+
+
+def next_state(states: Inbox) -> tuple[records.Header, records.PlantState]:
+    return records.decode(keys.state_key(VEHICLE), states.receive(5.0), records.PlantState)
 
 
 def test_an_observer_on_the_network_sees_the_same_records_on_the_same_keys(
-    session: zenoh.Session, endpoint: str
+    lockstep: tuple[HostedPlant, PlantLink], other_session: zenoh.Session
 ) -> None:
-    plant = hosted(session, lockstep=True)
-    link = PlantLink(session, VEHICLE, lockstep=True)
-    observer = open_session([], [endpoint])
-    try:
-        link.wait_for_plant(5.0)
-        with Inbox(observer, keys.state_key(VEHICLE), capacity=64) as states:
-            # The observer's subscription reaches the firmware's session a little after the
-            # link is up; until then a state published is not sent to it. Wait for the first.
-            tick = 0
-            deadline = time.monotonic() + 10.0
-            seen: bytes | None = None
-            while seen is None:
-                assert time.monotonic() < deadline, "the observer never received a state"
-                link.send_motors(tick, tick * 2500, motor_speeds(tick), armed=True)
-                local = link.receive_state(tick + 1, 0.0)
-                tick += 1
-                try:
-                    seen = states.receive(0.05)
-                except WireTimeoutError:
-                    continue
-            header, remote = records.decode(keys.state_key(VEHICLE), seen, records.PlantState)
-            assert header.frame <= local.frame, "the observer saw a state from the future"
-            for later in range(tick, tick + 20):
-                link.send_motors(later, later * 2500, motor_speeds(later), armed=True)
-                local = link.receive_state(later + 1, 0.0)
-                header, remote = records.decode(
-                    keys.state_key(VEHICLE), states.receive(5.0), records.PlantState
-                )
-                # Publications of one publisher arrive in order: catch up to the newest.
-                while header.frame < local.frame:
-                    header, remote = records.decode(
-                        keys.state_key(VEHICLE), states.receive(5.0), records.PlantState
-                    )
-                assert header.frame == local.frame
-                assert np.array_equal(remote.position, local.state[0:3]), f"tick {later}"
-    finally:
-        observer.close()
-        link.close()
-        plant.close()
+    _, link = lockstep
+    with Inbox(other_session, keys.state_key(VEHICLE), capacity=64) as states:
+        # The observer's subscription reaches the firmware's session a little after the
+        # link is up; until then a state published is not sent to it. Wait for the first.
+        tick = 0
+        deadline = time.monotonic() + 10.0
+        seen: bytes | None = None
+        while seen is None:
+            assert time.monotonic() < deadline, "the observer never received a state"
+            link.send_motors(tick, tick * 2500, motor_speeds(tick), armed=True)
+            local = link.receive_state(tick + 1, 0.0)
+            tick += 1
+            try:
+                seen = states.receive(0.05)
+            except WireTimeoutError:
+                continue
+        header, _ = records.decode(keys.state_key(VEHICLE), seen, records.PlantState)
+        assert header.frame <= local.frame, "the observer saw a state from the future"
+        for later in range(tick, tick + 20):
+            link.send_motors(later, later * 2500, motor_speeds(later), armed=True)
+            local = link.receive_state(later + 1, 0.0)
+            header, remote = next_state(states)
+            while header.frame < local.frame:  # one publisher's samples arrive in order
+                header, remote = next_state(states)
+            assert header.frame == local.frame
+            assert np.array_equal(remote.position, local.state[0:3]), f"tick {later}"
 
 
 def test_motor_commands_from_another_session_do_not_drive_a_hosted_plant(
-    session: zenoh.Session, endpoint: str
+    lockstep: tuple[HostedPlant, PlantLink], session: zenoh.Session, other_session: zenoh.Session
 ) -> None:
-    plant = hosted(session, lockstep=True)
-    link = PlantLink(session, VEHICLE, lockstep=True)
-    intruder = open_session([], [endpoint])
-    try:
-        link.wait_for_plant(5.0)
-        # The intruder is connected once it can query the plant's info across the link.
-        deadline = time.monotonic() + 10.0
-        while not list(intruder.get(keys.info_key(VEHICLE), timeout=0.5)):
-            assert time.monotonic() < deadline, "the second session never reached the plant"
-        # A witness on the plant's session takes every origin: once it has all the foreign
-        # commands, zenoh has dispatched them (one receive thread, in order) to the plant's
-        # subscriber too, which must have let them pass.
-        with (
-            Inbox(session, keys.motors_key(VEHICLE), capacity=64) as witness,
-            Outbox(intruder, keys.motors_key(VEHICLE), lockstep=True) as foreign,
-        ):
-            sent = 50
-            frame = 0
-            received = 0
-            while received < sent:
-                assert time.monotonic() < deadline, f"the witness got {received}/{sent}"
-                if frame < sent:
-                    command = records.MotorCommand(motor_speeds(frame), armed=True)
-                    foreign.publish(command, frame, frame * 2500)
-                    frame += 1
-                try:
-                    header, _ = records.decode(
-                        keys.motors_key(VEHICLE), witness.receive(0.05), records.MotorCommand
-                    )
-                except WireTimeoutError:
-                    continue
-                received = header.frame + 1
-        assert plant.server.frames_served == 0, (
-            f"a foreign session drove the hosted plant {plant.server.frames_served} ticks"
-        )
-        link.send_motors(0, 0, motor_speeds(0), armed=True)
-        assert link.receive_state(1, 0.0).frame == 1, "the firmware's own command failed"
-    finally:
-        intruder.close()
-        link.close()
-        plant.close()
+    plant, link = lockstep
+    # The other session is connected once it can query the plant's info across the link.
+    deadline = time.monotonic() + 10.0
+    while not list(other_session.get(keys.info_key(VEHICLE), timeout=0.5)):
+        assert time.monotonic() < deadline, "the second session never reached the plant"
+    # A witness on the plant's session takes every origin: once it has all the foreign
+    # commands, zenoh has dispatched them (one receive thread, in order) to the plant's
+    # subscriber too, which must have let them pass.
+    with (
+        Inbox(session, keys.motors_key(VEHICLE), capacity=64) as witness,
+        Outbox(other_session, keys.motors_key(VEHICLE), lockstep=True) as foreign,
+    ):
+        sent, frame, received = 50, 0, 0
+        while received < sent:
+            assert time.monotonic() < deadline, f"the witness got {received}/{sent}"
+            if frame < sent:
+                foreign.publish(records.MotorCommand(motor_speeds(frame), True), frame, 0)
+                frame += 1
+            try:
+                header, _ = records.decode(
+                    keys.motors_key(VEHICLE), witness.receive(0.05), records.MotorCommand
+                )
+            except WireTimeoutError:
+                continue
+            received = header.frame + 1
+    assert plant.server.frames_served == 0, (
+        f"a foreign session drove the hosted plant {plant.server.frames_served} ticks"
+    )
+    link.send_motors(0, 0, motor_speeds(0), armed=True)
+    assert link.receive_state(1, 0.0).frame == 1, "the firmware's own command failed"
 
 
 def test_realtime_hosted_plant_publishes_on_the_wall_clock_and_stops_on_close(
