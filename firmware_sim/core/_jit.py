@@ -58,12 +58,12 @@ def kernel(function: F) -> F:
 
 def inline_kernel(function: F) -> F:
     """Like :func:`kernel`, and inlined into its kernel callers by numba itself (it is still
-    compiled on its own when Python calls it). For the functions of one vehicle's scalars
-    that the lane loops call, and for the block kernels that call each other every tick
-    (``lanes``): a call left in a loop keeps it from vectorizing (LLVM's own inliner gives up
-    on the larger ones), and a call that passes arrays costs an atomic reference-count
-    increment and decrement per array, which at four per RK4 step cost more than the
-    arithmetic."""
+    compiled on its own when Python calls it). For what the lane loops of a block kernel call
+    (``lanes``) and for the pieces of one block kernel (an RK4 step's derivatives): a call
+    left in a loop keeps it from vectorizing, and LLVM's own inliner gives up on the larger
+    functions. Not for the per-tick block kernels themselves: inlined into one driver they
+    make a function so large that LLVM stops inlining the small functions of the lane loops
+    (measured: 2.3x slower per tick)."""
     compiled = numba.njit(
         cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH, inline="always"
     )

@@ -226,7 +226,7 @@ def integrals_after(
     return integral + keep * increment, inner_integral + keep * inner_increment
 
 
-@inline_kernel
+@kernel
 def controller_tick_block(block: FloatArray, model: FloatArray, dt: float) -> None:
     """One tick for every lane of a controller block: fills the output and advances the memory.
 

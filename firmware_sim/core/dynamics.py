@@ -94,16 +94,54 @@ PB_DERIVATIVE = PB_PROBE + STATE_SIZE
 """RK4: ẋ at the probe (12)."""
 PB_SUM = PB_DERIVATIVE + STATE_SIZE
 """RK4: k1 + 2 k2 + 2 k3 + k4 so far (12)."""
-PLANT_BLOCK_SIZE = (PB_SUM + STATE_SIZE) * LANES
+PB_TRIG = PB_SUM + STATE_SIZE
+"""RK4: sin φ, cos φ, sin θ, cos θ, sin ψ, cos ψ of the probe (6), what the derivative reads."""
+PB_BASE_TRIG = PB_TRIG + 6
+"""RK4: the same of the state at the step's start (6)."""
+PB_DELTA = PB_BASE_TRIG + 6
+"""RK4: the probe's angle increments δ over the step's start (3)."""
+PLANT_BLOCK_SIZE = (PB_DELTA + 3) * LANES
 """float64 values of one plant block; ``plant_tick_one`` wants a scratch of this size."""
 
 
+TRIG_START = 0
+""":func:`derivative_block` takes sincos of the probe's angles and keeps them as the base."""
+TRIG_ROTATED = 1
+"""It rotates the base by δ = scale·(angle rates of the last derivative) (series)."""
+TRIG_GIVEN = 2
+"""It reads the probe's trig from ``PB_TRIG``."""
+
+SERIES_LIMIT = 0.1
+"""rad: below this angle increment the sine and cosine series of :func:`rotated` are exact to
+1e-16."""
+
+
+@kernel
+def rotated(sin_a: float, cos_a: float, delta: float) -> tuple[float, float]:
+    """(sin(a + δ), cos(a + δ)) from sin a, cos a for |δ| < ``SERIES_LIMIT``.
+
+    RK4 evaluates the model at three probes a fraction of a step from the start, where the
+    angle increment δ is small, so sin(a + δ) = sin a cos δ + cos a sin δ with δ's sine and
+    cosine from their Taylor series (truncation δ⁹/9! < 1e-16) costs about a third of
+    :func:`lanes.sincos`.
+    """
+    d2 = delta * delta
+    sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+    cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
+    return sin_a * cos_d + cos_a * sin_d, cos_a * cos_d - sin_a * sin_d
+
+
 @inline_kernel
-def derivative_block(block: FloatArray, model: FloatArray) -> None:
-    """ẋ of eqs (1)-(6) at the probe state under the delivered controls and γ, every lane.
+def derivative_block(block: FloatArray, model: FloatArray, trig_mode: int, scale: float) -> float:
+    """ẋ of eqs (1)-(6) at the probe state under the delivered controls and γ, every lane,
+    the probe's trig as ``trig_mode`` (``TRIG_*``) says. Returns how many lane-angles had
+    |δ| ≥ ``SERIES_LIMIT`` (``TRIG_ROTATED`` only): then the derivative must be evaluated
+    again (:func:`fallback_trig_block`, ``TRIG_GIVEN``).
 
     Model values are read before the lane loop: inside it the loop touches nothing but the
-    block, so LLVM needs no run-time alias checks and vectorizes it (see ``lanes``).
+    block, so LLVM needs no run-time alias checks and vectorizes it (see ``lanes``). The
+    trig is computed in the same loop: a loop of its own would be too small not to be
+    unrolled, and numba leaves LLVM's straight-line vectorizer off.
     """
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
@@ -121,16 +159,45 @@ def derivative_block(block: FloatArray, model: FloatArray) -> None:
     x = PB_PROBE * LANES
     u = PB_CONTROLS * LANES
     out = PB_DERIVATIVE * LANES
+    trig = PB_TRIG * LANES
+    base = PB_BASE_TRIG * LANES
+    increments = PB_DELTA * LANES
+    far = 0.0
     for lane in range(LANES):
+        if trig_mode == TRIG_START:
+            sr, cr = sincos(block[x + S_ROLL * LANES + lane])
+            sp, cp = sincos(block[x + S_PITCH * LANES + lane])
+            sy, cy = sincos(block[x + S_YAW * LANES + lane])
+            block[base + lane] = sr
+            block[base + LANES + lane] = cr
+            block[base + 2 * LANES + lane] = sp
+            block[base + 3 * LANES + lane] = cp
+            block[base + 4 * LANES + lane] = sy
+            block[base + 5 * LANES + lane] = cy
+        elif trig_mode == TRIG_ROTATED:
+            # δ from the last derivative's angle rates, read before this one overwrites them.
+            dr = scale * block[out + S_ROLL * LANES + lane]
+            dp = scale * block[out + S_PITCH * LANES + lane]
+            dy = scale * block[out + S_YAW * LANES + lane]
+            block[increments + lane] = dr
+            block[increments + LANES + lane] = dp
+            block[increments + 2 * LANES + lane] = dy
+            far += 1.0 if abs(dr) >= SERIES_LIMIT else 0.0
+            far += 1.0 if abs(dp) >= SERIES_LIMIT else 0.0
+            far += 1.0 if abs(dy) >= SERIES_LIMIT else 0.0
+            sr, cr = rotated(block[base + lane], block[base + LANES + lane], dr)
+            sp, cp = rotated(block[base + 2 * LANES + lane], block[base + 3 * LANES + lane], dp)
+            sy, cy = rotated(block[base + 4 * LANES + lane], block[base + 5 * LANES + lane], dy)
+        else:
+            sr, cr = block[trig + lane], block[trig + LANES + lane]
+            sp, cp = block[trig + 2 * LANES + lane], block[trig + 3 * LANES + lane]
+            sy, cy = block[trig + 4 * LANES + lane], block[trig + 5 * LANES + lane]
         vx = block[x + S_VX * LANES + lane]
         vy = block[x + S_VY * LANES + lane]
         vz = block[x + S_VZ * LANES + lane]
         p = block[x + S_ROLL_RATE * LANES + lane]
         q = block[x + S_PITCH_RATE * LANES + lane]
         r = block[x + S_YAW_RATE * LANES + lane]
-        sr, cr = sincos(block[x + S_ROLL * LANES + lane])
-        sp, cp = sincos(block[x + S_PITCH * LANES + lane])
-        sy, cy = sincos(block[x + S_YAW * LANES + lane])
         gamma = block[PB_GAMMA * LANES + lane]
         thrust = block[u + lane] / m
         block[out + S_X * LANES + lane] = vx
@@ -159,6 +226,7 @@ def derivative_block(block: FloatArray, model: FloatArray) -> None:
             - angular_drag_z / iz * r * abs(r)
             + (block[u + 3 * LANES + lane] / iz)
         )
+    return far
 
 
 @kernel
@@ -172,8 +240,39 @@ def derivative_one(
     spread(controls, block, PB_CONTROLS)
     for lane in range(LANES):
         block[PB_GAMMA * LANES + lane] = gamma
-    derivative_block(block, model)
+    derivative_block(block, model, TRIG_START, 0.0)
     gather(block, PB_DERIVATIVE, 0, out)
+
+
+@inline_kernel
+def fallback_trig_block(block: FloatArray) -> None:
+    """The probe's trig where a lane's δ was too large for the series: ``sincos`` of its probe
+    angle there, the series elsewhere, so that each lane's value depends on its own δ alone
+    (a batch equals its single runs). Rare: a rate of 200 rad/s at 1 kHz."""
+    x = PB_PROBE * LANES
+    base = PB_BASE_TRIG * LANES
+    trig = PB_TRIG * LANES
+    increments = PB_DELTA * LANES
+    for lane in range(LANES):
+        for axis in range(3):
+            delta = block[increments + axis * LANES + lane]
+            sine, cosine = sincos(block[x + (S_ROLL + axis) * LANES + lane])
+            series_sine, series_cosine = rotated(
+                block[base + 2 * axis * LANES + lane],
+                block[base + (2 * axis + 1) * LANES + lane],
+                delta,
+            )
+            far = abs(delta) >= SERIES_LIMIT
+            block[trig + 2 * axis * LANES + lane] = sine if far else series_sine
+            block[trig + (2 * axis + 1) * LANES + lane] = cosine if far else series_cosine
+
+
+@inline_kernel
+def rotated_derivative_block(block: FloatArray, model: FloatArray, scale: float) -> None:
+    """:func:`derivative_block` at a probe ``scale``·(last derivative) from the step's start."""
+    if derivative_block(block, model, TRIG_ROTATED, scale) > 0.0:
+        fallback_trig_block(block)
+        derivative_block(block, model, TRIG_GIVEN, 0.0)
 
 
 @inline_kernel
@@ -185,19 +284,19 @@ def rk4_step_block(block: FloatArray, model: FloatArray, dt: float) -> None:
     k = PB_DERIVATIVE * LANES
     total = PB_SUM * LANES
     copy_lanes(block, PB_STATE, PB_PROBE, STATE_SIZE)
-    derivative_block(block, model)  # k1
+    derivative_block(block, model, TRIG_START, 0.0)  # k1
     for i in range(n):
         block[total + i] = block[k + i]
         block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
-    derivative_block(block, model)  # k2
+    rotated_derivative_block(block, model, 0.5 * dt)  # k2
     for i in range(n):
         block[total + i] = block[total + i] + 2.0 * block[k + i]
         block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
-    derivative_block(block, model)  # k3
+    rotated_derivative_block(block, model, 0.5 * dt)  # k3
     for i in range(n):
         block[total + i] = block[total + i] + 2.0 * block[k + i]
         block[probe + i] = block[state + i] + dt * block[k + i]
-    derivative_block(block, model)  # k4
+    rotated_derivative_block(block, model, dt)  # k4
     for i in range(n):
         block[state + i] += dt / 6.0 * (block[total + i] + block[k + i])
 
@@ -221,7 +320,7 @@ def ground_contact_block(block: FloatArray, has_ground: bool) -> None:
         block[flag + lane] = 1.0 if resting else 0.0
 
 
-@inline_kernel
+@kernel
 def plant_tick_block(
     block: FloatArray, model: FloatArray, start_step: int, sim_rate_hz: float, substeps: int
 ) -> None:

@@ -75,7 +75,7 @@ RB_SETPOINT = RB_PARAMS + REFERENCE_PARAM_SIZE
 REFERENCE_BLOCK_SIZE = (RB_SETPOINT + SETPOINT_SIZE) * LANES
 
 
-@inline_kernel
+@kernel
 def reference_block(kind: int, block: FloatArray, time_s: float) -> None:
     """The setpoints of reference ``kind`` at ``time_s`` from the parameters, every lane."""
     for i in range(SETPOINT_SIZE * LANES):

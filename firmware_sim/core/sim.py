@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import inline_kernel, kernel, parallel_kernel, prange
+from firmware_sim.core._jit import kernel, parallel_kernel, prange
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import (
     CB_GAINS,
@@ -124,7 +124,7 @@ MB_ATTITUDE_TARGET = MB_SETPOINT + SETPOINT_SIZE
 METRIC_BLOCK_SIZE = (MB_ATTITUDE_TARGET + 3) * LANES
 
 
-@inline_kernel
+@kernel
 def update_metrics_block(block: FloatArray, time_s: float, settle_s: float) -> None:
     """Fold one tick into every lane's metrics: the state at the tick's start against its
     targets."""
