@@ -42,7 +42,7 @@ from firmware_sim.core.guidance import (
     SETPOINT_SIZE,
     attitude_target,
 )
-from firmware_sim.core.lanes import LANES, gather, sincos, spread
+from firmware_sim.core.lanes import LANES, gather, scatter, sincos
 from firmware_sim.core.mixer import MOTOR_COUNT, delivered_controls, mix_speeds
 from firmware_sim.core.model import (
     M_ARM_LENGTH,
@@ -227,25 +227,38 @@ def integrals_after(
 
 
 @kernel
-def controller_tick_block(block: FloatArray, model: FloatArray, dt: float) -> None:
+def controller_tick_block(block: FloatArray, model: FloatArray, dt: float, lanes: int) -> None:
     """One tick for every lane of a controller block: fills the output and advances the memory.
 
     The lanes' controller kinds decide which laws :func:`controller_lanes` computes.
     """
     cascaded_lanes = 0
-    for lane in range(LANES):
+    for lane in range(lanes):
         if block[(CB_GAINS + CG_KIND) * LANES + lane] == CONTROLLER_CASCADED:
             cascaded_lanes += 1
+    kinds = KINDS_MIXED
     if cascaded_lanes == 0:
-        controller_lanes(block, model, dt, KINDS_REGULAR)
-    elif cascaded_lanes == LANES:
-        controller_lanes(block, model, dt, KINDS_CASCADED)
+        kinds = KINDS_REGULAR
+    elif cascaded_lanes == lanes:
+        kinds = KINDS_CASCADED
+    # Constant arguments, so that each inlined copy has a known trip count and law set.
+    if lanes == 1:
+        if kinds == KINDS_REGULAR:
+            controller_lanes(block, model, dt, KINDS_REGULAR, 1)
+        else:
+            controller_lanes(block, model, dt, KINDS_CASCADED, 1)
+    elif kinds == KINDS_REGULAR:
+        controller_lanes(block, model, dt, KINDS_REGULAR, LANES)
+    elif kinds == KINDS_CASCADED:
+        controller_lanes(block, model, dt, KINDS_CASCADED, LANES)
     else:
-        controller_lanes(block, model, dt, KINDS_MIXED)
+        controller_lanes(block, model, dt, KINDS_MIXED, LANES)
 
 
 @inline_kernel
-def controller_lanes(block: FloatArray, model: FloatArray, dt: float, kinds: int) -> None:
+def controller_lanes(
+    block: FloatArray, model: FloatArray, dt: float, kinds: int, lanes: int
+) -> None:
     """The tick of :func:`controller_tick_block` for laws ``kinds`` (``KINDS_*``).
 
     One lane loop holds the whole tick (position loop, SMC, mixer, anti-windup), calling only
@@ -269,7 +282,7 @@ def controller_lanes(block: FloatArray, model: FloatArray, dt: float, kinds: int
     memory = CB_MEMORY * LANES
     out = CB_OUTPUT * LANES
     increment = CB_INCREMENT * LANES
-    for lane in range(LANES):
+    for lane in range(lanes):
         z = block[x + S_Z * LANES + lane]
         roll = block[x + S_ROLL * LANES + lane]
         pitch = block[x + S_PITCH * LANES + lane]
@@ -394,11 +407,11 @@ def controller_tick_one(
     ``scratch`` is (``CONTROL_BLOCK_SIZE``,): :func:`controller_tick_block` runs on it as a
     batch of one.
     """
-    spread(state, scratch, CB_STATE)
-    spread(setpoint, scratch, CB_SETPOINT)
-    spread(gains, scratch, CB_GAINS)
-    spread(memory, scratch, CB_MEMORY)
-    controller_tick_block(scratch, model, dt)
+    scatter(state, scratch, CB_STATE, 0)
+    scatter(setpoint, scratch, CB_SETPOINT, 0)
+    scatter(gains, scratch, CB_GAINS, 0)
+    scatter(memory, scratch, CB_MEMORY, 0)
+    controller_tick_block(scratch, model, dt, 1)
     gather(scratch, CB_MEMORY, 0, memory)
     gather(scratch, CB_OUTPUT, 0, output)
 

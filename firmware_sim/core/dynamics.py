@@ -35,7 +35,7 @@ from firmware_sim.core.faults import (
     faulted_motor,
     supply_scale,
 )
-from firmware_sim.core.lanes import LANES, copy_lanes, gather, sincos, spread
+from firmware_sim.core.lanes import LANES, gather, scatter, sincos
 from firmware_sim.core.mixer import MOTOR_COUNT, delivered_controls
 from firmware_sim.core.model import (
     M_ANG_DRAG_X,
@@ -132,7 +132,9 @@ def rotated(sin_a: float, cos_a: float, delta: float) -> tuple[float, float]:
 
 
 @inline_kernel
-def derivative_block(block: FloatArray, model: FloatArray, trig_mode: int, scale: float) -> float:
+def derivative_block(
+    block: FloatArray, model: FloatArray, trig_mode: int, scale: float, lanes: int
+) -> float:
     """ẋ of eqs (1)-(6) at the probe state under the delivered controls and γ, every lane,
     the probe's trig as ``trig_mode`` (``TRIG_*``) says. Returns how many lane-angles had
     |δ| ≥ ``SERIES_LIMIT`` (``TRIG_ROTATED`` only): then the derivative must be evaluated
@@ -163,7 +165,7 @@ def derivative_block(block: FloatArray, model: FloatArray, trig_mode: int, scale
     base = PB_BASE_TRIG * LANES
     increments = PB_DELTA * LANES
     far = 0.0
-    for lane in range(LANES):
+    for lane in range(lanes):
         if trig_mode == TRIG_START:
             sr, cr = sincos(block[x + S_ROLL * LANES + lane])
             sp, cp = sincos(block[x + S_PITCH * LANES + lane])
@@ -236,16 +238,15 @@ def derivative_one(
     """ẋ (12,) of eqs (1)-(6) for one vehicle under delivered controls (4,) and imbalance γ:
     :func:`derivative_block` on a batch of one."""
     block = np.zeros(PLANT_BLOCK_SIZE)
-    spread(state, block, PB_PROBE)
-    spread(controls, block, PB_CONTROLS)
-    for lane in range(LANES):
-        block[PB_GAMMA * LANES + lane] = gamma
-    derivative_block(block, model, TRIG_START, 0.0)
+    scatter(state, block, PB_PROBE, 0)
+    scatter(controls, block, PB_CONTROLS, 0)
+    block[PB_GAMMA * LANES] = gamma
+    derivative_block(block, model, TRIG_START, 0.0, 1)
     gather(block, PB_DERIVATIVE, 0, out)
 
 
 @inline_kernel
-def fallback_trig_block(block: FloatArray) -> None:
+def fallback_trig_block(block: FloatArray, lanes: int) -> None:
     """The probe's trig where a lane's δ was too large for the series: ``sincos`` of its probe
     angle there, the series elsewhere, so that each lane's value depends on its own δ alone
     (a batch equals its single runs). Rare: a rate of 200 rad/s at 1 kHz."""
@@ -253,7 +254,7 @@ def fallback_trig_block(block: FloatArray) -> None:
     base = PB_BASE_TRIG * LANES
     trig = PB_TRIG * LANES
     increments = PB_DELTA * LANES
-    for lane in range(LANES):
+    for lane in range(lanes):
         for axis in range(3):
             delta = block[increments + axis * LANES + lane]
             sine, cosine = sincos(block[x + (S_ROLL + axis) * LANES + lane])
@@ -268,49 +269,60 @@ def fallback_trig_block(block: FloatArray) -> None:
 
 
 @inline_kernel
-def rotated_derivative_block(block: FloatArray, model: FloatArray, scale: float) -> None:
+def rotated_derivative_block(
+    block: FloatArray, model: FloatArray, scale: float, lanes: int
+) -> None:
     """:func:`derivative_block` at a probe ``scale``·(last derivative) from the step's start."""
-    if derivative_block(block, model, TRIG_ROTATED, scale) > 0.0:
-        fallback_trig_block(block)
-        derivative_block(block, model, TRIG_GIVEN, 0.0)
+    if derivative_block(block, model, TRIG_ROTATED, scale, lanes) > 0.0:
+        fallback_trig_block(block, lanes)
+        derivative_block(block, model, TRIG_GIVEN, 0.0, lanes)
 
 
 @inline_kernel
-def rk4_step_block(block: FloatArray, model: FloatArray, dt: float) -> None:
+def rk4_step_block(block: FloatArray, model: FloatArray, dt: float, lanes: int) -> None:
     """Advance every lane's state by ``dt`` s under the delivered controls and γ (RK4)."""
-    n = STATE_SIZE * LANES
     state = PB_STATE * LANES
     probe = PB_PROBE * LANES
     k = PB_DERIVATIVE * LANES
     total = PB_SUM * LANES
-    copy_lanes(block, PB_STATE, PB_PROBE, STATE_SIZE)
-    derivative_block(block, model, TRIG_START, 0.0)  # k1
-    for i in range(n):
-        block[total + i] = block[k + i]
-        block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
-    rotated_derivative_block(block, model, 0.5 * dt)  # k2
-    for i in range(n):
-        block[total + i] = block[total + i] + 2.0 * block[k + i]
-        block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
-    rotated_derivative_block(block, model, 0.5 * dt)  # k3
-    for i in range(n):
-        block[total + i] = block[total + i] + 2.0 * block[k + i]
-        block[probe + i] = block[state + i] + dt * block[k + i]
-    rotated_derivative_block(block, model, dt)  # k4
-    for i in range(n):
-        block[state + i] += dt / 6.0 * (block[total + i] + block[k + i])
+    for c in range(STATE_SIZE):
+        for lane in range(lanes):
+            block[probe + c * LANES + lane] = block[state + c * LANES + lane]
+    derivative_block(block, model, TRIG_START, 0.0, lanes)  # k1
+    for c in range(STATE_SIZE):
+        for lane in range(lanes):
+            i = c * LANES + lane
+            block[total + i] = block[k + i]
+            block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
+    rotated_derivative_block(block, model, 0.5 * dt, lanes)  # k2
+    for c in range(STATE_SIZE):
+        for lane in range(lanes):
+            i = c * LANES + lane
+            block[total + i] = block[total + i] + 2.0 * block[k + i]
+            block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
+    rotated_derivative_block(block, model, 0.5 * dt, lanes)  # k3
+    for c in range(STATE_SIZE):
+        for lane in range(lanes):
+            i = c * LANES + lane
+            block[total + i] = block[total + i] + 2.0 * block[k + i]
+            block[probe + i] = block[state + i] + dt * block[k + i]
+    rotated_derivative_block(block, model, dt, lanes)  # k4
+    for c in range(STATE_SIZE):
+        for lane in range(lanes):
+            i = c * LANES + lane
+            block[state + i] += dt / 6.0 * (block[total + i] + block[k + i])
 
 
 @inline_kernel
-def ground_contact_block(block: FloatArray, has_ground: bool) -> None:
+def ground_contact_block(block: FloatArray, has_ground: bool, lanes: int) -> None:
     """Rest every lane that has reached the ground on it; the on-ground flag says which."""
     x = PB_STATE * LANES
     flag = (PB_OUTPUT + 2 * MOTOR_COUNT) * LANES
     if not has_ground:
-        for lane in range(LANES):
+        for lane in range(lanes):
             block[flag + lane] = 0.0
         return
-    for lane in range(LANES):
+    for lane in range(lanes):
         resting = not block[x + S_Z * LANES + lane] > 0.0
         vz = block[x + S_VZ * LANES + lane]
         block[x + S_VZ * LANES + lane] = (0.0 if vz < 0.0 else vz) if resting else vz
@@ -322,11 +334,34 @@ def ground_contact_block(block: FloatArray, has_ground: bool) -> None:
 
 @kernel
 def plant_tick_block(
-    block: FloatArray, model: FloatArray, start_step: int, sim_rate_hz: float, substeps: int
+    block: FloatArray,
+    model: FloatArray,
+    start_step: int,
+    sim_rate_hz: float,
+    substeps: int,
+    lanes: int,
 ) -> None:
-    """Advance every lane by ``substeps`` RK4 steps of 1/``sim_rate_hz`` s under its held motor
-    command; ``start_step`` counts sub-steps since t = 0 (faults use it). The output receives
-    the speeds and controls delivered in the last sub-step and the on-ground flag."""
+    """Advance every lane (``lanes`` = LANES) or lane 0 alone (``lanes`` = 1) by
+    ``substeps`` RK4 steps of 1/``sim_rate_hz`` s under its held motor command;
+    ``start_step`` counts sub-steps since t = 0 (faults use it). The output receives the
+    speeds and controls delivered in the last sub-step and the on-ground flag."""
+    # A constant lane count, so that each inlined copy has a known trip count (``lanes``).
+    if lanes == 1:
+        plant_lanes(block, model, start_step, sim_rate_hz, substeps, 1)
+    else:
+        plant_lanes(block, model, start_step, sim_rate_hz, substeps, LANES)
+
+
+@inline_kernel
+def plant_lanes(
+    block: FloatArray,
+    model: FloatArray,
+    start_step: int,
+    sim_rate_hz: float,
+    substeps: int,
+    lanes: int,
+) -> None:
+    """The body of :func:`plant_tick_block` for the first ``lanes`` lanes."""
     dt = 1.0 / sim_rate_hz
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
@@ -335,11 +370,11 @@ def plant_tick_block(
     c = PB_COMMAND * LANES
     f = PB_FAULTS * LANES
     out = PB_OUTPUT * LANES
-    for lane in range(LANES):
+    for lane in range(lanes):
         block[(PB_OUTPUT + 2 * MOTOR_COUNT) * LANES + lane] = 0.0
     for step in range(substeps):
         time_s = (start_step + step) / sim_rate_hz
-        for lane in range(LANES):
+        for lane in range(lanes):
             supply = supply_scale(
                 block[f + F_SUPPLY_DROP * LANES + lane],
                 block[f + F_SUPPLY_START * LANES + lane],
@@ -393,8 +428,8 @@ def plant_tick_block(
             block[out + 6 * LANES + lane] = u3
             block[out + 7 * LANES + lane] = u4
             block[PB_GAMMA * LANES + lane] = gamma
-        rk4_step_block(block, model, dt)
-        ground_contact_block(block, has_ground)
+        rk4_step_block(block, model, dt, lanes)
+        ground_contact_block(block, has_ground, lanes)
 
 
 @kernel
@@ -416,10 +451,10 @@ def plant_tick_one(
     on-ground flag. ``scratch`` is (``PLANT_BLOCK_SIZE``,): :func:`plant_tick_block` runs on
     it as a batch of one.
     """
-    spread(state, scratch, PB_STATE)
-    spread(motor_command, scratch, PB_COMMAND)
-    spread(faults, scratch, PB_FAULTS)
-    plant_tick_block(scratch, model, start_step, sim_rate_hz, substeps)
+    scatter(state, scratch, PB_STATE, 0)
+    scatter(motor_command, scratch, PB_COMMAND, 0)
+    scatter(faults, scratch, PB_FAULTS, 0)
+    plant_tick_block(scratch, model, start_step, sim_rate_hz, substeps, 1)
     gather(scratch, PB_STATE, 0, state)
     gather(scratch, PB_OUTPUT, 0, output)
 

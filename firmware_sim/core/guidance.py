@@ -28,7 +28,7 @@ import numpy as np
 
 from firmware_sim.core._jit import inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.lanes import LANES, arctan, gather, sincos, spread
+from firmware_sim.core.lanes import LANES, arctan, gather, scatter, sincos
 from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
 
 P_X, P_Y, P_Z = 0, 1, 2
@@ -76,20 +76,30 @@ REFERENCE_BLOCK_SIZE = (RB_SETPOINT + SETPOINT_SIZE) * LANES
 
 
 @kernel
-def reference_block(kind: int, block: FloatArray, time_s: float) -> None:
-    """The setpoints of reference ``kind`` at ``time_s`` from the parameters, every lane."""
+def reference_block(kind: int, block: FloatArray, time_s: float, lanes: int) -> None:
+    """The setpoints of reference ``kind`` at ``time_s`` from the parameters, of every lane
+    (``lanes`` = LANES) or of lane 0 alone (``lanes`` = 1)."""
+    if lanes == 1:  # a constant lane count for each inlined copy (see ``lanes``)
+        reference_lanes(kind, block, time_s, 1)
+    else:
+        reference_lanes(kind, block, time_s, LANES)
+
+
+@inline_kernel
+def reference_lanes(kind: int, block: FloatArray, time_s: float, lanes: int) -> None:
+    """The body of :func:`reference_block` for the first ``lanes`` lanes."""
     for i in range(SETPOINT_SIZE * LANES):
         block[RB_SETPOINT * LANES + i] = 0.0
     p = RB_PARAMS * LANES
     out = RB_SETPOINT * LANES
     if kind == REF_HOVER:
-        for lane in range(LANES):
+        for lane in range(lanes):
             block[out + P_X * LANES + lane] = block[p + 0 * LANES + lane]
             block[out + P_Y * LANES + lane] = block[p + 1 * LANES + lane]
             block[out + P_Z * LANES + lane] = block[p + 2 * LANES + lane]
             block[out + P_YAW * LANES + lane] = block[p + 3 * LANES + lane]
     elif kind == REF_STEP:
-        for lane in range(LANES):
+        for lane in range(lanes):
             stepped = 1.0 if time_s >= block[p + 6 * LANES + lane] else 0.0
             for axis in range(3):
                 block[out + (P_X + axis) * LANES + lane] = (
@@ -97,7 +107,7 @@ def reference_block(kind: int, block: FloatArray, time_s: float) -> None:
                 )
             block[out + P_YAW * LANES + lane] = block[p + 7 * LANES + lane]
     elif kind == REF_HELIX:
-        for lane in range(LANES):
+        for lane in range(lanes):
             radius = block[p + 2 * LANES + lane]
             rate = block[p + 3 * LANES + lane]
             sine, cosine = sincos(rate * time_s)
@@ -110,7 +120,7 @@ def reference_block(kind: int, block: FloatArray, time_s: float) -> None:
             block[out + P_VZ * LANES + lane] = climb
             block[out + P_YAW * LANES + lane] = block[p + 6 * LANES + lane]
     else:  # REF_ATTITUDE_STEP
-        for lane in range(LANES):
+        for lane in range(lanes):
             stepped = 1.0 if time_s >= block[p + 5 * LANES + lane] else 0.0
             block[out + P_Z * LANES + lane] = (
                 block[p + 0 * LANES + lane] + stepped * block[p + 1 * LANES + lane]
@@ -125,8 +135,8 @@ def reference_block(kind: int, block: FloatArray, time_s: float) -> None:
 def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: FloatArray) -> None:
     """Fill ``setpoint_out`` (10,) with reference ``kind`` at ``time_s``: a batch of one."""
     block = np.empty(REFERENCE_BLOCK_SIZE)
-    spread(params, block, RB_PARAMS)
-    reference_block(kind, block, time_s)
+    scatter(params, block, RB_PARAMS, 0)
+    reference_block(kind, block, time_s, 1)
     gather(block, RB_SETPOINT, 0, setpoint_out)
 
 

@@ -128,14 +128,6 @@ def arctan(x: float) -> float:
 
 
 @inline_kernel
-def spread(row: FloatArray, block: FloatArray, slot: int) -> None:
-    """Every lane of components ``slot``… of ``block`` := ``row`` (n,): a batch of one."""
-    for component in range(row.shape[0]):
-        for lane in range(LANES):
-            block[(slot + component) * LANES + lane] = row[component]
-
-
-@inline_kernel
 def gather(block: FloatArray, slot: int, lane: int, row: FloatArray) -> None:
     """``row`` (n,) := lane ``lane`` of components ``slot``… of ``block``."""
     for component in range(row.shape[0]):
@@ -147,14 +139,6 @@ def scatter(row: FloatArray, block: FloatArray, slot: int, lane: int) -> None:
     """Lane ``lane`` of components ``slot``… of ``block`` := ``row`` (n,)."""
     for component in range(row.shape[0]):
         block[(slot + component) * LANES + lane] = row[component]
-
-
-@inline_kernel
-def copy_lanes(block: FloatArray, source: int, target: int, components: int) -> None:
-    """``components`` components of every lane from slot ``source`` to slot ``target`` of the
-    same block (slots in components, as the layouts give them)."""
-    for i in range(components * LANES):
-        block[target * LANES + i] = block[source * LANES + i]
 
 
 @inline_kernel

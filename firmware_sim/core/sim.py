@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel, parallel_kernel, prange
+from firmware_sim.core._jit import inline_kernel, kernel, parallel_kernel, prange
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import (
     CB_GAINS,
@@ -49,7 +49,7 @@ from firmware_sim.core.guidance import (
     SETPOINT_SIZE,
     reference_block,
 )
-from firmware_sim.core.lanes import LANES, copy_between, gather, scatter, spread
+from firmware_sim.core.lanes import LANES, copy_between, gather, scatter
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.smc import wrap_angle
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_Y, S_YAW, S_Z, STATE_SIZE
@@ -125,15 +125,24 @@ METRIC_BLOCK_SIZE = (MB_ATTITUDE_TARGET + 3) * LANES
 
 
 @kernel
-def update_metrics_block(block: FloatArray, time_s: float, settle_s: float) -> None:
-    """Fold one tick into every lane's metrics: the state at the tick's start against its
-    targets."""
+def update_metrics_block(block: FloatArray, time_s: float, settle_s: float, lanes: int) -> None:
+    """Fold one tick into the metrics of every lane (``lanes`` = LANES) or of lane 0 alone
+    (``lanes`` = 1): the state at the tick's start against its targets."""
+    if lanes == 1:  # a constant lane count for each inlined copy (see ``lanes``)
+        metrics_lanes(block, time_s, settle_s, 1)
+    else:
+        metrics_lanes(block, time_s, settle_s, LANES)
+
+
+@inline_kernel
+def metrics_lanes(block: FloatArray, time_s: float, settle_s: float, lanes: int) -> None:
+    """The body of :func:`update_metrics_block` for the first ``lanes`` lanes."""
     settled = time_s >= settle_s
     x = MB_STATE * LANES
     sp = MB_SETPOINT * LANES
     att = MB_ATTITUDE_TARGET * LANES
     mt = MB_METRIC * LANES
-    for lane in range(LANES):
+    for lane in range(lanes):
         z = block[x + S_Z * LANES + lane]
         roll = block[x + S_ROLL * LANES + lane]
         pitch = block[x + S_PITCH * LANES + lane]
@@ -177,11 +186,11 @@ def update_metrics_one(
     """Fold one tick into ``metric`` (10,): the state at the tick's start against its targets;
     :func:`update_metrics_block` on a batch of one."""
     block = np.empty(METRIC_BLOCK_SIZE)
-    spread(metric, block, MB_METRIC)
-    spread(state, block, MB_STATE)
-    spread(setpoint, block, MB_SETPOINT)
-    spread(control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3], block, MB_ATTITUDE_TARGET)
-    update_metrics_block(block, time_s, settle_s)
+    scatter(metric, block, MB_METRIC, 0)
+    scatter(state, block, MB_STATE, 0)
+    scatter(setpoint, block, MB_SETPOINT, 0)
+    scatter(control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3], block, MB_ATTITUDE_TARGET, 0)
+    update_metrics_block(block, time_s, settle_s, 1)
     gather(block, MB_METRIC, 0, metric)
 
 
@@ -261,15 +270,15 @@ def fly_block(
     active = np.zeros(ACTIVE_SIZE)
     for tick in range(ticks):
         time_s = tick * dt
-        reference_block(reference_kind, guidance, time_s)
+        reference_block(reference_kind, guidance, time_s, LANES)
         copy_between(guidance, RB_SETPOINT, controller, CB_SETPOINT, SETPOINT_SIZE)
         copy_between(plant, PB_STATE, controller, CB_STATE, STATE_SIZE)
-        controller_tick_block(controller, model, dt)
+        controller_tick_block(controller, model, dt, LANES)
         # Metrics and record describe the tick's start: state, targets, fresh command.
         copy_between(controller, CB_STATE, tally, MB_STATE, STATE_SIZE)
         copy_between(controller, CB_SETPOINT, tally, MB_SETPOINT, SETPOINT_SIZE)
         copy_between(controller, CB_OUTPUT + O_ATTITUDE_TARGET, tally, MB_ATTITUDE_TARGET, 3)
-        update_metrics_block(tally, time_s, settle_s)
+        update_metrics_block(tally, time_s, settle_s, LANES)
         if record_every > 0 and tick % record_every == 0:
             for lane in range(lanes):
                 vehicle = first + lane
@@ -288,7 +297,7 @@ def fly_block(
                     active,
                 )
         copy_between(controller, CB_OUTPUT + O_MOTOR, plant, PB_COMMAND, MOTOR_COUNT)
-        plant_tick_block(plant, model, tick * substeps, sim_rate_hz, substeps)
+        plant_tick_block(plant, model, tick * substeps, sim_rate_hz, substeps, LANES)
     for lane in range(lanes):
         gather(plant, PB_STATE, lane, states[first + lane])
         gather(tally, MB_METRIC, lane, metrics[first + lane])
