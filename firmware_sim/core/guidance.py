@@ -79,10 +79,10 @@ REFERENCE_BLOCK_SIZE = (RB_SETPOINT + SETPOINT_SIZE) * LANES
 def reference_block(kind: int, block: FloatArray, time_s: float, lanes: int) -> None:
     """The setpoints of reference ``kind`` at ``time_s`` from the parameters, of every lane
     (``lanes`` = LANES) or of lane 0 alone (``lanes`` = 1)."""
-    if lanes == 1:  # a constant lane count for each inlined copy (see ``lanes``)
-        reference_lanes(kind, block, time_s, 1)
-    else:
-        reference_lanes(kind, block, time_s, LANES)
+    # The lane count stays a run-time value here, unlike in the other block kernels: with a
+    # constant four these loops are small enough for LLVM to unroll them before the loop
+    # vectorizer sees them, and numba leaves the straight-line vectorizer off (``lanes``).
+    reference_lanes(kind, block, time_s, lanes)
 
 
 @inline_kernel
