@@ -17,6 +17,11 @@ nor the plant's bound) and, where they differ, keeps that channel's integrals un
 increment reduces the excess (conditional integration). With the switch off, the integrals
 run free as in the paper.
 
+Layout: :func:`controller_tick_block` runs a tick for ``LANES`` vehicles at once in one
+buffer (``CB_*`` slots, see ``lanes``), the whole tick in one vectorized lane loop;
+:func:`controller_tick_one` is the same kernel on one lane. A block computes both SMC laws
+only if its lanes mix controller kinds.
+
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 

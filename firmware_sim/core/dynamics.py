@@ -17,6 +17,11 @@ Resolved ambiguities:
   downward or horizontal velocity, level with no rotation. It lifts off as soon as the
   delivered thrust exceeds its weight.
 
+Layout: the plant's block kernels work on ``LANES`` vehicles at once in one buffer (``PB_*``
+slots, see ``lanes``); :func:`plant_tick_one` is the same kernel on one lane. The RK4 probes
+take their trig from the step's start rotated by the angle increment (series), inside the
+derivative's lane loop.
+
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 

@@ -1,32 +1,47 @@
 r"""The batch layout of the kernels: blocks of ``LANES`` vehicles, struct of arrays within a block.
 
-**Layout.** The kernels that fly vehicles (``dynamics``, ``mixer``, ``faults``, ``smc``,
-``guidance``, ``control``, ``sim``) work on *blocks*: ``LANES`` vehicles side by side in one
-flat float64 buffer per quantity, component-major, component c of lane ℓ at
-``block[c * LANES + ℓ]``. A (B, n) batch of rows becomes ⌈B / LANES⌉ blocks of n·LANES. Each
-equation is written once, as a loop ``for lane in range(LANES)`` over a straight-line body,
-and LLVM turns that loop into one pass of 4-wide vector instructions (``vfmadd…pd ymm``): four
-vehicles for the price of one. What the compiler needs for that, and why it is laid out so:
+**Layout.** The kernels that fly vehicles (``dynamics``, ``control``, ``guidance``, ``sim``)
+work on *blocks*: ``LANES`` vehicles side by side in one flat float64 buffer, component-major,
+component c of lane ℓ at ``block[c * LANES + ℓ]``. Each kernel's block holds everything it
+reads and writes at fixed slots (``PB_*`` of the plant, ``CB_*`` of the controller, ``RB_*``,
+``MB_*``). Each equation is written once, as a function of one vehicle's scalars (``mixer``,
+``faults``, ``smc``, ``guidance``) called in a loop ``for lane in range(lanes)`` over a
+straight-line body, and LLVM turns that loop into one pass of 4-wide vector instructions
+(``vfmadd…pd ymm``): four vehicles for the price of one. What the compiler needs for that,
+each point measured on numba 0.68 / AVX2:
 
-- **A flat buffer and a constant lane count.** With a 2-D (component, vehicle) array the
-  strides are known only at run time, and numba's code checks them and aliasing before it
-  may vectorize (measured: it did not); with ``c * LANES + lane`` and ``LANES`` a module
-  constant, consecutive lanes are consecutive addresses, known at compile time.
-- **LANES = 4**: a 256-bit AVX2 register holds four float64, so one block is one vector;
-  the trip count is exact and no remainder loop is left. (A wider machine would take 8.)
-- **No branches on a lane's data.** A data-dependent ``if`` becomes a select: both sides
-  are computed and ``a if condition else b`` picks per lane, which LLVM if-converts (a
-  conditional store would not vectorize). Branches on values shared by the block (the
-  reference kind, the tick's time) stay branches.
-- **No calls to libm.** Without a vector math library (numba has none here), a call to
-  ``math.sin`` or ``math.atan`` inside the loop keeps it scalar. So :func:`sincos` and
-  :func:`arctan` below are polynomials, in plain arithmetic that vectorizes.
+- **One buffer, constant slots, a constant lane stride.** A loop of four iterations is
+  vectorized only if it needs no run-time checks. With 2-D (component, vehicle) arrays the
+  strides are run-time values, and with separate arrays per quantity LLVM must check that
+  they do not overlap; either keeps the loop scalar. In one buffer at ``slot * LANES + lane``
+  the distance between any two slots is a known multiple of LANES. Model values are read
+  into locals before the loop (a load from the model array inside it would need a check).
+- **LANES = 4**: a 256-bit AVX2 register holds four float64, so one block is one vector and
+  no remainder is left. (8 measured about as fast per vehicle, and doubles what a batch of
+  up to four costs.)
+- **No calls and no branches around memory in the loop.** A call left in the loop (LLVM's
+  inliner gives up on larger functions) keeps it scalar, hence ``_jit.inline_kernel``; a
+  call that passes arrays also adds reference counting around it. A data-dependent ``if`` is
+  written as ``a if condition else b`` on values already computed, which LLVM turns into a
+  select; a load inside a branch, or a store of "the old value or a new one", makes the
+  vectorized loop mask its memory accesses, which costs more than the arithmetic.
+- **Big loops.** LLVM fully unrolls a four-trip loop whose body is small before its loop
+  vectorizer runs, and numba leaves the straight-line (SLP) vectorizer off, so a small
+  loop stays scalar: the trig of the RK4 probes lives in the derivative's loop, and the
+  reference's small loops keep a run-time lane count (which is not unrolled).
+- **No libm.** Without a vector math library (numba has none here) a call to ``math.sin`` or
+  ``math.atan`` keeps the loop scalar. So :func:`sincos` and :func:`arctan` below are
+  polynomials in plain arithmetic. ``math.floor`` returns an int64 in numba (and AVX2 has no
+  float-to-int64 vector conversion), so floors are ``np.floor``, which stays a float.
 
 **Batch of one.** The firmware flies one vehicle per process through ``*_one`` entry points
-with the historical row (AoS) arguments. Each broadcasts its rows into every lane of a block
-(:func:`spread`), runs the *same* block kernel and reads lane 0 back (:func:`gather`). So one
-compiled implementation of each equation serves flight and batch, and the vehicle a batch
-flies equals the vehicle the firmware flies. Four identical lanes cost what one does.
+with the historical row arguments. Each writes its rows into lane 0 of a block
+(:func:`scatter`), runs the *same* block kernel with ``lanes = 1`` and reads lane 0 back
+(:func:`gather`). A block kernel inlines its lane loops once with the constant LANES and once
+with the constant 1, so the batch gets vector code and the single vehicle scalar code of the
+same source, without computing three idle lanes. One implementation of each equation serves
+flight and batch; the two compiled forms agree to rounding (firmware and batched metrics to
+1e-9 in the e2e tests; ~3e-14 on the final state of a 30 s helix, as before the layout).
 
 **sin and cos** (:func:`sincos`): Cody-Waite reduction r = x − q·π/2 with q = round(2x/π)
 and π/2 split into three parts (fdlibm's: the first two have 33 significant bits, so q·part
@@ -34,12 +49,12 @@ is exact for |q| < 2²⁰ and the subtractions lose nothing), then fdlibm's mini
 for sin and cos on |r| ≤ π/4 (error below one ulp there). The quadrant q mod 4 picks the pair
 and the signs. It is computed in floating point, m = q − 4·⌊q/4⌋, and picked by comparisons
 on m: converting q to an integer and taking ``q & 3`` is an int64 operation on a float
-vector that AVX2 lacks, and LLVM then keeps the whole loop scalar (measured). Accurate to
-about one ulp for |x| < 10⁶ rad, far beyond any angle a vehicle turns.
+vector that AVX2 lacks, and LLVM then keeps the whole loop scalar. Measured against numpy on
+4·10⁵ angles in ±30 rad: at most 1 ulp (sin), 2 ulp (cos).
 
 **atan** (:func:`arctan`): Cephes' ``atan``: |x| > tan(3π/8) uses π/2 − atan(1/|x|),
 |x| > 0.66 uses π/4 + atan((|x| − 1)/(|x| + 1)), then a (4, 5) rational minimax
-approximation on |x| ≤ 0.66 (relative error about 2·10⁻¹⁶); the three ranges are selects.
+approximation on |x| ≤ 0.66; the three ranges are selects. At most 1 ulp from numpy's.
 
 Both are :func:`_jit.ordered_kernel`: reassociation would fold the split constants of the
 reduction and reorder the polynomials.

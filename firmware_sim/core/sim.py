@@ -1,10 +1,13 @@
 """Batch closed-loop simulation: controller and plant for B vehicles, all in compiled code.
 
 This is the flight loop of the firmware and the plant with the network taken out: each tick
-reads the state, evaluates the reference at the tick's time, runs :func:`controller_tick_one`,
-holds its motor command over ``substeps`` RK4 steps of :func:`plant_tick_one`. The firmware and
-the plant processes call the same two kernels in the same order, so a batch run and a flight
-agree. Vehicles are independent and simulated in parallel over the machine's cores.
+evaluates the reference at the tick's time, runs the controller's block kernel (what
+:func:`control.controller_tick_one` runs for one vehicle), folds the tick into the metrics and
+holds the motor command over ``substeps`` RK4 steps of the plant's block kernel (what
+:func:`dynamics.plant_tick_one` runs). Vehicles fly in blocks of ``lanes.LANES``, vectorized
+across the block (see ``lanes``); each kernel has its own block buffer and the tick copies
+between them what the next one reads. One block runs on the calling thread, more are spread
+over the machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
