@@ -52,19 +52,14 @@ from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.control import (
-    CONTROL_BLOCK_SIZE,
-    CONTROL_OUTPUT_SIZE,
-    O_MOTOR,
-    controller_tick_one,
-)
+from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_MOTOR, controller_tick_one
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import QuadrotorModel
 from firmware_sim.core.sim import fill_record_one, new_metrics, update_metrics_one
-from firmware_sim.core.smc import MEMORY_SIZE
+from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE
 from firmware_sim.parameters.controller import controller_gains
 from firmware_sim.parameters.store import ParameterStore
 
@@ -206,7 +201,7 @@ class FlightLoop:
         self.motors = Motors.STOPPED
         self._gains_version = -1
         self.gains = np.zeros(0)
-        self._scratch = np.empty(CONTROL_BLOCK_SIZE)
+        self._scratch = np.empty((9, CHANNEL_COUNT))
         self._stopped = np.zeros(MOTOR_COUNT)
         self._idle = np.full(MOTOR_COUNT, config.model.motor_speed_min)
         self._warm_up()

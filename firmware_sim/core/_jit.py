@@ -28,17 +28,10 @@ FAST_MATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 """LLVM fast-math flags: every one but 'nnan' and 'ninf', because fault start times use inf
 for "never" and a NaN must stay visible. Results stay bit-identical from run to run."""
 
-ORDERED_MATH = {"nsz", "contract"}
-"""Flags of :func:`ordered_kernel`: no reassociation and no reciprocal approximation, so that
-an expression is evaluated in the order written (multiply-adds may still fuse, which only
-removes roundings). Range reductions and polynomials (``lanes``) depend on it: with
-reassociation, ``(x − q·a) − q·b`` may become ``x − q·(a + b)`` and lose the split constant."""
-
 
 def _cache_directory() -> Path:
     digest = hashlib.sha256()
     digest.update(repr(sorted(FAST_MATH)).encode())
-    digest.update(repr(sorted(ORDERED_MATH)).encode())
     digest.update(numba.__version__.encode())
     for source in sorted(Path(__file__).parent.glob("*.py")):
         digest.update(source.name.encode())
@@ -53,27 +46,6 @@ numba.config.CACHE_DIR = str(_cache_directory())  # type: ignore[attr-defined]
 def kernel(function: F) -> F:
     """Compile ``function`` in nopython mode; the result is callable from Python and kernels."""
     compiled = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH)
-    return cast(F, compiled(function))
-
-
-def inline_kernel(function: F) -> F:
-    """Like :func:`kernel`, and inlined into its kernel callers by numba itself (it is still
-    compiled on its own when Python calls it). For what the lane loops of a block kernel call
-    (``lanes``) and for the pieces of one block kernel (an RK4 step's derivatives): a call
-    left in a loop keeps it from vectorizing, and LLVM's own inliner gives up on the larger
-    functions. Not for the per-tick block kernels themselves: inlined into one driver they
-    make a function so large that LLVM stops inlining the small functions of the lane loops
-    (measured: 2.3x slower per tick)."""
-    compiled = numba.njit(
-        cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH, inline="always"
-    )
-    return cast(F, compiled(function))
-
-
-def ordered_kernel(function: F) -> F:
-    """Like :func:`kernel`, with the fast-math flags of ``ORDERED_MATH``. The flags sit on the
-    instructions, so they hold where the function is inlined into a :func:`kernel`."""
-    compiled = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=ORDERED_MATH)
     return cast(F, compiled(function))
 
 

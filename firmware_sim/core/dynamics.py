@@ -17,37 +17,22 @@ Resolved ambiguities:
   downward or horizontal velocity, level with no rotation. It lifts off as soon as the
   delivered thrust exceeds its weight.
 
-Layout: the plant's block kernels work on ``LANES`` vehicles at once in one buffer (``PB_*``
-slots, see ``lanes``); :func:`plant_tick_one` is the same kernel on one lane. The RK4 probes
-take their trig from the step's start rotated by the angle increment (series), inside the
-derivative's lane loop.
-
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 
+import math
+
 import numpy as np
 
-from firmware_sim.core._jit import inline_kernel, kernel
+from firmware_sim.core._jit import kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.faults import (
-    F_SPEED_LOSS,
-    F_SPEED_START,
-    F_SUPPLY_DROP,
-    F_SUPPLY_START,
-    F_THRUST_LOSS,
-    F_THRUST_START,
-    FAULT_SIZE,
-    faulted_motor,
-    supply_scale,
-)
-from firmware_sim.core.lanes import LANES, gather, scatter, sincos
-from firmware_sim.core.mixer import MOTOR_COUNT, delivered_controls
+from firmware_sim.core.faults import faulted_speeds_one
+from firmware_sim.core.mixer import MOTOR_COUNT, rotor_controls_one
 from firmware_sim.core.model import (
     M_ANG_DRAG_X,
     M_ANG_DRAG_Y,
     M_ANG_DRAG_Z,
     M_ARM_LENGTH,
-    M_DRAG_FACTOR,
     M_DRAG_X,
     M_DRAG_Y,
     M_DRAG_Z,
@@ -58,7 +43,6 @@ from firmware_sim.core.model import (
     M_INERTIA_Z,
     M_MASS,
     M_ROTOR_INERTIA,
-    M_THRUST_FACTOR,
     M_THRUST_MAX,
 )
 from firmware_sim.core.state import (
@@ -80,361 +64,151 @@ from firmware_sim.core.state import (
 PLANT_OUTPUT_SIZE = 9
 """Per-vehicle plant output: delivered speeds (4), delivered controls (4), on-ground flag (1)."""
 
-# The plant's block (``lanes`` layout): slots, in components of LANES lanes each.
-PB_STATE = 0
-"""State (12) per lane, advanced in place."""
-PB_COMMAND = PB_STATE + STATE_SIZE
-"""Held motor command (4) rad/s."""
-PB_FAULTS = PB_COMMAND + MOTOR_COUNT
-"""Fault schedule (18), ``faults.F_*`` slots."""
-PB_OUTPUT = PB_FAULTS + FAULT_SIZE
-"""Plant output (9): delivered speeds, delivered controls, on ground."""
-PB_CONTROLS = PB_OUTPUT + MOTOR_COUNT
-"""The delivered controls U1..U4 within the output: what the derivative reads."""
-PB_GAMMA = PB_OUTPUT + PLANT_OUTPUT_SIZE
-"""γ (1) of the delivered speeds."""
-PB_PROBE = PB_GAMMA + 1
-"""RK4: the state the derivative is evaluated at (12)."""
-PB_DERIVATIVE = PB_PROBE + STATE_SIZE
-"""RK4: ẋ at the probe (12)."""
-PB_SUM = PB_DERIVATIVE + STATE_SIZE
-"""RK4: k1 + 2 k2 + 2 k3 + k4 so far (12)."""
-PB_TRIG = PB_SUM + STATE_SIZE
-"""RK4: sin φ, cos φ, sin θ, cos θ, sin ψ, cos ψ of the probe (6), what the derivative reads."""
-PB_BASE_TRIG = PB_TRIG + 6
-"""RK4: the same of the state at the step's start (6)."""
-PB_DELTA = PB_BASE_TRIG + 6
-"""RK4: the probe's angle increments δ over the step's start (3)."""
-PLANT_BLOCK_SIZE = (PB_DELTA + 3) * LANES
-"""float64 values of one plant block; ``plant_tick_one`` wants a scratch of this size."""
-
-
-TRIG_START = 0
-""":func:`derivative_block` takes sincos of the probe's angles and keeps them as the base."""
-TRIG_ROTATED = 1
-"""It rotates the base by δ = scale·(angle rates of the last derivative) (series)."""
-TRIG_GIVEN = 2
-"""It reads the probe's trig from ``PB_TRIG``."""
-
-SERIES_LIMIT = 0.1
-"""rad: below this angle increment the sine and cosine series of :func:`rotated` are exact to
-1e-16."""
-
 
 @kernel
-def rotated(sin_a: float, cos_a: float, delta: float) -> tuple[float, float]:
-    """(sin(a + δ), cos(a + δ)) from sin a, cos a for |δ| < ``SERIES_LIMIT``.
-
-    RK4 evaluates the model at three probes a fraction of a step from the start, where the
-    angle increment δ is small, so sin(a + δ) = sin a cos δ + cos a sin δ with δ's sine and
-    cosine from their Taylor series (truncation δ⁹/9! < 1e-16) costs about a third of
-    :func:`lanes.sincos`.
-    """
-    d2 = delta * delta
-    sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
-    cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
-    return sin_a * cos_d + cos_a * sin_d, cos_a * cos_d - sin_a * sin_d
-
-
-@inline_kernel
-def derivative_block(
-    block: FloatArray, model: FloatArray, trig_mode: int, scale: float, lanes: int
-) -> float:
-    """ẋ of eqs (1)-(6) at the probe state under the delivered controls and γ, every lane,
-    the probe's trig as ``trig_mode`` (``TRIG_*``) says. Returns how many lane-angles had
-    |δ| ≥ ``SERIES_LIMIT`` (``TRIG_ROTATED`` only): then the derivative must be evaluated
-    again (:func:`fallback_trig_block`, ``TRIG_GIVEN``).
-
-    Model values are read before the lane loop: inside it the loop touches nothing but the
-    block, so LLVM needs no run-time alias checks and vectorizes it (see ``lanes``). The
-    trig is computed in the same loop: a loop of its own would be too small not to be
-    unrolled, and numba leaves LLVM's straight-line vectorizer off.
-    """
+def derivative_trig_one(
+    state: FloatArray,
+    trig: FloatArray,
+    controls: FloatArray,
+    gamma: float,
+    model: FloatArray,
+    out: FloatArray,
+) -> None:
+    """ẋ (12,) of eqs (1)-(6) given trig (6,) = sin φ, cos φ, sin θ, cos θ, sin ψ, cos ψ."""
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
     iy = model[M_INERTIA_Y]
     iz = model[M_INERTIA_Z]
     ir = model[M_ROTOR_INERTIA]
     arm = model[M_ARM_LENGTH]
-    drag_x = model[M_DRAG_X]
-    drag_y = model[M_DRAG_Y]
-    drag_z = model[M_DRAG_Z]
-    angular_drag_x = model[M_ANG_DRAG_X]
-    angular_drag_y = model[M_ANG_DRAG_Y]
-    angular_drag_z = model[M_ANG_DRAG_Z]
-    gravity = model[M_GRAVITY]
-    x = PB_PROBE * LANES
-    u = PB_CONTROLS * LANES
-    out = PB_DERIVATIVE * LANES
-    trig = PB_TRIG * LANES
-    base = PB_BASE_TRIG * LANES
-    increments = PB_DELTA * LANES
-    far = 0.0
-    for lane in range(lanes):
-        if trig_mode == TRIG_START:
-            sr, cr = sincos(block[x + S_ROLL * LANES + lane])
-            sp, cp = sincos(block[x + S_PITCH * LANES + lane])
-            sy, cy = sincos(block[x + S_YAW * LANES + lane])
-            block[base + lane] = sr
-            block[base + LANES + lane] = cr
-            block[base + 2 * LANES + lane] = sp
-            block[base + 3 * LANES + lane] = cp
-            block[base + 4 * LANES + lane] = sy
-            block[base + 5 * LANES + lane] = cy
-        elif trig_mode == TRIG_ROTATED:
-            # δ from the last derivative's angle rates, read before this one overwrites them.
-            dr = scale * block[out + S_ROLL * LANES + lane]
-            dp = scale * block[out + S_PITCH * LANES + lane]
-            dy = scale * block[out + S_YAW * LANES + lane]
-            block[increments + lane] = dr
-            block[increments + LANES + lane] = dp
-            block[increments + 2 * LANES + lane] = dy
-            far += 1.0 if abs(dr) >= SERIES_LIMIT else 0.0
-            far += 1.0 if abs(dp) >= SERIES_LIMIT else 0.0
-            far += 1.0 if abs(dy) >= SERIES_LIMIT else 0.0
-            sr, cr = rotated(block[base + lane], block[base + LANES + lane], dr)
-            sp, cp = rotated(block[base + 2 * LANES + lane], block[base + 3 * LANES + lane], dp)
-            sy, cy = rotated(block[base + 4 * LANES + lane], block[base + 5 * LANES + lane], dy)
-        else:
-            sr, cr = block[trig + lane], block[trig + LANES + lane]
-            sp, cp = block[trig + 2 * LANES + lane], block[trig + 3 * LANES + lane]
-            sy, cy = block[trig + 4 * LANES + lane], block[trig + 5 * LANES + lane]
-        vx = block[x + S_VX * LANES + lane]
-        vy = block[x + S_VY * LANES + lane]
-        vz = block[x + S_VZ * LANES + lane]
-        p = block[x + S_ROLL_RATE * LANES + lane]
-        q = block[x + S_PITCH_RATE * LANES + lane]
-        r = block[x + S_YAW_RATE * LANES + lane]
-        gamma = block[PB_GAMMA * LANES + lane]
-        thrust = block[u + lane] / m
-        block[out + S_X * LANES + lane] = vx
-        block[out + S_Y * LANES + lane] = vy
-        block[out + S_Z * LANES + lane] = vz
-        block[out + S_VX * LANES + lane] = thrust * (sy * sr + cy * sp * cr) - drag_x / m * vx
-        block[out + S_VY * LANES + lane] = thrust * (-cy * sr + sy * sp * cr) - drag_y / m * vy
-        block[out + S_VZ * LANES + lane] = thrust * cp * cr - drag_z / m * vz - gravity
-        block[out + S_ROLL * LANES + lane] = p
-        block[out + S_PITCH * LANES + lane] = q
-        block[out + S_YAW * LANES + lane] = r
-        block[out + S_ROLL_RATE * LANES + lane] = (
-            (iy - iz) / ix * q * r
-            + ir / ix * q * gamma
-            - angular_drag_x / ix * p * abs(p)
-            + arm * block[u + 1 * LANES + lane] / ix
-        )
-        block[out + S_PITCH_RATE * LANES + lane] = (
-            (iz - ix) / iy * p * r
-            - ir / iy * p * gamma
-            - angular_drag_y / iy * q * abs(q)
-            + arm * block[u + 2 * LANES + lane] / iy
-        )
-        block[out + S_YAW_RATE * LANES + lane] = (
-            (ix - iy) / iz * p * q
-            - angular_drag_z / iz * r * abs(r)
-            + (block[u + 3 * LANES + lane] / iz)
-        )
-    return far
+    p = state[S_ROLL_RATE]
+    q = state[S_PITCH_RATE]
+    r = state[S_YAW_RATE]
+    sr, cr, sp, cp, sy, cy = trig[0], trig[1], trig[2], trig[3], trig[4], trig[5]
+    thrust = controls[0] / m
+    out[S_X] = state[S_VX]
+    out[S_Y] = state[S_VY]
+    out[S_Z] = state[S_VZ]
+    out[S_VX] = thrust * (sy * sr + cy * sp * cr) - model[M_DRAG_X] / m * state[S_VX]
+    out[S_VY] = thrust * (-cy * sr + sy * sp * cr) - model[M_DRAG_Y] / m * state[S_VY]
+    out[S_VZ] = thrust * cp * cr - model[M_DRAG_Z] / m * state[S_VZ] - model[M_GRAVITY]
+    out[S_ROLL] = p
+    out[S_PITCH] = q
+    out[S_YAW] = r
+    out[S_ROLL_RATE] = (
+        (iy - iz) / ix * q * r
+        + ir / ix * q * gamma
+        - model[M_ANG_DRAG_X] / ix * p * abs(p)
+        + arm * controls[1] / ix
+    )
+    out[S_PITCH_RATE] = (
+        (iz - ix) / iy * p * r
+        - ir / iy * p * gamma
+        - model[M_ANG_DRAG_Y] / iy * q * abs(q)
+        + arm * controls[2] / iy
+    )
+    out[S_YAW_RATE] = (
+        (ix - iy) / iz * p * q - model[M_ANG_DRAG_Z] / iz * r * abs(r) + (controls[3] / iz)
+    )
+
+
+@kernel
+def attitude_trig_one(state: FloatArray, trig_out: FloatArray) -> None:
+    """sin and cos of roll, pitch and yaw of ``state`` into ``trig_out`` (6,)."""
+    for axis in range(3):
+        angle = state[S_ROLL + axis]
+        trig_out[2 * axis] = math.sin(angle)
+        trig_out[2 * axis + 1] = math.cos(angle)
+
+
+SERIES_LIMIT = 0.1
+"""rad: below this angle increment the sine and cosine series below are exact to 1e-16."""
+
+
+@kernel
+def rotate_trig_one(
+    base: FloatArray, state: FloatArray, increment: FloatArray, scale: float, trig_out: FloatArray
+) -> None:
+    """Trig of the angles ``base angles + scale·increment[angles]`` from the base trig (6,).
+
+    RK4 evaluates the model at three probe states a fraction of a step from the start; their
+    angles differ from the start's by δ = scale·(angle rate), which is small, so sin(a + δ) =
+    sin a cos δ + cos a sin δ with δ's sine and cosine from their Taylor series (truncation
+    δ⁹/9! < 1e-16 for |δ| < 0.1) costs far less than six calls to libm. Larger increments
+    fall back to libm on the probe state.
+    """
+    for axis in range(3):
+        delta = scale * increment[S_ROLL + axis]
+        if abs(delta) >= SERIES_LIMIT:
+            angle = state[S_ROLL + axis]
+            trig_out[2 * axis] = math.sin(angle)
+            trig_out[2 * axis + 1] = math.cos(angle)
+            continue
+        d2 = delta * delta
+        sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+        cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
+        sin_a = base[2 * axis]
+        cos_a = base[2 * axis + 1]
+        trig_out[2 * axis] = sin_a * cos_d + cos_a * sin_d
+        trig_out[2 * axis + 1] = cos_a * cos_d - sin_a * sin_d
 
 
 @kernel
 def derivative_one(
     state: FloatArray, controls: FloatArray, gamma: float, model: FloatArray, out: FloatArray
 ) -> None:
-    """ẋ (12,) of eqs (1)-(6) for one vehicle under delivered controls (4,) and imbalance γ:
-    :func:`derivative_block` on a batch of one."""
-    block = np.zeros(PLANT_BLOCK_SIZE)
-    scatter(state, block, PB_PROBE, 0)
-    scatter(controls, block, PB_CONTROLS, 0)
-    block[PB_GAMMA * LANES] = gamma
-    derivative_block(block, model, TRIG_START, 0.0, 1)
-    gather(block, PB_DERIVATIVE, 0, out)
-
-
-@inline_kernel
-def fallback_trig_block(block: FloatArray, lanes: int) -> None:
-    """The probe's trig where a lane's δ was too large for the series: ``sincos`` of its probe
-    angle there, the series elsewhere, so that each lane's value depends on its own δ alone
-    (a batch equals its single runs). Rare: a rate of 200 rad/s at 1 kHz."""
-    x = PB_PROBE * LANES
-    base = PB_BASE_TRIG * LANES
-    trig = PB_TRIG * LANES
-    increments = PB_DELTA * LANES
-    for lane in range(lanes):
-        for axis in range(3):
-            delta = block[increments + axis * LANES + lane]
-            sine, cosine = sincos(block[x + (S_ROLL + axis) * LANES + lane])
-            series_sine, series_cosine = rotated(
-                block[base + 2 * axis * LANES + lane],
-                block[base + (2 * axis + 1) * LANES + lane],
-                delta,
-            )
-            far = abs(delta) >= SERIES_LIMIT
-            block[trig + 2 * axis * LANES + lane] = sine if far else series_sine
-            block[trig + (2 * axis + 1) * LANES + lane] = cosine if far else series_cosine
-
-
-@inline_kernel
-def rotated_derivative_block(
-    block: FloatArray, model: FloatArray, scale: float, lanes: int
-) -> None:
-    """:func:`derivative_block` at a probe ``scale``·(last derivative) from the step's start."""
-    if derivative_block(block, model, TRIG_ROTATED, scale, lanes) > 0.0:
-        fallback_trig_block(block, lanes)
-        derivative_block(block, model, TRIG_GIVEN, 0.0, lanes)
-
-
-@inline_kernel
-def rk4_step_block(block: FloatArray, model: FloatArray, dt: float, lanes: int) -> None:
-    """Advance every lane's state by ``dt`` s under the delivered controls and γ (RK4)."""
-    state = PB_STATE * LANES
-    probe = PB_PROBE * LANES
-    k = PB_DERIVATIVE * LANES
-    total = PB_SUM * LANES
-    for c in range(STATE_SIZE):
-        for lane in range(lanes):
-            block[probe + c * LANES + lane] = block[state + c * LANES + lane]
-    derivative_block(block, model, TRIG_START, 0.0, lanes)  # k1
-    for c in range(STATE_SIZE):
-        for lane in range(lanes):
-            i = c * LANES + lane
-            block[total + i] = block[k + i]
-            block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
-    rotated_derivative_block(block, model, 0.5 * dt, lanes)  # k2
-    for c in range(STATE_SIZE):
-        for lane in range(lanes):
-            i = c * LANES + lane
-            block[total + i] = block[total + i] + 2.0 * block[k + i]
-            block[probe + i] = block[state + i] + 0.5 * dt * block[k + i]
-    rotated_derivative_block(block, model, 0.5 * dt, lanes)  # k3
-    for c in range(STATE_SIZE):
-        for lane in range(lanes):
-            i = c * LANES + lane
-            block[total + i] = block[total + i] + 2.0 * block[k + i]
-            block[probe + i] = block[state + i] + dt * block[k + i]
-    rotated_derivative_block(block, model, dt, lanes)  # k4
-    for c in range(STATE_SIZE):
-        for lane in range(lanes):
-            i = c * LANES + lane
-            block[state + i] += dt / 6.0 * (block[total + i] + block[k + i])
-
-
-@inline_kernel
-def ground_contact_block(block: FloatArray, has_ground: bool, lanes: int) -> None:
-    """Rest every lane that has reached the ground on it; the on-ground flag says which."""
-    x = PB_STATE * LANES
-    flag = (PB_OUTPUT + 2 * MOTOR_COUNT) * LANES
-    if not has_ground:
-        for lane in range(lanes):
-            block[flag + lane] = 0.0
-        return
-    for lane in range(lanes):
-        resting = not block[x + S_Z * LANES + lane] > 0.0
-        vz = block[x + S_VZ * LANES + lane]
-        block[x + S_VZ * LANES + lane] = (0.0 if vz < 0.0 else vz) if resting else vz
-        for slot in (S_Z, S_VX, S_VY, S_ROLL, S_PITCH, S_ROLL_RATE, S_PITCH_RATE, S_YAW_RATE):
-            value = block[x + slot * LANES + lane]
-            block[x + slot * LANES + lane] = 0.0 if resting else value
-        block[flag + lane] = 1.0 if resting else 0.0
+    """ẋ (12,) of eqs (1)-(6) for one vehicle under delivered controls (4,) and imbalance γ."""
+    trig = np.empty(6)
+    attitude_trig_one(state, trig)
+    derivative_trig_one(state, trig, controls, gamma, model, out)
 
 
 @kernel
-def plant_tick_block(
-    block: FloatArray,
+def rk4_step_one(
+    state: FloatArray,
+    controls: FloatArray,
+    gamma: float,
     model: FloatArray,
-    start_step: int,
-    sim_rate_hz: float,
-    substeps: int,
-    lanes: int,
+    dt: float,
+    scratch: FloatArray,
 ) -> None:
-    """Advance every lane (``lanes`` = LANES) or lane 0 alone (``lanes`` = 1) by
-    ``substeps`` RK4 steps of 1/``sim_rate_hz`` s under its held motor command;
-    ``start_step`` counts sub-steps since t = 0 (faults use it). The output receives the
-    speeds and controls delivered in the last sub-step and the on-ground flag."""
-    # A constant lane count, so that each inlined copy has a known trip count (``lanes``).
-    if lanes == 1:
-        plant_lanes(block, model, start_step, sim_rate_hz, substeps, 1)
-    else:
-        plant_lanes(block, model, start_step, sim_rate_hz, substeps, LANES)
+    """Advance one vehicle's ``state`` (12,) in place by ``dt`` s; ``scratch`` is (7, 12)."""
+    k1, k2, k3, k4, probe = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    base, trig = scratch[5, 0:6], scratch[6, 0:6]
+    attitude_trig_one(state, base)
+    derivative_trig_one(state, base, controls, gamma, model, k1)
+    for i in range(STATE_SIZE):
+        probe[i] = state[i] + 0.5 * dt * k1[i]
+    rotate_trig_one(base, probe, k1, 0.5 * dt, trig)
+    derivative_trig_one(probe, trig, controls, gamma, model, k2)
+    for i in range(STATE_SIZE):
+        probe[i] = state[i] + 0.5 * dt * k2[i]
+    rotate_trig_one(base, probe, k2, 0.5 * dt, trig)
+    derivative_trig_one(probe, trig, controls, gamma, model, k3)
+    for i in range(STATE_SIZE):
+        probe[i] = state[i] + dt * k3[i]
+    rotate_trig_one(base, probe, k3, dt, trig)
+    derivative_trig_one(probe, trig, controls, gamma, model, k4)
+    for i in range(STATE_SIZE):
+        state[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@inline_kernel
-def plant_lanes(
-    block: FloatArray,
-    model: FloatArray,
-    start_step: int,
-    sim_rate_hz: float,
-    substeps: int,
-    lanes: int,
-) -> None:
-    """The body of :func:`plant_tick_block` for the first ``lanes`` lanes."""
-    dt = 1.0 / sim_rate_hz
-    b = model[M_THRUST_FACTOR]
-    d = model[M_DRAG_FACTOR]
-    thrust_max = model[M_THRUST_MAX]
-    has_ground = model[M_GROUND] != 0.0
-    c = PB_COMMAND * LANES
-    f = PB_FAULTS * LANES
-    out = PB_OUTPUT * LANES
-    for lane in range(lanes):
-        block[(PB_OUTPUT + 2 * MOTOR_COUNT) * LANES + lane] = 0.0
-    for step in range(substeps):
-        time_s = (start_step + step) / sim_rate_hz
-        for lane in range(lanes):
-            supply = supply_scale(
-                block[f + F_SUPPLY_DROP * LANES + lane],
-                block[f + F_SUPPLY_START * LANES + lane],
-                time_s,
-            )
-            w1, e1 = faulted_motor(
-                block[c + 0 * LANES + lane],
-                supply,
-                block[f + (F_SPEED_LOSS + 0) * LANES + lane],
-                block[f + (F_SPEED_START + 0) * LANES + lane],
-                block[f + (F_THRUST_LOSS + 0) * LANES + lane],
-                block[f + (F_THRUST_START + 0) * LANES + lane],
-                time_s,
-            )
-            w2, e2 = faulted_motor(
-                block[c + 1 * LANES + lane],
-                supply,
-                block[f + (F_SPEED_LOSS + 1) * LANES + lane],
-                block[f + (F_SPEED_START + 1) * LANES + lane],
-                block[f + (F_THRUST_LOSS + 1) * LANES + lane],
-                block[f + (F_THRUST_START + 1) * LANES + lane],
-                time_s,
-            )
-            w3, e3 = faulted_motor(
-                block[c + 2 * LANES + lane],
-                supply,
-                block[f + (F_SPEED_LOSS + 2) * LANES + lane],
-                block[f + (F_SPEED_START + 2) * LANES + lane],
-                block[f + (F_THRUST_LOSS + 2) * LANES + lane],
-                block[f + (F_THRUST_START + 2) * LANES + lane],
-                time_s,
-            )
-            w4, e4 = faulted_motor(
-                block[c + 3 * LANES + lane],
-                supply,
-                block[f + (F_SPEED_LOSS + 3) * LANES + lane],
-                block[f + (F_SPEED_START + 3) * LANES + lane],
-                block[f + (F_THRUST_LOSS + 3) * LANES + lane],
-                block[f + (F_THRUST_START + 3) * LANES + lane],
-                time_s,
-            )
-            u1, u2, u3, u4, gamma = delivered_controls(
-                w1, w2, w3, w4, e1, e2, e3, e4, b, d, thrust_max
-            )
-            block[out + 0 * LANES + lane] = w1
-            block[out + 1 * LANES + lane] = w2
-            block[out + 2 * LANES + lane] = w3
-            block[out + 3 * LANES + lane] = w4
-            block[out + 4 * LANES + lane] = u1
-            block[out + 5 * LANES + lane] = u2
-            block[out + 6 * LANES + lane] = u3
-            block[out + 7 * LANES + lane] = u4
-            block[PB_GAMMA * LANES + lane] = gamma
-        rk4_step_block(block, model, dt, lanes)
-        ground_contact_block(block, has_ground, lanes)
+@kernel
+def ground_contact_one(state: FloatArray, model: FloatArray) -> bool:
+    """Rest the vehicle on the ground if it has reached it; True when it is resting there."""
+    if model[M_GROUND] == 0.0 or state[S_Z] > 0.0:
+        return False
+    state[S_Z] = 0.0
+    if state[S_VZ] < 0.0:
+        state[S_VZ] = 0.0
+    state[S_VX] = 0.0
+    state[S_VY] = 0.0
+    state[S_ROLL] = 0.0
+    state[S_PITCH] = 0.0
+    state[S_ROLL_RATE] = 0.0
+    state[S_PITCH_RATE] = 0.0
+    state[S_YAW_RATE] = 0.0
+    return True
 
 
 @kernel
@@ -453,15 +227,20 @@ def plant_tick_one(
     motor command (4,) rad/s; ``start_step`` counts sub-steps since t = 0 (faults use it).
 
     ``output`` (9,) receives the speeds and controls delivered in the last sub-step and the
-    on-ground flag. ``scratch`` is (``PLANT_BLOCK_SIZE``,): :func:`plant_tick_block` runs on
-    it as a batch of one.
+    on-ground flag. ``scratch`` is (8, 12).
     """
-    scatter(state, scratch, PB_STATE, 0)
-    scatter(motor_command, scratch, PB_COMMAND, 0)
-    scatter(faults, scratch, PB_FAULTS, 0)
-    plant_tick_block(scratch, model, start_step, sim_rate_hz, substeps, 1)
-    gather(scratch, PB_STATE, 0, state)
-    gather(scratch, PB_OUTPUT, 0, output)
+    dt = 1.0 / sim_rate_hz
+    speed = output[0:MOTOR_COUNT]
+    controls = output[MOTOR_COUNT : 2 * MOTOR_COUNT]
+    effectiveness = scratch[7, 0:MOTOR_COUNT]
+    on_ground = False
+    for step in range(substeps):
+        time_s = (start_step + step) / sim_rate_hz
+        faulted_speeds_one(motor_command, faults, time_s, speed, effectiveness)
+        gamma = rotor_controls_one(speed, effectiveness, model, model[M_THRUST_MAX], controls)
+        rk4_step_one(state, controls, gamma, model, dt, scratch)
+        on_ground = ground_contact_one(state, model)
+    output[2 * MOTOR_COUNT] = 1.0 if on_ground else 0.0
 
 
 @kernel
@@ -478,7 +257,7 @@ def plant_tick(
     commands (B, 4) and faults (B, 18); returns the plant outputs (B, 9)."""
     batch = states.shape[0]
     output = np.zeros((batch, PLANT_OUTPUT_SIZE))
-    scratch = np.empty(PLANT_BLOCK_SIZE)
+    scratch = np.empty((8, STATE_SIZE))
     for row in range(batch):
         plant_tick_one(
             states[row],

@@ -44,28 +44,6 @@ NEVER = math.inf
 
 
 @kernel
-def supply_scale(drop: float, start_s: float, time_s: float) -> float:
-    """Factor on every motor's speed from the supply drop at ``time_s``."""
-    return 1.0 - drop if time_s >= start_s else 1.0
-
-
-@kernel
-def faulted_motor(
-    command: float,
-    supply: float,
-    speed_loss: float,
-    speed_start_s: float,
-    thrust_loss: float,
-    thrust_start_s: float,
-    time_s: float,
-) -> tuple[float, float]:
-    """(speed rad/s, thrust effectiveness) of one rotor commanded ``command`` at ``time_s``."""
-    scale = supply * (1.0 - speed_loss) if time_s >= speed_start_s else supply
-    effectiveness = 1.0 - thrust_loss if time_s >= thrust_start_s else 1.0
-    return scale * command, effectiveness
-
-
-@kernel
 def faulted_speeds_one(
     command: FloatArray,
     faults: FloatArray,
@@ -74,17 +52,17 @@ def faulted_speeds_one(
     effectiveness_out: FloatArray,
 ) -> None:
     """Speeds (4,) the rotors turn at and their thrust effectiveness (4,) at ``time_s``."""
-    supply = supply_scale(faults[F_SUPPLY_DROP], faults[F_SUPPLY_START], time_s)
+    supply = 1.0
+    if time_s >= faults[F_SUPPLY_START]:
+        supply = 1.0 - faults[F_SUPPLY_DROP]
     for i in range(MOTOR_COUNT):
-        speed_out[i], effectiveness_out[i] = faulted_motor(
-            command[i],
-            supply,
-            faults[F_SPEED_LOSS + i],
-            faults[F_SPEED_START + i],
-            faults[F_THRUST_LOSS + i],
-            faults[F_THRUST_START + i],
-            time_s,
-        )
+        scale = supply
+        if time_s >= faults[F_SPEED_START + i]:
+            scale *= 1.0 - faults[F_SPEED_LOSS + i]
+        speed_out[i] = scale * command[i]
+        effectiveness_out[i] = 1.0
+        if time_s >= faults[F_THRUST_START + i]:
+            effectiveness_out[i] = 1.0 - faults[F_THRUST_LOSS + i]
 
 
 @kernel

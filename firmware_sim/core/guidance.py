@@ -26,9 +26,8 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import inline_kernel, kernel
+from firmware_sim.core._jit import kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.lanes import LANES, arctan, gather, scatter, sincos
 from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
 
 P_X, P_Y, P_Z = 0, 1, 2
@@ -68,104 +67,40 @@ G_TILT_MAX = 6
 POSITION_GAIN_SIZE = 7
 
 
-RB_PARAMS = 0
-"""Reference block (``lanes`` layout): parameters (8) per lane from this slot."""
-RB_SETPOINT = RB_PARAMS + REFERENCE_PARAM_SIZE
-"""Setpoint (10) per lane from this slot."""
-REFERENCE_BLOCK_SIZE = (RB_SETPOINT + SETPOINT_SIZE) * LANES
-
-
-@kernel
-def reference_block(kind: int, block: FloatArray, time_s: float, lanes: int) -> None:
-    """The setpoints of reference ``kind`` at ``time_s`` from the parameters, of every lane
-    (``lanes`` = LANES) or of lane 0 alone (``lanes`` = 1)."""
-    # The lane count stays a run-time value here, unlike in the other block kernels: with a
-    # constant four these loops are small enough for LLVM to unroll them before the loop
-    # vectorizer sees them, and numba leaves the straight-line vectorizer off (``lanes``).
-    reference_lanes(kind, block, time_s, lanes)
-
-
-@inline_kernel
-def reference_lanes(kind: int, block: FloatArray, time_s: float, lanes: int) -> None:
-    """The body of :func:`reference_block` for the first ``lanes`` lanes."""
-    for i in range(SETPOINT_SIZE * LANES):
-        block[RB_SETPOINT * LANES + i] = 0.0
-    p = RB_PARAMS * LANES
-    out = RB_SETPOINT * LANES
-    if kind == REF_HOVER:
-        for lane in range(lanes):
-            block[out + P_X * LANES + lane] = block[p + 0 * LANES + lane]
-            block[out + P_Y * LANES + lane] = block[p + 1 * LANES + lane]
-            block[out + P_Z * LANES + lane] = block[p + 2 * LANES + lane]
-            block[out + P_YAW * LANES + lane] = block[p + 3 * LANES + lane]
-    elif kind == REF_STEP:
-        for lane in range(lanes):
-            stepped = 1.0 if time_s >= block[p + 6 * LANES + lane] else 0.0
-            for axis in range(3):
-                block[out + (P_X + axis) * LANES + lane] = (
-                    block[p + axis * LANES + lane] + stepped * block[p + (3 + axis) * LANES + lane]
-                )
-            block[out + P_YAW * LANES + lane] = block[p + 7 * LANES + lane]
-    elif kind == REF_HELIX:
-        for lane in range(lanes):
-            radius = block[p + 2 * LANES + lane]
-            rate = block[p + 3 * LANES + lane]
-            sine, cosine = sincos(rate * time_s)
-            block[out + P_X * LANES + lane] = block[p + 0 * LANES + lane] + radius * cosine
-            block[out + P_Y * LANES + lane] = block[p + 1 * LANES + lane] + radius * sine
-            climb = block[p + 4 * LANES + lane]
-            block[out + P_Z * LANES + lane] = block[p + 5 * LANES + lane] + climb * time_s
-            block[out + P_VX * LANES + lane] = -radius * rate * sine
-            block[out + P_VY * LANES + lane] = radius * rate * cosine
-            block[out + P_VZ * LANES + lane] = climb
-            block[out + P_YAW * LANES + lane] = block[p + 6 * LANES + lane]
-    else:  # REF_ATTITUDE_STEP
-        for lane in range(lanes):
-            stepped = 1.0 if time_s >= block[p + 5 * LANES + lane] else 0.0
-            block[out + P_Z * LANES + lane] = (
-                block[p + 0 * LANES + lane] + stepped * block[p + 1 * LANES + lane]
-            )
-            block[out + P_DIRECT * LANES + lane] = 1.0
-            block[out + P_ROLL * LANES + lane] = stepped * block[p + 2 * LANES + lane]
-            block[out + P_PITCH * LANES + lane] = stepped * block[p + 3 * LANES + lane]
-            block[out + P_YAW * LANES + lane] = stepped * block[p + 4 * LANES + lane]
-
-
 @kernel
 def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: FloatArray) -> None:
-    """Fill ``setpoint_out`` (10,) with reference ``kind`` at ``time_s``: a batch of one."""
-    block = np.empty(REFERENCE_BLOCK_SIZE)
-    scatter(params, block, RB_PARAMS, 0)
-    reference_block(kind, block, time_s, 1)
-    gather(block, RB_SETPOINT, 0, setpoint_out)
-
-
-@inline_kernel
-def attitude_target(
-    position_error_x: float,
-    position_error_y: float,
-    position_error_z: float,
-    vx: float,
-    vy: float,
-    vz: float,
-    kp_x: float,
-    kp_y: float,
-    kp_z: float,
-    kd_x: float,
-    kd_y: float,
-    kd_z: float,
-    tilt: float,
-    gravity: float,
-) -> tuple[float, float]:
-    """Desired (roll, pitch) rad of eqs (34)-(37) from the position error (setpoint − position,
-    m) and the velocity (m/s) of one vehicle (inlined into the lane loop of ``control``)."""
-    ax = kp_x * position_error_x - kd_x * vx
-    ay = kp_y * position_error_y - kd_y * vy
-    az = kp_z * position_error_z - kd_z * vz
-    lift = max(az + gravity, 0.5 * gravity)
-    roll = arctan(-ay / math.sqrt(ax * ax + lift * lift))
-    pitch = arctan(ax / lift)
-    return min(max(roll, -tilt), tilt), min(max(pitch, -tilt), tilt)
+    """Fill ``setpoint_out`` (10,) with reference ``kind`` at ``time_s``."""
+    for i in range(SETPOINT_SIZE):
+        setpoint_out[i] = 0.0
+    if kind == REF_HOVER:
+        setpoint_out[P_X] = params[0]
+        setpoint_out[P_Y] = params[1]
+        setpoint_out[P_Z] = params[2]
+        setpoint_out[P_YAW] = params[3]
+    elif kind == REF_STEP:
+        stepped = 1.0 if time_s >= params[6] else 0.0
+        setpoint_out[P_X] = params[0] + stepped * params[3]
+        setpoint_out[P_Y] = params[1] + stepped * params[4]
+        setpoint_out[P_Z] = params[2] + stepped * params[5]
+        setpoint_out[P_YAW] = params[7]
+    elif kind == REF_HELIX:
+        radius = params[2]
+        rate = params[3]
+        angle = rate * time_s
+        setpoint_out[P_X] = params[0] + radius * math.cos(angle)
+        setpoint_out[P_Y] = params[1] + radius * math.sin(angle)
+        setpoint_out[P_Z] = params[5] + params[4] * time_s
+        setpoint_out[P_VX] = -radius * rate * math.sin(angle)
+        setpoint_out[P_VY] = radius * rate * math.cos(angle)
+        setpoint_out[P_VZ] = params[4]
+        setpoint_out[P_YAW] = params[6]
+    else:  # REF_ATTITUDE_STEP
+        stepped = 1.0 if time_s >= params[5] else 0.0
+        setpoint_out[P_Z] = params[0] + stepped * params[1]
+        setpoint_out[P_DIRECT] = 1.0
+        setpoint_out[P_ROLL] = stepped * params[2]
+        setpoint_out[P_PITCH] = stepped * params[3]
+        setpoint_out[P_YAW] = stepped * params[4]
 
 
 @kernel
@@ -182,22 +117,17 @@ def attitude_target_one(
         attitude_out[0] = setpoint[P_ROLL]
         attitude_out[1] = setpoint[P_PITCH]
         return
-    attitude_out[0], attitude_out[1] = attitude_target(
-        setpoint[P_X] - state[S_X],
-        setpoint[P_Y] - state[S_Y],
-        setpoint[P_Z] - state[S_Z],
-        state[S_VX],
-        state[S_VY],
-        state[S_VZ],
-        position_gains[G_POSITION_KP],
-        position_gains[G_POSITION_KP + 1],
-        position_gains[G_POSITION_KP + 2],
-        position_gains[G_POSITION_KD],
-        position_gains[G_POSITION_KD + 1],
-        position_gains[G_POSITION_KD + 2],
-        position_gains[G_TILT_MAX],
-        gravity,
-    )
+    kp = position_gains[G_POSITION_KP : G_POSITION_KP + 3]
+    kd = position_gains[G_POSITION_KD : G_POSITION_KD + 3]
+    ax = kp[0] * (setpoint[P_X] - state[S_X]) - kd[0] * state[S_VX]
+    ay = kp[1] * (setpoint[P_Y] - state[S_Y]) - kd[1] * state[S_VY]
+    az = kp[2] * (setpoint[P_Z] - state[S_Z]) - kd[2] * state[S_VZ]
+    lift = max(az + gravity, 0.5 * gravity)
+    tilt = position_gains[G_TILT_MAX]
+    roll = math.atan(-ay / math.sqrt(ax * ax + lift * lift))
+    pitch = math.atan(ax / lift)
+    attitude_out[0] = min(max(roll, -tilt), tilt)
+    attitude_out[1] = min(max(pitch, -tilt), tilt)
 
 
 @kernel

@@ -31,78 +31,21 @@ MOTOR_COUNT = 4
 
 
 @kernel
-def mix_speeds(
-    u1: float,
-    u2: float,
-    u3: float,
-    u4: float,
-    b: float,
-    d: float,
-    speed_min: float,
-    speed_max: float,
-) -> tuple[float, float, float, float]:
-    """Rotor speeds Ω1..Ω4 rad/s for controls U1 N, U2 N, U3 N, U4 N·m, clamped: the equation
-    itself, on one vehicle's scalars (inlined into the lane loop of ``control``)."""
-    total = u1 / b  # Σ Ω²
-    roll = u2 / b  # Ω4² − Ω2²
-    pitch = u3 / b  # Ω3² − Ω1²
-    yaw = u4 / d  # (Ω1² + Ω3²) − (Ω2² + Ω4²)
-    odd = 0.5 * (total + yaw)  # Ω1² + Ω3²
-    even = 0.5 * (total - yaw)  # Ω2² + Ω4²
-    low = speed_min * speed_min
-    high = speed_max * speed_max
-    return (
-        math.sqrt(min(max(0.5 * (odd - pitch), low), high)),
-        math.sqrt(min(max(0.5 * (even - roll), low), high)),
-        math.sqrt(min(max(0.5 * (odd + pitch), low), high)),
-        math.sqrt(min(max(0.5 * (even + roll), low), high)),
-    )
-
-
-@kernel
-def delivered_controls(
-    w1: float,
-    w2: float,
-    w3: float,
-    w4: float,
-    e1: float,
-    e2: float,
-    e3: float,
-    e4: float,
-    b: float,
-    d: float,
-    thrust_max: float,
-) -> tuple[float, float, float, float, float]:
-    """(U1, U2, U3, U4, γ) that rotors at speeds Ω1..Ω4 with effectiveness e1..e4 deliver;
-    γ = Ω1 − Ω2 + Ω3 − Ω4, U1 bounded to ``thrust_max``."""
-    t1 = e1 * w1 * w1
-    t2 = e2 * w2 * w2
-    t3 = e3 * w3 * w3
-    t4 = e4 * w4 * w4
-    return (
-        min(b * (t1 + t2 + t3 + t4), thrust_max),
-        b * (t4 - t2),
-        b * (t3 - t1),
-        d * (t1 - t2 + t3 - t4),
-        w1 - w2 + w3 - w4,
-    )
-
-
-@kernel
 def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> None:
     """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped."""
-    speeds = mix_speeds(
-        controls[0],
-        controls[1],
-        controls[2],
-        controls[3],
-        model[M_THRUST_FACTOR],
-        model[M_DRAG_FACTOR],
-        model[M_SPEED_MIN],
-        model[M_SPEED_MAX],
-    )
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    total = controls[0] / b  # Σ Ω²
+    roll = controls[1] / b  # Ω4² − Ω2²
+    pitch = controls[2] / b  # Ω3² − Ω1²
+    yaw = controls[3] / d  # (Ω1² + Ω3²) − (Ω2² + Ω4²)
+    odd = 0.5 * (total + yaw)  # Ω1² + Ω3²
+    even = 0.5 * (total - yaw)  # Ω2² + Ω4²
+    low = model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
+    squares = (0.5 * (odd - pitch), 0.5 * (even - roll), 0.5 * (odd + pitch), 0.5 * (even + roll))
     for i in range(MOTOR_COUNT):
-        speed_out[i] = speeds[i]
+        speed_out[i] = math.sqrt(min(max(squares[i], low), high))
 
 
 @kernel
@@ -118,22 +61,18 @@ def rotor_controls_one(
     ``effectiveness`` (4,) in [0, 1] scales each rotor's thrust and reaction torque (eq. 9).
     Collective thrust is bounded to ``thrust_max`` N (the plant passes the model's 15.7 N).
     """
-    delivered = delivered_controls(
-        speed[0],
-        speed[1],
-        speed[2],
-        speed[3],
-        effectiveness[0],
-        effectiveness[1],
-        effectiveness[2],
-        effectiveness[3],
-        model[M_THRUST_FACTOR],
-        model[M_DRAG_FACTOR],
-        thrust_max,
-    )
-    for i in range(MOTOR_COUNT):
-        controls_out[i] = delivered[i]
-    return delivered[4]
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    t1 = effectiveness[0] * speed[0] * speed[0]
+    t2 = effectiveness[1] * speed[1] * speed[1]
+    t3 = effectiveness[2] * speed[2] * speed[2]
+    t4 = effectiveness[3] * speed[3] * speed[3]
+    controls_out[0] = min(b * (t1 + t2 + t3 + t4), thrust_max)
+    controls_out[1] = b * (t4 - t2)
+    controls_out[2] = b * (t3 - t1)
+    controls_out[3] = d * (t1 - t2 + t3 - t4)
+    gamma: float = speed[0] - speed[1] + speed[2] - speed[3]
+    return gamma
 
 
 @kernel

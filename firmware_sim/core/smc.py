@@ -47,11 +47,8 @@ Must not import: anything of the project outside ``firmware_sim.core``.
 
 import math
 
-import numpy as np
-
 from firmware_sim.core._jit import kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.lanes import sincos
 from firmware_sim.core.model import (
     M_ARM_LENGTH,
     M_GRAVITY,
@@ -112,99 +109,8 @@ def saturate(value: float) -> float:
 
 @kernel
 def wrap_angle(angle: float) -> float:
-    """``angle`` wrapped to (−π, π] (``np.floor``: a float, which vectorizes; see ``lanes``)."""
-    turns: float = np.floor((angle + math.pi) / (2.0 * math.pi))
-    return angle - 2.0 * math.pi * turns
-
-
-@kernel
-def model_terms(
-    cos_roll: float,
-    cos_pitch: float,
-    p: float,
-    q: float,
-    r: float,
-    mass: float,
-    gravity: float,
-    ix: float,
-    iy: float,
-    iz: float,
-    arm: float,
-) -> tuple[float, float, float, float, float, float, float, float]:
-    """f̃(X) (4) and g(X)⁻¹ (4) of the controllers' model for one vehicle, given cos φ, cos θ."""
-    return (
-        -gravity,
-        (iy - iz) / ix * q * r,
-        (iz - ix) / iy * p * r,
-        (ix - iy) / iz * p * q,
-        mass / (cos_roll * cos_pitch),
-        ix / arm,
-        iy / arm,
-        iz,
-    )
-
-
-@kernel
-def regular_law(
-    error: float,
-    rate_error: float,
-    c: float,
-    k: float,
-    ki: float,
-    integral: float,
-    f: float,
-    g_inverse: float,
-    dt: float,
-) -> tuple[float, float, float, float, float, float]:
-    """Eq. (15) with derived signs on one channel: (control, s, equivalent, switching,
-    integrator part, ∫e increment e·dt)."""
-    surface = rate_error + c * error
-    equivalent = g_inverse * (c * rate_error - f)
-    switching = k * saturate(surface)
-    integral_part = ki * integral
-    return (
-        equivalent + switching + integral_part,
-        surface,
-        equivalent,
-        switching,
-        integral_part,
-        error * dt,
-    )
-
-
-@kernel
-def cascaded_law(
-    error: float,
-    rate_error: float,
-    target_rate: float,
-    c_outer: float,
-    k_outer: float,
-    c_inner: float,
-    k_inner: float,
-    integral: float,
-    inner_integral: float,
-    f: float,
-    g_inverse: float,
-    dt: float,
-) -> tuple[float, float, float, float, float, float, float]:
-    """Eqs (16)-(23) with derived signs on one channel: (control, s_inner, s_outer,
-    equivalent, switching, ∫e increment e·dt, ∫e_v increment e_v·dt)."""
-    surface_outer = error + c_outer * integral
-    desired_rate = target_rate + c_outer * error + k_outer * saturate(surface_outer)
-    # e_v = u_outer − Ẋ; rate_error holds Ẋ_d − Ẋ, so Ẋ = Ẋ_d − rate_error.
-    velocity_error = desired_rate - (target_rate - rate_error)
-    surface_inner = velocity_error + c_inner * inner_integral
-    equivalent = g_inverse * (c_inner * velocity_error - f)
-    switching = k_inner * saturate(surface_inner)
-    return (
-        equivalent + switching,
-        surface_inner,
-        surface_outer,
-        equivalent,
-        switching,
-        error * dt,
-        velocity_error * dt,
-    )
+    """``angle`` wrapped to (−π, π]."""
+    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
 
 
 @kernel
@@ -212,41 +118,39 @@ def model_terms_one(
     state: FloatArray, model: FloatArray, f_out: FloatArray, g_inverse_out: FloatArray
 ) -> None:
     """f̃(X) (4,) and g(X)⁻¹ (4,) of the controllers' model at ``state``."""
-    _, cos_roll = sincos(state[S_ROLL])
-    _, cos_pitch = sincos(state[S_PITCH])
-    terms = model_terms(
-        cos_roll,
-        cos_pitch,
-        state[S_ROLL_RATE],
-        state[S_PITCH_RATE],
-        state[S_YAW_RATE],
-        model[M_MASS],
-        model[M_GRAVITY],
-        model[M_INERTIA_X],
-        model[M_INERTIA_Y],
-        model[M_INERTIA_Z],
-        model[M_ARM_LENGTH],
-    )
-    for i in range(CHANNEL_COUNT):
-        f_out[i] = terms[i]
-        g_inverse_out[i] = terms[CHANNEL_COUNT + i]
+    ix = model[M_INERTIA_X]
+    iy = model[M_INERTIA_Y]
+    iz = model[M_INERTIA_Z]
+    p = state[S_ROLL_RATE]
+    q = state[S_PITCH_RATE]
+    r = state[S_YAW_RATE]
+    f_out[0] = -model[M_GRAVITY]
+    f_out[1] = (iy - iz) / ix * q * r
+    f_out[2] = (iz - ix) / iy * p * r
+    f_out[3] = (ix - iy) / iz * p * q
+    g_inverse_out[0] = model[M_MASS] / (math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]))
+    g_inverse_out[1] = ix / model[M_ARM_LENGTH]
+    g_inverse_out[2] = iy / model[M_ARM_LENGTH]
+    g_inverse_out[3] = iz
 
 
 @kernel
-def tracking_errors(
-    state: FloatArray, target: FloatArray, target_rate: FloatArray
-) -> tuple[float, float, float, float, float, float, float, float]:
-    """e = X_d − X (4) and ė = Ẋ_d − Ẋ (4) over [z, φ, θ, ψ] of one row; yaw wrapped."""
-    return (
-        target[0] - state[S_Z],
-        target[1] - state[S_ROLL],
-        target[2] - state[S_PITCH],
-        wrap_angle(target[3] - state[S_YAW]),
-        target_rate[0] - state[S_VZ],
-        target_rate[1] - state[S_ROLL_RATE],
-        target_rate[2] - state[S_PITCH_RATE],
-        target_rate[3] - state[S_YAW_RATE],
-    )
+def tracking_errors_one(
+    state: FloatArray,
+    target: FloatArray,
+    target_rate: FloatArray,
+    error_out: FloatArray,
+    rate_error_out: FloatArray,
+) -> None:
+    """e = X_d − X and ė = Ẋ_d − Ẋ over [z, φ, θ, ψ]; yaw wrapped."""
+    error_out[0] = target[0] - state[S_Z]
+    error_out[1] = target[1] - state[S_ROLL]
+    error_out[2] = target[2] - state[S_PITCH]
+    error_out[3] = wrap_angle(target[3] - state[S_YAW])
+    rate_error_out[0] = target_rate[0] - state[S_VZ]
+    rate_error_out[1] = target_rate[1] - state[S_ROLL_RATE]
+    rate_error_out[2] = target_rate[2] - state[S_PITCH_RATE]
+    rate_error_out[3] = target_rate[3] - state[S_YAW_RATE]
 
 
 @kernel
@@ -261,36 +165,30 @@ def regular_smc_one(
     controls_out: FloatArray,
     diagnostics_out: FloatArray,
     increment_out: FloatArray,
+    scratch: FloatArray,
 ) -> None:
     """Eq. (15) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
 
     Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
     what this tick adds to it (e·dt), which the caller applies (see ``control``'s
-    anti-windup): row 0 for ∫e, row 1 for ∫e_v, both (2, 4).
+    anti-windup): row 0 for ∫e, row 1 for ∫e_v, both (2, 4). ``scratch`` is (4, 4).
     """
-    f = np.empty(CHANNEL_COUNT)
-    g_inverse = np.empty(CHANNEL_COUNT)
+    f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
     model_terms_one(state, model, f, g_inverse)
-    errors = tracking_errors(state, target, target_rate)
+    tracking_errors_one(state, target, target_rate, error, rate_error)
     for i in range(CHANNEL_COUNT):
-        law = regular_law(
-            errors[i],
-            errors[CHANNEL_COUNT + i],
-            gains[G_C + i],
-            gains[G_K + i],
-            gains[G_KI + i],
-            memory[MEMORY_INTEGRAL + i],
-            f[i],
-            g_inverse[i],
-            dt,
-        )
-        controls_out[i] = law[0]
-        diagnostics_out[D_SURFACE + i] = law[1]
+        c = gains[G_C + i]
+        surface = rate_error[i] + c * error[i]
+        equivalent = g_inverse[i] * (c * rate_error[i] - f[i])
+        switching = gains[G_K + i] * saturate(surface)
+        integral = gains[G_KI + i] * memory[MEMORY_INTEGRAL + i]
+        controls_out[i] = equivalent + switching + integral
+        diagnostics_out[D_SURFACE + i] = surface
         diagnostics_out[D_SURFACE_OUTER + i] = 0.0
-        diagnostics_out[D_EQUIVALENT + i] = law[2]
-        diagnostics_out[D_SWITCHING + i] = law[3]
-        diagnostics_out[D_INTEGRAL + i] = law[4]
-        increment_out[0, i] = law[5]
+        diagnostics_out[D_EQUIVALENT + i] = equivalent
+        diagnostics_out[D_SWITCHING + i] = switching
+        diagnostics_out[D_INTEGRAL + i] = integral
+        increment_out[0, i] = error[i] * dt
         increment_out[1, i] = 0.0
 
 
@@ -306,36 +204,33 @@ def cascaded_smc_one(
     controls_out: FloatArray,
     diagnostics_out: FloatArray,
     increment_out: FloatArray,
+    scratch: FloatArray,
 ) -> None:
     """Eqs (16)-(23) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
 
     Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
-    what this tick adds to it: row 0 e·dt, row 1 e_v·dt, (2, 4).
+    what this tick adds to it: row 0 e·dt, row 1 e_v·dt, (2, 4). ``scratch`` is (4, 4).
     """
-    f = np.empty(CHANNEL_COUNT)
-    g_inverse = np.empty(CHANNEL_COUNT)
+    f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
     model_terms_one(state, model, f, g_inverse)
-    errors = tracking_errors(state, target, target_rate)
+    tracking_errors_one(state, target, target_rate, error, rate_error)
     for i in range(CHANNEL_COUNT):
-        law = cascaded_law(
-            errors[i],
-            errors[CHANNEL_COUNT + i],
-            target_rate[i],
-            gains[G_C_OUTER + i],
-            gains[G_K_OUTER + i],
-            gains[G_C_INNER + i],
-            gains[G_K_INNER + i],
-            memory[MEMORY_INTEGRAL + i],
-            memory[MEMORY_INNER_INTEGRAL + i],
-            f[i],
-            g_inverse[i],
-            dt,
+        c_outer = gains[G_C_OUTER + i]
+        c_inner = gains[G_C_INNER + i]
+        surface_outer = error[i] + c_outer * memory[MEMORY_INTEGRAL + i]
+        desired_rate = (
+            target_rate[i] + c_outer * error[i] + gains[G_K_OUTER + i] * saturate(surface_outer)
         )
-        controls_out[i] = law[0]
-        diagnostics_out[D_SURFACE + i] = law[1]
-        diagnostics_out[D_SURFACE_OUTER + i] = law[2]
-        diagnostics_out[D_EQUIVALENT + i] = law[3]
-        diagnostics_out[D_SWITCHING + i] = law[4]
+        # e_v = u_outer − Ẋ; rate_error holds Ẋ_d − Ẋ, so Ẋ = Ẋ_d − rate_error.
+        velocity_error = desired_rate - (target_rate[i] - rate_error[i])
+        surface_inner = velocity_error + c_inner * memory[MEMORY_INNER_INTEGRAL + i]
+        equivalent = g_inverse[i] * (c_inner * velocity_error - f[i])
+        switching = gains[G_K_INNER + i] * saturate(surface_inner)
+        controls_out[i] = equivalent + switching
+        diagnostics_out[D_SURFACE + i] = surface_inner
+        diagnostics_out[D_SURFACE_OUTER + i] = surface_outer
+        diagnostics_out[D_EQUIVALENT + i] = equivalent
+        diagnostics_out[D_SWITCHING + i] = switching
         diagnostics_out[D_INTEGRAL + i] = 0.0
-        increment_out[0, i] = law[5]
-        increment_out[1, i] = law[6]
+        increment_out[0, i] = error[i] * dt
+        increment_out[1, i] = velocity_error * dt

@@ -10,10 +10,10 @@ Must not import: ``firmware_sim.autopilot``.
 import numpy as np
 
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.dynamics import PLANT_BLOCK_SIZE, PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one, fault_vector
 from firmware_sim.core.model import QuadrotorModel
-from firmware_sim.core.state import VehicleState
+from firmware_sim.core.state import STATE_SIZE, VehicleState
 
 
 class PlantSimulator:
@@ -40,7 +40,7 @@ class PlantSimulator:
         self.step = 0
         self.output = np.zeros(PLANT_OUTPUT_SIZE)
         self._faults = fault_vector([])
-        self._scratch = np.empty(PLANT_BLOCK_SIZE)
+        self._scratch = np.empty((8, STATE_SIZE))
         self._active = np.zeros(ACTIVE_SIZE)
         self._warm_up()
 

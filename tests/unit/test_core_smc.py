@@ -104,7 +104,7 @@ def run_smc(
     function = smc.regular_smc_one if kind == "regular" else smc.cascaded_smc_one
     function(
         state, target, rate, SMC_GAINS, MODEL, DT, memory.copy(), controls, diagnostics,
-        np.empty((2, 4)),
+        np.empty((2, 4)), np.empty((4, 4)),
     )  # fmt: skip
     return controls, diagnostics
 
@@ -290,6 +290,7 @@ def test_regular_integrator_uses_memory_at_tick_start_then_advances() -> None:
     increment = np.empty((2, 4))
     smc.regular_smc_one(
         state, target, np.zeros(4), SMC_GAINS, MODEL, DT, memory, controls, d, increment,
+        np.empty((4, 4)),
     )  # fmt: skip
     advanced = memory + increment.ravel()
     ki = SMC_GAINS[smc.G_KI : smc.G_KI + 4]
