@@ -13,8 +13,8 @@ of the plant's own that a queue would have to wake:
 
 - in its own process (``plant-sim``) that is zenoh's receive thread: the command is read off
   the socket, integrated and answered on one thread, and the plant's only wake-up per tick is
-  the transport's own (``benchmarks/lockstep_speed`` measures what a queue and a second thread
-  cost);
+  the transport's own (``benchmarks/zenoh_roundtrip.py --waiters`` measures what a queue and a
+  second thread cost; the two-process helix went from 345.8 to 242.7 µs a tick);
 - hosted in the firmware's process (``firmware-sim --plant inproc``, ``local_only``), on the
   same zenoh session, that is the firmware's own thread: zenoh delivers a publication to a
   subscriber of the same session inside the ``put``, so the state of tick n+1 is queued for
