@@ -113,19 +113,14 @@ class VehicleProcess:
         self.process.wait()
 
 
-PLANT_PLACEMENTS = ("inproc", "process")
-"""``launch_vehicle``'s ``plant``: in the firmware's process (default), or a plant-sim child."""
-
-
 def launch_vehicle(
     params_file: Path, arguments: list[str] | None = None, *, plant: str = "inproc"
 ) -> VehicleProcess:
     """Start firmware-sim (lockstep, uncapped, unless ``arguments`` say otherwise) with its
-    plant placed as ``plant`` says, its parameters and mission persisted beside
-    ``params_file`` and its onboard logs in ``<params_file stem>-logs/`` beside it, on free
-    loopback ports."""
-    if plant not in PLANT_PLACEMENTS:
-        raise ValueError(f"plant must be one of {PLANT_PLACEMENTS}, got {plant!r}")
+    plant placed as ``plant`` says (``--plant``: "inproc" in its process, "process" a
+    plant-sim child; firmware-sim refuses another value, naming the allowed ones, in the
+    vehicle's log), its parameters and mission persisted beside ``params_file`` and its
+    onboard logs in ``<params_file stem>-logs/`` beside it, on free loopback ports."""
     tcp_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
     chosen = ["--plant", plant, *(arguments if arguments is not None else ["--lockstep"])]
     log_path = params_file.with_suffix(".log")
