@@ -1,6 +1,7 @@
-"""The envelope of ``gcs envelope`` against the firmware: plant and firmware as two processes
-over zenoh in lockstep, flown at the found magnitude (passes) and 1 % above it (fails), with
-the same metrics as the batched search to rounding: one code path for flight and search."""
+"""The envelope of ``gcs envelope`` against the firmware (``firmware-sim`` in lockstep, its
+plant in process over zenoh), flown at the found magnitude (passes) and 1 % above it (fails),
+with the same metrics as the batched search to rounding: one code path for flight and
+search."""
 
 from pathlib import Path
 
@@ -31,6 +32,7 @@ def firmware_metrics(processes: Processes, tmp_path: Path, name: str, loss: floa
             "--lockstep", "--trajectory", "helix", "--duration", f"{DURATION_S:g}",
             "--controller", "regular", "--gains", "table2",
             "--fault", f"motor2:speed:{loss!r}@20", "--out", str(out), "--vehicle", name,
+            "--plant", "inproc",
         ],
     )  # fmt: skip
     assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
