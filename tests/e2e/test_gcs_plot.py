@@ -58,7 +58,8 @@ def run_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
         result = run_firmware(
             processes,
             ["--lockstep", "--trajectory", "helix", "--duration", "12", "--fault",
-             "motor2:speed:0.4@6", "--out", str(out), "--log-dir", str(out.parent / "logs")],
+             "motor2:speed:0.4@6", "--out", str(out), "--log-dir", str(out.parent / "logs"),
+             "--plant", "inproc"],
         )  # fmt: skip
     finally:
         processes.stop_all()

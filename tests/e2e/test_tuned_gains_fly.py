@@ -1,8 +1,8 @@
-"""The tuner's result flies as reported: ``gcs tune`` writes a ``.parm``, ``firmware-sim`` (with
-its plant, over zenoh, in lockstep) flies the step test with that file, and the fitness of the
-flight (eqs 24-25 from the run file's metrics) equals the one in the tuner's report to 1e-9:
-same kernels, same float32-rounded gains, same ticks. Tuned under the paper's motor-1 fault of
-section 5.2, flown with it.
+"""The tuner's result flies as reported: ``gcs tune`` writes a ``.parm``, ``firmware-sim``
+(its plant in process, over zenoh, in lockstep) flies the step test with that file, and the
+fitness of the flight (eqs 24-25 from the run file's metrics) equals the one in the tuner's
+report to 1e-9: same kernels, same float32-rounded gains, same ticks. Tuned under the paper's
+motor-1 fault of section 5.2, flown with it.
 """
 
 import json
@@ -43,7 +43,7 @@ def test_the_tuned_parm_flies_the_reported_fitness(
         processes,
         [
             "--lockstep", "--trajectory", "attitude-step", "--duration", str(DURATION_S),
-            "--params-file", str(parm), "--fault", FAULT, "--out", str(run),
+            "--params-file", str(parm), "--fault", FAULT, "--out", str(run), "--plant", "inproc",
         ],
     )  # fmt: skip
     assert flown.returncode == 0, flown.stderr
