@@ -82,13 +82,7 @@ from gcs_tools.framing import FrameReader
 from gcs_tools.logs import LogEntry
 from gcs_tools.missions import CMD_WAYPOINT, FRAME_GLOBAL, Mission, Waypoint
 from gcs_tools.tlog import TlogWriter, open_tlog
-
-# Re-exported: the client's names, shared with the gcs parser, which must not import pymavlink.
-from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S as DEFAULT_TIMEOUT_S
-from gcs_tools.vocabulary import FAULT_KINDS as FAULT_KINDS
-from gcs_tools.vocabulary import MODES as MODES
-from gcs_tools.vocabulary import MOTOR_COUNT as MOTOR_COUNT
-from gcs_tools.vocabulary import check_url as check_url
+from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S, FAULT_KINDS, MODES, MOTOR_COUNT, check_url
 
 Message: TypeAlias = Any
 """A pymavlink message object (pymavlink ships no type information)."""

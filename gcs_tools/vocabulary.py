@@ -2,7 +2,7 @@
 motors, fault kinds, link URLs, the default timeout.
 
 They live here, apart from :mod:`gcs_tools.client`, so that ``gcs`` can build its argument
-parser (``gcs --help``, option checks) without importing pymavlink; the client re-exports them.
+parser (``gcs --help``, option checks) without importing pymavlink; this is their one home.
 
 Must not import: anything of the project but ``gcs_tools.errors``; no third-party package.
 """

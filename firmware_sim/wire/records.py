@@ -270,7 +270,7 @@ class PlantState(Record):
                 (self.supply_drop,),
             )
         )
-        return (values.tobytes(), _U32_PAIR.pack(_FLAG0 if self.on_ground else 0, 0))
+        return _plant_state_body_bytes(values, self.on_ground)
 
     @classmethod
     def _from_payload(cls, key: str, payload: bytes) -> "PlantState":
@@ -299,6 +299,10 @@ each), supply_drop. The control loop moves the state as these 29 values, in one 
 (``encode_plant_state``, ``decode_plant_state``), not as ten fields."""
 
 
+def _plant_state_body_bytes(values: FloatArray, on_ground: bool) -> tuple[bytes, bytes]:
+    return values.astype(_F64, copy=False).tobytes(), _U32_PAIR.pack(_FLAG0 if on_ground else 0, 0)
+
+
 def _plant_state_body(payload: bytes) -> tuple[FloatArray, bool]:
     flags, _reserved = _U32_PAIR.unpack_from(payload, 256)
     return np.frombuffer(payload, _F64, PLANT_STATE_FLOATS, HEADER_SIZE), bool(flags & _FLAG0)
@@ -315,11 +319,7 @@ def encode_plant_state(values: FloatArray, on_ground: bool, frame: int, time_us:
             f"PlantState body must be {PLANT_STATE_FLOATS} floats, got shape {values.shape}"
         )
     return b"".join(
-        (
-            _header(PlantState, frame, time_us),
-            values.astype(_F64, copy=False).tobytes(),
-            _U32_PAIR.pack(_FLAG0 if on_ground else 0, 0),
-        )
+        (_header(PlantState, frame, time_us), *_plant_state_body_bytes(values, on_ground))
     )
 
 

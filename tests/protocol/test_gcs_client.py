@@ -26,7 +26,7 @@ import pytest
 from pymavlink import mavutil
 
 from firmware_sim.parameters import PARAMETERS, read_parm
-from gcs_tools.client import FORCE_ARM, MODES, POSITION_ONLY, Vehicle, float32, same_float32
+from gcs_tools.client import FORCE_ARM, POSITION_ONLY, Vehicle, float32, same_float32
 from gcs_tools.errors import (
     CommandRefusedError,
     GcsConnectionError,
@@ -36,6 +36,7 @@ from gcs_tools.errors import (
     ParameterNotFoundError,
     ParameterRejectedError,
 )
+from gcs_tools.vocabulary import MODES
 from tests.support import (
     REPO_ROOT,
     Processes,
