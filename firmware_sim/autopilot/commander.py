@@ -96,6 +96,9 @@ class Commander:
         self._gcs_failsafe = False
         self._mission_landing = False
         self._mission_return = False
+        self.reboot_requested = False
+        """Set by an accepted reboot: the flight loop ends after this tick and the autopilot
+        boots again in place (``firmware_sim.autopilot.main``)."""
 
     # -- VehicleControl ---------------------------------------------------------------------
 
@@ -133,6 +136,13 @@ class Commander:
         if not self.landed and not force:
             return Outcome(mavlink.RESULT_DENIED, "Disarm refused: flying (force: 21196)")
         self._disarm("Disarming motors")
+        return Outcome(mavlink.RESULT_ACCEPTED)
+
+    def reboot(self, force: bool) -> Outcome:
+        if self.armed and not force:
+            return Outcome(mavlink.RESULT_DENIED, "Reboot refused: armed (disarm first)")
+        self.reboot_requested = True
+        self._say(mavlink.SEVERITY_INFO, "Rebooting" + (" (forced, armed)" if self.armed else ""))
         return Outcome(mavlink.RESULT_ACCEPTED)
 
     def set_mode(self, mode: int) -> Outcome:

@@ -60,6 +60,9 @@ class ScriptedControl:
     def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome | LaterOutcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
+    def reboot(self, force: bool) -> Outcome:
+        return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
+
     def plant_link(self, connected: bool) -> None:
         self.plant_connected = connected
 

@@ -22,6 +22,7 @@ import math
 import subprocess
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,7 @@ from firmware_sim.core.sim import (
     MT_UPRIGHT,
 )
 from firmware_sim.mavlink.frames import Home
-from firmware_sim.mavlink.interface import MODE_NAMES
+from firmware_sim.mavlink.interface import MODE_NAMES, SEVERITY_WARNING
 from firmware_sim.mavlink.link import MavlinkLinks
 from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
@@ -76,6 +77,7 @@ from firmware_sim.parameters.parm import read_parm
 from firmware_sim.parameters.store import ParameterStore
 from firmware_sim.plant.hosted import HostedPlant
 from firmware_sim.wire import transport
+from firmware_sim.wire.records import PlantInfo
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
@@ -294,11 +296,17 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
         )
 
 
+def _parameters_file(arguments: argparse.Namespace) -> Path:
+    """Where an interactive vehicle's parameters persist."""
+    path: Path = arguments.params_file or Path("logs") / f"params-{arguments.vehicle}.parm"
+    return path
+
+
 def _store(arguments: argparse.Namespace) -> ParameterStore:
-    """The parameter store: persisted for an interactive vehicle; for a scripted flight the
-    defaults with the chosen gain table on top, or the values of ``--params-file`` (e.g. a
-    ``gcs tune`` result) when no table is named, not persisted (a run must not change the next
-    one, nor the file)."""
+    """The parameter store: persisted for an interactive vehicle (read from its file at every
+    boot); for a scripted flight the defaults with the chosen gain table on top, or the values
+    of ``--params-file`` (e.g. a ``gcs tune`` result) when no table is named, not persisted (a
+    run must not change the next one, nor the file)."""
     if arguments.trajectory != "none":
         store = ParameterStore(PARAMETERS, None)
         if arguments.params_file is not None and arguments.gains is None:
@@ -316,10 +324,7 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
         for name, value in parameter_values(gains).items():
             store.set(name, value)
         return store
-    path = arguments.params_file or Path("logs") / f"params-{arguments.vehicle}.parm"
-    if arguments.wipe_params:
-        path.unlink(missing_ok=True)
-    store = ParameterStore(PARAMETERS, path)
+    store = ParameterStore(PARAMETERS, _parameters_file(arguments))
     for warning in store.load_warnings:
         log.warning("%s", warning)
     return store
@@ -329,11 +334,16 @@ def _mission_file(arguments: argparse.Namespace) -> Path | None:
     """Where the mission persists: beside the parameters; a scripted flight keeps none."""
     if arguments.trajectory != "none":
         return None
-    parameters = arguments.params_file or Path("logs") / f"params-{arguments.vehicle}.parm"
-    path = parameters.with_name(f"mission-{arguments.vehicle}.json")
-    if arguments.wipe_params:
-        path.unlink(missing_ok=True)
-    return path
+    return _parameters_file(arguments).with_name(f"mission-{arguments.vehicle}.json")
+
+
+def _wipe(arguments: argparse.Namespace) -> None:
+    """``--wipe-params``: the parameter and mission files go, once, before the first boot."""
+    if arguments.wipe_params and arguments.trajectory == "none":
+        _parameters_file(arguments).unlink(missing_ok=True)
+        mission = _mission_file(arguments)
+        if mission is not None:
+            mission.unlink(missing_ok=True)
 
 
 def _mission_keeper(
@@ -393,6 +403,156 @@ def _onboard_logger(
     return logger
 
 
+def _home(store: ParameterStore) -> tuple[float, float, float]:
+    """Home (latitude °, longitude °, altitude m AMSL) from HOME_*."""
+    return (
+        float(store.get("HOME_LAT")), float(store.get("HOME_LON")), float(store.get("HOME_ALT")),
+    )  # fmt: skip
+
+
+@dataclass
+class Boot:
+    """What one boot of the autopilot owns. A reboot in place (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
+    drops it and builds the next from the files, exactly as the first was built; the zenoh
+    session, the plant and the MAVLink links (their sockets, peers and sequence numbers)
+    outlive it."""
+
+    store: ParameterStore
+    config: FlightConfig
+    vehicle: Commander | ScriptedControl
+    logger: OnboardLogger | None
+    server: MavlinkServer | None
+    recorder: RunRecorder | None
+    loop: FlightLoop
+
+    def reboot_requested(self) -> bool:
+        """Whether a ground station asked for a reboot that was accepted."""
+        return isinstance(self.vehicle, Commander) and self.vehicle.reboot_requested
+
+    def fly(self, stop: Callable[[], bool]) -> FlightSummary:
+        """Fly until ``stop()``, the end of the duration, or an accepted reboot."""
+        return self.loop.run(lambda: stop() or self.reboot_requested())
+
+    def shutdown(self) -> None:
+        """What the vehicle still has to say goes out (a reboot is accepted between ticks,
+        after the tick that would have sent its STATUSTEXT); pending parameter writes are
+        finished and applied (logged, broadcast) while the logger and the links are still
+        open; then the log is closed."""
+        if self.server is not None:
+            for severity, text in self.vehicle.messages:
+                self.server.statustext(severity, text)
+        self.vehicle.messages.clear()
+        self.store.close()
+        if self.logger is not None:
+            self.logger.stop()
+
+
+def _boot(
+    arguments: argparse.Namespace,
+    store: ParameterStore,
+    config: FlightConfig,
+    links: MavlinkLinks | None,
+    link: PlantLink,
+    start: tuple[float, float, float],
+    reference_kind: int | None,
+    reference_params: FloatArray,
+) -> Boot:
+    """Build one boot of the autopilot on the parameters in ``store`` (see :class:`Boot`)."""
+    home = _home(store)
+    home_world = np.asarray(start, dtype=np.float64)
+    logger = _onboard_logger(arguments, store, config, (home, home_world))
+    vehicle: Commander | ScriptedControl
+    source: SetpointSource
+    if reference_kind is None:
+        vehicle = Commander(store, home_world, Home(*home))
+        source = vehicle
+    else:
+        vehicle = ScriptedControl()
+        source = ScriptedReference(reference_kind, reference_params)
+    if logger is not None:
+        # Every log names its mode, also when no ground station link (which logs each
+        # change) is configured: log viewers draw the flight by mode.
+        logger.mode(vehicle.mode, MODE_NAMES.get(vehicle.mode, str(vehicle.mode)))
+    observer = None
+    server = None
+    if links is not None:
+        system_id = int(store.get("SYSID_THISMAV"))
+        links.system_id = system_id
+        mission_file = _mission_file(arguments)
+        server = MavlinkServer(
+            links,
+            store,
+            vehicle,
+            system_id,
+            __version__,
+            on_mission_change=_mission_keeper(vehicle, mission_file),
+            log_storage=logger.directory if logger is not None else None,
+        )
+        server.missions.home = MissionItem(
+            command=NAV_WAYPOINT, frame=MAV_FRAME_GLOBAL, x=home[0], y=home[1], z=home[2]
+        )
+        if isinstance(vehicle, Commander) and mission_file is not None:
+            items, warning = load_mission(mission_file)
+            if warning:
+                log.warning("%s", warning)
+            server.missions.load(items)
+            vehicle.mission = items
+            vehicle.mission_report = MissionEvents(server, vehicle, logger)
+        observer = GroundStations(server, vehicle, home, home_world, logger)
+    recorder = RunRecorder() if arguments.out is not None else None
+    loop = FlightLoop(config, link, store, source, observer, recorder, logger, idle=server)
+    return Boot(store, config, vehicle, logger, server, recorder, loop)
+
+
+def _reboot_config(
+    arguments: argparse.Namespace, store: ParameterStore, info: PlantInfo, spent_s: float
+) -> tuple[FlightConfig, str | None]:
+    """The flight configuration of a boot after a reboot in place, and a warning if the
+    parameters ask for rates the running plant does not have (they need the processes to be
+    started again; a reboot keeps the plant's). ``--duration`` bounds the whole run, so a
+    later boot gets what the earlier ones left of it."""
+    config = _flight_config(arguments, store)
+    warning = None
+    if (config.loop_rate_hz, config.sim_rate_hz) != (info.loop_rate_hz, info.sim_rate_hz):
+        warning = (
+            f"LOOP_RATE_HZ {config.loop_rate_hz} and SIM_RATE_HZ {config.sim_rate_hz} take "
+            f"effect when the plant starts again; it runs at {info.loop_rate_hz} and "
+            f"{info.sim_rate_hz} Hz"
+        )
+        config = replace(config, loop_rate_hz=info.loop_rate_hz, sim_rate_hz=info.sim_rate_hz)
+    if config.duration_s is not None:
+        config = replace(config, duration_s=max(0.0, config.duration_s - spent_s))
+    return config, warning
+
+
+def _boot_run_file(out: Path, boot_number: int) -> Path:
+    """Where the run file of boot ``boot_number`` (1-based) goes once a later boot began:
+    ``run.npz`` → ``run.boot1.npz``; the last boot's is ``--out`` itself."""
+    return out.with_name(f"{out.stem}.boot{boot_number}{out.suffix}")
+
+
+def _save_run(
+    path: Path, boot: Boot, summary: FlightSummary, arguments: argparse.Namespace
+) -> None:
+    assert boot.recorder is not None
+    config = boot.config
+    boot.recorder.save(
+        path,
+        summary.metrics,
+        {
+            "version": __version__,
+            "parameters": dict(boot.store.snapshot()),
+            "faults": list(arguments.fault),
+            "trajectory": arguments.trajectory,
+            "loop_rate_hz": config.loop_rate_hz,
+            "sim_rate_hz": config.sim_rate_hz,
+            "lockstep": config.lockstep,
+            "settle_s": config.settle_s,
+        },
+    )
+    print(f"run file: {path}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Exit status 0 after a flight, 1 when the plant or a link failed, 2 on a bad option."""
     parser = build_parser()
@@ -404,14 +564,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--no-plant uses a plant started elsewhere; it cannot go with --plant inproc")
     try:
         kind, params, start = _reference(arguments)
+        _wipe(arguments)
         store = _store(arguments)
         config = _flight_config(arguments, store)
         specs = arguments.mavlink if arguments.mavlink is not None else list(DEFAULT_MAVLINK)
         specs = [] if specs == ["none"] else specs
-        home = (
-            float(store.get("HOME_LAT")), float(store.get("HOME_LON")),
-            float(store.get("HOME_ALT")),
-        )  # fmt: skip
     except ConfigError as error:
         parser.error(str(error))
     listen = arguments.zenoh_listen if arguments.zenoh_listen is not None else [DEFAULT_LISTEN]
@@ -423,53 +580,17 @@ def main(argv: list[str] | None = None) -> int:
     plant: subprocess.Popen[bytes] | None = None
     hosted: HostedPlant | None = None
     links: MavlinkLinks | None = None
-    logger: OnboardLogger | None = None
+    boot: Boot | None = None
     try:
         session = transport.open_session(listen, connect, arguments.zenoh_config)
     except FcsimError as error:
+        store.close()
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 2
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
-        logger = _onboard_logger(arguments, store, config, (home, np.asarray(start)))
-        home_world = np.asarray(start, dtype=np.float64)
-        vehicle: Commander | ScriptedControl
-        source: SetpointSource
-        if kind is None:
-            vehicle = Commander(store, home_world, Home(*home))
-            source = vehicle
-        else:
-            vehicle = ScriptedControl()
-            source = ScriptedReference(kind, params)
-        if logger is not None:
-            # Every log names its mode, also when no ground station link (which logs each
-            # change) is configured: log viewers draw the flight by mode.
-            logger.mode(vehicle.mode, MODE_NAMES.get(vehicle.mode, str(vehicle.mode)))
-        observer = None
-        server = None
         if specs:
             links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")))
-            mission_file = _mission_file(arguments)
-            server = MavlinkServer(
-                links,
-                store,
-                vehicle,
-                int(store.get("SYSID_THISMAV")),
-                __version__,
-                on_mission_change=_mission_keeper(vehicle, mission_file),
-                log_storage=logger.directory if logger is not None else None,
-            )
-            server.missions.home = MissionItem(
-                command=NAV_WAYPOINT, frame=MAV_FRAME_GLOBAL, x=home[0], y=home[1], z=home[2]
-            )
-            if isinstance(vehicle, Commander) and mission_file is not None:
-                items, warning = load_mission(mission_file)
-                if warning:
-                    log.warning("%s", warning)
-                server.missions.load(items)
-                vehicle.mission = items
-                vehicle.mission_report = MissionEvents(server, vehicle, logger)
-            observer = GroundStations(server, vehicle, home, home_world, logger)
         if arguments.plant == "inproc":
             hosted = HostedPlant(
                 session,
@@ -491,6 +612,8 @@ def main(argv: list[str] | None = None) -> int:
                     "--log-level", arguments.log_level,
                 ]
             )  # fmt: skip
+        # The first boot is built while a plant process starts (its kernels warm up meanwhile).
+        boot = _boot(arguments, store, config, links, link, start, kind, params)
         info = link.wait_for_plant(arguments.startup_timeout)
         if bool(info.lockstep) != config.lockstep or info.loop_rate_hz != config.loop_rate_hz:
             raise ConfigError(
@@ -498,40 +621,46 @@ def main(argv: list[str] | None = None) -> int:
                 f"{info.loop_rate_hz} Hz, this firmware "
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
             )
-        recorder = RunRecorder() if arguments.out is not None else None
-        loop = FlightLoop(config, link, store, source, observer, recorder, logger, idle=server)
-        if not config.lockstep:
-            # Realtime: the parameter file is written off the loop's thread (a write is longer
-            # than a tick). Lockstep keeps writing on the loop's thread, so that a change's tick
-            # depends on simulated time only (DESIGN.md "Two clocks").
-            store.start_writer()
-        summary = loop.run(stop)
-        _print_summary(summary, config, scripted=kind is not None)
-        if recorder is not None and arguments.out is not None:
-            recorder.save(
-                arguments.out,
-                summary.metrics,
-                {
-                    "version": __version__,
-                    "parameters": dict(store.snapshot()),
-                    "faults": list(arguments.fault),
-                    "trajectory": arguments.trajectory,
-                    "loop_rate_hz": config.loop_rate_hz,
-                    "sim_rate_hz": config.sim_rate_hz,
-                    "lockstep": config.lockstep,
-                    "settle_s": config.settle_s,
-                },
-            )
-            print(f"run file: {arguments.out}")
+        boots = 1
+        spent_s = 0.0
+        while True:
+            if not config.lockstep:
+                # Realtime: the parameter file is written off the loop's thread (a write is
+                # longer than a tick). Lockstep keeps writing on the loop's thread, so that a
+                # change's tick depends on simulated time only (DESIGN.md "Two clocks").
+                boot.store.start_writer()
+            current = boot
+            summary = current.fly(stop)
+            if stop() or not current.reboot_requested():
+                break
+            # Reboot in place: the boot that ends keeps its run file beside --out, its log
+            # is closed, the plant starts a new flight, and the next boot reads the files.
+            spent_s += summary.ticks / config.loop_rate_hz if config.lockstep else summary.wall_s
+            if arguments.out is not None:
+                _save_run(_boot_run_file(arguments.out, boots), current, summary, arguments)
+            current.shutdown()
+            boot = None
+            link.reset_plant()
+            store = _store(arguments)
+            config, warning = _reboot_config(arguments, store, info, spent_s)
+            boot = _boot(arguments, store, config, links, link, start, kind, params)
+            boots += 1
+            log.info("rebooted in place (boot %d)", boots)
+            if warning is not None:
+                log.warning("%s", warning)
+                if isinstance(boot.vehicle, Commander):
+                    boot.vehicle.messages.append((SEVERITY_WARNING, warning))
+        _print_summary(summary, boot.config, scripted=kind is not None)
+        if arguments.out is not None:
+            _save_run(arguments.out, boot, summary, arguments)
     except FcsimError as error:
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 1
     finally:
-        # Pending parameter writes first: finished and applied (logged, broadcast) while the
-        # logger and the links are still open.
-        store.close()
-        if logger is not None:
-            logger.stop()
+        if boot is not None:
+            boot.shutdown()
+        else:
+            store.close()
         link.close()
         if links is not None:
             links.close()

@@ -1,7 +1,9 @@
 """The firmware's side of the zenoh contract with the plant.
 
 It finds the plant (a query on its info key, retried until it answers), hands it the fault
-schedule (a query on the fault key, answered with the schedule as applied), publishes motor
+schedule (a query on the fault key, answered with the schedule as applied), starts a new
+flight after a reboot in place (a query on the reset key, answered once the plant is back at
+rest at its initial pose with its clock at zero), publishes motor
 commands and receives plant states: in lockstep the answer to one tick, with a wall-clock
 timeout that names the key; in realtime the newest state, without waiting.
 
@@ -56,10 +58,12 @@ class PlantLink:
         self.motors_key = keys.motors_key(vehicle)
         self.fault_key = keys.fault_key(vehicle)
         self.info_key = keys.info_key(vehicle)
+        self.reset_key = keys.reset_key(vehicle)
         self.info: records.PlantInfo | None = None
         self._inbox = Inbox(session, self.state_key)
         self._motors = Outbox(session, self.motors_key, lockstep=lockstep)
         self._fault_sequence = 0
+        self._reset_sequence = 0
 
     def close(self) -> None:
         """Undeclare everything this link declared (the session stays open)."""
@@ -101,6 +105,22 @@ class PlantLink:
             )
         _, applied = records.decode(self.fault_key, reply, records.FaultCommand)
         return applied
+
+    def reset_plant(self, timeout_s: float = 2.0) -> None:
+        """Start a new flight: the plant at rest at its initial pose, its clock at zero.
+
+        States the plant published before the reset are dropped, so the next one read is of
+        the new flight."""
+        self._reset_sequence += 1
+        payload = records.encode(records.ResetCommand(self._reset_sequence), 0, 0)
+        reply = self._query_until(self.reset_key, payload, timeout_s)
+        if reply is None:
+            raise PlantTimeoutError(
+                f"{self.reset_key}: the plant did not acknowledge reset {self._reset_sequence} "
+                f"within {timeout_s:g} s (a plant older than this firmware?)"
+            )
+        records.decode(self.reset_key, reply, records.ResetCommand)
+        self._inbox.latest()
 
     def send_motors(self, frame: int, time_us: int, speeds: FloatArray, armed: bool) -> None:
         """Publish the motor command of tick ``frame`` at ``time_us``."""

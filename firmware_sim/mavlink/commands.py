@@ -37,6 +37,9 @@ FORCE_ARM = 2989
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that arms past the pre-arm checks (ArduPilot)."""
 FORCE_DISARM = 21196
 """param2 that disarms even in flight (ArduPilot)."""
+REBOOT_AUTOPILOT = (1, 3)
+"""param1 of MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN that reboots the autopilot; 3 (stay in the
+bootloader) reboots as 1 does, as in ArduPilot SITL, which has no bootloader either."""
 
 ACCEPTED = Outcome(mavlink.MAV_RESULT_ACCEPTED)
 POSITION_IGNORED = 0b111  # type_mask bits 0-2: x, y, z ignored
@@ -190,6 +193,20 @@ class CommandService:
     ) -> Outcome | LaterOutcome:
         return self.vehicle.inject_failure(round(p[0]), round(p[1]), round(p[2]))
 
+    def _reboot(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+        # params 2-4 address the onboard computer, cameras and gimbals (MAVSDK's reboot sets
+        # them all): not this component's business.
+        action = round(p[0])
+        if action == 0:
+            return ACCEPTED  # "do nothing for the autopilot"
+        if action in REBOOT_AUTOPILOT:
+            force = round(p[5]) == mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE
+            return self.vehicle.reboot(force=force)
+        return Outcome(
+            mavlink.MAV_RESULT_UNSUPPORTED,
+            f"reboot/shutdown action {p[0]} unsupported (1 reboots; stop the process to shut down)",
+        )
+
     _COMMANDS: ClassVar[
         dict[
             int,
@@ -210,6 +227,7 @@ class CommandService:
         mavlink.MAV_CMD_MISSION_START: _mission_start,
         mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
         mavlink.MAV_CMD_INJECT_FAILURE: _inject_failure,
+        mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: _reboot,
     }
     _NO_NAN: ClassVar[frozenset[int]] = frozenset(
         {
@@ -219,6 +237,7 @@ class CommandService:
             mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
             mavlink.MAV_CMD_PREFLIGHT_STORAGE,
+            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
         }
     )
 

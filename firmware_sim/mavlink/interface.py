@@ -153,6 +153,10 @@ class VehicleControl(Protocol):
         """MAV_CMD_INJECT_FAILURE: FAILURE_UNIT, FAILURE_TYPE, instance (0 = all); answered once
         the FLT_* parameters it sets are written."""
 
+    def reboot(self, force: bool) -> Outcome:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 1: reboot in place once this command is
+        answered; disarmed only unless ``force`` (param6 REBOOT_SHUTDOWN_CONDITIONS_FORCE)."""
+
 
 class ParameterSpec(Protocol):
     """What the parameter protocol needs of one declared parameter."""

@@ -24,7 +24,14 @@ of the plant's own that a queue would have to wake:
 
 Either way the records and keys are the same, so an observer on the zenoh network sees the
 same traffic whichever placement runs. A lock serialises commands in case zenoh ever delivers
-two at once (a user's ``ZENOH_RUNTIME`` with several receive threads).
+two at once (a user's ``ZENOH_RUNTIME`` with several receive threads), and serialises a reset
+with them and with the realtime loop's steps.
+
+**A new flight.** A firmware that reboots in place asks on ``fc/reset``
+(``records.ResetCommand``): the vehicle goes back to rest at its initial pose and the clock to
+zero, with the fault schedule kept (the firmware sends its own next, as at any start), and the
+answer goes out once that is done. In lockstep a motor command of tick 0 does the same; in
+realtime the loop restarts its wall-clock epoch and frame count at the reset.
 
 Must not import: ``firmware_sim.autopilot``.
 """
@@ -89,7 +96,10 @@ class PlantServer:
         self.frames_served = 0
         self._inbox: Inbox | None = None
         self._motors: zenoh.Subscriber[None] | None = None
-        self._lockstep_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._epoch = 0
+        """Resets so far; the realtime loop restarts its clock when this changes."""
+        self._epoch_started_ns = 0
         origin = zenoh.Locality.SESSION_LOCAL if local_only else zenoh.Locality.ANY
         if lockstep:
             # See the module docstring: the command is handled on the delivering thread.
@@ -101,6 +111,7 @@ class PlantServer:
         else:
             self._inbox = Inbox(session, self.motors_key, allowed_origin=origin)
         self._fault = session.declare_queryable(keys.fault_key(vehicle), self._answer_fault)
+        self._reset = session.declare_queryable(keys.reset_key(vehicle), self._answer_reset)
         # Declared last: a firmware that hears from the info queryable can rely on the rest.
         self._info = session.declare_queryable(keys.info_key(vehicle), self._answer_info)
 
@@ -109,7 +120,8 @@ class PlantServer:
         finishes first."""
         if self._motors is not None:
             undeclare(self._motors)
-        with self._lockstep_lock:  # no command is half handled once this is taken
+        undeclare(self._reset)
+        with self._lock:  # no command is half handled once this is taken
             pass
         if self._inbox is not None:
             self._inbox.close()
@@ -134,7 +146,7 @@ class PlantServer:
         if command is None:
             return
         header, speeds = command
-        with self._lockstep_lock:
+        with self._lock:
             if header.frame == 0:
                 self.simulator.reset()
             elif header.frame != self.frames_served:
@@ -152,6 +164,7 @@ class PlantServer:
 
     def _serve_realtime(self, should_stop: Callable[[], bool]) -> None:
         assert self._inbox is not None  # declared for realtime in __init__
+        epoch = self._epoch
         started_ns = time.monotonic_ns()
         next_ns = started_ns
         frame = 0
@@ -160,17 +173,22 @@ class PlantServer:
             delay = (next_ns - time.monotonic_ns()) / 1e9
             if delay > 0:
                 time.sleep(delay)
-            payload = self._inbox.latest()
-            if payload is not None:
-                command = self._decode_command(payload)
-                if command is not None:
-                    self._command[:] = command[1]
-            due = (time.monotonic_ns() - started_ns) * self.simulator.sim_rate_hz // 1_000_000_000
-            steps = int(due - self.simulator.step)
-            if steps > 0:
-                self.simulator.advance(self._command, steps)
-            frame += 1
-            self._publish(frame, self.simulator.time_us)
+            with self._lock:
+                if self._epoch != epoch:  # a reset: a new flight from time zero
+                    epoch = self._epoch
+                    started_ns = next_ns = self._epoch_started_ns
+                    frame = 0
+                payload = self._inbox.latest()
+                if payload is not None:
+                    command = self._decode_command(payload)
+                    if command is not None:
+                        self._command[:] = command[1]
+                due = (time.monotonic_ns() - started_ns) * self.simulator.sim_rate_hz
+                steps = int(due // 1_000_000_000 - self.simulator.step)
+                if steps > 0:
+                    self.simulator.advance(self._command, steps)
+                frame += 1
+                self._publish(frame, self.simulator.time_us)
 
     def _decode_command(
         self, payload: bytes
@@ -207,6 +225,26 @@ class PlantServer:
             attitude=self.simulator.initial[6:9].copy(),
         )
         query.reply(query.key_expr, records.encode(info, 0, self.simulator.time_us))
+
+    def _answer_reset(self, query: Any) -> None:
+        key = keys.reset_key(self.vehicle)
+        try:
+            if query.payload is None:
+                raise WireFormatError(f"{key}: a reset query needs a ResetCommand payload")
+            _, command = records.decode(key, bytes(query.payload.to_bytes()), records.ResetCommand)
+        except WireFormatError as error:
+            query.reply_err(str(error))
+            return
+        with self._lock:
+            self.simulator.reset()
+            self.frames_served = 0
+            self._command[:] = 0.0
+            if self._inbox is not None:
+                self._inbox.latest()  # a command of the flight before must not drive this one
+            self._epoch_started_ns = time.monotonic_ns()
+            self._epoch += 1
+        log.info("%s: reset %d: a new flight at rest at the initial pose", key, command.sequence)
+        query.reply(query.key_expr, records.encode(command, 0, 0))
 
     def _answer_fault(self, query: Any) -> None:
         key = keys.fault_key(self.vehicle)

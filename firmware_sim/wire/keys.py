@@ -31,12 +31,15 @@ class Producer(Enum):
 
 
 class Topic(Enum):
-    """The four keys of one vehicle; the value is (producer, topic chunk)."""
+    """The five keys of one vehicle; the value is (producer, topic chunk)."""
 
     MOTORS = (Producer.FIRMWARE, "motors")
     """Firmware -> plant: commanded motor speeds (``records.MotorCommand``)."""
     FAULT = (Producer.FIRMWARE, "fault")
     """Firmware -> plant: the fault schedule (``records.FaultCommand``)."""
+    RESET = (Producer.FIRMWARE, "reset")
+    """Firmware -> plant: start a new flight at rest at the initial pose, time zero
+    (``records.ResetCommand``; the firmware rebooted in place)."""
     STATE = (Producer.PLANT, "state")
     """Plant -> firmware: physical truth (``records.PlantState``)."""
     INFO = (Producer.PLANT, "info")
@@ -82,6 +85,11 @@ def motors_key(vehicle: str) -> str:
 def fault_key(vehicle: str) -> str:
     """``fcsim/v1/<vehicle>/fc/fault``: the fault schedule, written by the firmware."""
     return topic_key(vehicle, Topic.FAULT)
+
+
+def reset_key(vehicle: str) -> str:
+    """``fcsim/v1/<vehicle>/fc/reset``: a new flight for the plant, written by the firmware."""
+    return topic_key(vehicle, Topic.RESET)
 
 
 def state_key(vehicle: str) -> str:

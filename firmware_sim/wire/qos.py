@@ -50,6 +50,7 @@ QOS_TABLE: Final[Mapping[Topic, TopicQos]] = {
     Topic.MOTORS: TopicQos(_RELIABLE, zenoh.Priority.REAL_TIME, True, _BLOCK, _DROP),
     Topic.STATE: TopicQos(_RELIABLE, zenoh.Priority.REAL_TIME, True, _BLOCK, _DROP),
     Topic.FAULT: TopicQos(_RELIABLE, zenoh.Priority.INTERACTIVE_HIGH, True, _BLOCK, _BLOCK),
+    Topic.RESET: TopicQos(_RELIABLE, zenoh.Priority.INTERACTIVE_HIGH, True, _BLOCK, _BLOCK),
     Topic.INFO: TopicQos(_RELIABLE, zenoh.Priority.DATA, False, _BLOCK, _BLOCK),
 }
 """QoS of every topic; a test checks that each Topic has a row."""

@@ -6,7 +6,8 @@ Every message is one fixed-size little-endian record behind a 24-byte header::
     0       4s       magic b"FCSM"
     4       u8       major version (1): a different major is never decoded
     5       u8       minor version (0): a higher minor may append fields; read the known prefix
-    6       u16      kind (1 MotorCommand, 2 PlantState, 3 FaultCommand, 4 PlantInfo)
+    6       u16      kind (1 MotorCommand, 2 PlantState, 3 FaultCommand, 4 PlantInfo,
+                     5 ResetCommand)
     8       u64      frame counter of the producer (lockstep: the tick the record belongs to)
     16      u64      time_us, integer microseconds of the producer's clock (simulated in lockstep)
 
@@ -52,6 +53,7 @@ KIND_MOTOR_COMMAND: Final = 1
 KIND_PLANT_STATE: Final = 2
 KIND_FAULT_COMMAND: Final = 3
 KIND_PLANT_INFO: Final = 4
+KIND_RESET_COMMAND: Final = 5
 
 PLANT_VERSION_BYTES: Final = 16
 """Width of PlantInfo.plant_version on the wire (NUL-padded ASCII)."""
@@ -69,6 +71,7 @@ _U32_PAIR = struct.Struct("<II")  # flags word + reserved word
 _MC_BODY = struct.Struct("<4dII")  # MotorCommand: motor_speed, flags, reserved
 _FC_SEQ = struct.Struct("<II")  # FaultCommand: sequence, reserved
 _FC_TAIL = struct.Struct("<dq")  # FaultCommand: supply_drop, supply_drop_start_us
+_RC_BODY = struct.Struct("<II")  # ResetCommand: sequence, reserved
 _PI_HEAD = struct.Struct("<IIII16s")  # PlantInfo: sim, loop rates, flags, reserved, version
 
 
@@ -401,6 +404,37 @@ class FaultCommand(Record):
 
 
 @dataclass(frozen=True, eq=False)
+class ResetCommand(Record):
+    """Firmware -> plant, a query on ``fc/reset`` (kind 5, 32 bytes): start a new flight.
+
+    The firmware rebooted in place: the plant puts the vehicle back at rest at its initial
+    pose, restarts its clock at zero (frame 0) and answers with the same record once it has.
+    The fault schedule is kept; the rebooted firmware sends its own, as at any start. In
+    lockstep a motor command of tick 0 resets as well; realtime needs this record, since there
+    the plant's clock runs on its own.
+
+    Body: 24 ``sequence`` u32; 28 reserved u32.
+    """
+
+    KIND: ClassVar[int] = KIND_RESET_COMMAND
+    SIZE: ClassVar[int] = 32
+
+    sequence: int
+    """u32: number of this reset, one more per reboot, echoed in the answer."""
+
+    def __post_init__(self) -> None:
+        _scalar(self, "sequence", int)
+
+    def _encode_body(self) -> tuple[bytes, ...]:
+        return (_RC_BODY.pack(self.sequence, 0),)
+
+    @classmethod
+    def _from_payload(cls, key: str, payload: bytes) -> "ResetCommand":
+        sequence, _reserved = _RC_BODY.unpack_from(payload, HEADER_SIZE)
+        return _build(cls, {"sequence": sequence})
+
+
+@dataclass(frozen=True, eq=False)
 class PlantInfo(Record):
     """Plant -> anyone, on ``plant/info`` (kind 4, 104 bytes): how the plant runs.
 
@@ -479,7 +513,7 @@ class PlantInfo(Record):
 
 
 RECORD_TYPES: Final[Mapping[int, type[Record]]] = {
-    cls.KIND: cls for cls in (MotorCommand, PlantState, FaultCommand, PlantInfo)
+    cls.KIND: cls for cls in (MotorCommand, PlantState, FaultCommand, PlantInfo, ResetCommand)
 }
 """Record class by kind."""
 
@@ -488,6 +522,7 @@ TOPIC_RECORDS: Final[Mapping[Topic, type[Record]]] = {
     Topic.STATE: PlantState,
     Topic.FAULT: FaultCommand,
     Topic.INFO: PlantInfo,
+    Topic.RESET: ResetCommand,
 }
 """The record class each topic carries."""
 

@@ -23,6 +23,7 @@ from firmware_sim.wire.records import (
     PlantInfo,
     PlantState,
     Record,
+    ResetCommand,
     decode,
     decode_any,
     decode_header,
@@ -129,11 +130,19 @@ INFO_GOLDEN = bytes.fromhex(
     "0000000000000000 0000000000000000 000000000000f83f"  # attitude 0, 0, 1.5
 )
 
+RESET_GOLDEN = bytes.fromhex(
+    "4643534d 01 00 0500"  # magic, major 1, minor 0, kind 5
+    "0000000000000000"  # frame 0
+    "0000000000000000"  # time_us 0
+    "03000000 00000000"  # sequence 3, reserved
+)
+
 GOLDEN: list[tuple[Record, int, int, bytes]] = [
     (motor_command(), 1, 2500, MOTOR_GOLDEN),
     (plant_state(), 2, 5000, STATE_GOLDEN),
     (fault_command(), 3, 20_000_000, FAULT_GOLDEN),
     (plant_info(), 0, 0, INFO_GOLDEN),
+    (ResetCommand(sequence=3), 0, 0, RESET_GOLDEN),
 ]
 GOLDEN_IDS = [type(record).__name__ for record, *_ in GOLDEN]
 
@@ -165,7 +174,13 @@ def test_decode_golden_bytes_round_trips(record: Record, frame: int, time_us: in
 
 def test_record_sizes_and_kinds_are_the_documented_ones():
     assert HEADER_SIZE == 24
-    assert {kind: cls.SIZE for kind, cls in RECORD_TYPES.items()} == {1: 64, 2: 264, 3: 176, 4: 104}
+    assert {kind: cls.SIZE for kind, cls in RECORD_TYPES.items()} == {
+        1: 64,
+        2: 264,
+        3: 176,
+        4: 104,
+        5: 32,
+    }
     assert set(TOPIC_RECORDS.values()) == set(RECORD_TYPES.values())
 
 

@@ -1,0 +1,139 @@
+"""Reboot in place (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 1), driven by a pymavlink ground
+station: no process restarts, the link stays open and heartbeats go on, and the autopilot that
+comes back is the one a fresh start would give: ``time_boot_ms`` from 0, the default mode,
+parameters and mission as their files hold them, a new onboard log, the plant back on the
+ground at home. Armed, the reboot is DENIED unless param6 carries
+REBOOT_SHUTDOWN_CONDITIONS_FORCE (20190226, what MAVProxy's ``reboot force`` sends).
+
+Lockstep vehicles unless a test says otherwise; the realtime test flies both plant placements,
+because there the plant's clock runs on its own and is reset over zenoh (``fc/reset``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from tests.mavlink_client import ARMED, Gcs, home_item, item_position, waypoint
+from tests.support import Processes, VehicleProcess, start_vehicle
+
+pytestmark = pytest.mark.usefixtures("mavlink2_clients")
+
+REBOOT = mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+FORCE = mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE
+GUIDED, LOITER = 4, 5
+TAKEOFF_M = 1.0
+
+
+@pytest.fixture
+def gcs(vehicle: VehicleProcess) -> Any:
+    station = Gcs(vehicle, vehicle.tcp_url)
+    yield station
+    station.close()
+
+
+def boot_ms_after(gcs: Gcs, mark: int) -> list[int]:
+    """``time_boot_ms`` of the ATTITUDE messages read since ``mark``."""
+    return [int(m.time_boot_ms) for m in gcs.since(mark, "ATTITUDE")]
+
+
+def reboot(gcs: Gcs, *params: float) -> int:
+    """Reboot (accepted) and wait for the new boot's first ATTITUDE; the history mark taken
+    just before the command."""
+    mark = gcs.mark()
+    before = gcs.attitude_ms()
+    gcs.expect(mavlink.MAV_RESULT_ACCEPTED, REBOOT, 1, *params)
+    gcs.wait("an ATTITUDE of the new boot", "ATTITUDE", lambda m: m.time_boot_ms < before)
+    return mark
+
+
+def log_count(gcs: Gcs) -> int:
+    start = gcs.mark()
+    gcs.conn.mav.log_request_list_send(1, 1, 0, 0xFFFF)
+    entry = gcs.wait("a LOG_ENTRY", "LOG_ENTRY", since=start)
+    return int(entry.num_logs)
+
+
+def test_a_reboot_starts_a_fresh_boot_on_the_open_link(
+    vehicle: VehicleProcess, gcs: Gcs, tmp_path: Path
+) -> None:
+    home = gcs.home()
+    target = waypoint(home, 5.0, 0.0, 3.0)
+    gcs.upload([home_item(home), target])
+    gcs.set_param("SMC_PIT_K", 8.25)
+    gcs.set_mode(GUIDED)
+    logs_before = log_count(gcs)
+    gcs.wait("2 s of vehicle time", "ATTITUDE", lambda m: m.time_boot_ms >= 2000)
+    # A value written to the file behind the vehicle's back is what the next boot reads.
+    params_file = tmp_path / "vehicle.parm"
+    params_file.write_text(params_file.read_text() + "SMC_RLL_K 9.5\n")
+
+    mark = reboot(gcs)
+
+    after = boot_ms_after(gcs, mark)
+    restart = next(i for i in range(1, len(after)) if after[i] < after[i - 1])
+    assert after[restart] < 1000, f"time_boot_ms after the reboot: {after[restart:][:5]}"
+    assert after[restart:] == sorted(after[restart:])
+    assert gcs.since(mark, "STATUSTEXT") and "Rebooting" in gcs.texts
+    beat = gcs.wait("a heartbeat of the new boot", "HEARTBEAT", lambda m: True)
+    assert beat.custom_mode == LOITER, "the mode is the boot default again"
+    assert not beat.base_mode & ARMED
+    assert gcs.value("SMC_PIT_K") == pytest.approx(8.25)
+    assert gcs.value("SMC_RLL_K") == pytest.approx(9.5)
+    items = gcs.download()
+    assert len(items) == 2
+    assert item_position(items[1]) == pytest.approx((target.lat, target.lon, target.alt))
+    assert log_count(gcs) == logs_before + 1, "a new onboard log begins with the new boot"
+    assert vehicle.process.poll() is None
+    gcs.arm()  # ready to fly again
+
+
+def test_armed_the_reboot_is_denied_unless_forced(gcs: Gcs) -> None:
+    gcs.set_mode(GUIDED)
+    gcs.arm()
+    before = gcs.attitude_ms()
+    ack = gcs.expect(mavlink.MAV_RESULT_DENIED, REBOOT, 1)
+    assert ack.command == REBOOT
+    assert gcs.text_containing("Reboot refused")
+    assert gcs.attitude_ms() >= before, "no reboot happened"
+    assert gcs.armed()
+
+    reboot(gcs, 0, 0, 0, 0, FORCE)
+    assert not gcs.armed()
+
+
+def test_only_action_1_reboots(gcs: Gcs) -> None:
+    before = gcs.attitude_ms()
+    gcs.expect(mavlink.MAV_RESULT_ACCEPTED, REBOOT, 0)  # "do nothing" for the autopilot
+    gcs.expect(mavlink.MAV_RESULT_UNSUPPORTED, REBOOT, 2)  # shutdown: stop the process
+    assert gcs.attitude_ms() >= before, "neither rebooted"
+
+
+@pytest.mark.parametrize("plant", ["inproc", "process"])
+def test_a_realtime_reboot_puts_the_vehicle_back_on_the_ground_at_home(
+    processes: Processes, tmp_path: Path, plant: str
+) -> None:
+    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm", [], plant=plant)
+    gcs = Gcs(vehicle, vehicle.tcp_url)
+    try:
+        gcs.set_mode(GUIDED)
+        gcs.arm()
+        gcs.expect(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_CMD_NAV_TAKEOFF,
+                   0, 0, 0, 0, 0, 0, TAKEOFF_M)  # fmt: skip
+        gcs.wait("half the take-off height", "LOCAL_POSITION_NED",
+                 lambda m: -m.z > TAKEOFF_M / 2)  # fmt: skip
+
+        mark = reboot(gcs, 0, 0, 0, 0, FORCE)
+
+        first = gcs.wait("a position of the new boot", "LOCAL_POSITION_NED",
+                         lambda m: m.time_boot_ms < 1000, since=mark)  # fmt: skip
+        assert abs(first.z) < 0.05 and abs(first.x) < 0.05 and abs(first.y) < 0.05
+        later = gcs.wait("a position 1 s into the new boot", "LOCAL_POSITION_NED",
+                         lambda m: 1000 <= m.time_boot_ms < 5000)  # fmt: skip
+        assert abs(later.z) < 0.05 and abs(later.vz) < 0.05, "at rest on the ground"
+        assert not gcs.armed()
+    finally:
+        gcs.close()
