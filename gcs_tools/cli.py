@@ -198,6 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
     arm.add_argument("--force", action="store_true", help="skip the pre-arm checks (2989)")
     disarm = commands.add_parser("disarm", help="disarm the motors")
     disarm.add_argument("--force", action="store_true", help="even in flight (21196)")
+    reboot = commands.add_parser(
+        "reboot", help="reboot the autopilot in place (disarmed; the processes keep running)"
+    )
+    reboot.add_argument("--force", action="store_true", help="even armed (20190226)")
     mode = commands.add_parser("mode", help="switch flight mode: " + ", ".join(MODES))
     mode.add_argument("name", type=_mode, metavar="NAME")
     takeoff = commands.add_parser("takeoff", help="GUIDED, armed: climb to ALT m above home")

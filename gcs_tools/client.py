@@ -1060,6 +1060,28 @@ class Vehicle:
         )
         self.wait_disarmed(timeout)
 
+    def reboot(self, force: bool = False, timeout_s: float | None = None) -> Telemetry:
+        """Reboot the autopilot in place (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 1; ``force``:
+        even armed, param6 REBOOT_SHUTDOWN_CONDITIONS_FORCE); returns the first telemetry of
+        the new boot (its ``time_boot_ms`` starts again from 0). The connection stays open.
+
+        Raises CommandRefusedError (armed without ``force``), GcsTimeoutError."""
+        timeout = self._timeout(timeout_s)
+        # The vehicle time this boot has reached: the next boot's telemetry starts below it.
+        before = self.wait_for(
+            lambda t: t.time_boot_ms > 0, timeout, "telemetry with the vehicle's time"
+        ).time_boot_ms
+        self.command(
+            mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
+            (1.0, 0.0, 0.0, 0.0, 0.0,
+             float(mavlink2.REBOOT_SHUTDOWN_CONDITIONS_FORCE) if force else 0.0, 0.0),
+            "force-reboot" if force else "reboot",
+            timeout,
+        )  # fmt: skip
+        return self.wait_for(
+            lambda t: t.time_boot_ms < before, timeout, "telemetry of the rebooted vehicle"
+        )
+
     def set_mode(self, name: str, timeout_s: float | None = None) -> None:
         """Switch to mode ``name`` (GUIDED, LOITER, RTL, LAND, AUTO) with MAV_CMD_DO_SET_MODE
         and MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; confirmed by HEARTBEAT custom_mode."""

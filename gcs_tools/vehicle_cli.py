@@ -159,6 +159,9 @@ def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     elif command == "disarm":
         vehicle.disarm(force=args.force)
         result = "disarmed"
+    elif command == "reboot":
+        vehicle.reboot(force=args.force)
+        result = "rebooted"
     elif command == "mode":
         vehicle.set_mode(args.name)
         result = f"mode {args.name}"

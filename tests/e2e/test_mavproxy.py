@@ -432,3 +432,38 @@ def test_mavproxy_flies_the_helix_mission_with_a_fault_parameter(
         )
     finally:
         mavproxy.stop()
+
+
+def test_mavproxy_reboot_reboots_the_vehicle_in_place(
+    processes: Processes, tmp_path: Path, vehicle: VehicleProcess, stations: list[Observer]
+) -> None:
+    """MAVProxy's ``reboot`` (its misc module) over TCP: accepted, the vehicle process and
+    MAVProxy's link stay up, and the telemetry MAVProxy forwards starts again from 0."""
+    scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
+    mavproxy = MavProxy(processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port,
+                        tmp_path / "mavproxy", modules=MODULES + ",misc")  # fmt: skip
+    scene.mavproxy = mavproxy
+    try:
+        scene.printed("parameter download", r"Received \d+ parameters")
+        before = scene.wait(
+            "an ATTITUDE past 1 s forwarded by MAVProxy", scene.observer,
+            lambda m: m.time_boot_ms > 1000, ("ATTITUDE",),
+        ).time_boot_ms  # fmt: skip
+        mavproxy.send("reboot")
+        scene.wait(
+            "the reboot's COMMAND_ACK ACCEPTED forwarded by MAVProxy", scene.observer,
+            lambda m: m.command == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+            and m.result == mavlink.MAV_RESULT_ACCEPTED, ("COMMAND_ACK",),
+        )  # fmt: skip
+        scene.wait(
+            "an ATTITUDE of the new boot forwarded by MAVProxy", scene.observer,
+            lambda m: m.time_boot_ms < before, ("ATTITUDE",),
+        )  # fmt: skip
+        scene.wait(
+            "a vehicle heartbeat of the new boot forwarded by MAVProxy", scene.observer,
+            lambda m: m.get_srcComponent() == VEHICLE_COMPONENT, ("HEARTBEAT",),
+        )  # fmt: skip
+        assert vehicle.process.poll() is None, "a reboot in place keeps the process"
+        assert mavproxy.process.poll() is None
+    finally:
+        mavproxy.stop()

@@ -9,9 +9,10 @@ from mavsdk.plugins.failure import Failure, FailureResult, FailureType, FailureU
 from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 from mavsdk.plugins.telemetry import Telemetry
 
+from firmware_sim.testing import wait_vehicle_time
 from gcs_tools.missions import read_mission
 from tests.mavsdk_client import mavsdk_vehicle, wait_until
-from tests.support import Processes, expect, gcs
+from tests.support import Processes, connect_client, expect, gcs
 
 
 def test_mavsdk_health_arm_takeoff_land(processes: Processes, tmp_path: Path) -> None:
@@ -103,3 +104,17 @@ def test_mavsdk_uploads_the_helix_starts_it_and_switches_a_motor_off(
     assert result == FailureResult.SUCCESS, f"motor {FAILED_MOTOR} OK: {result!r}"
     wait_until(lambda: any("Faults cleared" in text for text in texts),
                "a STATUSTEXT announcing every motor healthy again")  # fmt: skip
+
+
+def test_mavsdk_action_reboot_reboots_in_place(processes: Processes, tmp_path: Path) -> None:
+    """``Action.reboot()`` (it sets params 1-4: autopilot, onboard computer, camera, gimbal):
+    accepted, the process stays, and a second client on the TCP link sees the new boot."""
+    vehicle, _sdk, system = mavsdk_vehicle(processes, tmp_path / "params.parm")
+    with connect_client(vehicle) as watcher:
+        wait_vehicle_time(watcher, 1.0)
+        before = watcher.telemetry().time_boot_ms
+        Action(system).reboot()
+        watcher.wait_for(lambda t: t.time_boot_ms < before, 60.0, "telemetry of the new boot")
+        assert vehicle.process.poll() is None
+        Action(system).arm()  # MAVSDK can arm the rebooted vehicle
+        watcher.wait_for(lambda t: t.armed, 60.0, "armed after the reboot")

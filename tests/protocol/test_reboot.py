@@ -18,7 +18,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from tests.mavlink_client import ARMED, Gcs, home_item, item_position, waypoint
-from tests.support import Processes, VehicleProcess, start_vehicle
+from tests.support import Processes, VehicleProcess, expect, start_vehicle
+from tests.support import gcs as run_gcs
 
 pytestmark = pytest.mark.usefixtures("mavlink2_clients")
 
@@ -137,3 +138,21 @@ def test_a_realtime_reboot_puts_the_vehicle_back_on_the_ground_at_home(
         assert not gcs.armed()
     finally:
         gcs.close()
+
+
+def test_gcs_reboot_reboots_and_refuses_while_armed(vehicle: VehicleProcess, gcs: Gcs) -> None:
+    url = ("--connect", vehicle.tcp_url)
+    gcs.set_mode(GUIDED)
+    done = run_gcs(*url, "reboot")
+    expect(done, 0)
+    assert "rebooted" in done.stdout
+    gcs.wait("a heartbeat of the new boot, in the default mode", "HEARTBEAT",
+             lambda m: m.custom_mode == LOITER)  # fmt: skip
+    gcs.set_mode(GUIDED)
+    gcs.arm()
+    refused = run_gcs(*url, "reboot")
+    expect(refused, 1)
+    assert "Reboot refused: armed" in refused.stderr
+    assert gcs.armed()
+    beat = gcs.wait("a vehicle heartbeat", "HEARTBEAT", lambda m: m.get_srcComponent() == 1)
+    assert beat.custom_mode == GUIDED, "still the same boot"
