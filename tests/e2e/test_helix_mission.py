@@ -17,8 +17,12 @@ The same module flies the mission a second time through the client library inste
 CLI, armed at a later vehicle time, with the plant in the firmware's process (``--plant
 inproc``) instead of a ``plant-sim`` child: the two trajectories relative to arming must be
 identical bit for bit (the determinism the pytest plugin promises, across plant placements).
-Both flights are module-scoped, so each 100 s flight is flown once for all the assertions on
-it.
+A third flight is the second's after a reboot in place: the vehicle first takes off in GUIDED,
+lands and disarms (its controller memory, metrics, mode and mission progress all move), is
+rebooted with MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, and then flies the library sequence: relative
+to arming it must be identical bit for bit to the flight of a fresh start.
+
+The flights are module-scoped, so each is flown once for all the assertions on it.
 """
 
 import math
@@ -176,19 +180,7 @@ def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Ite
     client: Vehicle | None = None
     try:
         client = connect(vehicle.tcp_url)
-        client.load_params(PARAMS)
-        client.upload_mission(read_mission(mission_file))
-        for motor, loss, at in PAPER_FAULTS:
-            client.inject_fault(int(motor), "speed", float(loss), float(at))
-        client.set_mode("AUTO")
-        # Arm later in vehicle time than the CLI flight did: the flight must not care.
-        ground_s = cli_flight.armed_at_us / 1e6 + EXTRA_GROUND_S
-        wait_vehicle_time(client, max(0.0, ground_s - client.telemetry().time_boot_ms / 1e3))
-        client.arm()
-        # Past both fault onsets (20 s, 40 s) is enough to compare; the rest of the helix is
-        # the first flight's alone, which keeps the suite a few seconds shorter.
-        wait_vehicle_time(client, COMPARED_S, FLIGHT_BOUND_S)
-        texts = [text.text for text in client.statustexts()]
+        texts = fly_library_sequence(client, mission_file, cli_flight.armed_at_us)
     finally:
         if client is not None:
             client.close()
@@ -250,10 +242,59 @@ def test_the_faults_start_20_and_40_s_after_arming_and_are_announced(cli_flight:
     )
 
 
-def test_two_flights_armed_at_different_times_are_identical_relative_to_arming(
-    cli_flight: Flight, library_flight: Flight
-) -> None:
-    first, second = cli_flight, library_flight
+PRE_REBOOT_TAKEOFF_M = 2.0
+
+
+def fly_library_sequence(client: Vehicle, mission_file: Path, armed_at_us: int) -> list[str]:
+    """Parameters, mission and faults through the library, AUTO, armed :data:`EXTRA_GROUND_S`
+    later in vehicle time than ``armed_at_us``, then :data:`COMPARED_S` of flight; the
+    STATUSTEXT seen."""
+    client.load_params(PARAMS)
+    client.upload_mission(read_mission(mission_file))
+    for motor, loss, at in PAPER_FAULTS:
+        client.inject_fault(int(motor), "speed", float(loss), float(at))
+    client.set_mode("AUTO")
+    # Arm later in vehicle time than the CLI flight did: the flight must not care.
+    ground_s = armed_at_us / 1e6 + EXTRA_GROUND_S
+    wait_vehicle_time(client, max(0.0, ground_s - client.telemetry().time_boot_ms / 1e3))
+    client.arm()
+    # Past both fault onsets (20 s, 40 s) is enough to compare; the rest of the helix is
+    # the first flight's alone, which keeps the suite a few seconds shorter.
+    wait_vehicle_time(client, COMPARED_S, FLIGHT_BOUND_S)
+    return [text.text for text in client.statustexts()]
+
+
+@pytest.fixture(scope="module")
+def rebooted_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Iterator[Flight]:
+    """The library flight on a vehicle that flew, landed and was rebooted in place first."""
+    out = workdir / "rebooted.npz"
+    vehicle = launch_vehicle(workdir / "rebooted.parm", ["--lockstep", "--out", str(out)])
+    client: Vehicle | None = None
+    try:
+        client = connect(vehicle.tcp_url)
+        client.set_mode("GUIDED")
+        client.arm()
+        client.takeoff(PRE_REBOOT_TAKEOFF_M)
+        client.wait_altitude(PRE_REBOOT_TAKEOFF_M, timeout_s=FLIGHT_BOUND_S)
+        client.land()
+        client.wait_disarmed(FLIGHT_BOUND_S)
+        client.reboot()
+        texts = fly_library_sequence(client, mission_file, cli_flight.armed_at_us)
+    finally:
+        if client is not None:
+            client.close()
+        status = vehicle.finish()
+        vehicle.stop()
+    assert status == 0, f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+    before_reboot, _ = cut_at_arming(out.with_name("rebooted.boot1.npz"))
+    assert before_reboot["state"][:, 2].max() > PRE_REBOOT_TAKEOFF_M / 2, "no flight before"
+    rows, armed_at_us = cut_at_arming(out)
+    yield Flight(rows, armed_at_us, texts)
+
+
+def assert_identical_relative_to_arming(first: Flight, second: Flight) -> None:
+    """``second`` (flown for :data:`COMPARED_S` after arming) equals ``first`` bit for bit,
+    tick by tick from arming."""
     assert second.armed_at_us > first.armed_at_us, (
         f"the second flight armed at {second.armed_at_us} µs, not after the first "
         f"({first.armed_at_us} µs): the test would not show anything"
@@ -275,3 +316,15 @@ def test_two_flights_armed_at_different_times_are_identical_relative_to_arming(
                 f"{name} differs from {row * TICK_US / 1e6:.4f} s after arming: "
                 f"{first.rows[name][row]} vs {second.rows[name][row]}"
             )
+
+
+def test_two_flights_armed_at_different_times_are_identical_relative_to_arming(
+    cli_flight: Flight, library_flight: Flight
+) -> None:
+    assert_identical_relative_to_arming(cli_flight, library_flight)
+
+
+def test_a_flight_after_a_reboot_in_place_is_identical_to_one_after_a_fresh_start(
+    cli_flight: Flight, rebooted_flight: Flight
+) -> None:
+    assert_identical_relative_to_arming(cli_flight, rebooted_flight)
