@@ -14,7 +14,10 @@ client, and stops the vehicle on teardown, also when the test fails. That is the
 that keeps the promise below: the plant placement and the pace change nothing in a lockstep
 flight (``tests/e2e/test_helix_mission.py`` compares the two placements bit for bit).
 ``vehicle_factory(...)`` does the same with options: the controller, a gain preset or ``.parm``
-file, faults, seed, a speed-up cap, realtime, a plant process. ``wait_vehicle_time`` waits on
+file, faults, seed, a speed-up cap, realtime, a plant process. ``rebooted_vehicle`` is
+``vehicle`` without a process start per test: one firmware per test module, reset to defaults
+and rebooted in place (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) before each test (``reboot_fresh``);
+a flight after such a reboot is the flight of a fresh start. ``wait_vehicle_time`` waits on
 simulated time, with a wall-clock bound.
 
 Determinism: a lockstep flight is the same, bit for bit, relative to its arming tick, however
@@ -81,6 +84,8 @@ class VehicleProcess:
     """``udpin`` endpoint: connect with ``udpout:127.0.0.1:PORT``."""
     log_path: Path
     """The firmware's and plant's stderr."""
+    params_file: Path
+    """Where its parameters persist (its mission beside it, its logs in ``<stem>-logs/``)."""
 
     @property
     def tcp_url(self) -> str:
@@ -140,7 +145,7 @@ def launch_vehicle(
             stderr=log,
             text=True,
         )  # fmt: skip
-    return VehicleProcess(process, tcp_port, udp_port, log_path)
+    return VehicleProcess(process, tcp_port, udp_port, log_path, params_file)
 
 
 def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT_BOUND_S) -> None:
@@ -151,6 +156,21 @@ def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT
         bound_s,
         f"{seconds:g} s of vehicle time",
     )
+
+
+def reboot_fresh(process: VehicleProcess, bound_s: float = CONNECT_BOUND_S) -> None:
+    """Make a running vehicle what a fresh start of it would be, without starting a process:
+    every parameter back to its default, no mission, then a reboot in place (forced, so also
+    from the air: the plant is put back on the ground at home), then the logs of earlier boots
+    erased. A lockstep flight after it is the flight of a fresh start, bit for bit relative to
+    arming (``tests/e2e/test_helix_mission.py``); what differs is outside the vehicle: log
+    numbers go on counting, and links keep their peers and sequence numbers."""
+    with Vehicle.connect(process.tcp_url, timeout_s=bound_s) as client:
+        client.timeout_s = bound_s
+        client.reset_params()
+        client.clear_mission()
+        client.reboot(force=True)
+        client.erase_logs()
 
 
 VehicleFactory = Callable[..., Vehicle]
@@ -213,3 +233,32 @@ def vehicle_factory(tmp_path: Path) -> Iterator[VehicleFactory]:
 def vehicle(vehicle_factory: VehicleFactory) -> Vehicle:
     """A vehicle with default parameters, connected, stopped when the test ends."""
     return vehicle_factory()
+
+
+@pytest.fixture(scope="module")
+def shared_vehicle_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VehicleProcess]:
+    """One lockstep vehicle (plant in process, uncapped) for the tests of a module that use
+    :func:`rebooted_vehicle`; stopped after the module."""
+    process = launch_vehicle(tmp_path_factory.mktemp("shared-vehicle") / "vehicle.parm")
+    try:
+        yield process
+    finally:
+        process.stop()
+
+
+@pytest.fixture
+def rebooted_vehicle(shared_vehicle_process: VehicleProcess) -> Iterator[Vehicle]:
+    """:func:`vehicle` without a process start per test: the module's one vehicle, made fresh
+    by :func:`reboot_fresh` (defaults, no mission, rebooted in place) before each test, and a
+    client connected to it. Saves the start of a firmware (about a second) per test."""
+    if shared_vehicle_process.process.poll() is not None:
+        raise RuntimeError(
+            f"the module's shared vehicle exited with {shared_vehicle_process.process.returncode}"
+            f"; log:\n{shared_vehicle_process.log_path.read_text()[-2000:]}"
+        )
+    reboot_fresh(shared_vehicle_process)
+    client = Vehicle.connect(shared_vehicle_process.tcp_url, timeout_s=CONNECT_BOUND_S)
+    try:
+        yield client
+    finally:
+        client.close()

@@ -939,6 +939,16 @@ class Vehicle:
             if not same_float32(current[entry.name], entry.value)
         ]
 
+    def reset_params(self, timeout_s: float | None = None) -> None:
+        """Every parameter back to its default (MAV_CMD_PREFLIGHT_STORAGE param1 2), answered
+        once the vehicle has written its parameter file. Raises CommandRefusedError."""
+        self.command(
+            mavlink2.MAV_CMD_PREFLIGHT_STORAGE,
+            (2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            "parameter reset",
+            self._timeout(timeout_s),
+        )
+
     def load_params(
         self, path: Path | str, dry_run: bool = False, timeout_s: float | None = None
     ) -> list[Change]:

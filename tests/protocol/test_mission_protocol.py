@@ -590,6 +590,7 @@ def test_set_current_is_reported_in_mission_current(gcs: Gcs, home: tuple[float,
     )
 
 
+@pytest.mark.fresh_vehicle  # restarts the process on the test's own files
 def test_the_mission_persists_across_a_restart(
     processes: Processes, tmp_path: Path, gcs: Gcs, home: tuple[float, float]
 ) -> None:

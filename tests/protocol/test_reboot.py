@@ -58,9 +58,7 @@ def log_count(gcs: Gcs) -> int:
     return int(entry.num_logs)
 
 
-def test_a_reboot_starts_a_fresh_boot_on_the_open_link(
-    vehicle: VehicleProcess, gcs: Gcs, tmp_path: Path
-) -> None:
+def test_a_reboot_starts_a_fresh_boot_on_the_open_link(vehicle: VehicleProcess, gcs: Gcs) -> None:
     home = gcs.home()
     target = waypoint(home, 5.0, 0.0, 3.0)
     gcs.upload([home_item(home), target])
@@ -69,8 +67,7 @@ def test_a_reboot_starts_a_fresh_boot_on_the_open_link(
     logs_before = log_count(gcs)
     gcs.wait("2 s of vehicle time", "ATTITUDE", lambda m: m.time_boot_ms >= 2000)
     # A value written to the file behind the vehicle's back is what the next boot reads.
-    params_file = tmp_path / "vehicle.parm"
-    params_file.write_text(params_file.read_text() + "SMC_RLL_K 9.5\n")
+    vehicle.params_file.write_text(vehicle.params_file.read_text() + "SMC_RLL_K 9.5\n")
 
     mark = reboot(gcs)
 
