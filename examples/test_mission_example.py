@@ -1,7 +1,8 @@
 """A mission test to copy: the ``vehicle`` and ``vehicle_factory`` fixtures come from the
 ``fcsim`` pytest plugin (``firmware_sim.testing``), installed with the project; nothing else
 is needed. Each test gets its own vehicle (plant + firmware, lockstep, free loopback ports),
-stopped when the test ends, pass or fail.
+stopped when the test ends, pass or fail; or, with ``rebooted_vehicle``, the module's one
+vehicle rebooted fresh before it.
 
 Run it with ``.venv/bin/python -m pytest examples``; the project's suite runs it too."""
 
@@ -34,3 +35,25 @@ def test_a_fault_set_before_flight_starts_at_its_time(vehicle_factory: VehicleFa
     assert math.isclose(loss, 0.3, rel_tol=1e-6), f"FLT_SPD_M2 {loss}, set 0.3"
     height = vehicle.telemetry().relative_alt_m
     assert abs(height - 4) < 0.5, f"{height:.2f} m with 30 % speed loss on motor 2, 4 ± 0.5 m"
+
+
+# ``rebooted_vehicle``: one firmware process for the whole module, reset to defaults and
+# rebooted in place before each test, which saves a process start (about a second) per test.
+# The first test leaves the vehicle changed and in the air; the second gets it fresh.
+
+
+def test_shared_vehicle_first_flies_with_a_changed_parameter(rebooted_vehicle: Vehicle) -> None:
+    rebooted_vehicle.set_param("WPNAV_SPEED", 3.0)
+    rebooted_vehicle.set_mode("GUIDED")
+    rebooted_vehicle.arm()
+    rebooted_vehicle.takeoff(3)
+    rebooted_vehicle.wait_altitude(3, 0.3, 120)
+
+
+def test_shared_vehicle_then_starts_fresh(rebooted_vehicle: Vehicle) -> None:
+    telemetry = rebooted_vehicle.wait_for(
+        lambda t: not math.isnan(t.relative_alt_m), 60, "a position report"
+    )
+    assert not telemetry.armed and telemetry.mode == "LOITER", telemetry.summary()
+    assert abs(telemetry.relative_alt_m) < 0.05, f"{telemetry.relative_alt_m:.2f} m, on the ground"
+    assert rebooted_vehicle.param("WPNAV_SPEED") == 2.0, "WPNAV_SPEED back to its default"

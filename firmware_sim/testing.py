@@ -160,16 +160,18 @@ def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT
 
 def reboot_fresh(process: VehicleProcess, bound_s: float = CONNECT_BOUND_S) -> None:
     """Make a running vehicle what a fresh start of it would be, without starting a process:
-    every parameter back to its default, no mission, then a reboot in place (forced, so also
-    from the air: the plant is put back on the ground at home), then the logs of earlier boots
-    erased. A lockstep flight after it is the flight of a fresh start, bit for bit relative to
+    disarmed (forced, also in the air: the reboot puts the plant back on the ground at home),
+    every parameter back to its default, no mission, a reboot in place, then the logs of
+    earlier boots erased. A lockstep flight after it is the flight of a fresh start, bit for bit relative to
     arming (``tests/e2e/test_helix_mission.py``); what differs is outside the vehicle: log
     numbers go on counting, and links keep their peers and sequence numbers."""
     with Vehicle.connect(process.tcp_url, timeout_s=bound_s) as client:
         client.timeout_s = bound_s
+        if client.telemetry().armed:
+            client.disarm(force=True)
         client.reset_params()
         client.clear_mission()
-        client.reboot(force=True)
+        client.reboot()
         client.erase_logs()
 
 
