@@ -870,7 +870,11 @@ class Vehicle:
 
         Waits for the PARAM_VALUE of that name. If PARAM_ERROR arrives, or the echoed value
         is not ``value`` rounded to float32, raises ParameterRejectedError with the vehicle's
-        STATUSTEXT reason and the value still in force.
+        STATUSTEXT reason and the value still in force. The emulator answers a refused set
+        with STATUSTEXT and PARAM_ERROR alone (no PARAM_VALUE, for MAVSDK's sake; see
+        ``firmware_sim.mavlink.params``), so after a PARAM_ERROR the value in force is read
+        (PARAM_REQUEST_READ); a vehicle that echoes the old value without PARAM_ERROR gets a
+        moment for a PARAM_ERROR that may follow.
         """
         key = _param_name(name)
         wanted = float(value)
@@ -895,22 +899,18 @@ class Vehicle:
             echoed = None if error is not None else float(answer.param_value)
             if echoed is not None and same_float32(echoed, wanted):
                 return echoed
-            # Refused: the vehicle sends the old value, PARAM_ERROR and a STATUSTEXT (in some
-            # order); collect what comes shortly after the first of them.
-            settle = time.monotonic() + REASON_WAIT_S
-            while error is None or echoed is None:
-                if error is not None and int(error.error) == _DOES_NOT_EXIST:
-                    break  # no value to echo
-                late = self._next(subscription, settle)
-                if late is None:
-                    break
-                if late.get_type() == "PARAM_ERROR":
+            if error is None:
+                # The old value echoed: a vehicle that says why does so in a PARAM_ERROR
+                # that follows the value (ArduPilot's PERMISSION_DENIED does).
+                late = self._next(subscription, time.monotonic() + REASON_WAIT_S)
+                if late is not None and late.get_type() == "PARAM_ERROR":
                     error = late
-                else:
-                    echoed = float(late.param_value)
         reason = self._reason(mark)
         if error is not None and int(error.error) == _DOES_NOT_EXIST:
             raise ParameterNotFoundError(f"{self.url} has no parameter {key}: {reason}")
+        if echoed is None:
+            with suppress(GcsTimeoutError):  # the refusal is the news; its value a detail
+                echoed = self.param(key, max(deadline - time.monotonic(), RESEND_S))
         code = "" if error is None else _enum_name("MAV_PARAM_ERROR", int(error.error), False)
         raise ParameterRejectedError(key, wanted, echoed, reason, code)
 

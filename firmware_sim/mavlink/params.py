@@ -4,19 +4,37 @@ PARAM_REQUEST_LIST queues every index once for the requester, drained a budget a
 output pump of the server: each tick, and in the idle time between ticks) so that a download
 never stalls the control loop; PARAM_REQUEST_READ answers by
 name or index; PARAM_SET stores the value with the *stored* type (MAVProxy always sends
-REAL32), answers with PARAM_VALUE and broadcasts the change on every link. A rejected set
-(unknown name, out of range, not finite, not an integer for an integer parameter) keeps the
-old value: the requester gets PARAM_VALUE with the old value (if the name exists), PARAM_ERROR
-and a STATUSTEXT that names the limit. Values travel C-cast: an integer parameter's value is
-the float of the integer.
+REAL32), answers with PARAM_VALUE and broadcasts the change on every link. Values travel
+C-cast: an integer parameter's value is the float of the integer.
+
+A refused request gets two messages, to the requester only: a STATUSTEXT that says why (for
+a set: the value, the limit and the value kept), then PARAM_ERROR with the MAV_PARAM_ERROR
+code; the STATUSTEXT goes first so that a client that ends its request on PARAM_ERROR already
+has the reason. A refused PARAM_SET (unknown name, out of range, not finite, not an integer
+for an integer parameter, not writable) keeps the old value and is *not* answered with
+PARAM_VALUE, although the parameter guide asks for the unchanged value:
+
+- MAVSDK (4.1) takes any PARAM_VALUE of the name as the answer to the request it has in
+  flight: one that does not carry the value it is setting makes it send the set again (up to
+  five times), one that comes during a read is the read's value. So a second answer to a
+  refused set answers MAVSDK's *next* request, whose own answer is then left over for the one
+  after, and so on. Reject, valid set, read, 50 rounds (150 requests): 105 wrong results with
+  the old value echoed before PARAM_ERROR, 85 with it echoed after (valid sets failing
+  VALUE_OUT_OF_RANGE on a late PARAM_ERROR, reads returning the value before the set), 0
+  with PARAM_ERROR alone. ArduPilot also answers a non-finite value with PARAM_ERROR alone.
+- pymavlink's ``mavset`` waits for a PARAM_VALUE of the name: it sends the refused set 3
+  times, a second apart, and returns False with its cache untouched (with the old value
+  echoed it returned True and cached the refused value). MAVProxy's ``param set`` waits for a
+  PARAM_VALUE carrying the value: it sends 3 times either way and reports "Failed to set"; its
+  ``param show`` keeps the value in force.
 
 A set is two-phase (``ParameterStore.request``): the check and the rejections above are
 answered at once; an accepted value is echoed and broadcast only once it is in the parameter
 file, which in realtime a background thread writes while the loop keeps ticking, so the echo
 comes a write later (a few ms) from the loop's next service pass: a value a ground station has
-seen echoed survives a crash. A set that cannot be written is refused as a rejection is (old
-value, PARAM_ERROR PERMISSION_DENIED, STATUSTEXT). Until the pending sets are answered the
-server dispatches only further PARAM_SETs (see ``server``), so answers keep the order of the
+seen echoed survives a crash. A set that cannot be written is refused as a rejection is
+(STATUSTEXT, PARAM_ERROR PERMISSION_DENIED). Until the pending sets are answered the server
+dispatches only further PARAM_SETs (see ``server``), so answers keep the order of the
 requests.
 
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
@@ -112,7 +130,6 @@ class ParameterService:
 
         def done(completion: SetCompletion) -> None:
             if completion.error is not None:  # valid, but it could not be persisted: refused
-                self._send(self.value_message(index), peer)  # the old value, kept
                 denied = mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED
                 self._reject(peer, message, name, index, denied, str(completion.error))
             elif not completion.changed:
@@ -122,10 +139,8 @@ class ParameterService:
         try:
             self.store.request_set(name, float(message.param_value), done)
         except ConfigError as error:
-            self._send(self.value_message(index), peer)  # the old value, unchanged
-            self._reject(
-                peer, message, name, index, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, str(error)
-            )
+            out_of_range = mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            self._reject(peer, message, name, index, out_of_range, str(error))  # no PARAM_VALUE
 
     def _reject(
         self,
@@ -136,6 +151,9 @@ class ParameterService:
         error: int,
         text: str,
     ) -> None:
+        """Refuse ``request``: STATUSTEXT ``text``, then PARAM_ERROR ``error`` (see the module
+        docstring for the order, and for why a refused set gets no PARAM_VALUE)."""
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, text, peer)
         self._send(
             mavlink.MAVLink_param_error_message(
                 request.get_srcSystem(), request.get_srcComponent(),
@@ -143,4 +161,3 @@ class ParameterService:
             ),
             peer,
         )  # fmt: skip
-        self._statustext(mavlink.MAV_SEVERITY_WARNING, text, peer)

@@ -50,7 +50,8 @@ class ParameterRangeError(ConfigError):
 
     The message names the parameter, the value and the limit or rule it broke, e.g.
     ``SMC_Z_K = 900 rejected: above maximum 500``, followed by ``; kept 155.5`` when it comes
-    from a store (``kept`` is then the value still in force, which PARAM_VALUE echoes).
+    from a store (``kept`` is then the value still in force, which the refusal's STATUSTEXT
+    tells the ground station).
     """
 
     def __init__(

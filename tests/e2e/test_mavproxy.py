@@ -1,5 +1,7 @@
 """MAVProxy as a real peer of the running vehicle, over TCP and over UDP: set and show a
-parameter, GUIDED, arm, take off to 5 m, LAND, disarm on touchdown.
+parameter, GUIDED, arm, take off to 5 m, LAND, disarm on touchdown; a refused ``param set``
+reported as failed with the vehicle's reason, then a valid set shown; ``wp load`` of a QGC WPL
+110 file whose ``wp list`` and ``wp save`` give back the file's frames; the helix mission.
 
 MAVProxy runs headless: interactive mode reading commands from a pipe (``--daemon`` and
 ``--non-interactive`` never read stdin), only the modules the sequence needs
@@ -359,6 +361,40 @@ def test_mavproxy_sets_a_parameter_takes_off_and_lands(
     assert code is not None, "MAVProxy still running after stop"
     home = tmp_path / "mavproxy"
     assert (home / "mav.tlog").exists(), f"MAVProxy wrote no telemetry log in {home}"
+
+
+def test_mavproxy_reports_a_refused_set_then_sets_and_shows_a_valid_value(
+    processes: Processes, tmp_path: Path, vehicle: VehicleProcess, stations: list[Observer]
+) -> None:
+    """``param set SMC_PIT_K 1e9`` (maximum 500): MAVProxy shows the vehicle's reason and,
+    having had no PARAM_VALUE of 1e9, reports the set failed; ``param set SMC_PIT_K 7.5``
+    then takes, and ``param show`` and the vehicle itself say 7.5."""
+    scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
+    direct = scene.direct
+    mavproxy = MavProxy(processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port,
+                        tmp_path / "mavproxy")  # fmt: skip
+    scene.mavproxy = mavproxy
+    try:
+        scene.printed("parameter download", r"Received (\d+) parameters")
+        mavproxy.send("param set SMC_PIT_K 1e9")
+        scene.printed("the vehicle's reason", r"SMC_PIT_K = 1000000000 rejected: above maximum 500")
+        scene.printed("MAVProxy giving up on the refused set", r"Failed to set SMC_PIT_K")
+        mavproxy.send("param set SMC_PIT_K 7.5")
+        scene.wait(
+            "the PARAM_VALUE SMC_PIT_K = 7.5 broadcast to the direct station", direct,
+            lambda m: m.param_id == "SMC_PIT_K" and m.param_value == 7.5, ("PARAM_VALUE",),
+        )  # fmt: skip
+        mavproxy.send("param show SMC_PIT_K")
+        shown = scene.printed("param show", r"^.*SMC_PIT_K\s+(\S+)\s*$")
+        assert float(shown.group(1)) == 7.5, f"MAVProxy shows {shown.group(0)!r}"
+        direct.conn.mav.param_request_read_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, b"SMC_PIT_K", -1)
+        own = scene.wait(
+            "the vehicle's answer to PARAM_REQUEST_READ SMC_PIT_K", direct,
+            lambda m: m.param_id == "SMC_PIT_K", ("PARAM_VALUE",),
+        )  # fmt: skip
+        assert own.param_value == 7.5, f"vehicle reports SMC_PIT_K = {own.param_value}"
+    finally:
+        mavproxy.stop()
 
 
 MISSION_MODULES = "param,mode,arm,wp"

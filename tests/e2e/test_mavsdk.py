@@ -1,12 +1,17 @@
 """MAVSDK (the 4.x native binding) as a real client: it finds the vehicle, its health checks
-pass, and it arms, takes off to 5 m and lands it with the Action plugin; it uploads and starts
-the helix mission with MissionRaw and switches a motor off with the Failure plugin."""
+pass, and it arms, takes off to 5 m and lands it with the Action plugin; a refused parameter
+set fails with VALUE_OUT_OF_RANGE and leaves the next set and read right (Param plugin); it
+uploads and starts the helix mission with MissionRaw and switches a motor off with the Failure
+plugin."""
 
+from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.failure import Failure, FailureResult, FailureType, FailureUnit
 from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
+from mavsdk.plugins.param import Param, ParamError, ParamResult
 from mavsdk.plugins.telemetry import Telemetry
 
 from gcs_tools.missions import read_mission
@@ -28,6 +33,54 @@ def test_mavsdk_health_arm_takeoff_land(processes: Processes, tmp_path: Path) ->
     wait_until(lambda: not telemetry.armed(), "disarmed after landing")
     height = telemetry.position().relative_altitude_m
     assert height < 0.2, f"disarmed at {height:.2f} m, on the ground < 0.2 m"
+
+
+REJECTION_ROUNDS = 20
+"""Rounds of refused set, valid set, read. With a second answer to the refusal (the old value
+echoed in PARAM_VALUE, before PARAM_ERROR or after it) MAVSDK got 105 and 85 of 150 results of
+50 such rounds wrong, the first in round 0 or 1 (measured): valid sets failing
+VALUE_OUT_OF_RANGE, reads returning the value before the set; 20 rounds catch it."""
+
+
+def param_result(request: Callable[..., object], *arguments: object) -> ParamResult:
+    """The result of the Param request ``request(*arguments)``: SUCCESS, or the one its
+    ParamError carries. (Returned, not raised: a kept exception's traceback would keep the
+    plugin alive past the Mavsdk instance, which MAVSDK answers by aborting the process.)"""
+    try:
+        request(*arguments)
+    except ParamError as error:
+        return ParamResult(error.result)
+    return ParamResult.SUCCESS
+
+
+def test_mavsdk_sets_and_reads_a_parameter_right_after_a_refused_set(
+    processes: Processes, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Param.set_param_float of 1e9 (SMC_PIT_K's maximum is 500) fails VALUE_OUT_OF_RANGE at
+    once, MAVSDK does not send it again, and the valid set and the read right after it
+    succeed with the valid value, round after round."""
+    _vehicle, sdk, system = mavsdk_vehicle(processes, tmp_path / "params.parm")
+    param = Param(system)
+    try:
+        for round_ in range(REJECTION_ROUNDS):
+            valid = 5.0 + 0.25 * round_  # exact in float32
+            refused = param_result(param.set_param_float, "SMC_PIT_K", 1e9)
+            assert refused == ParamResult.VALUE_OUT_OF_RANGE, (
+                f"round {round_}: set SMC_PIT_K = 1e9 gave {refused.name}, expected "
+                "VALUE_OUT_OF_RANGE"
+            )
+            accepted = param_result(param.set_param_float, "SMC_PIT_K", valid)
+            assert accepted == ParamResult.SUCCESS, (
+                f"round {round_}: the valid set of {valid} after a refused one gave {accepted.name}"
+            )
+            got = param.get_param_float("SMC_PIT_K")
+            assert got == valid, f"round {round_}: SMC_PIT_K read {got} after setting {valid}"
+        captured = capfd.readouterr()  # MAVSDK logs to the process's stderr
+        logged = captured.out + captured.err
+        assert "sending again" not in logged.lower(), f"MAVSDK sent a request again:\n{logged}"
+    finally:
+        del param, system  # before the Mavsdk instance, whatever happened (see param_result)
+        del sdk
 
 
 SHORT_HELIX_S = 20.0

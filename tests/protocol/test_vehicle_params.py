@@ -1,8 +1,9 @@
 """The MAVLink parameter protocol of the running vehicle, driven by real pymavlink ground
 stations: list, read by name and index, set with echo and broadcast, the stored type winning
-over the one sent, every kind of rejection (old value echoed, PARAM_ERROR, STATUSTEXT naming
-the limit, value unchanged), a set during a list download, persistence across a restart, the
-reset to defaults, and messages for another system being ignored.
+over the one sent, every kind of rejection (exactly a STATUSTEXT naming the limit and the value
+kept, then PARAM_ERROR, and no PARAM_VALUE; value unchanged), pymavlink's own ``mavset``
+through a rejection and the valid set after it, a set during a list download, persistence
+across a restart, the reset to defaults, and messages for another system being ignored.
 
 Most tests share one vehicle (module scope), because starting one costs more than the test;
 each of them restores what it changed (in a ``finally``), and the ``shared`` fixture checks
@@ -27,9 +28,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pymavlink import mavparm
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
+from firmware_sim.parameters.errors import number_text
 from firmware_sim.parameters.parm import read_parm
 from tests.mavlink_client import (
     GCS_COMPONENT,
@@ -135,6 +138,23 @@ def download(gcs: Gcs) -> dict[str, tuple[float, int, int]]:
     return {str(m.param_id): (float(m.param_value), m.param_type, m.param_index) for m in values}
 
 
+ANSWER_TYPES = ("PARAM_VALUE", "PARAM_ERROR", "STATUSTEXT")
+
+
+def answer_types(gcs: Gcs, start: int) -> list[str]:
+    """The types of the PARAM_VALUE, PARAM_ERROR and STATUSTEXT messages since ``start``, in
+    order; the chunks of one STATUSTEXT (same non-zero id) count once."""
+    kinds: list[str] = []
+    chunked: int | None = None
+    for message in gcs.since(start, ANSWER_TYPES):
+        kind = message.get_type()
+        if kind == "STATUSTEXT" and message.id != 0 and message.id == chunked:
+            continue  # the next chunk of the text just counted
+        chunked = int(message.id) if kind == "STATUSTEXT" else None
+        kinds.append(kind)
+    return kinds
+
+
 # --- list and read --------------------------------------------------------------------------
 
 
@@ -182,6 +202,10 @@ def test_param_request_read_by_name_and_by_index(shared: Callable[[str], Gcs]) -
     error = gcs.wait("PARAM_ERROR for index 999", "PARAM_ERROR", since=start)
     assert (error.param_index, error.error) == (999, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST), (
         f"PARAM_ERROR index {error.param_index} error {error.error}, expected 999 DOES_NOT_EXIST"
+    )
+    assert answer_types(gcs, start) == ["STATUSTEXT", "PARAM_ERROR"], (
+        f"answer to a read of index 999: {answer_types(gcs, start)}, expected the reason, then "
+        "PARAM_ERROR"
     )
 
 
@@ -236,29 +260,40 @@ REJECTIONS = [
 @pytest.mark.parametrize(
     ("name", "value", "reason"), REJECTIONS, ids=[f"{n}={v}" for n, v, _ in REJECTIONS]
 )
-def test_rejected_set_echoes_the_old_value_and_says_why(
+def test_rejected_set_is_answered_by_its_reason_then_param_error_and_no_value(
     shared: Callable[[str], Gcs], name: str, value: float, reason: str
 ) -> None:
+    """Exactly STATUSTEXT (name, value, limit, value kept), then PARAM_ERROR: no PARAM_VALUE,
+    which MAVSDK would take as the answer to its next request (firmware_sim.mavlink.params)."""
     gcs = shared("tcp")
     old = DEFAULTS[name]
     start, texts = gcs.mark(), len(gcs.texts)
     gcs.send_set(name, value)
-    error = gcs.wait(f"PARAM_ERROR for {name} = {value}", "PARAM_ERROR", since=start)
+    gcs.read_param("SYSID_THISMAV")  # everything the set caused has arrived before this answer
+    kinds = answer_types(gcs, start)
+    assert kinds == ["STATUSTEXT", "PARAM_ERROR", "PARAM_VALUE"], (
+        f"answer to PARAM_SET {name} = {value}, then a read of SYSID_THISMAV: {kinds}, expected "
+        "STATUSTEXT, PARAM_ERROR, then the read's PARAM_VALUE"
+    )
+    (error,) = gcs.since(start, "PARAM_ERROR")
     assert (error.target_system, error.target_component) == (GCS_SYSTEM, gcs.component), (
         f"PARAM_ERROR addressed to {error.target_system}/{error.target_component}"
     )
-    assert error.param_id == name and error.param_index == PARAMETERS.index_of(name)
+    assert error.param_id == name and error.param_index == PARAMETERS.index_of(name), (
+        f"PARAM_ERROR names {error.param_id!r} index {error.param_index}"
+    )
     assert error.error == mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, (
         f"PARAM_ERROR error {error.error}, expected VALUE_OUT_OF_RANGE "
         f"({mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE})"
     )
-    echoes = [m for m in gcs.since(start, "PARAM_VALUE") if m.param_id == name]
-    assert [m.param_value for m in echoes] == [old], (
-        f"PARAM_VALUE {name} after the rejected {value}: {[m.param_value for m in echoes]}, "
-        f"expected the old value {old} once"
+    values = [m.param_id for m in gcs.since(start, "PARAM_VALUE")]
+    assert values == ["SYSID_THISMAV"], f"PARAM_VALUE {values} after the rejected set of {name}"
+    told = gcs.texts[texts:]
+    prefix, kept = f"{name} = {number_text(value)} rejected: ", f"; kept {number_text(old)}"
+    assert len(told) == 1 and told[0].startswith(prefix) and told[0].endswith(kept), (
+        f"STATUSTEXT {told}, expected one '{prefix}...{kept}'"
     )
-    text = gcs.text_containing(reason, texts)
-    assert name in text, f"STATUSTEXT {text!r} does not name {name}"
+    assert reason in told[0], f"STATUSTEXT {told[0]!r} does not say {reason!r}"
     assert gcs.value(name) == old, f"{name} changed by a rejected set of {value}"
 
 
@@ -267,15 +302,43 @@ def test_set_of_an_unknown_name_is_refused(shared: Callable[[str], Gcs], name: s
     gcs = shared("udp")
     start, texts = gcs.mark(), len(gcs.texts)
     gcs.send_set(name, 1.0)
-    error = gcs.wait(f"PARAM_ERROR for {name}", "PARAM_ERROR", since=start)
-    assert error.param_id == name, f"PARAM_ERROR names {error.param_id!r}, sent {name!r}"
+    gcs.read_param("SYSID_THISMAV")  # everything the set caused has arrived before this answer
+    kinds = answer_types(gcs, start)
+    assert kinds == ["STATUSTEXT", "PARAM_ERROR", "PARAM_VALUE"], (
+        f"answer to PARAM_SET {name}, then a read of SYSID_THISMAV: {kinds}, expected "
+        "STATUSTEXT, PARAM_ERROR, then the read's PARAM_VALUE"
+    )
+    (error,) = gcs.since(start, "PARAM_ERROR")
+    assert (error.param_id, error.param_index) == (name, -1), (
+        f"PARAM_ERROR names {error.param_id!r} index {error.param_index}, sent {name!r}"
+    )
     assert error.error == mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST, (
         f"PARAM_ERROR error {error.error}, expected DOES_NOT_EXIST"
     )
-    gcs.text_containing(name, texts)
-    gcs.read_param("SYSID_THISMAV")  # everything the set caused has arrived before this answer
+    told = gcs.texts[texts:]
+    assert told == [f"PARAM_SET {name!r}: no such parameter"], f"STATUSTEXT {told}"
     values = [m.param_id for m in gcs.since(start, "PARAM_VALUE")]
     assert values == ["SYSID_THISMAV"], f"PARAM_VALUE {values} for an unknown name"
+
+
+def test_pymavlink_mavset_reports_a_rejection_and_then_sets_a_valid_value(
+    shared: Callable[[str], Gcs],
+) -> None:
+    """pymavlink's own setter (``MAVParmDict.mavset``): waiting for a PARAM_VALUE, it repeats
+    the refused set and returns False with its cache untouched; the valid set after it is
+    echoed and read back. (Were the old value echoed, ``mavset`` would return True and cache
+    the refused value.)"""
+    gcs = shared("tcp")
+    cache = mavparm.MAVParmDict()
+    try:
+        # mavset reads the connection itself (3 sends, a second each, for the refusal).
+        assert cache.mavset(gcs.conn, "SMC_Z_K", 900.0) is False, "mavset took 900 as set"
+        assert "SMC_Z_K" not in cache, f"mavset cached {cache.get('SMC_Z_K')} for a refusal"
+        assert cache.mavset(gcs.conn, "SMC_Z_K", 150.0) is True, "mavset of a valid 150 failed"
+        assert cache["SMC_Z_K"] == 150.0, f"mavset cached {cache['SMC_Z_K']}"
+        assert gcs.value("SMC_Z_K") == 150.0, "SMC_Z_K read back after the valid set"
+    finally:
+        gcs.set_param("SMC_Z_K", DEFAULTS["SMC_Z_K"])
 
 
 def test_set_during_a_list_download_completes_both(shared: Callable[[str], Gcs]) -> None:
