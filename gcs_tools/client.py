@@ -156,13 +156,15 @@ GLOBAL_FRAMES = frozenset(
     }
 )
 """Frames whose x and y are latitude and longitude (degE7 in MISSION_ITEM_INT)."""
-WIRE_FRAMES = {
-    mavlink2.MAV_FRAME_GLOBAL: mavlink2.MAV_FRAME_GLOBAL_INT,
-    mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+PLAIN_FRAMES = {
+    mavlink2.MAV_FRAME_GLOBAL_INT: mavlink2.MAV_FRAME_GLOBAL,
+    mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT,
 }
-"""The frame a MISSION_ITEM_INT carries for a file's frame (files use the float frames)."""
-FILE_FRAMES = {wire: file for file, wire in WIRE_FRAMES.items()}
+"""Each ``_INT`` frame and the plain frame it means. The MAVLink spec supersedes the ``_INT``
+frames by the plain ones, in MISSION_ITEM_INT too, and ArduPilot and the emulator report the
+plain ones; so the client uploads a file's frame made plain and makes a downloaded frame plain
+(for a vehicle that still reports ``_INT``): a file round trip gives its frames back."""
 LOCAL_SCALE = 1e4
 """MISSION_ITEM_INT x and y of a non-global frame: metres times 1e4 (the spec's scaling)."""
 
@@ -460,7 +462,8 @@ def _is_item(seq: int) -> Callable[[Message], bool]:
 
 
 def _waypoint(message: Message) -> Waypoint:
-    """A file's Waypoint from MISSION_ITEM_INT (degE7 or metres·1e4) or MISSION_ITEM."""
+    """A file's Waypoint from MISSION_ITEM_INT (degE7 or metres·1e4) or MISSION_ITEM, its
+    frame made plain."""
     frame = int(message.frame)
     x, y = float(message.x), float(message.y)
     if message.get_type() == "MISSION_ITEM_INT":
@@ -468,7 +471,7 @@ def _waypoint(message: Message) -> Waypoint:
         x, y = x / scale, y / scale
     return Waypoint(
         command=int(message.command),
-        frame=FILE_FRAMES.get(frame, frame),
+        frame=PLAIN_FRAMES.get(frame, frame),
         params=(
             float(message.param1), float(message.param2),
             float(message.param3), float(message.param4),
@@ -1175,8 +1178,8 @@ class Vehicle:
         """Replace the vehicle's mission with ``mission`` (home as item 0, then its items).
 
         MISSION_COUNT (mission_type MISSION), then each MISSION_REQUEST_INT or MISSION_REQUEST
-        is answered with MISSION_ITEM_INT (global frames as their ``_INT`` forms, latitude and
-        longitude in degE7). Done on MISSION_ACK ACCEPTED; any other result raises
+        is answered with MISSION_ITEM_INT (in the item's frame made plain, :data:`PLAIN_FRAMES`;
+        latitude and longitude in degE7). Done on MISSION_ACK ACCEPTED; any other result raises
         MissionRefusedError with the MAV_MISSION_RESULT name, the item the vehicle refused and
         its STATUSTEXT reason (the vehicle keeps its old mission). An item that cannot be
         encoded raises GcsUsageError before anything is sent.
@@ -1252,9 +1255,10 @@ class Vehicle:
         MISSION_REQUEST_LIST, then MISSION_REQUEST_INT for each item, each request sent again
         if its answer has not come within :attr:`mission_resend_s` (MISSION_RETRIES times at
         most, then GcsTimeoutError naming the item); MISSION_ACK ACCEPTED at the end.
-        :attr:`mission_count` keeps the count the vehicle gave. A vehicle that holds no mission
-        answers count 0: the Mission then has no items and a home of zeros (frame GLOBAL),
-        since the vehicle sent none. A MISSION_ACK error raises MissionRefusedError.
+        :attr:`mission_count` keeps the count the vehicle gave. Frames come back plain
+        (:data:`PLAIN_FRAMES`), whichever form the vehicle reports. A vehicle that holds no
+        mission answers count 0: the Mission then has no items and a home of zeros (frame
+        GLOBAL), since the vehicle sent none. A MISSION_ACK error raises MissionRefusedError.
         """
         timeout = self._timeout(timeout_s)
         deadline = time.monotonic() + timeout
@@ -1549,7 +1553,7 @@ class Vehicle:
         )
 
     def _item_message(self, seq: int, item: Waypoint) -> Message:
-        frame = WIRE_FRAMES.get(item.frame, item.frame)
+        frame = PLAIN_FRAMES.get(item.frame, item.frame)
         x, y = _wire_xy(seq, item, frame)
         return mavlink2.MAVLink_mission_item_int_message(
             self.target_system, self.target_component, seq, frame, item.command, 0,

@@ -44,11 +44,13 @@ RELATIVE_INT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 REQUESTS = ("MISSION_REQUEST_INT", "MISSION_REQUEST")
 
-FLOAT_FRAMES = {
+PLAIN_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
 }
-"""The *_INT frames and the float frames they mean: either may come back for either."""
+"""The deprecated ``_INT`` frames and the plain frames they mean: the vehicle takes either on
+upload and reports the plain one in every download (MISSION_ITEM_INT and MISSION_ITEM)."""
 FLOAT32_DEG = 4e-6
 
 RESULT_NAMES = {value: entry.name for value, entry in mavlink.enums["MAV_MISSION_RESULT"].items()}
@@ -582,9 +584,10 @@ class Gcs:
 def assert_mission(
     downloaded: list[Any], expected: Iterable[Item], what: str, float_upload: bool = False
 ) -> None:
-    """``downloaded`` items 1.. equal ``expected`` items 1.. in command, frame, params and
-    position: lat/lon exact in degE7 for MISSION_ITEM_INT, to float32 for MISSION_ITEM or if
-    the mission went up as MISSION_ITEM (``float_upload``)."""
+    """``downloaded`` items 1.. equal ``expected`` items 1.. in command, frame (the plain one
+    an ``_INT`` frame means, :data:`PLAIN_FRAMES`), params and position: lat/lon exact in degE7
+    for MISSION_ITEM_INT, to float32 for MISSION_ITEM or if the mission went up as
+    MISSION_ITEM (``float_upload``)."""
     wanted = list(expected)
     assert len(downloaded) == len(wanted), (
         f"{what}: downloaded {len(downloaded)} items, expected {len(wanted)}"
@@ -593,9 +596,10 @@ def assert_mission(
         got = (message.command, message.param1, message.param2, message.param3, message.param4)
         want = (item.command, item.param1, item.param2, item.param3, item.param4)
         assert got == want, f"{what}: item {message.seq} command and params {got}, sent {want}"
-        frame = FLOAT_FRAMES.get(message.frame, message.frame)
-        assert frame == FLOAT_FRAMES.get(item.frame, item.frame), (
-            f"{what}: item {message.seq} frame {message.frame}, sent {item.frame}"
+        plain = PLAIN_FRAMES.get(item.frame, item.frame)
+        assert message.frame == plain, (
+            f"{what}: item {message.seq} frame {message.frame}, sent {item.frame}: expected "
+            f"the plain frame {plain}"
         )
         lat, lon, alt = item_position(message)
         if message.get_type() == "MISSION_ITEM_INT" and not float_upload:

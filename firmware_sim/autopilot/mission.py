@@ -2,11 +2,14 @@
 
 Each navigation item becomes a target in the world frame (``mavlink.frames`` converts
 latitude, longitude and altitude around home; latitude and longitude 0 mean "where the
-vehicle is"). The commander's reference point moves toward the target at the navigation speed;
-when it arrives, a waypoint without hold time hands over to the next item in the same tick, so
-a dense list of waypoints is flown as one continuous path (as ArduPilot's waypoint navigation
-does), while a hold time, a loiter or the last item wait until the vehicle itself is within the
-acceptance radius. Items:
+vehicle is"). Its z is metres above mean sea level in GLOBAL, above home in
+GLOBAL_RELATIVE_ALT, and above the ground in GLOBAL_TERRAIN_ALT: the emulated world is flat,
+its ground the plane world z = 0, so that is world z itself (the same as above home when the
+vehicle started on the ground). The commander's reference point moves toward the target at
+the navigation speed; when it arrives, a waypoint without hold time hands over to the next
+item in the same tick, so a dense list of waypoints is flown as one continuous path (as
+ArduPilot's waypoint navigation does), while a hold time, a loiter or the last item wait until
+the vehicle itself is within the acceptance radius. Items:
 
 - NAV_TAKEOFF: climb to z (relative) above the point where AUTO started, if on the ground.
 - NAV_WAYPOINT: go there; param1 hold seconds, param2 acceptance radius (0: WPNAV_RADIUS).
@@ -25,7 +28,7 @@ Must not import: ``firmware_sim.plant``.
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -48,7 +51,9 @@ from firmware_sim.mavlink.missions import (
     NAV_WAYPOINT,
     POSITION_COMMANDS,
     RELATIVE_FRAMES,
+    TERRAIN_FRAMES,
     MissionItem,
+    plain_frame,
 )
 from firmware_sim.parameters.parm import atomic_write_text
 
@@ -143,9 +148,12 @@ class MissionRunner:
                 )
                 + self.home_world
             )
-        altitude = item.z + (self.home.alt_m if item.frame in RELATIVE_FRAMES else 0.0)
-        return np.array([north_east[0], north_east[1],
-                         altitude - self.home.alt_m + self.home_world[2]])  # fmt: skip
+        if item.frame in TERRAIN_FRAMES:
+            height = item.z  # above the flat ground, world z = 0
+        else:
+            altitude = item.z + (self.home.alt_m if item.frame in RELATIVE_FRAMES else 0.0)
+            height = altitude - self.home.alt_m + self.home_world[2]
+        return np.array([north_east[0], north_east[1], height])
 
     def _start(self, seq: int) -> None:
         self._active = _Active(seq)
@@ -273,10 +281,13 @@ def save_mission(path: Path, items: list[MissionItem]) -> None:
 
 def load_mission(path: Path) -> tuple[list[MissionItem], str | None]:
     """The mission stored at ``path`` (empty if none) and a warning if it could not be read:
-    a vehicle boots with no mission rather than not at all."""
+    a vehicle boots with no mission rather than not at all. Frames are made plain
+    (``missions.plain_frame``): a file written before uploads were stored so may hold
+    ``_INT`` frames."""
     if not path.exists():
         return [], None
     try:
-        return [MissionItem(**entry) for entry in json.loads(path.read_text())], None
+        items = [MissionItem(**entry) for entry in json.loads(path.read_text())]
+        return [replace(item, frame=plain_frame(item.frame)) for item in items], None
     except (OSError, ValueError, TypeError) as error:
         return [], f"mission file {path} ignored: {error}"

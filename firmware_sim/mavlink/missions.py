@@ -21,6 +21,16 @@ Item 0 is home (ArduPilot convention): a download reports the vehicle's home as 
 uploaded item 0 is kept but never flown. Old clients' MISSION_ITEM / MISSION_REQUEST are
 answered in kind.
 
+Frames: GLOBAL (altitude above mean sea level), GLOBAL_RELATIVE_ALT (above home),
+GLOBAL_TERRAIN_ALT (above the ground under the item; the emulated ground is flat, see
+``autopilot.mission``), LOCAL_NED (metres from home) and MISSION (for items without a place).
+The ``_INT`` variants (GLOBAL_INT 5, GLOBAL_RELATIVE_ALT_INT 6, GLOBAL_TERRAIN_ALT_INT 11) are
+accepted on upload and stored as the plain frame they mean (:func:`plain_frame`): the MAVLink
+spec deprecates them (MISSION_ITEM_INT says by itself that x and y are integers), and
+ArduPilot reports the plain frames in MISSION_ITEM_INT downloads, which is what ground stations
+show and save (MAVProxy's ``wp list`` and ``wp save``, a QGC WPL file round trip). A download
+therefore reports the plain frame, in MISSION_ITEM_INT and MISSION_ITEM alike.
+
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 """
 
@@ -69,12 +79,29 @@ POSITION_COMMANDS = frozenset({NAV_WAYPOINT, NAV_LOITER_TURNS, NAV_LOITER_TIME, 
 MAV_FRAME_GLOBAL: int = mavlink.MAV_FRAME_GLOBAL
 PLACELESS_COMMANDS = frozenset({NAV_RETURN_TO_LAUNCH, NAV_DELAY})
 """Navigation commands without a place, which may come in MAV_FRAME_MISSION."""
+PLAIN_FRAMES: dict[int, int] = {
+    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+"""Each deprecated ``_INT`` frame and the plain frame it means (the module docstring says
+why the plain one is stored and reported)."""
 GLOBAL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset(
     {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 )
+TERRAIN_FRAMES = frozenset(
+    {mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+)
 LOCAL_FRAMES = frozenset({mavlink.MAV_FRAME_LOCAL_NED})
-FRAMES = GLOBAL_FRAMES | RELATIVE_FRAMES | LOCAL_FRAMES | {mavlink.MAV_FRAME_MISSION}
+FRAMES = (
+    GLOBAL_FRAMES | RELATIVE_FRAMES | TERRAIN_FRAMES | LOCAL_FRAMES | {mavlink.MAV_FRAME_MISSION}
+)
+
+
+def plain_frame(frame: int) -> int:
+    """``frame``, or the plain frame a deprecated ``_INT`` frame means (6 -> 3)."""
+    return PLAIN_FRAMES.get(frame, frame)
 
 
 @dataclass(frozen=True)
@@ -95,25 +122,23 @@ class MissionItem:
 
     def is_global(self) -> bool:
         """Whether x and y are latitude and longitude."""
-        return self.frame in GLOBAL_FRAMES | RELATIVE_FRAMES
+        return self.frame in GLOBAL_FRAMES | RELATIVE_FRAMES | TERRAIN_FRAMES
 
     def to_int_message(self, seq: int, current: bool, target: tuple[int, int]) -> Any:
-        """MISSION_ITEM_INT for this item."""
+        """MISSION_ITEM_INT for this item, in its (plain) frame: x and y in degE7 for a global
+        frame, metres times 1e4 for a local one."""
         if self.is_global():
             x, y = round(self.x * 1e7), round(self.y * 1e7)
         else:
             x, y = round(self.x * 1e4), round(self.y * 1e4)  # the spec's local scaling
-        frame = {mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
-                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT:
-                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}.get(self.frame, self.frame)  # fmt: skip
         return mavlink.MAVLink_mission_item_int_message(
-            target[0], target[1], seq, frame, self.command, int(current), int(self.autocontinue),
-            self.param1, self.param2, self.param3, self.param4, x, y, self.z,
-            mavlink.MAV_MISSION_TYPE_MISSION,
+            target[0], target[1], seq, self.frame, self.command, int(current),
+            int(self.autocontinue), self.param1, self.param2, self.param3, self.param4, x, y,
+            self.z, mavlink.MAV_MISSION_TYPE_MISSION,
         )  # fmt: skip
 
     def to_float_message(self, seq: int, current: bool, target: tuple[int, int]) -> Any:
-        """Legacy MISSION_ITEM for this item."""
+        """Legacy MISSION_ITEM for this item, in its (plain) frame."""
         return mavlink.MAVLink_mission_item_message(
             target[0], target[1], seq, self.frame, self.command, int(current),
             int(self.autocontinue), self.param1, self.param2, self.param3, self.param4,
@@ -122,11 +147,12 @@ class MissionItem:
 
 
 def item_from_message(message: Any) -> MissionItem:
-    """A MissionItem from MISSION_ITEM_INT or MISSION_ITEM."""
-    frame = int(message.frame)
+    """A MissionItem from MISSION_ITEM_INT or MISSION_ITEM, in the plain frame
+    (:func:`plain_frame`)."""
+    frame = plain_frame(int(message.frame))
     x, y = float(message.x), float(message.y)
     if message.get_type() == "MISSION_ITEM_INT":
-        if frame in GLOBAL_FRAMES | RELATIVE_FRAMES:
+        if frame in GLOBAL_FRAMES | RELATIVE_FRAMES | TERRAIN_FRAMES:
             x, y = x / 1e7, y / 1e7
         else:
             x, y = x / 1e4, y / 1e4

@@ -34,7 +34,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
-from gcs_tools.missions import read_mission
+from gcs_tools.missions import Mission, Waypoint, offset, read_mission, write_wpl
 from tests.mavlink_client import (
     HEARTBEAT_PERIOD_S,
     VEHICLE_COMPONENT,
@@ -399,6 +399,77 @@ def test_mavproxy_reports_a_refused_set_then_sets_and_shows_a_valid_value(
 
 MISSION_MODULES = "param,mode,arm,wp"
 """Modules of the mission sequence: parameters, modes, arming and ``wp``."""
+FRAMES_FILE_ITEMS = (
+    (22, 3, 0.0, 0.0, 5.0),  # take-off, GLOBAL_RELATIVE_ALT
+    (16, 3, 12.0, -7.0, 6.5),  # waypoint, GLOBAL_RELATIVE_ALT
+    (16, 10, 12.0, 1.0, 7.25),  # waypoint, GLOBAL_TERRAIN_ALT
+    (16, 0, 20.0, -7.0, 496.0),  # waypoint, GLOBAL (AMSL: the default home is at 488 m)
+    (21, 3, 12.0, -7.0, 0.0),  # land, GLOBAL_RELATIVE_ALT
+)
+"""(command, frame, metres north and east of home, z) of the items after home."""
+MAVPROXY_WP_LINE = re.compile(
+    r"^(?:\S+> )*(\d+) (\d+) (-?\d+\.\d+) (-?\d+\.\d+) (-?\d+\.\d+) p1=", re.MULTILINE
+)
+"""A line of MAVProxy's ``wp list``: command, frame, x, y, z, then the params."""
+
+
+def test_mavproxy_wp_load_then_list_and_save_give_the_files_frames(
+    processes: Processes, tmp_path: Path, vehicle: VehicleProcess, stations: list[Observer]
+) -> None:
+    """``wp load`` of a QGC WPL 110 file in frames 0 (home), 3, 10 and 0; ``wp list`` prints
+    and ``wp save`` writes the same frames, commands and positions (the vehicle reports the
+    plain frames, not GLOBAL_RELATIVE_ALT_INT 6 for 3)."""
+    scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
+    direct = scene.direct
+    defaults = {spec.name: float(spec.default) for spec in PARAMETERS}
+    lat0, lon0, alt0 = (defaults[name] for name in ("HOME_LAT", "HOME_LON", "HOME_ALT"))
+    items = []
+    for command, frame, north, east, z in FRAMES_FILE_ITEMS:
+        lat, lon = offset(lat0, lon0, north_m=north, east_m=east) if north or east else (0, 0)
+        items.append(Waypoint(command, frame, x=round(lat, 7), y=round(lon, 7), z=z))
+    mission = Mission(Waypoint(16, 0, x=lat0, y=lon0, z=alt0), items)
+    sent = tmp_path / "frames.waypoints"
+    write_wpl(sent, mission)
+    mavproxy = MavProxy(
+        processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port, tmp_path / "mavproxy",
+        MISSION_MODULES,
+    )  # fmt: skip
+    scene.mavproxy = mavproxy
+    count = len(mission.all_items())
+    try:
+        scene.printed("parameter download", r"Received (\d+) parameters")
+        mavproxy.send(f"wp load {sent}")
+        loaded = scene.printed("the upload", r"Loaded (\d+) waypoints in")
+        assert int(loaded.group(1)) == count, f"MAVProxy sent {loaded.group(1)} of {count} items"
+        scene.wait(
+            "MISSION_CURRENT counting the uploaded mission", direct,
+            lambda m: m.total == count, ("MISSION_CURRENT",),
+        )  # fmt: skip
+        listed_from = len(mavproxy.output)
+        mavproxy.send("wp list")
+        scene.printed("the download of wp list", rf"Saved {count} waypoints to")
+        lines = MAVPROXY_WP_LINE.findall(mavproxy.output, listed_from)
+        listed = [(int(c), int(f)) for c, f, *_ in lines]
+        expected = [(w.command, w.frame) for w in mission.all_items()]
+        assert listed == expected, (
+            f"wp list printed (command, frame) {listed}, the file has {expected}:\n"
+            f"{mavproxy.output[listed_from:]}"
+        )
+        saved = tmp_path / "saved.waypoints"
+        mavproxy.send(f"wp save {saved}")
+        scene.printed("wp save", rf"Saved {count} waypoints to {re.escape(str(saved))}")
+        back = read_mission(saved)
+        got = [(w.command, w.frame) for w in back.all_items()]
+        assert got == expected, f"wp save wrote (command, frame) {got}, the file has {expected}"
+        for seq, (a, b) in enumerate(zip(back.items, mission.items, strict=True), start=1):
+            # MAVProxy writes 6 decimals of a degree (0.1 m): compare to that.
+            assert abs(a.x - b.x) <= 1e-6 and abs(a.y - b.y) <= 1e-6 and a.z == b.z, (
+                f"wp save item {seq} at {a.x}, {a.y}, {a.z}; the file has {b.x}, {b.y}, {b.z}"
+            )
+    finally:
+        mavproxy.stop()
+
+
 SHORT_HELIX_S = 20.0
 """The paper's helix, shortened to 20 s (of 100) to keep the suite short; the whole 100 s is
 flown in tests/e2e/test_helix_mission.py."""

@@ -1,8 +1,9 @@
 """MAVSDK (the 4.x native binding) as a real client: it finds the vehicle, its health checks
 pass, and it arms, takes off to 5 m and lands it with the Action plugin; a refused parameter
 set fails with VALUE_OUT_OF_RANGE and leaves the next set and read right (Param plugin); it
-uploads and starts the helix mission with MissionRaw and switches a motor off with the Failure
-plugin."""
+uploads the helix mission with MissionRaw, downloads it back (commands, frames and positions
+as uploaded: the plain frames the file has), starts it and switches a motor off with the
+Failure plugin."""
 
 from collections.abc import Callable
 from pathlib import Path
@@ -137,9 +138,9 @@ def test_mavsdk_uploads_the_helix_starts_it_and_switches_a_motor_off(
     wait_until(telemetry.health_all_ok, "MAVSDK health_all_ok")
     mission.upload_mission(items)
     downloaded = mission.download_mission()
-    assert [(i.command, i.x, i.y) for i in downloaded[1:]] == [
-        (i.command, i.x, i.y) for i in items[1:]
-    ], "the mission MAVSDK downloads is not the one it uploaded"
+    assert [(i.command, i.frame, i.x, i.y) for i in downloaded[1:]] == [
+        (i.command, i.frame, i.x, i.y) for i in items[1:]
+    ], "the mission MAVSDK downloads is not the one it uploaded (command, frame, position)"
     action.arm()
     mission.start_mission()
     wait_until(lambda: bool(progress) and progress[-1] >= FAULT_AFTER_ITEM,

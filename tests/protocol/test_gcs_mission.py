@@ -7,7 +7,10 @@ downloaded item for item; the mission persisting across a restart with the same 
 file (the vehicle keeps it beside that file); ``clear`` leaving no item at all (the vehicle
 answers MISSION_COUNT 0, not 1 with home); an unsupported command refused with
 MAV_MISSION_UNSUPPORTED while the old mission stays; the mission flown in AUTO to touchdown
-10 m north; the helix file's chords within 1 cm of eqs (31)-(33); and the CLI round trip.
+10 m north; the helix file's chords within 1 cm of eqs (31)-(33); the CLI round trip; and a
+QGC WPL 110 file of frames 0, 3 and 10 coming back from ``gcs mission upload`` and ``gcs
+mission download`` byte for byte, the same file in ``_INT`` frames (5, 6, 11) coming back in
+the plain ones.
 
 Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 """
@@ -27,11 +30,13 @@ from gcs_tools.missions import (
     CMD_WAYPOINT,
     EARTH_RADIUS_M,
     FRAME_GLOBAL,
+    FRAME_GLOBAL_RELATIVE_ALT,
     Mission,
     Waypoint,
     offset,
     read_mission,
     write_mission,
+    write_wpl,
 )
 from tests.support import (
     Processes,
@@ -319,3 +324,58 @@ def test_cli_mission_upload_show_download_round_trip(
     emptied = gcs(*url, "mission", "show")
     expect(emptied, 0)
     assert emptied.stdout == "", f"gcs mission show of no mission printed {emptied.stdout!r}"
+
+
+FRAME_GLOBAL_TERRAIN_ALT = 10
+INT_FRAMES = {0: 5, 3: 6, 10: 11}
+"""Each plain frame and its deprecated ``_INT`` variant."""
+
+
+def frames_mission(home: Waypoint) -> Mission:
+    """``home``, a take-off, waypoints in frames 3, 10 and 0, a landing: positions at 1e-7
+    degrees and altitudes exact in float32, so that a file of it survives degE7 and float32."""
+    lat, lon = (round(value, 7) for value in offset(home.x, home.y, north_m=12.0, east_m=-7.0))
+    return Mission(
+        home,
+        [
+            Waypoint(CMD_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, z=5.0),
+            Waypoint(CMD_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT, (1.0, 0.0, 0.0, 0.0), lat, lon, 6.5),
+            Waypoint(CMD_WAYPOINT, FRAME_GLOBAL_TERRAIN_ALT, x=lat, y=round(lon + 1e-4, 7), z=7.25),
+            Waypoint(CMD_WAYPOINT, FRAME_GLOBAL, x=round(lat + 1e-4, 7), y=lon, z=home.z + 8.0),
+            Waypoint(CMD_LAND, FRAME_GLOBAL_RELATIVE_ALT, x=lat, y=lon),
+        ],
+    )
+
+
+def test_a_qgc_wpl_file_round_trips_with_its_frames(
+    vehicle: VehicleProcess, client: Vehicle, tmp_path: Path
+) -> None:
+    url = ["--connect", vehicle.tcp_url]
+    # Item 0 of a download is the vehicle's home: take it as the file's home, so that the
+    # whole file can come back unchanged.
+    client.upload_mission(four_items(home_of(client)))
+    mission = frames_mission(client.download_mission().home)
+    sent = tmp_path / "frames.waypoints"
+    write_wpl(sent, mission)
+    back = tmp_path / "back.waypoints"
+    expect(gcs(*url, "mission", "upload", str(sent)), 0)
+    expect(gcs(*url, "mission", "download", str(back)), 0)
+    assert back.read_text() == sent.read_text(), (
+        f"gcs mission download of the file uploaded:\n{back.read_text()}\nsent:\n{sent.read_text()}"
+    )
+
+    int_framed = Mission(
+        mission.home,
+        [
+            Waypoint(w.command, INT_FRAMES[w.frame], w.params, w.x, w.y, w.z, w.autocontinue)
+            for w in mission.items
+        ],
+    )
+    sent_int = tmp_path / "int-frames.waypoints"
+    write_wpl(sent_int, int_framed)
+    expect(gcs(*url, "mission", "upload", str(sent_int)), 0)
+    expect(gcs(*url, "mission", "download", str(back)), 0)
+    assert back.read_text() == sent.read_text(), (
+        f"frames 6, 11, 5 uploaded came back as\n{back.read_text()}\nexpected 3, 10, 0:\n"
+        f"{sent.read_text()}"
+    )

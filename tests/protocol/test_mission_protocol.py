@@ -3,7 +3,8 @@ station (MAVLink 2): upload and download round trip, item 0 as home, the atomic 
 silent uploader is retried, then cancelled, and the old mission stays), a lost request
 repeated, an out-of-sequence item re-requested, duplicated items and a lost MISSION_ACK, a
 second uploader DENIED, NO_SPACE over the MIS_CAPACITY parameter, fence and rally
-UNSUPPORTED, refused items (command, frame, NaN latitude, DO_JUMP target), the legacy
+UNSUPPORTED, refused items (command, frame, NaN latitude, DO_JUMP target), every global frame
+stored and reported plain (an ``_INT`` frame comes back as the plain one), the legacy
 MISSION_ITEM / MISSION_REQUEST client, clear, set-current, and persistence across a restart.
 Random loss, duplication and reordering together are in ``test_mission_loss.py``.
 
@@ -144,12 +145,51 @@ def test_item_0_of_a_download_is_the_vehicles_home(gcs: Gcs, home: tuple[float, 
     item = gcs.download()[0]
     lat, lon, alt = item_position(item)
     sent = (position.latitude, position.longitude, position.altitude / 1000)
-    absolute = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
-    assert item.frame in absolute, f"item 0 in frame {item.frame}, not an AMSL global frame"
+    assert item.frame == mavlink.MAV_FRAME_GLOBAL, (
+        f"item 0 in frame {item.frame}, expected GLOBAL (AMSL, the plain frame; ArduPilot's)"
+    )
     assert (item.x, item.y) == sent[:2] and abs(alt - sent[2]) <= 0.01, (
         f"item 0 at {lat:.7f}, {lon:.7f}, {alt:.2f} m (frame {item.frame}), HOME_POSITION at "
         f"{sent[0] / 1e7:.7f}, {sent[1] / 1e7:.7f}, {sent[2]:.2f} m AMSL"
     )
+
+
+GLOBAL_FRAMES_SENT = (
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+)
+GLOBAL_FRAMES_REPORTED = (0, 0, 3, 3, 10, 10)
+"""What a download reports for each of GLOBAL_FRAMES_SENT: the plain frame (as ArduPilot)."""
+
+
+@pytest.mark.parametrize("legacy_upload", [False, True], ids=["MISSION_ITEM_INT", "MISSION_ITEM"])
+def test_every_global_frame_is_stored_and_reported_plain(
+    gcs: Gcs, home: tuple[float, float], legacy_upload: bool
+) -> None:
+    """A waypoint in each global frame, plain and ``_INT`` (0, 5, 3, 6, 10, 11), uploaded as
+    MISSION_ITEM_INT or as MISSION_ITEM: MISSION_ITEM_INT and MISSION_ITEM downloads both
+    report 0, 0, 3, 3, 10, 10, and home (item 0) as 0."""
+    sent = [
+        home_item(home),
+        *[
+            Item(mavlink.MAV_CMD_NAV_WAYPOINT, *offset(home, 5.0 * k, 0.0), 4.0 + k, frame=frame)
+            for k, frame in enumerate(GLOBAL_FRAMES_SENT, start=1)
+        ],
+    ]
+    gcs.accept(sent, legacy=legacy_upload)
+    expected = [mavlink.MAV_FRAME_GLOBAL, *GLOBAL_FRAMES_REPORTED]
+    for legacy in (False, True):
+        downloaded = gcs.download(legacy=legacy)
+        frames = [m.frame for m in downloaded]
+        assert frames == expected, (
+            f"{downloaded[0].get_type()} frames {frames} of a mission sent in frames "
+            f"{[item.frame for item in sent]}, expected {expected}"
+        )
+    assert_mission(gcs.download(), sent, "MISSION_ITEM_INT download", float_upload=legacy_upload)
 
 
 # --- atomic upload, loss, ordering, contention ---------------------------------------------
