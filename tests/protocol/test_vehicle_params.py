@@ -1,14 +1,15 @@
 """The MAVLink parameter protocol of the running vehicle, driven by real pymavlink ground
 stations: list, read by name and index, set with echo and broadcast, the stored type winning
 over the one sent, every kind of rejection (exactly a STATUSTEXT naming the limit and the value
-kept, then PARAM_ERROR, and no PARAM_VALUE; value unchanged), pymavlink's own ``mavset``
-through a rejection and the valid set after it, a set during a list download, persistence
-across a restart, the reset to defaults, and messages for another system being ignored.
+kept, then PARAM_ERROR, and no PARAM_VALUE; value unchanged), a set the vehicle cannot write
+refused the same way (PERMISSION_DENIED), pymavlink's own ``mavset`` through a rejection and
+the valid set after it, a set during a list download, persistence across a restart, the reset
+to defaults, and messages for another system being ignored.
 
 Most tests share one vehicle (module scope), because starting one costs more than the test;
 each of them restores what it changed (in a ``finally``), and the ``shared`` fixture checks
 before every test that the table is still at its defaults, so no test sees another's values.
-The restart and the reset to defaults change the whole table and start their own vehicle.
+The restart, the reset to defaults and the unwritable file start their own vehicle.
 
 Synchronisation is never a sleep: every wait reads messages until a condition holds, inside
 a wall-clock bound that only a broken build reaches. Where the point is that something does
@@ -319,6 +320,42 @@ def test_set_of_an_unknown_name_is_refused(shared: Callable[[str], Gcs], name: s
     assert told == [f"PARAM_SET {name!r}: no such parameter"], f"STATUSTEXT {told}"
     values = [m.param_id for m in gcs.since(start, "PARAM_VALUE")]
     assert values == ["SYSID_THISMAV"], f"PARAM_VALUE {values} for an unknown name"
+
+
+def test_a_set_that_cannot_be_written_is_refused_with_permission_denied(
+    processes: Processes, tmp_path: Path
+) -> None:
+    """The parameter file's directory replaced by a plain file (so even root cannot write
+    there): a valid set is refused as a rejection is, STATUSTEXT (naming the file) then
+    PARAM_ERROR PERMISSION_DENIED and no PARAM_VALUE, and the old value stays in force."""
+    folder = tmp_path / "params"
+    folder.mkdir()
+    vehicle = start_vehicle(processes, folder / "vehicle.parm")
+    gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=False)
+    try:
+        folder.rename(tmp_path / "moved")  # the vehicle's open log moves with it
+        folder.write_text("not a directory\n")
+        start, texts = gcs.mark(), len(gcs.texts)
+        gcs.send_set("SMC_Z_K", 150.0)
+        error = gcs.wait("PARAM_ERROR for SMC_Z_K", "PARAM_ERROR", since=start)
+        gcs.read_param("SYSID_THISMAV")  # everything the set caused has arrived before this
+        kinds = answer_types(gcs, start)
+        assert kinds == ["STATUSTEXT", "PARAM_ERROR", "PARAM_VALUE"], (
+            f"answer to an unwritable PARAM_SET, then a read of SYSID_THISMAV: {kinds}"
+        )
+        assert error.error == mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED, (
+            f"PARAM_ERROR error {error.error}, expected PERMISSION_DENIED"
+        )
+        assert (error.param_id, error.param_index) == ("SMC_Z_K", PARAMETERS.index_of("SMC_Z_K"))
+        told = gcs.texts[texts:]
+        assert len(told) == 1 and told[0].startswith("cannot write parameter file "), (
+            f"STATUSTEXT {told}, expected one 'cannot write parameter file ...'"
+        )
+        values = [m.param_id for m in gcs.since(start, "PARAM_VALUE")]
+        assert values == ["SYSID_THISMAV"], f"PARAM_VALUE {values} after the refused set"
+        assert gcs.value("SMC_Z_K") == DEFAULTS["SMC_Z_K"], "SMC_Z_K changed, though not written"
+    finally:
+        gcs.close()
 
 
 def test_pymavlink_mavset_reports_a_rejection_and_then_sets_a_valid_value(
