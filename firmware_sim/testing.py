@@ -162,9 +162,9 @@ def reboot_fresh(process: VehicleProcess, bound_s: float = CONNECT_BOUND_S) -> N
     """Make a running vehicle what a fresh start of it would be, without starting a process:
     disarmed (forced, also in the air: the reboot puts the plant back on the ground at home),
     every parameter back to its default, no mission, a reboot in place, then the logs of
-    earlier boots erased. A lockstep flight after it is the flight of a fresh start, bit for bit relative to
-    arming (``tests/e2e/test_helix_mission.py``); what differs is outside the vehicle: log
-    numbers go on counting, and links keep their peers and sequence numbers."""
+    earlier boots erased. A lockstep flight after it is the flight of a fresh start, bit for
+    bit relative to arming (``tests/e2e/test_helix_mission.py``); what differs is outside the
+    vehicle: log numbers go on counting, and links keep their peers and sequence numbers."""
     with Vehicle.connect(process.tcp_url, timeout_s=bound_s) as client:
         client.timeout_s = bound_s
         if client.telemetry().armed:
