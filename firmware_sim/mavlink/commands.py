@@ -1,7 +1,17 @@
 """COMMAND_LONG / COMMAND_INT, SET_MODE and the GUIDED position targets.
 
-Every command is answered with one COMMAND_ACK addressed to the requester (ACCEPTED, DENIED,
-UNSUPPORTED, FAILED or TEMPORARILY_REJECTED); a refusal also gets a STATUSTEXT saying why.
+Every command is answered with exactly one COMMAND_ACK addressed to the requester (ACCEPTED,
+DENIED, UNSUPPORTED, FAILED or TEMPORARILY_REJECTED); a refusal also gets a STATUSTEXT saying
+why. The dispatch table, :attr:`CommandService.COMMANDS`, gives each command its handler and
+its :class:`~firmware_sim.mavlink.arguments.Signature`, the kind of each parameter the handler
+reads (the decisions for each command are in comments beside its entry). One step before any
+handler runs checks the parameters against it (``arguments.parse_arguments``): NaN, ±Inf or
+an integer out of its range in a parameter the handler reads is DENIED, naming the command,
+the parameter and the value; a parameter it does not read may hold anything (MAVLink's
+reserved and "no change" parameters are 0 or NaN). COMMAND_INT's x and y are scaled by what the
+command declares (degE7 for a latitude or longitude). A handler that raises nonetheless is a
+bug; the requester still gets its one COMMAND_ACK, FAILED, with the error in STATUSTEXT.
+
 A command that sets parameters (MAV_CMD_INJECT_FAILURE, MAV_CMD_PREFLIGHT_STORAGE reset) is
 answered once they are persisted (a ``LaterOutcome``): ACCEPTED then means durable, FAILED
 that the file could not be written and nothing changed.
@@ -10,14 +20,33 @@ Commands the vehicle does not have are UNSUPPORTED, never silently ignored.
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 """
 
+import logging
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.mavlink import frames
+from firmware_sim.mavlink.arguments import (
+    INT32_MAX,
+    LATITUDE,
+    LONGITUDE,
+    MESSAGE_ID_MAX,
+    UINT8_MAX,
+    UINT16_MAX,
+    UINT32_MAX,
+    Arguments,
+    Choice,
+    CommandParameterError,
+    Integer,
+    Kind,
+    Real,
+    Signature,
+    parse_arguments,
+)
 from firmware_sim.mavlink.identity import autopilot_version_message
 from firmware_sim.mavlink.interface import (
     MODE_LAND,
@@ -29,6 +58,8 @@ from firmware_sim.mavlink.interface import (
 )
 from firmware_sim.mavlink.link import Peer
 from firmware_sim.mavlink.telemetry import BUILDERS, DATA_STREAMS, LinkStreams
+
+log = logging.getLogger("mavlink")
 
 Send = Callable[[mavlink.MAVLink_message, Peer | None], None]
 StatusText = Callable[[int, str, Peer | None], None]
@@ -75,8 +106,9 @@ class CommandService:
         self._command(peer, message, int(message.command), params, None)
 
     def handle_command_int(self, peer: Peer, message: mavlink.MAVLink_message) -> None:
+        # x and y stay int32 here: parse_arguments scales them by the kind the command declares.
         params = [message.param1, message.param2, message.param3, message.param4,
-                  message.x / 1e7, message.y / 1e7, message.z]  # fmt: skip
+                  message.x, message.y, message.z]  # fmt: skip
         self._command(peer, message, int(message.command), params, int(message.frame))
 
     def _command(
@@ -87,14 +119,25 @@ class CommandService:
         params: list[float],
         frame: int | None,
     ) -> None:
-        handler = self._COMMANDS.get(command)
+        """Check, run and answer one command: exactly one COMMAND_ACK, whatever happens."""
+        entry = self.COMMANDS.get(command)
         outcome: Outcome | LaterOutcome
-        if handler is None:
+        if entry is None:
             outcome = Outcome(mavlink.MAV_RESULT_UNSUPPORTED, f"command {command} unsupported")
-        elif any(math.isnan(p) for p in params[:4]) and command in self._NO_NAN:
-            outcome = Outcome(mavlink.MAV_RESULT_DENIED, f"command {command}: NaN parameter")
         else:
-            outcome = handler(self, peer, params, frame)
+            name = command_name(command)
+            try:
+                arguments = parse_arguments(name, entry.signature, params, int_xy=frame is not None)
+            except CommandParameterError as error:
+                outcome = Outcome(mavlink.MAV_RESULT_DENIED, str(error))
+            else:
+                try:
+                    outcome = entry.handler(self, peer, arguments, frame)
+                except Exception as error:
+                    # A handler that still raises is a bug; the requester gets its one answer
+                    # all the same (FAILED, and the reason in STATUSTEXT) instead of a timeout.
+                    log.exception("%s from %s", name, peer)
+                    outcome = Outcome(mavlink.MAV_RESULT_FAILED, f"{name} failed: {error}")
         if isinstance(outcome, LaterOutcome):
             outcome.then(lambda final: self._acknowledge(peer, message, command, final))
         else:
@@ -112,45 +155,41 @@ class CommandService:
         if outcome.result != mavlink.MAV_RESULT_ACCEPTED and outcome.reason:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, outcome.reason, peer)
 
-    def _arm_disarm(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        if p[0] == 1.0:
-            return self.vehicle.arm(force=round(p[1]) == FORCE_ARM)
-        if p[0] == 0.0:
-            return self.vehicle.disarm(force=round(p[1]) == FORCE_DISARM)
-        return Outcome(mavlink.MAV_RESULT_DENIED, f"arm/disarm param1 {p[0]} is not 0 or 1")
+    def _arm_disarm(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        force = a.integer(2)
+        if a.integer(1) == 1:
+            return self.vehicle.arm(force=force == FORCE_ARM)
+        return self.vehicle.disarm(force=force == FORCE_DISARM)
 
-    def _takeoff(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        altitude = p[6]
-        if not math.isfinite(altitude) or altitude <= 0:
+    def _takeoff(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        altitude = a.real(7)
+        if altitude <= 0:
             return Outcome(mavlink.MAV_RESULT_DENIED, f"takeoff altitude {altitude} m invalid")
         return self.vehicle.takeoff(altitude)
 
-    def _set_mode_command(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+    def _set_mode_command(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        if not a.integer(1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Outcome(mavlink.MAV_RESULT_DENIED, "only custom modes are supported")
-        return self.vehicle.set_mode(int(p[1]))
+        return self.vehicle.set_mode(a.integer(2))
 
-    def _land(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+    def _land(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
         return self.vehicle.set_mode(MODE_LAND)
 
-    def _rtl(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+    def _rtl(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
         return self.vehicle.set_mode(MODE_RTL)
 
-    def _reposition(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        latitude, longitude, altitude = p[4], p[5], p[6]
-        if not all(math.isfinite(v) for v in (latitude, longitude, altitude)):
-            return Outcome(mavlink.MAV_RESULT_DENIED, "reposition needs latitude, longitude, alt")
-        return self._goto_global(latitude, longitude, altitude, frame, yaw=None)
+    def _reposition(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        return self._goto_global(a.real(5), a.real(6), a.real(7), frame, yaw=None)
 
-    def _request_message(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        return self._send_once(peer, int(p[0]))
+    def _request_message(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        return self._send_once(peer, a.integer(1))
 
-    def _capabilities(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
+    def _capabilities(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
         return self._send_once(peer, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
 
-    def _set_interval(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        message_id, interval = int(p[0]), int(p[1])
-        if message_id not in BUILDERS or message_id < 0:
+    def _set_interval(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        message_id, interval = a.integer(1), a.integer(2)
+        if message_id not in BUILDERS:
             return Outcome(mavlink.MAV_RESULT_DENIED, f"message {message_id} cannot be streamed")
         now = self.view.time_us if self.view is not None else 0
         streams = self.streams.of(peer)  # the requesting link only (message-rates guide)
@@ -162,65 +201,39 @@ class CommandService:
             streams.set_interval(message_id, interval, now)
         return ACCEPTED
 
-    def _get_interval(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        message_id = int(p[0])
-        if message_id not in BUILDERS or message_id < 0:
+    def _get_interval(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        message_id = a.integer(1)
+        if message_id not in BUILDERS:
             interval = 0  # the spec's "not available": this vehicle cannot stream it
         else:
             interval = self.streams.of(peer).intervals_us.get(message_id, 0) or -1  # -1: "disabled"
         self._send(mavlink.MAVLink_message_interval_message(message_id, interval), peer)
         return ACCEPTED
 
-    def _storage(self, peer: Peer, p: list[float], frame: int | None) -> Outcome | LaterOutcome:
-        if round(p[0]) == 2:
+    def _storage(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome | LaterOutcome:
+        action = a.integer(1)
+        if action == 2:
             return self.vehicle.reset_parameters()
-        if round(p[0]) in (0, 1):
+        if action in (0, 1):
             return ACCEPTED  # parameters are always persisted; read/write are no-ops
-        return Outcome(mavlink.MAV_RESULT_UNSUPPORTED, f"storage action {p[0]} unsupported")
+        return Outcome(mavlink.MAV_RESULT_UNSUPPORTED, f"storage action {action} unsupported")
 
-    def _mission_start(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        first = round(p[0])
+    def _mission_start(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        first = a.integer(1)
         return self.vehicle.start_mission(first if first > 0 else self.mission_current())
 
-    def _set_mission_current(self, peer: Peer, p: list[float], frame: int | None) -> Outcome:
-        return self.set_mission_current(round(p[0]))
+    def _set_mission_current(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
+        seq = a.integer(1)
+        return self.set_mission_current(self.mission_current() if seq == -1 else seq)
 
     def _inject_failure(
-        self, peer: Peer, p: list[float], frame: int | None
+        self, peer: Peer, a: Arguments, frame: int | None
     ) -> Outcome | LaterOutcome:
-        return self.vehicle.inject_failure(round(p[0]), round(p[1]), round(p[2]))
+        return self.vehicle.inject_failure(a.integer(1), a.integer(2), a.integer(3))
 
-    _COMMANDS: ClassVar[
-        dict[
-            int,
-            Callable[["CommandService", Peer, list[float], int | None], Outcome | LaterOutcome],
-        ]
-    ] = {
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
-        mavlink.MAV_CMD_NAV_TAKEOFF: _takeoff,
-        mavlink.MAV_CMD_DO_SET_MODE: _set_mode_command,
-        mavlink.MAV_CMD_NAV_LAND: _land,
-        mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _rtl,
-        mavlink.MAV_CMD_DO_REPOSITION: _reposition,
-        mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,
-        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
-        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
-        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
-        mavlink.MAV_CMD_PREFLIGHT_STORAGE: _storage,
-        mavlink.MAV_CMD_MISSION_START: _mission_start,
-        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
-        mavlink.MAV_CMD_INJECT_FAILURE: _inject_failure,
-    }
-    _NO_NAN: ClassVar[frozenset[int]] = frozenset(
-        {
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-            mavlink.MAV_CMD_DO_SET_MODE,
-            mavlink.MAV_CMD_REQUEST_MESSAGE,
-            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
-            mavlink.MAV_CMD_PREFLIGHT_STORAGE,
-        }
-    )
+    COMMANDS: ClassVar[dict[int, "CommandEntry"]]
+    """The dispatch table: every command this vehicle has, its handler and what it reads
+    (filled in below the class, whose handlers it names)."""
 
     def _send_once(self, peer: Peer, message_id: int) -> Outcome:
         if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -318,3 +331,94 @@ class CommandService:
     def _report(self, peer: Peer, outcome: Outcome) -> None:
         if outcome.result != mavlink.MAV_RESULT_ACCEPTED:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, outcome.reason, peer)
+
+
+Handler = Callable[[CommandService, Peer, Arguments, int | None], Outcome | LaterOutcome]
+
+
+@dataclass(frozen=True)
+class CommandEntry:
+    """One command of the dispatch table: its handler and the parameters it reads."""
+
+    handler: Handler
+    signature: Signature
+
+
+def _entry(handler: Handler, **declared: Kind) -> CommandEntry:
+    """``declared``: ``p1`` ... ``p7``, the kind of each parameter the handler reads."""
+    return CommandEntry(handler, Signature({int(key[1:]): kind for key, kind in declared.items()}))
+
+
+_MESSAGE_INTERVAL_ID = Integer("message id", 0, UINT16_MAX)
+"""MESSAGE_INTERVAL.message_id is a uint16: an interval command names a message it can carry."""
+
+# What each command reads; every parameter not named is ignored, whatever it holds (NaN, ±Inf:
+# reserved and "no change" parameters, see ``arguments``). Decisions where the spec leaves one:
+CommandService.COMMANDS = {
+    # param2: 2989 or 21196 force (ArduPilot), any other integer does not force.
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _entry(
+        CommandService._arm_disarm, p1=Choice("arm", (0, 1)), p2=Integer("force")
+    ),
+    # Takes off where it stands: pitch, yaw, latitude and longitude are not read.
+    mavlink.MAV_CMD_NAV_TAKEOFF: _entry(CommandService._takeoff, p7=Real("altitude")),
+    # param1 is a MAV_MODE_FLAG byte; param2 a uint32 custom mode; the submode is not read.
+    mavlink.MAV_CMD_DO_SET_MODE: _entry(
+        CommandService._set_mode_command,
+        p1=Integer("base mode", 0, UINT8_MAX),
+        p2=Integer("custom mode", 0, UINT32_MAX),
+    ),
+    # Lands where it is: the abort altitude, yaw and position are not read.
+    mavlink.MAV_CMD_NAV_LAND: _entry(CommandService._land),
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _entry(CommandService._rtl),
+    # Speed, option bits, loiter radius and yaw are not read (WPNAV_SPEED, current yaw).
+    mavlink.MAV_CMD_DO_REPOSITION: _entry(
+        CommandService._reposition, p5=LATITUDE, p6=LONGITUDE, p7=Real("altitude")
+    ),
+    # Params 2-7 (message-specific, response target) are not read: no message here uses them,
+    # and the answer goes to the requester.
+    mavlink.MAV_CMD_REQUEST_MESSAGE: _entry(
+        CommandService._request_message, p1=Integer("message id", 0, MESSAGE_ID_MAX)
+    ),
+    # param1 (1: request the version) is not read: the version is sent whatever it says.
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _entry(CommandService._capabilities),
+    # The interval is an int32 of µs, -1 disables, 0 restores the default; the response
+    # target (param7) is not read: streams go to the requesting link.
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _entry(
+        CommandService._set_interval,
+        p1=_MESSAGE_INTERVAL_ID,
+        p2=Integer("interval us", -1, INT32_MAX),
+    ),
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _entry(
+        CommandService._get_interval, p1=_MESSAGE_INTERVAL_ID
+    ),
+    # Parameter storage action (MAV_PREFLIGHT_STORAGE_PARAMETER_ACTION; 3 and up are
+    # UNSUPPORTED); the mission (always persisted) and logging actions are not read.
+    mavlink.MAV_CMD_PREFLIGHT_STORAGE: _entry(
+        CommandService._storage, p1=Integer("parameter action")
+    ),
+    # A mission item seq is a uint16; 0 starts from the current item. last_item is not read:
+    # the mission runs to its end.
+    mavlink.MAV_CMD_MISSION_START: _entry(
+        CommandService._mission_start, p1=Integer("first item", 0, UINT16_MAX)
+    ),
+    # -1 keeps the current item (and emits MISSION_CURRENT); the reset flag is not read (there
+    # are no jump counters to reset).
+    mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _entry(
+        CommandService._set_mission_current, p1=Integer("item", -1, UINT16_MAX)
+    ),
+    # Unit, type and instance are integers; which of them the vehicle has, the vehicle says.
+    mavlink.MAV_CMD_INJECT_FAILURE: _entry(
+        CommandService._inject_failure,
+        p1=Integer("failure unit"),
+        p2=Integer("failure type"),
+        p3=Integer("instance"),
+    ),
+}
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD ``command`` without its prefix (SET_MESSAGE_INTERVAL), or its number."""
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    if entry is None:
+        return f"command {command}"
+    return str(entry.name).removeprefix("MAV_CMD_")
