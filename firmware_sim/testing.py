@@ -32,9 +32,10 @@ What makes it hold, and what a test must do for it:
   arrives, which depends on the wall clock;
 - schedule faults relative to arming (``FLT_START``, ``FLT_START_M<i>`` ≥ 0, ``gcs fault
   inject --at``): start times count in whole microseconds from the arming tick, so a fault
-  begins on the same plant sub-step in every run. A fault set "now" (-1, MAV_CMD_INJECT_FAILURE)
-  starts when its command arrives, and so does anything else a ground station changes in
-  flight (parameters, modes, targets);
+  begins on the same plant sub-step in every run. A fault set "now" (-1, or a motor switched
+  off by MAV_CMD_INJECT_FAILURE, which is run-time state a restart clears) starts when its
+  command arrives, and so does anything else a ground station changes in flight
+  (parameters, modes, targets);
 - the plant draws no random numbers today (``SIM_SEED`` is reserved for sensor noise, which
   will then be seeded at arming to keep this).
 

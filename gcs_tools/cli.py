@@ -8,7 +8,8 @@
     gcs mission upload FILE | download FILE | clear | show | start
     gcs mission helix FILE [--centre X Y] [--radius R] [--rate W] [--climb V] [--duration T]
         [--start-height H] [--home LAT LON ALT] [--max-chord-error M]
-    gcs fault inject --motor N --type speed|thrust|supply --loss F [--at S]
+    gcs fault inject --motor N --type speed|thrust|supply --loss F [--at S]   (FLT_* parameters)
+    gcs fault off --motor N | fault ok --motor N          (MAV_CMD_INJECT_FAILURE, run-time)
     gcs fault clear | fault show
     gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
     gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
@@ -292,9 +293,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     helix.add_argument("--land", action="store_true", help="end with NAV_LAND where it ends")
 
-    fault = commands.add_parser("fault", help="inject, clear, show motor faults")
+    fault = commands.add_parser(
+        "fault",
+        help="inject, clear, show motor faults",
+        description="Motor faults come two ways. 'inject' sets the vehicle's FLT_* "
+        "parameters (any loss, any start): they persist like every parameter, so a restarted "
+        "vehicle boots with the fault. 'off' sends MAV_CMD_INJECT_FAILURE (a motor off now, "
+        "as MAVSDK's Failure plugin and PX4's 'failure motor off' do): run-time state of the "
+        "running vehicle, which a restart clears; 'ok' undoes it. 'clear' heals both kinds; "
+        "'show' lists the parameters, what the plant applies and which motors are off by "
+        "command.",
+    )
     deeds = fault.add_subparsers(dest="action", metavar="ACTION")
-    inject = deeds.add_parser("inject", help="inject a motor fault (FLT_* parameters)")
+    inject = deeds.add_parser(
+        "inject", help="inject a motor fault by FLT_* parameters (persists across restarts)"
+    )
     inject.add_argument(
         "--motor",
         type=_motor,
@@ -319,8 +332,20 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="start this long after arming (FLT_START_M<N>, FLT_START for supply; default: now)",
     )
-    deeds.add_parser("clear", help="heal every motor")
-    deeds.add_parser("show", help="the FLT_* parameters and the faults the plant applies")
+    off = deeds.add_parser(
+        "off",
+        help="switch a motor off by MAV_CMD_INJECT_FAILURE (run-time: a restart clears it)",
+    )
+    off.add_argument("--motor", type=_motor, required=True, metavar="N", help="1-4, 0 all")
+    back = deeds.add_parser("ok", help="undo 'off' (MAV_CMD_INJECT_FAILURE OK)")
+    back.add_argument("--motor", type=_motor, required=True, metavar="N", help="1-4, 0 all")
+    deeds.add_parser(
+        "clear", help="heal every motor: FLT_* magnitudes 0, and every motor off by command on"
+    )
+    deeds.add_parser(
+        "show",
+        help="the FLT_* parameters, the faults the plant applies, the motors off by command",
+    )
     envelope_cli.add_parser(commands)
     tune_cli.add_parser(commands)
     logs_cli.add_parser(commands)

@@ -22,12 +22,15 @@ How it works:
   else reads the socket, so no call can swallow another's message.
 - The reader also keeps mission progress (the newest MISSION_CURRENT and the seqs of
   MISSION_ITEM_REACHED, :meth:`Vehicle.mission_progress`) and the newest "FAULTS"
-  DEBUG_FLOAT_ARRAY (the faults the plant applies, :meth:`Vehicle.active_faults`).
+  DEBUG_FLOAT_ARRAY (the faults the plant applies, and the motors switched off by command,
+  :meth:`Vehicle.active_faults`).
 - Missions follow the MAVLink mission protocol for mission_type MISSION (upload with
   MISSION_COUNT and MISSION_ITEM_INT answers, download with MISSION_REQUEST_INT, each step
-  repeated after MISSION_RESEND_S, at most MISSION_RETRIES times); faults are set through the
-  vehicle's FLT_* parameters, so every refusal comes back as a parameter refusal with the
-  vehicle's reason.
+  repeated after MISSION_RESEND_S, at most MISSION_RETRIES times). Motor faults come two
+  ways, as on the vehicle: :meth:`Vehicle.inject_fault` sets its FLT_* parameters (any loss,
+  any start; they persist across restarts, and a refusal comes back as a parameter refusal
+  with the vehicle's reason), :meth:`Vehicle.fail_motor` / :meth:`Vehicle.restore_motor` send
+  MAV_CMD_INJECT_FAILURE (a motor off now; run-time state that a restart clears).
 - Onboard logs (:meth:`Vehicle.log_entries`, :meth:`Vehicle.download_log`,
   :meth:`Vehicle.erase_logs`) follow the MAVLink log protocol, in :mod:`gcs_tools.logs`, which
   reaches the link through :meth:`Vehicle.send`, :meth:`Vehicle.messages` and
@@ -180,6 +183,8 @@ FAULT_PARAMETERS = (
 """Every parameter that shapes the vehicle's motor faults."""
 FAULTS_ARRAY = ("FAULTS", 2)
 """name and array_id of the vehicle's DEBUG_FLOAT_ARRAY of active faults."""
+FAULTS_OFF_BY_COMMAND = 9
+"""Index in the "FAULTS" array of motor 1's switched-off-by-command flag (motors 1-4 follow)."""
 FAULTS_WAIT_S = 2.5
 """How long :meth:`Vehicle.faults` waits for a first "FAULTS" array (the emulator sends it at
 1 Hz of vehicle time; another autopilot never does)."""
@@ -294,7 +299,8 @@ class MissionProgress:
 @dataclass(frozen=True)
 class ActiveFaults:
     """The motor faults the plant applies, from the vehicle's DEBUG_FLOAT_ARRAY "FAULTS"
-    (array_id 2): losses in [0, 1], 0 healthy."""
+    (array_id 2): losses in [0, 1], 0 healthy, whichever their source; and which motors are
+    switched off by command."""
 
     speed_loss: tuple[float, ...]
     """Speed loss of motors 1-4."""
@@ -306,6 +312,9 @@ class ActiveFaults:
     """Vehicle time of the array (its ``time_usec``)."""
     number: int = 0
     """1 for the first array the client received, then counting up."""
+    off_by_command: tuple[int, ...] = ()
+    """Motors (1-4) switched off by MAV_CMD_INJECT_FAILURE (:meth:`Vehicle.fail_motor`):
+    run-time state, which a restart of the vehicle clears, unlike the FLT_* parameters."""
 
     def values(self) -> tuple[float, ...]:
         """The nine values in array order (speed m1-m4, thrust m1-m4, supply)."""
@@ -319,9 +328,11 @@ class ActiveFaults:
         """One line for a person."""
         speed = " ".join(f"{v:.3g}" for v in self.speed_loss)
         thrust = " ".join(f"{v:.3g}" for v in self.thrust_loss)
+        off = ", ".join(f"m{motor}" for motor in self.off_by_command) or "none"
         return (
             f"speed loss m1-m4 {speed}; thrust loss m1-m4 {thrust}; supply drop "
-            f"{self.supply_drop:.3g} (vehicle time {self.time_us / 1e6:.1f} s)"
+            f"{self.supply_drop:.3g}; off by command: {off} (vehicle time "
+            f"{self.time_us / 1e6:.1f} s)"
         )
 
 
@@ -1386,6 +1397,29 @@ class Vehicle:
 
     # -- faults -----------------------------------------------------------------------------
 
+    def fail_motor(self, motor: int, timeout_s: float | None = None) -> None:
+        """Switch ``motor`` (1-4, 0 all) off with MAV_CMD_INJECT_FAILURE (FAILURE_UNIT_SYSTEM_MOTOR,
+        FAILURE_TYPE_OFF), as MAVSDK's Failure plugin and PX4's ``failure motor off`` do.
+
+        Run-time state of the running vehicle: no parameter changes, and a restart of the
+        vehicle clears it (:meth:`inject_fault` sets FLT_* parameters, which persist).
+        :meth:`restore_motor` undoes it. Raises CommandRefusedError with the vehicle's reason
+        (FAULT_ENABLE 0: DENIED)."""
+        self._inject_failure(motor, mavlink2.FAILURE_TYPE_OFF, "off", timeout_s)
+
+    def restore_motor(self, motor: int, timeout_s: float | None = None) -> None:
+        """Undo :meth:`fail_motor` for ``motor`` (1-4, 0 all): MAV_CMD_INJECT_FAILURE
+        FAILURE_TYPE_OK. Faults set through FLT_* parameters stay (:meth:`clear_faults`)."""
+        self._inject_failure(motor, mavlink2.FAILURE_TYPE_OK, "back on", timeout_s)
+
+    def _inject_failure(self, motor: int, kind: int, verb: str, timeout_s: float | None) -> None:
+        if isinstance(motor, bool) or not isinstance(motor, int) or not 0 <= motor <= MOTOR_COUNT:
+            raise GcsUsageError(f"motor {motor!r} is not 0 (all) or 1-{MOTOR_COUNT}")
+        who = "every motor" if motor == 0 else f"motor {motor}"
+        params = (float(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR), float(kind), float(motor), 0.0,
+                  0.0, 0.0, 0.0)  # fmt: skip
+        self.command(mavlink2.MAV_CMD_INJECT_FAILURE, params, f"{who} {verb}", timeout_s)
+
     def inject_fault(
         self,
         motor: int,
@@ -1395,7 +1429,8 @@ class Vehicle:
         timeout_s: float | None = None,
     ) -> dict[str, float]:
         """Inject a motor fault through the vehicle's FLT_* parameters; return the values the
-        vehicle echoed, by name.
+        vehicle echoed, by name. Parameters persist: the vehicle boots with the fault after a
+        restart (:meth:`fail_motor` is the run-time kind).
 
         ``kind``: ``speed`` (FLT_SPD_M<motor>), ``thrust`` (FLT_THR_M<motor>) or ``supply``
         (FLT_SUPPLY, all motors: ``motor`` 0); ``motor`` 1-4, 0 all; ``loss`` in [0, 1];
@@ -1428,11 +1463,19 @@ class Vehicle:
         return applied
 
     def clear_faults(self, timeout_s: float | None = None) -> dict[str, float]:
-        """Heal every motor: every FLT_* magnitude 0 and SIM_ENGINE_MUL 1 (allowed whatever
-        FAULT_ENABLE says); return the echoed values, by name."""
+        """Heal every motor, both sources: every FLT_* magnitude 0 and SIM_ENGINE_MUL 1, then
+        every motor switched off by command back on (:meth:`restore_motor` 0); allowed whatever
+        FAULT_ENABLE says. Return the echoed parameter values, by name. A vehicle without
+        MAV_CMD_INJECT_FAILURE (UNSUPPORTED) has no motor off by command, so that is no
+        error."""
         timeout = self._timeout(timeout_s)
         applied = {name: self.set_param(name, 0.0, timeout) for name in FAULT_MAGNITUDES}
         applied["SIM_ENGINE_MUL"] = self.set_param("SIM_ENGINE_MUL", 1.0, timeout)
+        try:
+            self.restore_motor(0, timeout)
+        except CommandRefusedError as error:
+            if error.result != "MAV_RESULT_UNSUPPORTED":
+                raise
         return applied
 
     def active_faults(self) -> ActiveFaults | None:
@@ -1864,6 +1907,7 @@ class Vehicle:
             and len(m.data) >= len(FAULT_MAGNITUDES)
         ):
             data = [float(v) for v in m.data[: len(FAULT_MAGNITUDES)]]
+            flags = [float(v) for v in m.data[FAULTS_OFF_BY_COMMAND:]][:MOTOR_COUNT]
             previous = self._active_faults
             self._active_faults = ActiveFaults(
                 speed_loss=tuple(data[0:MOTOR_COUNT]),
@@ -1871,6 +1915,7 @@ class Vehicle:
                 supply_drop=data[2 * MOTOR_COUNT],
                 time_us=int(m.time_usec),
                 number=1 if previous is None else previous.number + 1,
+                off_by_command=tuple(i + 1 for i, flag in enumerate(flags) if flag == 1.0),
             )
 
 

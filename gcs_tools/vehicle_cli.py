@@ -108,15 +108,29 @@ def _fault(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     if action == "inject":
         applied = vehicle.inject_fault(args.motor, args.kind, args.loss, args.at)
         print(", ".join(f"{name} = {_value(v)}" for name, v in applied.items()), file=out)
+    elif action == "off":
+        vehicle.fail_motor(args.motor)
+        who = "every motor" if args.motor == 0 else f"motor {args.motor}"
+        print(f"{who} off (MAV_CMD_INJECT_FAILURE; run-time: a restart clears it)", file=out)
+    elif action == "ok":
+        vehicle.restore_motor(args.motor)
+        who = "every motor" if args.motor == 0 else f"motor {args.motor}"
+        print(f"{who} no longer off by command (FLT_* faults, if any, stay)", file=out)
     elif action == "clear":
         vehicle.clear_faults()
-        print("faults cleared: every FLT_* magnitude 0, SIM_ENGINE_MUL 1", file=out)
+        print(
+            "faults cleared: every FLT_* magnitude 0, SIM_ENGINE_MUL 1, no motor off by command",
+            file=out,
+        )
     else:
         state = vehicle.faults()
         for name in FAULT_PARAMETERS:
             print(f"{name:<16} {_value(state[name])}", file=out)
         active = vehicle.active_faults()
         print("active: " + (active.summary() if active else "no FAULTS array received"), file=out)
+        if active is not None:
+            off = ", ".join(str(motor) for motor in active.off_by_command) or "none"
+            print(f"off by command: {off} (MAV_CMD_INJECT_FAILURE; a restart clears it)", file=out)
 
 
 def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:

@@ -27,10 +27,12 @@ from enum import Enum
 
 import numpy as np
 
+from firmware_sim.autopilot.faults import FaultTracker
 from firmware_sim.autopilot.mission import MissionRunner, Report
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.errors import FcsimError
 from firmware_sim.core.guidance import P_VX, P_X, P_YAW, SETPOINT_SIZE
+from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.state import S_VZ, S_X, S_YAW, S_Z
 from firmware_sim.mavlink import frames
 from firmware_sim.mavlink import interface as mavlink
@@ -79,6 +81,9 @@ class Commander:
         self.armed = False
         self.armed_at_us: int | None = None
         """Vehicle time of the last arming (fault start times count from it)."""
+        self.faults = FaultTracker()
+        """The motor faults of both sources, and the failures injected by command (run-time
+        state: ``faults.clear_injected_faults()`` is what a reboot calls)."""
         self.mode = MODE_LOITER
         self.landed = True
         self.plant_connected = False
@@ -210,40 +215,29 @@ class Commander:
             self._yaw = yaw
         return Outcome(mavlink.RESULT_ACCEPTED)
 
-    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome | LaterOutcome:
-        """MAV_CMD_INJECT_FAILURE for motors: OFF stops motor ``instance`` (0: all), OK heals
-        it; set through the FLT_* parameters, so there is one path to the plant. Answered once
-        they are persisted (at once in lockstep; a write later in realtime, LaterOutcome)."""
-        if not int(self.store.get("FAULT_ENABLE")):
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+        """MAV_CMD_INJECT_FAILURE for motors: OFF switches motor ``instance`` (0: all) off, OK
+        undoes that. Run-time state, held by :attr:`faults` and never written to the parameter
+        file, so a restart clears it (as in PX4); faults set through the FLT_* parameters are
+        another source, which persists. OFF needs FAULT_ENABLE 1; OK is always allowed
+        (healing, as ``gcs fault clear`` is). The plant gets the new schedule at the next tick
+        boundary."""
+        if kind == mavlink.FAILURE_OFF and not int(self.store.get("FAULT_ENABLE")):
             return Outcome(mavlink.RESULT_DENIED, "fault injection disabled (FAULT_ENABLE 0)")
         if unit != mavlink.FAILURE_UNIT_MOTOR:
             return Outcome(mavlink.RESULT_UNSUPPORTED, f"failure unit {unit}: motors only")
         if kind not in (mavlink.FAILURE_OK, mavlink.FAILURE_OFF):
             return Outcome(mavlink.RESULT_UNSUPPORTED, f"failure type {kind}: OK and OFF only")
-        if not 0 <= instance <= 4:
-            return Outcome(mavlink.RESULT_DENIED, f"motor {instance} is not 0 (all) or 1..4")
-        motors = range(1, 5) if instance == 0 else [instance]
-        changes: dict[str, float] = {}
-        for motor in motors:
-            # Its own start, now: the other motors' scheduled faults keep their times.
-            changes[f"FLT_START_M{motor}"] = -1.0
-            changes[f"FLT_SPD_M{motor}"] = 1.0 if kind == mavlink.FAILURE_OFF else 0.0
-            if kind == mavlink.FAILURE_OK:
-                changes[f"FLT_THR_M{motor}"] = 0.0
-        later = LaterOutcome()
-
-        def done(completion: Completion) -> None:
-            if completion.error is not None:
-                later.resolve(Outcome(mavlink.RESULT_FAILED, str(completion.error)))
-            else:
-                later.resolve(Outcome(mavlink.RESULT_ACCEPTED))
-
-        # One request: every FLT_* value lands together (one write, one tick), or none does.
-        try:
-            self.store.request(changes, done)
-        except FcsimError as error:
-            return Outcome(mavlink.RESULT_FAILED, str(error))
-        return later.settled()
+        if not 0 <= instance <= MOTOR_COUNT:
+            return Outcome(
+                mavlink.RESULT_DENIED, f"motor {instance} is not 0 (all) or 1..{MOTOR_COUNT}"
+            )
+        motors = range(1, MOTOR_COUNT + 1) if instance == 0 else [instance]
+        if kind == mavlink.FAILURE_OFF:
+            self.faults.switch_off(motors)
+        else:
+            self.faults.restore(motors)
+        return Outcome(mavlink.RESULT_ACCEPTED)
 
     def reset_parameters(self) -> Outcome | LaterOutcome:
         if self.armed:

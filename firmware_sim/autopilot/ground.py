@@ -7,7 +7,6 @@ Must not import: ``firmware_sim.plant``.
 import numpy as np
 
 from firmware_sim.autopilot.commander import Commander
-from firmware_sim.autopilot.faults import FaultTracker, describe
 from firmware_sim.autopilot.flight import FlightLoop
 from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantSample
@@ -57,7 +56,7 @@ class ScriptedControl:
     def start_mission(self, first: int) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
-    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome | LaterOutcome:
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)
 
     def plant_link(self, connected: bool) -> None:
@@ -82,7 +81,6 @@ class GroundStations:
         self.vehicle = vehicle
         self.home = home
         self.home_world = np.asarray(home_world, dtype=np.float64)
-        self.faults = FaultTracker()
         self.logger = logger
         if logger is not None:
             server.text_listeners.append(lambda severity, text: logger.statustext(text))
@@ -105,6 +103,9 @@ class GroundStations:
             home=self.home,
             home_world=self.home_world,
             active_faults=sample.active_faults,
+            injected_off=(
+                self.vehicle.faults.injected if isinstance(self.vehicle, Commander) else ()
+            ),
             tick_jitter_us=loop.tick_jitter_us,
             overruns=loop.overruns,
         )
@@ -125,19 +126,18 @@ class GroundStations:
             self.logger.messages.clear()
 
     def _apply_faults(self, loop: FlightLoop, time_us: int) -> None:
-        """Hand the plant a new fault schedule when the fault parameters or arming changed;
-        announce what the plant acknowledged."""
+        """Hand the plant a new fault schedule when the fault parameters, the failures
+        injected by command or arming changed; announce what the plant acknowledged."""
         assert isinstance(self.vehicle, Commander)
         armed_at = self.vehicle.armed_at_us
-        change = self.faults.update(loop.store.snapshot(), armed_at, time_us)
-        if change is None:
+        schedule = self.vehicle.faults.update(loop.store.snapshot(), armed_at, time_us)
+        if schedule is None:
             return
-        vector, specs = change
-        applied = loop.link.send_faults(vector)
+        applied = loop.link.send_faults(schedule.vector)
         if self.logger is not None:
-            self.logger.faults_scheduled(specs)
+            self.logger.faults_scheduled(schedule.specs)
         self.server.statustext(
-            mavlink.SEVERITY_WARNING, f"{describe(specs)} (plant ack #{applied.sequence})"
+            mavlink.SEVERITY_WARNING, f"{schedule.describe()} (plant ack #{applied.sequence})"
         )
 
 

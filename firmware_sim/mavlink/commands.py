@@ -12,9 +12,10 @@ reserved and "no change" parameters are 0 or NaN). COMMAND_INT's x and y are sca
 command declares (degE7 for a latitude or longitude). A handler that raises nonetheless is a
 bug; the requester still gets its one COMMAND_ACK, FAILED, with the error in STATUSTEXT.
 
-A command that sets parameters (MAV_CMD_INJECT_FAILURE, MAV_CMD_PREFLIGHT_STORAGE reset) is
-answered once they are persisted (a ``LaterOutcome``): ACCEPTED then means durable, FAILED
-that the file could not be written and nothing changed.
+A command that sets parameters (MAV_CMD_PREFLIGHT_STORAGE reset) is answered once they are
+persisted (a ``LaterOutcome``): ACCEPTED then means durable, FAILED that the file could not be
+written and nothing changed. MAV_CMD_INJECT_FAILURE sets none: it is run-time state of the
+running vehicle, answered at once, and a restart clears it.
 Commands the vehicle does not have are UNSUPPORTED, never silently ignored.
 
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
@@ -226,9 +227,7 @@ class CommandService:
         seq = a.integer(1)
         return self.set_mission_current(self.mission_current() if seq == -1 else seq)
 
-    def _inject_failure(
-        self, peer: Peer, a: Arguments, frame: int | None
-    ) -> Outcome | LaterOutcome:
+    def _inject_failure(self, peer: Peer, a: Arguments, frame: int | None) -> Outcome:
         return self.vehicle.inject_failure(a.integer(1), a.integer(2), a.integer(3))
 
     COMMANDS: ClassVar[dict[int, "CommandEntry"]]

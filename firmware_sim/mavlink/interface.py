@@ -120,6 +120,9 @@ class VehicleView:
     active_faults: FloatArray | None = None
     """(9,) fault magnitudes the plant reports in force (speed loss ×4, thrust loss ×4, supply
     drop): telemetry and logs only, never fed to the controller."""
+    injected_off: tuple[int, ...] = ()
+    """Motors (1-4) switched off by MAV_CMD_INJECT_FAILURE: run-time state, which a restart
+    clears (faults set through parameters are not in here)."""
     tick_jitter_us: int = 0
     overruns: int = 0
 
@@ -149,9 +152,9 @@ class VehicleControl(Protocol):
     def start_mission(self, first: int) -> Outcome:
         """AUTO from mission item ``first`` (MAV_CMD_MISSION_START, mode AUTO)."""
 
-    def inject_failure(self, unit: int, kind: int, instance: int) -> "Outcome | LaterOutcome":
-        """MAV_CMD_INJECT_FAILURE: FAILURE_UNIT, FAILURE_TYPE, instance (0 = all); answered once
-        the FLT_* parameters it sets are written."""
+    def inject_failure(self, unit: int, kind: int, instance: int) -> Outcome:
+        """MAV_CMD_INJECT_FAILURE: FAILURE_UNIT, FAILURE_TYPE, instance (0 = all). Run-time
+        state of the running vehicle: it sets no parameter, and a restart clears it."""
 
 
 class ParameterSpec(Protocol):

@@ -227,11 +227,19 @@ FAULT_STREAM = -350
 never collides with a message id (SET_MESSAGE_INTERVAL 350 controls the "SMC" array)."""
 
 
+FAULT_ARRAY_INJECTED = 9
+"""Index in the "FAULTS" array of motor 1's switched-off-by-command flag (motors 1-4 follow)."""
+
+
 def fault_array_message(view: VehicleView) -> list[Message]:
     """DEBUG_FLOAT_ARRAY "FAULTS": active speed loss (motors 1-4), thrust loss (1-4), supply
-    drop, as the plant applies them."""
+    drop, as the plant applies them; then, from FAULT_ARRAY_INJECTED, 1 for each motor (1-4)
+    switched off by MAV_CMD_INJECT_FAILURE (run-time state, which a restart clears), 0
+    otherwise: the source of a speed loss of 1 that no FLT_* parameter explains."""
     active = view.active_faults if view.active_faults is not None else np.zeros(9)
-    data = [float(v) for v in active] + [0.0] * (58 - len(active))
+    data = [float(v) for v in active]
+    data += [1.0 if motor in view.injected_off else 0.0 for motor in range(1, 5)]
+    data += [0.0] * (58 - len(data))
     return [mavlink.MAVLink_debug_float_array_message(view.time_us, b"FAULTS", 2, data)]
 
 

@@ -453,7 +453,8 @@ def _fault_specs() -> list[ParamSpec]:
             "",
             "FAULT",
             "Gate for fault injection: 0 keeps every motor healthy whatever the FLT_* and "
-            "SIM_ENGINE_* parameters say.",
+            "SIM_ENGINE_* parameters say, refuses MAV_CMD_INJECT_FAILURE OFF and forgets the "
+            "motors it switched off.",
             values={0: "disabled", 1: "enabled"},
         )
     ]

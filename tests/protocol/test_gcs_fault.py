@@ -1,13 +1,17 @@
-"""Motor faults through ``gcs_tools`` against a real vehicle (firmware-sim and its plant,
-lockstep at 5x real time, ``tests.support.start_vehicle``): the client's ``inject_fault``,
-``clear_faults`` and ``faults``, the ``gcs fault`` CLI as a subprocess, and MAVSDK-style
-MAV_CMD_INJECT_FAILURE.
+"""Motor faults through ``gcs_tools`` against a real vehicle (firmware-sim and its plant in
+lockstep, ``tests.support.start_vehicle``): the client's ``inject_fault``, ``clear_faults``,
+``fail_motor`` and ``faults``, the ``gcs fault`` CLI as a subprocess, and MAVSDK-style
+MAV_CMD_INJECT_FAILURE from a pymavlink ground station.
 
 Covered: a 30 % speed loss of motor 2 while hovering at 5 m, reported by the vehicle's "FAULTS"
 array within a few vehicle seconds while the cascaded SMC holds the hover point to 1 m, then
 cleared; a loss out of [0, 1] and a motor 5 as usage errors; FAULT_ENABLE 0 refusing an
 injection by name; MAV_CMD_INJECT_FAILURE on a vehicle armed on the ground, accepted (motor 3
-off, FLT_SPD_M3 1) and DENIED with FAULT_ENABLE 0.
+off, reported off by command, no FLT_* parameter changed), undone by FAILURE_TYPE_OK and by
+``clear_faults``, instance 0 for every motor, forgotten and DENIED with FAULT_ENABLE 0; and
+the two sources across a restart of the firmware on the same parameter file: motors switched
+off by command (pymavlink MAV_CMD_INJECT_FAILURE, ``gcs fault off``) are healthy again, a
+fault set by PARAM_SET is still there.
 
 Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 """
@@ -15,16 +19,29 @@ Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_tools.client import ActiveFaults, Telemetry, Vehicle, check_loss
+from firmware_sim.parameters.definitions import PARAMETERS
+from gcs_tools.client import FAULT_PARAMETERS, ActiveFaults, Telemetry, Vehicle, check_loss
 from gcs_tools.errors import (
     CommandRefusedError,
     FaultInjectionDisabledError,
     GcsUsageError,
 )
-from tests.support import VehicleProcess, expect, gcs
+from tests.mavlink_client import Gcs, float32
+from tests.support import (
+    Processes,
+    VehicleProcess,
+    connect_client,
+    expect,
+    gcs,
+    start_vehicle,
+    stop_gracefully,
+)
 
 pytestmark = pytest.mark.protocol
 
@@ -43,6 +60,7 @@ CASCADED = 1.0
 MAV_CMD_INJECT_FAILURE = 420
 FAILURE_UNIT_SYSTEM_MOTOR = 101
 FAILURE_TYPE_OFF = 1
+DEFAULTS = {spec.name: float32(float(spec.default)) for spec in PARAMETERS}
 
 
 def _position(t: Telemetry) -> tuple[float, float, float]:
@@ -154,22 +172,40 @@ def test_cli_inject_show_clear_and_fault_enable_0_refuses(
     assert isinstance(caught.value, CommandRefusedError)
 
 
-def test_mav_cmd_inject_failure_turns_motor_3_off_and_is_denied_when_disabled(
+def test_mav_cmd_inject_failure_switches_motors_off_until_ok_clear_or_fault_enable_0(
     client: Vehicle,
 ) -> None:
     client.set_mode("GUIDED")
     client.arm()  # on the ground, armed: the motors idle
     off_motor_3 = (float(FAILURE_UNIT_SYSTEM_MOTOR), float(FAILURE_TYPE_OFF), 3.0, 0, 0, 0, 0)
     client.command(MAV_CMD_INJECT_FAILURE, off_motor_3, "motor 3 off")  # raises unless ACCEPTED
-    assert client.param("FLT_SPD_M3") == 1.0, "FLT_SPD_M3 after MAV_CMD_INJECT_FAILURE motor 3 OFF"
     off = client.wait_active_faults(
         lambda f: f.speed_loss[2] == 1.0, BOUND_S, "motor 3 off (speed loss 1)"
     )
     assert off.speed_loss == (0.0, 0.0, 1.0, 0.0), f"FAULTS: {off.summary()}"
+    assert off.off_by_command == (3,), f"FAULTS: {off.summary()}"
+    state = client.faults()
+    changed = {name: state[name] for name in FAULT_PARAMETERS if state[name] != DEFAULTS[name]}
+    assert not changed, f"MAV_CMD_INJECT_FAILURE set parameters (run-time state only): {changed}"
+
+    def healthy(f: ActiveFaults) -> bool:
+        return f.healthy() and f.off_by_command == ()
+
+    client.restore_motor(3)  # MAV_CMD_INJECT_FAILURE OK
+    client.wait_active_faults(healthy, BOUND_S, "motor 3 back on after FAILURE_TYPE_OK")
+    client.fail_motor(3)
+    client.wait_active_faults(lambda f: f.off_by_command == (3,), BOUND_S, "motor 3 off again")
+    client.clear_faults()  # both sources
+    client.wait_active_faults(healthy, BOUND_S, "every motor healthy after clear_faults")
+    client.fail_motor(0)
+    every = client.wait_active_faults(
+        lambda f: f.off_by_command == (1, 2, 3, 4), BOUND_S, "every motor off (instance 0)"
+    )
+    assert every.speed_loss == (1.0,) * 4, f"FAULTS: {every.summary()}"
 
     mark = client.statustexts()[-1].number
     client.set_param("FAULT_ENABLE", 0)
-    # FAULT_ENABLE 0 heals motor 3, and the vehicle says so in a warning STATUSTEXT; wait for
+    # FAULT_ENABLE 0 heals the motors, and the vehicle says so in a warning STATUSTEXT; wait for
     # it, or the client would take it for the reason of the refusal below (it attributes the
     # first warning after a command was sent).
     client.wait_for(
@@ -181,3 +217,79 @@ def test_mav_cmd_inject_failure_turns_motor_3_off_and_is_denied_when_disabled(
         client.command(MAV_CMD_INJECT_FAILURE, off_motor_3, "motor 3 off, injection disabled")
     assert caught.value.result == "MAV_RESULT_DENIED", f"with FAULT_ENABLE 0: {caught.value}"
     assert "FAULT_ENABLE" in caught.value.reason, f"reason: {caught.value.reason!r}"
+    client.set_param("FAULT_ENABLE", 1)
+    enabled = client.active_faults()  # the newest array before the echoed change took effect
+    assert enabled is not None
+    forgotten = client.wait_active_faults(
+        lambda f: f.number > enabled.number + 1, BOUND_S, "two FAULTS arrays after FAULT_ENABLE 1"
+    )
+    assert forgotten.healthy() and forgotten.off_by_command == (), (
+        f"FAULT_ENABLE 0 forgets the motors off by command, also once it is 1 again: "
+        f"{forgotten.summary()}"
+    )
+
+
+def _faults_array(message: Any) -> bool:
+    return message.get_type() == "DEBUG_FLOAT_ARRAY" and str(message.name) == "FAULTS"
+
+
+def _speed_losses(message: Any) -> tuple[float, ...]:
+    return tuple(float(v) for v in message.data[0:4])
+
+
+def _off_by_command(message: Any) -> tuple[int, ...]:
+    return tuple(m for m in range(1, 5) if message.data[8 + m] == 1.0)
+
+
+PARAMETER_LOSS = 0.3
+"""Motor 2's speed loss set by PARAM_SET (the source that persists)."""
+
+
+def test_failures_injected_by_command_are_gone_after_a_restart_and_parameter_faults_are_not(
+    processes: Processes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MAVLINK20", "1")  # the pymavlink ground station speaks MAVLink 2
+    params_file = tmp_path / "vehicle.parm"
+    first = start_vehicle(processes, params_file)
+    station = Gcs(first, first.tcp_url, bound_s=BOUND_S)
+    try:
+        station.expect(mavlink.MAV_RESULT_ACCEPTED, MAV_CMD_INJECT_FAILURE,
+                       FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OFF, 3)  # fmt: skip
+        off = gcs("--connect", first.tcp_url, "fault", "off", "--motor", "1")
+        expect(off, 0)
+        assert "motor 1 off" in off.stdout and "restart clears it" in off.stdout, off.stdout
+        station.set_param("FLT_START_M2", -1.0)  # now: the start first, then the loss
+        station.set_param("FLT_SPD_M2", PARAMETER_LOSS)
+        before = station.wait(
+            "FAULTS with motors 1 and 3 off by command and motor 2 at 0.3 by parameter",
+            "DEBUG_FLOAT_ARRAY",
+            lambda m: _faults_array(m) and _speed_losses(m) == (1.0, float32(0.3), 1.0, 0.0),
+        )
+        assert _off_by_command(before) == (1, 3), f"off by command: {list(before.data[:13])}"
+        shown = gcs("--connect", first.tcp_url, "fault", "show")
+        expect(shown, 0)
+        rows = dict(line.split(maxsplit=1) for line in shown.stdout.splitlines())
+        assert rows["FLT_SPD_M1"] == "0" and rows["FLT_SPD_M3"] == "0", shown.stdout
+        assert float(rows["FLT_SPD_M2"]) == pytest.approx(PARAMETER_LOSS), shown.stdout
+        assert "off by command: 1, 3 (" in shown.stdout, shown.stdout
+        assert "speed loss m1-m4 1 0.3 1 0;" in rows["active:"], shown.stdout
+    finally:
+        station.close()
+    stop_gracefully(first)
+
+    persisted = params_file.read_text()
+    assert "FLT_SPD_M2" in persisted, f"the PARAM_SET fault is not in the file:\n{persisted}"
+    for motor in (1, 3):
+        assert f"FLT_SPD_M{motor}" not in persisted and f"FLT_START_M{motor}" not in persisted, (
+            f"a failure injected by command reached the parameter file:\n{persisted}"
+        )
+
+    second = start_vehicle(processes, params_file)
+    with connect_client(second) as client:
+        after = client.wait_active_faults(
+            lambda f: f.speed_loss[1] > 0.0, BOUND_S, "motor 2's parameter fault after restart"
+        )
+        assert after.speed_loss == (0.0, float32(PARAMETER_LOSS), 0.0, 0.0), after.summary()
+        assert after.off_by_command == (), f"after the restart: {after.summary()}"
+        assert client.param("FLT_SPD_M2") == float32(PARAMETER_LOSS)
+        assert client.param("FLT_SPD_M1") == 0.0 and client.param("FLT_SPD_M3") == 0.0
