@@ -4,13 +4,16 @@ STATUSTEXT naming the parameter and the value; the vehicle then still answers: a
 gets its ACK and the heartbeat goes on. Driven over the vehicle's own dispatch table
 (``CommandService.COMMANDS``) by a real pymavlink ground station on TCP, in COMMAND_LONG and
 COMMAND_INT (whose x and y are int32: out of range as degE7 coordinates); then the cases of
-issue 12 point 1e, which used to get no COMMAND_ACK at all.
+issue 12 point 1e, which used to get no COMMAND_ACK at all; last, every command with NaN (and
+INT32_MAX in COMMAND_INT's x and y) in every parameter it does not read: one COMMAND_ACK, and
+no refusal that names such a parameter.
 
-"Exactly one" is counted, not timed: after the ACK of the bad command, a second command
-(REQUEST_AUTOPILOT_CAPABILITIES, which reads no parameter) is sent and answered; the vehicle
-answers one link in order, so a second ACK of the bad command would have come before it.
-One vehicle (lockstep, uncapped) serves the whole module: every bad command is refused, so
-none changes anything a later one depends on.
+"Exactly one" is counted, not timed: after the ACK of the command under test, a second command
+(REQUEST_AUTOPILOT_CAPABILITIES, which reads no parameter; GET_MESSAGE_INTERVAL after that
+command itself) is sent and answered; the vehicle answers one link in order, so a second ACK
+of the first command would have come before it. One vehicle (lockstep, uncapped) serves the
+whole module: every bad command is refused, so none changes anything a later one depends on,
+and the tests that may be accepted (a mode change on the ground) come last.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ from tests.support import Processes, VehicleProcess, start_vehicle
 BOUND_S = 30.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
 FOLLOW_UP = mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+FOLLOW_UP_2 = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+"""The follow-up command after REQUEST_AUTOPILOT_CAPABILITIES itself."""
 ATTITUDE = float(mavlink.MAVLINK_MSG_ID_ATTITUDE)
 
 
@@ -68,9 +73,11 @@ def answered_once(gcs: Gcs, command: int, what: str, start: int) -> Any:
     """The one COMMAND_ACK of ``command`` since :meth:`Gcs.mark` ``start`` (asserted one),
     once a following command has been answered; then a HEARTBEAT must come."""
     ack = gcs.ack(command)
-    gcs.conn.mav.command_long_send(VEHICLE_SYSTEM, VEHICLE_COMPONENT, FOLLOW_UP, 0, 1, 0, 0, 0,
-                                   0, 0, 0)  # fmt: skip
-    follow = gcs.ack(FOLLOW_UP)
+    follow_up, follow_params = (
+        (FOLLOW_UP, (1.0,)) if command != FOLLOW_UP else (FOLLOW_UP_2, (ATTITUDE,))
+    )
+    send_long(gcs, follow_up, [*follow_params, *[0.0] * (7 - len(follow_params))])
+    follow = gcs.ack(follow_up)
     assert follow.result == mavlink.MAV_RESULT_ACCEPTED, f"after {what}: {follow}"
     acks = [m for m in gcs.since(start, "COMMAND_ACK") if m.command == command]
     assert len(acks) == 1, f"{what}: {len(acks)} COMMAND_ACKs of {command_name(command)}: {acks}"
@@ -178,3 +185,33 @@ def test_the_commands_that_got_no_ack_get_one(
     else:
         send_int(gcs, command, params, 0, 0)
     assert_refused(gcs, command, what, command_name(command), start, texts)
+
+
+# Last in the module: these may be accepted (NAV_LAND and RTL switch the mode of the vehicle
+# on the ground), which none of the refusals above may have met.
+UNREAD_CASES = [
+    pytest.param(form, command, id=f"{form}-{command_name(command)}")
+    for form in ("COMMAND_LONG", "COMMAND_INT")
+    for command in CommandService.COMMANDS
+]
+
+
+@pytest.mark.parametrize(("form", "command"), UNREAD_CASES)
+def test_nan_in_every_parameter_a_command_does_not_read_still_gets_one_ack(
+    gcs: Gcs, form: str, command: int
+) -> None:
+    """NaN (and, as COMMAND_INT's x and y, INT32_MAX: the spec's "unset" values) wherever the
+    command reads nothing, 0 where it reads: one COMMAND_ACK, whatever its result."""
+    signature = CommandService.COMMANDS[command].signature
+    params = [math.nan if isinstance(signature.kind(n), Ignored) else 0.0 for n in range(1, 8)]
+    x, y = (0 if not isinstance(signature.kind(n), Ignored) else INT32_MAX for n in (5, 6))
+    what = f"{form} {command_name(command)} with NaN in every unread parameter"
+    texts, start = len(gcs.texts), gcs.mark()
+    if form == "COMMAND_LONG":
+        send_long(gcs, command, params)
+    else:
+        send_int(gcs, command, params, x, y)
+    ack = answered_once(gcs, command, what, start)
+    if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+        reasons = [t for t in gcs.texts[texts:] if f"{command_name(command)} param" in t]
+        assert not reasons, f"{what}: refused for a parameter it does not read: {reasons}"

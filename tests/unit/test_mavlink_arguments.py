@@ -317,6 +317,17 @@ def test_non_finite_values_in_parameters_a_command_does_not_read_change_nothing(
             f"{command_name(command)} with {value} in every unread param: result {ack.result}, "
             f"with zeros there {baseline.result}"
         )
+        # COMMAND_INT: INT32_MAX is the spec's "unset" for its integer x and y.
+        x, y = (
+            round(p * 1e7) if isinstance(signature.kind(n), Coordinate) else INT32_MAX
+            for n, p in ((5, params[4]), (6, params[5]))
+        )
+        bench.sent.clear()
+        bench.service.handle_command_int(PEER, command_int(command, params, x, y))
+        (ack,) = bench.acks()
+        assert ack.result == baseline.result, (
+            f"COMMAND_INT {command_name(command)}, {value} and INT32_MAX unread: {ack.result}"
+        )
 
 
 def test_mavsdks_nan_yaw_in_land_and_reposition_is_accepted(bench: Bench) -> None:
@@ -375,6 +386,27 @@ def test_a_handler_reading_an_undeclared_parameter_is_answered_failed(
     (ack,) = bench.acks()
     assert ack.result == mavlink.MAV_RESULT_FAILED, ack
     assert any("param1 read as an integer" in text for text in bench.texts), bench.texts
+
+
+def test_set_mission_current_minus_1_keeps_the_current_item() -> None:
+    asked: list[int] = []
+
+    def set_current(seq: int) -> Outcome:
+        asked.append(seq)
+        return Outcome(mavlink.MAV_RESULT_ACCEPTED)
+
+    sent: list[Any] = []
+    service = CommandService(
+        RecordingVehicle(), LinkStreams(), lambda: 1, lambda m, p: sent.append(m),
+        lambda severity, text, peer: None, "test", lambda: 7, set_current,
+    )  # fmt: skip
+    for seq in (-1.0, 3.0):
+        params = [seq, *[0.0] * 6]
+        service.handle_command_long(
+            PEER, command_long(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, params)
+        )
+    assert asked == [7, 3], f"-1 is the current item (7), then item 3: {asked}"
+    assert [m.result for m in sent] == [mavlink.MAV_RESULT_ACCEPTED] * 2
 
 
 def test_an_unknown_command_is_unsupported_once(bench: Bench) -> None:
