@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs_tools.client import Vehicle
 from tests.mavlink_client import ARMED, Gcs, home_item, item_position, waypoint
 from tests.support import Processes, VehicleProcess, expect, start_vehicle
 from tests.support import gcs as run_gcs
@@ -153,3 +154,17 @@ def test_gcs_reboot_reboots_and_refuses_while_armed(vehicle: VehicleProcess, gcs
     assert gcs.armed()
     beat = gcs.wait("a vehicle heartbeat", "HEARTBEAT", lambda m: m.get_srcComponent() == 1)
     assert beat.custom_mode == GUIDED, "still the same boot"
+
+
+def test_a_reboot_clears_a_motor_switched_off_by_command_but_keeps_parameter_faults(
+    client: Vehicle,
+) -> None:
+    client.set_param("FLT_SPD_M2", 0.25)  # a parameter fault: persists
+    client.fail_motor(3)  # MAV_CMD_INJECT_FAILURE: run-time state
+    client.wait_active_faults(lambda f: f.off_by_command == (3,), what="motor 3 off by command")
+    client.reboot()
+    faults = client.wait_active_faults(
+        lambda f: f.off_by_command == () and f.time_us < 2_000_000, what="the new boot's faults"
+    )
+    assert faults.off_by_command == ()
+    assert client.param("FLT_SPD_M2") == pytest.approx(0.25)
