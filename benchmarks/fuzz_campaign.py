@@ -102,7 +102,7 @@ def handled_types() -> list[str]:
 
 def supported_commands() -> list[int]:
     """Command ids the vehicle's command service has a handler for."""
-    return sorted(CommandService._COMMANDS)  # the dispatch table is the list
+    return sorted(CommandService.COMMANDS)
 
 
 def message_classes() -> dict[str, type[Any]]:
