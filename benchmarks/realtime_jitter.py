@@ -15,11 +15,18 @@ the same loop while ground stations load it.
    second and waits for each echo; prints the loop's figures and the PARAM_SET round trip.
    Goal: no overruns caused by the parameter writes.
 
+5. With ``--flood N``: the firmware with MAVLink on while one ground station floods its UDP
+   link with N frames a second (the fuzz campaign's frames, ``benchmarks.fuzz_campaign``,
+   4096 of them replayed) and a second one on TCP takes the default streams. Goal: no more
+   overruns than the bare loop measured in the same run, and the TCP station's ATTITUDE rate
+   as without the flood (measured too).
+
     .venv/bin/python -m benchmarks.realtime_jitter [--seconds 60] [--wait hybrid] [--load]
-        [--param-sets 10]
+        [--param-sets 10] [--flood 50000]
 """
 
 import argparse
+import contextlib
 import shutil
 import socket
 import subprocess
@@ -165,6 +172,93 @@ def param_set_run(seconds: float, method: str, rate: float) -> tuple[dict[str, f
     return figures_of(stdout), round_trips
 
 
+def _flooder(port: int, rate: float, stop: threading.Event, sent: list[int]) -> None:
+    """Send ``rate`` fuzz frames a second to UDP ``port`` until ``stop``, in 1 ms batches;
+    appends the rate achieved to ``sent``."""
+    import random
+
+    from benchmarks.fuzz_campaign import FrameFactory, handled_types, supported_commands
+
+    factory = FrameFactory(random.Random(7), handled_types(), handled_types(), supported_commands())
+    pool = [factory.frame() for _ in range(4096)]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    began = time.perf_counter()
+    count = 0
+    while not stop.is_set():
+        due = int((time.perf_counter() - began) * rate)
+        while count < due:
+            # A full send buffer drops the frame, as a saturated radio would.
+            with contextlib.suppress(OSError):
+                sock.sendto(pool[count % len(pool)], ("127.0.0.1", port))
+            count += 1
+        time.sleep(0.001)
+    sent.append(round(count / (time.perf_counter() - began)))
+    sock.close()
+
+
+def _stream_counter(url: str, stop: threading.Event, counts: dict[str, int]) -> None:
+    """A ground station taking the default streams; counts ATTITUDE and HEARTBEAT."""
+    connection = connect_retrying(url, give_up=stop.is_set)
+    if connection is None:
+        return
+    hung_up = threading.Event()
+    connection.handle_eof = hung_up.set
+    connection.handle_disconnect = hung_up.set
+    next_beat = 0.0
+    while not stop.is_set() and not hung_up.is_set():
+        now = time.monotonic()
+        if now >= next_beat:
+            next_beat = now + 1.0
+            connection.mav.heartbeat_send(
+                mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+        try:
+            message = connection.recv_match(blocking=True, timeout=0.1)
+        except OSError:
+            break  # the firmware ended the run and reset the link
+        if message is not None and message.get_type() in ("ATTITUDE", "HEARTBEAT"):
+            if counts.get("first") is None:
+                counts["first"] = int(time.monotonic() * 1000)
+            counts[message.get_type()] = counts.get(message.get_type(), 0) + 1
+            counts["last"] = int(time.monotonic() * 1000)
+    connection.close()
+
+
+def flood_runs(
+    seconds: float, method: str, rate: float
+) -> list[tuple[dict[str, float], dict[str, int], int]]:
+    """(figures, stream counts, flood frames sent a second) of the firmware without and with
+    the flood."""
+    results = []
+    for flood in (0.0, rate):
+        tcp, udp = _port(socket.SOCK_STREAM), _port(socket.SOCK_DGRAM)
+        state = tempfile.mkdtemp(prefix="fcsim-bench-")
+        command = firmware_command(
+            ["--trajectory", "hover", "--duration", str(seconds), "--wait", method,
+             "--mavlink", f"tcpin:127.0.0.1:{tcp}", "--mavlink", f"udpin:127.0.0.1:{udp}",
+             "--log-dir", "none"]
+        )  # fmt: skip
+        stop = threading.Event()
+        counts: dict[str, int] = {}
+        sent: list[int] = []
+        station = f"tcp:127.0.0.1:{tcp}"
+        threads = [threading.Thread(target=_stream_counter, args=(station, stop, counts))]
+        if flood:
+            threads.append(threading.Thread(target=_flooder, args=(udp, flood, stop, sent)))
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
+        )
+        for thread in threads:
+            thread.start()
+        stdout, _ = process.communicate(timeout=seconds + 120)
+        stop.set()
+        for thread in threads:
+            thread.join()
+        shutil.rmtree(state, ignore_errors=True)
+        results.append((figures_of(stdout), counts, sent[0] if sent else 0))
+    return results
+
+
 def _line(name: str, figures: dict[str, float], method: str, seconds: float) -> str:
     return (
         f"{name:26s} ({method}, {RATE_HZ} Hz, {seconds:g} s): p50 {figures['p50']:.0f} µs, "
@@ -182,7 +276,27 @@ def main() -> int:
         "--param-sets", type=float, default=None, metavar="N",
         help="only measure an interactive vehicle taking N PARAM_SETs a second",
     )  # fmt: skip
+    parser.add_argument(
+        "--flood", type=float, default=None, metavar="N",
+        help="only measure the firmware while a ground station floods UDP with N frames/s",
+    )  # fmt: skip
     arguments = parser.parse_args()
+    if arguments.flood is not None:
+        floor = bare_loop(arguments.seconds, arguments.wait)
+        print(_line("bare loop", floor, arguments.wait, arguments.seconds))
+        for (figures, counts, sent), name in zip(
+            flood_runs(arguments.seconds, arguments.wait, arguments.flood),
+            ("firmware, MAVLink, no flood", f"firmware, {arguments.flood:g} frames/s"),
+            strict=True,
+        ):
+            span_s = max(1e-3, (counts.get("last", 0) - counts.get("first", 0)) / 1e3)
+            print(
+                _line(name, figures, arguments.wait, arguments.seconds)
+                + f"; TCP station: ATTITUDE {counts.get('ATTITUDE', 0) / span_s:.1f}/s, "
+                f"HEARTBEAT {counts.get('HEARTBEAT', 0) / span_s:.2f}/s; flood frames sent "
+                f"{sent}/s"
+            )
+        return 0
     if arguments.param_sets is not None:
         figures, trips = param_set_run(arguments.seconds, arguments.wait, arguments.param_sets)
         name = f"firmware, {arguments.param_sets:g} PARAM_SET/s"

@@ -6,7 +6,9 @@ no second thread to compete with the control loop:
 
 - :meth:`MavlinkServer.service`, once per tick with the vehicle's view: it reads whatever
   arrived on every link (non-blocking), hands each message to the ``handle_<message_name>``
-  method of the service that owns it, sends the heartbeat and, to each link, the streams due
+  method of the service that owns it (for at most ``SERVICE_DISPATCH_BUDGET_NS``: under a
+  flood the rest waits, in a backlog of at most ``BACKLOG_LIMIT`` messages, then in the
+  kernel's socket buffers), sends the heartbeat and, to each link, the streams due
   on it in vehicle time, repeats timed-out mission requests, and gives every output pump its
   per-tick budget.
 - :meth:`MavlinkServer.serve_idle`, in the idle time before the next tick (the flight loop
@@ -76,6 +78,15 @@ INPUT_POLL_INTERVAL_NS = 200_000
 reads every tick; lockstep ticks faster than real time may be a few tens of µs apart, and
 reading on every one of them would cost more than the tick's control work. A message waits
 at most 0.2 ms more, far under any ground station's retry time."""
+SERVICE_DISPATCH_BUDGET_NS = 250_000
+"""Wall time the once-per-tick :meth:`MavlinkServer.service` may spend handling input (a tenth
+of a 400 Hz tick); what is left is handled in the idle time before the next tick
+(:meth:`MavlinkServer.serve_idle`, which has its own deadline) or at the next tick. Without it
+a flood (50 000 frames a second) held the loop in its input for tens of milliseconds a tick."""
+BACKLOG_LIMIT = 512
+"""Messages read but not yet handled. While the backlog holds this many, the sockets are not
+read: a flood waits in the kernel's socket buffers, which drop what overflows (a UDP sender's
+loss, as on a saturated radio; a TCP sender is slowed), not in this process's memory."""
 IDLE_PUMP_BATCH = 4
 """Messages each output pump sends per round in the idle time; the deadline is checked
 between rounds, so a round must stay well inside the idle margin (a PARAM_VALUE or LOG_DATA
@@ -169,7 +180,8 @@ class MavlinkServer:
         self.commands.view = view
         self.store.apply_durable()
         self._read_input()
-        while self._backlog and self._may_dispatch():
+        budget_ends_ns = time.monotonic_ns() + SERVICE_DISPATCH_BUDGET_NS
+        while self._backlog and self._may_dispatch() and time.monotonic_ns() < budget_ends_ns:
             self.dispatch(*self._backlog.popleft())
         self.missions.service()
         if view.time_us >= self._next_heartbeat_us:
@@ -193,8 +205,10 @@ class MavlinkServer:
 
     def _read_input(self) -> None:
         """Read what arrived, unless the sockets were read less than INPUT_POLL_INTERVAL_NS
-        ago."""
+        ago or BACKLOG_LIMIT messages are waiting already."""
         now_ns = time.monotonic_ns()
+        if len(self._backlog) >= BACKLOG_LIMIT:
+            return
         if now_ns - self._polled_ns >= INPUT_POLL_INTERVAL_NS:
             self._polled_ns = now_ns
             self._backlog.extend(self.links.poll(0.0))
