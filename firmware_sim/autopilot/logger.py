@@ -1,17 +1,18 @@
 """The onboard logger: DataFlash ``.BIN`` logs in a directory, written without slowing the loop.
 
 **Files.** As ArduPilot names them: ``<dir>/00000001.BIN`` and up, the last number in
-``LASTLOG.TXT``. Numbers are never reused (an erase keeps counting), so a download that names
-a number can never get another log. A *boot log* starts when the firmware starts and ends at
-the first arming; each *flight log* runs from arming to disarming (a vehicle armed from its
-first tick, a scripted flight, has only that one log). Between a disarming and the next
-arming nothing is logged. Armed, every tick is logged; in the boot log, disarmed, one tick
-every ``DISARMED_PERIOD_US`` (events always). Every log starts with the format description,
-the ``HDR`` record (code version, parameter hash, lockstep seed, rates, controller), ``VER``
-and a first MSG that name the vehicle a Copter to log viewers, every
+``LASTLOG.TXT`` (written atomically, as the parameter file is; a start removes the temporary
+files of firmwares killed while writing it). Numbers are never reused (an erase keeps
+counting), so a download that names a number can never get another log. A kill right after a
+log was created leaves it empty, or cut inside its first record. A *boot log* starts when the
+firmware starts and ends at the first arming; each *flight log* runs from arming to disarming
+(a vehicle armed from its first tick, a scripted flight, has only that one log). Between a
+disarming and the next arming nothing is logged. Armed, every tick is logged; in the boot log,
+disarmed, one tick every ``DISARMED_PERIOD_US`` (events always). Every log starts with the
+format description, the ``HDR`` record (code version, parameter hash, lockstep seed, rates,
+controller), ``VER`` and a first MSG that name the vehicle a Copter to log viewers, every
 parameter (PARM), the mode, the arming state and the fault schedule in force, so each file
-stands alone. Past
-LOG_MAX_MB the oldest logs are removed (never the one being written).
+stands alone. Past LOG_MAX_MB the oldest logs are removed (never the one being written).
 
 **Never blocking the loop.** The loop thread encodes: one compiled call packs the whole tick
 (``ATT EUL TRK MOT CTL SMC×4 TICK``, see ``wire.dataflash``) into a preallocated byte buffer,
@@ -73,6 +74,7 @@ from firmware_sim.core.state import (
     S_Z,
 )
 from firmware_sim.mavlink import frames
+from firmware_sim.parameters.parm import atomic_write_text, remove_orphaned_temporaries
 from firmware_sim.wire import dataflash
 from firmware_sim.wire.dataflash import SCHEMA, TICK_MESSAGES
 
@@ -378,6 +380,8 @@ class LogDirectory:
         """The number of the log being written, None between logs."""
         self._lock = threading.Lock()
         directory.mkdir(parents=True, exist_ok=True)
+        for orphan in remove_orphaned_temporaries(directory / LASTLOG):
+            log.info("removed %s, left by a firmware killed while starting a log", orphan)
 
     def _numbers(self) -> list[int]:
         numbers = []
@@ -419,9 +423,14 @@ class LogDirectory:
                     break
                 except FileExistsError:
                     number += 1
-            temporary = self.directory / f".{LASTLOG}.{os.getpid()}"
-            temporary.write_text(f"{number}\n")
-            os.replace(temporary, self.directory / LASTLOG)
+            try:
+                atomic_write_text(self.directory / LASTLOG, f"{number}\n")
+            except OSError:
+                # No log starts (a full disk): the empty file goes too, so that retries do
+                # not leave a trail of empty logs; its number was never shown to anyone.
+                os.close(handle)
+                self.path_of(number).unlink(missing_ok=True)
+                raise
             self.active = number
             return number, handle
 

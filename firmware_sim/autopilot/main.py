@@ -73,7 +73,7 @@ from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, Missio
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.controller import parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
-from firmware_sim.parameters.parm import read_parm
+from firmware_sim.parameters.parm import read_parm, remove_orphaned_temporaries
 from firmware_sim.parameters.store import ParameterStore
 from firmware_sim.plant.hosted import HostedPlant
 from firmware_sim.wire import transport
@@ -492,6 +492,8 @@ def _boot(
             command=NAV_WAYPOINT, frame=MAV_FRAME_GLOBAL, x=home[0], y=home[1], z=home[2]
         )
         if isinstance(vehicle, Commander) and mission_file is not None:
+            for orphan in remove_orphaned_temporaries(mission_file):
+                log.info("removed %s, left by a mission write that was killed", orphan)
             items, warning = load_mission(mission_file)
             if warning:
                 log.warning("%s", warning)

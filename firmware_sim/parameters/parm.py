@@ -9,7 +9,10 @@ five-column ``.params`` format is a different format and is not read here.
 
 Files are written atomically: a temporary file in the same directory is written, flushed and
 fsynced, renamed over the target with ``os.replace``, and the directory is fsynced, so that a
-crash leaves either the old file or the new one, never a torn one.
+crash leaves either the old file or the new one, never a torn one. A writer killed before the
+rename leaves its temporary file behind; its name, ``.<NAME>.<pid>.<random>.tmp``, says whose
+it was, so that the next start removes those of writers that no longer run
+(:func:`remove_orphaned_temporaries`) and never one that another running process is writing.
 
 Must not import: anything of the project outside ``firmware_sim.core``; no third-party package
 but numpy.
@@ -34,6 +37,8 @@ _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 _SEPARATOR = re.compile(r"\s*,\s*|\s+")
 NAME_COLUMN = 16
 """Names are padded to this width when written, so the values line up."""
+TEMPORARY_SUFFIX = ".tmp"
+"""Ends the name of the temporary file of an atomic write."""
 
 
 class ParmEntry(NamedTuple):
@@ -169,7 +174,7 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     target = Path(path)
     directory = target.parent
     descriptor, temporary = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=".tmp", dir=directory
+        prefix=f".{target.name}.{os.getpid()}.", suffix=TEMPORARY_SUFFIX, dir=directory
     )
     try:
         with os.fdopen(descriptor, "w", encoding="utf-8", newline="\n") as stream:
@@ -188,6 +193,38 @@ def atomic_write_text(path: Path | str, text: str) -> None:
             os.unlink(temporary)
         raise
     _fsync_directory(directory)
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists (possibly another user's)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_orphaned_temporaries(path: Path | str) -> list[Path]:
+    """Remove the temporary files that writers of ``path`` killed mid-write left beside it
+    (``.<NAME>.<pid>.<random>.tmp`` whose process no longer runs); returns them. The target
+    itself is never touched: the rename had not happened, so it holds the old contents."""
+    target = Path(path)
+    removed = []
+    prefix = f".{target.name}."
+    with contextlib.suppress(FileNotFoundError):
+        for candidate in target.parent.iterdir():
+            name = candidate.name
+            if not (name.startswith(prefix) and name.endswith(TEMPORARY_SUFFIX)):
+                continue
+            pid_text = name[len(prefix) :].split(".", 1)[0]
+            if not pid_text.isdigit() or _running(int(pid_text)):
+                continue
+            with contextlib.suppress(FileNotFoundError):
+                candidate.unlink()
+                removed.append(candidate)
+    return removed
 
 
 def write_parm(path: Path | str, values: Mapping[str, float | int], header: str) -> None:

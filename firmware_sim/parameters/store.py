@@ -28,7 +28,9 @@
   caller's thread before it returns, exactly as :meth:`set` always did: that is what keeps a
   lockstep run deterministic (a change lands at the tick after the message that made it,
   whatever the disk's speed). :meth:`close` flushes the queue and stops the writer.
-- **Loading** at construction reads ``persist_path`` if it exists. A line that is malformed,
+- **Loading** at construction first removes the temporary files of writes that a kill
+  interrupted (``parm.remove_orphaned_temporaries``; the file itself holds the last complete
+  write), then reads ``persist_path`` if it exists. A line that is malformed,
   names an unknown parameter or holds a value the parameter rejects is **skipped** with a
   message in :attr:`ParameterStore.load_warnings` (and the log), and that parameter keeps its
   default: a vehicle should boot with defaults rather than not at all. An unreadable file is
@@ -57,7 +59,7 @@ from pathlib import Path
 
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.parameters.errors import ParameterPersistError, ParameterRangeError
-from firmware_sim.parameters.parm import scan_parm, write_parm
+from firmware_sim.parameters.parm import remove_orphaned_temporaries, scan_parm, write_parm
 from firmware_sim.parameters.spec import ParamSpec, Registry, float32_decimal
 
 _LOG = logging.getLogger(__name__)
@@ -193,6 +195,8 @@ class ParameterStore:
                 raise ConfigError(
                     f"parameter file directory {self._persist_path.parent} does not exist"
                 )
+            for orphan in remove_orphaned_temporaries(self._persist_path):
+                _LOG.info("removed %s, left by a write that was killed", orphan)
             warnings = self._load(self._persist_path)
         self._load_warnings = tuple(warnings)
         self._projected: dict[str, Value] = dict(self._values)

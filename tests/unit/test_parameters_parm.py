@@ -7,7 +7,13 @@ import pytest
 
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.errors import ParameterFileError
-from firmware_sim.parameters.parm import ParmEntry, read_parm, validate_parm, write_parm
+from firmware_sim.parameters.parm import (
+    ParmEntry,
+    read_parm,
+    remove_orphaned_temporaries,
+    validate_parm,
+    write_parm,
+)
 
 pytestmark = pytest.mark.unit
 
@@ -94,6 +100,50 @@ def test_a_failed_write_keeps_the_old_file_and_removes_the_temporary(
         write_parm(path, {"SMC_Z_C": 2.0}, "new")
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.parm"]
+
+
+def _dead_pid() -> int:
+    """The pid of a process that has ended (a child, started and reaped)."""
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_a_start_removes_what_killed_writers_left_and_nothing_a_running_one_writes(
+    tmp_path: Path,
+):
+    path = tmp_path / "out.parm"
+    write_parm(path, {"SMC_Z_C": 1.0}, "old")
+    before = path.read_bytes()
+    dead = tmp_path / f".out.parm.{_dead_pid()}.k3j2h1.tmp"  # killed before its rename
+    running = tmp_path / f".out.parm.{os.getpid()}.a8b7c6.tmp"  # a write in progress
+    other = tmp_path / f".mission-1.json.{_dead_pid()}.x1y2z3.tmp"  # another file's
+    for leftover in (dead, running, other):
+        leftover.write_text("SMC_Z_C 2\n")
+    assert remove_orphaned_temporaries(path) == [dead]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["out.parm", running.name, other.name]
+    ), "only the dead writer's temporary of this file goes"
+    assert path.read_bytes() == before, "the file holds its last complete write, untouched"
+
+
+def test_the_temporary_file_of_a_write_names_the_writing_process(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    seen: list[str] = []
+    real_replace = os.replace
+
+    def spy(source: str, target: str) -> None:
+        seen.append(Path(source).name)
+        real_replace(source, target)
+
+    monkeypatch.setattr(os, "replace", spy)
+    write_parm(tmp_path / "out.parm", {"SMC_Z_C": 1.0}, "header")
+    assert len(seen) == 1 and seen[0].startswith(f".out.parm.{os.getpid()}."), seen
+    assert seen[0].endswith(".tmp"), seen
 
 
 def test_validate_reports_every_problem_against_the_registry(tmp_path: Path):
