@@ -86,6 +86,9 @@ class VehicleProcess:
     """The firmware's and plant's stderr."""
     params_file: Path
     """Where its parameters persist (its mission beside it, its logs in ``<stem>-logs/``)."""
+    zenoh_listen: str = ""
+    """The zenoh endpoint it listens on (``tcp/127.0.0.1:PORT``), where a plant started by
+    hand (``plant-sim --zenoh-connect``) finds it."""
 
     @property
     def tcp_url(self) -> str:
@@ -118,6 +121,29 @@ class VehicleProcess:
         self.process.wait()
 
 
+def firmware_arguments(
+    params_file: Path,
+    tcp_port: int,
+    udp_port: int,
+    zenoh_port: int,
+    plant: str,
+    arguments: list[str] | None = None,
+) -> list[str]:
+    """The ``firmware-sim`` command line of a test vehicle (see :func:`launch_vehicle`):
+    MAVLink on ``tcpin`` and ``udpin`` loopback ports, zenoh listening on a loopback port, the
+    parameters, mission and logs beside ``params_file``, then ``--plant`` and ``arguments``
+    (lockstep when None)."""
+    return [
+        "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
+        "--mavlink", f"tcpin:127.0.0.1:{tcp_port}",
+        "--mavlink", f"udpin:127.0.0.1:{udp_port}",
+        "--params-file", str(params_file),
+        "--log-dir", str(params_file.with_name(f"{params_file.stem}-logs")),
+        "--plant", plant,
+        *(arguments if arguments is not None else ["--lockstep"]),
+    ]  # fmt: skip
+
+
 def launch_vehicle(
     params_file: Path, arguments: list[str] | None = None, *, plant: str = "inproc"
 ) -> VehicleProcess:
@@ -126,26 +152,22 @@ def launch_vehicle(
     plant-sim child; firmware-sim refuses another value, naming the allowed ones, in the
     vehicle's log), its parameters and mission persisted beside ``params_file`` and its
     onboard logs in ``<params_file stem>-logs/`` beside it, on free loopback ports."""
-    tcp_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
-    chosen = ["--plant", plant, *(arguments if arguments is not None else ["--lockstep"])]
+    tcp_port, udp_port, zenoh_port = free_port(), free_port(socket.SOCK_DGRAM), free_port()
     log_path = params_file.with_suffix(".log")
     with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
         process = subprocess.Popen(
             [
                 *FIRMWARE,
-                "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
-                "--mavlink", f"tcpin:127.0.0.1:{tcp_port}",
-                "--mavlink", f"udpin:127.0.0.1:{udp_port}",
-                "--params-file", str(params_file),
-                "--log-dir", str(params_file.with_name(f"{params_file.stem}-logs")),
-                *chosen,
+                *firmware_arguments(params_file, tcp_port, udp_port, zenoh_port, plant, arguments),
             ],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=log,
             text=True,
-        )  # fmt: skip
-    return VehicleProcess(process, tcp_port, udp_port, log_path, params_file)
+        )
+    return VehicleProcess(
+        process, tcp_port, udp_port, log_path, params_file, f"tcp/127.0.0.1:{zenoh_port}"
+    )
 
 
 def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT_BOUND_S) -> None:
@@ -162,9 +184,9 @@ def reboot_fresh(process: VehicleProcess, bound_s: float = CONNECT_BOUND_S) -> N
     """Make a running vehicle what a fresh start of it would be, without starting a process:
     disarmed (forced, also in the air: the reboot puts the plant back on the ground at home),
     every parameter back to its default, no mission, a reboot in place, then the logs of
-    earlier boots erased. A lockstep flight after it is the flight of a fresh start, bit for bit relative to
-    arming (``tests/e2e/test_helix_mission.py``); what differs is outside the vehicle: log
-    numbers go on counting, and links keep their peers and sequence numbers."""
+    earlier boots erased. A lockstep flight after it is the flight of a fresh start, bit for
+    bit relative to arming (``tests/e2e/test_helix_mission.py``); what differs is outside the
+    vehicle: log numbers go on counting, and links keep their peers and sequence numbers."""
     with Vehicle.connect(process.tcp_url, timeout_s=bound_s) as client:
         client.timeout_s = bound_s
         if client.telemetry().armed:
