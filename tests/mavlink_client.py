@@ -154,7 +154,9 @@ class Gcs:
 
     ``bound_s`` is the wall-clock bound of every wait (connecting included) unless a wait
     names its own; with ``standby`` the constructor waits for a STANDBY heartbeat (past
-    BOOT), otherwise for the vehicle's first HEARTBEAT of any state.
+    BOOT), otherwise for the vehicle's first HEARTBEAT of any state; with ``standby`` None it
+    waits for nothing once connected (a heartbeat comes once a second: a test that starts
+    vehicles by the dozen asks the vehicle something instead).
     """
 
     def __init__(
@@ -163,7 +165,7 @@ class Gcs:
         url: str,
         component: int = GCS_COMPONENT,
         bound_s: float = BOUND_S,
-        standby: bool = True,
+        standby: bool | None = True,
     ) -> None:
         self.vehicle = vehicle
         self.url = url
@@ -198,6 +200,8 @@ class Gcs:
                 time.sleep(0.05)  # the firmware opens its listener after its imports
         assert self.conn.mavlink20(), "the client is not MAVLink 2: set MAVLINK20 before connecting"
         pin_udpout(self.conn, url)
+        if standby is None:
+            return
         if not standby:
             self.heartbeat = self.wait("the vehicle's first HEARTBEAT", "HEARTBEAT")
             return

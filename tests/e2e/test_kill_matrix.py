@@ -53,7 +53,6 @@ from firmware_sim.testing import VehicleProcess
 from firmware_sim.wire.dataflash import read_log
 from tests.firmware_zygote import Zygote
 from tests.mavlink_client import (
-    FLOAT_FRAMES,
     GCS_COMPONENT,
     GCS_SYSTEM,
     REQUESTS,
@@ -73,6 +72,8 @@ GUIDED = 4
 RELATIVE_ALT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
 """Plain frame on the wire too: stored and reported as sent, whatever the frame policy."""
 HOME_LAT_E7, HOME_LON_E7 = 473977418, 85455939
+PLAIN_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: RELATIVE_ALT}
+"""A download may report the ``_INT`` variant of the frame sent."""
 TUNABLE = {
     "WPNAV_SPEED": (0.5, 19.5),
     "WPNAV_SPEED_UP": (0.5, 9.5),
@@ -285,6 +286,32 @@ class LogBook:
     """Torn-tail sizes of the logs a kill cut, one per cycle."""
 
 
+@dataclass
+class Tally:
+    """Where the kills landed: how much of each cycle's work the ground station saw answered."""
+
+    acked: int = 0
+    cut: int = 0
+    echoed_all: int = 0
+    echoed_part: int = 0
+    echoed_none: int = 0
+
+    def add(self, cycle: Cycle) -> None:
+        if cycle.upload is not None:
+            if cycle.mission_ack == mavlink.MAV_MISSION_ACCEPTED:
+                self.acked += 1
+            else:
+                self.cut += 1
+        if cycle.sets:
+            echoed = sum(value in cycle.echoed.get(name, []) for name, value in cycle.sets)
+            if echoed == len(cycle.sets):
+                self.echoed_all += 1
+            elif echoed:
+                self.echoed_part += 1
+            else:
+                self.echoed_none += 1
+
+
 def _check_logs(cycle: Cycle, directory: Path, book: LogBook) -> None:
     last = int((directory / LASTLOG).read_text())
     numbers = sorted(int(p.stem) for p in directory.glob("*.BIN"))
@@ -333,25 +360,24 @@ def _leftovers(folder: Path) -> list[str]:
 
 
 def _check_vehicle(
-    gcs: Gcs, cycle: Cycle, parameters: dict[str, float], mission: list[MissionItem]
+    gcs: Gcs, previous: Cycle | None, parameters: dict[str, float], mission: list[MissionItem]
 ) -> None:
-    """The restarted vehicle serves what the files hold."""
+    """The (re)started vehicle serves what the files hold: it started."""
+    after = previous.describe() if previous is not None else "the first start"
     table = gcs.table()
     for name in TUNABLE:
         assert table[name] == parameters[name], (
-            f"after {cycle.describe()}: the vehicle says {name} = {table[name]}, "
-            f"the file {parameters[name]}"
+            f"after {after}: the vehicle says {name} = {table[name]}, the file {parameters[name]}"
         )
     downloaded = gcs.download()
     served = [_wire(item) for item in mission[1:]]
     got = [
-        (m.command, FLOAT_FRAMES.get(m.frame, m.frame), m.param1, m.param2, m.param3,
+        (m.command, PLAIN_FRAMES.get(m.frame, m.frame), m.param1, m.param2, m.param3,
          m.param4, m.x, m.y, m.z)
         for m in downloaded[1:]
     ]  # fmt: skip
     assert len(downloaded) == len(mission) and got == served, (
-        f"after {cycle.describe()}: the vehicle serves {len(downloaded)} items, the file "
-        f"holds {len(mission)}"
+        f"after {after}: the vehicle serves {len(downloaded)} items, the file holds {len(mission)}"
     )
 
 
@@ -382,6 +408,7 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
     parameters = _file_parameters(params_file)
     mission: list[MissionItem] = []
     book = LogBook()
+    tally = Tally()
     ports: tuple[int, int, int] | None = None
     previous: Cycle | None = None
     started = time.monotonic()
@@ -390,16 +417,16 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
         arguments = [] if cycle.realtime else ["--lockstep"]
         vehicle = zygote.launch(params_file, arguments, ports=ports)
         ports = (vehicle.tcp_port, vehicle.udp_port, int(vehicle.zenoh_listen.rsplit(":", 1)[1]))
-        gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S)
+        gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=None)
         try:
-            if previous is not None:
-                _check_vehicle(gcs, previous, parameters, mission)
+            _check_vehicle(gcs, previous, parameters, mission)
             assert _leftovers(tmp_path) == [] and _leftovers(log_dir) == [], (
                 f"after {previous.describe() if previous else 'the first start'}: temporary "
                 f"files left: {_leftovers(tmp_path) + _leftovers(log_dir)}"
             )
-            if cycle.armed:
-                gcs.set_mode(GUIDED)
+            if cycle.armed:  # the ACKs are enough: a heartbeat saying so comes once a second
+                gcs.expect(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_CMD_DO_SET_MODE,
+                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)  # fmt: skip
                 gcs.arm()
             _work(gcs, cycle, vehicle)
         finally:
@@ -414,11 +441,11 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
         parameters = after
         mission = _check_mission(cycle, mission, mission_file)
         _check_logs(cycle, log_dir, book)
+        tally.add(cycle)
         previous = cycle
     vehicle = zygote.launch(params_file, [], ports=ports)
-    gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S)
+    gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=None)
     try:
-        assert previous is not None
         _check_vehicle(gcs, previous, parameters, mission)
     finally:
         gcs.close()
@@ -426,6 +453,11 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
     wall_s = time.monotonic() - started
     torn = [size for size in book.torn if size]
     print(
-        f"{CYCLES} kill cycles in {wall_s:.1f} s wall; {len(book.closed)} logs, "
-        f"{len(torn)} with a torn tail ({', '.join(map(str, torn)) or 'none'} bytes)"
+        f"{CYCLES} kill cycles in {wall_s:.1f} s wall: uploads acknowledged {tally.acked}, "
+        f"cut {tally.cut}; bursts wholly echoed {tally.echoed_all}, partly {tally.echoed_part}, "
+        f"not at all {tally.echoed_none}; {len(book.closed)} logs, {len(torn)} with a torn "
+        f"tail ({', '.join(map(str, torn)) or 'none'} bytes)"
     )
+    # The kills must land inside the work, not only after it: else the matrix proves little.
+    assert tally.acked >= 3 and tally.cut >= 3, f"uploads: {tally}"
+    assert tally.echoed_part >= 3 and tally.echoed_all >= 3, f"PARAM_SET bursts: {tally}"
