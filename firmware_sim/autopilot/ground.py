@@ -110,6 +110,8 @@ class GroundStations:
             active_faults=sample.active_faults,
             tick_jitter_us=loop.tick_jitter_us,
             overruns=loop.overruns,
+            logging_healthy=None if self.logger is None else self.logger.healthy,
+            log_lost_bytes=0 if self.logger is None else self.logger.lost_bytes,
         )
         self.server.service(view)
         if self.logger is not None:

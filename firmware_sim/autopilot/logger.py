@@ -22,8 +22,21 @@ every ``HANDOFF_S`` of wall time. The hand-off never waits: past LOG_FILE_BUFSIZ
 queued, a chunk is dropped and counted (and told in STATUSTEXT and the log once the writer
 catches up). The writer does all file I/O (numbering, opening, writing, pruning) and calls
 ``fsync`` at least every ``SYNC_S``; a kill therefore loses at most the last
-``HANDOFF_S + SYNC_S`` (< 1 s), and the cut record at the end is reported by the reader as a
-torn tail, not misread.
+``HANDOFF_S + SYNC_S`` (< 1 s: a killed process loses what was not handed off yet, a power
+loss also what was not synced), and a record cut at the end is reported by the reader as a
+torn tail, not misread. A SIGKILL lands between two whole chunk writes, so its log ends on a
+record boundary (no torn tail in the 65 logs of the kill -9 matrix,
+``tests/e2e/test_kill_matrix.py``); a torn tail is what a power loss or a full disk leaves.
+
+**A full disk** (or any other write error) stops logging, never the loop: the log being
+written keeps what reached the disk (the record the disk cut short reads as a torn tail),
+one STATUSTEXT says so (``Logging stopped: disk full (ENOSPC) (log N); ...``), and the ticks
+are still packed and handed off at their rate, then counted as lost by the writer
+(:attr:`OnboardLogger.lost_bytes`, which the ground station sees as NAMED_VALUE_INT
+``LOG_LOSTKB``; SYS_STATUS reports the logging subsystem unhealthy meanwhile). Once space
+returns (``RESUME_FREE_BYTES`` free) logging resumes in a new log with a preamble of its own,
+told in STATUSTEXT and in the new log's first MSG. Where log files start and end then depends
+on the wall clock, also in lockstep; the flight itself does not.
 
 Must not import: ``firmware_sim.plant``.
 """
@@ -44,6 +57,7 @@ import numpy.typing as npt
 from firmware_sim.core._jit import kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import O_ATTITUDE_TARGET, O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
+from firmware_sim.core.errors import DISK_FULL_ERRNOS, storage_reason
 from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec
 from firmware_sim.core.guidance import P_VX, P_VY, P_VZ, P_X, P_Y, P_Z
 from firmware_sim.core.mixer import MOTOR_COUNT
@@ -88,6 +102,12 @@ SYNC_S = 0.5
 """Wall seconds at most between two fsyncs of the log being written."""
 PRUNE_S = 5.0
 """Wall seconds between two size checks of the log directory while a log is written."""
+RETRY_S = 1.0
+"""Wall seconds between two looks, while logging is stopped, whether it may start again."""
+RESUME_FREE_BYTES = 4_000_000
+"""Free space that lets logging stopped by a full disk start again: about 20 s of a flight
+log at 400 Hz, so that a disk with a few bytes back does not stop it again at once (and the
+parameter and mission files, a few kB, still find room while logging waits)."""
 DISARMED_PERIOD_US = 100_000
 """While disarmed (the boot log), one tick in 100 ms of vehicle time is logged: 10 Hz instead
 of 400 Hz, so that a vehicle waiting on the ground does not fill the disk (170 kB a second)."""
@@ -480,21 +500,54 @@ _STOP = "stop"
 
 
 class LogWriter:
-    """The thread that owns every log file operation; fed through a queue that never blocks."""
+    """The thread that owns every log file operation; fed through a queue that never blocks.
+
+    When a write, a creation or an fsync fails (a full disk, an I/O error), logging *stops*:
+    the log being written is closed as it is (whatever reached the disk reads, its cut record
+    as a torn tail), :attr:`failed` says why, and what arrives next is counted in
+    :attr:`unwritten_bytes` instead of written. Every ``RETRY_S`` the thread looks whether
+    logging may start again (a full disk: at least ``RESUME_FREE_BYTES`` free again; another
+    error: every time) and then sets :attr:`resume_wanted`, on which the logger starts a new
+    log (a preamble of its own); once one is created, :meth:`take_resumed` gives its number.
+    """
 
     def __init__(self, directory: LogDirectory, limit_bytes: int) -> None:
         self.directory = directory
         self.limit_bytes = limit_bytes
         self.dropped_chunks = 0
         self.dropped_bytes = 0
+        """Data dropped because the queue was full (the disk behind)."""
         self.written_bytes = 0
+        self.unwritten_bytes = 0
+        """Data that reached the thread while logging was stopped, or that a failed write
+        did not write."""
         self.failed: str | None = None
-        """Why writing stopped (disk full, permissions), None while it works."""
+        """Why logging stopped (``disk full (ENOSPC)``, an I/O error), None while it works."""
+        self.stopped_log: int | None = None
+        """The log that was being written when logging last stopped."""
+        self.stops = 0
+        """How many times logging stopped."""
+        self.resume_wanted = threading.Event()
+        """Set while logging is stopped and may start again (see the class docstring)."""
+        self._resumed: int | None = None
+        self._failed_errno: int | None = None
+        self._retry_at = 0.0
         self._queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self._queued = 0
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="log-writer", daemon=True)
         self._thread.start()
+
+    @property
+    def lost_bytes(self) -> int:
+        """Log data that never reached the disk: dropped (queue full) or unwritten (stopped)."""
+        return self.dropped_bytes + self.unwritten_bytes
+
+    def take_resumed(self) -> int | None:
+        """The number of the log that ended a stop, once (None if none since the last call)."""
+        with self._lock:
+            number, self._resumed = self._resumed, None
+            return number
 
     def open(self, first: bytes) -> None:
         """Start a new log with ``first`` as its beginning (never dropped)."""
@@ -525,6 +578,7 @@ class LogWriter:
 
     def _run(self) -> None:
         handle: int | None = None
+        number: int | None = None
         synced_at = pruned_at = time.monotonic()
         dirty = False
         while True:
@@ -534,6 +588,7 @@ class LogWriter:
                 kind, payload = "", b""
             with self._lock:
                 self._queued -= len(payload)
+            unwritten = len(payload) if kind in (_OPEN, _DATA) else 0
             try:
                 if kind in (_OPEN, _CLOSE, _STOP) and handle is not None:
                     os.fsync(handle)
@@ -541,14 +596,20 @@ class LogWriter:
                     handle, dirty = None, False
                     self.directory.active = None
                 if kind == _OPEN:
-                    _number, handle = self.directory.create()
+                    number = None
+                    number, handle = self.directory.create()
+                    if self.failed is not None:
+                        self._resume(number)
                     self.directory.prune()
-                if kind in (_OPEN, _DATA) and handle is not None and payload:
+                if handle is not None and unwritten:
                     view = memoryview(payload)
                     while view:
-                        view = view[os.write(handle, view) :]
-                    self.written_bytes += len(payload)
+                        count = os.write(handle, view)
+                        self.written_bytes += count
+                        unwritten -= count
+                        view = view[count:]
                     dirty = True
+                self.unwritten_bytes += unwritten
                 now = time.monotonic()
                 if dirty and handle is not None and now - synced_at >= SYNC_S:
                     os.fsync(handle)
@@ -557,15 +618,50 @@ class LogWriter:
                     self.directory.prune()
                     pruned_at = now
             except OSError as error:
-                if self.failed is None:
-                    self.failed = str(error)
-                    log.error("onboard log: %s; logging stops", error)
+                self.unwritten_bytes += unwritten
                 if handle is not None:
-                    os.close(handle)
-                    handle = None
+                    with contextlib.suppress(OSError):
+                        os.close(handle)
+                    handle, dirty = None, False
                 self.directory.active = None
+                self._stop(error, number)
+            if self.failed is not None:
+                self._look_for_space()
             if kind == _STOP:
                 return
+
+    def _stop(self, error: OSError, number: int | None) -> None:
+        """Logging stops (or, stopped already, a new start failed): say why, retry later."""
+        self.resume_wanted.clear()
+        self._failed_errno = error.errno
+        self._retry_at = time.monotonic() + RETRY_S
+        if self.failed is None:
+            self.failed = storage_reason(error)
+            self.stopped_log = number
+            self.stops += 1
+            log.error("onboard log %s: %s; logging stops", number, error)
+
+    def _resume(self, number: int) -> None:
+        log.warning("onboard log: logging resumes in log %d after %s", number, self.failed)
+        self.failed = None
+        self.resume_wanted.clear()
+        with self._lock:
+            self._resumed = number
+
+    def _look_for_space(self) -> None:
+        """While stopped: every RETRY_S, whether a new log may start (resume_wanted)."""
+        now = time.monotonic()
+        if self.resume_wanted.is_set() or now < self._retry_at:
+            return
+        self._retry_at = now + RETRY_S
+        if self._failed_errno in DISK_FULL_ERRNOS:
+            try:
+                status = os.statvfs(self.directory.directory)
+            except OSError:
+                return
+            if status.f_bavail * status.f_frsize < RESUME_FREE_BYTES:
+                return
+        self.resume_wanted.set()
 
 
 # -- the logger ----------------------------------------------------------------------------
@@ -632,6 +728,7 @@ class OnboardLogger:
         self._armed = False
         self._schedule: list[FaultSpec] | None = None
         self._reported_drops = 0
+        self._stop_told = False
         self.messages: list[str] = []
         """Warnings for STATUSTEXT (dropped log data), taken by whoever serves the GCS."""
         self._warm_up()
@@ -692,6 +789,7 @@ class OnboardLogger:
         self._ticks += 1
         if self._wall_clock() - self._handoff_at >= HANDOFF_S:
             self._handoff()
+            self._watch_writer()
 
     def _position(self, time_us: int, state: FloatArray) -> None:
         """POS: as GLOBAL_POSITION_INT places the vehicle (NED offset from home)."""
@@ -833,6 +931,39 @@ class OnboardLogger:
             self.messages.append(text)
             self._event("MSG", self._time_us, text)
 
+    @property
+    def healthy(self) -> bool:
+        """Whether logging works (False while it is stopped: a full disk, an I/O error)."""
+        return self.writer.failed is None
+
+    @property
+    def lost_bytes(self) -> int:
+        """Log data that never reached the disk since the start (see LogWriter.lost_bytes)."""
+        return self.writer.lost_bytes
+
+    def _watch_writer(self) -> None:
+        """After a hand-off: tell a stop of logging once, start a new log when the writer says
+        it may (its own preamble: a log stands alone), and tell where logging resumed."""
+        writer = self.writer
+        if writer.failed is not None and not self._stop_told:
+            self._stop_told = True
+            self.messages.append(
+                f"Logging stopped: {writer.failed} (log {writer.stopped_log}); a new log "
+                "starts when space returns"
+            )
+        resumed = writer.take_resumed()
+        if resumed is not None:
+            self._stop_told = False
+            text = (
+                f"Logging resumed in log {resumed}; {self.lost_bytes // 1000} kB of log lost so far"
+            )
+            self.messages.append(text)
+            self._event("MSG", self._time_us, text)  # the new log says it follows a gap
+        if writer.resume_wanted.is_set() and self._open and not self._closing:
+            writer.resume_wanted.clear()
+            self._end_log()
+            self._start_log(flight=self._flight)
+
     def stop(self) -> None:
         """End the log being written and wait for the writer (at exit)."""
         self._end_log()
@@ -842,4 +973,10 @@ class OnboardLogger:
                 "onboard log: %d chunks (%d bytes) dropped because the disk was behind",
                 self.writer.dropped_chunks,
                 self.writer.dropped_bytes,
+            )
+        if self.writer.unwritten_bytes:
+            log.warning(
+                "onboard log: %d bytes not written while logging was stopped (%d stops)",
+                self.writer.unwritten_bytes,
+                self.writer.stops,
             )

@@ -44,7 +44,7 @@ from firmware_sim.autopilot.plant_link import PlantLink
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.errors import ConfigError, FcsimError
+from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
 from firmware_sim.core.faults import parse_fault
 from firmware_sim.core.gains import PRESETS, preset
 from firmware_sim.core.guidance import (
@@ -349,14 +349,21 @@ def _wipe(arguments: argparse.Namespace) -> None:
 def _mission_keeper(
     vehicle: Commander | ScriptedControl, path: Path | None
 ) -> Callable[[list[MissionItem]], None]:
-    """What happens to an accepted mission: the commander flies it, the file keeps it."""
+    """What happens to an accepted mission: the file keeps it, then the commander flies it.
+    A mission that cannot be written raises StorageError (naming the file and why) and
+    changes nothing: the mission protocol then refuses it."""
 
     def keep(items: list[MissionItem]) -> None:
+        if path is not None:
+            try:
+                save_mission(path, items)
+            except OSError as error:
+                raise StorageError(
+                    f"cannot write mission file {path}: {storage_reason(error)}"
+                ) from error
         if isinstance(vehicle, Commander):
             vehicle.mission = list(items)
             vehicle.mission_current = 1
-        if path is not None:
-            save_mission(path, items)
 
     return keep
 

@@ -122,6 +122,11 @@ class VehicleView:
     drop): telemetry and logs only, never fed to the controller."""
     tick_jitter_us: int = 0
     overruns: int = 0
+    logging_healthy: bool | None = None
+    """The onboard log: True while it writes, False while stopped (a full disk, an I/O
+    error), None when there is none (``--log-dir none``, LOG_BACKEND_TYPE 0)."""
+    log_lost_bytes: int = 0
+    """Onboard log data that never reached the disk since boot (stopped, or dropped)."""
 
 
 class VehicleControl(Protocol):

@@ -17,6 +17,12 @@ again. While one ground station uploads, another
 one's MISSION_COUNT is DENIED. A MISSION_COUNT above the capacity (parameter ``MIS_CAPACITY``,
 home included) is NO_SPACE. Fence and rally missions are UNSUPPORTED.
 
+A mission is put in force only once the vehicle has stored it (``on_change``, which the
+autopilot makes write the mission file atomically): a mission a ground station has seen
+acknowledged survives a crash. If it cannot be stored (``on_change`` raises OSError: a full
+disk), the upload, clear or empty upload is answered MAV_MISSION_ERROR with a STATUSTEXT that
+says why, and the old mission stays in force, on the vehicle as in the file.
+
 Item 0 is home (ArduPilot convention): a download reports the vehicle's home as item 0, and an
 uploaded item 0 is kept but never flown. Old clients' MISSION_ITEM / MISSION_REQUEST are
 answered in kind.
@@ -242,8 +248,7 @@ class MissionProtocol:
             return
         self._finished = None
         if count == 0:
-            self._replace([])
-            self._ack(peer, target, mavlink.MAV_MISSION_ACCEPTED)
+            self._ack(peer, target, self._replace([], peer))
             return
         self._upload = _Upload(peer, target[0], target[1], count, [], self._clock())
         self._request(self._upload)
@@ -286,11 +291,12 @@ class MissionProtocol:
         upload.items.append(item)
         if len(upload.items) == upload.count:
             self._upload = None
-            self._finished = (peer, upload.count, upload.system, upload.component)
-            self._replace(upload.items)
-            self._ack(peer, target, mavlink.MAV_MISSION_ACCEPTED)
-            self._statustext(mavlink.MAV_SEVERITY_INFO,
-                             f"Mission of {upload.count} items accepted", None)  # fmt: skip
+            result = self._replace(upload.items, peer)
+            self._ack(peer, target, result)
+            if result == mavlink.MAV_MISSION_ACCEPTED:
+                self._finished = (peer, upload.count, upload.system, upload.component)
+                self._statustext(mavlink.MAV_SEVERITY_INFO,
+                                 f"Mission of {upload.count} items accepted", None)  # fmt: skip
             return
         upload.retries = 0
         upload.requested_at = self._clock()
@@ -375,8 +381,7 @@ class MissionProtocol:
             self._ack(peer, target, mavlink.MAV_MISSION_UNSUPPORTED, int(message.mission_type))
             return
         self._finished = None
-        self._replace([])
-        self._ack(peer, target, mavlink.MAV_MISSION_ACCEPTED)
+        self._ack(peer, target, self._replace([], peer))
 
     def handle_mission_set_current(self, peer: Peer, message: Any) -> None:
         seq = int(message.seq)
@@ -402,11 +407,21 @@ class MissionProtocol:
         """MISSION_ITEM_REACHED to every link."""
         self._send(mavlink.MAVLink_mission_item_reached_message(seq), None)
 
-    def _replace(self, items: list[MissionItem]) -> None:
-        self.items = [replace(item) for item in items]
+    def _replace(self, items: list[MissionItem], peer: Peer) -> int:
+        """Put ``items`` in force once the vehicle has stored them: MAV_MISSION_ACCEPTED, or
+        MAV_MISSION_ERROR with the old mission kept (and a STATUSTEXT to ``peer`` saying why)
+        when ``on_change`` could not store them."""
+        new = [replace(item) for item in items]
+        try:
+            self._on_change(new)
+        except OSError as error:
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"Mission not stored, old mission kept: {error}", peer)  # fmt: skip
+            return int(mavlink.MAV_MISSION_ERROR)
+        self.items = new
         self.current = 1 if len(items) > 1 else 0
-        self._on_change(self.items)
         self.send_current()
+        return int(mavlink.MAV_MISSION_ACCEPTED)
 
     def _ack(self, peer: Peer, target: tuple[int, int], result: int, mission_type: int = 0) -> None:
         self._send(mavlink.MAVLink_mission_ack_message(*target, result, mission_type), peer)

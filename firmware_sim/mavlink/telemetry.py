@@ -146,12 +146,18 @@ def vfr_hud_message(view: VehicleView) -> list[Message]:
     ]
 
 
+LOGGING = mavlink.MAV_SYS_STATUS_LOGGING
+
+
 def sys_status_message(view: VehicleView) -> list[Message]:
-    """SYS_STATUS: every simulated sensor healthy; the 12 V supply."""
+    """SYS_STATUS: every simulated sensor healthy; the 12 V supply; the onboard log (present
+    and enabled when there is one, as ArduPilot reports it; unhealthy while it is stopped)."""
+    present = SENSORS | (LOGGING if view.logging_healthy is not None else 0)
     health = SENSORS if view.plant_connected else 0
+    health |= LOGGING if view.logging_healthy else 0
     return [
         mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, health, 0, round(BATTERY_VOLTAGE_V * 1000), -1, 100,
+            present, present, health, 0, round(BATTERY_VOLTAGE_V * 1000), -1, 100,
             0, 0, 0, 0, 0, 0,
         )
     ]  # fmt: skip
@@ -197,6 +203,19 @@ def extended_sys_state_message(view: VehicleView) -> list[Message]:
     else:
         landed = mavlink.MAV_LANDED_STATE_IN_AIR
     return [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)]
+
+
+LOG_LOST_NAME = "LOG_LOSTKB"
+
+
+def named_value_int_message(view: VehicleView) -> list[Message]:
+    """NAMED_VALUE_INT ``LOG_LOSTKB``: kB (1000 bytes) of onboard log data that never reached
+    the disk since boot (logging stopped by a full disk, or data dropped while the disk was
+    behind); none without an onboard log."""
+    if view.logging_healthy is None:
+        return []
+    lost_kb = min(view.log_lost_bytes // 1000, 2**31 - 1)
+    return [mavlink.MAVLink_named_value_int_message(_ms(view), LOG_LOST_NAME.encode(), lost_kb)]
 
 
 DEBUG_NAMES = ("S_Z", "S_RLL", "S_PIT", "S_YAW")
@@ -248,6 +267,7 @@ BUILDERS: dict[int, Builder] = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state_message,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status_message,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: named_value_float_message,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: named_value_int_message,
     mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: debug_float_array_message,
 }
 """Every message the vehicle can stream, by id."""
@@ -265,6 +285,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 0.0,  # controller internals: off until requested
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: 1.0,  # LOG_LOSTKB
     mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 0.0,
 }
 

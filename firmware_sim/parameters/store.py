@@ -57,7 +57,7 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
-from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.errors import ConfigError, storage_reason
 from firmware_sim.parameters.errors import ParameterPersistError, ParameterRangeError
 from firmware_sim.parameters.parm import remove_orphaned_temporaries, scan_parm, write_parm
 from firmware_sim.parameters.spec import ParamSpec, Registry, float32_decimal
@@ -595,7 +595,7 @@ class ParameterStore:
             write_parm(self._persist_path, text_values, PERSIST_HEADER)
         except OSError as error:
             raise ParameterPersistError(
-                f"cannot write parameter file {self._persist_path}: {error}; "
+                f"cannot write parameter file {self._persist_path}: {storage_reason(error)}; "
                 "the change was not applied"
             ) from error
 

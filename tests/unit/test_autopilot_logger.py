@@ -1,15 +1,19 @@
 """The onboard logger: the compiled tick packer against the schema, log files per flight,
 the writer queue that drops instead of blocking, pruning, and pymavlink reading the result."""
 
+import errno
 import math
 import os
+import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 from pymavlink import DFReader, mavutil
 
+from firmware_sim.autopilot import logger as logger_module
 from firmware_sim.autopilot.logger import (
     LASTLOG,
     LogDirectory,
@@ -271,3 +275,85 @@ def test_position_records_place_the_vehicle_as_global_position_int_does(tmp_path
     assert positions[0]["Lat"] == pytest.approx(47.0 + north_deg, abs=2e-7)
     assert positions[0]["Lng"] == pytest.approx(8.0, abs=2e-7)
     assert (positions[0]["Alt"], positions[0]["RelHomeAlt"]) == (405.0, 5.0)
+
+
+class DiskWithRoom:
+    """``os`` as the log writer sees it, on a disk with ``room`` bytes left for log data:
+    a write gets what fits, then ENOSPC; statvfs reports ``free`` bytes."""
+
+    def __init__(self, room: int, free: int = 0) -> None:
+        self.room = room
+        self.free = free
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(os, name)
+
+    def write(self, descriptor: int, data: Any) -> int:
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        count = os.write(descriptor, bytes(data[: self.room]))
+        self.room -= count
+        return count
+
+    def statvfs(self, path: Any) -> Any:
+        return SimpleNamespace(f_bavail=self.free, f_frsize=1)
+
+
+def _until(what: str, condition: Any) -> None:
+    deadline = time.monotonic() + 10.0
+    while not condition():
+        assert time.monotonic() < deadline, f"{what}: not within 10 s"
+        time.sleep(0.001)
+
+
+def test_a_full_disk_stops_logging_once_counts_the_loss_and_resumes_in_a_new_log(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    disk = DiskWithRoom(room=10**9)
+    monkeypatch.setattr(logger_module, "os", disk)
+    monkeypatch.setattr(logger_module, "RETRY_S", 0.001)
+    logger, clock = _logger(tmp_path, {"A_PARAM": 1.0})
+
+    def ticks(first: int, count: int) -> None:
+        for tick in range(first, first + count):
+            clock.now += 2 * logger_module.HANDOFF_S  # every tick is handed off
+            _tick(logger, tick * 2500, "flying")
+
+    ticks(0, 20)
+    _until("the first ticks written", lambda: logger.writer.written_bytes > 0)
+    disk.room = 300  # the next hand-off is cut inside a record
+    ticks(20, 1)
+    _until("logging stopped", lambda: not logger.healthy)
+    ticks(21, 30)
+    tick_bytes = len(_pack(_arrays(), 0, np.zeros(5)))  # one tick a hand-off
+    _until("the lost ticks counted", lambda: logger.lost_bytes >= 30 * tick_bytes)
+    stops = [text for text in logger.messages if text.startswith("Logging stopped")]
+    assert stops == ["Logging stopped: disk full (ENOSPC) (log 1); a new log starts when "
+                     "space returns"], logger.messages  # fmt: skip
+    disk.room, disk.free = 10**9, logger_module.RESUME_FREE_BYTES
+    _until("space seen again", logger.writer.resume_wanted.is_set)
+    ticks(51, 1)  # the logger starts the new log at its next hand-off
+    _until("the new log created", lambda: logger.healthy)
+    ticks(52, 10)
+    assert (
+        logger.messages[-1]
+        == f"Logging resumed in log 2; {logger.lost_bytes // 1000} kB of log lost so far"
+    )
+    logger.stop()
+    cut = (tmp_path / "logs" / "00000001.BIN").read_bytes()
+    first = read_log(cut)
+    assert first.torn_tail_bytes > 0 and first.valid_bytes + first.torn_tail_bytes == len(cut)
+    kept = [m["TimeUS"] for m in first.named("TICK")]
+    assert kept == [t * 2500 for t in range(len(kept))], "log 1 holds the ticks up to the cut"
+    second = read_log((tmp_path / "logs" / "00000002.BIN").read_bytes())
+    assert second.messages[0].name == "FMT" and second.named("HDR") and second.named("PARM")
+    assert second.torn_tail_bytes == 0
+    assert "Logging resumed in log 2" in str(second.named("MSG")[-1]["Message"])
+    resumed = [m["TimeUS"] for m in second.named("TICK")]
+    assert resumed == [t * 2500 for t in range(52, 62)], "log 2 from the tick after the resume"
+    # Every tick is in a log or counted lost: the 300 bytes that fitted are the cut tick's.
+    missing = 62 - len(kept) - len(resumed)
+    assert logger.lost_bytes == missing * tick_bytes - 300, (
+        f"{missing} ticks of {tick_bytes} bytes not in a log, 300 of them written: "
+        f"{logger.lost_bytes} bytes counted lost"
+    )
