@@ -8,7 +8,10 @@
 ``logs pull`` downloads into ``--out`` (default: the current directory, as MAVProxy's
 ``log download`` does) as ``log_<id>_<UTC time>.bin``, with a progress bar on stderr (bytes,
 rate, time left), re-requesting lost ranges and resuming an interrupted download of the same
-log (``gcs_tools.logs``); without ids or ``--all`` it fetches the latest log. A file already
+log (``gcs_tools.logs``); without ids or ``--all`` it fetches the latest log. A DataFlash log
+that ends inside a record (a vehicle killed, or its disk full, while writing it) is reported
+with a second line, ``log N: torn tail: the last K bytes ...``, as ``plot`` reports it on
+stderr (:func:`log_end_note`): readers leave those bytes out. A file already
 complete is not fetched again. ``logs erase`` erases every log and says what the vehicle still
 lists. ``plot`` needs no vehicle: it draws a DataFlash ``.BIN``, a lockstep run file
 (``.npz``) or a ``.tlog`` (``gcs_tools.plot``).
@@ -149,6 +152,9 @@ def _pull(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) 
                 )
                 raise
             print(describe(done), file=out, flush=True)
+            note = log_end_note(done.path)
+            if note is not None:
+                print(f"log {entry.id}: {note}", file=out, flush=True)
     finally:
         bar.finish()
         vehicle.end_log_transfer()
@@ -165,6 +171,29 @@ def describe(done: Download) -> str:
     return (
         f"log {entry.id}: {entry.size} bytes to {done.path} in {done.seconds:.2f} s "
         f"({rate:.2f} MB/s{resumed}{lost})"
+    )
+
+
+def log_end_note(path: Path) -> str | None:
+    """What a person should know about how a DataFlash log ends, or None when it ends on a
+    whole record (or is not a DataFlash log: a PX4 vehicle sends ULog). A log cut inside a
+    record (a crash, a full disk) has a *torn tail*: readers leave those bytes out, and so
+    this says, with their number; a log damaged before its end is named as such."""
+    from firmware_sim.wire import dataflash
+
+    data = path.read_bytes()
+    if not data.startswith(dataflash.HEADER):
+        return None
+    try:
+        index = dataflash.index_log(data)
+    except dataflash.DataFlashError as error:
+        return f"damaged DataFlash log: {error}; readers stop there"
+    if index.torn_tail_bytes == 0:
+        return None
+    return (
+        f"torn tail: the last {index.torn_tail_bytes} bytes are a record cut short (the "
+        f"vehicle stopped writing inside it: a crash or a full disk); the log reads to byte "
+        f"{index.valid_bytes}"
     )
 
 
@@ -232,14 +261,17 @@ def _clock(seconds: float) -> str:
 def plot(args: argparse.Namespace, argv: list[str]) -> int:
     """The ``gcs plot`` handler (no vehicle): the figures' paths on stdout; exit status 0."""
     check(args)
-    _plot(args, sys.stdout)
+    _plot(args, sys.stdout, sys.stderr)
     return EXIT_OK
 
 
-def _plot(args: argparse.Namespace, out: TextIO) -> None:
+def _plot(args: argparse.Namespace, out: TextIO, err: TextIO) -> None:
     from gcs_tools.plot import plot_log  # matplotlib: only when plotting
 
     directory = args.out if args.out is not None else args.log.with_name(args.log.stem + "-plots")
+    note = log_end_note(args.log) if args.log.suffix.lower() == ".bin" else None
+    if note is not None:
+        print(f"gcs: {args.log}: {note}", file=err)
     written = plot_log(args.log, directory, args.figure)
     for path in written:
         print(path, file=out)

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs_tools import logs
 from gcs_tools.errors import GcsTimeoutError, GcsUsageError
 from gcs_tools.logs import LogEntry, Ranges
-from gcs_tools.logs_cli import line
+from gcs_tools.logs_cli import line, log_end_note
 
 CHUNK = logs.DATA_CHUNK
 
@@ -296,3 +296,22 @@ def test_the_sidecar_on_disk_never_claims_more_than_the_partial_file_holds(
     done = logs.download_log(vehicle, entry, tmp_path, check)
     assert done.path.read_bytes() == data
     assert len(checked) >= 39 and checked == sorted(checked), checked
+
+
+def test_a_log_cut_inside_a_record_is_reported_with_its_torn_tail(tmp_path: Path) -> None:
+    from firmware_sim.wire.dataflash import SCHEMA, preamble
+
+    whole = preamble(0) + SCHEMA["MSG"].encode(5, "hello")
+    path = tmp_path / "log.bin"
+    path.write_bytes(whole)
+    assert log_end_note(path) is None, "a log that ends on a whole record needs no note"
+    path.write_bytes(whole + SCHEMA["MSG"].encode(6, "cut")[:20])
+    assert log_end_note(path) == (
+        "torn tail: the last 20 bytes are a record cut short (the vehicle stopped writing "
+        f"inside it: a crash or a full disk); the log reads to byte {len(whole)}"
+    )
+    path.write_bytes(whole + b"\xa3\x95\xfe" + bytes(30))
+    note = log_end_note(path)
+    assert note is not None and note.startswith("damaged DataFlash log: record of undeclared")
+    path.write_bytes(b"ULog\x01\x12\x35" + bytes(100))  # PX4's format: not ours to judge
+    assert log_end_note(path) is None
