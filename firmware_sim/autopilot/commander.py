@@ -288,7 +288,17 @@ class Commander:
         self.plant_connected = connected
         if connected and self.critical:
             self.critical = False
-            self._say(mavlink.SEVERITY_NOTICE, "Plant link restored")
+            # The vehicle is not where the reference was: a plant started again begins at
+            # rest on the ground, a resumed one has fallen with its motors idle. Flying on
+            # from the old reference would be a step of metres; hold where it is instead,
+            # and on the ground wait, armed, for a take-off.
+            self._hold_here()
+            if self.armed and self._state[S_Z] - self.home_world[2] < LIFTOFF_HEIGHT_M:
+                self.landed = True
+                self._runner = None
+                self._say(mavlink.SEVERITY_NOTICE, "Plant link restored: on the ground")
+            else:
+                self._say(mavlink.SEVERITY_NOTICE, "Plant link restored")
         elif not connected and self._time_us > 0:
             self.critical = True
             self._say(mavlink.SEVERITY_CRITICAL, "Failsafe: plant state lost, motors idle")

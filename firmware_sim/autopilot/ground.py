@@ -10,7 +10,7 @@ from firmware_sim.autopilot.commander import Commander
 from firmware_sim.autopilot.faults import FaultTracker, describe
 from firmware_sim.autopilot.flight import FlightLoop
 from firmware_sim.autopilot.logger import OnboardLogger
-from firmware_sim.autopilot.plant_link import PlantSample
+from firmware_sim.autopilot.plant_link import PlantSample, PlantTimeoutError
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.mavlink import interface as mavlink
 from firmware_sim.mavlink.interface import (
@@ -86,6 +86,7 @@ class GroundStations:
         self.home = home
         self.home_world = np.asarray(home_world, dtype=np.float64)
         self.faults = FaultTracker()
+        self._plant_was_lost = False
         self.logger = logger
         if logger is not None:
             server.text_listeners.append(lambda severity, text: logger.statustext(text))
@@ -131,14 +132,31 @@ class GroundStations:
 
     def _apply_faults(self, loop: FlightLoop, time_us: int) -> None:
         """Hand the plant a new fault schedule when the fault parameters or arming changed;
-        announce what the plant acknowledged."""
+        announce what the plant acknowledged. Not while the plant is lost (its answer would
+        never come, and waiting for it would stall the loop): a change waits, and the whole
+        schedule is handed again when a plant answers again, which may be a new one that has
+        none."""
         assert isinstance(self.vehicle, Commander)
+        if not self.vehicle.plant_connected:
+            self._plant_was_lost = True
+            return
+        if self._plant_was_lost:
+            self._plant_was_lost = False
+            self.faults = FaultTracker()  # forget what the lost plant had: send it all again
         armed_at = self.vehicle.armed_at_us
         change = self.faults.update(loop.store.snapshot(), armed_at, time_us)
         if change is None:
             return
         vector, specs = change
-        applied = loop.link.send_faults(vector)
+        try:
+            applied = loop.link.send_faults(vector)
+        except PlantTimeoutError as error:
+            # Lost in the staleness window, before plant_connected said so: the same as above.
+            self._plant_was_lost = True
+            self.server.statustext(
+                mavlink.SEVERITY_WARNING, f"Fault schedule not applied, handed again later: {error}"
+            )
+            return
         if self.logger is not None:
             self.logger.faults_scheduled(specs)
         self.server.statustext(

@@ -1,6 +1,7 @@
 """The plant-lost failsafe in realtime: when the plant's state stops arriving, the firmware
 commands idle motors, reports MAV_STATE_CRITICAL and says so in STATUSTEXT, and recovers
-cleanly when the plant comes back (here: the plant is paused with SIGSTOP, then resumed)."""
+cleanly when the plant comes back: paused with SIGSTOP, then resumed; or killed with SIGKILL
+in flight, then a new one started by hand on the same zenoh endpoint and vehicle id."""
 
 import os
 import signal
@@ -10,10 +11,14 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from tests.support import Processes, child_pids, start_vehicle
+from tests.mavlink_client import Gcs
+from tests.support import PLANT, Processes, child_pids, start_vehicle
 
 BOUND_S = 60.0
 """Bound on each wait, so a broken build fails instead of hanging; not a speed assertion."""
+GUIDED = 4
+IDLE_PWM = 1240
+"""SERVO_OUTPUT_RAW at idle motor speed (Ω_min) is 1239 µs."""
 
 
 def wait_for(connection: Any, what: str, condition: Any) -> Any:
@@ -68,5 +73,67 @@ def test_plant_loss_gives_critical_idle_and_recovery(processes: Processes, tmp_p
         wait_for(gcs, "plant-restored STATUSTEXT", is_status("Plant link restored"))
         wait_for(gcs, "ACTIVE heartbeat", heartbeat_state(mavutil.mavlink.MAV_STATE_ACTIVE))
         assert vehicle.process.poll() is None, vehicle.log_path.read_text()
+    finally:
+        gcs.close()
+
+
+def test_a_plant_killed_in_flight_fails_safe_and_one_started_by_hand_is_picked_up(
+    processes: Processes, tmp_path: Path
+) -> None:
+    """SIGKILL of the plant-sim child in flight: the failsafe acts (STATUSTEXT, CRITICAL, idle
+    motors) and the loop goes on (a fault schedule set meanwhile waits for a plant instead of
+    stalling it); a plant started by hand on the firmware's zenoh endpoint, as a ``--no-plant``
+    user starts one, is picked up: it starts at rest on the ground, where the vehicle waits,
+    armed, and takes off again with it, its fault schedule handed to the new plant."""
+    os.environ["MAVLINK20"] = "1"  # the pymavlink client of tests.mavlink_client speaks v2
+    vehicle = start_vehicle(processes, tmp_path / "params.parm", [], plant="process")
+    gcs = Gcs(vehicle, vehicle.tcp_url)
+    try:
+        gcs.set_mode(GUIDED)
+        gcs.arm()
+        gcs.expect(mavutil.mavlink.MAV_RESULT_ACCEPTED, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF,
+                   0, 0, 0, 0, 0, 0, 2)  # fmt: skip
+        gcs.wait("1.8 m", "GLOBAL_POSITION_INT", lambda m: m.relative_alt > 1800)
+        (plant,) = child_pids(vehicle.process.pid)
+        texts = len(gcs.texts)
+        os.kill(plant, signal.SIGKILL)
+        gcs.text_containing("Failsafe: plant state lost, motors idle", texts)
+        critical = mavutil.mavlink.MAV_STATE_CRITICAL
+        lost = gcs.wait("a CRITICAL heartbeat", "HEARTBEAT", lambda m: m.system_status == critical)
+        assert lost.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED, "still armed"
+        outputs = gcs.wait("SERVO_OUTPUT_RAW", "SERVO_OUTPUT_RAW", since=gcs.mark())
+        pwm = [outputs.servo1_raw, outputs.servo2_raw, outputs.servo3_raw, outputs.servo4_raw]
+        assert max(pwm) <= IDLE_PWM, f"motor outputs {pwm} µs with the plant lost, idle ≤ 1240"
+        gcs.set_param("FLT_START", 600.0)  # far after arming: scheduled, never active here
+        gcs.set_param("FLT_SPD_M1", 0.5)
+        lost_ms = gcs.vehicle_ms
+        gcs.wait("2 s of vehicle time with the plant lost", "ATTITUDE",
+                 lambda m: m.time_boot_ms >= lost_ms + 2000)  # fmt: skip
+        assert vehicle.process.poll() is None, vehicle.log_path.read_text()[-2000:]
+        assert not [t for t in gcs.texts[texts:] if "plant ack" in t], (
+            f"a fault schedule acknowledged by no plant: {gcs.texts[texts:]}"
+        )
+
+        by_hand = processes.start(
+            [*PLANT, "--vehicle", "1", "--zenoh-connect", vehicle.zenoh_listen],
+            stderr=(tmp_path / "plant-by-hand.log").open("w"),
+        )
+        gcs.text_containing("Plant link restored: on the ground", texts)
+        schedule = gcs.text_containing("plant ack #", texts)
+        assert schedule.startswith("Fault: m1 speed 0.5@"), f"the schedule handed: {schedule}"
+        gcs.wait("an ACTIVE heartbeat", "HEARTBEAT",
+                 lambda m: m.system_status == mavutil.mavlink.MAV_STATE_ACTIVE)  # fmt: skip
+        gcs.expect(mavutil.mavlink.MAV_RESULT_ACCEPTED, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF,
+                   0, 0, 0, 0, 0, 0, 2)  # fmt: skip
+        start = gcs.mark()
+        gcs.wait("1.8 m with the new plant", "GLOBAL_POSITION_INT",
+                 lambda m: m.relative_alt > 1800)  # fmt: skip
+        heights = [m.relative_alt / 1000 for m in gcs.collect(3.0, "GLOBAL_POSITION_INT")]
+        assert max(abs(h - 2.0) for h in heights) < 0.3, (
+            f"the hover with the new plant: {min(heights):.2f}..{max(heights):.2f} m, 2 ± 0.3 m"
+        )
+        climbs = [m.relative_alt for m in gcs.since(start, "GLOBAL_POSITION_INT")]
+        assert min(climbs) < 500, f"the climb started on the ground: {climbs[:5]} mm"
+        assert by_hand.poll() is None and vehicle.process.poll() is None
     finally:
         gcs.close()

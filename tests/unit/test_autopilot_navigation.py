@@ -87,3 +87,33 @@ def test_arming_in_auto_starts_the_mission_on_that_tick() -> None:
         "the tick after arming in AUTO flies the take-off"
     )
     assert setpoint[P_VX + 2] > 0, f"climbing: setpoint velocity {setpoint[P_VX : P_VX + 3]}"
+
+
+@pytest.mark.parametrize(
+    ("height", "landed", "text"),
+    [
+        (0.0, True, "Plant link restored: on the ground"),  # a plant started again
+        (1.2, False, "Plant link restored"),  # a plant resumed, the vehicle lower than held
+    ],
+)
+def test_when_the_plant_returns_the_vehicle_holds_where_it_is(
+    height: float, landed: bool, text: str
+) -> None:
+    commander, state = hovering_commander(2.0)
+    commander.takeoff(5.0)
+    setpoint = np.zeros(SETPOINT_SIZE)
+    for tick in range(1, 400):  # 1 s of the climb: the reference is on its way up
+        commander.update(tick * TICK_US, state, setpoint)
+    commander.plant_link(False)
+    assert commander.critical and commander.update(400 * TICK_US, state, setpoint) == Motors.IDLE
+    state[2] = height  # where the plant says the vehicle is when it answers again
+    motors = commander.update(401 * TICK_US, state, setpoint)
+    commander.plant_link(True)
+    assert (motors, commander.critical) == (Motors.IDLE, False)
+    assert commander.messages[-1] == (mavlink.SEVERITY_NOTICE, text)
+    assert commander.landed == landed and commander.armed
+    expected = Motors.IDLE if landed else Motors.FLYING
+    assert commander.update(402 * TICK_US, state, setpoint) == expected
+    assert setpoint[P_X + 2] == pytest.approx(height, abs=1e-9), (
+        f"the reference after the return: z {setpoint[P_X + 2]}, the vehicle at {height} m"
+    )
