@@ -19,6 +19,10 @@ ground station beats on its own clock.
 
 Armed on the ground before a take-off, the motors turn at idle (Ω_min); disarmed they stop.
 
+Plant lost (no fresh state for FS_PLANT_TIMEOUT): motors idle, MAV_STATE_CRITICAL. When a plant
+answers again, the vehicle holds where it now is, not where the reference had got to; on the
+ground (a plant started again begins at rest) it waits, armed, for a take-off.
+
 Must not import: ``firmware_sim.plant``.
 """
 

@@ -12,6 +12,11 @@ link starts at the default rates.
 Motor speeds are reported in SERVO_OUTPUT_RAW as PWM-like microseconds, 1000 + 1000·Ω/Ω_max
 (ArduPilot's range), so ground stations draw them on their usual scale.
 
+The onboard log's state is where ground stations look for it: SYS_STATUS has the logging bit
+(MAV_SYS_STATUS_LOGGING) present and enabled when there is an onboard log and healthy while
+it writes, as ArduPilot reports it; what it lost (a full disk, a disk behind) is counted in
+NAMED_VALUE_INT ``LOG_LOSTKB`` (kB since boot, 1 Hz by default).
+
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 """
 
