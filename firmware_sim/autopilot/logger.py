@@ -596,7 +596,7 @@ class LogWriter:
                     handle, dirty = None, False
                     self.directory.active = None
                 if kind == _OPEN:
-                    number = None
+                    number = None  # a creation that fails is no failure of the previous log
                     number, handle = self.directory.create()
                     if self.failed is not None:
                         self._resume(number)
@@ -730,7 +730,8 @@ class OnboardLogger:
         self._reported_drops = 0
         self._stop_told = False
         self.messages: list[str] = []
-        """Warnings for STATUSTEXT (dropped log data), taken by whoever serves the GCS."""
+        """Warnings for STATUSTEXT (log data dropped, logging stopped or resumed), taken by
+        whoever serves the GCS."""
         self._warm_up()
         self._start_log(flight=False)
 
