@@ -151,6 +151,7 @@ class FaultTracker:
         a parameter change does)."""
         self._injected_seen: tuple[tuple[int, int | None], ...] = ()
         self.sent: FloatArray = fault_vector([])
+        self._resend = False
 
     # -- failures injected by command ---------------------------------------------------------
 
@@ -174,6 +175,12 @@ class FaultTracker:
         self._injected.clear()
         return cleared
 
+    def resend(self) -> None:
+        """Forget which schedule the plant has, so that the next update returns the whole
+        schedule again, with its start times unchanged (a plant that answers after being lost
+        may be a new one, with none)."""
+        self._resend = True
+
     @property
     def injected(self) -> tuple[int, ...]:
         """Motors off by command now, ascending."""
@@ -194,7 +201,8 @@ class FaultTracker:
         injected = tuple(sorted(self._injected.items()))
         signature = tuple(values[name] for name in FAULT_PARAMETERS)
         if (
-            signature == self._signature
+            not self._resend
+            and signature == self._signature
             and armed_at_us == self._armed_at_us
             and injected == self._injected_seen
         ):
@@ -206,7 +214,8 @@ class FaultTracker:
         stamped = {motor: at_us for motor, at_us in injected if at_us is not None}
         specs = fault_specs(values, armed_at_us, self._set_at_us, stamped)
         vector = fault_vector(specs)
-        if (vector == self.sent).all():
+        if (vector == self.sent).all() and not self._resend:
             return None
+        self._resend = False
         self.sent = vector
         return Schedule(vector, specs, self.injected)

@@ -166,3 +166,15 @@ def test_the_commander_injects_run_time_state_and_writes_no_parameter(tmp_path: 
         "healing is allowed whatever FAULT_ENABLE says"
     )
     assert commander.faults.injected == ()
+
+
+def test_resend_hands_the_same_schedule_again_with_its_start_times() -> None:
+    tracker = FaultTracker()
+    values = {**defaults(), "FLT_SPD_M2": 0.3, "FLT_START_M2": -1.0}
+    first = tracker.update(values, None, 1_000_000)  # -1: from this update, 1 s
+    assert first is not None
+    assert tracker.update(values, None, 3_000_000) is None, "nothing changed"
+    tracker.resend()  # a plant that came back may be a new one, without a schedule
+    again = tracker.update(values, None, 3_000_000)
+    assert again is not None and np.array_equal(again.vector, first.vector), "same start time"
+    assert tracker.update(values, None, 4_000_000) is None, "sent once"
