@@ -19,8 +19,14 @@ Rules it keeps (DESIGN.md section 4 points 5, 6 and 8):
   one peer (nothing listening on a UDP port, a broken TCP pipe) does not affect the others.
 - Never block: sockets are non-blocking; a TCP client whose send buffer is full loses that
   message (counted), never the framing of the stream.
-- One sequence number for our (system, component), incremented once per message sent,
-  however many peers and wire versions it goes to.
+- Each peer has its own sequence number, as ArduPilot's channels do (DESIGN.md section 4
+  point 6): the frames one ground station receives from us are numbered contiguously, so
+  that its packet-loss count (pymavlink's ``mav_loss``, MAVProxy's ``link``) counts only
+  what its link lost, never what we sent to another peer. A message is packed once per wire
+  version and stamped per peer: its sequence byte set and its CRC redone
+  (:func:`_stamped`). A number is taken by a frame the socket accepted, at least in part;
+  a frame a full buffer refused whole takes none (ArduPilot does not make a message that
+  does not fit), so a gap is a frame lost on the way.
 - A peer that has only ever sent MAVLink 1 frames is answered in MAVLink 1 (payload cut to the
   MAVLink 1 length, without extension fields); messages with ids above 255 cannot be framed in
   MAVLink 1 and go out as MAVLink 2, as the version handshake expects (PROTOCOL_VERSION, 300).
@@ -29,11 +35,15 @@ Peers' liveness uses the wall clock (``time.monotonic``), not the simulated cloc
 ground station is still there is a real-world question even in lockstep. Not thread-safe: the
 flight loop owns it.
 
-Signing is not implemented yet. The hook: give each peer's parser (``Peer._parser``) the
+Signing is not implemented yet. The hooks: give each peer's parser (``Peer._parser``) the
 secret key in ``signing.secret_key`` (pymavlink then checks signatures in ``decode`` and
-returns BAD_DATA "Invalid signature", which :meth:`MavlinkLinks._account` counts as dropped)
-and set ``signing.sign_outgoing`` on ``MavlinkLinks._encoder``; MAVLink 1 peers cannot be
-signed, which is where a policy (refuse them) belongs, in :meth:`MavlinkLinks._frames_for`.
+returns BAD_DATA "Invalid signature", which :meth:`MavlinkLinks._account` counts as dropped);
+outgoing, the signature covers the sequence byte and carries a link id, so it is made per
+peer where the frame is stamped for it (:func:`_stamped`, and :func:`pack_frame` for
+``send_packed``): set the signed flag in the packed frame, then append each peer's signature
+(its link id, a timestamp, the SHA-256 of key, frame and both) after the CRC. MAVLink 1 peers
+cannot be signed, which is where a policy (refuse them) belongs, in
+:meth:`MavlinkLinks._frames_for`.
 """
 
 from __future__ import annotations
@@ -87,6 +97,14 @@ _SEND_FLAGS = getattr(socket, "MSG_NOSIGNAL", 0)
 """No SIGPIPE on a TCP peer that went away (Python ignores it anyway; belt and braces)."""
 _V1_MARKER = mavlink2.PROTOCOL_MARKER_V1
 _V1_HEADER = struct.Struct("<BBBBBB")
+_V1_SEQ_AT = 2
+_V2_SEQ_AT = 4
+"""Where the sequence byte is in a MAVLink 1 and a MAVLink 2 frame."""
+_V1_HEADER_SIZE = 6
+_V2_HEADER_SIZE = 10
+_BYTE = tuple(bytes((value,)) for value in range(256))
+_MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx
+"""The CRC function pymavlink packs with (fastcrc's), None where fastcrc is not installed."""
 _CRC = struct.Struct("<H")
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC_REASON = "invalid MAVLink CRC"
@@ -273,10 +291,17 @@ class Peer:
         self._seen_v2 = False
         self._tx_pending = bytearray()
         """TCP: the unsent tail of a partly written frame, sent before anything else."""
+        self._sequence = 0
+        """The sequence number of the next frame we send it (its own, per the module rules)."""
 
     @property
     def kind(self) -> EndpointKind:
         return self.endpoint.kind
+
+    @property
+    def sequence(self) -> int:
+        """The sequence number the next frame sent to this peer will carry."""
+        return self._sequence
 
     @property
     def mavlink_version(self) -> int:
@@ -380,7 +405,7 @@ class MavlinkLinks:
         self._clock = clock
         self._udp_peer_timeout_s = udp_peer_timeout_s
         self._next_expiry_s = 0.0
-        # The encoder only packs; its seq is the one sequence of our (system, component).
+        # The encoder only packs; each peer's sequence is stamped into what it packs.
         self._encoder = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._selector = selectors.DefaultSelector()
         self._udp: list[_UdpEndpoint] = []
@@ -491,11 +516,6 @@ class MavlinkLinks:
             found.extend(endpoint.peers.values())
         found.extend(self._tcp_peers.values())
         return tuple(found)
-
-    @property
-    def sequence(self) -> int:
-        """The sequence number the next message will carry."""
-        return int(self._encoder.seq)
 
     def sockets(self) -> list[socket.socket]:
         """Every socket to watch for reading (changes as TCP clients come and go)."""
@@ -760,9 +780,9 @@ class MavlinkLinks:
     def send(self, message: mavlink2.MAVLink_message, peer: Peer | None = None) -> int:
         """Send ``message`` to ``peer``, or to every peer when None; return how many took it.
 
-        Packed at most once per wire version, with one sequence number. Never raises for a
-        peer's trouble (counted in its ``counters``); raises :class:`MessageEncodeError` if the
-        message itself cannot be packed.
+        Packed at most once per wire version and stamped with each peer's own sequence number.
+        Never raises for a peer's trouble (counted in its ``counters``); raises
+        :class:`MessageEncodeError` if the message itself cannot be packed.
         """
         return self.send_to(message, self._broadcast if peer is None else (peer,))
 
@@ -777,10 +797,9 @@ class MavlinkLinks:
                 continue
             frame = self._frames_for(message, target, frames)
             if self._write(target, frame):
+                target._sequence = (target._sequence + 1) & 0xFF
                 target.counters.sent += 1
                 delivered += 1
-        if frames:
-            self._encoder.seq = (self._encoder.seq + 1) % 256
         return delivered
 
     def send_packed(self, message_id: int, crc_extra: int, payload: bytes, peer: Peer) -> bool:
@@ -789,23 +808,26 @@ class MavlinkLinks:
         tenth of the cost of building a pymavlink message. True if the peer took it."""
         if self._closed or not peer.connected:
             return False
-        seq = self._encoder.seq
         version = 1 if peer.mavlink_version == 1 and message_id <= 255 else 2
-        frame = pack_frame(message_id, crc_extra, payload, seq, self.system_id,
+        frame = pack_frame(message_id, crc_extra, payload, peer._sequence, self.system_id,
                            self.component_id, version)  # fmt: skip
-        self._encoder.seq = (seq + 1) % 256
         if self._write(peer, frame):
+            peer._sequence = (peer._sequence + 1) & 0xFF
             peer.counters.sent += 1
             return True
         return False
 
     def _frames_for(self, message: Any, peer: Peer, frames: dict[int, bytes]) -> bytes:
-        """The frame of ``message`` for ``peer``'s wire version, packed on first need."""
+        """The frame of ``message`` for ``peer``'s wire version and sequence number: packed
+        on first need (with this peer's number), stamped for each further peer."""
         version = 1 if peer.mavlink_version == 1 and message.id <= 255 else 2
         frame = frames.get(version)
         if frame is None:
+            self._encoder.seq = peer._sequence
             frame = self._pack(message, version)
             frames[version] = frame
+        elif frame[_V1_SEQ_AT if version == 1 else _V2_SEQ_AT] != peer._sequence:
+            frame = _stamped(frame, peer._sequence, message.crc_extra)
         return frame
 
     def _pack(self, message: Any, version: int) -> bytes:
@@ -873,6 +895,25 @@ def pack_frame(
                                  component_id, message_id & 0xFFFF, message_id >> 16)  # fmt: skip
     crc = mavlink2.x25crc(header[1:] + payload + bytes((crc_extra,))).crc
     return header + payload + _CRC.pack(crc)
+
+
+def _stamped(frame: bytes, sequence: int, crc_extra: int) -> bytes:
+    """``frame`` (unsigned, MAVLink 1 or 2) with sequence number ``sequence``: the byte set and
+    the CRC redone over the header after the magic byte, the payload and ``crc_extra``, with
+    the CRC pymavlink packs with (fastcrc's MCRF4XX when installed, else its own x25crc).
+    About 2.3 µs of CPU a frame, against ~14 µs to pack it again (``benchmarks/link_send.py``:
+    a broadcast to three UDP peers costs the same 38 µs as before, within the noise).
+
+    Signing hook: a signed frame's signature covers the sequence byte and names the link, so
+    it is made here, per peer, after the CRC (see the module docstring)."""
+    if frame[0] == _V1_MARKER:
+        sequence_at, body_end = _V1_SEQ_AT, _V1_HEADER_SIZE + frame[1]
+    else:
+        sequence_at, body_end = _V2_SEQ_AT, _V2_HEADER_SIZE + frame[1]
+    body = frame[:sequence_at] + _BYTE[sequence] + frame[sequence_at + 1 : body_end]
+    checked = body[1:] + _BYTE[crc_extra]
+    crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
+    return body + _CRC.pack(crc)
 
 
 def _next_marker(frame: bytes | bytearray) -> int:

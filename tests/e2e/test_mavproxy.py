@@ -1,13 +1,10 @@
 """MAVProxy as a real peer of the running vehicle, over TCP and over UDP: set and show a
 parameter, GUIDED, arm, take off to 5 m, LAND, disarm on touchdown.
 
-MAVProxy runs headless: interactive mode reading commands from a pipe (``--daemon`` and
-``--non-interactive`` never read stdin), only the modules the sequence needs
-(``--default-modules=param,mode,arm,cmdlong``; ``link`` always loads; no wx or matplotlib
-module), HOME, working directory and ``--state-basedir`` in the test's tmp dir so that it writes
-nothing into the repository, and unbuffered output so its prints can be waited for. It forwards
-the vehicle's traffic to ``--out``, where a pymavlink observer listens (``udpin``); a second
-pymavlink station on the vehicle's other endpoint reads the parameter from the vehicle itself.
+MAVProxy runs headless (``tests.mavproxy_client``) with only the modules the sequence needs
+(``param,mode,arm,cmdlong``). It forwards the vehicle's traffic to ``--out``, where a pymavlink
+observer listens (``udpin``); a second pymavlink station on the vehicle's other endpoint reads
+the parameter from the vehicle itself.
 
 Synchronisation is never a sleep: every wait polls MAVProxy's output and the observer until a
 condition holds, inside a wall-clock bound that only a broken build reaches.
@@ -16,11 +13,8 @@ condition holds, inside a wall-clock bound that only a broken build reaches.
 from __future__ import annotations
 
 import math
-import os
 import re
 import select
-import subprocess
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -41,6 +35,7 @@ from tests.mavlink_client import (
     pin_udpout,
     send_heartbeat,
 )
+from tests.mavproxy_client import MAVPROXY, MavProxy
 from tests.support import (
     Processes,
     VehicleProcess,
@@ -50,12 +45,10 @@ from tests.support import (
     start_vehicle,
 )
 
-MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 MODULES = "param,mode,arm,cmdlong"
 """MAVProxy modules the sequence uses: parameters, modes, arming, take-off."""
 BOUND_S = 60.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
-STOP_S = 10.0
 GUIDED, LAND = 4, 9
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 ALTITUDE_BAND_M = 0.3
@@ -69,66 +62,6 @@ def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
 
 LOG_LINES = 20
 """Lines of the vehicle's log in assertion messages."""
-
-
-class MavProxy:
-    """A headless MAVProxy fed commands on its stdin; its output goes to a file we read."""
-
-    def __init__(
-        self,
-        processes: Processes,
-        master: str,
-        out_port: int,
-        home: Path,
-        modules: str = MODULES,
-    ) -> None:
-        home.mkdir()
-        self.output_path = home / "mavproxy.out"
-        command = [
-            sys.executable, str(MAVPROXY),
-            f"--master={master}",
-            f"--out=udpout:127.0.0.1:{out_port}",
-            f"--default-modules={modules}",
-            f"--state-basedir={home}",
-        ]  # fmt: skip
-        environment = {**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"}
-        with self.output_path.open("w") as output:
-            self.process: subprocess.Popen[str] = subprocess.Popen(
-                command, stdin=subprocess.PIPE, stdout=output, stderr=subprocess.STDOUT,
-                text=True, cwd=home, env=environment,
-            )  # fmt: skip
-        # The processes fixture kills it (and any child) whatever happens to the test.
-        processes.started.append(self.process)
-        self.read_to = 0
-
-    @property
-    def output(self) -> str:
-        return self.output_path.read_text(errors="replace")
-
-    def send(self, line: str) -> None:
-        assert self.process.stdin is not None
-        self.process.stdin.write(line + "\n")
-        self.process.stdin.flush()
-
-    def printed(self, pattern: str) -> re.Match[str] | None:
-        """``pattern`` in the output printed since the last match (which then moves on)."""
-        text = self.output
-        found = re.compile(pattern, re.MULTILINE).search(text, self.read_to)
-        if found is not None:
-            self.read_to = found.end()
-        return found
-
-    def stop(self) -> int | None:
-        """EOF on stdin ends MAVProxy's input loop; kill it if it does not go."""
-        if self.process.poll() is None:
-            assert self.process.stdin is not None
-            self.process.stdin.close()
-            try:
-                self.process.wait(STOP_S)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return self.process.returncode
 
 
 class Observer:
@@ -288,7 +221,7 @@ def test_mavproxy_sets_a_parameter_takes_off_and_lands(
         f"tcp:127.0.0.1:{vehicle.tcp_port}" if transport == "tcp"
         else f"udpout:127.0.0.1:{vehicle.udp_port}"
     )  # fmt: skip
-    mavproxy = MavProxy(processes, master, out_port, tmp_path / "mavproxy")
+    mavproxy = MavProxy(processes, master, tmp_path / "mavproxy", MODULES, out_port)
     scene.mavproxy = mavproxy
     try:
         fetched = scene.printed("parameter download", r"Received (\d+) parameters")
@@ -383,8 +316,8 @@ def test_mavproxy_flies_the_helix_mission_with_a_fault_parameter(
     scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
     direct, observer = scene.direct, scene.observer
     mavproxy = MavProxy(
-        processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port, tmp_path / "mavproxy",
-        MISSION_MODULES,
+        processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", tmp_path / "mavproxy", MISSION_MODULES,
+        out_port,
     )  # fmt: skip
     scene.mavproxy = mavproxy
     try:

@@ -24,12 +24,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.mavlink.logs import DATA_LENGTH, TO_THE_END
 from firmware_sim.wire.dataflash import read_log
-from tests.e2e.test_mavproxy import MAVPROXY, MavProxy
 from tests.mavlink_client import VEHICLE_COMPONENT, VEHICLE_SYSTEM, Gcs
+from tests.mavproxy_client import MAVPROXY, MavProxy
 from tests.support import (
     Processes,
     VehicleProcess,
-    free_udp_port,
     log_ends_disarmed,
     start_vehicle,
 )
@@ -113,8 +112,7 @@ def test_mavproxy_lists_and_downloads_logs_byte_identical(
         _arm_and_disarm_on_the_ground(gcs)
         flight = _log_dir(tmp_path) / "00000002.BIN"
         _wait_for(gcs, "the flight log closed", lambda: log_ends_disarmed(flight))
-        mavproxy = MavProxy(processes, vehicle.tcp_url, free_udp_port(), tmp_path / "mavproxy",
-                            modules="log")  # fmt: skip
+        mavproxy = MavProxy(processes, vehicle.tcp_url, tmp_path / "mavproxy", "log")
 
         def printed(pattern: str) -> Any:
             found: list[Any] = []

@@ -385,29 +385,119 @@ def test_two_tcp_clients_both_receive_a_broadcast_and_each_is_its_own_peer(
     assert peer.address == second.port.getsockname(), f"{peer} is not the second client"
 
 
-def test_one_sequence_number_per_message_whatever_the_number_of_peers(
-    links: Callable[..., MavlinkLinks], raw_udp: socket.socket
+# --- sequence numbers: one per link -------------------------------------------------------
+
+SEQUENCE_MESSAGES = 900
+"""Messages sent in the per-link sequence test; each peer gets about 600 (past the wrap)."""
+DRAIN_EVERY = 50
+"""Sends between two drains of every station, well under a UDP socket buffer's datagrams."""
+
+
+def station_peer(link: MavlinkLinks, station: Any) -> Peer:
+    """The peer of a mavutil station (udpout stations are bound to 0.0.0.0: match the port)."""
+    port = station.port.getsockname()[1]
+    (peer,) = [p for p in link.peers if p.address[1] == port]
+    return peer
+
+
+def test_each_link_numbers_its_frames_contiguously_whatever_the_others_get(
+    links: Callable[..., MavlinkLinks], clients: Callable[[str], Any]
 ) -> None:
+    """Two UDP remotes and a TCP client (real mavutil stations) are sent broadcasts, messages
+    of their own and messages to two of the three, interleaved at random: each sees its own
+    sequence 0, 1, 2, ... through the wrap at 256 with no gap, and pymavlink's loss counter
+    (what MAVProxy shows as a link's loss) stays 0."""
     link = links("udpin:127.0.0.1:0", "tcpin:127.0.0.1:0")
-    raw_udp.sendto(gcs_heartbeat_frame(gcs_encoder()), ("127.0.0.1", local_port(link)))
-    tcp = socket.create_connection(("127.0.0.1", local_port(link, 1)), timeout=BOUND_S)
+    stations = [
+        clients(f"udpout:127.0.0.1:{local_port(link)}"),
+        clients(f"udpout:127.0.0.1:{local_port(link)}"),
+        clients(f"tcp:127.0.0.1:{local_port(link, 1)}"),
+    ]
+    for station in stations:
+        gcs_heartbeat_send(station)
+    poll_until(link, lambda _: sum(p.last_heard_s is not None for p in link.peers) == 3,
+               "two UDP remotes and a TCP client heard")  # fmt: skip
+    peers = [station_peer(link, station) for station in stations]
+    rng = random.Random(12)
+    sent: list[list[int]] = [[] for _ in stations]
+    received: list[list[Any]] = [[] for _ in stations]
+
+    def drain() -> None:
+        deadline = time.monotonic() + BOUND_S
+        for station, got, want in zip(stations, received, sent, strict=True):
+            while len(got) < len(want):
+                assert time.monotonic() < deadline, f"{len(got)} of {len(want)} arrived"
+                message = station.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+                if message is not None and message.get_srcSystem() == SYSTEM_ID:
+                    got.append(message)
+
+    for index in range(SEQUENCE_MESSAGES):
+        chosen = [i for i in range(3) if rng.random() < 2 / 3] or [rng.randrange(3)]
+        message = mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, index, 3, 3
+        )
+        assert link.send_to(message, [peers[i] for i in chosen]) == len(chosen)
+        for i in chosen:
+            sent[i].append(index)
+        if index % DRAIN_EVERY == DRAIN_EVERY - 1:
+            drain()
+    drain()
+    for name, station, peer, want, got in zip(
+        ("UDP 1", "UDP 2", "TCP"), stations, peers, sent, received, strict=True
+    ):
+        assert len(want) >= 300, f"{name} was sent only {len(want)} messages"
+        assert [m.custom_mode for m in got] == want, f"{name}: messages lost or reordered"
+        seqs = [m.get_seq() for m in got]
+        gaps = [(a, b) for a, b in itertools.pairwise(seqs) if (b - a) % 256 != 1]
+        assert seqs[0] == 0 and not gaps, f"{name}: sequence starts at {seqs[0]}, gaps {gaps[:5]}"
+        assert station.mav_loss == 0 and station.mav_count == len(want), (
+            f"{name}: pymavlink counts {station.mav_loss} lost of {station.mav_count}"
+        )
+        assert peer.sequence == len(want) % 256
+
+
+@pytest.mark.parametrize("crc", ["fastcrc", "pymavlink x25crc"])
+def test_frames_stamped_for_each_link_are_what_pymavlink_packs_with_its_number(
+    links: Callable[..., MavlinkLinks], monkeypatch: pytest.MonkeyPatch, crc: str
+) -> None:
+    """A message packed once and stamped for peers whose numbers differ: every frame is byte
+    for byte pymavlink's with that peer's sequence number, in MAVLink 2 and in MAVLink 1
+    (cut to the MAVLink 1 length), so its CRC is right; with fastcrc and without it."""
+    if crc != "fastcrc":
+        monkeypatch.setattr(link_module, "_MCRF4XX", None)
+    link = links("udpin:127.0.0.1:0")
+    address = ("127.0.0.1", local_port(link))
+    remotes = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(4)]
     try:
-        poll_until(link, lambda _: len(link.peers) == 2, "a UDP and a TCP peer")
-        start = link.sequence
-        for _ in range(3):
-            assert link.send(vehicle_heartbeat()) == 2
-        assert link.sequence == (start + 3) % 256
-        parser_udp, parser_tcp = mavlink2.MAVLink(None), mavlink2.MAVLink(None)
-        seen_udp: list[int] = []
-        seen_tcp: list[int] = []
-        while len(seen_udp) < 3:
-            seen_udp += [m.get_seq() for m in parser_udp.parse_buffer(raw_udp.recv(1024)) or []]
-        while len(seen_tcp) < 3:
-            seen_tcp += [m.get_seq() for m in parser_tcp.parse_buffer(tcp.recv(1024)) or []]
-        want = [(start + i) % 256 for i in range(3)]
-        assert seen_udp == want and seen_tcp == want, f"UDP {seen_udp}, TCP {seen_tcp}"
+        for number, remote in enumerate(remotes):
+            remote.bind(("127.0.0.1", 0))
+            remote.settimeout(BOUND_S)
+            beat = mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+            )
+            remote.sendto(pack_with(gcs_encoder(), beat, force_mavlink1=number >= 2), address)
+        poll_until(link, lambda _: sum(p.last_heard_s is not None for p in link.peers) == 4,
+                   "four remotes heard")  # fmt: skip
+        by_port = {p.address[1]: p for p in link.peers}
+        peers = [by_port[r.getsockname()[1]] for r in remotes]
+        assert [p.mavlink_version for p in peers] == [2, 2, 1, 1]
+        # Peers 0 and 2 are one message ahead of peers 1 and 3.
+        for remote, peer in zip(remotes[::2], peers[::2], strict=True):
+            assert link.send(vehicle_heartbeat(), peer) == 1
+            remote.recv(1024)
+        assert link.send(sys_status()) == 4
+        for number, (remote, peer) in enumerate(zip(remotes, peers, strict=True)):
+            module = mavlink2 if number < 2 else mavlink1
+            encoder = module.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=1)
+            encoder.seq = 1 if number % 2 == 0 else 0
+            expected = module.MAVLink_sys_status_message(
+                1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, *((14, 15, 16) if number < 2 else ())
+            ).pack(encoder)
+            assert remote.recv(1024) == bytes(expected), f"peer {number}: {peer}"
+            assert peer.sequence == encoder.seq + 1
     finally:
-        tcp.close()
+        for remote in remotes:
+            remote.close()
 
 
 # --- MAVLink 1 ------------------------------------------------------------------------------
@@ -596,9 +686,13 @@ def test_a_tcp_client_that_does_not_read_loses_messages_never_the_framing(
         client.close()
     bad = [m for m in decoded if m.get_type() != "ENCAPSULATED_DATA" or bytes(m.data) != BULK]
     assert not bad, f"the stream broke: {bad[:3]}"
+    # A frame the full buffer refused whole took no sequence number (as ArduPilot makes no
+    # message that does not fit): what the client reads is numbered without a gap.
     seqs = [m.get_seq() for m in decoded]
     gaps = sum((b - a) % 256 != 1 for a, b in itertools.pairwise(seqs))
-    assert gaps >= 1, "messages were dropped whole, so the sequence has gaps"
+    assert peer.counters.send_dropped >= 10 and gaps == 0, (
+        f"{peer.counters.send_dropped} frames refused, {gaps} gaps in the sequence read"
+    )
 
 
 # --- peers going away -----------------------------------------------------------------------
@@ -704,7 +798,7 @@ def test_a_message_that_cannot_be_packed_raises_and_keeps_the_sequence(
     bad = mavlink2.MAVLink_heartbeat_message(300, 0, 0, 0, 0, 3)  # type is a uint8
     with pytest.raises(MessageEncodeError, match="HEARTBEAT"):
         link.send(bad)
-    assert link.sequence == 0
+    assert link.peers[0].sequence == 0
 
 
 def test_with_block_closes_every_socket() -> None:
