@@ -1,25 +1,34 @@
-"""Onboard-log download throughput on loopback: ``gcs logs pull`` of a 10 MB log, MAVProxy's
-``log download`` of the same log beside it, against a floor measured in the same run.
+"""Onboard-log download throughput on loopback: our ``gcs logs pull``, MAVSDK's LogFiles and
+MAVProxy's ``log download`` of the same log, over TCP and UDP, against a floor measured in the
+same run.
 
-Setup (stated, not flown): a valid 10 MB DataFlash log (``firmware_sim.wire.dataflash``: the
-preamble, a header, then per-tick EUL, TRK, MOT and CTL records of a synthetic helix) is
-placed as ``00000001.BIN`` in the log directory of a realtime vehicle (400 Hz, idle on the
-ground) before it starts; flying lockstep long enough would give the same file size, slower.
-The vehicle serves MAVLink on TCP and UDP loopback ports.
+Setup (stated, not flown): a valid DataFlash log (``firmware_sim.wire.dataflash``: the
+preamble, a header, then per-tick EUL, TRK, MOT and CTL records of a synthetic helix; 10 MB
+unless ``--size-mb``) is placed as ``00000001.BIN`` in the log directory of a realtime vehicle
+(400 Hz, idle on the ground) before it starts; flying lockstep long enough would give the same
+file size, slower. The vehicle serves MAVLink on TCP and UDP loopback ports. Each client
+downloads it ``--runs`` times (a fresh process, so a fresh peer of the vehicle, each time);
+the median and every run are printed.
 
 Measured, each download checked byte-identical to the file:
 
 - ``gcs logs pull 1`` over TCP and over UDP (its own figure: bytes over the seconds from the
-  first request to the last byte, as it prints them; the whole command's wall time beside);
-- MAVProxy ``log download 1`` over TCP (the seconds it prints when it finishes);
+  first request to the last byte, as it prints them);
+- MAVSDK (the 4.x native binding, in a process of its own) over UDP: the seconds from
+  ``download_log_file_async`` to its SUCCESS;
+- MAVProxy ``log download 1`` over TCP and over UDP, with only its ``log`` module and with its
+  default modules (the seconds it prints when it finishes, and its retries: the
+  LOG_REQUEST_DATA it sent after the first); with the default modules the download starts
+  once MAVProxy has its parameters, as a user's would;
 - the vehicle's own send rate, to a bare TCP reader that parses nothing: the ceiling the
   vehicle sets, so that a figure below the goal can be told apart from a slow ground station.
 
 Floor: raw loopback UDP throughput of the same LOG_DATA frames (MAVLink 2, 90 data bytes,
-packed once) from a bare sender process to a bare receiver, counting data bytes: what a
-Python socket pair moves with no protocol work at all. Goal: ``gcs logs pull`` ≥ 1 MB/s.
+packed once, one frame a datagram) from a bare sender process to a bare receiver, counting
+data bytes: what a Python socket pair moves with no protocol work at all. Goals: ``gcs logs
+pull`` ≥ 1 MB/s; MAVProxy over UDP ≥ 0.3 MB/s, over TCP with its default modules ≥ 1 MB/s.
 
-    .venv/bin/python -m benchmarks.log_download [--size-mb 10]
+    .venv/bin/python -m benchmarks.log_download [--size-mb 10] [--runs 3] [--clients a,b]
 """
 
 from __future__ import annotations
@@ -30,11 +39,15 @@ import os
 import re
 import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -42,12 +55,29 @@ from benchmarks._firmware_run import firmware_command
 from firmware_sim.wire import dataflash
 
 MB = 1e6
-GOAL_MB_S = 1.0
+GOALS = {
+    "gcs-tcp": 1.0,
+    "gcs-udp": 1.0,
+    "mavproxy-udp-log": 0.3,
+    "mavproxy-udp-default": 0.3,
+    "mavproxy-tcp-default": 1.0,
+}
+"""MB/s each client should reach (issue 12): ours ≥ 1, MAVProxy over UDP ≥ 0.3, over TCP with
+its default modules ≥ 1."""
 BOUND_S = 300.0
 """Wall-clock bound of any one step (a broken build, not a speed limit)."""
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 GCS_LINE = re.compile(r"log 1: (?P<size>\d+) bytes to .* in (?P<seconds>[\d.]+) s")
-MAVPROXY_DONE = re.compile(r"Finished downloading .* \((?P<size>\d+) bytes (?P<seconds>[\d.]+) sec")
+MAVPROXY_DONE = re.compile(
+    r"Finished downloading .* \((?P<size>\d+) bytes (?P<seconds>[\d.]+) seconds, .* "
+    r"(?P<retries>\d+) retries\)"
+)
+MAVPROXY_STATUS = (
+    r"Downloading .* - (?P<bytes>\d+)/(?P<size>\d+) bytes [\d.]+% (?P<speed>[\d.]+) kbyte/s "
+    r"\((?P<retries>\d+) retries"
+)
+DOWNLOAD_BOUND_S = 300.0
+"""A MAVProxy download still running after this long is cut, and its rate so far printed."""
 LOG_DATA_ID = mavlink.MAVLINK_MSG_ID_LOG_DATA
 
 
@@ -169,8 +199,18 @@ def vehicle_send_rate(port: int, size: int) -> float:
         return data_bytes / (time.perf_counter() - began) / MB
 
 
-def run_gcs(url: str, out: Path, cwd: Path) -> tuple[float, float, str]:
-    """``gcs logs pull 1``: its own MB/s, the command's wall seconds, its output line."""
+@dataclass
+class Result:
+    """One download: its MB/s (as the client measures it) and what to print beside it."""
+
+    mb_s: float
+    note: str
+    finished: bool = True
+    """False: a MAVProxy download cut at the bound; ``mb_s`` is its rate so far."""
+
+
+def run_gcs(url: str, out: Path, cwd: Path) -> Result:
+    """``gcs logs pull 1``: its own MB/s; the command's wall time and output line beside."""
     began = time.perf_counter()
     result = subprocess.run(
         [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect", url,
@@ -181,16 +221,59 @@ def run_gcs(url: str, out: Path, cwd: Path) -> tuple[float, float, str]:
     match = GCS_LINE.search(result.stdout)
     if result.returncode != 0 or match is None:
         raise RuntimeError(f"gcs logs pull failed ({result.returncode}): {result.stderr}")
-    return int(match["size"]) / float(match["seconds"]) / MB, wall, result.stdout.strip()
+    rate = int(match["size"]) / float(match["seconds"]) / MB
+    return Result(rate, f"command wall time {wall:.2f} s")
 
 
-def run_mavproxy(url: str, out: Path, home: Path) -> tuple[float, str]:
-    """MAVProxy ``log list`` then ``log download 1``: its MB/s and its final line."""
+def mavsdk_client(port: int, out: Path) -> None:
+    """The MAVSDK download (run in a process of its own): prints the seconds it took."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.log_files import LogFiles, LogFilesResult
+
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+    system = sdk.first_autopilot(60.0)
+    if system is None:
+        raise RuntimeError("MAVSDK found no autopilot")
+    log_files = LogFiles(system)
+    entry = next(e for e in log_files.get_entries() if e.id == 1)
+    results: list[Any] = []
+    done = threading.Event()
+
+    def progress(result: Any, _data: Any, _user: Any) -> None:
+        if result != LogFilesResult.NEXT:
+            results.append(result)
+            done.set()
+
+    began = time.perf_counter()
+    log_files.download_log_file_async(entry, str(out), progress)
+    if not done.wait(BOUND_S) or results != [LogFilesResult.SUCCESS]:
+        raise RuntimeError(f"MAVSDK's download did not succeed: {results}")
+    print(f"seconds {time.perf_counter() - began:.3f}")
+
+
+def run_mavsdk(port: int, out: Path) -> Result:
+    """MAVSDK over UDP (``udpout`` to the vehicle's ``udpin``): MB/s of the whole log."""
+    result = subprocess.run(
+        [sys.executable, "-m", "benchmarks.log_download", "--mavsdk-client", str(port),
+         "--out", str(out)],
+        capture_output=True, text=True, timeout=BOUND_S + 60, check=False,
+    )  # fmt: skip
+    match = re.search(r"seconds (?P<seconds>[\d.]+)", result.stdout)
+    if result.returncode != 0 or match is None:
+        raise RuntimeError(f"MAVSDK failed ({result.returncode}): {result.stderr[-2000:]}")
+    return Result(out.stat().st_size / float(match["seconds"]) / MB, "")
+
+
+def run_mavproxy(url: str, out: Path, home: Path, modules: str | None) -> Result:
+    """MAVProxy ``log list`` then ``log download 1`` with ``modules`` (None: its defaults):
+    its MB/s and its retries."""
     home.mkdir()
     output = home / "mavproxy.out"
+    chosen = [] if modules is None else [f"--default-modules={modules}"]
     with output.open("w") as stream:
         process = subprocess.Popen(
-            [sys.executable, str(MAVPROXY), f"--master={url}", "--default-modules=log",
+            [sys.executable, str(MAVPROXY), f"--master={url}", *chosen,
              f"--state-basedir={home}"],
             stdin=subprocess.PIPE, stdout=stream, stderr=subprocess.STDOUT, text=True,
             cwd=home, env={**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"},
@@ -199,16 +282,27 @@ def run_mavproxy(url: str, out: Path, home: Path) -> tuple[float, str]:
     try:
         deadline = time.monotonic() + BOUND_S
         wait_for(output, r"online system", deadline)
+        if modules is None or "param" in modules:
+            wait_for(output, r"Received \d+ parameters", deadline)
         process.stdin.write("log list\n")
         process.stdin.flush()
         wait_for(output, r"Log 1 ", deadline)
         process.stdin.write(f"log download 1 {out}\n")
         process.stdin.flush()
-        done = wait_for(output, MAVPROXY_DONE.pattern, deadline)
+        try:
+            done = wait_for(output, MAVPROXY_DONE.pattern, time.monotonic() + DOWNLOAD_BOUND_S)
+        except RuntimeError:
+            # Too slow to wait for: its own status line says how far it got.
+            process.stdin.write("log status\n")
+            process.stdin.flush()
+            status = wait_for(output, MAVPROXY_STATUS, time.monotonic() + 30.0)
+            note = (f"unfinished after {DOWNLOAD_BOUND_S:g} s: {status['bytes']} of "
+                    f"{status['size']} bytes, {status['retries']} retries")  # fmt: skip
+            return Result(float(status["speed"]) * 1e3 / MB, note, finished=False)
     finally:
         process.kill()
         process.wait()
-    return int(done["size"]) / float(done["seconds"]) / MB, done[0]
+    return Result(int(done["size"]) / float(done["seconds"]) / MB, f"{done['retries']} retries")
 
 
 def wait_for(path: Path, pattern: str, deadline: float) -> re.Match[str]:
@@ -223,15 +317,51 @@ def wait_for(path: Path, pattern: str, deadline: float) -> re.Match[str]:
     raise RuntimeError(f"MAVProxy never printed {pattern!r}:\n{path.read_text()[-2000:]}")
 
 
+CLIENTS = (
+    "gcs-tcp", "gcs-udp", "mavsdk-udp", "mavproxy-tcp-log", "mavproxy-tcp-default",
+    "mavproxy-udp-log", "mavproxy-udp-default",
+)  # fmt: skip
+"""What ``--clients`` may name, in the order they run."""
+
+
+def download(client: str, tcp: int, udp: int, work: Path, run: int) -> tuple[Result, Path]:
+    """One download of log 1 by ``client``; the result and the file it wrote."""
+    place = work / f"{client}-{run}"
+    if client.startswith("gcs-"):
+        url = f"tcp:127.0.0.1:{tcp}" if client == "gcs-tcp" else f"udpout:127.0.0.1:{udp}"
+        result = run_gcs(url, place, work)
+        return result, next(place.iterdir())
+    if client == "mavsdk-udp":
+        target = work / f"{client}-{run}.bin"
+        return run_mavsdk(udp, target), target
+    _, transport, modules = client.split("-")
+    url = f"tcp:127.0.0.1:{tcp}" if transport == "tcp" else f"udpout:127.0.0.1:{udp}"
+    target = work / f"{client}-{run}.bin"
+    result = run_mavproxy(url, target, place, "log" if modules == "log" else None)
+    return result, target
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size-mb", type=float, default=10.0)
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--clients", default=",".join(CLIENTS),
+                        help=f"comma-separated, of {', '.join(CLIENTS)}")  # fmt: skip
     parser.add_argument("--floor-sender", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--mavsdk-client", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
     arguments = parser.parse_args()
     size = int(arguments.size_mb * MB)
     if arguments.floor_sender is not None:
         floor_sender(arguments.floor_sender, size)
         return 0
+    if arguments.mavsdk_client is not None:
+        mavsdk_client(arguments.mavsdk_client, arguments.out)
+        return 0
+    clients = [name.strip() for name in arguments.clients.split(",") if name.strip()]
+    unknown = [name for name in clients if name not in CLIENTS]
+    if unknown:
+        parser.error(f"unknown client(s) {', '.join(unknown)}; expected {', '.join(CLIENTS)}")
     load_before = os.getloadavg()
     work = Path(tempfile.mkdtemp(prefix="fcsim-logbench-"))
     log_dir = work / "vehicle-logs"
@@ -248,6 +378,7 @@ def main() -> int:
         ),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
+    results: dict[str, list[Result]] = {name: [] for name in clients}
     try:
         ready = subprocess.run(
             [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
@@ -256,26 +387,14 @@ def main() -> int:
         )  # fmt: skip
         if ready.returncode != 0:
             raise RuntimeError(f"the vehicle did not list its logs: {ready.stderr}")
-        figures: dict[str, float] = {}
-        lines: list[str] = []
-        for name, url in (
-            ("gcs TCP", f"tcp:127.0.0.1:{tcp}"),
-            ("gcs UDP", f"udpout:127.0.0.1:{udp}"),
-        ):
-            out = work / name.replace(" ", "-")
-            rate, wall, line = run_gcs(url, out, work)
-            if next(out.iterdir()).read_bytes() != data:
-                raise RuntimeError(f"{name}: the download differs from the file")
-            figures[name] = rate
-            lines.append(f"{name}: {rate:.2f} MB/s (command wall time {wall:.2f} s) [{line}]")
+        for run in range(arguments.runs):
+            for name in clients:
+                result, written = download(name, tcp, udp, work, run)
+                if result.finished and written.read_bytes() != data:
+                    raise RuntimeError(f"{name}: the download differs from the file")
+                written.unlink(missing_ok=True)
+                results[name].append(result)
         sent = vehicle_send_rate(tcp, len(data))
-        lines.append(f"vehicle's send rate to a bare TCP reader (no parsing): {sent:.2f} MB/s")
-        mp_out = work / "mavproxy.bin"
-        rate, line = run_mavproxy(f"tcp:127.0.0.1:{tcp}", mp_out, work / "mavproxy")
-        if mp_out.read_bytes() != data:
-            raise RuntimeError("MAVProxy: the download differs from the file")
-        figures["MAVProxy TCP"] = rate
-        lines.append(f"MAVProxy TCP: {rate:.2f} MB/s [{line}]")
     finally:
         vehicle.terminate()
         vehicle.wait(10)
@@ -283,22 +402,26 @@ def main() -> int:
     load = os.getloadavg()
     print(
         f"log download of a {len(data) / MB:.2f} MB DataFlash log on loopback, realtime vehicle "
-        f"at 400 Hz (1-min load average {load_before[0]:.2f} before, {load[0]:.2f} after):"
+        f"at 400 Hz, {arguments.runs} run(s) each (1-min load average {load_before[0]:.2f} "
+        f"before, {load[0]:.2f} after):"
     )
-    for line in lines:
-        print("  " + line)
-    best = figures["gcs TCP"]
-    print(
-        f"goal gcs logs pull >= {GOAL_MB_S:g} MB/s: "
-        f"{'met' if min(figures['gcs TCP'], figures['gcs UDP']) >= GOAL_MB_S else 'NOT met'} "
-        f"(TCP {figures['gcs TCP']:.2f}, UDP {figures['gcs UDP']:.2f}); "
-        f"gcs TCP / MAVProxy TCP {best / figures['MAVProxy TCP']:.2f}"
-    )
+    medians: dict[str, float] = {}
+    for name, runs in results.items():
+        medians[name] = statistics.median(r.mb_s for r in runs)
+        each = ", ".join(f"{r.mb_s:.3f}" + (f" ({r.note})" if r.note else "") for r in runs)
+        if not all(r.finished for r in runs):
+            each += "; an unfinished run's figure is its rate when cut"
+        print(f"  {name}: median {medians[name]:.3f} MB/s, ratio to the floor "
+              f"{medians[name] / floor:.3f} [runs: {each}]")  # fmt: skip
+    print(f"  vehicle's send rate to a bare TCP reader (no parsing): {sent:.2f} MB/s")
     print(
         f"floor: bare loopback UDP of the same LOG_DATA frames {floor:.2f} MB/s of data "
-        f"({lost:.1%} lost); ratios gcs TCP {figures['gcs TCP'] / floor:.3f}, gcs UDP "
-        f"{figures['gcs UDP'] / floor:.3f}, MAVProxy TCP {figures['MAVProxy TCP'] / floor:.3f}"
+        f"({lost:.1%} lost)"
     )
+    for name, goal in GOALS.items():
+        if name in medians:
+            verdict = "met" if medians[name] >= goal else "NOT met"
+            print(f"goal {name} >= {goal:g} MB/s: {verdict} ({medians[name]:.3f})")
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
