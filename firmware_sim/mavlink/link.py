@@ -7,7 +7,9 @@ one peer or to all of them. pymavlink's ``mavutil`` is built for clients (one re
 connection, blocking reads, a process-global dialect), so we use only the generated dialect
 module (``pymavlink.dialects.v20.ardupilotmega``) to encode and parse, on our own non-blocking
 sockets. Services above it (parameters, missions, commands, telemetry) see only
-:meth:`MavlinkLinks.poll` and :meth:`MavlinkLinks.send`.
+:meth:`MavlinkLinks.poll` and :meth:`MavlinkLinks.send`; bulk output (the log download) packs
+its own payloads and sends them with :meth:`MavlinkLinks.send_packed_many`, several frames to
+a UDP datagram.
 
 Must not import: anything of the project but ``firmware_sim.core``; no zenoh, no
 ``firmware_sim.parameters``, ``.wire``, ``.autopilot`` or ``.plant``. Third-party: pymavlink only.
@@ -89,6 +91,10 @@ RESYNC_BUDGET_BYTES = 4096
 """Bytes of bad frames re-scanned for a frame start per read (see :meth:`MavlinkLinks._feed`)."""
 RECEIVE_BUFFER_BYTES = 65536
 """One UDP datagram at most; also the TCP read size."""
+MAX_DATAGRAM_BYTES = 1400
+"""Most bytes of frames :meth:`MavlinkLinks.send_packed_many` puts in one UDP datagram: under
+the 1472 bytes an Ethernet MTU carries without IP fragmentation (1452 over IPv6), and under the
+2048 bytes MAVSDK reads of a datagram. Twelve LOG_DATA frames (111 bytes each) fit."""
 TCP_BACKLOG = 16
 SELECT_FD_LIMIT = 1024
 """FD_SETSIZE: select() cannot watch a descriptor number at or above it."""
@@ -816,6 +822,48 @@ class MavlinkLinks:
             peer.counters.sent += 1
             return True
         return False
+
+    def send_packed_many(
+        self, message_id: int, crc_extra: int, payloads: Sequence[bytes], peer: Peer
+    ) -> int:
+        """Send payloads packed by the caller (as :meth:`send_packed`), in order, to ``peer``,
+        numbered consecutively: on UDP several frames a datagram (at most
+        :data:`MAX_DATAGRAM_BYTES`), on TCP one write. Returns how many the peer took, which
+        are the first ones: on UDP those before the first datagram the socket refused, on TCP
+        all or none (an unsent tail waits, as a frame's does, and goes first next time).
+
+        Bulk output (LOG_DATA) so costs one system call per datagram instead of per frame,
+        and a ground station that reads one datagram per pass of its loop (MAVProxy) reads
+        a dozen frames in that pass. Every ground station we test parses every frame of a
+        datagram (pymavlink, MAVProxy, MAVSDK, ``gcs_tools``)."""
+        if self._closed or not peer.connected or not payloads:
+            return 0
+        version = 1 if peer.mavlink_version == 1 and message_id <= 255 else 2
+        first = peer._sequence
+        source = (self.system_id, self.component_id)
+        frames = [
+            pack_frame(message_id, crc_extra, payload, (first + i) & 0xFF, *source, version)
+            for i, payload in enumerate(payloads)
+        ]
+        if peer.kind is EndpointKind.TCPIN:
+            taken = len(frames) if self._write_tcp(peer, b"".join(frames)) else 0
+        else:
+            taken = 0
+            start = 0
+            size = 0
+            for index, frame in enumerate(frames):
+                if size + len(frame) > MAX_DATAGRAM_BYTES and index > start:
+                    if not self._write(peer, b"".join(frames[start:index])):
+                        break
+                    taken = index
+                    start, size = index, 0
+                size += len(frame)
+            else:
+                if self._write(peer, b"".join(frames[start:])):
+                    taken = len(frames)
+        peer._sequence = (first + taken) & 0xFF
+        peer.counters.sent += taken
+        return taken
 
     def _frames_for(self, message: Any, peer: Peer, frames: dict[int, bytes]) -> bytes:
         """The frame of ``message`` for ``peer``'s wire version and sequence number: packed

@@ -500,6 +500,49 @@ def test_frames_stamped_for_each_link_are_what_pymavlink_packs_with_its_number(
             remote.close()
 
 
+def test_bulk_frames_go_a_dozen_to_a_udp_datagram_and_in_one_write_over_tcp(
+    links: Callable[..., MavlinkLinks], raw_udp: socket.socket
+) -> None:
+    """``send_packed_many`` of 30 LOG_DATA: over UDP three datagrams (12, 12, 6 frames), none
+    over MAX_DATAGRAM_BYTES; over TCP the same 30 frames in the stream; each peer's numbers
+    run on without a gap from what it had."""
+    link = links("udpin:127.0.0.1:0", "tcpin:127.0.0.1:0")
+    raw_udp.sendto(gcs_heartbeat_frame(gcs_encoder()), ("127.0.0.1", local_port(link)))
+    tcp = socket.create_connection(("127.0.0.1", local_port(link, 1)), timeout=BOUND_S)
+    try:
+        poll_until(link, lambda _: len(link.peers) == 2, "a UDP and a TCP peer")
+        udp_peer, tcp_peer = sorted(link.peers, key=lambda p: p.kind is EndpointKind.TCPIN)
+        assert link.send(vehicle_heartbeat()) == 2  # both at sequence 1 now
+        payloads = [struct.pack("<IHB", 90 * i, 1, 90) + bytes([i + 1]) * 90 for i in range(30)]
+        crc_extra = mavlink2.MAVLink_log_data_message.crc_extra
+        for peer in (udp_peer, tcp_peer):
+            assert link.send_packed_many(mavlink2.MAVLINK_MSG_ID_LOG_DATA, crc_extra, payloads,
+                                         peer) == 30  # fmt: skip
+            assert peer.sequence == 31
+        parser = mavlink2.MAVLink(None)
+        sizes: list[int] = []
+        counts: list[int] = []
+        udp_frames: list[Any] = []
+        while len(udp_frames) < 31:
+            datagram = raw_udp.recv(65536)
+            decoded = parser.parse_buffer(datagram) or []
+            sizes.append(len(datagram))
+            counts.append(len(decoded))
+            udp_frames += decoded
+        tcp_frames: list[Any] = []
+        tcp_parser = mavlink2.MAVLink(None)
+        while len(tcp_frames) < 31:
+            tcp_frames += tcp_parser.parse_buffer(tcp.recv(65536)) or []
+    finally:
+        tcp.close()
+    assert counts == [1, 12, 12, 6] and max(sizes) <= link_module.MAX_DATAGRAM_BYTES, sizes
+    for frames in (udp_frames, tcp_frames):
+        assert [m.get_type() for m in frames] == ["HEARTBEAT"] + ["LOG_DATA"] * 30
+        assert [m.get_seq() for m in frames] == list(range(31))
+        assert [m.ofs for m in frames[1:]] == [90 * i for i in range(30)]
+        assert all(bytes(m.data) == bytes([m.ofs // 90 + 1]) * 90 for m in frames[1:])
+
+
 # --- MAVLink 1 ------------------------------------------------------------------------------
 
 
