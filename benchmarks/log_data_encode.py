@@ -6,7 +6,9 @@
    checked byte-identical to the floor's output.
 3. **Service**: ``LogService.pump`` sending a 10 MB log over a real UDP link to a socket
    nobody reads (the kernel drops them; the send cost is the vehicle's), packets per second
-   and MB/s, the rate the ground side can at most see (goal ≥ 1 MB/s, ~12k packets/s).
+   and MB/s, the rate the ground side can at most see (goal ≥ 1 MB/s, ~12k packets/s). The
+   peer's pace is lifted (a rate no link reaches), so that what is measured is the cost of
+   sending, twelve frames a datagram, not the pace a ground station would be given.
 
     .venv/bin/python -m benchmarks.log_data_encode [--packets 20000] [--megabytes 10]
 """
@@ -24,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from firmware_sim.autopilot.ground import ScriptedControl
 from firmware_sim.autopilot.logger import LogDirectory
 from firmware_sim.mavlink.link import MavlinkLinks, pack_frame
-from firmware_sim.mavlink.logs import DATA_LENGTH, TO_THE_END
+from firmware_sim.mavlink.logs import DATA_LENGTH, TO_THE_END, PaceLimits
 from firmware_sim.mavlink.server import LOG_BUDGET_PER_SERVICE, MavlinkServer
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.store import ParameterStore
@@ -69,11 +71,12 @@ def _service(megabytes: float, directory: Path) -> tuple[float, int]:
             server = MavlinkServer(links, ParameterStore(PARAMETERS, None), ScriptedControl(), 1,
                                    "bench", log_storage=logs)  # fmt: skip
             assert server.logs is not None
+            server.logs.limits = PaceLimits(initial=1e9, maximum=1e9)
             request: Any = mavlink.MAVLink_log_request_data_message(1, 1, 1, 0, TO_THE_END)
             server.logs.handle_log_request_data(links.peers[0], request)
             started = time.perf_counter()
-            while server.logs.pump(LOG_BUDGET_PER_SERVICE):
-                pass
+            while server.logs.pending:
+                server.logs.pump(LOG_BUDGET_PER_SERVICE)
             elapsed = time.perf_counter() - started
         finally:
             links.close()

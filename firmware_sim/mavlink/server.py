@@ -18,8 +18,11 @@ no second thread to compete with the control loop:
 
 An output pump is a queue of messages that a request started (the parameter list; a log
 download) and that goes out a budget at a time: ``pump(budget) -> bool`` sends at most
-``budget`` messages and returns whether more are queued. Register one with
-:meth:`MavlinkServer.add_pump`.
+``budget`` messages and returns whether more could go now (a log download paced to a ground
+station's rate, or held by a full socket, says False while it waits: the next tick's call
+sends it, and the idle time is not spent polling it). Register one with
+:meth:`MavlinkServer.add_pump`, with the size of its idle-time rounds (a datagram's worth of
+LOG_DATA for the log pump).
 
 Parameter changes are two-phase (``ParameterStore.request``): in realtime a set is answered
 once a background thread has written it to the parameter file. Both entry points first apply
@@ -56,7 +59,7 @@ from firmware_sim.mavlink.interface import (
     VehicleView,
 )
 from firmware_sim.mavlink.link import MavlinkLinks, Peer
-from firmware_sim.mavlink.logs import LogService, LogStorage
+from firmware_sim.mavlink.logs import FRAMES_PER_DATAGRAM, LogService, LogStorage
 from firmware_sim.mavlink.missions import MissionItem, MissionProtocol
 from firmware_sim.mavlink.params import ParameterService
 from firmware_sim.mavlink.telemetry import BUILDERS, LinkStreams
@@ -68,25 +71,28 @@ PARAM_BUDGET_PER_TICK = 8
 """PARAM_VALUE messages sent per tick: 3200 a second at 400 Hz (the whole table in tens of
 milliseconds, even with no idle time) while a tick's MAVLink work stays a small part of its
 period."""
-LOG_BUDGET_PER_SERVICE = 32
-"""LOG_DATA packets sent per tick: 12800 a second (1.15 MB/s) at 400 Hz, about 100 µs of a
-tick; more go out in the idle time between ticks."""
+LOG_BUDGET_PER_SERVICE = 3 * FRAMES_PER_DATAGRAM
+"""LOG_DATA packets sent per tick (36: three full UDP datagrams): 14400 a second (1.3 MB/s) at
+400 Hz, about 100 µs of a tick; more go out in the idle time between ticks, as the peers'
+paces allow."""
 INPUT_POLL_INTERVAL_NS = 200_000
 """The sockets are read at most this often (wall clock). A realtime tick is longer, so it
 reads every tick; lockstep ticks faster than real time may be a few tens of µs apart, and
 reading on every one of them would cost more than the tick's control work. A message waits
 at most 0.2 ms more, far under any ground station's retry time."""
 IDLE_PUMP_BATCH = 4
-"""Messages each output pump sends per round in the idle time; the deadline is checked
-between rounds, so a round must stay well inside the idle margin (a PARAM_VALUE or LOG_DATA
-takes ~20 µs)."""
+"""Messages each output pump sends per round in the idle time, unless it says otherwise
+(:meth:`MavlinkServer.add_pump`); the deadline is checked between rounds, so a round must stay
+well inside the idle margin (a PARAM_VALUE takes ~20 µs)."""
+LOG_IDLE_BATCH = FRAMES_PER_DATAGRAM
+"""LOG_DATA per idle round: one full UDP datagram (12 packed frames, ~50 µs)."""
 
 
 class OutputPump(Protocol):
     """Queued output sent a budget at a time (see the module docstring)."""
 
     def __call__(self, budget: int) -> bool:
-        """Send at most ``budget`` queued messages; True while more are queued."""
+        """Send at most ``budget`` queued messages; True while more could go now."""
         ...
 
 
@@ -151,18 +157,18 @@ class MavlinkServer:
                         service, attribute
                     )
         store.subscribe(lambda name, value: self.params.broadcast(name))
-        self._pumps: list[tuple[OutputPump, int]] = []
+        self._pumps: list[tuple[OutputPump, int, int]] = []
         self._backlog: deque[tuple[Peer, Any]] = deque()
         """Messages read but not yet dispatched when an idle call's deadline came."""
         self._polled_ns = -INPUT_POLL_INTERVAL_NS
         self.add_pump(self.params.pump, PARAM_BUDGET_PER_TICK)
         if self.logs is not None:
-            self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE)
+            self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE, LOG_IDLE_BATCH)
 
-    def add_pump(self, pump: OutputPump, per_tick: int) -> None:
-        """Run ``pump`` with ``per_tick`` messages each tick, and in rounds of
-        IDLE_PUMP_BATCH in the idle time (see the module docstring)."""
-        self._pumps.append((pump, per_tick))
+    def add_pump(self, pump: OutputPump, per_tick: int, idle_batch: int = IDLE_PUMP_BATCH) -> None:
+        """Run ``pump`` with ``per_tick`` messages each tick, and in rounds of ``idle_batch``
+        in the idle time (see the module docstring)."""
+        self._pumps.append((pump, per_tick, idle_batch))
 
     def service(self, view: VehicleView) -> None:
         """Once per tick: read and dispatch, then heartbeat, due streams, parameter values."""
@@ -180,7 +186,7 @@ class MavlinkServer:
         for message_id, peers in self.streams.due(self.links.peers, view.time_us).items():
             for message in BUILDERS[message_id](view):
                 self.links.send_to(message, peers)
-        for pump, budget in self._pumps:
+        for pump, budget, _ in self._pumps:
             pump(budget)
 
     def wait_input(self, timeout_s: float) -> bool:
@@ -221,9 +227,9 @@ class MavlinkServer:
             if not self._may_dispatch():
                 break  # held behind a pending parameter write: wait_input waits for it
             self.dispatch(*self._backlog.popleft())
-        pending = [pump for pump, _ in self._pumps]
+        pending = [(pump, batch) for pump, _, batch in self._pumps]
         while pending and clock() < deadline_ns:
-            pending = [pump for pump in pending if pump(IDLE_PUMP_BATCH)]
+            pending = [(pump, batch) for pump, batch in pending if pump(batch)]
         return bool(pending)
 
     def dispatch(self, peer: Peer, message: Any) -> None:

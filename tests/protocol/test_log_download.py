@@ -11,6 +11,7 @@ bytes (the service does not care what is in them).
 from __future__ import annotations
 
 import os
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,8 +25,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.autopilot.ground import ScriptedControl
 from firmware_sim.autopilot.logger import LogDirectory
-from firmware_sim.mavlink.link import MavlinkLinks, pack_frame
-from firmware_sim.mavlink.logs import DATA_LENGTH, TO_THE_END
+from firmware_sim.mavlink.link import MAX_DATAGRAM_BYTES, MavlinkLinks, pack_frame
+from firmware_sim.mavlink.logs import DATA_LENGTH, FRAMES_PER_DATAGRAM, TO_THE_END
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.store import ParameterStore
@@ -68,6 +69,16 @@ class Harness:
                 break
         assert self.server.logs is not None
         self.server.logs.pump(32)
+
+    def dispatch(self, kind: str, count: int) -> None:
+        """Read and dispatch until ``count`` messages of ``kind`` arrived, sending nothing."""
+        seen = 0
+        deadline = time.monotonic() + BOUND_S
+        while seen < count:
+            assert time.monotonic() < deadline, f"{seen} of {count} {kind} arrived"
+            for peer, message in self.links.poll(0.01):
+                self.server.dispatch(peer, message)
+                seen += message.get_type() == kind
 
     def receive(self, kind: str, until: Any, step: bool = True) -> list[Any]:
         """Messages of ``kind`` until ``until(messages)`` holds, stepping the vehicle."""
@@ -212,18 +223,26 @@ def test_past_the_end_and_count_zero_get_one_empty_packet(harness: Harness) -> N
     assert [(p.id, p.ofs, p.count) for p in packets] == [(1, 5000, 0), (1, 123456, 0), (1, 10, 0)]
 
 
-def test_repeated_and_overlapping_requests_are_all_answered_in_order(harness: Harness) -> None:
+def test_overlapping_requests_are_answered_once_in_order(harness: Harness) -> None:
+    """Requests that overlap bytes already queued for the same station get only their other
+    bytes: every byte asked for arrives, once, in the order asked."""
     first, second = _write_logs(harness.directory, [3000, 2000])
     requests = [(1, 0, 300), (1, 100, 300), (1, 100, 300), (2, 1950, TO_THE_END), (1, 2990, 90)]
     for request in requests:
         harness.request(*request)
-    sizes = [300, 300, 300, 50, 10]
-    packets_per = [4, 4, 4, 1, 1]  # 300 = 3 full + 30; 50 short; 10 short
+    harness.dispatch("LOG_REQUEST_DATA", len(requests))  # all queued before any is sent
+    # [0, 300); then [300, 400) of the second; nothing of the third; [1950, 2000) of log 2;
+    # [2990, 3000) of log 1: 4 + 2 + 1 + 1 packets.
+    answers = [(1, 0, 300), (1, 300, 100), (2, 1950, 50), (1, 2990, 10)]
+    packets_per = [4, 2, 1, 1]
     packets = harness.receive("LOG_DATA", lambda found: len(found) >= sum(packets_per))
-    assert len(packets) == sum(packets_per)
+    harness.gcs.mav.log_request_list_send(1, 1, 0, 0xFFFF)
+    harness.receive("LOG_ENTRY", lambda found: len(found) > 0)
+    more = harness.receive("LOG_DATA", lambda found: True, step=False)
+    assert len(packets) + len(more) == sum(packets_per), "a byte was sent twice"
     files = {1: first, 2: second}
     at = 0
-    for (log_id, offset, _count), size, count in zip(requests, sizes, packets_per, strict=True):
+    for (log_id, offset, size), count in zip(answers, packets_per, strict=True):
         chunk = packets[at : at + count]
         at += count
         assert {p.id for p in chunk} == {log_id}
@@ -243,6 +262,34 @@ def test_the_log_being_written_is_listed_and_read_at_its_current_size(harness: H
         assert _bytes_of(harness.data_until_short(1), 0) == b"a" * 1000 + b"b" * 500
     finally:
         os.close(handle)
+
+
+def test_a_datagram_carries_a_dozen_log_data_and_pymavlink_parses_them_all(
+    harness: Harness,
+) -> None:
+    """Over UDP, LOG_DATA go several to a datagram (at most MAX_DATAGRAM_BYTES): pymavlink's
+    parse of one datagram returns every frame in it, in order, with contiguous sequence
+    numbers of this station's own."""
+    (content,) = _write_logs(harness.directory, [DATA_LENGTH * 30])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as station:
+        station.settimeout(BOUND_S)
+        encoder = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
+        address = harness.links.endpoints[0].local_address
+        for message in (
+            mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 0, 0, 0, 0, 3),
+            mavlink.MAVLink_log_request_data_message(1, 1, 1, 0, TO_THE_END),
+        ):
+            station.sendto(bytes(message.pack(encoder)), address)
+            encoder.seq += 1
+        harness.dispatch("LOG_REQUEST_DATA", 1)
+        assert harness.server.logs is not None
+        harness.server.logs.pump(FRAMES_PER_DATAGRAM)
+        datagram = station.recv(65536)
+    frames = mavlink.MAVLink(None).parse_buffer(datagram) or []
+    assert len(datagram) <= MAX_DATAGRAM_BYTES
+    assert [m.get_type() for m in frames] == ["LOG_DATA"] * FRAMES_PER_DATAGRAM == ["LOG_DATA"] * 12
+    assert _bytes_of(frames, 0) == content[: 12 * DATA_LENGTH]
+    assert [m.get_seq() for m in frames] == list(range(12)), "a new station's own numbers"
 
 
 # --- erase, end, bad requests ---------------------------------------------------------------

@@ -1,6 +1,8 @@
 """MAVProxy as a real peer of a running vehicle over UDP: the loss its ``link`` command counts
 while another station gets traffic of its own (every link numbers its frames on its own,
-DESIGN.md section 4 point 6).
+DESIGN.md section 4 point 6), and its ``log download`` of a log placed on the vehicle,
+byte-identical to the file (paced and several LOG_DATA to a datagram, which MAVProxy reads one
+datagram per pass of its main loop and re-asks for only after 0.7 s of silence).
 
 MAVProxy runs headless with its ``log`` module only (``tests.mavproxy_client``); every wait
 is on one of its prints or on a station's messages, inside a bound only a broken build
@@ -9,6 +11,7 @@ reaches.
 
 from __future__ import annotations
 
+import random
 import time
 from pathlib import Path
 
@@ -20,6 +23,9 @@ from tests.mavproxy_client import MAVPROXY, MavProxy
 from tests.support import Processes, start_vehicle
 
 BOUND_S = 60.0
+DOWNLOAD_BOUND_S = 600.0
+"""Bound of the download: MAVProxy on a loaded machine takes tens of kB/s; not a speed test."""
+LOG_BYTES = 1_500_000
 MIN_PACKETS = 300
 """Messages MAVProxy must have counted on its link before its loss count is read."""
 
@@ -66,3 +72,30 @@ def test_mavproxy_counts_no_loss_while_another_station_gets_its_own_messages(
         mavproxy.stop()
     finally:
         station.close()
+
+
+def test_mavproxy_log_download_over_udp_is_byte_identical_to_the_file(
+    processes: Processes, tmp_path: Path
+) -> None:
+    assert MAVPROXY.exists(), f"no {MAVPROXY}: MAVProxy is a dev dependency"
+    logs = tmp_path / "vehicle-logs"  # testing.launch_vehicle: <params stem>-logs
+    logs.mkdir()
+    placed = random.Random(12).randbytes(LOG_BYTES)
+    (logs / "00000001.BIN").write_bytes(placed)
+    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm")
+    mavproxy = MavProxy(processes, vehicle.udp_url, tmp_path / "mavproxy", "log")
+    mavproxy.wait_printed(r"online system 1", "MAVProxy hearing the vehicle")
+    mavproxy.send("log list")
+    listed = mavproxy.wait_printed(r"Log 1\s+numLogs \d+ lastLog \d+ size (\d+)", "log list")
+    assert int(listed.group(1)) == LOG_BYTES
+    target = tmp_path / "mavproxy-1.bin"
+    mavproxy.send(f"log download 1 {target}")
+    mavproxy.wait_printed(rf"Finished downloading {target}", "log download", DOWNLOAD_BOUND_S)
+    got = target.read_bytes()
+    pairs = enumerate(zip(got, placed, strict=False))
+    first_difference = next((i for i, (a, b) in pairs if a != b), None)
+    assert got == placed, (
+        f"MAVProxy got {len(got)} bytes, the file has {len(placed)}; first difference at "
+        f"{first_difference}"
+    )
+    mavproxy.stop()
