@@ -8,16 +8,22 @@ PX4 serve it:
 - **list**: LOG_REQUEST_LIST (ids 0..0xFFFF), answered by one LOG_ENTRY per log, ids 1..N with
   ``num_logs`` N (one LOG_ENTRY with id 0 and ``num_logs`` 0 when there is none). Entries still
   missing when the answers go quiet are asked for one by one (LOG_REQUEST_LIST id..id).
-- **download**: LOG_REQUEST_DATA for every range still missing, answered by LOG_DATA of up to
+- **download**: LOG_REQUEST_DATA for the ranges still missing, answered by LOG_DATA of up to
   90 bytes each (``count`` 0: the offset is at or past the end). Each packet is written at its
   offset straight into ``<file>.part``; which ranges have arrived is kept in memory and, at
   least every SIDECAR_PERIOD_S and whenever the download stops, in the small sidecar
-  ``<file>.part.json`` (after the data it describes is on disk). The ranges still missing (lost
-  datagrams) are requested again as soon as the last packet of the last request arrives (a
-  vehicle answers requests in order), or when the stream goes quiet for GAP_QUIET_S (that
-  packet was lost too): then the holes behind the furthest byte received, which are lost for
-  sure, and after TAIL_QUIET_S of silence a short probe beyond it (asking again for data that
-  is only late would have the vehicle send it twice: requests are queued, not replaced). Done
+  ``<file>.part.json`` (after the data it describes is on disk). A round asks for what is
+  missing up to a window beyond the first missing byte (WINDOW_START_BYTES, doubling each
+  round to WINDOW_MAX_BYTES), so that a round ends while the download goes on: each round's
+  request for new bytes tells a vehicle that paces its sending (ours) that what it sent
+  arrived, and a request for bytes it sent that they were lost, which is how it learns the
+  rate this station takes. The next round starts as soon as the last packet of the round's
+  last request arrives (a vehicle answers requests in order; a vehicle that replaces a
+  transfer on a new request, as ArduPilot does, is never asked twice at once by a clean
+  round), or when the stream goes quiet for GAP_QUIET_S (that packet was lost too): then the
+  holes behind the furthest byte received, which are lost for sure, and after TAIL_QUIET_S of
+  silence a short probe beyond it (asking again for data that is only late would have a
+  vehicle that queues requests send it twice). Done
   when every byte of the LOG_ENTRY size has arrived; the file is then checked against that
   size, synced and renamed to its final name, and the sidecar removed. An interrupted or
   timed-out download leaves the partial file and its sidecar: the same download later fetches
@@ -63,6 +69,11 @@ LIST_QUIET_S = 0.5
 """A listing silent this long asks again for the entries still missing."""
 GAP_QUIET_S = 0.5
 """A download silent this long requests again the ranges still missing."""
+WINDOW_START_BYTES = 720 * DATA_CHUNK
+"""The first round asks for at most this much (64.8 kB, whole packets) beyond the first
+missing byte."""
+WINDOW_MAX_BYTES = 16 * WINDOW_START_BYTES
+"""Each round's window doubles up to this (1.04 MB, about a third of a second at 3 MB/s)."""
 MAX_GAP_REQUESTS = 64
 """At most this many ranges are requested at once (the first ones missing): a lossy link
 that left thousands of holes is mended over several rounds instead of flooding the vehicle."""
@@ -431,9 +442,18 @@ def _fetch(
     """Request and store every missing byte of ``entry``; see :func:`download_log`."""
     size = entry.size
 
+    window = WINDOW_START_BYTES
+    asked_to = 0
+    """End of the furthest byte requested in this download: a request below it asks again."""
+
     def request(wanted: list[tuple[int, int]]) -> int:
-        """Request ``wanted`` (the first MAX_GAP_REQUESTS); the end of the last (the round's
-        end), 0 if nothing was asked."""
+        """Request ``wanted`` (the first MAX_GAP_REQUESTS), cut at the round's window; the end
+        of the last (the round's end), 0 if nothing was asked."""
+        nonlocal window, asked_to
+        if wanted:
+            limit = wanted[0][0] + window
+            wanted = [(start, min(end, limit)) for start, end in wanted if start < limit]
+            window = min(WINDOW_MAX_BYTES, window * 2)
         last = 0
         for start, end in wanted[:MAX_GAP_REQUESTS]:
             link.send(
@@ -441,9 +461,10 @@ def _fetch(
                     link.target_system, link.target_component, entry.id, start, end - start
                 )
             )
-            if state.requests:
+            if start < asked_to:
                 state.retries += 1
             state.requests += 1
+            asked_to = max(asked_to, end)
             last = end
         return last
 

@@ -136,16 +136,44 @@ def test_download_is_byte_exact_with_a_short_final_packet(tmp_path: Path) -> Non
     assert sorted(p.name for p in tmp_path.iterdir()) == [entry.filename], "no .part left"
 
 
+def test_a_long_log_is_asked_for_in_doubling_windows_one_round_after_the_other(
+    tmp_path: Path,
+) -> None:
+    """A log longer than the first window: on a clean link each round asks for the next
+    window (64.8 kB, then doubling to 1.04 MB) once the last one has all arrived, so a pacing
+    vehicle hears of delivered data as the download goes on; none of them is a retry."""
+    data = blob(3_000_000 + 17, seed=5)
+    vehicle = ScriptedVehicle([data])
+    [entry] = logs.log_entries(vehicle)
+    done = logs.download_log(vehicle, entry, tmp_path)
+    assert done.path.read_bytes() == data
+    window = logs.WINDOW_START_BYTES
+    expected = []
+    offset = 0
+    while offset < len(data):
+        expected.append((offset, min(window, len(data) - offset)))
+        offset += window
+        window = min(logs.WINDOW_MAX_BYTES, 2 * window)
+    assert vehicle.requests() == expected
+    assert done.retries == 0 and done.requests == len(expected)
+    assert vehicle.delivered_bytes == len(data)
+
+
 def test_lost_packets_are_requested_again_until_the_file_is_whole(tmp_path: Path) -> None:
-    data = blob(200 * CHUNK + 5, seed=1)
+    data = blob(2000 * CHUNK + 5, seed=1)  # 180 kB: three windows
     fate = random.Random(7)
     vehicle = ScriptedVehicle([data], drop=lambda offset: fate.random() < 0.2)
     [entry] = logs.log_entries(vehicle)
     done = logs.download_log(vehicle, entry, tmp_path)
     assert done.path.read_bytes() == data
     requests = vehicle.requests()
-    assert len(requests) > 1, "20 % loss must have needed re-requests"
-    assert done.retries == len(requests) - 1 and done.requests == len(requests)
+    assert done.retries > 0, "20 % loss must have needed re-requests"
+    asked: set[int] = set()
+    again = 0
+    for offset, count in requests:
+        again += any(o in asked for o in range(offset, offset + count, CHUNK))
+        asked.update(range(offset, offset + count, CHUNK))
+    assert done.retries == again and done.requests == len(requests)
     # Every re-request asks only for bytes that were missing: the data delivered stays near
     # the size (each lost packet costs one more delivery, not a restart).
     assert vehicle.delivered_bytes == len(data), (
