@@ -304,8 +304,8 @@ def test_mavproxy_reports_a_refused_set_then_sets_and_shows_a_valid_value(
     then takes, and ``param show`` and the vehicle itself say 7.5."""
     scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
     direct = scene.direct
-    mavproxy = MavProxy(processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port,
-                        tmp_path / "mavproxy")  # fmt: skip
+    mavproxy = MavProxy(processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", tmp_path / "mavproxy",
+                        MODULES, out_port)  # fmt: skip
     scene.mavproxy = mavproxy
     try:
         scene.printed("parameter download", r"Received (\d+) parameters")
@@ -364,8 +364,8 @@ def test_mavproxy_wp_load_then_list_and_save_give_the_files_frames(
     sent = tmp_path / "frames.waypoints"
     write_wpl(sent, mission)
     mavproxy = MavProxy(
-        processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port, tmp_path / "mavproxy",
-        MISSION_MODULES,
+        processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", tmp_path / "mavproxy", MISSION_MODULES,
+        out_port,
     )  # fmt: skip
     scene.mavproxy = mavproxy
     count = len(mission.all_items())
@@ -480,8 +480,8 @@ def test_mavproxy_reboot_reboots_the_vehicle_in_place(
     """MAVProxy's ``reboot`` (its misc module) over TCP: accepted, the vehicle process and
     MAVProxy's link stay up, and the telemetry MAVProxy forwards starts again from 0."""
     scene, out_port = standby_scene(vehicle, stations, vehicle.udp_url)
-    mavproxy = MavProxy(processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", out_port,
-                        tmp_path / "mavproxy", modules=MODULES + ",misc")  # fmt: skip
+    mavproxy = MavProxy(processes, f"tcp:127.0.0.1:{vehicle.tcp_port}", tmp_path / "mavproxy",
+                        MODULES + ",misc", out_port)  # fmt: skip
     scene.mavproxy = mavproxy
     try:
         scene.printed("parameter download", r"Received \d+ parameters")
