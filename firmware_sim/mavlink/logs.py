@@ -100,7 +100,10 @@ class PaceLimits:
     maximum: float = 60_000.0
     """The ceiling (5.4 MB/s), above what any ground station we test takes on loopback."""
     decrease: float = 0.5
-    """A loss multiplies the rate by this."""
+    """A loss multiplies the rate by this. (A gentler 0.7, with a step up for each mending
+    round that showed the bytes resent since the cut arrived, was tried: MAVProxy over UDP
+    with its default modules was no faster, 0.10-0.13 MB/s against 0.11-0.12, alternating
+    runs at load 2-5.)"""
     increase: float = 1_000.0
     """After the first loss, a request for new bytes adds this (before it, the rate doubles)."""
     burst_s: float = 0.01
@@ -110,7 +113,7 @@ class PaceLimits:
 class SendPace:
     """The send rate of one peer: a token bucket at an AIMD rate (see the module docstring).
 
-    ``clock`` is wall seconds; tokens are frames.
+    Times are wall seconds; tokens are frames.
     """
 
     def __init__(self, limits: PaceLimits, now: float) -> None:
