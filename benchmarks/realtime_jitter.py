@@ -65,8 +65,11 @@ def _port(kind: int) -> int:
         return int(probe.getsockname()[1])
 
 
-def _ground_station(url: str, stop: threading.Event, download_params: bool) -> None:
-    """Take every message; beat at 1 Hz; optionally re-download all parameters each second."""
+def _ground_station(
+    url: str, stop: threading.Event, download_params: bool, counts: dict[str, int] | None = None
+) -> None:
+    """Take every message; beat at 1 Hz; optionally re-download all parameters each second;
+    with ``counts``, count ATTITUDE and HEARTBEAT (and the wall ms of the first and last)."""
     try:
         connection = connect_retrying(url, give_up=stop.is_set)
     except OSError:
@@ -88,7 +91,17 @@ def _ground_station(url: str, stop: threading.Event, download_params: bool) -> N
             )
             if download_params:
                 connection.mav.param_request_list_send(1, 1)
-        connection.recv_match(blocking=True, timeout=0.1)
+        try:
+            message = connection.recv_match(blocking=True, timeout=0.1)
+        except OSError:
+            break  # the firmware ended the run and reset the link
+        if counts is not None and message is not None:
+            kind = message.get_type()
+            if kind in ("ATTITUDE", "HEARTBEAT"):
+                now_ms = int(time.monotonic() * 1000)
+                counts.setdefault("first", now_ms)
+                counts[kind] = counts.get(kind, 0) + 1
+                counts["last"] = now_ms
     connection.close()
 
 
@@ -196,34 +209,6 @@ def _flooder(port: int, rate: float, stop: threading.Event, sent: list[int]) -> 
     sock.close()
 
 
-def _stream_counter(url: str, stop: threading.Event, counts: dict[str, int]) -> None:
-    """A ground station taking the default streams; counts ATTITUDE and HEARTBEAT."""
-    connection = connect_retrying(url, give_up=stop.is_set)
-    if connection is None:
-        return
-    hung_up = threading.Event()
-    connection.handle_eof = hung_up.set
-    connection.handle_disconnect = hung_up.set
-    next_beat = 0.0
-    while not stop.is_set() and not hung_up.is_set():
-        now = time.monotonic()
-        if now >= next_beat:
-            next_beat = now + 1.0
-            connection.mav.heartbeat_send(
-                mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
-        try:
-            message = connection.recv_match(blocking=True, timeout=0.1)
-        except OSError:
-            break  # the firmware ended the run and reset the link
-        if message is not None and message.get_type() in ("ATTITUDE", "HEARTBEAT"):
-            if counts.get("first") is None:
-                counts["first"] = int(time.monotonic() * 1000)
-            counts[message.get_type()] = counts.get(message.get_type(), 0) + 1
-            counts["last"] = int(time.monotonic() * 1000)
-    connection.close()
-
-
 def flood_runs(
     seconds: float, method: str, rate: float
 ) -> list[tuple[dict[str, float], dict[str, int], int]]:
@@ -242,7 +227,7 @@ def flood_runs(
         counts: dict[str, int] = {}
         sent: list[int] = []
         station = f"tcp:127.0.0.1:{tcp}"
-        threads = [threading.Thread(target=_stream_counter, args=(station, stop, counts))]
+        threads = [threading.Thread(target=_ground_station, args=(station, stop, False, counts))]
         if flood:
             threads.append(threading.Thread(target=_flooder, args=(udp, flood, stop, sent)))
         process = subprocess.Popen(
