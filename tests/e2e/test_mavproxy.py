@@ -192,6 +192,19 @@ def standby_scene(
     return scene, out_port
 
 
+def wp_load(scene: Scene, mavproxy: MavProxy, direct: Observer, path: Path, count: int) -> None:
+    """Once MAVProxy has the parameters, ``wp load PATH``: it uploads ``count`` items and the
+    vehicle counts them in MISSION_CURRENT."""
+    scene.printed("parameter download", r"Received (\d+) parameters")
+    mavproxy.send(f"wp load {path}")
+    loaded = scene.printed("the upload", r"Loaded (\d+) waypoints in")
+    assert int(loaded.group(1)) == count, f"MAVProxy sent {loaded.group(1)} of {count} items"
+    scene.wait(
+        "MISSION_CURRENT counting the uploaded mission", direct,
+        lambda m: m.total == count, ("MISSION_CURRENT",),
+    )  # fmt: skip
+
+
 @pytest.fixture
 def vehicle(processes: Processes, tmp_path: Path) -> VehicleProcess:
     return start_vehicle(processes, tmp_path / "vehicle.parm")
@@ -370,14 +383,7 @@ def test_mavproxy_wp_load_then_list_and_save_give_the_files_frames(
     scene.mavproxy = mavproxy
     count = len(mission.all_items())
     try:
-        scene.printed("parameter download", r"Received (\d+) parameters")
-        mavproxy.send(f"wp load {sent}")
-        loaded = scene.printed("the upload", r"Loaded (\d+) waypoints in")
-        assert int(loaded.group(1)) == count, f"MAVProxy sent {loaded.group(1)} of {count} items"
-        scene.wait(
-            "MISSION_CURRENT counting the uploaded mission", direct,
-            lambda m: m.total == count, ("MISSION_CURRENT",),
-        )  # fmt: skip
+        wp_load(scene, mavproxy, direct, sent, count)
         listed_from = len(mavproxy.output)
         mavproxy.send("wp list")
         scene.printed("the download of wp list", rf"Saved {count} waypoints to")
@@ -428,14 +434,7 @@ def test_mavproxy_flies_the_helix_mission_with_a_fault_parameter(
     )  # fmt: skip
     scene.mavproxy = mavproxy
     try:
-        scene.printed("parameter download", r"Received (\d+) parameters")
-        mavproxy.send(f"wp load {mission}")
-        loaded = scene.printed("the upload", r"Loaded (\d+) waypoints in")
-        assert int(loaded.group(1)) == count, f"MAVProxy sent {loaded.group(1)} of {count} items"
-        scene.wait(
-            "MISSION_CURRENT counting the uploaded mission", direct,
-            lambda m: m.total == count, ("MISSION_CURRENT",),
-        )  # fmt: skip
+        wp_load(scene, mavproxy, direct, mission, count)
         for name, value in (("FLT_START_M2", 5.0), ("FLT_SPD_M2", 0.54)):
             mavproxy.send(f"param set {name} {value:g}")
             scene.wait(
