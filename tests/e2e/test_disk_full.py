@@ -29,6 +29,7 @@ import errno
 import hashlib
 import itertools
 import os
+import re
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -182,8 +183,9 @@ def test_a_full_disk_stops_logging_refuses_changes_and_damages_nothing(
         filler_bytes = _fill(filler, LEFT_FOR_THE_LOG)
         texts = len(gcs_.texts)
         stop = gcs_.text_containing("Logging stopped", texts)
-        assert stop == "Logging stopped: disk full (ENOSPC) (log 3); a new log starts when " \
-            "space returns", stop  # fmt: skip
+        # The log's number depends on how many logs the start made (wall-clock boundaries).
+        assert re.fullmatch(r"Logging stopped: disk full \(ENOSPC\) \(log \d+\); a new log "
+                            r"starts when space returns", stop), stop  # fmt: skip
         counting = gcs_.mark()
         heights = [m.relative_alt / 1000 for m in gcs_.collect(4.0, "GLOBAL_POSITION_INT")]
         assert max(abs(h - HOVER_M) for h in heights) < HOVER_TOLERANCE_M, (

@@ -330,6 +330,11 @@ def test_mavproxy_reports_a_refused_set_then_sets_and_shows_a_valid_value(
             "the PARAM_VALUE SMC_PIT_K = 7.5 broadcast to the direct station", direct,
             lambda m: m.param_id == "SMC_PIT_K" and m.param_value == 7.5, ("PARAM_VALUE",),
         )  # fmt: skip
+        # MAVProxy's own copy changes when it has read the echo, which it forwards after:
+        scene.wait(
+            "the echo SMC_PIT_K = 7.5 forwarded by MAVProxy", scene.observer,
+            lambda m: m.param_id == "SMC_PIT_K" and m.param_value == 7.5, ("PARAM_VALUE",),
+        )  # fmt: skip
         mavproxy.send("param show SMC_PIT_K")
         shown = scene.printed("param show", r"^.*SMC_PIT_K\s+(\S+)\s*$")
         assert float(shown.group(1)) == 7.5, f"MAVProxy shows {shown.group(0)!r}"
