@@ -327,11 +327,14 @@ def test_commands_out_of_place_are_refused_with_reasons(client: Vehicle) -> None
         client.goto(123.0, 8.0, 5.0)
 
 
+FS_TIMEOUT_S = 3.0
+
+
 def test_ground_station_heartbeat_holds_off_the_failsafe(
     processes: Processes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """While the client is open its 1 Hz HEARTBEAT keeps the vehicle flying GUIDED; once it
-    closes, the vehicle (FS_GCS_TIMEOUT 1 s) goes RTL, seen by a silent second link."""
+    closes, the vehicle (FS_GCS_TIMEOUT 3 s) goes RTL, seen by a silent second link."""
     monkeypatch.setenv("MAVLINK20", "1")  # mavutil picks its dialect from this
     # Capped: the failsafe times the client's heartbeats on the wall clock, and an uncapped
     # vehicle takes a whole core; on a busy 2-core machine that starved the client's beating
@@ -343,15 +346,17 @@ def test_ground_station_heartbeat_holds_off_the_failsafe(
     )
     try:
         with link, diagnosed(vehicle):
-            link.set_param("FS_GCS_TIMEOUT", 1.0)
+            # 3 s: the client beats at 1 Hz, and a 1 s timeout left no margin for a busy
+            # machine's scheduling (it failed at load 1-9 in fresh-clone runs).
+            link.set_param("FS_GCS_TIMEOUT", FS_TIMEOUT_S)
             link.set_mode("GUIDED")
             link.arm()
             link.takeoff(2.0)
             link.wait_altitude(2.0, 0.3, timeout_s=BOUND_S)
             # 2.5 failsafe timeouts of wall clock with the client beating: no failsafe.
             with pytest.raises(GcsTimeoutError):
-                link.wait_for(lambda t: t.mode != "GUIDED", 2.5, "a mode change")
-            assert link.heartbeats_sent >= 3, f"only {link.heartbeats_sent} heartbeats sent"
+                link.wait_for(lambda t: t.mode != "GUIDED", 2.5 * FS_TIMEOUT_S, "a mode change")
+            assert link.heartbeats_sent >= 7, f"only {link.heartbeats_sent} heartbeats sent"
         deadline = time.monotonic() + BOUND_S
         mode = None
         while time.monotonic() < deadline and mode != MODES["RTL"]:
