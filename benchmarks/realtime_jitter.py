@@ -105,6 +105,28 @@ def _ground_station(
     connection.close()
 
 
+def _run_beside(
+    command: list[str],
+    state: str,
+    threads: list[threading.Thread],
+    stop: threading.Event,
+    seconds: float,
+) -> dict[str, float]:
+    """Run the firmware ``command`` in ``state`` (removed after) with ``threads`` (ground
+    stations, a flooder) beside it, stopped when it ends; its figures."""
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
+    )
+    for thread in threads:
+        thread.start()
+    stdout, _ = process.communicate(timeout=seconds + 120)
+    stop.set()
+    for thread in threads:
+        thread.join()
+    shutil.rmtree(state, ignore_errors=True)
+    return figures_of(stdout)
+
+
 def loaded_runs(seconds: float, method: str) -> tuple[dict[str, float], dict[str, float]]:
     """(idle with MAVLink on, loaded by two ground stations) figures of the firmware."""
     results = []
@@ -134,17 +156,7 @@ def loaded_runs(seconds: float, method: str) -> tuple[dict[str, float], dict[str
                     target=_ground_station, args=(f"udpout:127.0.0.1:{udp}", stop, False)
                 ),
             ]
-        process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
-        )
-        for station in stations:
-            station.start()
-        stdout, _ = process.communicate(timeout=seconds + 120)
-        stop.set()
-        for station in stations:
-            station.join()
-        shutil.rmtree(state, ignore_errors=True)
-        results.append(figures_of(stdout))
+        results.append(_run_beside(command, state, stations, stop, seconds))
     return results[0], results[1]
 
 
@@ -230,17 +242,8 @@ def flood_runs(
         threads = [threading.Thread(target=_ground_station, args=(station, stop, False, counts))]
         if flood:
             threads.append(threading.Thread(target=_flooder, args=(udp, flood, stop, sent)))
-        process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=state
-        )
-        for thread in threads:
-            thread.start()
-        stdout, _ = process.communicate(timeout=seconds + 120)
-        stop.set()
-        for thread in threads:
-            thread.join()
-        shutil.rmtree(state, ignore_errors=True)
-        results.append((figures_of(stdout), counts, sent[0] if sent else 0))
+        figures = _run_beside(command, state, threads, stop, seconds)
+        results.append((figures, counts, sent[0] if sent else 0))
     return results
 
 

@@ -34,7 +34,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from firmware_sim.testing import CONNECT_BOUND_S, launch_vehicle, wait_vehicle_time
+from firmware_sim.testing import (
+    CONNECT_BOUND_S,
+    VehicleProcess,
+    launch_vehicle,
+    wait_vehicle_time,
+)
 from gcs_tools.client import Vehicle
 from gcs_tools.missions import Helix, read_mission
 from tests.support import REPO_ROOT, expect, gcs
@@ -124,6 +129,17 @@ def connect(url: str) -> Vehicle:
     return client
 
 
+def finish(vehicle: VehicleProcess, client: Vehicle | None) -> str:
+    """Close the client and stop the firmware as Ctrl-C does (it writes its run file); "" if
+    it exited 0, else what went wrong (asserted by the caller after its ``finally``, so that
+    an error of the flight itself is not hidden)."""
+    if client is not None:
+        client.close()
+    status = vehicle.finish()
+    vehicle.stop()
+    return "" if status == 0 else f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+
+
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("helix-mission")
@@ -161,11 +177,8 @@ def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
         watcher.wait_disarmed(60.0)
         texts = [text.text for text in watcher.statustexts()]
     finally:
-        if watcher is not None:
-            watcher.close()
-        status = vehicle.finish()
-        vehicle.stop()
-    assert status == 0, f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+        problem = finish(vehicle, watcher)
+    assert not problem, problem
     rows, armed_at_us = cut_at_arming(out)
     yield Flight(rows, armed_at_us, texts)
 
@@ -182,11 +195,8 @@ def library_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> Ite
         client = connect(vehicle.tcp_url)
         texts = fly_library_sequence(client, mission_file, cli_flight.armed_at_us)
     finally:
-        if client is not None:
-            client.close()
-        status = vehicle.finish()
-        vehicle.stop()
-    assert status == 0, f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+        problem = finish(vehicle, client)
+    assert not problem, problem
     rows, armed_at_us = cut_at_arming(out)
     yield Flight(rows, armed_at_us, texts)
 
@@ -281,11 +291,8 @@ def rebooted_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> It
         client.reboot()
         texts = fly_library_sequence(client, mission_file, cli_flight.armed_at_us)
     finally:
-        if client is not None:
-            client.close()
-        status = vehicle.finish()
-        vehicle.stop()
-    assert status == 0, f"firmware exit {status}: {vehicle.log_path.read_text()[-2000:]}"
+        problem = finish(vehicle, client)
+    assert not problem, problem
     before_reboot, _ = cut_at_arming(out.with_name("rebooted.boot1.npz"))
     assert before_reboot["state"][:, 2].max() > PRE_REBOOT_TAKEOFF_M / 2, "no flight before"
     rows, armed_at_us = cut_at_arming(out)
