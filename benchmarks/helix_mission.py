@@ -34,21 +34,25 @@ def fly(workdir: Path) -> dict[str, float]:
     vehicle = launch_vehicle(workdir / "bench.parm", ["--lockstep"])
     try:
         with Vehicle.connect(vehicle.tcp_url, timeout_s=CONNECT_BOUND_S) as client:
-            client.timeout_s = 60.0
-            client.load_params(PARAMS)
-            home = (client.param("HOME_LAT"), client.param("HOME_LON"), client.param("HOME_ALT"))
+            client.link.timeout_s = 60.0
+            client.params.load(PARAMS)
+            home = (
+                client.params.get("HOME_LAT"),
+                client.params.get("HOME_LON"),
+                client.params.get("HOME_ALT"),
+            )
             mission = helix_mission(Helix(), *home, land=True)
             started = time.perf_counter()
-            started_ms = client.telemetry().time_boot_ms
-            client.upload_mission(mission)
+            started_ms = client.telemetry.latest().time_boot_ms
+            client.mission.upload(mission)
             for motor, loss, at in FAULTS:
-                client.inject_fault(motor, "speed", loss, at)
-            client.set_mode("AUTO")
-            client.arm()
+                client.faults.inject(motor, "speed", loss, at)
+            client.action.set_mode("AUTO")
+            client.action.arm()
             armed = time.perf_counter()
-            armed_ms = client.telemetry().time_boot_ms
-            client.wait_reached(len(mission.all_items()) - 1, BOUND_S)
-            landed = client.wait_disarmed(60.0)
+            armed_ms = client.telemetry.latest().time_boot_ms
+            client.mission.wait_reached(len(mission.all_items()) - 1, BOUND_S)
+            landed = client.telemetry.wait_disarmed(60.0)
             wall = time.perf_counter() - started
             return {
                 "wall": wall,

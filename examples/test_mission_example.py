@@ -13,27 +13,27 @@ from gcs_tools.client import Vehicle
 
 
 def test_take_off_hover_and_land(vehicle: Vehicle) -> None:
-    vehicle.set_mode("GUIDED")
-    vehicle.arm()
-    vehicle.takeoff(5)
-    vehicle.wait_altitude(5, 0.3, 120)
+    vehicle.action.set_mode("GUIDED")
+    vehicle.action.arm()
+    vehicle.action.takeoff(5)
+    vehicle.telemetry.wait_altitude(5, 0.3, 120)
     wait_vehicle_time(vehicle, 3)
-    height = vehicle.telemetry().relative_alt_m
+    height = vehicle.telemetry.latest().relative_alt_m
     assert abs(height - 5) < 0.1, f"hover at {height:.3f} m after 3 s, target 5 ± 0.1 m"
-    vehicle.land()
-    vehicle.wait_disarmed(120)
+    vehicle.action.land()
+    vehicle.telemetry.wait_disarmed(120)
 
 
 def test_a_fault_set_before_flight_starts_at_its_time(vehicle_factory: VehicleFactory) -> None:
     vehicle = vehicle_factory(controller="cascaded", faults={"FLT_SPD_M2": 0.3, "FLT_START": 8})
-    vehicle.set_mode("GUIDED")
-    vehicle.arm()
-    vehicle.takeoff(4)
-    vehicle.wait_altitude(4, 0.3, 120)
+    vehicle.action.set_mode("GUIDED")
+    vehicle.action.arm()
+    vehicle.action.takeoff(4)
+    vehicle.telemetry.wait_altitude(4, 0.3, 120)
     wait_vehicle_time(vehicle, 8)  # past the fault's start, 8 s after arming
-    loss = vehicle.param("FLT_SPD_M2")
+    loss = vehicle.params.get("FLT_SPD_M2")
     assert math.isclose(loss, 0.3, rel_tol=1e-6), f"FLT_SPD_M2 {loss}, set 0.3"
-    height = vehicle.telemetry().relative_alt_m
+    height = vehicle.telemetry.latest().relative_alt_m
     assert abs(height - 4) < 0.5, f"{height:.2f} m with 30 % speed loss on motor 2, 4 ± 0.5 m"
 
 
@@ -43,17 +43,17 @@ def test_a_fault_set_before_flight_starts_at_its_time(vehicle_factory: VehicleFa
 
 
 def test_shared_vehicle_first_flies_with_a_changed_parameter(rebooted_vehicle: Vehicle) -> None:
-    rebooted_vehicle.set_param("WPNAV_SPEED", 3.0)
-    rebooted_vehicle.set_mode("GUIDED")
-    rebooted_vehicle.arm()
-    rebooted_vehicle.takeoff(3)
-    rebooted_vehicle.wait_altitude(3, 0.3, 120)
+    rebooted_vehicle.params.set("WPNAV_SPEED", 3.0)
+    rebooted_vehicle.action.set_mode("GUIDED")
+    rebooted_vehicle.action.arm()
+    rebooted_vehicle.action.takeoff(3)
+    rebooted_vehicle.telemetry.wait_altitude(3, 0.3, 120)
 
 
 def test_shared_vehicle_then_starts_fresh(rebooted_vehicle: Vehicle) -> None:
-    telemetry = rebooted_vehicle.wait_for(
-        lambda t: not math.isnan(t.relative_alt_m), 60, "a position report"
+    telemetry = rebooted_vehicle.telemetry.wait_for(
+        lambda t: not math.isnan(t.relative_alt_m), "a position report", 60
     )
     assert not telemetry.armed and telemetry.mode == "LOITER", telemetry.summary()
     assert abs(telemetry.relative_alt_m) < 0.05, f"{telemetry.relative_alt_m:.2f} m, on the ground"
-    assert rebooted_vehicle.param("WPNAV_SPEED") == 2.0, "WPNAV_SPEED back to its default"
+    assert rebooted_vehicle.params.get("WPNAV_SPEED") == 2.0, "WPNAV_SPEED back to its default"

@@ -3,10 +3,10 @@
 Registered as the pytest entry point ``fcsim``, so installing the project is enough:
 
     def test_takeoff(vehicle):
-        vehicle.set_mode("GUIDED")
-        vehicle.arm()
-        vehicle.takeoff(5)
-        vehicle.wait_altitude(5, tolerance=0.3, timeout_s=60)
+        vehicle.action.set_mode("GUIDED")
+        vehicle.action.arm()
+        vehicle.action.takeoff(5)
+        vehicle.telemetry.wait_altitude(5, tolerance=0.3, timeout_s=60)
 
 ``vehicle`` starts a firmware with its plant in process (``--plant inproc``) in lockstep on free
 loopback ports, as fast as it goes (no ``--speedup`` cap), yields a connected ``gcs_tools``
@@ -173,11 +173,11 @@ def launch_vehicle(
 
 def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT_BOUND_S) -> None:
     """Wait until ``seconds`` more of vehicle (simulated) time have passed."""
-    start = vehicle.telemetry().time_boot_ms
-    vehicle.wait_for(
+    start = vehicle.telemetry.latest().time_boot_ms
+    vehicle.telemetry.wait_for(
         lambda t: t.time_boot_ms - start >= seconds * 1000,
-        bound_s,
         f"{seconds:g} s of vehicle time",
+        bound_s,
     )
 
 
@@ -189,13 +189,12 @@ def reboot_fresh(process: VehicleProcess, bound_s: float = CONNECT_BOUND_S) -> N
     bit relative to arming (``tests/e2e/test_helix_mission.py``); what differs is outside the
     vehicle: log numbers go on counting, and links keep their peers and sequence numbers."""
     with Vehicle.connect(process.tcp_url, timeout_s=bound_s) as client:
-        client.timeout_s = bound_s
-        if client.telemetry().armed:
-            client.disarm(force=True)
-        client.reset_params()
-        client.clear_mission()
-        client.reboot()
-        client.erase_logs()
+        if client.telemetry.latest().armed:
+            client.action.disarm(force=True)
+        client.params.reset()
+        client.mission.clear()
+        client.action.reboot()
+        client.logs.erase()
 
 
 VehicleFactory = Callable[..., Vehicle]
@@ -236,13 +235,13 @@ def vehicle_factory(tmp_path: Path) -> Iterator[VehicleFactory]:
             ) from error
         started[index] = (process, client)
         if controller is not None:
-            client.set_param("SMC_TYPE", {"regular": 0, "cascaded": 1}[controller])
+            client.params.set("SMC_TYPE", {"regular": 0, "cascaded": 1}[controller])
         if gains is not None:
-            client.load_params(gains)
+            client.params.load(gains)
         if seed is not None:
-            client.set_param("SIM_SEED", seed)
+            client.params.set("SIM_SEED", seed)
         for name, value in (faults or {}).items():
-            client.set_param(name, value)
+            client.params.set(name, value)
         return client
 
     try:

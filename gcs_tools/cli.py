@@ -367,7 +367,7 @@ def _helix(args: argparse.Namespace, out: TextIO) -> None:
     if args.home is None:
         # The vehicle's defaults, from the one declaration (imported here: it pulls numba).
         from firmware_sim.parameters import PARAMETERS
-        from gcs_tools.client import float32
+        from gcs_tools.client.params import float32
 
         # As the vehicle holds them: HOME_* are float32 parameters (0.4 m apart), and a
         # helix around the unrounded default would start that far from the vehicle's home.

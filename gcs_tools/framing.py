@@ -1,8 +1,8 @@
 """MAVLink framing for the client's reader, with a fast path for LOG_DATA.
 
-What it is for: :class:`gcs_tools.client.Vehicle`'s reader thread turns received bytes into
-messages with :class:`FrameReader`. Every frame but one kind goes to pymavlink's parser, one
-frame at a time, exactly as before. LOG_DATA (unsigned MAVLink 2) is decoded here instead, with
+What it is for: the reader thread of :class:`gcs_tools.client.link.Link` turns received bytes
+into messages with :class:`FrameReader`. Every frame but one kind goes to pymavlink's parser,
+one frame at a time, exactly as before. LOG_DATA (unsigned MAVLink 2) is decoded here instead, with
 one ``struct`` call and the same CRC check: a log download brings tens of thousands of them a
 second, and pymavlink's generic decode (a Python int per data byte, a message object built
 field by field) costs several times more than the rest of the download's work per packet, on

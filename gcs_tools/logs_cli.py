@@ -8,7 +8,7 @@
 ``logs pull`` downloads into ``--out`` (default: the current directory, as MAVProxy's
 ``log download`` does) as ``log_<id>_<UTC time>.bin``, with a progress bar on stderr (bytes,
 rate, time left), re-requesting lost ranges and resuming an interrupted download of the same
-log (``gcs_tools.logs``); without ids or ``--all`` it fetches the latest log. A DataFlash log
+log (``gcs_tools.client.logs``); without ids or ``--all`` it fetches the latest log. A DataFlash log
 that ends inside a record (a vehicle killed, or its disk full, while writing it) is reported
 with a second line, ``log N: torn tail: the last K bytes ...``, as ``plot`` reports it on
 stderr (:func:`log_end_note`): readers leave those bytes out. A file already
@@ -40,7 +40,7 @@ from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:
     from gcs_tools.client import Vehicle
-    from gcs_tools.logs import Download, Progress
+    from gcs_tools.client.logs import Download, Progress
 
 COMMANDS = ("logs", "plot")
 FIGURE_NAMES = ("path", "states", "controls", "phase", "surface")
@@ -97,7 +97,7 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def check(args: argparse.Namespace) -> None:
     """Usage errors found before connecting (GcsUsageError)."""
     if args.command == "logs" and args.action == "pull":
-        from gcs_tools import logs
+        from gcs_tools.client import logs
 
         ids = logs.parse_log_ids(args.ids)
         if ids and (args.latest or args.all):
@@ -109,13 +109,13 @@ def check(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) -> None:
     """Do ``logs ACTION`` with ``vehicle``; results on ``out``, the progress bar on ``err``."""
     if args.action == "list":
-        entries = vehicle.log_entries()
+        entries = vehicle.logs.entries()
         for entry in entries:
             print(f"{entry.id:>5} {entry.size:>12} {entry.when()}", file=out)
         total = sum(entry.size for entry in entries)
         print(f"{len(entries)} log(s), {total} bytes", file=out)
     elif args.action == "erase":
-        left = vehicle.erase_logs()
+        left = vehicle.logs.erase()
         print(
             "logs erased" + (f"; the vehicle still lists {len(left)} log(s)" if left else ""),
             file=out,
@@ -125,23 +125,23 @@ def run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) ->
 
 
 def _pull(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) -> None:
-    from gcs_tools import logs
+    from gcs_tools.client import logs
 
-    entries = vehicle.log_entries()
+    entries = vehicle.logs.entries()
     ids = logs.parse_log_ids(args.ids)
     if args.all:
         wanted = entries
     elif ids:
-        wanted = [logs.find_entry(entries, identifier, vehicle.url) for identifier in ids]
+        wanted = [logs.find_entry(entries, identifier, vehicle.link.url) for identifier in ids]
     else:
         if not entries:
-            raise logs.LogNotFoundError(f"{vehicle.url} lists no logs")
+            raise logs.LogNotFoundError(f"{vehicle.link.url} lists no logs")
         wanted = [entries[-1]]
     bar = ProgressBar(err)
     try:
         for entry in wanted:
             try:
-                done = vehicle.download_log(entry, args.out, bar.update)
+                done = vehicle.logs.download(entry, args.out, bar.update)
             except KeyboardInterrupt:
                 bar.finish()
                 _, part, _ = logs.partial_paths(args.out, entry)
@@ -157,7 +157,7 @@ def _pull(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) 
                 print(f"log {entry.id}: {note}", file=out, flush=True)
     finally:
         bar.finish()
-        vehicle.end_log_transfer()
+        vehicle.logs.end_transfer()
 
 
 def describe(done: Download) -> str:

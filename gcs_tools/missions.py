@@ -5,7 +5,7 @@ and QGroundControl read and write: a header line, then one tab-separated line pe
 index, current, frame, command, param1-4, x/lat, y/lon, z/alt, autocontinue; item 0 is home)
 and QGroundControl's ``.plan`` JSON (its ``mission.items`` of ``SimpleItem``). A frame is kept
 as the file says it; the client uploads it and reports a downloaded one as the plain frame
-(``gcs_tools.client.PLAIN_FRAMES``: 6 GLOBAL_RELATIVE_ALT_INT goes up and comes back as 3
+(``gcs_tools.client.mission.PLAIN_FRAMES``: 6 GLOBAL_RELATIVE_ALT_INT goes up and comes back as 3
 GLOBAL_RELATIVE_ALT), so a file of plain frames (0, 3, 10, ...) round-trips unchanged.
 
 ``helix_mission`` samples eqs (31)-(33) densely enough that the chords between waypoints

@@ -1,9 +1,9 @@
 """Telemetry logs (``.tlog``) of ground-station sessions, in MAVProxy's format.
 
-What it is for: :class:`gcs_tools.client.Vehicle` records every MAVLink packet of a session it
-is asked to record (received from the vehicle and sent by the client) into a ``.tlog``, which
-pymavlink (``mavutil.mavlink_connection("x.tlog")``), MAVProxy, MAVExplorer and ``gcs plot``
-read back.
+What it is for: the client's link (:class:`gcs_tools.client.link.Link`) records every MAVLink
+packet of a session it is asked to record (received from the vehicle and sent by the client)
+into a ``.tlog``, which pymavlink (``mavutil.mavlink_connection("x.tlog")``), MAVProxy,
+MAVExplorer and ``gcs plot`` read back.
 
 The format is MAVProxy's: each packet as it was on the wire, prefixed by its arrival (or send)
 time as a big-endian unsigned 64-bit count of microseconds since the Unix epoch. Wall-clock

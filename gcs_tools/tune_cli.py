@@ -16,7 +16,7 @@ given). The SMC_TYPE of the vehicle or of the ``--start`` file is the controller
 holding SMC_TYPE, SMC_ANTIWINDUP and the tuned controller's gains (``gcs params load`` or
 ``firmware-sim --params-file`` take it), and a JSON report beside it (seed, options, start and
 best gains, fitness per channel, generations, extinctions, wall time). ``--apply`` then sets the
-values that differ on the vehicle with PARAM_SET (``Vehicle.load_params``).
+values that differ on the vehicle with PARAM_SET (``vehicle.params.load``).
 
 Progress goes to stderr (a line rewritten per generation: phase, generation, population per
 space, best fitness per space); the summary to stdout. Exit status: 0 done, 1 failed (vehicle
@@ -370,7 +370,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             from gcs_tools.client import Vehicle  # pymavlink: only to talk to a vehicle
 
             with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
-                vehicle_values = vehicle.params()
+                vehicle_values = vehicle.params.all()
             start = controller_gains(vehicle_values)
             start_source = f"vehicle {args.connect}"
         else:
@@ -441,7 +441,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
 
         try:
             with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
-                changes = vehicle.load_params(out)
+                changes = vehicle.params.load(out)
         except GcsTimeoutError as error:
             print(f"gcs tune: {error}", file=sys.stderr)
             return EXIT_TIMEOUT

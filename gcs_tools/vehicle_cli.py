@@ -16,25 +16,12 @@ import threading
 from typing import TextIO
 
 from gcs_tools import logs_cli
-from gcs_tools.client import (
-    FAULT_PARAMETERS,
-    GLOBAL_FRAMES,
-    Change,
-    Vehicle,
-    fault_parameter_names,
-    filter_params,
-    mission_command_name,
-    mission_frame_name,
-    shortest_float32,
-)
+from gcs_tools.client import Change, Vehicle
+from gcs_tools.client.faults import FAULT_PARAMETERS, fault_parameter_names
+from gcs_tools.client.mission import GLOBAL_FRAMES, command_name, frame_name
+from gcs_tools.client.params import format_value as _value
 from gcs_tools.errors import EXIT_OK
 from gcs_tools.missions import Mission, read_mission, write_mission
-
-
-def _value(value: float) -> str:
-    if math.isfinite(value) and value.is_integer() and abs(value) < 1e15:
-        return str(int(value))
-    return repr(shortest_float32(value))
 
 
 def _print_changes(changes: list[Change], out: TextIO, verb: str) -> None:
@@ -44,20 +31,18 @@ def _print_changes(changes: list[Change], out: TextIO, verb: str) -> None:
 
 
 def _watch(vehicle: Vehicle, count: int | None, interval: float, out: TextIO) -> None:
-    vehicle.wait_for(
-        lambda t: not math.isnan(t.relative_alt_m), vehicle.timeout_s, "GLOBAL_POSITION_INT"
-    )
+    vehicle.telemetry.wait_for(lambda t: not math.isnan(t.relative_alt_m), "GLOBAL_POSITION_INT")
     pace = threading.Event()  # never set: wait() paces the output on the wall clock
     printed = 0
-    texts = vehicle.statustexts()
+    texts = vehicle.telemetry.statustexts()
     seen = texts[-1].number if texts else 0
     while count is None or printed < count:
         if printed:
             pace.wait(interval)
-        for text in vehicle.statustexts(after=seen):
+        for text in vehicle.telemetry.statustexts(after=seen):
             print(f"STATUSTEXT {text.severity_name}: {text.text}", file=out)
             seen = text.number
-        print(vehicle.telemetry().summary(), file=out, flush=True)
+        print(vehicle.telemetry.latest().summary(), file=out, flush=True)
         printed += 1
 
 
@@ -72,8 +57,8 @@ def mission_lines(mission: Mission) -> list[str]:
             else f"{item.x:g} {item.y:g}"
         )
         lines.append(
-            f"{seq:>4} {mission_command_name(item.command):<20} "
-            f"{mission_frame_name(item.frame):<20} "
+            f"{seq:>4} {command_name(item.command):<20} "
+            f"{frame_name(item.frame):<20} "
             + " ".join(_value(p) for p in item.params)
             + f" {position} {item.z:.3f}"
         )
@@ -84,49 +69,49 @@ def _mission(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     action = args.action
     if action == "upload":
         mission = read_mission(args.file)
-        vehicle.upload_mission(mission)
+        vehicle.mission.upload(mission)
         print(f"uploaded {len(mission.all_items())} items from {args.file}", file=out)
     elif action == "download":
-        mission = vehicle.download_mission()
+        mission = vehicle.mission.download()
         write_mission(args.file, mission)
-        print(f"downloaded {vehicle.mission_count} items to {args.file}", file=out)
+        print(f"downloaded {vehicle.mission.count} items to {args.file}", file=out)
     elif action == "clear":
-        vehicle.clear_mission()
+        vehicle.mission.clear()
         print("mission cleared", file=out)
     elif action == "show":
-        mission = vehicle.download_mission()
-        if vehicle.mission_count:
+        mission = vehicle.mission.download()
+        if vehicle.mission.count:
             for line in mission_lines(mission):
                 print(line, file=out)
     else:
-        vehicle.start_mission()
-        print(f"mission started (AUTO, item {vehicle.mission_progress().current})", file=out)
+        vehicle.mission.start()
+        print(f"mission started (AUTO, item {vehicle.mission.progress().current})", file=out)
 
 
 def _fault(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     action = args.action
     if action == "inject":
-        applied = vehicle.inject_fault(args.motor, args.kind, args.loss, args.at)
+        applied = vehicle.faults.inject(args.motor, args.kind, args.loss, args.at)
         print(", ".join(f"{name} = {_value(v)}" for name, v in applied.items()), file=out)
     elif action == "off":
-        vehicle.fail_motor(args.motor)
+        vehicle.faults.switch_off(args.motor)
         who = "every motor" if args.motor == 0 else f"motor {args.motor}"
         print(f"{who} off (MAV_CMD_INJECT_FAILURE; run-time: a restart clears it)", file=out)
     elif action == "ok":
-        vehicle.restore_motor(args.motor)
+        vehicle.faults.switch_on(args.motor)
         who = "every motor" if args.motor == 0 else f"motor {args.motor}"
         print(f"{who} no longer off by command (FLT_* faults, if any, stay)", file=out)
     elif action == "clear":
-        vehicle.clear_faults()
+        vehicle.faults.clear()
         print(
             "faults cleared: every FLT_* magnitude 0, SIM_ENGINE_MUL 1, no motor off by command",
             file=out,
         )
     else:
-        state = vehicle.faults()
+        state = vehicle.faults.state()
         for name in FAULT_PARAMETERS:
             print(f"{name:<16} {_value(state[name])}", file=out)
-        active = vehicle.active_faults()
+        active = vehicle.faults.active()
         print("active: " + (active.summary() if active else "no FAULTS array received"), file=out)
         if active is not None:
             off = ", ".join(str(motor) for motor in active.off_by_command) or "none"
@@ -139,20 +124,20 @@ def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     if command == "params":
         action = args.action
         if action == "list":
-            for name, value in filter_params(vehicle.params(), args.filter).items():
+            for name, value in vehicle.params.all(args.filter).items():
                 print(f"{name:<16} {_value(value)}", file=out)
         elif action == "get":
-            print(_value(vehicle.param(args.name)), file=out)
+            print(_value(vehicle.params.get(args.name)), file=out)
         elif action == "set":
-            echoed = vehicle.set_param(args.name, args.value)
+            echoed = vehicle.params.set(args.name, args.value)
             print(f"{args.name.upper()} = {_value(echoed)}", file=out)
         elif action == "load":
-            changes = vehicle.load_params(args.file, dry_run=args.dry_run)
+            changes = vehicle.params.load(args.file, dry_run=args.dry_run)
             _print_changes(changes, out, "would change (dry run)" if args.dry_run else "changed")
         elif action == "diff":
-            _print_changes(vehicle.diff_params(args.file), out, "differ")
+            _print_changes(vehicle.params.diff(args.file), out, "differ")
         elif action == "save":
-            values = vehicle.save_params(args.file)
+            values = vehicle.params.save(args.file)
             print(f"saved {len(values)} parameters to {args.file}", file=out)
         return
     if command == "watch":
@@ -168,31 +153,31 @@ def _run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
         logs_cli.run(args, vehicle, out, sys.stderr)
         return
     if command == "arm":
-        vehicle.arm(force=args.force)
+        vehicle.action.arm(force=args.force)
         result = "armed"
     elif command == "disarm":
-        vehicle.disarm(force=args.force)
+        vehicle.action.disarm(force=args.force)
         result = "disarmed"
     elif command == "reboot":
-        vehicle.reboot(force=args.force)
+        vehicle.action.reboot(force=args.force)
         result = "rebooted"
     elif command == "mode":
-        vehicle.set_mode(args.name)
+        vehicle.action.set_mode(args.name)
         result = f"mode {args.name}"
     elif command == "takeoff":
-        vehicle.takeoff(args.altitude)
+        vehicle.action.takeoff(args.altitude)
         result = f"taking off to {args.altitude:g} m"
     elif command == "goto":
-        vehicle.goto(args.lat, args.lon, args.alt)
+        vehicle.action.goto(args.lat, args.lon, args.alt)
         result = f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m"
     elif command == "goto-local":
-        vehicle.goto_local(args.north, args.east, args.down)
+        vehicle.action.goto_local(args.north, args.east, args.down)
         result = f"going to NED {args.north:g}, {args.east:g}, {args.down:g} m"
     elif command == "land":
-        vehicle.land()
+        vehicle.action.land()
         result = "landing"
     else:
-        vehicle.rtl()
+        vehicle.action.rtl()
         result = "returning to launch"
     print(result, file=out)
 

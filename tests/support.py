@@ -173,7 +173,7 @@ def connect_client(vehicle: VehicleProcess, url: str | None = None) -> Vehicle:
         raise AssertionError(
             f"{error}; vehicle exit status {vehicle.process.poll()}, log:\n{vehicle_log(vehicle)}"
         ) from None
-    connected.timeout_s = CLIENT_BOUND_S
+    connected.link.timeout_s = CLIENT_BOUND_S
     return connected
 
 

@@ -62,22 +62,22 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
         last_item = len(read_mission(mission).all_items()) - 1
         tlog = work / "flight.tlog"
         with Vehicle.connect(vehicle.tcp_url, timeout_s=FLIGHT_BOUND_S, tlog=tlog) as client:
-            client.command(
+            client.link.command(
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                 (mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, SMC_ARRAY_INTERVAL_US, 0, 0, 0, 0, 0),
                 "the SMC array in the tlog",
             )
-            client.set_param("RTL_ALT", RTL_ALT_BEFORE)
-            client.inject_fault(2, "speed", FAULT_LOSS, at_s=FAULT_AT_S)
-            client.set_mode("AUTO")
-            client.arm()  # arming in AUTO starts the mission
-            client.wait_reached(4)
-            client.set_param("RTL_ALT", RTL_ALT_DURING)
+            client.params.set("RTL_ALT", RTL_ALT_BEFORE)
+            client.faults.inject(2, "speed", FAULT_LOSS, at_s=FAULT_AT_S)
+            client.action.set_mode("AUTO")
+            client.action.arm()  # arming in AUTO starts the mission
+            client.mission.wait_reached(4)
+            client.params.set("RTL_ALT", RTL_ALT_DURING)
             # LAND before the last item: what a vehicle does at a mission's end by itself
             # (ArduCopter: hold in LOITER) is not what this test is about.
-            client.wait_reached(last_item - 3)
-            client.land()
-            client.wait_disarmed()
+            client.mission.wait_reached(last_item - 3)
+            client.action.land()
+            client.telemetry.wait_disarmed()
         pulled = gcs(*url, "logs", "pull", "--latest", "--out", str(work / "pulled"))
         expect(pulled, 0)
         [log] = (work / "pulled").iterdir()

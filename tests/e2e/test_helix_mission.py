@@ -125,7 +125,7 @@ def cut_at_arming(out: Path) -> tuple[dict[str, np.ndarray[Any, Any]], int]:
 
 def connect(url: str) -> Vehicle:
     client = Vehicle.connect(url, timeout_s=CONNECT_BOUND_S)
-    client.timeout_s = 60.0
+    client.link.timeout_s = 60.0
     return client
 
 
@@ -173,9 +173,9 @@ def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
         expect(gcs(*url, "mode", "AUTO"), 0)
         expect(gcs(*url, "arm"), 0)
         last = len(read_mission(mission_file).all_items()) - 1
-        watcher.wait_reached(last, FLIGHT_BOUND_S)  # NAV_LAND is reached on touchdown
-        watcher.wait_disarmed(60.0)
-        texts = [text.text for text in watcher.statustexts()]
+        watcher.mission.wait_reached(last, FLIGHT_BOUND_S)  # NAV_LAND is reached on touchdown
+        watcher.telemetry.wait_disarmed(60.0)
+        texts = [text.text for text in watcher.telemetry.statustexts()]
     finally:
         problem = finish(vehicle, watcher)
     assert not problem, problem
@@ -259,19 +259,19 @@ def fly_library_sequence(client: Vehicle, mission_file: Path, armed_at_us: int) 
     """Parameters, mission and faults through the library, AUTO, armed :data:`EXTRA_GROUND_S`
     later in vehicle time than ``armed_at_us``, then :data:`COMPARED_S` of flight; the
     STATUSTEXT seen."""
-    client.load_params(PARAMS)
-    client.upload_mission(read_mission(mission_file))
+    client.params.load(PARAMS)
+    client.mission.upload(read_mission(mission_file))
     for motor, loss, at in PAPER_FAULTS:
-        client.inject_fault(int(motor), "speed", float(loss), float(at))
-    client.set_mode("AUTO")
+        client.faults.inject(int(motor), "speed", float(loss), float(at))
+    client.action.set_mode("AUTO")
     # Arm later in vehicle time than the CLI flight did: the flight must not care.
     ground_s = armed_at_us / 1e6 + EXTRA_GROUND_S
-    wait_vehicle_time(client, max(0.0, ground_s - client.telemetry().time_boot_ms / 1e3))
-    client.arm()
+    wait_vehicle_time(client, max(0.0, ground_s - client.telemetry.latest().time_boot_ms / 1e3))
+    client.action.arm()
     # Past both fault onsets (20 s, 40 s) is enough to compare; the rest of the helix is
     # the first flight's alone, which keeps the suite a few seconds shorter.
     wait_vehicle_time(client, COMPARED_S, FLIGHT_BOUND_S)
-    return [text.text for text in client.statustexts()]
+    return [text.text for text in client.telemetry.statustexts()]
 
 
 @pytest.fixture(scope="module")
@@ -282,13 +282,13 @@ def rebooted_flight(workdir: Path, mission_file: Path, cli_flight: Flight) -> It
     client: Vehicle | None = None
     try:
         client = connect(vehicle.tcp_url)
-        client.set_mode("GUIDED")
-        client.arm()
-        client.takeoff(PRE_REBOOT_TAKEOFF_M)
-        client.wait_altitude(PRE_REBOOT_TAKEOFF_M, timeout_s=FLIGHT_BOUND_S)
-        client.land()
-        client.wait_disarmed(FLIGHT_BOUND_S)
-        client.reboot()
+        client.action.set_mode("GUIDED")
+        client.action.arm()
+        client.action.takeoff(PRE_REBOOT_TAKEOFF_M)
+        client.telemetry.wait_altitude(PRE_REBOOT_TAKEOFF_M, timeout_s=FLIGHT_BOUND_S)
+        client.action.land()
+        client.telemetry.wait_disarmed(FLIGHT_BOUND_S)
+        client.action.reboot()
         texts = fly_library_sequence(client, mission_file, cli_flight.armed_at_us)
     finally:
         problem = finish(vehicle, client)

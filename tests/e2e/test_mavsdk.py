@@ -166,9 +166,11 @@ def test_mavsdk_action_reboot_reboots_in_place(processes: Processes, tmp_path: P
     vehicle, _sdk, system = mavsdk_vehicle(processes, tmp_path / "params.parm")
     with connect_client(vehicle) as watcher:
         wait_vehicle_time(watcher, 1.0)
-        before = watcher.telemetry().time_boot_ms
+        before = watcher.telemetry.latest().time_boot_ms
         Action(system).reboot()
-        watcher.wait_for(lambda t: t.time_boot_ms < before, 60.0, "telemetry of the new boot")
+        watcher.telemetry.wait_for(
+            lambda t: t.time_boot_ms < before, "telemetry of the new boot", 60.0
+        )
         assert vehicle.process.poll() is None
         Action(system).arm()  # MAVSDK can arm the rebooted vehicle
-        watcher.wait_for(lambda t: t.armed, 60.0, "armed after the reboot")
+        watcher.telemetry.wait_for(lambda t: t.armed, "armed after the reboot", 60.0)

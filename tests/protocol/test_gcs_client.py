@@ -9,7 +9,7 @@ STATUSTEXT, including a STATUSTEXT of 50·k characters (it must end with an empt
 non-finite position targets (refused with a warning like every other bad target).
 
 Synchronisation is never a sleep: every wait is a bounded wait on a condition (the client's
-own ``wait_for``, or ``recv_match`` with a timeout inside an overall bound).
+own ``telemetry.wait_for``, or ``recv_match`` with a timeout inside an overall bound).
 """
 
 from __future__ import annotations
@@ -26,15 +26,15 @@ import pytest
 from pymavlink import mavutil
 
 from firmware_sim.parameters import PARAMETERS, read_parm
-from gcs_tools.client import FORCE_ARM, POSITION_ONLY, Vehicle, float32, same_float32
+from gcs_tools.client import ParameterNotFoundError, ParameterRejectedError, Vehicle
+from gcs_tools.client.action import FORCE_ARM, POSITION_ONLY
+from gcs_tools.client.params import float32, same_float32
 from gcs_tools.errors import (
     CommandRefusedError,
     GcsConnectionError,
     GcsError,
     GcsTimeoutError,
     GcsUsageError,
-    ParameterNotFoundError,
-    ParameterRejectedError,
 )
 from gcs_tools.vocabulary import MODES
 from tests.support import (
@@ -65,27 +65,31 @@ def test_connect_over_tcp_and_udp_reports_arducopter_identity(
         connect_client(vehicle) as tcp,
         connect_client(vehicle, vehicle.udp_url) as udp,
     ):
-        for link in (tcp, udp):
-            seen = link.telemetry()
+        for client in (tcp, udp):
+            seen = client.telemetry.latest()
             assert (seen.vehicle_type, seen.autopilot) == ("QUADROTOR", "ARDUPILOTMEGA"), (
-                f"{link.url}: HEARTBEAT identity {seen.vehicle_type}/{seen.autopilot}, "
+                f"{client.link.url}: HEARTBEAT identity {seen.vehicle_type}/{seen.autopilot}, "
                 "expected QUADROTOR/ARDUPILOTMEGA"
             )
-            assert link.target_system == 1, f"{link.url}: system id {link.target_system}, not 1"
-            assert seen.mode == "LOITER" and seen.custom_mode == MODES["LOITER"], (
-                f"{link.url}: boots in {seen.mode} ({seen.custom_mode}), expected LOITER (5)"
+            assert client.link.target_system == 1, (
+                f"{client.link.url}: system id {client.link.target_system}, not 1"
             )
-            assert not seen.armed, f"{link.url}: armed at boot"
+            assert seen.mode == "LOITER" and seen.custom_mode == MODES["LOITER"], (
+                f"{client.link.url}: boots in {seen.mode} ({seen.custom_mode}), expected LOITER (5)"
+            )
+            assert not seen.armed, f"{client.link.url}: armed at boot"
             # Streams arrive without asking: wait for the first position and attitude.
-            found = link.wait_for(
+            found = client.telemetry.wait_for(
                 lambda t: not math.isnan(t.relative_alt_m) and not math.isnan(t.roll_rad),
-                BOUND_S,
                 "GLOBAL_POSITION_INT and ATTITUDE",
+                BOUND_S,
             )
             assert abs(found.relative_alt_m) < 0.05, (
-                f"{link.url}: on the ground at boot, relative_alt {found.relative_alt_m} m"
+                f"{client.link.url}: on the ground at boot, relative_alt {found.relative_alt_m} m"
             )
-            assert link.param("SYSID_THISMAV") == 1.0, f"{link.url}: SYSID_THISMAV read back"
+            assert client.params.get("SYSID_THISMAV") == 1.0, (
+                f"{client.link.url}: SYSID_THISMAV read back"
+            )
 
 
 def test_connect_to_a_port_nothing_listens_on_times_out_naming_url_and_timeout() -> None:
@@ -105,24 +109,24 @@ def test_malformed_urls_are_usage_errors() -> None:
 
 
 def test_close_stops_the_heartbeat_and_reader(vehicle: VehicleProcess) -> None:
-    link = connect_client(vehicle)
-    threads = [link._beater, link._reader]
+    client = connect_client(vehicle)
+    threads = [client.link._beater, client.link._reader]
     assert all(t.is_alive() for t in threads), "heartbeat and reader threads run while open"
-    link.close()
-    link.close()  # idempotent
+    client.close()
+    client.close()  # idempotent
     assert not any(t.is_alive() for t in threads), f"threads still alive after close: {threads}"
     with pytest.raises(GcsConnectionError):
-        link.param("SMC_Z_K", timeout_s=1.0)
+        client.params.get("SMC_Z_K", timeout_s=1.0)
 
 
 # --- parameters -------------------------------------------------------------------------------
 
 
 def test_params_returns_every_parameter_with_its_default(client: Vehicle) -> None:
-    values = client.params()
-    assert client.param_count is not None
-    assert len(values) == client.param_count, (
-        f"{len(values)} parameters downloaded, PARAM_VALUE param_count {client.param_count}"
+    values = client.params.all()
+    assert client.params.count is not None
+    assert len(values) == client.params.count, (
+        f"{len(values)} parameters downloaded, PARAM_VALUE param_count {client.params.count}"
     )
     declared = {spec.name: spec.default for spec in PARAMETERS}
     assert set(values) == set(declared), (
@@ -142,7 +146,7 @@ def test_concurrent_reads_each_get_their_own_answer(client: Vehicle) -> None:
 
     def read(name: str) -> None:
         try:
-            results[name] = client.param(name)
+            results[name] = client.params.get(name)
         except BaseException as error:
             errors.append(error)
 
@@ -163,22 +167,22 @@ def test_set_param_is_accepted_and_persists_across_a_restart(
 ) -> None:
     params_file = tmp_path / "params.parm"
     first = start_vehicle(processes, params_file)
-    with connect_client(first) as link:
-        assert link.set_param("SMC_Z_K", 201.25) == 201.25
-        assert link.set_param("WPNAV_SPEED", 0.7) == float32(0.7)
-        assert link.param("SMC_Z_K") == 201.25
+    with connect_client(first) as client:
+        assert client.params.set("SMC_Z_K", 201.25) == 201.25
+        assert client.params.set("WPNAV_SPEED", 0.7) == float32(0.7)
+        assert client.params.get("SMC_Z_K") == 201.25
     stop_gracefully(first)
     second = start_vehicle(processes, params_file)
-    with connect_client(second) as link:
-        assert link.param("SMC_Z_K") == 201.25, (
+    with connect_client(second) as client:
+        assert client.params.get("SMC_Z_K") == 201.25, (
             f"SMC_Z_K after a restart; log:\n{vehicle_log(second)}"
         )
-        assert link.param("WPNAV_SPEED") == float32(0.7), "WPNAV_SPEED after a restart"
+        assert client.params.get("WPNAV_SPEED") == float32(0.7), "WPNAV_SPEED after a restart"
 
 
 def test_rejected_values_and_unknown_names_change_nothing(client: Vehicle, tmp_path: Path) -> None:
     with pytest.raises(ParameterRejectedError) as caught:
-        client.set_param("SMC_Z_K", 900)
+        client.params.set("SMC_Z_K", 900)
     error = caught.value
     message = str(error)
     assert "900" in message and "maximum 500" in message, (
@@ -188,51 +192,51 @@ def test_rejected_values_and_unknown_names_change_nothing(client: Vehicle, tmp_p
         f"kept {error.kept}, error {error.error!r}"
     )
     assert isinstance(error, ValueError)
-    assert client.param("SMC_Z_K") == 155.5, "the value changed although the set was rejected"
+    assert client.params.get("SMC_Z_K") == 155.5, "the value changed although the set was rejected"
     with pytest.raises(ParameterRejectedError, match="SMC_Z_K"):
-        client.set_param("SMC_Z_K", math.nan)
+        client.params.set("SMC_Z_K", math.nan)
     with pytest.raises(ParameterNotFoundError, match="NO_SUCH_PARAM"):
-        client.set_param("NO_SUCH_PARAM", 1.0)
+        client.params.set("NO_SUCH_PARAM", 1.0)
 
     bad = tmp_path / "bad.parm"
     bad.write_text("SMC_Z_K 160\nNOT_A_PARAM 1\n")
     with pytest.raises(ParameterNotFoundError, match=r"bad.parm:2 NOT_A_PARAM"):
-        client.load_params(bad)
-    assert client.param("SMC_Z_K") == 155.5, "a file with an unknown name was partly applied"
+        client.params.load(bad)
+    assert client.params.get("SMC_Z_K") == 155.5, "a file with an unknown name was partly applied"
 
 
 def test_load_params_sets_exactly_the_differing_values(client: Vehicle, tmp_path: Path) -> None:
     entries = {entry.name: entry.value for entry in read_parm(TABLE6)}
     already = "CSMC_Z_C_IN"  # make one line of the file already true on the vehicle
-    client.set_param(already, entries[already])
-    before = client.params()
+    client.params.set(already, entries[already])
+    before = client.params.all()
     expected = {n for n, v in entries.items() if not same_float32(before[n], v)}
     # SMC_TYPE 1 (cascaded) is also the default: the file changes the 15 other gains.
     assert already not in expected and "SMC_TYPE" not in expected and len(expected) == 15
 
-    planned = client.load_params(TABLE6, dry_run=True)
+    planned = client.params.load(TABLE6, dry_run=True)
     assert {c.name for c in planned} == expected, "dry-run diff"
-    assert client.params() == before, "a dry run changed parameters"
+    assert client.params.all() == before, "a dry run changed parameters"
 
-    changes = client.load_params(TABLE6)
+    changes = client.params.load(TABLE6)
     assert {c.name for c in changes} == expected, (
         f"load changed {sorted(c.name for c in changes)}, expected {sorted(expected)}"
     )
     for change in changes:
         assert same_float32(change.old, before[change.name]) and change.new == entries[change.name]
-    after = client.params()
+    after = client.params.all()
     for name, value in after.items():
         want = entries.get(name, before[name])
         assert same_float32(value, want), f"{name} = {value} after the load, expected {want}"
-    assert client.load_params(TABLE6) == [], "a second load of the same file is not empty"
+    assert client.params.load(TABLE6) == [], "a second load of the same file is not empty"
 
     saved = tmp_path / "saved.parm"
-    client.save_params(saved)
+    client.params.save(saved)
     written = {entry.name: entry.value for entry in read_parm(saved)}
     assert set(written) == set(after), "the saved file does not hold every parameter"
     off = {n: (v, after[n]) for n, v in written.items() if not same_float32(v, after[n])}
     assert not off, f"(saved, vehicle) values that differ: {off}"
-    assert client.diff_params(saved) == [], "the saved file differs from the vehicle"
+    assert client.params.diff(saved) == [], "the saved file differs from the vehicle"
 
 
 # --- flight -----------------------------------------------------------------------------------
@@ -255,76 +259,76 @@ def test_guided_takeoff_goto_rtl_land(client: Vehicle, vehicle: VehicleProcess) 
 
 
 def fly_guided_takeoff_goto_rtl_land(client: Vehicle) -> None:
-    client.set_param("LAND_SPEED", 1.0)  # the default 0.5 m/s is slow for a test
-    client.set_mode("GUIDED")
-    client.arm()
-    assert client.telemetry().armed and client.telemetry().mode == "GUIDED"
-    client.takeoff(5.0)
-    reached = client.wait_altitude(5.0, 0.3, timeout_s=BOUND_S)
+    client.params.set("LAND_SPEED", 1.0)  # the default 0.5 m/s is slow for a test
+    client.action.set_mode("GUIDED")
+    client.action.arm()
+    assert client.telemetry.latest().armed and client.telemetry.latest().mode == "GUIDED"
+    client.action.takeoff(5.0)
+    reached = client.telemetry.wait_altitude(5.0, 0.3, timeout_s=BOUND_S)
     assert abs(reached.relative_alt_m - 5.0) <= 0.3
     with pytest.raises(CommandRefusedError, match="flying"):
-        client.disarm()  # in the air, unforced
+        client.action.disarm()  # in the air, unforced
 
-    client.goto_local(2.0, -1.0, -5.0)
-    client.wait_for(
+    client.action.goto_local(2.0, -1.0, -5.0)
+    client.telemetry.wait_for(
         lambda t: math.dist((t.north_m, t.east_m, t.down_m), (2.0, -1.0, -5.0)) < 0.3,
-        BOUND_S,
         "NED 2, -1, -5 m",
+        BOUND_S,
     )
-    home = client.telemetry()
+    home = client.telemetry.latest()
     # 2e-5 degrees of latitude north of here, 1.5 m higher: about 2.2 m north.
     north = math.radians(2e-5) * 6378137.0
-    client.goto(home.lat_deg + 2e-5, home.lon_deg, 6.5)
-    client.wait_for(
+    client.action.goto(home.lat_deg + 2e-5, home.lon_deg, 6.5)
+    client.telemetry.wait_for(
         lambda t: (
             abs(t.north_m - (home.north_m + north)) < 0.3
             and abs(t.east_m - home.east_m) < 0.3
             and abs(t.relative_alt_m - 6.5) < 0.3
         ),
-        BOUND_S,
         f"{north:.2f} m north of NED {home.north_m:.2f}, {home.east_m:.2f} at 6.5 m",
+        BOUND_S,
     )
 
-    client.rtl()  # confirmed by a HEARTBEAT in RTL; it climbs toward RTL_ALT 15 m
-    climbing = client.wait_for(lambda t: t.relative_alt_m > 6.8, BOUND_S, "the RTL climb")
+    client.action.rtl()  # confirmed by a HEARTBEAT in RTL; it climbs toward RTL_ALT 15 m
+    climbing = client.telemetry.wait_for(lambda t: t.relative_alt_m > 6.8, "the RTL climb", BOUND_S)
     assert climbing.mode == "RTL", climbing.summary()
 
-    client.land()
-    landed = client.wait_disarmed(timeout_s=BOUND_S)
+    client.action.land()
+    landed = client.telemetry.wait_disarmed(timeout_s=BOUND_S)
     assert landed.relative_alt_m < 0.1 and landed.mode == "LAND", landed.summary()
 
 
 def test_arm_in_land_mode_is_refused_with_the_reason_and_force_arms(client: Vehicle) -> None:
-    client.set_mode("LAND")
+    client.action.set_mode("LAND")
     with pytest.raises(CommandRefusedError) as caught:
-        client.arm()
+        client.action.arm()
     error = caught.value
     assert error.result == "MAV_RESULT_DENIED", f"arm in LAND answered {error.result}"
     assert "LAND" in error.reason, f"reason {error.reason!r} should say why (LAND)"
     assert isinstance(error, RuntimeError)
-    assert not client.telemetry().armed
-    client.arm(force=True)  # past the pre-arm checks
-    assert client.telemetry().armed, f"force-arm ({FORCE_ARM}) in LAND did not arm"
-    client.disarm()
-    assert not client.telemetry().armed
+    assert not client.telemetry.latest().armed
+    client.action.arm(force=True)  # past the pre-arm checks
+    assert client.telemetry.latest().armed, f"force-arm ({FORCE_ARM}) in LAND did not arm"
+    client.action.disarm()
+    assert not client.telemetry.latest().armed
 
 
 def test_commands_out_of_place_are_refused_with_reasons(client: Vehicle) -> None:
     with pytest.raises(CommandRefusedError, match="takeoff needs GUIDED"):
-        client.takeoff(5.0)  # in LOITER
-    client.set_mode("GUIDED")
+        client.action.takeoff(5.0)  # in LOITER
+    client.action.set_mode("GUIDED")
     with pytest.raises(CommandRefusedError, match="armed"):
-        client.takeoff(5.0)
+        client.action.takeoff(5.0)
     with pytest.raises(CommandRefusedError, match=r"-3 m.*invalid|invalid.*-3"):
-        client.takeoff(-3.0)
+        client.action.takeoff(-3.0)
     with pytest.raises(CommandRefusedError, match="flying"):
-        client.goto_local(1.0, 0.0, -2.0)  # on the ground
+        client.action.goto_local(1.0, 0.0, -2.0)  # on the ground
     with pytest.raises(CommandRefusedError, match="mission"):
-        client.set_mode("AUTO")
+        client.action.set_mode("AUTO")
     with pytest.raises(GcsUsageError, match="STABILIZE"):
-        client.set_mode("STABILIZE")
+        client.action.set_mode("STABILIZE")
     with pytest.raises(GcsUsageError, match="latitude"):
-        client.goto(123.0, 8.0, 5.0)
+        client.action.goto(123.0, 8.0, 5.0)
 
 
 FS_TIMEOUT_S = 3.0
@@ -334,29 +338,33 @@ def test_ground_station_heartbeat_holds_off_the_failsafe(
     processes: Processes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """While the client is open its 1 Hz HEARTBEAT keeps the vehicle flying GUIDED; once it
-    closes, the vehicle (FS_GCS_TIMEOUT 3 s) goes RTL, seen by a silent second link."""
+    closes, the vehicle (FS_GCS_TIMEOUT 3 s) goes RTL, seen by a silent second client."""
     monkeypatch.setenv("MAVLINK20", "1")  # mavutil picks its dialect from this
     # Capped: the failsafe times the client's heartbeats on the wall clock, and an uncapped
     # vehicle takes a whole core; on a busy 2-core machine that starved the client's beating
     # thread past the 1 s timeout (seen once). At 5x the vehicle mostly waits.
     vehicle = start_vehicle(processes, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "5"])
-    link = connect_client(vehicle)  # waits for the vehicle
+    client = connect_client(vehicle)  # waits for the vehicle
     observer = mavutil.mavlink_connection(
         vehicle.tcp_url, source_system=254, dialect="ardupilotmega", retries=0
     )
     try:
-        with link, diagnosed(vehicle):
+        with client, diagnosed(vehicle):
             # 3 s: the client beats at 1 Hz, and a 1 s timeout left no margin for a busy
             # machine's scheduling (it failed at load 1-9 in fresh-clone runs).
-            link.set_param("FS_GCS_TIMEOUT", FS_TIMEOUT_S)
-            link.set_mode("GUIDED")
-            link.arm()
-            link.takeoff(2.0)
-            link.wait_altitude(2.0, 0.3, timeout_s=BOUND_S)
+            client.params.set("FS_GCS_TIMEOUT", FS_TIMEOUT_S)
+            client.action.set_mode("GUIDED")
+            client.action.arm()
+            client.action.takeoff(2.0)
+            client.telemetry.wait_altitude(2.0, 0.3, timeout_s=BOUND_S)
             # 2.5 failsafe timeouts of wall clock with the client beating: no failsafe.
             with pytest.raises(GcsTimeoutError):
-                link.wait_for(lambda t: t.mode != "GUIDED", 2.5 * FS_TIMEOUT_S, "a mode change")
-            assert link.heartbeats_sent >= 7, f"only {link.heartbeats_sent} heartbeats sent"
+                client.telemetry.wait_for(
+                    lambda t: t.mode != "GUIDED", "a mode change", 2.5 * FS_TIMEOUT_S
+                )
+            assert client.link.heartbeats_sent >= 7, (
+                f"only {client.link.heartbeats_sent} heartbeats sent"
+            )
         deadline = time.monotonic() + BOUND_S
         mode = None
         while time.monotonic() < deadline and mode != MODES["RTL"]:
@@ -369,12 +377,12 @@ def test_ground_station_heartbeat_holds_off_the_failsafe(
 
 
 def test_a_lost_link_fails_waiters_instead_of_hanging(vehicle: VehicleProcess) -> None:
-    with connect_client(vehicle) as link:
+    with connect_client(vehicle) as client:
         vehicle.process.send_signal(signal.SIGTERM)  # it closes its links, then exits
         with pytest.raises(GcsConnectionError, match="closed the connection"):
-            link.wait_for(lambda t: False, BOUND_S, "something that never happens")
+            client.telemetry.wait_for(lambda t: False, "something that never happens", BOUND_S)
         with pytest.raises(GcsError):
-            link.param("SMC_Z_K", timeout_s=1.0)
+            client.params.get("SMC_Z_K", timeout_s=1.0)
 
 
 # --- STATUSTEXT chunks ------------------------------------------------------------------------
@@ -396,7 +404,7 @@ def _vehicle_with_a_50k_character_refusal(processes: Processes, tmp_path: Path) 
 def _refusal(client: Vehicle, vehicle: VehicleProcess) -> str:
     """The arm refusal's reason; RuntimeError (not an assertion) if the premise is off."""
     try:
-        client.arm()
+        client.action.arm()
     except CommandRefusedError as error:
         reason = error.reason
     else:
@@ -430,7 +438,7 @@ def test_a_statustext_of_50k_characters_marks_its_last_chunk(
         )
         try:
             # The observer must be known to the vehicle before the refusal is broadcast.
-            observer.mav.param_request_read_send(client.target_system, 1, b"SYSID_THISMAV", -1)
+            observer.mav.param_request_read_send(client.link.target_system, 1, b"SYSID_THISMAV", -1)
             if observer.recv_match(type="PARAM_VALUE", blocking=True, timeout=BOUND_S) is None:
                 raise RuntimeError("premise: the observer link got no PARAM_VALUE")
             reason = _refusal(client, vehicle)
@@ -446,7 +454,7 @@ def test_a_statustext_of_50k_characters_marks_its_last_chunk(
                 raise RuntimeError(f"premise: the observer never saw {reason!r}: {chunks}")
             (identifier,) = [i for i, parts in chunks.items() if "".join(parts) == reason]
             # Barrier: whatever the vehicle sends after the last chunk comes before this answer.
-            observer.mav.param_request_read_send(client.target_system, 1, b"SYSID_THISMAV", -1)
+            observer.mav.param_request_read_send(client.link.target_system, 1, b"SYSID_THISMAV", -1)
             while time.monotonic() < deadline:
                 late = observer.recv_match(
                     type=["STATUSTEXT", "PARAM_VALUE"], blocking=True, timeout=1.0

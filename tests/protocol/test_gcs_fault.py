@@ -1,14 +1,14 @@
 """Motor faults through ``gcs_tools`` against a real vehicle (firmware-sim and its plant in
-lockstep, ``tests.support.start_vehicle``): the client's ``inject_fault``, ``clear_faults``,
-``fail_motor`` and ``faults``, the ``gcs fault`` CLI as a subprocess, and MAVSDK-style
-MAV_CMD_INJECT_FAILURE from a pymavlink ground station.
+lockstep, ``tests.support.start_vehicle``): the client's ``vehicle.faults`` (``inject``,
+``clear``, ``switch_off``, ``switch_on``, ``state``), the ``gcs fault`` CLI as a subprocess,
+and MAVSDK-style MAV_CMD_INJECT_FAILURE from a pymavlink ground station.
 
 Covered: a 30 % speed loss of motor 2 while hovering at 5 m, reported by the vehicle's "FAULTS"
 array within a few vehicle seconds while the cascaded SMC holds the hover point to 1 m, then
 cleared; a loss out of [0, 1] and a motor 5 as usage errors; FAULT_ENABLE 0 refusing an
 injection by name; MAV_CMD_INJECT_FAILURE on a vehicle armed on the ground, accepted (motor 3
 off, reported off by command, no FLT_* parameter changed), undone by FAILURE_TYPE_OK and by
-``clear_faults``, instance 0 for every motor, forgotten and DENIED with FAULT_ENABLE 0; and
+``faults.clear``, instance 0 for every motor, forgotten and DENIED with FAULT_ENABLE 0; and
 the two sources across a restart of the firmware on the same parameter file: motors switched
 off by command (pymavlink MAV_CMD_INJECT_FAILURE, ``gcs fault off``) are healthy again, a
 fault set by PARAM_SET is still there.
@@ -26,12 +26,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
-from gcs_tools.client import FAULT_PARAMETERS, ActiveFaults, Telemetry, Vehicle, check_loss
-from gcs_tools.errors import (
-    CommandRefusedError,
-    FaultInjectionDisabledError,
-    GcsUsageError,
-)
+from gcs_tools.client import ActiveFaults, FaultInjectionDisabledError, Telemetry, Vehicle
+from gcs_tools.client.faults import FAULT_PARAMETERS, check_magnitude
+from gcs_tools.errors import CommandRefusedError, GcsUsageError
 from tests.mavlink_client import Gcs, float32
 from tests.support import (
     Processes,
@@ -70,27 +67,27 @@ def _position(t: Telemetry) -> tuple[float, float, float]:
 def test_speed_loss_in_hover_is_reported_held_by_the_cascaded_smc_and_cleared(
     client: Vehicle,
 ) -> None:
-    assert client.param("SMC_TYPE") == CASCADED, "the default controller is the cascaded SMC"
-    client.set_mode("GUIDED")
-    client.arm()
-    client.takeoff(HOVER_M)
-    client.wait_altitude(HOVER_M, 0.1, BOUND_S)
-    settled = client.wait_for(
+    assert client.params.get("SMC_TYPE") == CASCADED, "the default controller is the cascaded SMC"
+    client.action.set_mode("GUIDED")
+    client.action.arm()
+    client.action.takeoff(HOVER_M)
+    client.telemetry.wait_altitude(HOVER_M, 0.1, BOUND_S)
+    settled = client.telemetry.wait_for(
         lambda t: math.hypot(t.vn_m_s, t.ve_m_s, t.vd_m_s) < 0.05,
-        BOUND_S,
         "a settled hover (speed below 0.05 m/s)",
+        BOUND_S,
     )
     hover = _position(settled)
-    injected_ms = client.telemetry().time_boot_ms
+    injected_ms = client.telemetry.latest().time_boot_ms
 
-    applied = client.inject_fault(2, "speed", SPEED_LOSS)
+    applied = client.faults.inject(2, "speed", SPEED_LOSS)
     assert applied["FLT_SPD_M2"] == pytest.approx(SPEED_LOSS, abs=FLOAT32_TOLERANCE), applied
     assert applied["FLT_START_M2"] == -1.0, f"FLT_START_M2 of an injection now: {applied}"
 
     def shows_loss(f: ActiveFaults) -> bool:
         return abs(f.speed_loss[1] - SPEED_LOSS) <= FLOAT32_TOLERANCE
 
-    reported = client.wait_active_faults(shows_loss, BOUND_S, "speed loss 0.3 on motor 2")
+    reported = client.faults.wait_active(shows_loss, "speed loss 0.3 on motor 2", BOUND_S)
     delay_s = reported.time_us / 1e6 - injected_ms / 1e3
     assert delay_s <= REPORT_LIMIT_S, (
         f"FAULTS showed the loss {delay_s:.2f} vehicle s after the injection "
@@ -98,7 +95,7 @@ def test_speed_loss_in_hover_is_reported_held_by_the_cascaded_smc_and_cleared(
     )
     others = [v for i, v in enumerate(reported.values()) if i != 1]
     assert all(abs(v) <= FLOAT32_TOLERANCE for v in others), f"other faults: {reported.summary()}"
-    state = client.faults()
+    state = client.faults.state()
     assert state["FLT_SPD_M2"] == pytest.approx(SPEED_LOSS, abs=FLOAT32_TOLERANCE), state
     assert state["ACTIVE_SPD_M2"] == pytest.approx(SPEED_LOSS, abs=FLOAT32_TOLERANCE), state
 
@@ -109,18 +106,20 @@ def test_speed_loss_in_hover_is_reported_held_by_the_cascaded_smc_and_cleared(
         worst[0] = max(worst[0], math.dist(_position(t), hover))
         return t.time_boot_ms >= until_ms
 
-    last = client.wait_for(watched, BOUND_S + WATCH_S, f"{WATCH_S:g} vehicle s after the fault")
+    last = client.telemetry.wait_for(
+        watched, f"{WATCH_S:g} vehicle s after the fault", BOUND_S + WATCH_S
+    )
     assert last.armed and last.mode == "GUIDED", f"after the fault: {last.summary()}"
     assert worst[0] <= HOLD_LIMIT_M, (
         f"drifted {worst[0]:.3f} m from the hover point with motor 2 at 70 % speed "
         f"(limit {HOLD_LIMIT_M:g} m)"
     )
 
-    cleared = client.clear_faults()
+    cleared = client.faults.clear()
     assert all(cleared[f"FLT_SPD_M{m}"] == 0.0 for m in range(1, 5)), cleared
     assert cleared["SIM_ENGINE_MUL"] == 1.0, cleared
-    healthy = client.wait_active_faults(lambda f: f.healthy(), BOUND_S, "every motor healthy")
-    assert healthy.values() == (0.0,) * 9, f"FAULTS after clear_faults: {healthy.summary()}"
+    healthy = client.faults.wait_active(lambda f: f.healthy(), "every motor healthy", BOUND_S)
+    assert healthy.values() == (0.0,) * 9, f"FAULTS after faults.clear: {healthy.summary()}"
 
 
 def test_cli_usage_errors_name_the_bad_value() -> None:
@@ -135,7 +134,7 @@ def test_cli_usage_errors_name_the_bad_value() -> None:
     expect(supply, 2)
     assert "motor 1" in supply.stderr and "all" in supply.stderr, supply.stderr
     with pytest.raises(GcsUsageError, match=r"1\.5 is not a number in \[0, 1\]"):
-        check_loss(1.5)  # what inject_fault checks before it sends anything
+        check_magnitude(1.5)  # what faults.inject checks before it sends anything
 
 
 def test_cli_inject_show_clear_and_fault_enable_0_refuses(
@@ -160,68 +159,70 @@ def test_cli_inject_show_clear_and_fault_enable_0_refuses(
         f"disarmed, a fault 30 s after arming is not active yet:\n{shown.stdout}"
     )
     expect(gcs(*url, "fault", "clear"), 0)
-    assert all(client.param(f"FLT_THR_M{m}") == 0.0 for m in range(1, 5)), "after fault clear"
+    assert all(client.params.get(f"FLT_THR_M{m}") == 0.0 for m in range(1, 5)), "after fault clear"
 
-    client.set_param("FAULT_ENABLE", 0)
+    client.params.set("FAULT_ENABLE", 0)
     refused = gcs(*url, "fault", "inject", "--motor", "1", "--type", "speed", "--loss", "0.5")
     expect(refused, 1)
     assert "FAULT_ENABLE" in refused.stderr, f"refusal does not name FAULT_ENABLE: {refused.stderr}"
-    assert client.param("FLT_SPD_M1") == 0.0, "a refused injection set FLT_SPD_M1"
+    assert client.params.get("FLT_SPD_M1") == 0.0, "a refused injection set FLT_SPD_M1"
     with pytest.raises(FaultInjectionDisabledError, match="FAULT_ENABLE 0") as caught:
-        client.inject_fault(1, "speed", 0.5)
+        client.faults.inject(1, "speed", 0.5)
     assert isinstance(caught.value, CommandRefusedError)
 
 
 def test_mav_cmd_inject_failure_switches_motors_off_until_ok_clear_or_fault_enable_0(
     client: Vehicle,
 ) -> None:
-    client.set_mode("GUIDED")
-    client.arm()  # on the ground, armed: the motors idle
+    client.action.set_mode("GUIDED")
+    client.action.arm()  # on the ground, armed: the motors idle
     off_motor_3 = (float(FAILURE_UNIT_SYSTEM_MOTOR), float(FAILURE_TYPE_OFF), 3.0, 0, 0, 0, 0)
-    client.command(MAV_CMD_INJECT_FAILURE, off_motor_3, "motor 3 off")  # raises unless ACCEPTED
-    off = client.wait_active_faults(
-        lambda f: f.speed_loss[2] == 1.0, BOUND_S, "motor 3 off (speed loss 1)"
+    client.link.command(
+        MAV_CMD_INJECT_FAILURE, off_motor_3, "motor 3 off"
+    )  # raises unless ACCEPTED
+    off = client.faults.wait_active(
+        lambda f: f.speed_loss[2] == 1.0, "motor 3 off (speed loss 1)", BOUND_S
     )
     assert off.speed_loss == (0.0, 0.0, 1.0, 0.0), f"FAULTS: {off.summary()}"
     assert off.off_by_command == (3,), f"FAULTS: {off.summary()}"
-    state = client.faults()
+    state = client.faults.state()
     changed = {name: state[name] for name in FAULT_PARAMETERS if state[name] != DEFAULTS[name]}
     assert not changed, f"MAV_CMD_INJECT_FAILURE set parameters (run-time state only): {changed}"
 
     def healthy(f: ActiveFaults) -> bool:
         return f.healthy() and f.off_by_command == ()
 
-    client.restore_motor(3)  # MAV_CMD_INJECT_FAILURE OK
-    client.wait_active_faults(healthy, BOUND_S, "motor 3 back on after FAILURE_TYPE_OK")
-    client.fail_motor(3)
-    client.wait_active_faults(lambda f: f.off_by_command == (3,), BOUND_S, "motor 3 off again")
-    client.clear_faults()  # both sources
-    client.wait_active_faults(healthy, BOUND_S, "every motor healthy after clear_faults")
-    client.fail_motor(0)
-    every = client.wait_active_faults(
-        lambda f: f.off_by_command == (1, 2, 3, 4), BOUND_S, "every motor off (instance 0)"
+    client.faults.switch_on(3)  # MAV_CMD_INJECT_FAILURE OK
+    client.faults.wait_active(healthy, "motor 3 back on after FAILURE_TYPE_OK", BOUND_S)
+    client.faults.switch_off(3)
+    client.faults.wait_active(lambda f: f.off_by_command == (3,), "motor 3 off again", BOUND_S)
+    client.faults.clear()  # both sources
+    client.faults.wait_active(healthy, "every motor healthy after faults.clear", BOUND_S)
+    client.faults.switch_off(0)
+    every = client.faults.wait_active(
+        lambda f: f.off_by_command == (1, 2, 3, 4), "every motor off (instance 0)", BOUND_S
     )
     assert every.speed_loss == (1.0,) * 4, f"FAULTS: {every.summary()}"
 
-    mark = client.statustexts()[-1].number
-    client.set_param("FAULT_ENABLE", 0)
+    mark = client.telemetry.statustexts()[-1].number
+    client.params.set("FAULT_ENABLE", 0)
     # FAULT_ENABLE 0 heals the motors, and the vehicle says so in a warning STATUSTEXT; wait for
     # it, or the client would take it for the reason of the refusal below (it attributes the
     # first warning after a command was sent).
-    client.wait_for(
-        lambda _: any("Faults cleared" in t.text for t in client.statustexts(mark)),
-        BOUND_S,
+    client.telemetry.wait_for(
+        lambda _: any("Faults cleared" in t.text for t in client.telemetry.statustexts(mark)),
         "the STATUSTEXT of FAULT_ENABLE 0 healing the motors",
+        BOUND_S,
     )
     with pytest.raises(CommandRefusedError) as caught:
-        client.command(MAV_CMD_INJECT_FAILURE, off_motor_3, "motor 3 off, injection disabled")
+        client.link.command(MAV_CMD_INJECT_FAILURE, off_motor_3, "motor 3 off, injection disabled")
     assert caught.value.result == "MAV_RESULT_DENIED", f"with FAULT_ENABLE 0: {caught.value}"
     assert "FAULT_ENABLE" in caught.value.reason, f"reason: {caught.value.reason!r}"
-    client.set_param("FAULT_ENABLE", 1)
-    enabled = client.active_faults()  # the newest array before the echoed change took effect
+    client.params.set("FAULT_ENABLE", 1)
+    enabled = client.faults.active()  # the newest array before the echoed change took effect
     assert enabled is not None
-    forgotten = client.wait_active_faults(
-        lambda f: f.number > enabled.number + 1, BOUND_S, "two FAULTS arrays after FAULT_ENABLE 1"
+    forgotten = client.faults.wait_active(
+        lambda f: f.number > enabled.number + 1, "two FAULTS arrays after FAULT_ENABLE 1", BOUND_S
     )
     assert forgotten.healthy() and forgotten.off_by_command == (), (
         f"FAULT_ENABLE 0 forgets the motors off by command, also once it is 1 again: "
@@ -286,10 +287,10 @@ def test_failures_injected_by_command_are_gone_after_a_restart_and_parameter_fau
 
     second = start_vehicle(processes, params_file)
     with connect_client(second) as client:
-        after = client.wait_active_faults(
-            lambda f: f.speed_loss[1] > 0.0, BOUND_S, "motor 2's parameter fault after restart"
+        after = client.faults.wait_active(
+            lambda f: f.speed_loss[1] > 0.0, "motor 2's parameter fault after restart", BOUND_S
         )
         assert after.speed_loss == (0.0, float32(PARAMETER_LOSS), 0.0, 0.0), after.summary()
         assert after.off_by_command == (), f"after the restart: {after.summary()}"
-        assert client.param("FLT_SPD_M2") == float32(PARAMETER_LOSS)
-        assert client.param("FLT_SPD_M1") == 0.0 and client.param("FLT_SPD_M3") == 0.0
+        assert client.params.get("FLT_SPD_M2") == float32(PARAMETER_LOSS)
+        assert client.params.get("FLT_SPD_M1") == 0.0 and client.params.get("FLT_SPD_M3") == 0.0

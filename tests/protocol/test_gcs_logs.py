@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs_tools.client import Vehicle
-from gcs_tools.logs import Progress, partial_paths
+from gcs_tools.client import Progress, Vehicle
+from gcs_tools.client.logs import partial_paths
 from tests.lossy_proxy import LossyProxy, Rates
 from tests.support import GCS_BOUND_S, Processes, VehicleProcess, expect, gcs, start_vehicle
 
@@ -112,10 +112,10 @@ def test_an_interrupted_download_resumes(
             raise KeyboardInterrupt  # as Ctrl-C would, mid-download
 
     with Vehicle.connect(vehicle.tcp_url, timeout_s=30) as client:
-        [first, *_] = client.log_entries()
+        [first, *_] = client.logs.entries()
         with pytest.raises(KeyboardInterrupt):
-            client.download_log(first, out, interrupt)
-        client.end_log_transfer()
+            client.logs.download(first, out, interrupt)
+        client.logs.end_transfer()
     final, part, sidecar = partial_paths(out, first)
     assert not final.exists() and part.exists() and sidecar.exists()
     kept = part.stat().st_size

@@ -22,8 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from gcs_tools.client import MissionProgress, Vehicle, float32
-from gcs_tools.errors import CommandRefusedError, MissionRefusedError
+from gcs_tools.client import MissionProgress, MissionRefusedError, Vehicle
+from gcs_tools.client.params import float32
+from gcs_tools.errors import CommandRefusedError
 from gcs_tools.missions import (
     CMD_LAND,
     CMD_TAKEOFF,
@@ -64,7 +65,11 @@ NORTH_M = 10.0
 
 def home_of(client: Vehicle) -> tuple[float, float, float]:
     """The vehicle's home as it uses it (HOME_* are float32 parameters)."""
-    return client.param("HOME_LAT"), client.param("HOME_LON"), client.param("HOME_ALT")
+    return (
+        client.params.get("HOME_LAT"),
+        client.params.get("HOME_LON"),
+        client.params.get("HOME_ALT"),
+    )
 
 
 def four_items(home: tuple[float, float, float]) -> Mission:
@@ -112,11 +117,11 @@ def test_upload_then_download_gives_the_items_back_and_they_survive_a_restart(
     first = start_vehicle(processes, params_file)
     with connect_client(first) as link:
         mission = four_items(home_of(link))
-        link.upload_mission(mission)
-        downloaded = link.download_mission()
-        assert link.mission_count == 4, f"MISSION_COUNT {link.mission_count}, uploaded 4 items"
+        link.mission.upload(mission)
+        downloaded = link.mission.download()
+        assert link.mission.count == 4, f"MISSION_COUNT {link.mission.count}, uploaded 4 items"
         assert_same_items(downloaded.items, mission.items, "download")
-        progress = link.mission_progress()
+        progress = link.mission.progress()
         assert (progress.current, progress.total) == (1, 4), (
             f"MISSION_CURRENT after the upload: seq {progress.current} of {progress.total}, "
             "expected 1 of 4"
@@ -128,9 +133,9 @@ def test_upload_then_download_gives_the_items_back_and_they_survive_a_restart(
     )
     second = start_vehicle(processes, params_file)
     with connect_client(second) as link:
-        after = link.download_mission()
-        assert link.mission_count == 4, (
-            f"MISSION_COUNT after a restart {link.mission_count}, expected 4 (kept in {kept}); "
+        after = link.mission.download()
+        assert link.mission.count == 4, (
+            f"MISSION_COUNT after a restart {link.mission.count}, expected 4 (kept in {kept}); "
             f"log:\n{vehicle_log(second)}"
         )
         assert_same_items(after.items, mission.items, "download after a restart")
@@ -138,8 +143,8 @@ def test_upload_then_download_gives_the_items_back_and_they_survive_a_restart(
 
 def test_downloaded_item_0_is_the_vehicles_home(client: Vehicle) -> None:
     home = home_of(client)
-    client.upload_mission(four_items(home))
-    got = client.download_mission().home
+    client.mission.upload(four_items(home))
+    got = client.mission.download().home
     for axis, measured, wanted, limit in (
         ("latitude", got.x, home[0], LAT_LON_TOLERANCE_DEG),
         ("longitude", got.y, home[1], LAT_LON_TOLERANCE_DEG),
@@ -151,32 +156,32 @@ def test_downloaded_item_0_is_the_vehicles_home(client: Vehicle) -> None:
 
 
 def test_set_current_then_clear_leaves_no_items_not_even_home(client: Vehicle) -> None:
-    client.upload_mission(four_items(home_of(client)))
-    client.set_current_item(2)
-    assert client.mission_progress().current == 2, client.mission_progress().summary()
+    client.mission.upload(four_items(home_of(client)))
+    client.mission.set_current(2)
+    assert client.mission.progress().current == 2, client.mission.progress().summary()
     with pytest.raises(CommandRefusedError, match="item 7 does not exist"):
-        client.set_current_item(7)
-    client.clear_mission()
-    cleared = client.download_mission()
+        client.mission.set_current(7)
+    client.mission.clear()
+    cleared = client.mission.download()
     # What the vehicle does: MISSION_COUNT 0 (it drops home with the rest), so there is no
     # item 0 to download; the client's Mission then has no items.
-    assert client.mission_count == 0, (
-        f"MISSION_COUNT after MISSION_CLEAR_ALL {client.mission_count}, expected 0"
+    assert client.mission.count == 0, (
+        f"MISSION_COUNT after MISSION_CLEAR_ALL {client.mission.count}, expected 0"
     )
     assert cleared.items == [], f"items after a clear: {cleared.items}"
 
 
 def test_an_unsupported_command_is_refused_and_the_old_mission_is_kept(client: Vehicle) -> None:
     good = four_items(home_of(client))
-    client.upload_mission(good)
+    client.mission.upload(good)
     bad = Mission(good.home, [good.items[0], Waypoint(DO_DIGICAM_CONTROL), *good.items[1:]])
     with pytest.raises(MissionRefusedError) as caught:
-        client.upload_mission(bad)
+        client.mission.upload(bad)
     error = caught.value
     assert error.result == "MAV_MISSION_UNSUPPORTED", f"refusal {error.result}: {error}"
     assert error.seq == 2 and "DO_DIGICAM_CONTROL" in str(error), f"refusal names {error}"
-    kept = client.download_mission()
-    assert client.mission_count == 4, f"MISSION_COUNT after a refused upload {client.mission_count}"
+    kept = client.mission.download()
+    assert client.mission.count == 4, f"MISSION_COUNT after a refused upload {client.mission.count}"
     assert_same_items(kept.items, good.items, "download after a refused upload")
 
 
@@ -184,15 +189,15 @@ def test_an_unsupported_command_is_refused_and_the_old_mission_is_kept(client: V
 
 
 def test_auto_flies_the_mission_and_disarms_after_landing_10_m_north(client: Vehicle) -> None:
-    client.upload_mission(four_items(home_of(client)))
-    client.set_mode("GUIDED")
-    client.arm()
-    client.start_mission()
+    client.mission.upload(four_items(home_of(client)))
+    client.action.set_mode("GUIDED")
+    client.action.arm()
+    client.mission.start()
     progress = MissionProgress()
     for seq in (1, 2, 3):
-        progress = client.wait_reached(seq, FLIGHT_BOUND_S)
+        progress = client.mission.wait_reached(seq, FLIGHT_BOUND_S)
     assert progress.order == (1, 2, 3), f"MISSION_ITEM_REACHED order {progress.order}"
-    landed = client.wait_disarmed(FLIGHT_BOUND_S)
+    landed = client.telemetry.wait_disarmed(FLIGHT_BOUND_S)
     assert abs(landed.north_m - NORTH_M) <= 1.0, (
         f"landed at LOCAL_POSITION_NED x {landed.north_m:.3f} m, expected {NORTH_M:g} ± 1 m"
     )
@@ -311,7 +316,7 @@ def test_cli_mission_upload_show_download_round_trip(
     refused = gcs(*url, "mission", "upload", str(broken))
     expect(refused, 1)
     assert "broken.waypoints:2" in refused.stderr, f"names the file and line: {refused.stderr}"
-    assert client.download_mission().items, "a malformed file must not touch the vehicle"
+    assert client.mission.download().items, "a malformed file must not touch the vehicle"
 
     unarmed = gcs(*url, "mission", "start")
     expect(unarmed, 1)
@@ -320,7 +325,7 @@ def test_cli_mission_upload_show_download_round_trip(
     )
 
     expect(gcs(*url, "mission", "clear"), 0)
-    assert client.download_mission().items == [], "items left after gcs mission clear"
+    assert client.mission.download().items == [], "items left after gcs mission clear"
     emptied = gcs(*url, "mission", "show")
     expect(emptied, 0)
     assert emptied.stdout == "", f"gcs mission show of no mission printed {emptied.stdout!r}"
@@ -353,8 +358,8 @@ def test_a_qgc_wpl_file_round_trips_with_its_frames(
     url = ["--connect", vehicle.tcp_url]
     # Item 0 of a download is the vehicle's home: take it as the file's home, so that the
     # whole file can come back unchanged.
-    client.upload_mission(four_items(home_of(client)))
-    mission = frames_mission(client.download_mission().home)
+    client.mission.upload(four_items(home_of(client)))
+    mission = frames_mission(client.mission.download().home)
     sent = tmp_path / "frames.waypoints"
     write_wpl(sent, mission)
     back = tmp_path / "back.waypoints"

@@ -5,7 +5,7 @@ in both directions at seeded rates.
 Covered: a 60-item upload and download by a pymavlink ground station that resends on its own
 timer (as every ground station does) come out exact on several seeds, with the proxy's
 counters showing that items and requests were dropped, duplicated and reordered on the way;
-the client's ``upload_mission`` / ``download_mission`` round trip the same way, and ``gcs
+the client's ``mission.upload`` / ``mission.download`` round trip the same way, and ``gcs
 mission upload`` / ``download`` through the proxy give the file back; a link that dies halfway
 through an upload makes the client give up with a GcsTimeoutError naming the item, and the
 vehicle keeps its old mission (checked over a clean TCP link).
@@ -135,12 +135,12 @@ def test_the_client_round_trips_a_mission_through_a_lossy_link(
     mission = client_mission(direct.home(), ITEMS)
     with LossyProxy(vehicle.udp_port, 7, LOSS, LOSS) as proxy:
         with Vehicle.connect(proxy.url, timeout_s=CONNECT_S) as client:
-            client.mission_resend_s = RESEND_S
-            client.upload_mission(mission, timeout_s=BOUND_S)
-            uploaded_resends = client.mission_resends
-            back = client.download_mission(timeout_s=BOUND_S)
+            client.mission.resend_s = RESEND_S
+            client.mission.upload(mission, timeout_s=BOUND_S)
+            uploaded_resends = client.mission.resends
+            back = client.mission.download(timeout_s=BOUND_S)
         assert_same(back, mission, "client download through the lossy link")
-        assert uploaded_resends + client.mission_resends > 0, (
+        assert uploaded_resends + client.mission.resends > 0, (
             f"no resend in either transfer (proxy {proxy.uplink}, {proxy.downlink})"
         )
     assert_lossy(proxy.uplink, "uplink")
@@ -171,10 +171,10 @@ def test_a_link_lost_halfway_through_an_upload_names_the_item_and_keeps_the_old_
         LossyProxy(vehicle.udp_port, 3, Rates(), Rates()) as proxy,
         Vehicle.connect(proxy.url, timeout_s=CONNECT_S) as client,
     ):
-        client.mission_resend_s = RESEND_S
+        client.mission.resend_s = RESEND_S
         proxy.blackhole_after(mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT, passed)
         with pytest.raises(GcsTimeoutError) as raised:
-            client.upload_mission(client_mission(home, ITEMS), timeout_s=BOUND_S)
+            client.mission.upload(client_mission(home, ITEMS), timeout_s=BOUND_S)
     message = str(raised.value)
     assert f"item {passed - 1}" in message and "sent 6 times" in message, (
         f"giving up after item {passed - 1} went through: {message!r} should name that item "

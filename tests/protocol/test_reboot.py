@@ -159,12 +159,12 @@ def test_gcs_reboot_reboots_and_refuses_while_armed(vehicle: VehicleProcess, gcs
 def test_a_reboot_clears_a_motor_switched_off_by_command_but_keeps_parameter_faults(
     client: Vehicle,
 ) -> None:
-    client.set_param("FLT_SPD_M2", 0.25)  # a parameter fault: persists
-    client.fail_motor(3)  # MAV_CMD_INJECT_FAILURE: run-time state
-    client.wait_active_faults(lambda f: f.off_by_command == (3,), what="motor 3 off by command")
-    client.reboot()
-    faults = client.wait_active_faults(
+    client.params.set("FLT_SPD_M2", 0.25)  # a parameter fault: persists
+    client.faults.switch_off(3)  # MAV_CMD_INJECT_FAILURE: run-time state
+    client.faults.wait_active(lambda f: f.off_by_command == (3,), what="motor 3 off by command")
+    client.action.reboot()
+    faults = client.faults.wait_active(
         lambda f: f.off_by_command == () and f.time_us < 2_000_000, what="the new boot's faults"
     )
     assert faults.off_by_command == ()
-    assert client.param("FLT_SPD_M2") == pytest.approx(0.25)
+    assert client.params.get("FLT_SPD_M2") == pytest.approx(0.25)

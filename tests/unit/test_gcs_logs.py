@@ -1,4 +1,4 @@
-"""The ground side of the log protocol in process (``gcs_tools.logs``), against a scripted
+"""The ground side of the log protocol in process (``gcs_tools.client.logs``), against a scripted
 vehicle that answers each request at once: lost packets re-requested, a download resumed
 from its partial file and sidecar, a sidecar of another log ignored, a log shorter than its
 listing refused, listings with missing entries completed; and the helpers (byte ranges, log
@@ -20,9 +20,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_tools import logs
+from gcs_tools.client import logs
+from gcs_tools.client.logs import LogEntry, LogsPlugin, Ranges
 from gcs_tools.errors import GcsTimeoutError, GcsUsageError
-from gcs_tools.logs import LogEntry, Ranges
 from gcs_tools.logs_cli import line, log_end_note
 
 CHUNK = logs.DATA_CHUNK
@@ -93,7 +93,7 @@ class ScriptedVehicle:
                 items.append(message)
 
     @contextmanager
-    def messages(
+    def subscribe(
         self, types: set[str], match: Callable[[Any], bool] | None = None
     ) -> Iterator[deque[Any]]:
         entry = (types, match, deque[Any]())
@@ -127,8 +127,8 @@ def blob(size: int, seed: int = 0) -> bytes:
 def test_download_is_byte_exact_with_a_short_final_packet(tmp_path: Path) -> None:
     data = blob(10 * CHUNK + 17)
     vehicle = ScriptedVehicle([data])
-    [entry] = logs.log_entries(vehicle)
-    done = logs.download_log(vehicle, entry, tmp_path)
+    [entry] = LogsPlugin(vehicle).entries()
+    done = LogsPlugin(vehicle).download(entry, tmp_path)
     assert done.path.read_bytes() == data
     assert done.path.name == entry.filename == "log_1_2023-11-14_22-13-20.bin"
     assert done.fetched == len(data) and done.resumed == 0 and done.retries == 0
@@ -144,8 +144,8 @@ def test_a_long_log_is_asked_for_in_doubling_windows_one_round_after_the_other(
     vehicle hears of delivered data as the download goes on; none of them is a retry."""
     data = blob(3_000_000 + 17, seed=5)
     vehicle = ScriptedVehicle([data])
-    [entry] = logs.log_entries(vehicle)
-    done = logs.download_log(vehicle, entry, tmp_path)
+    [entry] = LogsPlugin(vehicle).entries()
+    done = LogsPlugin(vehicle).download(entry, tmp_path)
     assert done.path.read_bytes() == data
     window = logs.WINDOW_START_BYTES
     expected = []
@@ -163,8 +163,8 @@ def test_lost_packets_are_requested_again_until_the_file_is_whole(tmp_path: Path
     data = blob(2000 * CHUNK + 5, seed=1)  # 180 kB: three windows
     fate = random.Random(7)
     vehicle = ScriptedVehicle([data], drop=lambda offset: fate.random() < 0.2)
-    [entry] = logs.log_entries(vehicle)
-    done = logs.download_log(vehicle, entry, tmp_path)
+    [entry] = LogsPlugin(vehicle).entries()
+    done = LogsPlugin(vehicle).download(entry, tmp_path)
     assert done.path.read_bytes() == data
     requests = vehicle.requests()
     assert done.retries > 0, "20 % loss must have needed re-requests"
@@ -186,35 +186,35 @@ def test_an_interrupted_download_resumes_from_its_sidecar(tmp_path: Path) -> Non
     cut_at = 40 * CHUNK
     # The first vehicle goes silent after byte 3600: the download times out, keeping what came.
     silent = ScriptedVehicle([data], drop=lambda offset: offset >= cut_at)
-    [entry] = logs.log_entries(silent)
+    [entry] = LogsPlugin(silent).entries()
     with pytest.raises(GcsTimeoutError, match=r"received 3600 of 9000 bytes.*resumes"):
-        logs.download_log(silent, entry, tmp_path, timeout_s=0.05)
+        LogsPlugin(silent).download(entry, tmp_path, timeout_s=0.05)
     final, part, sidecar = logs.partial_paths(tmp_path, entry)
     assert not final.exists()
     assert part.read_bytes()[:cut_at] == data[:cut_at]
     assert json.loads(sidecar.read_text())["received"] == [[0, cut_at]]
 
     healthy = ScriptedVehicle([data])
-    done = logs.download_log(healthy, entry, tmp_path)
+    done = LogsPlugin(healthy).download(entry, tmp_path)
     assert done.path.read_bytes() == data
     assert done.resumed == cut_at and done.fetched == len(data) - cut_at
     assert healthy.requests() == [(cut_at, len(data) - cut_at)], "only the missing part"
     assert not part.exists() and not sidecar.exists()
 
-    again = logs.download_log(healthy, entry, tmp_path)
+    again = LogsPlugin(healthy).download(entry, tmp_path)
     assert again.skipped and len(healthy.requests()) == 1, "a complete file is not fetched again"
 
 
 def test_a_sidecar_of_another_log_is_not_trusted(tmp_path: Path) -> None:
     data = blob(30 * CHUNK, seed=3)
     vehicle = ScriptedVehicle([data])
-    [entry] = logs.log_entries(vehicle)
+    [entry] = LogsPlugin(vehicle).entries()
     _, part, sidecar = logs.partial_paths(tmp_path, entry)
     part.write_bytes(b"\xff" * len(data))
     stale = {"format": logs.SIDECAR_FORMAT, "id": 1, "size": len(data) + 1,
              "time_utc": entry.time_utc, "received": [[0, len(data)]]}  # fmt: skip
     sidecar.write_text(json.dumps(stale))
-    done = logs.download_log(vehicle, entry, tmp_path)
+    done = LogsPlugin(vehicle).download(entry, tmp_path)
     assert done.path.read_bytes() == data, "bytes of another log were kept"
     assert done.resumed == 0
 
@@ -224,13 +224,13 @@ def test_a_sidecar_claiming_more_than_the_partial_file_holds_is_not_trusted(
 ) -> None:
     data = blob(30 * CHUNK, seed=4)
     vehicle = ScriptedVehicle([data])
-    [entry] = logs.log_entries(vehicle)
+    [entry] = LogsPlugin(vehicle).entries()
     _, part, sidecar = logs.partial_paths(tmp_path, entry)
     part.write_bytes(data[:100])
     claim = {"format": logs.SIDECAR_FORMAT, "id": 1, "size": len(data),
              "time_utc": entry.time_utc, "received": [[0, 2000]]}  # fmt: skip
     sidecar.write_text(json.dumps(claim))
-    done = logs.download_log(vehicle, entry, tmp_path)
+    done = LogsPlugin(vehicle).download(entry, tmp_path)
     assert done.path.read_bytes() == data and done.resumed == 0
 
 
@@ -239,17 +239,17 @@ def test_a_log_shorter_than_its_listing_is_refused(tmp_path: Path) -> None:
     vehicle = ScriptedVehicle([data])
     listed = LogEntry(1, len(data) + 500, 0)  # the listing promised more than there is
     with pytest.raises(logs.LogDownloadError, match=r"ends at byte 900 but its LOG_ENTRY said"):
-        logs.download_log(vehicle, listed, tmp_path)
+        LogsPlugin(vehicle).download(listed, tmp_path)
     assert not (tmp_path / listed.filename).exists()
 
 
 def test_listing_none_one_many_and_lost_entries() -> None:
-    assert logs.log_entries(ScriptedVehicle([])) == []
+    assert LogsPlugin(ScriptedVehicle([])).entries() == []
     one = ScriptedVehicle([b"x" * 10])
-    assert logs.log_entries(one) == [LogEntry(1, 10, 1_700_000_000)]
+    assert LogsPlugin(one).entries() == [LogEntry(1, 10, 1_700_000_000)]
     blobs = [b"y" * (100 + i) for i in range(12)]
     lossy = ScriptedVehicle(blobs, listing_drop={3, 7})
-    entries = logs.log_entries(lossy)
+    entries = LogsPlugin(lossy).entries()
     assert [e.id for e in entries] == list(range(1, 13))
     assert [e.size for e in entries] == [100 + i for i in range(12)]
     asked = [(m.start, m.end) for m in lossy.sent]
@@ -264,8 +264,8 @@ def test_a_missing_id_is_named() -> None:
 
 def test_erase_leaves_an_empty_listing() -> None:
     vehicle = ScriptedVehicle([b"a" * 10, b"b" * 20])
-    assert len(logs.log_entries(vehicle)) == 2
-    assert logs.erase_logs(vehicle) == []
+    assert len(LogsPlugin(vehicle).entries()) == 2
+    assert LogsPlugin(vehicle).erase() == []
 
 
 def test_ranges_merge_and_report_gaps() -> None:
@@ -308,7 +308,7 @@ def test_the_sidecar_on_disk_never_claims_more_than_the_partial_file_holds(
             return [subscription.popleft()] if subscription else []
 
     vehicle = OneAtATime([data])
-    [entry] = logs.log_entries(vehicle)
+    [entry] = LogsPlugin(vehicle).entries()
     _, part, sidecar = logs.partial_paths(tmp_path, entry)
     checked = []
 
@@ -321,7 +321,7 @@ def test_the_sidecar_on_disk_never_claims_more_than_the_partial_file_holds(
             assert on_disk[start:end] == data[start:end], f"sidecar claims {start}-{end}"
         checked.append(sum(end - start for start, end in claimed))
 
-    done = logs.download_log(vehicle, entry, tmp_path, check)
+    done = LogsPlugin(vehicle).download(entry, tmp_path, check)
     assert done.path.read_bytes() == data
     assert len(checked) >= 39 and checked == sorted(checked), checked
 

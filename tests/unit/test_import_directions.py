@@ -59,6 +59,29 @@ RULE_NO_GCS = (
     "firmware_sim.testing, the users' pytest plugin, which drives a vehicle with the client"
 )
 TEST_HARNESS = "firmware_sim.testing"
+CLIENT = "gcs_tools.client"
+CLIENT_LINK = "gcs_tools.client.link"
+LINK_IMPORTS = (("socket", ()), ("select", ()), ("pymavlink", ("mavutil",)))
+"""What opens and reads a link: these modules (or these names of them)."""
+CLIENT_BUILT_ON = {
+    "gcs_tools.client.link": (),
+    "gcs_tools.client.telemetry": ("link",),
+    "gcs_tools.client.params": ("link",),
+    "gcs_tools.client.logs": ("link",),
+    "gcs_tools.client.action": ("link", "telemetry"),
+    "gcs_tools.client.mission": ("link", "telemetry"),
+    "gcs_tools.client.faults": ("link", "params"),
+}
+"""The modules of the client package each concern module may import (``vehicle`` and the
+package's ``__init__`` put them all together)."""
+RULE_CLIENT_LINK = (
+    "in gcs_tools.client only gcs_tools.client.link touches the link: it alone imports socket, "
+    "select and pymavlink.mavutil"
+)
+RULE_CLIENT_CONCERNS = (
+    "a concern module of gcs_tools.client imports of its package only the modules it is built "
+    "on (CLIENT_BUILT_ON)"
+)
 RULE_RELATIVE = "a relative import must resolve inside the project"
 RULE_SYNTAX = "every project module must parse"
 
@@ -69,6 +92,8 @@ class Import:
 
     module: str
     line: int
+    names: tuple[str, ...] = ()
+    """For ``from <third-party module> import a, b``: a and b."""
 
 
 @dataclass(frozen=True)
@@ -151,12 +176,14 @@ def collect_imports(tree: ast.AST, importer: str, is_package: bool) -> list[Impo
                     for alias in node.names
                 )
             else:
-                found.append(Import(base, node.lineno))
+                names = tuple(alias.name for alias in node.names)
+                found.append(Import(base, node.lineno, names))
     return found
 
 
-def broken_rules(importer: str, imported: str) -> list[str]:
-    """The rules that ``importer`` breaks by importing ``imported`` (both absolute names)."""
+def broken_rules(importer: str, imported: str, names: tuple[str, ...] = ()) -> list[str]:
+    """The rules that ``importer`` breaks by importing ``imported`` (both absolute names; the
+    ``names`` it takes from a third-party module)."""
     rules: list[str] = []
     unit = owning_package(importer)
     target = owning_package(imported)
@@ -183,6 +210,17 @@ def broken_rules(importer: str, imported: str) -> list[str]:
         rules.append(RULE_GCS)
     if within(importer, "firmware_sim") and target == GCS and not within(importer, TEST_HARNESS):
         rules.append(RULE_NO_GCS)
+    touches_link = any(
+        imported == module and (not taken or set(taken) & set(names))
+        for module, taken in LINK_IMPORTS
+    )
+    if within(importer, CLIENT) and importer != CLIENT_LINK and touches_link:
+        rules.append(RULE_CLIENT_LINK)
+    built_on = CLIENT_BUILT_ON.get(importer)
+    if built_on is not None and within(imported, CLIENT):
+        sibling = imported.split(".")[2] if imported.count(".") >= 2 else ""
+        if sibling not in built_on:
+            rules.append(RULE_CLIENT_CONCERNS)
     return rules
 
 
@@ -200,7 +238,7 @@ def check_source(source: str, relpath: str) -> list[Violation]:
             continue
         violations.extend(
             Violation(relpath, item.line, item.module, rule)
-            for rule in broken_rules(importer, item.module)
+            for rule in broken_rules(importer, item.module, item.names)
         )
     return violations
 
@@ -313,6 +351,25 @@ def test_project_imports_point_down() -> None:
             RULE_GCS,
         ),
         ("firmware_sim/autopilot/main.py", "import gcs_tools.cli\n", "gcs_tools.cli", RULE_NO_GCS),
+        (
+            "gcs_tools/client/mission.py",
+            "from pymavlink import mavutil\n",
+            "pymavlink",
+            RULE_CLIENT_LINK,
+        ),
+        ("gcs_tools/client/faults.py", "import socket\n", "socket", RULE_CLIENT_LINK),
+        (
+            "gcs_tools/client/params.py",
+            "from gcs_tools.client.mission import MissionPlugin\n",
+            "gcs_tools.client.mission.MissionPlugin",
+            RULE_CLIENT_CONCERNS,
+        ),
+        (
+            "gcs_tools/client/telemetry.py",
+            "from . import action\n",
+            "gcs_tools.client.action",
+            RULE_CLIENT_CONCERNS,
+        ),
         ("firmware_sim/core/mixer.py", "from ... import x\n", "...", RULE_RELATIVE),
     ],
 )
@@ -346,6 +403,14 @@ def test_checker_accepts_allowed_imports() -> None:
         "gcs_tools/cli.py": (
             "from pymavlink import mavutil\nfrom firmware_sim import core, parameters, wire\n"
             "from firmware_sim.parameters.spec import ParamSpec\n"
+        ),
+        "gcs_tools/client/link.py": "import select\nimport socket\nfrom pymavlink import mavutil\n",
+        "gcs_tools/client/action.py": (
+            "from pymavlink.dialects.v20 import ardupilotmega\n"
+            "from gcs_tools.client.link import Link\nfrom .telemetry import TelemetryPlugin\n"
+        ),
+        "gcs_tools/client/vehicle.py": (
+            "from gcs_tools.client.faults import FaultsPlugin\nfrom .mission import MissionPlugin\n"
         ),
     }
     for relpath, source in cases.items():

@@ -1,9 +1,8 @@
-"""Onboard-log download over MAVLink: listing, download to disk with resume, erase.
+"""Onboard logs, the client's ``vehicle.logs``: list, download to disk with resume, erase.
 
-What it is for: :class:`gcs_tools.client.Vehicle` (``log_entries``, ``download_log``,
-``erase_logs``, ``end_log_transfer``) and the ``gcs logs`` CLI fetch the DataFlash logs a
-vehicle keeps, with the MAVLink log protocol (devguide ``services/log.md``), as ArduPilot and
-PX4 serve it:
+What it is for: :class:`LogsPlugin` (and the ``gcs logs`` CLI through it) fetches the
+DataFlash logs a vehicle keeps, with the MAVLink log protocol (devguide ``services/log.md``),
+as ArduPilot and PX4 serve it:
 
 - **list**: LOG_REQUEST_LIST (ids 0..0xFFFF), answered by one LOG_ENTRY per log, ids 1..N with
   ``num_logs`` N (one LOG_ENTRY with id 0 and ``num_logs`` 0 when there is none). Entries still
@@ -36,8 +35,14 @@ Files are named as QGroundControl names them, ``log_<id>_<UTC time>.bin`` (``log
 for a vehicle that does not know the time), so a second log with the same id after an erase
 does not overwrite the first.
 
-Must not import: ``gcs_tools.client`` at run time (the client imports this module; the
-vehicle is typed through :class:`MessageLink`), ``firmware_sim``.
+The plugin reaches the vehicle through :class:`MessageLink`, the part of
+:class:`gcs_tools.client.link.Link` it uses, so that a unit test can serve it a scripted
+vehicle in process.
+
+Errors: LogNotFoundError, LogDownloadError, GcsTimeoutError (the partial file is kept).
+
+Must not import: ``firmware_sim``; another module of this package but ``link`` (for types
+only).
 """
 
 from __future__ import annotations
@@ -99,7 +104,7 @@ class LogDownloadError(GcsError, RuntimeError):
 
 
 class MessageLink(Protocol):
-    """What this module needs of a vehicle client (``gcs_tools.client.Vehicle`` has it)."""
+    """What this module needs of a link (:class:`gcs_tools.client.link.Link` has it)."""
 
     url: str
     timeout_s: float
@@ -108,7 +113,7 @@ class MessageLink(Protocol):
 
     def send(self, message: Message) -> None: ...
 
-    def messages(
+    def subscribe(
         self, types: set[str], match: Callable[[Message], bool] | None = None
     ) -> contextlib.AbstractContextManager[Any]: ...
 
@@ -181,7 +186,7 @@ ProgressCallback = Callable[[Progress], None]
 
 @dataclass(frozen=True)
 class Download:
-    """What :func:`download_log` did."""
+    """What :meth:`LogsPlugin.download` did."""
 
     entry: LogEntry
     path: Path
@@ -250,59 +255,7 @@ class Ranges:
         return gaps
 
 
-# --- listing ----------------------------------------------------------------------------------
-
-
-def log_entries(link: MessageLink, timeout_s: float | None = None) -> list[LogEntry]:
-    """Every log the vehicle lists, by id. Raises GcsTimeoutError naming the ids still
-    missing if the listing does not complete in ``timeout_s``."""
-    timeout = link.timeout_s if timeout_s is None else timeout_s
-    deadline = time.monotonic() + timeout
-    entries: dict[int, LogEntry] = {}
-    count: int | None = None
-    requests = 0
-
-    def request(start: int, end: int) -> None:
-        nonlocal requests
-        link.send(
-            mavlink2.MAVLink_log_request_list_message(
-                link.target_system, link.target_component, start, end
-            )
-        )
-        requests += 1
-
-    with link.messages({"LOG_ENTRY"}) as subscription:
-        request(*LIST_ALL)
-        quiet_at = time.monotonic() + LIST_QUIET_S
-        while count is None or len(entries) < count:
-            batch = link.take(subscription, min(deadline, quiet_at))
-            now = time.monotonic()
-            for message in batch:
-                count = int(message.num_logs)
-                identifier = int(message.id)
-                if count > 0 and identifier > 0:
-                    entries[identifier] = LogEntry(
-                        identifier, int(message.size), int(message.time_utc)
-                    )
-            if batch:
-                quiet_at = now + LIST_QUIET_S
-                continue
-            if now >= deadline:
-                detail = "no LOG_ENTRY arrived"
-                if count is not None:
-                    missing = [i for i in range(1, count + 1) if i not in entries]
-                    detail = f"{len(entries)} of {count} entries; missing ids {missing[:20]}"
-                raise GcsTimeoutError(
-                    f"the log list of {link.url}", timeout, f"{detail}; sent {requests} requests"
-                )
-            if count is None:
-                request(*LIST_ALL)
-            else:
-                for identifier in range(1, count + 1):
-                    if identifier not in entries:
-                        request(identifier, identifier)
-            quiet_at = now + LIST_QUIET_S
-    return [entries[i] for i in sorted(entries)]
+# --- entries and files ------------------------------------------------------------------------
 
 
 def find_entry(entries: list[LogEntry], identifier: int, url: str) -> LogEntry:
@@ -312,9 +265,6 @@ def find_entry(entries: list[LogEntry], identifier: int, url: str) -> LogEntry:
             return entry
     there = f"ids 1-{entries[-1].id}" if entries else "no logs"
     raise LogNotFoundError(f"{url} has no log {identifier} (it lists {there})")
-
-
-# --- download ---------------------------------------------------------------------------------
 
 
 def _read_sidecar(sidecar: Path, part: Path, entry: LogEntry) -> Ranges | None:
@@ -363,72 +313,6 @@ def partial_paths(directory: Path, entry: LogEntry) -> tuple[Path, Path, Path]:
     )
 
 
-def download_log(
-    link: MessageLink,
-    entry: LogEntry,
-    directory: Path,
-    progress: ProgressCallback | None = None,
-    timeout_s: float | None = None,
-) -> Download:
-    """Download ``entry`` into ``directory`` (see the module docstring); return what was done.
-
-    ``timeout_s`` (default the link's) bounds the silence, not the whole download: it raises
-    GcsTimeoutError once no data has come for that long, keeping the partial file and its
-    sidecar for a later resume. A file of the entry's name and size already in ``directory``
-    is taken as done (``progress`` is not called). ``progress`` is called after each batch of
-    data that arrives (a batch is what queued since the last; keep it cheap) and once at the
-    end. Raises LogDownloadError if the vehicle ends the log
-    before its listed size.
-    """
-    timeout = link.timeout_s if timeout_s is None else timeout_s
-    directory.mkdir(parents=True, exist_ok=True)
-    final, part, sidecar = partial_paths(directory, entry)
-    started = time.monotonic()
-    if final.exists() and final.stat().st_size == entry.size:
-        return Download(entry, final, 0, entry.size, 0.0, 0, 0)
-    ranges = _read_sidecar(sidecar, part, entry)
-    if ranges is None:
-        ranges = Ranges()
-        part.write_bytes(b"")
-        sidecar.unlink(missing_ok=True)
-    state = Progress(entry, ranges.total, ranges.total, started)
-    stream = part.open("r+b")
-    try:
-        _fetch(link, entry, stream, ranges, state, progress, timeout, sidecar)
-        stream.truncate(entry.size)
-        stream.flush()
-        os.fsync(stream.fileno())
-    except BaseException:
-        # Interrupted, timed out, refused: keep what arrived for a resume.
-        with contextlib.suppress(OSError):
-            stream.flush()
-            os.fsync(stream.fileno())
-            _write_sidecar(sidecar, entry, ranges)
-        raise
-    finally:
-        stream.close()
-    on_disk = part.stat().st_size
-    if on_disk != entry.size or ranges.total != entry.size:
-        raise LogDownloadError(
-            f"log {entry.id} from {link.url}: {on_disk} bytes on disk, {ranges.total} received, "
-            f"but LOG_ENTRY said {entry.size}"
-        )
-    os.replace(part, final)
-    sidecar.unlink(missing_ok=True)
-    state.done = True
-    if progress is not None:
-        progress(state)
-    return Download(
-        entry,
-        final,
-        entry.size - state.resumed,
-        state.resumed,
-        time.monotonic() - started,
-        state.requests,
-        state.retries,
-    )
-
-
 def _fetch(
     link: MessageLink,
     entry: LogEntry,
@@ -439,7 +323,7 @@ def _fetch(
     timeout: float,
     sidecar: Path,
 ) -> None:
-    """Request and store every missing byte of ``entry``; see :func:`download_log`."""
+    """Request and store every missing byte of ``entry``; see :meth:`LogsPlugin.download`."""
     size = entry.size
 
     window = WINDOW_START_BYTES
@@ -468,7 +352,7 @@ def _fetch(
             last = end
         return last
 
-    with link.messages({"LOG_DATA"}, lambda m: int(m.id) == entry.id) as subscription:
+    with link.subscribe({"LOG_DATA"}, lambda m: int(m.id) == entry.id) as subscription:
         if ranges.total >= size:
             return
         round_end = request(ranges.missing(size))
@@ -546,18 +430,6 @@ def _fetch(
             quiet_at = now + GAP_QUIET_S
 
 
-def erase_logs(link: MessageLink, timeout_s: float | None = None) -> list[LogEntry]:
-    """Erase every log (LOG_ERASE); return what the vehicle lists afterwards (a vehicle may
-    keep the log it is writing)."""
-    link.send(mavlink2.MAVLink_log_erase_message(link.target_system, link.target_component))
-    return log_entries(link, timeout_s)
-
-
-def end_log_transfer(link: MessageLink) -> None:
-    """LOG_REQUEST_END: the transfer is over (a vehicle may resume logging it paused)."""
-    link.send(mavlink2.MAVLink_log_request_end_message(link.target_system, link.target_component))
-
-
 def parse_log_ids(texts: list[str]) -> list[int]:
     """Log ids from the command line (``3``, ``2-5``); GcsUsageError naming a bad one."""
     ids: list[int] = []
@@ -572,3 +444,151 @@ def parse_log_ids(texts: list[str]) -> list[int]:
             raise GcsUsageError(f"log id {text!r} is not in 1-65535 (or a range N-M, N <= M)")
         ids.extend(range(first, last + 1))
     return list(dict.fromkeys(ids))
+
+
+# --- the plugin -------------------------------------------------------------------------------
+
+
+class LogsPlugin:
+    """The vehicle's onboard logs (``vehicle.logs``)."""
+
+    def __init__(self, link: MessageLink) -> None:
+        self._link = link
+
+    def entries(self, timeout_s: float | None = None) -> list[LogEntry]:
+        """Every onboard log the vehicle lists, by id (LOG_REQUEST_LIST / LOG_ENTRY);
+        GcsTimeoutError naming the ids still missing if the listing is not whole in
+        ``timeout_s`` seconds."""
+        link = self._link
+        timeout = link.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout
+        entries: dict[int, LogEntry] = {}
+        count: int | None = None
+        requests = 0
+
+        def request(start: int, end: int) -> None:
+            nonlocal requests
+            link.send(
+                mavlink2.MAVLink_log_request_list_message(
+                    link.target_system, link.target_component, start, end
+                )
+            )
+            requests += 1
+
+        with link.subscribe({"LOG_ENTRY"}) as subscription:
+            request(*LIST_ALL)
+            quiet_at = time.monotonic() + LIST_QUIET_S
+            while count is None or len(entries) < count:
+                batch = link.take(subscription, min(deadline, quiet_at))
+                now = time.monotonic()
+                for message in batch:
+                    count = int(message.num_logs)
+                    identifier = int(message.id)
+                    if count > 0 and identifier > 0:
+                        entries[identifier] = LogEntry(
+                            identifier, int(message.size), int(message.time_utc)
+                        )
+                if batch:
+                    quiet_at = now + LIST_QUIET_S
+                    continue
+                if now >= deadline:
+                    detail = "no LOG_ENTRY arrived"
+                    if count is not None:
+                        missing = [i for i in range(1, count + 1) if i not in entries]
+                        detail = f"{len(entries)} of {count} entries; missing ids {missing[:20]}"
+                    raise GcsTimeoutError(
+                        f"the log list of {link.url}",
+                        timeout,
+                        f"{detail}; sent {requests} requests",
+                    )
+                if count is None:
+                    request(*LIST_ALL)
+                else:
+                    for identifier in range(1, count + 1):
+                        if identifier not in entries:
+                            request(identifier, identifier)
+                quiet_at = now + LIST_QUIET_S
+        return [entries[i] for i in sorted(entries)]
+
+    def download(
+        self,
+        entry: LogEntry,
+        directory: Path | str,
+        progress: ProgressCallback | None = None,
+        timeout_s: float | None = None,
+    ) -> Download:
+        """Download ``entry`` into ``directory`` (LOG_REQUEST_DATA / LOG_DATA, see the module
+        docstring) and return what was done; GcsTimeoutError after ``timeout_s`` s of silence,
+        LogDownloadError for a log shorter than its listing.
+
+        ``timeout_s`` (default the link's) bounds the silence, not the whole download: it raises
+        GcsTimeoutError once no data has come for that long, keeping the partial file and its
+        sidecar for a later resume. A file of the entry's name and size already in ``directory``
+        is taken as done (``progress`` is not called). ``progress`` is called after each batch of
+        data that arrives (a batch is what queued since the last; keep it cheap) and once at the
+        end. Raises LogDownloadError if the vehicle ends the log
+        before its listed size.
+        """
+        link = self._link
+        timeout = link.timeout_s if timeout_s is None else timeout_s
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        final, part, sidecar = partial_paths(directory, entry)
+        started = time.monotonic()
+        if final.exists() and final.stat().st_size == entry.size:
+            return Download(entry, final, 0, entry.size, 0.0, 0, 0)
+        ranges = _read_sidecar(sidecar, part, entry)
+        if ranges is None:
+            ranges = Ranges()
+            part.write_bytes(b"")
+            sidecar.unlink(missing_ok=True)
+        state = Progress(entry, ranges.total, ranges.total, started)
+        stream = part.open("r+b")
+        try:
+            _fetch(link, entry, stream, ranges, state, progress, timeout, sidecar)
+            stream.truncate(entry.size)
+            stream.flush()
+            os.fsync(stream.fileno())
+        except BaseException:
+            # Interrupted, timed out, refused: keep what arrived for a resume.
+            with contextlib.suppress(OSError):
+                stream.flush()
+                os.fsync(stream.fileno())
+                _write_sidecar(sidecar, entry, ranges)
+            raise
+        finally:
+            stream.close()
+        on_disk = part.stat().st_size
+        if on_disk != entry.size or ranges.total != entry.size:
+            raise LogDownloadError(
+                f"log {entry.id} from {link.url}: {on_disk} bytes on disk, {ranges.total} "
+                f"received, but LOG_ENTRY said {entry.size}"
+            )
+        os.replace(part, final)
+        sidecar.unlink(missing_ok=True)
+        state.done = True
+        if progress is not None:
+            progress(state)
+        return Download(
+            entry,
+            final,
+            entry.size - state.resumed,
+            state.resumed,
+            time.monotonic() - started,
+            state.requests,
+            state.retries,
+        )
+
+    def erase(self, timeout_s: float | None = None) -> list[LogEntry]:
+        """Erase every onboard log (LOG_ERASE) and return what the vehicle lists afterwards (a
+        vehicle may keep the log it is writing); GcsTimeoutError."""
+        link = self._link
+        link.send(mavlink2.MAVLink_log_erase_message(link.target_system, link.target_component))
+        return self.entries(timeout_s)
+
+    def end_transfer(self) -> None:
+        """LOG_REQUEST_END: the transfer is over (a vehicle may resume logging it paused)."""
+        link = self._link
+        link.send(
+            mavlink2.MAVLink_log_request_end_message(link.target_system, link.target_component)
+        )

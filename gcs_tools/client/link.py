@@ -1,0 +1,616 @@
+"""The connection core of the client: the one place that touches the MAVLink link.
+
+What it is for: :class:`Link` opens the link to one vehicle, runs the threads that read it
+and beat the ground station's HEARTBEAT, and gives the concern modules (``params``,
+``action``, ``mission``, ``faults``, ``logs``, ``telemetry``) what they need to speak their
+protocols: send a message, subscribe to answers, re-send a request until it is answered,
+send a COMMAND_LONG and judge its COMMAND_ACK, wait on state, and the vehicle's STATUSTEXT
+(the reasons of its refusals).
+
+How it works:
+
+- ``mavutil`` opens the link (``tcp:H:P``, ``udpout:H:P``, ``udpin:H:P``, ``udp:H:P``); the
+  link frames and parses with its own MAVLink 2 ``ardupilotmega`` codec, so it neither
+  depends on nor changes ``mavutil``'s process-wide dialect (:mod:`gcs_tools.framing` splits
+  the frames and decodes LOG_DATA itself, the one message that comes by the ten thousand).
+- One reader thread receives everything. The first HEARTBEAT of a vehicle (not of another
+  ground station) fixes the target system and component; messages from any other system are
+  dropped. Each message goes, with :attr:`Link.lock` held, to the observers of its type (a
+  concern keeps its state so: the telemetry snapshot, mission progress, active faults), to
+  the chunked-STATUSTEXT reassembly, and to every subscription that asked for it (a waiter
+  subscribes *before* it sends its request, so no answer can slip past). Nothing else reads
+  the socket, so no call can swallow another's message.
+- ``tlog``: every packet of the session, both ways, recorded as a MAVProxy-format ``.tlog``
+  (:mod:`gcs_tools.tlog`); off unless asked.
+- A second thread sends the ground station's HEARTBEAT at 1 Hz of wall clock for as long as
+  the link is open (the vehicle's ground-station-loss failsafe depends on it).
+- Every wait has a deadline and raises a :mod:`gcs_tools.errors` exception that says what was
+  asked and what came back; a lost link fails every waiter with GcsConnectionError.
+
+Must not import: ``firmware_sim`` (a vehicle is reached over MAVLink only); no ``zenoh``; no
+concern module of this package (they import this one).
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeAlias
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from gcs_tools.errors import (
+    CommandRefusedError,
+    GcsConnectionError,
+    GcsError,
+    GcsTimeoutError,
+    GcsUsageError,
+)
+from gcs_tools.framing import FrameReader
+from gcs_tools.tlog import TlogWriter, open_tlog
+from gcs_tools.vocabulary import check_url
+
+Message: TypeAlias = Any
+"""A pymavlink message object (pymavlink ships no type information)."""
+CommandParams: TypeAlias = tuple[float, float, float, float, float, float, float]
+"""param1-param7 of a COMMAND_LONG."""
+
+HEARTBEAT_PERIOD_S = 1.0
+"""The ground station's own HEARTBEAT period, wall clock."""
+RESEND_S = 1.5
+"""A request unanswered this long is sent again (a lost datagram), inside its timeout."""
+REASON_WAIT_S = 0.5
+"""After a refusal, how long to wait for the STATUSTEXT that says why."""
+READ_POLL_S = 0.1
+"""The reader thread wakes at least this often (to notice close() and stale text chunks)."""
+TEXT_CHUNK_STALE_S = 0.3
+"""A chunked STATUSTEXT whose next chunk has not come for this long is emitted as it is."""
+STATUSTEXT_CHUNK = 50
+"""Characters in one STATUSTEXT ``text``: a shorter chunk is the last of its text."""
+TEXT_HISTORY = 256
+UDP_RECEIVE_BUFFER = 4 << 20
+"""Bytes of socket receive buffer asked for on a UDP link (see ``Link._open_connection``)."""
+WARNING = mavlink2.MAV_SEVERITY_WARNING
+
+
+def enum_name(enum: str, value: int, strip: bool = True) -> str:
+    """The name of ``value`` in MAVLink enum ``enum``, without the ``enum_`` prefix if
+    ``strip`` (``MAV_RESULT``, 4 -> ``FAILED``); ``ENUM(value)`` for a value it lacks."""
+    entry = mavlink2.enums.get(enum, {}).get(value)
+    if entry is None:
+        return f"{enum}({value})"
+    name = str(entry.name)
+    return name[len(enum) + 1 :] if strip and name.startswith(enum + "_") else name
+
+
+def message_text(raw: str | bytes) -> str:
+    """A fixed-size MAVLink char array (``param_id``, ``name``) as text, up to its first NUL."""
+    text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\0", 1)[0]
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """One STATUSTEXT, its chunks joined: MAV_SEVERITY number and text."""
+
+    severity: int
+    text: str
+    number: int = 0
+    """1 for the first text the client received, then counting up."""
+
+    @property
+    def severity_name(self) -> str:
+        """MAV_SEVERITY name without its prefix (``WARNING``)."""
+        return enum_name("MAV_SEVERITY", self.severity)
+
+
+class Subscription:
+    """Messages of some types (and matching a test) that arrived since it was made; made by
+    :meth:`Link.subscribe`, read with :meth:`Link.next_message` or :meth:`Link.take`."""
+
+    def __init__(self, types: frozenset[str], match: Callable[[Message], bool] | None) -> None:
+        self.types = types
+        self.match = match
+        self.items: deque[Message] = deque()
+
+
+class _StatusTexts:
+    """Reassembles chunked STATUSTEXT and keeps the recent texts, numbered."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        """Texts completed so far; a mark for :meth:`since`."""
+        self._done: deque[StatusText] = deque(maxlen=TEXT_HISTORY)
+        self._partial: dict[int, tuple[float, int, dict[int, str]]] = {}
+
+    def add(self, message: Message, now: float) -> None:
+        text = str(message.text)
+        identifier = int(getattr(message, "id", 0))
+        last = len(text.encode("utf-8", "replace")) < STATUSTEXT_CHUNK
+        if identifier == 0:
+            self._emit(int(message.severity), text)
+            return
+        _, severity, chunks = self._partial.get(identifier, (now, int(message.severity), {}))
+        chunks[int(getattr(message, "chunk_seq", 0))] = text
+        if last:
+            self._partial.pop(identifier, None)
+            self._emit(severity, "".join(chunks[i] for i in sorted(chunks)))
+        else:
+            self._partial[identifier] = (now, severity, chunks)
+
+    def flush_stale(self, now: float) -> bool:
+        """Emit chunked texts whose next chunk is overdue; True if any was emitted."""
+        stale = [i for i, (t, _, _) in self._partial.items() if now - t > TEXT_CHUNK_STALE_S]
+        for identifier in stale:
+            _, severity, chunks = self._partial.pop(identifier)
+            self._emit(severity, "".join(chunks[i] for i in sorted(chunks)))
+        return bool(stale)
+
+    def _emit(self, severity: int, text: str) -> None:
+        self.count += 1
+        self._done.append(StatusText(severity, text, self.count))
+
+    def since(self, mark: int) -> list[StatusText]:
+        """Texts completed after :attr:`count` was ``mark``."""
+        return [text for text in self._done if text.number > mark]
+
+
+class Link:
+    """The MAVLink link to one vehicle, seen from a ground station; made by :meth:`open`.
+
+    Thread-safe: calls from several threads are fine (each waits for its own answers). Every
+    wait takes ``timeout_s`` (None: :attr:`timeout_s`) and raises GcsTimeoutError naming what
+    it waited for.
+    """
+
+    def __init__(
+        self,
+        connection: Any,
+        url: str,
+        source_system: int,
+        source_component: int,
+        timeout_s: float,
+        tlog: TlogWriter | None = None,
+    ) -> None:
+        """Use :meth:`open`; this takes an opened ``mavutil`` connection (no thread runs
+        until :meth:`start`)."""
+        self.url = url
+        """The link's URL (``tcp:127.0.0.1:5760``)."""
+        self.tlog = tlog
+        """Where the session's packets are recorded (None: not recorded)."""
+        self.timeout_s = timeout_s
+        """Default seconds of every wait that is given no ``timeout_s``."""
+        self.source_system = source_system
+        self.source_component = source_component
+        self.target_system = 0
+        """The vehicle's MAVLink system id, from its first HEARTBEAT."""
+        self.target_component = 0
+        self.heartbeats_sent = 0
+        """Ground-station HEARTBEATs sent so far."""
+        self.lock = threading.Condition()
+        """Held by the reader while it dispatches a message; notified after. Hold it to
+        read-modify-write state that an observer (:meth:`observe`) also writes."""
+        self._connection = connection
+        self._tcp = isinstance(connection, mavutil.mavtcp)
+        self._socket: socket.socket = connection.port
+        self._codec = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self._codec.robust_parsing = True
+        self._frames = FrameReader(self._codec)
+        self._send_lock = threading.Lock()
+        self._subscriptions: list[Subscription] = []
+        self._observers: dict[str, list[Callable[[Message], None]]] = {}
+        self._texts = _StatusTexts()
+        self._failure: str | None = None
+        self._closing = threading.Event()
+        self._closed = False
+        self._started = time.monotonic()
+        self._reader = threading.Thread(target=self._read_loop, name="gcs-reader", daemon=True)
+        self._beater = threading.Thread(
+            target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True
+        )
+
+    # -- opening and closing ----------------------------------------------------------------
+
+    @classmethod
+    def open(
+        cls,
+        url: str,
+        timeout_s: float,
+        source_system: int,
+        source_component: int,
+        tlog: str | Path | None,
+        deadline: float,
+    ) -> Link:
+        """Open ``url`` (a refused TCP port is retried until the monotonic ``deadline``) and
+        the ``tlog`` (see :func:`gcs_tools.tlog.open_tlog`); no thread runs yet. Raises
+        GcsUsageError for a malformed url or an unwritable tlog, GcsTimeoutError for a TCP
+        port that refuses until the deadline, GcsConnectionError for a UDP link that cannot
+        be opened."""
+        check_url(url)
+        if not timeout_s > 0:
+            raise GcsUsageError(f"timeout {timeout_s!r} s must be positive")
+        recorder = open_tlog(tlog)
+        try:
+            connection = cls._open_connection(
+                url, timeout_s, deadline, source_system, source_component
+            )
+        except BaseException:
+            if recorder is not None:
+                recorder.close()
+            raise
+        return cls(connection, url, source_system, source_component, timeout_s, recorder)
+
+    @staticmethod
+    def _open_connection(
+        url: str, timeout_s: float, deadline: float, source_system: int, source_component: int
+    ) -> Any:
+        retry = threading.Event()  # never set: its wait() is an interruptible bounded pause
+        while True:
+            try:
+                # retries=0: one attempt per call (mavutil would print and sleep between its
+                # own); this loop retries a refused TCP port until the deadline instead.
+                connection = mavutil.mavlink_connection(
+                    url,
+                    source_system=source_system,
+                    source_component=source_component,
+                    retries=0,
+                    autoreconnect=False,
+                )
+                if not url.startswith("tcp:"):
+                    # A log download streams thousands of datagrams a second: a receive
+                    # buffer of the default 208 KB overflows whenever the reader thread is
+                    # descheduled for a few ms. The kernel caps this at net.core.rmem_max.
+                    with suppress(OSError):
+                        connection.port.setsockopt(
+                            socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER
+                        )
+                return connection
+            except OSError as error:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not url.startswith("tcp:"):
+                    if url.startswith("tcp:"):
+                        raise GcsTimeoutError(
+                            f"a vehicle HEARTBEAT on {url}", timeout_s, f"connect: {error}"
+                        ) from None
+                    raise GcsConnectionError(f"cannot open {url}: {error}") from None
+                retry.wait(min(0.2, remaining))
+
+    def start(self, deadline: float) -> None:
+        """Start the reader and heartbeat threads; wait until the monotonic ``deadline`` for
+        a vehicle's HEARTBEAT (GcsTimeoutError naming the url and the timeout)."""
+        self._reader.start()
+        self._beater.start()
+        self.wait_until(
+            lambda: self.target_system != 0,
+            f"a vehicle HEARTBEAT on {self.url}",
+            deadline=deadline,
+            timeout_s=self.timeout_s,
+        )
+
+    def close(self) -> None:
+        """Stop the heartbeat and the reader, close the link and the tlog. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._closing.set()
+        current = threading.current_thread()
+        for thread in (self._beater, self._reader):
+            if thread is not current and thread.is_alive():
+                thread.join(timeout=2.0)
+        with suppress(OSError):
+            self._connection.close()
+        with self.lock:
+            if self._failure is None:
+                self._failure = "closed by the client"
+            self.lock.notify_all()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    # -- sending and receiving --------------------------------------------------------------
+
+    def send(self, message: Message) -> None:
+        """Send a pymavlink message of the ``ardupilotmega`` dialect (MAVLink 2 framing, the
+        client's system and component ids), recorded in the tlog; GcsConnectionError once the
+        link is lost."""
+        with self._send_lock:
+            self._check_link()
+            frame = bytes(message.pack(self._codec))
+            self._codec.seq = (self._codec.seq + 1) % 256
+            if self.tlog is not None:
+                self.tlog.record(frame)
+            try:
+                if self._tcp:
+                    self._socket.sendall(frame)
+                else:
+                    self._connection.write(frame)
+            except OSError as error:
+                self._lose(f"send failed: {error}")
+                raise GcsConnectionError(f"link to {self.url} lost: {error}") from None
+
+    @contextmanager
+    def subscribe(
+        self, types: set[str], match: Callable[[Message], bool] | None = None
+    ) -> Iterator[Subscription]:
+        """Within this block, collect every message from the vehicle of ``types`` (names such
+        as ``LOG_DATA``) for which ``match`` holds. Subscribe before sending the request, so
+        no answer slips past."""
+        subscription = Subscription(frozenset(types), match)
+        with self.lock:
+            self._subscriptions.append(subscription)
+        try:
+            yield subscription
+        finally:
+            with self.lock:
+                self._subscriptions.remove(subscription)
+
+    def next_message(self, subscription: Subscription, deadline: float) -> Message | None:
+        """The oldest message ``subscription`` collected, waiting until the monotonic
+        ``deadline`` for one; None then. GcsConnectionError once the link is lost."""
+        with self.lock:
+            while not subscription.items:
+                self._check_link()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self.lock.wait(remaining)
+            return subscription.items.popleft()
+
+    def take(self, subscription: Subscription, deadline: float) -> list[Message]:
+        """Every message ``subscription`` collected, oldest first, waiting until the
+        monotonic ``deadline`` for at least one; [] then. GcsConnectionError once the link is
+        lost."""
+        with self.lock:
+            while not subscription.items:
+                self._check_link()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return []
+                self.lock.wait(remaining)
+            items = list(subscription.items)
+            subscription.items.clear()
+            return items
+
+    def request(
+        self,
+        subscription: Subscription,
+        request: Message,
+        deadline: float,
+        timeout_s: float,
+        what: str,
+    ) -> Message:
+        """Send ``request`` (again every RESEND_S) until ``subscription`` gets an answer and
+        return it; GcsTimeoutError naming ``what`` at the monotonic ``deadline``."""
+        sends = 0
+        while True:
+            self.send(request)
+            sends += 1
+            answer = self.next_message(subscription, min(deadline, time.monotonic() + RESEND_S))
+            if answer is not None:
+                return answer
+            if time.monotonic() >= deadline:
+                raise GcsTimeoutError(f"{what} from {self.url}", timeout_s, f"sent {sends} times")
+
+    def command(
+        self, command: int, params: CommandParams, what: str, timeout_s: float | None = None
+    ) -> None:
+        """Send COMMAND_LONG ``command`` and wait for its COMMAND_ACK.
+
+        Raises CommandRefusedError (``what`` says what was asked) for any result but
+        MAV_RESULT_ACCEPTED, with the STATUSTEXT the vehicle sent about it; resends with an
+        incremented ``confirmation`` if no ACK comes (a lost datagram); MAV_RESULT_IN_PROGRESS
+        waits without resending. GcsTimeoutError once ``timeout_s`` has passed.
+        """
+        timeout = self.timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        mark = self.text_mark()
+        name = enum_name("MAV_CMD", command, strip=False)
+
+        def ours(message: Message) -> bool:
+            target = int(getattr(message, "target_system", 0))
+            return int(message.command) == command and target in (0, self.source_system)
+
+        with self.subscribe({"COMMAND_ACK"}, ours) as subscription:
+            attempt = 0
+            while True:
+                self.send(
+                    mavlink2.MAVLink_command_long_message(
+                        self.target_system, self.target_component, command, attempt % 256,
+                        *params,
+                    )
+                )  # fmt: skip
+                resend_at = min(deadline, time.monotonic() + RESEND_S)
+                ack = self.next_message(subscription, resend_at)
+                while ack is not None and int(ack.result) == mavlink2.MAV_RESULT_IN_PROGRESS:
+                    resend_at = deadline  # the vehicle is working on it: do not resend
+                    ack = self.next_message(subscription, resend_at)
+                if ack is not None:
+                    break
+                if time.monotonic() >= deadline:
+                    raise GcsTimeoutError(
+                        f"the COMMAND_ACK of {name} ({what})", timeout, f"sent {attempt + 1} times"
+                    )
+                attempt += 1
+        result = int(ack.result)
+        if result != mavlink2.MAV_RESULT_ACCEPTED:
+            raise CommandRefusedError(
+                what, name, enum_name("MAV_RESULT", result, strip=False), self.reason(mark)
+            )
+
+    # -- state and waits --------------------------------------------------------------------
+
+    def observe(self, types: set[str], update: Callable[[Message], None]) -> None:
+        """Call ``update(message)`` for every message of ``types`` from the vehicle, in the
+        reader thread with :attr:`lock` held (keep it short; waiters are notified after).
+        Register before :meth:`start` to see the first messages."""
+        for kind in types:
+            self._observers.setdefault(kind, []).append(update)
+
+    def wait_until(
+        self,
+        condition: Callable[[], bool],
+        what: str,
+        timeout_s: float | None = None,
+        detail: Callable[[], str] | None = None,
+        deadline: float | None = None,
+    ) -> None:
+        """Wait until ``condition()`` holds (it is evaluated with :attr:`lock` held, after
+        each message); GcsTimeoutError naming ``what`` and ``detail()`` after ``timeout_s``
+        (or at the monotonic ``deadline``), GcsConnectionError once the link is lost."""
+        timeout = self.timeout(timeout_s)
+        end = time.monotonic() + timeout if deadline is None else deadline
+        with self.lock:
+            while not condition():
+                self._check_link()
+                remaining = end - time.monotonic()
+                if remaining <= 0:
+                    raise GcsTimeoutError(what, timeout, detail() if detail is not None else "")
+                self.lock.wait(remaining)
+
+    def timeout(self, timeout_s: float | None) -> float:
+        """``timeout_s`` in seconds, or the link's default :attr:`timeout_s` for None."""
+        return self.timeout_s if timeout_s is None else timeout_s
+
+    def boot_ms(self) -> int:
+        """Milliseconds since the link was made, as a uint32 ``time_boot_ms`` of ours."""
+        return int((time.monotonic() - self._started) * 1000) & 0xFFFFFFFF
+
+    # -- STATUSTEXT -------------------------------------------------------------------------
+
+    def statustexts(self, after: int = 0) -> list[StatusText]:
+        """The vehicle's recent STATUSTEXT messages numbered above ``after``, oldest first
+        (the last few hundred are kept)."""
+        with self.lock:
+            return self._texts.since(after)
+
+    def text_mark(self) -> int:
+        """The number of the newest STATUSTEXT: what arrives later is numbered above it."""
+        with self.lock:
+            return self._texts.count
+
+    def reason(self, mark: int) -> str:
+        """The warning (or worse) STATUSTEXT sent since ``mark``, joined by ``; ``, waiting
+        REASON_WAIT_S for one to arrive; "" if none did."""
+        deadline = time.monotonic() + REASON_WAIT_S
+
+        def warnings() -> list[StatusText]:
+            return [t for t in self._texts.since(mark) if t.severity <= WARNING]
+
+        with self.lock:
+            while not warnings() and self._failure is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self.lock.wait(remaining)
+            return "; ".join(t.text for t in warnings())
+
+    def refuse_on_warning(self, mark: int, what: str, request: str) -> None:
+        """Raise CommandRefusedError (``what`` was asked with ``request``) if a warning (or
+        worse) STATUSTEXT arrived since ``mark``: how a vehicle refuses a message that has no
+        acknowledgement of its own."""
+        with self.lock:
+            warnings = [t for t in self._texts.since(mark) if t.severity <= WARNING]
+        if warnings:
+            raise CommandRefusedError(
+                what, request, "STATUSTEXT " + warnings[0].severity_name,
+                "; ".join(t.text for t in warnings),
+            )  # fmt: skip
+
+    # -- internals --------------------------------------------------------------------------
+
+    def _check_link(self) -> None:
+        if self._failure is not None:
+            raise GcsConnectionError(f"link to {self.url} lost: {self._failure}")
+
+    def _lose(self, reason: str) -> None:
+        with self.lock:
+            if self._failure is None:
+                self._failure = reason
+            self.lock.notify_all()
+
+    def _heartbeat_loop(self) -> None:
+        beat = mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+        )
+        next_at = time.monotonic()
+        while not self._closing.is_set():
+            try:
+                self.send(beat)
+                self.heartbeats_sent += 1
+            except GcsError:
+                return  # the link is gone; waiters have been told
+            next_at += HEARTBEAT_PERIOD_S
+            now = time.monotonic()
+            if next_at < now:  # after a stall, beat now and keep the period from here
+                next_at = now
+            if self._closing.wait(next_at - now):
+                return
+
+    def _read_loop(self) -> None:
+        while not self._closing.is_set():
+            try:
+                readable, _, _ = select.select([self._socket], [], [], READ_POLL_S)
+                data = self._receive() if readable else b""
+            except ConnectionResetError as error:
+                self._lose(f"the vehicle closed the connection ({error})")
+                return
+            except (OSError, ValueError) as error:
+                if not self._closing.is_set():
+                    self._lose(f"receive failed: {error}")
+                return
+            if data is None:
+                self._lose("the vehicle closed the connection")
+                return
+            messages: list[Message] = self._frames.feed(data) if data else []
+            if self.tlog is not None:
+                for message in messages:
+                    if message.get_type() != "BAD_DATA":
+                        self.tlog.record(bytes(message.get_msgbuf()))
+            now = time.monotonic()
+            with self.lock:
+                changed = self._texts.flush_stale(now)
+                for message in messages:
+                    changed = self._dispatch(message, now) or changed
+                if changed:
+                    self.lock.notify_all()
+
+    def _receive(self) -> bytes | None:
+        """What the socket holds (b"" if nothing); None at the end of a TCP stream."""
+        if self._tcp:
+            try:
+                data = self._socket.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return b""
+            return data if data else None
+        received = self._connection.recv()  # UDP: mavutil learns the peer's address
+        return bytes(received) if received else b""
+
+    def _dispatch(self, message: Message, now: float) -> bool:
+        """With the lock held: one received message into observers, texts and waiters."""
+        kind = message.get_type()
+        if kind in ("BAD_DATA", "UNKNOWN"):
+            return False
+        if self.target_system == 0:
+            if kind != "HEARTBEAT" or int(message.type) == mavlink2.MAV_TYPE_GCS:
+                return False
+            self.target_system = message.get_srcSystem()
+            self.target_component = message.get_srcComponent()
+        if message.get_srcSystem() != self.target_system:
+            return False  # another vehicle or ground station on a shared link
+        for update in self._observers.get(kind, ()):
+            update(message)
+        if kind == "STATUSTEXT":
+            self._texts.add(message, now)
+        for subscription in self._subscriptions:
+            if kind in subscription.types and (
+                subscription.match is None or subscription.match(message)
+            ):
+                subscription.items.append(message)
+        return True
