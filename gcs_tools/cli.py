@@ -1,30 +1,37 @@
 """Entry point of the ``gcs`` command: a ground station on the command line, over MAVLink.
 
-    gcs [--connect URL] [--timeout S] params list [--filter GLOB]
-    gcs params get NAME | params set NAME VALUE | params load FILE [--dry-run]
-    gcs params save FILE | params diff FILE
-    gcs arm [--force] | disarm [--force] | mode NAME | takeoff ALT | land | rtl
-    gcs goto LAT LON ALT | goto-local N E D | watch [--count N]
-    gcs mission upload FILE | download FILE | clear | show | start
+The subcommands follow the client library's concerns (``gcs_tools.client``)::
+
+    gcs [--connect URL] [--timeout S] [--tlog PATH|DIR|none] COMMAND ...
+    gcs params list [PATTERN] [--json] | get NAME... [--json] | set NAME VALUE
+    gcs params load FILE [--dry-run] | save FILE | diff FILE [--json]
+    gcs action arm [--force] | disarm [--force] | mode NAME | takeoff ALT
+    gcs action goto LAT LON ALT | goto-local N E D | land | rtl | reboot [--force]
+    gcs mission upload FILE | download FILE | clear | show [--json] | start
     gcs mission helix FILE [--centre X Y] [--radius R] [--rate W] [--climb V] [--duration T]
-        [--start-height H] [--home LAT LON ALT] [--max-chord-error M]
+        [--start-height H] [--home LAT LON ALT] [--max-chord-error M] [--land]
     gcs fault inject --motor N --type speed|thrust|supply --loss F [--at S]   (FLT_* parameters)
     gcs fault off --motor N | fault ok --motor N          (MAV_CMD_INJECT_FAILURE, run-time)
-    gcs fault clear | fault show
+    gcs fault clear | fault show [--json]
+    gcs logs list [--json] | logs pull [ID ...|--latest|--all] [--out DIR] | logs erase
+    gcs telemetry watch [--count N] [--interval S] [--json] | telemetry show [--json]
     gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
     gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
         (ESA gain tuning; see gcs_tools.tune_cli)
-    gcs logs list | logs pull [ID ...|--latest|--all] [--out DIR] | logs erase
-    gcs plot LOG [--out DIR] [--figure NAME]      (gcs_tools.logs_cli)
+    gcs plot LOG [--out DIR] [--figure NAME] [--json]      (gcs_tools.logs_cli)
 
 Mission files are QGC WPL 110 (``.txt``, ``.waypoints``, any other extension) or
 QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the paper's helix
-(eqs 31-33) as a mission file and needs no vehicle.
+(eqs 31-33) as a mission file and needs no vehicle; ``envelope``, ``tune`` (without
+``--from-vehicle`` or ``--apply``) and ``plot`` need none either.
 
 Each run connects (``--connect``, default ``tcp:127.0.0.1:5760``), does one thing through
-:class:`gcs_tools.client.Vehicle` and exits. Results go to stdout, errors to stderr. Exit
-status: 0 success; 1 the vehicle refused or the command failed (the message says what was
-refused and why); 2 a usage error; 3 a timeout (the message says what was waited for).
+:class:`gcs_tools.client.Vehicle` and exits. Results go to stdout, errors to stderr. A listing
+given ``--json`` prints one JSON document on stdout (a list or an object; for ``telemetry
+watch`` one JSON object per line) and its human lines on stderr. The exit statuses are one
+table, :data:`EXIT_STATUSES`, printed by ``gcs --help``: 0 success; 1 the vehicle refused or
+the operation failed (the message says what was refused and why); 2 a usage error (the message
+names the bad value and the allowed ones); 3 a timeout (the message says what was waited for).
 
 While it runs, the client sends the ground-station HEARTBEAT; once it exits, the vehicle may
 count the ground station as lost (FS_GCS_ENABLE, FS_GCS_TIMEOUT) if it is flying and no other
@@ -54,11 +61,11 @@ import importlib
 import math
 import sys
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import TextIO, cast
 
 from firmware_sim.core.errors import FcsimError
 from gcs_tools import envelope_cli, logs_cli, tune_cli
+from gcs_tools.cli_common import Commands, add_group, add_json_flag, input_file, output_file
 from gcs_tools.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -74,6 +81,18 @@ from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S, FAULT_KINDS, MODES, MOTOR_CO
 
 DEFAULT_URL = "tcp:127.0.0.1:5760"
 VEHICLE_HANDLER = "gcs_tools.vehicle_cli:run"
+EXIT_STATUSES = (
+    (EXIT_OK, "success"),
+    (EXIT_FAILED, "refused or failed: the vehicle said no, or the operation failed"),
+    (EXIT_USAGE, "usage error: a bad argument (the message names it and the allowed values)"),
+    (EXIT_TIMEOUT, "timeout: no vehicle, or no answer within --timeout"),
+)
+"""The exit statuses of every ``gcs`` command, as ``gcs --help`` prints them."""
+
+
+def exit_status_table() -> str:
+    """The ``gcs --help`` epilog: one line per exit status."""
+    return "exit status:\n" + "\n".join(f"  {code}  {text}" for code, text in EXIT_STATUSES)
 
 
 def _url(text: str) -> str:
@@ -131,7 +150,9 @@ def _motor(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"motor {text!r} is not a whole number") from None
+        raise argparse.ArgumentTypeError(
+            f"motor {text!r} is not a whole number: 0 (all) or 1-{MOTOR_COUNT}"
+        ) from None
     if not 0 <= value <= MOTOR_COUNT:
         raise argparse.ArgumentTypeError(f"motor {text} is not 0 (all) or 1-{MOTOR_COUNT}")
     return value
@@ -149,9 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gcs",
         description=(
             "Ground-station tools for the fcsim flight-controller emulator (or any "
-            "ArduCopter-like vehicle), over MAVLink. Exit status: 0 success, 1 refused or "
-            "failed, 2 usage error, 3 timeout."
+            "ArduCopter-like vehicle), over MAVLink."
         ),
+        epilog=exit_status_table(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
         "--connect",
@@ -175,66 +197,86 @@ def build_parser() -> argparse.ArgumentParser:
         f"for a timestamped file, or none (default {DEFAULT_TLOG_DIR}/)",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
-    # Every command that talks to a vehicle; the others set their own handler below.
+    # Every command that talks to a vehicle; the others set their own handler.
     parser.set_defaults(handler=VEHICLE_HANDLER)
+    _add_params(commands)
+    _add_action(commands)
+    _add_mission(commands)
+    _add_fault(commands)
+    _add_telemetry(commands)
+    logs_cli.add_parser(commands)
+    envelope_cli.add_parser(commands)
+    tune_cli.add_parser(commands)
+    return parser
 
-    params = commands.add_parser("params", help="list, get, set, load, save, diff parameters")
-    actions = params.add_subparsers(dest="action", metavar="ACTION")
-    listing = actions.add_parser("list", help="every parameter, NAME VALUE per line")
-    listing.add_argument("--filter", metavar="GLOB", help="only names matching GLOB (SMC_*)")
-    get = actions.add_parser("get", help="one parameter's value")
-    get.add_argument("name", metavar="NAME")
-    put = actions.add_parser("set", help="set a parameter; prints the value the vehicle echoed")
+
+def _add_params(commands: Commands) -> None:
+    verbs = add_group(commands, "params", "list, get, set, load, save, diff parameters")
+    listing = verbs.add_parser("list", help="every parameter, NAME VALUE per line")
+    listing.add_argument(
+        "pattern", nargs="?", metavar="PATTERN", help="only names matching this glob (SMC_*)"
+    )
+    add_json_flag(listing)
+    get = verbs.add_parser("get", help="the value of each NAME, one per line")
+    get.add_argument("names", nargs="+", metavar="NAME")
+    add_json_flag(get)
+    put = verbs.add_parser("set", help="set a parameter; prints the value the vehicle echoed")
     put.add_argument("name", metavar="NAME")
-    put.add_argument("value", type=float, metavar="VALUE")
-    load = actions.add_parser("load", help="set the values of a .parm file that differ")
-    load.add_argument("file", metavar="FILE")
+    put.add_argument("value", type=_finite, metavar="VALUE")
+    load = verbs.add_parser("load", help="set the values of a .parm file that differ")
+    load.add_argument("file", type=input_file, metavar="FILE")
     load.add_argument("--dry-run", action="store_true", help="print the diff, set nothing")
-    save = actions.add_parser("save", help="write every parameter to a .parm file")
-    save.add_argument("file", metavar="FILE")
-    diff = actions.add_parser("diff", help="the values of a .parm file that differ (read-only)")
-    diff.add_argument("file", metavar="FILE")
+    save = verbs.add_parser("save", help="write every parameter to a .parm file")
+    save.add_argument("file", type=output_file, metavar="FILE")
+    diff = verbs.add_parser("diff", help="the values of a .parm file that differ (read-only)")
+    diff.add_argument("file", type=input_file, metavar="FILE")
+    add_json_flag(diff)
 
-    arm = commands.add_parser("arm", help="arm the motors")
+
+def _add_action(commands: Commands) -> None:
+    verbs = add_group(commands, "action", "arm, disarm, mode, takeoff, goto, land, rtl, reboot")
+    arm = verbs.add_parser("arm", help="arm the motors")
     arm.add_argument("--force", action="store_true", help="skip the pre-arm checks (2989)")
-    disarm = commands.add_parser("disarm", help="disarm the motors")
+    disarm = verbs.add_parser("disarm", help="disarm the motors")
     disarm.add_argument("--force", action="store_true", help="even in flight (21196)")
-    reboot = commands.add_parser(
+    mode = verbs.add_parser("mode", help="switch flight mode: " + ", ".join(MODES))
+    mode.add_argument("name", type=_mode, metavar="NAME")
+    takeoff = verbs.add_parser("takeoff", help="GUIDED, armed: climb to ALT m above home")
+    takeoff.add_argument("altitude", type=_finite, metavar="ALT")
+    goto = verbs.add_parser("goto", help="GUIDED, flying: fly to LAT LON at ALT m above home")
+    goto.add_argument("lat", type=_finite, metavar="LAT")
+    goto.add_argument("lon", type=_finite, metavar="LON")
+    goto.add_argument("alt", type=_finite, metavar="ALT")
+    local = verbs.add_parser("goto-local", help="GUIDED, flying: fly to N E D m from home")
+    local.add_argument("north", type=_finite, metavar="N")
+    local.add_argument("east", type=_finite, metavar="E")
+    local.add_argument("down", type=_finite, metavar="D")
+    verbs.add_parser("land", help="land where the vehicle is")
+    verbs.add_parser("rtl", help="return to launch and land")
+    reboot = verbs.add_parser(
         "reboot", help="reboot the autopilot in place (disarmed; the processes keep running)"
     )
     reboot.add_argument("--force", action="store_true", help="even armed (20190226)")
-    mode = commands.add_parser("mode", help="switch flight mode: " + ", ".join(MODES))
-    mode.add_argument("name", type=_mode, metavar="NAME")
-    takeoff = commands.add_parser("takeoff", help="GUIDED, armed: climb to ALT m above home")
-    takeoff.add_argument("altitude", type=float, metavar="ALT")
-    goto = commands.add_parser("goto", help="GUIDED, flying: fly to LAT LON at ALT m above home")
-    goto.add_argument("lat", type=float, metavar="LAT")
-    goto.add_argument("lon", type=float, metavar="LON")
-    goto.add_argument("alt", type=float, metavar="ALT")
-    local = commands.add_parser("goto-local", help="GUIDED, flying: fly to N E D m from home")
-    local.add_argument("north", type=float, metavar="N")
-    local.add_argument("east", type=float, metavar="E")
-    local.add_argument("down", type=float, metavar="D")
-    commands.add_parser("land", help="land where the vehicle is")
-    commands.add_parser("rtl", help="return to launch and land")
-    watch = commands.add_parser("watch", help="print a line of telemetry per second")
-    watch.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N")
-    watch.add_argument(
-        "--interval", type=_positive, default=1.0, metavar="S", help="seconds between lines"
+
+
+def _add_mission(commands: Commands) -> None:
+    verbs = add_group(commands, "mission", "upload, download, clear, show, start, helix")
+    upload = verbs.add_parser("upload", help="replace the vehicle's mission with FILE")
+    upload.add_argument(
+        "file", type=input_file, metavar="FILE", help=".txt/.waypoints (QGC WPL), .plan"
     )
-    mission = commands.add_parser("mission", help="upload, download, clear, show, start, helix")
-    steps = mission.add_subparsers(dest="action", metavar="ACTION")
-    upload = steps.add_parser("upload", help="replace the vehicle's mission with FILE")
-    upload.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints (QGC WPL), .plan")
-    download = steps.add_parser("download", help="write the vehicle's mission to FILE")
-    download.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints, .plan")
-    steps.add_parser("clear", help="delete the vehicle's mission")
-    steps.add_parser("show", help="one line per item: seq, command, frame, params, lat, lon, alt")
-    steps.add_parser("start", help="fly the mission (MAV_CMD_MISSION_START, mode AUTO)")
-    helix = steps.add_parser("helix", help="write the paper's helix as a mission file (offline)")
+    download = verbs.add_parser("download", help="write the vehicle's mission to FILE")
+    download.add_argument("file", type=output_file, metavar="FILE", help=".txt/.waypoints, .plan")
+    verbs.add_parser("clear", help="delete the vehicle's mission")
+    show = verbs.add_parser(
+        "show", help="one line per item: seq, command, frame, params, lat, lon, alt"
+    )
+    add_json_flag(show)
+    verbs.add_parser("start", help="fly the mission (MAV_CMD_MISSION_START, mode AUTO)")
+    helix = verbs.add_parser("helix", help="write the paper's helix as a mission file (offline)")
     helix.set_defaults(handler="gcs_tools.cli:mission_helix")
     defaults = Helix()
-    helix.add_argument("file", type=Path, metavar="FILE", help=".txt/.waypoints, .plan")
+    helix.add_argument("file", type=output_file, metavar="FILE", help=".txt/.waypoints, .plan")
     helix.add_argument(
         "--centre",
         type=_finite,
@@ -297,9 +339,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     helix.add_argument("--land", action="store_true", help="end with NAV_LAND where it ends")
 
-    fault = commands.add_parser(
+
+def _add_fault(commands: Commands) -> None:
+    verbs = add_group(
+        commands,
         "fault",
-        help="inject, clear, show motor faults",
+        "inject, clear, show motor faults",
         description="Motor faults come two ways. 'inject' sets the vehicle's FLT_* "
         "parameters (any loss, any start): they persist like every parameter, so a restarted "
         "vehicle boots with the fault. 'off' sends MAV_CMD_INJECT_FAILURE (a motor off now, "
@@ -308,8 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
         "'show' lists the parameters, what the plant applies and which motors are off by "
         "command.",
     )
-    deeds = fault.add_subparsers(dest="action", metavar="ACTION")
-    inject = deeds.add_parser(
+    inject = verbs.add_parser(
         "inject", help="inject a motor fault by FLT_* parameters (persists across restarts)"
     )
     inject.add_argument(
@@ -336,25 +380,35 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="start this long after arming (FLT_START_M<N>, FLT_START for supply; default: now)",
     )
-    off = deeds.add_parser(
+    off = verbs.add_parser(
         "off",
         help="switch a motor off by MAV_CMD_INJECT_FAILURE (run-time: a restart clears it)",
     )
     off.add_argument("--motor", type=_motor, required=True, metavar="N", help="1-4, 0 all")
-    back = deeds.add_parser("ok", help="undo 'off' (MAV_CMD_INJECT_FAILURE OK)")
+    back = verbs.add_parser("ok", help="undo 'off' (MAV_CMD_INJECT_FAILURE OK)")
     back.add_argument("--motor", type=_motor, required=True, metavar="N", help="1-4, 0 all")
-    deeds.add_parser(
+    verbs.add_parser(
         "clear", help="heal every motor: FLT_* magnitudes 0, and every motor off by command on"
     )
-    deeds.add_parser(
+    show = verbs.add_parser(
         "show",
         help="the FLT_* parameters, the faults the plant applies, the motors off by command",
     )
-    envelope_cli.add_parser(commands)
-    tune_cli.add_parser(commands)
-    logs_cli.add_parser(commands)
-    parser.set_defaults(params_parser=params, mission_parser=mission, fault_parser=fault)
-    return parser
+    add_json_flag(show)
+
+
+def _add_telemetry(commands: Commands) -> None:
+    verbs = add_group(commands, "telemetry", "watch or show the vehicle's telemetry")
+    watch = verbs.add_parser("watch", help="a line of telemetry per interval, and STATUSTEXT")
+    watch.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N")
+    watch.add_argument(
+        "--interval", type=_positive, default=1.0, metavar="S", help="seconds between lines"
+    )
+    add_json_flag(
+        watch, "one JSON object per line: the snapshot and the STATUSTEXT since the last line"
+    )
+    show = verbs.add_parser("show", help="one telemetry snapshot")
+    add_json_flag(show)
 
 
 def mission_helix(args: argparse.Namespace, argv: list[str]) -> int:
@@ -397,7 +451,7 @@ def resolve_handler(name: str) -> Handler:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``gcs`` CLI; return the process exit status (0, 1 failed, 2 usage, 3 timeout)."""
+    """Run the ``gcs`` CLI; return the process exit status (:data:`EXIT_STATUSES`)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -406,8 +460,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    if args.command in ("params", "mission", "fault", "logs") and args.action is None:
-        getattr(args, f"{args.command}_parser").print_help(sys.stderr)
+    if hasattr(args, "group_parser") and args.verb is None:
+        args.group_parser.print_help(sys.stderr)
         return EXIT_USAGE
     arguments = list(argv) if argv is not None else sys.argv[1:]
     try:

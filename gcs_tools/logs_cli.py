@@ -1,9 +1,9 @@
 """The ``gcs logs`` and ``gcs plot`` commands: onboard logs over MAVLink, and their figures.
 
-    gcs logs list
+    gcs logs list [--json]
     gcs logs pull [ID|N-M ...] [--latest] [--all] [--out DIR]
     gcs logs erase
-    gcs plot LOG [--out DIR] [--figure NAME ...]
+    gcs plot LOG [--out DIR] [--figure NAME ...] [--json]
 
 ``logs pull`` downloads into ``--out`` (default: the current directory, as MAVProxy's
 ``log download`` does) as ``log_<id>_<UTC time>.bin``, with a progress bar on stderr (bytes,
@@ -14,9 +14,10 @@ with a second line, ``log N: torn tail: the last K bytes ...``, as ``plot`` repo
 stderr (:func:`log_end_note`): readers leave those bytes out. A file already
 complete is not fetched again. ``logs erase`` erases every log and says what the vehicle still
 lists. ``plot`` needs no vehicle: it draws a DataFlash ``.BIN``, a lockstep run file
-(``.npz``) or a ``.tlog`` (``gcs_tools.plot``).
+(``.npz``) or a ``.tlog`` (``gcs_tools.plot``) and lists the PNGs it wrote. ``logs list
+--json`` and ``plot --json`` print their listing as one JSON list.
 
-Registered in ``gcs_tools.cli`` through :func:`add_parser`: ``logs`` is dispatched to
+Registered in ``gcs_tools.cli`` through :func:`add_parser`: the ``logs`` group is dispatched to
 ``gcs_tools.vehicle_cli.run`` (which connects and calls :func:`run`), ``plot`` to :func:`plot`.
 Exit statuses are the CLI's (0, 1 refused/failed, e.g. a log id the vehicle does not list, 2
 usage, 3 timeout). Only prints on the streams it is given.
@@ -36,13 +37,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
+from gcs_tools.cli_common import Commands, add_group, add_json_flag, input_file, print_json
 from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:
     from gcs_tools.client import Vehicle
-    from gcs_tools.client.logs import Download, Progress
+    from gcs_tools.client.logs import Download, LogEntry, Progress
 
-COMMANDS = ("logs", "plot")
 FIGURE_NAMES = ("path", "states", "controls", "phase", "surface")
 """``gcs_tools.plot.FIGURES``, named here so that ``--help`` does not import matplotlib (a unit
 test pins the copy)."""
@@ -52,12 +53,12 @@ REDRAW_S = 0.1
 MB = 1e6
 
 
-def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_parser(commands: Commands) -> None:
     """Register ``logs`` and ``plot`` under the ``gcs`` subcommands."""
-    group = commands.add_parser("logs", help="list, pull, erase the vehicle's onboard logs")
-    actions = group.add_subparsers(dest="action", metavar="ACTION")
-    actions.add_parser("list", help="one line per log: id, size in bytes, start time (UTC)")
-    pull = actions.add_parser("pull", help="download logs (default: the latest)")
+    verbs = add_group(commands, "logs", "list, pull, erase the vehicle's onboard logs")
+    listing = verbs.add_parser("list", help="one line per log: id, size in bytes, start time (UTC)")
+    add_json_flag(listing)
+    pull = verbs.add_parser("pull", help="download logs (default: the latest)")
     pull.add_argument("ids", nargs="*", metavar="ID", help="log ids or ranges N-M")
     choice = pull.add_mutually_exclusive_group()
     choice.add_argument("--latest", action="store_true", help="the newest log (the default)")
@@ -69,13 +70,12 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="DIR",
         help="directory to write log_<id>_<time>.bin into (default: the current directory)",
     )
-    actions.add_parser("erase", help="erase every onboard log (LOG_ERASE)")
-    group.set_defaults(logs_parser=group, handler="gcs_tools.vehicle_cli:run")
+    verbs.add_parser("erase", help="erase every onboard log (LOG_ERASE)")
 
     plot = commands.add_parser(
         "plot", help="PNG figures of a flight: .BIN log, .npz run file or .tlog (no vehicle)"
     )
-    plot.add_argument("log", type=Path, metavar="LOG", help=".bin, .npz or .tlog")
+    plot.add_argument("log", type=input_file, metavar="LOG", help=".bin, .npz or .tlog")
     plot.add_argument(
         "--out",
         type=Path,
@@ -91,30 +91,34 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help=f"only this figure (repeatable): {', '.join(FIGURE_NAMES)}; default every "
         "figure the log has data for",
     )
+    add_json_flag(plot, "print the paths of the PNGs written as one JSON list")
     plot.set_defaults(handler="gcs_tools.logs_cli:plot")
 
 
 def check(args: argparse.Namespace) -> None:
-    """Usage errors found before connecting (GcsUsageError)."""
-    if args.command == "logs" and args.action == "pull":
+    """Usage errors of ``logs VERB`` found before connecting (GcsUsageError)."""
+    if args.verb == "pull":
         from gcs_tools.client import logs
 
         ids = logs.parse_log_ids(args.ids)
         if ids and (args.latest or args.all):
             raise GcsUsageError("give log ids, or --latest, or --all, not both")
-    if args.command == "plot" and not args.log.is_file():
-        raise GcsUsageError(f"log {str(args.log)!r} is not a file")
 
 
 def run(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) -> None:
-    """Do ``logs ACTION`` with ``vehicle``; results on ``out``, the progress bar on ``err``."""
-    if args.action == "list":
+    """Do ``logs VERB`` with ``vehicle``; results on ``out``, the progress bar on ``err``."""
+    if args.verb == "list":
         entries = vehicle.logs.entries()
+        total = sum(entry.size for entry in entries)
+        summary = f"{len(entries)} log(s), {total} bytes"
+        if args.json:
+            print_json([entry_json(entry) for entry in entries], out)
+            print(summary, file=err)
+            return
         for entry in entries:
             print(f"{entry.id:>5} {entry.size:>12} {entry.when()}", file=out)
-        total = sum(entry.size for entry in entries)
-        print(f"{len(entries)} log(s), {total} bytes", file=out)
-    elif args.action == "erase":
+        print(summary, file=out)
+    elif args.verb == "erase":
         left = vehicle.logs.erase()
         print(
             "logs erased" + (f"; the vehicle still lists {len(left)} log(s)" if left else ""),
@@ -158,6 +162,18 @@ def _pull(args: argparse.Namespace, vehicle: Vehicle, out: TextIO, err: TextIO) 
     finally:
         bar.finish()
         vehicle.logs.end_transfer()
+
+
+def entry_json(entry: LogEntry) -> dict[str, object]:
+    """One log of the listing, for JSON: id, size (bytes), time_utc (s since the epoch, 0
+    unknown), time (UTC, for a person) and the file name a pull writes."""
+    return {
+        "id": entry.id,
+        "size": entry.size,
+        "time_utc": entry.time_utc,
+        "time": entry.when(),
+        "filename": entry.filename,
+    }
 
 
 def describe(done: Download) -> str:
@@ -260,7 +276,6 @@ def _clock(seconds: float) -> str:
 
 def plot(args: argparse.Namespace, argv: list[str]) -> int:
     """The ``gcs plot`` handler (no vehicle): the figures' paths on stdout; exit status 0."""
-    check(args)
     _plot(args, sys.stdout, sys.stderr)
     return EXIT_OK
 
@@ -273,5 +288,8 @@ def _plot(args: argparse.Namespace, out: TextIO, err: TextIO) -> None:
     if note is not None:
         print(f"gcs: {args.log}: {note}", file=err)
     written = plot_log(args.log, directory, args.figure)
+    if args.json:
+        print_json([str(path) for path in written], out)
+        return
     for path in written:
         print(path, file=out)

@@ -41,6 +41,16 @@ POSITION_ONLY = (
 """type_mask of a position target: x, y, z used; velocity, acceleration and yaw ignored."""
 
 
+def check_position(lat_deg: float, lon_deg: float, relative_alt_m: float) -> None:
+    """GcsUsageError naming a latitude outside [-90, 90], a longitude outside [-180, 180] or
+    an altitude that is not a finite number."""
+    for label, value, limit in (("latitude", lat_deg, 90.0), ("longitude", lon_deg, 180.0)):
+        if not math.isfinite(value) or abs(value) > limit:
+            raise GcsUsageError(f"{label} {value!r} is not a number in [-{limit:g}, {limit:g}]")
+    if not math.isfinite(relative_alt_m):
+        raise GcsUsageError(f"altitude {relative_alt_m!r} m is not a finite number")
+
+
 class ActionPlugin:
     """What a pilot commands (``vehicle.action``)."""
 
@@ -108,11 +118,7 @@ class ActionPlugin:
         with MAV_CMD_GET_MESSAGE_INTERVAL as a barrier: a warning STATUSTEXT that arrives
         before the barrier's ACK is the vehicle refusing the target.
         """
-        for label, value, limit in (("latitude", lat_deg, 90.0), ("longitude", lon_deg, 180.0)):
-            if not math.isfinite(value) or abs(value) > limit:
-                raise GcsUsageError(f"{label} {value!r} is not a number in [-{limit:g}, {limit:g}]")
-        if not math.isfinite(relative_alt_m):
-            raise GcsUsageError(f"altitude {relative_alt_m!r} m is not a finite number")
+        check_position(lat_deg, lon_deg, relative_alt_m)
         link = self._link
         target = mavlink2.MAVLink_set_position_target_global_int_message(
             link.boot_ms(), link.target_system, link.target_component,

@@ -484,11 +484,11 @@ class Link:
 
     # -- STATUSTEXT -------------------------------------------------------------------------
 
-    def statustexts(self, after: int = 0) -> list[StatusText]:
-        """The vehicle's recent STATUSTEXT messages numbered above ``after``, oldest first
-        (the last few hundred are kept)."""
+    def texts_since(self, mark: int) -> list[StatusText]:
+        """The STATUSTEXT kept (the last few hundred) numbered above ``mark``, oldest first:
+        the store behind ``vehicle.telemetry.statustexts``, which is what a script reads."""
         with self.lock:
-            return self._texts.since(after)
+            return self._texts.since(mark)
 
     def text_mark(self) -> int:
         """The number of the newest STATUSTEXT: what arrives later is numbered above it."""
@@ -499,24 +499,20 @@ class Link:
         """The warning (or worse) STATUSTEXT sent since ``mark``, joined by ``; ``, waiting
         REASON_WAIT_S for one to arrive; "" if none did."""
         deadline = time.monotonic() + REASON_WAIT_S
-
-        def warnings() -> list[StatusText]:
-            return [t for t in self._texts.since(mark) if t.severity <= WARNING]
-
         with self.lock:
-            while not warnings() and self._failure is None:
+            while not self._warnings(mark) and self._failure is None:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 self.lock.wait(remaining)
-            return "; ".join(t.text for t in warnings())
+            return "; ".join(t.text for t in self._warnings(mark))
 
     def refuse_on_warning(self, mark: int, what: str, request: str) -> None:
         """Raise CommandRefusedError (``what`` was asked with ``request``) if a warning (or
         worse) STATUSTEXT arrived since ``mark``: how a vehicle refuses a message that has no
         acknowledgement of its own."""
         with self.lock:
-            warnings = [t for t in self._texts.since(mark) if t.severity <= WARNING]
+            warnings = self._warnings(mark)
         if warnings:
             raise CommandRefusedError(
                 what, request, "STATUSTEXT " + warnings[0].severity_name,
@@ -524,6 +520,10 @@ class Link:
             )  # fmt: skip
 
     # -- internals --------------------------------------------------------------------------
+
+    def _warnings(self, mark: int) -> list[StatusText]:
+        """With the lock held: the warning (or worse) STATUSTEXT numbered above ``mark``."""
+        return [t for t in self._texts.since(mark) if t.severity <= WARNING]
 
     def _check_link(self) -> None:
         if self._failure is not None:

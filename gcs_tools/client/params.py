@@ -129,7 +129,9 @@ def format_value(value: float) -> str:
     return repr(plain_value(value))
 
 
-def _param_name(name: str) -> str:
+def check_name(name: str) -> str:
+    """``name`` as a MAVLink param_id (upper case); GcsUsageError if it is empty or longer than
+    16 characters."""
     text = name.strip().upper()
     if not text or len(text) > PARAM_ID_LENGTH:
         raise GcsUsageError(
@@ -244,7 +246,7 @@ class ParamsPlugin:
         ParameterNotFoundError if the vehicle answers PARAM_ERROR (no such name),
         GcsUsageError for a name longer than 16 characters, GcsTimeoutError."""
         link = self._link
-        key = _param_name(name)
+        key = check_name(name)
         timeout = link.timeout(timeout_s)
         deadline = time.monotonic() + timeout
         mark = link.text_mark()
@@ -277,7 +279,7 @@ class ParamsPlugin:
         gets a moment for a PARAM_ERROR that may follow.
         """
         link = self._link
-        key = _param_name(name)
+        key = check_name(name)
         wanted = float(value)
         float32(wanted)  # fits a PARAM_SET at all
         timeout = link.timeout(timeout_s)

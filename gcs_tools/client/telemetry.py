@@ -105,7 +105,7 @@ class TelemetryPlugin:
     def statustexts(self, after: int = 0) -> list[StatusText]:
         """The vehicle's recent STATUSTEXT numbered above ``after``, oldest first (the last
         few hundred are kept)."""
-        return self._link.statustexts(after)
+        return self._link.texts_since(after)
 
     def wait_for(
         self, predicate: Callable[[Telemetry], bool], what: str, timeout_s: float | None = None

@@ -9,6 +9,7 @@ orange, fault onsets in red), so an empty axes frame would fail.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -85,6 +86,9 @@ def test_one_figure_by_name_and_bad_input_named(run_file: Path, tmp_path: Path) 
     one = gcs("plot", str(run_file), "--out", str(tmp_path), "--figure", "phase")
     expect(one, 0)
     assert one.stdout.split() == [str(tmp_path / "helix-phase.png")]
+    as_json = gcs("plot", str(run_file), "--out", str(tmp_path), "--figure", "phase", "--json")
+    expect(as_json, 0)
+    assert json.loads(as_json.stdout) == [str(tmp_path / "helix-phase.png")], as_json.stdout
     unknown = gcs("plot", str(run_file), "--out", str(tmp_path), "--figure", "bode")
     expect(unknown, 2)
     assert "bode" in unknown.stderr and "path" in unknown.stderr, unknown.stderr

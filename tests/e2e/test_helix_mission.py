@@ -2,9 +2,9 @@
 eqs (31)-(33) written by ``gcs mission helix``, uploaded by ``gcs mission upload``, the
 cascaded SMC with Table 2 gains loaded from ``params/table2-cascaded.parm``, the paper's
 faults injected by ``gcs fault inject`` (motor 2 loses 54 % of its speed 20 s after arming,
-motor 1 55 % at 40 s), ``gcs mode AUTO`` and ``gcs arm``: the mission starts on the arming
-tick, flies 100 s of helix and lands. The flown trajectory comes from the firmware's run file
-(``--out``), written when the firmware is stopped after touchdown.
+motor 1 55 % at 40 s), ``gcs action mode AUTO`` and ``gcs action arm``: the mission starts on
+the arming tick, flies 100 s of helix and lands. The flown trajectory comes from the firmware's
+run file (``--out``), written when the firmware is stopped after touchdown.
 
 Tracking is measured as the distance from each recorded position to the nearest point of the
 analytic helix (the mission's reference moves along chords at the commanded speed, so it is
@@ -170,8 +170,8 @@ def cli_flight(workdir: Path, mission_file: Path) -> Iterator[Flight]:
                            "--loss", loss, "--at", at)  # fmt: skip
             expect(injected, 0)
             assert f"FLT_START_M{motor} = {at}" in injected.stdout, injected.stdout
-        expect(gcs(*url, "mode", "AUTO"), 0)
-        expect(gcs(*url, "arm"), 0)
+        expect(gcs(*url, "action", "mode", "AUTO"), 0)
+        expect(gcs(*url, "action", "arm"), 0)
         last = len(read_mission(mission_file).all_items()) - 1
         watcher.mission.wait_reached(last, FLIGHT_BOUND_S)  # NAV_LAND is reached on touchdown
         watcher.telemetry.wait_disarmed(60.0)

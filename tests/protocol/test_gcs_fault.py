@@ -18,6 +18,7 @@ Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -158,6 +159,15 @@ def test_cli_inject_show_clear_and_fault_enable_0_refuses(
     assert "thrust loss m1-m4 0 0 0 0" in rows["active:"], (
         f"disarmed, a fault 30 s after arming is not active yet:\n{shown.stdout}"
     )
+    as_json = gcs(*url, "fault", "show", "--json")
+    expect(as_json, 0)
+    state = json.loads(as_json.stdout)
+    assert list(state["parameters"]) == list(FAULT_PARAMETERS), state
+    assert all(state["parameters"][f"FLT_THR_M{m}"] == 0.2 for m in range(1, 5)), state
+    assert state["parameters"]["FLT_START_M3"] == 30 and state["parameters"]["FLT_SPD_M1"] == 0
+    active = state["active"]
+    assert active["thrust_loss"] == [0, 0, 0, 0] and active["off_by_command"] == [], active
+    assert active["supply_drop"] == 0 and active["time_s"] > 0, active
     expect(gcs(*url, "fault", "clear"), 0)
     assert all(client.params.get(f"FLT_THR_M{m}") == 0.0 for m in range(1, 5)), "after fault clear"
 

@@ -10,6 +10,7 @@ its progress callback, and every ``gcs`` run has a bound that only a broken buil
 
 from __future__ import annotations
 
+import json
 import random
 import re
 import subprocess
@@ -65,6 +66,14 @@ def test_list_and_pull_are_byte_exact(
     assert [(row[0], row[1]) for row in rows[:2]] == [("1", "1000000"), ("2", "12345")], rows
     assert [row[0] for row in rows] == ["1", "2", "3"], "ids 1..N: the boot log is third"
     assert listed.stdout.splitlines()[-1].startswith("3 log(s), ")
+    as_json = gcs(*url, "logs", "list", "--json")
+    expect(as_json, 0)
+    entries = json.loads(as_json.stdout)
+    assert [(e["id"], e["size"]) for e in entries[:2]] == [(1, 1_000_000), (2, 12_345)], entries
+    assert [e["id"] for e in entries] == [1, 2, 3] and entries[2]["size"] > 0, entries
+    assert all(e["filename"].startswith(f"log_{e['id']}_") for e in entries), entries
+    assert all(e["time_utc"] > 1_600_000_000 and e["time"].endswith(" UTC") for e in entries)
+    assert as_json.stderr.startswith("3 log(s), "), "the summary goes to stderr"
 
     out = tmp_path / "pulled"
     two = gcs(*url, "logs", "pull", "1", "2", "--out", str(out))

@@ -17,6 +17,7 @@ Synchronisation is never a sleep: every wait is a bounded wait on a condition.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -306,6 +307,20 @@ def test_cli_mission_upload_show_download_round_trip(
     assert float(rows[2][7]) == pytest.approx(north.x, abs=1e-7), f"latitude of item 2: {rows[2]}"
     assert float(rows[2][9]) == pytest.approx(5.0, abs=1e-3), f"altitude of item 2: {rows[2]}"
 
+    as_json = gcs(*url, "mission", "show", "--json")
+    expect(as_json, 0)
+    items = json.loads(as_json.stdout)
+    assert [(i["seq"], i["command"], i["command_id"], i["frame"]) for i in items] == [
+        (0, "NAV_WAYPOINT", CMD_WAYPOINT, "GLOBAL"),
+        (1, "NAV_TAKEOFF", CMD_TAKEOFF, "GLOBAL_RELATIVE_ALT"),
+        (2, "NAV_WAYPOINT", CMD_WAYPOINT, "GLOBAL_RELATIVE_ALT"),
+        (3, "NAV_LAND", CMD_LAND, "GLOBAL_RELATIVE_ALT"),
+    ], f"mission show --json: {items}"
+    assert items[2]["x"] == pytest.approx(north.x, abs=1e-7), items[2]
+    assert items[2]["y"] == pytest.approx(north.y, abs=1e-7), items[2]
+    assert items[2]["z"] == pytest.approx(5.0, abs=1e-3) and items[2]["autocontinue"], items[2]
+    assert items[1]["params"] == list(mission.items[0].params), items[1]
+
     wpl = tmp_path / "back.waypoints"
     expect(gcs(*url, "mission", "download", str(wpl)), 0)
     assert wpl.read_text().startswith("QGC WPL 110"), wpl.read_text()[:80]
@@ -329,6 +344,9 @@ def test_cli_mission_upload_show_download_round_trip(
     emptied = gcs(*url, "mission", "show")
     expect(emptied, 0)
     assert emptied.stdout == "", f"gcs mission show of no mission printed {emptied.stdout!r}"
+    none = gcs(*url, "mission", "show", "--json")
+    expect(none, 0)
+    assert json.loads(none.stdout) == [], f"no mission as JSON: {none.stdout!r}"
 
 
 FRAME_GLOBAL_TERRAIN_ALT = 10

@@ -43,7 +43,7 @@ def test_from_vehicle_then_apply(processes: Processes, tmp_path: Path) -> None:
 
     written = {entry.name: entry.value for entry in read_parm(parm)}
     assert written["SMC_Z_KI"] == 3.0 and written["SMC_TYPE"] == 0
-    listed = gcs(*url, "params", "list", "--filter", "SMC_*")
+    listed = gcs(*url, "params", "list", "SMC_*")
     expect(listed, 0)
     on_vehicle = {
         name: float(value) for name, value in (l.split() for l in listed.stdout.splitlines())

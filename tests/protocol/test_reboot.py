@@ -141,14 +141,14 @@ def test_a_realtime_reboot_puts_the_vehicle_back_on_the_ground_at_home(
 def test_gcs_reboot_reboots_and_refuses_while_armed(vehicle: VehicleProcess, gcs: Gcs) -> None:
     url = ("--connect", vehicle.tcp_url)
     gcs.set_mode(GUIDED)
-    done = run_gcs(*url, "reboot")
+    done = run_gcs(*url, "action", "reboot")
     expect(done, 0)
     assert "rebooted" in done.stdout
     gcs.wait("a heartbeat of the new boot, in the default mode", "HEARTBEAT",
              lambda m: m.custom_mode == LOITER)  # fmt: skip
     gcs.set_mode(GUIDED)
     gcs.arm()
-    refused = run_gcs(*url, "reboot")
+    refused = run_gcs(*url, "action", "reboot")
     expect(refused, 1)
     assert "Reboot refused: armed" in refused.stderr
     assert gcs.armed()

@@ -31,8 +31,12 @@ PROBE = textwrap.dedent(
 )
 
 SUBCOMMANDS = (
-    "params", "arm", "disarm", "mode", "takeoff", "goto", "goto-local", "land", "rtl", "watch",
-    "mission", "fault", "envelope", "tune", "logs", "plot",
+    "params", "action", "mission", "fault", "telemetry", "logs", "plot", "envelope", "tune",
+)  # fmt: skip
+VERBS = (
+    "params list", "params get", "params diff", "action arm", "action goto-local",
+    "action reboot", "mission helix", "mission show", "fault inject", "fault show",
+    "telemetry watch", "telemetry show", "logs list", "logs pull",
 )  # fmt: skip
 
 
@@ -67,7 +71,7 @@ def test_help_lists_every_subcommand_without_heavy_imports(tmp_path: Path) -> No
         assert f"\n    {name} " in output, f"gcs --help does not list {name!r}:\n{output}"
 
 
-@pytest.mark.parametrize("command", [*SUBCOMMANDS, "mission helix", "logs pull", "fault inject"])
+@pytest.mark.parametrize("command", [*SUBCOMMANDS, *VERBS])
 def test_subcommand_help_imports_nothing_heavy(command: str, tmp_path: Path) -> None:
     result = imported_by([*command.split(), "--help"], tmp_path)
     assert result["status"] == 0, result
@@ -83,7 +87,7 @@ def test_helix_with_a_home_is_written_without_heavy_imports(tmp_path: Path) -> N
 
 
 def test_a_usage_error_is_found_without_heavy_imports(tmp_path: Path) -> None:
-    result = imported_by(["mode", "SPORT"], tmp_path)
+    result = imported_by(["action", "mode", "SPORT"], tmp_path)
     assert result["status"] == 2, result
     assert result["heavy"] == [], f"a usage error imported {result['heavy']}"
 

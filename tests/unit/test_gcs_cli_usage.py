@@ -1,0 +1,116 @@
+"""The ``gcs`` command line without a vehicle: the exit-status table of ``gcs --help``, and the
+usage errors (exit status 2) found before anything is sent, each naming the bad value and the
+values allowed. ``gcs_tools.cli.main`` runs in process; nothing listens on the URL used, so a
+check that let a bad argument through would end in a timeout (3), not in 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gcs_tools import cli
+from gcs_tools.errors import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE
+from tests.support import free_tcp_port
+
+pytestmark = pytest.mark.unit
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    """``gcs ARGV`` in process against a port nothing listens on: (status, stdout, stderr)."""
+    url = f"tcp:127.0.0.1:{free_tcp_port()}"
+    status = cli.main(["--connect", url, "--timeout", "0.2", "--tlog", "none", *argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def test_help_ends_with_the_exit_status_table(capsys: pytest.CaptureFixture[str]) -> None:
+    status, out, _ = run(["--help"], capsys)
+    assert status == EXIT_OK
+    table = out[out.index("exit status:") :].splitlines()[1:]
+    codes = [int(line.split()[0]) for line in table]
+    assert codes == [EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TIMEOUT] == [0, 1, 2, 3], table
+    for line, words in zip(
+        table, ("success", "refused or failed", "usage", "timeout"), strict=True
+    ):
+        assert words in line, f"exit status line {line!r} does not say {words!r}"
+
+
+def test_a_group_without_a_verb_prints_its_verbs(capsys: pytest.CaptureFixture[str]) -> None:
+    status, out, err = run(["action"], capsys)
+    assert status == EXIT_USAGE and out == ""
+    for verb in ("arm", "disarm", "mode", "takeoff", "goto", "goto-local", "land", "rtl", "reboot"):
+        assert f"    {verb} " in err or f"    {verb}\n" in err, f"{verb!r} not listed:\n{err}"
+
+
+BAD_ARGUMENTS = [
+    (["action", "mode", "SPORT"], ["'SPORT'", "AUTO, GUIDED, LOITER, RTL, LAND"]),
+    (["action", "takeoff", "high"], ["'high' is not a number"]),
+    (["action", "goto", "91", "8.5", "5"], ["latitude 91.0", "[-90, 90]"]),
+    (["action", "goto", "47", "-181", "5"], ["longitude -181.0", "[-180, 180]"]),
+    (["action", "goto-local", "1", "nan", "-2"], ["'nan' is not a finite number"]),
+    (
+        ["fault", "inject", "--motor", "5", "--type", "speed", "--loss", "0.2"],
+        ["motor 5", "0 (all) or 1-4"],
+    ),
+    (["fault", "off", "--motor", "two"], ["motor 'two'", "0 (all) or 1-4"]),
+    (
+        ["fault", "inject", "--motor", "1", "--type", "wobble", "--loss", "0.2"],
+        ["'wobble'", "'speed', 'thrust', 'supply'"],
+    ),
+    (
+        ["fault", "inject", "--motor", "1", "--type", "speed", "--loss", "1.5"],
+        ["loss 1.5", "[0, 1]"],
+    ),
+    (
+        ["fault", "inject", "--motor", "1", "--type", "supply", "--loss", "0.5"],
+        ["motor 1", "motor 0 (all)"],
+    ),
+    (["params", "set", "SMC_Z_K", "abc"], ["'abc' is not a number"]),
+    (["params", "get", "A_NAME_OF_17_CHAR"], ["'A_NAME_OF_17_CHAR'", "1 to 16 characters"]),
+    (["telemetry", "watch", "--count", "0"], ["'0' must be at least 1"]),
+    (["logs", "pull", "abc"], ["'abc'", "range N-M"]),
+    (["--connect", "nonsense", "params", "list"], ["'nonsense'", "tcp, udp, udpin, udpout"]),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"), BAD_ARGUMENTS, ids=[" ".join(argv) for argv, _ in BAD_ARGUMENTS]
+)
+def test_a_bad_argument_exits_2_naming_it_and_the_allowed_values(
+    argv: list[str], named: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    if argv[0] == "--connect":  # the URL under test replaces the one run() gives
+        status = cli.main(["--tlog", "none", *argv])
+        captured = capsys.readouterr()
+        out, err = captured.out, captured.err
+    else:
+        status, out, err = run(argv, capsys)
+    assert status == EXIT_USAGE, f"gcs {' '.join(argv)} exited {status}: {err}"
+    assert out == "", f"usage errors belong on stderr: {out!r}"
+    for text in named:
+        assert text in err, f"gcs {' '.join(argv)}: {text!r} not in {err!r}"
+
+
+def test_file_arguments_are_checked_before_connecting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "missing.parm"
+    cases = [
+        (["params", "load", str(missing)], [str(missing), "does not exist"]),
+        (["params", "diff", str(tmp_path)], [str(tmp_path), "is not a file"]),
+        (["params", "save", str(tmp_path)], [str(tmp_path), "is a directory"]),
+        (["mission", "upload", str(tmp_path / "m.plan")], ["m.plan", "does not exist"]),
+        (
+            ["mission", "download", str(tmp_path / "no" / "m.txt")],
+            [str(tmp_path / "no"), "does not exist"],
+        ),
+        (["mission", "helix", str(tmp_path / "no" / "h.txt")], ["directory", "does not exist"]),
+        (["plot", str(tmp_path / "flight.bin")], ["flight.bin", "does not exist"]),
+    ]
+    for argv, named in cases:
+        status, out, err = run(argv, capsys)
+        assert status == EXIT_USAGE, f"gcs {' '.join(argv)} exited {status}: {err}"
+        assert out == "" and all(text in err for text in named), (
+            f"gcs {' '.join(argv)}: {named} not all in {err!r}"
+        )
