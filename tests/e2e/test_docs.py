@@ -1,0 +1,219 @@
+"""Every shell block a doc marks as runnable, run as a reader would run it, so that the docs
+cannot rot: one test per doc, its blocks in file order, against one lockstep vehicle.
+
+The convention is in docs/README.md ("Runnable examples"); the reader of the marks is
+``tests/markdown_docs.py``. How a block runs:
+
+- **the vehicle**: the module's one lockstep vehicle (``shared_vehicle_process`` of the
+  ``fcsim`` pytest plugin: plant in process, uncapped, MAVLink and zenoh on free loopback
+  ports), made fresh (``rebooted_vehicle``: defaults, no mission, no logs, rebooted in place)
+  before each doc, so every doc starts from the vehicle ``make run`` gives a new reader;
+- **the commands**: a folder put first on PATH holds ``gcs``, which adds ``--connect`` for that
+  vehicle, and ``firmware-sim``, which adds a free ``--zenoh-listen`` port (a block may start
+  ``firmware-sim`` only with ``--mavlink none``: the vehicle to talk to is the test's, and the
+  default ports are a user's). So a block says ``gcs params get SMC_PIT_K``, as a reader types
+  it with ``make run`` going. The venv's own programs (``python``, ``mavproxy.py``) follow;
+  imports come from this checkout (PYTHONPATH);
+- **the folder**: each doc's blocks run in a fresh folder holding a copy of ``params/`` (the
+  files blocks read) and an empty ``logs/``, one folder for the whole doc, so a block sees
+  what the blocks above it wrote (a mission file, a pulled log) and nothing lands in the
+  repository;
+- **the shell**: bash with ``-e -o pipefail``, stdin closed, each block bounded by
+  BLOCK_BOUND_S; whatever a block left running is killed with its process group. A failure
+  names the doc's file and line, the block's and the failing command's, with the output.
+
+Until issue 13's CLI is merged, ``gcs action ...`` and ``gcs telemetry ...`` do not exist: a
+block with a ``gcs`` command that this checkout's parser refuses, while the parser has no
+``action`` group, is not run, nor any block after it in the same doc (they may need what it
+does), and the doc's test ends skipped, naming those blocks. Once ``action`` exists this
+never skips: every block runs, and a command the CLI refuses fails its doc.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from firmware_sim.testing import VehicleProcess
+from gcs_tools.cli import build_parser
+from gcs_tools.client import Vehicle
+from tests.markdown_docs import (
+    REPO_ROOT,
+    RUNNABLE_MARK,
+    ShellBlock,
+    doc_files,
+    runnable_blocks,
+    runnable_marks,
+)
+
+BLOCK_BOUND_S = 300.0
+"""Bound on one block, so that a hang fails its doc instead of the suite; never a speed limit."""
+COPIED_FOLDERS = ("params",)
+"""What a block's folder holds of the repository: the files docs read (and an empty ``logs/``,
+where the programs write by default, as in a checkout)."""
+NEW_CLI_GROUP = "action"
+"""A ``gcs`` group of issue 13's CLI: while the parser lacks it, blocks of the new CLI wait."""
+FAILED_AT = "@@doc-block-failed-at"
+"""What the ERR trap prints before the failing command's line number and exit status."""
+SHELL_OPERATORS = {"|", "||", "&", "&&", ";", ";;", "(", ")"}
+
+DOCS_WITH_BLOCKS = [path for path in doc_files() if runnable_marks(path)]
+
+
+def gcs_groups() -> set[str]:
+    """The top-level subcommands of this checkout's ``gcs``."""
+    parser = build_parser()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return set(action.choices)
+    return set()
+
+
+def gcs_commands(text: str) -> list[list[str]]:
+    """The argument lists of the ``gcs`` commands of a shell block whose failure fails it
+    (after a pipe, ``&&`` or ``;`` too; continuation lines joined, comments dropped): not those
+    followed by ``||``, which a block expects may fail (``gcs ... || test $? -eq 2``)."""
+    commands = []
+    for line in text.replace("\\\n", " ").splitlines():
+        lexer = shlex.shlex(line, posix=True, punctuation_chars=True)
+        lexer.whitespace_split = True
+        current: list[str] = []
+        for token in [*lexer, ";"]:
+            if token in SHELL_OPERATORS:
+                if current and current[0] == "gcs" and token != "||":
+                    commands.append(current[1:])
+                current = []
+            else:
+                current.append(token)
+    return commands
+
+
+def refused_by_this_cli(block: ShellBlock) -> list[str]:
+    """The ``gcs`` commands of ``block`` that this checkout's parser refuses (usage errors) and
+    whose failure would fail the block."""
+    refused = []
+    for arguments in gcs_commands(block.text):
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                build_parser().parse_args(arguments)
+            except SystemExit as exit_:
+                if exit_.code not in (0, None):
+                    refused.append("gcs " + " ".join(arguments))
+    return refused
+
+
+def write_commands(folder: Path, vehicle: VehicleProcess) -> None:
+    """``gcs`` and ``firmware-sim`` for the blocks (see the module docstring)."""
+    folder.mkdir()
+    python = sys.executable
+    gcs = folder / "gcs"
+    gcs.write_text(
+        f'#!/bin/sh\nexec "{python}" -m gcs_tools.cli --connect {vehicle.tcp_url} "$@"\n'
+    )
+    firmware = folder / "firmware-sim"
+    firmware.write_text(
+        f"#!{python}\n"
+        "import os, socket, sys\n"
+        "if '--mavlink' not in sys.argv or sys.argv[sys.argv.index('--mavlink') + 1] != 'none':\n"
+        "    sys.exit('a runnable block may start firmware-sim only with --mavlink none')\n"
+        "with socket.socket() as probe:\n"
+        "    probe.bind(('127.0.0.1', 0))\n"
+        "    port = probe.getsockname()[1]\n"
+        f"os.execv({python!r}, [{python!r}, '-m', 'firmware_sim.autopilot.main',\n"
+        "         '--zenoh-listen', f'tcp/127.0.0.1:{port}', *sys.argv[1:]])\n"
+    )
+    for script in (gcs, firmware):
+        script.chmod(0o755)
+
+
+def block_environment(commands: Path) -> dict[str, str]:
+    path = os.pathsep.join([str(commands), str(Path(sys.executable).parent), os.environ["PATH"]])
+    python_path = os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))
+    return {**os.environ, "PATH": path, "PYTHONPATH": python_path}
+
+
+def run_block(block: ShellBlock, folder: Path, environment: dict[str, str]) -> None:
+    """Run ``block`` in bash in ``folder``; fail naming the doc's line if it fails."""
+    # Line 1 is the trap, so the block's line k is the script's line k + 1.
+    script = f"trap 'echo \"{FAILED_AT} $LINENO $?\" >&2' ERR\n{block.text}\n"
+    process = subprocess.Popen(
+        ["bash", "--noprofile", "--norc", "-e", "-o", "pipefail", "-c", script],
+        cwd=folder,
+        env=environment,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        stdout, stderr = process.communicate(timeout=BLOCK_BOUND_S)
+        timed_out = False
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        stdout, stderr = process.communicate()
+        timed_out = True
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)  # what the block left running
+    if timed_out:
+        pytest.fail(
+            f"{block.where}: the block did not finish within {BLOCK_BOUND_S:g} s\n"
+            f"stdout:\n{stdout}\nstderr:\n{stderr}",
+            pytrace=False,
+        )
+    if process.returncode != 0:
+        where = block.where
+        status = process.returncode
+        for line in stderr.splitlines():
+            if line.startswith(FAILED_AT):
+                script_line, status_text = line.split()[1:3]
+                where = f"{block.path}:{block.line + int(script_line) - 2}"
+                status = int(status_text)
+        command = (REPO_ROOT / block.path).read_text("utf-8").splitlines()
+        failing = command[int(where.rsplit(":", 1)[1]) - 1].strip()
+        shown = "\n".join(line for line in stderr.splitlines() if not line.startswith(FAILED_AT))
+        pytest.fail(
+            f"{where}: `{failing}` exited {status} (block at {block.where})\n"
+            f"stdout:\n{stdout}\nstderr:\n{shown}",
+            pytrace=False,
+        )
+
+
+@pytest.mark.parametrize("doc", DOCS_WITH_BLOCKS, ids=str)
+def test_runnable_blocks(
+    doc: Path,
+    rebooted_vehicle: Vehicle,
+    shared_vehicle_process: VehicleProcess,
+    tmp_path: Path,
+) -> None:
+    blocks = runnable_blocks(doc)
+    assert blocks, f"{doc} holds {RUNNABLE_MARK} but no runnable block"
+    folder = tmp_path / "work"
+    folder.mkdir()
+    for name in COPIED_FOLDERS:
+        shutil.copytree(REPO_ROOT / name, folder / name)
+    (folder / "logs").mkdir()
+    commands = tmp_path / "bin"
+    write_commands(commands, shared_vehicle_process)
+    environment = block_environment(commands)
+    new_cli = NEW_CLI_GROUP in gcs_groups()
+    for index, block in enumerate(blocks):
+        refused = [] if new_cli else refused_by_this_cli(block)
+        if refused:
+            waiting = ", ".join(later.where for later in blocks[index:])
+            pytest.skip(
+                f"{index} block(s) of {doc} ran; from {block.where} on they await issue 13's "
+                f"CLI (`{refused[0]}`): {waiting}"
+            )
+        run_block(block, folder, environment)
