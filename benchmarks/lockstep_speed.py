@@ -1,10 +1,12 @@
 """Lockstep speed: simulated seconds per wall second of the paper's helix, both plant placements.
 
-The firmware flies the README's experiment (the 100 s helix, cascaded SMC, Table 2 gains, the
-paper's two motor faults; 400 Hz loop, 1200 Hz RK4) in lockstep, for ``--seconds`` simulated
-seconds, in three set-ups, each beside its floor measured in the same run:
+The firmware flies the paper's experiment (docs/paper.md: the 100 s helix, cascaded SMC,
+Table 2 gains, the paper's two motor faults; 400 Hz loop, 1200 Hz RK4) in lockstep, for
+``--seconds`` simulated seconds, in three set-ups, each beside its floor measured in the same
+run:
 
-- ``--plant inproc`` as the README types it (three MAVLink links, the onboard log), and bare
+- ``--plant inproc`` with MAVLink on (three links, as ``make run`` has them) and the onboard
+  log, and bare
   (``--mavlink none --log-dir none``): the floor is a bare zenoh round trip inside one session
   of one process with the same payloads (``zenoh_roundtrip.measure_inprocess_roundtrip_us``).
   Goal ≥ 50x real time (moonshot 100x);
@@ -13,8 +15,9 @@ seconds, in three set-ups, each beside its floor measured in the same run:
   ≤ 1.5x that round trip.
 
 Speeds are the firmware's own steady-state figure (first tick to last, start-up excluded).
-Then the README command itself with ``--plant inproc``, start-up included, as wall time of the
-whole process (MAVLink on free loopback ports, logs in a temporary directory). Goal < 3 s.
+Then that command with its three links and ``--plant inproc``, start-up included, as wall
+time of the whole process (MAVLink on free loopback ports, logs in a temporary directory).
+Goal < 3 s.
 Medians of ``--repeats`` runs.
 
     .venv/bin/python -m benchmarks.lockstep_speed [--seconds 100] [--repeats 3]
@@ -31,7 +34,7 @@ from pathlib import Path
 from benchmarks._firmware_run import firmware_command, run_firmware
 from benchmarks.zenoh_roundtrip import measure_inprocess_roundtrip_us, measure_roundtrip_us
 
-README_FLIGHT = [
+PAPER_FLIGHT = [
     "--lockstep", "--trajectory", "helix", "--controller", "cascaded", "--gains", "table2",
     "--fault", "motor2:speed:0.54@20", "--fault", "motor1:speed:0.55@40",
 ]  # fmt: skip
@@ -58,9 +61,9 @@ def default_links() -> list[str]:
 
 
 def end_to_end_s(seconds: float, log_dir: Path) -> float:
-    """Wall seconds of the whole README command with the plant in process."""
+    """Wall seconds of the whole command, three MAVLink links, the plant in process."""
     command = firmware_command(
-        [*README_FLIGHT, "--duration", f"{seconds:g}", "--plant", "inproc", *default_links(),
+        [*PAPER_FLIGHT, "--duration", f"{seconds:g}", "--plant", "inproc", *default_links(),
          "--log-dir", str(log_dir), "--out", str(log_dir / "run.npz")]
     )  # fmt: skip
     began = time.perf_counter()
@@ -75,7 +78,7 @@ def main() -> int:
     arguments = parser.parse_args()
     duration = ["--duration", f"{arguments.seconds:g}"]
     setups = {
-        "inproc, README (3 MAVLink links, onboard log)": ["--plant", "inproc", *default_links()],
+        "inproc, 3 MAVLink links, onboard log": ["--plant", "inproc", *default_links()],
         "inproc, bare": ["--plant", "inproc", *BARE],
         "process, bare": ["--plant", "process", *BARE],
     }
@@ -88,12 +91,12 @@ def main() -> int:
             floors["inproc"].append(measure_inprocess_roundtrip_us()["median"])
             floors["process"].append(measure_roundtrip_us(5000)["median"])
             for name, options in setups.items():
-                log_dir = ["--log-dir", str(logs)] if "README" in name else []
-                run = run_firmware([*README_FLIGHT, *duration, *options, *log_dir])
+                log_dir = ["--log-dir", str(logs)] if "MAVLink" in name else []
+                run = run_firmware([*PAPER_FLIGHT, *duration, *options, *log_dir])
                 speeds[name].append(run["speed"])
             walls.append(end_to_end_s(arguments.seconds, logs))
     print(
-        f"lockstep, the README's helix with two faults, 400 Hz loop / 1200 Hz RK4, "
+        f"lockstep, the paper's helix with two faults, 400 Hz loop / 1200 Hz RK4, "
         f"{arguments.seconds:g} s simulated, median of {arguments.repeats}:"
     )
     for name, runs in speeds.items():
@@ -113,7 +116,7 @@ def main() -> int:
         )
     wall = statistics.median(walls)
     print(
-        f"  README command with --plant inproc, start-up included: {wall:.2f} s wall for "
+        f"  the command with 3 links and --plant inproc, start-up included: {wall:.2f} s wall for "
         f"{arguments.seconds:g} s (goal < {END_TO_END_GOAL_S:g} s: "
         f"{'met' if wall < END_TO_END_GOAL_S else 'NOT met'}); runs "
         + " ".join(f"{w:.2f}" for w in walls)

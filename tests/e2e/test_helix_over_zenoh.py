@@ -114,8 +114,9 @@ def test_cascaded_smc_survives_the_papers_faults(processes: Processes, tmp_path:
 def test_plant_in_process_and_plant_process_give_bit_identical_runs(
     processes: Processes, tmp_path: Path
 ) -> None:
-    """The README's experiment, the paper's 100 s helix with both faults, in both placements:
-    also a determinism test, since the two runs share no process, thread or timing."""
+    """The paper's experiment (docs/paper.md), the 100 s helix with both faults, in both
+    placements: also a determinism test, since the two runs share no process, thread or
+    timing."""
     arguments = ["--duration", "100", "--controller", "cascaded", "--gains", "table2"]
     child = fly(processes, tmp_path, "child", [*arguments, *PAPER_FAULTS, "--plant", "process"])
     hosted = fly(processes, tmp_path, "hosted", [*arguments, *PAPER_FAULTS, *IN_PROCESS])

@@ -110,12 +110,12 @@ def test_a_mark_without_its_block_names_the_line(tmp_path: Path, text: str, mess
 @pytest.mark.parametrize(
     ("name", "text"),
     [
-        ("README.md", "the seed in /work/shared/seed.txt"),
-        ("README.md", "see ../other-repo/README.md"),
-        ("docs/page.md", "see [it](../../other-repo/README.md)"),
-        ("README.md", "cached in ~/.cache/fcsim"),
-        ("README.md", "[paper](/home/user/paper.pdf)"),
-        ("docs/page.md", "`cat /etc/hostname`"),
+        ("README.md", "the seed in /an/absolute/path.txt"),
+        ("README.md", "see ../outside/README.md"),
+        ("docs/page.md", "see [it](../../outside/README.md)"),
+        ("README.md", "kept in ~/a/home/folder"),
+        ("README.md", "[paper](/an/absolute/paper.pdf)"),
+        ("docs/page.md", "`cat /an/absolute/file`"),
     ],
 )
 def test_a_path_outside_the_repository_is_found(tmp_path: Path, name: str, text: str) -> None:
