@@ -85,6 +85,8 @@ def markdown_files() -> list[Path]:
             continue
         if any(part.endswith(".egg-info") for part in folders):
             continue
+        if folders[:1] == ("logs",) and len(folders) > 1:
+            continue  # runtime output (git-ignored); logs/README.md itself is the project's
         found.append(relative)
     return sorted(found)
 

@@ -21,21 +21,12 @@ The convention is in docs/README.md ("Runnable examples"); the reader of the mar
 - **the shell**: bash with ``-e -o pipefail``, stdin closed, each block bounded by
   BLOCK_BOUND_S; whatever a block left running is killed with its process group. A failure
   names the doc's file and line, the block's and the failing command's, with the output.
-
-Until issue 13's CLI is merged, ``gcs action ...`` and ``gcs telemetry ...`` do not exist: a
-block with a ``gcs`` command that this checkout's parser refuses, while the parser has no
-``action`` group, is not run, nor any block after it in the same doc (they may need what it
-does), and the doc's test ends skipped, naming those blocks. Once ``action`` exists this
-never skips: every block runs, and a command the CLI refuses fails its doc.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import io
 import os
-import shlex
 import shutil
 import signal
 import subprocess
@@ -45,7 +36,6 @@ from pathlib import Path
 import pytest
 
 from firmware_sim.testing import VehicleProcess
-from gcs_tools.cli import build_parser
 from gcs_tools.client import Vehicle
 from tests.markdown_docs import (
     REPO_ROOT,
@@ -61,55 +51,10 @@ BLOCK_BOUND_S = 300.0
 COPIED_FOLDERS = ("params",)
 """What a block's folder holds of the repository: the files docs read (and an empty ``logs/``,
 where the programs write by default, as in a checkout)."""
-NEW_CLI_GROUP = "action"
-"""A ``gcs`` group of issue 13's CLI: while the parser lacks it, blocks of the new CLI wait."""
 FAILED_AT = "@@doc-block-failed-at"
 """What the ERR trap prints before the failing command's line number and exit status."""
-SHELL_OPERATORS = {"|", "||", "&", "&&", ";", ";;", "(", ")"}
 
 DOCS_WITH_BLOCKS = [path for path in doc_files() if runnable_marks(path)]
-
-
-def gcs_groups() -> set[str]:
-    """The top-level subcommands of this checkout's ``gcs``."""
-    parser = build_parser()
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return set(action.choices)
-    return set()
-
-
-def gcs_commands(text: str) -> list[list[str]]:
-    """The argument lists of the ``gcs`` commands of a shell block whose failure fails it
-    (after a pipe, ``&&`` or ``;`` too; continuation lines joined, comments dropped): not those
-    followed by ``||``, which a block expects may fail (``gcs ... || test $? -eq 2``)."""
-    commands = []
-    for line in text.replace("\\\n", " ").splitlines():
-        lexer = shlex.shlex(line, posix=True, punctuation_chars=True)
-        lexer.whitespace_split = True
-        current: list[str] = []
-        for token in [*lexer, ";"]:
-            if token in SHELL_OPERATORS:
-                if current and current[0] == "gcs" and token != "||":
-                    commands.append(current[1:])
-                current = []
-            else:
-                current.append(token)
-    return commands
-
-
-def refused_by_this_cli(block: ShellBlock) -> list[str]:
-    """The ``gcs`` commands of ``block`` that this checkout's parser refuses (usage errors) and
-    whose failure would fail the block."""
-    refused = []
-    for arguments in gcs_commands(block.text):
-        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
-            try:
-                build_parser().parse_args(arguments)
-            except SystemExit as exit_:
-                if exit_.code not in (0, None):
-                    refused.append("gcs " + " ".join(arguments))
-    return refused
 
 
 def write_commands(folder: Path, vehicle: VehicleProcess) -> None:
@@ -207,13 +152,5 @@ def test_runnable_blocks(
     commands = tmp_path / "bin"
     write_commands(commands, shared_vehicle_process)
     environment = block_environment(commands)
-    new_cli = NEW_CLI_GROUP in gcs_groups()
-    for index, block in enumerate(blocks):
-        refused = [] if new_cli else refused_by_this_cli(block)
-        if refused:
-            waiting = ", ".join(later.where for later in blocks[index:])
-            pytest.skip(
-                f"{index} block(s) of {doc} ran; from {block.where} on they await issue 13's "
-                f"CLI (`{refused[0]}`): {waiting}"
-            )
+    for block in blocks:
         run_block(block, folder, environment)
