@@ -21,7 +21,13 @@ Measured, each download checked byte-identical to the file:
   LOG_REQUEST_DATA it sent after the first); with the default modules the download starts
   once MAVProxy has its parameters, as a user's would;
 - the vehicle's own send rate, to a bare TCP reader that parses nothing: the ceiling the
-  vehicle sets, so that a figure below the goal can be told apart from a slow ground station.
+  vehicle sets, so that a figure below the goal can be told apart from a slow ground station;
+- MAVProxy against the **ideal vehicle** (``ideal-mavproxy-tcp-log``, ``-default``): a process
+  that answers from memory and never makes MAVProxy wait (:func:`ideal_vehicle`), so MAVProxy's
+  rate against it is what MAVProxy itself takes in with those modules, on this machine, now: the
+  ceiling no vehicle can beat, over TCP and (doing the same work per frame) over UDP. Each
+  MAVProxy figure is printed as a fraction of it, and a goal above it is reported out of any
+  vehicle's reach.
 
 Floor: raw loopback UDP throughput of the same LOG_DATA frames (MAVLink 2, 90 data bytes,
 packed once, one frame a datagram) from a bare sender process to a bare receiver, counting
@@ -29,6 +35,7 @@ data bytes: what a Python socket pair moves with no protocol work at all. Goals:
 pull`` ≥ 1 MB/s; MAVProxy over UDP ≥ 0.3 MB/s, over TCP with its default modules ≥ 1 MB/s.
 
     .venv/bin/python -m benchmarks.log_download [--size-mb 10] [--runs 3] [--clients a,b]
+        [--vehicle-log FILE]
 """
 
 from __future__ import annotations
@@ -317,11 +324,82 @@ def wait_for(path: Path, pattern: str, deadline: float) -> re.Match[str]:
     raise RuntimeError(f"MAVProxy never printed {pattern!r}:\n{path.read_text()[-2000:]}")
 
 
+def ideal_vehicle(port: int, log_path: Path) -> None:
+    """The ideal vehicle (run in a process of its own): a TCP listener for one ground station
+    that answers from memory what MAVProxy asks before and during ``log download`` (a
+    heartbeat a second, three parameters, empty missions, one log entry) and sends the
+    requested LOG_DATA, packed beforehand, with blocking writes of 150 frames: it never
+    makes the station wait and never loses a byte, so MAVProxy's rate against it is the rate
+    MAVProxy itself takes LOG_DATA in (its intake ceiling) on this machine now, which no
+    vehicle can beat. Over UDP MAVProxy does the same work per frame (its per-message module
+    dispatch is most of its time) and reads one datagram per pass instead of 16 kB, so its
+    TCP intake bounds its UDP rate too."""
+    data = log_path.read_bytes()
+    frames = log_data_frames(data)
+    codec = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    with socket.create_server(("127.0.0.1", port)) as listener:
+        print("listening", flush=True)
+        connection, _ = listener.accept()
+    lock = threading.Lock()
+
+    def send(*chunks: bytes) -> None:
+        with lock:
+            for chunk in chunks:
+                connection.sendall(chunk)
+
+    def heartbeats() -> None:
+        heartbeat = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3)
+        while True:
+            send(bytes(heartbeat.pack(codec)))
+            time.sleep(1.0)  # the heartbeat period
+
+    threading.Thread(target=heartbeats, daemon=True).start()
+    parser = mavlink.MAVLink(None)
+    while chunk := connection.recv(4096):
+        for message in parser.parse_buffer(chunk) or []:
+            kind = message.get_type()
+            if kind == "PARAM_REQUEST_LIST":
+                send(*(bytes(mavlink.MAVLink_param_value_message(
+                    f"IDEAL_{index}".encode(), 1.0, 9, 3, index).pack(codec))
+                    for index in range(3)))  # fmt: skip
+            elif kind == "MISSION_REQUEST_LIST":
+                send(bytes(mavlink.MAVLink_mission_count_message(
+                    message.get_srcSystem(), message.get_srcComponent(), 0,
+                    message.mission_type).pack(codec)))  # fmt: skip
+            elif kind == "LOG_REQUEST_LIST":
+                send(bytes(mavlink.MAVLink_log_entry_message(1, 1, 1, 0, len(data)).pack(codec)))
+            elif kind == "LOG_REQUEST_DATA":
+                first = message.ofs // 90
+                end = min(len(frames), -(-min(message.ofs + message.count, len(data)) // 90))
+                for start in range(first, end, 150):
+                    send(b"".join(frames[start : min(start + 150, end)]))
+
+
+def run_ideal_mavproxy(work: Path, log_path: Path, out: Path, modules: str | None) -> Result:
+    """MAVProxy's ``log download`` of the log from the ideal vehicle over TCP."""
+    port = free_port()
+    vehicle = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.log_download", "--ideal-vehicle", str(port),
+         "--out", str(log_path)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert vehicle.stdout is not None
+        if vehicle.stdout.readline().strip() != "listening":
+            raise RuntimeError("the ideal vehicle did not start")
+        return run_mavproxy(f"tcp:127.0.0.1:{port}", out, work, modules)
+    finally:
+        vehicle.kill()
+        vehicle.wait()
+
+
 CLIENTS = (
     "gcs-tcp", "gcs-udp", "mavsdk-udp", "mavproxy-tcp-log", "mavproxy-tcp-default",
-    "mavproxy-udp-log", "mavproxy-udp-default",
+    "mavproxy-udp-log", "mavproxy-udp-default", "ideal-mavproxy-tcp-log",
+    "ideal-mavproxy-tcp-default",
 )  # fmt: skip
-"""What ``--clients`` may name, in the order they run."""
+"""What ``--clients`` may name, in the order they run (``ideal-``: MAVProxy against the ideal
+vehicle instead of ours, its intake ceiling)."""
 
 
 def download(client: str, tcp: int, udp: int, work: Path, run: int) -> tuple[Result, Path]:
@@ -334,10 +412,14 @@ def download(client: str, tcp: int, udp: int, work: Path, run: int) -> tuple[Res
     if client == "mavsdk-udp":
         target = work / f"{client}-{run}.bin"
         return run_mavsdk(udp, target), target
-    _, transport, modules = client.split("-")
-    url = f"tcp:127.0.0.1:{tcp}" if transport == "tcp" else f"udpout:127.0.0.1:{udp}"
+    *_, transport, modules = client.split("-")
     target = work / f"{client}-{run}.bin"
-    result = run_mavproxy(url, target, place, "log" if modules == "log" else None)
+    chosen = "log" if modules == "log" else None
+    if client.startswith("ideal-"):
+        log_path = work / "vehicle-logs" / "00000001.BIN"
+        return run_ideal_mavproxy(place, log_path, target, chosen), target
+    url = f"tcp:127.0.0.1:{tcp}" if transport == "tcp" else f"udpout:127.0.0.1:{udp}"
+    result = run_mavproxy(url, target, place, chosen)
     return result, target
 
 
@@ -347,13 +429,19 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--clients", default=",".join(CLIENTS),
                         help=f"comma-separated, of {', '.join(CLIENTS)}")  # fmt: skip
+    parser.add_argument("--vehicle-log", type=Path, default=None, metavar="FILE",
+                        help="write the vehicle's DEBUG log (its pacing) to FILE")  # fmt: skip
     parser.add_argument("--floor-sender", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk-client", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--ideal-vehicle", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
     arguments = parser.parse_args()
     size = int(arguments.size_mb * MB)
     if arguments.floor_sender is not None:
         floor_sender(arguments.floor_sender, size)
+        return 0
+    if arguments.ideal_vehicle is not None:
+        ideal_vehicle(arguments.ideal_vehicle, arguments.out)
         return 0
     if arguments.mavsdk_client is not None:
         mavsdk_client(arguments.mavsdk_client, arguments.out)
@@ -374,9 +462,11 @@ def main() -> int:
     vehicle = subprocess.Popen(
         firmware_command(
             ["--mavlink", f"tcpin:127.0.0.1:{tcp}", "--mavlink", f"udpin:127.0.0.1:{udp}",
-             "--params-file", str(work / "params.parm"), "--log-dir", str(log_dir)]
+             "--params-file", str(work / "params.parm"), "--log-dir", str(log_dir),
+             *(["--log-level", "DEBUG"] if arguments.vehicle_log else [])]
         ),
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=arguments.vehicle_log.open("w") if arguments.vehicle_log else subprocess.DEVNULL,
     )  # fmt: skip
     results: dict[str, list[Result]] = {name: [] for name in clients}
     try:
@@ -418,9 +508,17 @@ def main() -> int:
         f"floor: bare loopback UDP of the same LOG_DATA frames {floor:.2f} MB/s of data "
         f"({lost:.1%} lost)"
     )
+    for name, median in medians.items():
+        ceiling = medians.get(f"ideal-mavproxy-tcp-{name.rpartition('-')[2]}")
+        if name.startswith("mavproxy-") and ceiling:
+            print(f"  {name}: {median / ceiling:.2f} of MAVProxy's intake ceiling with the same "
+                  f"modules ({ceiling:.3f} MB/s, the ideal vehicle over TCP)")  # fmt: skip
     for name, goal in GOALS.items():
         if name in medians:
             verdict = "met" if medians[name] >= goal else "NOT met"
+            ceiling = medians.get(f"ideal-mavproxy-tcp-{name.rpartition('-')[2]}")
+            if verdict != "met" and ceiling is not None and ceiling < goal:
+                verdict += f"; out of any vehicle's reach here: the ideal vehicle got {ceiling:.3f}"
             print(f"goal {name} >= {goal:g} MB/s: {verdict} ({medians[name]:.3f})")
     shutil.rmtree(work, ignore_errors=True)
     return 0
