@@ -28,7 +28,12 @@ LOG_DATA, LOG_ERASE, LOG_REQUEST_END (MAVLink dev guide, "Log Files (ArduPilot)"
 halves its rate (once per loss event: re-requests of bytes sent before the last cut do not
 cut again); a request for bytes neither sent nor queued shows the earlier ones arrived (the
 next chunk, as MAVSDK asks), and raises the rate, doubling until the first loss, then by a
-step (bounded by :class:`PaceLimits`). With no requests, the rate stays: a ground station
+step (bounded by :class:`PaceLimits`). A round of re-requests that asks only for holes
+older than the last cut, once frames have gone out at the cut rate, shows those frames arrived
+(a station that asks for its lowest holes first, as MAVProxy does, would have asked for them
+first otherwise) and raises the rate a step, once a round: without it a station that never
+asks for new bytes (MAVProxy mending the holes of its first pass) was held at the rate of
+its worst moment. With no requests, the rate stays: a ground station
 that asks for the whole log once and re-asks only after a silence tells nothing until the
 end, so the rate every peer starts at is one a slow reader takes. That reader is MAVProxy: it
 reads one datagram per pass of its main loop, re-asks after 0.7 s of silence and then for at
@@ -126,6 +131,10 @@ class SendPace:
         """Rate cuts so far."""
         self.cut_at = -math.inf
         """Wall time of the last cut: losses of bytes sent before it were reacted to."""
+        self.changed_at = -math.inf
+        """Wall time of the last cut or rise."""
+        self.sent_since_cut = False
+        """Whether frames went out at the rate the last cut set."""
         self._tokens = float(FRAMES_PER_DATAGRAM)
         self._at = now
 
@@ -138,20 +147,35 @@ class SendPace:
 
     def spend(self, frames: int) -> None:
         self._tokens -= frames
+        self.sent_since_cut = self.sent_since_cut or frames > 0
 
     def lost(self, now: float) -> None:
         """The peer re-asked for bytes sent since the last cut: cut the rate."""
         self.rate = max(self.limits.minimum, self.rate * self.limits.decrease)
         self.slow_start = False
         self.losses += 1
-        self.cut_at = now
+        self.cut_at = self.changed_at = now
+        self.sent_since_cut = False
 
-    def delivered(self) -> None:
+    def delivered(self, now: float) -> None:
         """The peer asked for bytes never sent: what it had was delivered; speed up."""
         if self.slow_start:
             self.rate = min(self.limits.maximum, self.rate * 2.0)
         else:
             self.rate = min(self.limits.maximum, self.rate + self.limits.increase)
+        self.changed_at = now
+
+    def recovered(self, now: float) -> bool:
+        """The peer asked again only for bytes lost before the last cut, after frames went out
+        at the cut rate: a station that asks for its lowest holes first (MAVProxy) would
+        have asked for those frames first had they been lost, so they arrived; speed up by a
+        step, at most once a :data:`RECOVERY_ROUND_S` (one round of its re-requests). True if
+        the rate rose."""
+        if self.slow_start or not self.sent_since_cut or now - self.changed_at < RECOVERY_ROUND_S:
+            return False
+        self.rate = min(self.limits.maximum, self.rate + self.limits.increase)
+        self.changed_at = now
+        return True
 
 
 class SentBytes:
@@ -271,6 +295,9 @@ LOSS_AGE_S = 0.02
 """Bytes sent less than this long before a request asks for them again are not counted lost:
 the peer cannot have seen them missing yet (MAVSDK re-asks for the rest of a range while it
 is still arriving)."""
+RECOVERY_ROUND_S = 0.7
+"""A rate rises on recovery (:meth:`SendPace.recovered`) at most this often: MAVProxy's silence
+before a round of re-requests, so one round raises it once however many holes it asks for."""
 SOCKET_RETRY_S = 0.001
 """A write the socket refused (a full TCP buffer) is tried again after this long (the next
 tick in realtime), not in a loop."""
@@ -410,12 +437,16 @@ class LogService:
                     pace.lost(now)
                     log.debug("LOG_DATA to %s: bytes %d.. asked again, lost: %.0f frames/s",
                               output.peer, start, pace.rate)  # fmt: skip
+                elif all(at <= pace.cut_at for at in times) and pace.recovered(now):
+                    log.debug("LOG_DATA to %s: bytes %d.. lost before the cut asked, what "
+                              "followed it delivered: %.0f frames/s",
+                              output.peer, start, pace.rate)  # fmt: skip
                 return
         fresh = _subtract(start, end, queued)
         if sent is not None:
             fresh = [piece for run in fresh for piece in _subtract(*run, sent.ranges())]
         if fresh:
-            pace.delivered()
+            pace.delivered(self._clock())
             log.debug("LOG_DATA to %s: new bytes %d.. asked, delivered: %.0f frames/s",
                       output.peer, start, pace.rate)  # fmt: skip
 

@@ -20,6 +20,7 @@ from firmware_sim.mavlink.logs import (
     DATA_LENGTH,
     FRAMES_PER_DATAGRAM,
     LOSS_AGE_S,
+    RECOVERY_ROUND_S,
     LogService,
     PaceLimits,
     SendPace,
@@ -132,12 +133,12 @@ def test_the_rate_doubles_until_a_loss_then_halves_and_steps_within_its_bounds()
     assert pace.rate == 1000.0
     rates = []
     for _ in range(3):
-        pace.delivered()
+        pace.delivered(0.0)
         rates.append(pace.rate)
     assert rates == [2000.0, 4000.0, 5000.0], "doubling in slow start, capped at the maximum"
     pace.lost(1.0)
     assert (pace.rate, pace.slow_start, pace.losses) == (2500.0, False, 1)
-    pace.delivered()
+    pace.delivered(1.0)
     assert pace.rate == 2800.0, "after a loss, a delivery adds a step"
     for _ in range(10):
         pace.lost(2.0)
@@ -185,14 +186,43 @@ def test_a_re_request_of_sent_bytes_cuts_the_rate_once_per_loss_event() -> None:
     scene.request(90 * 10, 90 * 12)
     scene.request(90 * 50, 90 * 12)
     assert (scene.pace.losses, scene.pace.rate) == (1, 500.0)
-    scene.drain()
-    # A hole of the same pass asked for later was sent before the cut: no second cut.
+    # A hole of the same pass asked for at once was sent before the cut: no second cut.
     scene.request(90 * 200, 90 * 12)
-    assert scene.pace.losses == 1
+    assert (scene.pace.losses, scene.pace.rate) == (1, 500.0)
     scene.drain()
     # Bytes resent after the cut and asked for again: a new loss, a second cut.
     scene.request(90 * 10, 90 * 12)
     assert (scene.pace.losses, scene.pace.rate) == (2, 250.0)
+
+
+def test_a_round_asking_only_for_holes_older_than_the_cut_raises_the_rate_once() -> None:
+    """MAVProxy asks for its lowest holes first: a round of re-requests that skips what was
+    resent at the cut rate shows it arrived."""
+    scene = Scene()
+    scene.request(0, SIZE)
+    scene.drain()
+    scene.request(90 * 10, 90 * 12)  # round 1: a loss, one cut to 500
+    scene.drain()  # the hole resent at 500 frames/s
+    scene.clock.now += RECOVERY_ROUND_S  # MAVProxy's silence before its next round
+    scene.request(90 * 100, 90 * 12)  # round 2: holes of the first pass only
+    scene.request(90 * 200, 90 * 12)
+    assert (scene.pace.losses, scene.pace.rate) == (1, 800.0), "one step for the round"
+    scene.drain()
+    scene.clock.now += RECOVERY_ROUND_S
+    scene.request(90 * 300, 90 * 12)  # round 3: more old holes, what round 2 got arrived
+    assert scene.pace.rate == 1100.0
+    scene.request(90 * 100, 90 * 12)  # but bytes resent in round 2 asked again: a cut
+    assert (scene.pace.losses, scene.pace.rate) == (2, 550.0)
+
+
+def test_old_holes_asked_before_anything_went_out_at_the_cut_rate_do_not_raise_it() -> None:
+    scene = Scene()
+    scene.request(0, SIZE)
+    scene.drain()
+    scene.request(90 * 10, 90 * 12)  # a cut, and nothing resent yet
+    scene.clock.now += 2 * RECOVERY_ROUND_S
+    scene.request(90 * 100, 90 * 12)
+    assert scene.pace.rate == 500.0
 
 
 def test_bytes_asked_again_right_after_they_were_sent_are_not_counted_lost() -> None:
