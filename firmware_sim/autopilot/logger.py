@@ -543,6 +543,11 @@ class LogWriter:
         """Log data that never reached the disk: dropped (queue full) or unwritten (stopped)."""
         return self.dropped_bytes + self.unwritten_bytes
 
+    @property
+    def pending_bytes(self) -> int:
+        """Data handed to the thread and not yet written or counted lost."""
+        return self._queued
+
     def take_resumed(self) -> int | None:
         """The number of the log that ended a stop, once (None if none since the last call)."""
         with self._lock:
@@ -586,8 +591,6 @@ class LogWriter:
                 kind, payload = self._queue.get(timeout=SYNC_S / 2)
             except queue.Empty:
                 kind, payload = "", b""
-            with self._lock:
-                self._queued -= len(payload)
             unwritten = len(payload) if kind in (_OPEN, _DATA) else 0
             try:
                 if kind in (_OPEN, _CLOSE, _STOP) and handle is not None:
@@ -625,6 +628,8 @@ class LogWriter:
                     handle, dirty = None, False
                 self.directory.active = None
                 self._stop(error, number)
+            with self._lock:  # only now: pending_bytes covers a chunk until it is written
+                self._queued -= len(payload)
             if self.failed is not None:
                 self._look_for_space()
             if kind == _STOP:

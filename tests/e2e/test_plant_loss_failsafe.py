@@ -49,7 +49,7 @@ def heartbeat_state(state: int) -> Any:
 def test_plant_loss_gives_critical_idle_and_recovery(processes: Processes, tmp_path: Path) -> None:
     # Realtime, and a plant process: the test stops and kills it.
     vehicle = start_vehicle(processes, tmp_path / "params.parm", [], plant="process")
-    gcs = mavutil.mavlink_connection(vehicle.tcp_url, source_system=255)
+    gcs = mavutil.mavlink_connection(vehicle.tcp_url, source_system=255, retries=60)
     try:
         wait_for(gcs, "STANDBY heartbeat", heartbeat_state(mavutil.mavlink.MAV_STATE_STANDBY))
         for command, params in (

@@ -320,7 +320,9 @@ def test_a_full_disk_stops_logging_once_counts_the_loss_and_resumes_in_a_new_log
             _tick(logger, tick * 2500, "flying")
 
     ticks(0, 20)
-    _until("the first ticks written", lambda: logger.writer.written_bytes > 0)
+    # Every byte handed off so far on the disk, so that the 300 bytes of room left are the
+    # next hand-off's (while some were still queued, they took part of the room: flaky).
+    _until("the first ticks written", lambda: logger.writer.pending_bytes == 0)
     disk.room = 300  # the next hand-off is cut inside a record
     ticks(20, 1)
     _until("logging stopped", lambda: not logger.healthy)
