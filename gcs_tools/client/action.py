@@ -61,26 +61,28 @@ class ActionPlugin:
     def arm(self, force: bool = False, timeout_s: float | None = None) -> None:
         """Arm (``force``: past the pre-arm checks, param2 2989), confirmed by an armed
         HEARTBEAT; CommandRefusedError with the pre-arm reason, GcsTimeoutError."""
-        timeout = self._link.timeout(timeout_s)
-        self._link.command(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-            (1.0, float(FORCE_ARM) if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-            "force-arm" if force else "arm",
-            timeout,
-        )
-        self._telemetry.wait_for(lambda t: t.armed, "an armed HEARTBEAT", timeout)
+        self._arm_or_disarm(True, force, timeout_s)
 
     def disarm(self, force: bool = False, timeout_s: float | None = None) -> None:
         """Disarm (``force``: even in flight, param2 21196), confirmed by a disarmed
         HEARTBEAT; CommandRefusedError (flying, unforced), GcsTimeoutError."""
+        self._arm_or_disarm(False, force, timeout_s)
+
+    def _arm_or_disarm(self, arm: bool, force: bool, timeout_s: float | None) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM, then the HEARTBEAT that shows it done."""
         timeout = self._link.timeout(timeout_s)
+        magic = (FORCE_ARM if arm else FORCE_DISARM) if force else 0
+        what = ("force-" if force else "") + ("arm" if arm else "disarm")
         self._link.command(
             mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-            (0.0, float(FORCE_DISARM) if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-            "force-disarm" if force else "disarm",
+            (1.0 if arm else 0.0, float(magic), 0.0, 0.0, 0.0, 0.0, 0.0),
+            what,
             timeout,
         )
-        self._telemetry.wait_disarmed(timeout)
+        if arm:
+            self._telemetry.wait_for(lambda t: t.armed, "an armed HEARTBEAT", timeout)
+        else:
+            self._telemetry.wait_disarmed(timeout)
 
     def set_mode(self, name: str, timeout_s: float | None = None) -> None:
         """Switch to mode ``name`` (GUIDED, LOITER, RTL, LAND, AUTO) with MAV_CMD_DO_SET_MODE
