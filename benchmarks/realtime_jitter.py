@@ -17,19 +17,25 @@ the same loop while ground stations load it.
 
 5. With ``--flood N``: the firmware with MAVLink on while one ground station floods its UDP
    link with N frames a second (the fuzz campaign's frames, ``benchmarks.fuzz_campaign``,
-   4096 of them replayed) and a second one on TCP takes the default streams. Goal: no more
-   overruns than the bare loop measured in the same run, and the TCP station's ATTITUDE rate
-   as without the flood (measured too).
+   4096 of them replayed, from a process of its own: ``benchmarks._udp_flooder``) and a
+   second one on TCP takes the default streams. Its floor is the bare loop measured twice in
+   the same run: alone, and beside the same flooder sending the same rate to a UDP socket
+   nobody reads (what the flood costs the machine without any firmware: the flooder's CPU,
+   the kernel's delivery and drops). Goal: no more overruns than the bare loop beside the
+   flood, and the TCP station's ATTITUDE rate as without the flood (measured too). With
+   ``--repeat R`` it measures R rounds and prints the medians.
 
     .venv/bin/python -m benchmarks.realtime_jitter [--seconds 60] [--wait hybrid] [--load]
-        [--param-sets 10] [--flood 50000]
+        [--param-sets 10] [--flood 50000 [--repeat 3]]
 """
 
 import argparse
-import contextlib
+import re
 import shutil
+import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -197,28 +203,44 @@ def param_set_run(seconds: float, method: str, rate: float) -> tuple[dict[str, f
     return figures_of(stdout), round_trips
 
 
-def _flooder(port: int, rate: float, stop: threading.Event, sent: list[int]) -> None:
-    """Send ``rate`` fuzz frames a second to UDP ``port`` until ``stop``, in 1 ms batches;
-    appends the rate achieved to ``sent``."""
-    import random
+class Flooder:
+    """``benchmarks._udp_flooder`` sending ``rate`` fuzz frames a second to loopback UDP
+    ``port``, in a process of its own (so that the measuring process's loop shares the machine
+    with the flood, not its interpreter lock); started once it floods, stopped by
+    :meth:`stop`."""
 
-    from benchmarks.fuzz_campaign import FrameFactory, handled_types, supported_commands
+    def __init__(self, port: int, rate: float) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "benchmarks._udp_flooder", str(port), f"{rate:g}"],
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert self.process.stdout is not None
+        if self.process.stdout.readline().strip() != "ready":
+            self.process.kill()
+            raise RuntimeError(f"the flooder exited {self.process.wait()} before flooding")
 
-    factory = FrameFactory(random.Random(7), handled_types(), handled_types(), supported_commands())
-    pool = [factory.frame() for _ in range(4096)]
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    began = time.perf_counter()
-    count = 0
-    while not stop.is_set():
-        due = int((time.perf_counter() - began) * rate)
-        while count < due:
-            # A full send buffer drops the frame, as a saturated radio would.
-            with contextlib.suppress(OSError):
-                sock.sendto(pool[count % len(pool)], ("127.0.0.1", port))
-            count += 1
-        time.sleep(0.001)
-    sent.append(round(count / (time.perf_counter() - began)))
-    sock.close()
+    def stop(self) -> int:
+        """Stop it; the frames a second it sent."""
+        self.process.send_signal(signal.SIGTERM)
+        stdout, _ = self.process.communicate(timeout=30)
+        found = re.search(r"sent (\d+)", stdout)
+        return int(found.group(1)) if found else 0
+
+
+def bare_loop_beside_flood(
+    seconds: float, method: str, rate: float
+) -> tuple[dict[str, float], int]:
+    """(figures, frames sent a second) of the bare loop while the flooder sends ``rate``
+    frames a second to a UDP socket nobody reads: the machine's share of the flood (the
+    flooder's CPU, the kernel's loopback delivery and drops), without any firmware."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        flooder = Flooder(int(sink.getsockname()[1]), rate)
+        try:
+            figures = bare_loop(seconds, method)
+        finally:
+            sent = flooder.stop()
+    return figures, sent
 
 
 def flood_runs(
@@ -237,14 +259,61 @@ def flood_runs(
         )  # fmt: skip
         stop = threading.Event()
         counts: dict[str, int] = {}
-        sent: list[int] = []
         station = f"tcp:127.0.0.1:{tcp}"
         threads = [threading.Thread(target=_ground_station, args=(station, stop, False, counts))]
-        if flood:
-            threads.append(threading.Thread(target=_flooder, args=(udp, flood, stop, sent)))
-        figures = _run_beside(command, state, threads, stop, seconds)
-        results.append((figures, counts, sent[0] if sent else 0))
+        flooder = Flooder(udp, flood) if flood else None
+        try:
+            figures = _run_beside(command, state, threads, stop, seconds)
+        finally:
+            sent = flooder.stop() if flooder is not None else 0
+        results.append((figures, counts, sent))
     return results
+
+
+def _median(runs: list[dict[str, float]]) -> dict[str, float]:
+    """Each figure's median over ``runs``."""
+    return {name: float(np.median([run[name] for run in runs])) for name in runs[0]}
+
+
+def flood_report(seconds: float, method: str, rate: float, repeat: int) -> None:
+    """Print the four flood figures of each of ``repeat`` rounds, then their medians and the
+    verdict against the bare loop beside the flood."""
+    names = (
+        "bare loop", "bare loop, flood beside", "firmware, MAVLink, no flood",
+        f"firmware, {rate:g} frames/s",
+    )  # fmt: skip
+    rounds: list[list[dict[str, float]]] = []
+    for round_number in range(1, repeat + 1):
+        print(f"round {round_number} of {repeat}:")
+        figures = [bare_loop(seconds, method)]
+        beside, sent_beside = bare_loop_beside_flood(seconds, method, rate)
+        figures.append(beside)
+        notes = ["", f"; flood frames sent {sent_beside}/s"]
+        for run, counts, sent in flood_runs(seconds, method, rate):
+            span_s = max(1e-3, (counts.get("last", 0) - counts.get("first", 0)) / 1e3)
+            attitude = counts.get("ATTITUDE", 0) / span_s
+            heartbeat = counts.get("HEARTBEAT", 0) / span_s
+            figures.append({**run, "attitude": attitude, "heartbeat": heartbeat})
+            notes.append(
+                f"; TCP station: ATTITUDE {attitude:.1f}/s, HEARTBEAT {heartbeat:.2f}/s; "
+                f"flood frames sent {sent}/s"
+            )
+        for name, run, note in zip(names, figures, notes, strict=True):
+            print("  " + _line(name, run, method, seconds) + note)
+        rounds.append(figures)
+    medians = [_median([figures[index] for figures in rounds]) for index in range(len(names))]
+    print(f"medians of {repeat}:")
+    for index, (name, run) in enumerate(zip(names, medians, strict=True)):
+        rates = ""
+        if index >= 2:
+            rates = f"; ATTITUDE {run['attitude']:.1f}/s, HEARTBEAT {run['heartbeat']:.2f}/s"
+        print("  " + _line(name, run, method, seconds) + rates)
+    floor, flooded = medians[1]["overruns"], medians[3]["overruns"]
+    verdict = "met" if flooded <= floor else "NOT met"
+    print(
+        f"overruns with the flood {flooded:.0f} against the bare loop's beside the flood "
+        f"{floor:.0f} (bare loop alone {medians[0]['overruns']:.0f}): goal ≤ ({verdict})"
+    )
 
 
 def _line(name: str, figures: dict[str, float], method: str, seconds: float) -> str:
@@ -268,22 +337,15 @@ def main() -> int:
         "--flood", type=float, default=None, metavar="N",
         help="only measure the firmware while a ground station floods UDP with N frames/s",
     )  # fmt: skip
+    parser.add_argument(
+        "--repeat", type=int, default=1, metavar="R",
+        help="with --flood: measure R rounds and print each figure's median too",
+    )  # fmt: skip
     arguments = parser.parse_args()
+    if arguments.repeat < 1:
+        parser.error(f"--repeat {arguments.repeat}: must be 1 or more")
     if arguments.flood is not None:
-        floor = bare_loop(arguments.seconds, arguments.wait)
-        print(_line("bare loop", floor, arguments.wait, arguments.seconds))
-        for (figures, counts, sent), name in zip(
-            flood_runs(arguments.seconds, arguments.wait, arguments.flood),
-            ("firmware, MAVLink, no flood", f"firmware, {arguments.flood:g} frames/s"),
-            strict=True,
-        ):
-            span_s = max(1e-3, (counts.get("last", 0) - counts.get("first", 0)) / 1e3)
-            print(
-                _line(name, figures, arguments.wait, arguments.seconds)
-                + f"; TCP station: ATTITUDE {counts.get('ATTITUDE', 0) / span_s:.1f}/s, "
-                f"HEARTBEAT {counts.get('HEARTBEAT', 0) / span_s:.2f}/s; flood frames sent "
-                f"{sent}/s"
-            )
+        flood_report(arguments.seconds, arguments.wait, arguments.flood, arguments.repeat)
         return 0
     if arguments.param_sets is not None:
         figures, trips = param_set_run(arguments.seconds, arguments.wait, arguments.param_sets)
