@@ -43,7 +43,8 @@ def flood(port: int, rate: float) -> int:
         count = 0
         while not stopped:
             due = int((time.perf_counter() - began) * rate)
-            while count < due:
+            # Checked in the burst too: a flooder that cannot keep up never leaves it.
+            while count < due and not stopped:
                 # A full send buffer drops the frame, as a saturated radio would.
                 with contextlib.suppress(OSError):
                     sock.sendto(pool[count % POOL_SIZE], target)

@@ -57,6 +57,7 @@ import select
 import selectors
 import socket
 import struct
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -78,19 +79,30 @@ MAX_UDP_PEERS_PER_ENDPOINT = 32
 UDP_PEER_TIMEOUT_S = 30.0
 """A UDP peer we learned (not a udpout target) is forgotten after this long silent (wall s)."""
 MAX_READS_PER_SOCKET = 256
-"""Datagrams or TCP reads taken from one socket per poll, so a flood cannot starve the loop."""
-READ_BUDGET_BYTES = 8192
-"""Bytes parsed per poll over all sockets; the rest waits in the kernel for the next poll.
-pymavlink parses hostile bytes at 1.4 to 5 MB/s (measured; worst: runs of tiny frames of
-unknown ids), so this bounds a flood's cost to about 6 ms a poll, while a ground station sends
-well under a kilobyte a tick. A UDP datagram longer than this (MAVLink datagrams carry a frame
-or a few) is parsed up to it; the rest is dropped."""
+"""Datagrams or TCP reads taken from one socket per poll unless the caller asks for fewer (the
+vehicle's server reads a few at a time, within its per-tick input budget)."""
+READ_BUDGET_BYTES = 4096
+"""Bytes parsed from one socket per poll; the rest waits in the kernel for the next poll (and
+a UDP flood beyond what the polls take overflows the socket's buffer there: counted in
+:attr:`LinkCounters.udp_kernel_drops`). Per socket, so that a flood on one link never leaves
+another link unread. pymavlink parses hostile bytes at 1.4 to 5 MB/s (measured; worst: runs of
+tiny frames of unknown ids), so a poll costs at most ~3 ms a socket, while a ground station
+sends well under a kilobyte a tick."""
+MAX_READ_BYTES = 2048
+"""Bytes parsed of one UDP datagram, and taken by one TCP read: the longest piece of input
+work between two looks at the caller's clock (~1.5 ms of the worst hostile bytes, ~40 µs of a
+typical frame). A longer datagram is parsed up to it and the rest dropped (counted): MAVLink
+datagrams carry a frame or a few, and MAVSDK itself reads no more than 2048 bytes of one."""
 MAX_ACCEPTS_PER_POLL = 16
 """TCP connections accepted from one listener per poll."""
 RESYNC_BUDGET_BYTES = 4096
 """Bytes of bad frames re-scanned for a frame start per read (see :meth:`MavlinkLinks._feed`)."""
 RECEIVE_BUFFER_BYTES = 65536
-"""One UDP datagram at most; also the TCP read size."""
+"""One UDP datagram at most (so that a longer one is seen, and counted, as one)."""
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
+"""Linux's socket option that reports, with each datagram, how many the socket's full buffer
+has dropped so far (Python names no constant for it); None where it does not exist."""
+_DROPS_SPACE = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
 MAX_DATAGRAM_BYTES = 1400
 """Most bytes of frames :meth:`MavlinkLinks.send_packed_many` puts in one UDP datagram: under
 the 1472 bytes an Ethernet MTU carries without IP fragmentation (1452 over IPv6), and under the
@@ -264,6 +276,9 @@ class PeerCounters:
     dropped: int = 0
     """Everything else thrown away: garbage between frames, truncated frames, bad lengths or
     flags, and bytes pymavlink failed on."""
+    ignored: int = 0
+    """Good frames of a message the caller does not use (:attr:`MavlinkLinks.accepted_ids`),
+    left undecoded."""
     sent: int = 0
     """Messages handed to the socket for this peer."""
     send_dropped: int = 0
@@ -341,6 +356,8 @@ class _UdpEndpoint:
         self.socket = sock
         self.peers: dict[Address, Peer] = {}
         self.target = target
+        self.kernel_drops = 0
+        """The socket's own count of datagrams dropped on a full buffer, as last reported."""
         if target is not None:
             self.peers[target] = Peer(spec, target, sock, permanent=True)
 
@@ -365,6 +382,10 @@ class LinkCounters:
     """UDP peers forgotten after :data:`UDP_PEER_TIMEOUT_S` of silence."""
     tcp_disconnects: int = 0
     """TCP peers removed (closed by the client, reset, or a failed send)."""
+    udp_kernel_drops: int = 0
+    """Datagrams the kernel dropped because a UDP socket's receive buffer was full: input
+    beyond what the polls take (a flood), lost where a saturated radio would lose it (Linux
+    only: ``SO_RXQ_OVFL``; 0 elsewhere)."""
 
 
 @dataclass(frozen=True)
@@ -422,6 +443,14 @@ class MavlinkLinks:
         self._buffer = bytearray(RECEIVE_BUFFER_BYTES)
         self._read_budget = READ_BUDGET_BYTES
         self._view = memoryview(self._buffer)
+        self.accepted_ids: frozenset[int] | None = None
+        """The message ids the caller uses, None for all. A UDP datagram that is one good
+        frame of another id is counted (``ignored``) and not decoded: pymavlink's decode is
+        most of a frame's cost, and a flood (or a router forwarding other vehicles' traffic)
+        is mostly messages a vehicle does not handle."""
+        self.more_input = False
+        """Whether the last :meth:`poll` stopped reading a socket at a limit (reads or bytes)
+        rather than because it was empty: more may be waiting."""
         self._closed = False
         try:
             for spec in parsed:
@@ -455,6 +484,11 @@ class MavlinkLinks:
             sock = socket.socket(family, socket.SOCK_DGRAM)
             try:
                 sock.setblocking(False)
+                if _SO_RXQ_OVFL is not None:
+                    # The kernel then counts the datagrams a full buffer drops (see
+                    # LinkCounters.udp_kernel_drops); a kernel without it just does not.
+                    with contextlib.suppress(OSError):
+                        sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
                 if passive:
                     # No SO_REUSEADDR: two firmwares on one port would silently split traffic.
                     sock.bind(address)
@@ -551,13 +585,19 @@ class MavlinkLinks:
             return bool(readable)
         return bool(self._selector.select(timeout_s))
 
-    def poll(self, timeout_s: float = 0.0) -> list[tuple[Peer, mavlink2.MAVLink_message]]:
-        """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable, read all that
-        is there, accept new TCP clients, and return the messages decoded, in arrival order.
+    def poll(
+        self, timeout_s: float = 0.0, reads_per_socket: int = MAX_READS_PER_SOCKET
+    ) -> list[tuple[Peer, mavlink2.MAVLink_message]]:
+        """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable, read what is
+        there (at most ``reads_per_socket`` datagrams or TCP reads and
+        :data:`READ_BUDGET_BYTES` from each socket), accept new TCP clients, and return the
+        messages decoded, in arrival order. :attr:`more_input` then says whether a socket was
+        left with more to read.
 
         Returns as soon as something was read, which may decode to no message. Idle, this is
         one ``epoll``/``select`` call and a clock read.
         """
+        self.more_input = False
         if self._closed:
             return []
         events = self._selector.select(max(0.0, timeout_s))
@@ -565,25 +605,35 @@ class MavlinkLinks:
             self._expire_silent_peers()
         if not events:
             return []
-        self._read_budget = READ_BUDGET_BYTES
         received: list[tuple[Peer, mavlink2.MAVLink_message]] = []
         for key, _mask in events:
             source = key.data
+            self._read_budget = READ_BUDGET_BYTES
             if isinstance(source, _UdpEndpoint):
-                self._read_udp(source, received)
+                self._read_udp(source, received, reads_per_socket)
             elif isinstance(source, Peer):
                 if source.connected:
-                    self._read_tcp(source, received)
+                    self._read_tcp(source, received, reads_per_socket)
             else:
                 self._accept(source)
         return received
 
-    def _read_udp(self, endpoint: _UdpEndpoint, received: list[tuple[Peer, Any]]) -> None:
-        for _ in range(MAX_READS_PER_SOCKET):
+    def _read_udp(
+        self, endpoint: _UdpEndpoint, received: list[tuple[Peer, Any]], reads: int
+    ) -> None:
+        sock = endpoint.socket
+        for _ in range(reads):
             if self._read_budget <= 0:
+                self.more_input = True
                 return
             try:
-                size, address = endpoint.socket.recvfrom_into(self._buffer)
+                if _DROPS_SPACE:
+                    size, ancillary, _flags, address = sock.recvmsg_into([self._buffer],
+                                                                         _DROPS_SPACE)  # fmt: skip
+                    if ancillary:
+                        self._count_kernel_drops(endpoint, ancillary)
+                else:
+                    size, address = sock.recvfrom_into(self._buffer)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
@@ -595,21 +645,77 @@ class MavlinkLinks:
                 if len(endpoint.peers) >= MAX_UDP_PEERS_PER_ENDPOINT:
                     self.counters.udp_peers_refused += 1
                     continue
-                peer = Peer(endpoint.spec, address, endpoint.socket, permanent=False)
+                peer = Peer(endpoint.spec, address, sock, permanent=False)
                 endpoint.peers[address] = peer
                 self._peers_changed()
-            if size > READ_BUDGET_BYTES:
+            if size > MAX_READ_BYTES:
                 peer.counters.dropped += 1
-                size = READ_BUDGET_BYTES
+                size = MAX_READ_BYTES
             self._read_budget -= size
-            self._feed(peer, self._view[:size], datagram=True, received=received)
+            data = self._view[:size]
+            if not self._take_single_frame(peer, data, received):
+                self._feed(peer, data, datagram=True, received=received)
+        self.more_input = True
 
-    def _read_tcp(self, peer: Peer, received: list[tuple[Peer, Any]]) -> None:
-        for _ in range(MAX_READS_PER_SOCKET):
+    def _count_kernel_drops(self, endpoint: _UdpEndpoint, ancillary: list[Any]) -> None:
+        """Take the socket's drop count from a datagram's ancillary data (SO_RXQ_OVFL)."""
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(data) >= 4:
+                total = int.from_bytes(data[:4], sys.byteorder)
+                # The count is the socket's, cumulative (and 32 bits: it may wrap).
+                self.counters.udp_kernel_drops += (total - endpoint.kernel_drops) & 0xFFFFFFFF
+                endpoint.kernel_drops = total
+
+    def _take_single_frame(
+        self, peer: Peer, data: memoryview, received: list[tuple[Peer, Any]]
+    ) -> bool:
+        """The fast path of a datagram that is exactly one unsigned frame of a known message
+        with a good checksum (what ground stations send): decoded without pymavlink's
+        byte-stream parser, or, if its id is not in :attr:`accepted_ids`, counted and not
+        decoded at all. False for anything else, which :meth:`_feed` parses (and counts)."""
+        size = len(data)
+        if size < 8:
+            return False
+        marker = data[0]
+        if marker == mavlink2.PROTOCOL_MARKER_V2:
+            if size != _V2_HEADER_SIZE + 2 + data[1] or data[2] != 0:
+                return False  # several frames, a truncated one, signed or unknown flags
+            message_id = data[7] | data[8] << 8 | data[9] << 16
+        elif marker == _V1_MARKER:
+            if size != _V1_HEADER_SIZE + 2 + data[1]:
+                return False
+            message_id = data[5]
+        else:
+            return False
+        message_class = mavlink2.mavlink_map.get(message_id)
+        if message_class is None or data[1] > message_class.unpacker.size:
+            return False  # unknown or oversized: counted and re-scanned by _feed
+        accepted = self.accepted_ids
+        if accepted is not None and message_id not in accepted:
+            if _MCRF4XX is None:
+                return False
+            checked = bytes(data[1 : size - 2]) + _BYTE[message_class.crc_extra]
+            if _MCRF4XX(checked, 0xFFFF) != data[size - 2] | data[size - 1] << 8:
+                return False
+            self._heard(peer, marker == _V1_MARKER)
+            peer.counters.ignored += 1
+            return True
+        try:
+            message = peer._parser.decode(bytearray(data))
+        except Exception:
+            return False  # a bad checksum or payload: _feed says which, and counts it
+        self._heard(peer, marker == _V1_MARKER)
+        peer.counters.received += 1
+        received.append((peer, message))
+        return True
+
+    def _read_tcp(self, peer: Peer, received: list[tuple[Peer, Any]], reads: int) -> None:
+        for _ in range(reads):
             if self._read_budget <= 0 or not peer.connected:
+                self.more_input = self.more_input or peer.connected
                 return
             try:
-                size = peer._socket.recv_into(self._buffer, self._read_budget)
+                size = peer._socket.recv_into(self._buffer, min(self._read_budget, MAX_READ_BYTES))
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
@@ -620,6 +726,7 @@ class MavlinkLinks:
                 return
             self._read_budget -= size
             self._feed(peer, self._view[:size], datagram=False, received=received)
+        self.more_input = True
 
     def _accept(self, listener: _TcpListener) -> None:
         for _ in range(MAX_ACCEPTS_PER_POLL):
@@ -719,8 +826,15 @@ class MavlinkLinks:
             peer.counters.dropped += 1
             oversized: bytes | bytearray = message.get_msgbuf()
             return oversized
-        # Only a frame whose checksum held says anything about the peer.
-        if message.get_msgbuf()[0] == _V1_MARKER:
+        self._heard(peer, message.get_msgbuf()[0] == _V1_MARKER)
+        peer.counters.received += 1
+        received.append((peer, message))
+        return None
+
+    def _heard(self, peer: Peer, mavlink1: bool) -> None:
+        """``peer`` sent a frame whose checksum held: only such a frame says anything about
+        it (its wire version; that it is there)."""
+        if mavlink1:
             peer._seen_v1 = True
         else:
             peer._seen_v2 = True
@@ -730,9 +844,6 @@ class MavlinkLinks:
             # A UDP remote joins broadcasts only once it has sent a good MAVLink frame, so
             # that a forged source address cannot make us stream telemetry at someone.
             self._peers_changed()
-        peer.counters.received += 1
-        received.append((peer, message))
-        return None
 
     # --- peers coming and going ----------------------------------------------------------
 

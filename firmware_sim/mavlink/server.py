@@ -4,12 +4,11 @@ Two entry points, both called by the flight loop between control ticks (never du
 so a parameter, command or mission change always takes effect at a tick boundary and there is
 no second thread to compete with the control loop:
 
-- :meth:`MavlinkServer.service`, once per tick with the vehicle's view: it reads whatever
-  arrived on every link (non-blocking), hands each message to the ``handle_<message_name>``
-  method of the service that owns it (for at most ``SERVICE_DISPATCH_BUDGET_NS``: under a
-  flood the rest waits, in a backlog of at most ``BACKLOG_LIMIT`` messages, then in the
-  kernel's socket buffers), sends the heartbeat and, to each link, the streams due
-  on it in vehicle time, repeats timed-out mission requests, and gives every output pump its
+- :meth:`MavlinkServer.service`, once per tick with the vehicle's view: it reads what arrived
+  on every link (non-blocking, a few reads a socket at a time), hands each message to the
+  ``handle_<message_name>`` method of the service that owns it (for at most
+  ``SERVICE_INPUT_BUDGET_NS``), sends the heartbeat and, to each link, the streams due on it
+  in vehicle time, repeats timed-out mission requests, and gives every output pump its
   per-tick budget.
 - :meth:`MavlinkServer.serve_idle`, in the idle time before the next tick (the flight loop
   decides when: see ``firmware_sim.autopilot.flight``): it reads and dispatches what arrived
@@ -18,13 +17,25 @@ no second thread to compete with the control loop:
   input). :meth:`MavlinkServer.wait_input` waits for input in between. This is what lets a
   request/response protocol (a mission transfer) advance many items per tick.
 
+Input, in both, is served within one budget a tick (``INPUT_BUDGET_PER_TICK_NS``, checked
+between messages): under a flood the loop reads what the budget allows and sleeps the rest
+of the tick as an idle loop does, and the rest of the flood waits in the kernel's socket
+buffers, which drop what overflows (counted, ``LinkCounters.udp_kernel_drops``; ticks that
+ran out of budget are counted in ``ServerCounters.input_budget_spent``). Each socket is read
+in turn, so a flood on one link leaves the others served; a datagram of a message no service
+handles is counted and never decoded (``MavlinkLinks.accepted_ids``). What a flood makes the
+vehicle say is bounded too: every request gets its protocol answer, but the STATUSTEXTs (and
+log lines) of its refusals are limited per peer (``REFUSAL_TEXTS_PER_S``), the rest counted
+(``ServerCounters.texts_held``) and told once a second.
+
 An output pump is a queue of messages that a request started (the parameter list; a log
 download) and that goes out a budget at a time: ``pump(budget) -> bool`` sends at most
 ``budget`` messages and returns whether more could go now (a log download paced to a ground
 station's rate, or held by a full socket, says False while it waits: the next tick's call
 sends it, and the idle time is not spent polling it). Register one with
 :meth:`MavlinkServer.add_pump`, with the size of its idle-time rounds (a datagram's worth of
-LOG_DATA for the log pump).
+LOG_DATA for the log pump). The idle-time rounds of all pumps together start only within
+``IDLE_OUTPUT_BUDGET_PER_TICK_NS`` a tick.
 
 Parameter changes are two-phase (``ParameterStore.request``): in realtime a set is answered
 once a background thread has written it to the parameter file. Both entry points first apply
@@ -46,6 +57,7 @@ import logging
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -82,15 +94,40 @@ INPUT_POLL_INTERVAL_NS = 200_000
 reads every tick; lockstep ticks faster than real time may be a few tens of µs apart, and
 reading on every one of them would cost more than the tick's control work. A message waits
 at most 0.2 ms more, far under any ground station's retry time."""
-SERVICE_DISPATCH_BUDGET_NS = 250_000
-"""Wall time the once-per-tick :meth:`MavlinkServer.service` may spend handling input (a tenth
-of a 400 Hz tick); what is left is handled in the idle time before the next tick
-(:meth:`MavlinkServer.serve_idle`, which has its own deadline) or at the next tick. Without it
-a flood (50 000 frames a second) held the loop in its input for tens of milliseconds a tick."""
+INPUT_BUDGET_PER_TICK_NS = 500_000
+"""Wall time per tick that reading and handling input may take, the tick's
+:meth:`MavlinkServer.service` and the idle time after it together (a fifth of a 400 Hz
+tick). Input beyond it waits for the next tick in the kernel's socket buffers, which drop
+what overflows (a UDP sender's loss, as on a saturated radio, counted in
+``LinkCounters.udp_kernel_drops``; a TCP sender is slowed), not in this process's memory
+and not in the loop's time: under a flood (50 000 frames a second) the loop reads what the
+budget allows and sleeps the rest of the tick like an idle one. A ground station's requests
+take tens of µs each, so a mission upload still advances ~10 items a tick."""
+SERVICE_INPUT_BUDGET_NS = 250_000
+"""Of the tick's input budget, what :meth:`MavlinkServer.service` may use before it sends the
+heartbeat and the streams due (so they never wait behind input); the rest is for the idle
+time (:meth:`MavlinkServer.serve_idle`)."""
+READS_PER_SLICE = 4
+"""Datagrams or TCP reads taken from each socket per read, dispatched before the next: the
+budget is checked between messages, and what was read when it ends stays in the backlog."""
 BACKLOG_LIMIT = 512
-"""Messages read but not yet handled. While the backlog holds this many, the sockets are not
-read: a flood waits in the kernel's socket buffers, which drop what overflows (a UDP sender's
-loss, as on a saturated radio; a TCP sender is slowed), not in this process's memory."""
+"""Messages read but not yet handled (held behind a pending parameter write, or left when the
+budget ended). While the backlog holds this many, the sockets are not read."""
+REFUSAL_TEXTS_PER_S = 10
+"""STATUSTEXTs (each with its log line) a second that requests from one peer may cause, in
+vehicle time, after a burst of :data:`REFUSAL_TEXT_BURST`: a ground station hears why a
+request was refused, a flood of refused requests costs no STATUSTEXT and no log line per
+message. Every request still gets its protocol answer (COMMAND_ACK, PARAM_ERROR,
+MISSION_ACK). What the limit holds back is counted (``ServerCounters.texts_held``) and told
+once a second, per peer, in one line and one STATUSTEXT."""
+REFUSAL_TEXT_BURST = 20
+HELD_TEXTS_REPORT_US = 1_000_000
+"""How often (vehicle time) the texts held back for a peer are told."""
+IDLE_OUTPUT_BUDGET_PER_TICK_NS = 1_000_000
+"""Wall time per tick the output pumps may take in the idle time (rounds start only within
+it): a log download to a fast reader still gets ~10 datagrams of LOG_DATA a tick beside the
+per-tick budgets, while queued output that a flood keeps asking for (a parameter list
+requested again and again) cannot keep the loop busy until the next tick."""
 IDLE_PUMP_BATCH = 4
 """Messages each output pump sends per round in the idle time, unless it says otherwise
 (:meth:`MavlinkServer.add_pump`); the deadline is checked between rounds, so a round must stay
@@ -110,6 +147,28 @@ class OutputPump(Protocol):
 STATUSTEXT_CHUNK = 50
 
 
+@dataclass
+class ServerCounters:
+    """What the endpoint's budgets and limits held back."""
+
+    input_budget_spent: int = 0
+    """Ticks whose input budget (:data:`INPUT_BUDGET_PER_TICK_NS`) ended with input left."""
+    texts_held: int = 0
+    """STATUSTEXTs caused by a peer's requests and not sent, nor logged, by the per-peer limit
+    (:data:`REFUSAL_TEXTS_PER_S`)."""
+
+
+@dataclass
+class _TextAllowance:
+    """One peer's token bucket of request-caused STATUSTEXTs, in vehicle time."""
+
+    tokens: float
+    at_us: int
+    held: int = 0
+    """Texts held back since the last report."""
+    reported_us: int = 0
+
+
 class MavlinkServer:
     """Every ground station's view of one vehicle."""
 
@@ -123,6 +182,7 @@ class MavlinkServer:
         on_mission_change: Callable[[list[MissionItem]], None] = lambda items: None,
         wall_clock: Callable[[], float] = time.monotonic,
         log_storage: LogStorage | None = None,
+        budget_clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.links = links
         self.store = store
@@ -148,6 +208,8 @@ class MavlinkServer:
             self._set_mission_current,
         )
         self._wall_clock = wall_clock
+        self._budget_clock_ns = budget_clock_ns
+        """The clock of the input budget and of serve_idle's deadline (the pacer's)."""
         self.gcs_heard_at: float | None = None
         """Wall-clock time of the last ground-station HEARTBEAT, None before the first."""
         self._next_heartbeat_us = 0
@@ -168,10 +230,24 @@ class MavlinkServer:
                         service, attribute
                     )
         store.subscribe(lambda name, value: self.params.broadcast(name))
+        links.accepted_ids = frozenset(
+            getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (*self._handlers, "HEARTBEAT")
+        )
+        self.counters = ServerCounters()
         self._pumps: list[tuple[OutputPump, int, int]] = []
         self._backlog: deque[tuple[Peer, Any]] = deque()
-        """Messages read but not yet dispatched when an idle call's deadline came."""
+        """Messages read but not yet dispatched (held, or left when the budget ended)."""
         self._polled_ns = -INPUT_POLL_INTERVAL_NS
+        self._input_waiting = False
+        """The last read left a socket with more to read (or saw one readable)."""
+        self._input_left_ns = INPUT_BUDGET_PER_TICK_NS
+        """What is left of this tick's input budget."""
+        self._budget_counted = False
+        self._output_left_ns = IDLE_OUTPUT_BUDGET_PER_TICK_NS
+        """What is left of this tick's idle output budget."""
+        self._time_us = 0
+        """Vehicle time of the last tick served (the clock of the per-peer text limit)."""
+        self._allowances: dict[Peer, _TextAllowance] = {}
         self.add_pump(self.params.pump, PARAM_BUDGET_PER_TICK)
         if self.logs is not None:
             self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE, LOG_IDLE_BATCH)
@@ -184,11 +260,13 @@ class MavlinkServer:
     def service(self, view: VehicleView) -> None:
         """Once per tick: read and dispatch, then heartbeat, due streams, parameter values."""
         self.commands.view = view
+        self._time_us = view.time_us
         self.store.apply_durable()
-        self._read_input()
-        budget_ends_ns = time.monotonic_ns() + SERVICE_DISPATCH_BUDGET_NS
-        while self._backlog and self._may_dispatch() and time.monotonic_ns() < budget_ends_ns:
-            self.dispatch(*self._backlog.popleft())
+        self._input_left_ns = INPUT_BUDGET_PER_TICK_NS
+        self._budget_counted = False
+        self._output_left_ns = IDLE_OUTPUT_BUDGET_PER_TICK_NS
+        self._serve_input(self._budget_clock_ns() + SERVICE_INPUT_BUDGET_NS)
+        self._report_held_texts()
         self.missions.service()
         if view.time_us >= self._next_heartbeat_us:
             self.send(heartbeat_message(view))
@@ -204,20 +282,52 @@ class MavlinkServer:
     def wait_input(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` wall seconds for MAVLink input; True if some is there.
         While parameter sets are being written, wait for the write instead: True once it is
-        done (their answers, and the messages held behind them, are then due)."""
+        done (their answers, and the messages held behind them, are then due). Once the tick's
+        input budget is spent, input waits for the next tick: this only sleeps, False."""
         if self.store.pending:
             return self.store.wait_written(timeout_s)
-        return bool(self._backlog) or self.links.wait_readable(timeout_s)
+        if self._input_left_ns <= 0:
+            if timeout_s > 0:
+                time.sleep(timeout_s)
+            return False
+        if self._backlog or self.links.wait_readable(timeout_s):
+            self._input_waiting = True
+            return True
+        return False
 
-    def _read_input(self) -> None:
-        """Read what arrived, unless the sockets were read less than INPUT_POLL_INTERVAL_NS
-        ago or BACKLOG_LIMIT messages are waiting already."""
-        now_ns = time.monotonic_ns()
-        if len(self._backlog) >= BACKLOG_LIMIT:
-            return
-        if now_ns - self._polled_ns >= INPUT_POLL_INTERVAL_NS:
-            self._polled_ns = now_ns
-            self._backlog.extend(self.links.poll(0.0))
+    def _serve_input(self, until_ns: int) -> None:
+        """Read and dispatch, a slice at a time, until ``until_ns`` or the end of the tick's
+        input budget, whichever comes first, or until nothing is left that may be handled now.
+        Reads at most every INPUT_POLL_INTERVAL_NS unless the last read left input waiting."""
+        clock = self._budget_clock_ns
+        started = clock()
+        ends = min(until_ns, started + self._input_left_ns)
+        links = self.links
+        backlog = self._backlog
+        try:
+            while True:
+                if backlog:
+                    if not self._may_dispatch():
+                        return  # held behind a pending parameter write: wait_input waits
+                    if clock() >= ends:
+                        break
+                    self.dispatch(*backlog.popleft())
+                    continue
+                now = clock()
+                if now >= ends:
+                    break
+                if not self._input_waiting and now - self._polled_ns < INPUT_POLL_INTERVAL_NS:
+                    return
+                self._polled_ns = now
+                backlog.extend(links.poll(0.0, READS_PER_SLICE))
+                self._input_waiting = links.more_input
+                if not backlog and not self._input_waiting:
+                    return
+        finally:
+            self._input_left_ns -= clock() - started
+        if self._input_left_ns <= 0 and not self._budget_counted:
+            self._budget_counted = True
+            self.counters.input_budget_spent += 1
 
     def _may_dispatch(self) -> bool:
         """Whether the next backlog message may be handled now: anything when no parameter
@@ -225,26 +335,27 @@ class MavlinkServer:
         return not self.store.pending or self._backlog[0][1].get_type() == "PARAM_SET"
 
     def serve_idle(self, deadline_ns: int) -> bool:
-        """Between ticks: read and dispatch what arrived, then run the output pumps, starting
-        nothing once ``time.monotonic_ns()`` reaches ``deadline_ns``. Returns True while
-        something is left to do without new input (undispatched messages, queued output).
+        """Between ticks: read and dispatch what arrived (within what is left of the tick's
+        input budget), then run the output pumps (within what is left of the tick's idle
+        output budget), starting nothing once the budget clock (``time.monotonic_ns``) reaches
+        ``deadline_ns``. Returns True while something is left that it may do this tick without
+        new input (messages it may still handle, queued output).
 
         Each message handler and pump round is short (tens of µs), so the work ends at most
         that long after the deadline; the caller leaves a margin for it."""
-        clock = time.monotonic_ns
+        clock = self._budget_clock_ns
         self.store.apply_durable()
-        if not self._backlog:
-            self._read_input()
-        while self._backlog:
-            if clock() >= deadline_ns:
-                return True
-            if not self._may_dispatch():
-                break  # held behind a pending parameter write: wait_input waits for it
-            self.dispatch(*self._backlog.popleft())
+        self._serve_input(deadline_ns)
         pending = [(pump, batch) for pump, _, batch in self._pumps]
-        while pending and clock() < deadline_ns:
+        started = now = clock()
+        ends = min(deadline_ns, started + self._output_left_ns)
+        while pending and now < ends:
             pending = [(pump, batch) for pump, batch in pending if pump(batch)]
-        return bool(pending)
+            now = clock()
+        self._output_left_ns -= now - started
+        if self._input_left_ns > 0 and self._backlog and self._may_dispatch():
+            return True
+        return bool(pending) and self._output_left_ns > 0 and now < deadline_ns
 
     def dispatch(self, peer: Peer, message: Any) -> None:
         """Hand one received message to its handler."""
@@ -262,8 +373,9 @@ class MavlinkServer:
         try:
             handler(peer, message)
         except Exception as error:
-            log.exception("handling %s from %s", name, peer)
-            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"{name} failed: {error}", peer)
+            if self._text_allowed(peer):
+                log.exception("handling %s from %s", name, peer)
+                self._send_text(mavlink.MAV_SEVERITY_ERROR, f"{name} failed: {error}")
 
     def _set_mission_current(self, seq: int) -> Outcome:
         if not 0 < seq < len(self.missions.items):
@@ -283,7 +395,48 @@ class MavlinkServer:
         self.links.send(message, peer)
 
     def statustext(self, severity: int, text: str, peer: Peer | None = None) -> None:
-        """STATUSTEXT to every link (the requester too); long texts in 50-character chunks."""
+        """STATUSTEXT to every link (the requester too), and its log line; long texts in
+        50-character chunks. A text caused by ``peer``'s request (a refusal) is subject to
+        that peer's limit (:data:`REFUSAL_TEXTS_PER_S`): past it, it is counted, not sent."""
+        if peer is None or self._text_allowed(peer):
+            self._send_text(severity, text)
+
+    def _text_allowed(self, peer: Peer) -> bool:
+        """Take one of ``peer``'s text tokens if it has one; else count the text held."""
+        now_us = self._time_us
+        allowance = self._allowances.get(peer)
+        if allowance is None:
+            # Forgotten once the peer is gone and its held texts told (_report_held_texts).
+            allowance = self._allowances[peer] = _TextAllowance(REFUSAL_TEXT_BURST, now_us)
+        elapsed_s = max(0, now_us - allowance.at_us) / 1e6
+        allowance.tokens = min(
+            REFUSAL_TEXT_BURST, allowance.tokens + elapsed_s * REFUSAL_TEXTS_PER_S
+        )
+        allowance.at_us = now_us
+        if allowance.tokens >= 1.0:
+            allowance.tokens -= 1.0
+            return True
+        if allowance.held == 0:
+            allowance.reported_us = now_us  # the report comes one interval after the first
+        allowance.held += 1
+        self.counters.texts_held += 1
+        return False
+
+    def _report_held_texts(self) -> None:
+        """Once an interval, per peer: how many texts its requests caused were held back."""
+        for peer, allowance in list(self._allowances.items()):
+            if allowance.held and self._time_us - allowance.reported_us >= HELD_TEXTS_REPORT_US:
+                held, allowance.held = allowance.held, 0
+                allowance.reported_us = self._time_us
+                self._send_text(
+                    mavlink.MAV_SEVERITY_WARNING,
+                    f"{held} refusals to {peer.address[0]}:{peer.address[1]} untold "
+                    f"(max {REFUSAL_TEXTS_PER_S}/s)",
+                )
+            elif not allowance.held and not peer.connected:
+                del self._allowances[peer]
+
+    def _send_text(self, severity: int, text: str) -> None:
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
                 "%s", text)  # fmt: skip
         for listener in self.text_listeners:

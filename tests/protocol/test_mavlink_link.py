@@ -696,6 +696,57 @@ def test_a_frame_with_a_good_crc_but_a_payload_longer_than_its_message_is_droppe
     assert received[0][0].counters.dropped >= 1
 
 
+def _single_frames(encoder: Any) -> list[tuple[str, bytes]]:
+    """Datagrams of one frame each, as ground stations send them."""
+    mission_item = mavlink2.MAVLink_mission_item_int_message(
+        SYSTEM_ID, 1, 3, 3, 16, 0, 1, 0.0, 2.5, 0.0, -1.5, 473977418, 85455940, 10.0, 0
+    )
+    param_set = mavlink2.MAVLink_param_set_message(SYSTEM_ID, 1, b"SMC_Z_K", 7.5, 9)
+    statustext = mavlink2.MAVLink_statustext_message(4, b"x" * 50, 0, 0)  # no NUL at the end
+    return [
+        ("heartbeat", gcs_heartbeat_frame(encoder)),
+        ("mission item, trailing zeros cut", pack_with(encoder, mission_item)),
+        ("param set", pack_with(encoder, param_set)),
+        ("statustext without NUL", pack_with(encoder, statustext)),
+        ("MAVLink 1 param set", pack_with(encoder, param_set, force_mavlink1=True)),
+    ]
+
+
+def test_a_datagram_of_one_frame_decodes_as_pymavlink_parses_it(
+    links: Callable[..., MavlinkLinks], raw_udp: socket.socket
+) -> None:
+    link = links("udpin:127.0.0.1:0")
+    address = ("127.0.0.1", local_port(link))
+    for what, frame in _single_frames(gcs_encoder()):
+        expected = mavlink2.MAVLink(None).parse_buffer(frame)
+        assert expected is not None and len(expected) == 1, what
+        raw_udp.sendto(frame, address)
+        received = poll_until(link, lambda r: bool(r), what)
+        assert len(received) == 1, f"{what}: {received}"
+        message = received[0][1]
+        assert message.to_dict() == expected[0].to_dict(), what
+        assert message.get_header().__dict__ == expected[0].get_header().__dict__, what
+        assert bytes(message.get_msgbuf()) == frame, what
+
+
+def test_good_frames_of_messages_the_caller_does_not_use_are_counted_not_decoded(
+    links: Callable[..., MavlinkLinks], raw_udp: socket.socket
+) -> None:
+    link = links("udpin:127.0.0.1:0")
+    link.accepted_ids = frozenset({mavlink2.MAVLINK_MSG_ID_PARAM_SET})
+    address = ("127.0.0.1", local_port(link))
+    encoder = gcs_encoder()
+    raw_udp.sendto(gcs_heartbeat_frame(encoder), address)  # not accepted: ignored
+    raw_udp.sendto(corrupted_crc(gcs_heartbeat_frame(encoder)), address)  # bad: counted so
+    param_set = mavlink2.MAVLink_param_set_message(SYSTEM_ID, 1, b"SMC_Z_K", 7.5, 9)
+    raw_udp.sendto(pack_with(encoder, param_set), address)
+    received = poll_until(link, has_type("PARAM_SET"), "the accepted PARAM_SET")
+    assert [m.get_type() for _, m in received] == ["PARAM_SET"]
+    peer = received[0][0]
+    assert (peer.counters.ignored, peer.counters.bad_crc, peer.counters.received) == (1, 1, 1)
+    assert peer in link.peers, "a peer heard through ignored frames is a peer all the same"
+
+
 def test_a_tcp_client_that_does_not_read_loses_messages_never_the_framing(
     links: Callable[..., MavlinkLinks],
 ) -> None:
