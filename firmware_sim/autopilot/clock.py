@@ -18,12 +18,22 @@ answered within microseconds instead of at the next tick, and a tick starts as p
 before: the margin is more than the hybrid spin margin, and more than one piece of the work
 takes.
 
+The loop's thread may also run under the operating system's realtime scheduling
+(:func:`use_realtime_priority`, ``firmware-sim --realtime-priority N``): on a machine whose
+cores are busy (a ground station flooding the vehicle, other processes), the kernel's fair
+scheduler may run another process for milliseconds when a tick is due; a SCHED_FIFO thread
+runs as soon as it is runnable, ahead of every normal one (PX4's SITL gives its work queues
+pthread priorities for the same reason).
+
 Must not import: ``firmware_sim.plant``.
 """
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
+
+from firmware_sim.core.errors import ConfigError
 
 WAIT_METHODS = ("sleep", "hybrid", "spin")
 IDLE_MARGIN_US = 500
@@ -165,3 +175,45 @@ class Pacer:
                 time.sleep(remaining / 1e9)
         while time.monotonic_ns() < deadline_ns:
             pass
+
+
+def realtime_priorities() -> range | None:
+    """The SCHED_FIFO priorities this system has (1..99 on Linux), None where there is none."""
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return None
+    fifo = os.SCHED_FIFO
+    return range(os.sched_get_priority_min(fifo), os.sched_get_priority_max(fifo) + 1)
+
+
+def check_realtime_priority(priority: int) -> None:
+    """Raise :class:`ConfigError` naming ``priority`` if this system has no such SCHED_FIFO
+    priority (outside its range, or no realtime scheduling at all)."""
+    allowed = realtime_priorities()
+    if allowed is None:
+        raise ConfigError(
+            f"realtime priority {priority}: this system has no SCHED_FIFO scheduling (Linux has)"
+        )
+    if priority not in allowed:
+        raise ConfigError(
+            f"realtime priority {priority} is outside {allowed.start}..{allowed.stop - 1}"
+        )
+
+
+def use_realtime_priority(priority: int) -> None:
+    """Run the calling thread (the flight loop's), and the threads it starts from now on, under
+    SCHED_FIFO at ``priority``. Raises :class:`ConfigError` naming the value and why it cannot
+    be had: as :func:`check_realtime_priority`, or the permission refused (saying what
+    grants it)."""
+    check_realtime_priority(priority)
+    try:
+        # pid 0: the calling thread (Linux schedules threads, not processes).
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise ConfigError(
+            f"realtime priority {priority} refused: SCHED_FIFO needs root, CAP_SYS_NICE "
+            f"(setcap cap_sys_nice+ep on the interpreter) or an RLIMIT_RTPRIO of at least "
+            f"{priority} (ulimit -r; limits.conf rtprio); without the option the loop runs "
+            "under the normal scheduler"
+        ) from None
+    except OSError as error:
+        raise ConfigError(f"realtime priority {priority} refused: {error}") from None

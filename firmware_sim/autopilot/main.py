@@ -28,7 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from firmware_sim import __version__
-from firmware_sim.autopilot.clock import WAIT_METHODS
+from firmware_sim.autopilot.clock import (
+    WAIT_METHODS,
+    check_realtime_priority,
+    use_realtime_priority,
+)
 from firmware_sim.autopilot.commander import Commander
 from firmware_sim.autopilot.flight import (
     FlightConfig,
@@ -134,6 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=WAIT_METHODS,
         default="hybrid",
         help="realtime waiting method (default hybrid: sleep, then spin the last 300 µs)",
+    )
+    mode.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the flight loop's thread under SCHED_FIFO at priority N (1-99, Linux; needs "
+        "root, CAP_SYS_NICE or RLIMIT_RTPRIO >= N): ticks start on time on a busy machine",
     )
     flight = parser.add_argument_group("flight")
     flight.add_argument(
@@ -294,6 +306,24 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
             f"{np.percentile(errors, 99):.0f} µs, max {errors.max()} µs; overruns "
             f"{summary.overruns}, skipped {summary.skipped}, stale {summary.stale_ticks}"
         )
+
+
+def _print_link_summary(links: MavlinkLinks, server: MavlinkServer | None) -> None:
+    """What the MAVLink endpoint read, and what its limits left unread or unsaid."""
+    peers = links.all_peers
+    received = sum(peer.counters.received for peer in peers)
+    ignored = sum(peer.counters.ignored for peer in peers)
+    bad = sum(p.counters.bad_crc + p.counters.unknown + p.counters.dropped for p in peers)
+    line = (
+        f"MAVLink input: {received} messages, {ignored} ignored, {bad} bad; "
+        f"{links.counters.udp_kernel_drops} datagrams dropped by full socket buffers"
+    )
+    if server is not None:
+        line += (
+            f"; input budget spent on {server.counters.input_budget_spent} ticks; "
+            f"{server.counters.texts_held} refusal texts held"
+        )
+    print(line)
 
 
 def _parameters_file(arguments: argparse.Namespace) -> Path:
@@ -578,6 +608,8 @@ def main(argv: list[str] | None = None) -> int:
         config = _flight_config(arguments, store)
         specs = arguments.mavlink if arguments.mavlink is not None else list(DEFAULT_MAVLINK)
         specs = [] if specs == ["none"] else specs
+        if arguments.realtime_priority is not None:
+            check_realtime_priority(arguments.realtime_priority)
     except ConfigError as error:
         parser.error(str(error))
     listen = arguments.zenoh_listen if arguments.zenoh_listen is not None else [DEFAULT_LISTEN]
@@ -630,6 +662,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"{info.loop_rate_hz} Hz, this firmware "
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
             )
+        if arguments.realtime_priority is not None:
+            # Now: the zenoh session's threads and the plant process keep the normal
+            # scheduler; the loop's thread, and the parameter writer it starts, get SCHED_FIFO.
+            try:
+                use_realtime_priority(arguments.realtime_priority)
+            except ConfigError as error:
+                print(f"firmware-sim: --realtime-priority: {error}", file=sys.stderr)
+                return 2
         boots = 1
         spent_s = 0.0
         while True:
@@ -660,6 +700,8 @@ def main(argv: list[str] | None = None) -> int:
                 if isinstance(boot.vehicle, Commander):
                     boot.vehicle.messages.append((SEVERITY_WARNING, warning))
         _print_summary(summary, boot.config, scripted=kind is not None)
+        if links is not None:
+            _print_link_summary(links, boot.server)
         if arguments.out is not None:
             _save_run(arguments.out, boot, summary, arguments)
     except FcsimError as error:
