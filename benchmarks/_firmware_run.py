@@ -15,6 +15,11 @@ FLEW = re.compile(
     r"flew (?P<simulated>[\d.]+) s \((?P<ticks>\d+) ticks at (?P<rate>\d+) Hz\) in "
     r"(?P<wall>[\d.]+) s wall: (?P<speed>[\d.]+)x real time; firmware CPU (?P<cpu>\d+) %"
 )
+LINK = re.compile(
+    r"MAVLink input: (?P<messages>\d+) messages, (?P<ignored>\d+) ignored, (?P<bad>\d+) bad; "
+    r"(?P<kernel_drops>\d+) datagrams dropped by full socket buffers; input budget spent on "
+    r"(?P<budget_spent>\d+) ticks; (?P<texts_held>\d+) refusal texts held"
+)
 JITTER = re.compile(
     r"tick start error: p50 (?P<p50>-?\d+) µs, p99 (?P<p99>-?\d+) µs, max (?P<max>-?\d+) µs; "
     r"overruns (?P<overruns>\d+), skipped (?P<skipped>\d+), stale (?P<stale>\d+)"
@@ -38,7 +43,7 @@ def firmware_command(arguments: list[str]) -> list[str]:
 def figures_of(stdout: str) -> dict[str, float]:
     """The figures of firmware-sim's summary lines."""
     figures: dict[str, float] = {}
-    for pattern in (FLEW, JITTER):
+    for pattern in (FLEW, JITTER, LINK):
         match = pattern.search(stdout)
         if match is not None:
             figures.update({name: float(value) for name, value in match.groupdict().items()})

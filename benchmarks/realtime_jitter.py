@@ -23,13 +23,17 @@ the same loop while ground stations load it.
    nobody reads (what the flood costs the machine without any firmware: the flooder's CPU,
    the kernel's delivery and drops). Goal: no more overruns than the bare loop beside the
    flood, and the TCP station's ATTITUDE rate as without the flood (measured too). With
-   ``--repeat R`` it measures R rounds and prints the medians.
+   ``--repeat R`` it measures R rounds and prints the medians; with ``--realtime-priority P``
+   every loop of it, bare and firmware, runs under SCHED_FIFO at P (the firmware's option of
+   that name). The firmware's own counters are printed beside: messages it read, datagrams
+   the kernel dropped, ticks whose input budget ran out, refusal texts held back.
 
     .venv/bin/python -m benchmarks.realtime_jitter [--seconds 60] [--wait hybrid] [--load]
-        [--param-sets 10] [--flood 50000 [--repeat 3]]
+        [--param-sets 10] [--flood 50000 [--repeat 3] [--realtime-priority 50]]
 """
 
 import argparse
+import os
 import re
 import shutil
 import signal
@@ -44,17 +48,25 @@ import numpy as np
 from pymavlink import mavutil
 
 from benchmarks._firmware_run import connect_retrying, figures_of, firmware_command, run_firmware
-from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
+from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer, use_realtime_priority
 
 RATE_HZ = 400
 
 
-def bare_loop(seconds: float, method: str) -> dict[str, float]:
+def bare_loop(seconds: float, method: str, priority: int | None = None) -> dict[str, float]:
+    """The bare loop's figures; with ``priority``, run under SCHED_FIFO at it (as
+    ``firmware-sim --realtime-priority``), this thread put back to the normal scheduler after."""
     pacer = Pacer(1_000_000 // RATE_HZ, method)
+    if priority is not None:
+        use_realtime_priority(priority)
     cpu = time.process_time()
     wall = time.perf_counter()
-    for _ in range(round(seconds * RATE_HZ)):
-        pacer.wait()
+    try:
+        for _ in range(round(seconds * RATE_HZ)):
+            pacer.wait()
+    finally:
+        if priority is not None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     errors = np.asarray(pacer.stats.start_errors_us)
     return {
         "p50": float(np.percentile(errors, 50)),
@@ -228,7 +240,7 @@ class Flooder:
 
 
 def bare_loop_beside_flood(
-    seconds: float, method: str, rate: float
+    seconds: float, method: str, rate: float, priority: int | None = None
 ) -> tuple[dict[str, float], int]:
     """(figures, frames sent a second) of the bare loop while the flooder sends ``rate``
     frames a second to a UDP socket nobody reads: the machine's share of the flood (the
@@ -237,17 +249,18 @@ def bare_loop_beside_flood(
         sink.bind(("127.0.0.1", 0))
         flooder = Flooder(int(sink.getsockname()[1]), rate)
         try:
-            figures = bare_loop(seconds, method)
+            figures = bare_loop(seconds, method, priority)
         finally:
             sent = flooder.stop()
     return figures, sent
 
 
 def flood_runs(
-    seconds: float, method: str, rate: float
+    seconds: float, method: str, rate: float, priority: int | None = None
 ) -> list[tuple[dict[str, float], dict[str, int], int]]:
     """(figures, stream counts, flood frames sent a second) of the firmware without and with
-    the flood."""
+    the flood (``--realtime-priority priority`` if given)."""
+    options = [] if priority is None else ["--realtime-priority", str(priority)]
     results = []
     for flood in (0.0, rate):
         tcp, udp = _port(socket.SOCK_STREAM), _port(socket.SOCK_DGRAM)
@@ -255,7 +268,7 @@ def flood_runs(
         command = firmware_command(
             ["--trajectory", "hover", "--duration", str(seconds), "--wait", method,
              "--mavlink", f"tcpin:127.0.0.1:{tcp}", "--mavlink", f"udpin:127.0.0.1:{udp}",
-             "--log-dir", "none"]
+             "--log-dir", "none", *options]
         )  # fmt: skip
         stop = threading.Event()
         counts: dict[str, int] = {}
@@ -275,9 +288,12 @@ def _median(runs: list[dict[str, float]]) -> dict[str, float]:
     return {name: float(np.median([run[name] for run in runs])) for name in runs[0]}
 
 
-def flood_report(seconds: float, method: str, rate: float, repeat: int) -> None:
+def flood_report(
+    seconds: float, method: str, rate: float, repeat: int, priority: int | None = None
+) -> None:
     """Print the four flood figures of each of ``repeat`` rounds, then their medians and the
-    verdict against the bare loop beside the flood."""
+    verdict against the bare loop beside the flood; every loop under SCHED_FIFO at
+    ``priority`` if given."""
     names = (
         "bare loop", "bare loop, flood beside", "firmware, MAVLink, no flood",
         f"firmware, {rate:g} frames/s",
@@ -285,18 +301,26 @@ def flood_report(seconds: float, method: str, rate: float, repeat: int) -> None:
     rounds: list[list[dict[str, float]]] = []
     for round_number in range(1, repeat + 1):
         print(f"round {round_number} of {repeat}:")
-        figures = [bare_loop(seconds, method)]
-        beside, sent_beside = bare_loop_beside_flood(seconds, method, rate)
+        figures = [bare_loop(seconds, method, priority)]
+        beside, sent_beside = bare_loop_beside_flood(seconds, method, rate, priority)
         figures.append(beside)
         notes = ["", f"; flood frames sent {sent_beside}/s"]
-        for run, counts, sent in flood_runs(seconds, method, rate):
+        for run, counts, sent in flood_runs(seconds, method, rate, priority):
             span_s = max(1e-3, (counts.get("last", 0) - counts.get("first", 0)) / 1e3)
             attitude = counts.get("ATTITUDE", 0) / span_s
             heartbeat = counts.get("HEARTBEAT", 0) / span_s
             figures.append({**run, "attitude": attitude, "heartbeat": heartbeat})
+            served = ""
+            if "messages" in run:  # a firmware that prints its MAVLink input summary
+                served = (
+                    f"; vehicle read {run['messages'] / seconds:.0f} messages/s, ignored "
+                    f"{run['ignored'] / seconds:.0f}/s, bad {run['bad'] / seconds:.0f}/s, "
+                    f"kernel dropped {run['kernel_drops'] / seconds:.0f}/s, budget spent on "
+                    f"{run['budget_spent']:.0f} ticks, {run['texts_held']:.0f} texts held"
+                )
             notes.append(
                 f"; TCP station: ATTITUDE {attitude:.1f}/s, HEARTBEAT {heartbeat:.2f}/s; "
-                f"flood frames sent {sent}/s"
+                f"flood frames sent {sent}/s{served}"
             )
         for name, run, note in zip(names, figures, notes, strict=True):
             print("  " + _line(name, run, method, seconds) + note)
@@ -341,11 +365,18 @@ def main() -> int:
         "--repeat", type=int, default=1, metavar="R",
         help="with --flood: measure R rounds and print each figure's median too",
     )  # fmt: skip
+    parser.add_argument(
+        "--realtime-priority", type=int, default=None, metavar="P",
+        help="with --flood: every loop (bare and firmware) under SCHED_FIFO at priority P",
+    )  # fmt: skip
     arguments = parser.parse_args()
     if arguments.repeat < 1:
         parser.error(f"--repeat {arguments.repeat}: must be 1 or more")
     if arguments.flood is not None:
-        flood_report(arguments.seconds, arguments.wait, arguments.flood, arguments.repeat)
+        flood_report(
+            arguments.seconds, arguments.wait, arguments.flood, arguments.repeat,
+            arguments.realtime_priority,
+        )  # fmt: skip
         return 0
     if arguments.param_sets is not None:
         figures, trips = param_set_run(arguments.seconds, arguments.wait, arguments.param_sets)
