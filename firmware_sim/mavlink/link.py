@@ -449,8 +449,9 @@ class MavlinkLinks:
         most of a frame's cost, and a flood (or a router forwarding other vehicles' traffic)
         is mostly messages a vehicle does not handle."""
         self.more_input = False
-        """Whether the last :meth:`poll` stopped reading a socket at a limit (reads or bytes)
-        rather than because it was empty: more may be waiting."""
+        """Whether the last :meth:`poll` stopped reading a socket at a limit (reads, bytes, its
+        ``stop``) rather than because it was empty: more may be waiting."""
+        self._stop: Callable[[], bool] | None = None
         self._closed = False
         try:
             for spec in parsed:
@@ -586,11 +587,15 @@ class MavlinkLinks:
         return bool(self._selector.select(timeout_s))
 
     def poll(
-        self, timeout_s: float = 0.0, reads_per_socket: int = MAX_READS_PER_SOCKET
+        self,
+        timeout_s: float = 0.0,
+        reads_per_socket: int = MAX_READS_PER_SOCKET,
+        stop: Callable[[], bool] | None = None,
     ) -> list[tuple[Peer, mavlink2.MAVLink_message]]:
         """Wait up to ``timeout_s`` (0: not at all) for any socket to be readable, read what is
         there (at most ``reads_per_socket`` datagrams or TCP reads and
-        :data:`READ_BUDGET_BYTES` from each socket), accept new TCP clients, and return the
+        :data:`READ_BUDGET_BYTES` from each socket, and none once ``stop()`` says so, asked
+        before each read: the caller's time budget), accept new TCP clients, and return the
         messages decoded, in arrival order. :attr:`more_input` then says whether a socket was
         left with more to read.
 
@@ -606,6 +611,7 @@ class MavlinkLinks:
         if not events:
             return []
         received: list[tuple[Peer, mavlink2.MAVLink_message]] = []
+        self._stop = stop
         for key, _mask in events:
             source = key.data
             self._read_budget = READ_BUDGET_BYTES
@@ -616,15 +622,22 @@ class MavlinkLinks:
                     self._read_tcp(source, received, reads_per_socket)
             else:
                 self._accept(source)
+        self._stop = None
         return received
+
+    def _may_read(self) -> bool:
+        """Whether the poll in progress may read once more (its byte budget, its stop)."""
+        if self._read_budget <= 0 or (self._stop is not None and self._stop()):
+            self.more_input = True
+            return False
+        return True
 
     def _read_udp(
         self, endpoint: _UdpEndpoint, received: list[tuple[Peer, Any]], reads: int
     ) -> None:
         sock = endpoint.socket
         for _ in range(reads):
-            if self._read_budget <= 0:
-                self.more_input = True
+            if not self._may_read():
                 return
             try:
                 if _DROPS_SPACE:
@@ -711,8 +724,7 @@ class MavlinkLinks:
 
     def _read_tcp(self, peer: Peer, received: list[tuple[Peer, Any]], reads: int) -> None:
         for _ in range(reads):
-            if self._read_budget <= 0 or not peer.connected:
-                self.more_input = self.more_input or peer.connected
+            if not peer.connected or not self._may_read():
                 return
             try:
                 size = peer._socket.recv_into(self._buffer, min(self._read_budget, MAX_READ_BYTES))

@@ -81,10 +81,10 @@ from firmware_sim.mavlink.telemetry import BUILDERS, LinkStreams
 log = logging.getLogger("mavlink")
 
 HEARTBEAT_INTERVAL_US = 1_000_000
-PARAM_BUDGET_PER_TICK = 8
-"""PARAM_VALUE messages sent per tick: 3200 a second at 400 Hz (the whole table in tens of
-milliseconds, even with no idle time) while a tick's MAVLink work stays a small part of its
-period."""
+PARAM_BUDGET_PER_TICK = 4
+"""PARAM_VALUE messages sent per tick: 1600 a second at 400 Hz (the whole table in under 50 ms
+even with no idle time; the idle time sends most of it) while a tick's MAVLink work stays a
+small part of its period."""
 LOG_BUDGET_PER_SERVICE = 3 * FRAMES_PER_DATAGRAM
 """LOG_DATA packets sent per tick (36: three full UDP datagrams): 14400 a second (1.3 MB/s) at
 400 Hz, about 100 µs of a tick; more go out in the idle time between ticks, as the peers'
@@ -94,22 +94,25 @@ INPUT_POLL_INTERVAL_NS = 200_000
 reads every tick; lockstep ticks faster than real time may be a few tens of µs apart, and
 reading on every one of them would cost more than the tick's control work. A message waits
 at most 0.2 ms more, far under any ground station's retry time."""
-INPUT_BUDGET_PER_TICK_NS = 500_000
+INPUT_BUDGET_PER_TICK_NS = 250_000
 """Wall time per tick that reading and handling input may take, the tick's
-:meth:`MavlinkServer.service` and the idle time after it together (a fifth of a 400 Hz
+:meth:`MavlinkServer.service` and the idle time after it together (a tenth of a 400 Hz
 tick). Input beyond it waits for the next tick in the kernel's socket buffers, which drop
 what overflows (a UDP sender's loss, as on a saturated radio, counted in
 ``LinkCounters.udp_kernel_drops``; a TCP sender is slowed), not in this process's memory
 and not in the loop's time: under a flood (50 000 frames a second) the loop reads what the
 budget allows and sleeps the rest of the tick like an idle one. A ground station's requests
-take tens of µs each, so a mission upload still advances ~10 items a tick."""
-SERVICE_INPUT_BUDGET_NS = 250_000
+take tens of µs each, so a mission upload still advances several items a tick (its pace is
+the ground station's round trip, a few hundred µs an item)."""
+SERVICE_INPUT_BUDGET_NS = 100_000
 """Of the tick's input budget, what :meth:`MavlinkServer.service` may use before it sends the
-heartbeat and the streams due (so they never wait behind input); the rest is for the idle
-time (:meth:`MavlinkServer.serve_idle`)."""
+heartbeat and the streams due (so they never wait behind input), and the shorter a tick's own
+work, the less a stall of the machine (another process, the hypervisor) makes it overrun; the
+rest is for the idle time (:meth:`MavlinkServer.serve_idle`)."""
 READS_PER_SLICE = 4
-"""Datagrams or TCP reads taken from each socket per read, dispatched before the next: the
-budget is checked between messages, and what was read when it ends stays in the backlog."""
+"""Datagrams or TCP reads taken from each socket per read, dispatched before the next. The
+budget is checked before each datagram or TCP read and each message, and what was read when
+it ends stays in the backlog for the next tick."""
 BACKLOG_LIMIT = 512
 """Messages read but not yet handled (held behind a pending parameter write, or left when the
 budget ended). While the backlog holds this many, the sockets are not read."""
@@ -123,11 +126,11 @@ once a second, per peer, in one line and one STATUSTEXT."""
 REFUSAL_TEXT_BURST = 20
 HELD_TEXTS_REPORT_US = 1_000_000
 """How often (vehicle time) the texts held back for a peer are told."""
-IDLE_OUTPUT_BUDGET_PER_TICK_NS = 1_000_000
+IDLE_OUTPUT_BUDGET_PER_TICK_NS = 250_000
 """Wall time per tick the output pumps may take in the idle time (rounds start only within
-it): a log download to a fast reader still gets ~10 datagrams of LOG_DATA a tick beside the
-per-tick budgets, while queued output that a flood keeps asking for (a parameter list
-requested again and again) cannot keep the loop busy until the next tick."""
+it): a log download to a fast reader still gets ~5 datagrams of LOG_DATA a tick beside the
+per-tick budgets (3.4 MB/s in all), while queued output that a flood keeps asking for (a
+parameter list requested again and again) cannot keep the loop busy until the next tick."""
 IDLE_PUMP_BATCH = 4
 """Messages each output pump sends per round in the idle time, unless it says otherwise
 (:meth:`MavlinkServer.add_pump`); the deadline is checked between rounds, so a round must stay
@@ -319,13 +322,17 @@ class MavlinkServer:
                 if not self._input_waiting and now - self._polled_ns < INPUT_POLL_INTERVAL_NS:
                     return
                 self._polled_ns = now
-                backlog.extend(links.poll(0.0, READS_PER_SLICE))
+                backlog.extend(links.poll(0.0, READS_PER_SLICE, lambda: clock() >= ends))
                 self._input_waiting = links.more_input
                 if not backlog and not self._input_waiting:
                     return
         finally:
             self._input_left_ns -= clock() - started
-        if self._input_left_ns <= 0 and not self._budget_counted:
+        if (
+            self._input_left_ns <= 0
+            and not self._budget_counted
+            and (backlog or self._input_waiting)
+        ):
             self._budget_counted = True
             self.counters.input_budget_spent += 1
 

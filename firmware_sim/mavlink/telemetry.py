@@ -7,7 +7,11 @@ lockstep run sends the same telemetry per simulated second at any speed.
 Every link (a :class:`~firmware_sim.mavlink.link.Peer`: one UDP remote or one TCP client) has
 its own rates, as the MAVLink message-rates guide asks: MAV_CMD_SET_MESSAGE_INTERVAL and
 REQUEST_DATA_STREAM change what the link they came in on receives, and nothing else. A new
-link starts at the default rates.
+link starts at the default rates. A link gets at most ``STREAM_MESSAGES_PER_TICK`` streamed
+messages a tick, the longest waiting first: the rest wait a tick (the default streams meet at
+whole seconds), and one that asks for more than its ticks hold (every stream at the loop's
+rate, as a flood's REQUEST_DATA_STREAM does) gets them in turn (counted,
+``LinkStreams.deferred``), never in a burst, so what a link asks for cannot make a tick long.
 
 Motor speeds are reported in SERVO_OUTPUT_RAW as PWM-like microseconds, 1000 + 1000·Ω/Ω_max
 (ArduPilot's range), so ground stations draw them on their usual scale.
@@ -323,6 +327,14 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 """REQUEST_DATA_STREAM groups, as ArduCopter maps them onto messages."""
 
 
+STREAM_MESSAGES_PER_TICK = 4
+"""Streamed messages a link gets in one tick at most: 1600 a second at 400 Hz, four messages at
+the loop's rate (the controller's internals, attitude, position and motors every tick), while
+the default streams need one every few ticks. A message costs 30-120 µs to build and send
+(the position messages convert frames), so a link asking for every stream every tick (a
+flood's REQUEST_DATA_STREAM) costs a few hundred µs of the tick, not a millisecond."""
+
+
 class StreamScheduler:
     """Which streamed messages are due at a vehicle time; intervals in µs (0 = off)."""
 
@@ -331,6 +343,13 @@ class StreamScheduler:
         self._next_us: dict[int, int] = {}
         self._earliest_us = 0
         """No stream is due before this vehicle time: most ticks end the check here."""
+        self._sent_at: dict[int, int] = {}
+        """The order in which each message was last sent (ties of the cap go to the oldest)."""
+        self._sends = 0
+        self.deferred = 0
+        """Due messages held back a tick because STREAM_MESSAGES_PER_TICK others went first:
+        a few a second at the default rates (they meet at whole seconds), most of a tick's due
+        messages for a link that asks for every stream every tick."""
         for message_id, rate in DEFAULT_RATES_HZ.items():
             self.set_rate(message_id, rate)
 
@@ -350,21 +369,32 @@ class StreamScheduler:
         self.set_rate(message_id, DEFAULT_RATES_HZ.get(message_id, 0.0), now_us)
 
     def due(self, now_us: int) -> list[int]:
-        """Message ids due at ``now_us``; each is then scheduled one interval later."""
+        """Message ids due at ``now_us``, at most STREAM_MESSAGES_PER_TICK of them, the longest
+        waiting first; each is then scheduled one interval later. One that does not fit stays
+        due for the next tick (counted in ``deferred``); a message is never sent in a burst to
+        make up for periods it missed."""
         if now_us < self._earliest_us:
             return []
-        due = []
-        earliest = None
-        for message_id, interval in self.intervals_us.items():
-            if interval <= 0:
-                continue
-            next_us = self._next_us[message_id]
-            if now_us >= next_us:
-                due.append(message_id)
-                # Catch up without bursts after a pause: never schedule in the past.
-                next_us = self._next_us[message_id] = max(next_us + interval, now_us)
-            earliest = next_us if earliest is None or next_us < earliest else earliest
-        self._earliest_us = earliest if earliest is not None else now_us + 1_000_000
+        due = [
+            message_id
+            for message_id, interval in self.intervals_us.items()
+            if interval > 0 and now_us >= self._next_us[message_id]
+        ]
+        if len(due) > STREAM_MESSAGES_PER_TICK:
+            # The default rates meet at whole seconds, and a link may ask for every stream
+            # every tick: the longest waiting go now, the rest next tick; of those due at the
+            # same time, the one sent longest ago.
+            due.sort(key=lambda m: (self._next_us[m], self._sent_at.get(m, -1)))
+            self.deferred += len(due) - STREAM_MESSAGES_PER_TICK
+            del due[STREAM_MESSAGES_PER_TICK:]
+        for message_id in due:
+            self._sends += 1
+            self._sent_at[message_id] = self._sends
+            next_us = self._next_us[message_id] + self.intervals_us[message_id]
+            # Catch up without bursts after a pause: never schedule in the past.
+            self._next_us[message_id] = max(next_us, now_us)
+        waiting = [self._next_us[i] for i, interval in self.intervals_us.items() if interval > 0]
+        self._earliest_us = min(waiting) if waiting else now_us + 1_000_000
         return due
 
 
@@ -373,6 +403,12 @@ class LinkStreams:
 
     def __init__(self) -> None:
         self._by_peer: dict[Peer, StreamScheduler] = {}
+        self._deferred_gone = 0
+
+    @property
+    def deferred(self) -> int:
+        """Stream messages held back a tick because their link's tick was full, all links."""
+        return self._deferred_gone + sum(s.deferred for s in self._by_peer.values())
 
     def of(self, peer: Peer) -> StreamScheduler:
         """The rates of ``peer``'s link."""
@@ -392,5 +428,8 @@ class LinkStreams:
             for message_id in self.of(peer).due(now_us):
                 due.setdefault(message_id, []).append(peer)
         if any(not known.connected for known in self._by_peer):
+            self._deferred_gone += sum(
+                s.deferred for p, s in self._by_peer.items() if not p.connected
+            )
             self._by_peer = {p: s for p, s in self._by_peer.items() if p.connected}
         return due

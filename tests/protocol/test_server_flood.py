@@ -141,12 +141,14 @@ def test_a_tick_handles_input_within_its_budget_and_the_rest_waits_for_later_tic
 
     server.service(view_at(0))
     in_service = len(bench.dispatched)
-    assert 0 < in_service <= service_limit, (
+    # Reading takes from the budget too (the clock is read before each datagram), so the
+    # tick's own pass may have spent its share on reading what the idle time then handles.
+    assert in_service <= service_limit, (
         f"service() handled {in_service} messages; its budget allows at most {service_limit}"
     )
     server.serve_idle(deadline_ns=2**62)
     in_tick = len(bench.dispatched)
-    assert in_service < in_tick <= tick_limit, (
+    assert 0 < in_tick <= tick_limit, (
         f"one tick handled {in_tick} messages; its budget allows at most {tick_limit}"
     )
     assert server.counters.input_budget_spent == 1
@@ -168,7 +170,7 @@ def test_a_tick_handles_input_within_its_budget_and_the_rest_waits_for_later_tic
 
 
 def test_idle_output_stays_within_its_budget_and_the_rest_goes_out_at_later_ticks() -> None:
-    step_ns = 100_000
+    step_ns = STEP_NS
     bench = Bench(StepClock(step_ns))
     try:
         bench.flood(mavlink.MAVLink_param_request_list_message(SYSTEM_ID, 1), 1)
@@ -177,20 +179,20 @@ def test_idle_output_stays_within_its_budget_and_the_rest_goes_out_at_later_tick
         limit = per_tick + rounds * server_module.IDLE_PUMP_BATCH
         total = len(PARAMETERS)
         assert limit < total, "the test needs a list longer than one tick's output"
-        bench.server.service(view_at(0))
-        more = bench.server.serve_idle(deadline_ns=2**62)
-        values = [m for m in bench.read_answers() if m.get_type() == "PARAM_VALUE"]
-        assert per_tick < len(values) <= limit, f"{len(values)} PARAM_VALUEs, limit {limit}"
-        assert more is False, "the budget is spent: nothing more to do this tick"
-        ticks = 1
-        while len(values) < total:
-            assert ticks < BOUND_TICKS, f"{len(values)} of {total} parameters sent"
-            bench.server.service(view_at(ticks * 2500))
-            bench.server.serve_idle(deadline_ns=2**62)
+        values: list[Any] = []
+        held_back = 0
+        for tick in range(BOUND_TICKS):
+            if len(values) == total:
+                break
+            bench.server.service(view_at(tick * 2500))
+            more = bench.server.serve_idle(deadline_ns=2**62)
             new = [m for m in bench.read_answers() if m.get_type() == "PARAM_VALUE"]
-            assert len(new) <= limit, f"tick {ticks}: {len(new)} PARAM_VALUEs, limit {limit}"
+            assert len(new) <= limit, f"tick {tick}: {len(new)} PARAM_VALUEs, limit {limit}"
+            if bench.server.params.pending:
+                assert more is False, "the budget is spent: nothing more to do this tick"
+                held_back += bool(new)
             values += new
-            ticks += 1
+        assert held_back > 0, "some tick had more to send than its budget"
         assert sorted(m.param_index for m in values) == list(range(total)), "each one once"
     finally:
         bench.close()
@@ -199,6 +201,7 @@ def test_idle_output_stays_within_its_budget_and_the_rest_goes_out_at_later_tick
 def test_without_a_flood_a_tick_handles_everything_that_arrived(bench: Bench) -> None:
     bench.flood(param_read(1), 3)
     bench.server.service(view_at(0))
+    bench.server.serve_idle(deadline_ns=2**62)
     assert bench.dispatched == ["PARAM_REQUEST_READ"] * 3
     assert bench.server.counters.input_budget_spent == 0
 
@@ -236,6 +239,20 @@ def test_a_flood_on_udp_leaves_the_tcp_link_read_in_every_slice(bench: Bench) ->
         assert bench.links.more_input, "the flood is still waiting"
     finally:
         station.close()
+
+
+def test_a_poll_stops_reading_as_soon_as_its_caller_says_so(bench: Bench) -> None:
+    bench.flood(param_read(0), 10)
+    asked: list[int] = []
+
+    def stop() -> bool:
+        asked.append(1)
+        return len(asked) > 3  # three reads, then the budget is spent
+
+    received = bench.links.poll(0.0, 100, stop)
+    assert len(received) == 3, f"{len(received)} messages read after the caller said stop"
+    assert bench.links.more_input, "the rest is still waiting"
+    assert len(bench.links.poll(0.0)) == 7, "and is read by the next poll"
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_RXQ_OVFL is Linux's")
