@@ -18,7 +18,8 @@ FLEW = re.compile(
 LINK = re.compile(
     r"MAVLink input: (?P<messages>\d+) messages, (?P<ignored>\d+) ignored, (?P<bad>\d+) bad; "
     r"(?P<kernel_drops>\d+) datagrams dropped by full socket buffers; input budget spent on "
-    r"(?P<budget_spent>\d+) ticks; (?P<texts_held>\d+) refusal texts held"
+    r"(?P<budget_spent>\d+) ticks; (?P<texts_held>\d+) refusal texts held; "
+    r"(?P<streams_deferred>\d+) stream messages deferred"
 )
 JITTER = re.compile(
     r"tick start error: p50 (?P<p50>-?\d+) µs, p99 (?P<p99>-?\d+) µs, max (?P<max>-?\d+) µs; "

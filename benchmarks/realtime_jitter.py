@@ -313,10 +313,12 @@ def flood_report(
             served = ""
             if "messages" in run:  # a firmware that prints its MAVLink input summary
                 served = (
-                    f"; vehicle read {run['messages'] / seconds:.0f} messages/s, ignored "
-                    f"{run['ignored'] / seconds:.0f}/s, bad {run['bad'] / seconds:.0f}/s, "
-                    f"kernel dropped {run['kernel_drops'] / seconds:.0f}/s, budget spent on "
-                    f"{run['budget_spent']:.0f} ticks, {run['texts_held']:.0f} texts held"
+                    f"; the vehicle read {run['messages'] / seconds:.0f} messages/s, ignored "
+                    f"{run['ignored'] / seconds:.0f}/s, {run['bad'] / seconds:.0f}/s bad; the "
+                    f"kernel dropped {run['kernel_drops']:.0f} datagrams in all (start-up "
+                    f"included); input budget spent on {run['budget_spent']:.0f} ticks; "
+                    f"{run['texts_held']:.0f} refusal texts held; "
+                    f"{run['streams_deferred']:.0f} stream messages deferred a tick"
                 )
             notes.append(
                 f"; TCP station: ATTITUDE {attitude:.1f}/s, HEARTBEAT {heartbeat:.2f}/s; "

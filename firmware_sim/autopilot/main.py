@@ -321,7 +321,8 @@ def _print_link_summary(links: MavlinkLinks, server: MavlinkServer | None) -> No
     if server is not None:
         line += (
             f"; input budget spent on {server.counters.input_budget_spent} ticks; "
-            f"{server.counters.texts_held} refusal texts held"
+            f"{server.counters.texts_held} refusal texts held; "
+            f"{server.streams.deferred} stream messages deferred"
         )
     print(line)
 
