@@ -113,9 +113,6 @@ READS_PER_SLICE = 4
 """Datagrams or TCP reads taken from each socket per read, dispatched before the next. The
 budget is checked before each datagram or TCP read and each message, and what was read when
 it ends stays in the backlog for the next tick."""
-BACKLOG_LIMIT = 512
-"""Messages read but not yet handled (held behind a pending parameter write, or left when the
-budget ended). While the backlog holds this many, the sockets are not read."""
 REFUSAL_TEXTS_PER_S = 10
 """STATUSTEXTs (each with its log line) a second that requests from one peer may cause, in
 vehicle time, after a burst of :data:`REFUSAL_TEXT_BURST`: a ground station hears why a
@@ -239,7 +236,9 @@ class MavlinkServer:
         self.counters = ServerCounters()
         self._pumps: list[tuple[OutputPump, int, int]] = []
         self._backlog: deque[tuple[Peer, Any]] = deque()
-        """Messages read but not yet dispatched (held, or left when the budget ended)."""
+        """Messages read but not yet dispatched: what a slice read when the budget ended, or
+        what is held behind a pending parameter write. The sockets are read only when it is
+        empty, so it never holds more than a slice (READS_PER_SLICE a socket)."""
         self._polled_ns = -INPUT_POLL_INTERVAL_NS
         self._input_waiting = False
         """The last read left a socket with more to read (or saw one readable)."""
