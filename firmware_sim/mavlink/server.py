@@ -17,12 +17,14 @@ no second thread to compete with the control loop:
   input). :meth:`MavlinkServer.wait_input` waits for input in between. This is what lets a
   request/response protocol (a mission transfer) advance many items per tick.
 
-Input, in both, is served within one budget a tick (``INPUT_BUDGET_PER_TICK_NS``, checked
-between messages): under a flood the loop reads what the budget allows and sleeps the rest
-of the tick as an idle loop does, and the rest of the flood waits in the kernel's socket
-buffers, which drop what overflows (counted, ``LinkCounters.udp_kernel_drops``; ticks that
-ran out of budget are counted in ``ServerCounters.input_budget_spent``). Each socket is read
-in turn, so a flood on one link leaves the others served; a datagram of a message no service
+Input that backs up (a read leaves a socket with more to read), in both, is served within one
+budget a tick (``INPUT_BUDGET_PER_TICK_NS``, checked before each read and each message):
+under a flood the loop reads what the budget allows and sleeps the rest of the tick as an
+idle loop does, and the rest of the flood waits in the kernel's socket buffers, which drop
+what overflows (counted, ``LinkCounters.udp_kernel_drops``; ticks that ran out of budget are
+counted in ``ServerCounters.input_budget_spent``); a request/response exchange, which finds
+the sockets empty after each read, is served as it comes. Each socket is read in turn, a few
+reads at a time, so a flood on one link leaves the others served; a datagram of a message no service
 handles is counted and never decoded (``MavlinkLinks.accepted_ids``). What a flood makes the
 vehicle say is bounded too: every request gets its protocol answer, but the STATUSTEXTs (and
 log lines) of its refusals are limited per peer (``REFUSAL_TEXTS_PER_S``), the rest counted
@@ -95,15 +97,16 @@ reads every tick; lockstep ticks faster than real time may be a few tens of µs 
 reading on every one of them would cost more than the tick's control work. A message waits
 at most 0.2 ms more, far under any ground station's retry time."""
 INPUT_BUDGET_PER_TICK_NS = 250_000
-"""Wall time per tick that reading and handling input may take, the tick's
+"""Wall time per tick that reading and handling backed-up input may take, the tick's
 :meth:`MavlinkServer.service` and the idle time after it together (a tenth of a 400 Hz
-tick). Input beyond it waits for the next tick in the kernel's socket buffers, which drop
-what overflows (a UDP sender's loss, as on a saturated radio, counted in
-``LinkCounters.udp_kernel_drops``; a TCP sender is slowed), not in this process's memory
-and not in the loop's time: under a flood (50 000 frames a second) the loop reads what the
-budget allows and sleeps the rest of the tick like an idle one. A ground station's requests
-take tens of µs each, so a mission upload still advances several items a tick (its pace is
-the ground station's round trip, a few hundred µs an item)."""
+tick). Input is backed up when a read leaves a socket with more to read: it arrives faster
+than the vehicle serves it (a flood). The rest then waits for the next tick in the kernel's
+socket buffers, which drop what overflows (a UDP sender's loss, as on a saturated radio,
+counted in ``LinkCounters.udp_kernel_drops``; a TCP sender is slowed), not in this
+process's memory and not in the loop's time: under a flood (50 000 frames a second) the
+loop reads what the budget allows and sleeps the rest of the tick like an idle one. A
+request/response exchange (a mission transfer, item by item) drains the sockets at each read
+and is served as it comes until the idle margin, at the ground station's pace."""
 SERVICE_INPUT_BUDGET_NS = 100_000
 """Of the tick's input budget, what :meth:`MavlinkServer.service` may use before it sends the
 heartbeat and the streams due (so they never wait behind input), and the shorter a tick's own
@@ -242,6 +245,9 @@ class MavlinkServer:
         self._polled_ns = -INPUT_POLL_INTERVAL_NS
         self._input_waiting = False
         """The last read left a socket with more to read (or saw one readable)."""
+        self._backed_up = False
+        """The last read left a socket with more to read: input arrives faster than it is
+        served, which is what the tick's input budget limits."""
         self._input_left_ns = INPUT_BUDGET_PER_TICK_NS
         """What is left of this tick's input budget."""
         self._budget_counted = False
@@ -285,10 +291,11 @@ class MavlinkServer:
         """Wait up to ``timeout_s`` wall seconds for MAVLink input; True if some is there.
         While parameter sets are being written, wait for the write instead: True once it is
         done (their answers, and the messages held behind them, are then due). Once the tick's
-        input budget is spent, input waits for the next tick: this only sleeps, False."""
+        input budget is spent on backed-up input, the rest waits for the next tick: this only
+        sleeps, False."""
         if self.store.pending:
             return self.store.wait_written(timeout_s)
-        if self._input_left_ns <= 0:
+        if self._budget_spent():
             if timeout_s > 0:
                 time.sleep(timeout_s)
             return False
@@ -297,41 +304,48 @@ class MavlinkServer:
             return True
         return False
 
+    def _budget_spent(self) -> bool:
+        """Whether the tick's input budget stops input now: spent, and input backed up."""
+        return self._backed_up and self._input_left_ns <= 0
+
     def _serve_input(self, until_ns: int) -> None:
-        """Read and dispatch, a slice at a time, until ``until_ns`` or the end of the tick's
-        input budget, whichever comes first, or until nothing is left that may be handled now.
-        Reads at most every INPUT_POLL_INTERVAL_NS unless the last read left input waiting."""
+        """Read and dispatch, a slice at a time, until ``until_ns``, or until nothing is left
+        that may be handled now, or, while input is backed up (the last read left a socket
+        with more to read: arrivals beyond what the vehicle serves), until the end of the
+        tick's input budget. Reads at most every INPUT_POLL_INTERVAL_NS unless the last read
+        left input waiting."""
         clock = self._budget_clock_ns
         started = clock()
-        ends = min(until_ns, started + self._input_left_ns)
+        budget_ends = started + self._input_left_ns
         links = self.links
         backlog = self._backlog
+
+        def over() -> bool:
+            now = clock()
+            return now >= until_ns or (self._backed_up and now >= budget_ends)
+
         try:
             while True:
                 if backlog:
                     if not self._may_dispatch():
                         return  # held behind a pending parameter write: wait_input waits
-                    if clock() >= ends:
+                    if over():
                         break
                     self.dispatch(*backlog.popleft())
                     continue
-                now = clock()
-                if now >= ends:
+                if over():
                     break
+                now = clock()
                 if not self._input_waiting and now - self._polled_ns < INPUT_POLL_INTERVAL_NS:
                     return
                 self._polled_ns = now
-                backlog.extend(links.poll(0.0, READS_PER_SLICE, lambda: clock() >= ends))
-                self._input_waiting = links.more_input
+                backlog.extend(links.poll(0.0, READS_PER_SLICE, over))
+                self._input_waiting = self._backed_up = links.more_input
                 if not backlog and not self._input_waiting:
                     return
         finally:
             self._input_left_ns -= clock() - started
-        if (
-            self._input_left_ns <= 0
-            and not self._budget_counted
-            and (backlog or self._input_waiting)
-        ):
+        if self._budget_spent() and not self._budget_counted:
             self._budget_counted = True
             self.counters.input_budget_spent += 1
 
@@ -359,7 +373,7 @@ class MavlinkServer:
             pending = [(pump, batch) for pump, batch in pending if pump(batch)]
             now = clock()
         self._output_left_ns -= now - started
-        if self._input_left_ns > 0 and self._backlog and self._may_dispatch():
+        if self._backlog and self._may_dispatch() and not self._budget_spent():
             return True
         return bool(pending) and self._output_left_ns > 0 and now < deadline_ns
 

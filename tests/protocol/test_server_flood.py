@@ -206,6 +206,19 @@ def test_without_a_flood_a_tick_handles_everything_that_arrived(bench: Bench) ->
     assert bench.server.counters.input_budget_spent == 0
 
 
+def test_input_that_does_not_back_up_is_served_whatever_the_budget() -> None:
+    step_ns = server_module.INPUT_BUDGET_PER_TICK_NS // 2  # two clock reads spend it
+    bench = Bench(StepClock(step_ns))
+    try:
+        bench.flood(param_read(1), 3)  # fewer than a slice: the first read drains the socket
+        bench.server.service(view_at(0))
+        bench.server.serve_idle(deadline_ns=2**62)
+        assert bench.dispatched == ["PARAM_REQUEST_READ"] * 3, bench.dispatched
+        assert bench.server.counters.input_budget_spent == 0
+    finally:
+        bench.close()
+
+
 def _tcp_station(bench: Bench) -> socket.socket:
     """A raw TCP ground station, accepted and heard by the vehicle."""
     station = socket.create_connection(bench.tcp_address, timeout=5.0)
