@@ -449,8 +449,11 @@ class MavlinkLinks:
         most of a frame's cost, and a flood (or a router forwarding other vehicles' traffic)
         is mostly messages a vehicle does not handle."""
         self.more_input = False
-        """Whether the last :meth:`poll` stopped reading a socket at a limit (reads, bytes, its
-        ``stop``) rather than because it was empty: more may be waiting."""
+        """Whether the last :meth:`poll` left a socket at one of its limits (reads, bytes)
+        rather than empty: more is waiting (or may be)."""
+        self.stopped = False
+        """Whether the last :meth:`poll` ended at its ``stop``, not knowing whether more was
+        waiting in the sockets it had not read then."""
         self._stop: Callable[[], bool] | None = None
         self._closed = False
         try:
@@ -597,12 +600,12 @@ class MavlinkLinks:
         :data:`READ_BUDGET_BYTES` from each socket, and none once ``stop()`` says so, asked
         before each read: the caller's time budget), accept new TCP clients, and return the
         messages decoded, in arrival order. :attr:`more_input` then says whether a socket was
-        left with more to read.
+        left with more to read, :attr:`stopped` whether ``stop`` ended the poll.
 
         Returns as soon as something was read, which may decode to no message. Idle, this is
         one ``epoll``/``select`` call and a clock read.
         """
-        self.more_input = False
+        self.more_input = self.stopped = False
         if self._closed:
             return []
         events = self._selector.select(max(0.0, timeout_s))
@@ -627,8 +630,11 @@ class MavlinkLinks:
 
     def _may_read(self) -> bool:
         """Whether the poll in progress may read once more (its byte budget, its stop)."""
-        if self._read_budget <= 0 or (self._stop is not None and self._stop()):
+        if self._read_budget <= 0:
             self.more_input = True
+            return False
+        if self._stop is not None and self._stop():
+            self.stopped = True
             return False
         return True
 

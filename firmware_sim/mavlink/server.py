@@ -340,7 +340,10 @@ class MavlinkServer:
                     return
                 self._polled_ns = now
                 backlog.extend(links.poll(0.0, READS_PER_SLICE, over))
-                self._input_waiting = self._backed_up = links.more_input
+                # A read cut short by the budget or the deadline says nothing new on whether
+                # input backs up: what the last full read said holds.
+                self._backed_up = links.more_input or (links.stopped and self._backed_up)
+                self._input_waiting = links.more_input or links.stopped
                 if not backlog and not self._input_waiting:
                     return
         finally:

@@ -264,7 +264,7 @@ def test_a_poll_stops_reading_as_soon_as_its_caller_says_so(bench: Bench) -> Non
 
     received = bench.links.poll(0.0, 100, stop)
     assert len(received) == 3, f"{len(received)} messages read after the caller said stop"
-    assert bench.links.more_input, "the rest is still waiting"
+    assert bench.links.stopped, "the poll says it was stopped, the rest still waiting"
     assert len(bench.links.poll(0.0)) == 7, "and is read by the next poll"
 
 
