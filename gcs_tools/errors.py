@@ -22,6 +22,11 @@ EXIT_TIMEOUT = 3
 EXIT_INTERRUPTED = 130
 
 
+def with_reason(message: str, reason: str) -> str:
+    """``message`` with the vehicle's ``reason`` for a refusal appended, or that it gave none."""
+    return message + (f": {reason}" if reason else " (no reason given)")
+
+
 class GcsError(FcsimError):
     """Root of the errors of ``gcs_tools``."""
 
@@ -54,9 +59,9 @@ class CommandRefusedError(GcsError, RuntimeError):
     """
 
     def __init__(self, what: str, command: str, result: str, reason: str) -> None:
-        message = f"{what} refused by the vehicle: {command} answered {result}"
-        message += f": {reason}" if reason else " (no reason given)"
-        super().__init__(message)
+        super().__init__(
+            with_reason(f"{what} refused by the vehicle: {command} answered {result}", reason)
+        )
         self.what = what
         self.command = command
         self.result = result

@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_tools.client.link import RESEND_S, Link, Message, Subscription, enum_name
 from gcs_tools.client.telemetry import TelemetryPlugin
-from gcs_tools.errors import GcsError, GcsTimeoutError, GcsUsageError
+from gcs_tools.errors import GcsError, GcsTimeoutError, GcsUsageError, with_reason
 from gcs_tools.missions import CMD_WAYPOINT, FRAME_GLOBAL, Mission, Waypoint
 
 MISSION_RESEND_S = 0.5
@@ -77,7 +77,7 @@ class MissionRefusedError(GcsError, RuntimeError):
         message = f"{what} refused by the vehicle: MISSION_ACK {result}"
         if seq is not None:
             message += f" at item {seq}" + (f" ({command})" if command else "")
-        message += f": {reason}" if reason else " (no reason given)"
+        message = with_reason(message, reason)
         super().__init__(message)
         self.what = what
         self.result = result

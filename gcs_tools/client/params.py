@@ -30,7 +30,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_tools.client.link import REASON_WAIT_S, RESEND_S, Link, Message, enum_name, message_text
-from gcs_tools.errors import GcsError, GcsTimeoutError, GcsUsageError
+from gcs_tools.errors import GcsError, GcsTimeoutError, GcsUsageError, with_reason
 
 PARAM_QUIET_S = 0.5
 """A parameter download silent this long re-requests the missing indices."""
@@ -66,7 +66,7 @@ class ParameterRejectedError(GcsError, ValueError):
         message = f"set {name} = {requested:g} refused by the vehicle"
         if error:
             message += f" ({error})"
-        message += f": {reason}" if reason else " (no reason given)"
+        message = with_reason(message, reason)
         if kept is not None and f"kept {kept:g}" not in reason:
             message += f"; value in force {kept:g}"
         super().__init__(message)
