@@ -5,12 +5,13 @@ flooder's Python competing for the measuring process's interpreter lock.
 
     python -m benchmarks._udp_flooder PORT RATE
 
-It prints ``ready`` once its frames are built and it starts sending, floods until SIGTERM, then
-prints ``sent N`` (frames a second achieved) and exits 0.
+It prints ``ready`` once its frames are built and it starts sending, floods until SIGTERM (or
+until its parent is gone), then prints ``sent N`` (frames a second achieved) and exits 0.
 """
 
 import argparse
 import contextlib
+import os
 import random
 import signal
 import socket
@@ -26,8 +27,11 @@ BATCH_S = 0.001
 
 
 def flood(port: int, rate: float) -> int:
-    """Send ``rate`` frames a second to 127.0.0.1:``port`` until SIGTERM; the rate achieved."""
+    """Send ``rate`` frames a second to 127.0.0.1:``port`` until SIGTERM, or until the
+    benchmark that started it is gone (killed, it sends no SIGTERM: an orphaned flooder would
+    load the machine for every later figure); the rate achieved."""
     stopped = False
+    parent = os.getppid()
 
     def stop(_signal: int, _frame: FrameType | None) -> None:
         nonlocal stopped
@@ -41,7 +45,7 @@ def flood(port: int, rate: float) -> int:
         print("ready", flush=True)
         began = time.perf_counter()
         count = 0
-        while not stopped:
+        while not stopped and os.getppid() == parent:
             due = int((time.perf_counter() - began) * rate)
             # Checked in the burst too: a flooder that cannot keep up never leaves it.
             while count < due and not stopped:
