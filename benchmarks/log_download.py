@@ -41,6 +41,7 @@ pull`` ≥ 1 MB/s; MAVProxy over UDP ≥ 0.3 MB/s, over TCP with its default mod
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import re
@@ -349,30 +350,34 @@ def ideal_vehicle(port: int, log_path: Path) -> None:
 
     def heartbeats() -> None:
         heartbeat = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3)
-        while True:
-            send(bytes(heartbeat.pack(codec)))
-            time.sleep(1.0)  # the heartbeat period
+        with contextlib.suppress(OSError):  # the station gone
+            while True:
+                send(bytes(heartbeat.pack(codec)))
+                time.sleep(1.0)  # the heartbeat period
 
     threading.Thread(target=heartbeats, daemon=True).start()
     parser = mavlink.MAVLink(None)
-    while chunk := connection.recv(4096):
-        for message in parser.parse_buffer(chunk) or []:
-            kind = message.get_type()
-            if kind == "PARAM_REQUEST_LIST":
-                send(*(bytes(mavlink.MAVLink_param_value_message(
-                    f"IDEAL_{index}".encode(), 1.0, 9, 3, index).pack(codec))
-                    for index in range(3)))  # fmt: skip
-            elif kind == "MISSION_REQUEST_LIST":
-                send(bytes(mavlink.MAVLink_mission_count_message(
-                    message.get_srcSystem(), message.get_srcComponent(), 0,
-                    message.mission_type).pack(codec)))  # fmt: skip
-            elif kind == "LOG_REQUEST_LIST":
-                send(bytes(mavlink.MAVLink_log_entry_message(1, 1, 1, 0, len(data)).pack(codec)))
-            elif kind == "LOG_REQUEST_DATA":
-                first = message.ofs // 90
-                end = min(len(frames), -(-min(message.ofs + message.count, len(data)) // 90))
-                for start in range(first, end, 150):
-                    send(b"".join(frames[start : min(start + 150, end)]))
+    with contextlib.suppress(OSError):  # the station gone (killed when its download ends)
+        while chunk := connection.recv(4096):
+            for message in parser.parse_buffer(chunk) or []:
+                kind = message.get_type()
+                if kind == "PARAM_REQUEST_LIST":
+                    send(*(bytes(mavlink.MAVLink_param_value_message(
+                        f"IDEAL_{index}".encode(), 1.0, 9, 3, index).pack(codec))
+                        for index in range(3)))  # fmt: skip
+                elif kind == "MISSION_REQUEST_LIST":
+                    send(bytes(mavlink.MAVLink_mission_count_message(
+                        message.get_srcSystem(), message.get_srcComponent(), 0,
+                        message.mission_type).pack(codec)))  # fmt: skip
+                elif kind == "LOG_REQUEST_LIST":
+                    send(
+                        bytes(mavlink.MAVLink_log_entry_message(1, 1, 1, 0, len(data)).pack(codec))
+                    )
+                elif kind == "LOG_REQUEST_DATA":
+                    first = message.ofs // 90
+                    end = min(len(frames), -(-min(message.ofs + message.count, len(data)) // 90))
+                    for start in range(first, end, 150):
+                        send(b"".join(frames[start : min(start + 150, end)]))
 
 
 def run_ideal_mavproxy(work: Path, log_path: Path, out: Path, modules: str | None) -> Result:
