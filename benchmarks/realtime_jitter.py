@@ -372,6 +372,8 @@ def main() -> int:
         help="with --flood: every loop (bare and firmware) under SCHED_FIFO at priority P",
     )  # fmt: skip
     arguments = parser.parse_args()
+    if arguments.flood is None and (arguments.repeat != 1 or arguments.realtime_priority):
+        parser.error("--repeat and --realtime-priority go with --flood")
     if arguments.repeat < 1:
         parser.error(f"--repeat {arguments.repeat}: must be 1 or more")
     if arguments.flood is not None:
