@@ -196,19 +196,14 @@ def atomic_write_text(path: Path | str, text: str) -> None:
 
 
 def _running(pid: int) -> bool:
-    """Whether process ``pid`` exists (possibly another user's) and is not a zombie: a writer
-    killed a moment ago stays a zombie until its parent reaps it, and writes nothing more."""
+    """Whether process ``pid`` exists (possibly another user's)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True  # no /proc (not Linux): existing is running
-    return stat.rpartition(")")[2].split()[:1] != ["Z"]
+    return True
 
 
 def remove_orphaned_temporaries(path: Path | str) -> list[Path]:

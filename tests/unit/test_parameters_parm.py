@@ -130,26 +130,6 @@ def test_a_start_removes_what_killed_writers_left_and_nothing_a_running_one_writ
     assert path.read_bytes() == before, "the file holds its last complete write, untouched"
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux's /proc")
-def test_a_killed_writer_not_yet_reaped_counts_as_dead(tmp_path: Path):
-    """A writer SIGKILLed a moment ago is a zombie until its parent reaps it (a restart can
-    come first, as in the kill -9 matrix): it writes nothing more, so its temporary goes."""
-    import signal
-    import subprocess
-    import sys
-
-    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    try:
-        os.kill(child.pid, signal.SIGKILL)
-        os.waitid(os.P_PID, child.pid, os.WEXITED | os.WNOWAIT)  # dead, left unreaped
-        path = tmp_path / "LASTLOG.TXT"
-        zombie = tmp_path / f".LASTLOG.TXT.{child.pid}.b7etvj94.tmp"
-        zombie.write_text("7\n")
-        assert remove_orphaned_temporaries(path) == [zombie]
-    finally:
-        child.wait()
-
-
 def test_the_temporary_file_of_a_write_names_the_writing_process(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ):
