@@ -27,6 +27,7 @@ Must not import: ``firmware_sim.plant``.
 """
 
 import math
+from collections.abc import Callable
 from enum import Enum
 
 import numpy as np
@@ -83,6 +84,10 @@ class Commander:
         self._runner: MissionRunner | None = None
         self._speed_override: float | None = None
         self.armed = False
+        self.arming_listeners: list[Callable[[bool], None]] = []
+        """Called with the new state at each arming and disarming, at once: a listener that
+        polled ``armed`` once a tick would miss a disarm and re-arm served in one tick (the
+        onboard logger's log boundaries)."""
         self.armed_at_us: int | None = None
         """Vehicle time of the last arming (fault start times count from it)."""
         self.faults = FaultTracker()
@@ -127,6 +132,7 @@ class Commander:
             if self.mode == MODE_AUTO and len(self.mission) < 2:
                 return Outcome(mavlink.RESULT_DENIED, "PreArm: AUTO: no mission loaded")
         self.armed = True
+        self._tell_arming()
         self.armed_at_us = self._time_us
         self.landed = self._state[S_Z] < LIFTOFF_HEIGHT_M
         self._hold_here()
@@ -480,8 +486,13 @@ class Commander:
 
     def _disarm(self, text: str) -> None:
         self.armed = False
+        self._tell_arming()
         self._gcs_failsafe = False
         self._say(mavlink.SEVERITY_INFO, text)
+
+    def _tell_arming(self) -> None:
+        for listener in self.arming_listeners:
+            listener(self.armed)
 
     def _say(self, severity: int, text: str) -> None:
         self.messages.append((severity, text))  # logged when the endpoint sends it

@@ -88,6 +88,8 @@ class GroundStations:
         self.logger = logger
         if logger is not None:
             server.text_listeners.append(lambda severity, text: logger.statustext(text))
+            if isinstance(vehicle, Commander):
+                vehicle.arming_listeners.append(logger.armed)
 
     def on_tick(
         self, loop: FlightLoop, sample: PlantSample, time_us: int, plant_fresh: bool
@@ -116,8 +118,6 @@ class GroundStations:
             log_lost_bytes=0 if self.logger is None else self.logger.lost_bytes,
         )
         self.server.service(view)
-        if self.logger is not None:
-            self.logger.armed(self.vehicle.armed)
         self.vehicle.ground_station(self.server.gcs_silent_s())
         if isinstance(self.vehicle, Commander):
             self._apply_faults(loop, time_us)

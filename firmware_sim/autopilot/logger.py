@@ -866,8 +866,9 @@ class OnboardLogger:
     # -- log boundaries ---------------------------------------------------------------------
 
     def armed(self, armed: bool) -> None:
-        """The arming state as soon as the commander changed it (before the tick that flies
-        it), so that the flight log starts before "Arming motors" is told."""
+        """The arming state as soon as the commander changed it (its arming listener: before
+        the tick that flies it, so that the flight log starts before "Arming motors" is told,
+        and each change, so that a disarm and re-arm served in one tick still end a log)."""
         if armed != self._armed:
             self._arming(self._time_us, armed)
 

@@ -353,10 +353,17 @@ def _check_logs(cycle: Cycle, directory: Path, book: LogBook) -> None:
         )
 
 
-def _leftovers(folder: Path) -> list[str]:
-    """Temporary files of atomic writes (``.NAME.*.tmp``) in ``folder``."""
-    return sorted(p.name for p in folder.iterdir() if p.name.startswith(".") and
-                  p.name.endswith(TEMPORARY_SUFFIXES))  # fmt: skip
+def _leftovers(folder: Path, running_pid: int) -> list[str]:
+    """Temporary files of atomic writes (``.NAME.PID.*.tmp``) in ``folder`` that a writer
+    other than the running vehicle left: the running one's may be there for the moment its
+    write takes (its boot log's LASTLOG.TXT update, an fsync that a loaded disk makes slow)."""
+    return sorted(
+        p.name
+        for p in folder.iterdir()
+        if p.name.startswith(".")
+        and p.name.endswith(TEMPORARY_SUFFIXES)
+        and f".{running_pid}." not in p.name
+    )
 
 
 def _check_vehicle(
@@ -420,9 +427,12 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
         gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=None)
         try:
             _check_vehicle(gcs, previous, parameters, mission)
-            assert _leftovers(tmp_path) == [] and _leftovers(log_dir) == [], (
+            left = _leftovers(tmp_path, vehicle.process.pid) + _leftovers(
+                log_dir, vehicle.process.pid
+            )
+            assert left == [], (
                 f"after {previous.describe() if previous else 'the first start'}: temporary "
-                f"files left: {_leftovers(tmp_path) + _leftovers(log_dir)}"
+                f"files of killed writers left: {left}"
             )
             if cycle.armed:  # the ACKs are enough: a heartbeat saying so comes once a second
                 gcs.expect(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_CMD_DO_SET_MODE,

@@ -184,6 +184,35 @@ def test_armed_from_the_first_tick_is_one_log(tmp_path: Path) -> None:
     assert [p.name for p in sorted((tmp_path / "logs").glob("*.BIN"))] == ["00000001.BIN"]
 
 
+def test_a_disarm_and_re_arm_served_in_one_tick_still_end_the_log(tmp_path: Path) -> None:
+    """The commander tells the logger each change at once: a ground station fast enough to
+    disarm and arm again between two ticks (one service of the endpoint) still gets a log
+    for each arming (the full-disk test's arm, disarm, GUIDED, arm did, once the endpoint
+    served several commands a tick)."""
+    from firmware_sim.autopilot.commander import Commander
+    from firmware_sim.autopilot.ground import GroundStations
+    from firmware_sim.mavlink.frames import Home
+    from firmware_sim.parameters.definitions import PARAMETERS
+    from firmware_sim.parameters.store import ParameterStore
+
+    logger, _ = _logger(tmp_path, {"A_PARAM": 1.0})
+    commander = Commander(ParameterStore(PARAMETERS, None), np.zeros(3), Home(47.0, 8.0, 400.0))
+    commander.plant_link(True)
+    server: Any = SimpleNamespace(text_listeners=[])
+    GroundStations(server, commander, (47.0, 8.0, 400.0), np.zeros(3), logger)
+    _tick(logger, 0, "stopped")  # the boot log
+    for step in (commander.arm, commander.disarm, commander.arm):
+        assert step(False).result == 0, step  # MAV_RESULT_ACCEPTED, no tick in between
+    _tick(logger, 2500, "idle")
+    _tick(logger, 5000, "idle")
+    logger.stop()
+    logs = sorted((tmp_path / "logs").glob("*.BIN"))
+    assert [p.name for p in logs] == ["00000001.BIN", "00000002.BIN", "00000003.BIN"]
+    arming = [[m["ArmState"] for m in read_log(p.read_bytes()).named("ARM")] for p in logs]
+    assert arming == [[], [1, 0], [1]], arming
+    assert len(read_log(logs[2].read_bytes()).named("TICK")) == 2
+
+
 def test_a_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
     directory = LogDirectory(tmp_path, 10**9)
     writer = LogWriter(directory, limit_bytes=1000)
