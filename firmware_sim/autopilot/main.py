@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from firmware_sim import __version__
 from firmware_sim.autopilot.clock import (
@@ -80,7 +81,7 @@ from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
 from firmware_sim.parameters.parm import read_parm, remove_orphaned_temporaries
 from firmware_sim.parameters.store import ParameterStore
 from firmware_sim.plant.hosted import HostedPlant
-from firmware_sim.wire import transport
+from firmware_sim.wire import security, transport
 from firmware_sim.wire.records import PlantInfo
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -224,7 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="ENDPOINT",
-        help=f"zenoh endpoint to listen on (repeatable; default {DEFAULT_LISTEN})",
+        help=f"zenoh endpoint to listen on (repeatable; default the --zenoh-config file's, "
+        f"else {DEFAULT_LISTEN}, tls/ when the file allows only TLS)",
     )
     network.add_argument(
         "--zenoh-connect",
@@ -233,7 +235,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help=f"zenoh endpoint to connect to (with --no-plant default {DEFAULT_PLANT_ENDPOINT})",
     )
-    network.add_argument("--zenoh-config", default=None, help="zenoh JSON5 config file")
+    network.add_argument(
+        "--zenoh-config",
+        default=None,
+        help="zenoh JSON5 config file (TLS, access control: config/zenoh/, docs/security.md)",
+    )
+    network.add_argument(
+        "--plant-zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="zenoh JSON5 config file of the plant-sim child (default: --zenoh-config, unless "
+        "that has access control: the plant needs its own identity then)",
+    )
     network.add_argument(
         "--plant-timeout",
         type=float,
@@ -593,6 +606,36 @@ def _save_run(
     print(f"run file: {path}")
 
 
+def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | None]:
+    """This process's zenoh config, checked, and the config file of a plant-sim child (also
+    checked here, with the endpoints the child will get, so that a bad one is named before
+    the child starts). Raises FcsimError (WireConfigError or ConfigError)."""
+    config = transport.build_config(
+        arguments.zenoh_listen,
+        arguments.zenoh_connect,
+        arguments.zenoh_config,
+        default_listen=[DEFAULT_LISTEN],
+        default_connect=[DEFAULT_PLANT_ENDPOINT] if arguments.no_plant else [],
+        vehicle=arguments.vehicle,
+    )
+    if arguments.no_plant or arguments.plant == "inproc":
+        return config, None
+    plant_config = arguments.plant_zenoh_config
+    if plant_config is None and arguments.zenoh_config is not None:
+        if security.config_value(config, "access_control/enabled"):
+            raise ConfigError(
+                f"--zenoh-config {arguments.zenoh_config} has access control, so the plant-sim "
+                "child needs its own identity: give --plant-zenoh-config (e.g. "
+                "config/zenoh/plant-1.json5), or --plant inproc"
+            )
+        plant_config = arguments.zenoh_config
+    if plant_config is not None:
+        plant_config = str(Path(plant_config).resolve())  # the child may run elsewhere
+        listen, _connect = transport.endpoints(config)
+        transport.build_config([], listen, plant_config, vehicle=arguments.vehicle)
+    return config, plant_config
+
+
 def main(argv: list[str] | None = None) -> int:
     """Exit status 0 after a flight, 1 when the plant or a link failed, 2 on a bad option."""
     parser = build_parser()
@@ -602,6 +645,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--gains and --controller go with --trajectory; otherwise use parameters")
     if arguments.no_plant and arguments.plant == "inproc":
         parser.error("--no-plant uses a plant started elsewhere; it cannot go with --plant inproc")
+    if arguments.plant_zenoh_config is not None and (
+        arguments.no_plant or arguments.plant == "inproc"
+    ):
+        parser.error(
+            "--plant-zenoh-config is for the plant-sim child: not with --no-plant or --plant inproc"
+        )
     try:
         kind, params, start = _reference(arguments)
         _wipe(arguments)
@@ -613,10 +662,6 @@ def main(argv: list[str] | None = None) -> int:
             check_realtime_priority(arguments.realtime_priority)
     except ConfigError as error:
         parser.error(str(error))
-    listen = arguments.zenoh_listen if arguments.zenoh_listen is not None else [DEFAULT_LISTEN]
-    connect = list(arguments.zenoh_connect)
-    if arguments.no_plant and not connect:
-        connect = [DEFAULT_PLANT_ENDPOINT]
     stop = StopFlag()
     stop.install()
     plant: subprocess.Popen[bytes] | None = None
@@ -624,11 +669,13 @@ def main(argv: list[str] | None = None) -> int:
     links: MavlinkLinks | None = None
     boot: Boot | None = None
     try:
-        session = transport.open_session(listen, connect, arguments.zenoh_config)
+        zenoh_config, plant_config = _zenoh_configs(arguments)
+        session = transport.open_config(zenoh_config, arguments.zenoh_config)
     except FcsimError as error:
         store.close()
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 2
+    listen, _connect = transport.endpoints(zenoh_config)
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
         if specs:
@@ -651,6 +698,7 @@ def main(argv: list[str] | None = None) -> int:
                     "--initial-position", ",".join(f"{v:.17g}" for v in start),
                     *(["--lockstep"] if config.lockstep else []),
                     *[option for endpoint in listen for option in ("--zenoh-connect", endpoint)],
+                    *(["--zenoh-config", plant_config] if plant_config else []),
                     "--log-level", arguments.log_level,
                 ]
             )  # fmt: skip

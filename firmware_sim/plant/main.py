@@ -62,9 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="ENDPOINT",
-        help=f"zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})",
+        help="zenoh endpoint to connect to (repeatable; default the --zenoh-config file's, "
+        f"else {DEFAULT_CONNECT}, tls/ when the file allows only TLS)",
     )
-    parser.add_argument("--zenoh-config", default=None, help="zenoh JSON5 config file")
+    parser.add_argument(
+        "--zenoh-config",
+        default=None,
+        help="zenoh JSON5 config file (TLS, access control: config/zenoh/, docs/security.md)",
+    )
     parser.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--log-level", default="INFO")
     return parser
@@ -100,12 +105,17 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, handle)
     if arguments.parent_pid is not None:
         _watch_parent(arguments.parent_pid, stop)
-    connect = arguments.zenoh_connect if arguments.zenoh_connect is not None else [DEFAULT_CONNECT]
     try:
         simulator = PlantSimulator(
             PELICAN, arguments.sim_rate_hz, arguments.initial_position, arguments.initial_yaw
         )
-        session = transport.open_session(arguments.zenoh_listen, connect, arguments.zenoh_config)
+        session = transport.open_session(
+            arguments.zenoh_listen,
+            arguments.zenoh_connect,
+            arguments.zenoh_config,
+            default_connect=[DEFAULT_CONNECT],
+            vehicle=arguments.vehicle,
+        )
     except FcsimError as error:
         print(f"plant-sim: {error}", file=sys.stderr)
         return 2

@@ -77,6 +77,11 @@ def all_vehicles_key(topic: Topic) -> str:
     return f"{KEY_ROOT}/{KEY_LAYOUT_VERSION}/*/{topic.producer.value}/{topic.chunk}"
 
 
+def vehicle_key_expression(vehicle: str) -> str:
+    """A key expression matching every key of one vehicle: ``fcsim/v1/<vehicle>/**``."""
+    return f"{KEY_ROOT}/{KEY_LAYOUT_VERSION}/{validate_vehicle_id(vehicle)}/**"
+
+
 def motors_key(vehicle: str) -> str:
     """``fcsim/v1/<vehicle>/fc/motors``: motor commands, written by the firmware."""
     return topic_key(vehicle, Topic.MOTORS)

@@ -2,7 +2,8 @@
 
 ``open_session`` opens a peer-mode session on explicit endpoints (loopback by default) with
 multicast scouting off, so that nothing leaves the host unless asked to; a zenoh config file
-may be given for anything else (router, TLS, other interfaces).
+may be given for anything else (router, TLS, access control, other interfaces); its security
+settings are checked first (``security``).
 
 ``Inbox`` is the receiving end of one key. zenoh-python 1.x offers no receive with a timeout
 (``Handler.recv()`` blocks until a sample arrives, ``try_recv()`` never blocks). Ways for a
@@ -32,7 +33,6 @@ Must not import: anything of the project but ``firmware_sim.wire``; numpy is not
 """
 
 import itertools
-import json
 import math
 import os
 import threading
@@ -43,6 +43,7 @@ from typing import Any, Final
 
 import zenoh
 
+from firmware_sim.wire import security
 from firmware_sim.wire.errors import WireClosedError, WireConfigError, WireTimeoutError
 from firmware_sim.wire.keys import parse_key
 from firmware_sim.wire.qos import publisher_options
@@ -85,14 +86,6 @@ class TransportTuning:
 DEFAULT_TUNING: Final = TransportTuning()
 
 
-def _json_of(config: zenoh.Config, key: str) -> Any:
-    return json.loads(config.get_json(key))
-
-
-def _insert(config: zenoh.Config, key: str, value: Any) -> None:
-    config.insert_json5(key, json.dumps(value))
-
-
 def _endpoint_list(value: Any, mode: str) -> list[str]:
     """An endpoints value of a config (a list, or a per-mode dict) as the list for ``mode``."""
     if isinstance(value, dict):
@@ -100,54 +93,93 @@ def _endpoint_list(value: Any, mode: str) -> list[str]:
     return [str(endpoint) for endpoint in value]
 
 
+def _load(config_file: str | None) -> zenoh.Config:
+    if not config_file:
+        return zenoh.Config()
+    try:
+        config = zenoh.Config.from_file(config_file)
+    except zenoh.ZError as err:
+        hint = ""
+        if "correctly deserialized, but it is invalid" in str(err):
+            # zenoh's check after parsing names no setting; this is what it checks there.
+            hint = (
+                " (zenoh checks there the settings that go in pairs, such as "
+                "transport/auth/usrpwd user and password)"
+            )
+        raise WireConfigError(f"zenoh config file {config_file}: {err}{hint}") from err
+    security.resolve_relative_files(config, config_file)
+    return config
+
+
 def build_config(
     listen: Sequence[str] | None = (),
     connect: Sequence[str] | None = (),
     config_file: str | None = None,
     *,
+    default_listen: Sequence[str] = DEFAULT_LISTEN,
+    default_connect: Sequence[str] = (),
+    vehicle: str | None = None,
     tuning: TransportTuning = DEFAULT_TUNING,
 ) -> zenoh.Config:
     """The zenoh config of ``open_session``; see there. Raises WireConfigError."""
     listen, connect = list(listen or ()), list(connect or ())
+    source = f"file {config_file}" if config_file else "(built-in defaults)"
+    config = _load(config_file)
+    value, insert = security.config_value, security.set_config_value
     try:
-        config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
         # Our defaults fill only what the file leaves unset (null), so a file can choose
         # client mode, multicast scouting or anything else.
-        if _json_of(config, "mode") is None:
-            _insert(config, "mode", "peer")
-        mode = str(_json_of(config, "mode"))
-        if _json_of(config, "scouting/multicast/enabled") is None:
-            _insert(config, "scouting/multicast/enabled", False)
-        if _json_of(config, "scouting/gossip/enabled") is None:
+        if value(config, "mode") is None:
+            insert(config, "mode", "peer")
+        mode = str(value(config, "mode"))
+        if value(config, "scouting/multicast/enabled") is None:
+            insert(config, "scouting/multicast/enabled", False)
+        if value(config, "scouting/gossip/enabled") is None:
             # Gossip lets a third peer (a ground tool, another vehicle) that connects to one
             # of two linked peers learn the other; it needs no multicast.
-            _insert(config, "scouting/gossip/enabled", True)
-        if _json_of(config, "connect/retry") is None:
+            insert(config, "scouting/gossip/enabled", True)
+        if value(config, "connect/retry") is None:
             # Plant and firmware may start in either order: retry fast, then every second.
-            _insert(
+            insert(
                 config,
                 "connect/retry",
                 {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2},
             )
-
+        # A default endpoint takes the file's protocol (tls/ with protocols: ["tls"]).
+        scheme = security.default_scheme(config)
         if listen:
-            _insert(config, "listen/endpoints", list(listen))
-        elif isinstance(_json_of(config, "listen/endpoints"), dict):
+            insert(config, "listen/endpoints", list(listen))
+        elif isinstance(value(config, "listen/endpoints"), dict):
             # Still zenoh's per-mode default (all interfaces): restrict it to loopback.
-            _insert(config, "listen/endpoints", list(DEFAULT_LISTEN))
+            defaults = [security.with_scheme(e, scheme) for e in default_listen]
+            insert(config, "listen/endpoints", defaults)
+        file_connect = _endpoint_list(value(config, "connect/endpoints"), mode)
+        if not connect and not file_connect:
+            connect = [security.with_scheme(e, scheme) for e in default_connect]
         if connect:
-            merged = _endpoint_list(_json_of(config, "connect/endpoints"), mode)
-            merged += [endpoint for endpoint in connect if endpoint not in merged]
-            _insert(config, "connect/endpoints", merged)
+            merged = file_connect + [
+                endpoint for endpoint in connect if endpoint not in file_connect
+            ]
+            insert(config, "connect/endpoints", merged)
 
-        _insert(config, "transport/unicast/lowlatency", tuning.lowlatency)
-        _insert(config, "transport/unicast/qos/enabled", tuning.qos)
+        insert(config, "transport/unicast/lowlatency", tuning.lowlatency)
+        insert(config, "transport/unicast/qos/enabled", tuning.qos)
     except zenoh.ZError as err:
         raise WireConfigError(
-            f"zenoh config (file {config_file!r}, listen {listen}, connect {connect}) "
-            f"is not acceptable: {err}"
+            f"zenoh config {source} (listen {listen}, connect {connect}) is not acceptable: {err}"
         ) from err
+    listen_endpoints, connect_endpoints = endpoints(config)
+    security.check_security(config, source, listen_endpoints, connect_endpoints, vehicle=vehicle)
     return config
+
+
+def endpoints(config: zenoh.Config) -> tuple[list[str], list[str]]:
+    """The (listen, connect) endpoints of a config for its mode."""
+    mode = str(security.config_value(config, "mode") or "peer")
+    return (
+        _endpoint_list(security.config_value(config, "listen/endpoints"), mode),
+        _endpoint_list(security.config_value(config, "connect/endpoints"), mode),
+    )
 
 
 def open_session(
@@ -155,30 +187,56 @@ def open_session(
     connect: Sequence[str] | None = (),
     config_file: str | None = None,
     *,
+    default_listen: Sequence[str] = DEFAULT_LISTEN,
+    default_connect: Sequence[str] = (),
+    vehicle: str | None = None,
     tuning: TransportTuning = DEFAULT_TUNING,
 ) -> zenoh.Session:
     """Open a zenoh session for the contract.
 
-    Peer mode, multicast scouting off, gossip on, listening on ``listen`` (default
-    ``tcp/127.0.0.1:0``) and connecting to ``connect`` (retried in the background until the
-    other side is up). A ``config_file`` (JSON5) is loaded first: explicit ``listen`` replaces
-    its listen endpoints, explicit ``connect`` is added to its connect endpoints, and our
-    defaults fill only what it leaves unset (mode, multicast, gossip, connect retry).
+    Peer mode, multicast scouting off, gossip on, listening on ``listen`` and connecting to
+    ``connect`` (retried in the background until the other side is up). A ``config_file``
+    (JSON5) is loaded first, its relative file names taken relative to its folder: explicit
+    ``listen`` replaces its listen endpoints, explicit ``connect`` is added to its connect
+    endpoints, and our defaults fill only what it leaves unset (mode, multicast, gossip,
+    connect retry; ``default_listen``, ``tcp/127.0.0.1:0`` unless the caller says, and
+    ``default_connect``, both with the protocol of the file's ``transport/link/protocols``).
+    The security settings are checked first (``security.check_security``; ``vehicle``: the
+    vehicle this process serves, whose keys an access control must allow).
     ``tuning`` always sets ``transport/unicast/lowlatency`` and ``qos/enabled`` (pass
     ``TransportTuning(lowlatency=False, qos=True, runtime=None)`` for zenoh's own defaults)
     and ``ZENOH_RUNTIME`` unless the environment already does.
-    Raises WireConfigError for an unreadable file, a bad endpoint or a port already in use.
+    Raises WireConfigError for an unreadable file, a setting that cannot work (naming the
+    file and the setting), a bad endpoint or a port already in use.
     """
-    listen, connect = list(listen or ()), list(connect or ())
-    config = build_config(listen, connect, config_file, tuning=tuning)
+    config = build_config(
+        listen,
+        connect,
+        config_file,
+        default_listen=default_listen,
+        default_connect=default_connect,
+        vehicle=vehicle,
+        tuning=tuning,
+    )
+    return open_config(config, config_file, tuning=tuning)
+
+
+def open_config(
+    config: zenoh.Config,
+    config_file: str | None = None,
+    *,
+    tuning: TransportTuning = DEFAULT_TUNING,
+) -> zenoh.Session:
+    """Open a session on a config from ``build_config``; see ``open_session``."""
     if tuning.runtime is not None:
         # Measured: one RX worker thread instead of two saves a thread hand-over per sample.
         os.environ.setdefault(RUNTIME_ENV, tuning.runtime)
+    listen, connect = endpoints(config)
     try:
         return zenoh.open(config)
     except zenoh.ZError as err:
         raise WireConfigError(
-            f"cannot open a zenoh session (listen {listen or 'default'}, connect {connect}, "
+            f"cannot open a zenoh session (listen {listen}, connect {connect}, "
             f"file {config_file!r}): {err}"
         ) from err
 
