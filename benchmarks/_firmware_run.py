@@ -1,15 +1,24 @@
 """Shared by the benchmarks that run ``firmware-sim``: start it on a free loopback endpoint and
-read the figures it prints."""
+read the figures it prints; the shipped secured zenoh configuration beside fresh certificates
+(also used by the tests)."""
 
 import re
+import shutil
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pymavlink import mavutil
+
+from firmware_sim.wire import certs
+
+SHIPPED_ZENOH_CONFIGS = Path(__file__).resolve().parents[1] / "config" / "zenoh"
+"""The repository's secured zenoh configurations (``config/zenoh``)."""
 
 FLEW = re.compile(
     r"flew (?P<simulated>[\d.]+) s \((?P<ticks>\d+) ticks at (?P<rate>\d+) Hz\) in "
@@ -27,18 +36,46 @@ JITTER = re.compile(
 )
 
 
-def free_endpoint() -> str:
+def free_endpoint(scheme: str = "tcp") -> str:
+    """A fresh loopback zenoh endpoint, ``tcp/`` or ``tls/``."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+        return f"{scheme}/127.0.0.1:{probe.getsockname()[1]}"
 
 
-def firmware_command(arguments: list[str]) -> list[str]:
+def firmware_command(arguments: list[str], scheme: str = "tcp") -> list[str]:
     """The command line of firmware-sim on a fresh zenoh endpoint."""
     return [
-        sys.executable, "-m", "firmware_sim.autopilot.main", "--zenoh-listen", free_endpoint(),
-        *arguments,
+        sys.executable, "-m", "firmware_sim.autopilot.main", "--zenoh-listen",
+        free_endpoint(scheme), *arguments,
     ]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SecuredLink:
+    """The shipped secured configuration of vehicle 1, ready to use."""
+
+    firmware: Path
+    """``firmware-1.json5``: for ``firmware-sim --zenoh-config``."""
+    plant: Path
+    """``plant-1.json5``: for ``plant-sim --zenoh-config`` or ``--plant-zenoh-config``."""
+    certs: Path
+    """The folder of the CA and certificates the two files name (``certs/``)."""
+
+    def firmware_arguments(self) -> list[str]:
+        """firmware-sim's options for a secured link to its plant-sim child."""
+        return ["--zenoh-config", str(self.firmware), "--plant-zenoh-config", str(self.plant)]
+
+
+def secured_link(folder: Path, names: Sequence[str] = ()) -> SecuredLink:
+    """Copy the shipped ``config/zenoh`` files of vehicle 1 into ``folder`` and make a fresh
+    CA and certificates beside them in ``folder/certs`` (those of vehicle 1's firmware and
+    plant, and one per common name in ``names``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    certs.make_all(folder / "certs", ["1"], names)
+    firmware = Path(shutil.copy(SHIPPED_ZENOH_CONFIGS / "firmware-1.json5", folder))
+    plant = Path(shutil.copy(SHIPPED_ZENOH_CONFIGS / "plant-1.json5", folder))
+    return SecuredLink(firmware, plant, folder / "certs")
 
 
 def figures_of(stdout: str) -> dict[str, float]:
@@ -51,10 +88,13 @@ def figures_of(stdout: str) -> dict[str, float]:
     return figures
 
 
-def run_firmware(arguments: list[str], timeout_s: float = 900.0) -> dict[str, float]:
-    """Run firmware-sim with ``arguments`` to its end; the figures of its summary lines."""
+def run_firmware(
+    arguments: list[str], timeout_s: float = 900.0, scheme: str = "tcp"
+) -> dict[str, float]:
+    """Run firmware-sim with ``arguments`` (listening on a fresh ``scheme`` endpoint) to its
+    end; the figures of its summary lines."""
     result = subprocess.run(
-        firmware_command(arguments), capture_output=True, text=True, timeout=timeout_s,
+        firmware_command(arguments, scheme), capture_output=True, text=True, timeout=timeout_s,
         check=False,
     )  # fmt: skip
     if result.returncode != 0:

@@ -28,9 +28,9 @@ def free_tcp_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def zenoh_endpoint() -> str:
-    """A fresh loopback zenoh endpoint."""
-    return f"tcp/127.0.0.1:{free_tcp_port()}"
+def zenoh_endpoint(scheme: str = "tcp") -> str:
+    """A fresh loopback zenoh endpoint (``tcp/``, or ``tls/`` for a secured link)."""
+    return f"{scheme}/127.0.0.1:{free_tcp_port()}"
 
 
 def child_pids(pid: int) -> list[int]:
@@ -75,14 +75,19 @@ class Processes:
 
 
 def run_firmware(
-    processes: Processes, arguments: list[str], timeout_s: float = RUN_BOUND_S
+    processes: Processes,
+    arguments: list[str],
+    timeout_s: float = RUN_BOUND_S,
+    *,
+    zenoh_listen: str | None = None,
 ) -> subprocess.CompletedProcess[str]:
-    """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint, writing
-    no onboard log unless ``arguments`` give a ``--log-dir``."""
+    """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint (or
+    ``zenoh_listen``), writing no onboard log unless ``arguments`` give a ``--log-dir``."""
+    listen = zenoh_listen or zenoh_endpoint()
     process = processes.start(
         # --log-dir none: no onboard logs in the repository's logs/; a test that wants them
         # passes its own --log-dir, which argparse takes as the later one.
-        [*FIRMWARE, "--zenoh-listen", zenoh_endpoint(), "--mavlink", "none", *NO_LOGS, *arguments],
+        [*FIRMWARE, "--zenoh-listen", listen, "--mavlink", "none", *NO_LOGS, *arguments],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )

@@ -252,16 +252,6 @@ def _check_access_control(
                         f"{ACCESS_CONTROL}/policies[{index}]/{kind}",
                         f"{name!r} is not the id of any of {kind} ({sorted(known)})",
                     )
-    for index, rule in enumerate(rules):
-        for expression in rule.get("key_exprs") or []:
-            try:
-                zenoh.KeyExpr(expression)
-            except zenoh.ZError as error:
-                raise _problem(
-                    source,
-                    f"{ACCESS_CONTROL}/rules[{index}]/key_exprs",
-                    f"{expression!r} is not a key expression ({error})",
-                ) from None
     for index, subject in enumerate(subjects):
         if subject.get("cert_common_names") and not tls.get("root_ca_certificate"):
             raise _problem(

@@ -99,14 +99,15 @@ def _load(config_file: str | None) -> zenoh.Config:
     try:
         config = zenoh.Config.from_file(config_file)
     except zenoh.ZError as err:
-        hint = ""
-        if "correctly deserialized, but it is invalid" in str(err):
-            # zenoh's check after parsing names no setting; this is what it checks there.
-            hint = (
-                " (zenoh checks there the settings that go in pairs, such as "
-                "transport/auth/usrpwd user and password)"
+        text = str(err)
+        if "Invalid configuration" in text or "correctly deserialized, but it is invalid" in text:
+            # zenoh's check after parsing names no setting and prints the whole config, secrets
+            # included: say instead what it checks there.
+            text = (
+                "zenoh refuses it after parsing, naming no setting; it checks there the "
+                "settings that go in pairs, such as transport/auth/usrpwd user and password"
             )
-        raise WireConfigError(f"zenoh config file {config_file}: {err}{hint}") from err
+        raise WireConfigError(f"zenoh config file {config_file}: {text}") from err
     security.resolve_relative_files(config, config_file)
     return config
 
