@@ -14,13 +14,18 @@ run:
   round trip with the same payloads (``zenoh_roundtrip.measure_roundtrip_us``). Goal: a tick
   ≤ 1.5x that round trip.
 
+With ``--secure``, also ``--plant process`` bare over the shipped secured link
+(``config/zenoh``: mutual TLS and access control, fresh throwaway certificates), beside the
+plain one in the same run: the ratio of the two ticks is the cost of the security. (With
+``--plant inproc`` no message crosses a link, so TLS and the access control cost nothing.)
+
 Speeds are the firmware's own steady-state figure (first tick to last, start-up excluded).
 Then that command with its three links and ``--plant inproc``, start-up included, as wall
 time of the whole process (MAVLink on free loopback ports, logs in a temporary directory).
 Goal < 3 s.
 Medians of ``--repeats`` runs.
 
-    .venv/bin/python -m benchmarks.lockstep_speed [--seconds 100] [--repeats 3]
+    .venv/bin/python -m benchmarks.lockstep_speed [--seconds 100] [--repeats 3] [--secure]
 """
 
 import argparse
@@ -31,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks._firmware_run import firmware_command, run_firmware
+from benchmarks._firmware_run import firmware_command, run_firmware, secured_link
 from benchmarks.zenoh_roundtrip import measure_inprocess_roundtrip_us, measure_roundtrip_us
 
 PAPER_FLIGHT = [
@@ -43,6 +48,8 @@ LOOP_RATE_HZ = 400
 SPEED_GOAL = 50.0
 TICK_RATIO_GOAL = 1.5
 END_TO_END_GOAL_S = 3.0
+PLAIN_PROCESS = "process, bare"
+SECURED = "process, bare, secured link (mTLS, ACL)"
 
 
 def free_port(kind: int) -> int:
@@ -75,24 +82,34 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=100.0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="also the plant process over the secured link (config/zenoh), beside the plain one",
+    )
     arguments = parser.parse_args()
     duration = ["--duration", f"{arguments.seconds:g}"]
     setups = {
         "inproc, 3 MAVLink links, onboard log": ["--plant", "inproc", *default_links()],
         "inproc, bare": ["--plant", "inproc", *BARE],
-        "process, bare": ["--plant", "process", *BARE],
+        PLAIN_PROCESS: ["--plant", "process", *BARE],
     }
     speeds: dict[str, list[float]] = {name: [] for name in setups}
     floors: dict[str, list[float]] = {"inproc": [], "process": []}
     walls: list[float] = []
     with tempfile.TemporaryDirectory(prefix="lockstep-speed-") as temporary:
         logs = Path(temporary)
+        if arguments.secure:
+            link = secured_link(logs / "zenoh")
+            setups[SECURED] = ["--plant", "process", *BARE, *link.firmware_arguments()]
+            speeds[SECURED] = []
         for _ in range(arguments.repeats):  # interleaved: slow drifts of the host hit them all
             floors["inproc"].append(measure_inprocess_roundtrip_us()["median"])
             floors["process"].append(measure_roundtrip_us(5000)["median"])
             for name, options in setups.items():
                 log_dir = ["--log-dir", str(logs)] if "MAVLink" in name else []
-                run = run_firmware([*PAPER_FLIGHT, *duration, *options, *log_dir])
+                scheme = "tls" if name == SECURED else "tcp"
+                run = run_firmware([*PAPER_FLIGHT, *duration, *options, *log_dir], scheme=scheme)
                 speeds[name].append(run["speed"])
             walls.append(end_to_end_s(arguments.seconds, logs))
     print(
@@ -113,6 +130,16 @@ def main() -> int:
             f"  {name:47s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
             f"{floor:6.1f} µs ({placement} zenoh round trip), ratio {tick_us / floor:5.2f}; "
             f"{verdict}"
+        )
+    if arguments.secure:
+        plain_tick = 1e6 / (statistics.median(speeds[PLAIN_PROCESS]) * LOOP_RATE_HZ)
+        secured_tick = 1e6 / (statistics.median(speeds[SECURED]) * LOOP_RATE_HZ)
+        print(
+            f"  secured link / plain link, plant process, bare: {secured_tick:.1f} / "
+            f"{plain_tick:.1f} µs per tick = {secured_tick / plain_tick:.2f}; runs secured "
+            + " ".join(f"{v:.1f}x" for v in speeds[SECURED])
+            + ", plain "
+            + " ".join(f"{v:.1f}x" for v in speeds[PLAIN_PROCESS])
         )
     wall = statistics.median(walls)
     print(

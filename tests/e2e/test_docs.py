@@ -11,13 +11,14 @@ The convention is in docs/README.md ("Runnable examples"); the reader of the mar
 - **the commands**: a folder put first on PATH holds ``gcs``, which adds ``--connect`` for that
   vehicle, and ``firmware-sim``, which adds a free ``--zenoh-listen`` port (a block may start
   ``firmware-sim`` only with ``--mavlink none``: the vehicle to talk to is the test's, and the
-  default ports are a user's). So a block says ``gcs params get SMC_PIT_K``, as a reader types
-  it with ``make run`` going. The venv's own programs (``python``, ``mavproxy.py``) follow;
-  imports come from this checkout (PYTHONPATH);
-- **the folder**: each doc's blocks run in a fresh folder holding a copy of ``params/`` (the
-  files blocks read) and an empty ``logs/``, one folder for the whole doc, so a block sees
-  what the blocks above it wrote (a mission file, a pulled log) and nothing lands in the
-  repository;
+  default ports are a user's; ``tls/`` when the block gives a ``--zenoh-config``, as the
+  shipped secured configurations allow only TLS). So a block says ``gcs params get
+  SMC_PIT_K``, as a reader types it with ``make run`` going. The venv's own programs
+  (``python``, ``mavproxy.py``) follow; imports come from this checkout (PYTHONPATH);
+- **the folder**: each doc's blocks run in a fresh folder holding a copy of ``params/`` and
+  ``config/`` (the files blocks read; no certificates) and an empty ``logs/``, one folder
+  for the whole doc, so a block sees what the blocks above it wrote (a mission file, a
+  pulled log) and nothing lands in the repository;
 - **the shell**: bash with ``-e -o pipefail``, stdin closed, each block bounded by
   BLOCK_BOUND_S; whatever a block left running is killed with its process group. A failure
   names the doc's file and line, the block's and the failing command's, with the output.
@@ -48,9 +49,10 @@ from tests.markdown_docs import (
 
 BLOCK_BOUND_S = 300.0
 """Bound on one block, so that a hang fails its doc instead of the suite; never a speed limit."""
-COPIED_FOLDERS = ("params",)
+COPIED_FOLDERS = ("params", "config")
 """What a block's folder holds of the repository: the files docs read (and an empty ``logs/``,
-where the programs write by default, as in a checkout)."""
+where the programs write by default, as in a checkout); never certificates a developer made
+in the checkout (``config/zenoh/certs``, git-ignored): a block makes its own."""
 FAILED_AT = "@@doc-block-failed-at"
 """What the ERR trap prints before the failing command's line number and exit status."""
 
@@ -74,8 +76,10 @@ def write_commands(folder: Path, vehicle: VehicleProcess) -> None:
         "with socket.socket() as probe:\n"
         "    probe.bind(('127.0.0.1', 0))\n"
         "    port = probe.getsockname()[1]\n"
+        # The shipped zenoh configurations (config/zenoh) allow only tls/ endpoints.
+        "scheme = 'tls' if '--zenoh-config' in sys.argv else 'tcp'\n"
         f"os.execv({python!r}, [{python!r}, '-m', 'firmware_sim.autopilot.main',\n"
-        "         '--zenoh-listen', f'tcp/127.0.0.1:{port}', *sys.argv[1:]])\n"
+        "         '--zenoh-listen', f'{scheme}/127.0.0.1:{port}', *sys.argv[1:]])\n"
     )
     for script in (gcs, firmware):
         script.chmod(0o755)
@@ -147,7 +151,7 @@ def test_runnable_blocks(
     folder = tmp_path / "work"
     folder.mkdir()
     for name in COPIED_FOLDERS:
-        shutil.copytree(REPO_ROOT / name, folder / name)
+        shutil.copytree(REPO_ROOT / name, folder / name, ignore=shutil.ignore_patterns("certs"))
     (folder / "logs").mkdir()
     commands = tmp_path / "bin"
     write_commands(commands, shared_vehicle_process)
