@@ -606,6 +606,12 @@ def _save_run(
     print(f"run file: {path}")
 
 
+def _plant_connect(config: zenoh.Config) -> list[str]:
+    """Where a plant-sim child connects: this firmware's listening endpoints, from this host."""
+    listen, _connect = transport.endpoints(config)
+    return [transport.local_connect_endpoint(endpoint) for endpoint in listen]
+
+
 def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | None]:
     """This process's zenoh config, checked, and the config file of a plant-sim child (also
     checked here, with the endpoints the child will get, so that a bad one is named before
@@ -631,8 +637,7 @@ def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | N
         plant_config = arguments.zenoh_config
     if plant_config is not None:
         plant_config = str(Path(plant_config).resolve())  # the child may run elsewhere
-        listen, _connect = transport.endpoints(config)
-        transport.build_config([], listen, plant_config, vehicle=arguments.vehicle)
+        transport.build_config([], _plant_connect(config), plant_config, vehicle=arguments.vehicle)
     return config, plant_config
 
 
@@ -675,7 +680,6 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 2
-    listen, _connect = transport.endpoints(zenoh_config)
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
         if specs:
@@ -697,7 +701,8 @@ def main(argv: list[str] | None = None) -> int:
                     "--loop-rate-hz", str(config.loop_rate_hz),
                     "--initial-position", ",".join(f"{v:.17g}" for v in start),
                     *(["--lockstep"] if config.lockstep else []),
-                    *[option for endpoint in listen for option in ("--zenoh-connect", endpoint)],
+                    *[option for endpoint in _plant_connect(zenoh_config)
+                      for option in ("--zenoh-connect", endpoint)],
                     *(["--zenoh-config", plant_config] if plant_config else []),
                     "--log-level", arguments.log_level,
                 ]

@@ -174,6 +174,20 @@ def build_config(
     return config
 
 
+_UNSPECIFIED_HOSTS: Final = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+
+
+def local_connect_endpoint(listen_endpoint: str) -> str:
+    """Where a process on this host connects to reach ``listen_endpoint``: the loopback
+    address for a listener on all interfaces (``tls/0.0.0.0:7447`` -> ``tls/127.0.0.1:7447``,
+    the address a certificate names; ``0.0.0.0`` is no host to verify a name against)."""
+    scheme, _, address = listen_endpoint.partition("/")
+    host, separator, port = address.rpartition(":")
+    if separator and host in _UNSPECIFIED_HOSTS:
+        return f"{scheme}/{_UNSPECIFIED_HOSTS[host]}:{port}"
+    return listen_endpoint
+
+
 def endpoints(config: zenoh.Config) -> tuple[list[str], list[str]]:
     """The (listen, connect) endpoints of a config for its mode."""
     mode = str(security.config_value(config, "mode") or "peer")

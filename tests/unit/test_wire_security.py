@@ -15,7 +15,7 @@ import pytest
 from benchmarks._firmware_run import SecuredLink, secured_link
 from firmware_sim.wire import certs, security
 from firmware_sim.wire.errors import WireConfigError
-from firmware_sim.wire.transport import build_config, endpoints
+from firmware_sim.wire.transport import build_config, endpoints, local_connect_endpoint
 
 TLS_LISTEN = ["tls/127.0.0.1:7447"]
 
@@ -234,3 +234,9 @@ def test_certificates_name_the_hosts_and_identities_asked_for(tmp_path: Path) ->
     assert "TLS Web Server Authentication, TLS Web Client Authentication" in text, text
     assert (tmp_path / "fcsim-plant-7.key").stat().st_mode & 0o777 == 0o600
     assert (tmp_path / "ca.key").stat().st_mode & 0o777 == 0o600
+
+
+def test_a_child_reaches_a_listener_on_all_interfaces_through_loopback() -> None:
+    assert local_connect_endpoint("tls/0.0.0.0:7447") == "tls/127.0.0.1:7447"
+    assert local_connect_endpoint("tcp/[::]:7447") == "tcp/[::1]:7447"
+    assert local_connect_endpoint("tls/192.0.2.10:7447") == "tls/192.0.2.10:7447"
