@@ -215,9 +215,9 @@ def test_plant_with_access_control_needs_its_own_configuration(
 
 
 def test_a_bad_plant_configuration_is_named_before_the_plant_starts(
-    processes: Processes, link: SecuredLink, tmp_path: Path
+    processes: Processes, link: SecuredLink
 ) -> None:
-    broken = tmp_path / "plant-broken.json5"
+    broken = link.plant.parent / "plant-broken.json5"  # beside certs/
     broken.write_text(link.plant.read_text().replace("certs/ca.pem", "certs/missing-ca.pem"))
     result = run_firmware(
         processes,
@@ -227,6 +227,21 @@ def test_a_bad_plant_configuration_is_named_before_the_plant_starts(
     )  # fmt: skip
     assert result.returncode == 2, f"exit {result.returncode}, expected 2:\n{result.stderr}"
     for part in (str(broken), "transport/link/tls/root_ca_certificate", "missing-ca.pem"):
+        assert part in result.stderr, f"{part!r} not named in: {result.stderr}"
+
+
+def test_firmware_sim_refuses_a_configuration_that_cannot_work(
+    processes: Processes, link: SecuredLink
+) -> None:
+    broken = link.firmware.parent / "firmware-broken.json5"  # beside certs/
+    broken.write_text(link.firmware.read_text().replace("enable_mtls: true", "enable_mtls: false"))
+    result = run_firmware(
+        processes,
+        [*HELIX, *DURATION, "--zenoh-config", str(broken), "--plant", "inproc"],
+        zenoh_listen=zenoh_endpoint("tls"),
+    )
+    assert result.returncode == 2, f"exit {result.returncode}, expected 2:\n{result.stderr}"
+    for part in (str(broken), "cert_common_names", "enable_mtls"):
         assert part in result.stderr, f"{part!r} not named in: {result.stderr}"
 
 
