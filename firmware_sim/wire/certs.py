@@ -11,9 +11,10 @@ writes, into the folder given:
   certificate's common name (CN), which is what the access-control subjects of
   ``config/zenoh/*.json5`` match (``cert_common_names``).
 
-Made with the ``openssl`` command-line tool. Python's ``cryptography`` package would do it in
-process, but it is not a dependency of the project (nor installed with it), and ``openssl``
-is on nearly every machine that runs TLS at all; where it is missing the error says so.
+Made in process with the ``cryptography`` package (a dependency of the project, installed
+with it), not the ``openssl`` command-line tool: a fresh machine with only Python and the
+package registry has no guarantee of that tool, and a script that shells out to it depends on
+its version's flags.
 
 What zenoh (rustls, webpki) needs, measured with eclipse-zenoh 1.x:
 
@@ -34,15 +35,19 @@ Must not import: anything of the project but ``firmware_sim.wire``; no zenoh or 
 """
 
 import argparse
+import contextlib
+import datetime
 import ipaddress
 import os
-import shutil
-import subprocess
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Final
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from firmware_sim.wire.errors import WireConfigError
 from firmware_sim.wire.keys import validate_vehicle_id
@@ -64,50 +69,98 @@ def plant_name(vehicle: str) -> str:
     return f"fcsim-plant-{validate_vehicle_id(vehicle)}"
 
 
-def _openssl() -> str:
-    found = shutil.which("openssl")
-    if found is None:
-        raise WireConfigError(
-            "the openssl command is not on PATH: install it (Debian: apt-get install openssl) "
-            "or make the CA and certificates with your own tool"
-        )
-    return found
-
-
-def _run(command: list[str]) -> None:
-    result = subprocess.run(command, capture_output=True, text=True, check=False)
-    if result.returncode != 0:
-        raise WireConfigError(
-            f"{' '.join(command[:2])} failed (exit {result.returncode}): {result.stderr.strip()}"
-        )
-
-
-def _subject_alt_names(hosts: Sequence[str]) -> str:
-    names = []
+def _subject_alt_names(hosts: Sequence[str]) -> list[x509.GeneralName]:
+    names: list[x509.GeneralName] = []
     for host in hosts:
         try:
-            names.append(f"IP:{ipaddress.ip_address(host)}")
+            names.append(x509.IPAddress(ipaddress.ip_address(host)))
         except ValueError:
-            names.append(f"DNS:{host}")
-    return ",".join(names)
+            names.append(x509.DNSName(host))
+    return names
 
 
-def _new_key(openssl: str, path: Path) -> None:
-    _run([openssl, "genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256",
-          "-out", str(path)])  # fmt: skip
-    path.chmod(0o600)
+def _write_private(path: Path, data: bytes) -> None:
+    """Write a key with mode 0600 from its first byte (never readable by others)."""
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(descriptor, "wb") as stream:
+        stream.write(data)
+
+
+def _new_key(path: Path) -> ec.EllipticCurvePrivateKey:
+    """A new ECDSA P-256 key, written to ``path`` as unencrypted PKCS#8 PEM."""
+    key = ec.generate_private_key(ec.SECP256R1())
+    _write_private(
+        path,
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        ),
+    )
+    return key
+
+
+def _common_name(name: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
+
+
+def _key_usage(*, certifies: bool) -> x509.KeyUsage:
+    """A CA's key signs certificates (and CRLs); an end entity's signs TLS handshakes."""
+    return x509.KeyUsage(
+        digital_signature=not certifies,
+        content_commitment=False,
+        key_encipherment=False,
+        data_encipherment=False,
+        key_agreement=False,
+        key_cert_sign=certifies,
+        crl_sign=certifies,
+        encipher_only=False,
+        decipher_only=False,
+    )
+
+
+def _validity(builder: x509.CertificateBuilder, days: int) -> x509.CertificateBuilder:
+    if days < 1:
+        raise WireConfigError(f"--days {days}: a certificate must be valid at least 1 day")
+    # A minute back, so that a peer whose clock is a little behind already accepts it.
+    now = datetime.datetime.now(datetime.UTC) - datetime.timedelta(minutes=1)
+    return builder.not_valid_before(now).not_valid_after(now + datetime.timedelta(days=days))
 
 
 def make_ca(folder: Path, *, days: int = DEFAULT_DAYS) -> tuple[Path, Path]:
     """A new CA in ``folder``: (``ca.pem``, ``ca.key``)."""
-    openssl = _openssl()
     folder.mkdir(parents=True, exist_ok=True)
-    certificate, key = folder / f"{CA_NAME}.pem", folder / f"{CA_NAME}.key"
-    _new_key(openssl, key)
-    _run([openssl, "req", "-x509", "-new", "-key", str(key), "-out", str(certificate),
-          "-days", str(days), "-subj", f"/CN={CA_COMMON_NAME}",
-          "-addext", "basicConstraints=critical,CA:TRUE",
-          "-addext", "keyUsage=critical,keyCertSign,cRLSign"])  # fmt: skip
+    certificate, key_path = folder / f"{CA_NAME}.pem", folder / f"{CA_NAME}.key"
+    key = _new_key(key_path)
+    builder = (
+        x509.CertificateBuilder()
+        .subject_name(_common_name(CA_COMMON_NAME))
+        .issuer_name(_common_name(CA_COMMON_NAME))
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(_key_usage(certifies=True), critical=True)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), False)
+    )
+    signed = _validity(builder, days).sign(key, hashes.SHA256())
+    certificate.write_bytes(signed.public_bytes(serialization.Encoding.PEM))
+    return certificate, key_path
+
+
+def _load_ca(ca_folder: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
+    ca_certificate, ca_key = ca_folder / f"{CA_NAME}.pem", ca_folder / f"{CA_NAME}.key"
+    for path in (ca_certificate, ca_key):
+        if not path.is_file():
+            raise WireConfigError(f"no CA file {path}: make the CA first (make_ca)")
+    try:
+        certificate = x509.load_pem_x509_certificate(ca_certificate.read_bytes())
+        key = serialization.load_pem_private_key(ca_key.read_bytes(), password=None)
+    except (ValueError, TypeError) as error:
+        raise WireConfigError(f"CA in {ca_folder}: cannot be read: {error}") from error
+    if not isinstance(key, ec.EllipticCurvePrivateKey):
+        raise WireConfigError(f"CA key {ca_key}: not an EC key (this tool makes P-256 keys)")
     return certificate, key
 
 
@@ -125,29 +178,31 @@ def make_certificate(
         raise WireConfigError(f"certificate name {name!r}: use letters, digits and '-'")
     if not hosts:
         raise WireConfigError(f"certificate {name!r}: give at least one --host")
-    openssl = _openssl()
-    ca_folder = ca_folder or folder
-    ca_certificate, ca_key = ca_folder / f"{CA_NAME}.pem", ca_folder / f"{CA_NAME}.key"
-    for path in (ca_certificate, ca_key):
-        if not path.is_file():
-            raise WireConfigError(f"no CA file {path}: make the CA first (make_ca)")
-    certificate, key = folder / f"{name}.pem", folder / f"{name}.key"
-    _new_key(openssl, key)
-    with tempfile.TemporaryDirectory() as scratch:
-        request, extensions = Path(scratch) / "request.csr", Path(scratch) / "extensions.cnf"
-        extensions.write_text(
-            "basicConstraints=critical,CA:FALSE\n"
-            "keyUsage=critical,digitalSignature\n"
-            "extendedKeyUsage=serverAuth,clientAuth\n"
-            f"subjectAltName={_subject_alt_names(hosts)}\n"
+    ca_certificate, ca_key = _load_ca(ca_folder or folder)
+    certificate, key_path = folder / f"{name}.pem", folder / f"{name}.key"
+    key = _new_key(key_path)
+    builder = (
+        x509.CertificateBuilder()
+        .subject_name(_common_name(name))
+        .issuer_name(ca_certificate.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(_key_usage(certifies=False), critical=True)
+        .add_extension(
+            x509.ExtendedKeyUsage(
+                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+            ),
+            critical=False,
         )
-        _run([openssl, "req", "-new", "-key", str(key), "-out", str(request),
-              "-subj", f"/CN={name}"])  # fmt: skip
-        serial = str(int.from_bytes(os.urandom(8), "big"))
-        _run([openssl, "x509", "-req", "-in", str(request), "-CA", str(ca_certificate),
-              "-CAkey", str(ca_key), "-set_serial", serial, "-out", str(certificate),
-              "-days", str(days), "-extfile", str(extensions)])  # fmt: skip
-    return certificate, key
+        .add_extension(x509.SubjectAlternativeName(_subject_alt_names(hosts)), critical=False)
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), False
+        )
+    )
+    signed = _validity(builder, days).sign(ca_key, hashes.SHA256())
+    certificate.write_bytes(signed.public_bytes(serialization.Encoding.PEM))
+    return certificate, key_path
 
 
 def make_all(

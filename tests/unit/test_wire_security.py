@@ -6,11 +6,13 @@ No session is opened here: ``build_config`` only builds and checks.
 """
 
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import pytest
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
+from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from benchmarks._firmware_run import SecuredLink, secured_link
 from firmware_sim.wire import certs, security
@@ -97,11 +99,16 @@ def test_a_key_that_is_no_pem_key_an_encrypted_key_or_the_wrong_key_is_refused(
     refused(path, "transport/link/tls/listen_private_key", "holds no PEM private key")
 
     encrypted = tmp_path / "encrypted.key"
-    subprocess.run(
-        ["openssl", "pkcs8", "-topk8", "-in", str(link.certs / "fcsim-fc-1.key"), "-out",
-         str(encrypted), "-passout", "pass:secret", "-v2", "aes-256-cbc"],
-        check=True, capture_output=True,
-    )  # fmt: skip
+    plain_key = serialization.load_pem_private_key(
+        (link.certs / "fcsim-fc-1.key").read_bytes(), password=None
+    )
+    encrypted.write_bytes(
+        plain_key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.BestAvailableEncryption(b"secret"),
+        )
+    )
     path = write(tmp_path, tls_config(link, connect_private_key=str(encrypted)), "enc.json5")
     refused(path, "transport/link/tls/connect_private_key", "encrypted")
 
@@ -225,13 +232,17 @@ def test_certificates_name_the_hosts_and_identities_asked_for(tmp_path: Path) ->
     assert [path.name for path in written] == [
         "ca.pem", "fcsim-fc-7.pem", "fcsim-plant-7.pem", "fcsim-gcs-7.pem",
     ]  # fmt: skip
-    text = subprocess.run(
-        ["openssl", "x509", "-in", str(tmp_path / "fcsim-plant-7.pem"), "-noout", "-text"],
-        check=True, capture_output=True, text=True,
-    ).stdout  # fmt: skip
-    assert "CN = fcsim-plant-7" in text, text
-    assert "DNS:flight.example, IP Address:10.0.0.2" in text, text
-    assert "TLS Web Server Authentication, TLS Web Client Authentication" in text, text
+    plant = x509.load_pem_x509_certificate((tmp_path / "fcsim-plant-7.pem").read_bytes())
+    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
+    assert plant.subject.rfc4514_string() == "CN=fcsim-plant-7"
+    assert plant.issuer == ca.subject
+    plant.verify_directly_issued_by(ca)  # raises unless the CA's key signed it
+    names = plant.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert names.get_values_for_type(x509.DNSName) == ["flight.example"]
+    assert [str(a) for a in names.get_values_for_type(x509.IPAddress)] == ["10.0.0.2"]
+    usage = plant.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert list(usage) == [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+    assert not plant.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     assert (tmp_path / "fcsim-plant-7.key").stat().st_mode & 0o777 == 0o600
     assert (tmp_path / "ca.key").stat().st_mode & 0o777 == 0o600
 
