@@ -47,6 +47,7 @@ from firmware_sim.autopilot.mission import load_mission, save_mission
 from firmware_sim.autopilot.plant_link import PlantLink
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
+from firmware_sim.autopilot.signing_file import SigningFile, close_signing, open_signing
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
 from firmware_sim.core.faults import parse_fault
@@ -75,6 +76,7 @@ from firmware_sim.mavlink.interface import MODE_NAMES, SEVERITY_WARNING
 from firmware_sim.mavlink.link import MavlinkLinks
 from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
+from firmware_sim.mavlink.signing import Signing
 from firmware_sim.parameters.controller import parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
 from firmware_sim.parameters.parm import read_parm, remove_orphaned_temporaries
@@ -198,7 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SPEC",
         help="udpout:H:P, udpin:H:P or tcpin:H:P (repeatable), or none; default "
-        + ", ".join(DEFAULT_MAVLINK),
+        + ", ".join(DEFAULT_MAVLINK)
+        + ". Append ,secure or ,insecure to mark a link secure for MAVLink 2 signing "
+        "(unsigned input and SETUP_SIGNING accepted on it; default: tcpin links are)",
     )
     ground.add_argument(
         "--params-file",
@@ -206,7 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="where accepted parameters persist (default logs/params-<vehicle>.parm)",
     )
-    ground.add_argument("--wipe-params", action="store_true", help="start from default parameters")
+    ground.add_argument(
+        "--wipe-params",
+        action="store_true",
+        help="start from default parameters and no mission (the signing key stays: "
+        "SETUP_SIGNING with the zero key removes it)",
+    )
     network = parser.add_argument_group("plant and zenoh")
     network.add_argument("--vehicle", default="1", help="vehicle id in the zenoh keys")
     network.add_argument(
@@ -359,6 +368,13 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
     for warning in store.load_warnings:
         log.warning("%s", warning)
     return store
+
+
+def _signing(arguments: argparse.Namespace) -> tuple[Signing, SigningFile | None]:
+    """The signing state: an interactive vehicle's continues from its key file beside the
+    parameters (``<params stem>.signing``); a scripted flight's lives in memory."""
+    persisted = _parameters_file(arguments) if arguments.trajectory == "none" else None
+    return open_signing(persisted)
 
 
 def _mission_file(arguments: argparse.Namespace) -> Path | None:
@@ -609,6 +625,7 @@ def main(argv: list[str] | None = None) -> int:
         config = _flight_config(arguments, store)
         specs = arguments.mavlink if arguments.mavlink is not None else list(DEFAULT_MAVLINK)
         specs = [] if specs == ["none"] else specs
+        signing, key_file = _signing(arguments)
         if arguments.realtime_priority is not None:
             check_realtime_priority(arguments.realtime_priority)
     except ConfigError as error:
@@ -632,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
     link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
     try:
         if specs:
-            links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")))
+            links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")), signing=signing)
         if arguments.plant == "inproc":
             hosted = HostedPlant(
                 session,
@@ -713,6 +730,7 @@ def main(argv: list[str] | None = None) -> int:
             boot.shutdown()
         else:
             store.close()
+        close_signing(signing, key_file)
         link.close()
         if links is not None:
             links.close()

@@ -37,15 +37,17 @@ Peers' liveness uses the wall clock (``time.monotonic``), not the simulated cloc
 ground station is still there is a real-world question even in lockstep. Not thread-safe: the
 flight loop owns it.
 
-Signing is not implemented yet. The hooks: give each peer's parser (``Peer._parser``) the
-secret key in ``signing.secret_key`` (pymavlink then checks signatures in ``decode`` and
-returns BAD_DATA "Invalid signature", which :meth:`MavlinkLinks._account` counts as dropped);
-outgoing, the signature covers the sequence byte and carries a link id, so it is made per
-peer where the frame is stamped for it (:func:`_stamped`, and :func:`pack_frame` for
-``send_packed``): set the signed flag in the packed frame, then append each peer's signature
-(its link id, a timestamp, the SHA-256 of key, frame and both) after the CRC. MAVLink 1 peers
-cannot be signed, which is where a policy (refuse them) belongs, in
-:meth:`MavlinkLinks._frames_for`.
+Signing (MAVLink 2, :mod:`firmware_sim.mavlink.signing`): one :class:`Signing` state for all
+links (:attr:`MavlinkLinks.signing`, off until a key is set). While it is on, every frame sent
+is MAVLink 2 and signed for its peer where it is stamped for it (:func:`_stamped`,
+:func:`pack_frame`): the signature covers the sequence byte and carries the peer's link id,
+its endpoint's position in the specs (ArduPilot uses its channel number). A peer that has
+only ever sent MAVLink 1 is sent nothing while signing is on (MAVLink 1 has no room for a
+signature and ArduPilot sends nothing unsigned; counted in ``withheld``). Every frame received
+with a good CRC passes :meth:`Signing.admit` before it is handled or says anything about its
+peer: the link checks signatures itself rather than giving pymavlink's parser the key (see
+``signing`` for why); a verified message's ``get_signed()`` is True. Endpoints are secure or
+not (:attr:`EndpointSpec.secure`: the TCP ones unless ``,insecure``, others with ``,secure``).
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ from pymavlink.dialects.v10 import ardupilotmega as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from firmware_sim.core.errors import ConfigError, FcsimError
+from firmware_sim.mavlink.signing import SIGNED_FLAG, Admission, Signing
 
 MAVLink_message = mavlink2.MAVLink_message
 """Base class of every decoded or encodable message (pymavlink's)."""
@@ -177,7 +180,13 @@ class EndpointKind(enum.StrEnum):
     """We listen on HOST:PORT; every accepted connection is a peer."""
 
 
-SPEC_FORMS = "udpout:HOST:PORT, udpin:HOST:PORT or tcpin:HOST:PORT ([IPv6] in brackets)"
+SPEC_FORMS = (
+    "udpout:HOST:PORT, udpin:HOST:PORT or tcpin:HOST:PORT ([IPv6] in brackets), "
+    "optionally followed by ,secure or ,insecure"
+)
+SPEC_OPTIONS = ("secure", "insecure")
+"""What may follow an endpoint after a comma: whether it is a secure link (see
+:attr:`EndpointSpec.secure`)."""
 
 
 @dataclass(frozen=True)
@@ -191,13 +200,19 @@ class EndpointSpec:
     """0 binds a free port (udpin, tcpin); udpout needs a real one."""
     text: str
     """The spec as the user wrote it, for messages."""
+    secure: bool = False
+    """A secure link: while signing is on, unsigned frames are still accepted on it, and so is
+    SETUP_SIGNING (ArduPilot's USB port, its first serial port in SITL). By default the TCP
+    endpoints are, as the one SITL's first serial port is; ``,secure`` / ``,insecure`` after
+    the spec says otherwise."""
 
     def __str__(self) -> str:
         return self.text
 
 
 def parse_endpoint(text: str) -> EndpointSpec:
-    """Parse ``KIND:HOST:PORT``; raise :class:`EndpointSpecError` naming the spec and the fault."""
+    """Parse ``KIND:HOST:PORT[,secure|,insecure]``; raise :class:`EndpointSpecError` naming the
+    spec and the fault."""
 
     def fail(problem: str) -> EndpointSpecError:
         return EndpointSpecError(f"MAVLink endpoint {text!r}: {problem}; expected {SPEC_FORMS}")
@@ -206,7 +221,15 @@ def parse_endpoint(text: str) -> EndpointSpec:
         raise fail(f"is a {type(text).__name__}, not a string")
     if text != text.strip() or any(c.isspace() for c in text):
         raise fail("contains white space")
-    kind_text, sep, rest = text.partition(":")
+    address_text, *options = text.split(",")
+    secure: bool | None = None
+    for option in options:
+        if option.lower() not in SPEC_OPTIONS:
+            raise fail(f"unknown option {option!r} (allowed: {', '.join(SPEC_OPTIONS)})")
+        if secure is not None:
+            raise fail("names secure or insecure twice")
+        secure = option.lower() == "secure"
+    kind_text, sep, rest = address_text.partition(":")
     if not sep:
         raise fail("has no ':'")
     try:
@@ -231,7 +254,9 @@ def parse_endpoint(text: str) -> EndpointSpec:
         raise fail(f"port {port} is above 65535")
     if port == 0 and kind is EndpointKind.UDPOUT:
         raise fail("udpout needs the port a ground station listens on, not 0")
-    return EndpointSpec(kind, host, port, text)
+    if secure is None:
+        secure = kind is EndpointKind.TCPIN
+    return EndpointSpec(kind, host, port, text, secure)
 
 
 def _resolve(spec: EndpointSpec, kind: socket.SocketKind, passive: bool) -> tuple[int, Address]:
@@ -283,6 +308,11 @@ class PeerCounters:
     """Messages handed to the socket for this peer."""
     send_dropped: int = 0
     """Messages not sent: socket buffer full, or the network refused them."""
+    signing_dropped: int = 0
+    """Good frames dropped by signing (unsigned, badly signed, replayed; the reasons are
+    counted in :attr:`Signing.counters`)."""
+    withheld: int = 0
+    """Messages not sent because signing is on and this peer speaks only MAVLink 1."""
 
 
 class Peer:
@@ -293,10 +323,18 @@ class Peer:
     """
 
     def __init__(
-        self, endpoint: EndpointSpec, address: Address, sock: socket.socket, permanent: bool
+        self,
+        endpoint: EndpointSpec,
+        address: Address,
+        sock: socket.socket,
+        permanent: bool,
+        link_id: int = 0,
     ) -> None:
         self.endpoint = endpoint
         """The endpoint this peer talks to us through."""
+        self.link_id = link_id
+        """The link id our signed frames to it carry: its endpoint's position among the
+        link's endpoints, as ArduPilot uses its channel number."""
         self.address = address
         """Its socket address."""
         self.permanent = permanent
@@ -351,23 +389,27 @@ def _reset_parser(parser: Any, pending: bytes | bytearray = b"") -> None:
 class _UdpEndpoint:
     """A UDP socket and the peers heard on it (udpout: the target, plus any other answerer)."""
 
-    def __init__(self, spec: EndpointSpec, sock: socket.socket, target: Address | None) -> None:
+    def __init__(
+        self, spec: EndpointSpec, sock: socket.socket, target: Address | None, link_id: int
+    ) -> None:
         self.spec = spec
         self.socket = sock
+        self.link_id = link_id
         self.peers: dict[Address, Peer] = {}
         self.target = target
         self.kernel_drops = 0
         """The socket's own count of datagrams dropped on a full buffer, as last reported."""
         if target is not None:
-            self.peers[target] = Peer(spec, target, sock, permanent=True)
+            self.peers[target] = Peer(spec, target, sock, permanent=True, link_id=link_id)
 
 
 class _TcpListener:
     """A listening TCP socket; its peers live in :attr:`MavlinkLinks._tcp_peers`."""
 
-    def __init__(self, spec: EndpointSpec, sock: socket.socket) -> None:
+    def __init__(self, spec: EndpointSpec, sock: socket.socket, link_id: int) -> None:
         self.spec = spec
         self.socket = sock
+        self.link_id = link_id
 
 
 @dataclass
@@ -417,6 +459,7 @@ class MavlinkLinks:
         *,
         udp_peer_timeout_s: float | None = UDP_PEER_TIMEOUT_S,
         clock: Callable[[], float] = time.monotonic,
+        signing: Signing | None = None,
     ) -> None:
         if isinstance(specs, str):
             specs = [specs]
@@ -426,6 +469,11 @@ class MavlinkLinks:
         parsed = [parse_endpoint(text) for text in specs]
         if not parsed:
             raise EndpointSpecError(f"no MAVLink endpoint given; expected {SPEC_FORMS}")
+        if len(parsed) > 256:
+            raise EndpointSpecError(f"{len(parsed)} MAVLink endpoints; a signing link id names 256")
+        self.signing = signing if signing is not None else Signing()
+        """The vehicle's signing state (off unless a key was set): every frame sent is signed
+        with it while it is on, and every frame received checked (see the module docstring)."""
         self.system_id = system_id
         self.component_id = component_id
         self.counters = LinkCounters()
@@ -457,8 +505,8 @@ class MavlinkLinks:
         self._stop: Callable[[], bool] | None = None
         self._closed = False
         try:
-            for spec in parsed:
-                self._open(spec)
+            for link_id, spec in enumerate(parsed):
+                self._open(spec, link_id)
         except BaseException:
             self.close()
             raise
@@ -466,7 +514,7 @@ class MavlinkLinks:
 
     # --- opening and closing -------------------------------------------------------------
 
-    def _open(self, spec: EndpointSpec) -> None:
+    def _open(self, spec: EndpointSpec, link_id: int) -> None:
         if spec.kind is EndpointKind.TCPIN:
             family, address = _resolve(spec, socket.SOCK_STREAM, passive=True)
             sock = socket.socket(family, socket.SOCK_STREAM)
@@ -479,7 +527,7 @@ class MavlinkLinks:
             except OSError as error:
                 sock.close()
                 raise EndpointOpenError(f"MAVLink endpoint {spec.text!r}: {error}") from None
-            listener = _TcpListener(spec, sock)
+            listener = _TcpListener(spec, sock, link_id)
             self._listeners.append(listener)
             self._selector.register(sock, selectors.EVENT_READ, listener)
         else:
@@ -507,7 +555,7 @@ class MavlinkLinks:
             except OSError as error:
                 sock.close()
                 raise EndpointOpenError(f"MAVLink endpoint {spec.text!r}: {error}") from None
-            endpoint = _UdpEndpoint(spec, sock, target)
+            endpoint = _UdpEndpoint(spec, sock, target, link_id)
             self._udp.append(endpoint)
             self._selector.register(sock, selectors.EVENT_READ, endpoint)
         self._endpoints.append(EndpointInfo(spec, tuple(sock.getsockname())))
@@ -664,7 +712,8 @@ class MavlinkLinks:
                 if len(endpoint.peers) >= MAX_UDP_PEERS_PER_ENDPOINT:
                     self.counters.udp_peers_refused += 1
                     continue
-                peer = Peer(endpoint.spec, address, sock, permanent=False)
+                peer = Peer(endpoint.spec, address, sock, permanent=False,
+                            link_id=endpoint.link_id)  # fmt: skip
                 endpoint.peers[address] = peer
                 self._peers_changed()
             if size > MAX_READ_BYTES:
@@ -716,6 +765,8 @@ class MavlinkLinks:
             checked = bytes(data[1 : size - 2]) + _BYTE[message_class.crc_extra]
             if _MCRF4XX(checked, 0xFFFF) != data[size - 2] | data[size - 1] << 8:
                 return False
+            if self._admission(peer, data, message_id) is Admission.DROPPED:
+                return True
             self._heard(peer, marker == _V1_MARKER)
             peer.counters.ignored += 1
             return True
@@ -723,6 +774,8 @@ class MavlinkLinks:
             message = peer._parser.decode(bytearray(data))
         except Exception:
             return False  # a bad checksum or payload: _feed says which, and counts it
+        if self._admission(peer, data, message_id) is Admission.DROPPED:
+            return True
         self._heard(peer, marker == _V1_MARKER)
         peer.counters.received += 1
         received.append((peer, message))
@@ -763,7 +816,8 @@ class MavlinkLinks:
                 self.counters.accept_errors += 1
                 sock.close()
                 continue
-            peer = Peer(listener.spec, tuple(address), sock, permanent=False)
+            peer = Peer(listener.spec, tuple(address), sock, permanent=False,
+                        link_id=listener.link_id)  # fmt: skip
             self._tcp_peers[sock.fileno()] = peer
             self._selector.register(sock, selectors.EVENT_READ, peer)
             self._peers_changed()
@@ -844,10 +898,29 @@ class MavlinkLinks:
             peer.counters.dropped += 1
             oversized: bytes | bytearray = message.get_msgbuf()
             return oversized
-        self._heard(peer, message.get_msgbuf()[0] == _V1_MARKER)
+        frame = message.get_msgbuf()
+        admission = self._admission(peer, frame, message.id)
+        if admission is Admission.DROPPED:
+            return None
+        # pymavlink's own flag of a verified signature (get_signed()); its parser has no key.
+        message._signed = admission is Admission.VERIFIED
+        self._heard(peer, frame[0] == _V1_MARKER)
         peer.counters.received += 1
         received.append((peer, message))
         return None
+
+    def _admission(
+        self, peer: Peer, frame: bytes | bytearray | memoryview, message_id: int
+    ) -> Admission:
+        """What signing makes of a frame with a good CRC (ALLOWED while it is off). A frame
+        it drops is counted, and says nothing about its peer (not even that it is there)."""
+        signing = self.signing
+        if not signing.enabled:
+            return Admission.ALLOWED
+        admission = signing.admit(frame, message_id, peer.endpoint.secure)
+        if admission is Admission.DROPPED:
+            peer.counters.signing_dropped += 1
+        return admission
 
     def _heard(self, peer: Peer, mavlink1: bool) -> None:
         """``peer`` sent a frame whose checksum held: only such a frame says anything about
@@ -927,10 +1000,14 @@ class MavlinkLinks:
             return 0
         frames: dict[int, bytes] = {}
         delivered = 0
+        signing = self.signing.enabled
         for target in peers:
             if not target.connected:
                 continue
-            frame = self._frames_for(message, target, frames)
+            if signing and target.mavlink_version == 1:
+                self._withhold(target)
+                continue
+            frame = self._frames_for(message, target, frames, signing)
             if self._write(target, frame):
                 target._sequence = (target._sequence + 1) & 0xFF
                 target.counters.sent += 1
@@ -943,9 +1020,13 @@ class MavlinkLinks:
         tenth of the cost of building a pymavlink message. True if the peer took it."""
         if self._closed or not peer.connected:
             return False
+        signing = self.signing if self.signing.enabled else None
+        if signing is not None and peer.mavlink_version == 1:
+            self._withhold(peer)
+            return False
         version = 1 if peer.mavlink_version == 1 and message_id <= 255 else 2
         frame = pack_frame(message_id, crc_extra, payload, peer._sequence, self.system_id,
-                           self.component_id, version)  # fmt: skip
+                           self.component_id, version, signing, peer.link_id)  # fmt: skip
         if self._write(peer, frame):
             peer._sequence = (peer._sequence + 1) & 0xFF
             peer.counters.sent += 1
@@ -967,11 +1048,25 @@ class MavlinkLinks:
         datagram (pymavlink, MAVProxy, MAVSDK, ``gcs_tools``)."""
         if self._closed or not peer.connected or not payloads:
             return 0
+        signing = self.signing if self.signing.enabled else None
+        if signing is not None and peer.mavlink_version == 1:
+            self._withhold(peer, len(payloads))
+            return 0
         version = 1 if peer.mavlink_version == 1 and message_id <= 255 else 2
         first = peer._sequence
         source = (self.system_id, self.component_id)
+        link_id = peer.link_id
         frames = [
-            pack_frame(message_id, crc_extra, payload, (first + i) & 0xFF, *source, version)
+            pack_frame(
+                message_id,
+                crc_extra,
+                payload,
+                (first + i) & 0xFF,
+                *source,
+                version,
+                signing,
+                link_id,
+            )
             for i, payload in enumerate(payloads)
         ]
         if peer.kind is EndpointKind.TCPIN:
@@ -994,18 +1089,32 @@ class MavlinkLinks:
         peer.counters.sent += taken
         return taken
 
-    def _frames_for(self, message: Any, peer: Peer, frames: dict[int, bytes]) -> bytes:
+    def _frames_for(
+        self, message: Any, peer: Peer, frames: dict[int, bytes], signing: bool
+    ) -> bytes:
         """The frame of ``message`` for ``peer``'s wire version and sequence number: packed
-        on first need (with this peer's number), stamped for each further peer."""
-        version = 1 if peer.mavlink_version == 1 and message.id <= 255 else 2
+        on first need (with this peer's number), stamped for each further peer; while
+        signing is on, MAVLink 2 and signed for each peer (the signature covers the sequence
+        number and names the peer's link)."""
+        version = 1 if peer.mavlink_version == 1 and message.id <= 255 and not signing else 2
         frame = frames.get(version)
         if frame is None:
             self._encoder.seq = peer._sequence
             frame = self._pack(message, version)
             frames[version] = frame
-        elif frame[_V1_SEQ_AT if version == 1 else _V2_SEQ_AT] != peer._sequence:
-            frame = _stamped(frame, peer._sequence, message.crc_extra)
-        return frame
+            if not signing:
+                return frame
+        elif not signing and frame[_V1_SEQ_AT if version == 1 else _V2_SEQ_AT] == peer._sequence:
+            return frame
+        if signing:
+            return _stamped(frame, peer._sequence, message.crc_extra, self.signing, peer.link_id)
+        return _stamped(frame, peer._sequence, message.crc_extra)
+
+    def _withhold(self, peer: Peer, count: int = 1) -> None:
+        """Signing is on and ``peer`` speaks only MAVLink 1, which has no room for a
+        signature: nothing unsigned goes out, so it is sent nothing (counted)."""
+        peer.counters.withheld += count
+        self.signing.counters.withheld_mavlink1 += count
 
     def _pack(self, message: Any, version: int) -> bytes:
         try:
@@ -1060,37 +1169,61 @@ def pack_frame(
     system_id: int,
     component_id: int,
     version: int,
+    signing: Signing | None = None,
+    link_id: int = 0,
 ) -> bytes:
-    """One unsigned MAVLink frame of ``payload``; MAVLink 2 drops trailing zero bytes of the
-    payload (keeping one), as the spec and pymavlink do."""
+    """One MAVLink frame of ``payload``; MAVLink 2 drops trailing zero bytes of the payload
+    (keeping one), as the spec and pymavlink do. With ``signing`` (MAVLink 2 only), signed
+    with its key and next timestamp, naming link ``link_id``."""
     if version == 1:
         header = _V1_HEADER.pack(_V1_MARKER, len(payload), seq, system_id, component_id,
                                  message_id)  # fmt: skip
     else:
         payload = payload.rstrip(b"\0") or payload[:1]
-        header = _V2_HEADER.pack(mavlink2.PROTOCOL_MARKER_V2, len(payload), 0, 0, seq, system_id,
-                                 component_id, message_id & 0xFFFF, message_id >> 16)  # fmt: skip
-    crc = mavlink2.x25crc(header[1:] + payload + bytes((crc_extra,))).crc
-    return header + payload + _CRC.pack(crc)
+        flags = 0 if signing is None else SIGNED_FLAG
+        header = _V2_HEADER.pack(mavlink2.PROTOCOL_MARKER_V2, len(payload), flags, 0, seq,
+                                 system_id, component_id, message_id & 0xFFFF,
+                                 message_id >> 16)  # fmt: skip
+    checked = header[1:] + payload + _BYTE[crc_extra]
+    crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
+    frame = header + payload + _CRC.pack(crc)
+    if signing is not None and version == 2:
+        frame += signing.signature(frame, link_id)
+    return frame
 
 
-def _stamped(frame: bytes, sequence: int, crc_extra: int) -> bytes:
+def _stamped(
+    frame: bytes,
+    sequence: int,
+    crc_extra: int,
+    signing: Signing | None = None,
+    link_id: int = 0,
+) -> bytes:
     """``frame`` (unsigned, MAVLink 1 or 2) with sequence number ``sequence``: the byte set and
     the CRC redone over the header after the magic byte, the payload and ``crc_extra``, with
     the CRC pymavlink packs with (fastcrc's MCRF4XX when installed, else its own x25crc).
     About 2.3 µs of CPU a frame, against ~14 µs to pack it again (``benchmarks/link_send.py``:
     a broadcast to three UDP peers costs the same 38 µs as before, within the noise).
 
-    Signing hook: a signed frame's signature covers the sequence byte and names the link, so
-    it is made here, per peer, after the CRC (see the module docstring)."""
+    With ``signing`` (a MAVLink 2 frame): the signed flag set before the CRC, which covers it,
+    and the peer's signature appended (link ``link_id``, the next timestamp): made per peer,
+    since it covers the sequence byte and names the link."""
     if frame[0] == _V1_MARKER:
         sequence_at, body_end = _V1_SEQ_AT, _V1_HEADER_SIZE + frame[1]
-    else:
+        body = frame[:sequence_at] + _BYTE[sequence] + frame[sequence_at + 1 : body_end]
+    elif signing is None:
         sequence_at, body_end = _V2_SEQ_AT, _V2_HEADER_SIZE + frame[1]
-    body = frame[:sequence_at] + _BYTE[sequence] + frame[sequence_at + 1 : body_end]
+        body = frame[:sequence_at] + _BYTE[sequence] + frame[sequence_at + 1 : body_end]
+    else:
+        body_end = _V2_HEADER_SIZE + frame[1]
+        body = (frame[:2] + _BYTE[frame[2] | SIGNED_FLAG] + frame[3:4] + _BYTE[sequence]
+                + frame[5:body_end])  # fmt: skip
     checked = body[1:] + _BYTE[crc_extra]
     crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
-    return body + _CRC.pack(crc)
+    stamped = body + _CRC.pack(crc)
+    if signing is not None and frame[0] != _V1_MARKER:
+        stamped += signing.signature(stamped, link_id)
+    return stamped
 
 
 def _next_marker(frame: bytes | bytearray) -> int:

@@ -78,6 +78,7 @@ from firmware_sim.mavlink.link import MavlinkLinks, Peer
 from firmware_sim.mavlink.logs import FRAMES_PER_DATAGRAM, LogService, LogStorage
 from firmware_sim.mavlink.missions import MissionItem, MissionProtocol
 from firmware_sim.mavlink.params import ParameterService
+from firmware_sim.mavlink.signing import SigningService
 from firmware_sim.mavlink.telemetry import BUILDERS, LinkStreams
 
 log = logging.getLogger("mavlink")
@@ -222,8 +223,10 @@ class MavlinkServer:
         self.logs: LogService | None = None
         if log_storage is not None:
             self.logs = LogService(log_storage, links, self.send, self.statustext)
+        self.signing = SigningService(links.signing, self.statustext, lambda: self.system_id)
+        """SETUP_SIGNING, and the STATUSTEXT of what signing dropped."""
         self._handlers: dict[str, Callable[[Peer, Any], None]] = {}
-        services: list[object] = [self.params, self.commands, self.missions]
+        services: list[object] = [self.params, self.commands, self.missions, self.signing]
         if self.logs is not None:
             services.append(self.logs)
         for service in services:
@@ -275,6 +278,7 @@ class MavlinkServer:
         self._output_left_ns = IDLE_OUTPUT_BUDGET_PER_TICK_NS
         self._serve_input(self._budget_clock_ns() + SERVICE_INPUT_BUDGET_NS)
         self._report_held_texts()
+        self.signing.service(view.time_us)
         self.missions.service()
         if view.time_us >= self._next_heartbeat_us:
             self.send(heartbeat_message(view))

@@ -165,11 +165,14 @@ def _fsync_directory(directory: Path) -> None:
         os.close(descriptor)
 
 
-def atomic_write_text(path: Path | str, text: str) -> None:
+def atomic_write_text(path: Path | str, text: str, mode: int | None = None) -> None:
     """Replace ``path`` by a file holding ``text`` so that a crash leaves old or new, intact.
 
     The temporary file lives in the target's directory (``os.replace`` is atomic only within
-    one file system) and is removed if anything fails before the rename.
+    one file system) and is removed if anything fails before the rename. The new file gets
+    ``mode``, or when None the mode of the file it replaces (0644 for a new one). The
+    temporary is created 0600 and only then given the mode, so a secret written with
+    ``mode=0o600`` is never readable by anyone else, not even for a moment.
     """
     target = Path(path)
     directory = target.parent
@@ -178,11 +181,12 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     )
     try:
         with os.fdopen(descriptor, "w", encoding="utf-8", newline="\n") as stream:
-            # mkstemp creates 0600; keep the mode of the file replaced (0644 for a new one).
-            try:
-                mode = stat.S_IMODE(target.stat().st_mode)
-            except FileNotFoundError:
-                mode = 0o644
+            if mode is None:
+                # mkstemp creates 0600; keep the mode of the file replaced.
+                try:
+                    mode = stat.S_IMODE(target.stat().st_mode)
+                except FileNotFoundError:
+                    mode = 0o644
             os.fchmod(stream.fileno(), mode)
             stream.write(text)
             stream.flush()
