@@ -2,7 +2,8 @@
 
 The subcommands follow the client library's concerns (``gcs_tools.client``)::
 
-    gcs [--connect URL] [--timeout S] [--tlog PATH|DIR|none] COMMAND ...
+    gcs [--connect URL] [--timeout S] [--tlog PATH|DIR|none] [--passphrase P | --key-file F]
+        COMMAND ...
     gcs params list [PATTERN] [--json] | get NAME... [--json] | set NAME VALUE
     gcs params load FILE [--dry-run] | save FILE | diff FILE [--json]
     gcs action arm [--force] | disarm [--force] | mode NAME | takeoff ALT
@@ -15,6 +16,7 @@ The subcommands follow the client library's concerns (``gcs_tools.client``)::
     gcs fault clear | fault show [--json]
     gcs logs list [--json] | logs pull [ID ...|--latest|--all] [--out DIR] | logs erase
     gcs telemetry watch [--count N] [--interval S] [--json] | telemetry show [--json]
+    gcs signing setup --passphrase P | --key-file F | signing off      (MAVLink 2 signing)
     gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
     gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
         (ESA gain tuning; see gcs_tools.tune_cli)
@@ -39,6 +41,12 @@ ground station is connected, as ArduCopter does.
 
 Every session with a vehicle is recorded as a MAVProxy-format ``.tlog`` (``--tlog``; default a
 fresh timestamped file under ``logs/`` of the current directory, ``--tlog none`` for none).
+
+A vehicle whose MAVLink 2 signing is on takes commands only signed with its key (or over a link
+it counts as secure): ``--passphrase P`` (the key is SHA-256 of P, as MAVProxy's) or
+``--key-file F`` (32 raw bytes or 64 hex digits) signs every frame of the session with that key
+(:mod:`gcs_tools.signing_keys`). ``gcs signing setup`` gives a vehicle a key, ``gcs signing
+off`` removes it.
 
 How a subcommand is run (one pattern for all of them): its parser is registered with
 ``set_defaults(handler="module:function")``; after parsing, :func:`main` imports that module
@@ -76,6 +84,7 @@ from gcs_tools.errors import (
     GcsUsageError,
 )
 from gcs_tools.missions import Helix, helix_mission, write_mission
+from gcs_tools.signing_keys import key_from_passphrase, read_key_file
 from gcs_tools.tlog import DEFAULT_TLOG_DIR
 from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S, FAULT_KINDS, MODES, MOTOR_COUNT, check_url
 
@@ -139,6 +148,22 @@ def _non_negative(text: str) -> float:
     return value
 
 
+def _passphrase_key(text: str) -> bytes:
+    """An argparse type: the signing key of a passphrase (never echoed in a message)."""
+    try:
+        return key_from_passphrase(text)
+    except GcsUsageError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _key_file(text: str) -> bytes:
+    """An argparse type: the signing key in a key file (the message names the file)."""
+    try:
+        return read_key_file(text)
+    except GcsUsageError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _loss(text: str) -> float:
     value = _finite(text)
     if not 0.0 <= value <= 1.0:
@@ -196,6 +221,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="record the session's MAVLink as a .tlog: a .tlog file (appended), a directory "
         f"for a timestamped file, or none (default {DEFAULT_TLOG_DIR}/)",
     )
+    key = parser.add_mutually_exclusive_group()
+    key.add_argument(
+        "--passphrase",
+        dest="link_key",
+        type=_passphrase_key,
+        metavar="P",
+        help="sign the session with MAVLink 2 key SHA-256(P), as MAVProxy's signing setup P: "
+        "for a vehicle whose signing is on",
+    )
+    key.add_argument(
+        "--key-file",
+        dest="link_key",
+        type=_key_file,
+        metavar="F",
+        help="sign the session with the key in file F (32 raw bytes or 64 hex digits)",
+    )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     # Every command that talks to a vehicle; the others set their own handler.
     parser.set_defaults(handler=VEHICLE_HANDLER)
@@ -204,6 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_mission(commands)
     _add_fault(commands)
     _add_telemetry(commands)
+    _add_signing(commands)
     logs_cli.add_parser(commands)
     envelope_cli.add_parser(commands)
     tune_cli.add_parser(commands)
@@ -409,6 +451,37 @@ def _add_telemetry(commands: Commands) -> None:
     )
     show = verbs.add_parser("show", help="one telemetry snapshot")
     add_json_flag(show)
+
+
+def _add_signing(commands: Commands) -> None:
+    verbs = add_group(
+        commands,
+        "signing",
+        "MAVLink 2 signing: give the vehicle a key, or turn signing off",
+        description="While a vehicle's signing is on it signs every frame and takes only "
+        "frames signed with its key, but on a link it counts as secure (its TCP link by "
+        "default), where 'setup' works without the old key. Elsewhere give the old key with "
+        "the global --passphrase or --key-file.",
+    )
+    setup = verbs.add_parser(
+        "setup", help="give the vehicle a signing key (SETUP_SIGNING) and check it signs with it"
+    )
+    new_key = setup.add_mutually_exclusive_group(required=True)
+    new_key.add_argument(
+        "--passphrase",
+        dest="new_key",
+        type=_passphrase_key,
+        metavar="P",
+        help="the key is SHA-256(P), as MAVProxy's 'signing setup P' makes it",
+    )
+    new_key.add_argument(
+        "--key-file",
+        dest="new_key",
+        type=_key_file,
+        metavar="F",
+        help="the key in file F: 32 raw bytes or 64 hex digits",
+    )
+    verbs.add_parser("off", help="turn the vehicle's signing off (the all-zero key)")
 
 
 def mission_helix(args: argparse.Namespace, argv: list[str]) -> int:

@@ -2,7 +2,8 @@
 
 What it is for: the reader thread of :class:`gcs_tools.client.link.Link` turns received bytes
 into messages with :class:`FrameReader`. Every frame but one kind goes to pymavlink's parser,
-one frame at a time, exactly as before. LOG_DATA (unsigned MAVLink 2) is decoded here instead, with
+one frame at a time, exactly as before. LOG_DATA (unsigned MAVLink 2, read without a signing
+key; with one, pymavlink checks every frame) is decoded here instead, with
 one ``struct`` call and the same CRC check: a log download brings tens of thousands of them a
 second, and pymavlink's generic decode (a Python int per data byte, a message object built
 field by field) costs several times more than the rest of the download's work per packet, on
@@ -87,6 +88,9 @@ class FrameReader:
         """The messages completed by ``data`` (BAD_DATA ones left out)."""
         buffer = self._buffer
         buffer += data
+        # With a signing key, an unsigned LOG_DATA is pymavlink's to refuse, and a signed one
+        # its to check: the fast path is for unsigned frames read without a key.
+        unsigned_allowed = self.codec.signing.secret_key is None
         messages: list[Any] = []
         position = 0
         end = len(buffer)
@@ -103,7 +107,7 @@ class FrameReader:
                     break
                 frame = bytes(buffer[position : position + size])
                 message_id = frame[7] | frame[8] << 8 | frame[9] << 16
-                if message_id == LOG_DATA_ID and frame[2] == 0:  # no incompat flag: unsigned
+                if message_id == LOG_DATA_ID and frame[2] == 0 and unsigned_allowed:
                     message = self._log_data(frame, length)
                 else:
                     message = self._generic(frame)

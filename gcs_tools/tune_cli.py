@@ -369,7 +369,9 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         if args.from_vehicle:
             from gcs_tools.client import Vehicle  # pymavlink: only to talk to a vehicle
 
-            with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
+            with Vehicle.connect(
+                args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key
+            ) as vehicle:
                 vehicle_values = vehicle.params.all()
             start = controller_gains(vehicle_values)
             start_source = f"vehicle {args.connect}"
@@ -440,7 +442,9 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         from gcs_tools.client import Vehicle
 
         try:
-            with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
+            with Vehicle.connect(
+                args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key
+            ) as vehicle:
                 changes = vehicle.params.load(out)
         except GcsTimeoutError as error:
             print(f"gcs tune: {error}", file=sys.stderr)

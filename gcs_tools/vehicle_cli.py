@@ -1,6 +1,6 @@
 """The ``gcs`` commands that talk to a vehicle, one function per concern: ``params``,
-``action``, ``mission``, ``fault``, ``logs`` and ``telemetry`` (``gcs_tools.cli`` parses them
-and dispatches them here).
+``action``, ``mission``, ``fault``, ``logs``, ``telemetry`` and ``signing`` (``gcs_tools.cli``
+parses them and dispatches them here).
 
 :func:`run` checks what can be checked without a vehicle (a ``.parm`` or mission file parses,
 parameter names fit a param_id, a position is one, a fault names real parameters, log ids),
@@ -299,12 +299,22 @@ def _telemetry(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
         printed += 1
 
 
+def _signing(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
+    if args.verb == "setup":
+        vehicle.signing.setup(args.new_key)
+        print("signing on: the vehicle signs with the new key", file=out)
+    else:
+        vehicle.signing.off()
+        print("signing off", file=out)
+
+
 CONCERNS = {
     "params": _params,
     "action": _action,
     "mission": _mission,
     "fault": _fault,
     "telemetry": _telemetry,
+    "signing": _signing,
 }
 """The handler of each command group that talks to a vehicle (``logs``: ``logs_cli.run``)."""
 
@@ -327,7 +337,9 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
         fault_parameter_names(args.motor, args.kind)  # a usage error needs no vehicle
     if args.command == "logs":
         logs_cli.check(args)
-    with Vehicle.connect(args.connect, timeout_s=args.timeout, tlog=args.tlog) as vehicle:
+    with Vehicle.connect(
+        args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key
+    ) as vehicle:
         if args.command == "logs":
             logs_cli.run(args, vehicle, sys.stdout, sys.stderr)
         else:

@@ -389,7 +389,7 @@ class SigningService:
             return
         self._statustext(
             mavlink2.MAV_SEVERITY_NOTICE,
-            "Signing on: every link signs; unsigned input dropped" if enabled else "Signing off",
+            "Signing on: unsigned input dropped" if enabled else "Signing off",
             None,
         )
 

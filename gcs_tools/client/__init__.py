@@ -14,9 +14,10 @@ and on it one plugin per concern::
 The modules: ``link`` (the connection core: the link, the reader and heartbeat threads,
 dispatch, subscriptions, request and retry, COMMAND_LONG, the tlog, STATUSTEXT; the only one
 that touches the link), and one per concern, each owning its protocol, its waits and its
-errors: ``params``, ``action``, ``mission``, ``faults``, ``logs``, ``telemetry``; ``vehicle``
-puts them together. This package exports :class:`Vehicle`, the data types the plugins return
-and the errors they raise (the errors every concern shares are in :mod:`gcs_tools.errors`).
+errors: ``params``, ``action``, ``mission``, ``faults``, ``logs``, ``telemetry``, ``signing``;
+``vehicle`` puts them together. This package exports :class:`Vehicle`, the data types the
+plugins return and the errors they raise (the errors every concern shares are in
+:mod:`gcs_tools.errors`).
 
 Must not import: ``firmware_sim`` beyond ``core``, ``parameters`` and ``wire`` (a vehicle is
 reached over MAVLink only); no ``zenoh``.

@@ -24,6 +24,16 @@ How it works:
   (:mod:`gcs_tools.tlog`); off unless asked.
 - A second thread sends the ground station's HEARTBEAT at 1 Hz of wall clock for as long as
   the link is open (the vehicle's ground-station-loss failsafe depends on it).
+- MAVLink 2 signing (:meth:`Link.use_signing_key`, or ``signing_key`` when opened): mavutil's
+  ``setup_signing`` makes the signing state pymavlink signs every frame we send with (its
+  link id mavutil's, one per link of the process); the frames we receive are checked with a
+  second state with the same key, so the reader and the senders never share a timestamp. The
+  timestamp we send is also kept at least the wall clock and at least the newest one the
+  vehicle sent, as MAVProxy does every 10 s, so a link that mostly listens never falls a
+  minute behind (a vehicle refuses a new stream that far behind, after its restart). With a
+  key, frames from the vehicle that are unsigned or badly signed are dropped (counted in
+  :attr:`Link.signing_rejected`), but RADIO_STATUS and RADIO (radios insert them), as
+  MAVProxy does. A SETUP_SIGNING we send is never written to the tlog: it holds the key.
 - Every wait has a deadline and raises a :mod:`gcs_tools.errors` exception that says what was
   asked and what came back; a lost link fails every waiter with GcsConnectionError.
 
@@ -55,6 +65,7 @@ from gcs_tools.errors import (
     GcsUsageError,
 )
 from gcs_tools.framing import FrameReader
+from gcs_tools.signing_keys import check_key
 from gcs_tools.tlog import TlogWriter, open_tlog
 from gcs_tools.vocabulary import check_url
 
@@ -79,6 +90,22 @@ TEXT_HISTORY = 256
 UDP_RECEIVE_BUFFER = 4 << 20
 """Bytes of socket receive buffer asked for on a UDP link (see ``Link._open_connection``)."""
 WARNING = mavlink2.MAV_SEVERITY_WARNING
+
+
+SIGNING_EPOCH_UNIX_S = 1420070400
+"""2015-01-01 00:00:00 UTC: signing timestamps count 10 µs units from it."""
+UNSIGNED_ACCEPTED = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO_STATUS, mavlink2.MAVLINK_MSG_ID_RADIO})
+"""Accepted unsigned while signing: a telemetry radio inserts them (MAVProxy does the same)."""
+
+
+def signing_timestamp_now() -> int:
+    """The signing timestamp of the wall clock now (10 µs units since 2015)."""
+    return max(0, int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+def _allow_unsigned(mav: Any, message_id: int) -> bool:
+    """pymavlink's ``allow_unsigned_callback``: which unsigned frames pass while signing."""
+    return message_id in UNSIGNED_ACCEPTED
 
 
 def enum_name(enum: str, value: int, strip: bool = True) -> str:
@@ -179,6 +206,7 @@ class Link:
         source_component: int,
         timeout_s: float,
         tlog: TlogWriter | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         """Use :meth:`open`; this takes an opened ``mavutil`` connection (no thread runs
         until :meth:`start`)."""
@@ -202,8 +230,16 @@ class Link:
         self._tcp = isinstance(connection, mavutil.mavtcp)
         self._socket: socket.socket = connection.port
         self._codec = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
-        self._codec.robust_parsing = True
-        self._frames = FrameReader(self._codec)
+        """Packs what we send (and signs it, with a key)."""
+        self._parser = mavlink2.MAVLink(
+            None, srcSystem=source_system, srcComponent=source_component
+        )
+        """Parses what we receive (and checks signatures, with a key)."""
+        self._parser.robust_parsing = True
+        self._frames = FrameReader(self._parser)
+        self.signing_key: bytes | None = None
+        """The key frames are signed and checked with; None: no signing."""
+        self._accept_unsigned_texts = False
         self._send_lock = threading.Lock()
         self._subscriptions: list[Subscription] = []
         self._observers: dict[str, list[Callable[[Message], None]]] = {}
@@ -216,6 +252,8 @@ class Link:
         self._beater = threading.Thread(
             target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True
         )
+        if signing_key is not None:
+            self.use_signing_key(signing_key)
 
     # -- opening and closing ----------------------------------------------------------------
 
@@ -228,12 +266,13 @@ class Link:
         source_component: int,
         tlog: str | Path | None,
         deadline: float,
+        signing_key: bytes | None = None,
     ) -> Link:
         """Open ``url`` (a refused TCP port is retried until the monotonic ``deadline``) and
         the ``tlog`` (see :func:`gcs_tools.tlog.open_tlog`); no thread runs yet. Raises
         GcsUsageError for a malformed url or an unwritable tlog, GcsTimeoutError for a TCP
         port that refuses until the deadline, GcsConnectionError for a UDP link that cannot
-        be opened."""
+        be opened. With ``signing_key``, every frame is signed and checked from the start."""
         check_url(url)
         if not timeout_s > 0:
             raise GcsUsageError(f"timeout {timeout_s!r} s must be positive")
@@ -246,7 +285,9 @@ class Link:
             if recorder is not None:
                 recorder.close()
             raise
-        return cls(connection, url, source_system, source_component, timeout_s, recorder)
+        return cls(
+            connection, url, source_system, source_component, timeout_s, recorder, signing_key
+        )
 
     @staticmethod
     def _open_connection(
@@ -293,7 +334,66 @@ class Link:
             f"a vehicle HEARTBEAT on {self.url}",
             deadline=deadline,
             timeout_s=self.timeout_s,
+            detail=self._signing_detail,
         )
+
+    def _signing_detail(self) -> str:
+        """What signing dropped, for a timeout's message (with the lock held)."""
+        rejected = self.signing_rejected
+        if not rejected:
+            return ""
+        return (
+            f"{rejected} frames dropped as unsigned or not signed with our key: is the "
+            "vehicle's signing key this one?"
+        )
+
+    # -- signing ----------------------------------------------------------------------------
+
+    def use_signing_key(self, key: bytes | None) -> None:
+        """Sign every frame sent from now on with ``key`` and drop frames received that are
+        not signed with it (but RADIO_STATUS and RADIO); None: no signing, accept anything.
+        Raises GcsUsageError for a key that is not 32 bytes or is all zero."""
+        with self._send_lock:
+            if key is None:
+                self._connection.disable_signing()
+                self._codec.signing = self._connection.mav.signing
+                self._parser.signing = mavlink2.MAVLinkSigning()
+                self.signing_key = None
+                return
+            key = check_key(key)
+            self._connection.setup_signing(
+                key, sign_outgoing=True, allow_unsigned_callback=_allow_unsigned
+            )
+            # mavutil's connection object neither packs nor parses here: its signing state
+            # (link id, initial timestamp) is the one our packer uses.
+            self._codec.signing = self._connection.mav.signing
+            checking = mavlink2.MAVLinkSigning()
+            checking.secret_key = key
+            checking.timestamp = self._codec.signing.timestamp
+            checking.allow_unsigned_callback = self._allow_unsigned_frame
+            self._parser.signing = checking
+            self.signing_key = key
+
+    @property
+    def signing_rejected(self) -> int:
+        """Frames from the vehicle dropped since the key was set: unsigned, or not signed with
+        our key (or replayed)."""
+        return int(self._parser.signing.reject_count)
+
+    @contextmanager
+    def reading_unsigned_texts(self) -> Iterator[None]:
+        """Within this block, STATUSTEXT is read whether it is signed with our key or not: a
+        vehicle's refusal of SETUP_SIGNING comes signed with its old key, or unsigned."""
+        self._accept_unsigned_texts = True
+        try:
+            yield
+        finally:
+            self._accept_unsigned_texts = False
+
+    def _allow_unsigned_frame(self, mav: Any, message_id: int) -> bool:
+        if self._accept_unsigned_texts and message_id == mavlink2.MAVLINK_MSG_ID_STATUSTEXT:
+            return True
+        return _allow_unsigned(mav, message_id)
 
     def close(self) -> None:
         """Stop the heartbeat and the reader, close the link and the tlog. Idempotent."""
@@ -322,9 +422,15 @@ class Link:
         link is lost."""
         with self._send_lock:
             self._check_link()
+            signing = self._codec.signing
+            if signing.sign_outgoing:
+                # Never behind the wall clock, nor behind the vehicle's newest timestamp.
+                signing.timestamp = max(
+                    signing.timestamp, signing_timestamp_now(), self._parser.signing.timestamp
+                )
             frame = bytes(message.pack(self._codec))
             self._codec.seq = (self._codec.seq + 1) % 256
-            if self.tlog is not None:
+            if self.tlog is not None and message.id != mavlink2.MAVLINK_MSG_ID_SETUP_SIGNING:
                 self.tlog.record(frame)
             try:
                 if self._tcp:

@@ -2,7 +2,7 @@
 
 What it is for: :meth:`Vehicle.connect` opens the :class:`~gcs_tools.client.link.Link`, hangs
 the concern plugins on it (``params``, ``action``, ``mission``, ``faults``, ``logs``,
-``telemetry``, as MAVSDK hangs its plugins on a System) and waits for the vehicle's
+``telemetry``, ``signing``, as MAVSDK hangs its plugins on a System) and waits for the vehicle's
 HEARTBEAT; :meth:`Vehicle.close` (or the ``with`` block's end) stops it.
 
 Must not import: ``firmware_sim``.
@@ -22,6 +22,7 @@ from gcs_tools.client.link import Link
 from gcs_tools.client.logs import LogsPlugin
 from gcs_tools.client.mission import MissionPlugin
 from gcs_tools.client.params import ParamsPlugin
+from gcs_tools.client.signing import SigningPlugin
 from gcs_tools.client.telemetry import TelemetryPlugin
 from gcs_tools.vocabulary import DEFAULT_TIMEOUT_S
 
@@ -52,6 +53,8 @@ class Vehicle:
         """Motor faults: inject, switch off and on, clear, what the plant applies."""
         self.logs = LogsPlugin(link)
         """Onboard logs: list, download, erase."""
+        self.signing = SigningPlugin(link)
+        """MAVLink 2 signing: set the vehicle's key, turn it off."""
 
     @classmethod
     def connect(
@@ -61,6 +64,7 @@ class Vehicle:
         source_system: int = 255,
         source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER,
         tlog: str | Path | None = None,
+        signing_key: bytes | None = None,
     ) -> Vehicle:
         """Open ``url`` (``tcp:H:P``, ``udpout:H:P``, ``udpin:H:P``, ``udp:H:P``) and wait
         for the vehicle's HEARTBEAT; GcsTimeoutError naming the url and the timeout,
@@ -70,10 +74,16 @@ class Vehicle:
         then) and is the default timeout of every later call. ``tlog``: record the session's
         packets, both ways, in MAVProxy's ``.tlog`` format (a ``.tlog`` file to append to, a
         directory for a fresh timestamped file, or None / ``none`` for no recording; see
-        :func:`gcs_tools.tlog.open_tlog`).
+        :func:`gcs_tools.tlog.open_tlog`). ``signing_key``: sign every frame with this MAVLink 2
+        key (32 bytes: :func:`gcs_tools.signing_keys.key_from_passphrase` or
+        :func:`~gcs_tools.signing_keys.read_key_file`) and drop the vehicle's frames not signed
+        with it; needed to command a vehicle whose signing is on, over a link it does not count
+        as secure.
         """
         deadline = time.monotonic() + timeout_s
-        link = Link.open(url, timeout_s, source_system, source_component, tlog, deadline)
+        link = Link.open(
+            url, timeout_s, source_system, source_component, tlog, deadline, signing_key
+        )
         vehicle = cls(link)
         try:
             link.start(deadline)

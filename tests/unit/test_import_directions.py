@@ -71,6 +71,7 @@ CLIENT_BUILT_ON = {
     "gcs_tools.client.action": ("link", "telemetry"),
     "gcs_tools.client.mission": ("link", "telemetry"),
     "gcs_tools.client.faults": ("link", "params"),
+    "gcs_tools.client.signing": ("link",),
 }
 """The modules of the client package each concern module may import (``vehicle`` and the
 package's ``__init__`` put them all together)."""
