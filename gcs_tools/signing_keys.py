@@ -57,7 +57,10 @@ def read_key_file(path: Path | str) -> bytes:
         try:
             key = bytes.fromhex(text.decode("ascii")) if len(text) == HEX_DIGITS else b""
         except (UnicodeDecodeError, ValueError):
-            key = b""
+            raise GcsUsageError(
+                f"key file {str(source)!r} holds {HEX_DIGITS} characters that are not all "
+                "hexadecimal digits"
+            ) from None
         if len(key) != KEY_SIZE:
             raise GcsUsageError(
                 f"key file {str(source)!r} holds {len(data)} bytes; expected {KEY_SIZE} raw "

@@ -114,3 +114,51 @@ def test_file_arguments_are_checked_before_connecting(
         assert out == "" and all(text in err for text in named), (
             f"gcs {' '.join(argv)}: {named} not all in {err!r}"
         )
+
+
+def test_signing_keys_are_checked_before_connecting_naming_the_file_and_what_it_holds(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    short = tmp_path / "short.key"
+    short.write_bytes(bytes(range(1, 17)))
+    wrong_hex = tmp_path / "hex.key"
+    wrong_hex.write_text("ab" * 31 + "zz\n")
+    odd = tmp_path / "odd.key"
+    odd.write_text("ab" * 20 + "\n")
+    zero = tmp_path / "zero.key"
+    zero.write_bytes(bytes(32))
+    cases = [
+        (["--key-file", str(short), "params", "list"], [str(short), "holds 16 bytes",
+                                                         "32 raw bytes or 64 hexadecimal"]),
+        (["--key-file", str(wrong_hex), "params", "list"], [str(wrong_hex), "not all hexadecimal"]),
+        (["--key-file", str(odd), "params", "list"], [str(odd), "holds 41 bytes"]),
+        (["--key-file", str(zero), "params", "list"], [str(zero), "all-zero key"]),
+        (["--key-file", str(tmp_path / "none.key"), "params", "list"], ["none.key", "cannot read"]),
+        (["--passphrase", "", "params", "list"], ["passphrase is empty"]),
+        (["--passphrase", "a", "--key-file", str(zero), "params", "list"], ["not allowed with"]),
+        (["signing", "setup"], ["one of the arguments --passphrase --key-file is required"]),
+        (["signing", "setup", "--key-file", str(short)], [str(short), "holds 16 bytes"]),
+        (["signing"], ["setup", "off"]),
+    ]  # fmt: skip
+    for argv, named in cases:
+        status, out, err = run(argv, capsys)
+        assert status == EXIT_USAGE, f"gcs {' '.join(argv)} exited {status}: {err}"
+        assert out == "" and all(text in err for text in named), (
+            f"gcs {' '.join(argv)}: {named} not all in {err!r}"
+        )
+
+
+def test_a_good_key_file_raw_or_hex_and_a_passphrase_give_the_same_key_as_mavproxy(
+    tmp_path: Path,
+) -> None:
+    import hashlib
+
+    from gcs_tools.signing_keys import key_from_passphrase, read_key_file
+
+    key = hashlib.sha256(b"correct horse").digest()  # MAVProxy: sha256(passphrase ascii)
+    assert key_from_passphrase("correct horse") == key
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(key)
+    text = tmp_path / "hex.key"
+    text.write_text(key.hex().upper() + "\n")
+    assert read_key_file(raw) == read_key_file(text) == key
