@@ -127,6 +127,8 @@ def test_signing_keys_are_checked_before_connecting_naming_the_file_and_what_it_
     odd.write_text("ab" * 20 + "\n")
     zero = tmp_path / "zero.key"
     zero.write_bytes(bytes(32))
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(bytes(range(32)))
     cases = [
         (["--key-file", str(short), "params", "list"], [str(short), "holds 16 bytes",
                                                          "32 raw bytes or 64 hexadecimal"]),
@@ -135,7 +137,7 @@ def test_signing_keys_are_checked_before_connecting_naming_the_file_and_what_it_
         (["--key-file", str(zero), "params", "list"], [str(zero), "all-zero key"]),
         (["--key-file", str(tmp_path / "none.key"), "params", "list"], ["none.key", "cannot read"]),
         (["--passphrase", "", "params", "list"], ["passphrase is empty"]),
-        (["--passphrase", "a", "--key-file", str(zero), "params", "list"], ["not allowed with"]),
+        (["--passphrase", "a", "--key-file", str(raw), "params", "list"], ["not allowed with"]),
         (["signing", "setup"], ["one of the arguments --passphrase --key-file is required"]),
         (["signing", "setup", "--key-file", str(short)], [str(short), "holds 16 bytes"]),
         (["signing"], ["setup", "off"]),
