@@ -16,7 +16,7 @@ key in it may have been read. A malformed file is refused too, naming the line: 
 without signing from a damaged key file would open the vehicle to everyone.
 
 Writes: a SETUP_SIGNING is saved before it takes effect (on the loop's thread; it is refused if
-the file cannot be written); the timestamp, every 30 s of it (``signing.SAVE_INTERVAL_UNITS``),
+the file cannot be written); the timestamp, every 10 s of it (``signing.SAVE_INTERVAL_UNITS``),
 off the loop's thread in a short-lived writer thread so that a tick never waits on an fsync;
 at exit, on the loop's thread again. Writes are serialised by one lock, and each writes the
 newest state, so a late background write never puts an older timestamp over a newer one.

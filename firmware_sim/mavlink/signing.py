@@ -14,8 +14,8 @@ STATUSTEXT. The rules are the MAVLink signing guide's and ArduPilot's:
   too: signing timestamps are real-world time, not simulated time; the wall clock only pushes
   them forward). Across a restart they continue from ``max(wall clock, stored + margin)``:
   the stored timestamp is saved whenever the one in use has moved :data:`SAVE_INTERVAL_UNITS`
-  (30 s) past it and at exit, so ``margin`` (:data:`RESTART_MARGIN_UNITS`) covers what was
-  used after the last save.
+  (10 s) past it and at exit, so ``margin`` (:data:`RESTART_MARGIN_UNITS`, 12 s) covers what
+  was used after the last save.
 - Incoming: a signed frame is accepted if its signature holds *and* its timestamp is newer
   than the last accepted from its stream, ``(link id, system, component)``, one table for all
   links (a frame captured on one link and replayed on another is a replay); the first frame of
@@ -76,12 +76,16 @@ UNITS_PER_S = 100_000
 TIMESTAMP_LIMIT = 1 << 48
 REPLAY_WINDOW_UNITS = 60 * UNITS_PER_S
 """A stream's first frame may be at most this much older than the vehicle's timestamp."""
-SAVE_INTERVAL_UNITS = 30 * UNITS_PER_S
+SAVE_INTERVAL_UNITS = 10 * UNITS_PER_S
 """The timestamp in use is saved once it has moved this far past the one saved (ArduPilot
-saves its own every 30 s)."""
-RESTART_MARGIN_UNITS = SAVE_INTERVAL_UNITS + 5 * UNITS_PER_S
+saves its own every 30 s, to flash; a file costs less, and the shorter the interval, the less
+a restart puts the vehicle's timestamps ahead of the wall clock: see the margin)."""
+RESTART_MARGIN_UNITS = SAVE_INTERVAL_UNITS + 2 * UNITS_PER_S
 """A start continues this far after the stored timestamp (at least), past anything used after
-the last save: the save interval, and 5 s for a save in flight when the process died."""
+the last save: the save interval, and 2 s for a save in flight when the process died. So a
+vehicle started again soon after it stopped signs up to 12 s ahead of the wall clock, which
+its peers accept (the MAVLink guide lets timestamps run ahead); a peer that follows the
+vehicle's timestamps (pymavlink does) is then as far ahead, for as long."""
 MAX_STREAMS = 1024
 """Streams (link id, system, component) whose last timestamp is kept; a new stream beyond it
 is refused (counted ``streams_full``). Only a holder of the key can make one."""

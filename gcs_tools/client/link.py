@@ -28,9 +28,13 @@ How it works:
   ``setup_signing`` makes the signing state pymavlink signs every frame we send with (its
   link id mavutil's, one per link of the process); the frames we receive are checked with a
   second state with the same key, so the reader and the senders never share a timestamp. The
-  timestamp we send is also kept at least the wall clock and at least the newest one the
-  vehicle sent, as MAVProxy does every 10 s, so a link that mostly listens never falls a
-  minute behind (a vehicle refuses a new stream that far behind, after its restart). With a
+  timestamp we send follows the wall clock (at least it, one more a frame; MAVProxy catches
+  up with it every 10 s), so a link that mostly listens never falls a minute behind (a
+  vehicle refuses a new stream that far behind, after its restart). It does not follow the
+  vehicle's timestamps, which may run ahead of the wall clock (after a restart the vehicle
+  continues past its stored one): every ``gcs`` run is one stream (link id 0, system 255,
+  component 190), and a run that had followed a vehicle ahead would make the next run,
+  starting from the wall clock, look like a replay of it until the clock caught up. With a
   key, frames from the vehicle that are unsigned or badly signed are dropped (counted in
   :attr:`Link.signing_rejected`), but RADIO_STATUS and RADIO (radios insert them), as
   MAVProxy does. A SETUP_SIGNING we send is never written to the tlog: it holds the key.
@@ -424,10 +428,9 @@ class Link:
             self._check_link()
             signing = self._codec.signing
             if signing.sign_outgoing:
-                # Never behind the wall clock, nor behind the vehicle's newest timestamp.
-                signing.timestamp = max(
-                    signing.timestamp, signing_timestamp_now(), self._parser.signing.timestamp
-                )
+                # Never behind the wall clock (pymavlink adds one a frame). Not pushed to the
+                # vehicle's timestamps: see the module docstring.
+                signing.timestamp = max(signing.timestamp, signing_timestamp_now())
             frame = bytes(message.pack(self._codec))
             self._codec.seq = (self._codec.seq + 1) % 256
             if self.tlog is not None and message.id != mavlink2.MAVLINK_MSG_ID_SETUP_SIGNING:

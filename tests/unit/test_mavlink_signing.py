@@ -386,7 +386,7 @@ def test_the_timestamp_never_goes_back_across_reloads_with_the_wall_clock_set_ba
     assert oct(stat.S_IMODE(path.stat().st_mode)) == oct(0o600)
 
 
-def test_the_timestamp_is_saved_every_thirty_seconds_of_it_while_on(tmp_path: Path) -> None:
+def test_the_timestamp_is_saved_every_save_interval_of_it_while_on(tmp_path: Path) -> None:
     clock = Clock()
     saved: list[int] = []
     signing = Signing(wall_clock=clock, persist=lambda record: saved.append(record.timestamp))
@@ -396,7 +396,8 @@ def test_the_timestamp_is_saved_every_thirty_seconds_of_it_while_on(tmp_path: Pa
     assert not signing.save_if_due() and saved == [], "saved while signing was off"
     signing.setup(KEY, 0)
     assert len(saved) == 1
-    clock.now_s += 29.0
+    interval_s = SAVE_INTERVAL_UNITS / UNITS_PER_S
+    clock.now_s += interval_s - 1.0
     signing.next_timestamp()
     assert not signing.save_if_due()
     clock.now_s += 1.0
