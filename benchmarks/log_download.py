@@ -34,8 +34,12 @@ packed once, one frame a datagram) from a bare sender process to a bare receiver
 data bytes: what a Python socket pair moves with no protocol work at all. Goals: ``gcs logs
 pull`` ≥ 1 MB/s; MAVProxy over UDP ≥ 0.3 MB/s, over TCP with its default modules ≥ 1 MB/s.
 
+With ``--signing``, the ``gcs`` downloads are run again after ``gcs signing setup`` (MAVLink 2
+signing on: the vehicle signs every LOG_DATA, the client checks every one), printed as
+``gcs-tcp+signing`` and ``gcs-udp+signing`` beside the figures with signing off, same run.
+
     .venv/bin/python -m benchmarks.log_download [--size-mb 10] [--runs 3] [--clients a,b]
-        [--vehicle-log FILE]
+        [--vehicle-log FILE] [--signing]
 """
 
 from __future__ import annotations
@@ -217,11 +221,16 @@ class Result:
     """False: a MAVProxy download cut at the bound; ``mb_s`` is its rate so far."""
 
 
-def run_gcs(url: str, out: Path, cwd: Path) -> Result:
-    """``gcs logs pull 1``: its own MB/s; the command's wall time and output line beside."""
+SIGNING_PASSPHRASE = "benchmark"
+
+
+def run_gcs(url: str, out: Path, cwd: Path, signing: bool = False) -> Result:
+    """``gcs logs pull 1`` (signing with the benchmark's key if ``signing``): its own MB/s;
+    the command's wall time and output line beside."""
     began = time.perf_counter()
+    key = ["--passphrase", SIGNING_PASSPHRASE] if signing else []
     result = subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect", url,
+        [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect", url, *key,
          "--timeout", "30", "logs", "pull", "1", "--out", str(out)],
         capture_output=True, text=True, timeout=BOUND_S, cwd=cwd, check=False,
     )  # fmt: skip
@@ -407,12 +416,15 @@ CLIENTS = (
 vehicle instead of ours, its intake ceiling)."""
 
 
-def download(client: str, tcp: int, udp: int, work: Path, run: int) -> tuple[Result, Path]:
-    """One download of log 1 by ``client``; the result and the file it wrote."""
-    place = work / f"{client}-{run}"
+def download(
+    client: str, tcp: int, udp: int, work: Path, run: int, signing: bool = False
+) -> tuple[Result, Path]:
+    """One download of log 1 by ``client`` (a ``gcs`` one signing, if ``signing``); the
+    result and the file it wrote."""
+    place = work / f"{client}-{run}{'-signed' if signing else ''}"
     if client.startswith("gcs-"):
         url = f"tcp:127.0.0.1:{tcp}" if client == "gcs-tcp" else f"udpout:127.0.0.1:{udp}"
-        result = run_gcs(url, place, work)
+        result = run_gcs(url, place, work, signing)
         return result, next(place.iterdir())
     if client == "mavsdk-udp":
         target = work / f"{client}-{run}.bin"
@@ -436,6 +448,8 @@ def main() -> int:
                         help=f"comma-separated, of {', '.join(CLIENTS)}")  # fmt: skip
     parser.add_argument("--vehicle-log", type=Path, default=None, metavar="FILE",
                         help="write the vehicle's DEBUG log (its pacing) to FILE")  # fmt: skip
+    parser.add_argument("--signing", action="store_true",
+                        help="run the gcs downloads again with MAVLink 2 signing on")  # fmt: skip
     parser.add_argument("--floor-sender", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk-client", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--ideal-vehicle", type=int, default=None, help=argparse.SUPPRESS)
@@ -474,6 +488,8 @@ def main() -> int:
         stderr=arguments.vehicle_log.open("w") if arguments.vehicle_log else subprocess.DEVNULL,
     )  # fmt: skip
     results: dict[str, list[Result]] = {name: [] for name in clients}
+    signed_clients = [name for name in clients if arguments.signing and name.startswith("gcs-")]
+    results.update({f"{name}+signing": [] for name in signed_clients})
     try:
         ready = subprocess.run(
             [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
@@ -490,6 +506,22 @@ def main() -> int:
                 written.unlink(missing_ok=True)
                 results[name].append(result)
         sent = vehicle_send_rate(tcp, len(data))
+        if signed_clients:
+            setup = subprocess.run(
+                [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
+                 f"tcp:127.0.0.1:{tcp}", "--timeout", "60", "signing", "setup",
+                 "--passphrase", SIGNING_PASSPHRASE],
+                capture_output=True, text=True, timeout=BOUND_S, check=False,
+            )  # fmt: skip
+            if setup.returncode != 0:
+                raise RuntimeError(f"gcs signing setup failed: {setup.stderr}")
+            for run in range(arguments.runs):
+                for name in signed_clients:
+                    result, written = download(name, tcp, udp, work, run, signing=True)
+                    if written.read_bytes() != data:
+                        raise RuntimeError(f"{name} signing: the download differs from the file")
+                    written.unlink(missing_ok=True)
+                    results[f"{name}+signing"].append(result)
     finally:
         vehicle.terminate()
         vehicle.wait(10)

@@ -9,10 +9,15 @@ PARAM_VALUE, the round trip of a single parameter (the vehicle answers in the id
 control ticks, so it is a wait for the next tick only when the request lands in a tick or in
 the margin before one).
 
-    .venv/bin/python -m benchmarks.param_download [--repeats 20]
+With ``--signing`` the downloads are timed again, same run, same vehicle, after SETUP_SIGNING
+over the (secure) TCP link, the client signing and checking every frame with pymavlink: the
+figure with MAVLink 2 signing on beside the one with it off, and their ratio.
+
+    .venv/bin/python -m benchmarks.param_download [--repeats 20] [--signing]
 """
 
 import argparse
+import hashlib
 import shutil
 import socket
 import statistics
@@ -58,6 +63,7 @@ def single_read(connection: mavutil.mavfile) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--signing", action="store_true", help="again with signing on")
     arguments = parser.parse_args()
     port = free_port()
     state = tempfile.mkdtemp(prefix="fcsim-bench-")
@@ -93,6 +99,26 @@ def main() -> int:
         print(
             f"floor: one PARAM_REQUEST_READ round trip {floor:.2f} ms; ratio {figure / floor:.1f}"
         )
+        if arguments.signing:
+            key = hashlib.sha256(b"benchmark").digest()
+            connection.mav.setup_signing_send(1, 1, list(key), 0)
+            connection.setup_signing(key, sign_outgoing=True)
+            signed = connection.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+            while signed is not None and not signed.get_signed():
+                signed = connection.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+            if signed is None:
+                raise RuntimeError("no signed HEARTBEAT after SETUP_SIGNING")
+            signed_times, signed_losses = [], 0
+            for _ in range(arguments.repeats):
+                seconds, received, count = download(connection)
+                signed_times.append(seconds)
+                signed_losses += count - received
+            with_signing = statistics.median(signed_times) * 1e3
+            print(
+                f"with MAVLink 2 signing on (every frame signed and checked), median of "
+                f"{arguments.repeats}: {with_signing:.1f} ms, lost {signed_losses}; ratio to "
+                f"signing off {with_signing / figure:.2f}, to the floor {with_signing / floor:.1f}"
+            )
         connection.close()
     finally:
         vehicle.terminate()
