@@ -2,8 +2,9 @@
 
 What it is for: the reader thread of :class:`gcs_tools.client.link.Link` turns received bytes
 into messages with :class:`FrameReader`. Every frame but one kind goes to pymavlink's parser,
-one frame at a time, exactly as before. LOG_DATA (unsigned MAVLink 2, read without a signing
-key; with one, pymavlink checks every frame) is decoded here instead, with
+one frame at a time, exactly as before. LOG_DATA (MAVLink 2: unsigned when read without a
+signing key; signed when read with one, its signature and timestamp checked by pymavlink's own
+``check_signature``, as its decode would) is decoded here instead, with
 one ``struct`` call and the same CRC check: a log download brings tens of thousands of them a
 second, and pymavlink's generic decode (a Python int per data byte, a message object built
 field by field) costs several times more than the rest of the download's work per packet, on
@@ -45,10 +46,13 @@ class LogData:
     """A LOG_DATA decoded by the fast path: the attributes and methods of a pymavlink message
     that the client and the log download use; ``data`` is ``bytes`` (90 of them)."""
 
-    __slots__ = ("_frame", "component", "count", "data", "id", "ofs", "system")
+    __slots__ = ("_frame", "_signed", "component", "count", "data", "id", "ofs", "system")
 
-    def __init__(self, frame: bytes, system: int, component: int, payload: bytes) -> None:
+    def __init__(
+        self, frame: bytes, system: int, component: int, payload: bytes, signed: bool = False
+    ) -> None:
         self._frame = frame
+        self._signed = signed
         self.system = system
         self.component = component
         ofs, identifier, count, data = LOG_DATA_PAYLOAD.unpack(
@@ -75,6 +79,10 @@ class LogData:
         """The frame as received (what a tlog records)."""
         return self._frame
 
+    def get_signed(self) -> bool:
+        """Whether its signature was checked good (read with a signing key)."""
+        return self._signed
+
 
 class FrameReader:
     """Bytes in, messages out; a frame cut by a read boundary waits for the next bytes."""
@@ -88,9 +96,9 @@ class FrameReader:
         """The messages completed by ``data`` (BAD_DATA ones left out)."""
         buffer = self._buffer
         buffer += data
-        # With a signing key, an unsigned LOG_DATA is pymavlink's to refuse, and a signed one
-        # its to check: the fast path is for unsigned frames read without a key.
-        unsigned_allowed = self.codec.signing.secret_key is None
+        # The fast path takes unsigned frames read without a key, signed ones read with one
+        # (checked); an unsigned one read with a key is pymavlink's to refuse.
+        fast_flags = 0 if self.codec.signing.secret_key is None else SIGNED
         messages: list[Any] = []
         position = 0
         end = len(buffer)
@@ -107,7 +115,7 @@ class FrameReader:
                     break
                 frame = bytes(buffer[position : position + size])
                 message_id = frame[7] | frame[8] << 8 | frame[9] << 16
-                if message_id == LOG_DATA_ID and frame[2] == 0 and unsigned_allowed:
+                if message_id == LOG_DATA_ID and frame[2] == fast_flags:
                     message = self._log_data(frame, length)
                 else:
                     message = self._generic(frame)
@@ -136,7 +144,15 @@ class FrameReader:
         crc.accumulate(LOG_DATA_CRC_EXTRA)
         if crc.crc != frame[body_end] | frame[body_end + 1] << 8:
             return None
-        return LogData(frame, frame[5], frame[6], frame[HEADER_V2:body_end])
+        signed = bool(frame[2] & SIGNED)
+        if signed:
+            signing = self.codec.signing
+            if not self.codec.check_signature(bytearray(frame), frame[5], frame[6]):
+                signing.badsig_count += 1
+                signing.reject_count += 1
+                return None
+            signing.goodsig_count += 1
+        return LogData(frame, frame[5], frame[6], frame[HEADER_V2:body_end], signed)
 
     def _generic(self, frame: bytes) -> Any:
         """pymavlink's parse of exactly one frame; None if it is not a good message."""

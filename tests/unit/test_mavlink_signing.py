@@ -503,3 +503,23 @@ def test_the_key_is_never_in_a_text_a_log_line_a_repr_or_an_error(
     for text in said:
         for secret in secrets:
             assert secret not in text, f"the key appears in {text!r}"
+
+
+def test_the_clients_log_data_fast_path_checks_signatures_with_a_key() -> None:
+    from gcs_tools.framing import FrameReader
+
+    signing = vehicle_signing()
+    payload = bytes(4) + bytes((1, 0, 90)) + bytes(range(90))
+    crc_extra = mavlink2.MAVLink_log_data_message.crc_extra
+    log_id = mavlink2.MAVLINK_MSG_ID_LOG_DATA
+    signed = [pack_frame(log_id, crc_extra, payload, i, 1, 1, 2, signing, 1) for i in range(3)]
+    unsigned = pack_frame(log_id, crc_extra, payload, 3, 1, 1, 2)
+    reader = FrameReader(pymavlink_checker(KEY))
+    reader.codec.signing.allow_unsigned_callback = lambda mav, message_id: False  # as the Link's
+    got = reader.feed(signed[0] + signed[1] + signed[0] + unsigned + signed[2])
+    assert [(m.get_type(), m.get_signed()) for m in got] == [("LOG_DATA", True)] * 3
+    assert reader.codec.signing.reject_count == 2  # the replayed frame and the unsigned one
+    wrong = FrameReader(pymavlink_checker(OTHER_KEY))
+    assert wrong.feed(signed[0]) == [] and wrong.codec.signing.reject_count == 1
+    keyless = FrameReader(mavlink2.MAVLink(None))
+    assert [m.get_type() for m in keyless.feed(unsigned + signed[0])] == ["LOG_DATA"] * 2
