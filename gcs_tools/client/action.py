@@ -24,6 +24,10 @@ from gcs_tools.client.link import Link, Message
 from gcs_tools.client.telemetry import Telemetry, TelemetryPlugin, mode_number
 from gcs_tools.errors import GcsUsageError
 
+REBOOT_DETECTABLE_AFTER_MS = 1000
+"""A boot is rebooted only once its vehicle time is past this: the new boot's first telemetry
+(ATTITUDE, LOCAL_POSITION_NED at 10 Hz, GLOBAL_POSITION_INT at 5 Hz by default: within 200 ms)
+then comes at a lower time, which is how :meth:`ActionPlugin.reboot` tells the new boot."""
 FORCE_ARM = 2989
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that arms past the pre-arm checks (ArduPilot)."""
 FORCE_DISARM = 21196
@@ -185,8 +189,12 @@ class ActionPlugin:
         (armed without ``force``), GcsTimeoutError."""
         timeout = self._link.timeout(timeout_s)
         # The vehicle time this boot has reached: the next boot's telemetry starts below it.
+        # A boot younger than its streams' first sample would not show its end that way (a
+        # reboot at 2 ms, the new boot's first sample at 100 ms), so wait until it is older.
         before = self._telemetry.wait_for(
-            lambda t: t.time_boot_ms > 0, "telemetry with the vehicle's time", timeout
+            lambda t: t.time_boot_ms > REBOOT_DETECTABLE_AFTER_MS,
+            "telemetry with the vehicle's time",
+            timeout,
         ).time_boot_ms
         self._link.command(
             mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
