@@ -24,6 +24,11 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 """Where ``firmware-sim`` listens by default."""
 
 PR_SET_PDEATHSIG = 1
+ORPHAN_EXIT_BOUND_S = 10.0
+"""A plant whose parent (firmware) is gone and that has not stopped in this long exits
+without closing its session (see ``_watch_parent``)."""
+
+log = logging.getLogger(__name__)
 
 
 def _triple(text: str) -> tuple[float, float, float]:
@@ -82,11 +87,18 @@ def _watch_parent(parent_pid: int, stop: threading.Event) -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
     def watch() -> None:
-        while not stop.is_set():
-            if os.getppid() != parent_pid:
-                stop.set()
-                return
+        while os.getppid() == parent_pid:
             time.sleep(0.2)
+        stop.set()
+        # The orderly stop closes the zenoh session; once (in one full-suite run of many)
+        # that close hung for minutes after the firmware was SIGKILLed, its threads waiting
+        # on a lock. A plant keeps nothing worth a clean exit, and an orphan must never
+        # outlive its firmware, so past the bound the process ends anyway (a daemon thread:
+        # an exit in time ends it first).
+        time.sleep(ORPHAN_EXIT_BOUND_S)
+        log.error("parent %d gone %.0f s ago and the plant still runs: exiting now",
+                  parent_pid, ORPHAN_EXIT_BOUND_S)  # fmt: skip
+        os._exit(1)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
