@@ -127,11 +127,14 @@ once a second, per peer, in one line and one STATUSTEXT."""
 REFUSAL_TEXT_BURST = 20
 HELD_TEXTS_REPORT_US = 1_000_000
 """How often (vehicle time) the texts held back for a peer are told."""
-IDLE_OUTPUT_BUDGET_PER_TICK_NS = 250_000
+IDLE_OUTPUT_BUDGET_PER_TICK_NS = 1_000_000
 """Wall time per tick the output pumps may take in the idle time (rounds start only within
-it): a log download to a fast reader still gets ~5 datagrams of LOG_DATA a tick beside the
-per-tick budgets (3.4 MB/s in all), while queued output that a flood keeps asking for (a
-parameter list requested again and again) cannot keep the loop busy until the next tick."""
+it): 40 % of a 400 Hz tick, so that queued output that a flood keeps asking for (a parameter
+list requested again and again) cannot keep the loop busy until the next tick, while a log
+download to a fast reader is limited by the reader. At 250 µs it was limited here instead:
+``benchmarks.log_download --size-mb 3 --runs 3`` on a quiet machine (load 0.0-1.1) gave the
+vehicle's send rate to a bare TCP reader 1.88 MB/s, gcs over TCP 1.63, over UDP 1.46, MAVSDK
+0.90; at 1 ms in the next run 3.27, 2.40, 1.83 and 1.23."""
 IDLE_PUMP_BATCH = 4
 """Messages each output pump sends per round in the idle time, unless it says otherwise
 (:meth:`MavlinkServer.add_pump`); the deadline is checked between rounds, so a round must stay

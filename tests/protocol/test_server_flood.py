@@ -170,7 +170,9 @@ def test_a_tick_handles_input_within_its_budget_and_the_rest_waits_for_later_tic
 
 
 def test_idle_output_stays_within_its_budget_and_the_rest_goes_out_at_later_ticks() -> None:
-    step_ns = STEP_NS
+    # Each clock reading a round's worth of time, so that one tick's idle budget holds
+    # fewer rounds than the parameter list needs.
+    step_ns = server_module.IDLE_OUTPUT_BUDGET_PER_TICK_NS // 10
     bench = Bench(StepClock(step_ns))
     try:
         bench.flood(mavlink.MAVLink_param_request_list_message(SYSTEM_ID, 1), 1)
