@@ -440,6 +440,15 @@ def download(
     return result, target
 
 
+def _gcs_over_tcp(tcp: int, *arguments: str) -> subprocess.CompletedProcess[str]:
+    """``gcs ARGUMENTS`` run to completion against the vehicle's TCP port (no tlog)."""
+    return subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
+         f"tcp:127.0.0.1:{tcp}", "--timeout", "60", *arguments],
+        capture_output=True, text=True, timeout=BOUND_S, check=False,
+    )  # fmt: skip
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size-mb", type=float, default=10.0)
@@ -491,11 +500,7 @@ def main() -> int:
     signed_clients = [name for name in clients if arguments.signing and name.startswith("gcs-")]
     results.update({f"{name}+signing": [] for name in signed_clients})
     try:
-        ready = subprocess.run(
-            [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
-             f"tcp:127.0.0.1:{tcp}", "--timeout", "60", "logs", "list"],
-            capture_output=True, text=True, timeout=BOUND_S, check=False,
-        )  # fmt: skip
+        ready = _gcs_over_tcp(tcp, "logs", "list")
         if ready.returncode != 0:
             raise RuntimeError(f"the vehicle did not list its logs: {ready.stderr}")
         for run in range(arguments.runs):
@@ -507,12 +512,7 @@ def main() -> int:
                 results[name].append(result)
         sent = vehicle_send_rate(tcp, len(data))
         if signed_clients:
-            setup = subprocess.run(
-                [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", "--connect",
-                 f"tcp:127.0.0.1:{tcp}", "--timeout", "60", "signing", "setup",
-                 "--passphrase", SIGNING_PASSPHRASE],
-                capture_output=True, text=True, timeout=BOUND_S, check=False,
-            )  # fmt: skip
+            setup = _gcs_over_tcp(tcp, "signing", "setup", "--passphrase", SIGNING_PASSPHRASE)
             if setup.returncode != 0:
                 raise RuntimeError(f"gcs signing setup failed: {setup.stderr}")
             for run in range(arguments.runs):
