@@ -178,7 +178,7 @@ def warm_up() -> None:
     log writer thread has ended."""
     from firmware_sim.autopilot import main
     from firmware_sim.core.model import PELICAN
-    from firmware_sim.plant.simulator import PlantSimulator
+    from firmware_sim.plant.simulator import PlantWorld
 
     with tempfile.TemporaryDirectory(prefix="fcsim-zygote-") as folder:
         arguments = main.build_parser().parse_args(
@@ -189,7 +189,7 @@ def warm_up() -> None:
         config = main._flight_config(arguments, store)
         boot = main._boot(arguments, store, config, None, None, start, kind, params)  # type: ignore[arg-type]
         boot.shutdown()
-        PlantSimulator(PELICAN, config.sim_rate_hz, start)
+        PlantWorld(PELICAN, config.sim_rate_hz, [start])
 
 
 def _child(argv: list[str], stderr_path: str, channels: tuple[TextIO, TextIO]) -> None:

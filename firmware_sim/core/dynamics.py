@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from firmware_sim.core._jit import kernel
-from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.arrays import FloatArray, IntArray
 from firmware_sim.core.faults import faulted_speeds_one
 from firmware_sim.core.mixer import MOTOR_COUNT, rotor_controls_one
 from firmware_sim.core.model import (
@@ -249,12 +249,14 @@ def plant_tick(
     motor_command: FloatArray,
     faults: FloatArray,
     model: FloatArray,
-    start_step: int,
+    start_steps: IntArray,
     sim_rate_hz: float,
     substeps: int,
 ) -> FloatArray:
     """Batch form of :func:`plant_tick_one`: advances states (B, 12) in place under motor
-    commands (B, 4) and faults (B, 18); returns the plant outputs (B, 9)."""
+    commands (B, 4) and faults (B, 18), each row from its own sub-step count ``start_steps``
+    (B,) (vehicles of one world start and reset at different times); returns the plant
+    outputs (B, 9)."""
     batch = states.shape[0]
     output = np.zeros((batch, PLANT_OUTPUT_SIZE))
     scratch = np.empty((8, STATE_SIZE))
@@ -264,7 +266,7 @@ def plant_tick(
             motor_command[row],
             faults[row],
             model,
-            start_step,
+            start_steps[row],
             sim_rate_hz,
             substeps,
             scratch,

@@ -1,7 +1,7 @@
 """The plant hosted inside another program's process, on that program's zenoh session.
 
-``firmware-sim --plant inproc`` runs its plant this way: the simulator and the server of
-``plant-sim``, the same keys and records on the same session, so that the firmware cannot
+``firmware-sim --plant inproc`` runs its plant this way: the world (of one vehicle) and the
+server of ``plant-sim``, the same keys and records on the same session, so that the firmware cannot
 tell the two placements apart and an observer on the zenoh network sees the same traffic.
 What changes is only who runs the work:
 
@@ -23,8 +23,8 @@ import threading
 import zenoh
 
 from firmware_sim.core.model import PELICAN, QuadrotorModel
-from firmware_sim.plant.server import PlantServer
-from firmware_sim.plant.simulator import PlantSimulator
+from firmware_sim.plant.server import WorldServer
+from firmware_sim.plant.simulator import PlantWorld
 
 STOP_BOUND_S = 5.0
 """How long ``close`` waits for the realtime thread to finish its period."""
@@ -45,9 +45,9 @@ class HostedPlant:
         initial_yaw: float = 0.0,
         model: QuadrotorModel = PELICAN,
     ) -> None:
-        simulator = PlantSimulator(model, sim_rate_hz, initial_position, initial_yaw)
-        self.server = PlantServer(
-            session, vehicle, simulator, loop_rate_hz, lockstep, local_only=True
+        world = PlantWorld(model, sim_rate_hz, [initial_position], initial_yaw)
+        self.server = WorldServer(
+            session, [vehicle], world, loop_rate_hz, lockstep, local_only=True
         )
         self._stop = threading.Event()
         self._closed = False

@@ -20,7 +20,7 @@ import zenoh
 from firmware_sim.autopilot.plant_link import PlantLink
 from firmware_sim.core.model import PELICAN
 from firmware_sim.plant.hosted import HostedPlant
-from firmware_sim.plant.simulator import PlantSimulator
+from firmware_sim.plant.simulator import PlantWorld
 from firmware_sim.wire import keys, records
 from firmware_sim.wire.errors import WireTimeoutError
 from firmware_sim.wire.transport import Inbox, Outbox, open_session
@@ -100,16 +100,16 @@ def test_lockstep_state_is_ready_when_the_put_returns_and_equals_direct_calls(
     lockstep: tuple[HostedPlant, PlantLink],
 ) -> None:
     _, link = lockstep
-    reference = PlantSimulator(PELICAN, SIM_RATE_HZ, START)
+    reference = PlantWorld(PELICAN, SIM_RATE_HZ, [START])
     for tick in range(200):
         link.send_motors(tick, tick * 2500, motor_speeds(tick), armed=True)
         # A zero timeout: the state must already be queued, no waiting on any thread.
         sample = link.receive_state(tick + 1, 0.0)
-        reference.advance(motor_speeds(tick), SUBSTEPS)
-        assert np.array_equal(sample.state, reference.state), f"tick {tick}: state differs"
-        assert np.array_equal(sample.plant_output[:8], reference.output[:8]), f"tick {tick}"
-        assert sample.time_us == reference.time_us, f"tick {tick}: time"
-    assert reference.state[2] > 0.0, "the commands never lifted the vehicle: a weak test"
+        reference.advance(motor_speeds(tick)[None], SUBSTEPS)
+        assert np.array_equal(sample.state, reference.states[0]), f"tick {tick}: state differs"
+        assert np.array_equal(sample.plant_output[:8], reference.outputs[0, :8]), f"tick {tick}"
+        assert sample.time_us == reference.time_us(0), f"tick {tick}: time"
+    assert reference.states[0, 2] > 0.0, "the commands never lifted the vehicle: a weak test"
 
 
 def next_state(states: Inbox) -> tuple[records.Header, records.PlantState]:
@@ -175,8 +175,8 @@ def test_motor_commands_from_another_session_do_not_drive_a_hosted_plant(
             except WireTimeoutError:
                 continue
             received = header.frame + 1
-    assert plant.server.frames_served == 0, (
-        f"a foreign session drove the hosted plant {plant.server.frames_served} ticks"
+    assert plant.server.world_steps == 0, (
+        f"a foreign session drove the hosted plant {plant.server.world_steps} ticks"
     )
     link.send_motors(0, 0, motor_speeds(0), armed=True)
     assert link.receive_state(1, 0.0).frame == 1, "the firmware's own command failed"

@@ -182,15 +182,23 @@ def test_plant_tick_batch_equals_one_row_at_a_time() -> None:
     fault_rows = np.array(
         [faults.fault_vector([faults.parse_fault(t) for t in f]) for f in BATCH_FAULTS]
     )
-    start_step = 12345  # 10.29 s at 1200 Hz: after every fault in BATCH_FAULTS has begun
+    # From 10.29 s at 1200 Hz, after every fault in BATCH_FAULTS has begun; each row at its
+    # own sub-step count, as vehicles of one world that started at different times.
+    start_steps = 12345 + 7 * np.arange(batch, dtype=np.int64)
     batched = states.copy()
-    outputs = dynamics.plant_tick(batched, commands, fault_rows, MODEL, start_step, 1200.0, 3)
+    outputs = dynamics.plant_tick(batched, commands, fault_rows, MODEL, start_steps, 1200.0, 3)
     moved = np.abs(batched - states).max()
     assert moved > 1e-3, f"plant tick moved the states by only {moved:.3e}"
     for row in range(batch):
         single = states[row : row + 1].copy()
         out1 = dynamics.plant_tick(
-            single, commands[row : row + 1], fault_rows[row : row + 1], MODEL, start_step, 1200.0, 3
+            single,
+            commands[row : row + 1],
+            fault_rows[row : row + 1],
+            MODEL,
+            start_steps[row : row + 1],
+            1200.0,
+            3,
         )
         diff = max(np.abs(single[0] - batched[row]).max(), np.abs(out1[0] - outputs[row]).max())
         assert diff <= 1e-12, f"row {row}: batch vs single plant tick differ by {diff:.3e}"

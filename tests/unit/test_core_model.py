@@ -248,7 +248,13 @@ def fly_plant(command: np.ndarray, seconds: float) -> tuple[np.ndarray, np.ndarr
     cmd = np.ascontiguousarray(command, dtype=np.float64)[None]
     for tick in range(ticks):
         out = dynamics.plant_tick(
-            state, cmd, healthy, MODEL, tick * SUBSTEPS, LOOP_HZ * SUBSTEPS, SUBSTEPS
+            state,
+            cmd,
+            healthy,
+            MODEL,
+            np.array([tick * SUBSTEPS], dtype=np.int64),
+            LOOP_HZ * SUBSTEPS,
+            SUBSTEPS,
         )
         heights[tick] = state[0, S_Z]
         grounded[tick] = out[0, 8]

@@ -322,8 +322,8 @@ def test_project_imports_point_down() -> None:
         ),
         (
             "firmware_sim/autopilot/main.py",
-            "from firmware_sim.plant.server import PlantServer\n",
-            "firmware_sim.plant.server.PlantServer",
+            "from firmware_sim.plant.server import WorldServer\n",
+            "firmware_sim.plant.server.WorldServer",
             RULE_AUTOPILOT_PLANT,
         ),
         (
