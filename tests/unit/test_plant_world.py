@@ -12,6 +12,7 @@ import pytest
 
 from firmware_sim.core.faults import fault_vector, parse_fault
 from firmware_sim.core.model import PELICAN
+from firmware_sim.plant import main as plant_main
 from firmware_sim.plant.barrier import LockstepBarrier, Offer, Presence
 from firmware_sim.plant.simulator import PlantWorld
 
@@ -191,3 +192,48 @@ def test_a_lone_silent_vehicle_never_steps_the_world() -> None:
     clock.now += 5.0
     assert gate.expire().lost == [0]
     assert not gate.ready(), "stepped a world whose only vehicle is lost"
+
+
+@pytest.mark.parametrize(
+    ("options", "named"),
+    [
+        (["--vehicles", "0"], "--vehicles 0"),
+        (["--vehicles", "-3"], "--vehicles -3"),
+        (["--vehicles", "257"], "--vehicles 257"),
+        (["--vehicles", "2", "--vehicle", "7"], "--vehicle 7"),
+        (["--vehicles", "3", *["--initial-position", "1,2,0"] * 2], "given 2 times"),
+        (
+            ["--vehicles", "2", *["--initial-position", "1,2,0"] * 2, "--offset-line", "90,5"],
+            "--offset-line 90,5",
+        ),
+        (["--vehicles", "2", "--offset-line", "90,-5"], "'90,-5'"),
+        (["--controller-timeout", "0"], "--controller-timeout 0"),
+        (["--join-timeout", "-1"], "--join-timeout -1"),
+        (["--vehicle", "a/b"], "'a/b'"),
+    ],
+)
+def test_plant_sim_refuses_a_bad_world_naming_the_value(
+    options: list[str], named: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exited:
+        plant_main.main(options)
+    stderr = capsys.readouterr().err
+    assert exited.value.code == 2, f"exit {exited.value.code}, expected 2: {stderr}"
+    assert named in stderr, f"{named!r} not named in: {stderr}"
+
+
+def test_plant_sim_lays_vehicles_out_on_the_offset_line_or_as_given() -> None:
+    parser = plant_main.build_parser()
+    vehicles, positions = plant_main.world_layout(
+        parser.parse_args(
+            ["--vehicles", "3", "--initial-position", "10,0,0", "--offset-line", "90,5"]
+        )
+    )
+    assert vehicles == ["1", "2", "3"]
+    # Bearing 90 is East, which is −y in the NWU world frame.
+    assert np.allclose(positions, [(10, 0, 0), (10, -5, 0), (10, -10, 0)], atol=1e-12), positions
+    given = ["--initial-position", "1,2,0", "--initial-position", "3,4,0"]
+    _, positions = plant_main.world_layout(parser.parse_args(["--vehicles", "2", *given]))
+    assert positions == [(1.0, 2.0, 0.0), (3.0, 4.0, 0.0)], positions
+    vehicles, positions = plant_main.world_layout(parser.parse_args(["--vehicle", "hosted"]))
+    assert (vehicles, positions) == (["hosted"], [(0.0, 0.0, 0.0)])
