@@ -171,6 +171,129 @@ def launch_vehicle(
     )
 
 
+SWARM_TCP_STRIDE = 10
+"""Instance i's TCP port is the base + 10 i (``firmware_sim.autopilot.swarm``)."""
+
+
+def _free_run(kind: int, count: int, stride: int, avoid: set[int]) -> int:
+    """A base port P such that P + stride*i, i < count, are free now and none is in ``avoid``."""
+    for _ in range(200):
+        base = free_port(kind)
+        ports = [base + stride * i for i in range(count)]
+        if ports[-1] > 65535 or avoid.intersection(ports):
+            continue
+        try:
+            with contextlib.ExitStack() as stack:
+                for port in ports:
+                    probe = stack.enter_context(socket.socket(socket.AF_INET, kind))
+                    probe.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        return base
+    raise RuntimeError(f"no run of {count} free loopback ports {stride} apart found")
+
+
+@dataclass
+class SwarmProcess:
+    """A running ``firmware-sim --count N`` (its plant-sim and N instances) on loopback."""
+
+    process: subprocess.Popen[str]
+    count: int
+    tcp_base: int
+    gcs_port: int
+    api_base: int
+    zenoh_listen: str
+    """The plant's zenoh endpoint (``tcp/127.0.0.1:PORT``): ``firmware-sim --instance`` and
+    other tools connect there."""
+    log_path: Path
+    """The supervisor's, the plant's and every instance's stderr."""
+    directory: Path
+    """Its working directory: parameters in ``logs/params-<vehicle>.parm``, onboard logs in
+    ``logs/<vehicle>/``."""
+
+    def tcp_url(self, instance: int) -> str:
+        """Instance ``instance``'s ``tcpin`` endpoint, for a client: ``tcp:127.0.0.1:PORT``."""
+        return f"tcp:127.0.0.1:{self.tcp_base + SWARM_TCP_STRIDE * instance}"
+
+    @property
+    def gcs_udp_url(self) -> str:
+        """The shared port every instance sends to, for a client: ``udpin:127.0.0.1:PORT``."""
+        return f"udpin:127.0.0.1:{self.gcs_port}"
+
+    def api_udp_url(self, instance: int) -> str:
+        """Instance ``instance``'s API port, for a client: ``udpin:127.0.0.1:PORT``."""
+        return f"udpin:127.0.0.1:{self.api_base + instance}"
+
+    def children(self) -> dict[str, int]:
+        """The swarm's processes by role: ``"plant"`` and ``"instance <i>"`` -> pid."""
+        roles: dict[str, int] = {}
+        path = Path(f"/proc/{self.process.pid}/task/{self.process.pid}/children")
+        with contextlib.suppress(OSError):
+            for pid in (int(p) for p in path.read_text().split()):
+                with contextlib.suppress(OSError):
+                    argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+                    if b"firmware_sim.plant.main" in argv:
+                        roles["plant"] = pid
+                    elif b"--instance" in argv:
+                        roles[f"instance {int(argv[argv.index(b'--instance') + 1])}"] = pid
+        return roles
+
+    def finish(self, bound_s: float = CONNECT_BOUND_S) -> int:
+        """Stop the swarm as Ctrl-C does (SIGINT to the supervisor, which stops the rest); its
+        exit status. Everything is killed if it has not ended in ``bound_s``."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(bound_s)
+            except subprocess.TimeoutExpired:
+                self.stop()
+        return self.process.returncode
+
+    def stop(self) -> None:
+        """Kill every process of the swarm (instances, plant, supervisor)."""
+        for pid in self.children().values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+
+
+def launch_swarm(directory: Path, count: int, arguments: list[str] | None = None) -> SwarmProcess:
+    """Start ``firmware-sim --count count`` (lockstep, uncapped, unless ``arguments`` say
+    otherwise) in ``directory`` (its parameters, missions and logs there) on free loopback
+    ports: a zenoh port for its plant, a TCP base whose ``count`` ports (10 apart) are free,
+    a shared GCS UDP port and an API base whose ``count`` ports are free."""
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "logs").mkdir(exist_ok=True)
+    zenoh_port = free_port()
+    tcp_base = _free_run(socket.SOCK_STREAM, count, SWARM_TCP_STRIDE, {zenoh_port})
+    gcs_port = free_port(socket.SOCK_DGRAM)
+    tcp_ports = {tcp_base + SWARM_TCP_STRIDE * i for i in range(count)}
+    api_base = _free_run(socket.SOCK_DGRAM, count, 1, {gcs_port, zenoh_port, *tcp_ports})
+    listen = f"tcp/127.0.0.1:{zenoh_port}"
+    log_path = directory / "swarm.log"
+    command = [
+        *FIRMWARE,
+        "--count", str(count),
+        "--zenoh-listen", listen,
+        "--tcp-port-base", str(tcp_base),
+        "--gcs-udp-port", str(gcs_port),
+        "--api-udp-port-base", str(api_base),
+        *(arguments if arguments is not None else ["--lockstep"]),
+    ]  # fmt: skip
+    with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
+        process = subprocess.Popen(
+            command,
+            cwd=directory,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+    return SwarmProcess(process, count, tcp_base, gcs_port, api_base, listen, log_path, directory)
+
+
 def wait_vehicle_time(vehicle: Vehicle, seconds: float, bound_s: float = CONNECT_BOUND_S) -> None:
     """Wait until ``seconds`` more of vehicle (simulated) time have passed."""
     start = vehicle.telemetry.latest().time_boot_ms

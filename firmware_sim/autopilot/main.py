@@ -45,10 +45,26 @@ from firmware_sim.autopilot.flight import (
 from firmware_sim.autopilot.ground import GroundStations, MissionEvents, ScriptedControl
 from firmware_sim.autopilot.logger import LogDirectory, LogHeader, OnboardLogger
 from firmware_sim.autopilot.mission import load_mission, save_mission
-from firmware_sim.autopilot.plant_link import PlantLink
+from firmware_sim.autopilot.plant_link import PlantLink, hosted_vehicles
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.autopilot.signing_file import SigningFile, close_signing, open_signing
+from firmware_sim.autopilot.swarm import (
+    DEFAULT_API_BASE,
+    DEFAULT_GCS_PORT,
+    DEFAULT_TCP_BASE,
+    MAX_COUNT,
+    MAX_INSTANCE,
+    Numbering,
+    Placement,
+    SwarmPlan,
+    format_position,
+    parameter_registry,
+    placement,
+    run_supervisor,
+    vehicle_id,
+    without_options,
+)
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
 from firmware_sim.core.faults import parse_fault
@@ -81,6 +97,7 @@ from firmware_sim.mavlink.signing import Signing
 from firmware_sim.parameters.controller import parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
 from firmware_sim.parameters.parm import read_parm, remove_orphaned_temporaries
+from firmware_sim.parameters.spec import Registry
 from firmware_sim.parameters.store import ParameterStore
 from firmware_sim.plant.hosted import HostedPlant
 from firmware_sim.wire import security, transport
@@ -94,7 +111,8 @@ DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
 TRAJECTORIES = ("none", "hover", "step", "helix", "attitude-step")
 PLANT_PLACEMENTS = ("process", "inproc")
 """``--plant``: a ``plant-sim`` child process, or the plant hosted in this process."""
-DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
+DEFAULT_MAVLINK = tuple(Numbering().mavlink_specs(0))
+"""A single vehicle's links: instance 0's (14550, 14540, 5760)."""
 
 log = logging.getLogger("firmware")
 
@@ -218,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
         "SETUP_SIGNING with the zero key removes it)",
     )
     network = parser.add_argument_group("plant and zenoh")
-    network.add_argument("--vehicle", default="1", help="vehicle id in the zenoh keys")
+    network.add_argument("--vehicle", default=None, help="vehicle id in the zenoh keys (default 1)")
     network.add_argument(
         "--plant",
         choices=PLANT_PLACEMENTS,
@@ -235,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="ENDPOINT",
         help=f"zenoh endpoint to listen on (repeatable; default the --zenoh-config file's, "
-        f"else {DEFAULT_LISTEN}, tls/ when the file allows only TLS)",
+        f"else {DEFAULT_LISTEN} (--instance: none), tls/ when the file allows only TLS; with "
+        f"--count the plant's, default {DEFAULT_PLANT_ENDPOINT})",
     )
     network.add_argument(
         "--zenoh-connect",
@@ -267,6 +286,68 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=60.0,
         help="seconds to wait for the plant to come up and answer the first tick (default 60)",
+    )
+    swarm = parser.add_argument_group(
+        "many vehicles", "a swarm of instances: docs/many-vehicles.md for the numbering"
+    )
+    swarm.add_argument(
+        "--count",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"run N vehicles (1..{MAX_COUNT}): one plant-sim --vehicles N listening on "
+        f"--zenoh-listen (default {DEFAULT_PLANT_ENDPOINT}) and N firmware-sim --instance i, "
+        "every other option forwarded to each instance",
+    )
+    swarm.add_argument(
+        "--instance",
+        type=int,
+        default=None,
+        metavar="I",
+        help=f"run instance I (0..{MAX_INSTANCE}) of a swarm against a plant started elsewhere "
+        "(implies --no-plant): vehicle id I+1, SYSID_THISMAV I+1 by default (a value stored "
+        "in its parameter file wins, as for any parameter), TCP port --tcp-port-base + 10*I, "
+        "UDP out to --gcs-udp-port and to --api-udp-port-base + I (an explicit --mavlink "
+        "replaces these), zenoh connecting to "
+        f"{DEFAULT_PLANT_ENDPOINT} and listening on nothing by default, logs in "
+        "<log-dir>/<vehicle>/",
+    )
+    swarm.add_argument(
+        "--tcp-port-base",
+        type=int,
+        default=DEFAULT_TCP_BASE,
+        metavar="P",
+        help=f"instance i serves tcpin on P + 10*i (default {DEFAULT_TCP_BASE}; 0: no TCP)",
+    )
+    swarm.add_argument(
+        "--gcs-udp-port",
+        type=int,
+        default=DEFAULT_GCS_PORT,
+        metavar="P",
+        help=f"every instance sends UDP to P, told apart by system id (default "
+        f"{DEFAULT_GCS_PORT}; 0: none)",
+    )
+    swarm.add_argument(
+        "--api-udp-port-base",
+        type=int,
+        default=DEFAULT_API_BASE,
+        metavar="P",
+        help=f"instance i also sends UDP to P + i (default {DEFAULT_API_BASE}; 0: none)",
+    )
+    swarm.add_argument(
+        "--offset-line",
+        default=None,
+        metavar="BEARING,METRES",
+        help="instance i starts i*METRES from the first along BEARING (degrees clockwise from "
+        "North), its home HOME_LAT/LON/ALT moved as far (default: all at one point)",
+    )
+    swarm.add_argument(
+        "--home-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="one LAT,LON,ALT line per instance (# comments): instance i's home is line i "
+        "(HOME_* are not used), its start line i's offset from line 0",
     )
     parser.add_argument("--log-level", default="WARNING")
     parser.add_argument("--version", action="version", version=__version__)
@@ -349,6 +430,41 @@ def _print_link_summary(links: MavlinkLinks, server: MavlinkServer | None) -> No
     print(line)
 
 
+def _instance(arguments: argparse.Namespace) -> int:
+    """The instance this process is: ``--instance``, or 0 for a single vehicle."""
+    return int(arguments.instance) if arguments.instance is not None else 0
+
+
+def _placement(arguments: argparse.Namespace) -> Placement:
+    """Where the instances start and their homes (``--offset-line``, ``--home-file``)."""
+    return placement(arguments.offset_line, arguments.home_file)
+
+
+def _registry(arguments: argparse.Namespace) -> Registry:
+    """The parameter declarations: an instance's SYSID_THISMAV defaults to its number."""
+    if arguments.instance is None:
+        return PARAMETERS
+    return parameter_registry(PARAMETERS, arguments.instance)
+
+
+def _place(
+    arguments: argparse.Namespace,
+    kind: int | None,
+    params: FloatArray,
+    start: tuple[float, float, float],
+    instance: int,
+) -> tuple[FloatArray, tuple[float, float, float]]:
+    """Instance ``instance``'s reference parameters and start: the base ones moved by its offset
+    (horizontally; the attitude step test is flown where it is)."""
+    offset = _placement(arguments).offset(instance)
+    if not np.any(offset) or kind == REF_ATTITUDE_STEP:
+        return params, start
+    moved = params.copy()
+    moved[0:2] += offset[0:2]  # hover point, step start, helix centre
+    position = np.asarray(start, dtype=np.float64) + offset
+    return moved, (float(position[0]), float(position[1]), float(position[2]))
+
+
 def _parameters_file(arguments: argparse.Namespace) -> Path:
     """Where an interactive vehicle's parameters persist."""
     path: Path = arguments.params_file or Path("logs") / f"params-{arguments.vehicle}.parm"
@@ -361,7 +477,7 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
     of ``--params-file`` (e.g. a ``gcs tune`` result) when no table is named, not persisted (a
     run must not change the next one, nor the file)."""
     if arguments.trajectory != "none":
-        store = ParameterStore(PARAMETERS, None)
+        store = ParameterStore(_registry(arguments), None)
         if arguments.params_file is not None and arguments.gains is None:
             try:
                 entries = read_parm(arguments.params_file)
@@ -377,7 +493,7 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
         for name, value in parameter_values(gains).items():
             store.set(name, value)
         return store
-    store = ParameterStore(PARAMETERS, _parameters_file(arguments))
+    store = ParameterStore(_registry(arguments), _parameters_file(arguments))
     for warning in store.load_warnings:
         log.warning("%s", warning)
     return store
@@ -470,11 +586,13 @@ def _onboard_logger(
     return logger
 
 
-def _home(store: ParameterStore) -> tuple[float, float, float]:
-    """Home (latitude °, longitude °, altitude m AMSL) from HOME_*."""
-    return (
+def _home(store: ParameterStore, arguments: argparse.Namespace) -> tuple[float, float, float]:
+    """Home (latitude °, longitude °, altitude m AMSL): HOME_* moved by this instance's
+    offset, or its line of the home file."""
+    base = (
         float(store.get("HOME_LAT")), float(store.get("HOME_LON")), float(store.get("HOME_ALT")),
     )  # fmt: skip
+    return _placement(arguments).home(_instance(arguments), base)
 
 
 @dataclass
@@ -525,7 +643,7 @@ def _boot(
     reference_params: FloatArray,
 ) -> Boot:
     """Build one boot of the autopilot on the parameters in ``store`` (see :class:`Boot`)."""
-    home = _home(store)
+    home = _home(store, arguments)
     home_world = np.asarray(start, dtype=np.float64)
     logger = _onboard_logger(arguments, store, config, (home, home_world))
     vehicle: Commander | ScriptedControl
@@ -636,7 +754,7 @@ def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | N
         arguments.zenoh_listen,
         arguments.zenoh_connect,
         arguments.zenoh_config,
-        default_listen=[DEFAULT_LISTEN],
+        default_listen=[DEFAULT_LISTEN] if arguments.instance is None else [],
         default_connect=[DEFAULT_PLANT_ENDPOINT] if arguments.no_plant else [],
         vehicle=arguments.vehicle,
     )
@@ -657,11 +775,158 @@ def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | N
     return config, plant_config
 
 
+SUPERVISOR_ONLY = {"--count", "--zenoh-listen", "--zenoh-connect", "--plant-zenoh-config"}
+"""Options of ``--count`` that are the supervisor's and the plant's, not the instances'."""
+COUNT_REFUSES = (
+    ("instance", "--instance"),
+    ("vehicle", "--vehicle"),
+    ("params_file", "--params-file"),
+    ("mavlink", "--mavlink"),
+)
+"""Options that name one vehicle, which ``--count`` numbers itself: (dest, option)."""
+
+
+def _check_swarm_options(parser: argparse.ArgumentParser, arguments: argparse.Namespace) -> None:
+    """Refuse what ``--count`` and ``--instance`` cannot go with (exit 2 naming it), then
+    make an instance what its number says: vehicle id, no plant of its own, its log
+    directory."""
+    if arguments.count is not None:
+        if not 1 <= arguments.count <= MAX_COUNT:
+            parser.error(f"--count {arguments.count}: N must be 1..{MAX_COUNT}")
+        for dest, option in COUNT_REFUSES:
+            if getattr(arguments, dest) is not None:
+                parser.error(
+                    f"--count numbers its instances itself: {option} cannot go with it "
+                    "(see docs/many-vehicles.md)"
+                )
+        if arguments.plant == "inproc" or arguments.no_plant:
+            parser.error(
+                "--count starts one plant-sim --vehicles N for all instances: not with "
+                f"{'--plant inproc' if arguments.plant == 'inproc' else '--no-plant'}"
+            )
+    if arguments.instance is not None:
+        if not 0 <= arguments.instance <= MAX_INSTANCE:
+            parser.error(f"--instance {arguments.instance}: I must be 0..{MAX_INSTANCE}")
+        if arguments.vehicle is not None:
+            parser.error(
+                f"--instance {arguments.instance} is vehicle {vehicle_id(arguments.instance)}: "
+                "--vehicle cannot go with it"
+            )
+        if arguments.plant == "inproc":
+            parser.error("--instance flies against a plant started elsewhere: not --plant inproc")
+        arguments.no_plant = True
+        arguments.vehicle = vehicle_id(arguments.instance)
+        if arguments.log_dir != "none":
+            arguments.log_dir = str(Path(arguments.log_dir) / arguments.vehicle)
+    if arguments.vehicle is None:
+        arguments.vehicle = "1"
+    try:
+        if arguments.mavlink is None:
+            instances = range(arguments.count or 1) if arguments.count else [_instance(arguments)]
+            _numbering(arguments).check(instances)
+        _placement(arguments).check(arguments.count or _instance(arguments) + 1)
+    except ConfigError as error:
+        parser.error(str(error))
+
+
+def _numbering(arguments: argparse.Namespace) -> Numbering:
+    return Numbering(arguments.tcp_port_base, arguments.gcs_udp_port, arguments.api_udp_port_base)
+
+
+def _mavlink_specs(arguments: argparse.Namespace) -> list[str]:
+    """This vehicle's MAVLink endpoints: ``--mavlink``, else its instance's numbered links
+    (a single vehicle is instance 0: the classic 14550, 14540 and 5760)."""
+    specs = arguments.mavlink
+    if specs is None:
+        specs = _numbering(arguments).mavlink_specs(_instance(arguments))
+    return [] if specs == ["none"] else list(specs)
+
+
+def _option_flags(parser: argparse.ArgumentParser) -> dict[str, bool]:
+    """Every long option of ``parser`` -> whether it takes a value."""
+    return {
+        option: action.nargs != 0
+        for action in parser._actions  # argparse has no public list of its actions
+        for option in action.option_strings
+        if option.startswith("--")
+    }
+
+
+def _supervise(
+    parser: argparse.ArgumentParser, arguments: argparse.Namespace, argv: list[str]
+) -> int:
+    """``--count N``: the plant and the N instances (``swarm.run_supervisor``)."""
+    count = int(arguments.count)
+    try:
+        kind, params, base = _reference(arguments)
+        starts = [_place(arguments, kind, params, base, i)[1] for i in range(count)]
+        _zenoh_configs(arguments)  # a bad config is named before anything starts
+    except FcsimError as error:
+        parser.error(str(error))
+    defaults = PARAMETERS.defaults()
+    loop_rate = arguments.loop_rate_hz or int(defaults["LOOP_RATE_HZ"])
+    sim_rate = arguments.sim_rate_hz or int(defaults["SIM_RATE_HZ"])
+    listen = arguments.zenoh_listen or [DEFAULT_PLANT_ENDPOINT]
+    plant_config = arguments.plant_zenoh_config or arguments.zenoh_config
+    plant = [
+        "--vehicles", str(count),
+        "--sim-rate-hz", str(sim_rate),
+        "--loop-rate-hz", str(loop_rate),
+        *[option for start in starts
+          for option in ("--initial-position", format_position(np.asarray(start)))],
+        *(["--lockstep"] if arguments.lockstep else []),
+        *[option for endpoint in listen for option in ("--zenoh-listen", endpoint)],
+        *(["--zenoh-config", str(Path(plant_config).resolve())] if plant_config else []),
+        "--log-level", arguments.log_level,
+    ]  # fmt: skip
+    instance = [
+        *[option for endpoint in listen
+          for option in ("--zenoh-connect", transport.local_connect_endpoint(endpoint))],
+        *without_options(argv, SUPERVISOR_ONLY, _option_flags(parser)),
+    ]  # fmt: skip
+    stop = StopFlag()
+    stop.install()
+    return run_supervisor(SwarmPlan(plant, instance, count), stop)
+
+
+def _who(arguments: argparse.Namespace) -> str:
+    """``instance I (vehicle V): `` before an instance's errors, so that a swarm's log says
+    whose they are."""
+    if arguments.instance is None:
+        return ""
+    return f"instance {arguments.instance} (vehicle {arguments.vehicle}): "
+
+
+class NotHostedError(FcsimError, LookupError):
+    """The plant this instance reached hosts other vehicles (or none answered)."""
+
+
+def _check_hosted(session: zenoh.Session, arguments: argparse.Namespace) -> None:
+    """An instance whose vehicle the plant does not host fails now, naming the vehicles that
+    answered, instead of waiting for an answer that never comes."""
+    answered, key = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
+    if arguments.vehicle in answered:
+        return
+    if not answered:
+        raise NotHostedError(
+            f"no plant answered on {key} within {arguments.startup_timeout:g} s (is plant-sim "
+            "--vehicles N running on the zenoh endpoint this instance connects to?)"
+        )
+    raise NotHostedError(
+        f"the plant does not host vehicle {arguments.vehicle}: on {key} answered vehicle"
+        f"{'s' if len(answered) > 1 else ''} {', '.join(answered)}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Exit status 0 after a flight, 1 when the plant or a link failed, 2 on a bad option."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     arguments = parser.parse_args(argv)
     logging.basicConfig(level=arguments.log_level, format="firmware-sim: %(levelname)s %(message)s")
+    _check_swarm_options(parser, arguments)
+    if arguments.count is not None:
+        return _supervise(parser, arguments, argv)
     if arguments.trajectory == "none" and (arguments.gains or arguments.controller):
         parser.error("--gains and --controller go with --trajectory; otherwise use parameters")
     if arguments.no_plant and arguments.plant == "inproc":
@@ -674,11 +939,11 @@ def main(argv: list[str] | None = None) -> int:
         )
     try:
         kind, params, start = _reference(arguments)
+        params, start = _place(arguments, kind, params, start, _instance(arguments))
         _wipe(arguments)
         store = _store(arguments)
         config = _flight_config(arguments, store)
-        specs = arguments.mavlink if arguments.mavlink is not None else list(DEFAULT_MAVLINK)
-        specs = [] if specs == ["none"] else specs
+        specs = _mavlink_specs(arguments)
         signing, key_file = _signing(arguments)
         if arguments.realtime_priority is not None:
             check_realtime_priority(arguments.realtime_priority)
@@ -724,6 +989,8 @@ def main(argv: list[str] | None = None) -> int:
                     "--log-level", arguments.log_level,
                 ]
             )  # fmt: skip
+        if arguments.instance is not None:
+            _check_hosted(session, arguments)
         # The first boot is built while a plant process starts (its kernels warm up meanwhile).
         boot = _boot(arguments, store, config, links, link, start, kind, params)
         info = link.wait_for_plant(arguments.startup_timeout)
@@ -776,7 +1043,7 @@ def main(argv: list[str] | None = None) -> int:
         if arguments.out is not None:
             _save_run(arguments.out, boot, summary, arguments)
     except FcsimError as error:
-        print(f"firmware-sim: {error}", file=sys.stderr)
+        print(f"firmware-sim: {_who(arguments)}{error}", file=sys.stderr)
         return 1
     finally:
         if boot is not None:

@@ -30,6 +30,40 @@ RETRY_S = 0.05
 """Pause between queries nobody answered."""
 
 
+HOSTED_GRACE_S = 1.0
+"""After a plant answered without our vehicle, how long more answers are awaited (a plant's
+vehicles may reach this session one after another)."""
+
+
+def hosted_vehicles(
+    session: zenoh.Session, vehicle: str, timeout_s: float
+) -> tuple[list[str], str]:
+    """The vehicle ids whose plant info answers on this zenoh network, sorted by number, and
+    the key expression asked: asked until ``vehicle`` answers, or ``timeout_s`` passes with no
+    answer at all, or :data:`HOSTED_GRACE_S` passes after answers without it."""
+    key = keys.all_vehicles_key(keys.Topic.INFO)
+    own = keys.info_key(vehicle)
+    heard: set[str] = set()
+    deadline = time.monotonic() + timeout_s
+    while (remaining := deadline - time.monotonic()) > 0:
+        anonymous = False
+        for reply in session.get(key, timeout=min(0.5, remaining)):
+            if reply.ok is not None:
+                try:
+                    heard.add(keys.parse_key(str(reply.ok.key_expr))[0])
+                except ValueError:
+                    anonymous = True  # a plant that answers on the query's key: ask ours
+        if anonymous and any(r.ok is not None for r in session.get(own, timeout=0.5)):
+            heard.add(vehicle)
+        if vehicle in heard:
+            break
+        if heard:
+            deadline = min(deadline, time.monotonic() + HOSTED_GRACE_S)
+        time.sleep(min(RETRY_S, max(0.0, deadline - time.monotonic())))
+    ordered = sorted(heard, key=lambda v: (not v.isdigit(), int(v) if v.isdigit() else 0, v))
+    return ordered, key
+
+
 class PlantTimeoutError(WireTimeoutError):
     """The plant did not answer in time; the message names the key and the wait."""
 

@@ -224,7 +224,9 @@ class PlantServer:
             position=self.simulator.initial[0:3].copy(),
             attitude=self.simulator.initial[6:9].copy(),
         )
-        query.reply(query.key_expr, records.encode(info, 0, self.simulator.time_us))
+        # On its own key, not the query's: a query of every vehicle's info
+        # (``fcsim/v1/*/plant/info``) learns from the reply which vehicle answered.
+        query.reply(keys.info_key(self.vehicle), records.encode(info, 0, self.simulator.time_us))
 
     def _answer_reset(self, query: Any) -> None:
         key = keys.reset_key(self.vehicle)
