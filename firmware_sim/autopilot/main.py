@@ -876,6 +876,10 @@ def _supervise(
           for option in ("--initial-position", format_position(np.asarray(start)))],
         *(["--lockstep"] if arguments.lockstep else []),
         *[option for endpoint in listen for option in ("--zenoh-listen", endpoint)],
+        # Connected to its own endpoints, so that it connects nowhere else: plant-sim's
+        # default would join a single vehicle's network on 7447 (two vehicle 1s).
+        *[option for endpoint in listen
+          for option in ("--zenoh-connect", transport.local_connect_endpoint(endpoint))],
         *(["--zenoh-config", str(Path(plant_config).resolve())] if plant_config else []),
         "--log-level", arguments.log_level,
     ]  # fmt: skip
