@@ -872,6 +872,13 @@ def _supervise(
         "--vehicles", str(count),
         "--sim-rate-hz", str(sim_rate),
         "--loop-rate-hz", str(loop_rate),
+        # In lockstep an instance waits --plant-timeout for each state and the world holds
+        # a step for a silent vehicle's command up to the controller timeout: the world must
+        # give up first, or the instances still flying time out on the one that crashed.
+        # Likewise the first step waits for late instances at most half as long as the
+        # instances wait for it.
+        "--controller-timeout", f"{arguments.plant_timeout / 2:g}",
+        "--join-timeout", f"{arguments.startup_timeout / 2:g}",
         *[option for start in starts
           for option in ("--initial-position", format_position(np.asarray(start)))],
         *(["--lockstep"] if arguments.lockstep else []),
