@@ -138,6 +138,8 @@ def test_a_killed_instance_leaves_the_others_flying_and_the_plant_names_it_lost(
             _vehicle_ms(connection, swarm)
         roles = swarm.children()
         assert {"plant", "instance 0", "instance 1", "instance 2"} <= set(roles), roles
+        # Its link goes first: pymavlink would print every read of a hung-up socket.
+        tcp[1].close()
         os.kill(roles["instance 1"], signal.SIGKILL)
         at_kill = {i: _vehicle_ms(tcp[i], swarm) for i in (0, 2)}
         # Lockstep: the world waits for vehicle 2's command until its controller timeout
@@ -155,7 +157,7 @@ def test_a_killed_instance_leaves_the_others_flying_and_the_plant_names_it_lost(
         assert swarm.process.poll() is None, "the supervisor ended with two instances flying"
     finally:
         for connection in tcp:
-            connection.close()
+            connection.close()  # again for instance 1's: a socket's close is idempotent
 
 
 def test_sigint_to_the_supervisor_stops_every_process(swarm: SwarmProcess) -> None:
