@@ -204,7 +204,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="motorN:speed|thrust:F[@T] or supply:F[@T], F in [0, 1], T in s (repeatable)",
     )
     flight.add_argument("--settle", type=float, default=10.0, help="errors count from (s)")
-    flight.add_argument("--out", type=Path, default=None, help="write the run file (.npz)")
+    flight.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="write the run file (.npz); an --instance writes FILE with -<vehicle> before "
+        "the suffix (run.npz: run-2.npz)",
+    )
     flight.add_argument(
         "--log-dir",
         default="logs",
@@ -818,6 +824,9 @@ def _check_swarm_options(parser: argparse.ArgumentParser, arguments: argparse.Na
         arguments.vehicle = vehicle_id(arguments.instance)
         if arguments.log_dir != "none":
             arguments.log_dir = str(Path(arguments.log_dir) / arguments.vehicle)
+        if arguments.out is not None:
+            out = arguments.out
+            arguments.out = out.with_name(f"{out.stem}-{arguments.vehicle}{out.suffix}")
     if arguments.vehicle is None:
         arguments.vehicle = "1"
     try:

@@ -39,13 +39,17 @@ class StopFlag:
         signal.signal(signal.SIGINT, handle)
 
 
-def start_plant(arguments: list[str]) -> subprocess.Popen[bytes]:
-    """Start ``plant-sim`` with ``arguments`` as a child of this process."""
+def start_plant(arguments: list[str], *, own_group: bool = False) -> subprocess.Popen[bytes]:
+    """Start ``plant-sim`` with ``arguments`` as a child of this process; with ``own_group``
+    in a process group of its own, so that a Ctrl-C at the terminal reaches only this
+    process, which stops its children in its own order."""
     import os
 
     command = [sys.executable, "-m", "firmware_sim.plant.main", *arguments]
     command += ["--parent-pid", str(os.getpid())]
-    return subprocess.Popen(command, stdin=subprocess.DEVNULL)
+    return subprocess.Popen(
+        command, stdin=subprocess.DEVNULL, process_group=0 if own_group else None
+    )
 
 
 def stop_process(process: subprocess.Popen[bytes]) -> int:

@@ -253,6 +253,7 @@ def _start_instance(instance: int, arguments: list[str]) -> subprocess.Popen[byt
     return subprocess.Popen(
         [*FIRMWARE, "--instance", str(instance), *arguments],
         stdin=subprocess.DEVNULL,
+        process_group=0,  # a Ctrl-C reaches the supervisor, which stops instances, then plant
         preexec_fn=_die_with_parent,  # the supervisor runs no threads
     )
 
@@ -270,7 +271,7 @@ class SwarmPlan:
 def run_supervisor(plan: SwarmPlan, stop: StopFlag) -> int:
     """Run a swarm until every instance has ended or ``stop`` is set; the plant is stopped
     last. Exit status 0 when stopped, or when every instance ended with 0; else 1."""
-    plant = start_plant(plan.plant)
+    plant = start_plant(plan.plant, own_group=True)
     instances: dict[int, subprocess.Popen[bytes]] = {}
     statuses: dict[int, int] = {}
     try:
