@@ -16,10 +16,13 @@ under the same load. Printed per N:
   when all instances are up), divided by N;
 - tick start error p99 and overruns per vehicle (each instance's printed summary at exit):
   the median and the worst instance;
-- the bare loop's p99 and overruns, over its own (shorter) window; and overruns per minute of
-  both, since an instance's flight spans the others' start-up too.
+- the bare loop's p99 and overruns, over its own window; and overruns per minute of both,
+  since the windows differ (an instance's flight spans the others' start-up too);
+- each flight's wall time and speed: a loop that cannot keep up flies its ``--duration`` of
+  ticks over a longer wall time.
 
-Goal (issue 15): 32 vehicles with per-vehicle overruns ≤ the bare loop's.
+Goal (issue 15): 32 vehicles with per-vehicle overruns ≤ the bare loop's (compared per
+minute, and met only if the flights kept real time).
 
     .venv/bin/python -m benchmarks.swarm_realtime [--counts 1,4,8,16,32] [--seconds 30]
         [--wait hybrid]
@@ -145,6 +148,8 @@ def measure(count: int, seconds: float, method: str) -> dict[str, float]:
         "overruns_median": float(np.median(overruns)),
         "overruns_worst": float(overruns.max()),
         "overruns_per_min": float(np.median(overruns)) / flight_s * 60.0,
+        "speed": float(np.median([f["speed"] for f in flights])),
+        "flight_s": flight_s,
         "bare_p99": bare["p99"],
         "bare_overruns": bare["overruns"],
         "bare_per_min": bare["overruns"] / bare["seconds"] * 60.0,
@@ -172,13 +177,18 @@ def main() -> int:
     for count in counts:
         row = measure(count, arguments.seconds, arguments.wait)
         results.append(row)
-        verdict = "met" if row["overruns_median"] <= row["bare_overruns"] else "NOT met"
+        # Per minute, and only if the flights kept real time: a loop that falls behind flies
+        # its ticks over a longer wall time, so its count alone would flatter it.
+        kept_up = row["speed"] >= 0.95
+        met = kept_up and row["overruns_per_min"] <= row["bare_per_min"]
+        verdict = "met" if met else "NOT met" + ("" if kept_up else " (behind real time)")
         print(
             f"N={count:3d} (all up in {row['up_s']:.0f} s): CPU {row['cpu_per_vehicle']:.0f} % "
             f"(instance {row['instance_cpu']:.0f} %), RSS {row['rss_per_vehicle']:.0f} MB; "
             f"p99 {row['p99_median']:.0f} / {row['p99_worst']:.0f} µs, overruns "
             f"{row['overruns_median']:.0f} / {row['overruns_worst']:.0f} "
-            f"({row['overruns_per_min']:.0f}/min) | bare loop ({row['bare_s']:.0f} s): p99 "
+            f"({row['overruns_per_min']:.0f}/min), flights {row['flight_s']:.0f} s wall "
+            f"({row['speed']:.2f}x real time) | bare loop ({row['bare_s']:.0f} s): p99 "
             f"{row['bare_p99']:.0f} µs, overruns {row['bare_overruns']:.0f} "
             f"({row['bare_per_min']:.0f}/min) | per-vehicle overruns ≤ bare loop's: {verdict}",
             flush=True,
