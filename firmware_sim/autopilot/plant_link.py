@@ -10,6 +10,7 @@ timeout that names the key; in realtime the newest state, without waiting.
 Must not import: ``firmware_sim.plant``.
 """
 
+import contextlib
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +31,12 @@ RETRY_S = 0.05
 """Pause between queries nobody answered."""
 
 
-HOSTED_GRACE_S = 1.0
+ZENOH_QUERY_TIMEOUT = "Timeout"
+"""The error payload zenoh itself replies with when a query's timeout passes unanswered."""
+HOSTED_QUERY_S = 2.0
+"""Timeout of one query of every vehicle's info: a plant of many vehicles on a loaded machine
+answers them one by one."""
+HOSTED_GRACE_S = 5.0
 """After a plant answered without our vehicle, how long more answers are awaited (a plant's
 vehicles may reach this session one after another)."""
 
@@ -46,15 +52,20 @@ def hosted_vehicles(
     heard: set[str] = set()
     deadline = time.monotonic() + timeout_s
     while (remaining := deadline - time.monotonic()) > 0:
-        anonymous = False
-        for reply in session.get(key, timeout=min(0.5, remaining)):
+        answered = False
+        for reply in session.get(key, timeout=min(HOSTED_QUERY_S, remaining)):
             if reply.ok is not None:
-                try:
+                answered = True
+                # A plant that answers on the query's key, not its own, names nobody.
+                with contextlib.suppress(ValueError):
                     heard.add(keys.parse_key(str(reply.ok.key_expr))[0])
-                except ValueError:
-                    anonymous = True  # a plant that answers on the query's key: ask ours
-        if anonymous and any(r.ok is not None for r in session.get(own, timeout=0.5)):
-            heard.add(vehicle)
+        if answered and vehicle not in heard:
+            # Some answered, not ours (yet): its own key, directly, before giving up on it.
+            timeout = min(HOSTED_QUERY_S, max(0.01, deadline - time.monotonic()))
+            if any(r.ok is not None for r in session.get(own, timeout=timeout)):
+                heard.add(vehicle)
+        if answered and not heard:
+            heard.add("(unnamed)")
         if vehicle in heard:
             break
         if heard:
@@ -204,5 +215,10 @@ class PlantLink:
         for reply in self.session.get(key, **options):
             if reply.ok is not None:
                 return bytes(reply.ok.payload.to_bytes())
-            raise WireFormatError(f"{key}: the plant refused: {reply.err.payload.to_string()}")
+            text = reply.err.payload.to_string()
+            if text == ZENOH_QUERY_TIMEOUT:
+                # zenoh's own answer to a query nobody answered in time (seen with 32
+                # vehicles on a loaded machine): no answer yet, asked again, not a refusal.
+                return None
+            raise WireFormatError(f"{key}: the plant refused: {text}")
         return None
