@@ -385,7 +385,10 @@ class WorldServer:
             position=world.initial[row, 0:3].copy(),
             attitude=world.initial[row, 6:9].copy(),
         )
-        query.reply(query.key_expr, records.encode(info, 0, world.time_us(row)))
+        # On its own key, not the query's: a query of every vehicle's info
+        # (``fcsim/v1/*/plant/info``) learns from the reply which vehicle answered.
+        key = keys.info_key(self.vehicles[row])
+        query.reply(key, records.encode(info, 0, world.time_us(row)))
 
     def _answer_reset(self, row: int, query: Any) -> None:
         key = keys.reset_key(self.vehicles[row])
