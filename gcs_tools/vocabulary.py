@@ -11,6 +11,8 @@ from gcs_tools.errors import GcsUsageError
 
 MODES: dict[str, int] = {"AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
 """ArduCopter custom-mode numbers of the modes the emulator has, by name."""
+MODE_NAMES: dict[int, str] = {number: name for name, number in MODES.items()}
+"""The modes' names by ArduCopter custom-mode number."""
 DEFAULT_TIMEOUT_S = 10.0
 """Seconds to wait for the vehicle and for each answer, unless told otherwise."""
 URL_SCHEMES = ("tcp", "udp", "udpin", "udpout")
@@ -18,6 +20,12 @@ MOTOR_COUNT = 4
 """Motors of the quadrotor (FLT_*_M1..4); not imported from ``firmware_sim.core.mixer``, whose
 numba import a CLI run should not pay for."""
 FAULT_KINDS = ("speed", "thrust", "supply")
+
+
+def mode_name(custom_mode: int) -> str:
+    """The name of ArduCopter custom mode ``custom_mode`` (``GUIDED``), ``MODE<n>`` for a
+    number this client lacks."""
+    return MODE_NAMES.get(custom_mode, f"MODE{custom_mode}")
 
 
 def check_url(url: str) -> str:

@@ -186,3 +186,25 @@ def stop_gracefully(vehicle: VehicleProcess) -> None:
     """Stop a vehicle as an operator would (SIGTERM: it stops its plant, then exits)."""
     vehicle.process.send_signal(signal.SIGTERM)
     vehicle.process.wait(timeout=CLIENT_BOUND_S)
+
+
+def start_vehicles_on_one_port(
+    processes: Processes,
+    directory: Path,
+    system_ids: list[int],
+    gcs_port: int,
+    arguments: list[str] | None = None,
+) -> list[VehicleProcess]:
+    """Single vehicles (lockstep, uncapped, plant in process, unless ``arguments`` say
+    otherwise), each with its own SYSID_THISMAV from ``system_ids`` and, beside its own
+    ``tcpin`` and ``udpin`` ports, a ``udpout`` to the one UDP port ``gcs_port`` that a ground
+    station listens on (``udpin:127.0.0.1:<gcs_port>``): a swarm's shared port. Stopped by
+    ``processes``."""
+    shared_link = ["--mavlink", f"udpout:127.0.0.1:{gcs_port}"]
+    started = []
+    for system_id in system_ids:
+        params_file = directory / f"vehicle-{system_id}.parm"
+        params_file.write_text(f"SYSID_THISMAV,{system_id}\n")
+        own = arguments if arguments is not None else ["--lockstep"]
+        started.append(start_vehicle(processes, params_file, [*own, *shared_link]))
+    return started

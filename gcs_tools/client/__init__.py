@@ -15,7 +15,9 @@ The modules: ``link`` (the connection core: the link, the reader and heartbeat t
 dispatch, subscriptions, request and retry, COMMAND_LONG, the tlog, STATUSTEXT; the only one
 that touches the link), and one per concern, each owning its protocol, its waits and its
 errors: ``params``, ``action``, ``mission``, ``faults``, ``logs``, ``telemetry``, ``signing``;
-``vehicle`` puts them together. This package exports :class:`Vehicle`, the data types the
+``vehicle`` puts them together. Where several vehicles share one link (a swarm's UDP port),
+``Vehicle.connect(url, system_id=K)`` talks to one of them, and :func:`list_systems` lists the
+ones heard. This package exports :class:`Vehicle`, the data types the
 plugins return and the errors they raise (the errors every concern shares are in
 :mod:`gcs_tools.errors`).
 
@@ -24,7 +26,7 @@ reached over MAVLink only); no ``zenoh``.
 """
 
 from gcs_tools.client.faults import ActiveFaults, FaultInjectionDisabledError
-from gcs_tools.client.link import StatusText
+from gcs_tools.client.link import HeardSystem, StatusText, list_systems
 from gcs_tools.client.logs import Download, LogDownloadError, LogEntry, LogNotFoundError, Progress
 from gcs_tools.client.mission import MissionProgress, MissionRefusedError
 from gcs_tools.client.params import Change, ParameterNotFoundError, ParameterRejectedError
@@ -36,6 +38,7 @@ __all__ = [
     "Change",
     "Download",
     "FaultInjectionDisabledError",
+    "HeardSystem",
     "LogDownloadError",
     "LogEntry",
     "LogNotFoundError",
@@ -47,4 +50,5 @@ __all__ = [
     "StatusText",
     "Telemetry",
     "Vehicle",
+    "list_systems",
 ]

@@ -13,13 +13,22 @@ How it works:
   link frames and parses with its own MAVLink 2 ``ardupilotmega`` codec, so it neither
   depends on nor changes ``mavutil``'s process-wide dialect (:mod:`gcs_tools.framing` splits
   the frames and decodes LOG_DATA itself, the one message that comes by the ten thousand).
-- One reader thread receives everything. The first HEARTBEAT of a vehicle (not of another
-  ground station) fixes the target system and component; messages from any other system are
-  dropped. Each message goes, with :attr:`Link.lock` held, to the observers of its type (a
+- One reader thread receives everything. The first HEARTBEAT of an autopilot (not of a
+  ground station, a camera or a gimbal: their HEARTBEAT says MAV_AUTOPILOT_INVALID) fixes the
+  target system and component: of the system asked for (``system_id``), or the first heard
+  without one; messages from any other system or component are dropped. Without
+  ``system_id``, a second autopilot heard on the link (a swarm on one shared UDP port) is
+  logged once as a warning, never mixed in.
+  Each message goes, with :attr:`Link.lock` held, to the observers of its type (a
   concern keeps its state so: the telemetry snapshot, mission progress, active faults), to
   the chunked-STATUSTEXT reassembly, and to every subscription that asked for it (a waiter
   subscribes *before* it sends its request, so no answer can slip past). Nothing else reads
   the socket, so no call can swallow another's message.
+- On a shared UDP port that we listen on (``udpin``, ``udp``) the vehicles send from their own
+  addresses: what we send goes to the address our target's frames come from (mavutil would send
+  it to every peer heard), and until that is known to every peer heard. Every autopilot heard
+  is kept (:meth:`Link.heard_systems`, :func:`list_systems`): system and component, type,
+  autopilot, mode, armed.
 - ``tlog``: every packet of the session, both ways, recorded as a MAVProxy-format ``.tlog``
   (:mod:`gcs_tools.tlog`); off unless asked.
 - A second thread sends the ground station's HEARTBEAT at 1 Hz of wall clock for as long as
@@ -47,6 +56,7 @@ concern module of this package (they import this one).
 
 from __future__ import annotations
 
+import logging
 import select
 import socket
 import threading
@@ -71,7 +81,9 @@ from gcs_tools.errors import (
 from gcs_tools.framing import FrameReader
 from gcs_tools.signing_keys import check_key
 from gcs_tools.tlog import TlogWriter, open_tlog
-from gcs_tools.vocabulary import check_url
+from gcs_tools.vocabulary import check_url, mode_name
+
+log = logging.getLogger(__name__)
 
 Message: TypeAlias = Any
 """A pymavlink message object (pymavlink ships no type information)."""
@@ -94,6 +106,10 @@ TEXT_HISTORY = 256
 UDP_RECEIVE_BUFFER = 4 << 20
 """Bytes of socket receive buffer asked for on a UDP link (see ``Link._open_connection``)."""
 WARNING = mavlink2.MAV_SEVERITY_WARNING
+SYSTEM_IDS = range(1, 256)
+"""The MAVLink system ids a vehicle may have (0 is the broadcast address)."""
+Address: TypeAlias = tuple[str, int]
+"""An IPv4 (host, port) a datagram came from."""
 
 
 SIGNING_EPOCH_UNIX_S = 1420070400
@@ -141,6 +157,77 @@ class StatusText:
     def severity_name(self) -> str:
         """MAV_SEVERITY name without its prefix (``WARNING``)."""
         return enum_name("MAV_SEVERITY", self.severity)
+
+
+def check_system_id(system_id: int) -> int:
+    """``system_id`` if it is a vehicle's MAVLink system id (1-255); GcsUsageError naming it
+    otherwise."""
+    if isinstance(system_id, bool) or not isinstance(system_id, int) or system_id not in SYSTEM_IDS:
+        raise GcsUsageError(f"system id {system_id!r} is not 1-255")
+    return system_id
+
+
+def is_autopilot(message: Message) -> bool:
+    """Whether a HEARTBEAT is an autopilot's (not a ground station's, camera's or gimbal's)."""
+    return bool(
+        int(message.type) != mavlink2.MAV_TYPE_GCS
+        and int(message.autopilot) != mavlink2.MAV_AUTOPILOT_INVALID
+    )
+
+
+@dataclass(frozen=True)
+class HeardSystem:
+    """An autopilot heard on a link, from its newest HEARTBEAT."""
+
+    system_id: int
+    component_id: int
+    vehicle_type: str
+    """HEARTBEAT type as the MAV_TYPE name without its prefix (``QUADROTOR``)."""
+    autopilot: str
+    """HEARTBEAT autopilot as the MAV_AUTOPILOT name without its prefix (``ARDUPILOTMEGA``)."""
+    custom_mode: int
+    mode: str
+    """Name of ``custom_mode`` (``GUIDED``), or ``MODE<n>`` for a number this client lacks."""
+    armed: bool
+    heartbeats: int
+    """HEARTBEATs of it received so far."""
+
+    @classmethod
+    def of(cls, message: Message, heartbeats: int) -> HeardSystem:
+        """The system a HEARTBEAT describes, its ``heartbeats``-th."""
+        mode = int(message.custom_mode)
+        return cls(
+            system_id=message.get_srcSystem(),
+            component_id=message.get_srcComponent(),
+            vehicle_type=enum_name("MAV_TYPE", int(message.type)),
+            autopilot=enum_name("MAV_AUTOPILOT", int(message.autopilot)),
+            custom_mode=mode,
+            mode=mode_name(mode),
+            armed=bool(int(message.base_mode) & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            heartbeats=heartbeats,
+        )
+
+
+def list_systems(
+    url: str,
+    listen_s: float,
+    source_system: int = 255,
+    source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER,
+    signing_key: bytes | None = None,
+) -> list[HeardSystem]:
+    """The autopilots heard on ``url`` within ``listen_s`` seconds (wall clock), by system id
+    then component: on a swarm's shared UDP port (``udpin:127.0.0.1:14550``) one per vehicle.
+    Listens only (no ground-station HEARTBEAT is sent). GcsUsageError for a malformed url or a
+    non-positive ``listen_s``; GcsTimeoutError for a TCP port that refuses for ``listen_s``."""
+    if not listen_s > 0:
+        raise GcsUsageError(f"listen time {listen_s!r} s must be positive")
+    deadline = time.monotonic() + listen_s
+    link = Link.open(url, listen_s, source_system, source_component, None, deadline, signing_key)
+    try:
+        link.listen(deadline)
+        return link.heard_systems()
+    finally:
+        link.close()
 
 
 class Subscription:
@@ -211,9 +298,11 @@ class Link:
         timeout_s: float,
         tlog: TlogWriter | None = None,
         signing_key: bytes | None = None,
+        system_id: int | None = None,
     ) -> None:
         """Use :meth:`open`; this takes an opened ``mavutil`` connection (no thread runs
-        until :meth:`start`)."""
+        until :meth:`start`). ``system_id``: the vehicle to talk to (None: the first autopilot
+        heard)."""
         self.url = url
         """The link's URL (``tcp:127.0.0.1:5760``)."""
         self.tlog = tlog
@@ -222,6 +311,8 @@ class Link:
         """Default seconds of every wait that is given no ``timeout_s``."""
         self.source_system = source_system
         self.source_component = source_component
+        self.system_id = None if system_id is None else check_system_id(system_id)
+        """The system id asked for; None: the first autopilot heard."""
         self.target_system = 0
         """The vehicle's MAVLink system id, from its first HEARTBEAT."""
         self.target_component = 0
@@ -232,6 +323,15 @@ class Link:
         read-modify-write state that an observer (:meth:`observe`) also writes."""
         self._connection = connection
         self._tcp = isinstance(connection, mavutil.mavtcp)
+        self._udp_server = isinstance(connection, mavutil.mavudp) and bool(connection.udp_server)
+        """We listen on a UDP port (``udpin``, ``udp``) that several vehicles may send to."""
+        self._target_address: Address | None = None
+        """On a UDP port we listen on: where the target's frames come from."""
+        self._peer_addresses: dict[Address, None] = {}
+        """On a UDP port we listen on: every address heard, in order (until the target's is
+        known, what we send goes to each)."""
+        self._heard: dict[tuple[int, int], HeardSystem] = {}
+        self._warned_systems: set[int] = set()
         self._socket: socket.socket = connection.port
         self._codec = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         """Packs what we send (and signs it, with a key)."""
@@ -271,13 +371,18 @@ class Link:
         tlog: str | Path | None,
         deadline: float,
         signing_key: bytes | None = None,
+        system_id: int | None = None,
     ) -> Link:
         """Open ``url`` (a refused TCP port is retried until the monotonic ``deadline``) and
         the ``tlog`` (see :func:`gcs_tools.tlog.open_tlog`); no thread runs yet. Raises
-        GcsUsageError for a malformed url or an unwritable tlog, GcsTimeoutError for a TCP
-        port that refuses until the deadline, GcsConnectionError for a UDP link that cannot
-        be opened. With ``signing_key``, every frame is signed and checked from the start."""
+        GcsUsageError for a malformed url, an unwritable tlog or a ``system_id`` not 1-255,
+        GcsTimeoutError for a TCP port that refuses until the deadline, GcsConnectionError for
+        a UDP link that cannot be opened. With ``signing_key``, every frame is signed and
+        checked from the start. ``system_id``: talk to that vehicle only (None: the first
+        autopilot heard)."""
         check_url(url)
+        if system_id is not None:
+            check_system_id(system_id)
         if not timeout_s > 0:
             raise GcsUsageError(f"timeout {timeout_s!r} s must be positive")
         recorder = open_tlog(tlog)
@@ -290,8 +395,9 @@ class Link:
                 recorder.close()
             raise
         return cls(
-            connection, url, source_system, source_component, timeout_s, recorder, signing_key
-        )
+            connection, url, source_system, source_component, timeout_s, recorder, signing_key,
+            system_id,
+        )  # fmt: skip
 
     @staticmethod
     def _open_connection(
@@ -333,13 +439,34 @@ class Link:
         a vehicle's HEARTBEAT (GcsTimeoutError naming the url and the timeout)."""
         self._reader.start()
         self._beater.start()
+        wanted = "" if self.system_id is None else f" of system {self.system_id}"
         self.wait_until(
             lambda: self.target_system != 0,
-            f"a vehicle HEARTBEAT on {self.url}",
+            f"a vehicle HEARTBEAT{wanted} on {self.url}",
             deadline=deadline,
             timeout_s=self.timeout_s,
-            detail=self._signing_detail,
+            detail=self._start_detail,
         )
+
+    def listen(self, deadline: float) -> None:
+        """Run the reader only (no ground-station HEARTBEAT) until the monotonic
+        ``deadline``: what :func:`list_systems` does to hear who is there."""
+        self._reader.start()
+        self._closing.wait(max(0.0, deadline - time.monotonic()))
+
+    def heard_systems(self) -> list[HeardSystem]:
+        """Every autopilot heard so far, from its newest HEARTBEAT, by system then
+        component."""
+        with self.lock:
+            return [self._heard[key] for key in sorted(self._heard)]
+
+    def _start_detail(self) -> str:
+        """Why no HEARTBEAT was taken, for a timeout's message (with the lock held)."""
+        details = [self._signing_detail()]
+        if self.system_id is not None and self._heard:
+            heard = ", ".join(str(s) for s in sorted({key[0] for key in self._heard}))
+            details.append(f"heard autopilots of system {heard} only")
+        return "; ".join(detail for detail in details if detail)
 
     def _signing_detail(self) -> str:
         """What signing dropped, for a timeout's message (with the lock held)."""
@@ -438,6 +565,14 @@ class Link:
             try:
                 if self._tcp:
                     self._socket.sendall(frame)
+                elif self._udp_server:
+                    targets = (
+                        [self._target_address]
+                        if self._target_address is not None
+                        else list(self._peer_addresses)
+                    )
+                    for address in targets:
+                        self._socket.sendto(frame, address)
                 else:
                     self._connection.write(frame)
             except OSError as error:
@@ -666,7 +801,7 @@ class Link:
         while not self._closing.is_set():
             try:
                 readable, _, _ = select.select([self._socket], [], [], READ_POLL_S)
-                data = self._receive() if readable else b""
+                data, address = self._receive() if readable else (b"", None)
             except ConnectionResetError as error:
                 self._lose(f"the vehicle closed the connection ({error})")
                 return
@@ -684,35 +819,72 @@ class Link:
                         self.tlog.record(bytes(message.get_msgbuf()))
             now = time.monotonic()
             with self.lock:
+                if address is not None:
+                    self._peer_addresses.setdefault(address)
                 changed = self._texts.flush_stale(now)
                 for message in messages:
-                    changed = self._dispatch(message, now) or changed
+                    ours = self._dispatch(message, now)
+                    if ours and address is not None:
+                        # A datagram comes from one sender: the target's address.
+                        self._target_address = address
+                    changed = ours or changed
                 if changed:
                     self.lock.notify_all()
 
-    def _receive(self) -> bytes | None:
-        """What the socket holds (b"" if nothing); None at the end of a TCP stream."""
+    def _receive(self) -> tuple[bytes | None, Address | None]:
+        """What the socket holds (b"" if nothing; None at the end of a TCP stream) and, on a
+        UDP port we listen on, the address it came from."""
         if self._tcp:
             try:
                 data = self._socket.recv(65536)
             except (BlockingIOError, InterruptedError):
-                return b""
-            return data if data else None
-        received = self._connection.recv()  # UDP: mavutil learns the peer's address
-        return bytes(received) if received else b""
+                return b"", None
+            return (data if data else None), None
+        if self._udp_server:
+            try:
+                datagram, address = self._socket.recvfrom(65536)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return b"", None
+            return datagram, (str(address[0]), int(address[1]))
+        received = self._connection.recv()  # udpout: mavutil reads from its destination
+        return (bytes(received) if received else b""), None
+
+    def _note_heartbeat(self, message: Message) -> None:
+        """With the lock held: keep an autopilot's HEARTBEAT in :meth:`heard_systems`; warn
+        once of a second autopilot on a link that took the first one heard."""
+        key = (message.get_srcSystem(), message.get_srcComponent())
+        seen = self._heard.get(key)
+        self._heard[key] = HeardSystem.of(message, 1 if seen is None else seen.heartbeats + 1)
+        system = key[0]
+        if (
+            self.system_id is None
+            and self.target_system not in (0, system)
+            and system not in self._warned_systems
+        ):
+            self._warned_systems.add(system)
+            log.warning(
+                "%s: a second autopilot, system %d, is heard beside system %d; its messages "
+                "are ignored (connect with system_id=%d, gcs --sysid %d, to talk to it)",
+                self.url, system, self.target_system, system, system,
+            )  # fmt: skip
 
     def _dispatch(self, message: Message, now: float) -> bool:
         """With the lock held: one received message into observers, texts and waiters."""
         kind = message.get_type()
         if kind in ("BAD_DATA", "UNKNOWN"):
             return False
+        if kind == "HEARTBEAT" and is_autopilot(message):
+            self._note_heartbeat(message)
+            if self.target_system == 0 and self.system_id in (None, message.get_srcSystem()):
+                self.target_system = message.get_srcSystem()
+                self.target_component = message.get_srcComponent()
         if self.target_system == 0:
-            if kind != "HEARTBEAT" or int(message.type) == mavlink2.MAV_TYPE_GCS:
-                return False
-            self.target_system = message.get_srcSystem()
-            self.target_component = message.get_srcComponent()
-        if message.get_srcSystem() != self.target_system:
-            return False  # another vehicle or ground station on a shared link
+            return False
+        if (
+            message.get_srcSystem() != self.target_system
+            or message.get_srcComponent() != self.target_component
+        ):
+            return False  # another vehicle, a ground station, a camera on a shared link
         for update in self._observers.get(kind, ()):
             update(message)
         if kind == "STATUSTEXT":

@@ -20,9 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_tools.client.link import Link, Message, StatusText, enum_name
 from gcs_tools.errors import GcsUsageError
-from gcs_tools.vocabulary import MODES
-
-MODE_NAMES: dict[int, str] = {number: name for name, number in MODES.items()}
+from gcs_tools.vocabulary import MODES, mode_name
 
 
 def mode_number(name: str) -> int:
@@ -156,7 +154,7 @@ class TelemetryPlugin:
                 t,
                 armed=bool(int(m.base_mode) & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
                 custom_mode=mode,
-                mode=MODE_NAMES.get(mode, f"MODE{mode}"),
+                mode=mode_name(mode),
                 system_status=enum_name("MAV_STATE", int(m.system_status)),
                 heartbeats=t.heartbeats + 1,
                 vehicle_type=enum_name("MAV_TYPE", int(m.type)),

@@ -65,6 +65,7 @@ class Vehicle:
         source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER,
         tlog: str | Path | None = None,
         signing_key: bytes | None = None,
+        system_id: int | None = None,
     ) -> Vehicle:
         """Open ``url`` (``tcp:H:P``, ``udpout:H:P``, ``udpin:H:P``, ``udp:H:P``) and wait
         for the vehicle's HEARTBEAT; GcsTimeoutError naming the url and the timeout,
@@ -78,12 +79,17 @@ class Vehicle:
         key (32 bytes: :func:`gcs_tools.signing_keys.key_from_passphrase` or
         :func:`~gcs_tools.signing_keys.read_key_file`) and drop the vehicle's frames not signed
         with it; needed to command a vehicle whose signing is on, over a link it does not count
-        as secure.
+        as secure. ``system_id``: the vehicle to talk to where several share the link (a
+        swarm's UDP port, ``udpin:127.0.0.1:14550``): only its autopilot's messages are taken,
+        and everything sent addresses it (1-255; GcsUsageError otherwise). None: the first
+        autopilot heard, and a second one heard later is logged once as a warning and ignored
+        (:func:`gcs_tools.client.list_systems` lists the ones a link hears).
         """
         deadline = time.monotonic() + timeout_s
         link = Link.open(
-            url, timeout_s, source_system, source_component, tlog, deadline, signing_key
-        )
+            url, timeout_s, source_system, source_component, tlog, deadline, signing_key,
+            system_id,
+        )  # fmt: skip
         vehicle = cls(link)
         try:
             link.start(deadline)

@@ -1,0 +1,110 @@
+"""The client on a port several vehicles share (a swarm's ground-station UDP port): it lists
+the systems it hears, talks to one system id only, and a client that picked the first
+autopilot heard warns once of the second instead of mixing it in."""
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from firmware_sim.testing import VehicleProcess
+from gcs_tools.client import Vehicle, list_systems
+from gcs_tools.errors import GcsTimeoutError, GcsUsageError
+from tests.support import (
+    CLIENT_BOUND_S,
+    CLIENT_CONNECT_S,
+    Processes,
+    connect_client,
+    free_udp_port,
+    start_vehicles_on_one_port,
+)
+
+SYSTEM_IDS = [3, 4]
+LISTEN_S = 3.0
+"""Wall seconds a listing listens: a lockstep vehicle beats at 1 Hz of its time, faster."""
+
+
+@pytest.fixture
+def shared_port(processes: Processes, tmp_path: Path) -> Iterator[tuple[str, list[VehicleProcess]]]:
+    """Two vehicles, system ids 3 and 4, sending to one UDP port; its ``udpin`` URL."""
+    port = free_udp_port()
+    vehicles = start_vehicles_on_one_port(processes, tmp_path, SYSTEM_IDS, port)
+    for vehicle in vehicles:  # both are up (a TCP connect waits for a process start)
+        connect_client(vehicle).close()
+    yield f"udpin:127.0.0.1:{port}", vehicles
+
+
+def test_list_systems_hears_each_vehicle(shared_port: tuple[str, list[VehicleProcess]]) -> None:
+    url, _ = shared_port
+    heard = list_systems(url, LISTEN_S)
+    assert [system.system_id for system in heard] == SYSTEM_IDS, heard
+    for system in heard:
+        assert (system.component_id, system.vehicle_type, system.autopilot) == (
+            1, "QUADROTOR", "ARDUPILOTMEGA"
+        ), system  # fmt: skip
+        assert not system.armed and system.heartbeats >= 1, system
+
+
+def test_system_id_talks_to_that_vehicle_only(
+    shared_port: tuple[str, list[VehicleProcess]],
+) -> None:
+    url, (three, four) = shared_port
+    with connect_client(four) as over_tcp:
+        before = over_tcp.params.get("SMC_PIT_K")
+    with Vehicle.connect(url, timeout_s=CLIENT_CONNECT_S, system_id=3) as shared:
+        shared.link.timeout_s = CLIENT_BOUND_S
+        assert (shared.link.target_system, shared.link.target_component) == (3, 1)
+        assert shared.params.get("SYSID_THISMAV") == 3
+        assert shared.params.set("SMC_PIT_K", before + 1.5) == pytest.approx(before + 1.5)
+        assert shared.telemetry.latest().heartbeats >= 1
+    with Vehicle.connect(url, timeout_s=CLIENT_CONNECT_S, system_id=4) as shared:
+        shared.link.timeout_s = CLIENT_BOUND_S
+        assert shared.params.get("SYSID_THISMAV") == 4
+        assert shared.params.get("SMC_PIT_K") == pytest.approx(before), (
+            "a PARAM_SET addressed to system 3 changed system 4"
+        )
+    with connect_client(three) as over_tcp:
+        assert over_tcp.params.get("SMC_PIT_K") == pytest.approx(before + 1.5)
+
+
+def test_first_autopilot_heard_warns_of_the_second_once(
+    shared_port: tuple[str, list[VehicleProcess]], caplog: pytest.LogCaptureFixture
+) -> None:
+    url, _ = shared_port
+    with (
+        caplog.at_level(logging.WARNING, logger="gcs_tools.client.link"),
+        Vehicle.connect(url, timeout_s=CLIENT_CONNECT_S) as first,
+    ):
+        first.link.timeout_s = CLIENT_BOUND_S
+        target = first.link.target_system
+        other = ({3, 4} - {target}).pop()
+        first.link.wait_until(
+            lambda: len(first.link.heard_systems()) == 2, "both systems' HEARTBEATs"
+        )
+        first.link.wait_until(
+            lambda: any(
+                s.heartbeats >= 3 for s in first.link.heard_systems() if s.system_id == other
+            ),
+            "three HEARTBEATs of the other system",
+        )
+        assert first.params.get("SYSID_THISMAV") == target
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1, warnings
+    assert f"system {other}" in warnings[0] and f"--sysid {other}" in warnings[0], warnings
+
+
+def test_a_system_id_not_heard_times_out_naming_what_was_heard(
+    shared_port: tuple[str, list[VehicleProcess]],
+) -> None:
+    url, _ = shared_port
+    with pytest.raises(GcsTimeoutError) as raised:
+        Vehicle.connect(url, timeout_s=LISTEN_S, system_id=9)
+    assert "of system 9" in str(raised.value), raised.value
+    assert "heard autopilots of system 3, 4 only" in str(raised.value), raised.value
+
+
+@pytest.mark.parametrize("system_id", [0, 256, -1])
+def test_a_system_id_out_of_range_is_a_usage_error(system_id: int) -> None:
+    with pytest.raises(GcsUsageError, match=f"system id {system_id} is not 1-255"):
+        Vehicle.connect(f"udpin:127.0.0.1:{free_udp_port()}", timeout_s=1.0, system_id=system_id)
