@@ -2,8 +2,8 @@
 
 The subcommands follow the client library's concerns (``gcs_tools.client``)::
 
-    gcs [--connect URL] [--timeout S] [--tlog PATH|DIR|none] [--passphrase P | --key-file F]
-        COMMAND ...
+    gcs [--connect URL] [--sysid K] [--timeout S] [--tlog PATH|DIR|none]
+        [--passphrase P | --key-file F] COMMAND ...
     gcs params list [PATTERN] [--json] | get NAME... [--json] | set NAME VALUE
     gcs params load FILE [--dry-run] | save FILE | diff FILE [--json]
     gcs action arm [--force] | disarm [--force] | mode NAME | takeoff ALT
@@ -21,6 +21,7 @@ The subcommands follow the client library's concerns (``gcs_tools.client``)::
     gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
         (ESA gain tuning; see gcs_tools.tune_cli)
     gcs plot LOG [--out DIR] [--figure NAME] [--json]      (gcs_tools.logs_cli)
+    gcs swarm status [--listen S] [--json]     (every vehicle heard; gcs_tools.swarm_cli)
 
 Mission files are QGC WPL 110 (``.txt``, ``.waypoints``, any other extension) or
 QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the paper's helix
@@ -28,12 +29,15 @@ QGroundControl ``.plan`` JSON, chosen by extension. ``mission helix`` writes the
 ``--from-vehicle`` or ``--apply``) and ``plot`` need none either.
 
 Each run connects (``--connect``, default ``tcp:127.0.0.1:5760``), does one thing through
-:class:`gcs_tools.client.Vehicle` and exits. Results go to stdout, errors to stderr. A listing
-given ``--json`` prints one JSON document on stdout (a list or an object; for ``telemetry
-watch`` one JSON object per line) and its human lines on stderr. The exit statuses are one
-table, :data:`EXIT_STATUSES`, printed by ``gcs --help``: 0 success; 1 the vehicle refused or
-the operation failed (the message says what was refused and why); 2 a usage error (the message
-names the bad value and the allowed ones); 3 a timeout (the message says what was waited for).
+:class:`gcs_tools.client.Vehicle` and exits. Where several vehicles share the link (a swarm's
+UDP port, ``--connect udpin:127.0.0.1:14550``), ``--sysid K`` talks to system K only (without
+it, to the first autopilot heard); ``gcs swarm status`` lists them all. Results go to
+stdout, errors to stderr. A listing given ``--json`` prints one JSON document on stdout (a list
+or an object; for ``telemetry watch`` one JSON object per line) and its human lines on
+stderr. The exit statuses are one table, :data:`EXIT_STATUSES`, printed by ``gcs --help``: 0
+success; 1 the vehicle refused or the operation failed (the message says what was refused and
+why); 2 a usage error (the message names the bad value and the allowed ones); 3 a timeout (the
+message says what was waited for).
 
 While it runs, the client sends the ground-station HEARTBEAT; once it exits, the vehicle may
 count the ground station as lost (FS_GCS_ENABLE, FS_GCS_TIMEOUT) if it is flying and no other
@@ -72,7 +76,7 @@ from collections.abc import Callable, Sequence
 from typing import TextIO, cast
 
 from firmware_sim.core.errors import FcsimError
-from gcs_tools import envelope_cli, logs_cli, tune_cli
+from gcs_tools import envelope_cli, logs_cli, swarm_cli, tune_cli
 from gcs_tools.cli_common import Commands, add_group, add_json_flag, input_file, output_file
 from gcs_tools.errors import (
     EXIT_FAILED,
@@ -109,6 +113,18 @@ def _url(text: str) -> str:
         return check_url(text)
     except GcsUsageError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _sysid(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"system id {text!r} is not a whole number 1-255"
+        ) from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"system id {text} is not 1-255")
+    return value
 
 
 def _positive(text: str) -> float:
@@ -208,6 +224,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"tcp:H:P, udpout:H:P, udpin:H:P or udp:H:P (default {DEFAULT_URL})",
     )
     parser.add_argument(
+        "--sysid",
+        type=_sysid,
+        default=None,
+        metavar="K",
+        help="talk to the vehicle of MAVLink system id K (1-255) where several share the link "
+        "(a swarm's UDP port); default: the first autopilot heard",
+    )
+    parser.add_argument(
         "--timeout",
         type=_positive,
         default=DEFAULT_TIMEOUT_S,
@@ -247,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_telemetry(commands)
     _add_signing(commands)
     logs_cli.add_parser(commands)
+    swarm_cli.add_parser(commands)
     envelope_cli.add_parser(commands)
     tune_cli.add_parser(commands)
     return parser

@@ -370,7 +370,11 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             from gcs_tools.client import Vehicle  # pymavlink: only to talk to a vehicle
 
             with Vehicle.connect(
-                args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key
+                args.connect,
+                timeout_s=args.timeout,
+                tlog=args.tlog,
+                signing_key=args.link_key,
+                system_id=args.sysid,
             ) as vehicle:
                 vehicle_values = vehicle.params.all()
             start = controller_gains(vehicle_values)
@@ -443,7 +447,11 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
 
         try:
             with Vehicle.connect(
-                args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key
+                args.connect,
+                timeout_s=args.timeout,
+                tlog=args.tlog,
+                signing_key=args.link_key,
+                system_id=args.sysid,
             ) as vehicle:
                 changes = vehicle.params.load(out)
         except GcsTimeoutError as error:

@@ -264,7 +264,8 @@ def telemetry_json(telemetry: Telemetry, texts: list[StatusText] | None = None) 
     return data
 
 
-def _first_position(vehicle: Vehicle) -> Telemetry:
+def first_position(vehicle: Vehicle) -> Telemetry:
+    """The first snapshot with a position (GLOBAL_POSITION_INT) in it."""
     return vehicle.telemetry.wait_for(
         lambda t: not math.isnan(t.relative_alt_m), "GLOBAL_POSITION_INT"
     )
@@ -272,14 +273,14 @@ def _first_position(vehicle: Vehicle) -> Telemetry:
 
 def _telemetry(args: argparse.Namespace, vehicle: Vehicle, out: TextIO) -> None:
     if args.verb == "show":
-        snapshot = _first_position(vehicle)
+        snapshot = first_position(vehicle)
         if args.json:
             print_json(telemetry_json(snapshot), out)
         else:
             print(snapshot.summary(), file=out)
         return
     telemetry = vehicle.telemetry
-    _first_position(vehicle)
+    first_position(vehicle)
     pace = threading.Event()  # never set: wait() paces the output on the wall clock
     printed = 0
     texts = telemetry.statustexts()
@@ -338,8 +339,9 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
     if args.command == "logs":
         logs_cli.check(args)
     with Vehicle.connect(
-        args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key
-    ) as vehicle:
+        args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key,
+        system_id=args.sysid,
+    ) as vehicle:  # fmt: skip
         if args.command == "logs":
             logs_cli.run(args, vehicle, sys.stdout, sys.stderr)
         else:

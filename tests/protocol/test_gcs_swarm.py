@@ -2,6 +2,7 @@
 the systems it hears, talks to one system id only, and a client that picked the first
 autopilot heard warns once of the second instead of mixing it in."""
 
+import json
 import logging
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,7 +17,9 @@ from tests.support import (
     CLIENT_CONNECT_S,
     Processes,
     connect_client,
+    expect,
     free_udp_port,
+    gcs,
     start_vehicles_on_one_port,
 )
 
@@ -108,3 +111,34 @@ def test_a_system_id_not_heard_times_out_naming_what_was_heard(
 def test_a_system_id_out_of_range_is_a_usage_error(system_id: int) -> None:
     with pytest.raises(GcsUsageError, match=f"system id {system_id} is not 1-255"):
         Vehicle.connect(f"udpin:127.0.0.1:{free_udp_port()}", timeout_s=1.0, system_id=system_id)
+
+
+def test_gcs_sysid_and_swarm_status(shared_port: tuple[str, list[VehicleProcess]]) -> None:
+    url, _ = shared_port
+    got = gcs("--connect", url, "--sysid", "4", "params", "get", "SYSID_THISMAV")
+    expect(got, 0)
+    assert got.stdout.strip() == "4", got.stdout
+    injected = gcs(
+        "--connect", url, "--sysid", "4",
+        "fault", "inject", "--motor", "2", "--type", "speed", "--loss", "0.3",
+    )  # fmt: skip
+    expect(injected, 0)
+    try:
+        status = gcs("--connect", url, "swarm", "status", "--json")
+        expect(status, 0)
+        rows = json.loads(status.stdout)
+        assert [row["sysid"] for row in rows] == SYSTEM_IDS, rows
+        for row in rows:
+            assert row["mode"] and row["armed"] is False, row
+            assert abs(row["relative_alt_m"]) < 0.05, f"a vehicle on the ground: {row}"
+            assert -90 <= row["lat_deg"] <= 90 and -180 <= row["lon_deg"] <= 180, row
+        assert rows[0]["faults"] == [], rows[0]
+        assert rows[1]["faults"] == ["m2 speed 0.3"], rows[1]
+        assert rows[1]["active"]["speed_loss"][1] == pytest.approx(0.3), rows[1]
+        one = gcs("--connect", url, "--sysid", "3", "swarm", "status")
+        expect(one, 0)
+        lines = one.stdout.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("sysid 3 "), lines
+        assert "disarmed" in lines[0] and lines[0].endswith("faults: none"), lines
+    finally:
+        expect(gcs("--connect", url, "--sysid", "4", "fault", "clear"), 0)

@@ -32,11 +32,12 @@ PROBE = textwrap.dedent(
 
 SUBCOMMANDS = (
     "params", "action", "mission", "fault", "telemetry", "logs", "plot", "envelope", "tune",
+    "swarm",
 )  # fmt: skip
 VERBS = (
     "params list", "params get", "params diff", "action arm", "action goto-local",
     "action reboot", "mission helix", "mission show", "fault inject", "fault show",
-    "telemetry watch", "telemetry show", "logs list", "logs pull",
+    "telemetry watch", "telemetry show", "logs list", "logs pull", "swarm status",
 )  # fmt: skip
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from gcs_tools import cli
 from gcs_tools.errors import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE
-from tests.support import free_tcp_port
+from tests.support import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.unit
 
@@ -71,6 +71,10 @@ BAD_ARGUMENTS = [
     (["telemetry", "watch", "--count", "0"], ["'0' must be at least 1"]),
     (["logs", "pull", "abc"], ["'abc'", "range N-M"]),
     (["--connect", "nonsense", "params", "list"], ["'nonsense'", "tcp, udp, udpin, udpout"]),
+    (["--sysid", "0", "params", "list"], ["--sysid", "system id 0 is not 1-255"]),
+    (["--sysid", "256", "swarm", "status"], ["--sysid", "system id 256 is not 1-255"]),
+    (["--sysid", "three", "action", "arm"], ["--sysid", "'three' is not a whole number 1-255"]),
+    (["swarm", "status", "--listen", "0"], ["listen time '0' must be a positive number"]),
 ]
 
 
@@ -164,3 +168,13 @@ def test_a_good_key_file_raw_or_hex_and_a_passphrase_give_the_same_key_as_mavpro
     text = tmp_path / "hex.key"
     text.write_text(key.hex().upper() + "\n")
     assert read_key_file(raw) == read_key_file(text) == key
+
+
+def test_swarm_status_hearing_no_vehicle_exits_1_naming_the_url(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    url = f"udpin:127.0.0.1:{free_udp_port()}"
+    status = cli.main(["--connect", url, "--tlog", "none", "swarm", "status", "--listen", "0.3"])
+    err = capsys.readouterr().err
+    assert status == EXIT_FAILED, f"exited {status}: {err}"
+    assert f"no vehicle heard on {url} in 0.3 s" in err, err
