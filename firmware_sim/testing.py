@@ -409,3 +409,100 @@ def rebooted_vehicle(shared_vehicle_process: VehicleProcess) -> Iterator[Vehicle
         yield client
     finally:
         client.close()
+
+
+class Swarm:
+    """A running swarm (:func:`launch_swarm`) and its ground-station clients, made by the
+    :func:`swarm` fixture. Instance i (0-based) is system id i + 1."""
+
+    def __init__(self, process: SwarmProcess) -> None:
+        self.process = process
+        """The swarm's processes and ports (``tcp_url(i)``, ``gcs_udp_url``, ``api_udp_url(i)``)."""
+        self._by_instance: dict[int, Vehicle] = {}
+        self._by_sysid: tuple[int, Vehicle] | None = None
+
+    @property
+    def count(self) -> int:
+        return self.process.count
+
+    def vehicle(self, instance: int) -> Vehicle:
+        """A client of instance ``instance`` (0 to count - 1) over its own TCP port, connected
+        on the first call and kept; ValueError naming an instance the swarm lacks."""
+        self._check_instance(instance)
+        client = self._by_instance.get(instance)
+        if client is None:
+            client = self._connect(self.process.tcp_url(instance), None)
+            self._by_instance[instance] = client
+        return client
+
+    def vehicle_by_sysid(self, system_id: int) -> Vehicle:
+        """A client of system ``system_id`` (1 to count) over the swarm's shared UDP port
+        (``Vehicle.connect(gcs_udp_url, system_id=...)``). One client at a time holds the
+        shared port (one socket is bound to it): asking for another system closes the
+        previous one's client; asking for the same one again returns it."""
+        self._check_instance(system_id - 1)
+        if self._by_sysid is not None:
+            held, client = self._by_sysid
+            if held == system_id:
+                return client
+            client.close()
+            self._by_sysid = None
+        client = self._connect(self.process.gcs_udp_url, system_id)
+        self._by_sysid = (system_id, client)
+        return client
+
+    def close(self) -> None:
+        """Close every client and kill every process of the swarm."""
+        clients = list(self._by_instance.values())
+        if self._by_sysid is not None:
+            clients.append(self._by_sysid[1])
+        for client in clients:
+            client.close()
+        self._by_instance.clear()
+        self._by_sysid = None
+        self.process.stop()
+
+    def _check_instance(self, instance: int) -> None:
+        if not 0 <= instance < self.count:
+            raise ValueError(
+                f"instance {instance} (system id {instance + 1}) is not in this swarm of "
+                f"{self.count}: instances 0-{self.count - 1}, system ids 1-{self.count}"
+            )
+
+    def _connect(self, url: str, system_id: int | None) -> Vehicle:
+        if self.process.process.poll() is not None:
+            raise RuntimeError(
+                f"the swarm exited with {self.process.process.returncode}; log:\n"
+                f"{self.process.log_path.read_text()[-2000:]}"
+            )
+        try:
+            return Vehicle.connect(url, timeout_s=CONNECT_BOUND_S, system_id=system_id)
+        except GcsTimeoutError as error:
+            raise GcsTimeoutError(
+                error.what, error.timeout_s,
+                f"swarm log: {self.process.log_path.read_text()[-2000:]}",
+            ) from error  # fmt: skip
+
+
+SwarmFactory = Callable[..., Swarm]
+
+
+@pytest.fixture
+def swarm(tmp_path: Path) -> Iterator[SwarmFactory]:
+    """Make swarms: ``swarm(n, arguments=None)`` starts ``firmware-sim --count n`` on free
+    loopback ports (:func:`launch_swarm`; lockstep and uncapped unless ``arguments`` say
+    otherwise) and returns a :class:`Swarm`; every swarm and client is stopped when the test
+    ends, pass or fail."""
+    started: list[Swarm] = []
+
+    def make(count: int, arguments: list[str] | None = None) -> Swarm:
+        directory = tmp_path / f"swarm{len(started)}"
+        made = Swarm(launch_swarm(directory, count, arguments))
+        started.append(made)
+        return made
+
+    try:
+        yield make
+    finally:
+        for made in started:
+            made.close()
