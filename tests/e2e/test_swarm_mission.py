@@ -122,9 +122,9 @@ def test_two_fly_a_mission_one_faulted_two_stay_on_the_ground(four: Swarm) -> No
         assert abs(t.relative_alt_m) <= GROUND_M, (
             f"system {system_id} at {t.relative_alt_m:.3f} m above home (limit {GROUND_M} m)"
         )
-    for system_id in FLYERS:  # still flying, at the waypoint's height
+    for system_id in FLYERS:  # still flying at the waypoint's height: a finished mission loiters
         t = four.vehicle(system_id - 1).telemetry.latest()
-        assert t.armed and t.mode == "AUTO", f"system {system_id}: {t.summary()}"
+        assert t.armed and t.mode in ("AUTO", "LOITER"), f"system {system_id}: {t.summary()}"
         assert abs(t.relative_alt_m - TAKEOFF_M) <= REACHED_M, (
             f"system {system_id} at {t.relative_alt_m:.2f} m, waypoint at {TAKEOFF_M} m"
         )
