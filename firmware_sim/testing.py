@@ -18,7 +18,10 @@ file, faults, seed, a speed-up cap, realtime, a plant process. ``rebooted_vehicl
 ``vehicle`` without a process start per test: one firmware per test module, reset to defaults
 and rebooted in place (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) before each test (``reboot_fresh``);
 a flight after such a reboot is the flight of a fresh start. ``wait_vehicle_time`` waits on
-simulated time, with a wall-clock bound.
+simulated time, with a wall-clock bound. ``swarm(n, arguments=None)`` starts ``firmware-sim
+--count n`` (:func:`launch_swarm`) and returns a :class:`Swarm`: ``.vehicle(i)`` a client over
+instance i's TCP port, ``.vehicle_by_sysid(k)`` one over the shared UDP port with system id k;
+all stopped on teardown.
 
 Determinism: a lockstep flight is the same, bit for bit, relative to its arming tick, however
 long the vehicle waited on the ground and whenever the ground station's commands arrived

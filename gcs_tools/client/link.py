@@ -332,6 +332,8 @@ class Link:
         known, what we send goes to each)."""
         self._heard: dict[tuple[int, int], HeardSystem] = {}
         self._warned_systems: set[int] = set()
+        self._listening_only = False
+        """Set by :meth:`listen`: hear every autopilot, take none as the target."""
         self._socket: socket.socket = connection.port
         self._codec = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         """Packs what we send (and signs it, with a key)."""
@@ -450,7 +452,9 @@ class Link:
 
     def listen(self, deadline: float) -> None:
         """Run the reader only (no ground-station HEARTBEAT) until the monotonic
-        ``deadline``: what :func:`list_systems` does to hear who is there."""
+        ``deadline``: what :func:`list_systems` does to hear who is there (no system becomes
+        the target, none is warned of)."""
+        self._listening_only = True
         self._reader.start()
         self._closing.wait(max(0.0, deadline - time.monotonic()))
 
@@ -875,7 +879,11 @@ class Link:
             return False
         if kind == "HEARTBEAT" and is_autopilot(message):
             self._note_heartbeat(message)
-            if self.target_system == 0 and self.system_id in (None, message.get_srcSystem()):
+            if (
+                self.target_system == 0
+                and not self._listening_only
+                and self.system_id in (None, message.get_srcSystem())
+            ):
                 self.target_system = message.get_srcSystem()
                 self.target_component = message.get_srcComponent()
         if self.target_system == 0:
