@@ -1,13 +1,19 @@
 """The client on a port several vehicles share (a swarm's ground-station UDP port): it lists
 the systems it hears, talks to one system id only, and a client that picked the first
-autopilot heard warns once of the second instead of mixing it in."""
+autopilot heard warns once of the second instead of mixing it in; of a system, only its
+autopilot's component is taken, and frames go to the autopilot's address only; ``gcs
+--sysid`` and ``gcs swarm status`` on the shared port."""
 
+import contextlib
 import json
 import logging
+import socket
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from firmware_sim.testing import VehicleProcess
 from gcs_tools.client import Vehicle, list_systems
@@ -24,6 +30,8 @@ from tests.support import (
 )
 
 SYSTEM_IDS = [3, 4]
+GIMBAL = 154
+"""MAV_COMP_ID_GIMBAL."""
 LISTEN_S = 3.0
 """Wall seconds a listing listens: a lockstep vehicle beats at 1 Hz of its time, faster."""
 
@@ -142,3 +150,68 @@ def test_gcs_sysid_and_swarm_status(shared_port: tuple[str, list[VehicleProcess]
         assert "disarmed" in lines[0] and lines[0].endswith("faults: none"), lines
     finally:
         expect(gcs("--connect", url, "--sysid", "4", "fault", "clear"), 0)
+
+
+def test_only_the_autopilot_component_of_the_system_is_taken() -> None:
+    """A gimbal of the same system (its own component, MAV_AUTOPILOT_INVALID) never becomes
+    the target, and its messages reach no concern; frames go back to the autopilot's address
+    only, not to the gimbal's."""
+    port = free_udp_port()
+    encoder = {
+        component: mavlink2.MAVLink(None, srcSystem=5, srcComponent=component)
+        for component in (1, GIMBAL)
+    }
+    senders = {component: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for component in encoder}
+    for sender in senders.values():
+        sender.bind(("127.0.0.1", 0))
+        sender.settimeout(CLIENT_BOUND_S)
+
+    def send(component: int, message: object) -> None:
+        frame = bytes(message.pack(encoder[component]))  # type: ignore[attr-defined]
+        senders[component].sendto(frame, ("127.0.0.1", port))
+
+    gimbal_beat = mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+    )
+    autopilot_beat = mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0, 3
+    )
+    done = threading.Event()
+
+    def beat() -> None:  # a vehicle beats whether anybody listens or not
+        while not done.wait(0.05):
+            send(GIMBAL, gimbal_beat)
+            send(GIMBAL, mavlink2.MAVLink_statustext_message(4, b"gimbal text"))
+            send(1, autopilot_beat)
+
+    beater = threading.Thread(target=beat, daemon=True)
+    beater.start()
+    try:
+        with Vehicle.connect(f"udpin:127.0.0.1:{port}", timeout_s=CLIENT_BOUND_S) as client:
+            assert (client.link.target_system, client.link.target_component) == (5, 1)
+            heard = [(s.system_id, s.component_id) for s in client.link.heard_systems()]
+            assert heard == [(5, 1)], f"only the autopilot is an autopilot: {heard}"
+            send(1, mavlink2.MAVLink_statustext_message(4, b"autopilot text"))
+            client.link.wait_until(
+                lambda: any(t.text == "autopilot text" for t in client.telemetry.statustexts()),
+                "the autopilot's STATUSTEXT",
+            )
+            texts = [t.text for t in client.telemetry.statustexts()]
+            assert "gimbal text" not in texts, texts
+            assert client.telemetry.latest().vehicle_type == "QUADROTOR"
+            # Once the target is known, what the client sends (its 1 Hz HEARTBEAT) goes to
+            # the autopilot's address only: drain what the gimbal got before, then two beats.
+            senders[GIMBAL].setblocking(False)
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    senders[GIMBAL].recv(65536)
+            beats = client.link.heartbeats_sent
+            while client.link.heartbeats_sent < beats + 2:
+                assert senders[1].recv(65536), "the autopilot's address got nothing"
+            with pytest.raises(BlockingIOError):
+                senders[GIMBAL].recv(65536)
+    finally:
+        done.set()
+        beater.join()
+        for sender in senders.values():
+            sender.close()
