@@ -18,6 +18,7 @@ import time
 import numba
 import numpy as np
 
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.faults import no_faults
 from firmware_sim.core.gains import preset
 from firmware_sim.core.guidance import PAPER_HELIX, REF_HELIX
@@ -47,7 +48,10 @@ def vehicle_seconds_per_second(batch: int, simulated_s: float) -> float:
     model = PELICAN.to_vector()
     ticks = round(simulated_s * RATE_HZ)
     began = time.perf_counter()
-    simulate(start, gains, model, faults, REF_HELIX, params, RATE_HZ, 1, ticks, 0.0, 0)
+    simulate(
+        start, gains, model, faults, REF_HELIX, params, RATE_HZ, 1, ticks, 0.0, 0,
+        no_delays(batch), no_delays(batch),
+    )  # fmt: skip
     return batch * simulated_s / (time.perf_counter() - began)
 
 

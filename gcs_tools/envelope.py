@@ -52,6 +52,7 @@ import numpy as np
 import numpy.typing as npt
 
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.gains import ControllerGains, preset
@@ -209,11 +210,24 @@ class HelixFlight:
         start = VehicleState.at_rest((float(first[0]), float(first[1]), 0.0)).vector
         return np.array(start[0], dtype=np.float64)
 
-    def fly(self, gains: FloatArray, faults: FloatArray, settle_s: float) -> FloatArray:
-        """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 18): one batched call."""
+    def fly(
+        self,
+        gains: FloatArray,
+        faults: FloatArray,
+        settle_s: float,
+        state_delay_ticks: IntArray | None = None,
+        command_delay_ticks: IntArray | None = None,
+    ) -> FloatArray:
+        """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 18): one batched call.
+
+        Flight i's controller sees the state ``state_delay_ticks[i]`` ticks late and its
+        plant gets the commands ``command_delay_ticks[i]`` ticks late (``core.delay``;
+        default none)."""
         count = gains.shape[0]
         if count == 0:
             return np.zeros((0, METRIC_SIZE))
+        state_delays = no_delays(count) if state_delay_ticks is None else state_delay_ticks
+        command_delays = no_delays(count) if command_delay_ticks is None else command_delay_ticks
         _, metrics, _ = simulate(
             np.tile(self.start(), (count, 1)),
             np.ascontiguousarray(gains),
@@ -226,6 +240,8 @@ class HelixFlight:
             self.ticks,
             settle_s,
             0,
+            np.ascontiguousarray(state_delays, dtype=np.int64),
+            np.ascontiguousarray(command_delays, dtype=np.int64),
         )
         return metrics
 

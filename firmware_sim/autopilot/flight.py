@@ -18,6 +18,10 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
 3. the setpoint source (the commander, or a scripted reference) gives the setpoint and says
    whether the motors are stopped, idle or flying;
 4. the core's ``controller_tick_one`` and the metrics; the motor command goes out;
+   with ``--link-delay-ticks K`` the setpoint source and the controller see the state of K
+   ticks ago, and with ``--command-delay-ticks K`` the plant gets the command of K ticks ago,
+   through ``core.delay``'s line (the one ``core.sim.simulate`` flies); metrics, run file,
+   onboard log and telemetry keep the state as received;
 5. then the run-file row and the onboard log's records of the tick (``record``): they read
    what the tick computed and change nothing it uses, so they need not delay the motor
    command, and in lockstep they overlap the plant's integration (the logging cost of a
@@ -53,6 +57,7 @@ from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_MOTOR, controller_tick_one
+from firmware_sim.core.delay import check_delay_ticks, delay_one, new_delay_line
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
@@ -124,6 +129,10 @@ class FlightConfig:
     cold caches); it is not a plant lost in flight, which ``plant_timeout_s`` detects."""
     plant_stale_s: float = 0.5
     """Realtime: how old the newest state may be before the plant counts as lost."""
+    state_delay_ticks: int = 0
+    """The controller sees the plant's state this many ticks late (``core.delay``)."""
+    command_delay_ticks: int = 0
+    """The plant gets each motor command this many ticks late (``core.delay``)."""
 
     def __post_init__(self) -> None:
         if self.loop_rate_hz <= 0 or 1_000_000 % self.loop_rate_hz != 0:
@@ -137,6 +146,8 @@ class FlightConfig:
             )
         if self.speedup is not None and not self.speedup > 0:
             raise ConfigError(f"speedup {self.speedup} must be positive")
+        check_delay_ticks(self.state_delay_ticks, "--link-delay-ticks")
+        check_delay_ticks(self.command_delay_ticks, "--command-delay-ticks")
 
     @property
     def period_us(self) -> int:
@@ -204,6 +215,15 @@ class FlightLoop:
         self._scratch = np.empty((9, CHANNEL_COUNT))
         self._stopped = np.zeros(MOTOR_COUNT)
         self._idle = np.full(MOTOR_COUNT, config.model.motor_speed_min)
+        self._ticks = 0
+        """Ticks run so far: the index of the delay lines' rows."""
+        self._state_line = np.zeros((0, 0))
+        """(K, 12) state delay line, filled with the first sample's state at tick 0."""
+        self._command_line = new_delay_line(np.zeros((1, MOTOR_COUNT)), config.command_delay_ticks)[
+            0
+        ]
+        self._seen_state = np.zeros(12)
+        self._sent_command = np.zeros(MOTOR_COUNT)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -219,6 +239,7 @@ class FlightLoop:
             state, setpoint, gains, self.model, self.dt, self.memory.copy(), control, self._scratch
         )
         update_metrics_one(new_metrics(1)[0], 0.0, 0.0, state, setpoint, control)
+        delay_one(np.zeros((1, 12)), 1, 0, state, np.zeros(12))
         fill_record_one(np.zeros(72), 0.0, state, setpoint, control, np.zeros(9), np.zeros(9))
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
@@ -313,18 +334,26 @@ class FlightLoop:
         )
 
     def tick(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> FloatArray:
-        """One control tick on ``sample``: returns the motor command (4,) rad/s."""
+        """One control tick on ``sample``: returns the motor command (4,) rad/s to send, the
+        command of ``command_delay_ticks`` ticks ago."""
         started_ns = time.perf_counter_ns()
         time_s = time_us / 1e6
         if self.store.version != self._gains_version:
             self._gains_version = self.store.version
             self.gains = controller_gains(self.store.snapshot()).to_vector()
-        self.motors = self.source.update(time_us, sample.state, self.setpoint)
+        tick = self._ticks
+        self._ticks += 1
+        if tick == 0:
+            # Before t = 0 the vehicle stood at the first sample's state (``core.delay``).
+            self._state_line = new_delay_line(sample.state[None], self.config.state_delay_ticks)[0]
+        seen = self._seen_state
+        delay_one(self._state_line, self.config.state_delay_ticks, tick, sample.state, seen)
+        self.motors = self.source.update(time_us, seen, self.setpoint)
         if not plant_fresh and self.motors == Motors.FLYING:
             self.motors = Motors.IDLE
         if self.motors == Motors.FLYING:
             controller_tick_one(
-                sample.state,
+                seen,
                 self.setpoint,
                 self.gains,
                 self.model,
@@ -344,8 +373,10 @@ class FlightLoop:
             self.control[:] = 0.0
             command = self._idle if self.motors == Motors.IDLE else self._stopped
             self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
+        sent = self._sent_command
+        delay_one(self._command_line, self.config.command_delay_ticks, tick, command, sent)
         self.tick_duration_us = (time.perf_counter_ns() - started_ns) / 1e3
-        return command
+        return sent
 
     def record(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> None:
         """The run-file row and the onboard log's records of the tick :meth:`tick` just ran on

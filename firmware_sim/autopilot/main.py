@@ -17,6 +17,7 @@ the plant over zenoh only).
 """
 
 import argparse
+import functools
 import logging
 import math
 import subprocess
@@ -43,6 +44,7 @@ from firmware_sim.autopilot.flight import (
     SetpointSource,
 )
 from firmware_sim.autopilot.ground import GroundStations, MissionEvents, ScriptedControl
+from firmware_sim.autopilot.link_impairment import Impairment, parse_impairment
 from firmware_sim.autopilot.logger import LogDirectory, LogHeader, OnboardLogger
 from firmware_sim.autopilot.mission import load_mission, save_mission
 from firmware_sim.autopilot.plant_link import PlantLink
@@ -50,6 +52,7 @@ from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.autopilot.signing_file import SigningFile, close_signing, open_signing
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.delay import MAX_DELAY_TICKS, check_delay_ticks
 from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
 from firmware_sim.core.faults import parse_fault
 from firmware_sim.core.gains import PRESETS, preset
@@ -268,9 +271,59 @@ def build_parser() -> argparse.ArgumentParser:
         default=60.0,
         help="seconds to wait for the plant to come up and answer the first tick (default 60)",
     )
+    _add_impairment_arguments(parser)
     parser.add_argument("--log-level", default="WARNING")
     parser.add_argument("--version", action="version", version=__version__)
     return parser
+
+
+def _delay_ticks(flag: str, text: str) -> int:
+    try:
+        ticks = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{flag} {text!r} is not a whole number of ticks in 0..{MAX_DELAY_TICKS}"
+        ) from None
+    try:
+        return check_delay_ticks(ticks, flag)
+    except ConfigError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _impairment(text: str) -> Impairment:
+    try:
+        return parse_impairment(text)
+    except ConfigError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _add_impairment_arguments(parser: argparse.ArgumentParser) -> None:
+    """The control-link impairments (docs/latency.md): deterministic delays in ticks, and the
+    realtime stage of ``autopilot.link_impairment``."""
+    impair = parser.add_argument_group("control-link impairments (off by default)")
+    impair.add_argument(
+        "--link-delay-ticks",
+        type=functools.partial(_delay_ticks, "--link-delay-ticks"),
+        default=0,
+        metavar="K",
+        help=f"the controller sees the plant's state K ticks late (0..{MAX_DELAY_TICKS}; "
+        "simulated time, so lockstep stays bit-reproducible)",
+    )
+    impair.add_argument(
+        "--command-delay-ticks",
+        type=functools.partial(_delay_ticks, "--command-delay-ticks"),
+        default=0,
+        metavar="K",
+        help=f"the plant gets each motor command K ticks late (0..{MAX_DELAY_TICKS})",
+    )
+    impair.add_argument(
+        "--link-impair",
+        type=_impairment,
+        default=None,
+        metavar="SPEC",
+        help="realtime only: delay=MS,jitter=MS,loss=P,reorder=P,seed=N[,commands=1] (any "
+        "subset) on the received plant states (and the motor commands with commands=1)",
+    )
 
 
 def _reference(
@@ -328,6 +381,16 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
             f"{np.percentile(errors, 99):.0f} µs, max {errors.max()} µs; overruns "
             f"{summary.overruns}, skipped {summary.skipped}, stale {summary.stale_ticks}"
         )
+
+
+def _print_impairment_summary(link: PlantLink) -> None:
+    """What the realtime impairment stage did, when there is one."""
+    for name, stage in (("states", link.state_stage), ("commands", link.command_stage)):
+        if stage is not None:
+            print(
+                f"link impairment ({stage.impairment.describe()}): {stage.pushed} {name}, "
+                f"{stage.dropped} dropped, {stage.reordered} reordered"
+            )
 
 
 def _print_link_summary(links: MavlinkLinks, server: MavlinkServer | None) -> None:
@@ -442,6 +505,8 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
         plant_timeout_s=arguments.plant_timeout,
         first_answer_timeout_s=arguments.startup_timeout,
         plant_stale_s=float(store.get("FS_PLANT_TIMEOUT")),
+        state_delay_ticks=arguments.link_delay_ticks,
+        command_delay_ticks=arguments.command_delay_ticks,
     )
 
 
@@ -617,6 +682,11 @@ def _save_run(
             "sim_rate_hz": config.sim_rate_hz,
             "lockstep": config.lockstep,
             "settle_s": config.settle_s,
+            "link_delay_ticks": config.state_delay_ticks,
+            "command_delay_ticks": config.command_delay_ticks,
+            "link_impair": link_impair.describe()
+            if (link_impair := arguments.link_impair)
+            else None,
         },
     )
     print(f"run file: {path}")
@@ -666,6 +736,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--gains and --controller go with --trajectory; otherwise use parameters")
     if arguments.no_plant and arguments.plant == "inproc":
         parser.error("--no-plant uses a plant started elsewhere; it cannot go with --plant inproc")
+    if arguments.link_impair is not None and arguments.lockstep:
+        parser.error(
+            "--link-impair works on the wall clock (realtime); in lockstep use "
+            "--link-delay-ticks and --command-delay-ticks"
+        )
     if arguments.plant_zenoh_config is not None and (
         arguments.no_plant or arguments.plant == "inproc"
     ):
@@ -697,7 +772,9 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 2
-    link = PlantLink(session, arguments.vehicle, lockstep=config.lockstep)
+    link = PlantLink(
+        session, arguments.vehicle, lockstep=config.lockstep, impairment=arguments.link_impair
+    )
     try:
         if specs:
             links = MavlinkLinks(specs, int(store.get("SYSID_THISMAV")), signing=signing)
@@ -771,6 +848,7 @@ def main(argv: list[str] | None = None) -> int:
                 if isinstance(boot.vehicle, Commander):
                     boot.vehicle.messages.append((SEVERITY_WARNING, warning))
         _print_summary(summary, boot.config, scripted=kind is not None)
+        _print_impairment_summary(link)
         if links is not None:
             _print_link_summary(links, boot.server)
         if arguments.out is not None:

@@ -7,18 +7,26 @@ rest at its initial pose with its clock at zero), publishes motor
 commands and receives plant states: in lockstep the answer to one tick, with a wall-clock
 timeout that names the key; in realtime the newest state, without waiting.
 
+In realtime, ``--link-impair`` puts a seeded impairment stage (``autopilot.link_impairment``)
+between the inbox and the loop: every received state passes through it, and the newest one it
+releases is the loop's; with ``commands=1`` the motor commands pass through a second stage
+before they are put (released ones go out at the next tick's put).
+
 Must not import: ``firmware_sim.plant``.
 """
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import zenoh
 
+from firmware_sim.autopilot.link_impairment import Impairment, ImpairmentStage
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE
+from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import ACTIVE_SIZE
 from firmware_sim.core.state import VehicleState
 from firmware_sim.wire import keys, records
@@ -51,7 +59,20 @@ class PlantSample:
 class PlantLink:
     """Talks to one vehicle's plant over an open zenoh session."""
 
-    def __init__(self, session: zenoh.Session, vehicle: str, *, lockstep: bool) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        vehicle: str,
+        *,
+        lockstep: bool,
+        impairment: Impairment | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if impairment is not None and lockstep:
+            raise ConfigError(
+                "--link-impair works on the wall clock (realtime); in lockstep use "
+                "--link-delay-ticks and --command-delay-ticks"
+            )
         self.session = session
         self.vehicle = vehicle
         self.state_key = keys.state_key(vehicle)
@@ -64,6 +85,12 @@ class PlantLink:
         self._motors = Outbox(session, self.motors_key, lockstep=lockstep)
         self._fault_sequence = 0
         self._reset_sequence = 0
+        self.state_stage: ImpairmentStage[bytes] | None = None
+        self.command_stage: ImpairmentStage[bytes] | None = None
+        if impairment is not None:
+            self.state_stage = ImpairmentStage(impairment, clock, stream=0)
+            if impairment.commands:
+                self.command_stage = ImpairmentStage(impairment, clock, stream=1)
 
     def close(self) -> None:
         """Undeclare everything this link declared (the session stays open)."""
@@ -121,10 +148,20 @@ class PlantLink:
             )
         records.decode(self.reset_key, reply, records.ResetCommand)
         self._inbox.latest()
+        for stage in (self.state_stage, self.command_stage):
+            if stage is not None:
+                stage.clear()
 
     def send_motors(self, frame: int, time_us: int, speeds: FloatArray, armed: bool) -> None:
-        """Publish the motor command of tick ``frame`` at ``time_us``."""
-        self._motors.put(records.encode_motor_command(speeds, armed, frame, time_us))
+        """Publish the motor command of tick ``frame`` at ``time_us`` (through the command
+        stage, when there is one: then what it releases now goes out)."""
+        payload = records.encode_motor_command(speeds, armed, frame, time_us)
+        if self.command_stage is None:
+            self._motors.put(payload)
+            return
+        self.command_stage.push(payload)
+        for released in self.command_stage.pop_due():
+            self._motors.put(released)
 
     def receive_state(self, frame: int, timeout_s: float) -> PlantSample:
         """Lockstep: the plant's state of tick ``frame``; PlantTimeoutError after the wait."""
@@ -144,9 +181,15 @@ class PlantLink:
         return sample
 
     def latest_state(self) -> PlantSample | None:
-        """Realtime: the newest state received since the last call, or None."""
-        payload = self._inbox.latest()
-        return None if payload is None else self._decode(payload)
+        """Realtime: the newest state received since the last call, or None (with an
+        impairment stage: the last one it released since the last call)."""
+        if self.state_stage is None:
+            payload = self._inbox.latest()
+            return None if payload is None else self._decode(payload)
+        while (arrived := self._inbox.next_nowait()) is not None:
+            self.state_stage.push(arrived)
+        released = self.state_stage.pop_due()
+        return self._decode(released[-1]) if released else None
 
     def _decode(self, payload: bytes) -> PlantSample:
         header, state, output, active = plant_vectors_from_payload(self.state_key, payload)

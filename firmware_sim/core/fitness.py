@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FAULT_SIZE, no_faults
 from firmware_sim.core.guidance import REF_ATTITUDE_STEP, REFERENCE_PARAM_SIZE
@@ -190,6 +191,8 @@ def step_test_fitness(
         test.ticks,
         0.0,
         0,
+        no_delays(batch * flights),
+        no_delays(batch * flights),
     )
     squared = metrics[:, MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT].reshape(
         batch, flights, CHANNEL_COUNT

@@ -2,9 +2,11 @@
 
 This is the flight loop of the firmware and the plant with the network taken out: each tick
 reads the state, evaluates the reference at the tick's time, runs :func:`controller_tick_one`,
-holds its motor command over ``substeps`` RK4 steps of :func:`plant_tick_one`. The firmware and
-the plant processes call the same two kernels in the same order, so a batch run and a flight
-agree. Vehicles are independent and simulated in parallel over the machine's cores.
+holds its motor command over ``substeps`` RK4 steps of :func:`plant_tick_one`. A control-loop
+delay per vehicle (``core.delay``: the controller sees the state K ticks late, the plant gets
+the command K' ticks late) goes through the same delay line the firmware's loop uses. The
+firmware and the plant processes call the same kernels in the same order, so a batch run and a
+flight agree. Vehicles are independent and simulated in parallel over the machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
@@ -23,9 +25,11 @@ from firmware_sim.core.control import (
     O_ATTITUDE_TARGET,
     controller_tick_one,
 )
+from firmware_sim.core.delay import IntArray, delay_one, line_rows
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
+from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_Y, S_YAW, S_Z, STATE_SIZE
 
@@ -163,13 +167,18 @@ def simulate(
     ticks: int,
     settle_s: float,
     record_every: int,
+    state_delay_ticks: IntArray,
+    command_delay_ticks: IntArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Fly B vehicles for ``ticks`` control ticks at ``loop_rate_hz``.
 
     initial_states (B, 12), gains (B, 36), faults (B, 18), reference_params (B, 8); the plant
-    takes ``substeps`` RK4 steps per tick (its rate is loop_rate_hz·substeps). Returns the
-    final states (B, 12), metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the
-    last empty when ``record_every`` is 0.
+    takes ``substeps`` RK4 steps per tick (its rate is loop_rate_hz·substeps). Vehicle b's
+    controller sees the state ``state_delay_ticks[b]`` ticks late and its plant gets each
+    command ``command_delay_ticks[b]`` ticks late (both (B,), 0 for none; ``core.delay``).
+    Metrics and records describe the plant's true state. Returns the final states (B, 12),
+    metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the last empty when
+    ``record_every`` is 0.
     """
     batch = initial_states.shape[0]
     dt = 1.0 / loop_rate_hz
@@ -194,12 +203,30 @@ def simulate(
         metric = metrics[vehicle]
         metric[MT_MIN_HEIGHT] = math.inf
         metric[MT_UPRIGHT] = 1.0
+        state_delay = state_delay_ticks[vehicle]
+        command_delay = command_delay_ticks[vehicle]
+        # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
+        state_line = np.empty((line_rows(state_delay), STATE_SIZE))
+        for row in range(state_line.shape[0]):
+            state_line[row] = state
+        command_line = np.zeros((line_rows(command_delay), MOTOR_COUNT))
+        seen_state = np.empty(STATE_SIZE)
+        command = np.empty(MOTOR_COUNT)
         for tick in range(ticks):
             time_s = tick * dt
             reference_one(reference_kind, vehicle_params, time_s, setpoint)
+            delay_one(state_line, state_delay, tick, state, seen_state)
             controller_tick_one(
-                state, setpoint, vehicle_gains, vehicle_model, dt, memory, control, control_scratch
+                seen_state,
+                setpoint,
+                vehicle_gains,
+                vehicle_model,
+                dt,
+                memory,
+                control,
+                control_scratch,
             )
+            delay_one(command_line, command_delay, tick, control[0:MOTOR_COUNT], command)
             # Metrics and record describe the tick's start: state, targets, fresh command.
             update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
             if record_every > 0 and tick % record_every == 0:
@@ -215,7 +242,7 @@ def simulate(
                 )
             plant_tick_one(
                 state,
-                control[0:4],
+                command,
                 vehicle_faults,
                 vehicle_model,
                 tick * substeps,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.core import faults, fitness, gains, guidance, sim
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.state import VehicleState
@@ -39,6 +40,8 @@ def test_batched_fitness_equals_one_flight_by_hand() -> None:
             400,
             0.0,
             0,
+            no_delays(1),
+            no_delays(1),
         )
         squared = metrics[0, sim.MT_SQUARED_ERROR : sim.MT_SQUARED_ERROR + 4]
         expected = 1.0 / (squared / 400 + 0.1)

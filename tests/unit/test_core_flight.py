@@ -20,6 +20,7 @@ import pytest
 
 from firmware_sim.core import control, dynamics, faults, gains, guidance, sim
 from firmware_sim.core.control import O_MOTOR
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.sim import (
     MT_MAX_POSITION_ERROR,
@@ -67,6 +68,8 @@ def fly(
         round(seconds * LOOP_HZ),
         settle_s,
         record_every,
+        no_delays(1),
+        no_delays(1),
     )
     return final[0], metrics[0], split_record(records[0])
 
@@ -118,6 +121,7 @@ def test_simulate_batch_of_8_equals_8_single_runs() -> None:
         return sim.simulate(
             starts[rows], gain_rows[rows], MODEL, fault_rows[rows], guidance.REF_HELIX,
             params[rows], LOOP_HZ, SUBSTEPS, 6000, 5.0, 50,
+            no_delays(rows.stop - rows.start), no_delays(rows.stop - rows.start),
         )  # fmt: skip
 
     finals, metrics, records = run(slice(0, batch))

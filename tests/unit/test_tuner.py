@@ -13,6 +13,7 @@ import pytest
 
 from firmware_sim.core import faults, gains, guidance, sim
 from firmware_sim.core.control import O_CONTROLS
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.fitness import StepTest, step_test_fitness
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.state import VehicleState
@@ -141,6 +142,8 @@ def test_beyond_the_sampled_data_limit_the_roll_loop_chatters() -> None:
         400,
         0.0,
         1,
+        no_delays(2),
+        no_delays(2),
     )
     roll_force = sim.split_record(records)["control"][:, 200:, O_CONTROLS + 1]
     below, above = roll_force.std(axis=1)

@@ -1,0 +1,100 @@
+"""``firmware-sim --link-delay-ticks`` / ``--command-delay-ticks`` in lockstep: bit-reproducible,
+zero is today's run, and the firmware flies the delay ``core.sim.simulate`` (and so ``gcs
+envelope``) flies. Bad values: ``tests/unit/test_link_impairment.py``."""
+
+from pathlib import Path
+
+import numpy as np
+
+from firmware_sim.core import sim
+from firmware_sim.core.faults import no_faults
+from firmware_sim.core.gains import preset
+from firmware_sim.core.guidance import REF_HELIX
+from gcs_tools.envelope import HelixFlight
+from tests.support import Processes, run_firmware
+
+DURATION_S = 2.0
+"""With a delay the SMC chatters and rounding differences between the firmware's and the
+batch kernel's compiled code (1e-15) grow, to 1e-10 after about 2 s on the helix; a delay
+line off by one tick differs by hundreds of rad/s within K ticks."""
+
+FIELDS = ("time_us", "state", "setpoint", "control", "plant", "faults", "metrics")
+
+
+def fly(
+    processes: Processes, tmp_path: Path, name: str, delays: list[str], seconds: float = 5.0
+) -> dict[str, np.ndarray]:
+    out = tmp_path / f"{name}.npz"
+    result = run_firmware(
+        processes,
+        [
+            "--lockstep", "--trajectory", "helix", "--duration", f"{seconds:g}",
+            "--controller", "cascaded", "--gains", "table2", "--out", str(out),
+            "--vehicle", name, "--plant", "inproc", "--params-file", str(tmp_path / "p.parm"),
+            *delays,
+        ],
+    )  # fmt: skip
+    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
+    with np.load(out) as run:
+        return {field: np.asarray(run[field]) for field in FIELDS}
+
+
+def first_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> str | None:
+    for field in FIELDS:
+        same = a[field] == b[field]
+        if not same.all():
+            row = int(np.flatnonzero(~same.reshape(len(same), -1).all(axis=1))[0])
+            return f"{field} differs from row {row}: {a[field][row]} vs {b[field][row]}"
+    return None
+
+
+def test_delayed_lockstep_runs_are_bit_reproducible_and_zero_is_the_undelayed_run(
+    processes: Processes, tmp_path: Path
+) -> None:
+    undelayed = fly(processes, tmp_path, "plain", [])
+    zero = fly(processes, tmp_path, "zero", ["--link-delay-ticks", "0"])
+    assert first_difference(undelayed, zero) is None, first_difference(undelayed, zero)
+    three = ["--link-delay-ticks", "3", "--command-delay-ticks", "3"]
+    first = fly(processes, tmp_path, "first", three)
+    second = fly(processes, tmp_path, "second", three)
+    assert first_difference(first, second) is None, first_difference(first, second)
+    moved = float(np.abs(first["state"] - undelayed["state"]).max())
+    assert moved > 1e-3, f"3 + 3 ticks of delay moved the flight by only {moved:.2e}"
+
+
+def test_the_firmware_flies_the_delay_the_batch_simulation_flies(
+    processes: Processes, tmp_path: Path
+) -> None:
+    state_delay, command_delay = 3, 2
+    flown = fly(
+        processes,
+        tmp_path,
+        "delayed",
+        ["--link-delay-ticks", str(state_delay), "--command-delay-ticks", str(command_delay)],
+        seconds=DURATION_S,
+    )
+    flight = HelixFlight(duration_s=DURATION_S)
+    _, _, records = sim.simulate(
+        flight.start()[None],
+        preset("table2", "cascaded").to_vector()[None],
+        flight.model.to_vector(),
+        no_faults(1),
+        REF_HELIX,
+        flight.reference_params[None].copy(),
+        flight.loop_rate_hz,
+        flight.substeps,
+        flight.ticks,
+        10.0,
+        1,
+        np.array([state_delay]),
+        np.array([command_delay]),
+    )
+    batched = sim.split_record(records[0])
+    for field in ("state", "control", "plant"):
+        difference = float(
+            np.max(np.abs(flown[field] - batched[field]) / (1.0 + np.abs(batched[field])))
+        )
+        assert difference < 1e-9, (
+            f"{field}: firmware and simulate with delays {state_delay}/{command_delay} ticks "
+            f"differ by {difference:.2e} (relative) over {DURATION_S:g} s, limit 1e-9"
+        )
