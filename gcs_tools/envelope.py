@@ -33,6 +33,13 @@ run, at their default rates of 400 Hz and 3 RK4 sub-steps): there is no second m
   a grid point (or a candidate) that passes above a failure is reported as non-monotone,
   never hidden, and the envelope is the edge of the *first* failure.
 
+- **Latency axis** (:func:`compute_latency`, ``gcs envelope --latency``): the largest
+  control-loop delay, in whole ticks of ``core.delay``'s line (the one the firmware's loop
+  flies with ``--link-delay-ticks`` / ``--command-delay-ticks``), each gain set tolerates on
+  the helix, without faults and with the paper's two (:data:`PAPER_FAULTS`), by the same pass
+  criterion; a first round over :func:`latency_grid`, then integer brackets to one tick, every
+  case and delay of a round in one ``simulate`` call.
+
 Result: :class:`EnvelopeRow` per case (tolerated magnitude = largest passing one found below
 the first failure, the first failure, non-monotone magnitudes, the flight's error there), a
 markdown table (:func:`markdown_table`) and a heat map of the tracking error over a grid of
@@ -52,7 +59,7 @@ import numpy as np
 import numpy.typing as npt
 
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.delay import no_delays
+from firmware_sim.core.delay import MAX_DELAY_TICKS, check_delay_ticks, no_delays
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.gains import ControllerGains, preset
@@ -680,3 +687,247 @@ def write_heatmap(
     )
     figure.savefig(path, dpi=110)
     plt.close(figure)
+
+
+# --- the latency axis ---------------------------------------------------------------------------
+
+PAPER_FAULTS: tuple[FaultSpec, ...] = (
+    FaultSpec((2,), "speed", 0.54, 20.0),
+    FaultSpec((1,), "speed", 0.55, 40.0),
+)
+"""The paper's experiment (docs/paper.md): motor 2 loses 54 % of its speed at 20 s, motor 1
+55 % at 40 s."""
+
+LATENCY_FAULTS: dict[str, tuple[FaultSpec, ...]] = {"none": (), "paper": PAPER_FAULTS}
+"""The fault conditions of the latency table, by name."""
+
+DELAY_PATHS = ("state", "command")
+"""Where a latency case puts its delay: on the state the controller sees (``firmware-sim
+--link-delay-ticks``) or on the command the plant gets (``--command-delay-ticks``)."""
+
+
+def latency_grid(max_ticks: int) -> IntArray:
+    """First-round delays, ticks: every one up to 4, then about 1.5x apart, and ``max_ticks``
+    (fine where controllers are known to give up, coarse where they have long fallen)."""
+    steps = [0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384]
+    return np.array(sorted({s for s in steps if s < max_ticks} | {max_ticks}), dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class LatencyCase:
+    """One latency search: a gain set, a fault condition and the delayed path."""
+
+    gain_set: GainSet
+    faults: str
+    """A key of :data:`LATENCY_FAULTS`."""
+    path: str = "state"
+    """One of :data:`DELAY_PATHS`."""
+
+    def __post_init__(self) -> None:
+        if self.faults not in LATENCY_FAULTS:
+            raise ConfigError(f"faults {self.faults!r} is not one of {', '.join(LATENCY_FAULTS)}")
+        if self.path not in DELAY_PATHS:
+            raise ConfigError(f"delay path {self.path!r} is not one of {', '.join(DELAY_PATHS)}")
+
+
+@dataclass(frozen=True)
+class LatencyRow:
+    """What the search found for one latency case (delays in ticks)."""
+
+    case: LatencyCase
+    tolerated: int | None
+    """Largest delay that passed below the first failure; None if even no delay failed."""
+    first_failure: int | None
+    """Smallest delay seen to fail; None if every delay tried passed."""
+    non_monotone: tuple[int, ...]
+    """Delays that passed although a smaller one failed."""
+    error_at_tolerated_m: float
+    """Max distance from the helix after the settle time at the tolerated delay (NaN if none)."""
+    flights: int
+
+
+@dataclass(frozen=True)
+class LatencyTable:
+    """Every row of one latency computation and what it cost."""
+
+    rows: list[LatencyRow]
+    rounds: int
+    flights: int
+    flight: HelixFlight
+    criterion: TrackingCriterion
+    max_ticks: int
+
+    def milliseconds(self, ticks: int) -> float:
+        """A delay of ``ticks`` control ticks in ms at the flight's loop rate."""
+        return 1000.0 * ticks / self.flight.loop_rate_hz
+
+
+def latency_cases(
+    gain_sets: Sequence[GainSet],
+    faults: Sequence[str] = tuple(LATENCY_FAULTS),
+    paths: Sequence[str] = ("state",),
+) -> list[LatencyCase]:
+    """Every combination, path slowest, then gain set, then fault condition."""
+    return [LatencyCase(g, f, p) for p in paths for g in gain_sets for f in faults]
+
+
+def compute_latency(
+    cases: Sequence[LatencyCase],
+    flight: HelixFlight | None = None,
+    criterion: TrackingCriterion | None = None,
+    max_ticks: int = MAX_DELAY_TICKS,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> LatencyTable:
+    """The largest delay each case tolerates, in whole ticks: a first round over
+    :func:`latency_grid`, then rounds inside each bracket [last pass, first failure] until it
+    is one tick wide; every case and delay of a round in **one** ``simulate`` call (the delays
+    are per flight). A round tries ⌈workers / open brackets⌉ delays per bracket, as
+    :class:`SearchOptions` does. ``progress(round, flights)`` after each round."""
+    flight = flight or HelixFlight()
+    criterion = criterion or TrackingCriterion()
+    check_delay_ticks(max_ticks, "largest delay")
+    workers = workers or os.cpu_count() or 1
+    gain_vectors = np.stack([case.gain_set.gains.to_vector() for case in cases])
+    fault_vectors = np.stack([fault_vector(list(LATENCY_FAULTS[c.faults])) for c in cases])
+    on_state = np.array([case.path == "state" for case in cases])
+    seen: dict[tuple[int, int], FloatArray] = {}
+    counter = {"rounds": 0, "flights": 0}
+
+    def evaluate(delays: IntArray, owners: IntArray) -> BoolArray:
+        zero = np.zeros_like(delays)
+        metrics = flight.fly(
+            gain_vectors[owners],
+            fault_vectors[owners],
+            criterion.settle_s,
+            np.where(on_state[owners], delays, zero),
+            np.where(on_state[owners], zero, delays),
+        )
+        for d, c, row in zip(delays, owners, metrics, strict=True):
+            seen[(int(c), int(d))] = row
+        counter["rounds"] += 1
+        counter["flights"] += delays.size
+        if progress is not None:
+            progress(counter["rounds"], counter["flights"])
+        return criterion.passes(metrics)
+
+    grid = latency_grid(max_ticks)
+    count = len(cases)
+    owners = np.repeat(np.arange(count, dtype=np.int64), grid.size)
+    passed = evaluate(np.tile(grid, count), owners).reshape(count, grid.size)
+    tolerated: list[int | None] = [None] * count
+    failure: list[int | None] = [None] * count
+    strays: list[list[int]] = [[] for _ in range(count)]
+    flights = [grid.size] * count
+    for case in range(count):
+        fails = np.flatnonzero(~passed[case])
+        if fails.size == 0:
+            tolerated[case] = int(grid[-1])
+            continue
+        edge = int(fails[0])
+        failure[case] = int(grid[edge])
+        strays[case] = [int(d) for d in grid[edge + 1 :][passed[case, edge + 1 :]]]
+        if edge > 0:
+            tolerated[case] = int(grid[edge - 1])
+    while True:
+        open_cases = [
+            c
+            for c in range(count)
+            if tolerated[c] is not None and failure[c] is not None and failure[c] - tolerated[c] > 1  # type: ignore[operator]
+        ]
+        if not open_cases:
+            break
+        per_bracket = max(1, -(-workers // len(open_cases)))
+        tried: list[IntArray] = []
+        for c in open_cases:
+            lo, hi = tolerated[c], failure[c]
+            assert lo is not None and hi is not None
+            inside = np.arange(lo + 1, hi, dtype=np.int64)
+            pick = np.linspace(0, inside.size - 1, min(per_bracket, inside.size) + 2)[1:-1]
+            chosen = inside[np.unique(np.round(pick).astype(np.int64))]
+            tried.append(chosen)
+        delays = np.concatenate(tried)
+        owners = np.concatenate(
+            [np.full(t.size, c, dtype=np.int64) for c, t in zip(open_cases, tried, strict=True)]
+        )
+        verdicts = evaluate(delays, owners)
+        start = 0
+        for c, t in zip(open_cases, tried, strict=True):
+            verdict = verdicts[start : start + t.size]
+            start += t.size
+            flights[c] += t.size
+            fails = np.flatnonzero(~verdict)
+            edge = int(fails[0]) if fails.size else t.size
+            if edge > 0:
+                tolerated[c] = int(t[edge - 1])
+            if edge < t.size:
+                failure[c] = int(t[edge])
+                strays[c].extend(int(d) for d in t[edge + 1 :][verdict[edge + 1 :]])
+    rows = []
+    for c, latency_case in enumerate(cases):
+        found = tolerated[c]
+        error = math.nan if found is None else float(seen[(c, found)][MT_MAX_POSITION_ERROR])
+        rows.append(
+            LatencyRow(latency_case, found, failure[c], tuple(sorted(strays[c])), error, flights[c])
+        )
+    return LatencyTable(rows, counter["rounds"], counter["flights"], flight, criterion, max_ticks)
+
+
+def latency_cell(table: LatencyTable, row: LatencyRow) -> str:
+    """The table cell of one latency row: ticks and ms tolerated, or what prevented it."""
+    if row.tolerated is None:
+        return "fails without delay"
+    ms = table.milliseconds(row.tolerated)
+    if row.first_failure is None:
+        return f"≥ {row.tolerated} ticks (≥ {ms:g} ms)"
+    mark = " (non-monotone)" if row.non_monotone else ""
+    return f"{row.tolerated} ticks ({ms:g} ms), {row.error_at_tolerated_m:.2f} m{mark}"
+
+
+def latency_markdown(table: LatencyTable) -> str:
+    """Markdown: one table per delayed path, a row per gain set, a column per fault
+    condition; then the non-monotone cases and how the figures were measured."""
+    lines: list[str] = []
+    faults = list(dict.fromkeys(row.case.faults for row in table.rows))
+    titles = {
+        "none": "no fault",
+        "paper": "paper's faults (motor 2 54 % at 20 s, motor 1 55 % at 40 s)",
+    }
+    for path in dict.fromkeys(row.case.path for row in table.rows):
+        rows = [row for row in table.rows if row.case.path == path]
+        where = "state the controller sees" if path == "state" else "command the plant gets"
+        lines.append(f"Delay on the **{where}** (largest tolerated; max error there):")
+        lines.append("")
+        lines.append("| controller | gains | " + " | ".join(titles[f] for f in faults) + " |")
+        lines.append("|---|---|" + "---|" * len(faults))
+        for gain_set in dict.fromkeys(row.case.gain_set for row in rows):
+            cells = []
+            for f in faults:
+                found = [r for r in rows if r.case.gain_set == gain_set and r.case.faults == f]
+                cells.append(latency_cell(table, found[0]) if found else "")
+            lines.append(
+                f"| {gain_set.controller} | {gain_set.label} | " + " | ".join(cells) + " |"
+            )
+        lines.append("")
+    strays = [row for row in table.rows if row.non_monotone]
+    if strays:
+        lines.append("Non-monotone cases (a longer delay passed although a shorter one failed):")
+        lines.append("")
+        for row in strays:
+            lines.append(
+                f"- {row.case.gain_set.controller} {row.case.gain_set.label}, {row.case.faults}, "
+                f"{row.case.path}: fails at {row.first_failure} ticks but passes at "
+                + ", ".join(str(d) for d in row.non_monotone)
+            )
+        lines.append("")
+    else:
+        lines.append("Every case was monotone on the grid and in every refinement round.")
+        lines.append("")
+    lines.append(
+        f"Pass: upright throughout and within {table.criterion.max_error_m:g} m of the helix "
+        f"after t = {table.criterion.settle_s:g} s; {table.flight.duration_s:g} s flights at "
+        f"{table.flight.loop_rate_hz:g} Hz (1 tick = {table.milliseconds(1):g} ms) with "
+        f"{table.flight.substeps} RK4 sub-steps; delays searched to one tick in "
+        f"0..{table.max_ticks}; {table.flights} flights in {table.rounds} batched rounds."
+    )
+    return "\n".join(lines) + "\n"

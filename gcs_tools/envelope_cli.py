@@ -4,11 +4,19 @@
         [--fault-model speed|thrust|both] [--scenario NAME ...] [--max-error M] [--settle S]
         [--duration S] [--resolution F] [--grid N] [--candidates K]
         [--markdown FILE] [--json FILE] [--heatmap FILE.png] [--heatmap-steps N]
+    gcs envelope --latency [--delay-on state|command|both] [--max-delay-ticks N]
+        [--controller ...] [--gains ...] [--max-error M] [--settle S] [--duration S]
+        [--markdown FILE] [--json FILE]
 
 Every controller × gain set × scenario × fault model is searched at once, one batched
 simulation per round (``gcs_tools.envelope``). No vehicle is involved: this is the flight core
 run in process, the same kernels the firmware and the plant run. The markdown table goes to
 stdout (and ``--markdown``), progress to stderr.
+
+``--latency`` searches the other axis: the largest control-loop delay in ticks (and ms) each
+gain set tolerates on the helix, without faults and with the paper's two, on the state the
+controller sees (``firmware-sim --link-delay-ticks``) or the command the plant gets
+(``--command-delay-ticks``), with the same pass criterion (docs/latency.md).
 
 A ``.parm`` file is read over the vehicle's parameter defaults (as the vehicle would load it),
 so a file holding only one controller's gains (``params/table6-regular.parm``) is enough; its
@@ -31,7 +39,13 @@ from typing import TYPE_CHECKING, Any
 from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:  # the flight core pulls numba; ``gcs`` imports this module for every command
-    from gcs_tools.envelope import EnvelopeTable, GainSet, HelixFlight
+    from gcs_tools.envelope import (
+        EnvelopeTable,
+        GainSet,
+        HelixFlight,
+        LatencyTable,
+        TrackingCriterion,
+    )
 
 CONTROLLERS = ("regular", "cascaded")
 PRESET_NAMES = ("table2", "table6")
@@ -133,6 +147,27 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
             metavar=metavar,
             help=text,
         )
+    latency = parser.add_argument_group("latency axis")
+    latency.add_argument(
+        "--latency",
+        action="store_true",
+        help="search the largest control-loop delay (ticks, ms) each gain set tolerates, "
+        "without faults and with the paper's two, instead of fault magnitudes",
+    )
+    latency.add_argument(
+        "--delay-on",
+        choices=("state", "command", "both"),
+        default="state",
+        help="with --latency: delay the state the controller sees (default), the command the "
+        "plant gets, or search both",
+    )
+    latency.add_argument(
+        "--max-delay-ticks",
+        type=functools.partial(_number, int, 1),
+        default=None,
+        metavar="N",
+        help="with --latency: the longest delay searched, ticks (default and at most 400)",
+    )
     parser.add_argument("--markdown", type=Path, default=None, help="also write the table here")
     parser.add_argument("--json", type=Path, default=None, help="write every result as JSON")
     parser.add_argument(
@@ -273,6 +308,10 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
         raise GcsUsageError(str(error)) from None
     gain_sets, rates = load_gain_sets(args.gains or ["table2"], args.controller)
     flight = _flight(args, rates)
+    if args.latency:
+        return _run_latency(args, gain_sets, flight, criterion)
+    if args.max_delay_ticks is not None or args.delay_on != "state":
+        raise GcsUsageError("--delay-on and --max-delay-ticks go with --latency")
     models = FAULT_MODELS if args.fault_model == "both" else (args.fault_model,)
     scenarios = [scenario(name) for name in args.scenario] if args.scenario else list(SCENARIOS)
     cases = envelope_cases(gain_sets, scenarios, models)
@@ -298,5 +337,88 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
         ]
         write_heatmap(grids, args.heatmap, criterion)
         print(f"wrote the heat map to {args.heatmap}", file=err)
+    print(f"{table.flights} flights in {time.perf_counter() - began:.1f} s", file=err)
+    return EXIT_OK
+
+
+def latency_json(table: "LatencyTable") -> dict[str, object]:
+    """Every row of a latency table and the options that produced it, for ``--json``."""
+    return {
+        "criterion": {
+            "max_error_m": table.criterion.max_error_m,
+            "settle_s": table.criterion.settle_s,
+        },
+        "flight": {
+            "duration_s": table.flight.duration_s,
+            "loop_rate_hz": table.flight.loop_rate_hz,
+            "substeps": table.flight.substeps,
+        },
+        "max_delay_ticks": table.max_ticks,
+        "rounds": table.rounds,
+        "flights": table.flights,
+        "rows": [
+            {
+                "controller": row.case.gain_set.controller,
+                "gains": row.case.gain_set.label,
+                "faults": row.case.faults,
+                "delay_on": row.case.path,
+                "tolerated_ticks": row.tolerated,
+                "tolerated_ms": None
+                if row.tolerated is None
+                else table.milliseconds(row.tolerated),
+                "first_failure_ticks": row.first_failure,
+                "non_monotone_ticks": list(row.non_monotone),
+                "error_at_tolerated_m": (
+                    None if math.isnan(row.error_at_tolerated_m) else row.error_at_tolerated_m
+                ),
+                "flights": row.flights,
+            }
+            for row in table.rows
+        ],
+    }
+
+
+def _run_latency(
+    args: argparse.Namespace,
+    gain_sets: list["GainSet"],
+    flight: "HelixFlight",
+    criterion: "TrackingCriterion",
+) -> int:
+    """``gcs envelope --latency``: the latency table on stdout (and the files asked for)."""
+    from firmware_sim.core.delay import MAX_DELAY_TICKS
+    from gcs_tools.envelope import DELAY_PATHS, compute_latency, latency_cases, latency_markdown
+
+    for flag, given in (
+        ("--scenario", args.scenario),
+        ("--heatmap", args.heatmap),
+        ("--fault-model", args.fault_model != "speed"),
+        ("--resolution", args.resolution),
+        ("--grid", args.grid),
+        ("--candidates", args.candidates),
+    ):
+        if given:
+            raise GcsUsageError(
+                f"{flag} searches fault magnitudes; --latency flies no fault and the paper's two"
+            )
+    max_ticks = MAX_DELAY_TICKS if args.max_delay_ticks is None else int(args.max_delay_ticks)
+    if max_ticks > MAX_DELAY_TICKS:
+        raise GcsUsageError(f"--max-delay-ticks {max_ticks} is not in 1..{MAX_DELAY_TICKS}")
+    paths = DELAY_PATHS if args.delay_on == "both" else (args.delay_on,)
+    err = sys.stderr
+    began = time.perf_counter()
+
+    def progress(round_: int, flights: int) -> None:
+        elapsed = time.perf_counter() - began
+        print(f"round {round_}: {flights} flights, {elapsed:.1f} s", file=err, flush=True)
+
+    table = compute_latency(
+        latency_cases(gain_sets, paths=paths), flight, criterion, max_ticks, progress=progress
+    )
+    text = latency_markdown(table)
+    print(text, end="")
+    if args.markdown is not None:
+        args.markdown.write_text(text, encoding="utf-8")
+    if args.json is not None:
+        args.json.write_text(json.dumps(latency_json(table), indent=2) + "\n", encoding="utf-8")
     print(f"{table.flights} flights in {time.perf_counter() - began:.1f} s", file=err)
     return EXIT_OK

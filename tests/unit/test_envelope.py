@@ -27,7 +27,7 @@ from firmware_sim.core.sim import (
     MT_UPRIGHT,
     new_metrics,
 )
-from gcs_tools import authority, cli, envelope_cli
+from gcs_tools import authority, cli, envelope, envelope_cli
 from gcs_tools.cli import build_parser
 from gcs_tools.envelope import (
     FAULT_MODELS,
@@ -295,4 +295,90 @@ def test_gcs_envelope_rejects_bad_input_with_a_message(
     status = cli.main(["envelope", *arguments])
     err = capsys.readouterr().err
     assert status in (cli.EXIT_USAGE, cli.EXIT_FAILED), f"exit {status} for {arguments}: {err}"
+    assert named in err, f"the message does not name {named!r}: {err}"
+
+
+# --- the latency axis ---------------------------------------------------------------------------
+
+
+def test_latency_grid_is_fine_at_first_and_ends_at_the_largest_delay() -> None:
+    grid = envelope.latency_grid(400)
+    assert list(grid[:5]) == [0, 1, 2, 3, 4] and grid[-1] == 400, grid
+    assert np.all(np.diff(grid) > 0), f"grid not increasing: {grid}"
+    assert list(envelope.latency_grid(5)) == [0, 1, 2, 3, 4, 5]
+
+
+def test_latency_search_finds_the_tick_edge_and_agrees_with_direct_flights() -> None:
+    flight = HelixFlight(duration_s=15.0)
+    criterion = TrackingCriterion()
+    gain_set = GainSet("table2", preset("table2", "cascaded"))
+    cases = envelope.latency_cases([gain_set], ("none",), envelope.DELAY_PATHS)
+    table = envelope.compute_latency(cases, flight, criterion, max_ticks=40, workers=2)
+    for row in table.rows:
+        assert row.tolerated is not None and row.first_failure == row.tolerated + 1, row
+        for delay, expected in ((row.tolerated, True), (row.first_failure, False)):
+            on_state = row.case.path == "state"
+            delays_state = np.array([delay if on_state else 0])
+            delays_command = np.array([0 if on_state else delay])
+            metrics = flight.fly(
+                gain_set.gains.to_vector()[None],
+                faults.no_faults(1),
+                criterion.settle_s,
+                delays_state,
+                delays_command,
+            )
+            verdict = bool(criterion.passes(metrics)[0])
+            assert verdict is expected, (
+                f"{row.case.path} delay {delay} ticks: passes {verdict}, the search said "
+                f"{expected} (tolerated {row.tolerated})"
+            )
+    text = envelope.latency_markdown(table)
+    assert f"| cascaded | table2 | {table.rows[0].tolerated} ticks (" in text, text
+
+
+def test_latency_cases_refuse_unknown_faults_and_paths() -> None:
+    gain_set = GainSet("table2", preset("table2", "cascaded"))
+    with pytest.raises(ConfigError, match="faults 'some' is not one of none, paper"):
+        envelope.LatencyCase(gain_set, "some")
+    with pytest.raises(ConfigError, match="delay path 'motor' is not one of state, command"):
+        envelope.LatencyCase(gain_set, "none", "motor")
+
+
+def test_gcs_envelope_latency_writes_ticks_and_ms(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    report = tmp_path / "latency.json"
+    status = cli.main(
+        [
+            "envelope", "--latency", "--gains", "table2", "--duration", "12",
+            "--max-delay-ticks", "12", "--json", str(report),
+        ]
+    )  # fmt: skip
+    printed = capsys.readouterr()
+    assert status == 0, f"gcs envelope --latency exited {status}: {printed.err}"
+    rows = json.loads(report.read_text())["rows"]
+    assert [(r["faults"], r["delay_on"]) for r in rows] == [("none", "state"), ("paper", "state")]
+    for row in rows:
+        assert row["tolerated_ms"] == 2.5 * row["tolerated_ticks"], row
+    assert "Delay on the **state the controller sees**" in printed.out, printed.out
+
+
+@pytest.mark.parametrize(
+    ("arguments", "named"),
+    [
+        (["--latency", "--scenario", "pair"], "--scenario searches fault magnitudes"),
+        (["--latency", "--max-delay-ticks", "401"], "--max-delay-ticks 401 is not in 1..400"),
+        (["--max-delay-ticks", "5"], "--delay-on and --max-delay-ticks go with --latency"),
+        (["--latency", "--delay-on", "motors"], "motors"),
+    ],
+)
+def test_gcs_envelope_latency_rejects_bad_input_with_a_message(
+    arguments: list[str], named: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    try:
+        status = cli.main(["envelope", *arguments])
+    except SystemExit as exited:
+        status = int(exited.code or 0)
+    err = capsys.readouterr().err
+    assert status in (cli.EXIT_USAGE, cli.EXIT_FAILED, 2), f"exit {status} for {arguments}: {err}"
     assert named in err, f"the message does not name {named!r}: {err}"
