@@ -878,10 +878,11 @@ def latency_cell(table: LatencyTable, row: LatencyRow) -> str:
     if row.tolerated is None:
         return "fails without delay"
     ms = table.milliseconds(row.tolerated)
+    ticks = f"{row.tolerated} tick{'' if row.tolerated == 1 else 's'}"
     if row.first_failure is None:
-        return f"≥ {row.tolerated} ticks (≥ {ms:g} ms)"
+        return f"≥ {ticks} (≥ {ms:g} ms)"
     mark = " (non-monotone)" if row.non_monotone else ""
-    return f"{row.tolerated} ticks ({ms:g} ms), {row.error_at_tolerated_m:.2f} m{mark}"
+    return f"{ticks} ({ms:g} ms), {row.error_at_tolerated_m:.2f} m{mark}"
 
 
 def latency_markdown(table: LatencyTable) -> str:

@@ -219,10 +219,9 @@ class FlightLoop:
         """Ticks run so far: the index of the delay lines' rows."""
         self._state_line = np.zeros((0, 0))
         """(K, 12) state delay line, filled with the first sample's state at tick 0."""
-        self._command_line = new_delay_line(np.zeros((1, MOTOR_COUNT)), config.command_delay_ticks)[
-            0
-        ]
-        self._seen_state = np.zeros(12)
+        stopped = np.zeros((1, MOTOR_COUNT))
+        self._command_line = new_delay_line(stopped, config.command_delay_ticks)[0]
+        """(K, 4) command delay line, filled with stopped motors."""
         self._sent_command = np.zeros(MOTOR_COUNT)
         self._warm_up()
 
@@ -346,7 +345,8 @@ class FlightLoop:
         if tick == 0:
             # Before t = 0 the vehicle stood at the first sample's state (``core.delay``).
             self._state_line = new_delay_line(sample.state[None], self.config.state_delay_ticks)[0]
-        seen = self._seen_state
+        # A fresh array a tick, as the samples are: the setpoint source may keep what it sees.
+        seen = np.empty_like(sample.state)
         delay_one(self._state_line, self.config.state_delay_ticks, tick, sample.state, seen)
         self.motors = self.source.update(time_us, seen, self.setpoint)
         if not plant_fresh and self.motors == Motors.FLYING:

@@ -333,7 +333,7 @@ def test_latency_search_finds_the_tick_edge_and_agrees_with_direct_flights() -> 
                 f"{expected} (tolerated {row.tolerated})"
             )
     text = envelope.latency_markdown(table)
-    assert f"| cascaded | table2 | {table.rows[0].tolerated} ticks (" in text, text
+    assert f"| cascaded | table2 | {envelope.latency_cell(table, table.rows[0])} |" in text, text
 
 
 def test_latency_cases_refuse_unknown_faults_and_paths() -> None:
