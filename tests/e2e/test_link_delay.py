@@ -2,6 +2,7 @@
 zero is today's run, and the firmware flies the delay ``core.sim.simulate`` (and so ``gcs
 envelope``) flies. Bad values: ``tests/unit/test_link_impairment.py``."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -97,4 +98,32 @@ def test_the_firmware_flies_the_delay_the_batch_simulation_flies(
         assert difference < 1e-9, (
             f"{field}: firmware and simulate with delays {state_delay}/{command_delay} ticks "
             f"differ by {difference:.2e} (relative) over {DURATION_S:g} s, limit 1e-9"
+        )
+
+
+def test_a_realtime_flight_through_the_impairment_stage_drops_its_share_of_states(
+    processes: Processes,
+) -> None:
+    """Realtime, both directions impaired: the firmware flies on what the stage releases and
+    says what it dropped; the loss fraction is the seeded draw's, within 3 sigma."""
+    loss = 0.3
+    result = run_firmware(
+        processes,
+        [
+            "--trajectory", "hover", "--duration", "4", "--plant", "inproc", "--vehicle",
+            "impaired", "--link-impair", f"delay=5,jitter=2,loss={loss},seed=3,commands=1",
+        ],
+    )  # fmt: skip
+    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
+    counts = re.findall(
+        r"link impairment \([^)]*\): (\d+) (states|commands), (\d+) dropped", result.stdout
+    )
+    assert [kind for _, kind, _ in counts] == ["states", "commands"], result.stdout
+    for pushed, kind, dropped in counts:
+        total, lost = int(pushed), int(dropped)
+        assert total > 1000, f"only {total} {kind} passed the stage in 4 s at 400 Hz"
+        sigma = (loss * (1 - loss) / total) ** 0.5
+        assert abs(lost / total - loss) <= 3 * sigma, (
+            f"{lost} of {total} {kind} dropped ({lost / total:.3f}), expected {loss} ± "
+            f"{3 * sigma:.3f}"
         )
