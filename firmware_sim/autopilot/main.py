@@ -623,8 +623,11 @@ def _save_run(
 
 
 def _plant_connect(config: zenoh.Config) -> list[str]:
-    """Where a plant-sim child connects: this firmware's listening endpoints, from this host."""
-    listen, _connect = transport.endpoints(config)
+    """Where a plant-sim child connects: this firmware's listening endpoints, from this host;
+    for a client (which listens nowhere), the router it connects to."""
+    listen, connect = transport.endpoints(config)
+    if security.config_value(config, "mode") == "client":
+        return connect
     return [transport.local_connect_endpoint(endpoint) for endpoint in listen]
 
 

@@ -112,6 +112,29 @@ def _load(config_file: str | None) -> zenoh.Config:
     return config
 
 
+CLIENT_CONNECT_TIMEOUT_MS: Final = 30_000
+"""How long a client's session open waits for its router (zenoh's default for a client is
+0: it fails at once when the router is not up yet). Bounded, because the open blocks in
+zenoh, deaf to Ctrl-C; long enough for a router started at the same time."""
+
+
+def _client_settings(config: zenoh.Config, source: str, listen: Sequence[str]) -> None:
+    """A client listens nowhere (it reaches everyone through its router) and waits for its
+    router at start. Reconnecting to a router that restarts needs no setting: a client whose
+    router link closes reconnects by itself, on ``connect/retry`` (measured with
+    eclipse-zenoh 1.10: a router killed and started again on its endpoint is rejoined within
+    the retry period, and the declarations of the client are declared again on it)."""
+    value, insert = security.config_value, security.set_config_value
+    if listen:
+        raise WireConfigError(
+            f"zenoh config {source}: mode client listens on nothing (it reaches the others "
+            f"through its router), but listen endpoints {list(listen)} were given"
+        )
+    insert(config, "listen/endpoints", [])
+    if value(config, "connect/timeout_ms") in (None, {}):  # unset: zenoh's per-mode default
+        insert(config, "connect/timeout_ms", CLIENT_CONNECT_TIMEOUT_MS)
+
+
 def build_config(
     listen: Sequence[str] | None = (),
     connect: Sequence[str] | None = (),
@@ -121,6 +144,7 @@ def build_config(
     default_connect: Sequence[str] = (),
     vehicle: str | None = None,
     tuning: TransportTuning = DEFAULT_TUNING,
+    mode: str | None = None,
 ) -> zenoh.Config:
     """The zenoh config of ``open_session``; see there. Raises WireConfigError."""
     listen, connect = list(listen or ()), list(connect or ())
@@ -130,9 +154,11 @@ def build_config(
     try:
         # Our defaults fill only what the file leaves unset (null), so a file can choose
         # client mode, multicast scouting or anything else.
-        if value(config, "mode") is None:
+        if mode is not None:
+            insert(config, "mode", mode)
+        elif value(config, "mode") is None:
             insert(config, "mode", "peer")
-        mode = str(value(config, "mode"))
+        mode = str(value(config, "mode"))  # zenoh refuses a mode it has not, naming it
         if value(config, "scouting/multicast/enabled") is None:
             insert(config, "scouting/multicast/enabled", False)
         if value(config, "scouting/gossip/enabled") is None:
@@ -148,7 +174,9 @@ def build_config(
             )
         # A default endpoint takes the file's protocol (tls/ with protocols: ["tls"]).
         scheme = security.default_scheme(config)
-        if listen:
+        if mode == "client":
+            _client_settings(config, source, listen)
+        elif listen:
             insert(config, "listen/endpoints", list(listen))
         elif isinstance(value(config, "listen/endpoints"), dict):
             # Still zenoh's per-mode default (all interfaces): restrict it to loopback.
@@ -170,6 +198,11 @@ def build_config(
             f"zenoh config {source} (listen {listen}, connect {connect}) is not acceptable: {err}"
         ) from err
     listen_endpoints, connect_endpoints = endpoints(config)
+    if mode == "client" and not connect_endpoints:
+        raise WireConfigError(
+            f"zenoh config {source}: mode client: no connect endpoint: give the router's "
+            "(--zenoh-connect tls/ROUTER:7447)"
+        )
     security.check_security(config, source, listen_endpoints, connect_endpoints, vehicle=vehicle)
     return config
 
