@@ -24,7 +24,9 @@ a client, and subjects match the client's certificate common name (mutual TLS). 
 vehicle 1's firmware to its plant crosses the router as an ingress on the firmware's face and
 an egress on the plant's face, so the router's rules for each face are exactly the rules the
 plant and the firmware apply to each other when they are peers (``config/zenoh/*-1.json5``):
-``vehicle_rules`` writes them once per vehicle. A client with another certificate of the CA
+``vehicle_rules`` writes them once per vehicle. A plant process hosting every vehicle
+(``plant-sim --vehicles N``) has one certificate, ``fcsim-plant-world``, given the plant rules
+of every vehicle of the file. A client with another certificate of the CA
 (another vehicle's firmware, a ground tool) is linked but matches no policy, and is denied by
 default: it can neither send to a vehicle's keys nor hear them. The clients themselves carry
 no access control: their only link is to the router, whose certificate they check.
@@ -47,6 +49,9 @@ from firmware_sim.wire.errors import WireConfigError
 
 ROUTER_NAME: Final = "fcsim-router"
 """The common name of the router's certificate."""
+WORLD_PLANT_NAME: Final = "fcsim-plant-world"
+"""The common name of a plant process that hosts every vehicle (``plant-sim --vehicles N``):
+one process, one certificate, the plant of each vehicle of the router's configuration."""
 DEFAULT_LISTEN: Final = "tls/0.0.0.0:7447"
 """Where the router listens unless told: every interface, zenoh's port, TLS."""
 CERTS_FOLDER: Final = "certs"
@@ -103,10 +108,32 @@ def access_control(vehicles: Sequence[str]) -> dict[str, Any]:
     """The router's ``access_control``: deny by default, allow each vehicle's exchange."""
     if not vehicles:
         raise WireConfigError("the router's access control needs at least one --vehicle")
-    merged: dict[str, list[dict[str, Any]]] = {"rules": [], "subjects": [], "policies": []}
+    # An instance asks which vehicles the plants host (``fcsim/v1/*/plant/info``) before it
+    # flies; a query wider than its own keys needs a rule of its own. The answers stay
+    # filtered: each plant answers on its own vehicle's key, which reaches only that
+    # vehicle's firmware (egress-fc-<v>).
+    discovery = [keys.all_vehicles_key(keys.Topic.INFO)]
+    merged: dict[str, list[dict[str, Any]]] = {
+        "rules": [
+            {"id": f"{flow}-discovery", "permission": "allow", "flows": [flow],
+             "messages": ["query"], "key_exprs": discovery}
+            for flow in ("ingress", "egress")
+        ],
+        "subjects": [],
+        "policies": [],
+    }  # fmt: skip
+    world_rules: list[str] = ["egress-discovery"]
     for vehicle in dict.fromkeys(vehicles):
         for part, entries in vehicle_rules(keys.validate_vehicle_id(vehicle)).items():
             merged[part].extend(entries)
+        world_rules += [f"ingress-plant-{vehicle}", f"egress-plant-{vehicle}"]
+    for policy in merged["policies"]:
+        (subject,) = policy["subjects"]
+        policy["rules"].append("ingress-discovery" if subject.startswith("fc-") else
+                               "egress-discovery")  # fmt: skip
+    # A world plant may be the plant of every vehicle: the same rules as each one's plant.
+    merged["subjects"].append({"id": "plant-world", "cert_common_names": [WORLD_PLANT_NAME]})
+    merged["policies"].append({"rules": world_rules, "subjects": ["plant-world"]})
     return {"enabled": True, "default_permission": "deny", **merged}
 
 
@@ -152,10 +179,15 @@ def _write(path: Path, what: str, config: dict[str, Any]) -> Path:
 
 
 def write_configs(folder: Path, vehicles: Sequence[str]) -> list[Path]:
-    """``router.json5`` and each vehicle's ``firmware-<v>-client.json5`` and
-    ``plant-<v>-client.json5`` in ``folder`` (certificates expected in ``folder/certs``)."""
+    """``router.json5``, each vehicle's ``firmware-<v>-client.json5`` and
+    ``plant-<v>-client.json5``, and ``plant-world-client.json5`` (one plant process for all)
+    in ``folder`` (certificates expected in ``folder/certs``)."""
     folder.mkdir(parents=True, exist_ok=True)
-    written = [_write(folder / "router.json5", "the zenoh router", router_config(vehicles))]
+    written = [
+        _write(folder / "router.json5", "the zenoh router", router_config(vehicles)),
+        _write(folder / "plant-world-client.json5", "a plant of every vehicle (plant-sim "
+               "--vehicles N), a client of the router", client_config(WORLD_PLANT_NAME)),
+    ]  # fmt: skip
     for vehicle in dict.fromkeys(vehicles):
         for role, name in (
             ("firmware", certs.firmware_name(vehicle)),

@@ -57,7 +57,12 @@ def test_the_written_router_config_passes_and_names_every_vehicles_two_identitie
     assert security.config_value(config, "mode") == "router"
     acl = security.config_value(config, security.ACCESS_CONTROL)
     names = sorted(name for subject in acl["subjects"] for name in subject["cert_common_names"])
-    assert names == ["fcsim-fc-1", "fcsim-fc-2", "fcsim-plant-1", "fcsim-plant-2"]
+    assert names == [
+        "fcsim-fc-1", "fcsim-fc-2", "fcsim-plant-1", "fcsim-plant-2", "fcsim-plant-world"
+    ]  # fmt: skip
+    (world,) = [p for p in acl["policies"] if p["subjects"] == ["plant-world"]]
+    assert world["rules"] == ["egress-discovery", "ingress-plant-1", "egress-plant-1",
+                              "ingress-plant-2", "egress-plant-2"]  # fmt: skip
     rules = {rule["id"]: rule for rule in acl["rules"]}
     assert rules["ingress-fc-2"]["key_exprs"][0] == "fcsim/v1/2/fc/motors"
     assert all("fcsim/v1/1/" in key for key in rules["egress-plant-1"]["key_exprs"])
