@@ -2,8 +2,9 @@
 
 ``open_session`` opens a peer-mode session on explicit endpoints (loopback by default) with
 multicast scouting off, so that nothing leaves the host unless asked to; a zenoh config file
-may be given for anything else (router, TLS, access control, other interfaces); its security
-settings are checked first (``security``).
+may be given for anything else (TLS, access control, other interfaces, or ``mode: "client"``:
+every link through one router, ``router``); its security settings are checked first
+(``security``).
 
 ``Inbox`` is the receiving end of one key. zenoh-python 1.x offers no receive with a timeout
 (``Handler.recv()`` blocks until a sample arrives, ``try_recv()`` never blocks). Ways for a
