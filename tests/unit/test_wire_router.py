@@ -92,3 +92,10 @@ def test_configs_need_a_vehicle_and_refuse_a_bad_id(tmp_path: Path) -> None:
     with pytest.raises(WireConfigError, match="at least one --vehicle"):
         router.access_control([])
     assert router.main(["configs", str(tmp_path), "--vehicle", "bad id"]) == 2
+
+
+def test_a_plant_child_of_a_client_connects_to_its_router(fleet: Path) -> None:
+    from firmware_sim.autopilot.main import _plant_connect
+
+    file = str(fleet / "firmware-1-client.json5")
+    assert _plant_connect(build_config((), ROUTER, file, vehicle="1")) == ROUTER
