@@ -23,6 +23,7 @@ import ctypes
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -120,6 +121,8 @@ class Hosts:
 @pytest.fixture(scope="module")
 def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Hosts]:
     token = secrets.token_hex(3)
+    if shutil.which("ip") is None:
+        pytest.skip("no ip command (iproute2) to build network namespaces with")
     probe = ip("netns", "add", f"fcsim-{token}-probe")
     if probe.returncode != 0:
         pytest.skip(f"ip netns add is refused here ({probe.stderr.strip()}): needs root")
