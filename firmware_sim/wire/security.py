@@ -286,11 +286,13 @@ def _check_access_control(
         )
     if vehicle is not None and allowing:
         own = zenoh.KeyExpr(vehicle_key_expression(vehicle))
-        if not any(
-            own.intersects(zenoh.KeyExpr(expression))
-            for rule in allowing
-            for expression in rule.get("key_exprs") or []
-        ):
+        expressions = [
+            expression for rule in allowing for expression in rule.get("key_exprs") or []
+        ]
+        # An expression with a wildcard for the vehicle (an instance's query on every
+        # vehicle's plant info) names no vehicle; the others say whose file this is.
+        specific = [e for e in expressions if not any("*" in c for c in e.split("/")[:3])]
+        if not any(own.intersects(zenoh.KeyExpr(e)) for e in specific or expressions):
             raise _problem(
                 source,
                 f"{ACCESS_CONTROL}/rules",

@@ -36,7 +36,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_the_routers_rules_for_each_face_are_the_shipped_peer_rules(fleet: Path) -> None:
     firmware, plant = shipped_rules("firmware-1.json5"), shipped_rules("plant-1.json5")
-    ours = {rule["id"]: rule for rule in router.vehicle_rules("1")["rules"]}
+    ours = {rule["id"]: rule for rule in router.access_control(["1"])["rules"]}
     # The firmware's face: what the plant takes from the firmware and sends it; the plant's
     # face: what the firmware takes from the plant and sends it.
     for mine, theirs in (
@@ -44,6 +44,9 @@ def test_the_routers_rules_for_each_face_are_the_shipped_peer_rules(fleet: Path)
         ("egress-fc-1", plant["to-fc-1"]),
         ("ingress-plant-1", firmware["from-plant-1"]),
         ("egress-plant-1", firmware["to-plant-1"]),
+        # An instance's query on every vehicle's plant info: from the firmware, to the plant.
+        ("ingress-discovery", plant["asked-hosted"]),
+        ("egress-discovery", firmware["ask-hosted"]),
     ):
         for field in ("flows", "messages"):
             assert ours[mine][field] == theirs[field], f"{mine} {field}"
