@@ -390,3 +390,26 @@ def test_the_inbox_watchdog_still_times_out_under_access_control(link: SecuredLi
         close_session(session)
     assert not alive, f"receive(0.2) still blocked after {LINK_BOUND_S} s: the wake-up was filtered"
     assert outcome and "no sample within 0.2 s" in str(outcome[0]), outcome
+
+
+def test_an_instance_finds_its_plant_and_flies_with_the_shipped_files(
+    processes: Processes, link: SecuredLink, tmp_path: Path
+) -> None:
+    """``firmware-sim --instance 0`` asks every vehicle's plant info before it flies: the
+    shipped files allow that one wider query, and the secured peers fly."""
+    endpoint = zenoh_endpoint("tls")
+    plant = processes.start(
+        [*PLANT, "--lockstep", "--zenoh-config", str(link.plant), "--zenoh-listen", endpoint,
+         "--zenoh-connect", "tls/127.0.0.1:1"],  # nothing there: the firmware connects to it
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    (tmp_path / "logs").mkdir()
+    firmware = processes.start(
+        [*FIRMWARE, "--instance", "0", "--zenoh-config", str(link.firmware), "--zenoh-connect",
+         endpoint, "--mavlink", "none", *NO_LOGS, "--lockstep", "--trajectory", "hover",
+         "--duration", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+    )  # fmt: skip
+    status, stderr = finish(firmware)
+    assert status == 0, f"the instance exited {status}:\n{stderr}"
+    assert plant.poll() is None, "the plant stopped"
