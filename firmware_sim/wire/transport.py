@@ -119,19 +119,18 @@ CLIENT_CONNECT_TIMEOUT_MS: Final = 30_000
 zenoh, deaf to Ctrl-C; long enough for a router started at the same time."""
 
 
-def _client_settings(config: zenoh.Config, source: str, listen: Sequence[str]) -> None:
-    """A client listens nowhere (it reaches everyone through its router) and waits for its
-    router at start. Reconnecting to a router that restarts needs no setting: a client whose
-    router link closes reconnects by itself, on ``connect/retry`` (measured with
+def _client_settings(config: zenoh.Config, listen: Sequence[str]) -> None:
+    """A client listens nowhere unless told (it reaches everyone through its router: our
+    loopback listen default does not apply) and waits for its router at start. Reconnecting
+    to a router that restarts needs no setting: a client whose router link closes reconnects
+    by itself, on ``connect/retry`` (measured with
     eclipse-zenoh 1.10: a router killed and started again on its endpoint is rejoined within
     the retry period, and the declarations of the client are declared again on it)."""
     value, insert = security.config_value, security.set_config_value
     if listen:
-        raise WireConfigError(
-            f"zenoh config {source}: mode client listens on nothing (it reaches the others "
-            f"through its router), but listen endpoints {list(listen)} were given"
-        )
-    insert(config, "listen/endpoints", [])
+        insert(config, "listen/endpoints", list(listen))
+    elif isinstance(value(config, "listen/endpoints"), dict):  # zenoh's per-mode default
+        insert(config, "listen/endpoints", [])
     if value(config, "connect/timeout_ms") in (None, {}):  # unset: zenoh's per-mode default
         insert(config, "connect/timeout_ms", CLIENT_CONNECT_TIMEOUT_MS)
 
@@ -176,7 +175,7 @@ def build_config(
         # A default endpoint takes the file's protocol (tls/ with protocols: ["tls"]).
         scheme = security.default_scheme(config)
         if mode == "client":
-            _client_settings(config, source, listen)
+            _client_settings(config, listen)
         elif listen:
             insert(config, "listen/endpoints", list(listen))
         elif isinstance(value(config, "listen/endpoints"), dict):

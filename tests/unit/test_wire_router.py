@@ -71,15 +71,13 @@ def test_the_written_router_config_passes_and_names_every_vehicles_two_identitie
     assert all("fcsim/v1/1/" in key for key in rules["egress-plant-1"]["key_exprs"])
 
 
-def test_a_client_listens_nowhere_waits_for_its_router_and_needs_its_endpoint(
+def test_a_client_listens_nowhere_by_default_waits_for_its_router_and_needs_its_endpoint(
     fleet: Path,
 ) -> None:
     file = str(fleet / "firmware-1-client.json5")
     config = build_config((), ROUTER, file, default_listen=["tls/127.0.0.1:0"], vehicle="1")
     assert endpoints(config) == ([], ROUTER)
     assert security.config_value(config, "connect/timeout_ms") == CLIENT_CONNECT_TIMEOUT_MS
-    with pytest.raises(WireConfigError, match="mode client listens on nothing"):
-        build_config(["tls/127.0.0.1:7000"], ROUTER, file)
     with pytest.raises(WireConfigError, match="mode client: no connect endpoint"):
         build_config((), (), file)
 
