@@ -77,7 +77,14 @@ from typing import TextIO, cast
 
 from firmware_sim.core.errors import FcsimError
 from gcs_tools import envelope_cli, logs_cli, swarm_cli, tune_cli
-from gcs_tools.cli_common import Commands, add_group, add_json_flag, input_file, output_file
+from gcs_tools.cli_common import (
+    Commands,
+    add_group,
+    add_json_flag,
+    input_file,
+    output_file,
+    positive_number,
+)
 from gcs_tools.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -124,16 +131,6 @@ def _sysid(text: str) -> int:
         ) from None
     if not 1 <= value <= 255:
         raise argparse.ArgumentTypeError(f"system id {text} is not 1-255")
-    return value
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
     return value
 
 
@@ -233,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--timeout",
-        type=_positive,
+        type=positive_number,
         default=DEFAULT_TIMEOUT_S,
         metavar="S",
         help=f"seconds to wait for the vehicle and for each answer (default {DEFAULT_TIMEOUT_S:g})",
@@ -355,14 +352,14 @@ def _add_mission(commands: Commands) -> None:
     )
     helix.add_argument(
         "--radius",
-        type=_positive,
+        type=positive_number,
         default=defaults.radius,
         metavar="R",
         help=f"m (default {defaults.radius:g})",
     )
     helix.add_argument(
         "--rate",
-        type=_positive,
+        type=positive_number,
         default=defaults.rate,
         metavar="W",
         help=f"angular rate, rad/s (default {defaults.rate:g})",
@@ -376,7 +373,7 @@ def _add_mission(commands: Commands) -> None:
     )
     helix.add_argument(
         "--duration",
-        type=_positive,
+        type=positive_number,
         default=defaults.duration,
         metavar="T",
         help=f"s (default {defaults.duration:g})",
@@ -399,7 +396,7 @@ def _add_mission(commands: Commands) -> None:
     )
     helix.add_argument(
         "--max-chord-error",
-        type=_positive,
+        type=positive_number,
         default=0.005,
         metavar="M",
         help="largest departure of a chord from the helix, m (default 0.005)",
@@ -469,7 +466,7 @@ def _add_telemetry(commands: Commands) -> None:
     watch = verbs.add_parser("watch", help="a line of telemetry per interval, and STATUSTEXT")
     watch.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N")
     watch.add_argument(
-        "--interval", type=_positive, default=1.0, metavar="S", help="seconds between lines"
+        "--interval", type=positive_number, default=1.0, metavar="S", help="seconds between lines"
     )
     add_json_flag(
         watch, "one JSON object per line: the snapshot and the STATUSTEXT since the last line"

@@ -57,6 +57,17 @@ def print_json(data: Any, out: TextIO, lines: bool = False) -> None:
     print(text, file=out, flush=True)
 
 
+def positive_number(text: str) -> float:
+    """An argparse type: a finite number > 0, else an error naming the text."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
 def input_file(text: str) -> Path:
     """An argparse type: ``text`` as the path of a file that exists (a usage error names it)."""
     path = Path(text)

@@ -220,18 +220,24 @@ def load_gain_sets(
     return sets, rates
 
 
+def _flight_and_criterion_json(
+    flight: "HelixFlight", criterion: "TrackingCriterion"
+) -> dict[str, object]:
+    """The flight flown and the pass criterion, as both tables' ``--json`` give them."""
+    return {
+        "criterion": {"max_error_m": criterion.max_error_m, "settle_s": criterion.settle_s},
+        "flight": {
+            "duration_s": flight.duration_s,
+            "loop_rate_hz": flight.loop_rate_hz,
+            "substeps": flight.substeps,
+        },
+    }
+
+
 def table_json(table: "EnvelopeTable") -> dict[str, object]:
     """Every row of ``table`` and the options that produced it, for ``--json``."""
     return {
-        "criterion": {
-            "max_error_m": table.criterion.max_error_m,
-            "settle_s": table.criterion.settle_s,
-        },
-        "flight": {
-            "duration_s": table.flight.duration_s,
-            "loop_rate_hz": table.flight.loop_rate_hz,
-            "substeps": table.flight.substeps,
-        },
+        **_flight_and_criterion_json(table.flight, table.criterion),
         "search": {
             "resolution": table.options.resolution,
             "grid_points": table.options.grid_points,
@@ -344,15 +350,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
 def latency_json(table: "LatencyTable") -> dict[str, object]:
     """Every row of a latency table and the options that produced it, for ``--json``."""
     return {
-        "criterion": {
-            "max_error_m": table.criterion.max_error_m,
-            "settle_s": table.criterion.settle_s,
-        },
-        "flight": {
-            "duration_s": table.flight.duration_s,
-            "loop_rate_hz": table.flight.loop_rate_hz,
-            "substeps": table.flight.substeps,
-        },
+        **_flight_and_criterion_json(table.flight, table.criterion),
         "max_delay_ticks": table.max_ticks,
         "rounds": table.rounds,
         "flights": table.flights,

@@ -18,11 +18,10 @@ Must not import: ``firmware_sim`` beyond ``core``, ``parameters`` and ``wire``.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from typing import TYPE_CHECKING, Any, TextIO
 
-from gcs_tools.cli_common import Commands, add_group, add_json_flag
+from gcs_tools.cli_common import Commands, add_group, add_json_flag, positive_number
 from gcs_tools.errors import EXIT_OK, GcsConnectionError, GcsUsageError
 
 if TYPE_CHECKING:
@@ -30,16 +29,6 @@ if TYPE_CHECKING:
 
 DEFAULT_LISTEN_S = 3.0
 """Seconds ``swarm status`` listens for HEARTBEATs: three of a vehicle beating at 1 Hz."""
-
-
-def _listen(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"listen time {text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"listen time {text!r} must be a positive number")
-    return value
 
 
 def add_parser(commands: Commands) -> None:
@@ -59,7 +48,7 @@ def add_parser(commands: Commands) -> None:
     )
     status.add_argument(
         "--listen",
-        type=_listen,
+        type=positive_number,
         default=DEFAULT_LISTEN_S,
         metavar="S",
         help=f"seconds to listen for vehicles' HEARTBEATs (default {DEFAULT_LISTEN_S:g})",

@@ -74,7 +74,7 @@ BAD_ARGUMENTS = [
     (["--sysid", "0", "params", "list"], ["--sysid", "system id 0 is not 1-255"]),
     (["--sysid", "256", "swarm", "status"], ["--sysid", "system id 256 is not 1-255"]),
     (["--sysid", "three", "action", "arm"], ["--sysid", "'three' is not a whole number 1-255"]),
-    (["swarm", "status", "--listen", "0"], ["listen time '0' must be a positive number"]),
+    (["swarm", "status", "--listen", "0"], ["--listen: '0' must be a positive number"]),
 ]
 
 
