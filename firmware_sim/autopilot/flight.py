@@ -342,12 +342,16 @@ class FlightLoop:
             self.gains = controller_gains(self.store.snapshot()).to_vector()
         tick = self._ticks
         self._ticks += 1
-        if tick == 0:
-            # Before t = 0 the vehicle stood at the first sample's state (``core.delay``).
-            self._state_line = new_delay_line(sample.state[None], self.config.state_delay_ticks)[0]
-        # A fresh array a tick, as the samples are: the setpoint source may keep what it sees.
-        seen = np.empty_like(sample.state)
-        delay_one(self._state_line, self.config.state_delay_ticks, tick, sample.state, seen)
+        seen = sample.state
+        if self.config.state_delay_ticks:  # no delay is the identity: no kernel call a tick
+            if tick == 0:
+                # Before t = 0 the vehicle stood at the first sample's state (``core.delay``).
+                self._state_line = new_delay_line(
+                    sample.state[None], self.config.state_delay_ticks
+                )[0]
+            # A fresh array a tick, as the samples are: the setpoint source may keep it.
+            seen = np.empty_like(sample.state)
+            delay_one(self._state_line, self.config.state_delay_ticks, tick, sample.state, seen)
         self.motors = self.source.update(time_us, seen, self.setpoint)
         if not plant_fresh and self.motors == Motors.FLYING:
             self.motors = Motors.IDLE
@@ -373,10 +377,14 @@ class FlightLoop:
             self.control[:] = 0.0
             command = self._idle if self.motors == Motors.IDLE else self._stopped
             self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
-        sent = self._sent_command
-        delay_one(self._command_line, self.config.command_delay_ticks, tick, command, sent)
+        if self.config.command_delay_ticks:
+            delay_one(
+                self._command_line, self.config.command_delay_ticks, tick, command,
+                self._sent_command,
+            )  # fmt: skip
+            command = self._sent_command
         self.tick_duration_us = (time.perf_counter_ns() - started_ns) / 1e3
-        return sent
+        return command
 
     def record(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> None:
         """The run-file row and the onboard log's records of the tick :meth:`tick` just ran on

@@ -121,6 +121,10 @@ class LockstepBarrier:
         """True once the world has made its first step."""
         self._first_join_s: float | None = None
         self._join_expired = False
+        # Counts kept beside the per-row lists, so that asking whether the world may step,
+        # which every command does, costs no pass over the rows (a pending row is active).
+        self._active_count = 0
+        self._pending_count = 0
 
     def offer(self, row: int, frame: int, speeds: FloatArray) -> Offer:
         """Take vehicle ``row``'s motor command of tick ``frame``."""
@@ -143,14 +147,20 @@ class LockstepBarrier:
             outcome = Offer.TAKEN
         if self._first_join_s is None:
             self._first_join_s = self._clock()
+        if presence is not Presence.ACTIVE:
+            self._active_count += 1
         self.presence[row] = Presence.ACTIVE
         self._commands[row] = speeds
         self._pending[row] = True
+        self._pending_count += 1
         return outcome
 
     def leave(self, row: int) -> None:
         """Vehicle ``row`` starts a new flight (a reset query): not waited for until its next
         command, lost no more."""
+        if self.presence[row] is Presence.ACTIVE:
+            self._active_count -= 1
+            self._pending_count -= self._pending[row]
         self.presence[row] = Presence.ABSENT
         self._pending[row] = False
         self._reset[row] = False
@@ -173,7 +183,9 @@ class LockstepBarrier:
 
     def ready(self) -> bool:
         """True when the world may step: some vehicle is active and none is awaited."""
-        return Presence.ACTIVE in self.presence and not self.waiting_for()
+        if not self.started and not self._join_expired:
+            return self._pending_count == self.count
+        return 0 < self._active_count == self._pending_count
 
     def expire(self) -> Expired:
         """Apply the timeouts at the clock's now: the join timeout before the first step, the
@@ -192,6 +204,7 @@ class LockstepBarrier:
         for row in self.waiting_for():
             if now - self._owed_since[row] > self.controller_timeout_s:
                 self.presence[row] = Presence.LOST
+                self._active_count -= 1
                 expired.lost.append(row)
         return expired
 
@@ -199,8 +212,11 @@ class LockstepBarrier:
         """The step the barrier is ready for (call when :meth:`ready`); clears it."""
         now = self._clock()
         stepped = [row for row in range(self.count) if self.presence[row] is Presence.ACTIVE]
-        commands = np.zeros((self.count, MOTOR_COUNT))
-        commands[stepped] = self._commands[stepped]
+        commands = self._commands.copy()
+        if len(stepped) < self.count:  # a row per vehicle: no index array for the few
+            for row in range(self.count):
+                if self.presence[row] is not Presence.ACTIVE:
+                    commands[row] = 0.0
         step = WorldStep(
             commands,
             stepped,
@@ -214,5 +230,6 @@ class LockstepBarrier:
             self._reset[row] = False
             self._owed_since[row] = now
         self._follow.clear()
+        self._pending_count = 0
         self.started = True
         return step
