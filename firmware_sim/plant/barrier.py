@@ -29,7 +29,7 @@ Must not import: ``firmware_sim.autopilot``.
 
 import enum
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -126,7 +126,7 @@ class LockstepBarrier:
         self._active_count = 0
         self._pending_count = 0
 
-    def offer(self, row: int, frame: int, speeds: FloatArray) -> Offer:
+    def offer(self, row: int, frame: int, speeds: Sequence[float] | FloatArray) -> Offer:
         """Take vehicle ``row``'s motor command of tick ``frame``."""
         presence = self.presence[row]
         if frame == 0:

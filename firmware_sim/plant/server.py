@@ -219,8 +219,9 @@ class WorldServer:
             return
         header, speeds = command
         with self._lock:
-            outcome = self.barrier.offer(row, header.frame, np.asarray(speeds))
-            self._log_offer(row, outcome, header.frame)
+            outcome = self.barrier.offer(row, header.frame, speeds)
+            if outcome is not Offer.TAKEN:  # the usual case says nothing
+                self._log_offer(row, outcome, header.frame)
             if self.barrier.ready():
                 self._step_lockstep(self.barrier.take())
 
