@@ -108,10 +108,10 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
 
 def _status(args: argparse.Namespace, out: TextIO, err: TextIO) -> None:
     from gcs_tools.cli_common import print_json
-    from gcs_tools.client import Vehicle, list_systems
+    from gcs_tools.client import list_systems
     from gcs_tools.client.faults import FAULTS_WAIT_S
     from gcs_tools.errors import GcsTimeoutError
-    from gcs_tools.vehicle_cli import first_position
+    from gcs_tools.vehicle_cli import connect, first_position
 
     if args.verb != "status":
         raise GcsUsageError(f"swarm {args.verb!r} unknown; verbs are status")
@@ -124,10 +124,7 @@ def _status(args: argparse.Namespace, out: TextIO, err: TextIO) -> None:
         raise GcsConnectionError(f"{which} heard on {args.connect} in {args.listen:g} s")
     rows = []
     for system_id in system_ids:
-        with Vehicle.connect(
-            args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key,
-            system_id=system_id,
-        ) as vehicle:  # fmt: skip
+        with connect(args, system_id) as vehicle:
             telemetry = first_position(vehicle)
             try:
                 active: ActiveFaults | None = vehicle.faults.wait_active(

@@ -367,15 +367,9 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             raise TuneUsageError("--start and --from-vehicle both name the start gains; give one")
         vehicle_values: dict[str, float] | None = None
         if args.from_vehicle:
-            from gcs_tools.client import Vehicle  # pymavlink: only to talk to a vehicle
+            from gcs_tools.vehicle_cli import connect  # pymavlink: only to talk to a vehicle
 
-            with Vehicle.connect(
-                args.connect,
-                timeout_s=args.timeout,
-                tlog=args.tlog,
-                signing_key=args.link_key,
-                system_id=args.sysid,
-            ) as vehicle:
+            with connect(args) as vehicle:
                 vehicle_values = vehicle.params.all()
             start = controller_gains(vehicle_values)
             start_source = f"vehicle {args.connect}"
@@ -443,16 +437,10 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
                 )
     print(f"wrote {out} and {report_path}")
     if args.apply:
-        from gcs_tools.client import Vehicle
+        from gcs_tools.vehicle_cli import connect
 
         try:
-            with Vehicle.connect(
-                args.connect,
-                timeout_s=args.timeout,
-                tlog=args.tlog,
-                signing_key=args.link_key,
-                system_id=args.sysid,
-            ) as vehicle:
+            with connect(args) as vehicle:
                 changes = vehicle.params.load(out)
         except GcsTimeoutError as error:
             print(f"gcs tune: {error}", file=sys.stderr)

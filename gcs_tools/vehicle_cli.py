@@ -320,6 +320,18 @@ CONCERNS = {
 """The handler of each command group that talks to a vehicle (``logs``: ``logs_cli.run``)."""
 
 
+def connect(args: argparse.Namespace, system_id: int | None = None) -> Vehicle:
+    """The vehicle the global options name (``--connect``, ``--timeout``, ``--tlog``, the
+    signing key, ``--sysid``), or system ``system_id`` on that link when given."""
+    return Vehicle.connect(
+        args.connect,
+        timeout_s=args.timeout,
+        tlog=args.tlog,
+        signing_key=args.link_key,
+        system_id=args.sysid if system_id is None else system_id,
+    )
+
+
 def run(args: argparse.Namespace, argv: list[str]) -> int:
     """Check ``args``, connect to the vehicle at ``--connect``, do the command; exit status 0
     (failures raise: ``gcs_tools.cli.main`` maps them)."""
@@ -338,10 +350,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
         fault_parameter_names(args.motor, args.kind)  # a usage error needs no vehicle
     if args.command == "logs":
         logs_cli.check(args)
-    with Vehicle.connect(
-        args.connect, timeout_s=args.timeout, tlog=args.tlog, signing_key=args.link_key,
-        system_id=args.sysid,
-    ) as vehicle:  # fmt: skip
+    with connect(args) as vehicle:
         if args.command == "logs":
             logs_cli.run(args, vehicle, sys.stdout, sys.stderr)
         else:
