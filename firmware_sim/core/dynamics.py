@@ -249,27 +249,30 @@ def plant_tick(
     motor_command: FloatArray,
     faults: FloatArray,
     model: FloatArray,
-    start_steps: IntArray,
+    steps: IntArray,
     sim_rate_hz: float,
     substeps: int,
-) -> FloatArray:
-    """Batch form of :func:`plant_tick_one`: advances states (B, 12) in place under motor
-    commands (B, 4) and faults (B, 18), each row from its own sub-step count ``start_steps``
-    (B,) (vehicles of one world start and reset at different times); returns the plant
-    outputs (B, 9)."""
-    batch = states.shape[0]
-    output = np.zeros((batch, PLANT_OUTPUT_SIZE))
+    outputs: FloatArray,
+) -> None:
+    """Batch form of :func:`plant_tick_one`, all in place: advances states (B, 12) under motor
+    commands (B, 4) and faults (B, 18), each row from its own sub-step count ``steps`` (B,)
+    (vehicles of one world start and reset at different times), which it then advances by
+    ``substeps``; fills the plant outputs (B, 9).
+
+    Nothing is returned: a plant world calls this once per lockstep tick, and boxing a fresh
+    (B, 9) array for Python cost more than the N = 1 integration itself.
+    """
     scratch = np.empty((8, STATE_SIZE))
-    for row in range(batch):
+    for row in range(states.shape[0]):
         plant_tick_one(
             states[row],
             motor_command[row],
             faults[row],
             model,
-            start_steps[row],
+            steps[row],
             sim_rate_hz,
             substeps,
             scratch,
-            output[row],
+            outputs[row],
         )
-    return output
+        steps[row] += substeps

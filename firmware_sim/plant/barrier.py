@@ -69,6 +69,15 @@ class Offer(enum.Enum):
     """A second command before the step: dropped."""
 
 
+# The per-tick paths below read enum members from these module names: an attribute of an
+# enum class is looked up through ``EnumType``'s machinery, measured 0.3 µs a read on this
+# machine, and a lockstep tick of one vehicle read a dozen.
+_ABSENT, _ACTIVE, _LOST = Presence.ABSENT, Presence.ACTIVE, Presence.LOST
+_TAKEN, _JOINED, _RETURNED, _RESUMED = Offer.TAKEN, Offer.JOINED, Offer.RETURNED, Offer.RESUMED
+_FOLLOWED, _DROPPED_LOST = Offer.FOLLOWED, Offer.DROPPED_LOST
+_DROPPED_DUPLICATE = Offer.DROPPED_DUPLICATE
+
+
 @dataclass
 class WorldStep:
     """What one world step does: a command per vehicle, and the rows it moves."""
@@ -108,7 +117,7 @@ class LockstepBarrier:
         self.controller_timeout_s = controller_timeout_s
         self.join_timeout_s = join_timeout_s
         self._clock = clock
-        self.presence = [Presence.ABSENT] * count
+        self.presence = [_ABSENT] * count
         self._commands = np.zeros((count, MOTOR_COUNT))
         self._pending = [False] * count
         self._reset = [False] * count
@@ -130,26 +139,26 @@ class LockstepBarrier:
         """Take vehicle ``row``'s motor command of tick ``frame``."""
         presence = self.presence[row]
         if frame == 0:
-            outcome = Offer.RETURNED if presence is Presence.LOST else Offer.JOINED
+            outcome = _RETURNED if presence is _LOST else _JOINED
             self._reset[row] = True
             self._follow.pop(row, None)
-        elif presence is Presence.LOST:
+        elif presence is _LOST:
             if frame != self._expected[row]:
-                return Offer.DROPPED_LOST
-            outcome = Offer.RESUMED
+                return _DROPPED_LOST
+            outcome = _RESUMED
             self._follow[row] = frame  # its row was integrated meanwhile: back to its tick
-        elif presence is Presence.ACTIVE and self._pending[row]:
-            return Offer.DROPPED_DUPLICATE
-        elif presence is Presence.ABSENT or frame != self._expected[row]:
-            outcome = Offer.FOLLOWED
+        elif presence is _ACTIVE and self._pending[row]:
+            return _DROPPED_DUPLICATE
+        elif presence is _ABSENT or frame != self._expected[row]:
+            outcome = _FOLLOWED
             self._follow[row] = frame
         else:
-            outcome = Offer.TAKEN
+            outcome = _TAKEN
         if self._first_join_s is None:
             self._first_join_s = self._clock()
-        if presence is not Presence.ACTIVE:
+        if presence is not _ACTIVE:
             self._active_count += 1
-        self.presence[row] = Presence.ACTIVE
+        self.presence[row] = _ACTIVE
         self._commands[row] = speeds
         self._pending[row] = True
         self._pending_count += 1
@@ -158,10 +167,10 @@ class LockstepBarrier:
     def leave(self, row: int) -> None:
         """Vehicle ``row`` starts a new flight (a reset query): not waited for until its next
         command, lost no more."""
-        if self.presence[row] is Presence.ACTIVE:
+        if self.presence[row] is _ACTIVE:
             self._active_count -= 1
             self._pending_count -= self._pending[row]
-        self.presence[row] = Presence.ABSENT
+        self.presence[row] = _ABSENT
         self._pending[row] = False
         self._reset[row] = False
         self._follow.pop(row, None)
@@ -173,12 +182,12 @@ class LockstepBarrier:
             return [
                 row
                 for row in range(self.count)
-                if self.presence[row] is not Presence.ACTIVE or not self._pending[row]
+                if self.presence[row] is not _ACTIVE or not self._pending[row]
             ]
         return [
             row
             for row in range(self.count)
-            if self.presence[row] is Presence.ACTIVE and not self._pending[row]
+            if self.presence[row] is _ACTIVE and not self._pending[row]
         ]
 
     def ready(self) -> bool:
@@ -203,7 +212,7 @@ class LockstepBarrier:
             return expired
         for row in self.waiting_for():
             if now - self._owed_since[row] > self.controller_timeout_s:
-                self.presence[row] = Presence.LOST
+                self.presence[row] = _LOST
                 self._active_count -= 1
                 expired.lost.append(row)
         return expired
@@ -211,11 +220,24 @@ class LockstepBarrier:
     def take(self) -> WorldStep:
         """The step the barrier is ready for (call when :meth:`ready`); clears it."""
         now = self._clock()
-        stepped = [row for row in range(self.count) if self.presence[row] is Presence.ACTIVE]
+        count = self.count
+        if self._active_count == count and not self._follow and not any(self._reset):
+            # The usual step, every tick of a lockstep flight: every row active, none starting
+            # a new flight or following a clock. Done without the passes below, which cost
+            # more than a one-vehicle world's integration.
+            expected = self._expected
+            for row in range(count):
+                expected[row] += 1
+            self._pending = [False] * count
+            self._owed_since = [now] * count
+            self._pending_count = 0
+            self.started = True
+            return WorldStep(self._commands.copy(), list(range(count)))
+        stepped = [row for row in range(count) if self.presence[row] is _ACTIVE]
         commands = self._commands.copy()
-        if len(stepped) < self.count:  # a row per vehicle: no index array for the few
-            for row in range(self.count):
-                if self.presence[row] is not Presence.ACTIVE:
+        if len(stepped) < count:  # a row per vehicle: no index array for the few
+            for row in range(count):
+                if self.presence[row] is not _ACTIVE:
                     commands[row] = 0.0
         step = WorldStep(
             commands,

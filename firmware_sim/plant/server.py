@@ -90,6 +90,9 @@ IDLE_POLL_S = 0.25
 DEFAULT_CONTROLLER_TIMEOUT_S = 2.0
 """Wall seconds of silence after which a vehicle's firmware is a lost controller."""
 
+_TAKEN = Offer.TAKEN
+"""Read per tick: a module name costs less than an enum class attribute (``barrier``)."""
+
 DEFAULT_JOIN_TIMEOUT_S = 60.0
 """Wall seconds the first lockstep step waits for every vehicle's tick 0."""
 
@@ -220,7 +223,7 @@ class WorldServer:
         header, speeds = command
         with self._lock:
             outcome = self.barrier.offer(row, header.frame, speeds)
-            if outcome is not Offer.TAKEN:  # the usual case says nothing
+            if outcome is not _TAKEN:  # the usual case says nothing
                 self._log_offer(row, outcome, header.frame)
             if self.barrier.ready():
                 self._step_lockstep(self.barrier.take())

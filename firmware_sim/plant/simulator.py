@@ -49,6 +49,7 @@ class PlantWorld:
         self.model = model
         self.model_vector = model.to_vector()
         self.sim_rate_hz = sim_rate_hz
+        self._sim_rate = float(sim_rate_hz)
         self.count = len(initial_positions)
         self.initial = np.concatenate(
             [VehicleState.at_rest(position, initial_yaw).vector for position in initial_positions]
@@ -58,6 +59,7 @@ class PlantWorld:
         self.steps: IntArray = np.zeros(self.count, dtype=np.int64)
         """(N,) sub-steps since each vehicle's t = 0."""
         self.outputs = np.zeros((self.count, PLANT_OUTPUT_SIZE))
+        """(N, 9) each vehicle's plant output of its last sub-step (written in place)."""
         self._faults = no_faults(self.count)
         self._faults_lock = threading.Lock()
         self._active = np.zeros(ACTIVE_SIZE)
@@ -95,17 +97,18 @@ class PlantWorld:
 
     def advance(self, motor_commands: FloatArray, substeps: int) -> None:
         """Integrate every vehicle ``substeps`` RK4 steps under its motor command, rows of
-        ``motor_commands`` (N, 4) rad/s: one batch call of the core."""
-        self.outputs = plant_tick(
+        ``motor_commands`` (N, 4) rad/s: one batch call of the core, which advances the
+        states, sub-step counts and outputs in place."""
+        plant_tick(
             self.states,
             motor_commands,
             self._faults,
             self.model_vector,
             self.steps,
-            float(self.sim_rate_hz),
+            self._sim_rate,
             substeps,
+            self.outputs,
         )
-        self.steps += substeps
 
     def time_us(self, row: int) -> int:
         """Simulated time of vehicle ``row``'s current state, µs (rounded to the nearest µs)."""
@@ -115,5 +118,5 @@ class PlantWorld:
     def active_faults(self, row: int) -> FloatArray:
         """(9,) magnitudes in force now on vehicle ``row``: speed loss (4), thrust loss (4),
         supply drop (a buffer reused by the next call)."""
-        active_faults_one(self._faults[row], self.steps[row] / self.sim_rate_hz, self._active)
+        active_faults_one(self._faults[row], int(self.steps[row]) / self._sim_rate, self._active)
         return self._active

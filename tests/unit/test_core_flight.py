@@ -190,19 +190,24 @@ def test_plant_tick_batch_equals_one_row_at_a_time() -> None:
     # own sub-step count, as vehicles of one world that started at different times.
     start_steps = 12345 + 7 * np.arange(batch, dtype=np.int64)
     batched = states.copy()
-    outputs = dynamics.plant_tick(batched, commands, fault_rows, MODEL, start_steps, 1200.0, 3)
+    outputs = np.zeros((batch, dynamics.PLANT_OUTPUT_SIZE))
+    batch_steps = start_steps.copy()
+    dynamics.plant_tick(batched, commands, fault_rows, MODEL, batch_steps, 1200.0, 3, outputs)
+    assert (batch_steps == start_steps + 3).all(), "each row's sub-step count advances by 3"
     moved = np.abs(batched - states).max()
     assert moved > 1e-3, f"plant tick moved the states by only {moved:.3e}"
     for row in range(batch):
         single = states[row : row + 1].copy()
-        out1 = dynamics.plant_tick(
+        out1 = np.zeros((1, dynamics.PLANT_OUTPUT_SIZE))
+        dynamics.plant_tick(
             single,
             commands[row : row + 1],
             fault_rows[row : row + 1],
             MODEL,
-            start_steps[row : row + 1],
+            start_steps[row : row + 1].copy(),
             1200.0,
             3,
+            out1,
         )
         diff = max(np.abs(single[0] - batched[row]).max(), np.abs(out1[0] - outputs[row]).max())
         assert diff <= 1e-12, f"row {row}: batch vs single plant tick differ by {diff:.3e}"

@@ -246,16 +246,10 @@ def fly_plant(command: np.ndarray, seconds: float) -> tuple[np.ndarray, np.ndarr
     heights = np.empty(ticks)
     grounded = np.empty(ticks)
     cmd = np.ascontiguousarray(command, dtype=np.float64)[None]
+    steps = np.zeros(1, dtype=np.int64)
+    out = np.zeros((1, dynamics.PLANT_OUTPUT_SIZE))
     for tick in range(ticks):
-        out = dynamics.plant_tick(
-            state,
-            cmd,
-            healthy,
-            MODEL,
-            np.array([tick * SUBSTEPS], dtype=np.int64),
-            LOOP_HZ * SUBSTEPS,
-            SUBSTEPS,
-        )
+        dynamics.plant_tick(state, cmd, healthy, MODEL, steps, LOOP_HZ * SUBSTEPS, SUBSTEPS, out)
         heights[tick] = state[0, S_Z]
         grounded[tick] = out[0, 8]
     return heights, grounded
