@@ -12,10 +12,11 @@ the stored excess becomes overshoot: with the paper's controllers as printed, th
 turns a 0.5 m height error into a ±1 m limit cycle with the motors banging between their
 limits, and falls after the paper's 55 % supply drop, which the paper reports it survives.
 So each tick the controller compares each channel's commanded control with the control the
-clamped speeds deliver (healthy rotors, no thrust bound: the controller knows neither faults
-nor the plant's bound) and, where they differ, keeps that channel's integrals unless the
-increment reduces the excess (conditional integration). With the switch off, the integrals
-run free as in the paper.
+clamped speeds deliver (rotors of the effectiveness the controller believes: healthy for the
+paper's passive controllers, the estimate for ``core.ftc``'s active modes; no thrust bound:
+the controller does not know the plant's bound) and, where they differ, keeps that channel's
+integrals unless the increment reduces the excess (conditional integration). With the switch
+off, the integrals run free as in the paper.
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
@@ -83,7 +84,32 @@ def controller_tick_one(
 ) -> None:
     """One tick for one vehicle: fills ``output`` (31,) and advances ``memory`` (8,) in place.
 
-    ``scratch`` is (9, 4).
+    ``scratch`` is (9, 4). The paper's passive controller: healthy rotors assumed.
+    """
+    healthy = np.ones(MOTOR_COUNT)
+    controller_tick_effective_one(
+        state, setpoint, gains, model, dt, memory, output, scratch, healthy
+    )
+
+
+@kernel
+def controller_tick_effective_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    dt: float,
+    memory: FloatArray,
+    output: FloatArray,
+    scratch: FloatArray,
+    effectiveness: FloatArray,
+) -> None:
+    """:func:`controller_tick_one` for rotors of believed thrust effectiveness (4,).
+
+    The mixer solves eq. (8) with ``effectiveness`` and the anti-windup compares the controls
+    with what the clamped speeds deliver at that effectiveness (``core.ftc``'s reallocation);
+    ones give :func:`controller_tick_one` bit for bit. ``effectiveness`` must not alias
+    ``scratch``.
     """
     attitude = output[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
     attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude)
@@ -130,14 +156,11 @@ def controller_tick_one(
             scratch[0:4],
         )
     speeds = output[O_MOTOR : O_MOTOR + MOTOR_COUNT]
-    mix_one(controls, model, speeds)
+    mix_one(controls, effectiveness, model, speeds)
     anti_windup = gains[CG_ANTI_WINDUP] != 0.0
     if anti_windup:
         delivered = scratch[8]
-        healthy = scratch[5]  # target_rate is no longer needed
-        for i in range(MOTOR_COUNT):
-            healthy[i] = 1.0
-        rotor_controls_one(speeds, healthy, model, math.inf, delivered)
+        rotor_controls_one(speeds, effectiveness, model, math.inf, delivered)
     for i in range(CHANNEL_COUNT):
         hold = False
         if anti_windup:

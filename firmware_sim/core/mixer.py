@@ -29,10 +29,23 @@ from firmware_sim.core.model import (
 
 MOTOR_COUNT = 4
 
+EFFECTIVENESS_FLOOR = 1e-3
+"""Smallest effectiveness the mixer divides by (see :func:`mix_one`)."""
+
 
 @kernel
-def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> None:
-    """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped."""
+def mix_one(
+    controls: FloatArray, effectiveness: FloatArray, model: FloatArray, speed_out: FloatArray
+) -> None:
+    """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped.
+
+    ``effectiveness`` (4,) is each rotor's thrust effectiveness η_i as the caller believes it
+    (ones: healthy, the paper's mixer). Eq. (8) with η is linear in η_i·Ω_i², so the same
+    closed form solves for η_i·Ω_i² and each square is divided by its η_i before the clamp
+    (an active controller's reallocation, ``core.ftc``); dividing by 1.0 is exact, so ones
+    give the healthy mixer bit for bit. η_i is floored at ``EFFECTIVENESS_FLOOR``: a dead
+    rotor is commanded to Ω_max rather than to infinity.
+    """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
     total = controls[0] / b  # Σ Ω²
@@ -45,7 +58,8 @@ def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> N
     high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
     squares = (0.5 * (odd - pitch), 0.5 * (even - roll), 0.5 * (odd + pitch), 0.5 * (even + roll))
     for i in range(MOTOR_COUNT):
-        speed_out[i] = math.sqrt(min(max(squares[i], low), high))
+        square = squares[i] / max(effectiveness[i], EFFECTIVENESS_FLOOR)
+        speed_out[i] = math.sqrt(min(max(square, low), high))
 
 
 @kernel
@@ -79,8 +93,9 @@ def rotor_controls_one(
 def mix(controls: FloatArray, model: FloatArray) -> FloatArray:
     """Batch form of :func:`mix_one`: controls (B, 4) to rotor speeds (B, 4) rad/s."""
     speeds = np.empty_like(controls)
+    healthy = np.ones(MOTOR_COUNT)
     for row in range(controls.shape[0]):
-        mix_one(controls[row], model, speeds[row])
+        mix_one(controls[row], healthy, model, speeds[row])
     return speeds
 
 

@@ -1,8 +1,10 @@
 """Batch closed-loop simulation: controller and plant for B vehicles, all in compiled code.
 
 This is the flight loop of the firmware and the plant with the network taken out: each tick
-reads the state, evaluates the reference at the tick's time, runs :func:`controller_tick_one`,
-holds its motor command over ``substeps`` RK4 steps of :func:`plant_tick_one`. A control-loop
+reads the state, evaluates the reference at the tick's time, runs the controller through the
+fault-tolerance kernel ``ftc.ftc_tick_one`` (mode ``passive`` by default: the paper's
+controller bit for bit, with the estimator reporting), holds its motor command over
+``substeps`` RK4 steps of :func:`plant_tick_one`. A control-loop
 delay per vehicle (``core.delay``: the controller sees the state K ticks late, the plant gets
 the command K' ticks late) goes through the same delay line the firmware's loop uses. The
 firmware and the plant processes call the same kernels in the same order, so a batch run and a
@@ -20,14 +22,17 @@ import numpy as np
 
 from firmware_sim.core._jit import kernel, parallel_kernel, prange
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.control import (
-    CONTROL_OUTPUT_SIZE,
-    O_ATTITUDE_TARGET,
-    controller_tick_one,
-)
+from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_ATTITUDE_TARGET
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
+from firmware_sim.core.ftc import (
+    FTC_MEMORY_SIZE,
+    FTC_OUTPUT_SIZE,
+    FTC_SCRATCH_SHAPE,
+    ftc_config,
+    ftc_tick_one,
+)
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
@@ -154,7 +159,6 @@ def fill_record_one(
         row[offset + i] = active_faults[i]
 
 
-@parallel_kernel
 def simulate(
     initial_states: FloatArray,
     gains: FloatArray,
@@ -169,6 +173,8 @@ def simulate(
     record_every: int,
     state_delay_ticks: IntArray,
     command_delay_ticks: IntArray,
+    fault_gains: FloatArray | None = None,
+    ftc_configs: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Fly B vehicles for ``ticks`` control ticks at ``loop_rate_hz``.
 
@@ -176,10 +182,94 @@ def simulate(
     takes ``substeps`` RK4 steps per tick (its rate is loop_rate_hz·substeps). Vehicle b's
     controller sees the state ``state_delay_ticks[b]`` ticks late and its plant gets each
     command ``command_delay_ticks[b]`` ticks late (both (B,), 0 for none; ``core.delay``).
-    Metrics and records describe the plant's true state. Returns the final states (B, 12),
-    metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the last empty when
-    ``record_every`` is 0.
+    ``fault_gains`` (B, 36) is the set mode ``bank`` switches to after a detection (default:
+    ``gains``), ``ftc_configs`` (B, FTC_CONFIG_SIZE) each vehicle's ``ftc.ftc_config``
+    (default: passive). Metrics and records describe the plant's true state. Returns the
+    final states (B, 12), metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the
+    last empty when ``record_every`` is 0. :func:`simulate_ftc` also returns the FTC outputs.
     """
+    states, metrics, records, _ = simulate_ftc(
+        initial_states,
+        gains,
+        model,
+        faults,
+        reference_kind,
+        reference_params,
+        loop_rate_hz,
+        substeps,
+        ticks,
+        settle_s,
+        record_every,
+        state_delay_ticks,
+        command_delay_ticks,
+        fault_gains,
+        ftc_configs,
+    )
+    return states, metrics, records
+
+
+def simulate_ftc(
+    initial_states: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    faults: FloatArray,
+    reference_kind: int,
+    reference_params: FloatArray,
+    loop_rate_hz: float,
+    substeps: int,
+    ticks: int,
+    settle_s: float,
+    record_every: int,
+    state_delay_ticks: IntArray,
+    command_delay_ticks: IntArray,
+    fault_gains: FloatArray | None = None,
+    ftc_configs: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`simulate`, also returning each recorded tick's FTC output
+    (B, ceil(ticks/record_every), FTC_OUTPUT_SIZE) (``ftc.FO_*`` slots)."""
+    batch = initial_states.shape[0]
+    if fault_gains is None:
+        fault_gains = gains
+    if ftc_configs is None:
+        ftc_configs = np.tile(ftc_config(), (batch, 1))
+    return _simulate_kernel(
+        initial_states,
+        np.ascontiguousarray(gains, dtype=np.float64),
+        model,
+        faults,
+        reference_kind,
+        reference_params,
+        float(loop_rate_hz),
+        substeps,
+        ticks,
+        settle_s,
+        record_every,
+        state_delay_ticks,
+        command_delay_ticks,
+        np.ascontiguousarray(fault_gains, dtype=np.float64),
+        np.ascontiguousarray(ftc_configs, dtype=np.float64),
+    )
+
+
+@parallel_kernel
+def _simulate_kernel(
+    initial_states: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    faults: FloatArray,
+    reference_kind: int,
+    reference_params: FloatArray,
+    loop_rate_hz: float,
+    substeps: int,
+    ticks: int,
+    settle_s: float,
+    record_every: int,
+    state_delay_ticks: IntArray,
+    command_delay_ticks: IntArray,
+    fault_gains: FloatArray,
+    ftc_configs: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The compiled body of :func:`simulate_ftc`."""
     batch = initial_states.shape[0]
     dt = 1.0 / loop_rate_hz
     sim_rate_hz = loop_rate_hz * substeps
@@ -187,18 +277,23 @@ def simulate(
     states = initial_states.copy()
     metrics = np.zeros((batch, METRIC_SIZE))
     records = np.zeros((batch, rows, RECORD_SIZE))
+    ftc_records = np.zeros((batch, rows, FTC_OUTPUT_SIZE))
     for vehicle in prange(batch):
         state = states[vehicle]
         vehicle_gains = gains[vehicle]
         vehicle_faults = faults[vehicle]
         vehicle_params = reference_params[vehicle]
         vehicle_model = model
+        vehicle_fault_gains = fault_gains[vehicle]
+        vehicle_ftc_config = ftc_configs[vehicle]
         memory = np.zeros(MEMORY_SIZE)
+        ftc_memory = np.zeros(FTC_MEMORY_SIZE)
+        ftc_output = np.empty(FTC_OUTPUT_SIZE)
+        ftc_scratch = np.zeros(FTC_SCRATCH_SHAPE)
         setpoint = np.empty(SETPOINT_SIZE)
         control = np.empty(CONTROL_OUTPUT_SIZE)
         plant = np.zeros(PLANT_OUTPUT_SIZE)
         active = np.zeros(ACTIVE_SIZE)
-        control_scratch = np.empty((9, CHANNEL_COUNT))
         plant_scratch = np.empty((8, STATE_SIZE))
         metric = metrics[vehicle]
         metric[MT_MIN_HEIGHT] = math.inf
@@ -216,15 +311,20 @@ def simulate(
             time_s = tick * dt
             reference_one(reference_kind, vehicle_params, time_s, setpoint)
             delay_one(state_line, state_delay, tick, state, seen_state)
-            controller_tick_one(
+            ftc_tick_one(
                 seen_state,
                 setpoint,
                 vehicle_gains,
+                vehicle_fault_gains,
+                vehicle_ftc_config,
                 vehicle_model,
                 dt,
+                time_s,
                 memory,
+                ftc_memory,
                 control,
-                control_scratch,
+                ftc_output,
+                ftc_scratch,
             )
             delay_one(command_line, command_delay, tick, control[0:MOTOR_COUNT], command)
             # Metrics and record describe the tick's start: state, targets, fresh command.
@@ -240,6 +340,7 @@ def simulate(
                     plant,
                     active,
                 )
+                ftc_records[vehicle, tick // record_every] = ftc_output
             plant_tick_one(
                 state,
                 command,
@@ -251,4 +352,4 @@ def simulate(
                 plant_scratch,
                 plant,
             )
-    return states, metrics, records
+    return states, metrics, records, ftc_records

@@ -1,0 +1,491 @@
+r"""Active fault tolerance: estimate each rotor's effectiveness, detect, isolate, reconfigure.
+
+The one FTC kernel, :func:`ftc_tick_one`, runs in place of ``control.controller_tick_one``
+in the firmware's flight loop (B = 1) and in ``core.sim.simulate`` (batch). Every tick it
+updates the estimator from the state the controller sees and the speeds it commanded, runs
+the detection logic, and flies the controller in the configured mode:
+
+- ``passive`` (0): the paper's controllers, bit for bit ``controller_tick_one``; the
+  estimator still runs and reports, it never changes the command.
+- ``reallocate`` (1): after a detection the mixer solves eq. (8) with the estimated
+  effectiveness (``mixer.mix_one``) and the anti-windup compares against what rotors of that
+  effectiveness deliver.
+- ``bank`` (2): reallocate, and after a detection the controller switches from the flight
+  gain set to the bank's set for after a fault (``fault_gains``), without a bump.
+- ``relaxed`` (3): flight after the total loss of a motor (``core.relaxed``); until then it
+  flies as ``reallocate``.
+
+**The estimator, derived.** Eq. (9) and the fault models of ``faults`` make each rotor's
+thrust η_i·b·Ω_i² and its reaction torque η_i·d·Ω_i², Ω_i the *commanded* speed: a speed loss
+f gives η = (1 − f)², a thrust loss f gives η = 1 − f, a supply drop f gives η = (1 − f)² on
+every rotor. With w_i = b·Ω_i² the commanded speeds of the previous tick (held by the plant
+over the tick), eqs (3)-(6) are linear in η = (η_1..η_4):
+
+    m (z̈ + g + K_ftz ż/m) / (cos φ cos θ)                   = w_1η_1 + w_2η_2 + w_3η_3 + w_4η_4
+    I_x/l (φ̈ − (I_y − I_z)/I_x θ̇ψ̇ − I_r/I_x θ̇γ + K_fax/I_x φ̇|φ̇|) = −w_2η_2 + w_4η_4
+    I_y/l (θ̈ − (I_z − I_x)/I_y φ̇ψ̇ + I_r/I_y φ̇γ + K_fay/I_y θ̇|θ̇|) = −w_1η_1 + w_3η_3
+    (b/d) I_z (ψ̈ − (I_x − I_y)/I_z φ̇θ̇ + K_faz/I_z ψ̇|ψ̇|)         = w_1η_1 − w_2η_2 + w_3η_3 − w_4η_4
+
+(the yaw row scaled by b/d so that every row is in newtons of rotor thrust). Its matrix is
+eq. (8)'s mixer matrix times diag(w), invertible whenever every rotor turns, so one tick
+already determines η. The accelerations are measured by differencing the two last seen
+states, (v_n − v_{n−1})/dt, and the known terms (tilt, drag, couplings) are evaluated at the
+mid-tick state (x_{n−1} + x_n)/2: with the command held over the tick that is the midpoint
+rule, second order in dt. The rows, y_n = Φ_n η, go into recursive least squares with
+exponential forgetting λ in information form:
+
+    R_n = λ R_{n−1} + Φ_nᵀ Φ_n,   r_n = λ r_{n−1} + Φ_nᵀ y_n,
+    η̂_n = clamp((R_n + ε I)⁻¹ (r_n + ε·1), 0, 1)
+
+with a prior ε toward healthy rotors that is never forgotten (it decides η̂ before the first
+informative tick and keeps the solve well posed). λ sets the memory: 1/(1 − λ) ticks.
+
+Rows that carry no information are skipped (no update, no forgetting): every row on the
+first tick (no previous state), and while either state is on the ground (z ≤ 0: the ground
+contact, not the rotors, sets the accelerations); the collective row while the commanded
+collective thrust Σ η̂_i w_i reaches the model's 15.7 N bound (``M_THRUST_MAX``, a model
+constant: the plant caps the delivered thrust there, so the row would read a smaller η).
+
+**What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
+controllers leave drag out; the estimator may use it since it is a model constant). The state
+is the true state, without noise or delay: a link delay (``core.delay``) pairs a command with
+the wrong states, so the estimate is only valid without one. The gyroscopic term γ is taken
+from the commanded speeds, γ_c = Ω_1 − Ω_2 + Ω_3 − Ω_4, because the controller does not know
+the delivered ones: after a speed loss f on motor i the true γ differs by f·Ω_i, which puts an
+error I_r·θ̇·f·Ω_i/l on the roll row (φ̇ on the pitch row): with θ̇ = 0.1 rad/s, f = 0.5 and
+Ω_i = 400 rad/s, 8.7 mN against a rotor thrust of 2.45 N, an error in η under 0.4 %. It never
+reads the plant's fault state.
+
+**Detection and isolation.** A fault is detected when some η̂_i stays below 1 − threshold for
+the persistence time; the detection is latched (until the memory is reset) with its time.
+The isolated motor is argmin η̂ (updated while the estimate moves), or 5 ("all") when every η̂_i
+is below 1 − threshold and they lie within the common tolerance of each other: the supply
+drop. The reported speed loss is 1 − sqrt(η̂) of the isolated motor (of the mean for "all").
+
+Must not import: anything of the project outside ``firmware_sim.core``.
+"""
+
+import math
+
+import numpy as np
+
+from firmware_sim.core._jit import kernel
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.control import O_MOTOR, controller_tick_effective_one
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.core.model import (
+    M_ANG_DRAG_X,
+    M_ANG_DRAG_Y,
+    M_ANG_DRAG_Z,
+    M_ARM_LENGTH,
+    M_DRAG_FACTOR,
+    M_DRAG_Z,
+    M_GRAVITY,
+    M_INERTIA_X,
+    M_INERTIA_Y,
+    M_INERTIA_Z,
+    M_MASS,
+    M_ROTOR_INERTIA,
+    M_THRUST_FACTOR,
+    M_THRUST_MAX,
+)
+from firmware_sim.core.state import (
+    S_PITCH,
+    S_PITCH_RATE,
+    S_ROLL,
+    S_ROLL_RATE,
+    S_VZ,
+    S_YAW_RATE,
+    S_Z,
+    STATE_SIZE,
+)
+
+FTC_MODES = {"passive": 0, "reallocate": 1, "bank": 2, "relaxed": 3}
+MODE_PASSIVE = 0
+MODE_REALLOCATE = 1
+MODE_BANK = 2
+MODE_RELAXED = 3
+
+# --- configuration ---------------------------------------------------------------------------
+
+FC_MODE = 0
+"""One of ``FTC_MODES``' values."""
+FC_FORGETTING = 1
+"""λ of the recursive least squares, per tick (memory 1/(1 − λ) ticks)."""
+FC_THRESHOLD = 2
+"""A rotor counts as faulty below η = 1 − threshold."""
+FC_PERSISTENCE = 3
+"""s an η̂ must stay below 1 − threshold before a detection."""
+FC_COMMON_TOLERANCE = 4
+"""η̂ spread under which a fault of all four rotors counts as one common drop ("all")."""
+FC_TOTAL_LOSS = 5
+"""η̂ under which an isolated rotor counts as lost (mode ``relaxed``)."""
+FC_PRIOR = 6
+"""ε, N²: weight of the prior toward healthy rotors in the least-squares solve."""
+FC_EARLY_REALLOCATION = 7
+"""1.0: modes ``reallocate``/``bank`` mix with the estimate before a detection too."""
+FTC_CONFIG_SIZE = 8
+
+DEFAULT_FORGETTING = 0.99
+DEFAULT_THRESHOLD = 0.2
+DEFAULT_PERSISTENCE_S = 0.1
+DEFAULT_COMMON_TOLERANCE = 0.1
+DEFAULT_TOTAL_LOSS = 0.05
+DEFAULT_PRIOR = 1.0
+
+# --- memory ----------------------------------------------------------------------------------
+
+FM_PREVIOUS_STATE = 0
+"""The state seen at the previous tick (12)."""
+FM_PREVIOUS_COMMAND = FM_PREVIOUS_STATE + STATE_SIZE
+"""The speeds commanded at the previous tick (4), rad/s."""
+FM_HAVE_PREVIOUS = FM_PREVIOUS_COMMAND + MOTOR_COUNT
+"""1.0 once a tick has been seen."""
+FM_INFORMATION = FM_HAVE_PREVIOUS + 1
+"""R, the forgotten sum of ΦᵀΦ (4 × 4, row-major)."""
+FM_MOMENT = FM_INFORMATION + MOTOR_COUNT * MOTOR_COUNT
+"""r, the forgotten sum of Φᵀy (4)."""
+FM_BELOW_S = FM_MOMENT + MOTOR_COUNT
+"""s for which some η̂_i has been below 1 − threshold without a break."""
+FM_DETECTED = FM_BELOW_S + 1
+"""1.0 once a fault has been detected (latched)."""
+FM_DETECT_TIME = FM_DETECTED + 1
+"""s, time of the detection tick."""
+FM_SWITCHED = FM_DETECT_TIME + 1
+"""1.0 once mode ``bank`` has switched to the fault gains."""
+FM_ESTIMATE = FM_SWITCHED + 1
+"""η̂ of the previous tick (4), for the thrust-bound test."""
+FTC_MEMORY_SIZE = FM_ESTIMATE + MOTOR_COUNT
+
+# --- output ----------------------------------------------------------------------------------
+
+FO_EFFECTIVENESS = 0
+"""η̂ of motors 1..4 (4): 1 = healthy; a speed loss f gives η = (1 − f)²."""
+FO_DETECTED = 4
+"""1.0 once a fault is detected (latched until reset), else 0.0."""
+FO_MOTOR = 5
+"""Isolated motor 1..4, 0.0 for none, ``MOTOR_ALL`` for a common drop."""
+FO_DETECT_TIME = 6
+"""s: time of the detection tick, NaN before."""
+FO_SPEED_LOSS = 7
+"""Estimated speed loss of the isolated motor, 1 − sqrt(η̂)."""
+FO_ACTIVE_MODE = 8
+"""The mode in force this tick (0 until a fault is detected)."""
+FTC_OUTPUT_SIZE = 9
+
+MOTOR_ALL = 5.0
+"""``FO_MOTOR`` of a drop common to all four rotors (the supply)."""
+
+# --- scratch ---------------------------------------------------------------------------------
+
+_SR_CONTROL = 0
+"""Rows 0..8: the controller's scratch (``controller_tick_one``'s (9, 4))."""
+_SR_REGRESSOR = 9
+"""Rows 9..12: Φ, one row per equation."""
+_SR_MEASUREMENT = 13
+"""y (4), one entry per equation; also the mid-tick state's helpers."""
+_SR_SOLVE = 14
+"""Rows 14..17: R + εI, factored in place."""
+_SR_RIGHT = 18
+"""r + ε·1, then η̂."""
+_SR_EFFECTIVENESS = 19
+"""The effectiveness the mixer uses this tick."""
+_SR_MEMORY = 20
+"""Rows 20..21: a copy of the controller memory (8) for the bumpless switch."""
+FTC_SCRATCH_SHAPE = (22, MOTOR_COUNT)
+
+THRUST_BOUND_MARGIN = 0.98
+"""The collective row is skipped when the command reaches this fraction of 15.7 N."""
+
+
+def ftc_config(
+    mode: str | int = "passive",
+    forgetting: float = DEFAULT_FORGETTING,
+    threshold: float = DEFAULT_THRESHOLD,
+    persistence_s: float = DEFAULT_PERSISTENCE_S,
+    common_tolerance: float = DEFAULT_COMMON_TOLERANCE,
+    total_loss: float = DEFAULT_TOTAL_LOSS,
+    prior: float = DEFAULT_PRIOR,
+    early_reallocation: bool = False,
+) -> FloatArray:
+    """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range."""
+    if isinstance(mode, str):
+        if mode not in FTC_MODES:
+            raise ConfigError(f"FTC mode {mode!r} is not one of {', '.join(FTC_MODES)}")
+        mode_value = FTC_MODES[mode]
+    else:
+        if mode not in FTC_MODES.values():
+            allowed = ", ".join(f"{v} ({k})" for k, v in FTC_MODES.items())
+            raise ConfigError(f"FTC mode {mode!r} is not one of {allowed}")
+        mode_value = int(mode)
+    checks = (
+        ("forgetting factor", forgetting, 0.0, 1.0, "(0, 1]", forgetting > 0.0),
+        ("detection threshold", threshold, 0.0, 1.0, "(0, 1)", 0.0 < threshold < 1.0),
+        ("persistence", persistence_s, 0.0, math.inf, "[0, inf) s", True),
+        ("common tolerance", common_tolerance, 0.0, 1.0, "[0, 1]", True),
+        ("total-loss threshold", total_loss, 0.0, 1.0, "[0, 1]", True),
+        ("prior weight", prior, 0.0, math.inf, "(0, inf)", prior > 0.0),
+    )
+    for name, value, low, high, shown, extra in checks:
+        if not (math.isfinite(value) and low <= value <= high and extra):
+            raise ConfigError(f"FTC {name} {value!r} is outside {shown}")
+    config = np.zeros(FTC_CONFIG_SIZE)
+    config[FC_MODE] = mode_value
+    config[FC_FORGETTING] = forgetting
+    config[FC_THRESHOLD] = threshold
+    config[FC_PERSISTENCE] = persistence_s
+    config[FC_COMMON_TOLERANCE] = common_tolerance
+    config[FC_TOTAL_LOSS] = total_loss
+    config[FC_PRIOR] = prior
+    config[FC_EARLY_REALLOCATION] = 1.0 if early_reallocation else 0.0
+    return config
+
+
+def new_ftc_memory(batch: int = 1) -> FloatArray:
+    """(B, FTC_MEMORY_SIZE) memory of a vehicle that has not flown: zeros."""
+    return np.zeros((batch, FTC_MEMORY_SIZE))
+
+
+def new_ftc_scratch() -> FloatArray:
+    """Scratch of :func:`ftc_tick_one`, ``FTC_SCRATCH_SHAPE``."""
+    return np.zeros(FTC_SCRATCH_SHAPE)
+
+
+@kernel
+def regression_one(
+    previous: FloatArray,
+    state: FloatArray,
+    command: FloatArray,
+    model: FloatArray,
+    dt: float,
+    regressor_out: FloatArray,
+    measurement_out: FloatArray,
+) -> None:
+    """Φ (4, 4) and y (4,) of one tick from two consecutive states and the held command."""
+    m = model[M_MASS]
+    ix = model[M_INERTIA_X]
+    iy = model[M_INERTIA_Y]
+    iz = model[M_INERTIA_Z]
+    ir = model[M_ROTOR_INERTIA]
+    arm = model[M_ARM_LENGTH]
+    b = model[M_THRUST_FACTOR]
+    p = 0.5 * (previous[S_ROLL_RATE] + state[S_ROLL_RATE])
+    q = 0.5 * (previous[S_PITCH_RATE] + state[S_PITCH_RATE])
+    r = 0.5 * (previous[S_YAW_RATE] + state[S_YAW_RATE])
+    vz = 0.5 * (previous[S_VZ] + state[S_VZ])
+    roll = 0.5 * (previous[S_ROLL] + state[S_ROLL])
+    pitch = 0.5 * (previous[S_PITCH] + state[S_PITCH])
+    z_acc = (state[S_VZ] - previous[S_VZ]) / dt
+    roll_acc = (state[S_ROLL_RATE] - previous[S_ROLL_RATE]) / dt
+    pitch_acc = (state[S_PITCH_RATE] - previous[S_PITCH_RATE]) / dt
+    yaw_acc = (state[S_YAW_RATE] - previous[S_YAW_RATE]) / dt
+    gamma = command[0] - command[1] + command[2] - command[3]
+    tilt = math.cos(roll) * math.cos(pitch)
+    measurement_out[0] = m * (z_acc + model[M_GRAVITY] + model[M_DRAG_Z] / m * vz) / tilt
+    measurement_out[1] = (
+        ix
+        / arm
+        * (
+            roll_acc
+            - (iy - iz) / ix * q * r
+            - ir / ix * q * gamma
+            + model[M_ANG_DRAG_X] / ix * p * abs(p)
+        )
+    )
+    measurement_out[2] = (
+        iy
+        / arm
+        * (
+            pitch_acc
+            - (iz - ix) / iy * p * r
+            + ir / iy * p * gamma
+            + model[M_ANG_DRAG_Y] / iy * q * abs(q)
+        )
+    )
+    measurement_out[3] = (
+        b
+        / model[M_DRAG_FACTOR]
+        * iz
+        * (yaw_acc - (ix - iy) / iz * p * q + model[M_ANG_DRAG_Z] / iz * r * abs(r))
+    )
+    w1 = b * command[0] * command[0]
+    w2 = b * command[1] * command[1]
+    w3 = b * command[2] * command[2]
+    w4 = b * command[3] * command[3]
+    regressor_out[0, 0] = w1
+    regressor_out[0, 1] = w2
+    regressor_out[0, 2] = w3
+    regressor_out[0, 3] = w4
+    regressor_out[1, 0] = 0.0
+    regressor_out[1, 1] = -w2
+    regressor_out[1, 2] = 0.0
+    regressor_out[1, 3] = w4
+    regressor_out[2, 0] = -w1
+    regressor_out[2, 1] = 0.0
+    regressor_out[2, 2] = w3
+    regressor_out[2, 3] = 0.0
+    regressor_out[3, 0] = w1
+    regressor_out[3, 1] = -w2
+    regressor_out[3, 2] = w3
+    regressor_out[3, 3] = -w4
+
+
+@kernel
+def solve_spd_one(matrix: FloatArray, right: FloatArray) -> None:
+    """Solve matrix · x = right (4 × 4 symmetric positive definite) in place: x into right.
+
+    Cholesky, the matrix overwritten by its factor."""
+    n = right.shape[0]
+    for j in range(n):
+        total = matrix[j, j]
+        for k in range(j):
+            total -= matrix[j, k] * matrix[j, k]
+        diagonal = math.sqrt(max(total, 1e-300))
+        matrix[j, j] = diagonal
+        for i in range(j + 1, n):
+            value = matrix[i, j]
+            for k in range(j):
+                value -= matrix[i, k] * matrix[j, k]
+            matrix[i, j] = value / diagonal
+    for i in range(n):  # L z = right
+        value = right[i]
+        for k in range(i):
+            value -= matrix[i, k] * right[k]
+        right[i] = value / matrix[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ x = z
+        value = right[i]
+        for k in range(i + 1, n):
+            value -= matrix[k, i] * right[k]
+        right[i] = value / matrix[i, i]
+
+
+@kernel
+def estimate_one(
+    state: FloatArray,
+    model: FloatArray,
+    config: FloatArray,
+    dt: float,
+    ftc_memory: FloatArray,
+    scratch: FloatArray,
+    estimate_out: FloatArray,
+) -> None:
+    """Fold this tick's rows into the least squares and write η̂ (4,) into ``estimate_out``."""
+    regressor = scratch[_SR_REGRESSOR : _SR_REGRESSOR + MOTOR_COUNT]
+    measurement = scratch[_SR_MEASUREMENT]
+    information = ftc_memory[FM_INFORMATION : FM_INFORMATION + MOTOR_COUNT * MOTOR_COUNT]
+    moment = ftc_memory[FM_MOMENT : FM_MOMENT + MOTOR_COUNT]
+    previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
+    command = ftc_memory[FM_PREVIOUS_COMMAND : FM_PREVIOUS_COMMAND + MOTOR_COUNT]
+    informative = ftc_memory[FM_HAVE_PREVIOUS] != 0.0 and previous[S_Z] > 0.0 and state[S_Z] > 0.0
+    if informative:
+        regression_one(previous, state, command, model, dt, regressor, measurement)
+        predicted = 0.0  # the collective thrust commanded, at the last estimate
+        for i in range(MOTOR_COUNT):
+            predicted += regressor[0, i] * ftc_memory[FM_ESTIMATE + i]
+        if predicted >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
+            for i in range(MOTOR_COUNT):
+                regressor[0, i] = 0.0
+            measurement[0] = 0.0
+        forgetting = config[FC_FORGETTING]
+        for i in range(MOTOR_COUNT):
+            moment[i] *= forgetting
+            for j in range(MOTOR_COUNT):
+                information[i * MOTOR_COUNT + j] *= forgetting
+        for row in range(MOTOR_COUNT):
+            for i in range(MOTOR_COUNT):
+                moment[i] += regressor[row, i] * measurement[row]
+                for j in range(MOTOR_COUNT):
+                    information[i * MOTOR_COUNT + j] += regressor[row, i] * regressor[row, j]
+    solve = scratch[_SR_SOLVE : _SR_SOLVE + MOTOR_COUNT]
+    right = scratch[_SR_RIGHT]
+    prior = config[FC_PRIOR]
+    for i in range(MOTOR_COUNT):
+        right[i] = moment[i] + prior
+        for j in range(MOTOR_COUNT):
+            solve[i, j] = information[i * MOTOR_COUNT + j]
+        solve[i, i] += prior
+    solve_spd_one(solve, right)
+    for i in range(MOTOR_COUNT):
+        estimate_out[i] = min(max(right[i], 0.0), 1.0)
+
+
+@kernel
+def ftc_tick_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    gains: FloatArray,
+    fault_gains: FloatArray,
+    config: FloatArray,
+    model: FloatArray,
+    dt: float,
+    time_s: float,
+    memory: FloatArray,
+    ftc_memory: FloatArray,
+    control: FloatArray,
+    ftc_output: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """One control tick with fault tolerance for one vehicle.
+
+    Fills ``control`` (CONTROL_OUTPUT_SIZE,) as ``controller_tick_one`` does and
+    ``ftc_output`` (FTC_OUTPUT_SIZE,), and advances ``memory`` (MEMORY_SIZE,) and
+    ``ftc_memory`` (FTC_MEMORY_SIZE,, zeros before the first tick) in place. ``scratch`` is
+    ``FTC_SCRATCH_SHAPE``. ``fault_gains`` is the set mode ``bank`` switches to.
+    """
+    estimate = ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT]
+    estimate_one(state, model, config, dt, ftc_memory, scratch, estimate)
+    # Detection: the worst rotor below 1 − threshold for the persistence time.
+    threshold = 1.0 - config[FC_THRESHOLD]
+    worst = 0
+    for i in range(1, MOTOR_COUNT):
+        if estimate[i] < estimate[worst]:
+            worst = i
+    if estimate[worst] < threshold:
+        ftc_memory[FM_BELOW_S] += dt
+    else:
+        ftc_memory[FM_BELOW_S] = 0.0
+    if ftc_memory[FM_DETECTED] == 0.0 and (
+        estimate[worst] < threshold and ftc_memory[FM_BELOW_S] >= config[FC_PERSISTENCE] - 0.5 * dt
+    ):
+        ftc_memory[FM_DETECTED] = 1.0
+        ftc_memory[FM_DETECT_TIME] = time_s
+    detected = ftc_memory[FM_DETECTED] != 0.0
+    ftc_output[FO_DETECTED] = 1.0 if detected else 0.0
+    ftc_output[FO_DETECT_TIME] = ftc_memory[FM_DETECT_TIME] if detected else math.nan
+    if detected:
+        highest = estimate[0]
+        total = 0.0
+        for i in range(MOTOR_COUNT):
+            highest = max(highest, estimate[i])
+            total += estimate[i]
+        if highest < threshold and highest - estimate[worst] <= config[FC_COMMON_TOLERANCE]:
+            ftc_output[FO_MOTOR] = MOTOR_ALL
+            ftc_output[FO_SPEED_LOSS] = 1.0 - math.sqrt(total / MOTOR_COUNT)
+        else:
+            ftc_output[FO_MOTOR] = worst + 1.0
+            ftc_output[FO_SPEED_LOSS] = 1.0 - math.sqrt(estimate[worst])
+    else:
+        ftc_output[FO_MOTOR] = 0.0
+        ftc_output[FO_SPEED_LOSS] = 0.0
+    mode = config[FC_MODE]
+    ftc_output[FO_ACTIVE_MODE] = mode if detected else 0.0
+    # The effectiveness the controller mixes with: healthy but in the active modes.
+    effectiveness = scratch[_SR_EFFECTIVENESS]
+    reallocating = mode != MODE_PASSIVE and (detected or config[FC_EARLY_REALLOCATION] != 0.0)
+    for i in range(MOTOR_COUNT):
+        effectiveness[i] = estimate[i] if reallocating else 1.0
+    flight_gains = gains
+    if mode == MODE_BANK and detected:
+        flight_gains = fault_gains
+    control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
+    controller_tick_effective_one(
+        state, setpoint, flight_gains, model, dt, memory, control, control_scratch, effectiveness
+    )
+    # What the next tick's estimator needs.
+    for i in range(STATE_SIZE):
+        ftc_memory[FM_PREVIOUS_STATE + i] = state[i]
+    for i in range(MOTOR_COUNT):
+        ftc_memory[FM_PREVIOUS_COMMAND + i] = control[O_MOTOR + i]
+        ftc_memory[FM_ESTIMATE + i] = estimate[i]
+    ftc_memory[FM_HAVE_PREVIOUS] = 1.0
