@@ -52,7 +52,7 @@ imported only inside :func:`write_heatmap` (Agg backend, no display).
 import math
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +62,7 @@ from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.delay import MAX_DELAY_TICKS, check_delay_ticks, no_delays
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
+from firmware_sim.core.ftc import ftc_config
 from firmware_sim.core.gains import ControllerGains, preset
 from firmware_sim.core.guidance import PAPER_HELIX, REF_HELIX, reference
 from firmware_sim.core.mixer import MOTOR_COUNT
@@ -197,8 +198,12 @@ class HelixFlight:
     reference_params: FloatArray = field(default_factory=lambda: PAPER_HELIX.copy())
     """Helix parameters (``guidance.REF_HELIX``), eqs (31)-(33) by default."""
     model: QuadrotorModel = PELICAN
+    ftc_mode: str = "passive"
+    """``core.ftc`` mode every flight flies (``gcs envelope --ftc``), with the default
+    estimator settings of ``ftc.ftc_config``; mode ``bank`` switches to :func:`bank_gains`."""
 
     def __post_init__(self) -> None:
+        ftc_config(self.ftc_mode)  # ConfigError names a bad mode and the allowed ones
         if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
             raise ConfigError(f"flight duration {self.duration_s!r} s must be > 0")
         if self.loop_rate_hz <= 0.0 or self.substeps < 1:
@@ -224,17 +229,21 @@ class HelixFlight:
         settle_s: float,
         state_delay_ticks: IntArray | None = None,
         command_delay_ticks: IntArray | None = None,
+        fault_gains: FloatArray | None = None,
     ) -> FloatArray:
         """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 18): one batched call.
 
         Flight i's controller sees the state ``state_delay_ticks[i]`` ticks late and its
         plant gets the commands ``command_delay_ticks[i]`` ticks late (``core.delay``;
-        default none)."""
+        default none); mode ``bank`` switches to ``fault_gains`` (n, 36) (default
+        ``gains``) after a detection."""
         count = gains.shape[0]
         if count == 0:
             return np.zeros((0, METRIC_SIZE))
         state_delays = no_delays(count) if state_delay_ticks is None else state_delay_ticks
         command_delays = no_delays(count) if command_delay_ticks is None else command_delay_ticks
+        if fault_gains is None:
+            fault_gains = gains
         _, metrics, _ = simulate(
             np.tile(self.start(), (count, 1)),
             np.ascontiguousarray(gains),
@@ -249,6 +258,8 @@ class HelixFlight:
             0,
             np.ascontiguousarray(state_delays, dtype=np.int64),
             np.ascontiguousarray(command_delays, dtype=np.int64),
+            np.ascontiguousarray(fault_gains),
+            np.tile(ftc_config(self.ftc_mode), (count, 1)),
         )
         return metrics
 
@@ -398,6 +409,12 @@ class GainSet:
         return self.gains.controller
 
 
+def bank_gains(gain_set: GainSet) -> ControllerGains:
+    """The set mode ``bank`` switches to after a detection: Table 6's for the same controller
+    (the paper's set tuned under faults) with the flight set's anti-windup switch."""
+    return replace(preset("table6", gain_set.controller), anti_windup=gain_set.gains.anti_windup)
+
+
 def preset_gain_sets(
     tables: Sequence[str] = ("table2", "table6"),
     controllers: Sequence[str] = ("regular", "cascaded"),
@@ -467,6 +484,7 @@ def compute_envelope(
     criterion = criterion or TrackingCriterion()
     options = options or SearchOptions()
     gain_vectors = np.stack([case.gain_set.gains.to_vector() for case in cases])
+    fault_gain_vectors = np.stack([bank_gains(case.gain_set).to_vector() for case in cases])
     seen: dict[tuple[int, float], FloatArray] = {}
     counter = {"rounds": 0, "flights": 0}
 
@@ -477,7 +495,10 @@ def compute_envelope(
                 for m, c in zip(magnitudes, owners, strict=True)
             ]
         )
-        metrics = flight.fly(gain_vectors[owners], faults, criterion.settle_s)
+        metrics = flight.fly(
+            gain_vectors[owners], faults, criterion.settle_s,
+            fault_gains=fault_gain_vectors[owners],
+        )  # fmt: skip
         for m, c, row in zip(magnitudes, owners, metrics, strict=True):
             seen[(int(c), float(m))] = row
         counter["rounds"] += 1
@@ -509,6 +530,7 @@ def fly_case(
         case.gain_set.gains.to_vector()[None],
         case.scenario.vector(case.fault_model, magnitude)[None],
         criterion.settle_s,
+        fault_gains=bank_gains(case.gain_set).to_vector()[None],
     )
     return bool(criterion.passes(metrics)[0]), metrics[0]
 

@@ -33,7 +33,12 @@ from firmware_sim.core.guidance import (
     POSITION_GAIN_SIZE,
     attitude_target_one,
 )
-from firmware_sim.core.mixer import MOTOR_COUNT, mix_one, rotor_controls_one
+from firmware_sim.core.mixer import (
+    MOTOR_COUNT,
+    mix_one,
+    prioritise_controls_one,
+    rotor_controls_one,
+)
 from firmware_sim.core.model import M_GRAVITY
 from firmware_sim.core.smc import (
     CHANNEL_COUNT,
@@ -88,7 +93,7 @@ def controller_tick_one(
     """
     healthy = np.ones(MOTOR_COUNT)
     controller_tick_effective_one(
-        state, setpoint, gains, model, dt, memory, output, scratch, healthy
+        state, setpoint, gains, model, dt, memory, output, scratch, healthy, False
     )
 
 
@@ -103,13 +108,16 @@ def controller_tick_effective_one(
     output: FloatArray,
     scratch: FloatArray,
     effectiveness: FloatArray,
+    prioritise: bool,
 ) -> None:
     """:func:`controller_tick_one` for rotors of believed thrust effectiveness (4,).
 
     The mixer solves eq. (8) with ``effectiveness`` and the anti-windup compares the controls
     with what the clamped speeds deliver at that effectiveness (``core.ftc``'s reallocation);
-    ones give :func:`controller_tick_one` bit for bit. ``effectiveness`` must not alias
-    ``scratch``.
+    with ``prioritise`` the controls are first made deliverable attitude first
+    (``mixer.prioritise_controls_one``; ``output`` keeps the commanded ones, so the
+    anti-windup holds the channels that gave way). Ones and no priority give
+    :func:`controller_tick_one` bit for bit. ``effectiveness`` must not alias ``scratch``.
     """
     attitude = output[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
     attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude)
@@ -156,7 +164,12 @@ def controller_tick_effective_one(
             scratch[0:4],
         )
     speeds = output[O_MOTOR : O_MOTOR + MOTOR_COUNT]
-    mix_one(controls, effectiveness, model, speeds)
+    if prioritise:
+        deliverable = scratch[4]  # the targets are no longer needed
+        prioritise_controls_one(controls, effectiveness, model, deliverable)
+        mix_one(deliverable, effectiveness, model, speeds)
+    else:
+        mix_one(controls, effectiveness, model, speeds)
     anti_windup = gains[CG_ANTI_WINDUP] != 0.0
     if anti_windup:
         delivered = scratch[8]

@@ -21,7 +21,7 @@ f gives η = (1 − f)², a thrust loss f gives η = 1 − f, a supply drop f gi
 every rotor. With w_i = b·Ω_i² the commanded speeds of the previous tick (held by the plant
 over the tick), eqs (3)-(6) are linear in η = (η_1..η_4):
 
-    m (z̈ + g + K_ftz ż/m) / (cos φ cos θ)                   = w_1η_1 + w_2η_2 + w_3η_3 + w_4η_4
+    m (z̈ + g + K_ftz ż/m)                        = cos φ cos θ (w_1η_1 + w_2η_2 + w_3η_3 + w_4η_4)
     I_x/l (φ̈ − (I_y − I_z)/I_x θ̇ψ̇ − I_r/I_x θ̇γ + K_fax/I_x φ̇|φ̇|) = −w_2η_2 + w_4η_4
     I_y/l (θ̈ − (I_z − I_x)/I_y φ̇ψ̇ + I_r/I_y φ̇γ + K_fay/I_y θ̇|θ̇|) = −w_1η_1 + w_3η_3
     (b/d) I_z (ψ̈ − (I_x − I_y)/I_z φ̇θ̇ + K_faz/I_z ψ̇|ψ̇|)         = w_1η_1 − w_2η_2 + w_3η_3 − w_4η_4
@@ -41,8 +41,9 @@ with a prior ε toward healthy rotors that is never forgotten (it decides η̂ b
 informative tick and keeps the solve well posed). λ sets the memory: 1/(1 − λ) ticks.
 
 Rows that carry no information are skipped (no update, no forgetting): every row on the
-first tick (no previous state), and while either state is on the ground (z ≤ 0: the ground
-contact, not the rotors, sets the accelerations); the collective row while the commanded
+first tick (no previous state), and on a tick that may have touched the ground (either state
+within 1 cm plus one tick's travel of z = 0, in a model with a ground: the contact, not the
+rotors, sets the accelerations there); the collective row while the commanded
 collective thrust Σ η̂_i w_i reaches the model's 15.7 N bound (``M_THRUST_MAX``, a model
 constant: the plant caps the delivered thrust there, so the row would read a smaller η).
 
@@ -82,6 +83,7 @@ from firmware_sim.core.model import (
     M_DRAG_FACTOR,
     M_DRAG_Z,
     M_GRAVITY,
+    M_GROUND,
     M_INERTIA_X,
     M_INERTIA_Y,
     M_INERTIA_Z,
@@ -125,11 +127,14 @@ FC_PRIOR = 6
 """ε, N²: weight of the prior toward healthy rotors in the least-squares solve."""
 FC_EARLY_REALLOCATION = 7
 """1.0: modes ``reallocate``/``bank`` mix with the estimate before a detection too."""
-FTC_CONFIG_SIZE = 8
+FC_ATTITUDE_PRIORITY = 8
+"""1.0: while reallocating, controls the rotors cannot deliver give way collective first, then
+yaw, keeping roll and pitch (``mixer.prioritise_controls_one``)."""
+FTC_CONFIG_SIZE = 9
 
-DEFAULT_FORGETTING = 0.99
-DEFAULT_THRESHOLD = 0.2
-DEFAULT_PERSISTENCE_S = 0.1
+DEFAULT_FORGETTING = 0.9
+DEFAULT_THRESHOLD = 0.1
+DEFAULT_PERSISTENCE_S = 0.05
 DEFAULT_COMMON_TOLERANCE = 0.1
 DEFAULT_TOTAL_LOSS = 0.05
 DEFAULT_PRIOR = 1.0
@@ -195,6 +200,8 @@ _SR_MEMORY = 20
 """Rows 20..21: a copy of the controller memory (8) for the bumpless switch."""
 FTC_SCRATCH_SHAPE = (22, MOTOR_COUNT)
 
+GROUND_BAND = 0.01
+"""m: a tick this close to the ground (plus a tick's travel) may have touched it."""
 THRUST_BOUND_MARGIN = 0.98
 """The collective row is skipped when the command reaches this fraction of 15.7 N."""
 
@@ -207,7 +214,8 @@ def ftc_config(
     common_tolerance: float = DEFAULT_COMMON_TOLERANCE,
     total_loss: float = DEFAULT_TOTAL_LOSS,
     prior: float = DEFAULT_PRIOR,
-    early_reallocation: bool = False,
+    early_reallocation: bool = True,
+    attitude_priority: bool = True,
 ) -> FloatArray:
     """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range."""
     if isinstance(mode, str):
@@ -239,6 +247,7 @@ def ftc_config(
     config[FC_TOTAL_LOSS] = total_loss
     config[FC_PRIOR] = prior
     config[FC_EARLY_REALLOCATION] = 1.0 if early_reallocation else 0.0
+    config[FC_ATTITUDE_PRIORITY] = 1.0 if attitude_priority else 0.0
     return config
 
 
@@ -257,12 +266,14 @@ def regression_one(
     previous: FloatArray,
     state: FloatArray,
     command: FloatArray,
+    gamma: float,
     model: FloatArray,
     dt: float,
     regressor_out: FloatArray,
     measurement_out: FloatArray,
 ) -> None:
-    """Φ (4, 4) and y (4,) of one tick from two consecutive states and the held command."""
+    """Φ (4, 4) and y (4,) of one tick from two consecutive states, the held command (4,)
+    rad/s and the rotor imbalance γ believed over the tick."""
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
     iy = model[M_INERTIA_Y]
@@ -280,9 +291,8 @@ def regression_one(
     roll_acc = (state[S_ROLL_RATE] - previous[S_ROLL_RATE]) / dt
     pitch_acc = (state[S_PITCH_RATE] - previous[S_PITCH_RATE]) / dt
     yaw_acc = (state[S_YAW_RATE] - previous[S_YAW_RATE]) / dt
-    gamma = command[0] - command[1] + command[2] - command[3]
     tilt = math.cos(roll) * math.cos(pitch)
-    measurement_out[0] = m * (z_acc + model[M_GRAVITY] + model[M_DRAG_Z] / m * vz) / tilt
+    measurement_out[0] = m * (z_acc + model[M_GRAVITY] + model[M_DRAG_Z] / m * vz)
     measurement_out[1] = (
         ix
         / arm
@@ -313,10 +323,10 @@ def regression_one(
     w2 = b * command[1] * command[1]
     w3 = b * command[2] * command[2]
     w4 = b * command[3] * command[3]
-    regressor_out[0, 0] = w1
-    regressor_out[0, 1] = w2
-    regressor_out[0, 2] = w3
-    regressor_out[0, 3] = w4
+    regressor_out[0, 0] = tilt * w1  # the tilt multiplies, so the row stays sound at any angle
+    regressor_out[0, 1] = tilt * w2
+    regressor_out[0, 2] = tilt * w3
+    regressor_out[0, 3] = tilt * w4
     regressor_out[1, 0] = 0.0
     regressor_out[1, 1] = -w2
     regressor_out[1, 2] = 0.0
@@ -377,12 +387,23 @@ def estimate_one(
     moment = ftc_memory[FM_MOMENT : FM_MOMENT + MOTOR_COUNT]
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
     command = ftc_memory[FM_PREVIOUS_COMMAND : FM_PREVIOUS_COMMAND + MOTOR_COUNT]
-    informative = ftc_memory[FM_HAVE_PREVIOUS] != 0.0 and previous[S_Z] > 0.0 and state[S_Z] > 0.0
+    informative = ftc_memory[FM_HAVE_PREVIOUS] != 0.0
+    if model[M_GROUND] != 0.0:
+        # Skip a tick that may have touched the ground: at the speed it moves, either end
+        # within one tick's travel (and a band) of z = 0.
+        reach = GROUND_BAND + dt * max(abs(previous[S_VZ]), abs(state[S_VZ]))
+        informative = informative and min(previous[S_Z], state[S_Z]) > reach
     if informative:
-        regression_one(previous, state, command, model, dt, regressor, measurement)
+        # γ of the speeds the rotors turn at if their losses are speed losses (√η̂·Ω).
+        gamma = 0.0
+        for i in range(MOTOR_COUNT):
+            sign = 1.0 if i % 2 == 0 else -1.0
+            gamma += sign * command[i] * math.sqrt(ftc_memory[FM_ESTIMATE + i])
+        regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
         predicted = 0.0  # the collective thrust commanded, at the last estimate
         for i in range(MOTOR_COUNT):
-            predicted += regressor[0, i] * ftc_memory[FM_ESTIMATE + i]
+            speed = command[i]
+            predicted += model[M_THRUST_FACTOR] * speed * speed * ftc_memory[FM_ESTIMATE + i]
         if predicted >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
             for i in range(MOTOR_COUNT):
                 regressor[0, i] = 0.0
@@ -479,8 +500,18 @@ def ftc_tick_one(
     if mode == MODE_BANK and detected:
         flight_gains = fault_gains
     control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
+    prioritise = reallocating and config[FC_ATTITUDE_PRIORITY] != 0.0
     controller_tick_effective_one(
-        state, setpoint, flight_gains, model, dt, memory, control, control_scratch, effectiveness
+        state,
+        setpoint,
+        flight_gains,
+        model,
+        dt,
+        memory,
+        control,
+        control_scratch,
+        effectiveness,
+        prioritise,
     )
     # What the next tick's estimator needs.
     for i in range(STATE_SIZE):

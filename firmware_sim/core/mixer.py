@@ -63,6 +63,63 @@ def mix_one(
 
 
 @kernel
+def prioritise_controls_one(
+    controls: FloatArray, effectiveness: FloatArray, model: FloatArray, controls_out: FloatArray
+) -> None:
+    """Controls (4,) that the rotors can deliver, giving way collective first, then yaw.
+
+    With T = U1/b, R = U2/b, P = U3/b, Y = U4/d, eq. (8) solved for s_i = η_i·Ω_i² reads
+    s_i = T/4 + e_i·Y/4 + a_i (e = +1, −1, +1, −1; a = −P/2, −R/2, P/2, R/2), and a rotor
+    can deliver s_i in [η_i·Ω_min², η_i·Ω_max²]. When the commanded controls fit, they are
+    returned unchanged. Otherwise roll and pitch are kept (they keep the vehicle upright),
+    T is clamped into the range that fits with Y = 0, and Y into the range that fits with
+    that T (it holds 0): an attitude-first allocation, the mixer's clamp then has nothing to
+    cut. When not even roll and pitch fit, the controls are returned unchanged (the clamp
+    decides, as in the paper's mixer).
+    """
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    total = controls[0] / b
+    roll = controls[1] / b
+    pitch = controls[2] / b
+    yaw = controls[3] / d
+    low = model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
+    offsets = (-0.5 * pitch, -0.5 * roll, 0.5 * pitch, 0.5 * roll)
+    for i in range(MOTOR_COUNT):
+        controls_out[i] = controls[i]
+    fits = True
+    total_low = -math.inf  # the range of T with Y = 0
+    total_high = math.inf
+    for i in range(MOTOR_COUNT):
+        eta = max(effectiveness[i], EFFECTIVENESS_FLOOR)
+        sign = 1.0 if i % 2 == 0 else -1.0
+        square = 0.25 * total + 0.25 * sign * yaw + offsets[i]
+        if square < eta * low or square > eta * high:
+            fits = False
+        total_low = max(total_low, 4.0 * (eta * low - offsets[i]))
+        total_high = min(total_high, 4.0 * (eta * high - offsets[i]))
+    if fits or total_low > total_high:
+        return
+    total = min(max(total, total_low), total_high)
+    yaw_low = -math.inf
+    yaw_high = math.inf
+    for i in range(MOTOR_COUNT):
+        eta = max(effectiveness[i], EFFECTIVENESS_FLOOR)
+        lowest = 4.0 * (eta * low - offsets[i]) - total
+        highest = 4.0 * (eta * high - offsets[i]) - total
+        if i % 2 == 0:
+            yaw_low = max(yaw_low, lowest)
+            yaw_high = min(yaw_high, highest)
+        else:
+            yaw_low = max(yaw_low, -highest)
+            yaw_high = min(yaw_high, -lowest)
+    yaw = min(max(yaw, yaw_low), yaw_high)
+    controls_out[0] = b * total
+    controls_out[3] = d * yaw
+
+
+@kernel
 def rotor_controls_one(
     speed: FloatArray,
     effectiveness: FloatArray,
