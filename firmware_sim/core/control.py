@@ -47,6 +47,7 @@ from firmware_sim.core.smc import (
     MEMORY_INTEGRAL,
     MEMORY_SIZE,
     SMC_GAIN_SIZE,
+    bumpless_integrals_one,
     cascaded_smc_one,
     regular_smc_one,
 )
@@ -74,6 +75,68 @@ O_ATTITUDE_TARGET = O_CONTROLS + CHANNEL_COUNT
 O_DIAGNOSTICS = O_ATTITUDE_TARGET + 3
 """The SMC's diagnostic slots (``smc.D_*``)."""
 CONTROL_OUTPUT_SIZE = O_DIAGNOSTICS + DIAGNOSTIC_SIZE
+
+
+@kernel
+def smc_targets_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    attitude_out: FloatArray,
+    target_out: FloatArray,
+    target_rate_out: FloatArray,
+) -> None:
+    """The position loop's φ_d, θ_d, ψ_d (3,) and the SMC's X_d, Ẋ_d (4,) over [z, φ, θ, ψ]."""
+    attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude_out)
+    target_out[0] = setpoint[P_Z]
+    target_out[1] = attitude_out[0]
+    target_out[2] = attitude_out[1]
+    target_out[3] = attitude_out[2]
+    target_rate_out[0] = setpoint[P_VZ]
+    target_rate_out[1] = 0.0  # the paper takes the attitude references as slowly varying
+    target_rate_out[2] = 0.0
+    target_rate_out[3] = 0.0
+
+
+@kernel
+def bumpless_memory_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    old_gains: FloatArray,
+    new_gains: FloatArray,
+    model: FloatArray,
+    memory: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """Re-initialise ``memory`` (8,), as it stands at the tick's start under ``old_gains``, so
+    that ``new_gains`` command the same controls at ``state`` (``smc.bumpless_integrals_one``).
+
+    Both sets must be of the same controller kind (else the memory is left as it is: the two
+    controllers' integrals mean different things). ``scratch`` is (9, 4).
+    """
+    if old_gains[CG_KIND] != new_gains[CG_KIND]:
+        return
+    attitude = scratch[8, 0:3]
+    old_target = scratch[4]
+    old_rate = scratch[5]
+    smc_targets_one(state, setpoint, old_gains, model, attitude, old_target, old_rate)
+    new_target = scratch[6]
+    new_rate = scratch[7]
+    smc_targets_one(state, setpoint, new_gains, model, attitude, new_target, new_rate)
+    bumpless_integrals_one(
+        state,
+        old_target,
+        old_rate,
+        new_target,
+        new_rate,
+        old_gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE],
+        new_gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE],
+        new_gains[CG_KIND] == CONTROLLER_CASCADED,
+        model,
+        memory,
+        scratch[0:4],
+    )
 
 
 @kernel
@@ -120,17 +183,9 @@ def controller_tick_effective_one(
     :func:`controller_tick_one` bit for bit. ``effectiveness`` must not alias ``scratch``.
     """
     attitude = output[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
-    attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude)
     target = scratch[4]
     target_rate = scratch[5]
-    target[0] = setpoint[P_Z]
-    target[1] = attitude[0]
-    target[2] = attitude[1]
-    target[3] = attitude[2]
-    target_rate[0] = setpoint[P_VZ]
-    target_rate[1] = 0.0  # the paper takes the attitude references as slowly varying
-    target_rate[2] = 0.0
-    target_rate[3] = 0.0
+    smc_targets_one(state, setpoint, gains, model, attitude, target, target_rate)
     controls = output[O_CONTROLS : O_CONTROLS + CHANNEL_COUNT]
     diagnostics = output[O_DIAGNOSTICS : O_DIAGNOSTICS + DIAGNOSTIC_SIZE]
     smc_gains = gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE]

@@ -72,7 +72,11 @@ import numpy as np
 
 from firmware_sim.core._jit import kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.control import O_MOTOR, controller_tick_effective_one
+from firmware_sim.core.control import (
+    O_MOTOR,
+    bumpless_memory_one,
+    controller_tick_effective_one,
+)
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import (
@@ -499,6 +503,13 @@ def ftc_tick_one(
     flight_gains = gains
     if mode == MODE_BANK and detected:
         flight_gains = fault_gains
+        if ftc_memory[FM_SWITCHED] == 0.0:
+            # The switch tick: integrals re-initialised so that the bank's set commands what
+            # the flight set would have commanded now (``control.bumpless_memory_one``).
+            bumpless_memory_one(
+                state, setpoint, gains, fault_gains, model, memory, scratch[_SR_CONTROL:9]
+            )
+            ftc_memory[FM_SWITCHED] = 1.0
     control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
     prioritise = reallocating and config[FC_ATTITUDE_PRIORITY] != 0.0
     controller_tick_effective_one(

@@ -234,3 +234,96 @@ def cascaded_smc_one(
         diagnostics_out[D_INTEGRAL + i] = 0.0
         increment_out[0, i] = error[i] * dt
         increment_out[1, i] = velocity_error * dt
+
+
+@kernel
+def _surface_for(part: float, gain: float) -> float:
+    """The surface s with gain·sat(s) = part, on the boundary ±1 when |part| > |gain|."""
+    if gain == 0.0:
+        return 0.0
+    return saturate(part / gain)
+
+
+@kernel
+def bumpless_integrals_one(
+    state: FloatArray,
+    old_target: FloatArray,
+    old_target_rate: FloatArray,
+    new_target: FloatArray,
+    new_target_rate: FloatArray,
+    old_gains: FloatArray,
+    new_gains: FloatArray,
+    cascaded: bool,
+    model: FloatArray,
+    memory: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    r"""Integrals for ``new_gains`` that give at ``state`` the controls ``old_gains`` give.
+
+    ``memory`` (8,) holds the integrals under the old gains at the tick's start and receives
+    the new ones. A gain switch (the bank of ``core.ftc``) is then bumpless: the control is
+    continuous at the switch. Derivation, per channel, with the errors e, ė at the new
+    targets:
+
+    - regular (eq. 15): u = g⁻¹(c ė − f̃) + k sat(ė + c e) + k_i ∫e is affine in ∫e, so
+      ∫e' = (u_old − g⁻¹(c' ė − f̃) − k' sat(ė + c' e)) / k_i' (left as it is if k_i' = 0).
+    - cascaded (eqs 16-23): two integrals for one control, so the outer loop's output, the
+      desired rate u_o = Ẋ_d + c_o e + k_o sat(e + c_o ∫e), is kept too: ∫e' makes
+      k_o' sat(s_o') = u_o,old − Ẋ_d − c_o' e, i.e. s_o' = that / k_o' and
+      ∫e' = (s_o' − e)/c_o'; then with e_v' = u_o' − Ẋ, ∫e_v' makes
+      k_i' sat(s_i') = u_old − g⁻¹(c_i' e_v' − f̃), ∫e_v' = (s_i' − e_v')/c_i'.
+
+    Where a required |sat| exceeds 1 the surface is put on the boundary (s = ±1), the nearest
+    the new gains come, and the control jumps by the remainder: the new set's robust term
+    cannot produce the old one's output there. ``scratch`` is (4, 4).
+    """
+    f, g_inverse, error, rate_error = scratch[0], scratch[1], scratch[2], scratch[3]
+    model_terms_one(state, model, f, g_inverse)
+    for i in range(CHANNEL_COUNT):
+        # The old controls and outer outputs, at the old targets.
+        tracking_errors_one(state, old_target, old_target_rate, error, rate_error)
+        if cascaded:
+            old_outer = old_target_rate[i] + old_gains[G_C_OUTER + i] * error[i]
+            old_outer += old_gains[G_K_OUTER + i] * saturate(
+                error[i] + old_gains[G_C_OUTER + i] * memory[MEMORY_INTEGRAL + i]
+            )
+            velocity_error = old_outer - (old_target_rate[i] - rate_error[i])
+            old_control = g_inverse[i] * (
+                old_gains[G_C_INNER + i] * velocity_error - f[i]
+            ) + old_gains[G_K_INNER + i] * saturate(
+                velocity_error + old_gains[G_C_INNER + i] * memory[MEMORY_INNER_INTEGRAL + i]
+            )
+        else:
+            c = old_gains[G_C + i]
+            old_outer = 0.0
+            old_control = (
+                g_inverse[i] * (c * rate_error[i] - f[i])
+                + old_gains[G_K + i] * saturate(rate_error[i] + c * error[i])
+                + old_gains[G_KI + i] * memory[MEMORY_INTEGRAL + i]
+            )
+        tracking_errors_one(state, new_target, new_target_rate, error, rate_error)
+        if cascaded:
+            c_outer = new_gains[G_C_OUTER + i]
+            c_inner = new_gains[G_C_INNER + i]
+            part = old_outer - new_target_rate[i] - c_outer * error[i]
+            surface_outer = _surface_for(part, new_gains[G_K_OUTER + i])
+            if c_outer != 0.0:
+                memory[MEMORY_INTEGRAL + i] = (surface_outer - error[i]) / c_outer
+            new_outer = (
+                new_target_rate[i]
+                + c_outer * error[i]
+                + new_gains[G_K_OUTER + i]
+                * saturate(error[i] + c_outer * memory[MEMORY_INTEGRAL + i])
+            )
+            velocity_error = new_outer - (new_target_rate[i] - rate_error[i])
+            part = old_control - g_inverse[i] * (c_inner * velocity_error - f[i])
+            surface_inner = _surface_for(part, new_gains[G_K_INNER + i])
+            if c_inner != 0.0:
+                memory[MEMORY_INNER_INTEGRAL + i] = (surface_inner - velocity_error) / c_inner
+        else:
+            c = new_gains[G_C + i]
+            if new_gains[G_KI + i] != 0.0:
+                rest = g_inverse[i] * (c * rate_error[i] - f[i]) + new_gains[G_K + i] * saturate(
+                    rate_error[i] + c * error[i]
+                )
+                memory[MEMORY_INTEGRAL + i] = (old_control - rest) / new_gains[G_KI + i]
