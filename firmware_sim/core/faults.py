@@ -12,6 +12,14 @@ Three fault models, each with a magnitude f in [0, 1] and a start time in simula
 
 The rotor imbalance γ of eqs (4)-(5) is computed from the speeds the rotors actually turn at.
 
+Beyond the paper, each fault may have a **shape** (``gcs envelope``'s ramp and intermittent
+scenarios): a *ramp* of R s makes the magnitude grow linearly from 0 at the start time to f at
+start + R (an aging motor, a battery sagging); an *intermittent* fault of period P s and
+on-time O s is in force for the first O s of every period from its start (a loose connector),
+and healthy for the rest. Both may combine (the ramp's level, switched on and off). A zero
+ramp is a step and a zero period a permanent fault: the paper's faults, and the zeros that a
+schedule received from the plant link (which carries step faults only) leaves in these slots.
+
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 
@@ -32,7 +40,21 @@ F_THRUST_LOSS = 8
 F_THRUST_START = 12
 F_SUPPLY_DROP = 16
 F_SUPPLY_START = 17
-FAULT_SIZE = 18
+F_SPEED_RAMP = 18
+"""s over which each speed loss grows from 0 to its magnitude (4); 0: a step."""
+F_THRUST_RAMP = 22
+F_SUPPLY_RAMP = 26
+F_SPEED_PERIOD = 27
+"""s: period of an intermittent speed loss (4); 0: permanent."""
+F_THRUST_PERIOD = 31
+F_SUPPLY_PERIOD = 35
+F_SPEED_ON = 36
+"""s the intermittent speed loss is in force at the start of each period (4)."""
+F_THRUST_ON = 40
+F_SUPPLY_ON = 44
+FAULT_SIZE = 45
+STEP_FAULT_SIZE = 18
+"""The slots of step faults (magnitudes and starts), the part the plant link carries."""
 
 ACTIVE_SIZE = 9
 """Active-fault record: speed loss (4), thrust loss (4), supply drop (1)."""
@@ -41,6 +63,34 @@ FAULT_KINDS = ("speed", "thrust", "supply")
 
 NEVER = math.inf
 """Start time of a fault that is not scheduled."""
+
+
+@kernel
+def fault_level_one(
+    magnitude: float, start_s: float, ramp_s: float, period_s: float, on_s: float, time_s: float
+) -> float:
+    """The magnitude of one fault slot in force at ``time_s`` (module docstring: shapes)."""
+    if time_s < start_s:
+        return 0.0
+    elapsed = time_s - start_s
+    if period_s > 0.0 and elapsed - period_s * math.floor(elapsed / period_s) >= on_s:
+        return 0.0
+    if ramp_s > 0.0 and elapsed < ramp_s:
+        return magnitude * (elapsed / ramp_s)
+    return magnitude
+
+
+@kernel
+def _slot_level(faults: FloatArray, loss: int, start: int, ramp: int, period: int, on: int,
+                index: int, time_s: float) -> float:  # fmt: skip
+    return fault_level_one(
+        faults[loss + index],
+        faults[start + index],
+        faults[ramp + index],
+        faults[period + index],
+        faults[on + index],
+        time_s,
+    )
 
 
 @kernel
@@ -54,26 +104,42 @@ def faulted_speeds_one(
     """Speeds (4,) the rotors turn at and their thrust effectiveness (4,) at ``time_s``."""
     supply = 1.0
     if time_s >= faults[F_SUPPLY_START]:
-        supply = 1.0 - faults[F_SUPPLY_DROP]
+        supply = 1.0 - _slot_level(
+            faults, F_SUPPLY_DROP, F_SUPPLY_START, F_SUPPLY_RAMP, F_SUPPLY_PERIOD, F_SUPPLY_ON,
+            0, time_s,
+        )  # fmt: skip
     for i in range(MOTOR_COUNT):
         scale = supply
         if time_s >= faults[F_SPEED_START + i]:
-            scale *= 1.0 - faults[F_SPEED_LOSS + i]
+            scale *= 1.0 - _slot_level(
+                faults, F_SPEED_LOSS, F_SPEED_START, F_SPEED_RAMP, F_SPEED_PERIOD, F_SPEED_ON,
+                i, time_s,
+            )  # fmt: skip
         speed_out[i] = scale * command[i]
         effectiveness_out[i] = 1.0
         if time_s >= faults[F_THRUST_START + i]:
-            effectiveness_out[i] = 1.0 - faults[F_THRUST_LOSS + i]
+            effectiveness_out[i] = 1.0 - _slot_level(
+                faults, F_THRUST_LOSS, F_THRUST_START, F_THRUST_RAMP, F_THRUST_PERIOD,
+                F_THRUST_ON, i, time_s,
+            )  # fmt: skip
 
 
 @kernel
 def active_faults_one(faults: FloatArray, time_s: float, active_out: FloatArray) -> None:
     """Magnitudes in force at ``time_s``: speed loss (4), thrust loss (4), supply drop (1)."""
     for i in range(MOTOR_COUNT):
-        active_out[i] = faults[F_SPEED_LOSS + i] if time_s >= faults[F_SPEED_START + i] else 0.0
-        active_out[MOTOR_COUNT + i] = (
-            faults[F_THRUST_LOSS + i] if time_s >= faults[F_THRUST_START + i] else 0.0
-        )
-    active_out[2 * MOTOR_COUNT] = faults[F_SUPPLY_DROP] if time_s >= faults[F_SUPPLY_START] else 0.0
+        active_out[i] = _slot_level(
+            faults, F_SPEED_LOSS, F_SPEED_START, F_SPEED_RAMP, F_SPEED_PERIOD, F_SPEED_ON, i,
+            time_s,
+        )  # fmt: skip
+        active_out[MOTOR_COUNT + i] = _slot_level(
+            faults, F_THRUST_LOSS, F_THRUST_START, F_THRUST_RAMP, F_THRUST_PERIOD, F_THRUST_ON,
+            i, time_s,
+        )  # fmt: skip
+    active_out[2 * MOTOR_COUNT] = _slot_level(
+        faults, F_SUPPLY_DROP, F_SUPPLY_START, F_SUPPLY_RAMP, F_SUPPLY_PERIOD, F_SUPPLY_ON, 0,
+        time_s,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -88,6 +154,12 @@ class FaultSpec:
     """f in [0, 1]: 0 is healthy, 1 is total loss."""
     start_s: float = 0.0
     """Simulated seconds at which it begins."""
+    ramp_s: float = 0.0
+    """Seconds over which the magnitude grows linearly from 0 to ``magnitude``; 0: a step."""
+    period_s: float = 0.0
+    """Period of an intermittent fault, s; 0: permanent."""
+    on_s: float | None = None
+    """Seconds in force at the start of each period (default: half the period)."""
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
@@ -99,16 +171,41 @@ class FaultSpec:
         for motor in self.motors:
             if motor not in range(1, MOTOR_COUNT + 1):
                 raise ConfigError(f"motor {motor} is not one of 1..{MOTOR_COUNT}")
+        for name, value in (("ramp", self.ramp_s), ("period", self.period_s)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ConfigError(f"fault {name} {value!r} s must be finite and >= 0")
+        if self.on_s is not None:
+            if self.period_s == 0.0:
+                raise ConfigError(f"fault on-time {self.on_s!r} s needs a period (period=P)")
+            if not (math.isfinite(self.on_s) and 0.0 < self.on_s <= self.period_s):
+                raise ConfigError(
+                    f"fault on-time {self.on_s!r} s is outside (0, period = {self.period_s!r} s]"
+                )
+
+    @property
+    def on_time_s(self) -> float:
+        """Seconds in force per period (half the period unless given; 0 when permanent)."""
+        if self.on_s is not None:
+            return self.on_s
+        return 0.5 * self.period_s
+
+
+FAULT_OPTIONS = ("ramp", "period", "on")
+"""``,NAME=SECONDS`` options after a fault: its shape (module docstring)."""
 
 
 def parse_fault(text: str) -> FaultSpec:
-    """Parse ``motor2:speed:0.54@20``, ``all:thrust:0.3``, ``supply:0.55@40``.
+    """Parse ``motor2:speed:0.54@20``, ``all:thrust:0.3``, ``supply:0.55@40``, with shape
+    options ``motor1:speed:0.5@40,ramp=10`` or ``motor1:speed:0.5@40,period=2,on=0.5``.
 
     The target is ``motor1``..``motor4`` or ``all`` (a supply drop takes none); the kind
     ``speed``, ``thrust`` or ``supply``; the magnitude in [0, 1]; ``@T`` the start in simulated
-    seconds (default 0). ConfigError names the part that is wrong.
+    seconds (default 0); ``ramp=R`` grows the magnitude over R s, ``period=P`` makes it
+    intermittent, in force ``on=O`` s of every P (default P/2). ConfigError names the part
+    that is wrong.
     """
-    body, _, start_text = text.strip().partition("@")
+    head, *option_texts = text.strip().split(",")
+    body, _, start_text = head.partition("@")
     parts = body.split(":")
     if len(parts) == 2 and parts[0] == "supply":
         target, kind, magnitude_text = "all", "supply", parts[1]
@@ -116,8 +213,9 @@ def parse_fault(text: str) -> FaultSpec:
         target, kind, magnitude_text = parts
     else:
         raise ConfigError(
-            f"fault {text!r} is not of the form motorN:KIND:MAGNITUDE[@SECONDS] or "
-            "supply:MAGNITUDE[@SECONDS] (KIND speed|thrust, e.g. motor2:speed:0.54@20)"
+            f"fault {text!r} is not of the form motorN:KIND:MAGNITUDE[@SECONDS][,OPTION=S...] "
+            "or supply:MAGNITUDE[@SECONDS][,OPTION=S...] (KIND speed|thrust, OPTION "
+            f"{'|'.join(FAULT_OPTIONS)}, e.g. motor2:speed:0.54@20 or motor1:speed:0.5@40,ramp=10)"
         )
     if kind not in FAULT_KINDS:
         raise ConfigError(f"fault {text!r}: kind {kind!r} is not one of {', '.join(FAULT_KINDS)}")
@@ -129,39 +227,84 @@ def parse_fault(text: str) -> FaultSpec:
         motors = (int(target[5:]),)
     else:
         raise ConfigError(f"fault {text!r}: target {target!r} is not motor1..motor4 or all")
+    options: dict[str, float] = {}
+    for option in option_texts:
+        name, equals, value_text = option.strip().partition("=")
+        if name not in FAULT_OPTIONS or not equals:
+            raise ConfigError(
+                f"fault {text!r}: option {option!r} is not NAME=SECONDS with NAME one of "
+                f"{', '.join(FAULT_OPTIONS)}"
+            )
+        if name in options:
+            raise ConfigError(f"fault {text!r}: option {name!r} is given twice")
+        try:
+            options[name] = float(value_text)
+        except ValueError:
+            raise ConfigError(f"fault {text!r}: {name} {value_text!r} is not a number") from None
     try:
         magnitude = float(magnitude_text)
         start = float(start_text) if start_text else 0.0
     except ValueError as error:
         raise ConfigError(f"fault {text!r}: {error}") from None
     try:
-        return FaultSpec(motors=motors, kind=kind, magnitude=magnitude, start_s=start)
+        return FaultSpec(
+            motors=motors,
+            kind=kind,
+            magnitude=magnitude,
+            start_s=start,
+            ramp_s=options.get("ramp", 0.0),
+            period_s=options.get("period", 0.0),
+            on_s=options.get("on"),
+        )
     except ConfigError as error:
         raise ConfigError(f"fault {text!r}: {error}") from None
 
 
 def fault_vector(specs: list[FaultSpec] | tuple[FaultSpec, ...]) -> FloatArray:
-    """The (18,) kernel vector of a fault schedule; a later spec for the same slot wins."""
+    """The (45,) kernel vector of a fault schedule; a later spec for the same slot wins."""
     vector = np.zeros(FAULT_SIZE)
     vector[F_SPEED_START : F_SPEED_START + MOTOR_COUNT] = NEVER
     vector[F_THRUST_START : F_THRUST_START + MOTOR_COUNT] = NEVER
     vector[F_SUPPLY_START] = NEVER
     for spec in specs:
-        if spec.kind == "supply":
-            vector[F_SUPPLY_DROP] = spec.magnitude
-            vector[F_SUPPLY_START] = spec.start_s
-            continue
-        loss, start = (
-            (F_SPEED_LOSS, F_SPEED_START)
-            if spec.kind == "speed"
-            else (F_THRUST_LOSS, F_THRUST_START)
-        )
-        for motor in spec.motors:
-            vector[loss + motor - 1] = spec.magnitude
-            vector[start + motor - 1] = spec.start_s
+        loss, start, ramp, period, on = _SLOTS[spec.kind]
+        indices = (0,) if spec.kind == "supply" else tuple(m - 1 for m in spec.motors)
+        for index in indices:
+            vector[loss + index] = spec.magnitude
+            vector[start + index] = spec.start_s
+            vector[ramp + index] = spec.ramp_s
+            vector[period + index] = spec.period_s
+            vector[on + index] = spec.on_time_s
     return vector
 
 
+_SLOTS = {
+    "speed": (F_SPEED_LOSS, F_SPEED_START, F_SPEED_RAMP, F_SPEED_PERIOD, F_SPEED_ON),
+    "thrust": (F_THRUST_LOSS, F_THRUST_START, F_THRUST_RAMP, F_THRUST_PERIOD, F_THRUST_ON),
+    "supply": (F_SUPPLY_DROP, F_SUPPLY_START, F_SUPPLY_RAMP, F_SUPPLY_PERIOD, F_SUPPLY_ON),
+}
+"""Per fault kind: its magnitude, start, ramp, period and on-time slots (first motor)."""
+
+
+def require_step_faults(specs: tuple[FaultSpec, ...], where: str) -> tuple[FaultSpec, ...]:
+    """``specs`` unchanged if none has a shape; else ConfigError naming the first and why
+    ``where`` (e.g. ``--fault``) cannot fly it (the plant link carries step faults)."""
+    for spec in specs:
+        if spec.ramp_s > 0.0 or spec.period_s > 0.0:
+            raise ConfigError(
+                f"{where}: {spec.kind} fault of motor(s) {', '.join(map(str, spec.motors))} "
+                f"has a shape (ramp {spec.ramp_s:g} s, period {spec.period_s:g} s): the plant "
+                "link carries step faults only; ramp and intermittent faults are flown by "
+                "gcs envelope and core.sim"
+            )
+    return specs
+
+
+def has_shape(faults: FloatArray) -> bool:
+    """Whether a fault vector (45,) schedules a ramp or an intermittent fault."""
+    return bool(np.any(faults[STEP_FAULT_SIZE:FAULT_SIZE] != 0.0))
+
+
 def no_faults(batch: int = 1) -> FloatArray:
-    """(B, 18) fault vectors of healthy vehicles."""
+    """(B, 45) fault vectors of healthy vehicles."""
     return np.tile(fault_vector([]), (batch, 1))

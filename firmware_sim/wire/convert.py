@@ -22,6 +22,7 @@ from firmware_sim.core.faults import (
     F_THRUST_LOSS,
     F_THRUST_START,
     FAULT_SIZE,
+    has_shape,
 )
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.state import S_ROLL, S_ROLL_RATE, S_VX, S_X, STATE_SIZE
@@ -41,7 +42,17 @@ def _to_s(microseconds: int) -> float:
 
 
 def fault_command_from_vector(faults: FloatArray, sequence: int) -> FaultCommand:
-    """The wire form of a core fault schedule (18,)."""
+    """The wire form of a core fault schedule (45,): its step faults (the first 18 slots).
+
+    The record carries step faults only; a ramp or an intermittent fault (the core's shapes,
+    flown by ``core.sim`` and ``gcs envelope``) is refused with a ConfigError rather than
+    sent as a step."""
+    if has_shape(faults):
+        raise ConfigError(
+            "ramp and intermittent faults (ramp=, period=, on=) are flown by the batch core "
+            "(gcs envelope, core.sim) only: the plant link's fault record carries step faults; "
+            "give the fault without its shape options"
+        )
     motors = range(MOTOR_COUNT)
     return FaultCommand(
         sequence=sequence,
@@ -55,7 +66,8 @@ def fault_command_from_vector(faults: FloatArray, sequence: int) -> FaultCommand
 
 
 def fault_vector_from_command(command: FaultCommand) -> FloatArray:
-    """The core fault schedule (18,) of a wire fault command; ConfigError names a bad value."""
+    """The core fault schedule (45,) of a wire fault command (step faults: the shape slots
+    stay zero); ConfigError names a bad value."""
     vector = np.zeros(FAULT_SIZE)
     magnitudes = [
         *(("speed_loss", i, float(v)) for i, v in enumerate(command.speed_loss)),

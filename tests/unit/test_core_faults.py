@@ -140,6 +140,8 @@ def test_fault_vector_slots() -> None:
     for slot in (0, 2, 3):
         want[faults.F_SPEED_LOSS + slot] = 0.0
         want[faults.F_SPEED_START + slot] = faults.NEVER
+    for slot in range(faults.STEP_FAULT_SIZE, faults.FAULT_SIZE):
+        want[slot] = 0.0  # step faults: no ramp, no period
     assert len(want) == faults.FAULT_SIZE, f"test covers {len(want)} of {faults.FAULT_SIZE} slots"
     wrong = {slot: (vector[slot], value) for slot, value in want.items() if vector[slot] != value}
     assert not wrong, f"fault vector slots (got, expected): {wrong}"
@@ -190,3 +192,51 @@ def test_parse_fault_rejects_naming_the_bad_value(text: str, named: str) -> None
     assert isinstance(caught.value, ValueError), (
         f"{type(caught.value).__mro__} of the error for {text!r} lacks ValueError"
     )
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("motor1:speed:0.5@40,ramp=-1", "ramp -1.0 s must be finite and >= 0"),
+        ("motor1:speed:0.5@40,slope=3", "option 'slope=3' is not NAME=SECONDS with NAME one of"),
+        ("motor1:speed:0.5@40,ramp", "option 'ramp' is not NAME=SECONDS"),
+        ("motor1:speed:0.5@40,ramp=x", "ramp 'x' is not a number"),
+        ("motor1:speed:0.5@40,on=1", "on-time 1.0 s needs a period"),
+        ("motor1:speed:0.5@40,period=2,on=3", r"on-time 3.0 s is outside \(0, period = 2.0 s\]"),
+        ("motor1:speed:0.5@40,ramp=1,ramp=2", "option 'ramp' is given twice"),
+    ],
+)
+def test_fault_shape_errors_name_the_bad_part(text: str, named: str) -> None:
+    with pytest.raises(ConfigError, match=named):
+        parse_fault(text)
+
+
+def test_ramp_grows_linearly_and_intermittent_switches() -> None:
+    ramp = faults.fault_vector([parse_fault("motor1:speed:0.6@40,ramp=10")])
+    intermittent = faults.fault_vector([parse_fault("motor3:thrust:0.5@10,period=2,on=0.5")])
+    active = np.empty(faults.ACTIVE_SIZE)
+    for time_s, level in ((39.99, 0.0), (40.0, 0.0), (42.5, 0.15), (45.0, 0.3), (50.0, 0.6),
+                          (80.0, 0.6)):  # fmt: skip
+        faults.active_faults_one(ramp, time_s, active)
+        assert abs(active[0] - level) < 1e-12, f"ramp at {time_s} s: {active[0]}, want {level}"
+    for time_s, level in ((9.9, 0.0), (10.0, 0.5), (10.4, 0.5), (10.5, 0.0), (11.9, 0.0),
+                          (12.0, 0.5), (13.0, 0.0)):  # fmt: skip
+        faults.active_faults_one(intermittent, time_s, active)
+        got = active[faults.MOTOR_COUNT + 2]
+        assert got == level, f"intermittent at {time_s} s: {got}, want {level}"
+    speed = np.empty(4)
+    effectiveness = np.empty(4)
+    faults.faulted_speeds_one(np.full(4, 400.0), ramp, 45.0, speed, effectiveness)
+    assert abs(speed[0] - 0.7 * 400.0) < 1e-9, f"motor 1 at 45 s turns {speed[0]}, want 280"
+    faults.faulted_speeds_one(np.full(4, 400.0), intermittent, 12.2, speed, effectiveness)
+    assert effectiveness[2] == 0.5, f"motor 3 effectiveness {effectiveness[2]} at 12.2 s"
+
+
+def test_the_plant_link_refuses_shaped_faults() -> None:
+    from firmware_sim.wire.convert import fault_command_from_vector
+
+    shaped = faults.fault_vector([parse_fault("motor1:speed:0.5@40,ramp=10")])
+    with pytest.raises(ConfigError, match="carries step faults"):
+        fault_command_from_vector(shaped, 1)
+    with pytest.raises(ConfigError, match=r"--fault: speed fault of motor\(s\) 1 has a shape"):
+        faults.require_step_faults((parse_fault("motor1:speed:0.5@40,period=4"),), "--fault")
