@@ -8,7 +8,11 @@ run, at their default rates of 400 Hz and 3 RK4 sub-steps): there is no second m
 - **Scenarios** (:data:`SCENARIOS`), those of section 5.3: motor 2 at 20 s and motor 1 at
   40 s with equal magnitudes (``pair``), motor 2 fixed at 40 % and motor 1 searched
   (``pair-m2-40``), motor 1 alone at 40 s, motor 2 alone at 20 s, and all motors at 40 s
-  (``all``: the paper's supply drop in the speed model). Each is searched in both fault models
+  (``all``: the paper's supply drop in the speed model); beyond the paper
+  (:data:`EXTRA_SCENARIOS`, by name only), the total loss of motor 1 at 40 s (one pass/fail
+  flight: a total loss has no magnitude to search), a speed loss of motor 1 growing linearly
+  over 10 s from 40 s to the searched magnitude, and an intermittent one (motor 1 at the
+  searched magnitude for 1 s of every 2 s from 40 s). Each is searched in both fault models
   of ``core.faults``: ``speed`` (Ω_i ← (1 − f)Ω_i, thrust falls with (1 − f)²) and ``thrust``
   (thrust effectiveness × (1 − f), eq. 9).
 - **Pass criterion** (:class:`TrackingCriterion`): the vehicle stays upright for the whole
@@ -98,6 +102,12 @@ class FaultPart:
     start_s: float
     fixed: float | None = None
     """Magnitude in [0, 1] that does not change with the search; None: the searched one."""
+    ramp_s: float = 0.0
+    """Seconds over which the magnitude grows from 0 (``core.faults``' shapes); 0: a step."""
+    period_s: float = 0.0
+    """Period of an intermittent fault, s; 0: permanent."""
+    on_s: float | None = None
+    """Seconds in force per period (default half)."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +119,11 @@ class Scenario:
     title: str
     """What it is, for tables."""
     parts: tuple[FaultPart, ...]
+
+    @property
+    def searched(self) -> bool:
+        """Whether a magnitude is searched; else the scenario is one pass/fail flight."""
+        return any(part.fixed is None for part in self.parts)
 
     def specs(self, fault_model: str, magnitude: float) -> list[FaultSpec]:
         """The fault schedule at searched magnitude ``magnitude`` in ``fault_model``."""
@@ -122,7 +137,11 @@ class Scenario:
             kind = fault_model
             if fault_model == "speed" and part.motors == ALL_MOTORS:
                 kind = "supply"  # the paper's "loss in voltage supply": every speed × (1 − f)
-            specs.append(FaultSpec(part.motors, kind, value, part.start_s))
+            specs.append(
+                FaultSpec(
+                    part.motors, kind, value, part.start_s, part.ramp_s, part.period_s, part.on_s
+                )
+            )
         return specs
 
     def vector(self, fault_model: str, magnitude: float) -> FloatArray:
@@ -147,13 +166,41 @@ SCENARIOS: tuple[Scenario, ...] = (
 )
 """The scenarios of section 5.3, in the order of the tables."""
 
+INTERMITTENT_PERIOD_S = 2.0
+"""Period of the intermittent scenario: on for 1 s, off for 1 s (a loose connector); long
+against the estimator's memory (1/(1 − λ) = 10 ticks, 25 ms) and the detection persistence
+(50 ms), so that every on-phase is a fault to detect and to reconfigure for, and short against
+the 60 s it lasts (30 onsets)."""
+
+EXTRA_SCENARIOS: tuple[Scenario, ...] = (
+    Scenario(
+        "motor1-total",
+        "motor 1 lost at 40 s (pass/fail)",
+        (FaultPart((1,), 40.0, fixed=1.0),),
+    ),
+    Scenario(
+        "ramp",
+        "motor 1 ramp over 10 s from 40 s",
+        (FaultPart((1,), 40.0, ramp_s=10.0),),
+    ),
+    Scenario(
+        "intermittent",
+        "motor 1 on/off every 2 s from 40 s",
+        (FaultPart((1,), 40.0, period_s=INTERMITTENT_PERIOD_S),),
+    ),
+)
+"""Beyond the paper (issue 16): the total loss of a motor, a fault that grows, one that comes
+and goes. Not in the default table (which stays the paper's); ``--scenario NAME`` picks them."""
+
+ALL_SCENARIOS: tuple[Scenario, ...] = SCENARIOS + EXTRA_SCENARIOS
+
 
 def scenario(name: str) -> Scenario:
     """The scenario called ``name``; ConfigError lists the known names."""
-    for candidate in SCENARIOS:
+    for candidate in ALL_SCENARIOS:
         if candidate.name == name:
             return candidate
-    names = ", ".join(s.name for s in SCENARIOS)
+    names = ", ".join(s.name for s in ALL_SCENARIOS)
     raise ConfigError(f"scenario {name!r} is not one of {names}")
 
 
@@ -507,7 +554,28 @@ def compute_envelope(
             progress(counter["rounds"], counter["flights"])
         return criterion.passes(metrics)
 
-    results, rounds = multisection_search(evaluate, len(cases), options)
+    searched = [i for i, case in enumerate(cases) if case.scenario.searched]
+    fixed = [i for i, case in enumerate(cases) if not case.scenario.searched]
+    results_of: dict[int, SearchResult] = {}
+    rounds = 0
+    if searched:
+
+        def evaluate_searched(magnitudes: FloatArray, owners: IntArray) -> BoolArray:
+            return evaluate(magnitudes, np.asarray(searched, dtype=np.int64)[owners])
+
+        found, rounds = multisection_search(evaluate_searched, len(searched), options)
+        results_of.update(zip(searched, found, strict=True))
+    if fixed:  # one flight each: the magnitudes are the scenario's own (1.0 is a placeholder)
+        verdicts = evaluate(np.ones(len(fixed)), np.asarray(fixed, dtype=np.int64))
+        rounds += 1
+        for index, verdict in zip(fixed, verdicts, strict=True):
+            results_of[index] = SearchResult(
+                tolerated=1.0 if verdict else None,
+                first_failure=None if verdict else 1.0,
+                non_monotone=(),
+                evaluations=1,
+            )
+    results = [results_of[i] for i in range(len(cases))]
     rows = []
     for index, (case, result) in enumerate(zip(cases, results, strict=True)):
         error = math.nan
@@ -543,8 +611,11 @@ def percent(value: float) -> str:
     return f"{100.0 * value:.1f} %"
 
 
-def cell_text(result: SearchResult) -> str:
-    """The table cell of one result: the tolerated magnitude, or what prevented one."""
+def cell_text(result: SearchResult, searched: bool = True) -> str:
+    """The table cell of one result: the tolerated magnitude, or what prevented one; for a
+    pass/fail scenario (``searched`` False), whether it passed."""
+    if not searched:
+        return "passes" if result.tolerated is not None else "fails"
     if result.tolerated is None:
         return "fails at 0 %"
     if result.first_failure is None:
@@ -570,7 +641,7 @@ def markdown_table(table: EnvelopeTable) -> str:
             cells = []
             for s in scenarios:
                 found = [r for r in rows if r.case.gain_set == gain_set and r.case.scenario == s]
-                cells.append(cell_text(found[0].result) if found else "")
+                cells.append(cell_text(found[0].result, s.searched) if found else "")
             lines.append(
                 f"| {gain_set.controller} | {gain_set.label} | " + " | ".join(cells) + " |"
             )
@@ -597,6 +668,11 @@ def markdown_table(table: EnvelopeTable) -> str:
         f"{table.flight.loop_rate_hz:g} Hz with {table.flight.substeps} RK4 sub-steps; "
         f"bracket at most {percent(table.options.resolution)} wide; {table.flights} flights "
         f"in {table.rounds} batched rounds."
+        + (
+            ""
+            if table.flight.ftc_mode == "passive"
+            else f" Fault tolerance: `{table.flight.ftc_mode}` (core.ftc, default settings)."
+        )
     )
     return "\n".join(lines) + "\n"
 

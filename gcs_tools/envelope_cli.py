@@ -58,8 +58,15 @@ SCENARIO_HELP = {
     "motor1": "motor 1 at 40 s",
     "motor2": "motor 2 at 20 s",
     "all": "all motors at 40 s",
+    "motor1-total": "motor 1 lost at 40 s (pass/fail)",
+    "ramp": "motor 1 ramp over 10 s from 40 s",
+    "intermittent": "motor 1 on/off every 2 s from 40 s",
 }
-"""``envelope.SCENARIOS`` by name (pinned by a unit test)."""
+"""``envelope.ALL_SCENARIOS`` by name (pinned by a unit test); the first five are the default
+table's (``envelope.SCENARIOS``)."""
+DEFAULT_SCENARIO_COUNT = 5
+FTC_MODE_NAMES = ("passive", "reallocate", "bank", "relaxed")
+"""``core.ftc.FTC_MODES`` (pinned by a unit test)."""
 
 
 def _number(kind: type[float] | type[int], lower: float, text: str) -> float:
@@ -109,7 +116,24 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         choices=tuple(SCENARIO_HELP),
         default=None,
         help="; ".join(f"{k}: {v}" for k, v in SCENARIO_HELP.items())
-        + " (repeatable; default all)",
+        + " (repeatable; default the paper's five: "
+        + ", ".join(list(SCENARIO_HELP)[:DEFAULT_SCENARIO_COUNT])
+        + ")",
+    )
+    parser.add_argument(
+        "--ftc",
+        choices=FTC_MODE_NAMES,
+        default="passive",
+        help="fault tolerance every flight flies (core.ftc): passive (the paper's, default), "
+        "reallocate (mix with the estimated effectiveness), bank (also switch to Table 6's "
+        "gains on detection), relaxed",
+    )
+    parser.add_argument(
+        "--detection",
+        action="store_true",
+        help="instead of the envelope: the estimator's detection figures (time to detect, "
+        "isolation, magnitude error, false alarms) on the paper's faults, the envelope "
+        "scenarios at fixed magnitudes and fault-free flights, as a markdown table",
     )
     numbers = (
         (
@@ -167,6 +191,14 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         default=None,
         metavar="N",
         help="with --latency: the longest delay searched, ticks (default and at most 400)",
+    )
+    parser.add_argument(
+        "--estimate-plot",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="with --detection: also plot the estimated against the true effectiveness "
+        "(first gain set; the paper's faults, the ramp, the intermittent fault)",
     )
     parser.add_argument("--markdown", type=Path, default=None, help="also write the table here")
     parser.add_argument("--json", type=Path, default=None, help="write every result as JSON")
@@ -230,6 +262,7 @@ def _flight_and_criterion_json(
             "duration_s": flight.duration_s,
             "loop_rate_hz": flight.loop_rate_hz,
             "substeps": flight.substeps,
+            "ftc_mode": flight.ftc_mode,
         },
     }
 
@@ -276,7 +309,7 @@ def _flight(args: argparse.Namespace, rates: dict[str, float]) -> "HelixFlight":
 
     loop = rates.get("LOOP_RATE_HZ")
     sim = rates.get("SIM_RATE_HZ")
-    options = _given(args, duration_s="duration")
+    options = _given(args, duration_s="duration", ftc_mode="ftc")
     if loop is not None and sim is not None:
         if sim % loop != 0:
             raise GcsUsageError(f"SIM_RATE_HZ {sim:g} is not a multiple of LOOP_RATE_HZ {loop:g}")
@@ -316,6 +349,10 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
     flight = _flight(args, rates)
     if args.latency:
         return _run_latency(args, gain_sets, flight, criterion)
+    if args.detection:
+        return _run_detection(args, gain_sets, flight)
+    if args.estimate_plot is not None:
+        raise GcsUsageError("--estimate-plot goes with --detection")
     if args.max_delay_ticks is not None or args.delay_on != "state":
         raise GcsUsageError("--delay-on and --max-delay-ticks go with --latency")
     models = FAULT_MODELS if args.fault_model == "both" else (args.fault_model,)
@@ -344,6 +381,25 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
         write_heatmap(grids, args.heatmap, criterion)
         print(f"wrote the heat map to {args.heatmap}", file=err)
     print(f"{table.flights} flights in {time.perf_counter() - began:.1f} s", file=err)
+    return EXIT_OK
+
+
+def _run_detection(
+    args: argparse.Namespace, gain_sets: list["GainSet"], flight: "HelixFlight"
+) -> int:
+    """``gcs envelope --detection``: the detection table on stdout (and ``--markdown``)."""
+    from gcs_tools.detection import detection_markdown, detection_rows, write_estimate_plot
+
+    began = time.perf_counter()
+    rows = detection_rows(gain_sets, flight)
+    text = detection_markdown(rows, flight)
+    print(text, end="", file=sys.stdout)
+    if args.markdown is not None:
+        args.markdown.write_text(text, encoding="utf-8")
+    if args.estimate_plot is not None:
+        write_estimate_plot(args.estimate_plot, gain_sets[0], flight)
+        print(f"wrote the estimate plot to {args.estimate_plot}", file=sys.stderr)
+    print(f"{len(rows)} flights in {time.perf_counter() - began:.1f} s", file=sys.stderr)
     return EXIT_OK
 
 

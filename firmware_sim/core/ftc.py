@@ -43,9 +43,15 @@ informative tick and keeps the solve well posed). λ sets the memory: 1/(1 − �
 Rows that carry no information are skipped (no update, no forgetting): every row on the
 first tick (no previous state), and on a tick that may have touched the ground (either state
 within 1 cm plus one tick's travel of z = 0, in a model with a ground: the contact, not the
-rotors, sets the accelerations there); the collective row while the commanded
-collective thrust Σ η̂_i w_i reaches the model's 15.7 N bound (``M_THRUST_MAX``, a model
-constant: the plant caps the delivered thrust there, so the row would read a smaller η).
+rotors, sets the accelerations there); the collective row while the *measured* collective
+thrust (its y over cos φ cos θ) reaches 98 % of the model's 15.7 N bound, or the tilt is beyond
+78° (cos φ cos θ < 0.2) (``M_THRUST_MAX``,
+a model constant: the plant caps the delivered thrust there, so the row would read a smaller
+η). The measured thrust, not the commanded Σ η̂_i w_i, decides: after a common drop (the
+supply) only the collective row sees the common scale of η (the others see differences),
+and a test on the estimate would lock itself out: a stale η̂ = 1 predicts a capped thrust,
+the row is skipped, and the estimate never learns otherwise (measured: a 50 % supply drop
+under the regular SMC stayed at η̂ = 1).
 
 **What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
 controllers leave drag out; the estimator may use it since it is a model constant). The state
@@ -206,8 +212,11 @@ FTC_SCRATCH_SHAPE = (22, MOTOR_COUNT)
 
 GROUND_BAND = 0.01
 """m: a tick this close to the ground (plus a tick's travel) may have touched it."""
+MIN_TILT_COSINE = 0.2
+"""Under this cos φ cos θ (tilts beyond about 78°) the collective row is skipped: it sees
+little of the thrust, and dividing by the tilt to test the thrust bound is ill-conditioned."""
 THRUST_BOUND_MARGIN = 0.98
-"""The collective row is skipped when the command reaches this fraction of 15.7 N."""
+"""The collective row is skipped when the measured thrust reaches this fraction of 15.7 N."""
 
 
 def ftc_config(
@@ -404,11 +413,15 @@ def estimate_one(
             sign = 1.0 if i % 2 == 0 else -1.0
             gamma += sign * command[i] * math.sqrt(ftc_memory[FM_ESTIMATE + i])
         regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
-        predicted = 0.0  # the collective thrust commanded, at the last estimate
-        for i in range(MOTOR_COUNT):
-            speed = command[i]
-            predicted += model[M_THRUST_FACTOR] * speed * speed * ftc_memory[FM_ESTIMATE + i]
-        if predicted >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
+        # The plant caps the delivered collective thrust at 15.7 N: a row measuring the cap
+        # would read a smaller η. The measured thrust is row 0's y / (cos φ cos θ).
+        tilt = math.cos(0.5 * (previous[S_ROLL] + state[S_ROLL])) * math.cos(
+            0.5 * (previous[S_PITCH] + state[S_PITCH])
+        )
+        if (
+            abs(tilt) < MIN_TILT_COSINE
+            or measurement[0] / tilt >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]
+        ):
             for i in range(MOTOR_COUNT):
                 regressor[0, i] = 0.0
             measurement[0] = 0.0

@@ -18,6 +18,7 @@ import pytest
 
 from firmware_sim.core import faults
 from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.ftc import FTC_MODES
 from firmware_sim.core.gains import PRESETS, preset
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.sim import (
@@ -30,6 +31,7 @@ from firmware_sim.core.sim import (
 from gcs_tools import authority, cli, envelope, envelope_cli
 from gcs_tools.cli import build_parser
 from gcs_tools.envelope import (
+    ALL_SCENARIOS,
     FAULT_MODELS,
     SCENARIOS,
     EnvelopeCase,
@@ -191,7 +193,9 @@ def test_cli_copies_of_the_library_names_agree(capsys: pytest.CaptureFixture[str
     assert tuple(PRESETS) == envelope_cli.PRESET_NAMES
     assert envelope_cli.FAULT_MODEL_NAMES == FAULT_MODELS
     titles = {name: text.replace("%%", "%") for name, text in envelope_cli.SCENARIO_HELP.items()}
-    assert titles == {s.name: s.title for s in SCENARIOS}
+    assert titles == {s.name: s.title for s in ALL_SCENARIOS}
+    assert list(titles)[: envelope_cli.DEFAULT_SCENARIO_COUNT] == [s.name for s in SCENARIOS]
+    assert tuple(FTC_MODES) == envelope_cli.FTC_MODE_NAMES
     with pytest.raises(SystemExit):
         build_parser().parse_args(["envelope", "--help"])
     help_text = " ".join(capsys.readouterr().out.split())

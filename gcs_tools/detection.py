@@ -1,0 +1,335 @@
+"""Detection figures of the fault estimator (``core.ftc``): time to detect, isolation, error.
+
+Every case is flown through ``core.sim.simulate_ftc`` (the firmware's kernels, batched) with
+the FTC mode of the ``HelixFlight`` (``gcs envelope --ftc``) and the estimator's default
+settings, and judged against the truth the plant logs (the record's ``faults`` field: the
+fault magnitudes in force). Only this offline report and plots read that truth; the
+estimator never does.
+
+- **Fault cases** (:data:`DETECTION_CASES`): the paper's experiment (motor 2 at 54 % from
+  20 s, motor 1 at 55 % from 40 s) and each envelope scenario at a fixed magnitude of 50 %
+  (speed model; the thrust model for motor 1 alone), the total loss of motor 1, the ramp to
+  50 % and the intermittent fault, on the helix.
+- **Fault-free flights** (:data:`FAULT_FREE_FLIGHTS`): the helix (``HelixFlight``'s
+  duration), a hover at 5 m, the paper's tuning step (section 3.2) and a take-off to 5 m
+  with a landing at 20 s, the flights any false alarm would show in.
+
+Per flight: the onset (first record with a true effectiveness below 1), whether and when the
+estimator detected (``FO_DETECT_TIME``; a detection before the onset, or in a fault-free
+flight, is a **false alarm**), the motor it isolated at the first record after detection
+against the true one (argmin of the true effectiveness at the onset; ``all`` when the four
+fall together), and the **magnitude error** max_i |η̂_i − η_i| over the records at which the
+truth has been constant for at least ``STEADY_S`` (the estimator's settling excluded): its
+mean and maximum.
+
+Must not import: ``firmware_sim`` beyond ``core``; pymavlink. matplotlib only inside
+:func:`write_estimate_plot` (Agg backend).
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.delay import no_delays
+from firmware_sim.core.faults import fault_vector, parse_fault
+from firmware_sim.core.ftc import (
+    FO_DETECT_TIME,
+    FO_DETECTED,
+    FO_EFFECTIVENESS,
+    FO_MOTOR,
+    MOTOR_ALL,
+    ftc_config,
+)
+from firmware_sim.core.guidance import (
+    PAPER_HELIX,
+    PAPER_TUNING_STEP,
+    REF_ATTITUDE_STEP,
+    REF_HELIX,
+    REF_HOVER,
+    REF_STEP,
+)
+from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.core.sim import MT_UPRIGHT, simulate_ftc, split_record
+from firmware_sim.core.state import VehicleState
+from gcs_tools.envelope import GainSet, HelixFlight, bank_gains
+
+RECORD_EVERY = 4
+"""Ticks between records (10 ms at 400 Hz): the resolution of isolation and errors; the
+detection time itself is the estimator's own, to the tick."""
+STEADY_S = 0.5
+"""s the truth must have been constant for a record to count in the magnitude error."""
+
+
+@dataclass(frozen=True)
+class DetectionCase:
+    """One flight to judge: a name, its faults and the reference flown."""
+
+    name: str
+    faults: tuple[str, ...]
+    """``core.faults.parse_fault`` texts."""
+    reference: str = "helix"
+    """``helix``, ``hover``, ``attitude-step`` or ``takeoff-land``."""
+
+
+DETECTION_CASES: tuple[DetectionCase, ...] = (
+    DetectionCase("paper: motor 2 54 % @20 s + motor 1 55 % @40 s",
+                  ("motor2:speed:0.54@20", "motor1:speed:0.55@40")),
+    DetectionCase("pair 50 %", ("motor2:speed:0.5@20", "motor1:speed:0.5@40")),
+    DetectionCase("motor 1 50 % @40 s", ("motor1:speed:0.5@40",)),
+    DetectionCase("motor 2 50 % @20 s", ("motor2:speed:0.5@20",)),
+    DetectionCase("motor 1 thrust 50 % @40 s", ("motor1:thrust:0.5@40",)),
+    DetectionCase("supply 50 % @40 s", ("supply:0.5@40",)),
+    DetectionCase("motor 1 lost @40 s", ("motor1:speed:1.0@40",)),
+    DetectionCase("motor 1 ramp to 50 % over 10 s @40 s", ("motor1:speed:0.5@40,ramp=10",)),
+    DetectionCase("motor 1 50 % on/off every 2 s @40 s", ("motor1:speed:0.5@40,period=2",)),
+)  # fmt: skip
+"""The paper's faults and the envelope's scenarios at fixed magnitudes, on the helix."""
+
+FAULT_FREE_FLIGHTS: tuple[DetectionCase, ...] = (
+    DetectionCase("fault-free helix", ()),
+    DetectionCase("fault-free hover 5 m", (), "hover"),
+    DetectionCase("fault-free tuning step", (), "attitude-step"),
+    DetectionCase("fault-free take-off, land at 20 s", (), "takeoff-land"),
+)
+
+_REFERENCES: dict[str, tuple[int, FloatArray, tuple[float, float, float], float | None]] = {
+    "helix": (REF_HELIX, PAPER_HELIX, (20.0, 10.0, 0.0), None),
+    "hover": (REF_HOVER, np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0]), (0.0, 0.0, 0.0), 30.0),
+    "attitude-step": (REF_ATTITUDE_STEP, PAPER_TUNING_STEP, (0.0, 0.0, 1.0), 10.0),
+    "takeoff-land": (
+        REF_STEP, np.array([0.0, 0.0, 5.0, 0.0, 0.0, -5.0, 20.0, 0.0]), (0.0, 0.0, 0.0), 40.0,
+    ),
+}  # fmt: skip
+"""Reference kind, parameters, start and duration (None: the HelixFlight's) per flight."""
+
+
+@dataclass(frozen=True)
+class DetectionRow:
+    """What one flight showed."""
+
+    gain_set: GainSet
+    case: DetectionCase
+    onset_s: float | None
+    """First time a true effectiveness fell below 1; None fault-free."""
+    detect_s: float | None
+    """Time of the detection; None if none."""
+    isolated: int
+    """Motor the estimator isolated (1..4, 5 all), 0 none."""
+    true_motor: int
+    """Motor the fault hit first (1..4, 5 all), 0 fault-free."""
+    error_mean: float
+    """Mean over steady records after the onset of max_i |η̂_i − η_i| (NaN if none)."""
+    error_max: float
+    """Max of the same."""
+    upright: bool
+
+    @property
+    def false_alarm(self) -> bool:
+        """A detection without a fault, or before it began."""
+        if self.detect_s is None:
+            return False
+        return self.onset_s is None or self.detect_s < self.onset_s
+
+    @property
+    def delay_s(self) -> float | None:
+        """Time from the onset to the detection."""
+        if self.detect_s is None or self.onset_s is None:
+            return None
+        return self.detect_s - self.onset_s
+
+
+def true_effectiveness(active_faults: FloatArray) -> FloatArray:
+    """η (..., 4) of the fault record (..., 9): (1 − speed)²·(1 − thrust)·(1 − supply)²."""
+    speed = active_faults[..., 0:MOTOR_COUNT]
+    thrust = active_faults[..., MOTOR_COUNT : 2 * MOTOR_COUNT]
+    supply = active_faults[..., 2 * MOTOR_COUNT : 2 * MOTOR_COUNT + 1]
+    result: FloatArray = (1.0 - speed) ** 2 * (1.0 - thrust) * (1.0 - supply) ** 2
+    return result
+
+
+def fly_cases(
+    gain_sets: Sequence[GainSet], cases: Sequence[DetectionCase], flight: HelixFlight
+) -> list[tuple[GainSet, DetectionCase, FloatArray, dict[str, FloatArray], FloatArray]]:
+    """Every gain set × case, batched per reference: (set, case, metrics, record, ftc record)."""
+    flown = []
+    for reference in dict.fromkeys(case.reference for case in cases):
+        kind, params, start, duration = _REFERENCES[reference]
+        chosen = [case for case in cases if case.reference == reference]
+        pairs = [(g, c) for g in gain_sets for c in chosen]
+        count = len(pairs)
+        seconds = flight.duration_s if duration is None else duration
+        ticks = round(seconds * flight.loop_rate_hz)
+        gains = np.stack([g.gains.to_vector() for g, _ in pairs])
+        fault_gains = np.stack([bank_gains(g).to_vector() for g, _ in pairs])
+        faults = np.stack([fault_vector([parse_fault(t) for t in c.faults]) for _, c in pairs])
+        _, metrics, records, ftc_records = simulate_ftc(
+            np.tile(VehicleState.at_rest(start).vector, (count, 1)),
+            gains,
+            flight.model.to_vector(),
+            faults,
+            kind,
+            np.tile(params, (count, 1)),
+            flight.loop_rate_hz,
+            flight.substeps,
+            ticks,
+            0.0,
+            RECORD_EVERY,
+            no_delays(count),
+            no_delays(count),
+            fault_gains,
+            np.tile(ftc_config(flight.ftc_mode), (count, 1)),
+        )
+        for index, (g, c) in enumerate(pairs):
+            flown.append((g, c, metrics[index], split_record(records[index]), ftc_records[index]))
+    return flown
+
+
+def judge(
+    gain_set: GainSet,
+    case: DetectionCase,
+    metrics: FloatArray,
+    record: dict[str, FloatArray],
+    ftc_record: FloatArray,
+    loop_rate_hz: float,
+) -> DetectionRow:
+    """The :class:`DetectionRow` of one flown case."""
+    times = record["time"][:, 0]
+    truth = true_effectiveness(record["faults"])
+    estimate = ftc_record[:, FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT]
+    faulty = np.flatnonzero((truth < 1.0).any(axis=1))
+    onset = float(times[faulty[0]]) if faulty.size else None
+    true_motor = 0
+    if faulty.size:
+        first = truth[faulty[0]]
+        true_motor = 5 if np.all(first == first[0]) else int(np.argmin(first)) + 1
+    detected = np.flatnonzero(ftc_record[:, FO_DETECTED] == 1.0)
+    detect = float(ftc_record[detected[0], FO_DETECT_TIME]) if detected.size else None
+    isolated = int(ftc_record[detected[0], FO_MOTOR]) if detected.size else 0
+    error_mean = error_max = math.nan
+    if onset is not None:
+        steady_rows = round(STEADY_S * loop_rate_hz / RECORD_EVERY)
+        changed = np.concatenate([[True], (np.diff(truth, axis=0) != 0.0).any(axis=1)])
+        since_change = np.zeros(times.size, dtype=np.int64)
+        for row in range(1, times.size):
+            since_change[row] = 0 if changed[row] else since_change[row - 1] + 1
+        steady = (since_change >= steady_rows) & (times >= onset)
+        if steady.any():
+            errors = np.abs(estimate[steady] - truth[steady]).max(axis=1)
+            error_mean, error_max = float(errors.mean()), float(errors.max())
+    return DetectionRow(
+        gain_set=gain_set,
+        case=case,
+        onset_s=onset,
+        detect_s=detect,
+        isolated=isolated,
+        true_motor=true_motor,
+        error_mean=error_mean,
+        error_max=error_max,
+        upright=bool(metrics[MT_UPRIGHT] == 1.0),
+    )
+
+
+def detection_rows(
+    gain_sets: Sequence[GainSet],
+    flight: HelixFlight | None = None,
+    cases: Sequence[DetectionCase] = DETECTION_CASES + FAULT_FREE_FLIGHTS,
+) -> list[DetectionRow]:
+    """Fly and judge every gain set × case."""
+    flight = flight or HelixFlight()
+    return [
+        judge(g, c, metrics, record, ftc_record, flight.loop_rate_hz)
+        for g, c, metrics, record, ftc_record in fly_cases(gain_sets, cases, flight)
+    ]
+
+
+def _motor(value: int) -> str:
+    return {0: "none", int(MOTOR_ALL): "all"}.get(value, str(value))
+
+
+def detection_markdown(rows: Sequence[DetectionRow], flight: HelixFlight) -> str:
+    """A markdown table, one line per flight, and the false-alarm count."""
+    lines = [
+        "| controller | gains | flight | onset (s) | detected after | isolated (true) | "
+        "η error mean / max | false alarm | upright |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        onset = "—" if row.onset_s is None else f"{row.onset_s:g}"
+        if row.delay_s is not None:
+            after = f"{1000.0 * row.delay_s:.0f} ms"
+        else:
+            after = "not detected" if row.detect_s is None else f"at {row.detect_s:g} s"
+        isolated = f"{_motor(row.isolated)} ({_motor(row.true_motor)})"
+        error = "—" if math.isnan(row.error_mean) else f"{row.error_mean:.4f} / {row.error_max:.4f}"
+        lines.append(
+            f"| {row.gain_set.controller} | {row.gain_set.label} | {row.case.name} | {onset} | "
+            f"{after} | {isolated} | {error} | {'**yes**' if row.false_alarm else 'no'} | "
+            f"{'yes' if row.upright else 'fell'} |"
+        )
+    alarms = sum(row.false_alarm for row in rows)
+    free = sum(not row.case.faults for row in rows)
+    lines.append("")
+    lines.append(
+        f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free). FTC mode "
+        f"`{flight.ftc_mode}`, estimator defaults of `core.ftc.ftc_config`; "
+        f"{flight.loop_rate_hz:g} Hz with {flight.substeps} RK4 sub-steps; records every "
+        f"{RECORD_EVERY} ticks; η error over records with the truth constant for "
+        f"{STEADY_S:g} s."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def write_estimate_plot(
+    path: Path | str,
+    gain_set: GainSet,
+    flight: HelixFlight | None = None,
+    cases: Sequence[DetectionCase] = (
+        DETECTION_CASES[0],
+        DETECTION_CASES[7],
+        DETECTION_CASES[8],
+    ),
+) -> None:
+    """A PNG of η̂_i against the true η_i over time, one panel per case (default: the
+    paper's faults, the ramp, the intermittent fault)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    flight = flight or HelixFlight()
+    flown = fly_cases([gain_set], cases, flight)
+    figure, axes = plt.subplots(
+        len(flown), 1, figsize=(8.0, 2.6 * len(flown)), squeeze=False, layout="constrained"
+    )
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    for axis, (_, case, _, record, ftc_record) in zip(axes[:, 0], flown, strict=True):
+        times = record["time"][:, 0]
+        truth = true_effectiveness(record["faults"])
+        for motor in range(MOTOR_COUNT):
+            axis.plot(times, truth[:, motor], color=colours[motor], linewidth=2.4, alpha=0.35)
+            axis.plot(
+                times,
+                ftc_record[:, FO_EFFECTIVENESS + motor],
+                color=colours[motor],
+                linewidth=0.9,
+                label=f"motor {motor + 1}",
+            )
+        detected = np.flatnonzero(ftc_record[:, FO_DETECTED] == 1.0)
+        if detected.size:
+            axis.axvline(ftc_record[detected[0], FO_DETECT_TIME], color="k", linestyle=":")
+        axis.set_ylim(-0.05, 1.08)
+        axis.set_ylabel("effectiveness η")
+        axis.set_title(case.name, fontsize=9)
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[0, 0].legend(loc="lower left", fontsize=8, ncol=4)
+    figure.suptitle(
+        f"{gain_set.controller} {gain_set.label}, FTC {flight.ftc_mode}: estimate (thin) "
+        "against truth (thick); dotted: detection",
+        fontsize=10,
+    )
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
