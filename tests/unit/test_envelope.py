@@ -386,3 +386,32 @@ def test_gcs_envelope_latency_rejects_bad_input_with_a_message(
     err = capsys.readouterr().err
     assert status in (cli.EXIT_USAGE, cli.EXIT_FAILED, 2), f"exit {status} for {arguments}: {err}"
     assert named in err, f"the message does not name {named!r}: {err}"
+
+
+def test_total_loss_scenario_is_one_pass_fail_flight() -> None:
+    cases = envelope.envelope_cases([GainSet("table2", preset("table2", "cascaded"))],
+                                    [envelope.scenario("motor1-total")])  # fmt: skip
+    table = compute_envelope(cases, HelixFlight(duration_s=45.0))
+    row = table.rows[0]
+    assert table.flights == 1 and row.result.evaluations == 1, f"{table.flights} flights"
+    assert row.result.tolerated is None, "passive cascaded survived the loss of motor 1"
+    assert "| cascaded | table2 | fails |" in markdown_table(table), markdown_table(table)
+
+
+def test_ramp_and_intermittent_scenarios_schedule_shaped_faults() -> None:
+    active = np.empty(faults.ACTIVE_SIZE)
+    ramp = envelope.scenario("ramp").vector("speed", 0.5)
+    faults.active_faults_one(ramp, 45.0, active)
+    assert abs(active[0] - 0.25) < 1e-12, f"ramp to 50 % over 10 s at 45 s: {active[0]}"
+    intermittent = envelope.scenario("intermittent").vector("thrust", 0.5)
+    faults.active_faults_one(intermittent, 41.5, active)
+    assert active[faults.MOTOR_COUNT] == 0.0, f"intermittent off-phase at 41.5 s: {active}"
+    faults.active_faults_one(intermittent, 42.2, active)
+    assert active[faults.MOTOR_COUNT] == 0.5, f"intermittent on-phase at 42.2 s: {active}"
+
+
+def test_ftc_mode_is_checked() -> None:
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["envelope", "--ftc", "active"])
+    with pytest.raises(ConfigError, match="FTC mode 'active' is not one of passive"):
+        HelixFlight(ftc_mode="active")
