@@ -303,28 +303,35 @@ def write_estimate_plot(
     flight = flight or HelixFlight()
     flown = fly_cases([gain_set], cases, flight)
     figure, axes = plt.subplots(
-        len(flown), 1, figsize=(8.0, 2.6 * len(flown)), squeeze=False, layout="constrained"
-    )
+        len(flown), 2, figsize=(11.0, 2.6 * len(flown)), squeeze=False, layout="constrained",
+        width_ratios=(2.2, 1.0),
+    )  # fmt: skip
     colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
-    for axis, (_, case, _, record, ftc_record) in zip(axes[:, 0], flown, strict=True):
+    for row, (_, case, _, record, ftc_record) in enumerate(flown):
         times = record["time"][:, 0]
         truth = true_effectiveness(record["faults"])
-        for motor in range(MOTOR_COUNT):
-            axis.plot(times, truth[:, motor], color=colours[motor], linewidth=2.4, alpha=0.35)
-            axis.plot(
-                times,
-                ftc_record[:, FO_EFFECTIVENESS + motor],
-                color=colours[motor],
-                linewidth=0.9,
-                label=f"motor {motor + 1}",
-            )
+        faulty = np.flatnonzero((truth < 1.0).any(axis=1))
+        onset = float(times[faulty[0]]) if faulty.size else 0.0
         detected = np.flatnonzero(ftc_record[:, FO_DETECTED] == 1.0)
-        if detected.size:
-            axis.axvline(ftc_record[detected[0], FO_DETECT_TIME], color="k", linestyle=":")
-        axis.set_ylim(-0.05, 1.08)
-        axis.set_ylabel("effectiveness η")
-        axis.set_title(case.name, fontsize=9)
+        for column, axis in enumerate(axes[row]):
+            for motor in range(MOTOR_COUNT):
+                axis.plot(times, truth[:, motor], color=colours[motor], linewidth=2.6, alpha=0.3)
+                axis.plot(
+                    times, ftc_record[:, FO_EFFECTIVENESS + motor], color=colours[motor],
+                    linewidth=0.9, label=f"motor {motor + 1}",
+                    marker="." if column == 1 else None, markersize=3,
+                )  # fmt: skip
+            if detected.size:
+                axis.axvline(ftc_record[detected[0], FO_DETECT_TIME], color="k", linestyle=":")
+            axis.set_ylim(-0.05, 1.08)
+            if column == 1:  # the first onset, to the record (10 ms)
+                axis.set_xlim(onset - 0.03, onset + 0.12)
+                axis.set_title(f"zoom on the onset at {onset:g} s", fontsize=9)
+            else:
+                axis.set_ylabel("effectiveness η")
+                axis.set_title(case.name, fontsize=9)
     axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
     axes[0, 0].legend(loc="lower left", fontsize=8, ncol=4)
     figure.suptitle(
         f"{gain_set.controller} {gain_set.label}, FTC {flight.ftc_mode}: estimate (thin) "
