@@ -17,7 +17,8 @@ The subcommands follow the client library's concerns (``gcs_tools.client``)::
     gcs logs list [--json] | logs pull [ID ...|--latest|--all] [--out DIR] | logs erase
     gcs telemetry watch [--count N] [--interval S] [--json] | telemetry show [--json]
     gcs signing setup --passphrase P | --key-file F | signing off      (MAVLink 2 signing)
-    gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S] ...
+    gcs envelope [--controller C] [--gains SET] [--fault-model M] [--scenario S]
+        [--ftc MODE] [--detection] ...
     gcs tune [--controller regular|cascaded] [--seed N] [--from-vehicle] [--apply] ...
         (ESA gain tuning; see gcs_tools.tune_cli)
     gcs plot LOG [--out DIR] [--figure NAME] [--json]      (gcs_tools.logs_cli)

@@ -3,7 +3,10 @@
     gcs envelope [--controller regular|cascaded ...] [--gains table2|table6|FILE.parm ...]
         [--fault-model speed|thrust|both] [--scenario NAME ...] [--max-error M] [--settle S]
         [--duration S] [--resolution F] [--grid N] [--candidates K]
+        [--ftc passive|reallocate|bank|relaxed]
         [--markdown FILE] [--json FILE] [--heatmap FILE.png] [--heatmap-steps N]
+    gcs envelope --detection [--controller ...] [--gains ...] [--ftc MODE] [--duration S]
+        [--markdown FILE] [--estimate-plot FILE.png]
     gcs envelope --latency [--delay-on state|command|both] [--max-delay-ticks N]
         [--controller ...] [--gains ...] [--max-error M] [--settle S] [--duration S]
         [--markdown FILE] [--json FILE]
@@ -12,6 +15,12 @@ Every controller × gain set × scenario × fault model is searched at once, one
 simulation per round (``gcs_tools.envelope``). No vehicle is involved: this is the flight core
 run in process, the same kernels the firmware and the plant run. The markdown table goes to
 stdout (and ``--markdown``), progress to stderr.
+
+``--ftc MODE`` flies every flight with ``core.ftc``'s fault tolerance in that mode (default
+passive, the paper's controllers); ``bank`` switches to Table 6's set of the same controller
+on detection. ``--detection`` reports the estimator instead (``gcs_tools.detection``): time
+to detect, isolation, magnitude error and false alarms as a markdown table, and with
+``--estimate-plot`` the estimate against the truth (docs/active-ftc.md).
 
 ``--latency`` searches the other axis: the largest control-loop delay in ticks (and ms) each
 gain set tolerates on the helix, without faults and with the paper's two, on the state the

@@ -56,12 +56,15 @@ under the regular SMC stayed at η̂ = 1).
 **What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
 controllers leave drag out; the estimator may use it since it is a model constant). The state
 is the true state, without noise or delay: a link delay (``core.delay``) pairs a command with
-the wrong states, so the estimate is only valid without one. The gyroscopic term γ is taken
-from the commanded speeds, γ_c = Ω_1 − Ω_2 + Ω_3 − Ω_4, because the controller does not know
-the delivered ones: after a speed loss f on motor i the true γ differs by f·Ω_i, which puts an
-error I_r·θ̇·f·Ω_i/l on the roll row (φ̇ on the pitch row): with θ̇ = 0.1 rad/s, f = 0.5 and
-Ω_i = 400 rad/s, 8.7 mN against a rotor thrust of 2.45 N, an error in η under 0.4 %. It never
-reads the plant's fault state.
+the wrong states, so the estimate is only valid without one. The gyroscopic term γ is not
+measured: it is taken from the commanded speeds scaled by √η̂ of the previous tick (the speeds
+the rotors turn at if their losses are speed losses). With the plain commanded γ_c = Ω_1 − Ω_2
++ Ω_3 − Ω_4 (the controller does not know the delivered speeds) a speed loss f on motor i puts
+an error I_r·θ̇·f·Ω_i/l on the roll row (φ̇ on the pitch row): 8.7 mN against a rotor thrust
+of 2.45 N at θ̇ = 0.1 rad/s, f = 0.5, Ω_i = 400 rad/s, under 0.4 % of η, but 0.12 N on the pitch
+row of a vehicle rolling at 1.8 rad/s after the loss of motor 2 (measured), hence the
+scaling. Under a thrust loss (speed unchanged) the scaling is the error instead, of the same
+size. It never reads the plant's fault state.
 
 **Detection and isolation.** A fault is detected when some η̂_i stays below 1 − threshold for
 the persistence time; the detection is latched (until the memory is reset) with its time.
