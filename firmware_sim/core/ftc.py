@@ -56,7 +56,9 @@ under the regular SMC stayed at η̂ = 1).
 **What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
 controllers leave drag out; the estimator may use it since it is a model constant). The state
 is the true state, without noise or delay: a link delay (``core.delay``) pairs a command with
-the wrong states, so the estimate is only valid without one. The gyroscopic term γ is not
+the wrong states unless the config says how long it is (``FC_LOOP_DELAY_TICKS``: the
+estimator then pairs each transition with the command that drove it, from a history of
+commands; ``core.sim.simulate`` sets it from the delays it flies). The gyroscopic term γ is not
 measured: it is taken from the commanded speeds scaled by √η̂ of the previous tick (the speeds
 the rotors turn at if their losses are speed losses). With the plain commanded γ_c = Ω_1 − Ω_2
 + Ω_3 − Ω_4 (the controller does not know the delivered speeds) a speed loss f on motor i puts
@@ -86,6 +88,7 @@ from firmware_sim.core.control import (
     bumpless_memory_one,
     controller_tick_effective_one,
 )
+from firmware_sim.core.delay import MAX_DELAY_TICKS
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import (
@@ -143,7 +146,10 @@ FC_EARLY_REALLOCATION = 7
 FC_ATTITUDE_PRIORITY = 8
 """1.0: while reallocating, controls the rotors cannot deliver give way collective first, then
 yaw, keeping roll and pitch (``mixer.prioritise_controls_one``)."""
-FTC_CONFIG_SIZE = 9
+FC_LOOP_DELAY_TICKS = 9
+"""Ticks between a command and the state the controller sees it in, beyond the one tick of
+the plant: the state delay plus the command delay (``core.delay``; ``simulate`` sets it)."""
+FTC_CONFIG_SIZE = 10
 
 DEFAULT_FORGETTING = 0.9
 DEFAULT_THRESHOLD = 0.1
@@ -156,11 +162,9 @@ DEFAULT_PRIOR = 1.0
 
 FM_PREVIOUS_STATE = 0
 """The state seen at the previous tick (12)."""
-FM_PREVIOUS_COMMAND = FM_PREVIOUS_STATE + STATE_SIZE
-"""The speeds commanded at the previous tick (4), rad/s."""
-FM_HAVE_PREVIOUS = FM_PREVIOUS_COMMAND + MOTOR_COUNT
-"""1.0 once a tick has been seen."""
-FM_INFORMATION = FM_HAVE_PREVIOUS + 1
+FM_TICKS = FM_PREVIOUS_STATE + STATE_SIZE
+"""Ticks seen so far."""
+FM_INFORMATION = FM_TICKS + 1
 """R, the forgotten sum of ΦᵀΦ (4 × 4, row-major)."""
 FM_MOMENT = FM_INFORMATION + MOTOR_COUNT * MOTOR_COUNT
 """r, the forgotten sum of Φᵀy (4)."""
@@ -174,7 +178,12 @@ FM_SWITCHED = FM_DETECT_TIME + 1
 """1.0 once mode ``bank`` has switched to the fault gains."""
 FM_ESTIMATE = FM_SWITCHED + 1
 """η̂ of the previous tick (4), for the thrust-bound test."""
-FTC_MEMORY_SIZE = FM_ESTIMATE + MOTOR_COUNT
+FM_COMMAND_HISTORY = FM_ESTIMATE + MOTOR_COUNT
+"""The speeds commanded at the last ``COMMAND_HISTORY_ROWS`` ticks (rows of 4, rad/s), row
+n mod ``COMMAND_HISTORY_ROWS`` for tick n: with a loop delay of D ticks the transition the
+estimator sees at tick n was driven by the command of tick n − 1 − D."""
+COMMAND_HISTORY_ROWS = 2 * MAX_DELAY_TICKS + 1
+FTC_MEMORY_SIZE = FM_COMMAND_HISTORY + COMMAND_HISTORY_ROWS * MOTOR_COUNT
 
 # --- output ----------------------------------------------------------------------------------
 
@@ -232,6 +241,7 @@ def ftc_config(
     prior: float = DEFAULT_PRIOR,
     early_reallocation: bool = True,
     attitude_priority: bool = True,
+    loop_delay_ticks: int = 0,
 ) -> FloatArray:
     """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range."""
     if isinstance(mode, str):
@@ -264,6 +274,12 @@ def ftc_config(
     config[FC_PRIOR] = prior
     config[FC_EARLY_REALLOCATION] = 1.0 if early_reallocation else 0.0
     config[FC_ATTITUDE_PRIORITY] = 1.0 if attitude_priority else 0.0
+    if not (isinstance(loop_delay_ticks, int) and 0 <= loop_delay_ticks < COMMAND_HISTORY_ROWS):
+        raise ConfigError(
+            f"FTC loop delay {loop_delay_ticks!r} ticks is not a whole number in "
+            f"0..{COMMAND_HISTORY_ROWS - 1}"
+        )
+    config[FC_LOOP_DELAY_TICKS] = loop_delay_ticks
     return config
 
 
@@ -402,8 +418,13 @@ def estimate_one(
     information = ftc_memory[FM_INFORMATION : FM_INFORMATION + MOTOR_COUNT * MOTOR_COUNT]
     moment = ftc_memory[FM_MOMENT : FM_MOMENT + MOTOR_COUNT]
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
-    command = ftc_memory[FM_PREVIOUS_COMMAND : FM_PREVIOUS_COMMAND + MOTOR_COUNT]
-    informative = ftc_memory[FM_HAVE_PREVIOUS] != 0.0
+    ticks = int(ftc_memory[FM_TICKS])
+    delay = int(config[FC_LOOP_DELAY_TICKS])
+    row = (ticks - 1 - delay) % COMMAND_HISTORY_ROWS
+    history = FM_COMMAND_HISTORY + MOTOR_COUNT * row
+    command = ftc_memory[history : history + MOTOR_COUNT]
+    # The state of the previous tick exists, and the command that drove it to this one.
+    informative = ticks >= 1 + delay
     if model[M_GROUND] != 0.0:
         # Skip a tick that may have touched the ground: at the speed it moves, either end
         # within one tick's travel (and a band) of z = 0.
@@ -543,7 +564,9 @@ def ftc_tick_one(
     # What the next tick's estimator needs.
     for i in range(STATE_SIZE):
         ftc_memory[FM_PREVIOUS_STATE + i] = state[i]
+    ticks = int(ftc_memory[FM_TICKS])
+    history = FM_COMMAND_HISTORY + MOTOR_COUNT * (ticks % COMMAND_HISTORY_ROWS)
     for i in range(MOTOR_COUNT):
-        ftc_memory[FM_PREVIOUS_COMMAND + i] = control[O_MOTOR + i]
+        ftc_memory[history + i] = control[O_MOTOR + i]
         ftc_memory[FM_ESTIMATE + i] = estimate[i]
-    ftc_memory[FM_HAVE_PREVIOUS] = 1.0
+    ftc_memory[FM_TICKS] = ticks + 1.0

@@ -72,10 +72,11 @@ def prioritise_controls_one(
     s_i = T/4 + e_i·Y/4 + a_i (e = +1, −1, +1, −1; a = −P/2, −R/2, P/2, R/2), and a rotor
     can deliver s_i in [η_i·Ω_min², η_i·Ω_max²]. When the commanded controls fit, they are
     returned unchanged. Otherwise roll and pitch are kept (they keep the vehicle upright),
-    T is clamped into the range that fits with Y = 0, and Y into the range that fits with
-    that T (it holds 0): an attitude-first allocation, the mixer's clamp then has nothing to
-    cut. When not even roll and pitch fit, the controls are returned unchanged (the clamp
-    decides, as in the paper's mixer).
+    T is lowered to the largest that fits with Y = 0 (never raised: lifting the collective to
+    keep a rotor above Ω_min would make the vehicle climb), and Y is clamped into the range
+    that fits with that T: an attitude-first allocation where rotors saturate high, the case
+    of a faulty rotor near Ω_max. When not even roll and pitch fit, the controls are returned
+    unchanged (the clamp decides, as in the paper's mixer).
     """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
@@ -101,7 +102,9 @@ def prioritise_controls_one(
         total_high = min(total_high, 4.0 * (eta * high - offsets[i]))
     if fits or total_low > total_high:
         return
-    total = min(max(total, total_low), total_high)
+    # Collective gives way downward only: raising it to keep a rotor above Ω_min would climb
+    # (measured: a roll limit cycle under a one-tick link delay took the vehicle to 17 km).
+    total = min(total, total_high)
     yaw_low = -math.inf
     yaw_high = math.inf
     for i in range(MOTOR_COUNT):
@@ -114,7 +117,8 @@ def prioritise_controls_one(
         else:
             yaw_low = max(yaw_low, -highest)
             yaw_high = min(yaw_high, -lowest)
-    yaw = min(max(yaw, yaw_low), yaw_high)
+    if yaw_low <= yaw_high:
+        yaw = min(max(yaw, yaw_low), yaw_high)
     controls_out[0] = b * total
     controls_out[3] = d * yaw
 

@@ -27,6 +27,7 @@ from firmware_sim.core.delay import IntArray, delay_one, line_rows
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
 from firmware_sim.core.ftc import (
+    FC_LOOP_DELAY_TICKS,
     FTC_MEMORY_SIZE,
     FTC_OUTPUT_SIZE,
     FTC_SCRATCH_SHAPE,
@@ -184,7 +185,8 @@ def simulate(
     command ``command_delay_ticks[b]`` ticks late (both (B,), 0 for none; ``core.delay``).
     ``fault_gains`` (B, 36) is the set mode ``bank`` switches to after a detection (default:
     ``gains``), ``ftc_configs`` (B, FTC_CONFIG_SIZE) each vehicle's ``ftc.ftc_config``
-    (default: passive). Metrics and records describe the plant's true state. Returns the
+    (default: passive; its loop delay is set here to the vehicle's two delays). Metrics
+    and records describe the plant's true state. Returns the
     final states (B, 12), metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the
     last empty when ``record_every`` is 0. :func:`simulate_ftc` also returns the FTC outputs.
     """
@@ -285,7 +287,11 @@ def _simulate_kernel(
         vehicle_params = reference_params[vehicle]
         vehicle_model = model
         vehicle_fault_gains = fault_gains[vehicle]
-        vehicle_ftc_config = ftc_configs[vehicle]
+        vehicle_ftc_config = ftc_configs[vehicle].copy()
+        # The estimator pairs states with the commands that drove them across the delays.
+        vehicle_ftc_config[FC_LOOP_DELAY_TICKS] = (
+            state_delay_ticks[vehicle] + command_delay_ticks[vehicle]
+        )
         memory = np.zeros(MEMORY_SIZE)
         ftc_memory = np.zeros(FTC_MEMORY_SIZE)
         ftc_output = np.empty(FTC_OUTPUT_SIZE)
