@@ -264,3 +264,22 @@ def test_mixer_effectiveness_and_attitude_priority() -> None:
     mixer.mix_one(fitted, effectiveness, MODEL, speeds)
     mixer.rotor_controls_one(speeds, effectiveness, MODEL, np.inf, delivered)
     assert np.allclose(delivered[1:3], [0.5, -0.2], atol=1e-9), f"delivered {delivered}"
+
+
+@pytest.mark.unit
+def test_estimator_pairs_commands_across_the_loop_delay() -> None:
+    gain_vector = np.tile(gains.preset("table2", "cascaded").to_vector(), (2, 1))
+    fault_rows = np.stack([_fault_vector(()), _fault_vector(("motor2:speed:0.54@20",))])
+    _, metrics, _, out = sim.simulate_ftc(
+        np.tile(VehicleState.at_rest((20.0, 10.0, 0.0)).vector, (2, 1)), gain_vector, MODEL,
+        fault_rows, guidance.REF_HELIX, np.tile(guidance.PAPER_HELIX, (2, 1)), LOOP_HZ,
+        SUBSTEPS, round(30.0 * LOOP_HZ), 10.0, 4, np.array([2, 1]), np.array([1, 0]),
+        gain_vector, np.tile(ftc.ftc_config("reallocate"), (2, 1)),
+    )  # fmt: skip
+    lowest = out[0, :, : ftc.MOTOR_COUNT].min()
+    assert out[0, -1, ftc.FO_DETECTED] == 0.0, f"false alarm with a 3-tick loop delay: {lowest}"
+    eta_2 = out[1, -1, ftc.FO_EFFECTIVENESS + 1]
+    assert abs(eta_2 - 0.46**2) < 0.005, f"η̂2 = {eta_2:.4f} with a 1-tick delay, true 0.2116"
+    # (a 3-tick delay is near what the cascaded SMC takes fault-free; the faulted flight, at
+    # one tick, must fly for its estimate to mean anything)
+    assert metrics[1, sim.MT_UPRIGHT] == 1.0, "the faulted flight with a 1-tick delay fell"
