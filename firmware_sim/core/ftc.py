@@ -303,9 +303,9 @@ def regression_one(
     dt: float,
     regressor_out: FloatArray,
     measurement_out: FloatArray,
-) -> None:
+) -> float:
     """Φ (4, 4) and y (4,) of one tick from two consecutive states, the held command (4,)
-    rad/s and the rotor imbalance γ believed over the tick."""
+    rad/s and the rotor imbalance γ believed over the tick; returns cos φ cos θ there."""
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
     iy = model[M_INERTIA_Y]
@@ -371,6 +371,7 @@ def regression_one(
     regressor_out[3, 1] = -w2
     regressor_out[3, 2] = w3
     regressor_out[3, 3] = -w4
+    return tilt
 
 
 @kernel
@@ -436,12 +437,9 @@ def estimate_one(
         for i in range(MOTOR_COUNT):
             sign = 1.0 if i % 2 == 0 else -1.0
             gamma += sign * command[i] * math.sqrt(ftc_memory[FM_ESTIMATE + i])
-        regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
+        tilt = regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
         # The plant caps the delivered collective thrust at 15.7 N: a row measuring the cap
         # would read a smaller η. The measured thrust is row 0's y / (cos φ cos θ).
-        tilt = math.cos(0.5 * (previous[S_ROLL] + state[S_ROLL])) * math.cos(
-            0.5 * (previous[S_PITCH] + state[S_PITCH])
-        )
         if (
             abs(tilt) < MIN_TILT_COSINE
             or measurement[0] / tilt >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]
