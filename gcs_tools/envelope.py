@@ -278,7 +278,7 @@ class HelixFlight:
         command_delay_ticks: IntArray | None = None,
         fault_gains: FloatArray | None = None,
     ) -> FloatArray:
-        """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 18): one batched call.
+        """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 45): one batched call.
 
         Flight i's controller sees the state ``state_delay_ticks[i]`` ticks late and its
         plant gets the commands ``command_delay_ticks[i]`` ticks late (``core.delay``;

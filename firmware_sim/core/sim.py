@@ -179,7 +179,7 @@ def simulate(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Fly B vehicles for ``ticks`` control ticks at ``loop_rate_hz``.
 
-    initial_states (B, 12), gains (B, 36), faults (B, 18), reference_params (B, 8); the plant
+    initial_states (B, 12), gains (B, 36), faults (B, 45), reference_params (B, 8); the plant
     takes ``substeps`` RK4 steps per tick (its rate is loop_rate_hz·substeps). Vehicle b's
     controller sees the state ``state_delay_ticks[b]`` ticks late and its plant gets each
     command ``command_delay_ticks[b]`` ticks late (both (B,), 0 for none; ``core.delay``).
