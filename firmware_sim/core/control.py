@@ -12,10 +12,11 @@ the stored excess becomes overshoot: with the paper's controllers as printed, th
 turns a 0.5 m height error into a ±1 m limit cycle with the motors banging between their
 limits, and falls after the paper's 55 % supply drop, which the paper reports it survives.
 So each tick the controller compares each channel's commanded control with the control the
-clamped speeds deliver (healthy rotors, no thrust bound: the controller knows neither faults
-nor the plant's bound) and, where they differ, keeps that channel's integrals unless the
-increment reduces the excess (conditional integration). With the switch off, the integrals
-run free as in the paper.
+clamped speeds deliver (rotors of the effectiveness the controller believes: healthy for the
+paper's passive controllers, the estimate for ``core.ftc``'s active modes; no thrust bound:
+the controller does not know the plant's bound) and, where they differ, keeps that channel's
+integrals unless the increment reduces the excess (conditional integration). With the switch
+off, the integrals run free as in the paper.
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
@@ -32,7 +33,12 @@ from firmware_sim.core.guidance import (
     POSITION_GAIN_SIZE,
     attitude_target_one,
 )
-from firmware_sim.core.mixer import MOTOR_COUNT, mix_one, rotor_controls_one
+from firmware_sim.core.mixer import (
+    MOTOR_COUNT,
+    mix_one,
+    prioritise_controls_one,
+    rotor_controls_one,
+)
 from firmware_sim.core.model import M_GRAVITY
 from firmware_sim.core.smc import (
     CHANNEL_COUNT,
@@ -41,6 +47,7 @@ from firmware_sim.core.smc import (
     MEMORY_INTEGRAL,
     MEMORY_SIZE,
     SMC_GAIN_SIZE,
+    bumpless_integrals_one,
     cascaded_smc_one,
     regular_smc_one,
 )
@@ -71,6 +78,68 @@ CONTROL_OUTPUT_SIZE = O_DIAGNOSTICS + DIAGNOSTIC_SIZE
 
 
 @kernel
+def smc_targets_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    attitude_out: FloatArray,
+    target_out: FloatArray,
+    target_rate_out: FloatArray,
+) -> None:
+    """The position loop's φ_d, θ_d, ψ_d (3,) and the SMC's X_d, Ẋ_d (4,) over [z, φ, θ, ψ]."""
+    attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude_out)
+    target_out[0] = setpoint[P_Z]
+    target_out[1] = attitude_out[0]
+    target_out[2] = attitude_out[1]
+    target_out[3] = attitude_out[2]
+    target_rate_out[0] = setpoint[P_VZ]
+    target_rate_out[1] = 0.0  # the paper takes the attitude references as slowly varying
+    target_rate_out[2] = 0.0
+    target_rate_out[3] = 0.0
+
+
+@kernel
+def bumpless_memory_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    old_gains: FloatArray,
+    new_gains: FloatArray,
+    model: FloatArray,
+    memory: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """Re-initialise ``memory`` (8,), as it stands at the tick's start under ``old_gains``, so
+    that ``new_gains`` command the same controls at ``state`` (``smc.bumpless_integrals_one``).
+
+    Both sets must be of the same controller kind (else the memory is left as it is: the two
+    controllers' integrals mean different things). ``scratch`` is (9, 4).
+    """
+    if old_gains[CG_KIND] != new_gains[CG_KIND]:
+        return
+    attitude = scratch[8, 0:3]
+    old_target = scratch[4]
+    old_rate = scratch[5]
+    smc_targets_one(state, setpoint, old_gains, model, attitude, old_target, old_rate)
+    new_target = scratch[6]
+    new_rate = scratch[7]
+    smc_targets_one(state, setpoint, new_gains, model, attitude, new_target, new_rate)
+    bumpless_integrals_one(
+        state,
+        old_target,
+        old_rate,
+        new_target,
+        new_rate,
+        old_gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE],
+        new_gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE],
+        new_gains[CG_KIND] == CONTROLLER_CASCADED,
+        model,
+        memory,
+        scratch[0:4],
+    )
+
+
+@kernel
 def controller_tick_one(
     state: FloatArray,
     setpoint: FloatArray,
@@ -83,20 +152,40 @@ def controller_tick_one(
 ) -> None:
     """One tick for one vehicle: fills ``output`` (31,) and advances ``memory`` (8,) in place.
 
-    ``scratch`` is (9, 4).
+    ``scratch`` is (9, 4). The paper's passive controller: healthy rotors assumed.
+    """
+    healthy = np.ones(MOTOR_COUNT)
+    controller_tick_effective_one(
+        state, setpoint, gains, model, dt, memory, output, scratch, healthy, False
+    )
+
+
+@kernel
+def controller_tick_effective_one(
+    state: FloatArray,
+    setpoint: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    dt: float,
+    memory: FloatArray,
+    output: FloatArray,
+    scratch: FloatArray,
+    effectiveness: FloatArray,
+    prioritise: bool,
+) -> None:
+    """:func:`controller_tick_one` for rotors of believed thrust effectiveness (4,).
+
+    The mixer solves eq. (8) with ``effectiveness`` and the anti-windup compares the controls
+    with what the clamped speeds deliver at that effectiveness (``core.ftc``'s reallocation);
+    with ``prioritise`` the controls are first made deliverable attitude first
+    (``mixer.prioritise_controls_one``; ``output`` keeps the commanded ones, so the
+    anti-windup holds the channels that gave way). Ones and no priority give
+    :func:`controller_tick_one` bit for bit. ``effectiveness`` must not alias ``scratch``.
     """
     attitude = output[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
-    attitude_target_one(state, setpoint, gains[CG_POSITION:], model[M_GRAVITY], attitude)
     target = scratch[4]
     target_rate = scratch[5]
-    target[0] = setpoint[P_Z]
-    target[1] = attitude[0]
-    target[2] = attitude[1]
-    target[3] = attitude[2]
-    target_rate[0] = setpoint[P_VZ]
-    target_rate[1] = 0.0  # the paper takes the attitude references as slowly varying
-    target_rate[2] = 0.0
-    target_rate[3] = 0.0
+    smc_targets_one(state, setpoint, gains, model, attitude, target, target_rate)
     controls = output[O_CONTROLS : O_CONTROLS + CHANNEL_COUNT]
     diagnostics = output[O_DIAGNOSTICS : O_DIAGNOSTICS + DIAGNOSTIC_SIZE]
     smc_gains = gains[CG_SMC : CG_SMC + SMC_GAIN_SIZE]
@@ -130,14 +219,16 @@ def controller_tick_one(
             scratch[0:4],
         )
     speeds = output[O_MOTOR : O_MOTOR + MOTOR_COUNT]
-    mix_one(controls, model, speeds)
+    if prioritise:
+        deliverable = scratch[4]  # the targets are no longer needed
+        prioritise_controls_one(controls, effectiveness, model, deliverable)
+        mix_one(deliverable, effectiveness, model, speeds)
+    else:
+        mix_one(controls, effectiveness, model, speeds)
     anti_windup = gains[CG_ANTI_WINDUP] != 0.0
     if anti_windup:
         delivered = scratch[8]
-        healthy = scratch[5]  # target_rate is no longer needed
-        for i in range(MOTOR_COUNT):
-            healthy[i] = 1.0
-        rotor_controls_one(speeds, healthy, model, math.inf, delivered)
+        rotor_controls_one(speeds, effectiveness, model, math.inf, delivered)
     for i in range(CHANNEL_COUNT):
         hold = False
         if anti_windup:

@@ -29,10 +29,23 @@ from firmware_sim.core.model import (
 
 MOTOR_COUNT = 4
 
+EFFECTIVENESS_FLOOR = 1e-3
+"""Smallest effectiveness the mixer divides by (see :func:`mix_one`)."""
+
 
 @kernel
-def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> None:
-    """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped."""
+def mix_one(
+    controls: FloatArray, effectiveness: FloatArray, model: FloatArray, speed_out: FloatArray
+) -> None:
+    """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped.
+
+    ``effectiveness`` (4,) is each rotor's thrust effectiveness η_i as the caller believes it
+    (ones: healthy, the paper's mixer). Eq. (8) with η is linear in η_i·Ω_i², so the same
+    closed form solves for η_i·Ω_i² and each square is divided by its η_i before the clamp
+    (an active controller's reallocation, ``core.ftc``); dividing by 1.0 is exact, so ones
+    give the healthy mixer bit for bit. η_i is floored at ``EFFECTIVENESS_FLOOR``: a dead
+    rotor is commanded to Ω_max rather than to infinity.
+    """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
     total = controls[0] / b  # Σ Ω²
@@ -45,7 +58,69 @@ def mix_one(controls: FloatArray, model: FloatArray, speed_out: FloatArray) -> N
     high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
     squares = (0.5 * (odd - pitch), 0.5 * (even - roll), 0.5 * (odd + pitch), 0.5 * (even + roll))
     for i in range(MOTOR_COUNT):
-        speed_out[i] = math.sqrt(min(max(squares[i], low), high))
+        square = squares[i] / max(effectiveness[i], EFFECTIVENESS_FLOOR)
+        speed_out[i] = math.sqrt(min(max(square, low), high))
+
+
+@kernel
+def prioritise_controls_one(
+    controls: FloatArray, effectiveness: FloatArray, model: FloatArray, controls_out: FloatArray
+) -> None:
+    """Controls (4,) that the rotors can deliver, giving way collective first, then yaw.
+
+    With T = U1/b, R = U2/b, P = U3/b, Y = U4/d, eq. (8) solved for s_i = η_i·Ω_i² reads
+    s_i = T/4 + e_i·Y/4 + a_i (e = +1, −1, +1, −1; a = −P/2, −R/2, P/2, R/2), and a rotor
+    can deliver s_i in [η_i·Ω_min², η_i·Ω_max²]. When the commanded controls fit, they are
+    returned unchanged. Otherwise roll and pitch are kept (they keep the vehicle upright),
+    T is lowered to the largest that fits with Y = 0 (never raised: lifting the collective to
+    keep a rotor above Ω_min would make the vehicle climb), and Y is clamped into the range
+    that fits with that T: an attitude-first allocation where rotors saturate high, the case
+    of a faulty rotor near Ω_max. When not even roll and pitch fit, the controls are returned
+    unchanged (the clamp decides, as in the paper's mixer).
+    """
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    total = controls[0] / b
+    roll = controls[1] / b
+    pitch = controls[2] / b
+    yaw = controls[3] / d
+    low = model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
+    offsets = (-0.5 * pitch, -0.5 * roll, 0.5 * pitch, 0.5 * roll)
+    for i in range(MOTOR_COUNT):
+        controls_out[i] = controls[i]
+    fits = True
+    total_low = -math.inf  # the range of T with Y = 0
+    total_high = math.inf
+    for i in range(MOTOR_COUNT):
+        eta = max(effectiveness[i], EFFECTIVENESS_FLOOR)
+        sign = 1.0 if i % 2 == 0 else -1.0
+        square = 0.25 * total + 0.25 * sign * yaw + offsets[i]
+        if square < eta * low or square > eta * high:
+            fits = False
+        total_low = max(total_low, 4.0 * (eta * low - offsets[i]))
+        total_high = min(total_high, 4.0 * (eta * high - offsets[i]))
+    if fits or total_low > total_high:
+        return
+    # Collective gives way downward only: raising it to keep a rotor above Ω_min would climb
+    # (measured: a roll limit cycle under a one-tick link delay took the vehicle to 17 km).
+    total = min(total, total_high)
+    yaw_low = -math.inf
+    yaw_high = math.inf
+    for i in range(MOTOR_COUNT):
+        eta = max(effectiveness[i], EFFECTIVENESS_FLOOR)
+        lowest = 4.0 * (eta * low - offsets[i]) - total
+        highest = 4.0 * (eta * high - offsets[i]) - total
+        if i % 2 == 0:
+            yaw_low = max(yaw_low, lowest)
+            yaw_high = min(yaw_high, highest)
+        else:
+            yaw_low = max(yaw_low, -highest)
+            yaw_high = min(yaw_high, -lowest)
+    if yaw_low <= yaw_high:
+        yaw = min(max(yaw, yaw_low), yaw_high)
+    controls_out[0] = b * total
+    controls_out[3] = d * yaw
 
 
 @kernel
@@ -79,8 +154,9 @@ def rotor_controls_one(
 def mix(controls: FloatArray, model: FloatArray) -> FloatArray:
     """Batch form of :func:`mix_one`: controls (B, 4) to rotor speeds (B, 4) rad/s."""
     speeds = np.empty_like(controls)
+    healthy = np.ones(MOTOR_COUNT)
     for row in range(controls.shape[0]):
-        mix_one(controls[row], model, speeds[row])
+        mix_one(controls[row], healthy, model, speeds[row])
     return speeds
 
 
