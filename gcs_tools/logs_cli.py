@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from gcs_tools.client import Vehicle
     from gcs_tools.client.logs import Download, LogEntry, Progress
 
-FIGURE_NAMES = ("path", "states", "controls", "phase", "surface")
+FIGURE_NAMES = ("path", "states", "controls", "phase", "surface", "ftc")
 """``gcs_tools.plot.FIGURES``, named here so that ``--help`` does not import matplotlib (a unit
 test pins the copy)."""
 BAR_WIDTH = 30

@@ -9,10 +9,14 @@ carries its data:
 - ``controls``: U1..U4 and the rotor speeds Ω1..Ω4, commanded and delivered (Figs 9-10);
 - ``phase``: the phase plane e against ė of each controlled variable (Figs 7-8: the first 50
   samples as open discs, the last as a cross);
-- ``surface``: each channel's sliding variable s against its derivative ṡ.
+- ``surface``: each channel's sliding variable s against its derivative ṡ;
+- ``ftc``: the fault estimator's effectiveness η of each motor against the truth of the
+  plant's fault records (a DataFlash log's FLT, a tlog's "FAULTS" array), for the
+  estimate's error and its time to detect.
 
 Fault onsets are marked on every time axis (dashed red lines, labelled) and on the path
-(where the vehicle was); mode changes as dotted grey lines. Figures are drawn with
+(where the vehicle was); the estimator's detections as dash-dotted purple lines; mode
+changes as dotted grey lines. Figures are drawn with
 matplotlib's Agg canvas through ``matplotlib.figure.Figure`` (no pyplot, no global state, no
 display), so plotting works headless and from threads.
 
@@ -36,6 +40,13 @@ from gcs_tools.traces import CHANNELS, FloatArray, Series, Trace, read_trace
 DPI = 100
 FAULT_COLOUR = "tab:red"
 MODE_COLOUR = "0.55"
+DETECTION_COLOUR = "tab:purple"
+EVENT_STYLES: dict[str, tuple[str, str]] = {
+    "fault": (FAULT_COLOUR, "--"),
+    "detection": (DETECTION_COLOUR, "-."),
+    "mode": (MODE_COLOUR, ":"),
+}
+"""Colour and line style of each kind of event on a time axis."""
 REFERENCE_STYLE: dict[str, Any] = {"color": "tab:orange", "linestyle": "--", "linewidth": 1.2}
 ACTUAL_STYLE: dict[str, Any] = {"color": "tab:blue", "linewidth": 1.2}
 LABEL_BOX: dict[str, Any] = {"facecolor": "white", "alpha": 0.75, "edgecolor": "none", "pad": 1}
@@ -59,13 +70,8 @@ def _title(trace: Trace, what: str) -> str:
 def _mark_events(axes: Axes, trace: Trace, label: bool) -> None:
     """Fault onsets and mode changes as vertical lines on a time axis; labels on top."""
     for event in trace.events:
-        fault = event.kind == "fault"
-        axes.axvline(
-            event.time_s,
-            color=FAULT_COLOUR if fault else MODE_COLOUR,
-            linestyle="--" if fault else ":",
-            linewidth=1.0,
-        )
+        colour, style = EVENT_STYLES.get(event.kind, EVENT_STYLES["mode"])
+        axes.axvline(event.time_s, color=colour, linestyle=style, linewidth=1.0)
         if label:
             axes.annotate(
                 event.text,
@@ -76,7 +82,7 @@ def _mark_events(axes: Axes, trace: Trace, label: bool) -> None:
                 rotation=90,
                 va="top",
                 fontsize=7,
-                color=FAULT_COLOUR if fault else MODE_COLOUR,
+                color=colour,
                 bbox=LABEL_BOX,  # legible over the curves
             )
 
@@ -250,12 +256,32 @@ def surface_figure(trace: Trace) -> Figure | None:
     return figure
 
 
+def ftc_figure(trace: Trace) -> Figure | None:
+    """η1..η4 estimated against the plant's truth, one axis per motor."""
+    estimate = trace.effectiveness
+    if estimate is None:
+        return None
+    truth = trace.effectiveness_truth
+    figure = Figure(figsize=(11, 9), dpi=DPI, layout="constrained")
+    figure.suptitle(_title(trace, "Fault estimate: thrust effectiveness η"), fontsize=10)
+    axes = figure.subplots(4, 1, sharex=True)
+    for motor in range(4):
+        _time_plot(axes[motor], trace, estimate, truth, motor, f"η{motor + 1}", motor == 0)
+        axes[motor].set_ylim(-0.05, 1.1)
+    axes[0].legend(["truth (plant)", "estimate"] if truth is not None else ["estimate"],
+                   fontsize=8, loc="lower left")  # fmt: skip
+    axes[-1].set_xlabel(TIME_LABEL)
+    figure.align_ylabels(axes)
+    return figure
+
+
 FIGURES: dict[str, Callable[[Trace], Figure | None]] = {
     "path": path_figure,
     "states": states_figure,
     "controls": controls_figure,
     "phase": phase_figure,
     "surface": surface_figure,
+    "ftc": ftc_figure,
 }
 """Every figure by name, in the order they are written."""
 

@@ -7,13 +7,16 @@ one drawing path for every source:
 - a DataFlash ``.bin`` onboard log (``firmware_sim.wire.dataflash``): everything; positions
   and references from TRK, attitude, references and Euler rates from EUL, motor speeds from
   MOT, U1..U4 from CTL, sliding surfaces from SMC (one record per channel), fault onsets
-  from FLT (State 1: active in the plant), mode changes from MODE;
+  from FLT (State 1: active in the plant), mode changes from MODE; the fault estimator's
+  effectiveness η1..η4 and its detection from FTC, against the truth the plant's FLT records
+  give (State 1 onsets, State 2 ends: :func:`effectiveness_from_faults`);
 - a lockstep run file (``firmware-sim --out run.npz``, ``core.sim.RECORD_LAYOUT``): the same,
   from the per-tick record (fault onsets where the active faults change); no modes;
 - a ``.tlog`` (what telemetry carries, at stream rates): position (LOCAL_POSITION_NED),
   attitude (ATTITUDE), commanded motor speeds (SERVO_OUTPUT_RAW, 1000 + 1000·Ω/Ω_max µs),
   U1..U4 and sliding surfaces if the "SMC" DEBUG_FLOAT_ARRAY was streamed, fault onsets from
-  the "FAULTS" array (streamed at 1 Hz: an onset shows up to a second late), modes from
+  the "FAULTS" array (streamed at 1 Hz: an onset shows up to a second late), the estimate
+  from the "FTC" array against the "FAULTS" truth, modes from
   HEARTBEAT (placed at the vehicle time of the telemetry around them). No references, so no
   tracking errors.
 
@@ -56,6 +59,8 @@ FAULT_NAMES = [
     "supply",
 ]
 """What each of the nine active-fault slots (``core.faults``, the "FAULTS" array) is."""
+FTC_MOTOR_ALL = 5
+"""FTC's Mot (``core.ftc.FO_MOTOR``) for a drop common to all motors."""
 
 
 class TraceError(GcsError, ValueError):
@@ -92,7 +97,7 @@ class Event:
 
     time_s: float
     kind: str
-    """``fault`` or ``mode``."""
+    """``fault``, ``mode`` or ``detection`` (the fault estimator's)."""
     text: str
 
 
@@ -120,6 +125,11 @@ class Trace:
     """ė over z, φ, θ, ψ."""
     surfaces: Series | None = None
     """Sliding surface s (regular) or s_inner (cascaded) over z, φ, θ, ψ."""
+    effectiveness: Series | None = None
+    """η1..η4, the fault estimator's thrust effectiveness of each motor (1 healthy)."""
+    effectiveness_truth: Series | None = None
+    """η1..η4 as the plant's faults make them, at the estimate's times (logs and plots
+    only: the estimator never sees it)."""
     events: list[Event] = field(default_factory=list)
     controller: str = ""
     """``regular`` or ``cascaded`` if the source says."""
@@ -129,6 +139,9 @@ class Trace:
 
     def modes(self) -> list[Event]:
         return [event for event in self.events if event.kind == "mode"]
+
+    def detections(self) -> list[Event]:
+        return [event for event in self.events if event.kind == "detection"]
 
 
 def read_trace(path: Path) -> Trace:
@@ -176,6 +189,20 @@ def _fault_onsets(time_s: FloatArray, active: FloatArray) -> list[Event]:
             events.append(Event(float(time_s[index]), "fault", text))
         previous = row
     return events
+
+
+def effectiveness_from_faults(active: FloatArray) -> FloatArray:
+    """η1..η4 (N, 4) of the nine active-fault slots per sample (N, 9): a speed loss f (and
+    the supply drop) scales thrust by (1 − f)², a thrust loss by (1 − f), as the plant
+    applies them (eq. 9, section 5.3)."""
+    speed, thrust, supply = active[:, 0:4], active[:, 4:8], active[:, 8:9]
+    eta: FloatArray = (1.0 - speed) ** 2 * (1.0 - thrust) * (1.0 - supply) ** 2
+    return eta
+
+
+def _detection_text(motor: int, loss: float) -> str:
+    who = "all motors" if motor == FTC_MOTOR_ALL else f"motor{motor}"
+    return f"detected: {who} {loss:.0%}"
 
 
 def _errors_from(
@@ -333,6 +360,7 @@ def read_dataflash(path: Path) -> Trace:
         who = "all motors" if motor == 0 else f"motor{motor}"
         text = f"{who} {record['Kind']} {float(record['Mag']):.0%}"
         trace.events.append(Event(int(record["TimeUS"]) / 1e6, "fault", text))
+    _read_estimate(index, trace)
     for record in index.messages("MODE"):
         number = int(record["ModeNum"])
         name = MODE_NAMES.get(number, f"MODE{number}")
@@ -344,6 +372,34 @@ def read_dataflash(path: Path) -> Trace:
     if trace.position is None and trace.attitude is None:
         raise TraceError(f"{path} has no TRK or EUL records: nothing to plot")
     return trace
+
+
+_FAULT_SLOTS = {"speed": 0, "thrust": 4}
+"""FLT Kind → the first of its slots in the nine active-fault slots (motor m adds m − 1)."""
+
+
+def _read_estimate(index: LogIndex, trace: Trace) -> None:
+    """FTC's estimate, its detections (Det's rising edges) and the truth from FLT."""
+    t, ftc = record_columns(index, "FTC", ("E1", "E2", "E3", "E4", "Det", "Mot", "Loss"))
+    if not t.size:
+        return
+    trace.effectiveness = Series(t, ftc[:, 0:4])
+    active = np.zeros((t.size, 9))
+    for record in index.messages("FLT"):
+        state = int(record["State"])
+        if state not in (1, 2):
+            continue
+        kind, motor = str(record["Kind"]), int(record["Motor"])
+        slot = 8 if kind == "supply" else _FAULT_SLOTS.get(kind, -1) + motor - 1
+        if not 0 <= slot < 9:
+            continue
+        active[t >= int(record["TimeUS"]) / 1e6, slot] = float(record["Mag"]) if state == 1 else 0
+    trace.effectiveness_truth = Series(t, effectiveness_from_faults(active))
+    detected = ftc[:, 4] > 0.5
+    onsets = np.flatnonzero(detected & ~np.concatenate([[False], detected[:-1]]))
+    for row in onsets:
+        text = _detection_text(int(ftc[row, 5]), float(ftc[row, 6]))
+        trace.events.append(Event(float(t[row]), "detection", text))
 
 
 # --- tlogs --------------------------------------------------------------------------------------
@@ -368,6 +424,7 @@ def read_tlog(path: Path) -> Trace:
     servo: list[tuple[float, list[float]]] = []
     smc: list[tuple[float, list[float]]] = []
     faults: list[tuple[float, list[float]]] = []
+    estimate: list[tuple[float, list[float]]] = []
     events: list[Event] = []
     mode: int | None = None
     gcs_type = mavutil.mavlink.MAV_TYPE_GCS
@@ -411,6 +468,8 @@ def read_tlog(path: Path) -> Trace:
                     smc.append((at, [float(v) for v in message.data[:20]]))
                 elif name == "FAULTS":
                     faults.append((at, [float(v) for v in message.data[:9]]))
+                elif name == "FTC":  # η1..η4, detected, motor, time, speed loss (core.ftc)
+                    estimate.append((at, [float(v) for v in message.data[:8]]))
             elif kind == "HEARTBEAT" and int(message.custom_mode) != mode:
                 mode = int(message.custom_mode)
                 events.append(Event(now_s, "mode", MODE_NAMES.get(mode, f"MODE{mode}")))
@@ -434,6 +493,22 @@ def read_tlog(path: Path) -> Trace:
         events += _fault_onsets(
             np.asarray([t for t, _ in faults]), np.asarray([v for _, v in faults])
         )
+    if estimate:
+        times = np.asarray([t for t, _ in estimate])
+        data = np.asarray([v for _, v in estimate])
+        trace.effectiveness = Series(times, data[:, 0:4])
+        if faults:  # the newest FAULTS array at or before each estimate
+            fault_times = np.asarray([t for t, _ in faults])
+            fault_rows = np.asarray([v for _, v in faults])
+            at = np.searchsorted(fault_times, times, side="right") - 1
+            active = np.where((at >= 0)[:, None], fault_rows[np.maximum(at, 0)], 0.0)
+            trace.effectiveness_truth = Series(times, effectiveness_from_faults(active))
+        detected = data[:, 4] > 0.5
+        for row in np.flatnonzero(detected & ~np.concatenate([[False], detected[:-1]])):
+            # Placed at the detection time it reports, not at the (later) message's.
+            when = float(data[row, 6]) if math.isfinite(data[row, 6]) else float(times[row])
+            text = _detection_text(int(data[row, 5]), float(data[row, 7]))
+            events.append(Event(when, "detection", text))
     trace.events = sorted(events, key=lambda event: event.time_s)
     if trace.position is None and trace.attitude is None:
         raise TraceError(f"{path} has no LOCAL_POSITION_NED or ATTITUDE: nothing to plot")

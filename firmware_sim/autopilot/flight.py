@@ -7,7 +7,8 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
 
 1. the plant state of this tick (lockstep: the answer to the last command; realtime: the
    newest, with a staleness check that feeds the plant-lost failsafe);
-2. if a parameter changed, the whole gain set is rebuilt, so the controller sees either the
+2. if a parameter changed, the whole gain set is rebuilt (with it the bank's fault gain set
+   and the fault-tolerance configuration, ``FTC_*``), so the controller sees either the
    old set or the new one, switching at this tick boundary (a change counts once it is
    applied: in realtime, once the parameter store's writer thread has put it in the file and
    the MAVLink endpoint, between two ticks on this thread, has applied it
@@ -17,7 +18,11 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
    deterministic);
 3. the setpoint source (the commander, or a scripted reference) gives the setpoint and says
    whether the motors are stopped, idle or flying;
-4. the core's ``controller_tick_one`` and the metrics; the motor command goes out;
+4. the core's ``ftc_tick_one`` (the controller's ``controller_tick_one`` with the fault
+   estimator beside it and the reconfiguration ``FTC_MODE`` asks for; in passive mode the
+   command is bit for bit ``controller_tick_one``'s) and the metrics; the motor command
+   goes out; a fault's first detection in a flight is announced once (``announcements``:
+   STATUSTEXT, and the log's MSG) and kept for the summary (``detections``);
    with ``--link-delay-ticks K`` the setpoint source and the controller see the state of K
    ticks ago, and with ``--command-delay-ticks K`` the plant gets the command of K ticks ago,
    through ``core.delay``'s line (the one ``core.sim.simulate`` flies); metrics, run file,
@@ -44,7 +49,7 @@ Must not import: ``firmware_sim.plant``.
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -56,16 +61,29 @@ from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_MOTOR, controller_tick_one
+from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_MOTOR
 from firmware_sim.core.delay import check_delay_ticks, delay_one, new_delay_line
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
+from firmware_sim.core.ftc import (
+    FO_ACTIVE_MODE,
+    FO_DETECT_TIME,
+    FO_DETECTED,
+    FO_EFFECTIVENESS,
+    FO_MOTOR,
+    FO_SPEED_LOSS,
+    FTC_MEMORY_SIZE,
+    FTC_MODES,
+    FTC_OUTPUT_SIZE,
+    FTC_SCRATCH_SHAPE,
+    ftc_tick_one,
+)
 from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import QuadrotorModel
 from firmware_sim.core.sim import fill_record_one, new_metrics, update_metrics_one
-from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE
-from firmware_sim.parameters.controller import controller_gains
+from firmware_sim.core.smc import MEMORY_SIZE
+from firmware_sim.parameters.controller import bank_gains, controller_gains, ftc_configuration
 from firmware_sim.parameters.store import ParameterStore
 
 log = logging.getLogger("firmware")
@@ -74,6 +92,49 @@ LOCKSTEP_IDLE_BUDGET_US = 200
 """Lockstep: wall time the MAVLink endpoint may take at a tick boundary beyond its per-tick
 service (about half a lockstep tick), so that a flood of requests slows simulated time by at
 most that much per tick."""
+
+
+FTC_MODE_NAMES = {number: name for name, number in FTC_MODES.items()}
+"""FTC_MODE number → name (``core.ftc.FTC_MODES``)."""
+_REACTIONS = {
+    "passive": "passive: command unchanged",
+    "reallocate": "reallocating",
+    "bank": "switching to the fault gain set",
+    "relaxed": "relaxed hover",
+}
+"""What the vehicle does about a detection, by the mode in force at it."""
+
+
+@dataclass(frozen=True)
+class FtcDetection:
+    """A fault the estimator detected: when, which motor, how much, and what was done."""
+
+    time_s: float
+    """Vehicle time of the detection tick."""
+    motor: int
+    """1-4, or 5 for a drop common to all motors (``core.ftc.FO_MOTOR``)."""
+    speed_loss: float
+    """Estimated speed loss of that motor, 1 − √η."""
+    mode: str
+    """The reconfiguration in force at detection (``FTC_MODES``' name)."""
+
+    def describe(self) -> str:
+        """The STATUSTEXT: ``FTC: motor 2 fault detected (speed loss 41%) at 20.03 s,
+        reallocating``."""
+        who = "all motors" if self.motor == 5 else f"motor {self.motor}"
+        reaction = _REACTIONS.get(self.mode, self.mode)
+        return (
+            f"FTC: {who} fault detected (speed loss {self.speed_loss:.0%}) at "
+            f"{self.time_s:.2f} s, {reaction}"
+        )
+
+
+def no_estimate(output: FloatArray) -> None:
+    """Fill ``output`` (FTC_OUTPUT_SIZE,) with what the estimator says before any flight:
+    every motor healthy, nothing detected, no detection time."""
+    output[:] = 0.0
+    output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT] = 1.0
+    output[FO_DETECT_TIME] = np.nan
 
 
 class SetpointSource(Protocol):
@@ -133,6 +194,10 @@ class FlightConfig:
     """The controller sees the plant's state this many ticks late (``core.delay``)."""
     command_delay_ticks: int = 0
     """The plant gets each motor command this many ticks late (``core.delay``)."""
+    bank_gains: Mapping[str, float] = field(default_factory=dict)
+    """FTC_MODE bank: the controller-gain parameters (``SMC_*``, ``CSMC_*``) of the set
+    flown after a detected fault, over the flown ones (``--ftc-bank-gains``; empty: the
+    flown set). Not parameters: 36 of them would double the gain table."""
 
     def __post_init__(self) -> None:
         if self.loop_rate_hz <= 0 or 1_000_000 % self.loop_rate_hz != 0:
@@ -174,6 +239,10 @@ class FlightSummary:
     skipped: int = 0
     stale_ticks: int = 0
     """Realtime: ticks run without a fresh plant state."""
+    ftc_mode: int = 0
+    """FTC_MODE at the end of the flight."""
+    detections: list[FtcDetection] = field(default_factory=list)
+    """Every fault detection of the flight (one per flight from arming, at most)."""
 
 
 class FlightLoop:
@@ -212,7 +281,18 @@ class FlightLoop:
         self.motors = Motors.STOPPED
         self._gains_version = -1
         self.gains = np.zeros(0)
-        self._scratch = np.empty((9, CHANNEL_COUNT))
+        self.fault_gains = np.zeros(0)
+        """The bank's gain set after a detected fault (``FlightConfig.bank_gains``)."""
+        self.ftc_config = np.zeros(0)
+        self.ftc_memory = np.zeros(FTC_MEMORY_SIZE)
+        """The estimator's memory, zeroed with the controller's whenever not flying."""
+        self.ftc_output = np.empty(FTC_OUTPUT_SIZE)
+        no_estimate(self.ftc_output)
+        self.detections: list[FtcDetection] = []
+        self.announcements: list[str] = []
+        """Detections to tell (STATUSTEXT), taken by the tick observer."""
+        self._detected = False
+        self._scratch = np.empty(FTC_SCRATCH_SHAPE)
         self._stopped = np.zeros(MOTOR_COUNT)
         self._idle = np.full(MOTOR_COUNT, config.model.motor_speed_min)
         self._ticks = 0
@@ -232,14 +312,25 @@ class FlightLoop:
         state[2] = 1.0
         setpoint = self.setpoint.copy()
         reference_one(0, np.zeros(8), 0.0, setpoint)
-        gains = controller_gains(self.store.snapshot()).to_vector()
+        self._rebuild_gains()
         control = self.control.copy()
-        controller_tick_one(
-            state, setpoint, gains, self.model, self.dt, self.memory.copy(), control, self._scratch
-        )
+        output = self.ftc_output.copy()
+        ftc_tick_one(
+            state, setpoint, self.gains, self.fault_gains, self.ftc_config, self.model,
+            self.dt, 0.0, self.memory.copy(), self.ftc_memory.copy(), control, output,
+            self._scratch,
+        )  # fmt: skip
         update_metrics_one(new_metrics(1)[0], 0.0, 0.0, state, setpoint, control)
         delay_one(np.zeros((1, 12)), 1, 0, state, np.zeros(12))
         fill_record_one(np.zeros(72), 0.0, state, setpoint, control, np.zeros(9), np.zeros(9))
+
+    def _rebuild_gains(self) -> None:
+        """The gain sets and the FTC configuration from the store's parameters now."""
+        values = self.store.snapshot()
+        self._gains_version = values.version
+        self.gains = controller_gains(values).to_vector()
+        self.fault_gains = bank_gains(values, self.config.bank_gains).to_vector()
+        self.ftc_config = ftc_configuration(values)
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""
@@ -278,6 +369,8 @@ class FlightLoop:
             self.record(sample, time_us, plant_fresh=True)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, True)
+            else:
+                self._log_announcements()
             sample = self.link.receive_state(tick + 1, timeout_s)
             if tick == 0:
                 log.info(
@@ -293,7 +386,12 @@ class FlightLoop:
             if pacer is not None:
                 pacer.wait(self.idle)
         return FlightSummary(
-            self.metrics, tick, time.perf_counter() - started, time.process_time() - cpu_started
+            self.metrics,
+            tick,
+            time.perf_counter() - started,
+            time.process_time() - cpu_started,
+            ftc_mode=int(self.store.get("FTC_MODE")),
+            detections=list(self.detections),
         )
 
     def _run_realtime(self, should_stop: Callable[[], bool]) -> FlightSummary:
@@ -320,6 +418,8 @@ class FlightLoop:
             self.record(sample, time_us, plant_fresh=fresh)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, fresh)
+            else:
+                self._log_announcements()
             tick += 1
         return FlightSummary(
             self.metrics,
@@ -330,7 +430,16 @@ class FlightLoop:
             overruns=pacer.stats.overruns,
             skipped=pacer.stats.skipped,
             stale_ticks=stale,
+            ftc_mode=int(self.store.get("FTC_MODE")),
+            detections=list(self.detections),
         )
+
+    def _log_announcements(self) -> None:
+        """Without a tick observer (no MAVLink endpoint) the log's MSG still tells them."""
+        if self.logger is not None:
+            for text in self.announcements:
+                self.logger.statustext(text)
+        self.announcements.clear()
 
     def tick(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> FloatArray:
         """One control tick on ``sample``: returns the motor command (4,) rad/s to send, the
@@ -338,8 +447,7 @@ class FlightLoop:
         started_ns = time.perf_counter_ns()
         time_s = time_us / 1e6
         if self.store.version != self._gains_version:
-            self._gains_version = self.store.version
-            self.gains = controller_gains(self.store.snapshot()).to_vector()
+            self._rebuild_gains()
         tick = self._ticks
         self._ticks += 1
         seen = sample.state
@@ -356,24 +464,35 @@ class FlightLoop:
         if not plant_fresh and self.motors == Motors.FLYING:
             self.motors = Motors.IDLE
         if self.motors == Motors.FLYING:
-            controller_tick_one(
+            ftc_tick_one(
                 seen,
                 self.setpoint,
                 self.gains,
+                self.fault_gains,
+                self.ftc_config,
                 self.model,
                 self.dt,
+                time_s,
                 self.memory,
+                self.ftc_memory,
                 self.control,
+                self.ftc_output,
                 self._scratch,
             )
+            if not self._detected and self.ftc_output[FO_DETECTED] != 0.0:
+                self._detection()
             settle_s = self.config.settle_s
             update_metrics_one(
                 self.metrics, time_s, settle_s, sample.state, self.setpoint, self.control
             )
             command = self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT]
         else:
-            # On the ground the integrators must not wind up against the ground.
+            # On the ground the integrators must not wind up against the ground, and the
+            # estimator starts each flight from healthy motors.
             self.memory[:] = 0.0
+            self.ftc_memory[:] = 0.0
+            no_estimate(self.ftc_output)
+            self._detected = False
             self.control[:] = 0.0
             command = self._idle if self.motors == Motors.IDLE else self._stopped
             self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
@@ -385,6 +504,20 @@ class FlightLoop:
             command = self._sent_command
         self.tick_duration_us = (time.perf_counter_ns() - started_ns) / 1e3
         return command
+
+    def _detection(self) -> None:
+        """The estimator has just detected a fault: keep it, announce it once."""
+        self._detected = True
+        output = self.ftc_output
+        detection = FtcDetection(
+            time_s=float(output[FO_DETECT_TIME]),
+            motor=int(output[FO_MOTOR]),
+            speed_loss=float(output[FO_SPEED_LOSS]),
+            mode=FTC_MODE_NAMES.get(int(output[FO_ACTIVE_MODE]), str(output[FO_ACTIVE_MODE])),
+        )
+        self.detections.append(detection)
+        self.announcements.append(detection.describe())
+        log.info("%s", detection.describe())
 
     def record(self, sample: PlantSample, time_us: int, plant_fresh: bool) -> None:
         """The run-file row and the onboard log's records of the tick :meth:`tick` just ran on
@@ -408,6 +541,7 @@ class FlightLoop:
                 sample.plant_output,
                 sample.active_faults,
                 self.memory,
+                self.ftc_output,
                 self.tick_duration_us,
                 self.tick_jitter_us,
                 self.overruns,

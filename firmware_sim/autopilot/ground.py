@@ -116,6 +116,7 @@ class GroundStations:
             overruns=loop.overruns,
             logging_healthy=None if self.logger is None else self.logger.healthy,
             log_lost_bytes=0 if self.logger is None else self.logger.lost_bytes,
+            ftc_output=loop.ftc_output,
         )
         self.server.service(view)
         self.vehicle.ground_station(self.server.gcs_silent_s())
@@ -124,6 +125,9 @@ class GroundStations:
         for severity, text in self.vehicle.messages:
             self.server.statustext(severity, text)
         self.vehicle.messages.clear()
+        for text in loop.announcements:  # a detected fault: critical, as a motor lost is
+            self.server.statustext(mavlink.SEVERITY_CRITICAL, text)
+        loop.announcements.clear()
         if self.logger is not None:
             mode = self.vehicle.mode
             self.logger.mode(mode, MODE_NAMES.get(mode, str(mode)))

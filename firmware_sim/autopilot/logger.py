@@ -15,7 +15,7 @@ parameter (PARM), the mode, the arming state and the fault schedule in force, so
 stands alone. Past LOG_MAX_MB the oldest logs are removed (never the one being written).
 
 **Never blocking the loop.** The loop thread encodes: one compiled call packs the whole tick
-(``ATT EUL TRK MOT CTL SMC×4 TICK``, see ``wire.dataflash``) into a preallocated byte buffer,
+(``ATT EUL TRK MOT CTL SMC×4 TICK FTC``, see ``wire.dataflash``) into a preallocated byte buffer,
 events are packed with ``struct`` into the same buffer, so their order is the order they
 happened. The buffer goes to a writer thread as one ``bytes`` object when it fills, or at least
 every ``HANDOFF_S`` of wall time. The hand-off never waits: past LOG_FILE_BUFSIZE of data
@@ -59,6 +59,14 @@ from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import O_ATTITUDE_TARGET, O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
 from firmware_sim.core.errors import DISK_FULL_ERRNOS, storage_reason
 from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec
+from firmware_sim.core.ftc import (
+    FO_ACTIVE_MODE,
+    FO_DETECTED,
+    FO_EFFECTIVENESS,
+    FO_MOTOR,
+    FO_SPEED_LOSS,
+    FTC_OUTPUT_SIZE,
+)
 from firmware_sim.core.guidance import P_VX, P_VY, P_VZ, P_X, P_Y, P_Z
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.sim import RECORD_LAYOUT, RECORD_SIZE, fill_record_one
@@ -168,6 +176,10 @@ def _sources(name: str, channel: int) -> list[tuple[int, float, bool]]:
                     TI_MEMORY + MEMORY_INNER_INTEGRAL + channel]  # fmt: skip
     elif name == "TICK":
         columns = [TI_DURATION, TI_JITTER, TI_OVERRUNS, TI_STALE, TI_MOTORS]
+    elif name == "FTC":
+        columns = [TI_FTC + FO_EFFECTIVENESS + i for i in range(MOTOR_COUNT)]
+        columns += [TI_FTC + slot for slot in (FO_DETECTED, FO_MOTOR, FO_SPEED_LOSS,
+                                               FO_ACTIVE_MODE)]  # fmt: skip
     else:
         raise KeyError(name)
     return [(column, 1.0, False) for column in columns]
@@ -175,7 +187,9 @@ def _sources(name: str, channel: int) -> list[tuple[int, float, bool]]:
 
 TI_FAULTS_SEEN = TI_DURATION + TIMING_SIZE
 """Tick inputs: the active-fault record of the previous tick (to see onsets and ends)."""
-TICK_INPUT_SIZE = TI_FAULTS_SEEN + ACTIVE_SIZE
+TI_FTC = TI_FAULTS_SEEN + ACTIVE_SIZE
+"""Tick inputs: the fault estimator's output of the tick (``core.ftc.FO_*`` slots)."""
+TICK_INPUT_SIZE = TI_FTC + FTC_OUTPUT_SIZE
 
 T_FLOAT_OFFSET = 0
 T_SOURCE = 1
@@ -304,6 +318,7 @@ def pack_tick_one(
     plant: FloatArray,
     faults: FloatArray,
     memory: FloatArray,
+    ftc: FloatArray,
     duration_us: float,
     jitter_us: float,
     overruns: float,
@@ -314,7 +329,8 @@ def pack_tick_one(
     end (-1 if they do not fit: hand the buffer off and call again) and whether the active
     faults differ from the previous tick's.
 
-    The tick inputs (TICK_INPUT_SIZE,) receive the record row, the memory and the timing;
+    The tick inputs (TICK_INPUT_SIZE,) receive the record row, the memory, the timing and
+    the fault estimator's output (``ftc``, FTC_OUTPUT_SIZE);
     values go out as little-endian float32 through the scratch, whose last two slots carry the
     time. Few arguments on purpose: each costs ~0.1 µs of dispatch.
     """
@@ -337,6 +353,8 @@ def pack_tick_one(
     fill_record_one(inputs[:RECORD_SIZE], time_us * 1e-6, state, setpoint, control, plant, faults)
     for i in range(MEMORY_SIZE):
         inputs[TI_MEMORY + i] = memory[i]
+    for i in range(FTC_OUTPUT_SIZE):
+        inputs[TI_FTC + i] = ftc[i]
     inputs[TI_DURATION] = duration_us
     inputs[TI_JITTER] = jitter_us
     inputs[TI_OVERRUNS] = overruns
@@ -744,7 +762,8 @@ class OnboardLogger:
         """Compile (or load) the packing kernel now, not inside the first lockstep tick."""
         zeros = np.zeros(31)
         pack_tick_one(self.workspace.work, 0, 0, zeros[:12], zeros[:10], zeros, zeros[:9],
-                      zeros[:9], zeros[:8], 0.0, 0.0, 0.0, 0.0, 0.0)  # fmt: skip
+                      zeros[:9], zeros[:8], zeros[:FTC_OUTPUT_SIZE], 0.0, 0.0, 0.0, 0.0,
+                      0.0)  # fmt: skip
 
     # -- per tick ---------------------------------------------------------------------------
 
@@ -757,13 +776,15 @@ class OnboardLogger:
         plant_output: FloatArray,
         active_faults: FloatArray,
         memory: FloatArray,
+        ftc_output: FloatArray,
         duration_us: float,
         jitter_us: float,
         overruns: int,
         stale: bool,
         motors: str,
     ) -> None:
-        """Log one control tick; starts and ends flight logs at arming and disarming."""
+        """Log one control tick; starts and ends flight logs at arming and disarming.
+        ``ftc_output`` is the fault estimator's (``core.ftc.FO_*``), logged as FTC."""
         self._time_us = time_us
         if self._closing:
             self._end_log()
@@ -781,11 +802,13 @@ class OnboardLogger:
         timing = (float(duration_us), float(jitter_us), float(overruns), 1.0 if stale else 0.0,
                   _MOTOR_CODES[motors])  # fmt: skip
         end, changed = pack_tick_one(work, self._used, time_us, state, setpoint, control,
-                                     plant_output, active_faults, memory, *timing)  # fmt: skip
+                                     plant_output, active_faults, memory, ftc_output,
+                                     *timing)  # fmt: skip
         if end < 0:  # the buffer is full
             self._handoff()
             end, changed = pack_tick_one(work, 0, time_us, state, setpoint, control,
-                                         plant_output, active_faults, memory, *timing)  # fmt: skip
+                                         plant_output, active_faults, memory, ftc_output,
+                                         *timing)  # fmt: skip
         self._used = end
         if changed:
             self._fault_onsets(time_us, active_faults)

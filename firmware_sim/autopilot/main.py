@@ -37,6 +37,7 @@ from firmware_sim.autopilot.clock import (
 )
 from firmware_sim.autopilot.commander import Commander
 from firmware_sim.autopilot.flight import (
+    FTC_MODE_NAMES,
     FlightConfig,
     FlightLoop,
     FlightSummary,
@@ -71,6 +72,7 @@ from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.delay import MAX_DELAY_TICKS, check_delay_ticks
 from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
 from firmware_sim.core.faults import parse_fault
+from firmware_sim.core.ftc import FTC_MODES
 from firmware_sim.core.gains import PRESETS, preset
 from firmware_sim.core.guidance import (
     PAPER_HELIX,
@@ -97,7 +99,7 @@ from firmware_sim.mavlink.link import MavlinkLinks
 from firmware_sim.mavlink.missions import MAV_FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.mavlink.signing import Signing
-from firmware_sim.parameters.controller import parameter_values
+from firmware_sim.parameters.controller import BANK_DEFAULT, bank_parameters, parameter_values
 from firmware_sim.parameters.definitions import PARAMETERS, SMC_TYPE_VALUES
 from firmware_sim.parameters.parm import read_parm, remove_orphaned_temporaries
 from firmware_sim.parameters.spec import Registry
@@ -205,6 +207,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="SPEC",
         help="motorN:speed|thrust:F[@T] or supply:F[@T], F in [0, 1], T in s (repeatable)",
+    )
+    flight.add_argument(
+        "--ftc",
+        choices=tuple(FTC_MODES),
+        default=None,
+        help="with --trajectory: the fault-tolerance mode, FTC_MODE (default passive, the "
+        "paper's controllers; reallocate, bank, relaxed react to a detected fault); "
+        "otherwise FTC_MODE decides",
+    )
+    flight.add_argument(
+        "--ftc-bank-gains",
+        default=BANK_DEFAULT,
+        metavar="table6|FILE.parm",
+        help="FTC_MODE bank: the gain set flown after a detected fault, read at start "
+        f"(default {BANK_DEFAULT}: Table 6 of the flown SMC; or a .parm of SMC_* / CSMC_* "
+        "gains, e.g. a gcs tune --fault result)",
     )
     flight.add_argument("--settle", type=float, default=10.0, help="errors count from (s)")
     flight.add_argument(
@@ -461,6 +479,15 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
             f"upright: {upright} (max tilt {metrics[MT_MAX_TILT]:.3f} rad, limit 1.2; "
             f"min height {metrics[MT_MIN_HEIGHT]:.3f} m, limit -1)"
         )
+    if summary.ftc_mode != FTC_MODES["passive"] or summary.detections:
+        # Only then: a passive flight without a detection prints what it printed before.
+        mode = FTC_MODE_NAMES.get(summary.ftc_mode, str(summary.ftc_mode))
+        told = "; ".join(
+            f"{'all motors' if d.motor == 5 else f'motor {d.motor}'} at {d.time_s:.2f} s, "
+            f"speed loss {d.speed_loss:.0%} ({d.mode})"
+            for d in summary.detections
+        )
+        print(f"fault detection (FTC_MODE {mode}): {told or 'none'}")
     if not config.lockstep and summary.start_errors_us:
         errors = np.asarray(summary.start_errors_us)
         print(
@@ -557,15 +584,23 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
             if arguments.controller is not None:
                 numbers = {label: number for number, label in SMC_TYPE_VALUES.items()}
                 store.set("SMC_TYPE", numbers[arguments.controller])
+            _set_ftc_mode(store, arguments)
             return store
         gains = preset(arguments.gains or "table2", arguments.controller or "cascaded")
         for name, value in parameter_values(gains).items():
             store.set(name, value)
+        _set_ftc_mode(store, arguments)
         return store
     store = ParameterStore(_registry(arguments), _parameters_file(arguments))
     for warning in store.load_warnings:
         log.warning("%s", warning)
     return store
+
+
+def _set_ftc_mode(store: ParameterStore, arguments: argparse.Namespace) -> None:
+    """``--ftc`` of a scripted flight, over what ``--params-file`` may have said."""
+    if arguments.ftc is not None:
+        store.set("FTC_MODE", FTC_MODES[arguments.ftc])
 
 
 def _signing(arguments: argparse.Namespace) -> tuple[Signing, SigningFile | None]:
@@ -629,6 +664,7 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
         plant_stale_s=float(store.get("FS_PLANT_TIMEOUT")),
         state_delay_ticks=arguments.link_delay_ticks,
         command_delay_ticks=arguments.command_delay_ticks,
+        bank_gains=bank_parameters(arguments.ftc_bank_gains),
     )
 
 
@@ -1020,8 +1056,13 @@ def main(argv: list[str] | None = None) -> int:
     _check_swarm_options(parser, arguments)
     if arguments.count is not None:
         return _supervise(parser, arguments, argv)
-    if arguments.trajectory == "none" and (arguments.gains or arguments.controller):
-        parser.error("--gains and --controller go with --trajectory; otherwise use parameters")
+    if arguments.trajectory == "none" and (
+        arguments.gains or arguments.controller or arguments.ftc
+    ):
+        parser.error(
+            "--gains, --controller and --ftc go with --trajectory; otherwise use parameters "
+            "(SMC_TYPE, FTC_MODE)"
+        )
     if arguments.no_plant and arguments.plant == "inproc":
         parser.error("--no-plant uses a plant started elsewhere; it cannot go with --plant inproc")
     if arguments.link_impair is not None and arguments.lockstep:

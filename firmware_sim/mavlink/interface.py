@@ -130,6 +130,9 @@ class VehicleView:
     error), None when there is none (``--log-dir none``, LOG_BACKEND_TYPE 0)."""
     log_lost_bytes: int = 0
     """Onboard log data that never reached the disk since boot (stopped, or dropped)."""
+    ftc_output: FloatArray | None = None
+    """(FTC_OUTPUT_SIZE,) the fault estimator's output (``core.ftc.FO_*`` slots): what the
+    controller estimates from its own measurements, never the plant's truth."""
 
 
 class VehicleControl(Protocol):

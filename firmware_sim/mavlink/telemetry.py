@@ -21,6 +21,13 @@ The onboard log's state is where ground stations look for it: SYS_STATUS has the
 it writes, as ArduPilot reports it; what it lost (a full disk, a disk behind) is counted in
 NAMED_VALUE_INT ``LOG_LOSTKB`` (kB since boot, 1 Hz by default).
 
+The fault estimator (``core.ftc``) goes out beside the controller's internals, in the same
+messages, so that one stream-rate request (SET_MESSAGE_INTERVAL of NAMED_VALUE_FLOAT or
+DEBUG_FLOAT_ARRAY) gives both: NAMED_VALUE_FLOAT ``FTC_E1``..``FTC_E4`` (estimated thrust
+effectiveness η of each motor), ``FTC_DET`` (1 once a fault is detected), ``FTC_MOT`` (the
+isolated motor, 0 none, 5 all), and the DEBUG_FLOAT_ARRAY "FTC" (array_id
+``FTC_ARRAY_ID``) right after "SMC".
+
 Must not import: ``firmware_sim.autopilot``, ``firmware_sim.plant``.
 """
 
@@ -33,6 +40,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
+from firmware_sim.core.ftc import FO_DETECTED, FO_EFFECTIVENESS, FO_MOTOR, FTC_OUTPUT_SIZE
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_ROLL_RATE, S_VX, S_X, S_YAW
 from firmware_sim.mavlink import frames
@@ -228,31 +236,54 @@ def named_value_int_message(view: VehicleView) -> list[Message]:
 
 
 DEBUG_NAMES = ("S_Z", "S_RLL", "S_PIT", "S_YAW")
+FTC_NAMES = ("FTC_E1", "FTC_E2", "FTC_E3", "FTC_E4", "FTC_DET", "FTC_MOT")
+"""NAMED_VALUE_FLOAT names of the fault estimate: η of motors 1..4, detected, motor."""
+FTC_SLOTS = (*(FO_EFFECTIVENESS + i for i in range(4)), FO_DETECTED, FO_MOTOR)
+"""The ``core.ftc.FO_*`` slot of each of FTC_NAMES."""
 
 
 def named_value_float_message(view: VehicleView) -> list[Message]:
-    """NAMED_VALUE_FLOAT: sliding surfaces per channel, tick jitter and overruns."""
+    """NAMED_VALUE_FLOAT: sliding surfaces per channel, tick jitter and overruns, then the
+    fault estimate (FTC_NAMES)."""
     surfaces = view.control[O_DIAGNOSTICS : O_DIAGNOSTICS + 4]
     values = [*zip(DEBUG_NAMES, surfaces, strict=True)]
     values += [("JITTER_US", float(view.tick_jitter_us)), ("OVERRUNS", float(view.overruns))]
+    if view.ftc_output is not None:
+        values += [
+            (n, float(view.ftc_output[s])) for n, s in zip(FTC_NAMES, FTC_SLOTS, strict=True)
+        ]
     return [
         mavlink.MAVLink_named_value_float_message(_ms(view), name.encode(), float(value))
         for name, value in values
     ]
 
 
+FTC_ARRAY_ID = 3
+"""array_id of the "FTC" DEBUG_FLOAT_ARRAY ("SMC" is 1, "FAULTS" 2)."""
+
+
 def debug_float_array_message(view: VehicleView) -> list[Message]:
     """DEBUG_FLOAT_ARRAY "SMC": s, s_outer, equivalent, switching, integral parts (4 each,
-    channels z, φ, θ, ψ), then tick jitter (µs) and overruns."""
+    channels z, φ, θ, ψ), then tick jitter (µs) and overruns; and "FTC": the fault
+    estimator's output, element i its slot i (``core.ftc.FO_*``: η1..η4, detected, motor,
+    detection time (s; NaN before a detection), speed loss, mode in force)."""
     data = [float(v) for v in view.control[O_DIAGNOSTICS : O_DIAGNOSTICS + 20]]
     data += [float(view.tick_jitter_us), float(view.overruns)]
     data += [0.0] * (58 - len(data))
-    return [mavlink.MAVLink_debug_float_array_message(view.time_us, b"SMC", 1, data)]
+    messages = [mavlink.MAVLink_debug_float_array_message(view.time_us, b"SMC", 1, data)]
+    if view.ftc_output is not None:
+        estimate = [float(v) for v in view.ftc_output[:FTC_OUTPUT_SIZE]]
+        estimate += [0.0] * (58 - len(estimate))
+        messages.append(
+            mavlink.MAVLink_debug_float_array_message(view.time_us, b"FTC", FTC_ARRAY_ID, estimate)
+        )
+    return messages
 
 
 FAULT_STREAM = -350
 """Stream key of the "FAULTS" DEBUG_FLOAT_ARRAY (array_id 2), on at 1 Hz; negative so that it
-never collides with a message id (SET_MESSAGE_INTERVAL 350 controls the "SMC" array)."""
+never collides with a message id (SET_MESSAGE_INTERVAL 350 controls the "SMC" and "FTC"
+arrays)."""
 
 
 FAULT_ARRAY_INJECTED = 9

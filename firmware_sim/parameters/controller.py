@@ -4,6 +4,13 @@
 tick boundary when the store's version has moved); :func:`parameter_values` is the inverse,
 used to write gain presets and tuner results as ``.parm`` files.
 
+Fault tolerance (``core.ftc``): :func:`ftc_configuration` builds the kernel's configuration
+vector from the ``FTC_*`` parameters; :func:`bank_parameters` reads the bank's fault gain set
+(``table6`` or a ``.parm`` file) as controller-gain parameter values, and :func:`bank_gains`
+lays them over the flown parameters. The bank's set is not made of parameters: 36 more of
+them would double the gain table for one mode, and a set of gains that only matters after a
+fault is a file to keep beside the tuner's results, not state to persist in the vehicle.
+
 REAL32 values are read as the shortest decimal of their float32 (16.56, not
 16.559999465942383): parameters travel as float32, and reading them back this way makes the
 gains built from parameters bit-identical to the ``core.gains`` presets they came from, so a
@@ -14,9 +21,13 @@ but numpy.
 """
 
 from collections.abc import Mapping
+from pathlib import Path
 
+from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.ftc import ftc_config
 from firmware_sim.core.gains import (
+    PRESETS,
     CascadedSmcGains,
     Channels,
     ControllerGains,
@@ -25,10 +36,13 @@ from firmware_sim.core.gains import (
 )
 from firmware_sim.parameters.definitions import (
     CASCADED_NAMES,
+    FTC_CONFIG_NAMES,
+    FTC_MODE_VALUES,
     PARAMETERS,
     REGULAR_NAMES,
     SMC_TYPE_VALUES,
 )
+from firmware_sim.parameters.parm import read_parm
 from firmware_sim.parameters.spec import float32_decimal
 
 Value = float | int
@@ -132,3 +146,68 @@ def parameter_values(gains: ControllerGains, *, selected_only: bool = False) -> 
         )
     # Declaration order, so that a written file reads like the parameter table.
     return {name: _checked(name, values[name]) for name in PARAMETERS.names if name in values}
+
+
+# -- fault tolerance -------------------------------------------------------------------------
+
+
+def ftc_configuration(values: Mapping[str, Value]) -> FloatArray:
+    """The ``core.ftc`` configuration vector (FTC_CONFIG_SIZE,) of parameter ``values``:
+    FTC_MODE and the estimator's ``FTC_*`` settings (``FTC_CONFIG_NAMES``)."""
+    mode = FTC_MODE_VALUES[int(_value(values, "FTC_MODE"))]
+    settings = {keyword: float(_value(values, name)) for name, keyword in FTC_CONFIG_NAMES.items()}
+    early = _value(values, "FTC_EARLY") != 0
+    return ftc_config(mode=mode, early_reallocation=early, **settings)
+
+
+BANK_DEFAULT = "table6"
+"""``--ftc-bank-gains`` by default: Table 6, re-tuned by the paper under a motor-1 fault."""
+_GAIN_NAMES = frozenset(
+    name for names in (*REGULAR_NAMES.values(), *CASCADED_NAMES.values()) for name in names
+)
+"""The controller-gain parameters a bank set may hold (both SMCs' c, k, k_i)."""
+
+
+def bank_parameters(source: str) -> dict[str, Value]:
+    """The bank's fault gain set named by ``source``: ``table6`` (Table 6's gains of both
+    SMCs), or a ``.parm`` file (MAVProxy's format, e.g. a ``gcs tune --fault`` result) whose
+    ``SMC_*`` and ``CSMC_*`` gains replace the flown ones. The file's SMC_TYPE, if any, is
+    ignored: the bank switches gains, never the controller. Raises ConfigError naming the
+    file's line and the parameter for a name that is not a controller gain or a value its
+    parameter refuses, and for an unreadable file."""
+    if source == BANK_DEFAULT:
+        gains = parameter_values(PRESETS[BANK_DEFAULT])
+        return {name: value for name, value in gains.items() if name in _GAIN_NAMES}
+    path = Path(source)
+    if path.suffix.lower() != ".parm":
+        raise ConfigError(
+            f"--ftc-bank-gains {source!r}: give {BANK_DEFAULT} or a .parm file of SMC_* and "
+            "CSMC_* gains"
+        )
+    try:
+        entries = read_parm(path)
+    except OSError as error:
+        raise ConfigError(f"--ftc-bank-gains {source}: {error}") from None
+    values: dict[str, Value] = {}
+    for entry in entries:
+        if entry.name == "SMC_TYPE":
+            continue
+        if entry.name not in _GAIN_NAMES:
+            raise ConfigError(
+                f"{path}:{entry.line}: {entry.name} is not a controller gain; a bank set holds "
+                "the SMC_*_C/K/KI and CSMC_* gains only"
+            )
+        try:
+            values[entry.name] = _checked(entry.name, entry.value)
+        except ConfigError as error:
+            raise ConfigError(f"{path}:{entry.line}: {error}") from None
+    if not values:
+        raise ConfigError(f"--ftc-bank-gains {source}: no SMC_* or CSMC_* gain in the file")
+    return values
+
+
+def bank_gains(values: Mapping[str, Value], bank: Mapping[str, Value]) -> ControllerGains:
+    """The gains flown after a detected fault in FTC_MODE bank: the flown parameters
+    ``values`` with the bank's gains (:func:`bank_parameters`) over them, so that the
+    controller, anti-windup and position loop stay the flown ones."""
+    return controller_gains({**values, **bank})

@@ -23,6 +23,15 @@ from collections.abc import Mapping
 from types import MappingProxyType
 
 from firmware_sim.core.control import CONTROLLER_KINDS
+from firmware_sim.core.ftc import (
+    DEFAULT_COMMON_TOLERANCE,
+    DEFAULT_FORGETTING,
+    DEFAULT_PERSISTENCE_S,
+    DEFAULT_PRIOR,
+    DEFAULT_THRESHOLD,
+    DEFAULT_TOTAL_LOSS,
+    FTC_MODES,
+)
 from firmware_sim.core.gains import TABLE2_CASCADED, TABLE2_REGULAR, PositionGains
 from firmware_sim.parameters.spec import ParamSpec, ParamType, Registry
 
@@ -65,6 +74,24 @@ SMC_TYPE_VALUES: Mapping[int, str] = MappingProxyType(
 """SMC_TYPE value → ``ControllerGains.controller``: core's controller kinds, numbered as core
 numbers them (0 regular, 1 cascaded)."""
 
+FTC_MODE_VALUES: Mapping[int, str] = MappingProxyType(
+    {number: name for name, number in sorted(FTC_MODES.items(), key=lambda kv: kv[1])}
+)
+"""FTC_MODE value → ``core.ftc.FTC_MODES`` name, numbered as core numbers them."""
+
+FTC_CONFIG_NAMES: Mapping[str, str] = MappingProxyType(
+    {
+        "FTC_FORGET": "forgetting",
+        "FTC_THRESH": "threshold",
+        "FTC_PERSIST": "persistence_s",
+        "FTC_COMMON_TOL": "common_tolerance",
+        "FTC_TOTAL_LOSS": "total_loss",
+        "FTC_PRIOR": "prior",
+    }
+)
+"""The estimator's parameters → their keyword of ``core.ftc.ftc_config`` (FTC_EARLY, a
+switch, is ``early_reallocation``)."""
+
 GROUP_TITLES: Mapping[str, str] = MappingProxyType(
     {
         "SMC": "Controller selection and the regular SMC with integrator (eq. 15)",
@@ -79,6 +106,7 @@ GROUP_TITLES: Mapping[str, str] = MappingProxyType(
         "RTL": "Return to launch",
         "FS": "Failsafes",
         "FAULT": "Motor faults applied by the plant (eq. 9, section 5.3)",
+        "FTC": "Active fault tolerance: the fault estimator and the reconfiguration",
         "MIS": "Mission storage",
         "LOG": "Onboard log (DataFlash .BIN files in the log directory)",
     }
@@ -551,6 +579,113 @@ def _fault_specs() -> list[ParamSpec]:
     return specs
 
 
+def _ftc_specs() -> list[ParamSpec]:
+    mode = ParamSpec(
+        "FTC_MODE",
+        INT8,
+        FTC_MODES["passive"],
+        min(FTC_MODES.values()),
+        max(FTC_MODES.values()),
+        "",
+        "FTC",
+        "What the vehicle does about a fault its estimator detects: 0 passive (the paper's "
+        "controllers, unchanged), 1 reallocate (the mixer uses the estimated motor "
+        "effectiveness), 2 bank (the bank's fault gain set, --ftc-bank-gains), 3 relaxed "
+        "(on the total loss of a motor, give up yaw and hold position). The estimator runs "
+        "and reports in every mode. Takes effect at the next tick, in flight too.",
+        values={number: name for number, name in FTC_MODE_VALUES.items()},
+    )
+    return [mode, *_ftc_estimator_specs()]
+
+
+def _ftc_estimator_specs() -> list[ParamSpec]:
+    """The estimator's settings (``core.ftc``: recursive least squares on the measured
+    accelerations, then a threshold held for a persistence time); defaults are core's."""
+    return [
+        ParamSpec(
+            "FTC_FORGET",
+            REAL32,
+            DEFAULT_FORGETTING,
+            0.5,
+            1.0,
+            "",
+            "FTC",
+            "Forgetting factor λ of the effectiveness estimator's recursive least squares, "
+            "per tick: it remembers about 1/(1 − λ) ticks (0.99: 100 ticks, 0.25 s at 400 Hz); "
+            "1 never forgets.",
+        ),
+        ParamSpec(
+            "FTC_THRESH",
+            REAL32,
+            DEFAULT_THRESHOLD,
+            0.01,
+            0.99,
+            "",
+            "FTC",
+            "Detection threshold: a motor counts as faulty while its estimated thrust "
+            "effectiveness η is below 1 − FTC_THRESH (0.2: a speed loss above 10.6 %).",
+        ),
+        ParamSpec(
+            "FTC_PERSIST",
+            REAL32,
+            DEFAULT_PERSISTENCE_S,
+            0.0,
+            10.0,
+            "s",
+            "FTC",
+            "How long an estimated effectiveness must stay below the threshold before a "
+            "fault is detected (and announced, and acted on); longer is fewer false alarms, "
+            "later detection.",
+        ),
+        ParamSpec(
+            "FTC_COMMON_TOL",
+            REAL32,
+            DEFAULT_COMMON_TOLERANCE,
+            0.0,
+            1.0,
+            "",
+            "FTC",
+            "When every motor is below the threshold and their estimates lie within this of "
+            "each other, the fault is one common to all motors (a supply drop, motor 5).",
+        ),
+        ParamSpec(
+            "FTC_TOTAL_LOSS",
+            REAL32,
+            DEFAULT_TOTAL_LOSS,
+            0.0,
+            1.0,
+            "",
+            "FTC",
+            "FTC_MODE relaxed: an isolated motor whose estimated effectiveness is below this "
+            "counts as lost, and the vehicle gives up yaw to hold height and position.",
+        ),
+        ParamSpec(
+            "FTC_PRIOR",
+            REAL32,
+            DEFAULT_PRIOR,
+            0.001,
+            1.0e6,
+            "N²",
+            "FTC",
+            "Weight ε of the estimator's prior toward healthy motors (never forgotten): it "
+            "decides the estimate before the first informative tick; larger is slower to "
+            "believe a fault.",
+        ),
+        ParamSpec(
+            "FTC_EARLY",
+            INT8,
+            0,
+            0,
+            1,
+            "",
+            "FTC",
+            "FTC_MODE reallocate and bank: 1 mixes with the estimated effectiveness from the "
+            "first tick, 0 only once a fault is detected.",
+            values={0: "after a detection", 1: "always"},
+        ),
+    ]
+
+
 def _simulation_specs() -> list[ParamSpec]:
     return [
         ParamSpec(
@@ -637,5 +772,6 @@ PARAMETERS = Registry(
     + _simulation_specs()
     + _mission_specs()
     + _log_specs()
+    + _ftc_specs()  # last: the indices of the parameters before them stay what they were
 )
 """Every parameter, in ``param_index`` order."""

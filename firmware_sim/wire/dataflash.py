@@ -60,6 +60,13 @@ The rest is in the paper's frame (world NWU, z up; roll φ, pitch θ, yaw ψ as 
 - ``TICK`` TimeUS, Dur, Jit, Ovr, Stale, Mot: the tick's compute time up to its motor command
   (µs), its start error against the deadline (µs; 0 in lockstep), overruns so far, 1 if it ran
   on a stale plant state, motors 0 stopped / 1 idle / 2 flying.
+- ``FTC``  TimeUS, E1..E4, Det, Mot, Loss, Mode: the fault estimator of ``core.ftc`` (it runs
+  in every ``FTC_MODE``, passive included): the estimated thrust effectiveness η of motors
+  1..4 (1 healthy; a speed loss f gives (1 − f)²), 1 once a fault is detected (latched for
+  the flight), the isolated motor (1-4, 5 for a drop common to all, 0 none), the estimated
+  speed loss of that motor (1 − √η), the reconfiguration in force (0 passive until a
+  detection, then 1 reallocate, 2 bank, 3 relaxed). The estimator sees only what the
+  controller sees; the plant's truth is in FLT (State 1) and MOT (D1..D4).
 
 A schema change that alters a type's columns gets a new name or id; readers rely on FMT.
 
@@ -262,10 +269,13 @@ SCHEMA: Final = _declare(
     _m("CTL", 14, "Qffffffff", "TimeUS,U1,U2,U3,U4,D1,D2,D3,D4", "sNNNTNNNT", "F00000000"),
     _m("SMC", 15, "QBfffffff", "TimeUS,C,S,SO,Eq,Sw,Ik,I,IV", "s#-------", "F--------"),
     _m("TICK", 16, "Qfffff", "TimeUS,Dur,Jit,Ovr,Stale,Mot", "sYY---", "F00---"),
+    _m("FTC", 19, "Qffffffff", "TimeUS,E1,E2,E3,E4,Det,Mot,Loss,Mode", "s--------", "F0000--0-"),
 )
 """Every message type of the log, by name."""
 
-TICK_MESSAGES: Final = ("ATT", "EUL", "TRK", "MOT", "CTL", "SMC", "SMC", "SMC", "SMC", "TICK")
+TICK_MESSAGES: Final = (
+    "ATT", "EUL", "TRK", "MOT", "CTL", "SMC", "SMC", "SMC", "SMC", "TICK", "FTC",
+)  # fmt: skip
 """The records of one control tick, in order (SMC once per channel: z, roll, pitch, yaw)."""
 
 SMC_CHANNELS: Final = ("z", "roll", "pitch", "yaw")

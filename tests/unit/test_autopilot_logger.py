@@ -26,6 +26,14 @@ from firmware_sim.autopilot.logger import (
 )
 from firmware_sim.core.control import O_ATTITUDE_TARGET, O_CONTROLS, O_DIAGNOSTICS, O_MOTOR
 from firmware_sim.core.faults import FaultSpec
+from firmware_sim.core.ftc import (
+    FO_ACTIVE_MODE,
+    FO_DETECTED,
+    FO_EFFECTIVENESS,
+    FO_MOTOR,
+    FO_SPEED_LOSS,
+    FTC_OUTPUT_SIZE,
+)
 from firmware_sim.core.smc import D_SURFACE, MEMORY_INNER_INTEGRAL
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_YAW, S_Z
 from firmware_sim.wire.dataflash import SCHEMA, preamble, read_log
@@ -42,6 +50,7 @@ def _arrays(seed: int = 3) -> dict[str, np.ndarray]:
         "plant": rng.normal(size=9),
         "faults": np.zeros(9),
         "memory": rng.normal(size=8),
+        "ftc": rng.normal(size=FTC_OUTPUT_SIZE),
     }
 
 
@@ -49,7 +58,8 @@ def _pack(arrays: dict[str, np.ndarray], time_us: int, timing: np.ndarray) -> by
     workspace = TickWorkspace(tick_layout(), 4096)
     end, _changed = pack_tick_one(
         workspace.work, 0, time_us, arrays["state"], arrays["setpoint"], arrays["control"],
-        arrays["plant"], arrays["faults"], arrays["memory"], *(float(t) for t in timing),
+        arrays["plant"], arrays["faults"], arrays["memory"], arrays["ftc"],
+        *(float(t) for t in timing),
     )  # fmt: skip
     return workspace.buffer[:end].tobytes()
 
@@ -73,6 +83,10 @@ def test_packed_tick_equals_the_schema_encoding_of_the_documented_sources() -> N
         parts = [c[d + slot + ch] for slot in (0, 4, 8, 12, 16)]
         expected.append(SCHEMA["SMC"].encode(5, ch, *parts, m[ch], m[4 + ch]))
     expected.append(SCHEMA["TICK"].encode(5, *timing))
+    f = a["ftc"]
+    expected.append(SCHEMA["FTC"].encode(5, *f[FO_EFFECTIVENESS : FO_EFFECTIVENESS + 4],
+                                         f[FO_DETECTED], f[FO_MOTOR], f[FO_SPEED_LOSS],
+                                         f[FO_ACTIVE_MODE]))  # fmt: skip
     packed = _pack(a, 5, timing)
     assert packed == b"".join(expected), "the packed tick differs from the schema's encoding"
 
@@ -120,7 +134,8 @@ def _tick(
 ) -> None:
     a = _arrays()
     logger.tick(time_us, a["state"], a["setpoint"], a["control"], a["plant"],
-                np.zeros(9) if faults is None else faults, a["memory"], 10.0, 0.0, 0, False,
+                np.zeros(9) if faults is None else faults, a["memory"], a["ftc"], 10.0, 0.0, 0,
+                False,
                 motors)  # fmt: skip
 
 
@@ -296,7 +311,8 @@ def test_position_records_place_the_vehicle_as_global_position_int_does(tmp_path
     state[0:3] = [11.0, 2.0, 5.0]  # 10 m north of home, 5 m up
     for tick in range(80):  # 0.2 s at 400 Hz: POS at 0 and 100 ms
         logger.tick(tick * 2500, state, np.zeros(10), np.zeros(31), np.zeros(9), np.zeros(9),
-                    np.zeros(8), 1.0, 0, 0, False, "flying")  # fmt: skip
+                    np.zeros(8), np.zeros(FTC_OUTPUT_SIZE), 1.0, 0, 0, False,
+                    "flying")  # fmt: skip
     logger.stop()
     positions = read_log((tmp_path / "logs" / "00000001.BIN").read_bytes()).named("POS")
     assert [p["TimeUS"] for p in positions] == [0, 100_000]

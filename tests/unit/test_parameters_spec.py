@@ -23,9 +23,10 @@ from firmware_sim.parameters.spec import INTEGER_RANGES, ParamSpec, ParamType, R
 pytestmark = pytest.mark.unit
 
 NAME_RULE = re.compile(r"^[A-Z][A-Z0-9_]*$")
-EXPECTED_COUNT = 72
+EXPECTED_COUNT = 80
 """2 selectors + 12 regular + 16 cascaded + 5 position + 2 rates + 1 sysid + 3 home + 6 nav
-+ 3 failsafe + 17 fault + 1 seed + 1 mission capacity + 3 log."""
++ 3 failsafe + 17 fault + 1 seed + 1 mission capacity + 3 log + 8 fault tolerance (FTC_MODE
+and the estimator's 7)."""
 
 
 def test_mav_param_type_numbers():

@@ -44,6 +44,7 @@ SAMPLE_VALUES: dict[str, tuple[Any, ...]] = {
     "CTL": (12, 7.5, 0.1, -0.1, 0.01, 7.4, 0.09, -0.11, 0.02),
     "SMC": (13, 2, 0.5, -0.25, 1.0, 2.0, 3.0, 4.0, 5.0),
     "TICK": (14, 35.5, 2.0, 0.0, 0.0, 2.0),
+    "FTC": (15, 1.0, 0.2116, 0.99, 1.0, 1.0, 2.0, 0.54, 1.0),
 }
 EVENT_AND_TICK = [name for name in SCHEMA if name not in ("FMT", "UNIT", "MULT", "FMTU")]
 
@@ -121,17 +122,17 @@ def test_the_array_reader_gives_what_the_record_reader_gives_and_skips_the_torn_
 
 def test_a_log_cut_inside_its_last_record_reports_the_torn_tail() -> None:
     whole = _sample_log()
-    last = SCHEMA["TICK"].length
+    last = SCHEMA["FTC"].length
     complete = len(whole) - last
     expected = len(read_log(whole).messages) - 1
     for cut in range(1, last):  # header bytes too
         log = read_log(whole[: complete + cut])
         assert log.torn_tail_bytes == cut, (
-            f"cut {cut} bytes into TICK: reported {log.torn_tail_bytes}"
+            f"cut {cut} bytes into FTC: reported {log.torn_tail_bytes}"
         )
         assert log.valid_bytes == complete
         assert len(log.messages) == expected
-        assert log.messages[-1].name == "SMC" and log.messages[-1]["S"] == pytest.approx(0.5)
+        assert log.messages[-1].name == "TICK" and log.messages[-1]["Dur"] == pytest.approx(35.5)
 
 
 def test_damage_before_the_tail_is_an_error_that_says_where() -> None:

@@ -1,0 +1,359 @@
+"""The firmware side of active fault tolerance (issue 16): the ``FTC_*`` parameters, the
+bank's fault gain set (``--ftc-bank-gains``), ``--ftc`` on ``firmware-sim``, the estimate in
+telemetry and in the onboard log, and the flight loop's one announcement of a detection, on
+a flight whose plant is the core's own kernel called in process (no zenoh, no sockets)."""
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from firmware_sim.autopilot import main as firmware
+from firmware_sim.autopilot.flight import (
+    FlightConfig,
+    FlightLoop,
+    FlightSummary,
+    FtcDetection,
+    ScriptedReference,
+)
+from firmware_sim.autopilot.plant_link import PlantSample
+from firmware_sim.core.control import O_MOTOR
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.errors import ConfigError
+from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec, active_faults_one, fault_vector
+from firmware_sim.core.ftc import (
+    FC_MODE,
+    FO_ACTIVE_MODE,
+    FO_DETECT_TIME,
+    FO_DETECTED,
+    FO_EFFECTIVENESS,
+    FO_MOTOR,
+    FO_SPEED_LOSS,
+    FTC_MODES,
+    FTC_OUTPUT_SIZE,
+    ftc_config,
+)
+from firmware_sim.core.gains import PRESETS
+from firmware_sim.core.guidance import REF_HOVER, REFERENCE_PARAM_SIZE
+from firmware_sim.core.model import PELICAN
+from firmware_sim.mavlink.interface import VehicleView
+from firmware_sim.mavlink.telemetry import (
+    FTC_ARRAY_ID,
+    FTC_NAMES,
+    debug_float_array_message,
+    named_value_float_message,
+)
+from firmware_sim.parameters.controller import (
+    bank_gains,
+    bank_parameters,
+    controller_gains,
+    ftc_configuration,
+)
+from firmware_sim.parameters.definitions import FTC_MODE_VALUES, PARAMETERS
+from firmware_sim.parameters.errors import ParameterRangeError
+from firmware_sim.parameters.store import ParameterStore
+
+pytestmark = pytest.mark.unit
+
+TICK_US = 2500
+
+
+# -- parameters -----------------------------------------------------------------------------
+
+
+def test_ftc_mode_names_core_s_modes_in_core_s_numbers_and_defaults_to_passive() -> None:
+    spec = PARAMETERS.spec("FTC_MODE")
+    assert spec.values == {0: "passive", 1: "reallocate", 2: "bank", 3: "relaxed"}
+    assert dict(FTC_MODE_VALUES) == {number: name for name, number in FTC_MODES.items()}
+    assert (spec.default, spec.minimum, spec.maximum) == (0, 0, 3)
+
+
+def test_an_ftc_mode_out_of_range_is_refused_and_the_old_value_kept() -> None:
+    store = ParameterStore(PARAMETERS, None)
+    with pytest.raises(ParameterRangeError, match="FTC_MODE"):
+        store.set("FTC_MODE", 4)
+    assert store.get("FTC_MODE") == 0
+    store.set("FTC_MODE", 1)
+    assert store.get("FTC_MODE") == 1
+
+
+def test_the_default_parameters_give_core_s_default_configuration() -> None:
+    defaults = ParameterStore(PARAMETERS, None).snapshot()
+    assert np.array_equal(ftc_configuration(defaults), ftc_config(mode="passive"), equal_nan=True)
+    store = ParameterStore(PARAMETERS, None)
+    store.set("FTC_MODE", 2)
+    config = ftc_configuration(store.snapshot())
+    assert config[FC_MODE] == FTC_MODES["bank"] == 2
+
+
+# -- the bank's fault gain set --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("controller", ["regular", "cascaded"])
+def test_table6_bank_is_table6_of_the_flown_controller_with_the_flown_rest(controller: str) -> None:
+    store = ParameterStore(PARAMETERS, None)
+    store.set("SMC_TYPE", {"regular": 0, "cascaded": 1}[controller])
+    gains = bank_gains(store.snapshot(), bank_parameters("table6"))
+    expected = PRESETS["table6"].with_controller(controller)
+    assert np.array_equal(gains.to_vector(), expected.to_vector())
+    assert not np.array_equal(gains.to_vector(), controller_gains(store.snapshot()).to_vector())
+
+
+def test_a_bank_file_replaces_its_gains_and_ignores_its_smc_type(tmp_path: Path) -> None:
+    path = tmp_path / "tuned.parm"
+    path.write_text("# a gcs tune result\nSMC_TYPE 0\nCSMC_Z_K_IN 20.5\nCSMC_RLL_C_IN 9\n")
+    bank = bank_parameters(str(path))
+    assert bank == {"CSMC_Z_K_IN": 20.5, "CSMC_RLL_C_IN": 9.0}
+    flown = ParameterStore(PARAMETERS, None).snapshot()
+    gains = bank_gains(flown, bank)
+    assert gains.controller == "cascaded", "the bank changes gains, never the controller"
+    assert gains.cascaded.k_inner[0] == 20.5 and gains.cascaded.c_inner[1] == 9.0
+    assert gains.cascaded.c_outer == controller_gains(flown).cascaded.c_outer
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("CSMC_Z_K_IN 20\nPOS_XY_P 3\n", r"bank.parm:2: POS_XY_P is not a controller gain"),
+        ("SMC_Z_K 1e9\n", r"bank.parm:1: .*SMC_Z_K.*maximum 500"),
+        ("# nothing\n", r"no SMC_\* or CSMC_\* gain"),
+    ],
+)
+def test_a_bad_bank_file_is_refused_naming_the_line_and_the_value(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    path = tmp_path / "bank.parm"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        bank_parameters(str(path))
+
+
+def test_a_bank_source_that_is_neither_table6_nor_a_parm_file_is_refused() -> None:
+    with pytest.raises(ConfigError, match=r"'table7': give table6 or a \.parm file"):
+        bank_parameters("table7")
+    with pytest.raises(ConfigError, match=r"missing\.parm"):
+        bank_parameters("missing.parm")
+
+
+# -- the command line -----------------------------------------------------------------------
+
+
+def test_a_bad_ftc_mode_exits_2_naming_it_and_the_choices(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit) as exited:
+        firmware.main(["--trajectory", "hover", "--ftc", "active"])
+    assert exited.value.code == 2
+    error = capsys.readouterr().err
+    assert "--ftc: invalid choice: 'active'" in error
+    assert "'passive', 'reallocate', 'bank', 'relaxed'" in error
+
+
+def test_ftc_goes_with_a_trajectory_an_interactive_vehicle_takes_ftc_mode(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit) as exited:
+        firmware.main(["--ftc", "bank"])
+    assert exited.value.code == 2
+    assert "--ftc go with --trajectory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("mode", list(FTC_MODES))
+def test_ftc_sets_ftc_mode_of_a_scripted_flight(mode: str) -> None:
+    arguments = firmware.build_parser().parse_args(["--trajectory", "helix", "--ftc", mode])
+    arguments.vehicle = "1"
+    store = firmware._store(arguments)
+    assert store.get("FTC_MODE") == FTC_MODES[mode]
+    config = firmware._flight_config(arguments, store)
+    assert config.bank_gains == bank_parameters("table6")
+
+
+def test_a_bad_bank_file_exits_2_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "bank.parm"
+    path.write_text("LOG_MAX_MB 3\n")
+    with pytest.raises(SystemExit) as exited:
+        firmware.main(["--trajectory", "hover", "--ftc", "bank", "--ftc-bank-gains", str(path)])
+    assert exited.value.code == 2
+    assert "bank.parm:1: LOG_MAX_MB is not a controller gain" in capsys.readouterr().err
+
+
+def _summary(ftc_mode: int, detections: list[FtcDetection]) -> FlightSummary:
+    metrics = np.zeros(16)
+    metrics[:] = math.nan
+    return FlightSummary(metrics, 400, 1.0, 1.0, ftc_mode=ftc_mode, detections=detections)
+
+
+def test_the_summary_has_a_detection_line_only_off_passive_or_after_a_detection(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    config = FlightConfig(model=PELICAN)
+    firmware._print_summary(_summary(0, []), config, scripted=False)
+    passive = capsys.readouterr().out
+    assert "fault detection" not in passive, "the default output stays as it was"
+    firmware._print_summary(_summary(1, []), config, scripted=False)
+    assert "fault detection (FTC_MODE reallocate): none\n" in capsys.readouterr().out
+    detection = FtcDetection(20.0325, 2, 0.412, "passive")
+    firmware._print_summary(_summary(0, [detection]), config, scripted=False)
+    assert (
+        "fault detection (FTC_MODE passive): motor 2 at 20.03 s, speed loss 41% (passive)\n"
+        in capsys.readouterr().out
+    )
+
+
+def test_a_detection_tells_motor_magnitude_time_and_reaction() -> None:
+    text = FtcDetection(20.0325, 2, 0.412, "reallocate").describe()
+    assert text == "FTC: motor 2 fault detected (speed loss 41%) at 20.03 s, reallocating"
+    common = FtcDetection(5.5, 5, 0.3, "passive").describe()
+    assert common.startswith("FTC: all motors fault detected (speed loss 30%)")
+
+
+# -- telemetry ------------------------------------------------------------------------------
+
+
+def _view(ftc_output: np.ndarray | None) -> VehicleView:
+    return VehicleView(
+        time_us=20_000_000, state=np.zeros(12), setpoint=np.zeros(10), control=np.zeros(31),
+        plant_output=np.zeros(9), armed=True, mode=3, system_status=4, landed=False,
+        plant_connected=True, home=(47.0, 8.0, 488.0), home_world=np.zeros(3),
+        ftc_output=ftc_output,
+    )  # fmt: skip
+
+
+def _estimate() -> np.ndarray:
+    output = np.zeros(FTC_OUTPUT_SIZE)
+    output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + 4] = (1.0, 0.2116, 0.99, 1.0)
+    output[FO_DETECTED], output[FO_MOTOR], output[FO_DETECT_TIME] = 1.0, 2.0, 20.0325
+    output[FO_SPEED_LOSS], output[FO_ACTIVE_MODE] = 0.54, 1.0
+    return output
+
+
+def test_named_value_float_carries_the_estimate_beside_the_surfaces() -> None:
+    messages = named_value_float_message(_view(_estimate()))
+    values = {m.name: m.value for m in messages}
+    assert [m.name for m in messages][-6:] == list(FTC_NAMES)
+    assert FTC_NAMES == ("FTC_E1", "FTC_E2", "FTC_E3", "FTC_E4", "FTC_DET", "FTC_MOT")
+    assert values["FTC_E2"] == pytest.approx(0.2116)
+    assert (values["FTC_DET"], values["FTC_MOT"]) == (1.0, 2.0)
+    assert "S_Z" in values and "JITTER_US" in values, "the SMC set is still there"
+    assert len(named_value_float_message(_view(None))) == 6, "no estimate: the SMC set alone"
+
+
+def test_the_ftc_array_follows_smc_in_the_same_stream_with_its_own_array_id() -> None:
+    smc, ftc = debug_float_array_message(_view(_estimate()))
+    assert (smc.name, smc.array_id) == ("SMC", 1)
+    assert (ftc.name, ftc.array_id) == ("FTC", FTC_ARRAY_ID) and FTC_ARRAY_ID not in (1, 2)
+    assert ftc.data[:FTC_OUTPUT_SIZE] == pytest.approx(list(_estimate()))
+    assert ftc.time_usec == 20_000_000
+
+
+# -- a flight: the flight loop, the core's plant kernel in process --------------------------
+
+
+class CorePlantLink:
+    """The plant as the plant process runs it (``core.dynamics.plant_tick_one`` with the
+    fault schedule), called in process, lockstep: the state of tick n+1 answers tick n."""
+
+    def __init__(self, start: tuple[float, float, float]) -> None:
+        self.state = np.zeros(12)
+        self.state[0:3] = start
+        self.faults = fault_vector([])
+        self.model = PELICAN.to_vector()
+        self.output = np.zeros(PLANT_OUTPUT_SIZE)
+        self.active = np.zeros(ACTIVE_SIZE)
+        self.scratch = np.zeros((8, 12))
+        self.substeps = 3
+
+    def send_faults(self, faults: Any) -> Any:
+        self.faults = faults
+        return SimpleNamespace(sequence=1)
+
+    def initial_sample(self) -> PlantSample:
+        return self._sample(0)
+
+    def send_motors(self, frame: int, time_us: int, speeds: Any, armed: bool) -> None:
+        plant_tick_one(self.state, np.asarray(speeds, dtype=np.float64), self.faults,
+                       self.model, frame * self.substeps, 1200.0, self.substeps, self.scratch,
+                       self.output)  # fmt: skip
+
+    def receive_state(self, frame: int, timeout_s: float) -> PlantSample:
+        return self._sample(frame)
+
+    def _sample(self, frame: int) -> PlantSample:
+        active_faults_one(self.faults, frame * self.substeps / 1200.0, self.active)
+        return PlantSample(frame, frame * TICK_US, self.state.copy(), self.output.copy(),
+                           self.active.copy())  # fmt: skip
+
+
+class MessageLogger:
+    """Stands in for the onboard logger: keeps each tick's FTC output and every MSG."""
+
+    def __init__(self) -> None:
+        self.ftc: list[np.ndarray] = []
+        self.texts: list[str] = []
+
+    def tick(self, time_us: int, *values: Any) -> None:
+        self.ftc.append(np.array(values[6]))
+
+    def statustext(self, text: str) -> None:
+        self.texts.append(text)
+
+    def faults_scheduled(self, specs: Any) -> None:
+        pass
+
+
+def _hover(mode: str, fault: FaultSpec | None, seconds: float) -> tuple[FlightLoop, Any]:
+    store = ParameterStore(PARAMETERS, None)
+    store.set("FTC_MODE", FTC_MODES[mode])
+    params = np.zeros(REFERENCE_PARAM_SIZE)
+    params[0:3] = (0.0, 0.0, 1.0)
+    config = FlightConfig(
+        model=PELICAN, faults=(fault,) if fault else (), duration_s=seconds,
+        bank_gains=bank_parameters("table6"),
+    )  # fmt: skip
+    logger: Any = MessageLogger()
+    link: Any = CorePlantLink((0.0, 0.0, 1.0))
+    loop = FlightLoop(config, link, store, ScriptedReference(REF_HOVER, params), logger=logger)
+    return loop, loop.run()
+
+
+def test_a_motor_fault_is_detected_announced_once_and_logged_every_tick() -> None:
+    fault = FaultSpec((2,), "speed", 0.3, 2.0)
+    loop, summary = _hover("reallocate", fault, 4.0)
+    (detection,) = summary.detections
+    assert detection.motor == 2 and detection.mode == "reallocate"
+    assert 2.0 < detection.time_s < 2.5, f"detected at {detection.time_s} s, onset 2 s"
+    # Told as estimated at the detection tick (past the threshold's 10.6 %, still
+    # converging); the estimate streamed and logged goes on to the fault's 30 %.
+    assert 0.106 < detection.speed_loss <= 0.3, f"told {detection.speed_loss:.3f}"
+    logger = loop.logger
+    assert isinstance(logger, MessageLogger)
+    assert logger.texts == [detection.describe()], "one announcement, in the log's MSG"
+    assert len(logger.ftc) == 1600, "an FTC record every tick"
+    before, after = logger.ftc[700], logger.ftc[-1]
+    assert before[FO_DETECTED] == 0.0 and math.isnan(before[FO_DETECT_TIME])
+    assert after[FO_DETECTED] == 1.0 and after[FO_ACTIVE_MODE] == FTC_MODES["reallocate"]
+    assert after[FO_EFFECTIVENESS + 1] == pytest.approx(0.7**2, abs=0.01)
+    assert after[FO_SPEED_LOSS] == pytest.approx(0.3, abs=0.01)
+    healthy = after[[FO_EFFECTIVENESS + i for i in (0, 2, 3)]]
+    assert healthy == pytest.approx(1.0, abs=0.01)
+
+
+def test_passive_detects_and_tells_but_flies_the_paper_s_command() -> None:
+    fault = FaultSpec((2,), "speed", 0.3, 2.0)
+    passive, summary = _hover("passive", fault, 3.0)
+    assert [d.mode for d in summary.detections] == ["passive"]
+    assert summary.detections[0].describe().endswith("passive: command unchanged")
+    reallocating, _ = _hover("reallocate", fault, 3.0)
+    assert not np.array_equal(passive.control[O_MOTOR : O_MOTOR + 4],
+                              reallocating.control[O_MOTOR : O_MOTOR + 4])  # fmt: skip
+
+
+def test_a_fault_free_hover_detects_nothing() -> None:
+    loop, summary = _hover("bank", None, 3.0)
+    assert summary.detections == [] and loop.announcements == []
+    assert loop.ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + 4] == pytest.approx(1.0, abs=0.02)
