@@ -257,7 +257,8 @@ def surface_figure(trace: Trace) -> Figure | None:
 
 
 def ftc_figure(trace: Trace) -> Figure | None:
-    """η1..η4 estimated against the plant's truth, one axis per motor."""
+    """η1..η4 estimated against the plant's truth, one axis per motor (the truth drawn over
+    the estimate, dashed: a good estimate would hide it otherwise)."""
     estimate = trace.effectiveness
     if estimate is None:
         return None
@@ -266,10 +267,15 @@ def ftc_figure(trace: Trace) -> Figure | None:
     figure.suptitle(_title(trace, "Fault estimate: thrust effectiveness η"), fontsize=10)
     axes = figure.subplots(4, 1, sharex=True)
     for motor in range(4):
-        _time_plot(axes[motor], trace, estimate, truth, motor, f"η{motor + 1}", motor == 0)
-        axes[motor].set_ylim(-0.05, 1.1)
-    axes[0].legend(["truth (plant)", "estimate"] if truth is not None else ["estimate"],
-                   fontsize=8, loc="lower left")  # fmt: skip
+        ax = axes[motor]
+        ax.plot(estimate.time_s, estimate.column(motor), label="estimate", **ACTUAL_STYLE)
+        if truth is not None:
+            ax.plot(truth.time_s, truth.column(motor), label="truth (plant)", **REFERENCE_STYLE)
+        ax.set_ylabel(f"η{motor + 1}")
+        ax.set_ylim(-0.05, 1.1)
+        ax.grid(True, alpha=0.3)
+        _mark_events(ax, trace, motor == 0)
+    axes[0].legend(fontsize=8, loc="lower left")
     axes[-1].set_xlabel(TIME_LABEL)
     figure.align_ylabels(axes)
     return figure

@@ -97,12 +97,15 @@ most that much per tick."""
 FTC_MODE_NAMES = {number: name for name, number in FTC_MODES.items()}
 """FTC_MODE number → name (``core.ftc.FTC_MODES``)."""
 _REACTIONS = {
-    "passive": "passive: command unchanged",
+    "passive": "passive",
     "reallocate": "reallocating",
-    "bank": "switching to the fault gain set",
+    "bank": "bank gains",
     "relaxed": "relaxed hover",
 }
 """What the vehicle does about a detection, by the mode in force at it."""
+ANNOUNCEMENT_CHARS = 64
+"""The longest announcement: what the log's MSG record holds (its Z column), so that the log
+tells it whole (up to 99 999.99 s of vehicle time)."""
 
 
 @dataclass(frozen=True)
@@ -119,13 +122,13 @@ class FtcDetection:
     """The reconfiguration in force at detection (``FTC_MODES``' name)."""
 
     def describe(self) -> str:
-        """The STATUSTEXT: ``FTC: motor 2 fault detected (speed loss 41%) at 20.03 s,
-        reallocating``."""
-        who = "all motors" if self.motor == 5 else f"motor {self.motor}"
+        """The STATUSTEXT: ``FTC: motor 2 fault, speed loss 41% at 20.03 s, reallocating``
+        (a drop common to all motors: ``FTC: supply fault, ...``); at most
+        ANNOUNCEMENT_CHARS."""
+        who = "supply" if self.motor == 5 else f"motor {self.motor}"
         reaction = _REACTIONS.get(self.mode, self.mode)
         return (
-            f"FTC: {who} fault detected (speed loss {self.speed_loss:.0%}) at "
-            f"{self.time_s:.2f} s, {reaction}"
+            f"FTC: {who} fault, speed loss {self.speed_loss:.0%} at {self.time_s:.2f} s, {reaction}"
         )
 
 

@@ -130,12 +130,12 @@ def test_every_figure_of_the_pulled_log(flight: Flight, tmp_path: Path) -> None:
     expect(result, 0)
     written = [Path(line) for line in result.stdout.split()]
     names = [p.stem.rsplit("-", 1)[1] for p in written]
-    assert names == list(RUN_FIGURES), result.stdout
+    assert names == [*RUN_FIGURES, "ftc"], "a log has the fault estimate too: " + result.stdout
     for path, name in zip(written, names, strict=True):
         check_png(
             path,
-            reference=name in ("path", "states"),
-            faults=name in ("path", "states", "controls"),
+            reference=name in ("path", "states", "ftc"),  # ftc: the truth, as a reference
+            faults=name in ("path", "states", "controls", "ftc"),
         )
 
 
@@ -143,8 +143,39 @@ def test_the_figures_a_tlog_carries(flight: Flight, tmp_path: Path) -> None:
     result = gcs("plot", str(flight.tlog), "--out", str(tmp_path))
     expect(result, 0)
     names = [Path(line).stem.rsplit("-", 1)[1] for line in result.stdout.split()]
-    # No references in telemetry, so no e-ė phase plane; the SMC array gives U and s.
-    assert names == ["path", "states", "controls", "surface"], result.stdout
+    # No references in telemetry, so no e-ė phase plane; the SMC array gives U and s, the
+    # FTC array beside it the estimate (against the FAULTS array's truth).
+    assert names == ["path", "states", "controls", "surface", "ftc"], result.stdout
     for line in result.stdout.split():
         name = Path(line).stem.rsplit("-", 1)[1]
-        check_png(Path(line), reference=False, faults=name in ("path", "states", "controls"))
+        check_png(
+            Path(line),
+            reference=name == "ftc",
+            faults=name in ("path", "states", "controls", "ftc"),
+        )
+
+
+def test_the_passive_vehicle_detected_the_fault_and_flew_on_unchanged(flight: Flight) -> None:
+    """FTC_MODE passive (the default): the estimator detects and isolates the 30 % speed loss
+    of motor 2 from the controller's own measurements, says so once, and changes nothing."""
+    messages = dataflash(flight.log)
+    [onset] = [m for m in messages if m.get_type() == "FLT" and m.State == 1]
+    ftc = [m for m in messages if m.get_type() == "FTC"]
+    ticks = [m for m in messages if m.get_type() == "TICK"]
+    assert len(ftc) == len(ticks), "an FTC record every tick"
+    detected = [m for m in ftc if m.Det == 1.0]
+    assert detected, "the fault was never detected"
+    first = detected[0]
+    delay_s = (first.TimeUS - onset.TimeUS) / 1e6
+    assert 0.0 < delay_s < 0.5, f"detected {delay_s:.3f} s after the onset, limit 0.5 s"
+    assert first.Mot == 2 and first.Mode == 0, "motor 2 isolated; passive: no reconfiguration"
+    assert all(m.Det == 1.0 for m in ftc if m.TimeUS >= first.TimeUS), "latched"
+    assert all(m.Det == 0.0 for m in ftc if m.TimeUS < onset.TimeUS), "no false alarm before"
+    settled = [m for m in detected if m.TimeUS >= first.TimeUS + 1_000_000]
+    assert settled, "a second of flight after the detection"
+    eta = (1 - FAULT_LOSS) ** 2
+    worst = max(abs(m.E2 - eta) for m in settled)
+    assert worst < 0.03, f"η2 within {worst:.3f} of the true {eta:.2f}, limit 0.03"
+    texts = [str(m.Message) for m in messages if m.get_type() == "MSG"]
+    told = [t for t in texts if t.startswith("FTC: motor 2 fault, speed loss ")]
+    assert len(told) == 1 and told[0].endswith(", passive"), texts

@@ -13,6 +13,7 @@ import pytest
 
 from firmware_sim.autopilot import main as firmware
 from firmware_sim.autopilot.flight import (
+    ANNOUNCEMENT_CHARS,
     FlightConfig,
     FlightLoop,
     FlightSummary,
@@ -207,9 +208,11 @@ def test_the_summary_has_a_detection_line_only_off_passive_or_after_a_detection(
 
 def test_a_detection_tells_motor_magnitude_time_and_reaction() -> None:
     text = FtcDetection(20.0325, 2, 0.412, "reallocate").describe()
-    assert text == "FTC: motor 2 fault detected (speed loss 41%) at 20.03 s, reallocating"
+    assert text == "FTC: motor 2 fault, speed loss 41% at 20.03 s, reallocating"
     common = FtcDetection(5.5, 5, 0.3, "passive").describe()
-    assert common.startswith("FTC: all motors fault detected (speed loss 30%)")
+    assert common == "FTC: supply fault, speed loss 30% at 5.50 s, passive"
+    longest = FtcDetection(99_999.994, 3, 1.0, "relaxed").describe()
+    assert len(longest) <= ANNOUNCEMENT_CHARS, f"{longest!r}: the log's MSG would cut it"
 
 
 # -- telemetry ------------------------------------------------------------------------------
@@ -347,7 +350,7 @@ def test_passive_detects_and_tells_but_flies_the_paper_s_command() -> None:
     fault = FaultSpec((2,), "speed", 0.3, 2.0)
     passive, summary = _hover("passive", fault, 3.0)
     assert [d.mode for d in summary.detections] == ["passive"]
-    assert summary.detections[0].describe().endswith("passive: command unchanged")
+    assert summary.detections[0].describe().endswith(", passive")
     reallocating, _ = _hover("reallocate", fault, 3.0)
     assert not np.array_equal(passive.control[O_MOTOR : O_MOTOR + 4],
                               reallocating.control[O_MOTOR : O_MOTOR + 4])  # fmt: skip
