@@ -11,7 +11,8 @@ one drawing path for every source:
   effectiveness η1..η4 and its detection from FTC, against the truth the plant's FLT records
   give (State 1 onsets, State 2 ends: :func:`effectiveness_from_faults`);
 - a lockstep run file (``firmware-sim --out run.npz``, ``core.sim.RECORD_LAYOUT``): the same,
-  from the per-tick record (fault onsets where the active faults change); no modes;
+  from the per-tick record (fault onsets where the active faults change), the estimate from
+  its ``ftc`` array against the truth of its ``faults`` array; no modes;
 - a ``.tlog`` (what telemetry carries, at stream rates): position (LOCAL_POSITION_NED),
   attitude (ATTITUDE), commanded motor speeds (SERVO_OUTPUT_RAW, 1000 + 1000·Ω/Ω_max µs),
   U1..U4 and sliding surfaces if the "SMC" DEBUG_FLOAT_ARRAY was streamed, fault onsets from
@@ -205,6 +206,18 @@ def _detection_text(motor: int, loss: float) -> str:
     return f"detected: {who} {loss:.0%}"
 
 
+def _detections(
+    time_s: FloatArray, detected: FloatArray, motor: FloatArray, loss: FloatArray
+) -> list[Event]:
+    """An event at each rising edge of the estimator's detection flag."""
+    flag = detected > 0.5
+    rising = np.flatnonzero(flag & ~np.concatenate([[False], flag[:-1]]))
+    return [
+        Event(float(time_s[row]), "detection", _detection_text(int(motor[row]), float(loss[row])))
+        for row in rising
+    ]
+
+
 def _errors_from(
     position: Series, position_reference: Series, attitude: Series, attitude_reference: Series
 ) -> Series:
@@ -272,6 +285,13 @@ def read_run_file(path: Path) -> Trace:
         ),
     )
     trace.events = _fault_onsets(time_s, arrays["faults"])
+    if "ftc" in arrays and arrays["ftc"].shape[0] == time_s.size:
+        # Slots of core.ftc: FO_EFFECTIVENESS 0..3, FO_DETECTED 4, FO_MOTOR 5, FO_SPEED_LOSS 7.
+        ftc = arrays["ftc"]
+        trace.effectiveness = Series(time_s, ftc[:, 0:4])
+        trace.effectiveness_truth = Series(time_s, effectiveness_from_faults(arrays["faults"]))
+        trace.events += _detections(time_s, ftc[:, 4], ftc[:, 5], ftc[:, 7])
+        trace.events.sort(key=lambda event: event.time_s)
     kind = metadata.get("parameters", {}).get("SMC_TYPE")
     trace.controller = {0: "regular", 1: "cascaded"}.get(int(kind), "") if kind is not None else ""
     return trace
@@ -395,11 +415,7 @@ def _read_estimate(index: LogIndex, trace: Trace) -> None:
             continue
         active[t >= int(record["TimeUS"]) / 1e6, slot] = float(record["Mag"]) if state == 1 else 0
     trace.effectiveness_truth = Series(t, effectiveness_from_faults(active))
-    detected = ftc[:, 4] > 0.5
-    onsets = np.flatnonzero(detected & ~np.concatenate([[False], detected[:-1]]))
-    for row in onsets:
-        text = _detection_text(int(ftc[row, 5]), float(ftc[row, 6]))
-        trace.events.append(Event(float(t[row]), "detection", text))
+    trace.events += _detections(t, ftc[:, 4], ftc[:, 5], ftc[:, 6])
 
 
 # --- tlogs --------------------------------------------------------------------------------------

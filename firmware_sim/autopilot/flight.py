@@ -535,6 +535,7 @@ class FlightLoop:
                 sample.plant_output,
                 sample.active_faults,
             )
+            self.recorder.ftc_row()[:] = self.ftc_output
         if self.logger is not None:
             self.logger.tick(
                 time_us,

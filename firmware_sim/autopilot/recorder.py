@@ -1,7 +1,8 @@
 """The run file: every tick's state, targets, commands, diagnostics and faults, for numpy alone.
 
 A run file is an ``.npz`` with one array per field of ``core.sim.RECORD_LAYOUT`` (rows are
-ticks), ``time_us`` (int64, the tick's time), the run's ``metrics`` (``core.sim.MT_*``) and a
+ticks), ``time_us`` (int64, the tick's time), ``ftc`` (the fault estimator's output of each
+tick, ``core.ftc.FO_*`` slots), the run's ``metrics`` (``core.sim.MT_*``) and a
 ``metadata`` JSON string (controller, gains, faults, rates, code version). It is written
 atomically: temp file, fsync, rename.
 
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.ftc import FTC_OUTPUT_SIZE
 from firmware_sim.core.sim import RECORD_SIZE, split_record
 
 CHUNK_ROWS = 8192
@@ -28,6 +30,7 @@ class RunRecorder:
     def __init__(self) -> None:
         self._chunks: list[FloatArray] = []
         self._times: list[np.ndarray[Any, np.dtype[np.int64]]] = []
+        self._ftc: list[FloatArray] = []
         self._used = CHUNK_ROWS
 
     def next_row(self, time_us: int) -> FloatArray:
@@ -35,10 +38,17 @@ class RunRecorder:
         if self._used == CHUNK_ROWS:
             self._chunks.append(np.zeros((CHUNK_ROWS, RECORD_SIZE)))
             self._times.append(np.zeros(CHUNK_ROWS, dtype=np.int64))
+            self._ftc.append(np.zeros((CHUNK_ROWS, FTC_OUTPUT_SIZE)))
             self._used = 0
         row: FloatArray = self._chunks[-1][self._used]
         self._times[-1][self._used] = time_us
         self._used += 1
+        return row
+
+    def ftc_row(self) -> FloatArray:
+        """The (FTC_OUTPUT_SIZE,) row of the tick :meth:`next_row` last gave, to fill with
+        the fault estimator's output."""
+        row: FloatArray = self._ftc[-1][self._used - 1]
         return row
 
     @property
@@ -62,6 +72,8 @@ class RunRecorder:
         """Write the run file atomically."""
         arrays: dict[str, Any] = dict(split_record(self.records()))
         arrays["time_us"] = self.times_us()
+        ftc = np.concatenate(self._ftc) if self._ftc else np.zeros((0, FTC_OUTPUT_SIZE))
+        arrays["ftc"] = ftc[: self.rows]
         arrays["metrics"] = metrics
         arrays["metadata"] = np.array(json.dumps(metadata, sort_keys=True))
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -21,6 +21,7 @@ from firmware_sim.autopilot.flight import (
     ScriptedReference,
 )
 from firmware_sim.autopilot.plant_link import PlantSample
+from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.control import O_MOTOR
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.errors import ConfigError
@@ -56,6 +57,8 @@ from firmware_sim.parameters.controller import (
 from firmware_sim.parameters.definitions import FTC_MODE_VALUES, PARAMETERS
 from firmware_sim.parameters.errors import ParameterRangeError
 from firmware_sim.parameters.store import ParameterStore
+from firmware_sim.wire.dataflash import encode, preamble
+from gcs_tools.traces import read_trace
 
 pytestmark = pytest.mark.unit
 
@@ -309,7 +312,9 @@ class MessageLogger:
         pass
 
 
-def _hover(mode: str, fault: FaultSpec | None, seconds: float) -> tuple[FlightLoop, Any]:
+def _hover(
+    mode: str, fault: FaultSpec | None, seconds: float, recorder: RunRecorder | None = None
+) -> tuple[FlightLoop, Any]:
     store = ParameterStore(PARAMETERS, None)
     store.set("FTC_MODE", FTC_MODES[mode])
     params = np.zeros(REFERENCE_PARAM_SIZE)
@@ -320,7 +325,8 @@ def _hover(mode: str, fault: FaultSpec | None, seconds: float) -> tuple[FlightLo
     )  # fmt: skip
     logger: Any = MessageLogger()
     link: Any = CorePlantLink((0.0, 0.0, 1.0))
-    loop = FlightLoop(config, link, store, ScriptedReference(REF_HOVER, params), logger=logger)
+    reference = ScriptedReference(REF_HOVER, params)
+    loop = FlightLoop(config, link, store, reference, recorder=recorder, logger=logger)
     return loop, loop.run()
 
 
@@ -360,3 +366,43 @@ def test_a_fault_free_hover_detects_nothing() -> None:
     loop, summary = _hover("bank", None, 3.0)
     assert summary.detections == [] and loop.announcements == []
     assert loop.ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + 4] == pytest.approx(1.0, abs=0.02)
+
+
+# -- reading the estimate back: gcs plot's traces -------------------------------------------
+
+
+def test_the_run_file_carries_the_estimate_and_the_trace_its_truth(tmp_path: Path) -> None:
+    recorder = RunRecorder()
+    loop, summary = _hover("reallocate", FaultSpec((2,), "speed", 0.3, 2.0), 4.0, recorder)
+    path = tmp_path / "run.npz"
+    recorder.save(path, summary.metrics, {"parameters": {"SMC_TYPE": 1}})
+    with np.load(path) as run:
+        assert run["ftc"].shape == (1600, FTC_OUTPUT_SIZE)
+        assert np.array_equal(run["ftc"][-1], loop.ftc_output, equal_nan=True)
+    trace = read_trace(path)
+    assert trace.effectiveness is not None and trace.effectiveness_truth is not None
+    truth = trace.effectiveness_truth.values
+    assert truth[0] == pytest.approx([1, 1, 1, 1]) and truth[-1] == pytest.approx([1, 0.49, 1, 1])
+    assert trace.effectiveness.values[-1] == pytest.approx(truth[-1], abs=0.01)
+    [detection] = trace.detections()
+    assert detection.time_s == pytest.approx(summary.detections[0].time_s)
+    assert detection.text.startswith("detected: motor2 ")
+
+
+def test_a_log_s_ftc_records_give_the_estimate_and_flt_the_truth(tmp_path: Path) -> None:
+    def tick(t_us: int, e2: float, det: float) -> bytes:
+        track = encode("TRK", t_us, *[0.0] * 12) + encode("EUL", t_us, *[0.0] * 9)
+        mot = 2.0 if det else 0.0
+        return track + encode("FTC", t_us, 1.0, e2, 1.0, 1.0, det, mot, 1 - math.sqrt(e2), 0.0)
+
+    data = preamble() + tick(0, 1.0, 0.0)
+    data += encode("FLT", 10_000, 2, "speed", 0.3, 0.01, 1)  # the plant's onset
+    data += tick(10_000, 0.8, 0.0) + tick(20_000, 0.5, 1.0)
+    data += encode("FLT", 30_000, 2, "speed", 0.3, 0.01, 2) + tick(30_000, 0.9, 1.0)
+    path = tmp_path / "00000001.BIN"
+    path.write_bytes(data)
+    trace = read_trace(path)
+    assert trace.effectiveness is not None and trace.effectiveness_truth is not None
+    assert trace.effectiveness.column(1).tolist() == pytest.approx([1.0, 0.8, 0.5, 0.9])
+    assert trace.effectiveness_truth.column(1).tolist() == pytest.approx([1, 0.49, 0.49, 1])
+    assert [(e.time_s, e.text) for e in trace.detections()] == [(0.02, "detected: motor2 29%")]
