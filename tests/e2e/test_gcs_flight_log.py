@@ -130,7 +130,7 @@ def test_every_figure_of_the_pulled_log(flight: Flight, tmp_path: Path) -> None:
     expect(result, 0)
     written = [Path(line) for line in result.stdout.split()]
     names = [p.stem.rsplit("-", 1)[1] for p in written]
-    assert names == [*RUN_FIGURES, "ftc"], "a log has the fault estimate too: " + result.stdout
+    assert names == list(RUN_FIGURES), result.stdout
     for path, name in zip(written, names, strict=True):
         check_png(
             path,

@@ -19,7 +19,8 @@ from matplotlib import image
 from gcs_tools.traces import read_trace
 from tests.support import Processes, expect, gcs, run_firmware
 
-RUN_FIGURES = ("path", "states", "controls", "phase", "surface")
+RUN_FIGURES = ("path", "states", "controls", "phase", "surface", "ftc")
+"""What a run file and an onboard log both carry (ftc: the fault estimate and its truth)."""
 BLUE = (0x1F, 0x77, 0xB4)
 ORANGE = (0xFF, 0x7F, 0x0E)
 RED = (0xD6, 0x27, 0x28)
@@ -77,8 +78,8 @@ def test_every_figure_of_a_run_file(run_file: Path, tmp_path: Path) -> None:
         name = path.stem.removeprefix("helix-")
         check_png(
             path,
-            reference=name in ("path", "states"),
-            faults=name in ("path", "states", "controls"),
+            reference=name in ("path", "states", "ftc"),  # ftc: the truth, as a reference
+            faults=name in ("path", "states", "controls", "ftc"),
         )
 
 
