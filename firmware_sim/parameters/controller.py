@@ -157,7 +157,8 @@ def ftc_configuration(values: Mapping[str, Value]) -> FloatArray:
     mode = FTC_MODE_VALUES[int(_value(values, "FTC_MODE"))]
     settings = {keyword: float(_value(values, name)) for name, keyword in FTC_CONFIG_NAMES.items()}
     early = _value(values, "FTC_EARLY") != 0
-    return ftc_config(mode=mode, early_reallocation=early, **settings)
+    priority = _value(values, "FTC_ATT_PRIO") != 0
+    return ftc_config(mode=mode, early_reallocation=early, attitude_priority=priority, **settings)
 
 
 BANK_DEFAULT = "table6"

@@ -89,8 +89,8 @@ FTC_CONFIG_NAMES: Mapping[str, str] = MappingProxyType(
         "FTC_PRIOR": "prior",
     }
 )
-"""The estimator's parameters → their keyword of ``core.ftc.ftc_config`` (FTC_EARLY, a
-switch, is ``early_reallocation``)."""
+"""The estimator's parameters → their keyword of ``core.ftc.ftc_config`` (the switches
+FTC_EARLY and FTC_ATT_PRIO are ``early_reallocation`` and ``attitude_priority``)."""
 
 GROUP_TITLES: Mapping[str, str] = MappingProxyType(
     {
@@ -611,8 +611,8 @@ def _ftc_estimator_specs() -> list[ParamSpec]:
             "",
             "FTC",
             "Forgetting factor λ of the effectiveness estimator's recursive least squares, "
-            "per tick: it remembers about 1/(1 − λ) ticks (0.99: 100 ticks, 0.25 s at 400 Hz); "
-            "1 never forgets.",
+            f"per tick: it remembers about 1/(1 − λ) ticks ({DEFAULT_FORGETTING:g}: "
+            f"{1 / (1 - DEFAULT_FORGETTING):.0f} ticks); 1 never forgets.",
         ),
         ParamSpec(
             "FTC_THRESH",
@@ -623,7 +623,8 @@ def _ftc_estimator_specs() -> list[ParamSpec]:
             "",
             "FTC",
             "Detection threshold: a motor counts as faulty while its estimated thrust "
-            "effectiveness η is below 1 − FTC_THRESH (0.2: a speed loss above 10.6 %).",
+            f"effectiveness η is below 1 − FTC_THRESH ({DEFAULT_THRESHOLD:g}: a speed loss "
+            f"above {100 * (1 - (1 - DEFAULT_THRESHOLD) ** 0.5):.1f} %).",
         ),
         ParamSpec(
             "FTC_PERSIST",
@@ -674,7 +675,7 @@ def _ftc_estimator_specs() -> list[ParamSpec]:
         ParamSpec(
             "FTC_EARLY",
             INT8,
-            0,
+            1,
             0,
             1,
             "",
@@ -682,6 +683,19 @@ def _ftc_estimator_specs() -> list[ParamSpec]:
             "FTC_MODE reallocate and bank: 1 mixes with the estimated effectiveness from the "
             "first tick, 0 only once a fault is detected.",
             values={0: "after a detection", 1: "always"},
+        ),
+        ParamSpec(
+            "FTC_ATT_PRIO",
+            INT8,
+            1,
+            0,
+            1,
+            "",
+            "FTC",
+            "FTC_MODE reallocate and bank: 1 gives attitude priority when the rotors cannot "
+            "deliver every control (the collective thrust, then yaw, give way), 0 mixes all "
+            "four as the paper's mixer does.",
+            values={0: "paper's mixer", 1: "attitude first"},
         ),
     ]
 
