@@ -406,3 +406,37 @@ def test_a_log_s_ftc_records_give_the_estimate_and_flt_the_truth(tmp_path: Path)
     assert trace.effectiveness.column(1).tolist() == pytest.approx([1.0, 0.8, 0.5, 0.9])
     assert trace.effectiveness_truth.column(1).tolist() == pytest.approx([1, 0.49, 0.49, 1])
     assert [(e.time_s, e.text) for e in trace.detections()] == [(0.02, "detected: motor2 29%")]
+
+
+class ModeSwitch:
+    """A tick observer that sets FTC_MODE = reallocate at one tick, as a PARAM_SET in flight."""
+
+    def __init__(self, at_us: int) -> None:
+        self.at_us = at_us
+
+    def on_tick(self, loop: FlightLoop, sample: PlantSample, time_us: int, fresh: bool) -> None:
+        if time_us == self.at_us:
+            loop.store.set("FTC_MODE", FTC_MODES["reallocate"])
+
+
+def test_ftc_mode_set_in_flight_takes_effect_at_the_next_tick() -> None:
+    store = ParameterStore(PARAMETERS, None)
+    params = np.zeros(REFERENCE_PARAM_SIZE)
+    params[0:3] = (0.0, 0.0, 1.0)
+    config = FlightConfig(
+        model=PELICAN, faults=(FaultSpec((2,), "speed", 0.3, 1.0),), duration_s=3.0
+    )
+    logger: Any = MessageLogger()
+    switch_us = 2_000_000
+    loop = FlightLoop(
+        config, CorePlantLink((0.0, 0.0, 1.0)), store,  # type: ignore[arg-type]
+        ScriptedReference(REF_HOVER, params), observer=ModeSwitch(switch_us), logger=logger,
+    )  # fmt: skip
+    summary = loop.run()
+    [detection] = summary.detections
+    assert detection.mode == "passive" and 1.0 < detection.time_s < 1.5
+    modes = [int(row[FO_ACTIVE_MODE]) for row in logger.ftc]
+    switch_tick = switch_us // TICK_US
+    assert modes[switch_tick] == FTC_MODES["passive"], "the tick of the set still flies passive"
+    assert modes[switch_tick + 1] == FTC_MODES["reallocate"], "the next tick reallocates"
+    assert summary.ftc_mode == FTC_MODES["reallocate"]
