@@ -209,13 +209,18 @@ def _detection_text(motor: int, loss: float) -> str:
 def _detections(
     time_s: FloatArray, detected: FloatArray, motor: FloatArray, loss: FloatArray
 ) -> list[Event]:
-    """An event at each rising edge of the estimator's detection flag."""
-    flag = detected > 0.5
-    rising = np.flatnonzero(flag & ~np.concatenate([[False], flag[:-1]]))
-    return [
-        Event(float(time_s[row]), "detection", _detection_text(int(motor[row]), float(loss[row])))
-        for row in rising
-    ]
+    """An event where the estimator first isolates each motor while it reports a detection:
+    the detection itself, then each other motor it isolates later (the firmware tells each
+    in a STATUSTEXT by the same rule, ``autopilot.flight``)."""
+    events: list[Event] = []
+    flagged = detected > 0.5
+    for value in np.unique(motor[flagged]):
+        if value < 1:
+            continue
+        row = int(np.flatnonzero(flagged & (motor == value))[0])
+        text = _detection_text(int(value), float(loss[row]))
+        events.append(Event(float(time_s[row]), "detection", text))
+    return sorted(events, key=lambda event: event.time_s)
 
 
 def _errors_from(
@@ -519,12 +524,7 @@ def read_tlog(path: Path) -> Trace:
             at = np.searchsorted(fault_times, times, side="right") - 1
             active = np.where((at >= 0)[:, None], fault_rows[np.maximum(at, 0)], 0.0)
             trace.effectiveness_truth = Series(times, effectiveness_from_faults(active))
-        detected = data[:, 4] > 0.5
-        for row in np.flatnonzero(detected & ~np.concatenate([[False], detected[:-1]])):
-            # Placed at the detection time it reports, not at the (later) message's.
-            when = float(data[row, 6]) if math.isfinite(data[row, 6]) else float(times[row])
-            text = _detection_text(int(data[row, 5]), float(data[row, 7]))
-            events.append(Event(when, "detection", text))
+        events += _detections(times, data[:, 4], data[:, 5], data[:, 7])
     trace.events = sorted(events, key=lambda event: event.time_s)
     if trace.position is None and trace.attitude is None:
         raise TraceError(f"{path} has no LOCAL_POSITION_NED or ATTITUDE: nothing to plot")

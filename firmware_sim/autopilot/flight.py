@@ -21,8 +21,10 @@ wall-clock deadlines with the newest state the plant has published. Each tick:
 4. the core's ``ftc_tick_one`` (the controller's ``controller_tick_one`` with the fault
    estimator beside it and the reconfiguration ``FTC_MODE`` asks for; in passive mode the
    command is bit for bit ``controller_tick_one``'s) and the metrics; the motor command
-   goes out; a fault's first detection in a flight is announced once (``announcements``:
-   STATUSTEXT, and the log's MSG) and kept for the summary (``detections``);
+   goes out; a fault's detection is announced once (``announcements``: STATUSTEXT, and the
+   log's MSG) and kept for the summary (``detections``), and so is each other motor the
+   estimator isolates later in the flight (the kernel latches its detection: the paper's
+   second fault, motor 1 at 40 s after motor 2 at 20 s, shows as a new isolated motor);
    with ``--link-delay-ticks K`` the setpoint source and the controller see the state of K
    ticks ago, and with ``--command-delay-ticks K`` the plant gets the command of K ticks ago,
    through ``core.delay``'s line (the one ``core.sim.simulate`` flies); metrics, run file,
@@ -294,7 +296,8 @@ class FlightLoop:
         self.detections: list[FtcDetection] = []
         self.announcements: list[str] = []
         """Detections to tell (STATUSTEXT), taken by the tick observer."""
-        self._detected = False
+        self._isolated: set[int] = set()
+        """Motors (1-4, 5 for all) announced in this flight."""
         self._scratch = np.empty(FTC_SCRATCH_SHAPE)
         self._stopped = np.zeros(MOTOR_COUNT)
         self._idle = np.full(MOTOR_COUNT, config.model.motor_speed_min)
@@ -482,8 +485,10 @@ class FlightLoop:
                 self.ftc_output,
                 self._scratch,
             )
-            if not self._detected and self.ftc_output[FO_DETECTED] != 0.0:
-                self._detection()
+            if self.ftc_output[FO_DETECTED] != 0.0:
+                motor = int(self.ftc_output[FO_MOTOR])
+                if motor and motor not in self._isolated:
+                    self._detection(motor, time_s)
             settle_s = self.config.settle_s
             update_metrics_one(
                 self.metrics, time_s, settle_s, sample.state, self.setpoint, self.control
@@ -495,7 +500,7 @@ class FlightLoop:
             self.memory[:] = 0.0
             self.ftc_memory[:] = 0.0
             no_estimate(self.ftc_output)
-            self._detected = False
+            self._isolated.clear()
             self.control[:] = 0.0
             command = self._idle if self.motors == Motors.IDLE else self._stopped
             self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
@@ -508,13 +513,16 @@ class FlightLoop:
         self.tick_duration_us = (time.perf_counter_ns() - started_ns) / 1e3
         return command
 
-    def _detection(self) -> None:
-        """The estimator has just detected a fault: keep it, announce it once."""
-        self._detected = True
+    def _detection(self, motor: int, time_s: float) -> None:
+        """The estimator has isolated ``motor`` for the first time in this flight: at its
+        detection (its time), or later, a motor other than those before (this tick's time).
+        Keep it, announce it once."""
         output = self.ftc_output
+        first = not self._isolated
+        self._isolated.add(motor)
         detection = FtcDetection(
-            time_s=float(output[FO_DETECT_TIME]),
-            motor=int(output[FO_MOTOR]),
+            time_s=float(output[FO_DETECT_TIME]) if first else time_s,
+            motor=motor,
             speed_loss=float(output[FO_SPEED_LOSS]),
             mode=FTC_MODE_NAMES.get(int(output[FO_ACTIVE_MODE]), str(output[FO_ACTIVE_MODE])),
         )

@@ -440,3 +440,20 @@ def test_ftc_mode_set_in_flight_takes_effect_at_the_next_tick() -> None:
     assert modes[switch_tick] == FTC_MODES["passive"], "the tick of the set still flies passive"
     assert modes[switch_tick + 1] == FTC_MODES["reallocate"], "the next tick reallocates"
     assert summary.ftc_mode == FTC_MODES["reallocate"]
+
+
+def test_a_second_motor_s_fault_is_told_too_once() -> None:
+    store = ParameterStore(PARAMETERS, None)
+    store.set("FTC_MODE", FTC_MODES["reallocate"])
+    params = np.zeros(REFERENCE_PARAM_SIZE)
+    params[0:3] = (0.0, 0.0, 1.0)
+    faults = (FaultSpec((2,), "speed", 0.3, 1.0), FaultSpec((1,), "speed", 0.4, 2.5))
+    config = FlightConfig(model=PELICAN, faults=faults, duration_s=4.0)
+    logger: Any = MessageLogger()
+    link: Any = CorePlantLink((0.0, 0.0, 1.0))
+    loop = FlightLoop(config, link, store, ScriptedReference(REF_HOVER, params), logger=logger)
+    summary = loop.run()
+    assert [d.motor for d in summary.detections] == [2, 1], summary.detections
+    first, second = summary.detections
+    assert 1.0 < first.time_s < 1.5 and 2.5 < second.time_s < 3.0
+    assert logger.texts == [first.describe(), second.describe()]
