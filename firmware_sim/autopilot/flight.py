@@ -336,7 +336,8 @@ class FlightLoop:
         self._gains_version = values.version
         self.gains = controller_gains(values).to_vector()
         self.fault_gains = bank_gains(values, self.config.bank_gains).to_vector()
-        self.ftc_config = ftc_configuration(values)
+        delay = self.config.state_delay_ticks + self.config.command_delay_ticks
+        self.ftc_config = ftc_configuration(values, loop_delay_ticks=delay)
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""

@@ -151,14 +151,23 @@ def parameter_values(gains: ControllerGains, *, selected_only: bool = False) -> 
 # -- fault tolerance -------------------------------------------------------------------------
 
 
-def ftc_configuration(values: Mapping[str, Value]) -> FloatArray:
+def ftc_configuration(values: Mapping[str, Value], loop_delay_ticks: int = 0) -> FloatArray:
     """The ``core.ftc`` configuration vector (FTC_CONFIG_SIZE,) of parameter ``values``:
-    FTC_MODE and the estimator's ``FTC_*`` settings (``FTC_CONFIG_NAMES``)."""
+    FTC_MODE and the estimator's ``FTC_*`` settings (``FTC_CONFIG_NAMES``), for a loop whose
+    state and command delays add up to ``loop_delay_ticks`` (``--link-delay-ticks`` and
+    ``--command-delay-ticks``: the estimator pairs each state with the command that drove
+    it)."""
     mode = FTC_MODE_VALUES[int(_value(values, "FTC_MODE"))]
     settings = {keyword: float(_value(values, name)) for name, keyword in FTC_CONFIG_NAMES.items()}
     early = _value(values, "FTC_EARLY") != 0
     priority = _value(values, "FTC_ATT_PRIO") != 0
-    return ftc_config(mode=mode, early_reallocation=early, attitude_priority=priority, **settings)
+    return ftc_config(
+        mode=mode,
+        early_reallocation=early,
+        attitude_priority=priority,
+        loop_delay_ticks=loop_delay_ticks,
+        **settings,
+    )
 
 
 BANK_DEFAULT = "table6"

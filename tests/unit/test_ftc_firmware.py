@@ -27,6 +27,7 @@ from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec, active_faults_one, fault_vector
 from firmware_sim.core.ftc import (
+    FC_LOOP_DELAY_TICKS,
     FC_MODE,
     FO_ACTIVE_MODE,
     FO_DETECT_TIME,
@@ -457,3 +458,15 @@ def test_a_second_motor_s_fault_is_told_too_once() -> None:
     first, second = summary.detections
     assert 1.0 < first.time_s < 1.5 and 2.5 < second.time_s < 3.0
     assert logger.texts == [first.describe(), second.describe()]
+
+
+def test_the_loop_s_delays_reach_the_estimator() -> None:
+    """With --link-delay-ticks and --command-delay-ticks the estimator pairs each state with
+    the command that drove it (core.ftc's FC_LOOP_DELAY_TICKS): their sum."""
+    config = FlightConfig(model=PELICAN, state_delay_ticks=2, command_delay_ticks=3)
+    link: Any = CorePlantLink((0.0, 0.0, 1.0))
+    store = ParameterStore(PARAMETERS, None)
+    loop = FlightLoop(config, link, store, ScriptedReference(REF_HOVER, np.zeros(8)))
+    assert loop.ftc_config[FC_LOOP_DELAY_TICKS] == 5
+    expected = ftc_config(mode="passive", loop_delay_ticks=5)
+    assert np.array_equal(loop.ftc_config, expected)
