@@ -65,6 +65,7 @@ drop. The reported speed loss is 1 − sqrt(η̂) of the isolated motor (of the 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -87,8 +88,16 @@ from firmware_sim.core.model import (
     M_INERTIA_Z,
     M_MASS,
     M_ROTOR_INERTIA,
+    M_SPEED_MIN,
     M_THRUST_FACTOR,
     M_THRUST_MAX,
+    PELICAN,
+)
+from firmware_sim.core.relaxed import (
+    RELAXED_GAIN_SIZE,
+    RELAXED_MEMORY_SIZE,
+    relaxed_gains,
+    relaxed_tick_one,
 )
 from firmware_sim.core.state import (
     S_PITCH,
@@ -125,7 +134,12 @@ FC_PRIOR = 6
 """ε, N²: weight of the prior toward healthy rotors in the least-squares solve."""
 FC_EARLY_REALLOCATION = 7
 """1.0: modes ``reallocate``/``bank`` mix with the estimate before a detection too."""
-FTC_CONFIG_SIZE = 8
+FC_RELAXED_PERSISTENCE = 8
+"""s the one-tick effectiveness of one rotor must stay below the total-loss threshold before
+mode ``relaxed`` takes over (see "Total loss" below)."""
+FC_RELAXED = 9
+"""The relaxed-hover gain vector (``relaxed.RELAXED_GAIN_SIZE``), filled for mode ``relaxed``."""
+FTC_CONFIG_SIZE = FC_RELAXED + RELAXED_GAIN_SIZE
 
 DEFAULT_FORGETTING = 0.99
 DEFAULT_THRESHOLD = 0.2
@@ -133,6 +147,7 @@ DEFAULT_PERSISTENCE_S = 0.1
 DEFAULT_COMMON_TOLERANCE = 0.1
 DEFAULT_TOTAL_LOSS = 0.05
 DEFAULT_PRIOR = 1.0
+DEFAULT_RELAXED_PERSISTENCE_S = 0.01
 
 # --- memory ----------------------------------------------------------------------------------
 
@@ -156,7 +171,17 @@ FM_SWITCHED = FM_DETECT_TIME + 1
 """1.0 once mode ``bank`` has switched to the fault gains."""
 FM_ESTIMATE = FM_SWITCHED + 1
 """η̂ of the previous tick (4), for the thrust-bound test."""
-FTC_MEMORY_SIZE = FM_ESTIMATE + MOTOR_COUNT
+FM_RELAXED_MOTOR = FM_ESTIMATE + MOTOR_COUNT
+"""Mode ``relaxed``: the lost motor 1..4 once relaxed hover has taken over (latched), else 0."""
+FM_RELAXED_CANDIDATE = FM_RELAXED_MOTOR + 1
+"""The motor 1..4 whose one-tick effectiveness is below the total-loss threshold, else 0."""
+FM_RELAXED_BELOW_S = FM_RELAXED_CANDIDATE + 1
+"""s the candidate has stayed below it without a break."""
+FM_RELAXED_LOSS = FM_RELAXED_BELOW_S + 1
+"""Speed loss 1 − sqrt(η) of the lost motor from its one-tick estimate at the take-over."""
+FM_RELAXED_MEMORY = FM_RELAXED_LOSS + 1
+"""The relaxed-hover law's memory (``relaxed.RELAXED_MEMORY_SIZE``)."""
+FTC_MEMORY_SIZE = FM_RELAXED_MEMORY + RELAXED_MEMORY_SIZE
 
 # --- output ----------------------------------------------------------------------------------
 
@@ -208,8 +233,14 @@ def ftc_config(
     total_loss: float = DEFAULT_TOTAL_LOSS,
     prior: float = DEFAULT_PRIOR,
     early_reallocation: bool = False,
+    relaxed_persistence_s: float = DEFAULT_RELAXED_PERSISTENCE_S,
+    model: FloatArray | None = None,
 ) -> FloatArray:
-    """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range."""
+    """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range.
+
+    For mode ``relaxed`` it carries the relaxed-hover gains of ``model`` (a model vector,
+    default the paper's vehicle), solved here (``relaxed.relaxed_gains``, cached per model).
+    """
     if isinstance(mode, str):
         if mode not in FTC_MODES:
             raise ConfigError(f"FTC mode {mode!r} is not one of {', '.join(FTC_MODES)}")
@@ -226,6 +257,7 @@ def ftc_config(
         ("common tolerance", common_tolerance, 0.0, 1.0, "[0, 1]", True),
         ("total-loss threshold", total_loss, 0.0, 1.0, "[0, 1]", True),
         ("prior weight", prior, 0.0, math.inf, "(0, inf)", prior > 0.0),
+        ("relaxed persistence", relaxed_persistence_s, 0.0, math.inf, "[0, inf) s", True),
     )
     for name, value, low, high, shown, extra in checks:
         if not (math.isfinite(value) and low <= value <= high and extra):
@@ -239,7 +271,20 @@ def ftc_config(
     config[FC_TOTAL_LOSS] = total_loss
     config[FC_PRIOR] = prior
     config[FC_EARLY_REALLOCATION] = 1.0 if early_reallocation else 0.0
+    config[FC_RELAXED_PERSISTENCE] = relaxed_persistence_s
+    if mode_value == MODE_RELAXED:
+        vector = PELICAN.to_vector() if model is None else np.asarray(model, dtype=np.float64)
+        config[FC_RELAXED : FC_RELAXED + RELAXED_GAIN_SIZE] = _relaxed_gains_cached(
+            tuple(float(v) for v in vector)
+        )
     return config
+
+
+@functools.lru_cache(maxsize=8)
+def _relaxed_gains_cached(model: tuple[float, ...]) -> FloatArray:
+    gains = relaxed_gains(np.array(model))
+    gains.setflags(write=False)
+    return gains
 
 
 def new_ftc_memory(batch: int = 1) -> FloatArray:
@@ -411,6 +456,72 @@ def estimate_one(
 
 
 @kernel
+def total_loss_one(
+    state: FloatArray,
+    model: FloatArray,
+    config: FloatArray,
+    dt: float,
+    time_s: float,
+    ftc_memory: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """Mode ``relaxed``: latch relaxed hover once one rotor's one-tick effectiveness stays
+    below the total-loss threshold for ``FC_RELAXED_PERSISTENCE``.
+
+    Uses this tick's rows of the estimator alone (Φ = M·diag(w) with M eq. 8's matrix, so
+    η_i = (M⁻¹y)_i / w_i in closed form), not the forgetting least squares, whose memory
+    delays the estimate by tens of ticks; skipped where the estimator skips rows (no previous
+    state, ground, the thrust bound) and for rotors commanded below Ω_min (no information).
+    """
+    if ftc_memory[FM_RELAXED_MOTOR] != 0.0:
+        return
+    previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
+    command = ftc_memory[FM_PREVIOUS_COMMAND : FM_PREVIOUS_COMMAND + MOTOR_COUNT]
+    if ftc_memory[FM_HAVE_PREVIOUS] == 0.0 or previous[S_Z] <= 0.0 or state[S_Z] <= 0.0:
+        return
+    regressor = scratch[_SR_SOLVE : _SR_SOLVE + MOTOR_COUNT]
+    measurement = scratch[_SR_RIGHT]
+    regression_one(previous, state, command, model, dt, regressor, measurement)
+    collective = 0.0
+    for i in range(MOTOR_COUNT):
+        collective += regressor[0, i]
+    if collective >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
+        return
+    odd = 0.5 * (measurement[0] + measurement[3])  # rotors 1 and 3
+    even = 0.5 * (measurement[0] - measurement[3])  # rotors 2 and 4
+    thrusts = (
+        0.5 * (odd - measurement[2]),
+        0.5 * (even - measurement[1]),
+        0.5 * (odd + measurement[2]),
+        0.5 * (even + measurement[1]),
+    )
+    informative = model[M_THRUST_FACTOR] * model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    candidate = 0
+    lowest = math.inf
+    for i in range(MOTOR_COUNT):
+        if regressor[0, i] >= 0.5 * informative:
+            effectiveness = thrusts[i] / regressor[0, i]
+            if effectiveness < lowest:
+                lowest = effectiveness
+                candidate = i + 1
+    if candidate == 0 or lowest >= config[FC_TOTAL_LOSS]:
+        ftc_memory[FM_RELAXED_CANDIDATE] = 0.0
+        ftc_memory[FM_RELAXED_BELOW_S] = 0.0
+        return
+    if ftc_memory[FM_RELAXED_CANDIDATE] == candidate:
+        ftc_memory[FM_RELAXED_BELOW_S] += dt
+    else:
+        ftc_memory[FM_RELAXED_CANDIDATE] = candidate
+        ftc_memory[FM_RELAXED_BELOW_S] = dt
+    if ftc_memory[FM_RELAXED_BELOW_S] >= config[FC_RELAXED_PERSISTENCE] - 0.5 * dt:
+        ftc_memory[FM_RELAXED_MOTOR] = candidate
+        ftc_memory[FM_RELAXED_LOSS] = 1.0 - math.sqrt(max(lowest, 0.0))
+        if ftc_memory[FM_DETECTED] == 0.0:
+            ftc_memory[FM_DETECTED] = 1.0
+            ftc_memory[FM_DETECT_TIME] = time_s
+
+
+@kernel
 def ftc_tick_one(
     state: FloatArray,
     setpoint: FloatArray,
@@ -435,6 +546,9 @@ def ftc_tick_one(
     """
     estimate = ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT]
     estimate_one(state, model, config, dt, ftc_memory, scratch, estimate)
+    mode = config[FC_MODE]
+    if mode == MODE_RELAXED:
+        total_loss_one(state, model, config, dt, time_s, ftc_memory, scratch)
     # Detection: the worst rotor below 1 − threshold for the persistence time.
     threshold = 1.0 - config[FC_THRESHOLD]
     worst = 0
@@ -468,8 +582,17 @@ def ftc_tick_one(
     else:
         ftc_output[FO_MOTOR] = 0.0
         ftc_output[FO_SPEED_LOSS] = 0.0
-    mode = config[FC_MODE]
+    relaxed_motor = int(ftc_memory[FM_RELAXED_MOTOR])
+    if relaxed_motor != 0:
+        # The motor relaxed hover flies without, whatever the least squares says since (it
+        # learns nothing more of a stopped rotor, and its prior pulls it back to healthy).
+        ftc_output[FO_MOTOR] = relaxed_motor
+        ftc_output[FO_SPEED_LOSS] = ftc_memory[FM_RELAXED_LOSS]
+        kept = 1.0 - ftc_memory[FM_RELAXED_LOSS]
+        estimate[relaxed_motor - 1] = kept * kept
     ftc_output[FO_ACTIVE_MODE] = mode if detected else 0.0
+    if mode == MODE_RELAXED and detected and relaxed_motor == 0:
+        ftc_output[FO_ACTIVE_MODE] = MODE_REALLOCATE  # relaxed flies as reallocate until then
     # The effectiveness the controller mixes with: healthy but in the active modes.
     effectiveness = scratch[_SR_EFFECTIVENESS]
     reallocating = mode != MODE_PASSIVE and (detected or config[FC_EARLY_REALLOCATION] != 0.0)
@@ -479,9 +602,29 @@ def ftc_tick_one(
     if mode == MODE_BANK and detected:
         flight_gains = fault_gains
     control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
-    controller_tick_effective_one(
-        state, setpoint, flight_gains, model, dt, memory, control, control_scratch, effectiveness
-    )
+    if relaxed_motor != 0:
+        relaxed_tick_one(
+            state,
+            setpoint,
+            config[FC_RELAXED : FC_RELAXED + RELAXED_GAIN_SIZE],
+            model,
+            relaxed_motor,
+            dt,
+            ftc_memory[FM_RELAXED_MEMORY : FM_RELAXED_MEMORY + RELAXED_MEMORY_SIZE],
+            control,
+        )
+    else:
+        controller_tick_effective_one(
+            state,
+            setpoint,
+            flight_gains,
+            model,
+            dt,
+            memory,
+            control,
+            control_scratch,
+            effectiveness,
+        )
     # What the next tick's estimator needs.
     for i in range(STATE_SIZE):
         ftc_memory[FM_PREVIOUS_STATE + i] = state[i]

@@ -67,6 +67,21 @@ compensated, U1 = m(g + a_z)/(cos φ cos θ). The two flying rotors get
 Ω² = (U1 ± u)/(2b), clamped to [Ω_min², Ω_max²]. Yaw is given up: the attitude target reported
 is level at the current heading.
 
+**Spin-up.** The LQR assumes a steady spin; at the take-over the vehicle does not spin yet,
+and k runs from I_r·γ/I_x = −7.7 rad/s (ψ̇ = 0) through zero (ψ̇ = −10.25) to 5.6 in about
+1.5 s. The invariant C = θ̇ + kφ then changes by ∫k̇·φ dt, and any C left becomes the constant
+body tilt C/k that the LQR cannot remove (measured: 0.5 to 0.9 rad, the thrust bound then lets
+the vehicle sink and fall, with the scheduled LQR alone from the take-over on the helix). So a
+spin-up stage runs first, until the spin speed reaches ``RG_SPINUP_SPIN`` (latched): it steers
+the actuated angle φ to (C + λθ)/k, which makes θ̇ = −λθ, through the regularised inverse
+k/(k² + k_s²) and a PD on φ; where k passes zero the target is zero, which costs nothing
+there (a roll rate no longer couples into pitch), so C and φ arrive near zero together. The
+position is not controlled while it runs (about 1.2 s). The stage cannot undo a large pitch
+rate built before the take-over: at ψ̇ = 0 a pitch rate q can only be traded for a roll of
+q/7.7 rad. Motor 3 alone pitches the vehicle at 72 rad/s² in hover (25 rad/s² at Ω_min), so
+the take-over has to come within about 30 ms of the loss (measured on the helix: 10, 20 and 30 ms
+fly, 40 ms and more fall); the FTC kernel's total-loss test (``ftc.total_loss_one``) takes 10 ms.
+
 The law uses only what the controller sees (the state and the setpoint) and which motor is
 lost: the FTC kernel passes the motor its estimator isolated (tests may pass the known one).
 
@@ -143,19 +158,46 @@ RG_POSITION_ERROR_LIMIT = 4
 """m: the horizontal position error the LQR acts on is clipped to this length."""
 RG_VELOCITY_ERROR_LIMIT = 5
 """m/s: the horizontal velocity error the LQR acts on is clipped to this length."""
-RG_TABLE = 8
+RG_SPINUP_SPIN = 6
+"""rad/s: the spin speed at which the spin-up stage hands over to the LQR (once, latched)."""
+RG_SPINUP_REGULARISATION = 7
+"""rad/s: k_s of the spin-up stage's regularised inverse k/(k² + k_s²)."""
+RG_SPINUP_RATE = 8
+"""1/s: λ, the spin-up stage asks the unactuated angle for a rate −λ·angle."""
+RG_SPINUP_BANDWIDTH = 9
+"""rad/s: ω of the spin-up stage's PD on the actuated angle (damping 0.8)."""
+RG_SPINUP_ANGLE_LIMIT = 10
+"""rad: the spin-up stage's actuated-angle target is clipped to this."""
+RG_TABLE = 12
 """The schedules: pair, then spin point, then the 8 feedback gains (N per unit)."""
 RELAXED_GAIN_SIZE = RG_TABLE + PAIR_COUNT * SPIN_POINTS * FEEDBACK_SIZE
 
 RM_HEIGHT_INTEGRAL = 0
 """∫(z_d − z) dt, m·s."""
-RELAXED_MEMORY_SIZE = 1
+RM_SPUN_UP = 1
+"""1.0 once the spin-up stage has handed over to the LQR."""
+RELAXED_MEMORY_SIZE = 2
+
+SPINUP_DAMPING = 0.8
+"""ζ of the spin-up stage's PD on the actuated angle."""
 
 HEIGHT_INTEGRAL_LIMIT = 2.0
 """m·s: the height integral is kept within ±this (the thrust bound could wind it up)."""
 
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 1.0)
 """LQR weights: position (1/m²), velocity (s²/m²), angle (1/rad²), effort (1/N²)."""
+
+
+@kernel
+def coupling_one(model: FloatArray, pair: int, spin: float) -> float:
+    """k of the analysis (rad/s) at spin speed ``spin`` and the equilibrium γ (kernel form)."""
+    weight = model[M_MASS] * model[M_GRAVITY]
+    gamma = 2.0 * math.sqrt(weight / (2.0 * model[M_THRUST_FACTOR]))
+    sign = -1.0 if pair == 0 else 1.0
+    ix = model[M_INERTIA_X]
+    body: float = (model[M_INERTIA_Y] - model[M_INERTIA_Z]) / ix * sign * spin
+    rotors: float = model[M_ROTOR_INERTIA] / ix * sign * gamma
+    return body + rotors
 
 
 def flying_pair(dead_motor: int) -> int:
@@ -179,13 +221,7 @@ def coupling(model: FloatArray, pair: int, spin: float) -> float:
 
     For the roll pair ψ̇ = −spin and γ = −2Ω; for the pitch pair ψ̇ = +spin, γ = +2Ω.
     """
-    _, _, gamma = equilibrium(model)
-    sign = -1.0 if pair == PAIR_ROLL else 1.0
-    ix = model[M_INERTIA_X]
-    return float(
-        (model[M_INERTIA_Y] - model[M_INERTIA_Z]) / ix * sign * spin
-        + model[M_ROTOR_INERTIA] / ix * sign * gamma
-    )
+    return float(coupling_one(model, pair, spin))
 
 
 def reduced_system(
@@ -280,6 +316,11 @@ def relaxed_gains(
     height_error_limit: float = 1.0,
     position_error_limit: float = 2.0,
     velocity_error_limit: float = 2.0,
+    spinup_spin: float = 14.0,
+    spinup_regularisation: float = 2.0,
+    spinup_rate: float = 2.0,
+    spinup_bandwidth: float = 25.0,
+    spinup_angle_limit: float = 0.6,
 ) -> FloatArray:
     """The relaxed-hover gain vector (``RELAXED_GAIN_SIZE``) for ``model`` (its vector).
 
@@ -292,6 +333,11 @@ def relaxed_gains(
     gains[RG_HEIGHT_ERROR_LIMIT] = height_error_limit
     gains[RG_POSITION_ERROR_LIMIT] = position_error_limit
     gains[RG_VELOCITY_ERROR_LIMIT] = velocity_error_limit
+    gains[RG_SPINUP_SPIN] = spinup_spin
+    gains[RG_SPINUP_REGULARISATION] = spinup_regularisation
+    gains[RG_SPINUP_RATE] = spinup_rate
+    gains[RG_SPINUP_BANDWIDTH] = spinup_bandwidth
+    gains[RG_SPINUP_ANGLE_LIMIT] = spinup_angle_limit
     grid = spin_grid()
     for pair in range(PAIR_COUNT):
         table = np.full((SPIN_POINTS, FEEDBACK_SIZE), np.nan)
@@ -306,7 +352,7 @@ def relaxed_gains(
 
 
 def new_relaxed_memory(batch: int = 1) -> FloatArray:
-    """(B, 1) relaxed-hover memory before the law first runs: the height integral zero."""
+    """(B, RELAXED_MEMORY_SIZE) memory before the law first runs: integral zero, spinning up."""
     return np.zeros((batch, RELAXED_MEMORY_SIZE))
 
 
@@ -318,6 +364,43 @@ def clip_length(x: float, y: float, limit: float) -> tuple[float, float]:
         return x, y
     scale = limit / length
     return x * scale, y * scale
+
+
+@kernel
+def spinup_one(
+    state: FloatArray, gains: FloatArray, model: FloatArray, pair: int, spin: float
+) -> float:
+    """The spin-up stage's differential force (N): keep the invariant from growing.
+
+    Roll pair: θ̇ = C − kφ with C = θ̇ + kφ conserved while k holds still, so the actuated
+    angle φ is steered to (C + λθ)/k, which asks θ̇ = −λθ, through the regularised inverse
+    k/(k² + k_s²) (k passes zero as the vehicle spins up: there φ is steered to zero, which
+    then costs nothing, since a roll rate then no longer couples into pitch), by a PD on φ.
+    Pitch pair, the axes exchanged: φ̇ = C' + kθ with C' = φ̇ − kθ, θ steered to −(C' + λφ)/k.
+    """
+    k = coupling_one(model, pair, max(spin, 0.0))
+    inverse = k / (k * k + gains[RG_SPINUP_REGULARISATION] * gains[RG_SPINUP_REGULARISATION])
+    rate = gains[RG_SPINUP_RATE]
+    if pair == 0:
+        invariant = state[S_PITCH_RATE] + k * state[S_ROLL]
+        target = (invariant + rate * state[S_PITCH]) * inverse
+        angle = state[S_ROLL]
+        angle_rate = state[S_ROLL_RATE]
+        inertia = model[M_INERTIA_X]
+    else:
+        invariant = state[S_ROLL_RATE] - k * state[S_PITCH]
+        target = -(invariant + rate * state[S_ROLL]) * inverse
+        angle = state[S_PITCH]
+        angle_rate = state[S_PITCH_RATE]
+        inertia = model[M_INERTIA_Y]
+    limit = gains[RG_SPINUP_ANGLE_LIMIT]
+    target = min(max(target, -limit), limit)
+    bandwidth = gains[RG_SPINUP_BANDWIDTH]
+    acceleration = bandwidth * bandwidth * (target - angle) - (
+        2.0 * SPINUP_DAMPING * bandwidth * angle_rate
+    )
+    force: float = inertia / model[M_ARM_LENGTH] * acceleration
+    return force
 
 
 @kernel
@@ -344,12 +427,12 @@ def relaxed_tick_one(
     height_error = setpoint[P_Z] - state[S_Z]
     limit = gains[RG_HEIGHT_ERROR_LIMIT]
     clipped = min(max(height_error, -limit), limit)
-    integral = memory[0] + height_error * dt
-    memory[0] = min(max(integral, -HEIGHT_INTEGRAL_LIMIT), HEIGHT_INTEGRAL_LIMIT)
+    integral = memory[RM_HEIGHT_INTEGRAL] + height_error * dt
+    memory[RM_HEIGHT_INTEGRAL] = min(max(integral, -HEIGHT_INTEGRAL_LIMIT), HEIGHT_INTEGRAL_LIMIT)
     vertical = (
         gains[RG_HEIGHT_KP] * clipped
         + gains[RG_HEIGHT_KD] * (setpoint[P_VZ] - state[S_VZ])
-        + gains[RG_HEIGHT_KI] * memory[0]
+        + gains[RG_HEIGHT_KI] * memory[RM_HEIGHT_INTEGRAL]
     )
     tilt_cos = max(math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]), 0.5)
     mass = model[M_MASS]
@@ -376,17 +459,21 @@ def relaxed_tick_one(
         state[S_ROLL_RATE],
         state[S_PITCH_RATE],
     )
-    # Gains interpolated at the measured spin speed (the pair's sense of rotation positive).
     spin = -state[S_YAW_RATE] if pair == 0 else state[S_YAW_RATE]
-    position = spin / SPIN_STEP - 1.0
-    position = min(max(position, 0.0), SPIN_POINTS - 1.0)
-    low = min(int(position), SPIN_POINTS - 2)
-    fraction = position - low
-    base = RG_TABLE + pair * SPIN_POINTS * FEEDBACK_SIZE + low * FEEDBACK_SIZE
-    differential = 0.0
-    for i in range(FEEDBACK_SIZE):
-        gain = (1.0 - fraction) * gains[base + i] + fraction * gains[base + FEEDBACK_SIZE + i]
-        differential -= gain * feedback[i]
+    if memory[RM_SPUN_UP] == 0.0 and spin >= gains[RG_SPINUP_SPIN]:
+        memory[RM_SPUN_UP] = 1.0
+    if memory[RM_SPUN_UP] == 0.0:
+        differential = spinup_one(state, gains, model, pair, spin)
+    else:
+        differential = 0.0
+        # Gains interpolated at the measured spin speed (the pair's sense of rotation > 0).
+        position = min(max(spin / SPIN_STEP - 1.0, 0.0), SPIN_POINTS - 1.0)
+        low = min(int(position), SPIN_POINTS - 2)
+        fraction = position - low
+        base = RG_TABLE + pair * SPIN_POINTS * FEEDBACK_SIZE + low * FEEDBACK_SIZE
+        for i in range(FEEDBACK_SIZE):
+            gain = (1.0 - fraction) * gains[base + i] + fraction * gains[base + FEEDBACK_SIZE + i]
+            differential -= gain * feedback[i]
     # Two rotors: Ω² = (U1 ± u)/(2b) on the pair's + and − rotor.
     b = model[M_THRUST_FACTOR]
     low_square = model[M_SPEED_MIN] * model[M_SPEED_MIN]

@@ -52,7 +52,15 @@ MT_MIN_HEIGHT = 8
 """min z (m) over all ticks."""
 MT_UPRIGHT = 9
 """1.0 if |φ|, |θ| < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every tick, else 0.0."""
-METRIC_SIZE = 10
+MT_MAX_THRUST_TILT = 10
+"""max acos(cos φ cos θ) (rad) over all ticks: the thrust axis' angle from the vertical.
+
+Unlike ``MT_MAX_TILT`` it does not depend on the heading: a vehicle spinning about a tilted
+thrust axis (relaxed hover, ``core.relaxed``) sweeps φ and θ through ±tilt at the spin rate."""
+MT_THRUST_UPRIGHT = 11
+"""1.0 if the thrust axis' tilt < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every
+tick, else 0.0: the fall test of a flight that gives up yaw."""
+METRIC_SIZE = 12
 
 UPRIGHT_TILT = 1.2
 """rad: beyond this roll or pitch the vehicle counts as fallen."""
@@ -89,10 +97,11 @@ def split_record(record: FloatArray) -> dict[str, FloatArray]:
 
 
 def new_metrics(batch: int = 1) -> FloatArray:
-    """(B, 10) metrics before the first tick: sums zero, minimum height +inf, upright."""
+    """(B, METRIC_SIZE) metrics before the first tick: sums zero, minimum height +inf, upright."""
     metrics = np.zeros((batch, METRIC_SIZE))
     metrics[:, MT_MIN_HEIGHT] = math.inf
     metrics[:, MT_UPRIGHT] = 1.0
+    metrics[:, MT_THRUST_UPRIGHT] = 1.0
     return metrics
 
 
@@ -128,6 +137,11 @@ def update_metrics_one(
     metric[MT_MIN_HEIGHT] = min(metric[MT_MIN_HEIGHT], state[S_Z])
     if tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
         metric[MT_UPRIGHT] = 0.0
+    cosine = min(max(math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]), -1.0), 1.0)
+    thrust_tilt = math.acos(cosine)
+    metric[MT_MAX_THRUST_TILT] = max(metric[MT_MAX_THRUST_TILT], thrust_tilt)
+    if thrust_tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
+        metric[MT_THRUST_UPRIGHT] = 0.0
 
 
 @kernel
@@ -185,8 +199,9 @@ def simulate(
     ``fault_gains`` (B, 36) is the set mode ``bank`` switches to after a detection (default:
     ``gains``), ``ftc_configs`` (B, FTC_CONFIG_SIZE) each vehicle's ``ftc.ftc_config``
     (default: passive). Metrics and records describe the plant's true state. Returns the
-    final states (B, 12), metrics (B, 10) and records (B, ceil(ticks/record_every), 72), the
-    last empty when ``record_every`` is 0. :func:`simulate_ftc` also returns the FTC outputs.
+    final states (B, 12), metrics (B, METRIC_SIZE) and records
+    (B, ceil(ticks/record_every), 72), the last empty when ``record_every`` is 0.
+    :func:`simulate_ftc` also returns the FTC outputs.
     """
     states, metrics, records, _ = simulate_ftc(
         initial_states,
@@ -298,6 +313,7 @@ def _simulate_kernel(
         metric = metrics[vehicle]
         metric[MT_MIN_HEIGHT] = math.inf
         metric[MT_UPRIGHT] = 1.0
+        metric[MT_THRUST_UPRIGHT] = 1.0
         state_delay = state_delay_ticks[vehicle]
         command_delay = command_delay_ticks[vehicle]
         # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
