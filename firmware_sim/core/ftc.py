@@ -145,7 +145,12 @@ DEFAULT_FORGETTING = 0.99
 DEFAULT_THRESHOLD = 0.2
 DEFAULT_PERSISTENCE_S = 0.1
 DEFAULT_COMMON_TOLERANCE = 0.1
-DEFAULT_TOTAL_LOSS = 0.05
+DEFAULT_TOTAL_LOSS = 0.19
+"""Relaxed hover takes over below this one-tick η, a speed loss of 56.4 % and more. Below
+η = m·g/(4·b·Ω_max²) = 0.165 (59.4 %) no mix holds the yaw torque at zero in hover (rotor 3
+must match rotor i's pitch thrust and rotors 2, 4 their reaction torque: 4·η·b·Ω_i² = m·g with
+Ω_i ≤ Ω_max), and reallocation already falls at 58 % on the helix (measured); 0.19 keeps the
+paper's 55 % fault (η = 0.2025) on reallocation, and relaxed hover flies any loss it takes."""
 DEFAULT_PRIOR = 1.0
 DEFAULT_RELAXED_PERSISTENCE_S = 0.01
 

@@ -38,6 +38,8 @@ FAULT_AT = 40.0
 HOVER_POINT = (3.0, 4.0, 5.0)
 HOVER_FAULT_AT = 20.0
 LAND_AT = 30.0
+LARGE_PARTIAL_LOSS = 0.6
+"""A speed loss past the hover bound of one rotor (η = 0.16 < 0.165) but not total."""
 
 
 def thrust_tilt(state: np.ndarray) -> np.ndarray:
@@ -162,8 +164,10 @@ def test_oracle_law_recovers_position_from_an_offset_with_motor_1_dead() -> None
 
 @pytest.fixture(scope="module")
 def helix_flights() -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
-    """The helix with 100 % speed loss of motor 1..4 at 40 s, and without a fault."""
+    """The helix with 100 % speed loss of motor 1..4 at 40 s, without a fault, and with
+    motor 1's speed 60 % lost at 40 s."""
     sets = [[f"motor{m}:speed:1.0@{FAULT_AT:g}"] for m in range(1, 5)] + [[]]
+    sets.append([f"motor1:speed:{LARGE_PARTIAL_LOSS}@{FAULT_AT:g}"])
     _, metrics, records, ftc_records = fly(REF_HELIX, PAPER_HELIX, (20.0, 10.0, 0.0), 100.0, sets)
     return metrics, records, ftc_records
 
@@ -192,6 +196,23 @@ def test_total_loss_on_the_helix_does_not_fall_and_stays_near_the_reference(
     delay = last[ftc.FO_DETECT_TIME] - FAULT_AT
     assert 0.0 < delay <= 0.02, f"motor {motor}: taken over {delay * 1000:.1f} ms after the loss"
     assert last[ftc.FO_SPEED_LOSS] > 0.98, f"estimated loss {last[ftc.FO_SPEED_LOSS]:.4f}"
+
+
+def test_a_speed_loss_past_the_hover_bound_is_flown_in_relaxed_hover(
+    helix_flights: tuple[np.ndarray, dict[str, np.ndarray], np.ndarray],
+) -> None:
+    """60 % speed loss: no mix holds yaw in hover (η = 0.16 < m·g/(4·b·Ω_max²) = 0.165);
+    the take-over threshold (η 0.19) sends it to relaxed hover, which stops the rotor."""
+    metrics, records, ftc_records = helix_flights
+    state = records["state"][5]
+    setpoint = records["setpoint"][5]
+    after = records["time"][5, :, 0] >= FAULT_AT
+    error = np.linalg.norm(state[after, 0:3] - setpoint[after, 0:3], axis=1)
+    assert metrics[5, sim.MT_THRUST_UPRIGHT] == 1.0
+    assert error.max() < 3.0, f"{error.max():.3f} m from the reference (limit 3)"
+    last = ftc_records[5, -1]
+    assert last[ftc.FO_ACTIVE_MODE] == ftc.MODE_RELAXED and last[ftc.FO_MOTOR] == 1
+    assert last[ftc.FO_SPEED_LOSS] == pytest.approx(LARGE_PARTIAL_LOSS, abs=0.01)
 
 
 def test_fault_free_helix_in_relaxed_mode_has_no_false_take_over(
