@@ -477,6 +477,8 @@ def total_loss_one(
     η_i = (M⁻¹y)_i / w_i in closed form), not the forgetting least squares, whose memory
     delays the estimate by tens of ticks; skipped where the estimator skips rows (no previous
     state, ground, the thrust bound) and for rotors commanded below Ω_min (no information).
+    A tick counts only when the three other rotors read healthy (within the detection
+    threshold of η = 1): relaxed hover flies on them.
     """
     if ftc_memory[FM_RELAXED_MOTOR] != 0.0:
         return
@@ -503,13 +505,20 @@ def total_loss_one(
     informative = model[M_THRUST_FACTOR] * model[M_SPEED_MIN] * model[M_SPEED_MIN]
     candidate = 0
     lowest = math.inf
+    others_healthy = True
     for i in range(MOTOR_COUNT):
         if regressor[0, i] >= 0.5 * informative:
             effectiveness = thrusts[i] / regressor[0, i]
             if effectiveness < lowest:
+                if candidate != 0 and abs(lowest - 1.0) > config[FC_THRESHOLD]:
+                    others_healthy = False
                 lowest = effectiveness
                 candidate = i + 1
-    if candidate == 0 or lowest >= config[FC_TOTAL_LOSS]:
+            elif abs(effectiveness - 1.0) > config[FC_THRESHOLD]:
+                others_healthy = False
+    # One rotor lost and three healthy, or the rows are not a rotor loss (a link delay pairs
+    # commands with the wrong states; a tumble): only the first makes relaxed hover fly.
+    if candidate == 0 or lowest >= config[FC_TOTAL_LOSS] or not others_healthy:
         ftc_memory[FM_RELAXED_CANDIDATE] = 0.0
         ftc_memory[FM_RELAXED_BELOW_S] = 0.0
         return
