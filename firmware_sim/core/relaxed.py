@@ -40,7 +40,7 @@ only way pitch is reached. θ̇ + k·φ is a conserved quantity of this linear s
 derivative is −kφ̇ + kφ̇ = 0): with one input the four attitude states are controllable up to
 that one invariant (rank 3 of 4), and the reachable equilibria form a line, φ = C/k with θ̇ = 0,
 a constant body tilt that the spin turns into a thrust direction circling the vertical at
-17.7 rad/s (a circle of radius g·φ/r², 3 cm per 0.1 rad). So the law does not try to zero φ:
+17.7 rad/s (a circle of radius g·φ/r², 3 mm per 0.1 rad). So the law does not try to zero φ:
 with φ̃ = −θ̇/k (= φ − C/k) the attitude is φ̃' = φ̇, θ' = −k·φ̃, φ̈ = −k²·φ̃ + (l/I_x)·u,
 controllable. k vanishes at r = −10.25 rad/s, a speed the vehicle passes while it spins up:
 there pitch is out of reach for an instant; the gain schedule below interpolates across it.
@@ -427,8 +427,13 @@ def relaxed_tick_one(
     height_error = setpoint[P_Z] - state[S_Z]
     limit = gains[RG_HEIGHT_ERROR_LIMIT]
     clipped = min(max(height_error, -limit), limit)
-    integral = memory[RM_HEIGHT_INTEGRAL] + height_error * dt
-    memory[RM_HEIGHT_INTEGRAL] = min(max(integral, -HEIGHT_INTEGRAL_LIMIT), HEIGHT_INTEGRAL_LIMIT)
+    if abs(height_error) <= limit:
+        # Integrating only near the reference keeps a long climb or descent at the pace the
+        # clipped error sets (k_p·limit/k_d), instead of winding the integral up on the way.
+        integral = memory[RM_HEIGHT_INTEGRAL] + height_error * dt
+        memory[RM_HEIGHT_INTEGRAL] = min(
+            max(integral, -HEIGHT_INTEGRAL_LIMIT), HEIGHT_INTEGRAL_LIMIT
+        )
     vertical = (
         gains[RG_HEIGHT_KP] * clipped
         + gains[RG_HEIGHT_KD] * (setpoint[P_VZ] - state[S_VZ])
