@@ -175,7 +175,7 @@ class TrackingCriterion:
             raise ConfigError(f"settle time {self.settle_s!r} s must be finite and >= 0")
 
     def passes(self, metrics: FloatArray) -> BoolArray:
-        """Per flight of ``metrics`` (..., 10): upright, finite, and close to the reference."""
+        """Per flight of ``metrics`` (..., METRIC_SIZE): upright, finite, close to the reference."""
         used = metrics[..., [MT_UPRIGHT, MT_MAX_POSITION_ERROR, MT_SQUARED_POSITION_ERROR]]
         finite = np.isfinite(used).all(axis=-1)
         settled = metrics[..., MT_SETTLED_TICKS] > 0.0
@@ -225,7 +225,7 @@ class HelixFlight:
         state_delay_ticks: IntArray | None = None,
         command_delay_ticks: IntArray | None = None,
     ) -> FloatArray:
-        """Metrics (n, 10) of n flights, gains (n, 36) and faults (n, 18): one batched call.
+        """Metrics (n, METRIC_SIZE) of n flights, gains (n, 36), faults (n, 18): one batched call.
 
         Flight i's controller sees the state ``state_delay_ticks[i]`` ticks late and its
         plant gets the commands ``command_delay_ticks[i]`` ticks late (``core.delay``;
@@ -590,7 +590,7 @@ class TrackingGrid:
     motor2: FloatArray
     """(n2,) magnitudes of motor 2 (at 20 s)."""
     metrics: FloatArray
-    """(n2, n1, 10) metrics, motor 2 along the first axis."""
+    """(n2, n1, METRIC_SIZE) metrics, motor 2 along the first axis."""
     passed: BoolArray
     """(n2, n1) the criterion's verdict."""
 

@@ -24,9 +24,9 @@ stops its opposite and flies on 1 and 3.
 Ω2 = Ω4 = √(9.8 / (2·54.2e-6)) = 300.7 rad/s, inside [125, 523]. Their reaction torques add,
 U4 = −d(Ω2² + Ω4²) = −d·m·g/b = −0.199 N·m, and eq. (6)'s yaw drag balances it at
 K_faz·ψ̇|ψ̇| = 0.199: ψ̇ = −√(d·m·g / (b·K_faz)) = −17.7 rad/s (2.8 turns a second). That is a
-reasonable spin (tens of rad/s, the order of the spin rates Mueller and D'Andrea's single-
-propeller failsafe flies), not hundreds, so the paper's yaw damping makes the relaxed hover well
-posed and no rotor-drag yaw-damping term is added to the model. The rotor imbalance is
+moderate spin, not the hundreds of rad/s a missing yaw damping would give: the paper's K_faz
+makes the relaxed hover well posed (the rotors stay mid-range, and the gyroscopic coupling below
+reaches pitch), so no rotor-drag yaw-damping term is added to the model. The rotor imbalance is
 γ = Ω1 − Ω2 + Ω3 − Ω4 = −601 rad/s. Equilibrium: φ = θ = 0, φ̇ = θ̇ = 0, U2 = U3 = 0.
 
 **Roll and pitch about the spinning equilibrium.** Linearised at ψ̇ = r, γ (Ix = Iy, drag
@@ -193,18 +193,11 @@ def coupling_one(model: FloatArray, pair: int, spin: float) -> float:
     """k of the analysis (rad/s) at spin speed ``spin`` and the equilibrium γ (kernel form)."""
     weight = model[M_MASS] * model[M_GRAVITY]
     gamma = 2.0 * math.sqrt(weight / (2.0 * model[M_THRUST_FACTOR]))
-    sign = -1.0 if pair == 0 else 1.0
+    sign = -1.0 if pair == PAIR_ROLL else 1.0
     ix = model[M_INERTIA_X]
     body: float = (model[M_INERTIA_Y] - model[M_INERTIA_Z]) / ix * sign * spin
     rotors: float = model[M_ROTOR_INERTIA] / ix * sign * gamma
     return body + rotors
-
-
-def flying_pair(dead_motor: int) -> int:
-    """``PAIR_ROLL`` for a dead motor 1 or 3, ``PAIR_PITCH`` for 2 or 4."""
-    if dead_motor not in range(1, MOTOR_COUNT + 1):
-        raise ValueError(f"dead motor {dead_motor} is not one of 1..{MOTOR_COUNT}")
-    return PAIR_ROLL if dead_motor in (1, 3) else PAIR_PITCH
 
 
 def equilibrium(model: FloatArray) -> tuple[float, float, float]:
@@ -381,7 +374,7 @@ def spinup_one(
     k = coupling_one(model, pair, max(spin, 0.0))
     inverse = k / (k * k + gains[RG_SPINUP_REGULARISATION] * gains[RG_SPINUP_REGULARISATION])
     rate = gains[RG_SPINUP_RATE]
-    if pair == 0:
+    if pair == PAIR_ROLL:
         invariant = state[S_PITCH_RATE] + k * state[S_ROLL]
         target = (invariant + rate * state[S_PITCH]) * inverse
         angle = state[S_ROLL]
@@ -422,7 +415,7 @@ def relaxed_tick_one(
     speeds (the dead motor and its opposite 0: stopped), the controls they give healthy, the
     attitude target (level at the current heading) and zero SMC diagnostics.
     """
-    pair = 0 if dead_motor == 1 or dead_motor == 3 else 1
+    pair = PAIR_ROLL if dead_motor == 1 or dead_motor == 3 else PAIR_PITCH
     # Height: PID with the tilt compensated.
     height_error = setpoint[P_Z] - state[S_Z]
     limit = gains[RG_HEIGHT_ERROR_LIMIT]
@@ -464,7 +457,7 @@ def relaxed_tick_one(
         state[S_ROLL_RATE],
         state[S_PITCH_RATE],
     )
-    spin = -state[S_YAW_RATE] if pair == 0 else state[S_YAW_RATE]
+    spin = -state[S_YAW_RATE] if pair == PAIR_ROLL else state[S_YAW_RATE]
     if memory[RM_SPUN_UP] == 0.0 and spin >= gains[RG_SPINUP_SPIN]:
         memory[RM_SPUN_UP] = 1.0
     if memory[RM_SPUN_UP] == 0.0:
@@ -488,7 +481,7 @@ def relaxed_tick_one(
     speeds = control[O_MOTOR : O_MOTOR + MOTOR_COUNT]
     for i in range(MOTOR_COUNT):
         speeds[i] = 0.0
-    if pair == 0:
+    if pair == PAIR_ROLL:
         speeds[3] = math.sqrt(plus_square)  # U2 = b(Ω4² − Ω2²)
         speeds[1] = math.sqrt(minus_square)
     else:
@@ -499,8 +492,8 @@ def relaxed_tick_one(
     s3 = speeds[2] * speeds[2]
     s4 = speeds[3] * speeds[3]
     control[O_CONTROLS] = collective
-    control[O_CONTROLS + 1] = differential if pair == 0 else b * (s4 - s2)
-    control[O_CONTROLS + 2] = differential if pair == 1 else b * (s3 - s1)
+    control[O_CONTROLS + 1] = differential if pair == PAIR_ROLL else b * (s4 - s2)
+    control[O_CONTROLS + 2] = differential if pair == PAIR_PITCH else b * (s3 - s1)
     control[O_CONTROLS + 3] = model[M_DRAG_FACTOR] * (s1 - s2 + s3 - s4)
     control[O_ATTITUDE_TARGET] = 0.0
     control[O_ATTITUDE_TARGET + 1] = 0.0
