@@ -21,7 +21,7 @@ f gives η = (1 − f)², a thrust loss f gives η = 1 − f, a supply drop f gi
 every rotor. With w_i = b·Ω_i² the commanded speeds of the previous tick (held by the plant
 over the tick), eqs (3)-(6) are linear in η = (η_1..η_4):
 
-    m (z̈ + g + K_ftz ż/m) / (cos φ cos θ)                   = w_1η_1 + w_2η_2 + w_3η_3 + w_4η_4
+    m (z̈ + g + K_ftz ż/m)                        = cos φ cos θ (w_1η_1 + w_2η_2 + w_3η_3 + w_4η_4)
     I_x/l (φ̈ − (I_y − I_z)/I_x θ̇ψ̇ − I_r/I_x θ̇γ + K_fax/I_x φ̇|φ̇|) = −w_2η_2 + w_4η_4
     I_y/l (θ̈ − (I_z − I_x)/I_y φ̇ψ̇ + I_r/I_y φ̇γ + K_fay/I_y θ̇|θ̇|) = −w_1η_1 + w_3η_3
     (b/d) I_z (ψ̈ − (I_x − I_y)/I_z φ̇θ̇ + K_faz/I_z ψ̇|ψ̇|)         = w_1η_1 − w_2η_2 + w_3η_3 − w_4η_4
@@ -41,10 +41,17 @@ with a prior ε toward healthy rotors that is never forgotten (it decides η̂ b
 informative tick and keeps the solve well posed). λ sets the memory: 1/(1 − λ) ticks.
 
 Rows that carry no information are skipped (no update, no forgetting): every row on the
-first tick (no previous state), and while either state is on the ground (z ≤ 0: the ground
-contact, not the rotors, sets the accelerations); the collective row while the commanded
-collective thrust Σ η̂_i w_i reaches the model's 15.7 N bound (``M_THRUST_MAX``, a model
-constant: the plant caps the delivered thrust there, so the row would read a smaller η).
+first tick (no previous state), and on a tick that may have touched the ground (either state
+within 1 cm plus one tick's travel of z = 0, in a model with a ground: the contact, not the
+rotors, sets the accelerations there); the collective row while the *measured* collective
+thrust (its y over cos φ cos θ) reaches 98 % of the model's 15.7 N bound, or the tilt is beyond
+78° (cos φ cos θ < 0.2) (``M_THRUST_MAX``,
+a model constant: the plant caps the delivered thrust there, so the row would read a smaller
+η). The measured thrust, not the commanded Σ η̂_i w_i, decides: after a common drop (the
+supply) only the collective row sees the common scale of η (the others see differences),
+and a test on the estimate would lock itself out: a stale η̂ = 1 predicts a capped thrust,
+the row is skipped, and the estimate never learns otherwise (measured: a 50 % supply drop
+under the regular SMC stayed at η̂ = 1).
 
 **What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
 controllers leave drag out; the estimator may use it since it is a model constant). The state
@@ -72,7 +79,11 @@ import numpy as np
 
 from firmware_sim.core._jit import kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.control import O_MOTOR, controller_tick_effective_one
+from firmware_sim.core.control import (
+    O_MOTOR,
+    bumpless_memory_one,
+    controller_tick_effective_one,
+)
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import (
@@ -83,6 +94,7 @@ from firmware_sim.core.model import (
     M_DRAG_FACTOR,
     M_DRAG_Z,
     M_GRAVITY,
+    M_GROUND,
     M_INERTIA_X,
     M_INERTIA_Y,
     M_INERTIA_Z,
@@ -134,22 +146,26 @@ FC_PRIOR = 6
 """ε, N²: weight of the prior toward healthy rotors in the least-squares solve."""
 FC_EARLY_REALLOCATION = 7
 """1.0: modes ``reallocate``/``bank`` mix with the estimate before a detection too."""
-FC_RELAXED_PERSISTENCE = 8
+FC_ATTITUDE_PRIORITY = 8
+"""1.0: while reallocating, controls the rotors cannot deliver give way collective first, then
+yaw, keeping roll and pitch (``mixer.prioritise_controls_one``)."""
+FC_RELAXED_PERSISTENCE = 9
 """s the one-tick effectiveness of one rotor must stay below the total-loss threshold before
-mode ``relaxed`` takes over (see "Total loss" below)."""
-FC_RELAXED = 9
+mode ``relaxed`` takes over (``total_loss_one``)."""
+FC_RELAXED = 10
 """The relaxed-hover gain vector (``relaxed.RELAXED_GAIN_SIZE``), filled for mode ``relaxed``."""
 FTC_CONFIG_SIZE = FC_RELAXED + RELAXED_GAIN_SIZE
 
-DEFAULT_FORGETTING = 0.99
-DEFAULT_THRESHOLD = 0.2
-DEFAULT_PERSISTENCE_S = 0.1
+DEFAULT_FORGETTING = 0.9
+DEFAULT_THRESHOLD = 0.1
+DEFAULT_PERSISTENCE_S = 0.05
 DEFAULT_COMMON_TOLERANCE = 0.1
 DEFAULT_TOTAL_LOSS = 0.19
 """Relaxed hover takes over below this one-tick η, a speed loss of 56.4 % and more. Below
 η = m·g/(4·b·Ω_max²) = 0.165 (59.4 %) no mix holds the yaw torque at zero in hover (rotor 3
 must match rotor i's pitch thrust and rotors 2, 4 their reaction torque: 4·η·b·Ω_i² = m·g with
-Ω_i ≤ Ω_max), and reallocation already falls at 58 % on the helix (measured); 0.19 keeps the
+Ω_i ≤ Ω_max); reallocation holds 59 % on the helix and falls at 60 % (measured, both
+controllers, Tables 2 and 6). 0.19 takes over with a margin for the estimate's error, keeps the
 paper's 55 % fault (η = 0.2025) on reallocation, and relaxed hover flies any loss it takes."""
 DEFAULT_PRIOR = 1.0
 DEFAULT_RELAXED_PERSISTENCE_S = 0.01
@@ -225,8 +241,13 @@ _SR_MEMORY = 20
 """Rows 20..21: a copy of the controller memory (8) for the bumpless switch."""
 FTC_SCRATCH_SHAPE = (22, MOTOR_COUNT)
 
+GROUND_BAND = 0.01
+"""m: a tick this close to the ground (plus a tick's travel) may have touched it."""
+MIN_TILT_COSINE = 0.2
+"""Under this cos φ cos θ (tilts beyond about 78°) the collective row is skipped: it sees
+little of the thrust, and dividing by the tilt to test the thrust bound is ill-conditioned."""
 THRUST_BOUND_MARGIN = 0.98
-"""The collective row is skipped when the command reaches this fraction of 15.7 N."""
+"""The collective row is skipped when the measured thrust reaches this fraction of 15.7 N."""
 
 
 def ftc_config(
@@ -237,7 +258,8 @@ def ftc_config(
     common_tolerance: float = DEFAULT_COMMON_TOLERANCE,
     total_loss: float = DEFAULT_TOTAL_LOSS,
     prior: float = DEFAULT_PRIOR,
-    early_reallocation: bool = False,
+    early_reallocation: bool = True,
+    attitude_priority: bool = True,
     relaxed_persistence_s: float = DEFAULT_RELAXED_PERSISTENCE_S,
     model: FloatArray | None = None,
 ) -> FloatArray:
@@ -276,6 +298,7 @@ def ftc_config(
     config[FC_TOTAL_LOSS] = total_loss
     config[FC_PRIOR] = prior
     config[FC_EARLY_REALLOCATION] = 1.0 if early_reallocation else 0.0
+    config[FC_ATTITUDE_PRIORITY] = 1.0 if attitude_priority else 0.0
     config[FC_RELAXED_PERSISTENCE] = relaxed_persistence_s
     if mode_value == MODE_RELAXED:
         vector = PELICAN.to_vector() if model is None else np.asarray(model, dtype=np.float64)
@@ -307,12 +330,14 @@ def regression_one(
     previous: FloatArray,
     state: FloatArray,
     command: FloatArray,
+    gamma: float,
     model: FloatArray,
     dt: float,
     regressor_out: FloatArray,
     measurement_out: FloatArray,
 ) -> None:
-    """Φ (4, 4) and y (4,) of one tick from two consecutive states and the held command."""
+    """Φ (4, 4) and y (4,) of one tick from two consecutive states, the held command (4,)
+    rad/s and the rotor imbalance γ believed over the tick."""
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
     iy = model[M_INERTIA_Y]
@@ -330,9 +355,8 @@ def regression_one(
     roll_acc = (state[S_ROLL_RATE] - previous[S_ROLL_RATE]) / dt
     pitch_acc = (state[S_PITCH_RATE] - previous[S_PITCH_RATE]) / dt
     yaw_acc = (state[S_YAW_RATE] - previous[S_YAW_RATE]) / dt
-    gamma = command[0] - command[1] + command[2] - command[3]
     tilt = math.cos(roll) * math.cos(pitch)
-    measurement_out[0] = m * (z_acc + model[M_GRAVITY] + model[M_DRAG_Z] / m * vz) / tilt
+    measurement_out[0] = m * (z_acc + model[M_GRAVITY] + model[M_DRAG_Z] / m * vz)
     measurement_out[1] = (
         ix
         / arm
@@ -363,10 +387,10 @@ def regression_one(
     w2 = b * command[1] * command[1]
     w3 = b * command[2] * command[2]
     w4 = b * command[3] * command[3]
-    regressor_out[0, 0] = w1
-    regressor_out[0, 1] = w2
-    regressor_out[0, 2] = w3
-    regressor_out[0, 3] = w4
+    regressor_out[0, 0] = tilt * w1  # the tilt multiplies, so the row stays sound at any angle
+    regressor_out[0, 1] = tilt * w2
+    regressor_out[0, 2] = tilt * w3
+    regressor_out[0, 3] = tilt * w4
     regressor_out[1, 0] = 0.0
     regressor_out[1, 1] = -w2
     regressor_out[1, 2] = 0.0
@@ -411,6 +435,29 @@ def solve_spd_one(matrix: FloatArray, right: FloatArray) -> None:
 
 
 @kernel
+def informative_tick_one(
+    previous: FloatArray, state: FloatArray, model: FloatArray, dt: float, ftc_memory: FloatArray
+) -> bool:
+    """Whether this tick's rows may be used: a previous state exists and, where the world has a
+    ground, neither end may have touched it (within one tick's travel and a band of z = 0)."""
+    informative: bool = ftc_memory[FM_HAVE_PREVIOUS] != 0.0
+    if model[M_GROUND] != 0.0:
+        reach = GROUND_BAND + dt * max(abs(previous[S_VZ]), abs(state[S_VZ]))
+        informative = informative and min(previous[S_Z], state[S_Z]) > reach
+    return informative
+
+
+@kernel
+def believed_gamma_one(command: FloatArray, ftc_memory: FloatArray) -> float:
+    """γ of the speeds the rotors turn at if their losses are speed losses (√η̂·Ω)."""
+    gamma = 0.0
+    for i in range(MOTOR_COUNT):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        gamma += sign * command[i] * math.sqrt(ftc_memory[FM_ESTIMATE + i])
+    return gamma
+
+
+@kernel
 def estimate_one(
     state: FloatArray,
     model: FloatArray,
@@ -427,13 +474,18 @@ def estimate_one(
     moment = ftc_memory[FM_MOMENT : FM_MOMENT + MOTOR_COUNT]
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
     command = ftc_memory[FM_PREVIOUS_COMMAND : FM_PREVIOUS_COMMAND + MOTOR_COUNT]
-    informative = ftc_memory[FM_HAVE_PREVIOUS] != 0.0 and previous[S_Z] > 0.0 and state[S_Z] > 0.0
-    if informative:
-        regression_one(previous, state, command, model, dt, regressor, measurement)
-        predicted = 0.0  # the collective thrust commanded, at the last estimate
-        for i in range(MOTOR_COUNT):
-            predicted += regressor[0, i] * ftc_memory[FM_ESTIMATE + i]
-        if predicted >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
+    if informative_tick_one(previous, state, model, dt, ftc_memory):
+        gamma = believed_gamma_one(command, ftc_memory)
+        regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
+        # The plant caps the delivered collective thrust at 15.7 N: a row measuring the cap
+        # would read a smaller η. The measured thrust is row 0's y / (cos φ cos θ).
+        tilt = math.cos(0.5 * (previous[S_ROLL] + state[S_ROLL])) * math.cos(
+            0.5 * (previous[S_PITCH] + state[S_PITCH])
+        )
+        if (
+            abs(tilt) < MIN_TILT_COSINE
+            or measurement[0] / tilt >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]
+        ):
             for i in range(MOTOR_COUNT):
                 regressor[0, i] = 0.0
             measurement[0] = 0.0
@@ -484,18 +536,22 @@ def total_loss_one(
         return
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
     command = ftc_memory[FM_PREVIOUS_COMMAND : FM_PREVIOUS_COMMAND + MOTOR_COUNT]
-    if ftc_memory[FM_HAVE_PREVIOUS] == 0.0 or previous[S_Z] <= 0.0 or state[S_Z] <= 0.0:
+    if not informative_tick_one(previous, state, model, dt, ftc_memory):
         return
     regressor = scratch[_SR_SOLVE : _SR_SOLVE + MOTOR_COUNT]
     measurement = scratch[_SR_RIGHT]
-    regression_one(previous, state, command, model, dt, regressor, measurement)
-    collective = 0.0
-    for i in range(MOTOR_COUNT):
-        collective += regressor[0, i]
+    gamma = believed_gamma_one(command, ftc_memory)
+    regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
+    tilt = math.cos(0.5 * (previous[S_ROLL] + state[S_ROLL])) * math.cos(
+        0.5 * (previous[S_PITCH] + state[S_PITCH])
+    )
+    if abs(tilt) < MIN_TILT_COSINE:
+        return
+    collective = measurement[0] / tilt  # row 0 carries the tilt on its regressor side
     if collective >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
         return
-    odd = 0.5 * (measurement[0] + measurement[3])  # rotors 1 and 3
-    even = 0.5 * (measurement[0] - measurement[3])  # rotors 2 and 4
+    odd = 0.5 * (collective + measurement[3])  # rotors 1 and 3
+    even = 0.5 * (collective - measurement[3])  # rotors 2 and 4
     thrusts = (
         0.5 * (odd - measurement[2]),
         0.5 * (even - measurement[1]),
@@ -507,8 +563,9 @@ def total_loss_one(
     lowest = math.inf
     others_healthy = True
     for i in range(MOTOR_COUNT):
-        if regressor[0, i] >= 0.5 * informative:
-            effectiveness = thrusts[i] / regressor[0, i]
+        thrust_command = abs(regressor[3, i])  # b·Ω_i², the yaw row's entry without its sign
+        if thrust_command >= 0.5 * informative:
+            effectiveness = thrusts[i] / thrust_command
             if effectiveness < lowest:
                 if candidate != 0 and abs(lowest - 1.0) > config[FC_THRESHOLD]:
                     others_healthy = False
@@ -615,7 +672,15 @@ def ftc_tick_one(
     flight_gains = gains
     if mode == MODE_BANK and detected:
         flight_gains = fault_gains
+        if ftc_memory[FM_SWITCHED] == 0.0:
+            # The switch tick: integrals re-initialised so that the bank's set commands what
+            # the flight set would have commanded now (``control.bumpless_memory_one``).
+            bumpless_memory_one(
+                state, setpoint, gains, fault_gains, model, memory, scratch[_SR_CONTROL:9]
+            )
+            ftc_memory[FM_SWITCHED] = 1.0
     control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
+    prioritise = reallocating and config[FC_ATTITUDE_PRIORITY] != 0.0
     if relaxed_motor != 0:
         relaxed_tick_one(
             state,
@@ -638,6 +703,7 @@ def ftc_tick_one(
             control,
             control_scratch,
             effectiveness,
+            prioritise,
         )
     # What the next tick's estimator needs.
     for i in range(STATE_SIZE):
