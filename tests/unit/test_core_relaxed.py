@@ -10,6 +10,7 @@ faults. The fall test is the thrust axis' tilt (``MT_THRUST_UPRIGHT``), not roll
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -120,6 +121,18 @@ def test_relaxed_config_carries_the_gain_schedule() -> None:
     assert not passive[ftc.FC_RELAXED :].any(), "a passive config carries no relaxed gains"
     with pytest.raises(ValueError, match="relaxed persistence"):
         ftc.ftc_config("relaxed", relaxed_persistence_s=-1.0)
+
+
+def test_relaxed_gains_follow_the_model_they_are_built_for() -> None:
+    """A heavier vehicle spins faster (ψ̇ ∝ √(m·g)) and gets its own schedule in its config."""
+    heavy = replace(PELICAN, mass=1.3).to_vector()
+    _, spin, _ = relaxed.equilibrium(heavy)
+    assert spin == pytest.approx(17.69 * math.sqrt(1.3), abs=0.01), f"spin {spin:.3f} rad/s"
+    config = ftc.ftc_config("relaxed", model=heavy)
+    carried = config[ftc.FC_RELAXED : ftc.FC_RELAXED + relaxed.RELAXED_GAIN_SIZE]
+    np.testing.assert_array_equal(carried, relaxed.relaxed_gains(heavy))
+    default = ftc.ftc_config("relaxed")[ftc.FC_RELAXED :]
+    assert np.abs(carried - default).max() > 1e-3, "the heavier vehicle's gains are its own"
 
 
 def test_oracle_law_recovers_position_from_an_offset_with_motor_1_dead() -> None:
