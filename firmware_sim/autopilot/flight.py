@@ -337,7 +337,7 @@ class FlightLoop:
         self.gains = controller_gains(values).to_vector()
         self.fault_gains = bank_gains(values, self.config.bank_gains).to_vector()
         delay = self.config.state_delay_ticks + self.config.command_delay_ticks
-        self.ftc_config = ftc_configuration(values, loop_delay_ticks=delay)
+        self.ftc_config = ftc_configuration(values, loop_delay_ticks=delay, model=self.model)
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""

@@ -77,6 +77,7 @@ drop. The reported speed loss is 1 − sqrt(η̂) of the isolated motor (of the 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -105,8 +106,16 @@ from firmware_sim.core.model import (
     M_INERTIA_Z,
     M_MASS,
     M_ROTOR_INERTIA,
+    M_SPEED_MIN,
     M_THRUST_FACTOR,
     M_THRUST_MAX,
+    PELICAN,
+)
+from firmware_sim.core.relaxed import (
+    RELAXED_GAIN_SIZE,
+    RELAXED_MEMORY_SIZE,
+    relaxed_gains,
+    relaxed_tick_one,
 )
 from firmware_sim.core.state import (
     S_PITCH,
@@ -149,14 +158,26 @@ yaw, keeping roll and pitch (``mixer.prioritise_controls_one``)."""
 FC_LOOP_DELAY_TICKS = 9
 """Ticks between a command and the state the controller sees it in, beyond the one tick of
 the plant: the state delay plus the command delay (``core.delay``; ``simulate`` sets it)."""
-FTC_CONFIG_SIZE = 10
+FC_RELAXED_PERSISTENCE = 10
+"""s the one-tick effectiveness of one rotor must stay below the total-loss threshold before
+mode ``relaxed`` takes over (``total_loss_one``)."""
+FC_RELAXED = 11
+"""The relaxed-hover gain vector (``relaxed.RELAXED_GAIN_SIZE``), filled for mode ``relaxed``."""
+FTC_CONFIG_SIZE = FC_RELAXED + RELAXED_GAIN_SIZE
 
 DEFAULT_FORGETTING = 0.9
 DEFAULT_THRESHOLD = 0.1
 DEFAULT_PERSISTENCE_S = 0.05
 DEFAULT_COMMON_TOLERANCE = 0.1
-DEFAULT_TOTAL_LOSS = 0.05
+DEFAULT_TOTAL_LOSS = 0.19
+"""Relaxed hover takes over below this one-tick η, a speed loss of 56.4 % and more. Below
+η = m·g/(4·b·Ω_max²) = 0.165 (59.4 %) no mix holds the yaw torque at zero in hover (rotor 3
+must match rotor i's pitch thrust and rotors 2, 4 their reaction torque: 4·η·b·Ω_i² = m·g with
+Ω_i ≤ Ω_max); reallocation holds 59 % on the helix and falls at 60 % (measured, both
+controllers, Tables 2 and 6). 0.19 takes over with a margin for the estimate's error, keeps the
+paper's 55 % fault (η = 0.2025) on reallocation, and relaxed hover flies any loss it takes."""
 DEFAULT_PRIOR = 1.0
+DEFAULT_RELAXED_PERSISTENCE_S = 0.01
 
 # --- memory ----------------------------------------------------------------------------------
 
@@ -178,7 +199,17 @@ FM_SWITCHED = FM_DETECT_TIME + 1
 """1.0 once mode ``bank`` has switched to the fault gains."""
 FM_ESTIMATE = FM_SWITCHED + 1
 """η̂ of the previous tick (4), for the thrust-bound test."""
-FM_COMMAND_HISTORY = FM_ESTIMATE + MOTOR_COUNT
+FM_RELAXED_MOTOR = FM_ESTIMATE + MOTOR_COUNT
+"""Mode ``relaxed``: the lost motor 1..4 once relaxed hover has taken over (latched), else 0."""
+FM_RELAXED_CANDIDATE = FM_RELAXED_MOTOR + 1
+"""The motor 1..4 whose one-tick effectiveness is below the total-loss threshold, else 0."""
+FM_RELAXED_BELOW_S = FM_RELAXED_CANDIDATE + 1
+"""s the candidate has stayed below it without a break."""
+FM_RELAXED_LOSS = FM_RELAXED_BELOW_S + 1
+"""Speed loss 1 − sqrt(η) of the lost motor from its one-tick estimate at the take-over."""
+FM_RELAXED_MEMORY = FM_RELAXED_LOSS + 1
+"""The relaxed-hover law's memory (``relaxed.RELAXED_MEMORY_SIZE``)."""
+FM_COMMAND_HISTORY = FM_RELAXED_MEMORY + RELAXED_MEMORY_SIZE
 """The speeds commanded at the last ``COMMAND_HISTORY_ROWS`` ticks (rows of 4, rad/s), row
 n mod ``COMMAND_HISTORY_ROWS`` for tick n: with a loop delay of D ticks the transition the
 estimator sees at tick n was driven by the command of tick n − 1 − D."""
@@ -242,8 +273,14 @@ def ftc_config(
     early_reallocation: bool = True,
     attitude_priority: bool = True,
     loop_delay_ticks: int = 0,
+    relaxed_persistence_s: float = DEFAULT_RELAXED_PERSISTENCE_S,
+    model: FloatArray | None = None,
 ) -> FloatArray:
-    """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range."""
+    """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range.
+
+    For mode ``relaxed`` it carries the relaxed-hover gains of ``model`` (a model vector,
+    default the paper's vehicle), solved here (``relaxed.relaxed_gains``, cached per model).
+    """
     if isinstance(mode, str):
         if mode not in FTC_MODES:
             raise ConfigError(f"FTC mode {mode!r} is not one of {', '.join(FTC_MODES)}")
@@ -260,6 +297,7 @@ def ftc_config(
         ("common tolerance", common_tolerance, 0.0, 1.0, "[0, 1]", True),
         ("total-loss threshold", total_loss, 0.0, 1.0, "[0, 1]", True),
         ("prior weight", prior, 0.0, math.inf, "(0, inf)", prior > 0.0),
+        ("relaxed persistence", relaxed_persistence_s, 0.0, math.inf, "[0, inf) s", True),
     )
     for name, value, low, high, shown, extra in checks:
         if not (math.isfinite(value) and low <= value <= high and extra):
@@ -280,7 +318,20 @@ def ftc_config(
             f"0..{COMMAND_HISTORY_ROWS - 1}"
         )
     config[FC_LOOP_DELAY_TICKS] = loop_delay_ticks
+    config[FC_RELAXED_PERSISTENCE] = relaxed_persistence_s
+    if mode_value == MODE_RELAXED:
+        vector = PELICAN.to_vector() if model is None else np.asarray(model, dtype=np.float64)
+        config[FC_RELAXED : FC_RELAXED + RELAXED_GAIN_SIZE] = _relaxed_gains_cached(
+            tuple(float(v) for v in vector)
+        )
     return config
+
+
+@functools.lru_cache(maxsize=8)
+def _relaxed_gains_cached(model: tuple[float, ...]) -> FloatArray:
+    gains = relaxed_gains(np.array(model))
+    gains.setflags(write=False)
+    return gains
 
 
 def new_ftc_memory(batch: int = 1) -> FloatArray:
@@ -404,6 +455,45 @@ def solve_spd_one(matrix: FloatArray, right: FloatArray) -> None:
 
 
 @kernel
+def paired_command_one(config: FloatArray, ftc_memory: FloatArray) -> FloatArray:
+    """The speeds (4,) commanded at the tick that drove the transition seen now: tick
+    n − 1 − D for a loop delay of D ticks (``FC_LOOP_DELAY_TICKS``), a row of the history."""
+    row = (int(ftc_memory[FM_TICKS]) - 1 - int(config[FC_LOOP_DELAY_TICKS])) % COMMAND_HISTORY_ROWS
+    history = FM_COMMAND_HISTORY + MOTOR_COUNT * row
+    command: FloatArray = ftc_memory[history : history + MOTOR_COUNT]
+    return command
+
+
+@kernel
+def informative_tick_one(
+    previous: FloatArray,
+    state: FloatArray,
+    model: FloatArray,
+    config: FloatArray,
+    dt: float,
+    ftc_memory: FloatArray,
+) -> bool:
+    """Whether this tick's rows may be used: the previous state exists and so does the command
+    that drove it to this one (``paired_command_one``), and, where the world has a ground,
+    neither end may have touched it (within one tick's travel and a band of z = 0)."""
+    informative: bool = ftc_memory[FM_TICKS] >= 1 + config[FC_LOOP_DELAY_TICKS]
+    if model[M_GROUND] != 0.0:
+        reach = GROUND_BAND + dt * max(abs(previous[S_VZ]), abs(state[S_VZ]))
+        informative = informative and min(previous[S_Z], state[S_Z]) > reach
+    return informative
+
+
+@kernel
+def believed_gamma_one(command: FloatArray, ftc_memory: FloatArray) -> float:
+    """γ of the speeds the rotors turn at if their losses are speed losses (√η̂·Ω)."""
+    gamma = 0.0
+    for i in range(MOTOR_COUNT):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        gamma += sign * command[i] * math.sqrt(ftc_memory[FM_ESTIMATE + i])
+    return gamma
+
+
+@kernel
 def estimate_one(
     state: FloatArray,
     model: FloatArray,
@@ -419,24 +509,9 @@ def estimate_one(
     information = ftc_memory[FM_INFORMATION : FM_INFORMATION + MOTOR_COUNT * MOTOR_COUNT]
     moment = ftc_memory[FM_MOMENT : FM_MOMENT + MOTOR_COUNT]
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
-    ticks = int(ftc_memory[FM_TICKS])
-    delay = int(config[FC_LOOP_DELAY_TICKS])
-    row = (ticks - 1 - delay) % COMMAND_HISTORY_ROWS
-    history = FM_COMMAND_HISTORY + MOTOR_COUNT * row
-    command = ftc_memory[history : history + MOTOR_COUNT]
-    # The state of the previous tick exists, and the command that drove it to this one.
-    informative = ticks >= 1 + delay
-    if model[M_GROUND] != 0.0:
-        # Skip a tick that may have touched the ground: at the speed it moves, either end
-        # within one tick's travel (and a band) of z = 0.
-        reach = GROUND_BAND + dt * max(abs(previous[S_VZ]), abs(state[S_VZ]))
-        informative = informative and min(previous[S_Z], state[S_Z]) > reach
-    if informative:
-        # γ of the speeds the rotors turn at if their losses are speed losses (√η̂·Ω).
-        gamma = 0.0
-        for i in range(MOTOR_COUNT):
-            sign = 1.0 if i % 2 == 0 else -1.0
-            gamma += sign * command[i] * math.sqrt(ftc_memory[FM_ESTIMATE + i])
+    command = paired_command_one(config, ftc_memory)
+    if informative_tick_one(previous, state, model, config, dt, ftc_memory):
+        gamma = believed_gamma_one(command, ftc_memory)
         tilt = regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
         # The plant caps the delivered collective thrust at 15.7 N: a row measuring the cap
         # would read a smaller η. The measured thrust is row 0's y / (cos φ cos θ).
@@ -471,6 +546,83 @@ def estimate_one(
 
 
 @kernel
+def total_loss_one(
+    state: FloatArray,
+    model: FloatArray,
+    config: FloatArray,
+    dt: float,
+    time_s: float,
+    ftc_memory: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """Mode ``relaxed``: latch relaxed hover once one rotor's one-tick effectiveness stays
+    below the total-loss threshold for ``FC_RELAXED_PERSISTENCE``.
+
+    Uses this tick's rows of the estimator alone (Φ = M·diag(w) with M eq. 8's matrix, so
+    η_i = (M⁻¹y)_i / w_i in closed form), not the forgetting least squares, whose memory
+    delays the estimate by tens of ticks; skipped where the estimator skips rows (no previous
+    state, ground, the thrust bound) and for rotors commanded below Ω_min (no information).
+    A tick counts only when the three other rotors read healthy (within the detection
+    threshold of η = 1): relaxed hover flies on them.
+    """
+    if ftc_memory[FM_RELAXED_MOTOR] != 0.0:
+        return
+    previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
+    command = paired_command_one(config, ftc_memory)
+    if not informative_tick_one(previous, state, model, config, dt, ftc_memory):
+        return
+    regressor = scratch[_SR_SOLVE : _SR_SOLVE + MOTOR_COUNT]
+    measurement = scratch[_SR_RIGHT]
+    gamma = believed_gamma_one(command, ftc_memory)
+    tilt = regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
+    if abs(tilt) < MIN_TILT_COSINE:
+        return
+    collective = measurement[0] / tilt  # row 0 carries the tilt on its regressor side
+    if collective >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]:
+        return
+    odd = 0.5 * (collective + measurement[3])  # rotors 1 and 3
+    even = 0.5 * (collective - measurement[3])  # rotors 2 and 4
+    thrusts = (
+        0.5 * (odd - measurement[2]),
+        0.5 * (even - measurement[1]),
+        0.5 * (odd + measurement[2]),
+        0.5 * (even + measurement[1]),
+    )
+    informative = model[M_THRUST_FACTOR] * model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    candidate = 0
+    lowest = math.inf
+    others_healthy = True
+    for i in range(MOTOR_COUNT):
+        thrust_command = abs(regressor[3, i])  # b·Ω_i², the yaw row's entry without its sign
+        if thrust_command >= 0.5 * informative:
+            effectiveness = thrusts[i] / thrust_command
+            if effectiveness < lowest:
+                if candidate != 0 and abs(lowest - 1.0) > config[FC_THRESHOLD]:
+                    others_healthy = False
+                lowest = effectiveness
+                candidate = i + 1
+            elif abs(effectiveness - 1.0) > config[FC_THRESHOLD]:
+                others_healthy = False
+    # One rotor lost and three healthy, or the rows are not a rotor loss (a link delay pairs
+    # commands with the wrong states; a tumble): only the first makes relaxed hover fly.
+    if candidate == 0 or lowest >= config[FC_TOTAL_LOSS] or not others_healthy:
+        ftc_memory[FM_RELAXED_CANDIDATE] = 0.0
+        ftc_memory[FM_RELAXED_BELOW_S] = 0.0
+        return
+    if ftc_memory[FM_RELAXED_CANDIDATE] == candidate:
+        ftc_memory[FM_RELAXED_BELOW_S] += dt
+    else:
+        ftc_memory[FM_RELAXED_CANDIDATE] = candidate
+        ftc_memory[FM_RELAXED_BELOW_S] = dt
+    if ftc_memory[FM_RELAXED_BELOW_S] >= config[FC_RELAXED_PERSISTENCE] - 0.5 * dt:
+        ftc_memory[FM_RELAXED_MOTOR] = candidate
+        ftc_memory[FM_RELAXED_LOSS] = 1.0 - math.sqrt(max(lowest, 0.0))
+        if ftc_memory[FM_DETECTED] == 0.0:
+            ftc_memory[FM_DETECTED] = 1.0
+            ftc_memory[FM_DETECT_TIME] = time_s
+
+
+@kernel
 def ftc_tick_one(
     state: FloatArray,
     setpoint: FloatArray,
@@ -495,6 +647,9 @@ def ftc_tick_one(
     """
     estimate = ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT]
     estimate_one(state, model, config, dt, ftc_memory, scratch, estimate)
+    mode = config[FC_MODE]
+    if mode == MODE_RELAXED:
+        total_loss_one(state, model, config, dt, time_s, ftc_memory, scratch)
     # Detection: the worst rotor below 1 − threshold for the persistence time.
     threshold = 1.0 - config[FC_THRESHOLD]
     worst = 0
@@ -528,8 +683,17 @@ def ftc_tick_one(
     else:
         ftc_output[FO_MOTOR] = 0.0
         ftc_output[FO_SPEED_LOSS] = 0.0
-    mode = config[FC_MODE]
+    relaxed_motor = int(ftc_memory[FM_RELAXED_MOTOR])
+    if relaxed_motor != 0:
+        # The motor relaxed hover flies without, whatever the least squares says since (it
+        # learns nothing more of a stopped rotor, and its prior pulls it back to healthy).
+        ftc_output[FO_MOTOR] = relaxed_motor
+        ftc_output[FO_SPEED_LOSS] = ftc_memory[FM_RELAXED_LOSS]
+        kept = 1.0 - ftc_memory[FM_RELAXED_LOSS]
+        estimate[relaxed_motor - 1] = kept * kept
     ftc_output[FO_ACTIVE_MODE] = mode if detected else 0.0
+    if mode == MODE_RELAXED and detected and relaxed_motor == 0:
+        ftc_output[FO_ACTIVE_MODE] = MODE_REALLOCATE  # relaxed flies as reallocate until then
     # The effectiveness the controller mixes with: healthy but in the active modes.
     effectiveness = scratch[_SR_EFFECTIVENESS]
     reallocating = mode != MODE_PASSIVE and (detected or config[FC_EARLY_REALLOCATION] != 0.0)
@@ -547,18 +711,30 @@ def ftc_tick_one(
             ftc_memory[FM_SWITCHED] = 1.0
     control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
     prioritise = reallocating and config[FC_ATTITUDE_PRIORITY] != 0.0
-    controller_tick_effective_one(
-        state,
-        setpoint,
-        flight_gains,
-        model,
-        dt,
-        memory,
-        control,
-        control_scratch,
-        effectiveness,
-        prioritise,
-    )
+    if relaxed_motor != 0:
+        relaxed_tick_one(
+            state,
+            setpoint,
+            config[FC_RELAXED : FC_RELAXED + RELAXED_GAIN_SIZE],
+            model,
+            relaxed_motor,
+            dt,
+            ftc_memory[FM_RELAXED_MEMORY : FM_RELAXED_MEMORY + RELAXED_MEMORY_SIZE],
+            control,
+        )
+    else:
+        controller_tick_effective_one(
+            state,
+            setpoint,
+            flight_gains,
+            model,
+            dt,
+            memory,
+            control,
+            control_scratch,
+            effectiveness,
+            prioritise,
+        )
     # What the next tick's estimator needs.
     for i in range(STATE_SIZE):
         ftc_memory[FM_PREVIOUS_STATE + i] = state[i]

@@ -28,6 +28,7 @@ from firmware_sim.core.ftc import (
     DEFAULT_FORGETTING,
     DEFAULT_PERSISTENCE_S,
     DEFAULT_PRIOR,
+    DEFAULT_RELAXED_PERSISTENCE_S,
     DEFAULT_THRESHOLD,
     DEFAULT_TOTAL_LOSS,
     FTC_MODES,
@@ -87,6 +88,7 @@ FTC_CONFIG_NAMES: Mapping[str, str] = MappingProxyType(
         "FTC_COMMON_TOL": "common_tolerance",
         "FTC_TOTAL_LOSS": "total_loss",
         "FTC_PRIOR": "prior",
+        "FTC_RLX_PERSIST": "relaxed_persistence_s",
     }
 )
 """The estimator's parameters → their keyword of ``core.ftc.ftc_config`` (the switches
@@ -657,8 +659,21 @@ def _ftc_estimator_specs() -> list[ParamSpec]:
             1.0,
             "",
             "FTC",
-            "FTC_MODE relaxed: an isolated motor whose estimated effectiveness is below this "
-            "counts as lost, and the vehicle gives up yaw to hold height and position.",
+            "FTC_MODE relaxed: a motor whose one-tick effectiveness estimate stays below this "
+            "for FTC_RLX_PERSIST, while the three others read healthy, counts as lost, and "
+            "the vehicle gives up yaw to hold height and position on the other rotors.",
+        ),
+        ParamSpec(
+            "FTC_RLX_PERSIST",
+            REAL32,
+            DEFAULT_RELAXED_PERSISTENCE_S,
+            0.0,
+            1.0,
+            "s",
+            "FTC",
+            "FTC_MODE relaxed: how long one motor must read lost (FTC_TOTAL_LOSS) before "
+            "relaxed hover takes over; a take-over later than about 30 ms after a total loss "
+            "falls.",
         ),
         ParamSpec(
             "FTC_PRIOR",
