@@ -306,7 +306,8 @@ class HelixFlight:
             np.ascontiguousarray(state_delays, dtype=np.int64),
             np.ascontiguousarray(command_delays, dtype=np.int64),
             np.ascontiguousarray(fault_gains),
-            np.tile(ftc_config(self.ftc_mode), (count, 1)),
+            # A passive envelope never reads the estimate: flown without it, at half the cost.
+            np.tile(ftc_config(self.ftc_mode, estimate=self.ftc_mode != "passive"), (count, 1)),
         )
         return metrics
 

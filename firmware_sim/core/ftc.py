@@ -161,7 +161,11 @@ the plant: the state delay plus the command delay (``core.delay``; ``simulate`` 
 FC_RELAXED_PERSISTENCE = 10
 """s the one-tick effectiveness of one rotor must stay below the total-loss threshold before
 mode ``relaxed`` takes over (``total_loss_one``)."""
-FC_RELAXED = 11
+FC_ESTIMATE = 11
+"""1.0: run the estimator (it reports, and the active modes need it); 0.0 (passive only):
+the paper's tick alone, for batch runs that never read the estimate (tuning, the paper's
+envelopes), where the estimator cost as much again as the controller and plant."""
+FC_RELAXED = 12
 """The relaxed-hover gain vector (``relaxed.RELAXED_GAIN_SIZE``), filled for mode ``relaxed``."""
 FTC_CONFIG_SIZE = FC_RELAXED + RELAXED_GAIN_SIZE
 
@@ -275,8 +279,12 @@ def ftc_config(
     loop_delay_ticks: int = 0,
     relaxed_persistence_s: float = DEFAULT_RELAXED_PERSISTENCE_S,
     model: FloatArray | None = None,
+    estimate: bool = True,
 ) -> FloatArray:
     """The (FTC_CONFIG_SIZE,) config vector; ConfigError names a bad value and the range.
+
+    ``estimate`` False (mode ``passive`` only) skips the estimator: the FTC outputs then read
+    healthy rotors and no detection.
 
     For mode ``relaxed`` it carries the relaxed-hover gains of ``model`` (a model vector,
     default the paper's vehicle), solved here (``relaxed.relaxed_gains``, cached per model).
@@ -319,6 +327,9 @@ def ftc_config(
         )
     config[FC_LOOP_DELAY_TICKS] = loop_delay_ticks
     config[FC_RELAXED_PERSISTENCE] = relaxed_persistence_s
+    if not estimate and mode_value != MODE_PASSIVE:
+        raise ConfigError(f"FTC mode {mode!r} needs the estimator: only passive flies without it")
+    config[FC_ESTIMATE] = 1.0 if estimate else 0.0
     if mode_value == MODE_RELAXED:
         vector = PELICAN.to_vector() if model is None else np.asarray(model, dtype=np.float64)
         config[FC_RELAXED : FC_RELAXED + RELAXED_GAIN_SIZE] = _relaxed_gains_cached(
@@ -646,6 +657,28 @@ def ftc_tick_one(
     ``FTC_SCRATCH_SHAPE``. ``fault_gains`` is the set mode ``bank`` switches to.
     """
     estimate = ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT]
+    if config[FC_ESTIMATE] == 0.0:
+        # Passive without the estimator: the paper's tick, healthy rotors, nothing detected.
+        for i in range(MOTOR_COUNT):
+            estimate[i] = 1.0
+        ftc_output[FO_DETECTED] = 0.0
+        ftc_output[FO_MOTOR] = 0.0
+        ftc_output[FO_DETECT_TIME] = math.nan
+        ftc_output[FO_SPEED_LOSS] = 0.0
+        ftc_output[FO_ACTIVE_MODE] = 0.0
+        controller_tick_effective_one(
+            state,
+            setpoint,
+            gains,
+            model,
+            dt,
+            memory,
+            control,
+            scratch[_SR_CONTROL : _SR_CONTROL + 9],
+            estimate,
+            False,
+        )
+        return
     estimate_one(state, model, config, dt, ftc_memory, scratch, estimate)
     mode = config[FC_MODE]
     if mode == MODE_RELAXED:

@@ -199,11 +199,14 @@ def simulate(
     command ``command_delay_ticks[b]`` ticks late (both (B,), 0 for none; ``core.delay``).
     ``fault_gains`` (B, 36) is the set mode ``bank`` switches to after a detection (default:
     ``gains``), ``ftc_configs`` (B, FTC_CONFIG_SIZE) each vehicle's ``ftc.ftc_config``
-    (default: passive; its loop delay is set here to the vehicle's two delays). Metrics and
-    records describe the plant's true state. Returns the final states (B, 12), metrics
-    (B, METRIC_SIZE) and records (B, ceil(ticks/record_every), 72), the last empty when
-    ``record_every`` is 0. :func:`simulate_ftc` also returns the FTC outputs.
+    (default: passive without the estimator, whose outputs this does not return; its loop
+    delay is set here to the vehicle's two delays). Metrics and records describe the plant's
+    true state. Returns the final states (B, 12), metrics (B, METRIC_SIZE) and records
+    (B, ceil(ticks/record_every), 72), the last empty when ``record_every`` is 0.
+    :func:`simulate_ftc` also returns the FTC outputs.
     """
+    if ftc_configs is None:
+        ftc_configs = np.tile(ftc_config(estimate=False), (initial_states.shape[0], 1))
     states, metrics, records, _ = simulate_ftc(
         initial_states,
         gains,

@@ -73,16 +73,25 @@ def test_passive_tick_is_the_paper_controller_bit_for_bit(kind: str) -> None:
 
 @pytest.mark.unit
 @pytest.mark.parametrize("kind", KINDS)
-def test_simulate_flies_the_paper_controller_bit_for_bit(kind: str) -> None:
+@pytest.mark.parametrize("estimate", [False, True], ids=["without-estimator", "with-estimator"])
+def test_simulate_flies_the_paper_controller_bit_for_bit(kind: str, estimate: bool) -> None:
+    """Passive, with the estimator running (it reports) or skipped (``simulate``'s default for
+    batch runs that never read it), flies the paper's controller."""
     gain_vector = gains.preset("table2", kind).to_vector()
     fault_vector = _fault_vector(PAPER_FAULTS)
     start = VehicleState.at_rest((20.0, 10.0, 0.0)).vector
     ticks = round(42.0 * LOOP_HZ)
-    final, _, _ = sim.simulate(
+    final, _, _, ftc_outputs = sim.simulate_ftc(
         start, gain_vector[None], MODEL, fault_vector[None], guidance.REF_HELIX,
-        guidance.PAPER_HELIX[None], LOOP_HZ, SUBSTEPS, ticks, 10.0, 0, no_delays(1),
-        no_delays(1),
+        guidance.PAPER_HELIX[None], LOOP_HZ, SUBSTEPS, ticks, 10.0, ticks - 1, no_delays(1),
+        no_delays(1), None, ftc.ftc_config(estimate=estimate)[None],
     )  # fmt: skip
+    # The last recorded tick is after motor 2's fault: only the estimator sees it.
+    last_estimate = ftc_outputs[0, -1, ftc.FO_EFFECTIVENESS : ftc.FO_EFFECTIVENESS + 4]
+    if estimate:
+        assert last_estimate[1] < 0.9, f"estimator running: η̂ {last_estimate} after motor 2's"
+    else:
+        assert np.array_equal(last_estimate, np.ones(4)), f"no estimator, η̂ {last_estimate}"
     state = start[0].copy()
     memory = np.zeros(8)
     setpoint = np.empty(guidance.SETPOINT_SIZE)
@@ -113,6 +122,7 @@ def test_simulate_flies_the_paper_controller_bit_for_bit(kind: str) -> None:
         ({"threshold": 1.5}, "detection threshold 1.5"),
         ({"persistence_s": -1.0}, "persistence -1.0"),
         ({"prior": float("nan")}, "prior weight nan"),
+        ({"mode": "reallocate", "estimate": False}, "'reallocate' needs the estimator"),
     ],
 )
 def test_ftc_config_names_the_bad_value(arguments: dict[str, object], named: str) -> None:
