@@ -37,7 +37,7 @@ or an object; for ``telemetry watch`` one JSON object per line) and its human li
 stderr. The exit statuses are one table, :data:`EXIT_STATUSES`, printed by ``gcs --help``: 0
 success; 1 the vehicle refused or the operation failed (the message says what was refused and
 why); 2 a usage error (the message names the bad value and the allowed ones); 3 a timeout (the
-message says what was waited for).
+message says what was waited for); 4 (``gcs tune``) no gain set of the run flies the step test.
 
 While it runs, the client sends the ground-station HEARTBEAT; once it exits, the vehicle may
 count the ground station as lost (FS_GCS_ENABLE, FS_GCS_TIMEOUT) if it is flying and no other
@@ -88,6 +88,7 @@ from gcs_tools.cli_common import (
 from gcs_tools.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_NO_FLYING_SET,
     EXIT_OK,
     EXIT_TIMEOUT,
     EXIT_USAGE,
@@ -106,6 +107,7 @@ EXIT_STATUSES = (
     (EXIT_FAILED, "refused or failed: the vehicle said no, or the operation failed"),
     (EXIT_USAGE, "usage error: a bad argument (the message names it and the allowed values)"),
     (EXIT_TIMEOUT, "timeout: no vehicle, or no answer within --timeout"),
+    (EXIT_NO_FLYING_SET, "gcs tune: no gain set of the run flies the step test (none written)"),
 )
 """The exit statuses of every ``gcs`` command, as ``gcs --help`` prints them."""
 

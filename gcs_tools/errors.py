@@ -8,7 +8,7 @@ error, a refused command); an error of one concern lives with it (``ParameterRej
 in ``gcs_tools.client.params``, ``MissionRefusedError`` in ``gcs_tools.client.mission``, ...,
 all exported by ``gcs_tools.client``). The ``gcs`` CLI maps them onto exit statuses
 (``EXIT_*``, shared by its commands): :class:`GcsTimeoutError` is 3, a usage error 2, every
-other one 1.
+other one 1; ``gcs tune`` ends with 4 when no gain set of its run flies the step test.
 
 Must not import: anything of the project but ``firmware_sim.core``; no third-party package.
 """
@@ -19,6 +19,8 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 EXIT_TIMEOUT = 3
+EXIT_NO_FLYING_SET = 4
+"""``gcs tune``: no gain set of the whole run stays upright on the step test."""
 EXIT_INTERRUPTED = 130
 
 

@@ -1,8 +1,9 @@
 """``gcs tune``: tune a sliding-mode controller with the ESA; write a ``.parm`` the vehicle loads.
 
     gcs tune [--controller regular|cascaded] [--seed N] [--start table2|table6|FILE.parm]
-        [--from-vehicle] [--apply] [--fault SPEC]... [--duration S] [--steps simultaneous|separate]
-        [--fall-penalty] [--loop-rate-hz N] [--sim-rate-hz N] [--schedule joint|angles-then-height]
+        [--from-vehicle] [--apply] [--fault SPEC]... [--duration S]
+        [--steps height-apart|simultaneous|separate] [--attitude-delay S]
+        [--loop-rate-hz N] [--sim-rate-hz N] [--schedule joint|angles-then-height]
         [--pairing index|best] [--box stable|paper] [--generations N] [--patience N]
         [--final-top K] [--no-seed-start] [--without-integrator] [--angles-phase-height-step]
         [--eps-meaning improvement|threshold] [--esa NAME=VALUE]... [--out FILE.parm]
@@ -18,9 +19,15 @@ holding SMC_TYPE, SMC_ANTIWINDUP and the tuned controller's gains (``gcs params 
 best gains, fitness per channel, generations, extinctions, wall time). ``--apply`` then sets the
 values that differ on the vehicle with PARAM_SET (``vehicle.params.load``).
 
+A flight that falls scores 0 on the channels scored on it (``core.fitness``), and the result
+is the best candidate that flies; when no candidate of the whole run flies (not the start set,
+not any set the search flew whole, not any final combination), the run says so on stderr,
+writes the JSON report but no ``.parm``, and exits with status 4.
+
 Progress goes to stderr (a line rewritten per generation: phase, generation, population per
 space, best fitness per space); the summary to stdout. Exit status: 0 done, 1 failed (vehicle
-refused, file unwritable), 2 a bad option (the message names the value), 3 a timeout.
+refused, file unwritable), 2 a bad option (the message names the value), 3 a timeout, 4 no
+gain set of the run flies the step test.
 
 ``gcs`` registers the parser with :func:`add_parser` and calls :func:`run` after parsing
 (``gcs_tools.cli``'s handler pattern), so at module level this imports the standard library
@@ -42,7 +49,14 @@ from typing import TYPE_CHECKING, TextIO
 
 from firmware_sim.core.errors import ConfigError, FcsimError
 from gcs_tools.envelope_cli import PRESET_NAMES
-from gcs_tools.errors import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE, GcsTimeoutError
+from gcs_tools.errors import (
+    EXIT_FAILED,
+    EXIT_NO_FLYING_SET,
+    EXIT_OK,
+    EXIT_TIMEOUT,
+    EXIT_USAGE,
+    GcsTimeoutError,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -94,8 +108,18 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="tune under a motor fault, e.g. motor1:speed:0.3 (section 5.2)",
     )
     add("--duration", default=None, metavar="S", help="step test length (default 2 s)")
-    add("--steps", default="simultaneous", help="simultaneous (the paper's) or separate")
-    add("--fall-penalty", action="store_true", help="a flight that falls scores 0")
+    add(
+        "--steps",
+        default="height-apart",
+        help="height-apart (default: the height step on one flight, the attitude steps on "
+        "another), simultaneous (all four on one flight, Fig. 6) or separate (one per channel)",
+    )
+    add(
+        "--attitude-delay",
+        default=None,
+        metavar="S",
+        help="with --steps simultaneous: the attitude steps S seconds after the height step",
+    )
     add("--loop-rate-hz", default=None, help="controller rate (default 400, or the vehicle's)")
     add("--sim-rate-hz", default=None, help="plant rate (default 1200, or the vehicle's)")
     add("--schedule", default="", help="joint or angles-then-height (default: the paper's)")
@@ -207,12 +231,20 @@ def _options(args: argparse.Namespace, controller: str, rates: tuple[int, int]) 
     from gcs_tools.tuning.esa import EPS_MEANINGS
     from gcs_tools.tuning.tuner import BOXES, PAIRINGS, SCHEDULES, TuneOptions
 
+    steps = _choice(args.steps, "--steps", STEP_MODES)
+    delay = 0.0
+    if args.attitude_delay is not None:
+        if steps != "simultaneous":
+            raise TuneUsageError(
+                f"--attitude-delay {args.attitude_delay} needs --steps simultaneous, not {steps!r}"
+            )
+        delay = _number(args.attitude_delay, "--attitude-delay")
     test = StepTest(
         duration_s=_number(args.duration, "--duration") if args.duration else 2.0,
-        steps=_choice(args.steps, "--steps", STEP_MODES),
+        steps=steps,
+        attitude_delay_s=delay,
         loop_rate_hz=rates[0],
         sim_rate_hz=rates[1],
-        fall_penalty=args.fall_penalty,
     )
     return TuneOptions(
         controller=controller,
@@ -339,7 +371,7 @@ def report_data(
         "simulations": result.simulations,
         "flights": result.simulated_flights,
         "wall_s": result.wall_s,
-        "parm": str(parm_path),
+        "parm": str(parm_path) if result.flies else None,
     }
 
 
@@ -409,13 +441,22 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         + f" (total {float(result.fitness.total[0]):.6f})"
     )
     try:
-        write_parm(out, values, header)
+        if result.flies:  # a set that falls is never written where a vehicle would load it
+            write_parm(out, values, header)
         data = report_data(result, options, seed, start, start_source, out, list(argv or []))
         data["wall_s_total"] = time.perf_counter() - started
         report_path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     except OSError as error:
         print(f"gcs tune: {error}", file=sys.stderr)
         return EXIT_FAILED
+    if not result.flies:
+        print(
+            f"gcs tune: no gain set of the run flies the step test: the start set "
+            f"({start_source}) and every candidate of {result.simulated_flights} step-test "
+            f"flights fell (tilt past 1.2 rad); {out} not written, report in {report_path}",
+            file=sys.stderr,
+        )
+        return EXIT_NO_FLYING_SET
     fitness = result.fitness
     print(
         f"tuned {controller} SMC in {result.wall_s:.2f} s: "

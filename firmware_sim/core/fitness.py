@@ -55,7 +55,10 @@ from firmware_sim.core.sim import MT_SQUARED_ERROR, MT_UPRIGHT, simulate
 from firmware_sim.core.smc import CHANNEL_COUNT
 from firmware_sim.core.state import VehicleState
 
-STEP_MODES = ("simultaneous", "separate")
+STEP_MODES = ("height-apart", "simultaneous", "separate")
+"""How the four steps are flown (module docstring); the first is the default."""
+SCORED_ON = {"height-apart": (0, 1, 1, 1), "simultaneous": (0, 0, 0, 0), "separate": (0, 1, 2, 3)}
+"""Per mode, the flight of a gain set on which each channel z, φ, θ, ψ is scored."""
 
 MSE_OFFSET = 0.1
 """The 0.1 of eq. (24): the largest fitness of one channel is 1/0.1 = 10."""
@@ -67,20 +70,22 @@ class StepTest:
 
     duration_s: float = 2.0
     """Simulated seconds per flight."""
-    steps: str = "simultaneous"
-    """``simultaneous`` (one flight, the paper's) or ``separate`` (one flight per channel)."""
+    steps: str = STEP_MODES[0]
+    """``height-apart`` (default: the height step on one flight, the three attitude steps
+    together on another), ``simultaneous`` (one flight, Fig. 6) or ``separate`` (one flight per
+    channel)."""
     height_m: float = 1.0
     """Start height (m, z up): the vehicle starts at rest there."""
     height_step_m: float = 1.0
     angle_step_rad: float = 0.3
     """Step of φ, θ and ψ."""
+    attitude_delay_s: float = 0.0
+    """``simultaneous`` only: the attitude steps come this long after the height step (0: all
+    four at t = 0, Fig. 6)."""
     loop_rate_hz: int = 400
     """Controller rate, as the vehicle's LOOP_RATE_HZ."""
     sim_rate_hz: int = 1200
     """Plant RK4 rate, as the vehicle's SIM_RATE_HZ."""
-    fall_penalty: bool = False
-    """True: a channel scored on a flight that fell (``sim.MT_UPRIGHT`` 0) scores 0 (every
-    channel with simultaneous steps, the stepped channel with separate steps)."""
 
     def __post_init__(self) -> None:
         if self.steps not in STEP_MODES:
@@ -94,6 +99,16 @@ class StepTest:
             )
         if self.ticks < 1:
             raise ConfigError(f"step test duration {self.duration_s!r} s is under one tick")
+        if not (0.0 <= self.attitude_delay_s < self.duration_s):
+            raise ConfigError(
+                f"attitude step delay {self.attitude_delay_s!r} s must be in [0, "
+                f"{self.duration_s!r}) s, the step test's duration"
+            )
+        if self.attitude_delay_s and self.steps != "simultaneous":
+            raise ConfigError(
+                f"an attitude step delay ({self.attitude_delay_s!r} s) needs the height and "
+                f"attitude steps on one flight (steps 'simultaneous'), not {self.steps!r}"
+            )
 
     @property
     def ticks(self) -> int:
@@ -106,23 +121,24 @@ class StepTest:
         return self.sim_rate_hz // self.loop_rate_hz
 
     @property
+    def scored_on(self) -> tuple[int, ...]:
+        """The flight of a set on which each channel z, φ, θ, ψ is scored."""
+        return SCORED_ON[self.steps]
+
+    @property
     def flights_per_set(self) -> int:
-        """Flights per gain set: 1 simultaneous, 4 separate."""
-        return 1 if self.steps == "simultaneous" else CHANNEL_COUNT
+        """Flights per gain set: 2 height-apart, 1 simultaneous, 4 separate."""
+        return max(self.scored_on) + 1
 
     def reference_params(self) -> FloatArray:
-        """(flights_per_set, 8) ``REF_ATTITUDE_STEP`` parameters; row i of ``separate``
-        steps channel i (z, φ, θ, ψ) alone."""
-        full = np.zeros(REFERENCE_PARAM_SIZE)
-        full[0] = self.height_m
-        full[1] = self.height_step_m
-        full[2:5] = self.angle_step_rad
-        if self.steps == "simultaneous":
-            return full[None].copy()
-        rows = np.zeros((CHANNEL_COUNT, REFERENCE_PARAM_SIZE))
+        """(flights_per_set, 8) ``REF_ATTITUDE_STEP`` parameters; flight f steps the channels
+        scored on it (``scored_on``), each by the test's step, from rest at ``height_m``."""
+        steps = (self.height_step_m, *(self.angle_step_rad,) * 3)
+        rows = np.zeros((self.flights_per_set, REFERENCE_PARAM_SIZE))
         rows[:, 0] = self.height_m
-        for channel in range(CHANNEL_COUNT):
-            rows[channel, 1 + channel] = full[1 + channel]
+        rows[:, 6] = self.attitude_delay_s
+        for channel, flight in enumerate(self.scored_on):
+            rows[flight, 1 + channel] = steps[channel]
         return rows
 
 
@@ -133,7 +149,8 @@ class StepFitness:
     mse: FloatArray
     """(B, 4) MSE_i of eq. (25) over z (m²), φ, θ, ψ (rad²)."""
     fitness: FloatArray
-    """(B, 4) Fitness_i of eq. (24) (0 for a fallen flight's channels under ``fall_penalty``)."""
+    """(B, 4) Fitness_i of eq. (24), 0 for a channel scored on a flight that fell (the MSE
+    keeps the fallen flight's errors)."""
     upright: FloatArray
     """(B,) bool: every flight of the set stayed upright (``sim.MT_UPRIGHT``)."""
 
@@ -150,9 +167,11 @@ def fitness_from_mse(mse: FloatArray) -> FloatArray:
 
 def fitness_from_metrics(metrics: FloatArray, ticks: int) -> FloatArray:
     """(…, 4) Fitness_i from ``sim`` metrics (…, 10) of a ``ticks``-tick step flight, e.g. the
-    metrics a firmware run file stores; no fall penalty."""
-    squared = np.asarray(metrics)[..., MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT]
-    return fitness_from_mse(squared / ticks)
+    metrics a firmware run file stores; 0 for a flight that fell, as ``step_test_fitness``."""
+    metrics = np.asarray(metrics)
+    squared = metrics[..., MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT]
+    upright = metrics[..., MT_UPRIGHT : MT_UPRIGHT + 1] == 1.0
+    return np.asarray(np.where(upright, fitness_from_mse(squared / ticks), 0.0))
 
 
 def step_test_fitness(
@@ -197,17 +216,12 @@ def step_test_fitness(
     squared = metrics[:, MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT].reshape(
         batch, flights, CHANNEL_COUNT
     )
-    if flights == 1:
-        per_channel = squared[:, 0, :]
-    else:  # channel i is scored on the flight that stepped it
-        per_channel = squared[:, np.arange(CHANNEL_COUNT), np.arange(CHANNEL_COUNT)]
-    mse = per_channel / test.ticks
+    scored_on = np.array(test.scored_on)
+    channels = np.arange(CHANNEL_COUNT)
+    mse = squared[:, scored_on, channels] / test.ticks
     flight_upright = metrics[:, MT_UPRIGHT].reshape(batch, flights) == 1.0
-    upright = flight_upright.all(axis=1)
-    fitness = fitness_from_mse(mse)
-    if test.fall_penalty:
-        # A channel scores 0 when the flight it is scored on fell: with separate steps only
-        # the channel whose step made the vehicle fall, so the others keep their gradient.
-        scored_on = flight_upright if flights > 1 else np.repeat(flight_upright, CHANNEL_COUNT, 1)
-        fitness = np.where(scored_on, fitness, 0.0)
-    return StepFitness(mse=mse, fitness=fitness, upright=upright)
+    # A fall is a failure: the channels scored on a fallen flight score 0, the least a flight
+    # can (1/(MSE + 0.1) > 0), so no fallen set outranks one that flies. Only those channels:
+    # with several flights per set the others keep their gradient for the search.
+    fitness = np.where(flight_upright[:, scored_on], fitness_from_mse(mse), 0.0)
+    return StepFitness(mse=mse, fitness=fitness, upright=flight_upright.all(axis=1))

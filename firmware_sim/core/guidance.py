@@ -47,7 +47,8 @@ REF_HELIX = 2
 """Parameters: centre x, centre y (m), radius (m), angular rate (rad/s), climb rate (m/s),
 start height (m), yaw (rad)."""
 REF_ATTITUDE_STEP = 3
-"""Parameters: height (m), height step (m), roll, pitch, yaw steps (rad), step time (s)."""
+"""Parameters: height (m), height step (m), roll, pitch, yaw steps (rad), step time (s), delay
+(s) of the attitude steps after the height step (0: all four at once)."""
 REFERENCE_KINDS = {
     "hover": REF_HOVER,
     "step": REF_STEP,
@@ -95,12 +96,13 @@ def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: Fl
         setpoint_out[P_VZ] = params[4]
         setpoint_out[P_YAW] = params[6]
     else:  # REF_ATTITUDE_STEP
-        stepped = 1.0 if time_s >= params[5] else 0.0
-        setpoint_out[P_Z] = params[0] + stepped * params[1]
+        climbed = 1.0 if time_s >= params[5] else 0.0
+        tilted = 1.0 if time_s >= params[5] + params[6] else 0.0
+        setpoint_out[P_Z] = params[0] + climbed * params[1]
         setpoint_out[P_DIRECT] = 1.0
-        setpoint_out[P_ROLL] = stepped * params[2]
-        setpoint_out[P_PITCH] = stepped * params[3]
-        setpoint_out[P_YAW] = stepped * params[4]
+        setpoint_out[P_ROLL] = tilted * params[2]
+        setpoint_out[P_PITCH] = tilted * params[3]
+        setpoint_out[P_YAW] = tilted * params[4]
 
 
 @kernel

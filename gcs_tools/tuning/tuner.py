@@ -303,7 +303,7 @@ class TuneOptions:
                 "angle_step_rad": self.test.angle_step_rad,
                 "loop_rate_hz": self.test.loop_rate_hz,
                 "sim_rate_hz": self.test.sim_rate_hz,
-                "fall_penalty": self.test.fall_penalty,
+                "attitude_delay_s": self.test.attitude_delay_s,
             },
             "spaces": {
                 CHANNELS[ch]: {
@@ -340,6 +340,9 @@ class TuneResult:
     """The start set on the same test."""
     chosen: str
     """``tuned`` or ``start`` (no tuned combination beat the start set)."""
+    flies: bool
+    """The chosen set stays upright on every flight of the test. False only when no candidate
+    of the run did (every flight the search flew whole fell, and so did the start set)."""
     phases: list[PhaseReport]
     wall_s: float
     simulated_flights: int
@@ -410,6 +413,9 @@ def tune(
     phases: list[PhaseReport] = []
     flights = 0
     simulations = 0
+    # The best set the search flew whole and upright on the full test: a final candidate, so
+    # that a run in which any such flight flew never ends with a set that falls.
+    best_flown: list[tuple[float, FloatArray]] = []
     for name, channels, constants in options.phases():
         test = options.test
         if name == "angles" and not options.angles_phase_height_step:
@@ -452,6 +458,11 @@ def tune(
                     first += pos.shape[0]
             scored = step_test_fitness(vectors, test, fault_row)
             phase_flights += rows * test.flights_per_set
+            if test == options.test:  # an angles phase without the height step is not the test
+                totals = np.where(scored.upright, scored.total, -1.0)
+                top = int(np.argmax(totals))
+                if totals[top] >= 0.0 and (not best_flown or totals[top] > best_flown[0][0]):
+                    best_flown[:] = [(float(totals[top]), vectors[top].copy())]
             return [scored.fitness[owner, ch] for owner, ch in zip(owners, channels, strict=True)]
 
         seeds: list[FloatArray | None] = [
@@ -481,6 +492,12 @@ def tune(
         for ch, space_result in zip(phase.channels, phase.result.spaces, strict=True):
             tops[ch] = space_result.top_positions
     candidates = [start]
+    if best_flown:
+        flown = start
+        for ch in range(4):
+            position = np.array([best_flown[0][1][CG_SMC + slot + ch] for slot in slots])
+            flown = _with_channel(flown, controller, ch, position)
+        candidates.append(quantized(flown))
     for combination in itertools.product(*(range(tops[ch].shape[0]) for ch in range(4))):
         gains = start
         for ch, index in enumerate(combination):
@@ -509,6 +526,7 @@ def tune(
         fitness=row(pick),
         start_fitness=row(0),
         chosen="start" if pick == 0 else "tuned",
+        flies=bool(scored.upright[pick]),
         phases=phases,
         wall_s=time.perf_counter() - started,
         simulated_flights=flights,

@@ -135,6 +135,18 @@ def test_attitude_step_bypasses_the_position_loop() -> None:
         assert np.array_equal(tick, expected), f"controller_tick attitude {tick}, want {expected}"
 
 
+def test_attitude_steps_can_follow_the_height_step_after_a_delay() -> None:
+    params = guidance.PAPER_TUNING_STEP.copy()
+    params[5], params[6] = 0.5, 1.0  # height step at 0.5 s, attitude steps 1 s after it
+    climbing = setpoint_at(guidance.REF_ATTITUDE_STEP, params, 1.0)
+    tilted = setpoint_at(guidance.REF_ATTITUDE_STEP, params, 1.5)
+    assert climbing[P_Z] == 2.0 and tilted[P_Z] == 2.0, f"heights {climbing[P_Z]}, {tilted[P_Z]}"
+    before = [climbing[P_ROLL], climbing[P_PITCH], climbing[P_YAW]]
+    after = [tilted[P_ROLL], tilted[P_PITCH], tilted[P_YAW]]
+    assert before == [0.0, 0.0, 0.0], f"attitude during the climb {before}, expected level"
+    assert after == [0.3, 0.3, 0.3], f"attitude after the delay {after}, expected 0.3 rad each"
+
+
 def test_target_in_plus_x_pitches_forward_target_in_plus_y_rolls_negative() -> None:
     state = VehicleState.at_rest((0.0, 0.0, 5.0)).vector[0]
     phi, theta, psi = attitude_target(state, hover_setpoint(1.0, 0.0, 5.0))

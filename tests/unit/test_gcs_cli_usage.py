@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gcs_tools import cli
-from gcs_tools.errors import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE
+from gcs_tools.errors import EXIT_FAILED, EXIT_NO_FLYING_SET, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE
 from tests.support import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.unit
@@ -29,9 +29,10 @@ def test_help_ends_with_the_exit_status_table(capsys: pytest.CaptureFixture[str]
     assert status == EXIT_OK
     table = out[out.index("exit status:") :].splitlines()[1:]
     codes = [int(line.split()[0]) for line in table]
-    assert codes == [EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TIMEOUT] == [0, 1, 2, 3], table
+    assert codes == [EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TIMEOUT, EXIT_NO_FLYING_SET]
+    assert codes == [0, 1, 2, 3, 4], table
     for line, words in zip(
-        table, ("success", "refused or failed", "usage", "timeout"), strict=True
+        table, ("success", "refused or failed", "usage", "timeout", "flies"), strict=True
     ):
         assert words in line, f"exit status line {line!r} does not say {words!r}"
 
