@@ -5,6 +5,7 @@
         [--steps height-apart|simultaneous|separate] [--attitude-delay S]
         [--loop-rate-hz N] [--sim-rate-hz N] [--schedule joint|angles-then-height]
         [--pairing index|best] [--box stable|paper] [--generations N] [--patience N]
+        [--population-cap N]
         [--final-top K] [--no-seed-start] [--without-integrator] [--angles-phase-height-step]
         [--eps-meaning improvement|threshold] [--esa NAME=VALUE]... [--out FILE.parm]
         [--report FILE.json] [--quiet]
@@ -125,11 +126,16 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--schedule", default="", help="joint or angles-then-height (default: the paper's)")
     add("--pairing", default="index", help="index (default) or best")
     add("--box", default="stable", help="stable (default) or paper (Tables 3-5 as printed)")
-    add("--generations", default="40", help="cap on generations per phase (default 40)")
+    add("--generations", default="20", help="cap on generations per phase (default 20)")
     add(
         "--patience",
         default="10",
         help="end a phase after N generations without a better place (default 10)",
+    )
+    add(
+        "--population-cap",
+        default="20",
+        help="at most N aphids per space at the start (default 20; 0: Tables 3-5's 80/20/100)",
     )
     add("--final-top", default="2", help="best places per space in the final joint flight")
     add(
@@ -261,6 +267,7 @@ def _options(args: argparse.Namespace, controller: str, rates: tuple[int, int]) 
         angles_phase_height_step=args.angles_phase_height_step,
         eps_meaning=_choice(args.eps_meaning, "--eps-meaning", EPS_MEANINGS),
         esa_overrides=_esa_overrides(args.esa),
+        population_cap=_integer(args.population_cap, "--population-cap", 0),
     )
 
 

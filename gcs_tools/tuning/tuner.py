@@ -116,6 +116,10 @@ TABLE4 = EsaParameters(
 TABLE5 = replace(TABLE4, prey_population=100, predator_population=5, attack_distance=0.1)
 """Cascaded SMC, height space (Table 5 and section 3.3)."""
 
+POPULATION_CAP = 20
+"""Default cap on each space's initial aphid population (Table 4's 20): the budget that tunes
+either SMC from Table 2 in about a second of flights on two cores (module docstring)."""
+
 SWITCHING_MARGIN = 0.9
 """The stable box's k reaches this fraction of the sampled-data limit."""
 LYAPUNOV_K_MIN = (0.0, 0.562, 0.562, 0.0)
@@ -210,7 +214,7 @@ class TuneOptions:
     """``joint`` or ``angles-then-height``; empty: the paper's for the controller."""
     pairing: str = "index"
     box: str = "stable"
-    generations: int = 40
+    generations: int = 20
     """Cap on generations per phase."""
     patience: int = 10
     """End a phase after this many generations without a better place (0: never)."""
@@ -224,6 +228,9 @@ class TuneOptions:
     eps_meaning: str = "improvement"
     esa_overrides: tuple[tuple[str, float], ...] = ()
     """(EsaParameters field, value) applied to every phase's constants, e.g. prey_population."""
+    population_cap: int = POPULATION_CAP
+    """Every space's initial aphid population is at most this (0: the tables' 80, 20 and 100);
+    a ``prey_population`` in ``esa_overrides`` is taken as given."""
 
     def __post_init__(self) -> None:
         if self.controller not in SLOTS:
@@ -238,6 +245,11 @@ class TuneOptions:
             raise TuneError(f"generations {self.generations} must be >= 0")
         if self.final_top < 1:
             raise TuneError(f"final top {self.final_top} must be at least 1")
+        if self.population_cap < 0 or 0 < self.population_cap < 4:
+            raise TuneError(
+                f"population cap {self.population_cap} must be 0 (the tables') or at least 4, "
+                "the ESA's least living population"
+            )
         valid = set(EsaParameters.__dataclass_fields__)
         for name, _ in self.esa_overrides:
             if name not in valid:
@@ -255,6 +267,9 @@ class TuneOptions:
         for channel in channels:
             base = TABLE3 if self.controller == "regular" else TABLE5 if channel == 0 else TABLE4
             base = replace(base, eps_meaning=self.eps_meaning)
+            if self.population_cap:
+                population = min(base.prey_population, self.population_cap)
+                base = replace(base, prey_population=population)
             overrides = {name: value for name, value in self.esa_overrides}
             for name in ("prey_population", "predator_population", "lifetime", "min_population"):
                 if name in overrides:
@@ -286,6 +301,7 @@ class TuneOptions:
             "angles_phase_height_step": self.angles_phase_height_step,
             "eps_meaning": self.eps_meaning,
             "esa_overrides": dict(self.esa_overrides),
+            "population_cap": self.population_cap,
             "faults": [
                 {
                     "motors": list(f.motors),

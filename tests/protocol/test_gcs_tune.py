@@ -1,6 +1,7 @@
 """``gcs tune`` against a real vehicle: ``--from-vehicle`` starts from the gains the vehicle
 holds (read over the parameter protocol), ``--apply`` writes the result back with PARAM_SET;
-and bad options exit 2 naming the value, before any work.
+bad options exit 2 naming the value, before any work; and a run in which no gain set flies
+exits 4, says so, and writes its report but no ``.parm``.
 """
 
 import json
@@ -63,6 +64,9 @@ def test_from_vehicle_then_apply(processes: Processes, tmp_path: Path) -> None:
         (("--duration", "0"), "--duration '0'"),
         (("--start", "table9"), "'table9'"),
         (("--box", "huge"), "'huge'"),
+        (("--attitude-delay", "0.5"), "needs --steps simultaneous"),
+        (("--steps", "simultaneous", "--attitude-delay", "-1"), "--attitude-delay '-1'"),
+        (("--population-cap", "2"), "population cap 2"),
     ],
 )
 def test_bad_options_exit_2_naming_the_value(options: tuple[str, ...], named: str) -> None:
@@ -70,3 +74,20 @@ def test_bad_options_exit_2_naming_the_value(options: tuple[str, ...], named: st
     expect(result, 2)
     assert named in result.stderr, result.stderr
     assert result.stdout == ""
+
+
+def test_a_run_in_which_nothing_flies_exits_4_without_a_parm(tmp_path: Path) -> None:
+    # Motor 1 at 10 % of its speed (1 % of its thrust) from t = 0: every set falls.
+    parm, report = tmp_path / "tuned.parm", tmp_path / "tuned.json"
+    result = gcs(
+        "tune", "--controller", "cascaded", "--fault", "motor1:speed:0.9", "--seed", "1",
+        "--generations", "3", "--population-cap", "8", "--quiet",
+        "--out", str(parm), "--report", str(report),
+    )  # fmt: skip
+    expect(result, 4)
+    assert "no gain set of the run flies the step test" in result.stderr, result.stderr
+    assert str(parm) in result.stderr and "not written" in result.stderr, result.stderr
+    assert not parm.exists()
+    data = json.loads(report.read_text())
+    assert data["upright"] is False and data["start"]["upright"] is False
+    assert data["parm"] is None and data["fitness"]["z"] == 0.0, data["fitness"]

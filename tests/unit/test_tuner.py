@@ -29,7 +29,7 @@ from gcs_tools.tuning.tuner import (
 pytestmark = pytest.mark.unit
 
 SMALL = TuneOptions(
-    test=StepTest(duration_s=0.5),
+    test=StepTest(duration_s=0.5, steps="simultaneous"),
     generations=3,
     final_top=1,
     esa_overrides=(("prey_population", 12.0), ("predator_population", 2.0)),
@@ -149,3 +149,44 @@ def test_beyond_the_sampled_data_limit_the_roll_loop_chatters() -> None:
     below, above = roll_force.std(axis=1)
     assert below < 0.01, f"U2 rms {below:.4f} N below the limit"
     assert above > 1.0, f"U2 rms {above:.4f} N above the limit"
+
+
+REDUCED = TuneOptions(generations=4, population_cap=8, final_top=1)
+"""The default step test (2 s, height step apart) at a fraction of the default search budget."""
+
+
+@pytest.mark.parametrize("controller", ["regular", "cascaded"])
+@pytest.mark.parametrize("seed", [0, 3])
+def test_the_result_flies_and_beats_table2_on_the_default_test(controller: str, seed: int) -> None:
+    start = gains.preset("table2", controller)
+    table2 = step_test_fitness(quantized(start).to_vector()[None], StepTest())
+    assert bool(table2.upright[0]), "Table 2 flies the default step test"
+    result = tune(start, replace(REDUCED, controller=controller), seed)
+    assert result.flies and bool(result.fitness.upright[0])
+    assert result.chosen == "tuned", "the search beat the start set"
+    assert result.fitness.total[0] > table2.total[0] + 0.3, (result.fitness.total, table2.total)
+    flown = step_test_fitness(result.gains.to_vector()[None], StepTest())
+    np.testing.assert_array_equal(flown.fitness, result.fitness.fitness)
+
+
+def test_a_fallen_set_never_wins_and_a_run_where_nothing_flies_says_so() -> None:
+    # Table 2's cascaded SMC falls on the 1 s simultaneous step: the start set cannot win,
+    # and the search finds a set that flies.
+    simultaneous = replace(
+        SMALL,
+        controller="cascaded",
+        test=StepTest(duration_s=1.0, steps="simultaneous"),
+        generations=4,
+        esa_overrides=(("prey_population", 16.0),),
+    )
+    result = tune(gains.preset("table2", "cascaded"), simultaneous, seed=5)
+    assert not bool(result.start_fitness.upright[0])
+    np.testing.assert_array_equal(result.start_fitness.fitness, np.zeros((1, 4)))
+    assert result.flies and result.chosen == "tuned" and result.fitness.total[0] > 25.0
+    # Motor 1 at 10 % of its speed (1 % of its thrust) from t = 0: every set falls, and the
+    # run reports that no set flies rather than return a fallen one.
+    fault = (faults.parse_fault("motor1:speed:0.9"),)
+    doomed = replace(REDUCED, controller="cascaded", faults=fault)
+    falls = tune(gains.preset("table2", "cascaded"), doomed, seed=1)
+    assert not falls.flies and not bool(falls.fitness.upright[0])
+    assert falls.fitness.fitness[0, 0] == 0.0, "the fallen height flight scores 0"
