@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_sim.core.faults import fault_vector, parse_fault
-from firmware_sim.core.fitness import StepTest, step_test_fitness
+from firmware_sim.core.fitness import StepTest, fitness_from_mse, step_test_fitness
 from firmware_sim.core.gains import preset
 from firmware_sim.core.sim import MT_MAX_POSITION_ERROR, MT_UPRIGHT
 from firmware_sim.core.smc import CHANNELS
@@ -169,7 +169,23 @@ class TunedSet:
     start_fitness: float
     """Total step-test fitness of its start set (Table 2)."""
     wall_s: float
+    flies: bool
+    """The result stays upright on the step test (False: no set of the run did)."""
 
+
+STEP_READINGS = (
+    ("height-apart (default)", StepTest()),
+    ("simultaneous (Fig. 6)", StepTest(steps="simultaneous")),
+    ("simultaneous, 3 s", StepTest(steps="simultaneous", duration_s=3.0)),
+    ("attitude 1 s after height, 3 s", StepTest(steps="simultaneous", attitude_delay_s=1.0,
+                                                 duration_s=3.0)),
+    ("attitude 2 s after height, 4 s", StepTest(steps="simultaneous", attitude_delay_s=2.0,
+                                                 duration_s=4.0)),
+    ("simultaneous, 0.5 m height step", StepTest(steps="simultaneous", height_step_m=0.5)),
+    ("simultaneous, 0.1 rad attitude steps", StepTest(steps="simultaneous", angle_step_rad=0.1)),
+    ("separate", StepTest(steps="separate")),
+)  # fmt: skip
+"""The readings of section 3.2 measured for Tables 2 and 6 (the first is ``gcs tune``'s)."""
 
 TUNING_RUNS = (("regular", ""), ("cascaded", ""), ("regular", "motor1:speed:0.3"),
                ("cascaded", "motor1:speed:0.3"))  # fmt: skip
@@ -192,9 +208,17 @@ def tune_sets() -> list[TunedSet]:
                 float(result.fitness.total[0]),
                 float(result.start_fitness.total[0]),
                 result.wall_s,
+                result.flies,
             )
         )
     return found
+
+
+def fitness_columns(
+    fitness: dict[str, dict[tuple[str, str], tuple[np.ndarray, bool]]],
+) -> list[tuple[str, str]]:
+    """(controller, gains) of the step-test table's columns, as measured."""
+    return list(next(iter(fitness.values())))
 
 
 def render(
@@ -443,35 +467,57 @@ def render(
     add("## 5. Step-test fitness of Tables 2 and 6 (eqs 24-25)")
     add("")
     add(
-        "The paper prints no fitness values, only the gains it found (Tables 2 and 6), so "
-        "there is nothing to compare with but each other; the figures below are what the "
-        "tuner (`gcs tune`) maximises, measured with `firmware_sim.core.fitness` on the step "
-        "test of section 3.2 (from hover at 1 m: +1 m in z, +0.3 rad in φ, θ, ψ; "
-        f"{StepTest().duration_s:g} s). Fitness_i = 1/(MSE_i + 0.1), at most 10 per channel, 40 "
-        "in total. 'simultaneous' is the paper's Fig. 6 (one flight, all four steps); "
-        "'separate' flies each step alone. A fallen flight still scores (its errors are large)."
+        "The paper prints no fitness values, only the gains it found (Tables 2 and 6) on its "
+        "step test of section 3.2: from hover at 1 m, +1 m in z and +0.3 rad in φ, θ, ψ. It "
+        "does not say whether the four steps were flown together, for how long, or whether the "
+        "paper's gains flew it; Fig. 6 shows them together. Fitness_i = 1/(MSE_i + 0.1), at "
+        "most 10 per channel, 40 in total, measured with `firmware_sim.core.fitness` at 400 Hz "
+        "(RK4 1200 Hz) for each reading below; 'falls' is a tilt past 1.2 rad in a flight of "
+        "the test. A fallen flight's figure here is computed from its errors; the tuner scores "
+        "the channels scored on a fallen flight 0."
     )
     add("")
+    add("| reading | " + " | ".join(f"{c} {t}" for c, t in fitness_columns(fitness)) + " |")
+    add("|---|" + "---|" * len(fitness_columns(fitness)))
+    for reading, rows in fitness.items():
+        cells = [
+            f"{values.sum():.2f}" + ("" if upright else " falls")
+            for values, upright in rows.values()
+        ]
+        add(f"| {reading} | " + " | ".join(cells) + " |")
+    add("")
     add(
-        "| steps | controller | gains | "
-        + " | ".join(f"fitness {c}" for c in CHANNELS)
-        + " | total | upright |"
+        "Only three readings keep the paper's step sizes and are flown by all four presets: "
+        "'separate' (each step on a flight of its own, four flights per gain set), the "
+        "default 'height-apart' (the height step on one flight, the three attitude steps "
+        "together on another: two flights), and the simultaneous test with 0.1 rad attitude "
+        "steps, which changes the paper's step size. With all four steps together the 1 m "
+        "height step saturates the collective thrust and leaves no rotor-speed difference for "
+        "the 0.3 rad tilt steps; flying the attitude steps 1 s or 2 s after the height step "
+        "on the same flight still fails the cascaded SMC with Table 2 gains (its climb is the "
+        "slowest: the lowest z fitness), and a longer flight only gives a fall more time. "
+        "`gcs tune` flies 'height-apart' by default: the paper's step sizes, the coupling "
+        "between the three attitude steps of Fig. 6 kept, the height step from hover as in "
+        "Fig. 6, half the cost of 'separate', and Table 2's and Table 6's gains fly it. "
+        "Per channel on the default test:"
     )
-    add("|---|---|---|" + "---|" * (len(CHANNELS) + 2))
-    for mode, rows in fitness.items():
-        for (controller, label), (values, upright) in rows.items():
-            add(
-                f"| {mode} | {controller} | {label} | "
-                + " | ".join(f"{v:.3f}" for v in values)
-                + f" | {values.sum():.3f} | {'yes' if upright else 'no'} |"
-            )
+    add("")
+    add("| controller | gains | " + " | ".join(f"fitness {c}" for c in CHANNELS) + " | total |")
+    add("|---|---|" + "---|" * (len(CHANNELS) + 1))
+    default_rows = next(iter(fitness.values()))
+    for (controller, label), (values, _) in default_rows.items():
+        add(
+            f"| {controller} | {label} | "
+            + " | ".join(f"{v:.3f}" for v in values)
+            + f" | {values.sum():.3f} |"
+        )
     add("")
     add(
         'Command: `python -c "from firmware_sim.core import fitness, gains; '
         "print(fitness.step_test_fitness(gains.preset('table2', 'regular').to_vector()))\"` "
-        "(`fitness.StepTest(steps='separate')` for the second half). The simultaneous step "
-        "saturates the collective thrust, which leaves no rotor-speed difference for the tilt "
-        "steps; see the docstring of `firmware_sim.core.fitness`."
+        "(`fitness.StepTest(steps='simultaneous', attitude_delay_s=1.0, duration_s=3.0)` and so "
+        "on for the other readings; `gcs tune --steps ... --attitude-delay ... --duration ...`). "
+        "See the docstring of `firmware_sim.core.fitness`."
     )
     add("")
     add("## 6. Gains found by this project's ESA (`gcs tune`)")
@@ -479,10 +525,10 @@ def render(
     add(
         "Section 5.2 asks whether tuning under a fault raises the tolerance. Here each controller "
         f"is tuned from Table 2 with `gcs tune` (seed {TUNING_SEED}, default options: the step "
-        f"test above, {StepTest().duration_s:g} s, simultaneous) fault-free and with 30 % speed "
-        "loss on motor 1 from the start (the paper's Table 6 condition), and the result flown "
-        "through the envelope. Fitness: the tuner's total on its step test (Table 2's in "
-        "brackets)."
+        f"test above, {StepTest().duration_s:g} s, {StepTest().steps}) fault-free and with 30 % "
+        "speed loss on motor 1 from the start (the paper's Table 6 condition), and the result "
+        "flown through the envelope. Fitness: the tuner's total on its step test (Table 2's in "
+        "brackets; a channel scored on a fallen flight scores 0)."
     )
     add("")
     tuned_found = _row_lookup(tuned_table)
@@ -494,9 +540,13 @@ def render(
     add("|---|---|---|" + "---|" * len(SCENARIOS) + "---|")
     for entry in tuned:
         g = entry.gain_set
-        cells = [
-            cell_text(tuned_found[(g.controller, g.label, s.name, "speed")]) for s in SCENARIOS
-        ]
+        if entry.flies:
+            cells = [
+                cell_text(tuned_found[(g.controller, g.label, s.name, "speed")]) for s in SCENARIOS
+            ]
+        else:
+            cells = ["no set of the run flies the step test (`gcs tune` exits 4)"]
+            cells += ["—"] * (len(SCENARIOS) - 1)
         fault_option = f" --fault {entry.fault}" if entry.fault else ""
         add(
             f"| {g.controller} | {entry.fault or 'no fault'} | {entry.fitness:.2f} "
@@ -515,7 +565,7 @@ def render(
     if strays:
         add("Non-monotone (reported, not bisected over): " + "; ".join(strays) + ".")
         add("")
-    regular_tuned = [t for t in tuned if t.gain_set.controller == "regular"]
+    regular_tuned = [t for t in tuned if t.gain_set.controller == "regular" and t.flies]
     if regular_tuned:
         first = regular_tuned[0]
         k = first.gain_set.gains.regular.k
@@ -585,18 +635,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     say("step-test fitness")
     fitness: dict[str, dict[tuple[str, str], tuple[np.ndarray, bool]]] = {}
-    for mode in ("simultaneous", "separate"):
-        measured = step_test_fitness(
-            np.stack([g.gains.to_vector() for g in gain_sets]), StepTest(steps=mode)
-        )
-        fitness[mode] = {
-            (g.controller, g.label): (measured.fitness[i], bool(measured.upright[i]))
+    for reading, test in STEP_READINGS:
+        measured = step_test_fitness(np.stack([g.gains.to_vector() for g in gain_sets]), test)
+        fitness[reading] = {  # from the errors, fallen or not: the table says which fell
+            (g.controller, g.label): (fitness_from_mse(measured.mse[i]), bool(measured.upright[i]))
             for i, g in enumerate(gain_sets)
         }
     say("ESA tuning (gcs tune) and the tuned sets' envelope")
     tuned = tune_sets()
     tuned_table = compute_envelope(
-        envelope_cases([t.gain_set for t in tuned], SCENARIOS), flight, criterion
+        envelope_cases([t.gain_set for t in tuned if t.flies], SCENARIOS), flight, criterion
     )
     say("heat maps")
     heatmap = args.out.with_name(args.out.stem + "-heatmap.png")
