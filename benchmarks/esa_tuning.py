@@ -1,11 +1,12 @@
 """ESA tuning wall time: the regular SMC (goal ≤ 3 s) and the cascaded SMC (goal ≤ 10 s), each
 reaching a total step-test fitness at least that of Table 2's gains under the same fitness.
 
-Each run is ``gcs_tools.tuning.tuner.tune`` with its defaults (the CLI's: 2 s simultaneous
-step test at 400 Hz with 3 RK4 sub-steps, stable box, index pairing, Tables 3-5 constants) but
-without an aphid placed at the start gains (``seed_start=False``), so the search has to find
-its gains from random places; Table 2's gains are flown separately under the same test for the
-comparison. Reported per controller: the median wall time over the seeds, every seed's tuned
+Each run is ``gcs_tools.tuning.tuner.tune`` with its defaults (the CLI's: 2 s height-apart
+step test at 400 Hz with 3 RK4 sub-steps, stable box, index pairing, Tables 3-5 constants with
+at most 20 aphids per space, 20 generations per phase), by default without an aphid placed at
+the start gains (``seed_start=False``; ``--seed-start`` places one, as ``gcs tune`` does), so
+the search has to find its gains from random places; Table 2's gains are flown separately under
+the same test for the comparison. Reported per controller: the median wall time over the seeds, every seed's tuned
 total fitness against Table 2's (and Table 6's), generations and step-test flights.
 
 On a loaded machine the wall time is the machine's, not the tuner's: the CPU time (all threads)
@@ -16,7 +17,8 @@ run's mean batch per generation, ``step_test_fitness`` alone), times the number 
 simulations the run made. The ratio (wall time over floor) is what the ESA's bookkeeping and
 the Python between generations add to the simulations themselves.
 
-    .venv/bin/python -m benchmarks.esa_tuning [--seeds 1 2 3] [--steps simultaneous|separate]
+    .venv/bin/python -m benchmarks.esa_tuning [--seeds 1 2 3] [--seed-start]
+        [--steps height-apart|simultaneous|separate]
 """
 
 import argparse
@@ -27,7 +29,7 @@ import time
 import numba
 import numpy as np
 
-from firmware_sim.core.fitness import StepTest, step_test_fitness
+from firmware_sim.core.fitness import STEP_MODES, StepTest, step_test_fitness
 from firmware_sim.core.gains import preset
 from gcs_tools.tuning.tuner import TuneOptions, TuneResult, quantized, tune
 
@@ -46,7 +48,8 @@ def floor_s(result: TuneResult, test: StepTest, controller: str) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    parser.add_argument("--steps", default="simultaneous", choices=("simultaneous", "separate"))
+    parser.add_argument("--steps", default=STEP_MODES[0], choices=STEP_MODES)
+    parser.add_argument("--seed-start", action="store_true", help="an aphid at Table 2's gains")
     arguments = parser.parse_args()
     test = StepTest(steps=arguments.steps)
     step_test_fitness(preset("table2", "regular").to_vector()[None], test)  # compile / load
@@ -64,7 +67,7 @@ def main() -> int:
             )
             for name in ("table2", "table6")
         }
-        options = TuneOptions(controller=controller, test=test, seed_start=False)
+        options = TuneOptions(controller=controller, test=test, seed_start=arguments.seed_start)
         walls, floors, totals, cpus = [], [], [], []
         for seed in arguments.seeds:
             cpu_began = time.process_time()

@@ -549,8 +549,11 @@ def render(
             cells += ["—"] * (len(SCENARIOS) - 1)
         fault_option = f" --fault {entry.fault}" if entry.fault else ""
         add(
-            f"| {g.controller} | {entry.fault or 'no fault'} | {entry.fitness:.2f} "
-            f"({entry.start_fitness:.2f}) | " + " | ".join(cells) + f" | `gcs tune --controller "
+            f"| {g.controller} | {entry.fault or 'no fault'} | "
+            + (f"{entry.fitness:.2f}" if entry.flies else "falls")
+            + f" ({entry.start_fitness:.2f}) | "
+            + " | ".join(cells)
+            + f" | `gcs tune --controller "
             f"{g.controller} --seed {entry.seed}{fault_option} --out {g.label}.parm && gcs "
             f"envelope --gains {g.label}.parm` |"
         )

@@ -9,34 +9,46 @@ with e_it = X_d − X at each control tick. The step test starts from rest at 1 
 height by 1 m and φ, θ, ψ by 0.3 rad at t = 0 (``guidance.REF_ATTITUDE_STEP``: the attitude is
 commanded directly, the position loop is bypassed). Every gain set is flown by one call of
 ``sim.simulate``, the kernels the firmware flies, so the fitness of a gain set here equals the
-fitness of the same set flown by ``firmware-sim --lockstep --trajectory attitude-step`` to
-rounding (``fitness_from_metrics`` turns the run file's metrics into the same numbers).
+fitness of the same set flown by ``firmware-sim --lockstep --trajectory attitude-step`` (the
+simultaneous reading) to rounding (``fitness_from_metrics`` turns the run file's metrics into
+the same numbers).
+
+**A fall is a failure.** A channel scored on a flight that fell (``sim.MT_UPRIGHT`` 0: a tilt
+past 1.2 rad) scores 0, the least any flight can score (1/(MSE + 0.1) > 0), so a fallen set
+never outranks one that flies; with several flights per set only the channels scored on the
+fallen flight, so that a search keeps a gradient on the others. ``StepFitness.mse`` keeps the
+fallen flight's errors.
 
 What the paper leaves open is a field of :class:`StepTest`:
 
+- **how the four steps are flown** (``steps``). ``height-apart`` (default): two flights per
+  gain set, the 1 m height step alone on one (z scored there), the three 0.3 rad attitude steps
+  together on the other (φ, θ, ψ scored there), both from hover at 1 m. ``simultaneous``: one
+  flight with all four steps, Fig. 6 as drawn; ``attitude_delay_s`` then delays the attitude
+  steps after the height step on that flight. ``separate``: four flights, each stepping one
+  channel alone (4× the cost; no coupling between the attitude steps).
 - **duration** (``duration_s``, default 2 s): the paper never says; 2 s holds the transient
   (which settles within about 1 s for a well-tuned set) and a second of hold, in which a limit
   cycle or a fall shows, at the cost of 800 ticks per flight (the tuner flies thousands). MSE
   divides by the tick count, so figures for different durations are not comparable.
-- **simultaneous or separate steps** (``steps``): ``simultaneous`` is the paper's Fig. 6 (one
-  flight, all four steps at once, each channel scored on that flight); ``separate`` flies four
-  flights per gain set, each stepping one channel alone from hover, and scores channel i on the
-  flight that stepped i (4× the cost; no cross-coupling between the steps).
 - **the step sizes** (``height_step_m``, ``angle_step_rad``), kept at the paper's 1 m and 0.3 rad.
 
-Why the paper's step test is hard to fly as printed (measured at 400 Hz, 2 s flights): each
-step alone is flown well by both controllers with Table 2 and Table 6 gains (every channel's
-fitness 3.5-10), and so is any pair of angle steps; it is the **height step together with a
-tilt step** that fails. The 1 m height step saturates the collective thrust (regular: k_z =
-155.5 N of switching thrust; cascaded: the outer z loop asks for c_o·e + k_o = 30 m/s), so the
+Why ``height-apart`` is the default: the paper tuned Table 2 on its step test, so its gains
+should fly it; measured at 400 Hz for Tables 2 and 6, both controllers (totals out of 40,
+docs/paper-reproduction.md section 5 for every figure), the simultaneous step of Fig. 6 is
+flown only by the regular SMC with Table 6 gains (Table 2 regular 15.98 and cascaded 16.12
+fall), and so is it at 3 s. The 1 m height step saturates the collective thrust (regular: k_z
+= 155.5 N of switching thrust; cascaded: the outer z loop asks for c_o·e + k_o = 30 m/s), so the
 mixer clamps the rotors at their speed limits and no speed difference is left for the 0.3 rad
-roll and pitch steps; the commanded tilt is missed and overshot while the vehicle climbs, and
-the cascaded SMC (both tables) and the regular SMC with Table 2 gains fall (|φ| or |θ| > 1.2
-rad). A 0.3 rad yaw step adds to it: k_ψ of Tables 2 and 6 (2.68, 1.36 N·m) is 10-20 times the
-yaw torque the rotors can give at hover thrust (about 0.13 N·m). Only the regular SMC with
-Table 6 gains flies the simultaneous step. The fitness is still defined for a fallen flight
-(its errors are large); ``fall_penalty`` gives it zero instead, and ``steps="separate"`` flies
-the four steps one at a time, which every preset flies.
+roll and pitch steps; the commanded tilt is missed and overshot while the vehicle climbs (a
+0.3 rad yaw step adds to it: k_ψ of Tables 2 and 6, 2.68 and 1.36 N·m, is 10-20 times the yaw
+torque the rotors can give at hover thrust, about 0.13 N·m). Delaying the attitude steps 1 s or
+2 s after the height step on the same flight still fails the cascaded SMC with Table 2 gains (its
+climb is the slowest), a 0.5 m height step too; 0.1 rad attitude steps fly but are not the
+paper's. With the paper's step sizes only the steps flown apart from the height step are flown
+by every preset: ``separate`` (Table 2 regular 31.66, cascaded 30.98) and ``height-apart``
+(31.33 and 30.75; Table 6 32.15 and 31.03), which keeps the three attitude steps of Fig. 6
+together (their coupling is scored) for half the cost of ``separate``.
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """

@@ -35,21 +35,30 @@ Choices where the paper is silent, each a field of :class:`TuneOptions`:
   k_i = 2 afterwards. ``tune_without_integrator`` does that; by default the search flies the
   k_i the result will fly with (the start set's), so the reported fitness is the flown one.
 - **final joint evaluation**: after the search, the ``final_top`` best distinct places of each
-  space are combined (final_top⁴ sets), rounded to float32 as parameters travel, flown together
-  with the start set in one batch, and the upright set with the largest total fitness is the
-  result. So the result is never worse than the start set under the same test, and its fitness
-  is that of exactly the gains written to the ``.parm``.
+  space are combined (final_top⁴ sets), rounded to float32 as parameters travel, and flown
+  together in one batch with the start set and with the best set the search flew whole and
+  upright on the full test; the upright set with the largest total fitness is the result. So
+  the result is never worse than the start set under the same test, its fitness is that of
+  exactly the gains written to the ``.parm``, and it falls only when no candidate of the run
+  flew (``TuneResult.flies`` False: ``gcs tune`` then writes no ``.parm`` and exits 4).
+- **budget**: ``population_cap`` (default 20, Table 4's own population) caps each space's
+  initial population (Tables 3 and 5 give 80 and 100), and ``generations`` (default 20)
+  bounds each phase. Measured on the default step test from Table 2, seeds 0-9: the paper's
+  populations and 40 generations fly a median of about 1900 (regular) and 1100 (cascaded) sets
+  to reach totals of 32.8 and 32.2, the default about 650 and 470 sets to 32.8 and 32.3 (the
+  start set is always a candidate, so any budget returns at least Table 2's fitness); at
+  0.72 ms per flight on two idle cores, about a second of flights.
 
 Tuning under a fault (section 5.2): ``faults`` is a schedule every flight of the search and the
 final evaluation carries (``--fault motor1:speed:0.3`` is the paper's, from t = 0). Measured
-with that fault: every preset of Tables 2 and 6 falls on the simultaneous step test and on
-the separate height step (a switching thrust k_z of 155-177 N drives every rotor to its
-limit, and motor 1, at (1 − 0.3)² = 49 % of its thrust there, leaves an uncorrectable pitch
-torque; k_z up to about 30 N flies it), and the regular SMC's yaw step flips the vehicle in
-the separate yaw flight, which eq. (25) does not see (only ψ is scored on it). With
-``steps="separate"`` and ``fall_penalty`` (a channel whose flight fell scores 0) the regular
-SMC tunes to a set that flies all four steps under the fault; with the simultaneous test no
-set was found that does.
+with that fault: every preset of Tables 2 and 6 falls on the height step, alone or not (a
+switching thrust k_z of 155-177 N drives every rotor to its limit, and motor 1, at
+(1 − 0.3)² = 49 % of its thrust there, leaves an uncorrectable pitch torque; k_z up to about
+30 N flies it). The fallen height flight scores z 0 and the attitude flight keeps its scores,
+so the regular SMC's joint search finds a lower k_z that flies (seed 1: total 32.72). The
+cascaded SMC searches z last, alone: when every z aphid's flight falls, every one scores 0,
+none forages, and the space dies out in a generation (seed 1 with the default budget and with
+the paper's populations: no set flies, exit 4; other seeds and budgets may find one).
 
 Must not import: pymavlink, zenoh, or ``firmware_sim`` packages other than ``core`` and
 ``parameters``.
