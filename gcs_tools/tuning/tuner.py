@@ -43,11 +43,12 @@ Choices where the paper is silent, each a field of :class:`TuneOptions`:
   flew (``TuneResult.flies`` False: ``gcs tune`` then writes no ``.parm`` and exits 4).
 - **budget**: ``population_cap`` (default 20, Table 4's own population) caps each space's
   initial population (Tables 3 and 5 give 80 and 100), and ``generations`` (default 20)
-  bounds each phase. Measured on the default step test from Table 2, seeds 0-9: the paper's
-  populations and 40 generations fly a median of about 1900 (regular) and 1100 (cascaded) sets
-  to reach totals of 32.8 and 32.2, the default about 650 and 470 sets to 32.8 and 32.3 (the
-  start set is always a candidate, so any budget returns at least Table 2's fitness); at
-  0.72 ms per flight on two idle cores, about a second of flights.
+  bounds each phase. Measured on the default step test from Table 2, seeds 0-9 (medians): the
+  paper's populations and 40 generations (the earlier default) fly 6008 (regular) and 3322
+  (cascaded) step-test flights to reach totals of 32.86 and 32.21, the default 1298 and 937
+  flights to 32.78 and 32.26 (Table 2: 31.33 and 30.75; the start set is always a candidate, so
+  any budget returns at least its fitness); at 0.72 ms per flight on two idle cores, about a
+  second of flights.
 
 Tuning under a fault (section 5.2): ``faults`` is a schedule every flight of the search and the
 final evaluation carries (``--fault motor1:speed:0.3`` is the paper's, from t = 0). Measured
