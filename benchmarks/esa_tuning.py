@@ -6,8 +6,9 @@ step test at 400 Hz with 3 RK4 sub-steps, stable box, index pairing, Tables 3-5 
 at most 20 aphids per space, 20 generations per phase), by default without an aphid placed at
 the start gains (``seed_start=False``; ``--seed-start`` places one, as ``gcs tune`` does), so
 the search has to find its gains from random places; Table 2's gains are flown separately under
-the same test for the comparison. Reported per controller: the median wall time over the seeds, every seed's tuned
-total fitness against Table 2's (and Table 6's), generations and step-test flights.
+the same test for the comparison. Reported per controller: the median wall time over the
+seeds, every seed's tuned total fitness against Table 2's (and Table 6's), generations and
+step-test flights.
 
 On a loaded machine the wall time is the machine's, not the tuner's: the CPU time (all threads)
 is printed beside it; on an idle machine the wall time is about CPU time / threads.
