@@ -3,7 +3,7 @@ reaching a total step-test fitness at least that of Table 2's gains under the sa
 
 Each run is ``gcs_tools.tuning.tuner.tune`` with its defaults (the CLI's: 2 s height-apart
 step test at 400 Hz with 3 RK4 sub-steps, stable box, index pairing, Tables 3-5 constants with
-at most 20 aphids per space, 20 generations per phase), by default without an aphid placed at
+at most 12 aphids per space, 20 generations per phase), by default without an aphid placed at
 the start gains (``seed_start=False``; ``--seed-start`` places one, as ``gcs tune`` does), so
 the search has to find its gains from random places; Table 2's gains are flown separately under
 the same test for the comparison. Reported per controller: the median wall time over the

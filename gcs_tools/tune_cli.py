@@ -134,8 +134,8 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add(
         "--population-cap",
-        default="20",
-        help="at most N aphids per space at the start (default 20; 0: Tables 3-5's 80/20/100)",
+        default="12",
+        help="at most N aphids per space at the start (default 12; 0: Tables 3-5's 80/20/100)",
     )
     add("--final-top", default="2", help="best places per space in the final joint flight")
     add(

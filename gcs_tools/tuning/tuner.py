@@ -41,14 +41,15 @@ Choices where the paper is silent, each a field of :class:`TuneOptions`:
   the result is never worse than the start set under the same test, its fitness is that of
   exactly the gains written to the ``.parm``, and it falls only when no candidate of the run
   flew (``TuneResult.flies`` False: ``gcs tune`` then writes no ``.parm`` and exits 4).
-- **budget**: ``population_cap`` (default 20, Table 4's own population) caps each space's
-  initial population (Tables 3 and 5 give 80 and 100), and ``generations`` (default 20)
-  bounds each phase. Measured on the default step test from Table 2, seeds 0-9 (medians): the
-  paper's populations and 40 generations (the earlier default) fly 6008 (regular) and 3322
-  (cascaded) step-test flights to reach totals of 32.86 and 32.21, the default 1298 and 937
-  flights to 32.78 and 32.26 (Table 2: 31.33 and 30.75; the start set is always a candidate, so
-  any budget returns at least its fitness); at 0.72 ms per flight on two idle cores, about a
-  second of flights.
+- **budget**: ``population_cap`` (default 12) caps each space's initial population (Tables
+  3-5 give 80, 20 and 100), and ``generations`` (default 20) bounds each phase. Measured on
+  the default step test from Table 2, seeds 0-9 (medians): the paper's populations and 40
+  generations (the earlier default) fly 6008 (regular) and 3322 (cascaded) step-test flights
+  to reach totals of 32.86 and 32.21; 20 aphids and 20 generations 1298 and 937 flights to
+  32.78 and 32.26; the default 688 and 602 flights to 32.68 and 32.20 (Table 2: 31.33 and
+  30.75; the start set is always a candidate, so any budget returns at least its fitness). At
+  0.72 ms per flight on two idle cores that is about half a second of flights, beside about
+  1.4 s of start-up (imports and the kernels' cache).
 
 Tuning under a fault (section 5.2): ``faults`` is a schedule every flight of the search and the
 final evaluation carries (``--fault motor1:speed:0.3`` is the paper's, from t = 0). Measured
@@ -56,7 +57,7 @@ with that fault: every preset of Tables 2 and 6 falls on the height step, alone 
 switching thrust k_z of 155-177 N drives every rotor to its limit, and motor 1, at
 (1 − 0.3)² = 49 % of its thrust there, leaves an uncorrectable pitch torque; k_z up to about
 30 N flies it). The fallen height flight scores z 0 and the attitude flight keeps its scores,
-so the regular SMC's joint search finds a lower k_z that flies (seed 1: total 32.72). The
+so the regular SMC's joint search finds a lower k_z that flies (seed 1: total 32.73). The
 cascaded SMC searches z last, alone: when every z aphid's flight falls, every one scores 0,
 none forages, and the space dies out in a generation (seed 1 with the default budget and with
 the paper's populations: no set flies, exit 4; other seeds and budgets may find one).
@@ -126,9 +127,9 @@ TABLE4 = EsaParameters(
 TABLE5 = replace(TABLE4, prey_population=100, predator_population=5, attack_distance=0.1)
 """Cascaded SMC, height space (Table 5 and section 3.3)."""
 
-POPULATION_CAP = 20
-"""Default cap on each space's initial aphid population (Table 4's 20): the budget that tunes
-either SMC from Table 2 in about a second of flights on two cores (module docstring)."""
+POPULATION_CAP = 12
+"""Default cap on each space's initial aphid population: the budget that tunes either SMC from
+Table 2 in about half a second of flights on two idle cores (module docstring)."""
 
 SWITCHING_MARGIN = 0.9
 """The stable box's k reaches this fraction of the sampled-data limit."""
