@@ -576,10 +576,12 @@ def render(
         add(
             f"The ESA's regular set ({first.fault or 'fault-free'}) has k_φ = {k[1]:.3g} N and "
             f"k_θ = {k[2]:.3g} N instead of Table 2's 0.916 and 7.86, and tolerates "
-            f"{cell_text(result)} on motor 2: the paper's regular-SMC figures are within reach "
-            "of its own method in this model, not of the gains it printed. Step-test fitness "
+            f"{cell_text(result)} on motor 2 (Table 2's gains: {cell_text(regular2)}; the "
+            "paper claims 40 %): the roll switching gain the tuner picks, not the printed "
+            "one, bounds the regular SMC's motor-2 tolerance (section 3). Step-test fitness "
             "and envelope need not move together (the step test scores tracking, the envelope "
-            "is bounded by switching authority and headroom)."
+            "is bounded by switching authority and headroom): the search keeps any k_φ that "
+            "tracks the 0.3 rad step well, and a seed or budget may return a small one."
         )
         add("")
     add("## 7. What is not reproduced")
