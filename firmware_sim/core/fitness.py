@@ -9,34 +9,46 @@ with e_it = X_d − X at each control tick. The step test starts from rest at 1 
 height by 1 m and φ, θ, ψ by 0.3 rad at t = 0 (``guidance.REF_ATTITUDE_STEP``: the attitude is
 commanded directly, the position loop is bypassed). Every gain set is flown by one call of
 ``sim.simulate``, the kernels the firmware flies, so the fitness of a gain set here equals the
-fitness of the same set flown by ``firmware-sim --lockstep --trajectory attitude-step`` to
-rounding (``fitness_from_metrics`` turns the run file's metrics into the same numbers).
+fitness of the same set flown by ``firmware-sim --lockstep --trajectory attitude-step`` (the
+simultaneous reading) to rounding (``fitness_from_metrics`` turns the run file's metrics into
+the same numbers).
+
+**A fall is a failure.** A channel scored on a flight that fell (``sim.MT_UPRIGHT`` 0: a tilt
+past 1.2 rad) scores 0, the least any flight can score (1/(MSE + 0.1) > 0), so a fallen set
+never outranks one that flies; with several flights per set only the channels scored on the
+fallen flight, so that a search keeps a gradient on the others. ``StepFitness.mse`` keeps the
+fallen flight's errors.
 
 What the paper leaves open is a field of :class:`StepTest`:
 
+- **how the four steps are flown** (``steps``). ``height-apart`` (default): two flights per
+  gain set, the 1 m height step alone on one (z scored there), the three 0.3 rad attitude steps
+  together on the other (φ, θ, ψ scored there), both from hover at 1 m. ``simultaneous``: one
+  flight with all four steps, Fig. 6 as drawn; ``attitude_delay_s`` then delays the attitude
+  steps after the height step on that flight. ``separate``: four flights, each stepping one
+  channel alone (4× the cost; no coupling between the attitude steps).
 - **duration** (``duration_s``, default 2 s): the paper never says; 2 s holds the transient
   (which settles within about 1 s for a well-tuned set) and a second of hold, in which a limit
   cycle or a fall shows, at the cost of 800 ticks per flight (the tuner flies thousands). MSE
   divides by the tick count, so figures for different durations are not comparable.
-- **simultaneous or separate steps** (``steps``): ``simultaneous`` is the paper's Fig. 6 (one
-  flight, all four steps at once, each channel scored on that flight); ``separate`` flies four
-  flights per gain set, each stepping one channel alone from hover, and scores channel i on the
-  flight that stepped i (4× the cost; no cross-coupling between the steps).
 - **the step sizes** (``height_step_m``, ``angle_step_rad``), kept at the paper's 1 m and 0.3 rad.
 
-Why the paper's step test is hard to fly as printed (measured at 400 Hz, 2 s flights): each
-step alone is flown well by both controllers with Table 2 and Table 6 gains (every channel's
-fitness 3.5-10), and so is any pair of angle steps; it is the **height step together with a
-tilt step** that fails. The 1 m height step saturates the collective thrust (regular: k_z =
-155.5 N of switching thrust; cascaded: the outer z loop asks for c_o·e + k_o = 30 m/s), so the
+Why ``height-apart`` is the default: the paper tuned Table 2 on its step test, so its gains
+should fly it; measured at 400 Hz for Tables 2 and 6, both controllers (totals out of 40,
+docs/paper-reproduction.md section 5 for every figure), the simultaneous step of Fig. 6 is
+flown only by the regular SMC with Table 6 gains (Table 2 regular 15.98 and cascaded 16.12
+fall), and so is it at 3 s. The 1 m height step saturates the collective thrust (regular: k_z
+= 155.5 N of switching thrust; cascaded: the outer z loop asks for c_o·e + k_o = 30 m/s), so the
 mixer clamps the rotors at their speed limits and no speed difference is left for the 0.3 rad
-roll and pitch steps; the commanded tilt is missed and overshot while the vehicle climbs, and
-the cascaded SMC (both tables) and the regular SMC with Table 2 gains fall (|φ| or |θ| > 1.2
-rad). A 0.3 rad yaw step adds to it: k_ψ of Tables 2 and 6 (2.68, 1.36 N·m) is 10-20 times the
-yaw torque the rotors can give at hover thrust (about 0.13 N·m). Only the regular SMC with
-Table 6 gains flies the simultaneous step. The fitness is still defined for a fallen flight
-(its errors are large); ``fall_penalty`` gives it zero instead, and ``steps="separate"`` flies
-the four steps one at a time, which every preset flies.
+roll and pitch steps; the commanded tilt is missed and overshot while the vehicle climbs (a
+0.3 rad yaw step adds to it: k_ψ of Tables 2 and 6, 2.68 and 1.36 N·m, is 10-20 times the yaw
+torque the rotors can give at hover thrust, about 0.13 N·m). Delaying the attitude steps 1 s or
+2 s after the height step on the same flight still fails the cascaded SMC with Table 2 gains (its
+climb is the slowest), a 0.5 m height step too; 0.1 rad attitude steps fly but are not the
+paper's. With the paper's step sizes only the steps flown apart from the height step are flown
+by every preset: ``separate`` (Table 2 regular 31.66, cascaded 30.98) and ``height-apart``
+(31.33 and 30.75; Table 6 32.15 and 31.03), which keeps the three attitude steps of Fig. 6
+together (their coupling is scored) for half the cost of ``separate``.
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
@@ -55,7 +67,10 @@ from firmware_sim.core.sim import MT_SQUARED_ERROR, MT_UPRIGHT, simulate
 from firmware_sim.core.smc import CHANNEL_COUNT
 from firmware_sim.core.state import VehicleState
 
-STEP_MODES = ("simultaneous", "separate")
+STEP_MODES = ("height-apart", "simultaneous", "separate")
+"""How the four steps are flown (module docstring); the first is the default."""
+SCORED_ON = {"height-apart": (0, 1, 1, 1), "simultaneous": (0, 0, 0, 0), "separate": (0, 1, 2, 3)}
+"""Per mode, the flight of a gain set on which each channel z, φ, θ, ψ is scored."""
 
 MSE_OFFSET = 0.1
 """The 0.1 of eq. (24): the largest fitness of one channel is 1/0.1 = 10."""
@@ -67,20 +82,22 @@ class StepTest:
 
     duration_s: float = 2.0
     """Simulated seconds per flight."""
-    steps: str = "simultaneous"
-    """``simultaneous`` (one flight, the paper's) or ``separate`` (one flight per channel)."""
+    steps: str = STEP_MODES[0]
+    """``height-apart`` (default: the height step on one flight, the three attitude steps
+    together on another), ``simultaneous`` (one flight, Fig. 6) or ``separate`` (one flight per
+    channel)."""
     height_m: float = 1.0
     """Start height (m, z up): the vehicle starts at rest there."""
     height_step_m: float = 1.0
     angle_step_rad: float = 0.3
     """Step of φ, θ and ψ."""
+    attitude_delay_s: float = 0.0
+    """``simultaneous`` only: the attitude steps come this long after the height step (0: all
+    four at t = 0, Fig. 6)."""
     loop_rate_hz: int = 400
     """Controller rate, as the vehicle's LOOP_RATE_HZ."""
     sim_rate_hz: int = 1200
     """Plant RK4 rate, as the vehicle's SIM_RATE_HZ."""
-    fall_penalty: bool = False
-    """True: a channel scored on a flight that fell (``sim.MT_UPRIGHT`` 0) scores 0 (every
-    channel with simultaneous steps, the stepped channel with separate steps)."""
 
     def __post_init__(self) -> None:
         if self.steps not in STEP_MODES:
@@ -94,6 +111,16 @@ class StepTest:
             )
         if self.ticks < 1:
             raise ConfigError(f"step test duration {self.duration_s!r} s is under one tick")
+        if not (0.0 <= self.attitude_delay_s < self.duration_s):
+            raise ConfigError(
+                f"attitude step delay {self.attitude_delay_s!r} s must be in [0, "
+                f"{self.duration_s!r}) s, the step test's duration"
+            )
+        if self.attitude_delay_s and self.steps != "simultaneous":
+            raise ConfigError(
+                f"an attitude step delay ({self.attitude_delay_s!r} s) needs the height and "
+                f"attitude steps on one flight (steps 'simultaneous'), not {self.steps!r}"
+            )
 
     @property
     def ticks(self) -> int:
@@ -106,23 +133,24 @@ class StepTest:
         return self.sim_rate_hz // self.loop_rate_hz
 
     @property
+    def scored_on(self) -> tuple[int, ...]:
+        """The flight of a set on which each channel z, φ, θ, ψ is scored."""
+        return SCORED_ON[self.steps]
+
+    @property
     def flights_per_set(self) -> int:
-        """Flights per gain set: 1 simultaneous, 4 separate."""
-        return 1 if self.steps == "simultaneous" else CHANNEL_COUNT
+        """Flights per gain set: 2 height-apart, 1 simultaneous, 4 separate."""
+        return max(self.scored_on) + 1
 
     def reference_params(self) -> FloatArray:
-        """(flights_per_set, 8) ``REF_ATTITUDE_STEP`` parameters; row i of ``separate``
-        steps channel i (z, φ, θ, ψ) alone."""
-        full = np.zeros(REFERENCE_PARAM_SIZE)
-        full[0] = self.height_m
-        full[1] = self.height_step_m
-        full[2:5] = self.angle_step_rad
-        if self.steps == "simultaneous":
-            return full[None].copy()
-        rows = np.zeros((CHANNEL_COUNT, REFERENCE_PARAM_SIZE))
+        """(flights_per_set, 8) ``REF_ATTITUDE_STEP`` parameters; flight f steps the channels
+        scored on it (``scored_on``), each by the test's step, from rest at ``height_m``."""
+        steps = (self.height_step_m, *(self.angle_step_rad,) * 3)
+        rows = np.zeros((self.flights_per_set, REFERENCE_PARAM_SIZE))
         rows[:, 0] = self.height_m
-        for channel in range(CHANNEL_COUNT):
-            rows[channel, 1 + channel] = full[1 + channel]
+        rows[:, 6] = self.attitude_delay_s
+        for channel, flight in enumerate(self.scored_on):
+            rows[flight, 1 + channel] = steps[channel]
         return rows
 
 
@@ -133,7 +161,8 @@ class StepFitness:
     mse: FloatArray
     """(B, 4) MSE_i of eq. (25) over z (m²), φ, θ, ψ (rad²)."""
     fitness: FloatArray
-    """(B, 4) Fitness_i of eq. (24) (0 for a fallen flight's channels under ``fall_penalty``)."""
+    """(B, 4) Fitness_i of eq. (24), 0 for a channel scored on a flight that fell (the MSE
+    keeps the fallen flight's errors)."""
     upright: FloatArray
     """(B,) bool: every flight of the set stayed upright (``sim.MT_UPRIGHT``)."""
 
@@ -150,9 +179,11 @@ def fitness_from_mse(mse: FloatArray) -> FloatArray:
 
 def fitness_from_metrics(metrics: FloatArray, ticks: int) -> FloatArray:
     """(…, 4) Fitness_i from ``sim`` metrics (…, 10) of a ``ticks``-tick step flight, e.g. the
-    metrics a firmware run file stores; no fall penalty."""
-    squared = np.asarray(metrics)[..., MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT]
-    return fitness_from_mse(squared / ticks)
+    metrics a firmware run file stores; 0 for a flight that fell, as ``step_test_fitness``."""
+    metrics = np.asarray(metrics)
+    squared = metrics[..., MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT]
+    upright = metrics[..., MT_UPRIGHT : MT_UPRIGHT + 1] == 1.0
+    return np.asarray(np.where(upright, fitness_from_mse(squared / ticks), 0.0))
 
 
 def step_test_fitness(
@@ -197,17 +228,12 @@ def step_test_fitness(
     squared = metrics[:, MT_SQUARED_ERROR : MT_SQUARED_ERROR + CHANNEL_COUNT].reshape(
         batch, flights, CHANNEL_COUNT
     )
-    if flights == 1:
-        per_channel = squared[:, 0, :]
-    else:  # channel i is scored on the flight that stepped it
-        per_channel = squared[:, np.arange(CHANNEL_COUNT), np.arange(CHANNEL_COUNT)]
-    mse = per_channel / test.ticks
+    scored_on = np.array(test.scored_on)
+    channels = np.arange(CHANNEL_COUNT)
+    mse = squared[:, scored_on, channels] / test.ticks
     flight_upright = metrics[:, MT_UPRIGHT].reshape(batch, flights) == 1.0
-    upright = flight_upright.all(axis=1)
-    fitness = fitness_from_mse(mse)
-    if test.fall_penalty:
-        # A channel scores 0 when the flight it is scored on fell: with separate steps only
-        # the channel whose step made the vehicle fall, so the others keep their gradient.
-        scored_on = flight_upright if flights > 1 else np.repeat(flight_upright, CHANNEL_COUNT, 1)
-        fitness = np.where(scored_on, fitness, 0.0)
-    return StepFitness(mse=mse, fitness=fitness, upright=upright)
+    # A fall is a failure: the channels scored on a fallen flight score 0, the least a flight
+    # can (1/(MSE + 0.1) > 0), so no fallen set outranks one that flies. Only those channels:
+    # with several flights per set the others keep their gradient for the search.
+    fitness = np.where(flight_upright[:, scored_on], fitness_from_mse(mse), 0.0)
+    return StepFitness(mse=mse, fitness=fitness, upright=flight_upright.all(axis=1))

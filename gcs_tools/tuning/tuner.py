@@ -35,21 +35,32 @@ Choices where the paper is silent, each a field of :class:`TuneOptions`:
   k_i = 2 afterwards. ``tune_without_integrator`` does that; by default the search flies the
   k_i the result will fly with (the start set's), so the reported fitness is the flown one.
 - **final joint evaluation**: after the search, the ``final_top`` best distinct places of each
-  space are combined (final_top⁴ sets), rounded to float32 as parameters travel, flown together
-  with the start set in one batch, and the upright set with the largest total fitness is the
-  result. So the result is never worse than the start set under the same test, and its fitness
-  is that of exactly the gains written to the ``.parm``.
+  space are combined (final_top⁴ sets), rounded to float32 as parameters travel, and flown
+  together in one batch with the start set and with the best set the search flew whole and
+  upright on the full test; the upright set with the largest total fitness is the result. So
+  the result is never worse than the start set under the same test, its fitness is that of
+  exactly the gains written to the ``.parm``, and it falls only when no candidate of the run
+  flew (``TuneResult.flies`` False: ``gcs tune`` then writes no ``.parm`` and exits 4).
+- **budget**: ``population_cap`` (default 12) caps each space's initial population (Tables
+  3-5 give 80, 20 and 100), and ``generations`` (default 20) bounds each phase. Measured on
+  the default step test from Table 2, seeds 0-9 (medians): the paper's populations and 40
+  generations (the earlier default) fly 6008 (regular) and 3322 (cascaded) step-test flights
+  to reach totals of 32.86 and 32.21; 20 aphids and 20 generations 1298 and 937 flights to
+  32.78 and 32.26; the default 688 and 602 flights to 32.68 and 32.20 (Table 2: 31.33 and
+  30.75; the start set is always a candidate, so any budget returns at least its fitness). At
+  0.72 ms per flight on two idle cores that is about half a second of flights, beside about
+  1.4 s of start-up (imports and the kernels' cache).
 
 Tuning under a fault (section 5.2): ``faults`` is a schedule every flight of the search and the
 final evaluation carries (``--fault motor1:speed:0.3`` is the paper's, from t = 0). Measured
-with that fault: every preset of Tables 2 and 6 falls on the simultaneous step test and on
-the separate height step (a switching thrust k_z of 155-177 N drives every rotor to its
-limit, and motor 1, at (1 − 0.3)² = 49 % of its thrust there, leaves an uncorrectable pitch
-torque; k_z up to about 30 N flies it), and the regular SMC's yaw step flips the vehicle in
-the separate yaw flight, which eq. (25) does not see (only ψ is scored on it). With
-``steps="separate"`` and ``fall_penalty`` (a channel whose flight fell scores 0) the regular
-SMC tunes to a set that flies all four steps under the fault; with the simultaneous test no
-set was found that does.
+with that fault: every preset of Tables 2 and 6 falls on the height step, alone or not (a
+switching thrust k_z of 155-177 N drives every rotor to its limit, and motor 1, at
+(1 − 0.3)² = 49 % of its thrust there, leaves an uncorrectable pitch torque; k_z up to about
+30 N flies it). The fallen height flight scores z 0 and the attitude flight keeps its scores,
+so the regular SMC's joint search finds a lower k_z that flies (seed 1: total 32.73). The
+cascaded SMC searches z last, alone: when every z aphid's flight falls, every one scores 0,
+none forages, and the space dies out in a generation (seed 1 with the default budget and with
+the paper's populations: no set flies, exit 4; other seeds and budgets may find one).
 
 Must not import: pymavlink, zenoh, or ``firmware_sim`` packages other than ``core`` and
 ``parameters``.
@@ -115,6 +126,10 @@ TABLE4 = EsaParameters(
 """Cascaded SMC, angle spaces (Table 4 and section 3.3)."""
 TABLE5 = replace(TABLE4, prey_population=100, predator_population=5, attack_distance=0.1)
 """Cascaded SMC, height space (Table 5 and section 3.3)."""
+
+POPULATION_CAP = 12
+"""Default cap on each space's initial aphid population: the budget that tunes either SMC from
+Table 2 in about half a second of flights on two idle cores (module docstring)."""
 
 SWITCHING_MARGIN = 0.9
 """The stable box's k reaches this fraction of the sampled-data limit."""
@@ -210,7 +225,7 @@ class TuneOptions:
     """``joint`` or ``angles-then-height``; empty: the paper's for the controller."""
     pairing: str = "index"
     box: str = "stable"
-    generations: int = 40
+    generations: int = 20
     """Cap on generations per phase."""
     patience: int = 10
     """End a phase after this many generations without a better place (0: never)."""
@@ -224,6 +239,9 @@ class TuneOptions:
     eps_meaning: str = "improvement"
     esa_overrides: tuple[tuple[str, float], ...] = ()
     """(EsaParameters field, value) applied to every phase's constants, e.g. prey_population."""
+    population_cap: int = POPULATION_CAP
+    """Every space's initial aphid population is at most this (0: the tables' 80, 20 and 100);
+    a ``prey_population`` in ``esa_overrides`` is taken as given."""
 
     def __post_init__(self) -> None:
         if self.controller not in SLOTS:
@@ -238,6 +256,11 @@ class TuneOptions:
             raise TuneError(f"generations {self.generations} must be >= 0")
         if self.final_top < 1:
             raise TuneError(f"final top {self.final_top} must be at least 1")
+        if self.population_cap < 0 or 0 < self.population_cap < 4:
+            raise TuneError(
+                f"population cap {self.population_cap} must be 0 (the tables') or at least 4, "
+                "the ESA's least living population"
+            )
         valid = set(EsaParameters.__dataclass_fields__)
         for name, _ in self.esa_overrides:
             if name not in valid:
@@ -255,6 +278,9 @@ class TuneOptions:
         for channel in channels:
             base = TABLE3 if self.controller == "regular" else TABLE5 if channel == 0 else TABLE4
             base = replace(base, eps_meaning=self.eps_meaning)
+            if self.population_cap:
+                population = min(base.prey_population, self.population_cap)
+                base = replace(base, prey_population=population)
             overrides = {name: value for name, value in self.esa_overrides}
             for name in ("prey_population", "predator_population", "lifetime", "min_population"):
                 if name in overrides:
@@ -286,6 +312,7 @@ class TuneOptions:
             "angles_phase_height_step": self.angles_phase_height_step,
             "eps_meaning": self.eps_meaning,
             "esa_overrides": dict(self.esa_overrides),
+            "population_cap": self.population_cap,
             "faults": [
                 {
                     "motors": list(f.motors),
@@ -303,7 +330,7 @@ class TuneOptions:
                 "angle_step_rad": self.test.angle_step_rad,
                 "loop_rate_hz": self.test.loop_rate_hz,
                 "sim_rate_hz": self.test.sim_rate_hz,
-                "fall_penalty": self.test.fall_penalty,
+                "attitude_delay_s": self.test.attitude_delay_s,
             },
             "spaces": {
                 CHANNELS[ch]: {
@@ -340,6 +367,9 @@ class TuneResult:
     """The start set on the same test."""
     chosen: str
     """``tuned`` or ``start`` (no tuned combination beat the start set)."""
+    flies: bool
+    """The chosen set stays upright on every flight of the test. False only when no candidate
+    of the run did (every flight the search flew whole fell, and so did the start set)."""
     phases: list[PhaseReport]
     wall_s: float
     simulated_flights: int
@@ -410,6 +440,9 @@ def tune(
     phases: list[PhaseReport] = []
     flights = 0
     simulations = 0
+    # The best set the search flew whole and upright on the full test: a final candidate, so
+    # that a run in which any such flight flew never ends with a set that falls.
+    best_flown: list[tuple[float, FloatArray]] = []
     for name, channels, constants in options.phases():
         test = options.test
         if name == "angles" and not options.angles_phase_height_step:
@@ -452,6 +485,11 @@ def tune(
                     first += pos.shape[0]
             scored = step_test_fitness(vectors, test, fault_row)
             phase_flights += rows * test.flights_per_set
+            if test == options.test:  # an angles phase without the height step is not the test
+                totals = np.where(scored.upright, scored.total, -1.0)
+                top = int(np.argmax(totals))
+                if totals[top] >= 0.0 and (not best_flown or totals[top] > best_flown[0][0]):
+                    best_flown[:] = [(float(totals[top]), vectors[top].copy())]
             return [scored.fitness[owner, ch] for owner, ch in zip(owners, channels, strict=True)]
 
         seeds: list[FloatArray | None] = [
@@ -481,6 +519,12 @@ def tune(
         for ch, space_result in zip(phase.channels, phase.result.spaces, strict=True):
             tops[ch] = space_result.top_positions
     candidates = [start]
+    if best_flown:
+        flown = start
+        for ch in range(4):
+            position = np.array([best_flown[0][1][CG_SMC + slot + ch] for slot in slots])
+            flown = _with_channel(flown, controller, ch, position)
+        candidates.append(quantized(flown))
     for combination in itertools.product(*(range(tops[ch].shape[0]) for ch in range(4))):
         gains = start
         for ch, index in enumerate(combination):
@@ -509,6 +553,7 @@ def tune(
         fitness=row(pick),
         start_fitness=row(0),
         chosen="start" if pick == 0 else "tuned",
+        flies=bool(scored.upright[pick]),
         phases=phases,
         wall_s=time.perf_counter() - started,
         simulated_flights=flights,
