@@ -170,6 +170,7 @@ def ftc_configuration(
         attitude_priority=priority,
         loop_delay_ticks=loop_delay_ticks,
         model=model,
+        estimate=True,  # a vehicle always runs it: it streams and logs the estimate
         **settings,
     )
 
