@@ -149,6 +149,11 @@ class SetpointSource(Protocol):
         """Fill ``setpoint_out`` (10,) for ``time_us`` given ``state`` (12,)."""
 
 
+# Read every tick: a module name costs less than an enum class attribute (measured 0.3 µs a
+# read on this machine, ``plant.barrier``).
+_FLYING, _IDLE, _STOPPED = Motors.FLYING, Motors.IDLE, Motors.STOPPED
+
+
 class ScriptedReference:
     """A ``core.guidance`` reference flown from t = 0, armed throughout (the paper's runs)."""
 
@@ -158,7 +163,7 @@ class ScriptedReference:
 
     def update(self, time_us: int, state: FloatArray, setpoint_out: FloatArray) -> Motors:
         reference_one(self.kind, self.params, time_us / 1e6, setpoint_out)
-        return Motors.FLYING
+        return _FLYING
 
 
 class TickObserver(Protocol):
@@ -372,7 +377,7 @@ class FlightLoop:
             time_us = tick * self.config.period_us
             self.clock.advance_to(time_us)
             command = self.tick(sample, time_us, plant_fresh=True)
-            self.link.send_motors(tick, time_us, command, armed=self.motors != Motors.STOPPED)
+            self.link.send_motors(tick, time_us, command, armed=self.motors is not _STOPPED)
             self.record(sample, time_us, plant_fresh=True)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, True)
@@ -421,7 +426,7 @@ class FlightLoop:
             fresh = time_us - fresh_us <= self.config.plant_stale_s * 1e6
             stale += 0 if fresh else 1
             command = self.tick(sample, time_us, plant_fresh=fresh)
-            self.link.send_motors(tick, time_us, command, armed=self.motors != Motors.STOPPED)
+            self.link.send_motors(tick, time_us, command, armed=self.motors is not _STOPPED)
             self.record(sample, time_us, plant_fresh=fresh)
             if self.observer is not None:
                 self.observer.on_tick(self, sample, time_us, fresh)
@@ -468,9 +473,9 @@ class FlightLoop:
             seen = np.empty_like(sample.state)
             delay_one(self._state_line, self.config.state_delay_ticks, tick, sample.state, seen)
         self.motors = self.source.update(time_us, seen, self.setpoint)
-        if not plant_fresh and self.motors == Motors.FLYING:
-            self.motors = Motors.IDLE
-        if self.motors == Motors.FLYING:
+        if not plant_fresh and self.motors is _FLYING:
+            self.motors = _IDLE
+        if self.motors is _FLYING:
             ftc_tick_one(
                 seen,
                 self.setpoint,
@@ -503,7 +508,7 @@ class FlightLoop:
             no_estimate(self.ftc_output)
             self._isolated.clear()
             self.control[:] = 0.0
-            command = self._idle if self.motors == Motors.IDLE else self._stopped
+            command = self._idle if self.motors is _IDLE else self._stopped
             self.control[O_MOTOR : O_MOTOR + MOTOR_COUNT] = command
         if self.config.command_delay_ticks:
             delay_one(
