@@ -83,7 +83,9 @@ class WorldStep:
     """What one world step does: a command per vehicle, and the rows it moves."""
 
     commands: FloatArray
-    """(N, 4) rad/s: active vehicles' commands, zero for every other row."""
+    """(N, 4) rad/s: active vehicles' commands, zero for every other row. On the usual step
+    (every row active, no reset, no clock to follow) it is the barrier's own array, valid
+    until the next offer: the world integrates it at once."""
     stepped: list[int]
     """Rows whose firmware is waiting for the state this step leads to."""
     resets: list[int] = field(default_factory=list)
@@ -134,6 +136,8 @@ class LockstepBarrier:
         # which every command does, costs no pass over the rows (a pending row is active).
         self._active_count = 0
         self._pending_count = 0
+        self._usual_step = WorldStep(self._commands, list(range(count)))
+        """The step of every tick of a lockstep flight, built once (see :meth:`take`)."""
 
     def offer(self, row: int, frame: int, speeds: Sequence[float] | FloatArray) -> Offer:
         """Take vehicle ``row``'s motor command of tick ``frame``."""
@@ -232,7 +236,7 @@ class LockstepBarrier:
             self._owed_since = [now] * count
             self._pending_count = 0
             self.started = True
-            return WorldStep(self._commands.copy(), list(range(count)))
+            return self._usual_step
         stepped = [row for row in range(count) if self.presence[row] is _ACTIVE]
         commands = self._commands.copy()
         if len(stepped) < count:  # a row per vehicle: no index array for the few
