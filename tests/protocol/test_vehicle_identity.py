@@ -317,11 +317,12 @@ def test_set_message_interval_changes_the_attitude_rate_in_vehicle_time(
 
 
 def is_internal(message: Any) -> bool:
-    """NAMED_VALUE_FLOAT, or the controller's "SMC" DEBUG_FLOAT_ARRAY (array_id 1); not the
-    "FAULTS" array (array_id 2), which is a default stream of its own."""
+    """NAMED_VALUE_FLOAT, or the controller's "SMC" (array_id 1) or the estimator's "FTC"
+    (array_id 3) DEBUG_FLOAT_ARRAY; not the "FAULTS" array (array_id 2), which is a default
+    stream of its own."""
     if message.get_type() == "NAMED_VALUE_FLOAT":
         return True
-    return message.get_type() == "DEBUG_FLOAT_ARRAY" and str(message.name) == "SMC"
+    return message.get_type() == "DEBUG_FLOAT_ARRAY" and str(message.name) in ("SMC", "FTC")
 
 
 def test_controller_internals_stream_only_when_requested(
@@ -343,15 +344,21 @@ def test_controller_internals_stream_only_when_requested(
     requested = gcs.collect(2.0, internals)
     names = {str(m.name) for m in requested if m.get_type() == "NAMED_VALUE_FLOAT"}
     expected = {"S_Z", "S_RLL", "S_PIT", "S_YAW", "JITTER_US", "OVERRUNS"}
+    expected |= {"FTC_E1", "FTC_E2", "FTC_E3", "FTC_E4", "FTC_DET", "FTC_MOT"}  # the estimator
     assert names == expected, (
         f"NAMED_VALUE_FLOAT names {sorted(names)}, expected {sorted(expected)}"
     )
     arrays = [m for m in requested if is_internal(m) and m.get_type() == "DEBUG_FLOAT_ARRAY"]
-    # 10 Hz for 2 vehicle seconds: 20, give or take the window's ends.
-    assert 18 <= len(arrays) <= 22, f"{len(arrays)} DEBUG_FLOAT_ARRAY 'SMC' in 2 vehicle s at 10 Hz"
-    assert {m.array_id for m in arrays} == {1}, (
-        f"DEBUG_FLOAT_ARRAY 'SMC' array ids {sorted({m.array_id for m in arrays})}, expected 1"
+    by_id = {array_id: [m for m in arrays if m.array_id == array_id] for array_id in (1, 3)}
+    assert {m.array_id for m in arrays} == {1, 3}, (
+        f"DEBUG_FLOAT_ARRAY array ids {sorted({m.array_id for m in arrays})}, expected 1 (SMC) "
+        "and 3 (FTC)"
     )
+    for array_id, name in ((1, "SMC"), (3, "FTC")):
+        # 10 Hz for 2 vehicle seconds: 20, give or take the window's ends.
+        count = len(by_id[array_id])
+        assert 18 <= count <= 22, f"{count} DEBUG_FLOAT_ARRAY {name!r} in 2 vehicle s at 10 Hz"
+        assert {str(m.name) for m in by_id[array_id]} == {name}, by_id[array_id][0]
 
 
 def test_request_data_stream_changes_and_stops_rates(gcs_factory: Callable[[str], Gcs]) -> None:
