@@ -71,7 +71,6 @@ from firmware_sim.core.ftc import (
     FO_ACTIVE_MODE,
     FO_DETECT_TIME,
     FO_DETECTED,
-    FO_EFFECTIVENESS,
     FO_MOTOR,
     FO_SPEED_LOSS,
     FTC_MEMORY_SIZE,
@@ -79,6 +78,7 @@ from firmware_sim.core.ftc import (
     FTC_OUTPUT_SIZE,
     FTC_SCRATCH_SHAPE,
     ftc_tick_one,
+    no_estimate_one,
 )
 from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
@@ -132,14 +132,6 @@ class FtcDetection:
         return (
             f"FTC: {who} fault, speed loss {self.speed_loss:.0%} at {self.time_s:.2f} s, {reaction}"
         )
-
-
-def no_estimate(output: FloatArray) -> None:
-    """Fill ``output`` (FTC_OUTPUT_SIZE,) with what the estimator says before any flight:
-    every motor healthy, nothing detected, no detection time."""
-    output[:] = 0.0
-    output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT] = 1.0
-    output[FO_DETECT_TIME] = np.nan
 
 
 class SetpointSource(Protocol):
@@ -297,7 +289,7 @@ class FlightLoop:
         self.ftc_memory = np.zeros(FTC_MEMORY_SIZE)
         """The estimator's memory, zeroed with the controller's whenever not flying."""
         self.ftc_output = np.empty(FTC_OUTPUT_SIZE)
-        no_estimate(self.ftc_output)
+        no_estimate_one(self.ftc_output)
         self.detections: list[FtcDetection] = []
         self.announcements: list[str] = []
         """Detections to tell (STATUSTEXT), taken by the tick observer."""
@@ -505,7 +497,7 @@ class FlightLoop:
             # estimator starts each flight from healthy motors.
             self.memory[:] = 0.0
             self.ftc_memory[:] = 0.0
-            no_estimate(self.ftc_output)
+            no_estimate_one(self.ftc_output)
             self._isolated.clear()
             self.control[:] = 0.0
             command = self._idle if self.motors is _IDLE else self._stopped

@@ -634,6 +634,17 @@ def total_loss_one(
 
 
 @kernel
+def no_estimate_one(ftc_output: FloatArray) -> None:
+    """Fill ``ftc_output`` (FTC_OUTPUT_SIZE,) with what the estimator says before any flight,
+    or when it does not run: every motor healthy, nothing detected, no detection time."""
+    for i in range(FTC_OUTPUT_SIZE):
+        ftc_output[i] = 0.0
+    for i in range(MOTOR_COUNT):
+        ftc_output[FO_EFFECTIVENESS + i] = 1.0
+    ftc_output[FO_DETECT_TIME] = math.nan
+
+
+@kernel
 def ftc_tick_one(
     state: FloatArray,
     setpoint: FloatArray,
@@ -659,13 +670,7 @@ def ftc_tick_one(
     estimate = ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + MOTOR_COUNT]
     if config[FC_ESTIMATE] == 0.0:
         # Passive without the estimator: the paper's tick, healthy rotors, nothing detected.
-        for i in range(MOTOR_COUNT):
-            estimate[i] = 1.0
-        ftc_output[FO_DETECTED] = 0.0
-        ftc_output[FO_MOTOR] = 0.0
-        ftc_output[FO_DETECT_TIME] = math.nan
-        ftc_output[FO_SPEED_LOSS] = 0.0
-        ftc_output[FO_ACTIVE_MODE] = 0.0
+        no_estimate_one(ftc_output)
         controller_tick_effective_one(
             state,
             setpoint,
