@@ -3,8 +3,11 @@
 Clones the repository's committed HEAD into a temporary directory and runs there what
 ``make test`` runs, timing each phase: install (``make install``: the venv and the package
 with its dev dependencies, from the package registry), lint (ruff check and format check),
-types (mypy), then pytest one test directory at a time (``tests/unit``, ``tests/protocol``,
-``tests/e2e``, ``examples``). Goal: the whole ≤ 300 s on an otherwise idle 2-core machine.
+types (mypy), then pytest as ``make test`` runs it (on every core, ``-n auto --dist
+loadfile``), and, from its JUnit report, the test time of each directory (``tests/unit``,
+``tests/protocol``, ``tests/e2e``, ``examples``: the sum over its tests, which run side by
+side on the workers, so the sums add up to more than the wall time). Goal: the whole ≤ 300 s
+on an otherwise idle 2-core machine.
 
 Floor, measured in the same clone: ``pytest --collect-only`` of the whole suite, what running
 no test at all costs (interpreter start-up, imports, collection); the ratio says how much of
@@ -21,10 +24,24 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from xml.etree import ElementTree
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TEST_DIRECTORIES = ("tests/unit", "tests/protocol", "tests/e2e", "examples")
 GOAL_S = 300.0
+PYTEST_OPTIONS = ("-n", "auto", "--dist", "loadfile")
+"""What ``make test`` gives pytest (the Makefile's test target)."""
+
+
+def directory_seconds(report: Path) -> dict[str, float]:
+    """Seconds of test time per test directory in a JUnit report (setup, call, teardown)."""
+    totals = dict.fromkeys(TEST_DIRECTORIES, 0.0)
+    for case in ElementTree.parse(report).iter("testcase"):
+        module = case.get("classname", "").replace(".", "/")
+        for directory in TEST_DIRECTORIES:
+            if module.startswith(directory + "/"):
+                totals[directory] += float(case.get("time", "0"))
+    return totals
 
 
 def timed(label: str, command: list[str], cwd: Path, results: list[tuple[str, float]]) -> None:
@@ -61,8 +78,11 @@ def main() -> int:
         timed("install", ["make", "--no-print-directory", "install"], clone, results)
         timed("lint", ["make", "--no-print-directory", "lint"], clone, results)
         timed("types", ["make", "--no-print-directory", "typecheck"], clone, results)
-        for directory in TEST_DIRECTORIES:
-            timed(f"pytest {directory}", [python, "-m", "pytest", "-q", directory], clone, results)
+        report = workdir / "junit.xml"
+        timed("pytest", [python, "-m", "pytest", "-q", *PYTEST_OPTIONS, f"--junitxml={report}"],
+              clone, results)  # fmt: skip
+        for directory, seconds in directory_seconds(report).items():
+            print(f"    {directory:22s} {seconds:7.1f} s of tests (summed over workers)")
         floor: list[tuple[str, float]] = []
         timed("floor: --collect-only", [python, "-m", "pytest", "-q", "--collect-only"], clone,
               floor)  # fmt: skip

@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from firmware_sim.testing import VehicleProcess, launch_vehicle
+from firmware_sim.testing import ProcessHandle, VehicleProcess, launch_vehicle, run_program
 from firmware_sim.wire.dataflash import read_log
 from gcs_tools.client import Vehicle
 from gcs_tools.errors import GcsTimeoutError
@@ -55,7 +55,7 @@ class Processes:
     """Every process a test starts; all are killed at teardown."""
 
     def __init__(self) -> None:
-        self.started: list[subprocess.Popen[str]] = []
+        self.started: list[ProcessHandle] = []
 
     def start(self, command: list[str], **options: object) -> subprocess.Popen[str]:
         process = subprocess.Popen(  # type: ignore[call-overload]
@@ -84,15 +84,14 @@ def run_firmware(
     """Run firmware-sim (with its plant child) to completion on a fresh zenoh endpoint (or
     ``zenoh_listen``), writing no onboard log unless ``arguments`` give a ``--log-dir``."""
     listen = zenoh_listen or zenoh_endpoint()
-    process = processes.start(
-        # --log-dir none: no onboard logs in the repository's logs/; a test that wants them
-        # passes its own --log-dir, which argparse takes as the later one.
-        [*FIRMWARE, "--zenoh-listen", listen, "--mavlink", "none", *NO_LOGS, *arguments],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+    # --log-dir none: no onboard logs in the repository's logs/; a test that wants them
+    # passes its own --log-dir, which argparse takes as the later one.
+    return run_program(
+        "firmware-sim",
+        ["--zenoh-listen", listen, "--mavlink", "none", *NO_LOGS, *arguments],
+        timeout_s=timeout_s,
+        started=processes.started,
     )
-    stdout, stderr = process.communicate(timeout=timeout_s)
-    return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
 
 
 def free_udp_port() -> int:
@@ -126,20 +125,13 @@ def gcs(*arguments: str) -> subprocess.CompletedProcess[str]:
 
     Records no tlog (``--tlog none`` goes first, so the repository's ``logs/`` stays clean);
     a test that wants one passes its own ``--tlog``, which argparse takes as the later one."""
-    return subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", "--tlog", "none", *arguments],
-        capture_output=True,
-        text=True,
-        timeout=GCS_BOUND_S,
-        cwd=REPO_ROOT,
-        check=False,
-    )
+    return run_program("gcs", ["--tlog", "none", *arguments], timeout_s=GCS_BOUND_S, cwd=REPO_ROOT)
 
 
 def expect(result: subprocess.CompletedProcess[str], status: int) -> None:
     """Assert that a ``gcs`` run exited with ``status``, showing its output if not."""
     assert result.returncode == status, (
-        f"gcs {' '.join(result.args[5:])} exited {result.returncode}, expected {status}\n"
+        f"{' '.join(map(str, result.args))} exited {result.returncode}, expected {status}\n"
         f"stdout: {result.stdout}\nstderr: {result.stderr}"
     )
 

@@ -22,9 +22,9 @@ workloads, sizes, values and kill delays): realtime or lockstep (uncapped) vehic
 plant in process (the test is about the firmware's files, not the processes' links), armed on
 the ground or not (a flight log written at every tick), a burst of PARAM_SETs, a mission
 upload, or both, and a kill delay drawn over the length of that work. The vehicles are forked
-from a warmed-up parent (``tests.firmware_zygote``): a fresh process start costs about two
-seconds of imports and kernel loading, which 50 cycles cannot afford; the forked child is the
-same program, killed the same way.
+from a warmed-up parent (``firmware_sim.testing.launch_vehicle``'s zygote): a fresh process
+start costs about two seconds of imports and kernel loading, which 50 cycles cannot afford;
+the forked child is the same program, killed the same way.
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ import random
 import signal
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,9 +48,8 @@ from firmware_sim.autopilot.mission import load_mission
 from firmware_sim.mavlink.missions import MissionItem
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.parm import read_parm
-from firmware_sim.testing import VehicleProcess
+from firmware_sim.testing import VehicleProcess, launch_vehicle
 from firmware_sim.wire.dataflash import read_log
-from tests.firmware_zygote import Zygote
 from tests.mavlink_client import (
     GCS_COMPONENT,
     GCS_SYSTEM,
@@ -94,12 +92,6 @@ TEMPORARY_SUFFIXES = (".tmp",)
 @pytest.fixture(autouse=True)
 def _mavlink2_clients(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MAVLINK20", "1")
-
-
-@pytest.fixture
-def zygote(tmp_path: Path) -> Iterator[Zygote]:
-    with Zygote(tmp_path / "zygote.log") as started:
-        yield started
 
 
 def _exact(rng: random.Random, low: float, high: float) -> float:
@@ -405,9 +397,7 @@ def _draw(rng: random.Random, number: int) -> Cycle:
     return cycle
 
 
-def test_sigkill_at_random_moments_loses_nothing_acknowledged(
-    zygote: Zygote, tmp_path: Path
-) -> None:
+def test_sigkill_at_random_moments_loses_nothing_acknowledged(tmp_path: Path) -> None:
     rng = random.Random(SEED)
     params_file = tmp_path / "vehicle.parm"
     mission_file = tmp_path / "mission-1.json"
@@ -422,7 +412,7 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
     for number in range(CYCLES):
         cycle = _draw(rng, number)
         arguments = [] if cycle.realtime else ["--lockstep"]
-        vehicle = zygote.launch(params_file, arguments, ports=ports)
+        vehicle = launch_vehicle(params_file, arguments, ports=ports)
         ports = (vehicle.tcp_port, vehicle.udp_port, int(vehicle.zenoh_listen.rsplit(":", 1)[1]))
         gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=None)
         try:
@@ -453,7 +443,7 @@ def test_sigkill_at_random_moments_loses_nothing_acknowledged(
         _check_logs(cycle, log_dir, book)
         tally.add(cycle)
         previous = cycle
-    vehicle = zygote.launch(params_file, [], ports=ports)
+    vehicle = launch_vehicle(params_file, [], ports=ports)
     gcs = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=None)
     try:
         _check_vehicle(gcs, previous, parameters, mission)

@@ -61,6 +61,7 @@ from pathlib import Path
 
 import pytest
 
+from firmware_sim.testing.zygote import PROGRAMS, ForkedProcess, shared_zygote
 from gcs_tools.client import Vehicle
 from gcs_tools.errors import GcsTimeoutError
 
@@ -76,12 +77,17 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return int(probe.getsockname()[1])
 
 
+ProcessHandle = subprocess.Popen[str] | ForkedProcess
+"""A started program: what ``VehicleProcess`` and the tests use of it is common to both."""
+
+
 @dataclass
 class VehicleProcess:
     """A running firmware-sim (with its plant in process or as a child) serving MAVLink on
     loopback."""
 
-    process: subprocess.Popen[str]
+    process: ProcessHandle
+    """The firmware's process: a ``subprocess.Popen`` or a zygote's child."""
     tcp_port: int
     """``tcpin`` endpoint: connect with ``tcp:127.0.0.1:PORT``."""
     udp_port: int
@@ -111,7 +117,7 @@ class VehicleProcess:
                 self.process.wait(bound_s)
             except subprocess.TimeoutExpired:
                 self.stop()
-        return self.process.returncode
+        return self.process.wait()
 
     def stop(self) -> None:
         """Kill the firmware and its plant (the plant also stops by itself when orphaned)."""
@@ -149,29 +155,108 @@ def firmware_arguments(
 
 
 def launch_vehicle(
-    params_file: Path, arguments: list[str] | None = None, *, plant: str = "inproc"
+    params_file: Path,
+    arguments: list[str] | None = None,
+    *,
+    plant: str = "inproc",
+    ports: tuple[int, int, int] | None = None,
 ) -> VehicleProcess:
     """Start firmware-sim (lockstep, uncapped, unless ``arguments`` say otherwise) with its
     plant placed as ``plant`` says (``--plant``: "inproc" in its process, "process" a
     plant-sim child; firmware-sim refuses another value, naming the allowed ones, in the
     vehicle's log), its parameters and mission persisted beside ``params_file`` and its
-    onboard logs in ``<params_file stem>-logs/`` beside it, on free loopback ports."""
-    tcp_port, udp_port, zenoh_port = free_port(), free_port(socket.SOCK_DGRAM), free_port()
+    onboard logs in ``<params_file stem>-logs/`` beside it, on free loopback ports (or on
+    ``ports``, TCP, UDP and zenoh, an earlier start's: a restart with the same command line).
+
+    Forked from this process's zygote (``zygote``: the same program, without its second or two
+    of imports and kernel loads) unless forking is off (:func:`set_forking`, pytest's
+    ``--fcsim-exec``), when it is a fresh ``python -m firmware_sim.autopilot.main``."""
+    tcp_port, udp_port, zenoh_port = ports or (
+        free_port(),
+        free_port(socket.SOCK_DGRAM),
+        free_port(),
+    )
+    argv = firmware_arguments(params_file, tcp_port, udp_port, zenoh_port, plant, arguments)
     log_path = params_file.with_suffix(".log")
-    with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills and blocks
-        process = subprocess.Popen(
-            [
-                *FIRMWARE,
-                *firmware_arguments(params_file, tcp_port, udp_port, zenoh_port, plant, arguments),
-            ],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=log,
-            text=True,
-        )
+    process: ProcessHandle
+    if _forking:
+        log_path.write_text("")  # the child appends; a start begins its log afresh
+        process = shared_zygote().spawn("firmware-sim", argv, stderr=log_path)
+    else:
+        with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills up
+            process = subprocess.Popen(
+                [*FIRMWARE, *argv],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=log,
+                text=True,
+            )
     return VehicleProcess(
         process, tcp_port, udp_port, log_path, params_file, f"tcp/127.0.0.1:{zenoh_port}"
     )
+
+
+_forking = True
+
+
+def set_forking(enabled: bool) -> None:
+    """Whether :func:`launch_vehicle` and :func:`run_program` fork from the zygote (the
+    default) or start fresh interpreters."""
+    global _forking
+    _forking = enabled
+
+
+def forking() -> bool:
+    """Whether vehicles and programs are forked from the zygote (:func:`set_forking`)."""
+    return _forking
+
+
+def run_program(
+    program: str,
+    argv: list[str],
+    *,
+    timeout_s: float,
+    cwd: Path | None = None,
+    started: list[ProcessHandle] | None = None,
+) -> subprocess.CompletedProcess[str]:
+    """Run ``firmware-sim``, ``plant-sim`` or ``gcs`` with ``argv`` to completion, as
+    ``subprocess.run(..., capture_output=True, text=True, timeout=timeout_s)`` does: forked
+    from the zygote, or a fresh ``python -m`` of its module when forking is off. The process
+    is appended to ``started`` as soon as it runs (a tracker that stops it, and its children,
+    if the caller fails)."""
+    if _forking:
+        return shared_zygote().run(program, argv, timeout_s=timeout_s, cwd=cwd, started=started)
+    process = subprocess.Popen(
+        [sys.executable, "-m", PROGRAMS[program], *argv],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=cwd,
+    )
+    if started is not None:
+        started.append(process)
+    try:
+        stdout, stderr = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.communicate()
+        raise
+    return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--fcsim-exec",
+        action="store_true",
+        help="start every vehicle and program as a fresh interpreter instead of forking it "
+        "from a warmed-up parent (firmware_sim.testing.zygote)",
+    )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if config.getoption("--fcsim-exec", default=False):
+        set_forking(False)
 
 
 SWARM_TCP_STRIDE = 10
@@ -250,7 +335,7 @@ class SwarmProcess:
                 self.process.wait(bound_s)
             except subprocess.TimeoutExpired:
                 self.stop()
-        return self.process.returncode
+        return self.process.wait()
 
     def stop(self) -> None:
         """Kill every process of the swarm (instances, plant, supervisor)."""

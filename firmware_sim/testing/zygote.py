@@ -1,0 +1,349 @@
+"""Vehicle and tool processes forked from a warmed-up parent: a start in about 0.1 s of CPU
+instead of about 2.5 s.
+
+A fresh ``firmware-sim`` spends about 1.3 s of CPU importing (numpy, numba, pymavlink,
+zenoh) and about a second loading its compiled kernels from numba's cache; a ``gcs`` command
+that talks MAVLink pays the pymavlink part of that. A test suite that starts hundreds of
+vehicles and tools spends most of its time there. The *zygote*, ``python -m
+firmware_sim.testing.zygote``, pays it once per test process: it imports the firmware, the
+plant and the ground-station CLI, builds one boot without links or plant (which runs every
+tick kernel once; see :func:`warm_up`), then forks a child per request. The child runs the
+program's ``main(argv)``, which is what ``firmware-sim``, ``plant-sim`` and ``gcs`` run, with
+the requester's working directory and environment and its standard streams on the files it
+asked for. It opens its own zenoh session and sockets, so it is a process like any other: a
+SIGKILL ends it without any clean-up, as it ends a ``firmware-sim``, and a SIGTERM is the
+Ctrl-C it handles.
+
+What a child does not repeat from a fresh start is only the imports and the kernel loads; what
+it differs in: ``sys.argv[0]`` is the module's file, as under ``python -m``; it ends with
+``os._exit`` once ``main`` has returned and its streams are flushed (no atexit handlers of
+the zygote's run in it).
+
+Forking is safe because the zygote has one thread when it forks: numpy's BLAS thread pool is
+switched off (``OPENBLAS_NUM_THREADS=1``; the vehicle's arrays are far too small to use it),
+and the warm-up boot's log writer thread has ended before the first fork. The zygote never
+opens a zenoh session (zenoh's runtime threads would not survive a fork).
+
+The requester talks to the zygote over its stdin and stdout, one JSON object per line:
+``spawn`` (program, argv, working directory, environment, the paths of the child's stdout and
+stderr; answered with the child's pid) and ``poll`` (a pid; answered with its exit status once
+it has ended, reaped there, or null). A SIGKILLed child reports -9, as ``subprocess`` reports
+it. When the requester closes the zygote's stdin (or dies), the zygote SIGKILLs every child
+still running, reaps them and exits.
+
+:class:`ForkedProcess` answers the part of ``subprocess.Popen`` that the plugin and tests use
+(``pid``, ``args``, ``poll``, ``wait``, ``kill``, ``terminate``, ``send_signal``,
+``returncode``).
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import importlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+READY = "ready"
+START_BOUND_S = 180.0
+"""Bound on the zygote's warm-up (a cold compile cache takes tens of seconds)."""
+POLL_S = 0.01
+"""How often :meth:`ForkedProcess.wait` asks whether the child has ended."""
+
+PROGRAMS = {
+    "firmware-sim": "firmware_sim.autopilot.main",
+    "plant-sim": "firmware_sim.plant.main",
+    "gcs": "gcs_tools.cli",
+}
+"""The programs a zygote forks, by command name: the module whose ``main(argv)`` runs."""
+
+
+class ForkedProcess:
+    """One child of a zygote, seen as much like a ``subprocess.Popen`` as tests need."""
+
+    def __init__(self, zygote: Zygote, pid: int, args: list[str]) -> None:
+        self.zygote = zygote
+        self.pid = pid
+        self.args = args
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        """Its exit status if it has ended (-N for signal N), else None."""
+        if self.returncode is None:
+            self.returncode = self.zygote.poll(self.pid)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Wait until it has ended (``subprocess.TimeoutExpired`` after ``timeout``)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (code := self.poll()) is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+            time.sleep(POLL_S)
+        return code
+
+    def send_signal(self, number: int) -> None:
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, number)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+
+class Zygote:
+    """The requester's side of a running zygote (see the module docstring); a context
+    manager. Safe to use from several threads."""
+
+    def __init__(self, stderr_path: Path) -> None:
+        environment = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+        self._lock = threading.Lock()
+        self._stderr = stderr_path.open("w")
+        self._stderr_path = stderr_path
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", __name__],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+            text=True,
+            env=environment,
+        )
+        assert self._process.stdout is not None
+        line = self._process.stdout.readline().strip()
+        if line != READY:
+            self.close()
+            raise RuntimeError(
+                f"the zygote did not start (said {line!r}); its stderr:\n"
+                f"{stderr_path.read_text()[-3000:]}"
+            )
+
+    def _ask(self, request: dict[str, Any]) -> dict[str, Any]:
+        with self._lock:
+            if self._process.stdin is None or self._process.stdout is None:
+                raise RuntimeError("the zygote is closed")
+            self._process.stdin.write(json.dumps(request) + "\n")
+            self._process.stdin.flush()
+            line = self._process.stdout.readline()
+        if not line:
+            raise RuntimeError(
+                f"the zygote has exited; its stderr:\n{self._stderr_path.read_text()[-3000:]}"
+            )
+        answer: dict[str, Any] = json.loads(line)
+        return answer
+
+    def spawn(
+        self,
+        program: str,
+        argv: list[str],
+        *,
+        stderr: Path,
+        stdout: Path | None = None,
+        cwd: Path | None = None,
+    ) -> ForkedProcess:
+        """Fork ``program`` (a key of :data:`PROGRAMS`) running ``main(argv)`` in ``cwd``
+        (this process's working directory by default) with this process's environment, its
+        stdout written to ``stdout`` (discarded if None) and its stderr appended to
+        ``stderr``."""
+        if program not in PROGRAMS:
+            raise ValueError(f"program {program!r}: the zygote runs {sorted(PROGRAMS)}")
+        answer = self._ask(
+            {
+                "op": "spawn",
+                "program": program,
+                "argv": argv,
+                "cwd": str(cwd or Path.cwd()),
+                "env": dict(os.environ),
+                "stdout": None if stdout is None else str(stdout),
+                "stderr": str(stderr),
+            }
+        )
+        return ForkedProcess(self, int(answer["pid"]), [program, *argv])
+
+    def run(
+        self,
+        program: str,
+        argv: list[str],
+        *,
+        timeout_s: float,
+        cwd: Path | None = None,
+        started: list[Any] | None = None,
+    ) -> subprocess.CompletedProcess[str]:
+        """``subprocess.run(..., capture_output=True, text=True)`` of a forked ``program``:
+        its stdout and stderr as text; killed and ``subprocess.TimeoutExpired`` after
+        ``timeout_s``. The child is appended to ``started`` as soon as it runs."""
+        with tempfile.TemporaryDirectory(prefix="fcsim-run-") as folder:
+            out, err = Path(folder) / "stdout", Path(folder) / "stderr"
+            process = self.spawn(program, argv, stdout=out, stderr=err, cwd=cwd)
+            if started is not None:
+                started.append(process)
+            try:
+                code = process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+                raise
+            return subprocess.CompletedProcess(
+                process.args, code, out.read_text(errors="replace"), err.read_text(errors="replace")
+            )
+
+    def poll(self, pid: int) -> int | None:
+        code = self._ask({"op": "poll", "pid": pid})["code"]
+        return None if code is None else int(code)
+
+    def close(self) -> None:
+        """Stop the zygote: it kills and reaps every child still running."""
+        with self._lock:
+            if self._process.stdin is not None:
+                with contextlib.suppress(BrokenPipeError):
+                    self._process.stdin.close()
+                self._process.stdin = None
+        try:
+            self._process.wait(30)
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.wait()
+        self._stderr.close()
+
+    def __enter__(self) -> Zygote:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_shared: Zygote | None = None
+_shared_lock = threading.Lock()
+
+
+def shared_zygote() -> Zygote:
+    """This process's zygote, started on first use (a second or two) and stopped at exit."""
+    global _shared
+    with _shared_lock:
+        if _shared is None:
+            folder = Path(tempfile.mkdtemp(prefix="fcsim-zygote-"))
+            _shared = Zygote(folder / "zygote.log")
+            atexit.register(_shared.close)
+        return _shared
+
+
+# -- the zygote process ----------------------------------------------------------------------
+
+
+def warm_up() -> None:
+    """Import every program and load every kernel a boot runs, as a boot does: one boot
+    built without MAVLink links or a plant (its tick kernels run once in the flight loop's and
+    the logger's warm-ups), and a plant world (its kernels run in its constructor). Then the
+    boot is shut down, so its log writer thread has ended."""
+    # gcs_tools.client: what every gcs command that talks to a vehicle imports.
+    for module in [*PROGRAMS.values(), "gcs_tools.client"]:
+        importlib.import_module(module)
+    from firmware_sim.autopilot import main
+    from firmware_sim.core.model import PELICAN
+    from firmware_sim.plant.simulator import PlantWorld
+
+    with tempfile.TemporaryDirectory(prefix="fcsim-zygote-") as folder:
+        arguments = main.build_parser().parse_args(
+            ["--params-file", f"{folder}/warm.parm", "--log-dir", f"{folder}/logs"]
+        )
+        kind, params, start = main._reference(arguments)
+        store = main._store(arguments)
+        config = main._flight_config(arguments, store)
+        boot = main._boot(arguments, store, config, None, None, start, kind, params)  # type: ignore[arg-type]
+        boot.shutdown()
+        PlantWorld(PELICAN, config.sim_rate_hz, [start])
+
+
+def _child(request: dict[str, Any]) -> None:
+    """In the forked child: detach from the zygote's pipes, take the requester's working
+    directory, environment and streams, run the program, exit."""
+    code = 1
+    try:
+        null = os.open(os.devnull, os.O_RDWR)
+        out = null
+        if request["stdout"] is not None:
+            out = os.open(request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        errors = os.open(request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.dup2(null, 0)
+        os.dup2(out, 1)
+        os.dup2(errors, 2)
+        for descriptor in {null, out, errors}:
+            os.close(descriptor)
+        # The zygote's streams hold its pipes' buffers: fresh ones on the new descriptors,
+        # as a fresh interpreter has (stderr line-buffered, the others by block).
+        sys.stdin = open(0, encoding="utf-8", closefd=False)  # noqa: SIM115
+        sys.stdout = open(1, "w", encoding="utf-8", closefd=False)  # noqa: SIM115
+        sys.stderr = open(  # noqa: SIM115
+            2, "w", encoding="utf-8", errors="backslashreplace", buffering=1, closefd=False
+        )
+        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        os.chdir(request["cwd"])
+        os.environ.clear()
+        os.environ.update(request["env"])
+        module = importlib.import_module(PROGRAMS[request["program"]])
+        sys.argv = [str(module.__file__), *request["argv"]]
+        code = module.main(request["argv"])
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+        if exit_.code is not None and not isinstance(exit_.code, int):
+            print(exit_.code, file=sys.stderr)
+    except BaseException:  # the child must never return into the zygote's loop
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+
+
+def _status(wait_status: int) -> int:
+    """A wait status as ``subprocess`` reports it: the exit code, or -N for signal N."""
+    if os.WIFSIGNALED(wait_status):
+        return -os.WTERMSIG(wait_status)
+    return os.WEXITSTATUS(wait_status)
+
+
+def serve() -> int:
+    """The zygote's loop (``python -m firmware_sim.testing.zygote``)."""
+    warm_up()
+    requests, answers = sys.stdin, sys.stdout
+    children: dict[int, int | None] = {}
+    print(READY, file=answers, flush=True)
+    for line in requests:
+        request = json.loads(line)
+        if request["op"] == "spawn":
+            pid = os.fork()
+            if pid == 0:
+                _child(request)
+            children[pid] = None
+            print(json.dumps({"pid": pid}), file=answers, flush=True)
+        elif request["op"] == "poll":
+            pid = int(request["pid"])
+            if children.get(pid) is None:
+                done, status = os.waitpid(pid, os.WNOHANG)
+                if done == pid:
+                    children[pid] = _status(status)
+            print(json.dumps({"code": children.get(pid)}), file=answers, flush=True)
+    for pid, code in children.items():
+        if code is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(serve())
