@@ -78,7 +78,7 @@ from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.plant.barrier import LockstepBarrier, Offer, Presence, WorldStep
 from firmware_sim.plant.simulator import PlantWorld
 from firmware_sim.wire import keys, records
-from firmware_sim.wire.convert import fault_vector_from_command, plant_state_payload
+from firmware_sim.wire.convert import PlantStateWriter, fault_vector_from_command
 from firmware_sim.wire.errors import WireFormatError
 from firmware_sim.wire.transport import Inbox, Outbox, undeclare
 
@@ -91,6 +91,7 @@ DEFAULT_CONTROLLER_TIMEOUT_S = 2.0
 """Wall seconds of silence after which a vehicle's firmware is a lost controller."""
 
 _TAKEN = Offer.TAKEN
+_INF = math.inf
 """Read per tick: a module name costs less than an enum class attribute (``barrier``)."""
 
 DEFAULT_JOIN_TIMEOUT_S = 60.0
@@ -152,6 +153,8 @@ class WorldServer:
         self._states = [
             Outbox(session, keys.state_key(vehicle), lockstep=lockstep) for vehicle in self.vehicles
         ]
+        self._state_writer = PlantStateWriter()
+        """Encodes every published state (under the lock)."""
         origin = zenoh.Locality.SESSION_LOCAL if local_only else zenoh.Locality.ANY
         self._motors: list[zenoh.Subscriber[None]] = []
         self._inboxes: list[Inbox] = []
@@ -366,7 +369,9 @@ class WorldServer:
         except WireFormatError as error:
             log.error("%s", error)  # a bad packet is dropped, never fatal
             return None
-        if not all(math.isfinite(speed) and speed >= 0.0 for speed in speeds):
+        s1, s2, s3, s4 = speeds
+        # NaN fails every comparison; spelt out, not a generator: this runs every tick.
+        if not (0.0 <= s1 < _INF and 0.0 <= s2 < _INF and 0.0 <= s3 < _INF and 0.0 <= s4 < _INF):
             log.error("%s: motor command %s dropped (not finite or negative)", key, speeds)
             return None
         return header, speeds
@@ -374,7 +379,7 @@ class WorldServer:
     def _publish(self, row: int, frame: int, time_us: int) -> None:
         world = self.world
         self._states[row].put(
-            plant_state_payload(
+            self._state_writer.payload(
                 world.states[row], world.outputs[row], world.active_faults(row), frame, time_us
             )
         )

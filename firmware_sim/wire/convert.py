@@ -103,8 +103,35 @@ def plant_state_payload(
 ) -> bytes:
     """The PlantState wire bytes of the plant's state (12,), output (9,) and active faults
     (9,), with header ``frame`` and ``time_us``."""
-    values = np.concatenate((state, plant_output[:_ON_GROUND], active_faults))
-    return records.encode_plant_state(values, plant_output[_ON_GROUND] != 0.0, frame, time_us)
+    return PlantStateWriter().payload(state, plant_output, active_faults, frame, time_us)
+
+
+class PlantStateWriter:
+    """:func:`plant_state_payload` for a publisher of a state every tick: the vectors are
+    copied straight into one reused wire buffer (``records.PlantStateEncoder``), three slice
+    copies instead of a concatenated body and joined bytes. One per publisher; not
+    thread-safe."""
+
+    def __init__(self) -> None:
+        self._encoder = records.PlantStateEncoder()
+        body = self._encoder.values
+        self._state = body[:STATE_SIZE]
+        self._output = body[STATE_SIZE : STATE_SIZE + _ON_GROUND]
+        self._active = body[STATE_SIZE + _ON_GROUND :]
+
+    def payload(
+        self,
+        state: FloatArray,
+        plant_output: FloatArray,
+        active_faults: FloatArray,
+        frame: int,
+        time_us: int,
+    ) -> bytes:
+        """The wire bytes, as :func:`plant_state_payload` gives them."""
+        self._state[:] = state
+        self._output[:] = plant_output[:_ON_GROUND]
+        self._active[:] = active_faults
+        return self._encoder.encode(plant_output[_ON_GROUND] != 0.0, frame, time_us)
 
 
 def plant_vectors_from_payload(

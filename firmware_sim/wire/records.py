@@ -300,6 +300,8 @@ PLANT_STATE_FLOATS: Final = 29
 velocity, attitude, attitude_rate (3 each), motor_speed, controls, speed_loss, thrust_loss (4
 each), supply_drop. The control loop moves the state as these 29 values, in one copy each way
 (``encode_plant_state``, ``decode_plant_state``), not as ten fields."""
+_PLANT_STATE_FLAGS: Final = HEADER_SIZE + 8 * PLANT_STATE_FLOATS
+"""Offset of PlantState's flags word (u32), then its reserved u32."""
 
 
 def _plant_state_body_bytes(values: FloatArray, on_ground: bool) -> tuple[bytes, bytes]:
@@ -307,7 +309,7 @@ def _plant_state_body_bytes(values: FloatArray, on_ground: bool) -> tuple[bytes,
 
 
 def _plant_state_body(payload: bytes) -> tuple[FloatArray, bool]:
-    flags, _reserved = _U32_PAIR.unpack_from(payload, 256)
+    flags, _reserved = _U32_PAIR.unpack_from(payload, _PLANT_STATE_FLAGS)
     return np.frombuffer(payload, _F64, PLANT_STATE_FLOATS, HEADER_SIZE), bool(flags & _FLAG0)
 
 
@@ -321,9 +323,40 @@ def encode_plant_state(values: FloatArray, on_ground: bool, frame: int, time_us:
         raise WireFormatError(
             f"PlantState body must be {PLANT_STATE_FLOATS} floats, got shape {values.shape}"
         )
-    return b"".join(
-        (_header(PlantState, frame, time_us), *_plant_state_body_bytes(values, on_ground))
-    )
+    encoder = PlantStateEncoder()
+    encoder.values[:] = values
+    return encoder.encode(on_ground, frame, time_us)
+
+
+class PlantStateEncoder:
+    """PlantStates encoded in one buffer of its own, reused: the plant fills :attr:`values`
+    (the ``PLANT_STATE_FLOATS`` body floats, a writable view into the buffer) in place, and
+    :meth:`encode` writes header and flags and returns the bytes.
+
+    The bytes are :func:`encode_plant_state`'s (which is built on it); what it saves is the
+    body array and the joined pieces a tick: a lockstep plant publishes a state every tick,
+    and building them cost about as much as the one-vehicle integration. Not thread-safe: one
+    encoder per publisher, used under its lock."""
+
+    def __init__(self) -> None:
+        self._buffer = bytearray(PlantState.SIZE)
+        self.values: FloatArray = np.frombuffer(self._buffer, _F64, PLANT_STATE_FLOATS, HEADER_SIZE)
+        """(PLANT_STATE_FLOATS,) the body, written in place by the caller."""
+
+    def encode(self, on_ground: bool, frame: int, time_us: int) -> bytes:
+        """The PlantState bytes of :attr:`values` with ``on_ground``, ``frame``, ``time_us``;
+        WireFormatError for a bad ``frame`` or ``time_us``."""
+        buffer = self._buffer
+        try:
+            _HEADER.pack_into(
+                buffer, 0, MAGIC, WIRE_MAJOR, WIRE_MINOR, KIND_PLANT_STATE, frame, time_us
+            )
+        except struct.error as err:
+            raise WireFormatError(
+                f"cannot encode PlantState frame={frame!r} time_us={time_us!r}: {err}"
+            ) from err
+        _U32_PAIR.pack_into(buffer, _PLANT_STATE_FLAGS, _FLAG0 if on_ground else 0, 0)
+        return bytes(buffer)
 
 
 def decode_plant_state(
