@@ -9,7 +9,11 @@ import struct
 import numpy as np
 import pytest
 
-from firmware_sim.wire.convert import plant_state_payload, plant_vectors_from_payload
+from firmware_sim.wire.convert import (
+    PlantStateWriter,
+    plant_state_payload,
+    plant_vectors_from_payload,
+)
 from firmware_sim.wire.errors import WireFormatError
 from firmware_sim.wire.records import (
     HEADER_SIZE,
@@ -345,6 +349,22 @@ def test_plant_vectors_travel_as_the_plant_state_record_and_come_back_writable()
         KEY, plant_state_payload(state, airborne, active, 8, 20000)
     )
     assert flag_back[8] == 0.0
+
+
+def test_a_reused_plant_state_writer_gives_each_tick_its_own_bytes():
+    writer = PlantStateWriter()
+    state = np.arange(1.0, 13.0)
+    output = np.array([400.0, 401.0, 402.0, 403.0, 9.5, 0.1, -0.2, 0.01, 1.0])
+    active = np.array([0.0, 0.54, 0.0, 0.0, 0.0, 0.0, 0.25, 0.0, 0.1])
+    first = writer.payload(state, output, active, 7, 17500)
+    airborne = output.copy()
+    airborne[8] = 0.0
+    second = writer.payload(state * 2.0, airborne, active, 8, 20000)
+    # The bytes of the earlier tick are kept as they were sent, not rewritten by the later one.
+    assert first == plant_state_payload(state, output, active, 7, 17500)
+    assert second == plant_state_payload(state * 2.0, airborne, active, 8, 20000)
+    with pytest.raises(WireFormatError, match="frame=-1"):
+        writer.payload(state, output, active, -1, 0)
 
 
 def test_motor_command_as_floats_is_the_golden_record():
