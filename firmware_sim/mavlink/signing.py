@@ -143,6 +143,8 @@ class SigningCounters:
     """Unsigned or badly signed frames let through: secure link, or RADIO_STATUS."""
     dropped: dict[DropReason, int] = field(default_factory=lambda: dict.fromkeys(DropReason, 0))
     """Frames dropped, per reason."""
+    dropped_total: int = 0
+    """Frames dropped, all reasons: what the once-a-tick check of new drops reads."""
     withheld_mavlink1: int = 0
     """Frames not sent to a peer that speaks only MAVLink 1, which cannot carry a signature."""
 
@@ -334,6 +336,7 @@ class Signing:
             counters.unsigned_accepted += 1
             return Admission.ALLOWED
         counters.dropped[reason] += 1
+        counters.dropped_total += 1
         return Admission.DROPPED
 
 
@@ -355,6 +358,7 @@ class SigningService:
         self._statustext = statustext
         self._system_id = system_id
         self._reported = dict(signing.counters.dropped)
+        self._reported_total = signing.counters.dropped_total
         self._reported_us: int | None = None
 
     def handle_setup_signing(self, peer: Any, message: Any) -> None:
@@ -404,11 +408,13 @@ class SigningService:
         signing.save_if_due()
         if self._reported_us is not None and time_us - self._reported_us < DROP_REPORT_US:
             return
-        dropped = signing.counters.dropped
+        counters = signing.counters
+        if counters.dropped_total == self._reported_total:
+            return  # the usual tick: one comparison, not a pass over the reasons
+        dropped = counters.dropped
         new = {reason: dropped[reason] - self._reported[reason] for reason in DropReason}
-        if not any(new.values()):
-            return
         self._reported = dict(dropped)
+        self._reported_total = counters.dropped_total
         self._reported_us = time_us
         parts = ", ".join(f"{count} {reason.value}" for reason, count in new.items() if count)
         self._statustext(mavlink2.MAV_SEVERITY_WARNING, f"Signing: {parts} dropped", None)
