@@ -1,8 +1,9 @@
 """Child processes and shutdown: a plant started by the firmware stops with it, however the
 firmware ends (normal exit, Ctrl-C, SIGTERM, an exception, or being killed).
 
-Killed outright, the firmware cannot clean up, so the child also asks the kernel to signal it
-when its parent dies (``--parent-pid`` makes it set PR_SET_PDEATHSIG and watch its parent).
+Killed outright, the firmware cannot clean up, so the child also asks the kernel to kill it
+when its parent dies (``--parent-pid`` makes it set PR_SET_PDEATHSIG to SIGKILL and watch its
+parent).
 
 Must not import: ``firmware_sim.plant`` (the plant is started as a separate program).
 """

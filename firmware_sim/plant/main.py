@@ -135,10 +135,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _watch_parent(parent_pid: int, stop: threading.Event) -> None:
-    """Stop when the parent process is gone (it may have died before prctl took effect)."""
+    """End when the parent process is gone (it may have died before prctl took effect)."""
+    # SIGKILL, not SIGTERM: the kernel ends the orphan itself. A SIGTERM asked for the
+    # orderly stop, whose zenoh close once hung for minutes after a SIGKILLed firmware, and
+    # with it the watcher below (a full suite on two workers: the plant still ran 300 s
+    # later). A plant keeps nothing worth a clean exit.
     # Not on Linux there is no prctl: the watcher thread alone notices the parent's death.
     with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
     def watch() -> None:
         while os.getppid() == parent_pid:

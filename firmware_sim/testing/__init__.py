@@ -81,6 +81,18 @@ ProcessHandle = subprocess.Popen[str] | ForkedProcess
 """A started program: what ``VehicleProcess`` and the tests use of it is common to both."""
 
 
+def _end(process: ProcessHandle, number: int, bound_s: float, kill: Callable[[], None]) -> int:
+    """Signal ``process`` to end (``number``: the Ctrl-C it handles), wait up to ``bound_s``,
+    then ``kill()`` it if it has not ended; its exit status."""
+    if process.poll() is None:
+        process.send_signal(number)
+        try:
+            process.wait(bound_s)
+        except subprocess.TimeoutExpired:
+            kill()
+    return process.wait()
+
+
 @dataclass
 class VehicleProcess:
     """A running firmware-sim (with its plant in process or as a child) serving MAVLink on
@@ -111,13 +123,7 @@ class VehicleProcess:
     def finish(self, bound_s: float = CONNECT_BOUND_S) -> int:
         """Stop the firmware as Ctrl-C does (SIGTERM), so that it ends its flight and writes
         its run file (``--out``); its exit status. Killed if it has not ended in ``bound_s``."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(bound_s)
-            except subprocess.TimeoutExpired:
-                self.stop()
-        return self.process.wait()
+        return _end(self.process, signal.SIGTERM, bound_s, self.stop)
 
     def stop(self) -> None:
         """Kill the firmware and its plant (the plant also stops by itself when orphaned)."""
@@ -329,13 +335,7 @@ class SwarmProcess:
     def finish(self, bound_s: float = CONNECT_BOUND_S) -> int:
         """Stop the swarm as Ctrl-C does (SIGINT to the supervisor, which stops the rest); its
         exit status. Everything is killed if it has not ended in ``bound_s``."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(bound_s)
-            except subprocess.TimeoutExpired:
-                self.stop()
-        return self.process.wait()
+        return _end(self.process, signal.SIGINT, bound_s, self.stop)
 
     def stop(self) -> None:
         """Kill every process of the swarm (instances, plant, supervisor)."""
