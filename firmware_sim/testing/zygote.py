@@ -1,5 +1,5 @@
-"""Vehicle and tool processes forked from a warmed-up parent: a start in about 0.1 s of CPU
-instead of about 2.5 s.
+"""Vehicle and tool processes forked from a warmed-up parent: ``firmware-sim --help`` runs
+in 0.04 s of wall time forked against 1.2-1.8 s as a fresh interpreter (measured at load 2).
 
 A fresh ``firmware-sim`` spends about 1.3 s of CPU importing (numpy, numba, pymavlink,
 zenoh) and about a second loading its compiled kernels from numba's cache; a ``gcs`` command
