@@ -6,16 +6,21 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 from pathlib import Path
 
-from firmware_sim.testing import ProcessHandle, VehicleProcess, launch_vehicle, run_program
+from firmware_sim.testing import (
+    ProcessHandle,
+    VehicleProcess,
+    fresh_command,
+    launch_vehicle,
+    run_program,
+)
 from firmware_sim.wire.dataflash import read_log
 from gcs_tools.client import Vehicle
 from gcs_tools.errors import GcsTimeoutError
 
-FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
-PLANT = [sys.executable, "-m", "firmware_sim.plant.main"]
+FIRMWARE = fresh_command("firmware-sim")
+PLANT = fresh_command("plant-sim")
 NO_LOGS = ["--log-dir", "none"]
 RUN_BOUND_S = 300.0
 """A bound so that a broken build fails instead of hanging CI; never a speed assertion."""

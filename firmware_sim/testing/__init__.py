@@ -65,7 +65,6 @@ from firmware_sim.testing.zygote import PROGRAMS, ForkedProcess, shared_zygote
 from gcs_tools.client import Vehicle
 from gcs_tools.errors import GcsTimeoutError
 
-FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
 CONNECT_BOUND_S = 120.0
 """How long a vehicle may take to come up (a cold compile cache takes tens of seconds)."""
 
@@ -75,6 +74,12 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as probe:
         probe.bind(("127.0.0.1", 0))
         return int(probe.getsockname()[1])
+
+
+def fresh_command(program: str) -> list[str]:
+    """The command line that starts ``program`` (a key of ``zygote.PROGRAMS``) as a fresh
+    interpreter: ``python -m`` of its module."""
+    return [sys.executable, "-m", PROGRAMS[program]]
 
 
 ProcessHandle = subprocess.Popen[str] | ForkedProcess
@@ -191,7 +196,7 @@ def launch_vehicle(
     else:
         with log_path.open("w") as log:  # a file, not a pipe: a pipe nobody reads fills up
             process = subprocess.Popen(
-                [*FIRMWARE, *argv],
+                [*fresh_command("firmware-sim"), *argv],
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=log,
@@ -233,7 +238,7 @@ def run_program(
     if _forking:
         return shared_zygote().run(program, argv, timeout_s=timeout_s, cwd=cwd, started=started)
     process = subprocess.Popen(
-        [sys.executable, "-m", PROGRAMS[program], *argv],
+        [*fresh_command(program), *argv],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -362,7 +367,7 @@ def launch_swarm(directory: Path, count: int, arguments: list[str] | None = None
     listen = f"tcp/127.0.0.1:{zenoh_port}"
     log_path = directory / "swarm.log"
     command = [
-        *FIRMWARE,
+        *fresh_command("firmware-sim"),
         "--count", str(count),
         "--zenoh-listen", listen,
         "--tcp-port-base", str(tcp_base),
