@@ -162,10 +162,12 @@ class Progress:
     retries: int = 0
     """Of them, those that asked again for data lost on the way."""
     done: bool = False
+    clock: Callable[[], float] = field(default=time.monotonic, repr=False, compare=False)
+    """The clock of ``started`` (monotonic seconds)."""
 
     @property
     def elapsed_s(self) -> float:
-        return time.monotonic() - self.started
+        return self.clock() - self.started
 
     @property
     def rate_bytes_s(self) -> float:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import random
 import re
-import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -288,8 +287,7 @@ def test_log_ids_from_the_command_line() -> None:
 
 def test_file_names_without_a_time_and_the_progress_line() -> None:
     assert LogEntry(4, 10, 0).filename == "log_4.bin"
-    two_seconds_ago = time.monotonic() - 2.0
-    progress = logs.Progress(LogEntry(3, 10_000_000, 0), 4_200_000, 0, two_seconds_ago)
+    progress = logs.Progress(LogEntry(3, 10_000_000, 0), 4_200_000, 0, 10.0, clock=lambda: 12.0)
     text = line(progress)
     # 42 % of 30 columns; 4.2 MB in 2 s is 2.1 MB/s, so 5.8 MB take about 2.8 s more.
     assert re.fullmatch(r"log 3 \[#{13}\.{17}\] 4\.20/10\.00 MB  2\.10 MB/s  0:03 left", text), text
