@@ -71,7 +71,7 @@ from firmware_sim.autopilot.swarm import (
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.delay import MAX_DELAY_TICKS, check_delay_ticks
 from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
-from firmware_sim.core.faults import parse_fault, require_step_faults
+from firmware_sim.core.faults import parse_fault
 from firmware_sim.core.ftc import FTC_MODES
 from firmware_sim.core.gains import PRESETS, preset
 from firmware_sim.core.guidance import (
@@ -206,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="SPEC",
-        help="motorN:speed|thrust:F[@T] or supply:F[@T], F in [0, 1], T in s (repeatable)",
+        help="motorN:speed|thrust:F[@T] or supply:F[@T], F in [0, 1], T in s, with "
+        "optional shapes ,ramp=R or ,period=P[,on=O] in s (repeatable)",
     )
     flight.add_argument(
         "--ftc",
@@ -651,7 +652,7 @@ def _mission_keeper(
 def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> FlightConfig:
     return FlightConfig(
         model=PELICAN,
-        faults=require_step_faults(tuple(parse_fault(spec) for spec in arguments.fault), "--fault"),
+        faults=tuple(parse_fault(spec) for spec in arguments.fault),
         loop_rate_hz=arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ")),
         sim_rate_hz=arguments.sim_rate_hz or int(store.get("SIM_RATE_HZ")),
         lockstep=arguments.lockstep,

@@ -286,25 +286,6 @@ _SLOTS = {
 """Per fault kind: its magnitude, start, ramp, period and on-time slots (first motor)."""
 
 
-def require_step_faults(specs: tuple[FaultSpec, ...], where: str) -> tuple[FaultSpec, ...]:
-    """``specs`` unchanged if none has a shape; else ConfigError naming the first and why
-    ``where`` (e.g. ``--fault``) cannot fly it (the plant link carries step faults)."""
-    for spec in specs:
-        if spec.ramp_s > 0.0 or spec.period_s > 0.0:
-            raise ConfigError(
-                f"{where}: {spec.kind} fault of motor(s) {', '.join(map(str, spec.motors))} "
-                f"has a shape (ramp {spec.ramp_s:g} s, period {spec.period_s:g} s): the plant "
-                "link carries step faults only; ramp and intermittent faults are flown by "
-                "gcs envelope and core.sim"
-            )
-    return specs
-
-
-def has_shape(faults: FloatArray) -> bool:
-    """Whether a fault vector (45,) schedules a ramp or an intermittent fault."""
-    return bool(np.any(faults[STEP_FAULT_SIZE:FAULT_SIZE] != 0.0))
-
-
 def no_faults(batch: int = 1) -> FloatArray:
     """(B, 45) fault vectors of healthy vehicles."""
     return np.tile(fault_vector([]), (batch, 1))

@@ -22,7 +22,7 @@ from firmware_sim.core.faults import (
     F_THRUST_LOSS,
     F_THRUST_START,
     FAULT_SIZE,
-    has_shape,
+    STEP_FAULT_SIZE,
 )
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.state import S_ROLL, S_ROLL_RATE, S_VX, S_X, STATE_SIZE
@@ -42,17 +42,8 @@ def _to_s(microseconds: int) -> float:
 
 
 def fault_command_from_vector(faults: FloatArray, sequence: int) -> FaultCommand:
-    """The wire form of a core fault schedule (45,): its step faults (the first 18 slots).
-
-    The record carries step faults only; a ramp or an intermittent fault (the core's shapes,
-    flown by ``core.sim`` and ``gcs envelope``) is refused with a ConfigError rather than
-    sent as a step."""
-    if has_shape(faults):
-        raise ConfigError(
-            "ramp and intermittent faults (ramp=, period=, on=) are flown by the batch core "
-            "(gcs envelope, core.sim) only: the plant link's fault record carries step faults; "
-            "give the fault without its shape options"
-        )
+    """The wire form of a core fault schedule (45,): its step faults (the first 18 slots)
+    and their shapes (the rest, in the same order: ``records.FAULT_SHAPE_FLOATS``)."""
     motors = range(MOTOR_COUNT)
     return FaultCommand(
         sequence=sequence,
@@ -62,12 +53,13 @@ def fault_command_from_vector(faults: FloatArray, sequence: int) -> FaultCommand
         thrust_loss_start_us=np.array([_to_us(faults[F_THRUST_START + i]) for i in motors]),
         supply_drop=float(faults[F_SUPPLY_DROP]),
         supply_drop_start_us=_to_us(faults[F_SUPPLY_START]),
+        shapes=faults[STEP_FAULT_SIZE:FAULT_SIZE].copy(),
     )
 
 
 def fault_vector_from_command(command: FaultCommand) -> FloatArray:
-    """The core fault schedule (45,) of a wire fault command (step faults: the shape slots
-    stay zero); ConfigError names a bad value."""
+    """The core fault schedule (45,) of a wire fault command; ConfigError names a bad value
+    (a magnitude outside [0, 1], a shape that is negative or not finite)."""
     vector = np.zeros(FAULT_SIZE)
     magnitudes = [
         *(("speed_loss", i, float(v)) for i, v in enumerate(command.speed_loss)),
@@ -77,6 +69,9 @@ def fault_vector_from_command(command: FaultCommand) -> FloatArray:
     for name, index, value in magnitudes:
         if not (math.isfinite(value) and 0.0 <= value <= 1.0):
             raise ConfigError(f"fault {name}[{index}] = {value!r} is outside [0, 1]")
+    for index, value in enumerate(command.shapes.tolist()):
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ConfigError(f"fault shapes[{index}] = {value!r} s is not a time >= 0")
     for i in range(MOTOR_COUNT):
         vector[F_SPEED_LOSS + i] = command.speed_loss[i]
         vector[F_SPEED_START + i] = _to_s(int(command.speed_loss_start_us[i]))
@@ -84,6 +79,7 @@ def fault_vector_from_command(command: FaultCommand) -> FloatArray:
         vector[F_THRUST_START + i] = _to_s(int(command.thrust_loss_start_us[i]))
     vector[F_SUPPLY_DROP] = command.supply_drop
     vector[F_SUPPLY_START] = _to_s(int(command.supply_drop_start_us))
+    vector[STEP_FAULT_SIZE:FAULT_SIZE] = command.shapes
     return vector
 
 
@@ -94,6 +90,7 @@ def fault_vector_from_command(command: FaultCommand) -> FloatArray:
 assert (S_X, S_VX, S_ROLL, S_ROLL_RATE, STATE_SIZE) == (0, 3, 6, 9, 12), "state layout"
 assert PLANT_OUTPUT_SIZE == 2 * MOTOR_COUNT + 1 and ACTIVE_SIZE == 2 * MOTOR_COUNT + 1
 assert records.PLANT_STATE_FLOATS == STATE_SIZE + 2 * MOTOR_COUNT + ACTIVE_SIZE
+assert records.FAULT_SHAPE_FLOATS == FAULT_SIZE - STEP_FAULT_SIZE, "fault shape layout"
 _ON_GROUND = 2 * MOTOR_COUNT
 """The plant output's on-ground slot, which travels as a flag."""
 

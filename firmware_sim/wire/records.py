@@ -5,7 +5,7 @@ Every message is one fixed-size little-endian record behind a 24-byte header::
     offset  type     field
     0       4s       magic b"FCSM"
     4       u8       major version (1): a different major is never decoded
-    5       u8       minor version (0): a higher minor may append fields; read the known prefix
+    5       u8       minor version (1): a higher minor may append fields; read the known prefix
     6       u16      kind (1 MotorCommand, 2 PlantState, 3 FaultCommand, 4 PlantInfo,
                      5 ResetCommand)
     8       u64      frame counter of the producer (lockstep: the tick the record belongs to)
@@ -29,7 +29,7 @@ ground tools use this module without a zenoh session).
 
 import struct
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final, NamedTuple, TypeVar
 
 import numpy as np
@@ -46,12 +46,16 @@ IntArray = npt.NDArray[np.int64]
 
 MAGIC: Final = b"FCSM"
 WIRE_MAJOR: Final = 1
-WIRE_MINOR: Final = 0
+WIRE_MINOR: Final = 1
+"""1: FaultCommand carries fault shapes (ramps, intermittent periods) after its step faults."""
 HEADER_SIZE: Final = 24
 
 KIND_MOTOR_COMMAND: Final = 1
 KIND_PLANT_STATE: Final = 2
 KIND_FAULT_COMMAND: Final = 3
+FAULT_SHAPE_FLOATS: Final = 27
+"""FaultCommand's shape slots: ramp, period and on-time of 9 faults (4 speed, 4 thrust, 1
+supply)."""
 KIND_PLANT_INFO: Final = 4
 KIND_RESET_COMMAND: Final = 5
 
@@ -371,18 +375,19 @@ def decode_plant_state(
 
 @dataclass(frozen=True, eq=False)
 class FaultCommand(Record):
-    """Firmware -> plant, on ``fc/fault`` (kind 3, 176 bytes): the whole fault schedule.
+    """Firmware -> plant, on ``fc/fault`` (kind 3, 392 bytes): the whole fault schedule.
 
     Each command replaces the previous schedule; ``sequence`` grows by one per change so the
     plant can acknowledge the one it applied. Start times are in plant simulated time.
 
     Body: 24 ``sequence`` u32; 28 reserved u32; 32 ``speed_loss`` 4 x f64; 64
     ``speed_loss_start_us`` 4 x i64; 96 ``thrust_loss`` 4 x f64; 128 ``thrust_loss_start_us``
-    4 x i64; 160 ``supply_drop`` f64; 168 ``supply_drop_start_us`` i64.
+    4 x i64; 160 ``supply_drop`` f64; 168 ``supply_drop_start_us`` i64; since wire 1.1, 176
+    ``shapes`` 27 x f64.
     """
 
     KIND: ClassVar[int] = KIND_FAULT_COMMAND
-    SIZE: ClassVar[int] = 176
+    SIZE: ClassVar[int] = 392
 
     sequence: int
     """u32: number of this schedule, one more per change."""
@@ -398,6 +403,10 @@ class FaultCommand(Record):
     """In [0, 1]: supply drop common to all motors, from its start time on."""
     supply_drop_start_us: int
     """int64 µs of plant simulated time at which the supply drop starts."""
+    shapes: FloatArray = field(default_factory=lambda: np.zeros(FAULT_SHAPE_FLOATS))
+    """(27,) seconds: each fault's ramp, then its intermittent period, then its on-time, each
+    as speed loss ×4, thrust loss ×4, supply drop (``core.faults``' shape slots, in order);
+    zeros: step faults."""
 
     def __post_init__(self) -> None:
         _scalar(self, "sequence", int)
@@ -407,6 +416,7 @@ class FaultCommand(Record):
         _vector(self, "thrust_loss_start_us", 4, _I64)
         _scalar(self, "supply_drop", float)
         _scalar(self, "supply_drop_start_us", int)
+        _vector(self, "shapes", FAULT_SHAPE_FLOATS)
 
     def _encode_body(self) -> tuple[bytes, ...]:
         return (
@@ -416,6 +426,7 @@ class FaultCommand(Record):
             self.thrust_loss.tobytes(),
             self.thrust_loss_start_us.tobytes(),
             _FC_TAIL.pack(self.supply_drop, self.supply_drop_start_us),
+            self.shapes.tobytes(),
         )
 
     @classmethod
@@ -432,6 +443,7 @@ class FaultCommand(Record):
                 "thrust_loss_start_us": np.frombuffer(payload, _I64, 4, 128),
                 "supply_drop": supply_drop,
                 "supply_drop_start_us": supply_drop_start_us,
+                "shapes": np.frombuffer(payload, _F64, FAULT_SHAPE_FLOATS, 176),
             },
         )
 

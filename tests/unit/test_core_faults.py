@@ -232,11 +232,26 @@ def test_ramp_grows_linearly_and_intermittent_switches() -> None:
     assert effectiveness[2] == 0.5, f"motor 3 effectiveness {effectiveness[2]} at 12.2 s"
 
 
-def test_the_plant_link_refuses_shaped_faults() -> None:
-    from firmware_sim.wire.convert import fault_command_from_vector
+def test_the_plant_link_carries_shaped_faults_slot_for_slot() -> None:
+    from firmware_sim.wire import records
+    from firmware_sim.wire.convert import fault_command_from_vector, fault_vector_from_command
 
-    shaped = faults.fault_vector([parse_fault("motor1:speed:0.5@40,ramp=10")])
-    with pytest.raises(ConfigError, match="carries step faults"):
-        fault_command_from_vector(shaped, 1)
-    with pytest.raises(ConfigError, match=r"--fault: speed fault of motor\(s\) 1 has a shape"):
-        faults.require_step_faults((parse_fault("motor1:speed:0.5@40,period=4"),), "--fault")
+    shaped = faults.fault_vector(
+        [
+            parse_fault("motor1:speed:0.5@40,ramp=10"),
+            parse_fault("motor3:thrust:0.4@12,period=2,on=0.5"),
+            parse_fault("supply:0.2@5,ramp=3,period=4,on=1"),
+        ]
+    )
+    command = fault_command_from_vector(shaped, 7)
+    _, received = records.decode(
+        "p/fc/fault", records.encode(command, 3, 2500), records.FaultCommand
+    )
+    assert fault_vector_from_command(received).tobytes() == shaped.tobytes()
+    bad = records.FaultCommand(
+        1, np.zeros(4), np.zeros(4, np.int64), np.zeros(4), np.zeros(4, np.int64), 0.0, 0,
+        np.full(records.FAULT_SHAPE_FLOATS, 1.0),
+    )  # fmt: skip
+    bad.shapes[5] = -2.0
+    with pytest.raises(ConfigError, match=r"fault shapes\[5\] = -2.0 s is not a time >= 0"):
+        fault_vector_from_command(bad)

@@ -72,6 +72,7 @@ def fault_command() -> FaultCommand:
         thrust_loss_start_us=np.array([40_000_000, 0, 0, 0]),
         supply_drop=0.1,
         supply_drop_start_us=60_000_000,
+        shapes=np.array([10.0] + [0.0] * 8 + [2.0] + [0.0] * 8 + [0.5] + [0.0] * 8),
     )
 
 
@@ -87,7 +88,7 @@ def plant_info() -> PlantInfo:
 
 
 MOTOR_GOLDEN = bytes.fromhex(
-    "4643534d 01 00 0100"  # magic FCSM, major 1, minor 0, kind 1
+    "4643534d 01 01 0100"  # magic FCSM, major 1, minor 1, kind 1
     "0100000000000000"  # frame 1
     "c409000000000000"  # time_us 2500
     "0000000000005940 0000000000106940 000000000000f0bf 000000000000d03f"  # motor_speed
@@ -95,7 +96,7 @@ MOTOR_GOLDEN = bytes.fromhex(
 )
 
 STATE_GOLDEN = bytes.fromhex(
-    "4643534d 01 00 0200"  # magic, major 1, minor 0, kind 2
+    "4643534d 01 01 0200"  # magic, major 1, minor 1, kind 2
     "0200000000000000"  # frame 2
     "8813000000000000"  # time_us 5000
     "000000000000f03f 0000000000000040 0000000000000840"  # position 1, 2, 3
@@ -111,7 +112,7 @@ STATE_GOLDEN = bytes.fromhex(
 )
 
 FAULT_GOLDEN = bytes.fromhex(
-    "4643534d 01 00 0300"  # magic, major 1, minor 0, kind 3
+    "4643534d 01 01 0300"  # magic, major 1, minor 1, kind 3
     "0300000000000000"  # frame 3
     "002d310100000000"  # time_us 20 000 000
     "07000000 00000000"  # sequence 7, reserved
@@ -121,10 +122,16 @@ FAULT_GOLDEN = bytes.fromhex(
     "005a620200000000 0000000000000000 0000000000000000 0000000000000000"  # its start, µs
     "9a9999999999b93f"  # supply_drop 0.1
     "0087930300000000"  # supply_drop_start_us 60 000 000
+    "0000000000002440"
+    + "0000000000000000" * 8  # ramps: motor 1's speed loss 10 s
+    + "0000000000000040"
+    + "0000000000000000" * 8  # periods: its 2 s
+    + "000000000000e03f"
+    + "0000000000000000" * 8  # on-times: its 0.5 s
 )
 
 INFO_GOLDEN = bytes.fromhex(
-    "4643534d 01 00 0400"  # magic, major 1, minor 0, kind 4
+    "4643534d 01 01 0400"  # magic, major 1, minor 1, kind 4
     "0000000000000000"  # frame 0
     "0000000000000000"  # time_us 0
     "e8030000 90010000"  # sim_rate_hz 1000, loop_rate_hz 400
@@ -135,7 +142,7 @@ INFO_GOLDEN = bytes.fromhex(
 )
 
 RESET_GOLDEN = bytes.fromhex(
-    "4643534d 01 00 0500"  # magic, major 1, minor 0, kind 5
+    "4643534d 01 01 0500"  # magic, major 1, minor 1, kind 5
     "0000000000000000"  # frame 0
     "0000000000000000"  # time_us 0
     "03000000 00000000"  # sequence 3, reserved
@@ -181,7 +188,7 @@ def test_record_sizes_and_kinds_are_the_documented_ones():
     assert {kind: cls.SIZE for kind, cls in RECORD_TYPES.items()} == {
         1: 64,
         2: 264,
-        3: 176,
+        3: 392,
         4: 104,
         5: 32,
     }
@@ -248,14 +255,14 @@ def with_version(payload: bytes, major: int, minor: int) -> bytes:
 def test_decode_rejects_another_major_naming_key_and_both_versions():
     with pytest.raises(WireFormatError) as info:
         decode(KEY, with_version(STATE_GOLDEN, 2, 0), PlantState)
-    assert str(info.value) == f"{KEY}: wire version 2.0 received, this build speaks 1.0"
+    assert str(info.value) == f"{KEY}: wire version 2.0 received, this build speaks 1.1"
 
 
 def test_major_is_checked_before_size_and_kind():
     # A major-2 record may have any size and kind: the version is what the reader must hear.
     payload = with_version(MOTOR_GOLDEN, 2, 3) + bytes(8)
     with pytest.raises(
-        WireFormatError, match=r"wire version 2\.3 received, this build speaks 1\.0"
+        WireFormatError, match=r"wire version 2\.3 received, this build speaks 1\.1"
     ):
         decode(KEY, payload, PlantState)
 
@@ -275,7 +282,7 @@ def test_decode_rejects_a_wrong_size_of_our_minor_naming_key_and_both_sizes(size
     with pytest.raises(WireFormatError) as info:
         decode(KEY, payload, PlantState)
     message = str(info.value)
-    assert message.startswith(f"{KEY}: {size}-byte PlantState received (wire version 1.0)")
+    assert message.startswith(f"{KEY}: {size}-byte PlantState received (wire version 1.1)")
     assert "expects 264 bytes" in message, message
 
 
@@ -292,7 +299,7 @@ def test_a_higher_minor_with_a_shorter_payload_is_an_error_naming_both_sizes():
         decode(KEY, payload, PlantState)
     message = str(info.value)
     assert message.startswith(f"{KEY}: 256-byte PlantState received (wire version 1.4)")
-    assert "this build (wire version 1.0) expects 264 bytes or more" in message, message
+    assert "this build (wire version 1.1) expects 264 bytes or more" in message, message
 
 
 def test_decode_any_and_decode_header_dispatch_on_kind():
@@ -377,3 +384,14 @@ def test_motor_command_as_floats_is_the_golden_record():
         encode_motor_command(np.zeros(3), True, 1, 2500)
     with pytest.raises(WireFormatError, match="expected kind 1"):
         decode_motor_command(KEY, STATE_GOLDEN)
+
+
+def test_a_fault_command_of_wire_1_0_is_refused_naming_its_version_and_size():
+    """Wire 1.1 appended the fault shapes: a 1.0 producer's 176-byte schedule would fly its
+    faults without them, so it is refused with both versions, not read as steps."""
+    payload = with_version(FAULT_GOLDEN, 1, 0)[:176]
+    with pytest.raises(WireFormatError) as info:
+        decode(KEY, payload, FaultCommand)
+    message = str(info.value)
+    assert "176-byte FaultCommand received (wire version 1.0)" in message, message
+    assert "this build (wire version 1.1) expects 392 bytes or more" in message, message

@@ -1,0 +1,76 @@
+"""Ramp and intermittent faults over the plant link (``wire.records.FaultCommand`` since wire
+1.1): ``firmware-sim --fault ...,ramp=R`` / ``...,period=P,on=O`` in lockstep flies what
+``core.sim.simulate`` (and so ``gcs envelope``'s ramp and intermittent scenarios) flies: the
+plant reports the same fault levels at every tick, and the flight agrees."""
+
+from pathlib import Path
+
+import numpy as np
+
+from firmware_sim.core import sim
+from firmware_sim.core.delay import no_delays
+from firmware_sim.core.faults import fault_vector, parse_fault
+from firmware_sim.core.gains import preset
+from firmware_sim.core.guidance import REF_HELIX
+from gcs_tools.envelope import HelixFlight
+from tests.support import Processes, run_firmware
+
+DURATION_S = 2.0
+"""As in ``test_link_delay``: short enough that the compiled codes' rounding has not grown."""
+FAULTS = ("motor1:speed:0.5@0.5,ramp=1", "motor3:thrust:0.4@0.2512,period=0.5,on=0.2")
+"""Motor 3's edges fall between ticks: at an edge on a tick the run file's level (the plant's
+time, µs / 1e6) and the batch record's (tick · dt) may be one ulp on either side of it."""
+
+
+def test_the_firmware_flies_ramp_and_intermittent_faults_as_the_batch_simulation(
+    processes: Processes, tmp_path: Path
+) -> None:
+    out = tmp_path / "shaped.npz"
+    options = [argument for spec in FAULTS for argument in ("--fault", spec)]
+    result = run_firmware(
+        processes,
+        [
+            "--lockstep", "--trajectory", "helix", "--duration", f"{DURATION_S:g}",
+            "--controller", "cascaded", "--gains", "table2", "--out", str(out),
+            "--vehicle", "shaped", "--plant", "inproc", *options,
+        ],
+    )  # fmt: skip
+    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
+    with np.load(out) as run:
+        flown = {field: np.asarray(run[field]) for field in ("time_us", "state", "faults")}
+
+    flight = HelixFlight(duration_s=DURATION_S)
+    _, _, records = sim.simulate(
+        flight.start()[None],
+        preset("table2", "cascaded").to_vector()[None],
+        flight.model.to_vector(),
+        fault_vector([parse_fault(spec) for spec in FAULTS])[None],
+        REF_HELIX,
+        flight.reference_params[None].copy(),
+        flight.loop_rate_hz,
+        flight.substeps,
+        flight.ticks,
+        10.0,
+        1,
+        no_delays(1),
+        no_delays(1),
+    )
+    batched = sim.split_record(records[0])
+    times = flown["time_us"] / 1e6
+    ramp = flown["faults"][:, 0]
+    during = (times > 0.6) & (times < 1.4)
+    assert np.all((ramp[during] > 0.0) & (ramp[during] < 0.5)), "motor 1's ramp is not a ramp"
+    assert np.all(ramp[times > 1.6] == 0.5), "motor 1's ramp did not reach 0.5 after 1.5 s"
+    thrust = flown["faults"][:, 4 + 2]
+    assert set(np.unique(thrust).tolist()) == {0.0, 0.4}, "motor 3's fault is not on/off"
+    switches = int(np.count_nonzero(np.diff(thrust) != 0.0))
+    assert switches == 8, (
+        f"motor 3 switched {switches} times in 2 s, want 8 (on at 0.2512 s, off 0.2 s "
+        "later, every 0.5 s)"
+    )
+    # The same levels tick for tick; the plant's time is µs / 1e6, the batch's tick · dt (1e-17).
+    np.testing.assert_allclose(flown["faults"], batched["faults"], rtol=0.0, atol=1e-12)
+    difference = float(
+        np.max(np.abs(flown["state"] - batched["state"]) / (1.0 + np.abs(batched["state"])))
+    )
+    assert difference < 1e-9, f"state differs from simulate by {difference:.2e}, limit 1e-9"
