@@ -14,6 +14,11 @@ estimator never does.
   duration), a hover at 5 m, the paper's tuning step (section 3.2) and a take-off to 5 m
   with a landing at 20 s, the flights any false alarm would show in.
 
+**Sensor noise** (``--noise``, ``core.sensors``): every case is flown once per seed, the
+controller and the estimator seeing the state plus that seed's noise; the table then has one
+line per gain set and case over all its seeds (false alarms counted per flight, the detection
+delay's median and maximum, the isolations that named the true motor).
+
 Per flight: the onset (first record with a true effectiveness below 1), whether and when the
 estimator detected (``FO_DETECT_TIME``; a detection before the onset, or in a fault-free
 flight, is a **false alarm**), the motor it isolated at the first record after detection
@@ -42,7 +47,6 @@ from firmware_sim.core.ftc import (
     FO_EFFECTIVENESS,
     FO_MOTOR,
     MOTOR_ALL,
-    ftc_config,
 )
 from firmware_sim.core.guidance import (
     PAPER_HELIX,
@@ -53,9 +57,34 @@ from firmware_sim.core.guidance import (
     REF_STEP,
 )
 from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.core.sensors import no_noise, sensor_noise
 from firmware_sim.core.sim import MT_UPRIGHT, simulate_ftc, split_record
 from firmware_sim.core.state import VehicleState
 from gcs_tools.envelope import GainSet, HelixFlight, bank_gains
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of the sensor noise (``core.sensors``), flown once per seed."""
+
+    position_m: float = 0.0
+    velocity_ms: float = 0.0
+    attitude_rad: float = 0.0
+    rate_rads: float = 0.0
+
+    def configuration(self, seed: int) -> FloatArray:
+        """``core.sensors.sensor_noise`` of this noise and ``seed``."""
+        return sensor_noise(
+            seed, self.position_m, self.velocity_ms, self.attitude_rad, self.rate_rads
+        )
+
+    def describe(self) -> str:
+        """``σ position 0.02 m, velocity 0.02 m/s, attitude 0.002 rad, rates 0.005 rad/s``."""
+        return (
+            f"σ position {self.position_m:g} m, velocity {self.velocity_ms:g} m/s, attitude "
+            f"{self.attitude_rad:g} rad, rates {self.rate_rads:g} rad/s"
+        )
+
 
 RECORD_EVERY = 4
 """Ticks between records (10 ms at 400 Hz): the resolution of isolation and errors; the
@@ -126,6 +155,8 @@ class DetectionRow:
     error_max: float
     """Max of the same."""
     upright: bool
+    seed: int = 0
+    """SIM_SEED of the flight's sensor noise (0 without noise)."""
 
     @property
     def false_alarm(self) -> bool:
@@ -151,21 +182,32 @@ def true_effectiveness(active_faults: FloatArray) -> FloatArray:
     return result
 
 
+Flown = tuple[GainSet, DetectionCase, int, FloatArray, dict[str, FloatArray], FloatArray]
+"""(set, case, seed, metrics, record, ftc record) of one flight."""
+
+
 def fly_cases(
-    gain_sets: Sequence[GainSet], cases: Sequence[DetectionCase], flight: HelixFlight
-) -> list[tuple[GainSet, DetectionCase, FloatArray, dict[str, FloatArray], FloatArray]]:
-    """Every gain set × case, batched per reference: (set, case, metrics, record, ftc record)."""
-    flown = []
+    gain_sets: Sequence[GainSet],
+    cases: Sequence[DetectionCase],
+    flight: HelixFlight,
+    noise: SensorNoise | None = None,
+    seeds: Sequence[int] = (0,),
+) -> list[Flown]:
+    """Every gain set × case (× seed of ``noise``, if given), batched per reference."""
+    flown: list[Flown] = []
     for reference in dict.fromkeys(case.reference for case in cases):
         kind, params, start, duration = _REFERENCES[reference]
         chosen = [case for case in cases if case.reference == reference]
-        pairs = [(g, c) for g in gain_sets for c in chosen]
-        count = len(pairs)
+        runs = [(g, c, seed) for g in gain_sets for c in chosen for seed in seeds]
+        count = len(runs)
         seconds = flight.duration_s if duration is None else duration
         ticks = round(seconds * flight.loop_rate_hz)
-        gains = np.stack([g.gains.to_vector() for g, _ in pairs])
-        fault_gains = np.stack([bank_gains(g).to_vector() for g, _ in pairs])
-        faults = np.stack([fault_vector([parse_fault(t) for t in c.faults]) for _, c in pairs])
+        gains = np.stack([g.gains.to_vector() for g, _, _ in runs])
+        fault_gains = np.stack([bank_gains(g).to_vector() for g, _, _ in runs])
+        faults = np.stack([fault_vector([parse_fault(t) for t in c.faults]) for _, c, _ in runs])
+        sensors = no_noise(count)
+        if noise is not None:
+            sensors = np.stack([noise.configuration(seed) for _, _, seed in runs])
         _, metrics, records, ftc_records = simulate_ftc(
             np.tile(VehicleState.at_rest(start).vector, (count, 1)),
             gains,
@@ -181,10 +223,13 @@ def fly_cases(
             no_delays(count),
             no_delays(count),
             fault_gains,
-            np.tile(ftc_config(flight.ftc_mode), (count, 1)),
+            np.tile(flight.ftc_configuration(), (count, 1)),
+            sensors,
         )
-        for index, (g, c) in enumerate(pairs):
-            flown.append((g, c, metrics[index], split_record(records[index]), ftc_records[index]))
+        for index, (g, c, seed) in enumerate(runs):
+            flown.append(
+                (g, c, seed, metrics[index], split_record(records[index]), ftc_records[index])
+            )
     return flown
 
 
@@ -195,6 +240,7 @@ def judge(
     record: dict[str, FloatArray],
     ftc_record: FloatArray,
     loop_rate_hz: float,
+    seed: int = 0,
 ) -> DetectionRow:
     """The :class:`DetectionRow` of one flown case."""
     times = record["time"][:, 0]
@@ -230,6 +276,7 @@ def judge(
         error_mean=error_mean,
         error_max=error_max,
         upright=bool(metrics[MT_UPRIGHT] == 1.0),
+        seed=seed,
     )
 
 
@@ -237,12 +284,16 @@ def detection_rows(
     gain_sets: Sequence[GainSet],
     flight: HelixFlight | None = None,
     cases: Sequence[DetectionCase] = DETECTION_CASES + FAULT_FREE_FLIGHTS,
+    noise: SensorNoise | None = None,
+    seeds: Sequence[int] = (0,),
 ) -> list[DetectionRow]:
-    """Fly and judge every gain set × case."""
+    """Fly and judge every gain set × case (× seed of ``noise``)."""
     flight = flight or HelixFlight()
     return [
-        judge(g, c, metrics, record, ftc_record, flight.loop_rate_hz)
-        for g, c, metrics, record, ftc_record in fly_cases(gain_sets, cases, flight)
+        judge(g, c, metrics, record, ftc_record, flight.loop_rate_hz, seed)
+        for g, c, seed, metrics, record, ftc_record in fly_cases(
+            gain_sets, cases, flight, noise, seeds
+        )
     ]
 
 
@@ -250,8 +301,13 @@ def _motor(value: int) -> str:
     return {0: "none", int(MOTOR_ALL): "all"}.get(value, str(value))
 
 
-def detection_markdown(rows: Sequence[DetectionRow], flight: HelixFlight) -> str:
-    """A markdown table, one line per flight, and the false-alarm count."""
+def detection_markdown(
+    rows: Sequence[DetectionRow], flight: HelixFlight, noise: SensorNoise | None = None
+) -> str:
+    """A markdown table, one line per flight (per gain set and case over its seeds, with
+    ``noise``), and the false-alarm count."""
+    if noise is not None:
+        return _noisy_detection_markdown(rows, flight, noise)
     lines = [
         "| controller | gains | flight | onset (s) | detected after | isolated (true) | "
         "η error mean / max | false alarm | upright |",
@@ -274,11 +330,68 @@ def detection_markdown(rows: Sequence[DetectionRow], flight: HelixFlight) -> str
     free = sum(not row.case.faults for row in rows)
     lines.append("")
     lines.append(
-        f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free). FTC mode "
-        f"`{flight.ftc_mode}`, estimator defaults of `core.ftc.ftc_config`; "
+        f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free). "
+        + _settings(flight)
+    )
+    return "\n".join(lines) + "\n"
+
+
+def _settings(flight: HelixFlight) -> str:
+    return (
+        f"FTC mode `{flight.ftc_mode}`, estimator {_estimator_settings(flight)}; "
         f"{flight.loop_rate_hz:g} Hz with {flight.substeps} RK4 sub-steps; records every "
         f"{RECORD_EVERY} ticks; η error over records with the truth constant for "
         f"{STEADY_S:g} s."
+    )
+
+
+def _estimator_settings(flight: HelixFlight) -> str:
+    if not flight.ftc_settings:
+        return "defaults of `core.ftc.ftc_config`"
+    given = ", ".join(f"{key} {value:g}" for key, value in flight.ftc_settings.items())
+    return f"defaults of `core.ftc.ftc_config` but {given}"
+
+
+def _noisy_detection_markdown(
+    rows: Sequence[DetectionRow], flight: HelixFlight, noise: SensorNoise
+) -> str:
+    groups: dict[tuple[str, str, str], list[DetectionRow]] = {}
+    for row in rows:
+        key = (row.gain_set.controller, row.gain_set.label, row.case.name)
+        groups.setdefault(key, []).append(row)
+    lines = [
+        "| controller | gains | flight | seeds | false alarms | detected | "
+        "detected after, median / max | isolated the true motor | η error mean / max | fell |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (controller, label, name), group in groups.items():
+        delays = [row.delay_s for row in group if row.delay_s is not None and not row.false_alarm]
+        faulty = group[0].onset_s is not None
+        after = "—"
+        if delays:
+            after = f"{1000.0 * float(np.median(delays)):.0f} / {1000.0 * max(delays):.0f} ms"
+        isolated = "—"
+        if faulty:
+            isolated = str(
+                sum(row.isolated == row.true_motor for row in group if row.detect_s is not None)
+            )
+        errors = [row.error_mean for row in group if not math.isnan(row.error_mean)]
+        worst = [row.error_max for row in group if not math.isnan(row.error_max)]
+        error = "—" if not errors else f"{float(np.mean(errors)):.4f} / {max(worst):.4f}"
+        detected = sum(row.detect_s is not None and not row.false_alarm for row in group)
+        alarms = sum(row.false_alarm for row in group)
+        lines.append(
+            f"| {controller} | {label} | {name} | {len(group)} | "
+            f"{f'**{alarms}**' if alarms else '0'} | {detected if faulty else '—'} | {after} | "
+            f"{isolated} | {error} | {sum(not row.upright for row in group)} |"
+        )
+    alarms = sum(row.false_alarm for row in rows)
+    free = sum(not row.case.faults for row in rows)
+    lines.append("")
+    lines.append(
+        f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free), sensor "
+        f"noise {noise.describe()}, seeds {min(row.seed for row in rows)}-"
+        f"{max(row.seed for row in rows)}. " + _settings(flight)
     )
     return "\n".join(lines) + "\n"
 
@@ -307,7 +420,7 @@ def write_estimate_plot(
         width_ratios=(2.2, 1.0),
     )  # fmt: skip
     colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
-    for row, (_, case, _, record, ftc_record) in enumerate(flown):
+    for row, (_, case, _, _, record, ftc_record) in enumerate(flown):
         times = record["time"][:, 0]
         truth = true_effectiveness(record["faults"])
         faulty = np.flatnonzero((truth < 1.0).any(axis=1))

@@ -55,9 +55,10 @@ imported only inside :func:`write_heatmap` (Agg backend, no display).
 
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -246,17 +247,26 @@ class HelixFlight:
     """Helix parameters (``guidance.REF_HELIX``), eqs (31)-(33) by default."""
     model: QuadrotorModel = PELICAN
     ftc_mode: str = "passive"
-    """``core.ftc`` mode every flight flies (``gcs envelope --ftc``), with the default
-    estimator settings of ``ftc.ftc_config``; mode ``bank`` switches to :func:`bank_gains`."""
+    """``core.ftc`` mode every flight flies (``gcs envelope --ftc``), with the estimator
+    settings of ``ftc.ftc_config`` and :attr:`ftc_settings`; mode ``bank`` switches to
+    :func:`bank_gains`."""
+    ftc_settings: Mapping[str, float] = field(default_factory=dict)
+    """``ftc.ftc_config`` keywords over its defaults (``gcs envelope --ftc-param``: the
+    vehicle's FTC_* parameters), e.g. {"persistence_s": 0.2}."""
 
     def __post_init__(self) -> None:
-        ftc_config(self.ftc_mode)  # ConfigError names a bad mode and the allowed ones
+        self.ftc_configuration()  # ConfigError names a bad mode or setting and its range
         if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
             raise ConfigError(f"flight duration {self.duration_s!r} s must be > 0")
         if self.loop_rate_hz <= 0.0 or self.substeps < 1:
             raise ConfigError(
                 f"loop rate {self.loop_rate_hz!r} Hz and sub-steps {self.substeps!r} must be > 0"
             )
+
+    def ftc_configuration(self, estimate: bool = True) -> FloatArray:
+        """The ``core.ftc`` configuration every flight flies."""
+        settings: dict[str, Any] = dict(self.ftc_settings)
+        return ftc_config(self.ftc_mode, estimate=estimate, **settings)
 
     @property
     def ticks(self) -> int:
@@ -307,7 +317,7 @@ class HelixFlight:
             np.ascontiguousarray(command_delays, dtype=np.int64),
             np.ascontiguousarray(fault_gains),
             # A passive envelope never reads the estimate: flown without it, at half the cost.
-            np.tile(ftc_config(self.ftc_mode, estimate=self.ftc_mode != "passive"), (count, 1)),
+            np.tile(self.ftc_configuration(estimate=self.ftc_mode != "passive"), (count, 1)),
         )
         return metrics
 

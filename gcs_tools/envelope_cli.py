@@ -6,7 +6,7 @@
         [--ftc passive|reallocate|bank|relaxed]
         [--markdown FILE] [--json FILE] [--heatmap FILE.png] [--heatmap-steps N]
     gcs envelope --detection [--controller ...] [--gains ...] [--ftc MODE] [--duration S]
-        [--markdown FILE] [--estimate-plot FILE.png]
+        [--noise POS,VEL,ATT,RATE [--seeds N]] [--markdown FILE] [--estimate-plot FILE.png]
     gcs envelope --latency [--delay-on state|command|both] [--max-delay-ticks N]
         [--controller ...] [--gains ...] [--max-error M] [--settle S] [--duration S]
         [--markdown FILE] [--json FILE]
@@ -20,7 +20,10 @@ stdout (and ``--markdown``), progress to stderr.
 passive, the paper's controllers); ``bank`` switches to Table 6's set of the same controller
 on detection. ``--detection`` reports the estimator instead (``gcs_tools.detection``): time
 to detect, isolation, magnitude error and false alarms as a markdown table, and with
-``--estimate-plot`` the estimate against the truth (docs/active-ftc.md).
+``--estimate-plot`` the estimate against the truth (docs/active-ftc.md). ``--noise`` flies
+each of its flights with sensor noise of those standard deviations (m, m/s, rad, rad/s;
+``core.sensors``, the firmware's SIM_NOISE_*) once per seed 0..N − 1 (``--seeds``, default
+100), and the table counts over the seeds.
 
 ``--latency`` searches the other axis: the largest control-loop delay in ticks (and ms) each
 gain set tolerates on the helix, without faults and with the paper's two, on the state the
@@ -48,6 +51,7 @@ from typing import TYPE_CHECKING, Any
 from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:  # the flight core pulls numba; ``gcs`` imports this module for every command
+    from gcs_tools.detection import SensorNoise
     from gcs_tools.envelope import (
         EnvelopeTable,
         GainSet,
@@ -86,6 +90,39 @@ def _number(kind: type[float] | type[int], lower: float, text: str) -> float:
     if not (math.isfinite(value) and value >= lower):
         raise argparse.ArgumentTypeError(f"{text!r} must be finite and >= {lower:g}")
     return value
+
+
+DEFAULT_NOISE_SEEDS = 100
+"""``--seeds`` by default: a false-alarm count over 100 noisy flights of each kind."""
+
+
+def _noise(text: str) -> "SensorNoise":
+    """``--noise POS,VEL,ATT,RATE``: four standard deviations, each finite and >= 0."""
+    from gcs_tools.detection import SensorNoise
+
+    parts = text.split(",")
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not four standard deviations POS,VEL,ATT,RATE (m, m/s, rad, rad/s)"
+        )
+    values = [_number(float, 0.0, part.strip()) for part in parts]
+    return SensorNoise(*values)
+
+
+def _ftc_param(text: str) -> tuple[str, float]:
+    """``--ftc-param NAME=VALUE``: a parameter name and a finite number; the name and the
+    range are checked with the flight (:func:`_flight`, ``core.ftc.ftc_config``)."""
+    name, equals, value = text.partition("=")
+    name = name.strip().upper()
+    if not equals or not name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} value {value!r} is not a number") from None
+    if not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{name} value {value!r} is not finite")
+    return name, number
 
 
 def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -136,6 +173,16 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         help="fault tolerance every flight flies (core.ftc): passive (the paper's, default), "
         "reallocate (mix with the estimated effectiveness), bank (also switch to Table 6's "
         "gains on detection), relaxed",
+    )
+    parser.add_argument(
+        "--ftc-param",
+        action="append",
+        type=_ftc_param,
+        default=[],
+        metavar="NAME=VALUE",
+        help="an estimator parameter every flight flies with, as the vehicle would "
+        "(FTC_FORGET, FTC_THRESH, FTC_PERSIST, ...: params/PARAMETERS.md; repeatable; "
+        "default the vehicle's defaults)",
     )
     parser.add_argument(
         "--detection",
@@ -200,6 +247,21 @@ def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         default=None,
         metavar="N",
         help="with --latency: the longest delay searched, ticks (default and at most 400)",
+    )
+    parser.add_argument(
+        "--noise",
+        type=_noise,
+        default=None,
+        metavar="POS,VEL,ATT,RATE",
+        help="with --detection: fly with sensor noise of these standard deviations (m, m/s, "
+        "rad, rad/s), once per seed",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=functools.partial(_number, int, 1),
+        default=None,
+        metavar="N",
+        help="with --noise: seeds 0..N-1 of the noise (default 100)",
     )
     parser.add_argument(
         "--estimate-plot",
@@ -319,11 +381,26 @@ def _flight(args: argparse.Namespace, rates: dict[str, float]) -> "HelixFlight":
     loop = rates.get("LOOP_RATE_HZ")
     sim = rates.get("SIM_RATE_HZ")
     options = _given(args, duration_s="duration", ftc_mode="ftc")
+    if args.ftc_param:
+        from firmware_sim.parameters.definitions import FTC_CONFIG_NAMES
+
+        for name, _ in args.ftc_param:
+            if name not in FTC_CONFIG_NAMES:
+                raise GcsUsageError(
+                    f"--ftc-param {name} is not an estimator parameter: one of "
+                    + ", ".join(FTC_CONFIG_NAMES)
+                )
+        options["ftc_settings"] = {FTC_CONFIG_NAMES[name]: value for name, value in args.ftc_param}
     if loop is not None and sim is not None:
         if sim % loop != 0:
             raise GcsUsageError(f"SIM_RATE_HZ {sim:g} is not a multiple of LOOP_RATE_HZ {loop:g}")
         options.update(loop_rate_hz=loop, substeps=int(sim // loop))
-    return HelixFlight(**options)
+    from firmware_sim.core.errors import ConfigError
+
+    try:
+        return HelixFlight(**options)
+    except ConfigError as error:  # a bad --ftc-param value, named with its range
+        raise GcsUsageError(str(error)) from None
 
 
 def run(args: argparse.Namespace, argv: list[str]) -> int:
@@ -362,6 +439,8 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
         return _run_detection(args, gain_sets, flight)
     if args.estimate_plot is not None:
         raise GcsUsageError("--estimate-plot goes with --detection")
+    if args.noise is not None or args.seeds is not None:
+        raise GcsUsageError("--noise and --seeds go with --detection")
     if args.max_delay_ticks is not None or args.delay_on != "state":
         raise GcsUsageError("--delay-on and --max-delay-ticks go with --latency")
     models = FAULT_MODELS if args.fault_model == "both" else (args.fault_model,)
@@ -399,9 +478,12 @@ def _run_detection(
     """``gcs envelope --detection``: the detection table on stdout (and ``--markdown``)."""
     from gcs_tools.detection import detection_markdown, detection_rows, write_estimate_plot
 
+    if args.seeds is not None and args.noise is None:
+        raise GcsUsageError("--seeds goes with --noise")
+    seeds = range(DEFAULT_NOISE_SEEDS if args.seeds is None else int(args.seeds))
     began = time.perf_counter()
-    rows = detection_rows(gain_sets, flight)
-    text = detection_markdown(rows, flight)
+    rows = detection_rows(gain_sets, flight, noise=args.noise, seeds=seeds if args.noise else (0,))
+    text = detection_markdown(rows, flight, args.noise)
     print(text, end="", file=sys.stdout)
     if args.markdown is not None:
         args.markdown.write_text(text, encoding="utf-8")

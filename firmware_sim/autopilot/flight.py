@@ -83,9 +83,15 @@ from firmware_sim.core.ftc import (
 from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import QuadrotorModel
+from firmware_sim.core.sensors import is_noisy, sense_one
 from firmware_sim.core.sim import fill_record_one, new_metrics, update_metrics_one
 from firmware_sim.core.smc import MEMORY_SIZE
-from firmware_sim.parameters.controller import bank_gains, controller_gains, ftc_configuration
+from firmware_sim.parameters.controller import (
+    bank_gains,
+    controller_gains,
+    ftc_configuration,
+    sensor_noise_configuration,
+)
 from firmware_sim.parameters.store import ParameterStore
 
 log = logging.getLogger("firmware")
@@ -196,6 +202,10 @@ class FlightConfig:
     """The controller sees the plant's state this many ticks late (``core.delay``)."""
     command_delay_ticks: int = 0
     """The plant gets each motor command this many ticks late (``core.delay``)."""
+    link_delay_ticks: int = 0
+    """Realtime: the mean delay the link adds to the loop outside it (``--link-impair``'s
+    stage, in ticks); the loop does not apply it, but the fault estimator pairs states and
+    commands across it, as across the two delays above."""
     bank_gains: Mapping[str, float] = field(default_factory=dict)
     """FTC_MODE bank: the controller-gain parameters (``SMC_*``, ``CSMC_*``) of the set
     flown after a detected fault, over the flown ones (``--ftc-bank-gains``; empty: the
@@ -306,6 +316,12 @@ class FlightLoop:
         self._command_line = new_delay_line(stopped, config.command_delay_ticks)[0]
         """(K, 4) command delay line, filled with stopped motors."""
         self._sent_command = np.zeros(MOTOR_COUNT)
+        self.sensor_noise = np.zeros(0)
+        """``core.sensors`` configuration from SIM_SEED and SIM_NOISE_*."""
+        self._noisy = False
+        self._flight_ticks = 0
+        """Ticks since the motors last stood stopped (since arming): the noise's counter, so
+        that a flight's noise is the same whenever it is armed."""
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -325,6 +341,7 @@ class FlightLoop:
         )  # fmt: skip
         update_metrics_one(new_metrics(1)[0], 0.0, 0.0, state, setpoint, control)
         delay_one(np.zeros((1, 12)), 1, 0, state, np.zeros(12))
+        sense_one(self.sensor_noise, 0, state, np.zeros(12))
         fill_record_one(np.zeros(72), 0.0, state, setpoint, control, np.zeros(9), np.zeros(9))
 
     def _rebuild_gains(self) -> None:
@@ -333,8 +350,11 @@ class FlightLoop:
         self._gains_version = values.version
         self.gains = controller_gains(values).to_vector()
         self.fault_gains = bank_gains(values, self.config.bank_gains).to_vector()
-        delay = self.config.state_delay_ticks + self.config.command_delay_ticks
+        config = self.config
+        delay = config.state_delay_ticks + config.command_delay_ticks + config.link_delay_ticks
         self.ftc_config = ftc_configuration(values, loop_delay_ticks=delay, model=self.model)
+        self.sensor_noise = sensor_noise_configuration(values)
+        self._noisy = bool(is_noisy(self.sensor_noise))
 
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> FlightSummary:
         """Fly until the duration is over or ``should_stop()`` says so."""
@@ -455,6 +475,9 @@ class FlightLoop:
         tick = self._ticks
         self._ticks += 1
         seen = sample.state
+        if self._noisy:  # a fresh array: the setpoint source may keep it
+            seen = np.empty_like(sample.state)
+            sense_one(self.sensor_noise, self._flight_ticks, sample.state, seen)
         if self.config.state_delay_ticks:  # no delay is the identity: no kernel call a tick
             if tick == 0:
                 # Before t = 0 the vehicle stood at the first sample's state (``core.delay``).
@@ -462,9 +485,11 @@ class FlightLoop:
                     sample.state[None], self.config.state_delay_ticks
                 )[0]
             # A fresh array a tick, as the samples are: the setpoint source may keep it.
+            measured = seen
             seen = np.empty_like(sample.state)
-            delay_one(self._state_line, self.config.state_delay_ticks, tick, sample.state, seen)
+            delay_one(self._state_line, self.config.state_delay_ticks, tick, measured, seen)
         self.motors = self.source.update(time_us, seen, self.setpoint)
+        self._flight_ticks = 0 if self.motors is _STOPPED else self._flight_ticks + 1
         if not plant_fresh and self.motors is _FLYING:
             self.motors = _IDLE
         if self.motors is _FLYING:

@@ -51,11 +51,20 @@ a model constant: the plant caps the delivered thrust there, so the row would re
 supply) only the collective row sees the common scale of η (the others see differences),
 and a test on the estimate would lock itself out: a stale η̂ = 1 predicts a capped thrust,
 the row is skipped, and the estimate never learns otherwise (measured: a 50 % supply drop
-under the regular SMC stayed at η̂ = 1).
+under the regular SMC stayed at η̂ = 1). With sensor noise (``core.sensors``) this test censors:
+it skips the rows whose noise reads high and keeps those that read low, which biases η̂ down
+on every rotor (measured: −17 % in a fault-free helix with a velocity noise of 0.01 m/s, and
+none with 0.002 m/s). Gating it on the commanded Σ w_i as well would remove that bias, but the
+delivered thrust may exceed the paired command (a rotor slowing down, a loop delay), and that
+gate raised false alarms on the noiseless tuning step and a delayed loop: not done.
 
 **What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
 controllers leave drag out; the estimator may use it since it is a model constant). The state
-is the true state, without noise or delay: a link delay (``core.delay``) pairs a command with
+is the true state up to zero-mean noise, without delay. Noise enters y through the
+differenced velocities (σ_v·√2/dt: 0.57 m/s² per mm/s at 400 Hz) and biases the least squares
+wherever the controller's next command reacts to it (errors in variables) or the command
+saturates; ``gcs envelope --detection --noise`` measures how much (docs/active-ftc.md). A
+link delay (``core.delay``) pairs a command with
 the wrong states unless the config says how long it is (``FC_LOOP_DELAY_TICKS``: the
 estimator then pairs each transition with the command that drove it, from a history of
 commands; ``core.sim.simulate`` sets it from the delays it flies). The gyroscopic term γ is not
@@ -255,7 +264,9 @@ _SR_EFFECTIVENESS = 19
 """The effectiveness the mixer uses this tick."""
 _SR_MEMORY = 20
 """Rows 20..21: a copy of the controller memory (8) for the bumpless switch."""
-FTC_SCRATCH_SHAPE = (22, MOTOR_COUNT)
+_SR_RELAXED_READ = 22
+"""Each rotor's one-tick effectiveness, as the total-loss test reads it."""
+FTC_SCRATCH_SHAPE = (23, MOTOR_COUNT)
 
 GROUND_BAND = 0.01
 """m: a tick this close to the ground (plus a tick's travel) may have touched it."""
@@ -525,11 +536,13 @@ def estimate_one(
         gamma = believed_gamma_one(command, ftc_memory)
         tilt = regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
         # The plant caps the delivered collective thrust at 15.7 N: a row measuring the cap
-        # would read a smaller η. The measured thrust is row 0's y / (cos φ cos θ).
-        if (
-            abs(tilt) < MIN_TILT_COSINE
-            or measurement[0] / tilt >= THRUST_BOUND_MARGIN * model[M_THRUST_MAX]
-        ):
+        # would read a smaller η. The measured thrust is row 0's y / (cos φ cos θ); the
+        # commanded one bounds the delivered one from above (η ≤ 1).
+        bound = THRUST_BOUND_MARGIN * model[M_THRUST_MAX]
+        commanded = 0.0
+        for i in range(MOTOR_COUNT):
+            commanded += model[M_THRUST_FACTOR] * command[i] * command[i]
+        if abs(tilt) < MIN_TILT_COSINE or (commanded >= bound and measurement[0] / tilt >= bound):
             for i in range(MOTOR_COUNT):
                 regressor[0, i] = 0.0
             measurement[0] = 0.0
@@ -573,8 +586,9 @@ def total_loss_one(
     η_i = (M⁻¹y)_i / w_i in closed form), not the forgetting least squares, whose memory
     delays the estimate by tens of ticks; skipped where the estimator skips rows (no previous
     state, ground, the thrust bound) and for rotors commanded below Ω_min (no information).
-    A tick counts only when the three other rotors read healthy (within the detection
-    threshold of η = 1): relaxed hover flies on them.
+    A tick counts only when the two rotors of the other arm read healthy (within the
+    detection threshold of η = 1): relaxed hover flies on them, and stops the lost rotor's
+    opposite, which may therefore be lost too (the loss of one arm's two rotors).
     """
     if ftc_memory[FM_RELAXED_MOTOR] != 0.0:
         return
@@ -600,22 +614,27 @@ def total_loss_one(
         0.5 * (even + measurement[1]),
     )
     informative = model[M_THRUST_FACTOR] * model[M_SPEED_MIN] * model[M_SPEED_MIN]
+    read = scratch[_SR_RELAXED_READ]  # each rotor's one-tick η, NaN where uninformative
     candidate = 0
     lowest = math.inf
-    others_healthy = True
     for i in range(MOTOR_COUNT):
         thrust_command = abs(regressor[3, i])  # b·Ω_i², the yaw row's entry without its sign
+        read[i] = math.nan
         if thrust_command >= 0.5 * informative:
-            effectiveness = thrusts[i] / thrust_command
-            if effectiveness < lowest:
-                if candidate != 0 and abs(lowest - 1.0) > config[FC_THRESHOLD]:
-                    others_healthy = False
-                lowest = effectiveness
+            read[i] = thrusts[i] / thrust_command
+            if read[i] < lowest:
+                lowest = read[i]
                 candidate = i + 1
-            elif abs(effectiveness - 1.0) > config[FC_THRESHOLD]:
-                others_healthy = False
-    # One rotor lost and three healthy, or the rows are not a rotor loss (a link delay pairs
-    # commands with the wrong states; a tumble): only the first makes relaxed hover fly.
+    # One rotor lost and the two of the other arm healthy, or the rows are not a rotor loss
+    # (a link delay pairs commands with the wrong states; a tumble): only the first makes
+    # relaxed hover fly. The lost rotor's opposite may read anything: relaxed hover stops it
+    # (module ``relaxed``), so the loss of both rotors of one arm flies the same way.
+    others_healthy = candidate != 0
+    if candidate != 0:
+        opposite = (candidate + 1) % MOTOR_COUNT + 1  # 1 <-> 3, 2 <-> 4
+        for i in range(MOTOR_COUNT):
+            if i + 1 != candidate and i + 1 != opposite and not math.isnan(read[i]):
+                others_healthy = others_healthy and abs(read[i] - 1.0) <= config[FC_THRESHOLD]
     if candidate == 0 or lowest >= config[FC_TOTAL_LOSS] or not others_healthy:
         ftc_memory[FM_RELAXED_CANDIDATE] = 0.0
         ftc_memory[FM_RELAXED_BELOW_S] = 0.0

@@ -6,7 +6,9 @@ fault-tolerance kernel ``ftc.ftc_tick_one`` (mode ``passive`` by default: the pa
 controller bit for bit, with the estimator reporting), holds its motor command over
 ``substeps`` RK4 steps of :func:`plant_tick_one`. A control-loop
 delay per vehicle (``core.delay``: the controller sees the state K ticks late, the plant gets
-the command K' ticks late) goes through the same delay line the firmware's loop uses. The
+the command K' ticks late) goes through the same delay line the firmware's loop uses, and
+sensor noise per vehicle (``core.sensors``, seeded, none by default) is added to the state the
+controller sees before that line. The
 firmware and the plant processes call the same kernels in the same order, so a batch run and a
 flight agree. Vehicles are independent and simulated in parallel over the machine's cores.
 
@@ -36,6 +38,7 @@ from firmware_sim.core.ftc import (
 )
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
+from firmware_sim.core.sensors import no_noise, sense_one
 from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_Y, S_YAW, S_Z, STATE_SIZE
 
@@ -190,6 +193,7 @@ def simulate(
     command_delay_ticks: IntArray,
     fault_gains: FloatArray | None = None,
     ftc_configs: FloatArray | None = None,
+    sensor_noise: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Fly B vehicles for ``ticks`` control ticks at ``loop_rate_hz``.
 
@@ -200,8 +204,9 @@ def simulate(
     ``fault_gains`` (B, 36) is the set mode ``bank`` switches to after a detection (default:
     ``gains``), ``ftc_configs`` (B, FTC_CONFIG_SIZE) each vehicle's ``ftc.ftc_config``
     (default: passive without the estimator, whose outputs this does not return; its loop
-    delay is set here to the vehicle's two delays). Metrics and records describe the plant's
-    true state. Returns the final states (B, 12), metrics (B, METRIC_SIZE) and records
+    delay is set here to the vehicle's two delays), ``sensor_noise`` (B, SENSOR_NOISE_SIZE)
+    each vehicle's ``sensors.sensor_noise`` (default: none). Metrics and records describe the
+    plant's true state. Returns the final states (B, 12), metrics (B, METRIC_SIZE) and records
     (B, ceil(ticks/record_every), 72), the last empty when ``record_every`` is 0.
     :func:`simulate_ftc` also returns the FTC outputs.
     """
@@ -223,6 +228,7 @@ def simulate(
         command_delay_ticks,
         fault_gains,
         ftc_configs,
+        sensor_noise,
     )
     return states, metrics, records
 
@@ -243,6 +249,7 @@ def simulate_ftc(
     command_delay_ticks: IntArray,
     fault_gains: FloatArray | None = None,
     ftc_configs: FloatArray | None = None,
+    sensor_noise: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """:func:`simulate`, also returning each recorded tick's FTC output
     (B, ceil(ticks/record_every), FTC_OUTPUT_SIZE) (``ftc.FO_*`` slots)."""
@@ -251,6 +258,8 @@ def simulate_ftc(
         fault_gains = gains
     if ftc_configs is None:
         ftc_configs = np.tile(ftc_config(), (batch, 1))
+    if sensor_noise is None:
+        sensor_noise = no_noise(batch)
     return _simulate_kernel(
         initial_states,
         np.ascontiguousarray(gains, dtype=np.float64),
@@ -267,6 +276,7 @@ def simulate_ftc(
         command_delay_ticks,
         np.ascontiguousarray(fault_gains, dtype=np.float64),
         np.ascontiguousarray(ftc_configs, dtype=np.float64),
+        np.ascontiguousarray(sensor_noise, dtype=np.float64),
     )
 
 
@@ -287,6 +297,7 @@ def _simulate_kernel(
     command_delay_ticks: IntArray,
     fault_gains: FloatArray,
     ftc_configs: FloatArray,
+    sensor_noise: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """The compiled body of :func:`simulate_ftc`."""
     batch = initial_states.shape[0]
@@ -329,12 +340,15 @@ def _simulate_kernel(
         for row in range(state_line.shape[0]):
             state_line[row] = state
         command_line = np.zeros((line_rows(command_delay), MOTOR_COUNT))
+        vehicle_noise = sensor_noise[vehicle]
+        measured_state = np.empty(STATE_SIZE)
         seen_state = np.empty(STATE_SIZE)
         command = np.empty(MOTOR_COUNT)
         for tick in range(ticks):
             time_s = tick * dt
             reference_one(reference_kind, vehicle_params, time_s, setpoint)
-            delay_one(state_line, state_delay, tick, state, seen_state)
+            sense_one(vehicle_noise, tick, state, measured_state)
+            delay_one(state_line, state_delay, tick, measured_state, seen_state)
             ftc_tick_one(
                 seen_state,
                 setpoint,

@@ -34,6 +34,7 @@ from firmware_sim.core.gains import (
     PositionGains,
     RegularSmcGains,
 )
+from firmware_sim.core.sensors import sensor_noise
 from firmware_sim.parameters.definitions import (
     CASCADED_NAMES,
     FTC_CONFIG_NAMES,
@@ -172,6 +173,18 @@ def ftc_configuration(
         model=model,
         estimate=True,  # a vehicle always runs it: it streams and logs the estimate
         **settings,
+    )
+
+
+def sensor_noise_configuration(values: Mapping[str, Value]) -> FloatArray:
+    """The ``core.sensors`` noise configuration (SENSOR_NOISE_SIZE,) of parameter ``values``:
+    SIM_SEED and the SIM_NOISE_* standard deviations."""
+    return sensor_noise(
+        seed=int(_value(values, "SIM_SEED")),
+        position_m=float(_value(values, "SIM_NOISE_POS")),
+        velocity_ms=float(_value(values, "SIM_NOISE_VEL")),
+        attitude_rad=float(_value(values, "SIM_NOISE_ATT")),
+        rate_rads=float(_value(values, "SIM_NOISE_RATE")),
     )
 
 

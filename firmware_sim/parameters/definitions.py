@@ -725,8 +725,28 @@ def _simulation_specs() -> list[ParamSpec]:
             2**31 - 1,
             "",
             "SIM",
-            "Seed of the plant's random numbers (sensor noise), so that a lockstep run "
-            "repeats bit for bit.",
+            "Seed of the sensor noise (SIM_NOISE_*): the same seed gives the same noise, "
+            "counted from arming, so that a lockstep flight repeats bit for bit.",
+        ),
+        *(
+            ParamSpec(
+                name,
+                REAL32,
+                0.0,
+                0.0,
+                maximum,
+                unit,
+                "SIM",
+                f"Standard deviation of the {what} error the controller sees (a Gaussian "
+                "per axis and tick, seeded by SIM_SEED; the plant, the metrics and the log "
+                "keep the true state). 0: none, the paper's noiseless model.",
+            )
+            for name, what, unit, maximum in (
+                ("SIM_NOISE_POS", "position", "m", 10.0),
+                ("SIM_NOISE_VEL", "velocity", "m/s", 10.0),
+                ("SIM_NOISE_ATT", "roll, pitch and yaw", "rad", 1.0),
+                ("SIM_NOISE_RATE", "body-rate", "rad/s", 10.0),
+            )
         ),
     ]
 

@@ -42,8 +42,8 @@ What makes it hold, and what a test must do for it:
   off by MAV_CMD_INJECT_FAILURE, which is run-time state a restart clears) starts when its
   command arrives, and so does anything else a ground station changes in flight
   (parameters, modes, targets);
-- the plant draws no random numbers today (``SIM_SEED`` is reserved for sensor noise, which
-  will then be seeded at arming to keep this).
+- the only random numbers are the sensor noise's (SIM_SEED, SIM_NOISE_*; none by default),
+  a function of the seed and the ticks since arming (``core.sensors``).
 
 This module is the one place in ``firmware_sim`` that uses ``gcs_tools``: it is a test harness
 for users, not flight code.

@@ -177,10 +177,11 @@ def test_oracle_law_recovers_position_from_an_offset_with_motor_1_dead() -> None
 
 @pytest.fixture(scope="module")
 def helix_flights() -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
-    """The helix with 100 % speed loss of motor 1..4 at 40 s, without a fault, and with
-    motor 1's speed 60 % lost at 40 s."""
+    """The helix with 100 % speed loss of motor 1..4 at 40 s, without a fault, with motor
+    1's speed 60 % lost at 40 s, and with both rotors of one arm lost (:data:`ARM_LOSSES`)."""
     sets = [[f"motor{m}:speed:1.0@{FAULT_AT:g}"] for m in range(1, 5)] + [[]]
     sets.append([f"motor1:speed:{LARGE_PARTIAL_LOSS}@{FAULT_AT:g}"])
+    sets.extend([list(losses) for losses in ARM_LOSSES])
     _, metrics, records, ftc_records = fly(REF_HELIX, PAPER_HELIX, (20.0, 10.0, 0.0), 100.0, sets)
     return metrics, records, ftc_records
 
@@ -226,6 +227,36 @@ def test_a_speed_loss_past_the_hover_bound_is_flown_in_relaxed_hover(
     last = ftc_records[5, -1]
     assert last[ftc.FO_ACTIVE_MODE] == ftc.MODE_RELAXED and last[ftc.FO_MOTOR] == 1
     assert last[ftc.FO_SPEED_LOSS] == pytest.approx(LARGE_PARTIAL_LOSS, abs=0.01)
+
+
+ARM_LOSSES = (
+    (f"motor1:speed:1.0@{FAULT_AT:g}", f"motor3:speed:1.0@{FAULT_AT:g}"),
+    (f"motor4:speed:1.0@{FAULT_AT:g}", f"motor2:speed:1.0@{FAULT_AT + 5.0:g}"),
+)
+"""Both rotors of one arm lost: at once, and one 5 s after the other (rows 6 and 7)."""
+
+
+@pytest.mark.parametrize("case", range(len(ARM_LOSSES)))
+def test_the_loss_of_both_rotors_of_an_arm_is_flown_on_the_other_arm(
+    helix_flights: tuple[np.ndarray, dict[str, np.ndarray], np.ndarray], case: int
+) -> None:
+    """Relaxed hover stops the lost rotor's opposite anyway, so losing it too changes
+    nothing (Mueller and D'Andrea's two opposing propellers): the limits above hold."""
+    metrics, records, ftc_records = helix_flights
+    row = 6 + case
+    state = records["state"][row]
+    setpoint = records["setpoint"][row]
+    after = records["time"][row, :, 0] >= FAULT_AT
+    error = np.linalg.norm(state[after, 0:3] - setpoint[after, 0:3], axis=1)
+    assert metrics[row, sim.MT_THRUST_UPRIGHT] == 1.0, (
+        f"{ARM_LOSSES[case]}: fell (max thrust tilt {metrics[row, sim.MT_MAX_THRUST_TILT]:.3f})"
+    )
+    assert state[after, S_Z].min() > -1.0
+    assert error.max() < 3.0, f"{ARM_LOSSES[case]}: {error.max():.3f} m from the reference"
+    last = ftc_records[row, -1]
+    assert last[ftc.FO_ACTIVE_MODE] == ftc.MODE_RELAXED
+    first_lost = int(ARM_LOSSES[case][0][5])
+    assert last[ftc.FO_MOTOR] in (first_lost, (first_lost + 1) % 4 + 1), last[ftc.FO_MOTOR]
 
 
 def test_fault_free_helix_in_relaxed_mode_has_no_false_take_over(

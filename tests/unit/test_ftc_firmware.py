@@ -470,3 +470,28 @@ def test_the_loop_s_delays_reach_the_estimator() -> None:
     assert loop.ftc_config[FC_LOOP_DELAY_TICKS] == 5
     expected = ftc_config(mode="passive", loop_delay_ticks=5)
     assert np.array_equal(loop.ftc_config, expected)
+
+
+def test_the_realtime_impairment_delay_reaches_the_estimator_in_ticks() -> None:
+    """``--link-impair delay=MS`` delays the states (and with ``commands=1`` the commands)
+    outside the loop: the estimator pairs across its mean delay, in whole ticks."""
+    parser = firmware.build_parser()
+    for impair, expected in (
+        ("delay=10", 4),  # 10 ms at 400 Hz
+        ("delay=10,commands=1", 8),
+        ("delay=3.7,jitter=2", 1),  # the mean delay, rounded: 1.48 ticks
+        ("loss=0.3", 0),
+        ("delay=1000,commands=1", 400),  # at most a delay line's 400 ticks
+    ):
+        arguments = parser.parse_args(["--link-impair", impair, "--trajectory", "hover"])
+        store = ParameterStore(PARAMETERS, None)
+        config = firmware._flight_config(arguments, store)
+        assert config.link_delay_ticks == expected, impair
+    config = FlightConfig(
+        model=PELICAN, state_delay_ticks=2, command_delay_ticks=3, link_delay_ticks=4
+    )
+    link: Any = CorePlantLink((0.0, 0.0, 1.0))
+    loop = FlightLoop(
+        config, link, ParameterStore(PARAMETERS, None), ScriptedReference(REF_HOVER, np.zeros(8))
+    )
+    assert loop.ftc_config[FC_LOOP_DELAY_TICKS] == 9

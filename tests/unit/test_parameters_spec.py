@@ -23,10 +23,10 @@ from firmware_sim.parameters.spec import INTEGER_RANGES, ParamSpec, ParamType, R
 pytestmark = pytest.mark.unit
 
 NAME_RULE = re.compile(r"^[A-Z][A-Z0-9_]*$")
-EXPECTED_COUNT = 82
+EXPECTED_COUNT = 86
 """2 selectors + 12 regular + 16 cascaded + 5 position + 2 rates + 1 sysid + 3 home + 6 nav
-+ 3 failsafe + 17 fault + 1 seed + 1 mission capacity + 3 log + 10 fault tolerance (FTC_MODE
-and the estimator's and relaxed hover's 9)."""
++ 3 failsafe + 17 fault + 1 seed + 4 sensor noise + 1 mission capacity + 3 log + 10 fault
+tolerance (FTC_MODE and the estimator's and relaxed hover's 9)."""
 
 
 def test_mav_param_type_numbers():

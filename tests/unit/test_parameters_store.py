@@ -32,7 +32,7 @@ def _leftovers(directory: Path, keep: str) -> list[str]:
 
 
 def test_a_fresh_store_holds_every_default_at_float32(store: ParameterStore):
-    assert store.count == len(PARAMETERS) == 82
+    assert store.count == len(PARAMETERS) == 86
     for spec in PARAMETERS:
         value = store.get(spec.name)
         if spec.type.is_integer:

@@ -1,0 +1,89 @@
+"""Sensor noise in the firmware (SIM_SEED, SIM_NOISE_*; ``core.sensors``), lockstep: a seed
+repeats bit for bit, another seed flies another flight, the run file keeps the true state, and
+the firmware flies the noise ``core.sim.simulate`` (and so ``gcs envelope --detection
+--noise``) flies."""
+
+from pathlib import Path
+
+import numpy as np
+
+from firmware_sim.core import sim
+from firmware_sim.core.faults import no_faults
+from firmware_sim.core.gains import preset
+from firmware_sim.core.guidance import REF_HELIX
+from firmware_sim.core.sensors import sensor_noise
+from gcs_tools.envelope import HelixFlight
+from tests.support import REPO_ROOT, Processes, run_firmware
+
+DURATION_S = 2.0
+"""As in ``test_link_delay``: short enough that the compiled codes' rounding (1e-15) has not
+grown past 1e-9 on a chattering flight."""
+
+NOISE = {
+    "SIM_NOISE_POS": 0.02,
+    "SIM_NOISE_VEL": 0.03,
+    "SIM_NOISE_ATT": 0.004,
+    "SIM_NOISE_RATE": 0.006,
+}
+
+
+def fly(processes: Processes, tmp_path: Path, name: str, seed: int) -> dict[str, np.ndarray]:
+    parameters = tmp_path / f"{name}.parm"
+    lines = (REPO_ROOT / "params" / "table2-cascaded.parm").read_text(encoding="utf-8")
+    lines += f"SIM_SEED {seed}\n" + "".join(f"{key} {value}\n" for key, value in NOISE.items())
+    parameters.write_text(lines, encoding="utf-8")
+    out = tmp_path / f"{name}.npz"
+    result = run_firmware(
+        processes,
+        [
+            "--lockstep", "--trajectory", "helix", "--duration", f"{DURATION_S:g}",
+            "--controller", "cascaded", "--params-file", str(parameters), "--out", str(out),
+            "--vehicle", name, "--plant", "inproc",
+        ],
+    )  # fmt: skip
+    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
+    with np.load(out) as run:
+        return {field: np.asarray(run[field]) for field in ("state", "control", "plant")}
+
+
+def test_a_seed_repeats_bit_for_bit_and_the_firmware_flies_the_batch_simulations_noise(
+    processes: Processes, tmp_path: Path
+) -> None:
+    first = fly(processes, tmp_path, "first", seed=3)
+    again = fly(processes, tmp_path, "again", seed=3)
+    for field in first:
+        assert first[field].tobytes() == again[field].tobytes(), f"{field} of seed 3 differs"
+    other = fly(processes, tmp_path, "other", seed=4)
+    moved = float(np.abs(other["control"] - first["control"]).max())
+    assert moved > 1e-3, f"seeds 3 and 4 gave controls within {moved:.1e} of each other"
+
+    flight = HelixFlight(duration_s=DURATION_S)
+    noise = sensor_noise(3, *NOISE.values())
+    _, _, records = sim.simulate(
+        flight.start()[None],
+        preset("table2", "cascaded").to_vector()[None],
+        flight.model.to_vector(),
+        no_faults(1),
+        REF_HELIX,
+        flight.reference_params[None].copy(),
+        flight.loop_rate_hz,
+        flight.substeps,
+        flight.ticks,
+        10.0,
+        1,
+        np.array([0]),
+        np.array([0]),
+        sensor_noise=noise[None],
+    )
+    batched = sim.split_record(records[0])
+    for field in ("state", "control", "plant"):
+        difference = float(
+            np.max(np.abs(first[field] - batched[field]) / (1.0 + np.abs(batched[field])))
+        )
+        assert difference < 1e-9, (
+            f"{field}: firmware and simulate with noise seed 3 differ by {difference:.2e} "
+            f"(relative) over {DURATION_S:g} s, limit 1e-9"
+        )
+    # The run file holds the plant's state: continuous, not the noisy measurement.
+    step = float(np.abs(np.diff(first["state"][:, :3], axis=0)).max())
+    assert step < 0.02, f"the recorded position jumped {step:.3f} m in one tick"
