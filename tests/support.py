@@ -8,6 +8,8 @@ import socket
 import subprocess
 from pathlib import Path
 
+import numpy as np
+
 from firmware_sim.testing import (
     ProcessHandle,
     VehicleProcess,
@@ -205,3 +207,39 @@ def start_vehicles_on_one_port(
         own = arguments if arguments is not None else ["--lockstep"]
         started.append(start_vehicle(processes, params_file, [*own, *shared_link]))
     return started
+
+
+def batch_helix(
+    duration_s: float,
+    faults: list[str] | tuple[str, ...] = (),
+    state_delay_ticks: int = 0,
+    command_delay_ticks: int = 0,
+    sensor_noise: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """The record (``core.sim.split_record``, every tick) of the helix flown by the batch
+    core, one vehicle, the cascaded SMC with Table 2, as ``firmware-sim --lockstep
+    --trajectory helix --gains table2`` flies it: what a firmware run file is compared with."""
+    from firmware_sim.core import sim
+    from firmware_sim.core.faults import fault_vector, parse_fault
+    from firmware_sim.core.gains import preset
+    from firmware_sim.core.guidance import REF_HELIX
+    from gcs_tools.envelope import HelixFlight
+
+    flight = HelixFlight(duration_s=duration_s)
+    _, _, records = sim.simulate(
+        flight.start()[None],
+        preset("table2", "cascaded").to_vector()[None],
+        flight.model.to_vector(),
+        fault_vector([parse_fault(spec) for spec in faults])[None],
+        REF_HELIX,
+        flight.reference_params[None].copy(),
+        flight.loop_rate_hz,
+        flight.substeps,
+        flight.ticks,
+        10.0,
+        1,
+        np.array([state_delay_ticks]),
+        np.array([command_delay_ticks]),
+        sensor_noise=None if sensor_noise is None else sensor_noise[None],
+    )
+    return sim.split_record(records[0])

@@ -7,12 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_sim.core import sim
-from firmware_sim.core.faults import no_faults
-from firmware_sim.core.gains import preset
-from firmware_sim.core.guidance import REF_HELIX
-from gcs_tools.envelope import HelixFlight
-from tests.support import Processes, run_firmware
+from tests.support import Processes, batch_helix, run_firmware
 
 DURATION_S = 2.0
 """With a delay the SMC chatters and rounding differences between the firmware's and the
@@ -74,23 +69,7 @@ def test_the_firmware_flies_the_delay_the_batch_simulation_flies(
         ["--link-delay-ticks", str(state_delay), "--command-delay-ticks", str(command_delay)],
         seconds=DURATION_S,
     )
-    flight = HelixFlight(duration_s=DURATION_S)
-    _, _, records = sim.simulate(
-        flight.start()[None],
-        preset("table2", "cascaded").to_vector()[None],
-        flight.model.to_vector(),
-        no_faults(1),
-        REF_HELIX,
-        flight.reference_params[None].copy(),
-        flight.loop_rate_hz,
-        flight.substeps,
-        flight.ticks,
-        10.0,
-        1,
-        np.array([state_delay]),
-        np.array([command_delay]),
-    )
-    batched = sim.split_record(records[0])
+    batched = batch_helix(DURATION_S, (), state_delay, command_delay)
     for field in ("state", "control", "plant"):
         difference = float(
             np.max(np.abs(flown[field] - batched[field]) / (1.0 + np.abs(batched[field])))

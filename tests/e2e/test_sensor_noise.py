@@ -7,13 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_sim.core import sim
-from firmware_sim.core.faults import no_faults
-from firmware_sim.core.gains import preset
-from firmware_sim.core.guidance import REF_HELIX
 from firmware_sim.core.sensors import sensor_noise
-from gcs_tools.envelope import HelixFlight
-from tests.support import REPO_ROOT, Processes, run_firmware
+from tests.support import REPO_ROOT, Processes, batch_helix, run_firmware
 
 DURATION_S = 2.0
 """As in ``test_link_delay``: short enough that the compiled codes' rounding (1e-15) has not
@@ -57,25 +52,7 @@ def test_a_seed_repeats_bit_for_bit_and_the_firmware_flies_the_batch_simulations
     moved = float(np.abs(other["control"] - first["control"]).max())
     assert moved > 1e-3, f"seeds 3 and 4 gave controls within {moved:.1e} of each other"
 
-    flight = HelixFlight(duration_s=DURATION_S)
-    noise = sensor_noise(3, *NOISE.values())
-    _, _, records = sim.simulate(
-        flight.start()[None],
-        preset("table2", "cascaded").to_vector()[None],
-        flight.model.to_vector(),
-        no_faults(1),
-        REF_HELIX,
-        flight.reference_params[None].copy(),
-        flight.loop_rate_hz,
-        flight.substeps,
-        flight.ticks,
-        10.0,
-        1,
-        np.array([0]),
-        np.array([0]),
-        sensor_noise=noise[None],
-    )
-    batched = sim.split_record(records[0])
+    batched = batch_helix(DURATION_S, sensor_noise=sensor_noise(3, *NOISE.values()))
     for field in ("state", "control", "plant"):
         difference = float(
             np.max(np.abs(first[field] - batched[field]) / (1.0 + np.abs(batched[field])))

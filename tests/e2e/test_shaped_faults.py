@@ -7,13 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_sim.core import sim
-from firmware_sim.core.delay import no_delays
-from firmware_sim.core.faults import fault_vector, parse_fault
-from firmware_sim.core.gains import preset
-from firmware_sim.core.guidance import REF_HELIX
-from gcs_tools.envelope import HelixFlight
-from tests.support import Processes, run_firmware
+from tests.support import Processes, batch_helix, run_firmware
 
 DURATION_S = 2.0
 """As in ``test_link_delay``: short enough that the compiled codes' rounding has not grown."""
@@ -39,23 +33,7 @@ def test_the_firmware_flies_ramp_and_intermittent_faults_as_the_batch_simulation
     with np.load(out) as run:
         flown = {field: np.asarray(run[field]) for field in ("time_us", "state", "faults")}
 
-    flight = HelixFlight(duration_s=DURATION_S)
-    _, _, records = sim.simulate(
-        flight.start()[None],
-        preset("table2", "cascaded").to_vector()[None],
-        flight.model.to_vector(),
-        fault_vector([parse_fault(spec) for spec in FAULTS])[None],
-        REF_HELIX,
-        flight.reference_params[None].copy(),
-        flight.loop_rate_hz,
-        flight.substeps,
-        flight.ticks,
-        10.0,
-        1,
-        no_delays(1),
-        no_delays(1),
-    )
-    batched = sim.split_record(records[0])
+    batched = batch_helix(DURATION_S, FAULTS)
     times = flown["time_us"] / 1e6
     ramp = flown["faults"][:, 0]
     during = (times > 0.6) & (times < 1.4)
