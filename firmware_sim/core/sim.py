@@ -38,7 +38,7 @@ from firmware_sim.core.ftc import (
 )
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
-from firmware_sim.core.sensors import no_noise, sense_one
+from firmware_sim.core.sensors import is_noisy, no_noise, sense_one
 from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_Y, S_YAW, S_Z, STATE_SIZE
 
@@ -341,13 +341,15 @@ def _simulate_kernel(
             state_line[row] = state
         command_line = np.zeros((line_rows(command_delay), MOTOR_COUNT))
         vehicle_noise = sensor_noise[vehicle]
-        measured_state = np.empty(STATE_SIZE)
+        noisy = is_noisy(vehicle_noise)  # without noise the measurement is the state itself
+        measured_state = np.empty(STATE_SIZE) if noisy else state
         seen_state = np.empty(STATE_SIZE)
         command = np.empty(MOTOR_COUNT)
         for tick in range(ticks):
             time_s = tick * dt
             reference_one(reference_kind, vehicle_params, time_s, setpoint)
-            sense_one(vehicle_noise, tick, state, measured_state)
+            if noisy:
+                sense_one(vehicle_noise, tick, state, measured_state)
             delay_one(state_line, state_delay, tick, measured_state, seen_state)
             ftc_tick_one(
                 seen_state,
