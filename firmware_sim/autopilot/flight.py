@@ -68,6 +68,7 @@ from firmware_sim.core.delay import check_delay_ticks, delay_one, new_delay_line
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.ftc import (
+    FM_GAP,
     FO_ACTIVE_MODE,
     FO_DETECT_TIME,
     FO_DETECTED,
@@ -322,6 +323,9 @@ class FlightLoop:
         self._flight_ticks = 0
         """Ticks since the motors last stood stopped (since arming): the noise's counter, so
         that a flight's noise is the same whenever it is armed."""
+        self.state_gap = False
+        """Realtime: this tick's state is not the plant's state one loop period after the
+        previous tick's (set by the loop before each tick; ``ftc.FM_GAP``). Lockstep: never."""
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -432,6 +436,12 @@ class FlightLoop:
             self.overruns = pacer.stats.overruns
             time_us = self.clock.now_us()
             newest = self.link.latest_state()
+            # The estimator pairs a state with the one a tick before: only the plant's next
+            # state, one period on, makes that pair (not a repeat, a skip, a late sample).
+            self.state_gap = newest is None or not (
+                newest.frame == sample.frame + 1
+                and newest.time_us - sample.time_us == self.config.period_us
+            )
             if newest is not None:
                 sample = newest
                 fresh_us = time_us
@@ -493,6 +503,7 @@ class FlightLoop:
         if not plant_fresh and self.motors is _FLYING:
             self.motors = _IDLE
         if self.motors is _FLYING:
+            self.ftc_memory[FM_GAP] = 1.0 if self.state_gap else 0.0
             ftc_tick_one(
                 seen,
                 self.setpoint,

@@ -227,7 +227,11 @@ FM_COMMAND_HISTORY = FM_RELAXED_MEMORY + RELAXED_MEMORY_SIZE
 n mod ``COMMAND_HISTORY_ROWS`` for tick n: with a loop delay of D ticks the transition the
 estimator sees at tick n was driven by the command of tick n − 1 − D."""
 COMMAND_HISTORY_ROWS = 2 * MAX_DELAY_TICKS + 1
-FTC_MEMORY_SIZE = FM_COMMAND_HISTORY + COMMAND_HISTORY_ROWS * MOTOR_COUNT
+FM_GAP = FM_COMMAND_HISTORY + COMMAND_HISTORY_ROWS * MOTOR_COUNT
+"""Written by the caller before each tick: 1.0 when this tick's state is not the plant's
+state one loop period after the previous tick's (realtime: a repeated, skipped, late or
+reordered sample), so that the transition between them is no row; 0.0 in lockstep."""
+FTC_MEMORY_SIZE = FM_GAP + 1
 
 # --- output ----------------------------------------------------------------------------------
 
@@ -496,9 +500,12 @@ def informative_tick_one(
     ftc_memory: FloatArray,
 ) -> bool:
     """Whether this tick's rows may be used: the previous state exists and so does the command
-    that drove it to this one (``paired_command_one``), and, where the world has a ground,
-    neither end may have touched it (within one tick's travel and a band of z = 0)."""
-    informative: bool = ftc_memory[FM_TICKS] >= 1 + config[FC_LOOP_DELAY_TICKS]
+    that drove it to this one (``paired_command_one``), the caller saw no gap between the two
+    (``FM_GAP``), and, where the world has a ground, neither end may have touched it (within
+    one tick's travel and a band of z = 0)."""
+    informative: bool = (
+        ftc_memory[FM_TICKS] >= 1 + config[FC_LOOP_DELAY_TICKS] and ftc_memory[FM_GAP] == 0.0
+    )
     if model[M_GROUND] != 0.0:
         reach = GROUND_BAND + dt * max(abs(previous[S_VZ]), abs(state[S_VZ]))
         informative = informative and min(previous[S_Z], state[S_Z]) > reach

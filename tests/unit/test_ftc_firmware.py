@@ -42,6 +42,7 @@ from firmware_sim.core.ftc import (
 from firmware_sim.core.gains import PRESETS
 from firmware_sim.core.guidance import REF_HOVER, REFERENCE_PARAM_SIZE
 from firmware_sim.core.model import PELICAN
+from firmware_sim.core.sim import MT_UPRIGHT
 from firmware_sim.mavlink.interface import VehicleView
 from firmware_sim.mavlink.telemetry import (
     FTC_ARRAY_ID,
@@ -495,3 +496,58 @@ def test_the_realtime_impairment_delay_reaches_the_estimator_in_ticks() -> None:
         config, link, ParameterStore(PARAMETERS, None), ScriptedReference(REF_HOVER, np.zeros(8))
     )
     assert loop.ftc_config[FC_LOOP_DELAY_TICKS] == 9
+
+
+class JitteryPlantLink(CorePlantLink):
+    """:class:`CorePlantLink` as a realtime plant on its own clock delivers it: the plant
+    steps one period per tick, but on every 7th tick no new state has arrived (the loop sees
+    the last one again) and on every 11th the plant stepped twice (a state skipped)."""
+
+    def __init__(self, start: tuple[float, float, float]) -> None:
+        super().__init__(start)
+        self.frame = 0
+        self.ticks = 0
+        self.command = np.zeros(4)
+
+    def send_motors(self, frame: int, time_us: int, speeds: Any, armed: bool) -> None:
+        self.command = np.asarray(speeds, dtype=np.float64).copy()
+
+    def _step(self) -> None:
+        plant_tick_one(self.state, self.command, self.faults, self.model,
+                       self.frame * self.substeps, 1200.0, self.substeps, self.scratch,
+                       self.output)  # fmt: skip
+        self.frame += 1
+
+    def latest_state(self) -> PlantSample | None:
+        self.ticks += 1
+        if self.ticks % 7 == 0:
+            return None
+        self._step()
+        if self.ticks % 11 == 0:
+            self._step()
+        return self._sample(self.frame)
+
+
+def test_realtime_gaps_in_the_plant_s_states_are_no_rows_of_the_estimator() -> None:
+    """Realtime, a repeated state reads zero acceleration and a skipped one twice the
+    acceleration of a period: paired with one command they read a lost or a doubled rotor.
+    The loop marks them (``ftc.FM_GAP``) and the estimator learns nothing from them: a
+    take-off and hover with such gaps detects nothing (it detected a false fault before)."""
+    config = FlightConfig(model=PELICAN, lockstep=False, duration_s=1.5, wait_method="sleep")
+    link: Any = JitteryPlantLink((0.0, 0.0, 0.0))
+    store = ParameterStore(PARAMETERS, None)
+    store.set("FTC_MODE", FTC_MODES["reallocate"])
+    gaps: list[bool] = []
+
+    class Watcher:
+        def on_tick(self, loop: FlightLoop, sample: PlantSample, time_us: int, fresh: bool) -> None:
+            gaps.append(loop.state_gap)
+
+    params = np.zeros(REFERENCE_PARAM_SIZE)
+    params[2] = 2.0  # hover at 2 m: a take-off first
+    loop = FlightLoop(config, link, store, ScriptedReference(REF_HOVER, params), Watcher())
+    summary = loop.run()
+    expected = [tick % 7 == 0 or tick % 11 == 0 for tick in range(1, len(gaps) + 1)]
+    assert gaps == expected
+    assert summary.detections == [], summary.detections
+    assert summary.metrics[MT_UPRIGHT] == 1.0
