@@ -415,3 +415,29 @@ def test_ftc_mode_is_checked() -> None:
         build_parser().parse_args(["envelope", "--ftc", "active"])
     with pytest.raises(ConfigError, match="FTC mode 'active' is not one of passive"):
         HelixFlight(ftc_mode="active")
+
+
+def test_ftc_settings_reach_every_flight_and_noise_flies_once_per_seed() -> None:
+    """``--ftc-param`` (``HelixFlight.ftc_settings``) and ``--noise``/``--seeds``
+    (``detection.fly_cases``): the configuration flown carries the setting, each seed flies its
+    own noise, and the detection rows say which seed they are."""
+    from firmware_sim.core.ftc import FC_PERSISTENCE
+    from gcs_tools import detection
+
+    flight = HelixFlight(duration_s=3.0, ftc_settings={"persistence_s": 0.2})
+    assert flight.ftc_configuration()[FC_PERSISTENCE] == 0.2
+    with pytest.raises(ConfigError, match=r"persistence -1\.0"):
+        HelixFlight(ftc_settings={"persistence_s": -1.0})
+    gain_set = envelope.GainSet("table2", preset("table2", "cascaded"))
+    noise = detection.SensorNoise(0.002, 0.002, 0.0005, 0.001)
+    flown = detection.fly_cases([gain_set], detection.FAULT_FREE_FLIGHTS[:1], flight, noise, (4, 5))
+    assert [seed for _, _, seed, *_ in flown] == [4, 5]
+    first, second = (record["state"] for *_, record, _ in flown)
+    assert not np.array_equal(first, second), "seeds 4 and 5 flew the same flight"
+    rows = detection.detection_rows(
+        [gain_set], flight, detection.FAULT_FREE_FLIGHTS[:1], noise, (4, 5)
+    )
+    assert [row.seed for row in rows] == [4, 5] and not any(row.false_alarm for row in rows)
+    text = detection.detection_markdown(rows, flight, noise)
+    assert "| cascaded | table2 | fault-free helix | 2 | 0 |" in text, text
+    assert "seeds 4-5" in text and "persistence_s 0.2" in text, text

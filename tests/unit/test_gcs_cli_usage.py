@@ -76,6 +76,17 @@ BAD_ARGUMENTS = [
     (["--sysid", "256", "swarm", "status"], ["--sysid", "system id 256 is not 1-255"]),
     (["--sysid", "three", "action", "arm"], ["--sysid", "'three' is not a whole number 1-255"]),
     (["swarm", "status", "--listen", "0"], ["--listen: '0' must be a positive number"]),
+    (["envelope", "--detection", "--noise", "1,2"], ["'1,2'", "POS,VEL,ATT,RATE"]),
+    (["envelope", "--detection", "--noise", "0.1,-1,0,0"], ["'-1' must be finite and >= 0"]),
+    (["envelope", "--seeds", "3"], ["--noise and --seeds go with --detection"]),
+    (["envelope", "--detection", "--seeds", "3"], ["--seeds goes with --noise"]),
+    (["envelope", "--detection", "--ftc-param", "FTC_BOGUS=1"], ["FTC_BOGUS", "FTC_PERSIST"]),
+    (["envelope", "--detection", "--ftc-param", "FTC_PERSIST"], ["'FTC_PERSIST'", "NAME=VALUE"]),
+    (
+        ["envelope", "--detection", "--ftc-param", "FTC_PERSIST=-1"],
+        ["persistence -1.0", "[0, inf)"],
+    ),
+    (["envelope", "--detection", "--ftc-param", "FTC_FORGET=nan"], ["FTC_FORGET", "'nan'"]),
 ]
 
 
