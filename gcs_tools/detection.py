@@ -326,14 +326,18 @@ def detection_markdown(
             f"{after} | {isolated} | {error} | {'**yes**' if row.false_alarm else 'no'} | "
             f"{'yes' if row.upright else 'fell'} |"
         )
+    return _with_summary(lines, rows, flight, "")
+
+
+def _with_summary(
+    lines: list[str], rows: Sequence[DetectionRow], flight: HelixFlight, conditions: str
+) -> str:
+    """The table ``lines`` and, after a blank line, the false-alarm count over ``rows``, the
+    ``conditions`` they were flown in, and the settings."""
     alarms = sum(row.false_alarm for row in rows)
     free = sum(not row.case.faults for row in rows)
-    lines.append("")
-    lines.append(
-        f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free). "
-        + _settings(flight)
-    )
-    return "\n".join(lines) + "\n"
+    summary = f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free)"
+    return "\n".join([*lines, "", f"{summary}{conditions}. {_settings(flight)}"]) + "\n"
 
 
 def _settings(flight: HelixFlight) -> str:
@@ -385,15 +389,8 @@ def _noisy_detection_markdown(
             f"{f'**{alarms}**' if alarms else '0'} | {detected if faulty else '—'} | {after} | "
             f"{isolated} | {error} | {sum(not row.upright for row in group)} |"
         )
-    alarms = sum(row.false_alarm for row in rows)
-    free = sum(not row.case.faults for row in rows)
-    lines.append("")
-    lines.append(
-        f"False alarms: {alarms} in {len(rows)} flights ({free} of them fault-free), sensor "
-        f"noise {noise.describe()}, seeds {min(row.seed for row in rows)}-"
-        f"{max(row.seed for row in rows)}. " + _settings(flight)
-    )
-    return "\n".join(lines) + "\n"
+    seeds = f"{min(row.seed for row in rows)}-{max(row.seed for row in rows)}"
+    return _with_summary(lines, rows, flight, f", sensor noise {noise.describe()}, seeds {seeds}")
 
 
 def write_estimate_plot(

@@ -209,6 +209,26 @@ def start_vehicles_on_one_port(
     return started
 
 
+def firmware_helix(
+    processes: Processes, directory: Path, name: str, options: list[str], seconds: float
+) -> dict[str, np.ndarray]:
+    """Every array of the run file of ``firmware-sim --lockstep --trajectory helix --controller
+    cascaded --plant inproc`` flown for ``seconds`` with ``options`` (the gains among them),
+    as vehicle ``name``; asserts it exited 0. What :func:`batch_helix` is compared with."""
+    out = directory / f"{name}.npz"
+    result = run_firmware(
+        processes,
+        [
+            "--lockstep", "--trajectory", "helix", "--duration", f"{seconds:g}",
+            "--controller", "cascaded", "--out", str(out), "--vehicle", name,
+            "--plant", "inproc", *options,
+        ],
+    )  # fmt: skip
+    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
+    with np.load(out) as run:
+        return {field: np.asarray(run[field]) for field in run.files}
+
+
 def batch_helix(
     duration_s: float,
     faults: list[str] | tuple[str, ...] = (),

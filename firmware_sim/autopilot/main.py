@@ -650,10 +650,11 @@ def _mission_keeper(
 
 
 def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> FlightConfig:
+    loop_rate_hz = arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ"))
     return FlightConfig(
         model=PELICAN,
         faults=tuple(parse_fault(spec) for spec in arguments.fault),
-        loop_rate_hz=arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ")),
+        loop_rate_hz=loop_rate_hz,
         sim_rate_hz=arguments.sim_rate_hz or int(store.get("SIM_RATE_HZ")),
         lockstep=arguments.lockstep,
         duration_s=arguments.duration,
@@ -665,9 +666,7 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
         plant_stale_s=float(store.get("FS_PLANT_TIMEOUT")),
         state_delay_ticks=arguments.link_delay_ticks,
         command_delay_ticks=arguments.command_delay_ticks,
-        link_delay_ticks=_impairment_delay_ticks(
-            arguments.link_impair, arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ"))
-        ),
+        link_delay_ticks=_impairment_delay_ticks(arguments.link_impair, loop_rate_hz),
         bank_gains=bank_parameters(arguments.ftc_bank_gains),
     )
 

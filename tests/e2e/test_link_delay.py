@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.support import Processes, batch_helix, run_firmware
+from tests.support import Processes, batch_helix, firmware_helix, run_firmware
 
 DURATION_S = 2.0
 """With a delay the SMC chatters and rounding differences between the firmware's and the
@@ -20,19 +20,9 @@ FIELDS = ("time_us", "state", "setpoint", "control", "plant", "faults", "metrics
 def fly(
     processes: Processes, tmp_path: Path, name: str, delays: list[str], seconds: float = 5.0
 ) -> dict[str, np.ndarray]:
-    out = tmp_path / f"{name}.npz"
-    result = run_firmware(
-        processes,
-        [
-            "--lockstep", "--trajectory", "helix", "--duration", f"{seconds:g}",
-            "--controller", "cascaded", "--gains", "table2", "--out", str(out),
-            "--vehicle", name, "--plant", "inproc", "--params-file", str(tmp_path / "p.parm"),
-            *delays,
-        ],
-    )  # fmt: skip
-    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
-    with np.load(out) as run:
-        return {field: np.asarray(run[field]) for field in FIELDS}
+    options = ["--gains", "table2", "--params-file", str(tmp_path / "p.parm"), *delays]
+    run = firmware_helix(processes, tmp_path, name, options, seconds)
+    return {field: run[field] for field in FIELDS}
 
 
 def first_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> str | None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_sim.core.sensors import sensor_noise
-from tests.support import REPO_ROOT, Processes, batch_helix, run_firmware
+from tests.support import REPO_ROOT, Processes, batch_helix, firmware_helix
 
 DURATION_S = 2.0
 """As in ``test_link_delay``: short enough that the compiled codes' rounding (1e-15) has not
@@ -27,18 +27,8 @@ def fly(processes: Processes, tmp_path: Path, name: str, seed: int) -> dict[str,
     lines = (REPO_ROOT / "params" / "table2-cascaded.parm").read_text(encoding="utf-8")
     lines += f"SIM_SEED {seed}\n" + "".join(f"{key} {value}\n" for key, value in NOISE.items())
     parameters.write_text(lines, encoding="utf-8")
-    out = tmp_path / f"{name}.npz"
-    result = run_firmware(
-        processes,
-        [
-            "--lockstep", "--trajectory", "helix", "--duration", f"{DURATION_S:g}",
-            "--controller", "cascaded", "--params-file", str(parameters), "--out", str(out),
-            "--vehicle", name, "--plant", "inproc",
-        ],
-    )  # fmt: skip
-    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
-    with np.load(out) as run:
-        return {field: np.asarray(run[field]) for field in ("state", "control", "plant")}
+    run = firmware_helix(processes, tmp_path, name, ["--params-file", str(parameters)], DURATION_S)
+    return {field: run[field] for field in ("state", "control", "plant")}
 
 
 def test_a_seed_repeats_bit_for_bit_and_the_firmware_flies_the_batch_simulations_noise(

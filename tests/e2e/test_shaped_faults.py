@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.support import Processes, batch_helix, run_firmware
+from tests.support import Processes, batch_helix, firmware_helix
 
 DURATION_S = 2.0
 """As in ``test_link_delay``: short enough that the compiled codes' rounding has not grown."""
@@ -19,19 +19,12 @@ time, µs / 1e6) and the batch record's (tick · dt) may be one ulp on either si
 def test_the_firmware_flies_ramp_and_intermittent_faults_as_the_batch_simulation(
     processes: Processes, tmp_path: Path
 ) -> None:
-    out = tmp_path / "shaped.npz"
-    options = [argument for spec in FAULTS for argument in ("--fault", spec)]
-    result = run_firmware(
-        processes,
-        [
-            "--lockstep", "--trajectory", "helix", "--duration", f"{DURATION_S:g}",
-            "--controller", "cascaded", "--gains", "table2", "--out", str(out),
-            "--vehicle", "shaped", "--plant", "inproc", *options,
-        ],
-    )  # fmt: skip
-    assert result.returncode == 0, f"firmware-sim exited {result.returncode}:\n{result.stderr}"
-    with np.load(out) as run:
-        flown = {field: np.asarray(run[field]) for field in ("time_us", "state", "faults")}
+    options = [
+        "--gains",
+        "table2",
+        *(argument for spec in FAULTS for argument in ("--fault", spec)),
+    ]
+    flown = firmware_helix(processes, tmp_path, "shaped", options, DURATION_S)
 
     batched = batch_helix(DURATION_S, FAULTS)
     times = flown["time_us"] / 1e6
