@@ -112,6 +112,10 @@ class Cycle:
     echoed: dict[str, list[float]] = field(default_factory=dict)
     mission_ack: int | None = None
     delay_s: float = 0.0
+    after_ack: bool = False
+    """The killer's timer starts at the upload's MISSION_ACK, not with the work: every fourth
+    upload, so that some kills land after an acknowledged upload however fast the machine
+    runs (the others' kills land wherever the machine's speed puts them)."""
     seen_vehicle_us: int = -1
 
     def describe(self) -> str:
@@ -121,7 +125,8 @@ class Cycle:
         return (
             f"cycle {self.number} ({'realtime' if self.realtime else 'lockstep'}"
             f"{', armed' if self.armed else ''}; {', '.join(work) or 'no work'}; "
-            f"kill after {self.delay_s * 1000:.0f} ms)"
+            f"kill {self.delay_s * 1000:.0f} ms after "
+            f"{'the MISSION_ACK' if self.after_ack else 'the start'})"
         )
 
 
@@ -187,7 +192,7 @@ class Killer:
 def _work(gcs: Gcs, cycle: Cycle, vehicle: VehicleProcess) -> None:
     """Send the cycle's sets and upload while the killer's timer runs; record every answer
     read, until the vehicle is gone (everything read was sent before the kill)."""
-    killer = Killer(vehicle.process.pid, cycle.delay_s)
+    killer = None if cycle.after_ack else Killer(vehicle.process.pid, cycle.delay_s)
     try:
         for name, value in cycle.sets:
             gcs.send_set(name, value)
@@ -204,7 +209,7 @@ def _work(gcs: Gcs, cycle: Cycle, vehicle: VehicleProcess) -> None:
         except OSError:
             message = None
         if message is None:
-            quiet_after_kill += 1 if killer.done.is_set() else 0
+            quiet_after_kill += 1 if killer is not None and killer.done.is_set() else 0
             continue
         kind = message.get_type()
         if kind == "PARAM_VALUE":
@@ -216,7 +221,10 @@ def _work(gcs: Gcs, cycle: Cycle, vehicle: VehicleProcess) -> None:
                 _send_item(gcs, seq, cycle.upload[seq])
         elif kind == "MISSION_ACK" and _addressed_to_us(message):
             cycle.mission_ack = int(message.type)
-    killer.cancel()
+            if killer is None:
+                killer = Killer(vehicle.process.pid, cycle.delay_s)
+    if killer is not None:
+        killer.cancel()
     cycle.seen_vehicle_us = gcs.vehicle_ms * 1000
 
 
@@ -394,6 +402,7 @@ def _draw(rng: random.Random, number: int) -> Cycle:
     if work in ("upload", "both"):
         cycle.upload = _mission(rng, number)
     cycle.delay_s = rng.uniform(0.0, 0.25)
+    cycle.after_ack = cycle.upload is not None and number % 4 == 0
     return cycle
 
 
