@@ -69,6 +69,7 @@ from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import FaultSpec, fault_vector
 from firmware_sim.core.ftc import (
     FM_GAP,
+    FM_LINK_LAG,
     FO_ACTIVE_MODE,
     FO_DETECT_TIME,
     FO_DETECTED,
@@ -203,10 +204,6 @@ class FlightConfig:
     """The controller sees the plant's state this many ticks late (``core.delay``)."""
     command_delay_ticks: int = 0
     """The plant gets each motor command this many ticks late (``core.delay``)."""
-    link_delay_ticks: int = 0
-    """Realtime: the mean delay the link adds to the loop outside it (``--link-impair``'s
-    stage, in ticks); the loop does not apply it, but the fault estimator pairs states and
-    commands across it, as across the two delays above."""
     bank_gains: Mapping[str, float] = field(default_factory=dict)
     """FTC_MODE bank: the controller-gain parameters (``SMC_*``, ``CSMC_*``) of the set
     flown after a detected fault, over the flown ones (``--ftc-bank-gains``; empty: the
@@ -256,6 +253,17 @@ class FlightSummary:
     """FTC_MODE at the end of the flight."""
     detections: list[FtcDetection] = field(default_factory=list)
     """Every fault detection of the flight (one per flight from arming, at most)."""
+
+
+def link_lag(tick: int, command_frame: int | None) -> int:
+    """Realtime: the ticks by which the command the plant's step integrated (its frame
+    ``command_frame``, mod 2**32, as the plant names it) is older than the command of the tick
+    before ``tick``, the one the estimator pairs a transition with in lockstep. A command that
+    reached the plant after its step, or a state that reached the loop a tick late, lag it by
+    one. 0 where the plant names none (a plant older than wire 1.2): the lockstep pairing."""
+    if command_frame is None:
+        return 0
+    return (tick - 1 - command_frame) % (1 << 32)
 
 
 class FlightLoop:
@@ -326,6 +334,10 @@ class FlightLoop:
         self.state_gap = False
         """Realtime: this tick's state is not the plant's state one loop period after the
         previous tick's (set by the loop before each tick; ``ftc.FM_GAP``). Lockstep: never."""
+        self.link_lag = 0
+        """Realtime: ticks by which the command the plant's step integrated into this tick's
+        state is older than the tick before's (set by the loop before each tick;
+        ``link_lag``, ``ftc.FM_LINK_LAG``). Lockstep: 0."""
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -355,7 +367,7 @@ class FlightLoop:
         self.gains = controller_gains(values).to_vector()
         self.fault_gains = bank_gains(values, self.config.bank_gains).to_vector()
         config = self.config
-        delay = config.state_delay_ticks + config.command_delay_ticks + config.link_delay_ticks
+        delay = config.state_delay_ticks + config.command_delay_ticks
         self.ftc_config = ftc_configuration(values, loop_delay_ticks=delay, model=self.model)
         self.sensor_noise = sensor_noise_configuration(values)
         self._noisy = bool(is_noisy(self.sensor_noise))
@@ -443,6 +455,7 @@ class FlightLoop:
                 and newest.time_us - sample.time_us == self.config.period_us
             )
             if newest is not None:
+                self.link_lag = link_lag(tick, newest.command_frame)
                 sample = newest
                 fresh_us = time_us
             fresh = time_us - fresh_us <= self.config.plant_stale_s * 1e6
@@ -504,6 +517,7 @@ class FlightLoop:
             self.motors = _IDLE
         if self.motors is _FLYING:
             self.ftc_memory[FM_GAP] = 1.0 if self.state_gap else 0.0
+            self.ftc_memory[FM_LINK_LAG] = self.link_lag
             ftc_tick_one(
                 seen,
                 self.setpoint,

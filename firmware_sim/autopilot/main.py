@@ -666,19 +666,8 @@ def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> Flig
         plant_stale_s=float(store.get("FS_PLANT_TIMEOUT")),
         state_delay_ticks=arguments.link_delay_ticks,
         command_delay_ticks=arguments.command_delay_ticks,
-        link_delay_ticks=_impairment_delay_ticks(arguments.link_impair, loop_rate_hz),
         bank_gains=bank_parameters(arguments.ftc_bank_gains),
     )
-
-
-def _impairment_delay_ticks(impairment: Impairment | None, loop_rate_hz: int) -> int:
-    """The loop delay ``--link-impair`` adds, in whole ticks: its mean delay on the states,
-    and on the commands too with ``commands=1``, at most what the estimator pairs across."""
-    if impairment is None:
-        return 0
-    directions = 2 if impairment.commands else 1
-    ticks = round(directions * impairment.delay_ms * loop_rate_hz / 1000.0)
-    return min(ticks, MAX_DELAY_TICKS)
 
 
 def _onboard_logger(

@@ -99,6 +99,9 @@ class PlantSample:
     """(9,) delivered speeds, delivered controls, on-ground flag."""
     active_faults: FloatArray
     """(9,) active speed loss, thrust loss, supply drop (logged, never fed to the controller)."""
+    command_frame: int | None = None
+    """The frame (mod 2**32) of the motor command the plant integrated into this state, as
+    the plant names it (``records.PlantState.command_frame``); None if it names none."""
 
 
 class PlantLink:
@@ -237,8 +240,16 @@ class PlantLink:
         return self._decode(released[-1]) if released else None
 
     def _decode(self, payload: bytes) -> PlantSample:
-        header, state, output, active = plant_vectors_from_payload(self.state_key, payload)
-        return PlantSample(header.frame, header.time_us, state, output, active)
+        vectors = plant_vectors_from_payload(self.state_key, payload)
+        header = vectors.header
+        return PlantSample(
+            header.frame,
+            header.time_us,
+            vectors.state,
+            vectors.plant_output,
+            vectors.active_faults,
+            vectors.command_frame,
+        )
 
     def _query_until(self, key: str, payload: bytes | None, timeout_s: float) -> bytes | None:
         """Ask until someone answers or ``timeout_s`` passes: a queryable that has just been

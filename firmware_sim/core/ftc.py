@@ -67,7 +67,10 @@ saturates; ``gcs envelope --detection --noise`` measures how much (docs/active-f
 link delay (``core.delay``) pairs a command with
 the wrong states unless the config says how long it is (``FC_LOOP_DELAY_TICKS``: the
 estimator then pairs each transition with the command that drove it, from a history of
-commands; ``core.sim.simulate`` sets it from the delays it flies). The gyroscopic term γ is not
+commands; ``core.sim.simulate`` sets it from the delays it flies). Realtime, the plant's own
+clock and the link add a lag that varies from tick to tick (a command that arrived after the
+plant stepped drives the next step); the plant names the command each step integrated, and
+the caller passes the lag in ``FM_LINK_LAG``. The gyroscopic term γ is not
 measured: it is taken from the commanded speeds scaled by √η̂ of the previous tick (the speeds
 the rotors turn at if their losses are speed losses). With the plain commanded γ_c = Ω_1 − Ω_2
 + Ω_3 − Ω_4 (the controller does not know the delivered speeds) a speed loss f on motor i puts
@@ -231,7 +234,12 @@ FM_GAP = FM_COMMAND_HISTORY + COMMAND_HISTORY_ROWS * MOTOR_COUNT
 """Written by the caller before each tick: 1.0 when this tick's state is not the plant's
 state one loop period after the previous tick's (realtime: a repeated, skipped, late or
 reordered sample), so that the transition between them is no row; 0.0 in lockstep."""
-FTC_MEMORY_SIZE = FM_GAP + 1
+FM_LINK_LAG = FM_GAP + 1
+"""Written by the caller before each tick: the ticks by which the command that drove this
+tick's transition is older than ``FC_LOOP_DELAY_TICKS`` says (realtime: the plant names the
+command its step integrated, and a late command or a late state lags it by a tick or more);
+0.0 in lockstep, where the barrier fixes the pairing."""
+FTC_MEMORY_SIZE = FM_LINK_LAG + 1
 
 # --- output ----------------------------------------------------------------------------------
 
@@ -481,10 +489,19 @@ def solve_spd_one(matrix: FloatArray, right: FloatArray) -> None:
 
 
 @kernel
+def pairing_delay_one(config: FloatArray, ftc_memory: FloatArray) -> int:
+    """D, the ticks between the command that drove the transition seen now and the tick
+    before this one: the loop's fixed delay (``FC_LOOP_DELAY_TICKS``) and this tick's link
+    lag (``FM_LINK_LAG``)."""
+    return int(config[FC_LOOP_DELAY_TICKS]) + int(ftc_memory[FM_LINK_LAG])
+
+
+@kernel
 def paired_command_one(config: FloatArray, ftc_memory: FloatArray) -> FloatArray:
     """The speeds (4,) commanded at the tick that drove the transition seen now: tick
-    n − 1 − D for a loop delay of D ticks (``FC_LOOP_DELAY_TICKS``), a row of the history."""
-    row = (int(ftc_memory[FM_TICKS]) - 1 - int(config[FC_LOOP_DELAY_TICKS])) % COMMAND_HISTORY_ROWS
+    n − 1 − D (``pairing_delay_one``), a row of the history."""
+    delay = pairing_delay_one(config, ftc_memory)
+    row = (int(ftc_memory[FM_TICKS]) - 1 - delay) % COMMAND_HISTORY_ROWS
     history = FM_COMMAND_HISTORY + MOTOR_COUNT * row
     command: FloatArray = ftc_memory[history : history + MOTOR_COUNT]
     return command
@@ -500,11 +517,14 @@ def informative_tick_one(
     ftc_memory: FloatArray,
 ) -> bool:
     """Whether this tick's rows may be used: the previous state exists and so does the command
-    that drove it to this one (``paired_command_one``), the caller saw no gap between the two
-    (``FM_GAP``), and, where the world has a ground, neither end may have touched it (within
-    one tick's travel and a band of z = 0)."""
+    that drove it to this one (``paired_command_one``) is still in the history, the caller
+    saw no gap between the two (``FM_GAP``), and, where the world has a ground, neither end
+    may have touched it (within one tick's travel and a band of z = 0)."""
+    delay = pairing_delay_one(config, ftc_memory)
     informative: bool = (
-        ftc_memory[FM_TICKS] >= 1 + config[FC_LOOP_DELAY_TICKS] and ftc_memory[FM_GAP] == 0.0
+        ftc_memory[FM_TICKS] >= 1 + delay
+        and delay < COMMAND_HISTORY_ROWS
+        and ftc_memory[FM_GAP] == 0.0
     )
     if model[M_GROUND] != 0.0:
         reach = GROUND_BAND + dt * max(abs(previous[S_VZ]), abs(state[S_VZ]))

@@ -145,6 +145,9 @@ class WorldServer:
         self._lock = threading.Lock()
         self._commands = np.zeros((world.count, MOTOR_COUNT))
         """Realtime: each vehicle's newest motor command (zero when lost or never heard)."""
+        self._command_frames: list[int | None] = [None] * world.count
+        """Realtime: the frame of each vehicle's newest command (None when lost or never heard):
+        each state names the command its step integrated (``PlantState.command_frame``)."""
         self._frames = [0] * world.count
         """Realtime: states published to each vehicle since its reset."""
         self._realtime_presence = [Presence.ABSENT] * world.count
@@ -287,7 +290,8 @@ class WorldServer:
         self.world_steps += 1
         for row in step.stepped:
             frame = int(world.steps[row]) // self.substeps
-            self._publish(row, frame, frame * self.period_us)
+            # The barrier stepped it with the command of the tick before this state's.
+            self._publish(row, frame, frame * self.period_us, frame - 1)
 
     # -- realtime ------------------------------------------------------------------------
 
@@ -315,7 +319,9 @@ class WorldServer:
                 self.world_steps += 1
                 for row in range(world.count):
                     self._frames[row] += 1
-                    self._publish(row, self._frames[row], world.time_us(row))
+                    self._publish(
+                        row, self._frames[row], world.time_us(row), self._command_frames[row]
+                    )
 
     def _take_realtime_command(self, row: int, payload: bytes) -> None:
         command = self._decode_command(row, payload)
@@ -333,6 +339,7 @@ class WorldServer:
         self._realtime_presence[row] = Presence.ACTIVE
         self._heard_s[row] = self._clock()
         self._commands[row] = speeds
+        self._command_frames[row] = header.frame
 
     def _expire_realtime(self) -> None:
         now = self._clock()
@@ -343,6 +350,7 @@ class WorldServer:
             ):
                 self._realtime_presence[row] = Presence.LOST
                 self._commands[row] = 0.0
+                self._command_frames[row] = None
                 self._log_lost(row, f"no motor command for more than "
                                f"{self.controller_timeout_s:g} s")  # fmt: skip
 
@@ -353,6 +361,7 @@ class WorldServer:
         self.world.reset(row)
         self.barrier.leave(row)
         self._commands[row] = 0.0
+        self._command_frames[row] = None
         self._frames[row] = 0
         self._realtime_presence[row] = Presence.ABSENT
         if self._inboxes:
@@ -376,11 +385,16 @@ class WorldServer:
             return None
         return header, speeds
 
-    def _publish(self, row: int, frame: int, time_us: int) -> None:
+    def _publish(self, row: int, frame: int, time_us: int, command_frame: int | None) -> None:
         world = self.world
         self._states[row].put(
             self._state_writer.payload(
-                world.states[row], world.outputs[row], world.active_faults(row), frame, time_us
+                world.states[row],
+                world.outputs[row],
+                world.active_faults(row),
+                frame,
+                time_us,
+                command_frame,
             )
         )
 

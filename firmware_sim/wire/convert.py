@@ -7,6 +7,7 @@ Must not import: anything of the project outside ``firmware_sim.core`` and ``fir
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -96,11 +97,18 @@ _ON_GROUND = 2 * MOTOR_COUNT
 
 
 def plant_state_payload(
-    state: FloatArray, plant_output: FloatArray, active_faults: FloatArray, frame: int, time_us: int
+    state: FloatArray,
+    plant_output: FloatArray,
+    active_faults: FloatArray,
+    frame: int,
+    time_us: int,
+    command_frame: int | None = None,
 ) -> bytes:
     """The PlantState wire bytes of the plant's state (12,), output (9,) and active faults
-    (9,), with header ``frame`` and ``time_us``."""
-    return PlantStateWriter().payload(state, plant_output, active_faults, frame, time_us)
+    (9,), with header ``frame`` and ``time_us`` and the ``command_frame`` its step integrated."""
+    return PlantStateWriter().payload(
+        state, plant_output, active_faults, frame, time_us, command_frame
+    )
 
 
 class PlantStateWriter:
@@ -123,22 +131,38 @@ class PlantStateWriter:
         active_faults: FloatArray,
         frame: int,
         time_us: int,
+        command_frame: int | None = None,
     ) -> bytes:
         """The wire bytes, as :func:`plant_state_payload` gives them."""
         self._state[:] = state
         self._output[:] = plant_output[:_ON_GROUND]
         self._active[:] = active_faults
-        return self._encoder.encode(plant_output[_ON_GROUND] != 0.0, frame, time_us)
+        on_ground = plant_output[_ON_GROUND] != 0.0
+        return self._encoder.encode(on_ground, frame, time_us, command_frame)
 
 
-def plant_vectors_from_payload(
-    key: str, payload: bytes
-) -> tuple[records.Header, FloatArray, FloatArray, FloatArray]:
-    """A PlantState received on ``key`` as the header and fresh, writable core vectors: state
-    (12,), plant output (9,), active faults (9,). WireFormatError as ``records.decode``."""
-    header, values, on_ground = records.decode_plant_state(key, payload)
+class PlantVectors(NamedTuple):
+    """A received PlantState as fresh, writable core vectors."""
+
+    header: records.Header
+    state: FloatArray
+    """(12,) ``core.state.S_*`` slots."""
+    plant_output: FloatArray
+    """(9,) delivered speeds, delivered controls, on-ground flag."""
+    active_faults: FloatArray
+    """(9,) active speed loss, thrust loss, supply drop."""
+    command_frame: int | None
+    """The frame (mod 2**32) of the command the plant's step integrated (``PlantState``)."""
+
+
+def plant_vectors_from_payload(key: str, payload: bytes) -> PlantVectors:
+    """A PlantState received on ``key`` as :class:`PlantVectors`. WireFormatError as
+    ``records.decode``."""
+    header, values, on_ground, command_frame = records.decode_plant_state(key, payload)
     body = values.copy()
     output = np.empty(PLANT_OUTPUT_SIZE)
     output[:_ON_GROUND] = body[STATE_SIZE : STATE_SIZE + _ON_GROUND]
     output[_ON_GROUND] = 1.0 if on_ground else 0.0
-    return header, body[:STATE_SIZE], output, body[STATE_SIZE + _ON_GROUND :]
+    return PlantVectors(
+        header, body[:STATE_SIZE], output, body[STATE_SIZE + _ON_GROUND :], command_frame
+    )

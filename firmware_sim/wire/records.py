@@ -5,7 +5,8 @@ Every message is one fixed-size little-endian record behind a 24-byte header::
     offset  type     field
     0       4s       magic b"FCSM"
     4       u8       major version (1): a different major is never decoded
-    5       u8       minor version (1): a higher minor may append fields; read the known prefix
+    5       u8       minor version (2): a higher minor may append fields or define flag bits
+                     and reserved words; read the known prefix
     6       u16      kind (1 MotorCommand, 2 PlantState, 3 FaultCommand, 4 PlantInfo,
                      5 ResetCommand)
     8       u64      frame counter of the producer (lockstep: the tick the record belongs to)
@@ -46,8 +47,9 @@ IntArray = npt.NDArray[np.int64]
 
 MAGIC: Final = b"FCSM"
 WIRE_MAJOR: Final = 1
-WIRE_MINOR: Final = 1
-"""1: FaultCommand carries fault shapes (ramps, intermittent periods) after its step faults."""
+WIRE_MINOR: Final = 2
+"""1: FaultCommand carries fault shapes (ramps, intermittent periods) after its step faults.
+2: PlantState names the motor command its step integrated (flags bit 1, the reserved word)."""
 HEADER_SIZE: Final = 24
 
 KIND_MOTOR_COMMAND: Final = 1
@@ -65,6 +67,8 @@ PLANT_VERSION_BYTES: Final = 16
 _F64: Final = np.dtype("<f8")
 _I64: Final = np.dtype("<i8")
 _FLAG0: Final = 1
+_FLAG1: Final = 2
+_U32_MODULUS: Final = 1 << 32
 
 _HEADER = struct.Struct("<4sBBHQQ")
 assert _HEADER.size == HEADER_SIZE
@@ -224,7 +228,8 @@ class PlantState(Record):
 
     Body: 24 ``position``, 48 ``velocity``, 72 ``attitude``, 96 ``attitude_rate`` (3 x f64
     each); 120 ``motor_speed``, 152 ``controls``, 184 ``speed_loss``, 216 ``thrust_loss``
-    (4 x f64 each); 248 ``supply_drop`` f64; 256 flags u32 (bit 0 ``on_ground``); 260 reserved.
+    (4 x f64 each); 248 ``supply_drop`` f64; 256 flags u32 (bit 0 ``on_ground``, bit 1
+    ``command_frame`` is set); 260 ``command_frame`` u32 (since wire 1.2; zero when unset).
     """
 
     KIND: ClassVar[int] = KIND_PLANT_STATE
@@ -250,6 +255,11 @@ class PlantState(Record):
     """In [0, 1]: active supply drop, common to all motors."""
     on_ground: bool
     """True while the vehicle rests on the ground."""
+    command_frame: int | None = None
+    """The frame, modulo 2**32, of the MotorCommand the plant integrated over the step that
+    ended in this state; None where no command drove it (before the first, a lost controller)
+    or the producer is older than wire 1.2. Realtime, it is how the firmware pairs a state
+    transition with the command that drove it across the link's delays."""
 
     def __post_init__(self) -> None:
         _vector(self, "position", 3)
@@ -262,6 +272,13 @@ class PlantState(Record):
         _vector(self, "thrust_loss", 4)
         _scalar(self, "supply_drop", float)
         _scalar(self, "on_ground", bool)
+        if self.command_frame is not None:
+            _scalar(self, "command_frame", int)
+            if not 0 <= self.command_frame < _U32_MODULUS:
+                raise WireFormatError(
+                    f"PlantState.command_frame must be in 0..{_U32_MODULUS - 1}, "
+                    f"got {self.command_frame!r}"
+                )
 
     def _encode_body(self) -> tuple[bytes, ...]:
         values = np.concatenate(
@@ -277,11 +294,11 @@ class PlantState(Record):
                 (self.supply_drop,),
             )
         )
-        return _plant_state_body_bytes(values, self.on_ground)
+        return _plant_state_body_bytes(values, self.on_ground, self.command_frame)
 
     @classmethod
     def _from_payload(cls, key: str, payload: bytes) -> "PlantState":
-        v, on_ground = _plant_state_body(payload)
+        v, on_ground, command_frame = _plant_state_body(payload)
         return _build(
             cls,
             {
@@ -295,6 +312,7 @@ class PlantState(Record):
                 "thrust_loss": v[24:28],
                 "supply_drop": float(v[28]),
                 "on_ground": on_ground,
+                "command_frame": command_frame,
             },
         )
 
@@ -305,22 +323,41 @@ velocity, attitude, attitude_rate (3 each), motor_speed, controls, speed_loss, t
 each), supply_drop. The control loop moves the state as these 29 values, in one copy each way
 (``encode_plant_state``, ``decode_plant_state``), not as ten fields."""
 _PLANT_STATE_FLAGS: Final = HEADER_SIZE + 8 * PLANT_STATE_FLOATS
-"""Offset of PlantState's flags word (u32), then its reserved u32."""
+"""Offset of PlantState's flags word (u32), then its command frame (u32)."""
 
 
-def _plant_state_body_bytes(values: FloatArray, on_ground: bool) -> tuple[bytes, bytes]:
-    return values.astype(_F64, copy=False).tobytes(), _U32_PAIR.pack(_FLAG0 if on_ground else 0, 0)
+def _plant_state_tail(on_ground: bool, command_frame: int | None) -> tuple[int, int]:
+    """PlantState's flags word and command-frame word."""
+    flags = _FLAG0 if on_ground else 0
+    if command_frame is None:
+        return flags, 0
+    return flags | _FLAG1, command_frame % _U32_MODULUS
 
 
-def _plant_state_body(payload: bytes) -> tuple[FloatArray, bool]:
-    flags, _reserved = _U32_PAIR.unpack_from(payload, _PLANT_STATE_FLAGS)
-    return np.frombuffer(payload, _F64, PLANT_STATE_FLOATS, HEADER_SIZE), bool(flags & _FLAG0)
+def _plant_state_body_bytes(
+    values: FloatArray, on_ground: bool, command_frame: int | None
+) -> tuple[bytes, bytes]:
+    tail = _U32_PAIR.pack(*_plant_state_tail(on_ground, command_frame))
+    return values.astype(_F64, copy=False).tobytes(), tail
 
 
-def encode_plant_state(values: FloatArray, on_ground: bool, frame: int, time_us: int) -> bytes:
+def _plant_state_body(payload: bytes) -> tuple[FloatArray, bool, int | None]:
+    flags, command_frame = _U32_PAIR.unpack_from(payload, _PLANT_STATE_FLAGS)
+    values = np.frombuffer(payload, _F64, PLANT_STATE_FLOATS, HEADER_SIZE)
+    return values, bool(flags & _FLAG0), command_frame if flags & _FLAG1 else None
+
+
+def encode_plant_state(
+    values: FloatArray,
+    on_ground: bool,
+    frame: int,
+    time_us: int,
+    command_frame: int | None = None,
+) -> bytes:
     """The wire bytes of a PlantState given as its ``PLANT_STATE_FLOATS`` body values.
 
-    What ``encode(PlantState(...), frame, time_us)`` gives, without building the record.
+    What ``encode(PlantState(..., command_frame), frame, time_us)`` gives, without building
+    the record.
     Raises WireFormatError for a bad ``frame``/``time_us`` or a ``values`` of another length.
     """
     if values.shape != (PLANT_STATE_FLOATS,):
@@ -329,7 +366,7 @@ def encode_plant_state(values: FloatArray, on_ground: bool, frame: int, time_us:
         )
     encoder = PlantStateEncoder()
     encoder.values[:] = values
-    return encoder.encode(on_ground, frame, time_us)
+    return encoder.encode(on_ground, frame, time_us, command_frame)
 
 
 class PlantStateEncoder:
@@ -347,9 +384,12 @@ class PlantStateEncoder:
         self.values: FloatArray = np.frombuffer(self._buffer, _F64, PLANT_STATE_FLOATS, HEADER_SIZE)
         """(PLANT_STATE_FLOATS,) the body, written in place by the caller."""
 
-    def encode(self, on_ground: bool, frame: int, time_us: int) -> bytes:
-        """The PlantState bytes of :attr:`values` with ``on_ground``, ``frame``, ``time_us``;
-        WireFormatError for a bad ``frame`` or ``time_us``."""
+    def encode(
+        self, on_ground: bool, frame: int, time_us: int, command_frame: int | None = None
+    ) -> bytes:
+        """The PlantState bytes of :attr:`values` with ``on_ground``, ``frame``, ``time_us``
+        and ``command_frame`` (taken modulo 2**32); WireFormatError for a bad ``frame`` or
+        ``time_us``."""
         buffer = self._buffer
         try:
             _HEADER.pack_into(
@@ -359,18 +399,20 @@ class PlantStateEncoder:
             raise WireFormatError(
                 f"cannot encode PlantState frame={frame!r} time_us={time_us!r}: {err}"
             ) from err
-        _U32_PAIR.pack_into(buffer, _PLANT_STATE_FLAGS, _FLAG0 if on_ground else 0, 0)
+        flags, command_word = _plant_state_tail(on_ground, command_frame)
+        _U32_PAIR.pack_into(buffer, _PLANT_STATE_FLAGS, flags, command_word)
         return bytes(buffer)
 
 
 def decode_plant_state(
     key: str, payload: bytes | bytearray | memoryview
-) -> tuple[Header, FloatArray, bool]:
+) -> tuple[Header, FloatArray, bool, int | None]:
     """Check a payload received on ``key`` as ``decode`` does for a PlantState, and return its
-    header, its ``PLANT_STATE_FLOATS`` body values (a read-only view) and ``on_ground``."""
+    header, its ``PLANT_STATE_FLOATS`` body values (a read-only view), ``on_ground`` and
+    ``command_frame``."""
     payload, header = _checked(key, payload, PlantState)
-    values, on_ground = _plant_state_body(payload)
-    return header, values, on_ground
+    values, on_ground, command_frame = _plant_state_body(payload)
+    return header, values, on_ground, command_frame
 
 
 @dataclass(frozen=True, eq=False)

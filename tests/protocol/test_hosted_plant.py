@@ -109,6 +109,7 @@ def test_lockstep_state_is_ready_when_the_put_returns_and_equals_direct_calls(
         assert np.array_equal(sample.state, reference.states[0]), f"tick {tick}: state differs"
         assert np.array_equal(sample.plant_output[:8], reference.outputs[0, :8]), f"tick {tick}"
         assert sample.time_us == reference.time_us(0), f"tick {tick}: time"
+        assert sample.command_frame == tick, f"tick {tick}: the state names another command"
     assert reference.states[0, 2] > 0.0, "the commands never lifted the vehicle: a weak test"
 
 

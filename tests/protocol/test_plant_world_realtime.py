@@ -90,10 +90,13 @@ def test_a_realtime_world_steps_both_and_stops_a_lost_controllers_motors(
         for link, position in zip(links, POSITIONS, strict=True):
             info = link.wait_for_plant(5.0)
             assert np.array_equal(info.position, position), f"{link.info_key}: {info.position}"
-        wait_for(links[0], lambda s: s.state[2] > 0.05, "vehicle a has lifted off", drive)
+        lifted = wait_for(links[0], lambda s: s.state[2] > 0.05, "vehicle a has lifted off", drive)
+        # Each state names the command its step integrated: one a's firmware sent.
+        assert lifted.command_frame is not None and 0 <= lifted.command_frame < frame[0], lifted
         idle = wait_for(links[1], lambda s: s.frame > 10, "vehicle b is published", lambda: None)
         assert np.array_equal(idle.state[0:3], POSITIONS[1]), f"b moved: {idle.state[0:3]}"
         assert not idle.plant_output[0:4].any(), "vehicle b never commanded, yet its rotors turn"
+        assert idle.command_frame is None, "vehicle b never commanded, yet a command is named"
         # Two loop periods after a's last command has been sent, the loop has taken it: only
         # then may the clock move, or the command would be heard after the silence.
         sent = wait_for(links[0], lambda s: True, "any state", lambda: None).frame
@@ -109,6 +112,7 @@ def test_a_realtime_world_steps_both_and_stops_a_lost_controllers_motors(
         assert "lost controller: vehicle a (fcsim/v1/a/fc/motors)" in caplog.text, caplog.text
         assert "vehicle b" not in caplog.text, f"b was never flying, yet named: {caplog.text}"
         assert stopped.frame > 0
+        assert stopped.command_frame is None, "a lost controller's stopped rotors name a command"
         # Heard again: its rotors turn again (realtime, as over a radio link come back).
         wait_for(links[0], lambda s: s.plant_output[0] > 0.0, "a's rotors turn again", drive)
     finally:

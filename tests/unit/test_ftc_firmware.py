@@ -19,6 +19,7 @@ from firmware_sim.autopilot.flight import (
     FlightSummary,
     FtcDetection,
     ScriptedReference,
+    link_lag,
 )
 from firmware_sim.autopilot.plant_link import PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
@@ -27,6 +28,7 @@ from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec, active_faults_one, fault_vector
 from firmware_sim.core.ftc import (
+    COMMAND_HISTORY_ROWS,
     FC_LOOP_DELAY_TICKS,
     FC_MODE,
     FO_ACTIVE_MODE,
@@ -40,7 +42,7 @@ from firmware_sim.core.ftc import (
     ftc_config,
 )
 from firmware_sim.core.gains import PRESETS
-from firmware_sim.core.guidance import REF_HOVER, REFERENCE_PARAM_SIZE
+from firmware_sim.core.guidance import REF_HOVER, REF_STEP, REFERENCE_PARAM_SIZE
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.sim import MT_UPRIGHT
 from firmware_sim.mavlink.interface import VehicleView
@@ -473,29 +475,81 @@ def test_the_loop_s_delays_reach_the_estimator() -> None:
     assert np.array_equal(loop.ftc_config, expected)
 
 
-def test_the_realtime_impairment_delay_reaches_the_estimator_in_ticks() -> None:
-    """``--link-impair delay=MS`` delays the states (and with ``commands=1`` the commands)
-    outside the loop: the estimator pairs across its mean delay, in whole ticks."""
-    parser = firmware.build_parser()
-    for impair, expected in (
-        ("delay=10", 4),  # 10 ms at 400 Hz
-        ("delay=10,commands=1", 8),
-        ("delay=3.7,jitter=2", 1),  # the mean delay, rounded: 1.48 ticks
-        ("loss=0.3", 0),
-        ("delay=1000,commands=1", 400),  # at most a delay line's 400 ticks
-    ):
-        arguments = parser.parse_args(["--link-impair", impair, "--trajectory", "hover"])
-        store = ParameterStore(PARAMETERS, None)
-        config = firmware._flight_config(arguments, store)
-        assert config.link_delay_ticks == expected, impair
-    config = FlightConfig(
-        model=PELICAN, state_delay_ticks=2, command_delay_ticks=3, link_delay_ticks=4
-    )
-    link: Any = CorePlantLink((0.0, 0.0, 1.0))
-    loop = FlightLoop(
-        config, link, ParameterStore(PARAMETERS, None), ScriptedReference(REF_HOVER, np.zeros(8))
-    )
-    assert loop.ftc_config[FC_LOOP_DELAY_TICKS] == 9
+def test_the_link_lag_counts_ticks_behind_the_command_of_the_tick_before() -> None:
+    """The plant names the command its step integrated; the lag is how far that command is
+    behind the one lockstep pairs with (tick n - 1), across the 32-bit wrap of the frame."""
+    assert [link_lag(10, frame) for frame in (9, 8, 7)] == [0, 1, 2]
+    assert link_lag(2**32 + 3, 2**32 - 1) == 3  # the plant names frames modulo 2**32
+    assert link_lag(10, None) == 0  # a plant older than wire 1.2: the lockstep pairing
+    assert link_lag(5, 5) >= COMMAND_HISTORY_ROWS  # a command from after: no pair at all
+
+
+class LaggingPlantLink(CorePlantLink):
+    """:class:`CorePlantLink` as a realtime plant and link deliver it: a state every tick,
+    but each step integrates the command of this tick's predecessor or one or two before it
+    (a seeded pattern: the command arrived after the plant's step, or the state came late),
+    and the state names that command's frame, as the plant does, unless ``names`` is off."""
+
+    def __init__(self, start: tuple[float, float, float], *, names: bool) -> None:
+        super().__init__(start)
+        self.names = names
+        self.lags = np.random.default_rng(0).integers(0, 3, 97)
+        self.frame = 0
+        self.sent: list[tuple[int, np.ndarray]] = []
+
+    def send_motors(self, frame: int, time_us: int, speeds: Any, armed: bool) -> None:
+        self.sent.append((frame, np.asarray(speeds, dtype=np.float64).copy()))
+
+    def latest_state(self) -> PlantSample:
+        lag = int(self.lags[self.frame % len(self.lags)])
+        frame: int | None = None  # before the first command: none, the motors stopped
+        command = np.zeros(4)
+        if self.sent:
+            frame, command = self.sent[max(0, len(self.sent) - 1 - lag)]
+        plant_tick_one(self.state, command, self.faults, self.model,
+                       self.frame * self.substeps, 1200.0, self.substeps, self.scratch,
+                       self.output)  # fmt: skip
+        self.frame += 1
+        sample = self._sample(self.frame)
+        sample.command_frame = frame if self.names else None
+        return sample
+
+
+def _fly_a_lagging_step(names: bool) -> tuple[FlightSummary, list[int], np.ndarray, Any]:
+    """A 1 m step from hover at 1 m, realtime, reallocate, through :class:`LaggingPlantLink`:
+    the summary, each tick's link lag, the lowest η̂ of each motor, and the link."""
+    params = np.array([0.0, 0.0, 1.0, 1.0, 0.5, 0.5, 0.2, 0.0])  # REF_STEP's parameters
+    config = FlightConfig(model=PELICAN, lockstep=False, duration_s=1.0, wait_method="sleep")
+    link: Any = LaggingPlantLink((0.0, 0.0, 1.0), names=names)
+    store = ParameterStore(PARAMETERS, None)
+    store.set("FTC_MODE", FTC_MODES["reallocate"])
+    lags: list[int] = []
+    lowest = np.ones(4)
+
+    class Watcher:
+        def on_tick(self, loop: FlightLoop, sample: PlantSample, time_us: int, fresh: bool) -> None:
+            lags.append(loop.link_lag)
+            effectiveness = loop.ftc_output[FO_EFFECTIVENESS : FO_EFFECTIVENESS + 4]
+            np.minimum(lowest, effectiveness, out=lowest)
+
+    loop = FlightLoop(config, link, store, ScriptedReference(REF_STEP, params), Watcher())
+    return loop.run(), lags, lowest, link
+
+
+def test_realtime_pairs_each_transition_with_the_command_the_plant_names() -> None:
+    """Realtime through a link that lags the command each plant step integrates by 0-2 ticks:
+    paired by the frame the plant names, the estimate of a 1 m step stays within 1e-4 of
+    healthy and nothing is detected; paired as in lockstep (the plant names none), the same
+    flight detects a false supply fault at 0.25 s."""
+    summary, lags, lowest, link = _fly_a_lagging_step(names=True)
+    assert lags[3:] == [int(link.lags[tick % 97]) for tick in range(3, len(lags))]
+    assert summary.detections == [], summary.detections
+    assert lowest.min() > 1.0 - 1e-4, lowest
+    assert summary.metrics[MT_UPRIGHT] == 1.0
+    summary, lags, _, _ = _fly_a_lagging_step(names=False)
+    assert set(lags) == {0}
+    assert summary.detections and summary.detections[0].motor == 5, summary.detections
+    assert 0.2 < summary.detections[0].time_s < 0.3
 
 
 class JitteryPlantLink(CorePlantLink):

@@ -4,6 +4,7 @@ The golden payloads are written out in hex, field by field, so that any change o
 here and has to be made on purpose (with a version bump).
 """
 
+import dataclasses
 import struct
 
 import numpy as np
@@ -60,6 +61,7 @@ def plant_state() -> PlantState:
         thrust_loss=np.array([0.25, 0.0, 0.0, 1.0]),
         supply_drop=0.75,
         on_ground=True,
+        command_frame=1,
     )
 
 
@@ -88,7 +90,7 @@ def plant_info() -> PlantInfo:
 
 
 MOTOR_GOLDEN = bytes.fromhex(
-    "4643534d 01 01 0100"  # magic FCSM, major 1, minor 1, kind 1
+    "4643534d 01 02 0100"  # magic FCSM, major 1, minor 2, kind 1
     "0100000000000000"  # frame 1
     "c409000000000000"  # time_us 2500
     "0000000000005940 0000000000106940 000000000000f0bf 000000000000d03f"  # motor_speed
@@ -96,7 +98,7 @@ MOTOR_GOLDEN = bytes.fromhex(
 )
 
 STATE_GOLDEN = bytes.fromhex(
-    "4643534d 01 01 0200"  # magic, major 1, minor 1, kind 2
+    "4643534d 01 02 0200"  # magic, major 1, minor 2, kind 2
     "0200000000000000"  # frame 2
     "8813000000000000"  # time_us 5000
     "000000000000f03f 0000000000000040 0000000000000840"  # position 1, 2, 3
@@ -108,11 +110,11 @@ STATE_GOLDEN = bytes.fromhex(
     "0000000000000000 000000000000e03f 0000000000000000 0000000000000000"  # speed_loss
     "000000000000d03f 0000000000000000 0000000000000000 000000000000f03f"  # thrust_loss
     "000000000000e83f"  # supply_drop 0.75
-    "01000000 00000000"  # flags (on_ground), reserved
+    "03000000 01000000"  # flags (on_ground, command_frame set), command_frame 1
 )
 
 FAULT_GOLDEN = bytes.fromhex(
-    "4643534d 01 01 0300"  # magic, major 1, minor 1, kind 3
+    "4643534d 01 02 0300"  # magic, major 1, minor 2, kind 3
     "0300000000000000"  # frame 3
     "002d310100000000"  # time_us 20 000 000
     "07000000 00000000"  # sequence 7, reserved
@@ -131,7 +133,7 @@ FAULT_GOLDEN = bytes.fromhex(
 )
 
 INFO_GOLDEN = bytes.fromhex(
-    "4643534d 01 01 0400"  # magic, major 1, minor 1, kind 4
+    "4643534d 01 02 0400"  # magic, major 1, minor 2, kind 4
     "0000000000000000"  # frame 0
     "0000000000000000"  # time_us 0
     "e8030000 90010000"  # sim_rate_hz 1000, loop_rate_hz 400
@@ -142,7 +144,7 @@ INFO_GOLDEN = bytes.fromhex(
 )
 
 RESET_GOLDEN = bytes.fromhex(
-    "4643534d 01 01 0500"  # magic, major 1, minor 1, kind 5
+    "4643534d 01 02 0500"  # magic, major 1, minor 2, kind 5
     "0000000000000000"  # frame 0
     "0000000000000000"  # time_us 0
     "03000000 00000000"  # sequence 3, reserved
@@ -255,14 +257,14 @@ def with_version(payload: bytes, major: int, minor: int) -> bytes:
 def test_decode_rejects_another_major_naming_key_and_both_versions():
     with pytest.raises(WireFormatError) as info:
         decode(KEY, with_version(STATE_GOLDEN, 2, 0), PlantState)
-    assert str(info.value) == f"{KEY}: wire version 2.0 received, this build speaks 1.1"
+    assert str(info.value) == f"{KEY}: wire version 2.0 received, this build speaks 1.2"
 
 
 def test_major_is_checked_before_size_and_kind():
     # A major-2 record may have any size and kind: the version is what the reader must hear.
     payload = with_version(MOTOR_GOLDEN, 2, 3) + bytes(8)
     with pytest.raises(
-        WireFormatError, match=r"wire version 2\.3 received, this build speaks 1\.1"
+        WireFormatError, match=r"wire version 2\.3 received, this build speaks 1\.2"
     ):
         decode(KEY, payload, PlantState)
 
@@ -282,7 +284,7 @@ def test_decode_rejects_a_wrong_size_of_our_minor_naming_key_and_both_sizes(size
     with pytest.raises(WireFormatError) as info:
         decode(KEY, payload, PlantState)
     message = str(info.value)
-    assert message.startswith(f"{KEY}: {size}-byte PlantState received (wire version 1.1)")
+    assert message.startswith(f"{KEY}: {size}-byte PlantState received (wire version 1.2)")
     assert "expects 264 bytes" in message, message
 
 
@@ -299,7 +301,7 @@ def test_a_higher_minor_with_a_shorter_payload_is_an_error_naming_both_sizes():
         decode(KEY, payload, PlantState)
     message = str(info.value)
     assert message.startswith(f"{KEY}: 256-byte PlantState received (wire version 1.4)")
-    assert "this build (wire version 1.1) expects 264 bytes or more" in message, message
+    assert "this build (wire version 1.2) expects 264 bytes or more" in message, message
 
 
 def test_decode_any_and_decode_header_dispatch_on_kind():
@@ -321,14 +323,15 @@ def test_plant_info_rejects_a_non_ascii_version_on_the_wire():
 
 
 def test_plant_state_as_body_values_is_the_golden_record():
-    header, values, on_ground = decode_plant_state(KEY, STATE_GOLDEN)
+    header, values, on_ground, command_frame = decode_plant_state(KEY, STATE_GOLDEN)
     assert header == Header(WIRE_MAJOR, WIRE_MINOR, PlantState.KIND, 2, 5000)
     record = plant_state()
     assert on_ground is record.on_ground
+    assert command_frame == record.command_frame == 1
     assert values[28] == record.supply_drop
     np.testing.assert_array_equal(values[0:3], record.position)
     np.testing.assert_array_equal(values[24:28], record.thrust_loss)
-    assert encode_plant_state(values, on_ground, 2, 5000) == STATE_GOLDEN
+    assert encode_plant_state(values, on_ground, 2, 5000, command_frame) == STATE_GOLDEN
     with pytest.raises(WireFormatError, match=r"29 floats, got shape \(28,\)"):
         encode_plant_state(values[:28], on_ground, 2, 5000)
     with pytest.raises(WireFormatError, match="expected kind 2"):
@@ -345,17 +348,36 @@ def test_plant_vectors_travel_as_the_plant_state_record_and_come_back_writable()
     np.testing.assert_array_equal(record.controls, output[4:8])
     np.testing.assert_array_equal(record.speed_loss, active[0:4])
     assert record.on_ground and record.supply_drop == 0.1
-    header, state_back, output_back, active_back = plant_vectors_from_payload(KEY, payload)
-    assert (header.frame, header.time_us) == (7, 17500)
+    header, state_back, output_back, active_back, command_back = plant_vectors_from_payload(
+        KEY, payload
+    )
+    assert (header.frame, header.time_us, command_back) == (7, 17500, None)
     for sent, back in ((state, state_back), (output, output_back), (active, active_back)):
         np.testing.assert_array_equal(back, sent)
         back[0] = -1.0  # the firmware's own copy, not a view of the payload
     airborne = output.copy()
     airborne[8] = 0.0
-    _, _, flag_back, _ = plant_vectors_from_payload(
-        KEY, plant_state_payload(state, airborne, active, 8, 20000)
+    landed = plant_vectors_from_payload(
+        KEY, plant_state_payload(state, airborne, active, 8, 20000, command_frame=7)
     )
-    assert flag_back[8] == 0.0
+    assert landed.plant_output[8] == 0.0 and landed.command_frame == 7
+
+
+def test_the_command_frame_is_unset_from_an_older_plant_and_wraps_at_32_bits():
+    """A wire 1.1 plant wrote flags bit 1 and the word after the flags as zero: it names no
+    command, which is not command 0. The word holds the frame modulo 2**32."""
+    older = bytearray(with_version(STATE_GOLDEN, 1, 1))
+    older[256:264] = struct.pack("<II", 1, 0)  # on_ground only, reserved zero
+    _, record = decode(KEY, bytes(older), PlantState)
+    assert record.on_ground and record.command_frame is None
+    zero = dataclasses.replace(plant_state(), command_frame=0)
+    assert decode(KEY, encode(zero, 1, 2500), PlantState)[1].command_frame == 0
+    values = decode_plant_state(KEY, STATE_GOLDEN)[1]
+    wrapped = encode_plant_state(values, True, 2**32 + 5, 0, command_frame=2**32 + 4)
+    assert decode_plant_state(KEY, wrapped)[3] == 4
+    for bad in (-1, 2**32, 1.5):
+        with pytest.raises(WireFormatError, match=r"PlantState\.command_frame"):
+            dataclasses.replace(plant_state(), command_frame=bad)
 
 
 def test_a_reused_plant_state_writer_gives_each_tick_its_own_bytes():
@@ -394,4 +416,4 @@ def test_a_fault_command_of_wire_1_0_is_refused_naming_its_version_and_size():
         decode(KEY, payload, FaultCommand)
     message = str(info.value)
     assert "176-byte FaultCommand received (wire version 1.0)" in message, message
-    assert "this build (wire version 1.1) expects 392 bytes or more" in message, message
+    assert "this build (wire version 1.2) expects 392 bytes or more" in message, message
