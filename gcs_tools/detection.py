@@ -342,18 +342,11 @@ def _with_summary(
 
 def _settings(flight: HelixFlight) -> str:
     return (
-        f"FTC mode `{flight.ftc_mode}`, estimator {_estimator_settings(flight)}; "
+        f"FTC mode `{flight.ftc_mode}`, estimator {flight.ftc_settings_text()}; "
         f"{flight.loop_rate_hz:g} Hz with {flight.substeps} RK4 sub-steps; records every "
         f"{RECORD_EVERY} ticks; η error over records with the truth constant for "
         f"{STEADY_S:g} s."
     )
-
-
-def _estimator_settings(flight: HelixFlight) -> str:
-    if not flight.ftc_settings:
-        return "defaults of `core.ftc.ftc_config`"
-    given = ", ".join(f"{key} {value:g}" for key, value in flight.ftc_settings.items())
-    return f"defaults of `core.ftc.ftc_config` but {given}"
 
 
 def _noisy_detection_markdown(

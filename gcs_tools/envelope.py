@@ -263,6 +263,13 @@ class HelixFlight:
                 f"loop rate {self.loop_rate_hz!r} Hz and sub-steps {self.substeps!r} must be > 0"
             )
 
+    def ftc_settings_text(self) -> str:
+        """The estimator settings flown, as a table's footnote says them."""
+        if not self.ftc_settings:
+            return "defaults of `core.ftc.ftc_config`"
+        given = ", ".join(f"{key} {value:g}" for key, value in self.ftc_settings.items())
+        return f"defaults of `core.ftc.ftc_config` but {given}"
+
     def ftc_configuration(self, estimate: bool = True) -> FloatArray:
         """The ``core.ftc`` configuration every flight flies."""
         settings: dict[str, Any] = dict(self.ftc_settings)
@@ -682,7 +689,8 @@ def markdown_table(table: EnvelopeTable) -> str:
         + (
             ""
             if table.flight.ftc_mode == "passive"
-            else f" Fault tolerance: `{table.flight.ftc_mode}` (core.ftc, default settings)."
+            else f" Fault tolerance: `{table.flight.ftc_mode}`, estimator "
+            f"{table.flight.ftc_settings_text()}."
         )
     )
     return "\n".join(lines) + "\n"

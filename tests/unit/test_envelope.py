@@ -441,3 +441,8 @@ def test_ftc_settings_reach_every_flight_and_noise_flies_once_per_seed() -> None
     text = detection.detection_markdown(rows, flight, noise)
     assert "| cascaded | table2 | fault-free helix | 2 | 0 |" in text, text
     assert "seeds 4-5" in text and "persistence_s 0.2" in text, text
+    reallocating = HelixFlight(ftc_mode="reallocate", ftc_settings={"persistence_s": 0.2})
+    assert reallocating.ftc_settings_text() == (
+        "defaults of `core.ftc.ftc_config` but persistence_s 0.2"
+    )
+    assert HelixFlight().ftc_settings_text() == "defaults of `core.ftc.ftc_config`"
