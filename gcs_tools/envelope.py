@@ -170,7 +170,7 @@ SCENARIOS: tuple[Scenario, ...] = (
 INTERMITTENT_PERIOD_S = 2.0
 """Period of the intermittent scenario: on for 1 s, off for 1 s (a loose connector); long
 against the estimator's memory (1/(1 − λ) = 10 ticks, 25 ms) and the detection persistence
-(50 ms), so that every on-phase is a fault to detect and to reconfigure for, and short against
+(0.2 s), so that every on-phase is a fault to detect and to reconfigure for, and short against
 the 60 s it lasts (30 onsets)."""
 
 EXTRA_SCENARIOS: tuple[Scenario, ...] = (

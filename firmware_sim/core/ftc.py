@@ -183,7 +183,12 @@ FTC_CONFIG_SIZE = FC_RELAXED + RELAXED_GAIN_SIZE
 
 DEFAULT_FORGETTING = 0.9
 DEFAULT_THRESHOLD = 0.1
-DEFAULT_PERSISTENCE_S = 0.05
+DEFAULT_PERSISTENCE_S = 0.2
+"""s below the threshold before a detection: 0.05 raised no false alarm on the noiseless
+flights and detected in 53 ms, but took the regular SMC's dips under motion-capture noise
+(2 mm, 2 mm/s) for faults in 100 of 100 helixes; 0.2 raised none for either controller
+(docs/active-ftc.md, sensor noise), detects in 203 ms and leaves the envelopes as they were
+but for one cell of 0.2 pt."""
 DEFAULT_COMMON_TOLERANCE = 0.1
 DEFAULT_TOTAL_LOSS = 0.19
 """Relaxed hover takes over below this one-tick η, a speed loss of 56.4 % and more. Below

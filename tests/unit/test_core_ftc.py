@@ -164,7 +164,10 @@ def test_estimator_converges_to_the_true_effectiveness(kind: str) -> None:
         eta_1 = out[-1, ftc.FO_EFFECTIVENESS]
         assert abs(eta_1 - 0.45**2) < 0.005, f"η̂1 = {eta_1:.4f} at 50 s, true {0.45**2:.4f}"
     detected = out[-1, ftc.FO_DETECT_TIME]
-    assert 20.0 < detected <= 20.1, f"{kind}: detected at {detected} s, fault at 20 s"
+    persistence = ftc.DEFAULT_PERSISTENCE_S
+    assert 20.0 + persistence < detected <= 20.05 + persistence, (
+        f"{kind}: detected at {detected} s, fault at 20 s, persistence {persistence} s"
+    )
     first = np.flatnonzero(out[:, ftc.FO_DETECTED] == 1.0)[0]
     assert out[first, ftc.FO_MOTOR] == 2.0, f"{kind}: isolated {out[first, ftc.FO_MOTOR]}, not 2"
     loss = out[round(30.0 * LOOP_HZ), ftc.FO_SPEED_LOSS]
@@ -212,7 +215,9 @@ def test_bank_switch_is_bumpless(kind: str) -> None:
     setpoint = np.empty(guidance.SETPOINT_SIZE)
     memory = np.zeros(8)
     ftc_memory = ftc.new_ftc_memory()[0]
-    config = ftc.ftc_config("bank")
+    # A short persistence switches while the fault still shakes the vehicle, where the two
+    # sets' controls differ the most: a jump would show (at the default, later, less so).
+    config = ftc.ftc_config("bank", persistence_s=0.05)
     out = np.empty(control.CONTROL_OUTPUT_SIZE)
     ftc_out = np.empty(ftc.FTC_OUTPUT_SIZE)
     scratch = ftc.new_ftc_scratch()
