@@ -20,6 +20,7 @@ import argparse
 import functools
 import logging
 import math
+import re
 import subprocess
 import sys
 from collections.abc import Callable
@@ -877,6 +878,12 @@ def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | N
     )
     if arguments.no_plant or arguments.plant == "inproc":
         return config, None
+    for endpoint in _plant_connect(config):
+        if re.search(r":0(?:[?#]|$)", endpoint):
+            raise ConfigError(
+                f"zenoh endpoint {endpoint}: port 0 (any free port) cannot be given to the "
+                "plant-sim child to connect to; give a port, or --plant inproc"
+            )
     plant_config = arguments.plant_zenoh_config
     if plant_config is None and arguments.zenoh_config is not None:
         if security.config_value(config, "access_control/enabled"):

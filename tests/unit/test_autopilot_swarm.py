@@ -220,3 +220,14 @@ def test_an_instance_beyond_the_home_file_exits_2(
         firmware.main(["--instance", "1", "--home-file", str(path)])
     assert caught.value.code == 2
     assert f"--home-file {path}: 1 home lines for 2 instances" in capsys.readouterr().err
+
+
+def test_a_listener_on_port_0_with_a_plant_child_exits_2_naming_it(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Port 0 lets the system choose, and the plant-sim child would be told to connect to
+    port 0: refused at once, naming the endpoint (it waited 60 s for a plant before). The
+    plant in process needs no endpoint of its own, so there port 0 is fine."""
+    assert firmware.main(["--lockstep", "--zenoh-listen", "tcp/127.0.0.1:0"]) == 2
+    error = capsys.readouterr().err
+    assert "zenoh endpoint tcp/127.0.0.1:0: port 0" in error and "--plant inproc" in error, error
