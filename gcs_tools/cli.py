@@ -71,7 +71,6 @@ than the standard library.
 
 import argparse
 import importlib
-import math
 import sys
 from collections.abc import Callable, Sequence
 from typing import TextIO, cast
@@ -82,6 +81,7 @@ from gcs_tools.cli_common import (
     Commands,
     add_group,
     add_json_flag,
+    finite_number,
     input_file,
     output_file,
     positive_number,
@@ -147,18 +147,8 @@ def _count(text: str) -> int:
     return value
 
 
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
-
-
 def _non_negative(text: str) -> float:
-    value = _finite(text)
+    value = finite_number(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be 0 or more")
     return value
@@ -181,7 +171,7 @@ def _key_file(text: str) -> bytes:
 
 
 def _loss(text: str) -> float:
-    value = _finite(text)
+    value = finite_number(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"loss {text} is not in [0, 1]")
     return value
@@ -289,7 +279,7 @@ def _add_params(commands: Commands) -> None:
     add_json_flag(get)
     put = verbs.add_parser("set", help="set a parameter; prints the value the vehicle echoed")
     put.add_argument("name", metavar="NAME")
-    put.add_argument("value", type=_finite, metavar="VALUE")
+    put.add_argument("value", type=finite_number, metavar="VALUE")
     load = verbs.add_parser("load", help="set the values of a .parm file that differ")
     load.add_argument("file", type=input_file, metavar="FILE")
     load.add_argument("--dry-run", action="store_true", help="print the diff, set nothing")
@@ -309,15 +299,15 @@ def _add_action(commands: Commands) -> None:
     mode = verbs.add_parser("mode", help="switch flight mode: " + ", ".join(MODES))
     mode.add_argument("name", type=_mode, metavar="NAME")
     takeoff = verbs.add_parser("takeoff", help="GUIDED, armed: climb to ALT m above home")
-    takeoff.add_argument("altitude", type=_finite, metavar="ALT")
+    takeoff.add_argument("altitude", type=finite_number, metavar="ALT")
     goto = verbs.add_parser("goto", help="GUIDED, flying: fly to LAT LON at ALT m above home")
-    goto.add_argument("lat", type=_finite, metavar="LAT")
-    goto.add_argument("lon", type=_finite, metavar="LON")
-    goto.add_argument("alt", type=_finite, metavar="ALT")
+    goto.add_argument("lat", type=finite_number, metavar="LAT")
+    goto.add_argument("lon", type=finite_number, metavar="LON")
+    goto.add_argument("alt", type=finite_number, metavar="ALT")
     local = verbs.add_parser("goto-local", help="GUIDED, flying: fly to N E D m from home")
-    local.add_argument("north", type=_finite, metavar="N")
-    local.add_argument("east", type=_finite, metavar="E")
-    local.add_argument("down", type=_finite, metavar="D")
+    local.add_argument("north", type=finite_number, metavar="N")
+    local.add_argument("east", type=finite_number, metavar="E")
+    local.add_argument("down", type=finite_number, metavar="D")
     verbs.add_parser("land", help="land where the vehicle is")
     verbs.add_parser("rtl", help="return to launch and land")
     reboot = verbs.add_parser(
@@ -346,7 +336,7 @@ def _add_mission(commands: Commands) -> None:
     helix.add_argument("file", type=output_file, metavar="FILE", help=".txt/.waypoints, .plan")
     helix.add_argument(
         "--centre",
-        type=_finite,
+        type=finite_number,
         nargs=2,
         metavar=("X", "Y"),
         default=[defaults.centre_x, defaults.centre_y],
@@ -369,7 +359,7 @@ def _add_mission(commands: Commands) -> None:
     )
     helix.add_argument(
         "--climb",
-        type=_finite,
+        type=finite_number,
         default=defaults.climb,
         metavar="V",
         help=f"climb rate, m/s (default {defaults.climb:g})",
@@ -390,7 +380,7 @@ def _add_mission(commands: Commands) -> None:
     )
     helix.add_argument(
         "--home",
-        type=_finite,
+        type=finite_number,
         nargs=3,
         metavar=("LAT", "LON", "ALT"),
         default=None,

@@ -57,6 +57,17 @@ def print_json(data: Any, out: TextIO, lines: bool = False) -> None:
     print(text, file=out, flush=True)
 
 
+def finite_number(text: str) -> float:
+    """An argparse type: a finite number, else an error naming the text."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
 def positive_number(text: str) -> float:
     """An argparse type: a finite number > 0, else an error naming the text."""
     try:

@@ -48,6 +48,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcs_tools.cli_common import finite_number
 from gcs_tools.errors import EXIT_OK, GcsUsageError
 
 if TYPE_CHECKING:  # the flight core pulls numba; ``gcs`` imports this module for every command
@@ -117,12 +118,9 @@ def _ftc_param(text: str) -> tuple[str, float]:
     if not equals or not name:
         raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
     try:
-        number = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{name} value {value!r} is not a number") from None
-    if not math.isfinite(number):
-        raise argparse.ArgumentTypeError(f"{name} value {value!r} is not finite")
-    return name, number
+        return name, finite_number(value)
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"{name} value {error}") from None
 
 
 def add_parser(commands: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:

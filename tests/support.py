@@ -229,6 +229,12 @@ def firmware_helix(
         return {field: np.asarray(run[field]) for field in run.files}
 
 
+def relative_difference(flown: np.ndarray, batched: np.ndarray) -> float:
+    """max |flown − batched| / (1 + |batched|): how far a firmware run's array is from the
+    batch core's (the e2e tests that pin firmware against ``simulate`` allow 1e-9)."""
+    return float(np.max(np.abs(flown - batched) / (1.0 + np.abs(batched))))
+
+
 def batch_helix(
     duration_s: float,
     faults: list[str] | tuple[str, ...] = (),

@@ -366,8 +366,7 @@ class FlightLoop:
         self._gains_version = values.version
         self.gains = controller_gains(values).to_vector()
         self.fault_gains = bank_gains(values, self.config.bank_gains).to_vector()
-        config = self.config
-        delay = config.state_delay_ticks + config.command_delay_ticks
+        delay = self.config.state_delay_ticks + self.config.command_delay_ticks
         self.ftc_config = ftc_configuration(values, loop_delay_ticks=delay, model=self.model)
         self.sensor_noise = sensor_noise_configuration(values)
         self._noisy = bool(is_noisy(self.sensor_noise))

@@ -651,11 +651,10 @@ def _mission_keeper(
 
 
 def _flight_config(arguments: argparse.Namespace, store: ParameterStore) -> FlightConfig:
-    loop_rate_hz = arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ"))
     return FlightConfig(
         model=PELICAN,
         faults=tuple(parse_fault(spec) for spec in arguments.fault),
-        loop_rate_hz=loop_rate_hz,
+        loop_rate_hz=arguments.loop_rate_hz or int(store.get("LOOP_RATE_HZ")),
         sim_rate_hz=arguments.sim_rate_hz or int(store.get("SIM_RATE_HZ")),
         lockstep=arguments.lockstep,
         duration_s=arguments.duration,

@@ -240,16 +240,8 @@ class PlantLink:
         return self._decode(released[-1]) if released else None
 
     def _decode(self, payload: bytes) -> PlantSample:
-        vectors = plant_vectors_from_payload(self.state_key, payload)
-        header = vectors.header
-        return PlantSample(
-            header.frame,
-            header.time_us,
-            vectors.state,
-            vectors.plant_output,
-            vectors.active_faults,
-            vectors.command_frame,
-        )
+        header, state, output, active, command = plant_vectors_from_payload(self.state_key, payload)
+        return PlantSample(header.frame, header.time_us, state, output, active, command)
 
     def _query_until(self, key: str, payload: bytes | None, timeout_s: float) -> bytes | None:
         """Ask until someone answers or ``timeout_s`` passes: a queryable that has just been

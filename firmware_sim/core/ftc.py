@@ -43,20 +43,19 @@ informative tick and keeps the solve well posed). λ sets the memory: 1/(1 − �
 Rows that carry no information are skipped (no update, no forgetting): every row on the
 first tick (no previous state), and on a tick that may have touched the ground (either state
 within 1 cm plus one tick's travel of z = 0, in a model with a ground: the contact, not the
-rotors, sets the accelerations there); the collective row while the *measured* collective
-thrust (its y over cos φ cos θ) reaches 98 % of the model's 15.7 N bound, or the tilt is beyond
-78° (cos φ cos θ < 0.2) (``M_THRUST_MAX``,
-a model constant: the plant caps the delivered thrust there, so the row would read a smaller
-η). The measured thrust, not the commanded Σ η̂_i w_i, decides: after a common drop (the
-supply) only the collective row sees the common scale of η (the others see differences),
-and a test on the estimate would lock itself out: a stale η̂ = 1 predicts a capped thrust,
-the row is skipped, and the estimate never learns otherwise (measured: a 50 % supply drop
-under the regular SMC stayed at η̂ = 1). With sensor noise (``core.sensors``) this test censors:
-it skips the rows whose noise reads high and keeps those that read low, which biases η̂ down
-on every rotor (measured: −17 % in a fault-free helix with a velocity noise of 0.01 m/s, and
-none with 0.002 m/s). Gating it on the commanded Σ w_i as well would remove that bias, but the
-delivered thrust may exceed the paired command (a rotor slowing down, a loop delay), and that
-gate raised false alarms on the noiseless tuning step and a delayed loop: not done.
+rotors, sets the accelerations there); the collective row while both the *measured*
+collective thrust (its y over cos φ cos θ) and the *commanded* one (Σ b·w_i, an upper bound of
+the delivered thrust, η ≤ 1) reach 98 % of the model's 15.7 N bound (``M_THRUST_MAX``, a model
+constant: the plant caps the delivered thrust there, so the row would read a smaller η), or the
+tilt is beyond 78° (cos φ cos θ < 0.2). The measured thrust, not the estimate's Σ η̂_i w_i,
+decides: after a common drop (the supply) only the collective row sees the common scale of η
+(the others see differences), and a test on the estimate would lock itself out: a stale
+η̂ = 1 predicts a capped thrust, the row is skipped, and the estimate never learns otherwise
+(measured: a 50 % supply drop under the regular SMC stayed at η̂ = 1). The commanded thrust
+is there for sensor noise (``core.sensors``): on the measured thrust alone the test censors,
+skipping the rows whose noise reads high and keeping those that read low, which biased η̂
+down on every rotor (measured: −17 % in a fault-free helix with a velocity noise of
+0.01 m/s); with both, none.
 
 **What it assumes.** The model of eqs (1)-(6) with Table 1's constants, drag included (the
 controllers leave drag out; the estimator may use it since it is a model constant). The state
@@ -661,7 +660,7 @@ def total_loss_one(
     # (a link delay pairs commands with the wrong states; a tumble): only the first makes
     # relaxed hover fly. The lost rotor's opposite may read anything: relaxed hover stops it
     # (module ``relaxed``), so the loss of both rotors of one arm flies the same way.
-    others_healthy = candidate != 0
+    others_healthy = True
     if candidate != 0:
         opposite = (candidate + 1) % MOTOR_COUNT + 1  # 1 <-> 3, 2 <-> 4
         for i in range(MOTOR_COUNT):

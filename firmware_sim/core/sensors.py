@@ -3,11 +3,11 @@ r"""Sensor noise: the controller sees the plant's state plus seeded Gaussian noi
 The paper's model is noiseless, and so is the default (every standard deviation 0: the state
 passes through untouched, bit for bit, and no kernel runs). With noise, each of the 12 state
 slots gets an independent zero-mean Gaussian error of its group's standard deviation:
-position (m), velocity (m/s), attitude (rad) and body rates (rad/s), which is what a
-state estimator's output looks like to the controller above it (ArduPilot's and PX4's
-controllers fly on the EKF's estimate, not on raw sensors). The plant, the metrics, the run
-file and the onboard log keep the true state; only the controller, the setpoint source and the
-fault estimator see the measurement.
+position (m), velocity (m/s), attitude (rad) and attitude rates (rad/s; the Euler-angle rates
+of ``core.state``), which is what a state estimator's output looks like to the controller
+above it (ArduPilot's and PX4's controllers fly on the EKF's estimate, not on raw sensors).
+The plant, the metrics, the run file and the onboard log keep the true state; only the
+controller, the setpoint source and the fault estimator see the measurement.
 
 **Counter-based, so runs repeat.** The error of slot j at tick n of a flight seeded s is a pure
 function N(s, n, j); no generator state is carried, so a batch run, a single flight, a replay
@@ -44,7 +44,7 @@ SN_VELOCITY = 2
 SN_ATTITUDE = 3
 """Standard deviation of the roll, pitch and yaw error, rad (SIM_NOISE_ATT)."""
 SN_RATE = 4
-"""Standard deviation of the body-rate error, rad/s (SIM_NOISE_RATE)."""
+"""Standard deviation of the attitude-rate (Euler-angle rate) error, rad/s (SIM_NOISE_RATE)."""
 SENSOR_NOISE_SIZE = 5
 
 MAX_SEED = 2**31 - 1

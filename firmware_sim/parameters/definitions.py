@@ -745,7 +745,7 @@ def _simulation_specs() -> list[ParamSpec]:
                 ("SIM_NOISE_POS", "position", "m", 10.0),
                 ("SIM_NOISE_VEL", "velocity", "m/s", 10.0),
                 ("SIM_NOISE_ATT", "roll, pitch and yaw", "rad", 1.0),
-                ("SIM_NOISE_RATE", "body-rate", "rad/s", 10.0),
+                ("SIM_NOISE_RATE", "attitude-rate (Euler-angle rate)", "rad/s", 10.0),
             )
         ),
     ]

@@ -7,7 +7,6 @@ Must not import: anything of the project outside ``firmware_sim.core`` and ``fir
 """
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
@@ -141,28 +140,15 @@ class PlantStateWriter:
         return self._encoder.encode(on_ground, frame, time_us, command_frame)
 
 
-class PlantVectors(NamedTuple):
-    """A received PlantState as fresh, writable core vectors."""
-
-    header: records.Header
-    state: FloatArray
-    """(12,) ``core.state.S_*`` slots."""
-    plant_output: FloatArray
-    """(9,) delivered speeds, delivered controls, on-ground flag."""
-    active_faults: FloatArray
-    """(9,) active speed loss, thrust loss, supply drop."""
-    command_frame: int | None
-    """The frame (mod 2**32) of the command the plant's step integrated (``PlantState``)."""
-
-
-def plant_vectors_from_payload(key: str, payload: bytes) -> PlantVectors:
-    """A PlantState received on ``key`` as :class:`PlantVectors`. WireFormatError as
-    ``records.decode``."""
+def plant_vectors_from_payload(
+    key: str, payload: bytes
+) -> tuple[records.Header, FloatArray, FloatArray, FloatArray, int | None]:
+    """A PlantState received on ``key`` as the header, fresh, writable core vectors (state
+    (12,), plant output (9,), active faults (9,)) and the frame of the command its step
+    integrated (``records.PlantState.command_frame``). WireFormatError as ``records.decode``."""
     header, values, on_ground, command_frame = records.decode_plant_state(key, payload)
     body = values.copy()
     output = np.empty(PLANT_OUTPUT_SIZE)
     output[:_ON_GROUND] = body[STATE_SIZE : STATE_SIZE + _ON_GROUND]
     output[_ON_GROUND] = 1.0 if on_ground else 0.0
-    return PlantVectors(
-        header, body[:STATE_SIZE], output, body[STATE_SIZE + _ON_GROUND :], command_frame
-    )
+    return header, body[:STATE_SIZE], output, body[STATE_SIZE + _ON_GROUND :], command_frame

@@ -18,7 +18,7 @@ from gcs_tools.envelope import (
     fly_case,
     scenario,
 )
-from tests.support import Processes, run_firmware
+from tests.support import Processes, relative_difference, run_firmware
 
 DURATION_S = 30.0
 """Motor 2 fails at 20 s; a regular SMC that loses it has fallen well before 30 s."""
@@ -57,7 +57,7 @@ def test_firmware_agrees_with_the_envelope_at_and_above_the_found_magnitude(
             f"expected {expected}; max error {flown[MT_MAX_POSITION_ERROR]:.3f} m"
         )
         _, batched = fly_case(case, loss, flight, criterion)
-        difference = float(np.max(np.abs(flown - batched) / (1.0 + np.abs(batched))))
+        difference = relative_difference(flown, batched)
         assert difference < 1e-9, (
             f"firmware and batched metrics at loss {loss:.4f} differ by {difference:.2e} "
             f"(relative), limit 1e-9:\nfirmware {flown}\nbatched  {batched}"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.support import Processes, batch_helix, firmware_helix, run_firmware
+from tests.support import Processes, batch_helix, firmware_helix, relative_difference, run_firmware
 
 DURATION_S = 2.0
 """With a delay the SMC chatters and rounding differences between the firmware's and the
@@ -61,9 +61,7 @@ def test_the_firmware_flies_the_delay_the_batch_simulation_flies(
     )
     batched = batch_helix(DURATION_S, (), state_delay, command_delay)
     for field in ("state", "control", "plant"):
-        difference = float(
-            np.max(np.abs(flown[field] - batched[field]) / (1.0 + np.abs(batched[field])))
-        )
+        difference = relative_difference(flown[field], batched[field])
         assert difference < 1e-9, (
             f"{field}: firmware and simulate with delays {state_delay}/{command_delay} ticks "
             f"differ by {difference:.2e} (relative) over {DURATION_S:g} s, limit 1e-9"

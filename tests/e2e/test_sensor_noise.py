@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_sim.core.sensors import sensor_noise
-from tests.support import REPO_ROOT, Processes, batch_helix, firmware_helix
+from tests.support import REPO_ROOT, Processes, batch_helix, firmware_helix, relative_difference
 
 DURATION_S = 2.0
 """As in ``test_link_delay``: short enough that the compiled codes' rounding (1e-15) has not
@@ -44,9 +44,7 @@ def test_a_seed_repeats_bit_for_bit_and_the_firmware_flies_the_batch_simulations
 
     batched = batch_helix(DURATION_S, sensor_noise=sensor_noise(3, *NOISE.values()))
     for field in ("state", "control", "plant"):
-        difference = float(
-            np.max(np.abs(first[field] - batched[field]) / (1.0 + np.abs(batched[field])))
-        )
+        difference = relative_difference(first[field], batched[field])
         assert difference < 1e-9, (
             f"{field}: firmware and simulate with noise seed 3 differ by {difference:.2e} "
             f"(relative) over {DURATION_S:g} s, limit 1e-9"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.support import Processes, batch_helix, firmware_helix
+from tests.support import Processes, batch_helix, firmware_helix, relative_difference
 
 DURATION_S = 2.0
 """As in ``test_link_delay``: short enough that the compiled codes' rounding has not grown."""
@@ -41,7 +41,5 @@ def test_the_firmware_flies_ramp_and_intermittent_faults_as_the_batch_simulation
     )
     # The same levels tick for tick; the plant's time is µs / 1e6, the batch's tick · dt (1e-17).
     np.testing.assert_allclose(flown["faults"], batched["faults"], rtol=0.0, atol=1e-12)
-    difference = float(
-        np.max(np.abs(flown["state"] - batched["state"]) / (1.0 + np.abs(batched["state"])))
-    )
+    difference = relative_difference(flown["state"], batched["state"])
     assert difference < 1e-9, f"state differs from simulate by {difference:.2e}, limit 1e-9"

@@ -357,10 +357,10 @@ def test_plant_vectors_travel_as_the_plant_state_record_and_come_back_writable()
         back[0] = -1.0  # the firmware's own copy, not a view of the payload
     airborne = output.copy()
     airborne[8] = 0.0
-    landed = plant_vectors_from_payload(
+    _, _, flag_back, _, command_back = plant_vectors_from_payload(
         KEY, plant_state_payload(state, airborne, active, 8, 20000, command_frame=7)
     )
-    assert landed.plant_output[8] == 0.0 and landed.command_frame == 7
+    assert flag_back[8] == 0.0 and command_back == 7
 
 
 def test_the_command_frame_is_unset_from_an_older_plant_and_wraps_at_32_bits():
