@@ -1,13 +1,13 @@
-"""Active fault tolerance over MAVLink, as a ground station drives it (issue 16): pymavlink
-sets FTC_MODE = 1 (reallocate) by PARAM_SET (and sees FTC_MODE = 4 refused), schedules a
-40 % speed loss of motor 2 at 8 s after arming through the fault parameters, takes off in
-GUIDED and hovers, in lockstep with the plant in process. The vehicle must say once, in a
-STATUSTEXT, which motor failed, how much and when; stream its estimate (NAMED_VALUE_FLOAT
-``FTC_E1``..``FTC_E4``, ``FTC_DET``, ``FTC_MOT``, and the "FTC" DEBUG_FLOAT_ARRAY beside
-"SMC") within 0.03 of the injected fault's effectiveness, (1 − 0.4)² = 0.36; and log it as
-FTC records, every tick, in the flight log that ``gcs logs pull`` fetches, read with
-pymavlink's DataFlash reader, where the detection follows the plant's onset (FLT) within
-0.5 s and the mode in force turns to reallocate.
+"""Active fault tolerance over MAVLink, as a ground station drives it (issue 16): pymavlink sets
+FTC_MODE = 1 (reallocate) by PARAM_SET (and sees FTC_MODE = 4 refused), schedules a 40 % speed
+loss of motor 2 at 8 s after arming through the fault parameters, takes off in GUIDED and
+hovers, in lockstep at five times real time with the plant in process. The vehicle must say
+once, in a STATUSTEXT, which motor failed, how much and when; stream its estimate
+(NAMED_VALUE_FLOAT ``FTC_E1``..``FTC_E4``, ``FTC_DET``, ``FTC_MOT``, and the "FTC"
+DEBUG_FLOAT_ARRAY beside "SMC") within 0.03 of the injected fault's effectiveness, (1 − 0.4)² =
+0.36; and log it as FTC records, every tick, in the flight log that ``gcs logs pull`` fetches,
+read with pymavlink's DataFlash reader, where the detection follows the plant's onset (FLT)
+within 0.5 s and the mode in force turns to reallocate.
 
 Synchronisation is never a sleep: every wait reads the vehicle's messages until a condition
 holds, inside a wall-clock bound that only a broken build reaches.
@@ -69,7 +69,10 @@ def _dataflash(path: Path) -> list[Any]:
 def test_reallocate_detects_tells_streams_and_logs_a_motor_fault(
     processes: Processes, tmp_path: Path
 ) -> None:
-    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm")
+    # Capped: the client reads 20 Hz streams over UDP, and uncapped (tens of times real
+    # time) they outrun a Python reader on a busy machine, whose socket then drops datagrams,
+    # the STATUSTEXT among them (seen in a suite at load 4).
+    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "5"])
     gcs_ = Gcs(vehicle, vehicle.udp_url, bound_s=BOUND_S)
     try:
         gcs_.set_param("FTC_MODE", REALLOCATE, INT8)

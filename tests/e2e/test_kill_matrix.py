@@ -116,6 +116,10 @@ class Cycle:
     """The killer's timer starts at the upload's MISSION_ACK, not with the work: every fourth
     upload, so that some kills land after an acknowledged upload however fast the machine
     runs (the others' kills land wherever the machine's speed puts them)."""
+    cut_at: int | None = None
+    """The upload stops at the vehicle's request for this item, which is never sent, and the
+    killer's timer starts there: every fourth upload (the third of each four), so that some
+    kills land inside an upload however fast the machine runs."""
     seen_vehicle_us: int = -1
 
     def describe(self) -> str:
@@ -125,9 +129,13 @@ class Cycle:
         return (
             f"cycle {self.number} ({'realtime' if self.realtime else 'lockstep'}"
             f"{', armed' if self.armed else ''}; {', '.join(work) or 'no work'}; "
-            f"kill {self.delay_s * 1000:.0f} ms after "
-            f"{'the MISSION_ACK' if self.after_ack else 'the start'})"
+            f"kill {self.delay_s * 1000:.0f} ms after {self._kill_start()})"
         )
+
+    def _kill_start(self) -> str:
+        if self.after_ack:
+            return "the MISSION_ACK"
+        return "the start" if self.cut_at is None else f"the request for item {self.cut_at}"
 
 
 def _mission(rng: random.Random, number: int) -> list[MissionItem]:
@@ -192,7 +200,8 @@ class Killer:
 def _work(gcs: Gcs, cycle: Cycle, vehicle: VehicleProcess) -> None:
     """Send the cycle's sets and upload while the killer's timer runs; record every answer
     read, until the vehicle is gone (everything read was sent before the kill)."""
-    killer = None if cycle.after_ack else Killer(vehicle.process.pid, cycle.delay_s)
+    timed_from_start = not cycle.after_ack and cycle.cut_at is None
+    killer = Killer(vehicle.process.pid, cycle.delay_s) if timed_from_start else None
     try:
         for name, value in cycle.sets:
             gcs.send_set(name, value)
@@ -217,6 +226,10 @@ def _work(gcs: Gcs, cycle: Cycle, vehicle: VehicleProcess) -> None:
         elif kind in REQUESTS and cycle.upload is not None and _addressed_to_us(message):
             seq = int(message.seq)
             assert 0 <= seq < len(cycle.upload), f"{cycle.describe()}: request for {seq}"
+            if seq == cycle.cut_at:
+                if killer is None:  # a re-request of the item held back starts nothing
+                    killer = Killer(vehicle.process.pid, cycle.delay_s)
+                continue
             with contextlib.suppress(OSError):  # the kill came while sending
                 _send_item(gcs, seq, cycle.upload[seq])
         elif kind == "MISSION_ACK" and _addressed_to_us(message):
@@ -403,6 +416,8 @@ def _draw(rng: random.Random, number: int) -> Cycle:
         cycle.upload = _mission(rng, number)
     cycle.delay_s = rng.uniform(0.0, 0.25)
     cycle.after_ack = cycle.upload is not None and number % 4 == 0
+    if cycle.upload is not None and number % 4 == 2:
+        cycle.cut_at = rng.randrange(len(cycle.upload))
     return cycle
 
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.autopilot import main as firmware
+from firmware_sim.autopilot.clock import Clock
 from firmware_sim.autopilot.flight import (
     ANNOUNCEMENT_CHARS,
     FlightConfig,
@@ -484,6 +485,23 @@ def test_the_link_lag_counts_ticks_behind_the_command_of_the_tick_before() -> No
     assert link_lag(5, 5) >= COMMAND_HISTORY_ROWS  # a command from after: no pair at all
 
 
+class PunctualClock(Clock):
+    """A realtime loop's clock read as if every tick started on time, one period after the
+    last: the links below step the plant once per tick whatever the wall clock does, and with
+    this clock the flight is the same on a busy machine (the loop still waits on the wall
+    clock, but late ticks change neither the reference's time nor the controller's)."""
+
+    def __init__(self, period_us: int) -> None:
+        super().__init__(simulated=False)
+        self.period_us = period_us
+        self.readings = 0
+
+    def now_us(self) -> int:
+        reading = self.readings * self.period_us
+        self.readings += 1
+        return reading
+
+
 class LaggingPlantLink(CorePlantLink):
     """:class:`CorePlantLink` as a realtime plant and link deliver it: a state every tick,
     but each step integrates the command of this tick's predecessor or one or two before it
@@ -519,7 +537,7 @@ def _fly_a_lagging_step(names: bool) -> tuple[FlightSummary, list[int], np.ndarr
     """A 1 m step from hover at 1 m, realtime, reallocate, through :class:`LaggingPlantLink`:
     the summary, each tick's link lag, the lowest η̂ of each motor, and the link."""
     params = np.array([0.0, 0.0, 1.0, 1.0, 0.5, 0.5, 0.2, 0.0])  # REF_STEP's parameters
-    config = FlightConfig(model=PELICAN, lockstep=False, duration_s=1.0, wait_method="sleep")
+    config = FlightConfig(model=PELICAN, lockstep=False, duration_s=1.5, wait_method="sleep")
     link: Any = LaggingPlantLink((0.0, 0.0, 1.0), names=names)
     store = ParameterStore(PARAMETERS, None)
     store.set("FTC_MODE", FTC_MODES["reallocate"])
@@ -533,6 +551,7 @@ def _fly_a_lagging_step(names: bool) -> tuple[FlightSummary, list[int], np.ndarr
             np.minimum(lowest, effectiveness, out=lowest)
 
     loop = FlightLoop(config, link, store, ScriptedReference(REF_STEP, params), Watcher())
+    loop.clock = PunctualClock(config.period_us)
     return loop.run(), lags, lowest, link
 
 
@@ -540,15 +559,16 @@ def test_realtime_pairs_each_transition_with_the_command_the_plant_names() -> No
     """Realtime through a link that lags the command each plant step integrates by 0-2 ticks:
     paired by the frame the plant names, the estimate of a 1 m step stays within 1e-4 of
     healthy and nothing is detected; paired as in lockstep (the plant names none), the same
-    flight detects a false supply fault (0.2 s into the step with FTC_PERSIST 0.05; 0.4 s at
-    the default 0.2)."""
+    flight reads every rotor near lost and detects a false supply fault (1.405 s into the
+    flight at the default FTC_PERSIST of 0.2 s, on the punctual clock)."""
     summary, lags, lowest, link = _fly_a_lagging_step(names=True)
     assert lags[3:] == [int(link.lags[tick % 97]) for tick in range(3, len(lags))]
     assert summary.detections == [], summary.detections
     assert lowest.min() > 1.0 - 1e-4, lowest
     assert summary.metrics[MT_UPRIGHT] == 1.0
-    summary, lags, _, _ = _fly_a_lagging_step(names=False)
+    summary, lags, lowest, _ = _fly_a_lagging_step(names=False)
     assert set(lags) == {0}
+    assert lowest.max() < 0.1, lowest
     assert summary.detections and summary.detections[0].motor == 5, summary.detections
 
 
@@ -600,6 +620,7 @@ def test_realtime_gaps_in_the_plant_s_states_are_no_rows_of_the_estimator() -> N
     params = np.zeros(REFERENCE_PARAM_SIZE)
     params[2] = 2.0  # hover at 2 m: a take-off first
     loop = FlightLoop(config, link, store, ScriptedReference(REF_HOVER, params), Watcher())
+    loop.clock = PunctualClock(config.period_us)
     summary = loop.run()
     expected = [tick % 7 == 0 or tick % 11 == 0 for tick in range(1, len(gaps) + 1)]
     assert gaps == expected
