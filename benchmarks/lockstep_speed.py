@@ -38,6 +38,7 @@ from pathlib import Path
 
 from benchmarks._firmware_run import firmware_command, run_firmware, secured_link
 from benchmarks.zenoh_roundtrip import measure_inprocess_roundtrip_us, measure_roundtrip_us
+from firmware_sim.testing import free_port
 
 PAPER_FLIGHT = [
     "--lockstep", "--trajectory", "helix", "--controller", "cascaded", "--gains", "table2",
@@ -50,12 +51,6 @@ TICK_RATIO_GOAL = 1.5
 END_TO_END_GOAL_S = 3.0
 PLAIN_PROCESS = "process, bare"
 SECURED = "process, bare, secured link (mTLS, ACL)"
-
-
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def default_links() -> list[str]:

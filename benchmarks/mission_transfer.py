@@ -35,6 +35,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from benchmarks._firmware_run import firmware_command
+from firmware_sim.testing import free_port
 
 ITEMS = 700
 GOAL_S = 0.5
@@ -43,12 +44,6 @@ RESEND_S = 0.5
 BOUND_S = 60.0
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 HOME = (47.397742, 8.545594)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def item_fields(seq: int) -> tuple[Any, ...]:
@@ -210,7 +205,7 @@ def main() -> int:
         return 0
     state = tempfile.mkdtemp(prefix="fcsim-bench-")
     try:
-        port = free_udp_port()
+        port = free_port(socket.SOCK_DGRAM)
         responder = start([sys.executable, "-m", "benchmarks.mission_transfer", "--echo",
                            str(port)], os.getcwd())  # fmt: skip
         try:
@@ -226,7 +221,7 @@ def main() -> int:
         modes = ("realtime", "lockstep") if arguments.mode == "both" else (arguments.mode,)
         met = True
         for mode in modes:
-            port = free_udp_port()
+            port = free_port(socket.SOCK_DGRAM)
             vehicle = start(
                 firmware_command(
                     [

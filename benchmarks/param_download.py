@@ -19,7 +19,6 @@ figure with MAVLink 2 signing on beside the one with it off, and their ratio.
 import argparse
 import hashlib
 import shutil
-import socket
 import statistics
 import subprocess
 import tempfile
@@ -28,12 +27,7 @@ import time
 from pymavlink import mavutil
 
 from benchmarks._firmware_run import connect_retrying, firmware_command
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
+from firmware_sim.testing import free_port
 
 
 def download(connection: mavutil.mavfile) -> tuple[float, int, int]:

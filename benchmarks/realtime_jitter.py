@@ -49,6 +49,7 @@ from pymavlink import mavutil
 
 from benchmarks._firmware_run import connect_retrying, figures_of, firmware_command, run_firmware
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer, use_realtime_priority
+from firmware_sim.testing import free_port
 
 RATE_HZ = 400
 
@@ -75,12 +76,6 @@ def bare_loop(seconds: float, method: str, priority: int | None = None) -> dict[
         "overruns": float(pacer.stats.overruns),
         "cpu": 100.0 * (time.process_time() - cpu) / (time.perf_counter() - wall),
     }
-
-
-def _port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def _ground_station(
@@ -149,7 +144,7 @@ def loaded_runs(seconds: float, method: str) -> tuple[dict[str, float], dict[str
     """(idle with MAVLink on, loaded by two ground stations) figures of the firmware."""
     results = []
     for load in (False, True):
-        tcp, udp = _port(socket.SOCK_STREAM), _port(socket.SOCK_DGRAM)
+        tcp, udp = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
         state = tempfile.mkdtemp(prefix="fcsim-bench-")
         command = firmware_command(
             [
@@ -181,7 +176,7 @@ def loaded_runs(seconds: float, method: str) -> tuple[dict[str, float], dict[str
 def param_set_run(seconds: float, method: str, rate: float) -> tuple[dict[str, float], list[float]]:
     """(figures, PARAM_SET round trips in ms) of an interactive vehicle taking ``rate``
     PARAM_SETs a second, each waited for."""
-    tcp = _port(socket.SOCK_STREAM)
+    tcp = free_port(socket.SOCK_STREAM)
     state = tempfile.mkdtemp(prefix="fcsim-bench-")
     command = firmware_command(
         ["--duration", str(seconds), "--wait", method, "--mavlink", f"tcpin:127.0.0.1:{tcp}",
@@ -263,7 +258,7 @@ def flood_runs(
     options = [] if priority is None else ["--realtime-priority", str(priority)]
     results = []
     for flood in (0.0, rate):
-        tcp, udp = _port(socket.SOCK_STREAM), _port(socket.SOCK_DGRAM)
+        tcp, udp = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
         state = tempfile.mkdtemp(prefix="fcsim-bench-")
         command = firmware_command(
             ["--trajectory", "hover", "--duration", str(seconds), "--wait", method,

@@ -28,7 +28,6 @@ import argparse
 import multiprocessing as mp
 import os
 import queue
-import socket
 import statistics
 import time
 import timeit
@@ -41,6 +40,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from firmware_sim.testing import free_port
 from firmware_sim.wire.keys import Topic
 from firmware_sim.wire.qos import publisher_options
 from firmware_sim.wire.records import (
@@ -76,13 +76,6 @@ WAITERS = (
 callback_queue: Callback(indirect=False) into queue.SimpleQueue.get(timeout);
 callback_indirect_queue: the same with zenoh's own callback thread; spin: try_recv() loop;
 inbox_spinN: Inbox with spin_s = N µs of try_recv() polling before it blocks."""
-
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 class _Waiter:
@@ -237,7 +230,7 @@ def measure_roundtrip_us(
     Runs the pinger and the ponger in two fresh spawned processes on free loopback ports.
     """
     ctx = mp.get_context("spawn")
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     ready = ctx.Event()
     ponger = ctx.Process(target=_ponger, args=(endpoint, tuning, express, waiter, ready))
     ponger.start()
@@ -263,7 +256,7 @@ def measure_roundtrip_us(
 
 
 def _inprocess_pinger(n: int, warmup: int, result: Connection) -> None:
-    session = _open([f"tcp/127.0.0.1:{free_tcp_port()}"], [], DEFAULT_TUNING)
+    session = _open([f"tcp/127.0.0.1:{free_port()}"], [], DEFAULT_TUNING)
     try:
         pong_publisher = _publisher(session, PONG_KEY, Topic.STATE, True)
         pong = bytes(PlantState.SIZE)

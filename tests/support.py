@@ -4,7 +4,6 @@ runs as real processes that are always stopped, also when a test fails."""
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import numpy as np
 from firmware_sim.testing import (
     ProcessHandle,
     VehicleProcess,
+    free_port,
     fresh_command,
     launch_vehicle,
     run_program,
@@ -28,16 +28,9 @@ RUN_BOUND_S = 300.0
 """A bound so that a broken build fails instead of hanging CI; never a speed assertion."""
 
 
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
 def zenoh_endpoint(scheme: str = "tcp") -> str:
     """A fresh loopback zenoh endpoint (``tcp/``, or ``tls/`` for a secured link)."""
-    return f"{scheme}/127.0.0.1:{free_tcp_port()}"
+    return f"{scheme}/127.0.0.1:{free_port()}"
 
 
 def child_pids(pid: int) -> list[int]:
@@ -99,13 +92,6 @@ def run_firmware(
         timeout_s=timeout_s,
         started=processes.started,
     )
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def start_vehicle(

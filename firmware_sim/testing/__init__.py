@@ -51,6 +51,7 @@ for users, not flight code.
 
 import contextlib
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -69,8 +70,53 @@ CONNECT_BOUND_S = 120.0
 """How long a vehicle may take to come up (a cold compile cache takes tens of seconds)."""
 
 
+EPHEMERAL_PORTS = Path("/proc/sys/net/ipv4/ip_local_port_range")
+"""Linux's range of ports it hands out by itself (to a connecting socket, to a bind to 0)."""
+FIXED_PORTS_SPAN = 16384
+"""How many ports below the ephemeral range :func:`free_port` draws from (16384-32767 with
+Linux's default range)."""
+_port_cursor: list[int] = []
+"""Where this process's walk through the fixed ports is (empty until the first draw)."""
+
+
+def fixed_port_range(ephemeral: Path = EPHEMERAL_PORTS) -> range | None:
+    """Ports the kernel never hands out by itself: the FIXED_PORTS_SPAN below its ephemeral
+    range, or what is above it when too little is below; None where the range is not known
+    (not Linux) or leaves no room."""
+    try:
+        low, high = (int(value) for value in ephemeral.read_text().split())
+    except (OSError, ValueError):
+        return None
+    if low - 1024 >= 1024:
+        return range(max(1024, low - FIXED_PORTS_SPAN), low)
+    if 65535 - high >= 1024:
+        return range(high + 1, 65536)
+    return None
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port on 127.0.0.1 that nothing is bound to right now."""
+    """A port on 127.0.0.1 that nothing is bound to right now, for a process to bind soon.
+
+    A port from a bind to 0 lies in the kernel's ephemeral range, so between this probe and
+    the vehicle's bind the kernel may hand it to any socket that connects or binds to 0 (seen
+    in a parallel suite: a vehicle's TCP port taken, "Address already in use"). The port comes
+    from :func:`fixed_port_range` instead, where only an explicit bind can take it: each
+    process walks those ports in order from a random start, so parallel test processes draw
+    different ports, and the probe's bind skips any that something holds. Where that range is
+    not known, a bind to 0 gives the port."""
+    ports = fixed_port_range()
+    if ports is not None:
+        if not _port_cursor:
+            _port_cursor.append(secrets.randbelow(len(ports)))
+        for _ in range(len(ports)):
+            port = ports[_port_cursor[0] % len(ports)]
+            _port_cursor[0] += 1
+            with socket.socket(socket.AF_INET, kind) as probe:
+                try:
+                    probe.bind(("127.0.0.1", port))
+                except OSError:
+                    continue
+                return port
     with socket.socket(socket.AF_INET, kind) as probe:
         probe.bind(("127.0.0.1", 0))
         return int(probe.getsockname()[1])

@@ -70,12 +70,11 @@ def write_commands(folder: Path, vehicle: VehicleProcess) -> None:
     firmware = folder / "firmware-sim"
     firmware.write_text(
         f"#!{python}\n"
-        "import os, socket, sys\n"
+        "import os, sys\n"
         "if '--mavlink' not in sys.argv or sys.argv[sys.argv.index('--mavlink') + 1] != 'none':\n"
         "    sys.exit('a runnable block may start firmware-sim only with --mavlink none')\n"
-        "with socket.socket() as probe:\n"
-        "    probe.bind(('127.0.0.1', 0))\n"
-        "    port = probe.getsockname()[1]\n"
+        "from firmware_sim.testing import free_port\n"
+        "port = free_port()\n"
         # The shipped zenoh configurations (config/zenoh) allow only tls/ endpoints.
         "scheme = 'tls' if '--zenoh-config' in sys.argv else 'tcp'\n"
         f"os.execv({python!r}, [{python!r}, '-m', 'firmware_sim.autopilot.main',\n"

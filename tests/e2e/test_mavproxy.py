@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import re
 import select
+import socket
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -28,6 +29,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from firmware_sim.parameters.definitions import PARAMETERS
+from firmware_sim.testing import free_port
 from gcs_tools.missions import Mission, Waypoint, offset, read_mission, write_wpl
 from tests.mavlink_client import (
     HEARTBEAT_PERIOD_S,
@@ -42,7 +44,6 @@ from tests.support import (
     Processes,
     VehicleProcess,
     expect,
-    free_udp_port,
     gcs,
     start_vehicle,
 )
@@ -181,7 +182,7 @@ def standby_scene(
     once the direct station sees the vehicle in STANDBY."""
     direct = direct_station(vehicle, direct_url)
     stations.append(direct)
-    out_port = free_udp_port()
+    out_port = free_port(socket.SOCK_DGRAM)
     observer = Observer(f"udpin:127.0.0.1:{out_port}", vehicle, beating=False)
     stations.append(observer)
     scene = Scene(vehicle, direct, observer)

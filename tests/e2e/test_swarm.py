@@ -17,9 +17,9 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from firmware_sim.testing import SwarmProcess, launch_swarm
+from firmware_sim.testing import SwarmProcess, free_port, launch_swarm
 from firmware_sim.wire import keys
-from tests.support import FIRMWARE, NO_LOGS, PLANT, Processes, alive, free_tcp_port, zenoh_endpoint
+from tests.support import FIRMWARE, NO_LOGS, PLANT, Processes, alive, zenoh_endpoint
 
 BOUND_S = 120.0
 """Bound on each wait, so that a broken build fails instead of hanging; not a speed assertion."""
@@ -222,7 +222,7 @@ def test_an_instance_whose_tcp_port_is_taken_names_the_endpoint(processes: Proce
                 "--api-udp-port-base",
                 "0",
                 "--zenoh-connect",
-                f"tcp/127.0.0.1:{free_tcp_port()}",
+                f"tcp/127.0.0.1:{free_port()}",
                 *NO_LOGS,
             ],
             capture_output=True,

@@ -18,8 +18,9 @@ from pathlib import Path
 import pytest
 
 from firmware_sim.parameters import PARAMETERS, read_parm
+from firmware_sim.testing import free_port
 from gcs_tools.client.params import float32
-from tests.support import Processes, VehicleProcess, expect, free_tcp_port, gcs, start_vehicle
+from tests.support import Processes, VehicleProcess, expect, gcs, start_vehicle
 
 pytestmark = pytest.mark.protocol
 
@@ -215,14 +216,14 @@ def test_exit_status_2_on_a_usage_error(arguments: list[str]) -> None:
 def test_a_malformed_parm_file_fails_before_connecting(tmp_path: Path) -> None:
     broken = tmp_path / "broken.parm"
     broken.write_text("SMC_Z_K 155.5\nSMC_Z_C abc\n")
-    url = f"tcp:127.0.0.1:{free_tcp_port()}"  # nothing there: the file is checked first
+    url = f"tcp:127.0.0.1:{free_port()}"  # nothing there: the file is checked first
     result = gcs("--connect", url, "--timeout", "5", "params", "load", str(broken))
     expect(result, 1)
     assert "broken.parm:2" in result.stderr and "'abc'" in result.stderr, result.stderr
 
 
 def test_exit_status_3_when_nothing_answers() -> None:
-    url = f"tcp:127.0.0.1:{free_tcp_port()}"
+    url = f"tcp:127.0.0.1:{free_port()}"
     result = gcs("--connect", url, "--timeout", "0.5", "action", "arm")
     expect(result, 3)
     assert url in result.stderr and "HEARTBEAT" in result.stderr, result.stderr

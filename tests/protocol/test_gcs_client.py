@@ -26,6 +26,7 @@ import pytest
 from pymavlink import mavutil
 
 from firmware_sim.parameters import PARAMETERS, read_parm
+from firmware_sim.testing import free_port
 from gcs_tools.client import ParameterNotFoundError, ParameterRejectedError, Vehicle
 from gcs_tools.client.action import FORCE_ARM, POSITION_ONLY
 from gcs_tools.client.params import float32, same_float32
@@ -42,7 +43,6 @@ from tests.support import (
     Processes,
     VehicleProcess,
     connect_client,
-    free_tcp_port,
     start_vehicle,
     stop_gracefully,
     vehicle_log,
@@ -93,7 +93,7 @@ def test_connect_over_tcp_and_udp_reports_arducopter_identity(
 
 
 def test_connect_to_a_port_nothing_listens_on_times_out_naming_url_and_timeout() -> None:
-    url = f"tcp:127.0.0.1:{free_tcp_port()}"
+    url = f"tcp:127.0.0.1:{free_port()}"
     with pytest.raises(GcsTimeoutError) as caught:
         Vehicle.connect(url, timeout_s=0.5)
     message = str(caught.value)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from firmware_sim.testing import VehicleProcess
+from firmware_sim.testing import VehicleProcess, free_port
 from gcs_tools.client import Vehicle, list_systems
 from gcs_tools.errors import GcsTimeoutError, GcsUsageError
 from tests.support import (
@@ -24,7 +24,6 @@ from tests.support import (
     Processes,
     connect_client,
     expect,
-    free_udp_port,
     gcs,
     start_vehicles_on_one_port,
 )
@@ -39,7 +38,7 @@ LISTEN_S = 3.0
 @pytest.fixture
 def shared_port(processes: Processes, tmp_path: Path) -> Iterator[tuple[str, list[VehicleProcess]]]:
     """Two vehicles, system ids 3 and 4, sending to one UDP port; its ``udpin`` URL."""
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     vehicles = start_vehicles_on_one_port(processes, tmp_path, SYSTEM_IDS, port)
     for vehicle in vehicles:  # both are up (a TCP connect waits for a process start)
         connect_client(vehicle).close()
@@ -118,7 +117,9 @@ def test_a_system_id_not_heard_times_out_naming_what_was_heard(
 @pytest.mark.parametrize("system_id", [0, 256, -1])
 def test_a_system_id_out_of_range_is_a_usage_error(system_id: int) -> None:
     with pytest.raises(GcsUsageError, match=f"system id {system_id} is not 1-255"):
-        Vehicle.connect(f"udpin:127.0.0.1:{free_udp_port()}", timeout_s=1.0, system_id=system_id)
+        Vehicle.connect(
+            f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}", timeout_s=1.0, system_id=system_id
+        )
 
 
 def test_gcs_sysid_and_swarm_status(shared_port: tuple[str, list[VehicleProcess]]) -> None:
@@ -156,7 +157,7 @@ def test_only_the_autopilot_component_of_the_system_is_taken() -> None:
     """A gimbal of the same system (its own component, MAV_AUTOPILOT_INVALID) never becomes
     the target, and its messages reach no concern; frames go back to the autopilot's address
     only, not to the gimbal's."""
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     encoder = {
         component: mavlink2.MAVLink(None, srcSystem=5, srcComponent=component)
         for component in (1, GIMBAL)

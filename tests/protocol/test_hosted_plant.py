@@ -9,7 +9,6 @@ publishes on the wall clock; ``close`` stops it.
 These open a zenoh session with a loopback listener, so they are protocol tests.
 """
 
-import socket
 import time
 from collections.abc import Iterator
 
@@ -24,6 +23,7 @@ from firmware_sim.plant.simulator import PlantWorld
 from firmware_sim.wire import keys, records
 from firmware_sim.wire.errors import WireTimeoutError
 from firmware_sim.wire.transport import Inbox, Outbox, open_session
+from tests.support import zenoh_endpoint
 
 pytestmark = pytest.mark.protocol
 
@@ -36,15 +36,9 @@ HOVER_RAD_S = 480.0
 """A motor speed that lifts the Pelican off the ground (hover is about 450 rad/s)."""
 
 
-def free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
-
-
 @pytest.fixture
 def endpoint() -> str:
-    return free_endpoint()
+    return zenoh_endpoint()
 
 
 @pytest.fixture

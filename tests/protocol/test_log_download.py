@@ -30,7 +30,7 @@ from firmware_sim.mavlink.logs import DATA_LENGTH, FRAMES_PER_DATAGRAM, TO_THE_E
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.store import ParameterStore
-from tests.support import free_udp_port
+from firmware_sim.testing import free_port
 
 BOUND_S = 10.0
 """Wall-clock bound of any one wait: generous, reached only when something is broken."""
@@ -40,7 +40,7 @@ class Harness:
     """A vehicle's log service and a pymavlink ground station, stepped by the test."""
 
     def __init__(self, directory: LogDirectory) -> None:
-        port = free_udp_port()
+        port = free_port(socket.SOCK_DGRAM)
         self.directory = directory
         self.links = MavlinkLinks([f"udpin:127.0.0.1:{port}"], 1)
         store = ParameterStore(PARAMETERS, None)

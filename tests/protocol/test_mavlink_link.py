@@ -31,6 +31,7 @@ from firmware_sim.mavlink.link import (
     Peer,
     parse_endpoint,
 )
+from firmware_sim.testing import free_port
 
 pytestmark = [pytest.mark.protocol, pytest.mark.usefixtures("mavlink2_clients")]
 
@@ -85,12 +86,6 @@ def raw_udp() -> Iterator[socket.socket]:
     sock.settimeout(BOUND_S)
     yield sock
     sock.close()
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def local_port(link: MavlinkLinks, index: int = 0) -> int:
@@ -832,7 +827,10 @@ def test_sending_to_an_unreachable_udpout_target_does_not_raise(
     links: Callable[..., MavlinkLinks],
 ) -> None:
     # Nothing listens on either (tests send only to loopback addresses).
-    link = links(f"udpout:127.0.0.1:{free_udp_port()}", f"udpout:127.0.0.1:{free_udp_port()}")
+    link = links(
+        f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+        f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+    )
     for _ in range(20):
         link.send(vehicle_heartbeat())
         assert link.poll(0.01) == []
@@ -845,7 +843,7 @@ def test_silent_udp_peers_are_forgotten_and_targets_are_not(
 ) -> None:
     now = [1000.0]
     link = links(
-        f"udpout:127.0.0.1:{free_udp_port()}",
+        f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
         "udpin:127.0.0.1:0",
         udp_peer_timeout_s=30.0,
         clock=lambda: now[0],
@@ -888,7 +886,7 @@ def test_idle_poll_returns_nothing_and_close_is_idempotent(
 def test_a_message_that_cannot_be_packed_raises_and_keeps_the_sequence(
     links: Callable[..., MavlinkLinks],
 ) -> None:
-    link = links(f"udpout:127.0.0.1:{free_udp_port()}")
+    link = links(f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}")
     bad = mavlink2.MAVLink_heartbeat_message(300, 0, 0, 0, 0, 3)  # type is a uint8
     with pytest.raises(MessageEncodeError, match="HEARTBEAT"):
         link.send(bad)

@@ -3,7 +3,6 @@
 These open sockets, so they are protocol tests.
 """
 
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from firmware_sim.testing import free_port
 from firmware_sim.wire.errors import WireClosedError, WireConfigError, WireTimeoutError
 from firmware_sim.wire.keys import fault_key, motors_key, state_key
 from firmware_sim.wire.records import MotorCommand, decode
@@ -22,15 +22,9 @@ pytestmark = pytest.mark.protocol
 VEHICLE = "t1"
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @pytest.fixture
 def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     plant = open_session([endpoint], [])
     try:
         firmware = open_session([], [endpoint])
@@ -152,7 +146,7 @@ def test_close_wakes_a_blocked_receive_with_wire_closed_error(
 
 
 def test_listening_twice_on_one_port_raises_wire_config_error():
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     first = open_session([endpoint], [])
     try:
         with pytest.raises(WireConfigError, match="cannot open a zenoh session"):

@@ -5,20 +5,21 @@ check that let a bad argument through would end in a timeout (3), not in 2."""
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import pytest
 
+from firmware_sim.testing import free_port
 from gcs_tools import cli
 from gcs_tools.errors import EXIT_FAILED, EXIT_NO_FLYING_SET, EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE
-from tests.support import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.unit
 
 
 def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
     """``gcs ARGV`` in process against a port nothing listens on: (status, stdout, stderr)."""
-    url = f"tcp:127.0.0.1:{free_tcp_port()}"
+    url = f"tcp:127.0.0.1:{free_port()}"
     status = cli.main(["--connect", url, "--timeout", "0.2", "--tlog", "none", *argv])
     captured = capsys.readouterr()
     return status, captured.out, captured.err
@@ -185,7 +186,7 @@ def test_a_good_key_file_raw_or_hex_and_a_passphrase_give_the_same_key_as_mavpro
 def test_swarm_status_hearing_no_vehicle_exits_1_naming_the_url(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    url = f"udpin:127.0.0.1:{free_udp_port()}"
+    url = f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
     status = cli.main(["--connect", url, "--tlog", "none", "swarm", "status", "--listen", "0.3"])
     err = capsys.readouterr().err
     assert status == EXIT_FAILED, f"exited {status}: {err}"
