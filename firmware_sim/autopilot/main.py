@@ -18,6 +18,7 @@ the plant over zenoh only).
 
 import argparse
 import functools
+import gc
 import logging
 import math
 import re
@@ -1157,6 +1158,12 @@ def main(argv: list[str] | None = None) -> int:
             except ConfigError as error:
                 print(f"firmware-sim: --realtime-priority: {error}", file=sys.stderr)
                 return 2
+        # What is built by now lives as long as the process (modules, numba's kernels and
+        # type registries, the boot): frozen out of the collector, a full collection walks
+        # only what the flight allocates since, 1-2 ms instead of 76-117 ms, which would
+        # stall the loop 30-47 ticks (docs/reliability.md). No collection first: it would
+        # free 58 objects of 146 000, for 84 ms of start-up.
+        gc.freeze()
         boots = 1
         spent_s = 0.0
         while True:

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import gc
 import importlib
 import json
 import os
@@ -318,6 +319,10 @@ def _status(wait_status: int) -> int:
 def serve() -> int:
     """The zygote's loop (``python -m firmware_sim.testing.zygote``)."""
     warm_up()
+    # Frozen out of the collector, as a firmware freezes what its start built: a child's
+    # collections then walk only what the child built, and the zygote's pages stay shared
+    # with it instead of being copied when the collector would write to them.
+    gc.freeze()
     requests, answers = sys.stdin, sys.stdout
     children: dict[int, int | None] = {}
     print(READY, file=answers, flush=True)

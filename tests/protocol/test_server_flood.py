@@ -10,6 +10,7 @@ step on every read, so what a tick may do is a count, never a race with the mach
 
 from __future__ import annotations
 
+import gc
 import logging
 import select
 import socket
@@ -21,6 +22,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from firmware_sim.autopilot import main as firmware
+from firmware_sim.autopilot.flight import FlightLoop
 from firmware_sim.autopilot.ground import ScriptedControl
 from firmware_sim.mavlink import server as server_module
 from firmware_sim.mavlink.interface import VehicleView
@@ -28,6 +31,7 @@ from firmware_sim.mavlink.link import MavlinkLinks
 from firmware_sim.mavlink.server import MavlinkServer
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.store import ParameterStore
+from firmware_sim.testing import free_port
 
 pytestmark = pytest.mark.protocol
 
@@ -354,3 +358,29 @@ def test_texts_the_vehicle_says_of_its_own_are_never_limited(bench: Bench) -> No
     texts = [m for m in bench.read_answers() if m.get_type() == "STATUSTEXT"]
     assert len(texts) == 3 * server_module.REFUSAL_TEXT_BURST
     assert bench.server.counters.texts_held == 0
+
+
+def test_the_firmware_freezes_its_start_out_of_the_collector_before_the_first_tick(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With the start's objects (modules, kernels, the boot) frozen, a full collection walks
+    only what the flight allocated: 1-2 ms, where it took 76-117 ms, 30-47 realtime ticks."""
+    frozen_at_first_tick: list[int] = []
+    fly = FlightLoop.run
+
+    def counting_run(self: FlightLoop, *arguments: Any, **options: Any) -> Any:
+        frozen_at_first_tick.append(gc.get_freeze_count())
+        return fly(self, *arguments, **options)
+
+    monkeypatch.setattr(FlightLoop, "run", counting_run)
+    gc.unfreeze()  # whatever an earlier test in this process froze
+    try:
+        code = firmware.main(
+            ["--lockstep", "--duration", "0.05", "--plant", "inproc", "--mavlink", "none",
+             "--log-dir", "none", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+        )  # fmt: skip
+    finally:
+        gc.unfreeze()
+    assert code == 0
+    [frozen] = frozen_at_first_tick
+    assert frozen > 50_000, f"{frozen} objects frozen at the first tick"
