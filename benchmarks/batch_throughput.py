@@ -1,7 +1,7 @@
 """Batch throughput: vehicle-seconds simulated per wall second, plant + controller in process.
 
 RK4 at 1 kHz, controller at 1 kHz (one sub-step per tick), cascaded SMC with Table 2 gains on
-the paper's helix, at B = 1 and B = 4096. Goals: B = 1 ≥ 200, B = 4096 ≥ 5000.
+the paper's helix, at B = 1 and B = 4096. Goals (issue 11): B = 1 ≥ 2000, B = 4096 ≥ 20000.
 
 Floor, measured in the same run: the same (vehicle, tick) loops in compiled code doing one
 multiply-add per state element and tick — what any compiled batch simulation costs before it
@@ -26,7 +26,7 @@ from firmware_sim.core.model import PELICAN
 from firmware_sim.core.sim import simulate
 from firmware_sim.core.state import VehicleState
 
-GOALS = {1: 200.0, 4096: 5000.0}
+GOALS = {1: 2000.0, 4096: 20000.0}
 RATE_HZ = 1000.0
 
 
