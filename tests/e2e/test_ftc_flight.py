@@ -146,7 +146,9 @@ def test_reallocate_detects_tells_streams_and_logs_a_motor_fault(
     detected = [m for m in ftc if m.Det == 1.0]
     assert detected and all(m.Det == 0.0 for m in ftc if m.TimeUS < onset.TimeUS)
     first = detected[0]
-    assert abs(first.TimeUS / 1e6 - told_s) <= 0.005, (
+    # The STATUSTEXT has the time to 10 ms: within half of it, counted in whole µs (as
+    # floats, a detection at 10.205 s told as 10.21 s was 0.005000000000000782 s apart).
+    assert abs(first.TimeUS - round(told_s * 1e6)) <= 5000, (
         f"the log detects at {first.TimeUS} µs, the STATUSTEXT says {told_s} s"
     )
     delay_s = (first.TimeUS - onset.TimeUS) / 1e6
