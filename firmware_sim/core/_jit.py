@@ -49,6 +49,16 @@ def kernel(function: F) -> F:
     return cast(F, compiled(function))
 
 
+def inline_kernel(function: F) -> F:
+    """Like :func:`kernel`, and inlined into the kernels that call it (numba inlines it before
+    compiling them): for a small kernel on a hot path, where a call between compiled
+    functions, each array passed as its seven fields, costs more than the body."""
+    compiled = numba.njit(
+        cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH, inline="always"
+    )
+    return cast(F, compiled(function))
+
+
 def parallel_kernel(function: F) -> F:
     """Like :func:`kernel`, with ``numba.prange`` loops spread over the machine's cores."""
     compiled = numba.njit(

@@ -29,12 +29,15 @@ from firmware_sim.core.delay import IntArray, delay_one, line_rows
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
 from firmware_sim.core.ftc import (
+    FC_ESTIMATE,
     FC_LOOP_DELAY_TICKS,
     FTC_MEMORY_SIZE,
     FTC_OUTPUT_SIZE,
     FTC_SCRATCH_SHAPE,
     ftc_config,
     ftc_tick_one,
+    no_estimate_one,
+    passive_tick_one,
 )
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
@@ -345,28 +348,45 @@ def _simulate_kernel(
         measured_state = np.empty(STATE_SIZE) if noisy else state
         seen_state = np.empty(STATE_SIZE)
         command = np.empty(MOTOR_COUNT)
+        # A vehicle without the estimator flies passive_tick_one on every tick, and the "no
+        # estimate" fill of its FTC output, made once, serves throughout (ftc_tick_one would
+        # make it on every tick: the same values).
+        passive = vehicle_ftc_config[FC_ESTIMATE] == 0.0
+        healthy = np.ones(MOTOR_COUNT)
+        no_estimate_one(ftc_output)
         for tick in range(ticks):
             time_s = tick * dt
             reference_one(reference_kind, vehicle_params, time_s, setpoint)
             if noisy:
                 sense_one(vehicle_noise, tick, state, measured_state)
-            delay_one(state_line, state_delay, tick, measured_state, seen_state)
-            ftc_tick_one(
-                seen_state,
-                setpoint,
-                vehicle_gains,
-                vehicle_fault_gains,
-                vehicle_ftc_config,
-                vehicle_model,
-                dt,
-                time_s,
-                memory,
-                ftc_memory,
-                control,
-                ftc_output,
-                ftc_scratch,
-            )
-            delay_one(command_line, command_delay, tick, control[0:MOTOR_COUNT], command)
+            # No delay is the identity: the lines' copies are skipped (51 ns of a 581 ns tick).
+            seen = measured_state
+            if state_delay > 0:
+                delay_one(state_line, state_delay, tick, measured_state, seen_state)
+                seen = seen_state
+            if passive:
+                passive_tick_one(seen, setpoint, vehicle_gains, vehicle_model, dt, memory,
+                                 control, healthy, ftc_scratch)  # fmt: skip
+            else:
+                ftc_tick_one(
+                    seen,
+                    setpoint,
+                    vehicle_gains,
+                    vehicle_fault_gains,
+                    vehicle_ftc_config,
+                    vehicle_model,
+                    dt,
+                    time_s,
+                    memory,
+                    ftc_memory,
+                    control,
+                    ftc_output,
+                    ftc_scratch,
+                )
+            applied = control[0:MOTOR_COUNT]
+            if command_delay > 0:
+                delay_one(command_line, command_delay, tick, applied, command)
+                applied = command
             # Metrics and record describe the tick's start: state, targets, fresh command.
             update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
             if record_every > 0 and tick % record_every == 0:
@@ -383,7 +403,7 @@ def _simulate_kernel(
                 ftc_records[vehicle, tick // record_every] = ftc_output
             plant_tick_one(
                 state,
-                command,
+                applied,
                 vehicle_faults,
                 vehicle_model,
                 tick * substeps,
