@@ -3,7 +3,9 @@
 This is the flight loop of the firmware and the plant with the network taken out: each tick
 reads the state, evaluates the reference at the tick's time, runs the controller through the
 fault-tolerance kernel ``ftc.ftc_tick_one`` (mode ``passive`` by default: the paper's
-controller bit for bit, with the estimator reporting), holds its motor command over
+controller bit for bit, with the estimator reporting; a vehicle whose estimator is off,
+:func:`simulate`'s default, flies its passive tick ``ftc.passive_tick_one`` directly), holds
+its motor command over
 ``substeps`` RK4 steps of :func:`plant_tick_one`. A control-loop
 delay per vehicle (``core.delay``: the controller sees the state K ticks late, the plant gets
 the command K' ticks late) goes through the same delay line the firmware's loop uses, and
