@@ -2,9 +2,10 @@
 ACCEPTED answer to an arm command of its new boot (goal ≤ 100 ms), for a realtime vehicle with
 its plant in process and with a plant-sim child.
 
-Each cycle: the client sends the reboot, reads until the reboot's COMMAND_ACK and the first
-HEARTBEAT of the new boot, then sends COMPONENT_ARM_DISARM 1 until one is ACCEPTED (an arm sent
-before the new boot runs its first tick is refused or answered by the old one), and disarms.
+Each cycle: the client sends the reboot, reads until the reboot's COMMAND_ACK, then sends
+COMPONENT_ARM_DISARM 1 until one is ACCEPTED (an arm that reaches the boot that accepted the
+reboot is TEMPORARILY_REJECTED; until 2026-12-24 that boot accepted it, and the figure was the
+old boot's answer, 1.1 ms), and disarms.
 The floor, measured in the same run on the same connection between reboots, is one arm command
 answered ACCEPTED (a MAVLink round trip through a realtime tick): the ratio says what the
 reboot costs over what arming costs anyway.

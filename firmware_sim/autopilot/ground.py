@@ -34,6 +34,7 @@ class ScriptedControl:
         self.plant_connected = True
         self.system_status = mavlink.STATE_ACTIVE
         self.messages: list[tuple[int, str]] = []
+        self.reboot_requested = False
 
     def arm(self, force: bool) -> Outcome:
         return Outcome(mavlink.RESULT_DENIED, SCRIPTED)

@@ -1187,6 +1187,8 @@ def main(argv: list[str] | None = None) -> int:
             store = _store(arguments)
             config, warning = _reboot_config(arguments, store, info, spent_s)
             boot = _boot(arguments, store, config, links, link, start, kind, params)
+            if boot.server is not None and current.server is not None:
+                boot.server.take_backlog(current.server)
             boots += 1
             log.info("rebooted in place (boot %d)", boots)
             if warning is not None:

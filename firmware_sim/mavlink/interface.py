@@ -138,6 +138,10 @@ class VehicleView:
 class VehicleControl(Protocol):
     """Commands a ground station may give; implemented by the autopilot's commander."""
 
+    reboot_requested: bool
+    """A reboot was accepted and happens at the end of this tick: this boot takes no further
+    command (each is TEMPORARILY_REJECTED, so a ground station sends it again to the next)."""
+
     def arm(self, force: bool) -> Outcome:
         """Arm (pre-arm checks unless ``force``)."""
 

@@ -311,6 +311,13 @@ class MavlinkServer:
             return True
         return False
 
+    def take_backlog(self, previous: "MavlinkServer") -> None:
+        """Handle first what ``previous``, the server of the boot that rebooted into this
+        one, had read and not yet dispatched (a command sent right behind the reboot): left
+        there, it would get no answer at all."""
+        self._backlog.extend(previous._backlog)
+        previous._backlog.clear()
+
     def _budget_spent(self) -> bool:
         """Whether the tick's input budget stops input now: spent, and input backed up."""
         return self._backed_up and self._input_left_ns <= 0

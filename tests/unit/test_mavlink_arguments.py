@@ -142,6 +142,7 @@ class RecordingVehicle:
 
     calls: list[str] = field(default_factory=list)
     raises: Exception | None = None
+    reboot_requested: bool = False
 
     def _called(self, name: str) -> Outcome:
         self.calls.append(name)
