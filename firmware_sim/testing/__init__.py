@@ -536,7 +536,8 @@ def shared_vehicle_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator
 def rebooted_vehicle(shared_vehicle_process: VehicleProcess) -> Iterator[Vehicle]:
     """:func:`vehicle` without a process start per test: the module's one vehicle, made fresh
     by :func:`reboot_fresh` (defaults, no mission, rebooted in place) before each test, and a
-    client connected to it. Saves the start of a firmware (about a second) per test."""
+    client connected to it: 0.04 s a test, against 0.21 s for a forked start (measured
+    2026-12-24, docs/lockstep-and-testing.md)."""
     if shared_vehicle_process.process.poll() is not None:
         raise RuntimeError(
             f"the module's shared vehicle exited with {shared_vehicle_process.process.returncode}"
