@@ -3,9 +3,9 @@ ACCEPTED answer to an arm command of its new boot (goal ≤ 100 ms), for a realt
 its plant in process and with a plant-sim child.
 
 Each cycle: the client sends the reboot, reads until the reboot's COMMAND_ACK, then sends
-COMPONENT_ARM_DISARM 1 until one is ACCEPTED (an arm that reaches the boot that accepted the
-reboot is TEMPORARILY_REJECTED; until 2026-12-24 that boot accepted it, and the figure was the
-old boot's answer, 1.1 ms), and disarms.
+COMPONENT_ARM_DISARM 1 until one is ACCEPTED (one that reaches the vehicle after it accepted
+the reboot waits for the new boot, which answers it; until 2026-12-24 the ending boot answered
+it, and the figure was that answer, 1.1 ms), and disarms.
 The floor, measured in the same run on the same connection between reboots, is one arm command
 answered ACCEPTED (a MAVLink round trip through a realtime tick): the ratio says what the
 reboot costs over what arming costs anyway.
@@ -27,8 +27,8 @@ from firmware_sim.testing import launch_vehicle
 GOAL_MS = 100.0
 BOUND_S = 30.0
 ARM_RETRY_S = 0.005
-"""How long to wait for an arm ACK before sending the arm again (the new boot may not be
-ticking yet)."""
+"""How long to wait before sending an arm again that was refused (one arm at a time: answers
+to several in flight would be taken for the disarm's and the next arm's)."""
 
 
 def _connect(url: str) -> Any:
@@ -66,15 +66,13 @@ def _arm(connection: Any, mavlink: Any) -> float:
             1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
         )
         ack = _until(
-            connection,
-            "COMMAND_ACK",
-            lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-            ARM_RETRY_S,
+            connection, "COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         )
         if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
             return time.perf_counter() - began
         if time.perf_counter() - began > BOUND_S:
             raise SystemExit("the vehicle never accepted the arm command")
+        time.sleep(ARM_RETRY_S)
 
 
 def _disarm(connection: Any, mavlink: Any) -> None:

@@ -129,13 +129,6 @@ class CommandService:
         outcome: Outcome | LaterOutcome
         if entry is None:
             outcome = Outcome(mavlink.MAV_RESULT_UNSUPPORTED, f"command {command} unsupported")
-        elif self.vehicle.reboot_requested:
-            # Accepted by this boot, the command would be lost with it (an arm ACCEPTED, then
-            # the new boot disarmed): the next boot takes it when it is sent again.
-            outcome = Outcome(
-                mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                f"{command_name(command)}: rebooting, send it again",
-            )
         else:
             name = command_name(command)
             try:

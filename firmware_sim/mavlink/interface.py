@@ -139,8 +139,8 @@ class VehicleControl(Protocol):
     """Commands a ground station may give; implemented by the autopilot's commander."""
 
     reboot_requested: bool
-    """A reboot was accepted and happens at the end of this tick: this boot takes no further
-    command (each is TEMPORARILY_REJECTED, so a ground station sends it again to the next)."""
+    """A reboot was accepted and happens at the end of this tick: this boot handles no further
+    input (the next boot's server does, ``MavlinkServer.take_backlog``)."""
 
     def arm(self, force: bool) -> Outcome:
         """Arm (pre-arm checks unless ``force``)."""

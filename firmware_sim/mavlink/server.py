@@ -49,6 +49,11 @@ after a PARAM_SET sees the new value, after its echo). Meanwhile :meth:`wait_inp
 the write rather than for input, so the echo goes out as soon as the write ends, not a tick
 later. In lockstep nothing is written in the background and none of this changes anything.
 
+Once a reboot is accepted (it happens at the end of the tick), the boot handles no further
+input: what is read stays in the backlog, and the next boot's server takes it
+(:meth:`MavlinkServer.take_backlog`) and handles it first. An arm sent right behind the reboot
+was ACCEPTED by the ending boot, and the new one came up disarmed.
+
 Messages addressed to another system are dropped, as the spec says; an error while handling a
 message is logged and reported in STATUSTEXT, and never escapes into the control loop.
 
@@ -302,7 +307,7 @@ class MavlinkServer:
         sleeps, False."""
         if self.store.pending:
             return self.store.wait_written(timeout_s)
-        if self._budget_spent():
+        if self._budget_spent() or self.commands.vehicle.reboot_requested:
             if timeout_s > 0:
                 time.sleep(timeout_s)
             return False
@@ -313,8 +318,7 @@ class MavlinkServer:
 
     def take_backlog(self, previous: "MavlinkServer") -> None:
         """Handle first what ``previous``, the server of the boot that rebooted into this
-        one, had read and not yet dispatched (a command sent right behind the reboot): left
-        there, it would get no answer at all."""
+        one, had read and not dispatched (all it read after it accepted the reboot)."""
         self._backlog.extend(previous._backlog)
         previous._backlog.clear()
 
@@ -367,8 +371,11 @@ class MavlinkServer:
             self.counters.input_budget_spent += 1
 
     def _may_dispatch(self) -> bool:
-        """Whether the next backlog message may be handled now: anything when no parameter
-        set is pending; only a further PARAM_SET while one is."""
+        """Whether the next backlog message may be handled now: nothing once a reboot is
+        accepted (it is the next boot's); anything when no parameter set is pending; only a
+        further PARAM_SET while one is."""
+        if self.commands.vehicle.reboot_requested:
+            return False
         return not self.store.pending or self._backlog[0][1].get_type() == "PARAM_SET"
 
     def serve_idle(self, deadline_ns: int) -> bool:

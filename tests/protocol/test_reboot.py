@@ -114,15 +114,12 @@ def _frame(gcs: Gcs, command: int, *params: float) -> bytes:
 
 
 def test_a_command_behind_an_accepted_reboot_is_left_to_the_next_boot(gcs: Gcs) -> None:
-    """An arm in the same TCP write as the reboot gets one answer that holds. Dispatched by
-    the boot that accepted the reboot, it is TEMPORARILY_REJECTED, saying why (it was
-    ACCEPTED there and lost with that boot: the new boot came up disarmed); still unread when
-    that boot ended, the new boot handles it (it was dropped unanswered). Either way the
-    vehicle's armed state agrees with the answer, and an arm sent again arms the new boot."""
+    """An arm in the same TCP write as the reboot is the new boot's to handle: ACCEPTED, and
+    the vehicle armed. The ending boot handled it before: ACCEPTED, then lost with that boot
+    (the new boot came up disarmed), or, read but not yet handled, dropped unanswered."""
     arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
     before = gcs.attitude_ms()
     mark = gcs.mark()
-    texts_from = len(gcs.texts)
     gcs.conn.write(_frame(gcs, REBOOT, 1) + _frame(gcs, arm, 1))
     answers = {}
     while len(answers) < 2:
@@ -130,14 +127,8 @@ def test_a_command_behind_an_accepted_reboot_is_left_to_the_next_boot(gcs: Gcs) 
                        lambda m: m.command in (REBOOT, arm) and m.command not in answers,
                        since=mark)  # fmt: skip
         answers[int(ack.command)] = int(ack.result)
-    assert answers[REBOOT] == mavlink.MAV_RESULT_ACCEPTED, answers
-    assert answers[arm] in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_ACCEPTED)
+    assert answers == {REBOOT: mavlink.MAV_RESULT_ACCEPTED, arm: mavlink.MAV_RESULT_ACCEPTED}
     gcs.wait("an ATTITUDE of the new boot", "ATTITUDE", lambda m: m.time_boot_ms < before)
-    if answers[arm] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
-        text = gcs.text_containing("COMPONENT_ARM_DISARM", texts_from)
-        assert "rebooting, send it again" in text, text
-        assert not gcs.armed()
-        gcs.arm()
     assert gcs.armed()
 
 
