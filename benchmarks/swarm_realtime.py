@@ -25,7 +25,7 @@ Goal (issue 15): 32 vehicles with per-vehicle overruns ≤ the bare loop's (comp
 minute, and met only if the flights kept real time).
 
     .venv/bin/python -m benchmarks.swarm_realtime [--counts 1,4,8,16,32] [--seconds 30]
-        [--wait hybrid]
+        [--wait sleep]
 """
 
 import argparse
@@ -42,6 +42,7 @@ from pymavlink import mavutil
 from benchmarks._firmware_run import FLEW, JITTER, figures_of
 from benchmarks.realtime_jitter import RATE_HZ
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
+from firmware_sim.autopilot.main import default_wait_method
 from firmware_sim.testing import SwarmProcess, launch_swarm
 
 START_BOUND_S = 600.0
@@ -161,7 +162,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--counts", default="1,4,8,16,32", help="N values, comma-separated")
     parser.add_argument("--seconds", type=float, default=30.0, help="each instance's flight")
-    parser.add_argument("--wait", choices=WAIT_METHODS, default="hybrid")
+    parser.add_argument(
+        "--wait", choices=WAIT_METHODS, default=default_wait_method(instance=0)
+    )  # an instance's own default unless told
     arguments = parser.parse_args()
     try:
         counts = [int(text) for text in arguments.counts.split(",")]

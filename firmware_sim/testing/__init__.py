@@ -320,22 +320,35 @@ SWARM_TCP_STRIDE = 10
 """Instance i's TCP port is the base + 10 i (``firmware_sim.autopilot.swarm``)."""
 
 
-def _free_run(kind: int, count: int, stride: int, avoid: set[int]) -> int:
-    """A base port P such that P + stride*i, i < count, are free now and none is in ``avoid``."""
+def free_port_run(kind: int, count: int, stride: int, avoid: set[int]) -> int:
+    """A base port P such that P + stride*i, i < count, are free now and none is in ``avoid``.
+
+    A run that fails moves :func:`free_port`'s walk past its span: the walk draws ports in
+    order, so the next base would otherwise fall inside the same run (a run of 32 after the
+    32 TCP ports 10 apart just drawn met one of them on every one of 200 tries)."""
+    span = stride * (count - 1)
+    allowed = fixed_port_range()
     for _ in range(200):
         base = free_port(kind)
-        ports = [base + stride * i for i in range(count)]
-        if ports[-1] > 65535 or avoid.intersection(ports):
-            continue
-        try:
-            with contextlib.ExitStack() as stack:
-                for port in ports:
-                    probe = stack.enter_context(socket.socket(socket.AF_INET, kind))
-                    probe.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        return base
+        ports = range(base, base + span + 1, stride)
+        inside = ports[-1] in allowed if allowed is not None else ports[-1] <= 65535
+        if inside and not avoid.intersection(ports) and _all_bindable(kind, ports):
+            return base
+        if _port_cursor:
+            _port_cursor[0] += span
     raise RuntimeError(f"no run of {count} free loopback ports {stride} apart found")
+
+
+def _all_bindable(kind: int, ports: range) -> bool:
+    """Whether every one of ``ports`` on 127.0.0.1 binds right now."""
+    try:
+        with contextlib.ExitStack() as stack:
+            for port in ports:
+                probe = stack.enter_context(socket.socket(socket.AF_INET, kind))
+                probe.bind(("127.0.0.1", port))
+    except OSError:
+        return False
+    return True
 
 
 @dataclass
@@ -406,10 +419,10 @@ def launch_swarm(directory: Path, count: int, arguments: list[str] | None = None
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "logs").mkdir(exist_ok=True)
     zenoh_port = free_port()
-    tcp_base = _free_run(socket.SOCK_STREAM, count, SWARM_TCP_STRIDE, {zenoh_port})
+    tcp_base = free_port_run(socket.SOCK_STREAM, count, SWARM_TCP_STRIDE, {zenoh_port})
     gcs_port = free_port(socket.SOCK_DGRAM)
     tcp_ports = {tcp_base + SWARM_TCP_STRIDE * i for i in range(count)}
-    api_base = _free_run(socket.SOCK_DGRAM, count, 1, {gcs_port, zenoh_port, *tcp_ports})
+    api_base = free_port_run(socket.SOCK_DGRAM, count, 1, {gcs_port, zenoh_port, *tcp_ports})
     listen = f"tcp/127.0.0.1:{zenoh_port}"
     log_path = directory / "swarm.log"
     command = [

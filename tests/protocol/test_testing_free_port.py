@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_sim.testing import EPHEMERAL_PORTS, fixed_port_range, free_port
+from firmware_sim.testing import EPHEMERAL_PORTS, fixed_port_range, free_port, free_port_run
 
 
 @pytest.mark.parametrize(
@@ -52,3 +52,18 @@ def test_free_ports_are_fixed_ports_in_order_that_bind_and_skip_a_held_one(kind:
         except OSError:
             pytest.skip(f"port {held} is taken by something else on this machine")
         assert free_port(kind) == after
+
+
+@pytest.mark.skipif(not EPHEMERAL_PORTS.exists(), reason="no Linux ephemeral port range here")
+def test_a_swarm_of_32_finds_its_port_runs_clear_of_each_other() -> None:
+    # launch_swarm's plan: 32 TCP ports 10 apart, then 32 consecutive UDP ports clear of
+    # them (free_port walks in order, so the second run's first bases all fall among the
+    # first run's ports).
+    ports = fixed_port_range()
+    assert ports is not None
+    tcp_base = free_port_run(socket.SOCK_STREAM, 32, 10, set())
+    tcp_ports = {tcp_base + 10 * i for i in range(32)}
+    udp_base = free_port_run(socket.SOCK_DGRAM, 32, 1, tcp_ports)
+    udp_ports = set(range(udp_base, udp_base + 32))
+    assert not tcp_ports & udp_ports
+    assert all(port in ports for port in tcp_ports | udp_ports)

@@ -231,3 +231,22 @@ def test_a_listener_on_port_0_with_a_plant_child_exits_2_naming_it(
     assert firmware.main(["--lockstep", "--zenoh-listen", "tcp/127.0.0.1:0"]) == 2
     error = capsys.readouterr().err
     assert "zenoh endpoint tcp/127.0.0.1:0: port 0" in error and "--plant inproc" in error, error
+
+
+@pytest.mark.parametrize(
+    ("options", "method"),
+    [
+        ([], "hybrid"),
+        (["--instance", "3"], "sleep"),
+        (["--instance", "3", "--wait", "hybrid"], "hybrid"),
+        (["--wait", "spin"], "spin"),
+    ],
+)
+def test_an_instance_of_a_swarm_sleeps_unless_told_a_vehicle_of_its_own_spins_last(
+    options: list[str], method: str
+) -> None:
+    # Hybrid's spin is a quarter of an instance's CPU (benchmarks.swarm_realtime), time its
+    # neighbours on the same cores need; a lone vehicle keeps hybrid's punctual starts.
+    arguments = firmware.build_parser().parse_args(["--trajectory", "hover", *options])
+    config = firmware._flight_config(arguments, ParameterStore(PARAMETERS, None))
+    assert config.wait_method == method
