@@ -11,8 +11,9 @@ run:
   of one process with the same payloads (``zenoh_roundtrip.measure_inprocess_roundtrip_us``).
   Goal ≥ 50x real time (moonshot 100x);
 - ``--plant process`` (a ``plant-sim`` child), bare: the floor is the bare two-process zenoh
-  round trip with the same payloads (``zenoh_roundtrip.measure_roundtrip_us``). Goal: a tick
-  ≤ 1.5x that round trip.
+  round trip with the same payloads over the link's transport, a Unix-domain socket
+  (``zenoh_roundtrip.measure_roundtrip_us(unix=True)``); loopback TCP's is printed beside it.
+  Goal: a tick ≤ 1.5x that round trip.
 
 With ``--secure``, also ``--plant process`` bare over the shipped secured link
 (``config/zenoh``: mutual TLS and access control, fresh throwaway certificates), beside the
@@ -90,7 +91,7 @@ def main() -> int:
         PLAIN_PROCESS: ["--plant", "process", *BARE],
     }
     speeds: dict[str, list[float]] = {name: [] for name in setups}
-    floors: dict[str, list[float]] = {"inproc": [], "process": []}
+    floors: dict[str, list[float]] = {"inproc": [], "process": [], "tcp": []}
     walls: list[float] = []
     with tempfile.TemporaryDirectory(prefix="lockstep-speed-") as temporary:
         logs = Path(temporary)
@@ -100,7 +101,8 @@ def main() -> int:
             speeds[SECURED] = []
         for _ in range(arguments.repeats):  # interleaved: slow drifts of the host hit them all
             floors["inproc"].append(measure_inprocess_roundtrip_us()["median"])
-            floors["process"].append(measure_roundtrip_us(5000)["median"])
+            floors["process"].append(measure_roundtrip_us(5000, unix=True)["median"])
+            floors["tcp"].append(measure_roundtrip_us(5000)["median"])
             for name, options in setups.items():
                 log_dir = ["--log-dir", str(logs)] if "MAVLink" in name else []
                 scheme = "tls" if name == SECURED else "tcp"
@@ -121,10 +123,15 @@ def main() -> int:
         else:
             ratio_met = tick_us / floor <= TICK_RATIO_GOAL
             verdict = f"goal tick ≤ {TICK_RATIO_GOAL}x floor: {'met' if ratio_met else 'NOT met'}"
+        link = (
+            "in-process zenoh round trip"
+            if placement == "inproc"
+            else "two-process zenoh round trip, Unix-domain socket; loopback TCP "
+            f"{statistics.median(floors['tcp']):.1f} µs"
+        )
         print(
             f"  {name:47s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
-            f"{floor:6.1f} µs ({placement} zenoh round trip), ratio {tick_us / floor:5.2f}; "
-            f"{verdict}"
+            f"{floor:6.1f} µs ({link}), ratio {tick_us / floor:5.2f}; {verdict}"
         )
     if arguments.secure:
         plain_tick = 1e6 / (statistics.median(speeds[PLAIN_PROCESS]) * LOOP_RATE_HZ)

@@ -15,6 +15,7 @@ the pong from its ring channel without waiting.
     python benchmarks/zenoh_roundtrip.py --waiters  # ways for a Python thread to wait for a sample
     python benchmarks/zenoh_roundtrip.py --codec    # encode / decode time of each record
     python benchmarks/zenoh_roundtrip.py --inprocess  # the floor inside one process
+    python benchmarks/zenoh_roundtrip.py --unix     # loopback TCP beside a Unix-domain socket
 
 Another benchmark measures the floor in its own run with
 ``from benchmarks.zenoh_roundtrip import measure_roundtrip_us`` (repository root on sys.path).
@@ -29,12 +30,14 @@ import multiprocessing as mp
 import os
 import queue
 import statistics
+import tempfile
 import time
 import timeit
 from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -58,6 +61,7 @@ from firmware_sim.wire.transport import (
     Inbox,
     TransportTuning,
     build_config,
+    unix_socket_endpoint,
 )
 
 PING_KEY = "fcsim-bench/ping"
@@ -224,13 +228,26 @@ def measure_roundtrip_us(
     tuning: TransportTuning = DEFAULT_TUNING,
     express: bool = True,
     waiter: str = "ring_recv",
+    unix: bool = False,
 ) -> dict[str, float]:
     """Round-trip times in µs of ``n`` ping-pongs after ``warmup``: median, p90, p99, min, mean.
 
-    Runs the pinger and the ponger in two fresh spawned processes on free loopback ports.
+    Runs the pinger and the ponger in two fresh spawned processes on a free loopback port, or
+    with ``unix`` on a Unix-domain socket (as a firmware and its plant child talk).
     """
+    with tempfile.TemporaryDirectory(prefix="fcsim-roundtrip-") as folder:
+        endpoint = (
+            unix_socket_endpoint(Path(folder) / "pong.sock")
+            if unix
+            else f"tcp/127.0.0.1:{free_port()}"
+        )
+        return _measure_at(endpoint, n, warmup, tuning, express, waiter)
+
+
+def _measure_at(
+    endpoint: str, n: int, warmup: int, tuning: TransportTuning, express: bool, waiter: str
+) -> dict[str, float]:
     ctx = mp.get_context("spawn")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     ready = ctx.Event()
     ponger = ctx.Process(target=_ponger, args=(endpoint, tuning, express, waiter, ready))
     ponger.start()
@@ -386,6 +403,9 @@ def main() -> None:
     group.add_argument("--waiters", action="store_true", help="compare ways to wait")
     group.add_argument("--codec", action="store_true", help="time encode / decode")
     group.add_argument("--inprocess", action="store_true", help="the one-session floor")
+    group.add_argument(
+        "--unix", action="store_true", help="loopback TCP beside a Unix-domain socket"
+    )
     args = parser.parse_args()
 
     if args.inprocess:
@@ -398,25 +418,31 @@ def main() -> None:
             print(f"{name:13s} " + "  ".join(f"{op} {us:5.2f} µs" for op, us in timings.items()))
         return
 
-    cases: dict[str, tuple[TransportTuning, bool, str]]
+    cases: dict[str, tuple[TransportTuning, bool, str, bool]]
     if args.sweep:
         cases = {
-            label: (tuning, express, "ring_recv") for label, (tuning, express) in SWEEP.items()
+            label: (tuning, express, "ring_recv", False)
+            for label, (tuning, express) in SWEEP.items()
         }
     elif args.waiters:
-        cases = {waiter: (DEFAULT_TUNING, True, waiter) for waiter in WAITERS}
+        cases = {waiter: (DEFAULT_TUNING, True, waiter, False) for waiter in WAITERS}
+    elif args.unix:
+        cases = {
+            "project settings, loopback TCP": (DEFAULT_TUNING, True, "ring_recv", False),
+            "project settings, Unix-domain socket": (DEFAULT_TUNING, True, "ring_recv", True),
+        }
     else:
-        cases = {"project settings (DEFAULT_TUNING)": (DEFAULT_TUNING, True, "ring_recv")}
+        cases = {"project settings (DEFAULT_TUNING)": (DEFAULT_TUNING, True, "ring_recv", False)}
     print(
         f"zenoh ping-pong on loopback, {MotorCommand.SIZE} B ping / {PlantState.SIZE} B pong, "
         f"n={args.n} after {args.warmup} warm-up, {os.cpu_count()} CPUs"
     )
     results: dict[str, list[dict[str, float]]] = {label: [] for label in cases}
     for _ in range(args.repeat):  # interleaved, so slow drifts of the host hit every case
-        for label, (tuning, express, waiter) in cases.items():
+        for label, (tuning, express, waiter, unix) in cases.items():
             results[label].append(
                 measure_roundtrip_us(
-                    args.n, args.warmup, tuning=tuning, express=express, waiter=waiter
+                    args.n, args.warmup, tuning=tuning, express=express, waiter=waiter, unix=unix
                 )
             )
     for label, runs in results.items():

@@ -22,8 +22,10 @@ import gc
 import logging
 import math
 import re
+import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -111,6 +113,8 @@ from firmware_sim.wire import security, transport
 from firmware_sim.wire.records import PlantInfo
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+PLANT_SOCKET_NAME = "plant.sock"
+"""The Unix-domain socket a plant-sim child connects to, in a folder of its own."""
 DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
 """Where a plant started on its own (``plant-sim --zenoh-listen``) is looked for with
 ``--no-plant``, besides this firmware's own listening endpoint."""
@@ -867,20 +871,47 @@ def _save_run(
 
 
 def _plant_connect(config: zenoh.Config) -> list[str]:
-    """Where a plant-sim child connects: this firmware's listening endpoints, from this host;
-    for a client (which listens nowhere), the router it connects to."""
+    """Where a plant-sim child connects: this firmware's Unix-domain socket if it listens on
+    one, else its listening endpoints, from this host; for a client (which listens nowhere),
+    the router it connects to."""
     listen, connect = transport.endpoints(config)
     if security.config_value(config, "mode") == "client":
         return connect
-    return [transport.local_connect_endpoint(endpoint) for endpoint in listen]
+    local = [endpoint for endpoint in listen if transport.is_unix_socket(endpoint)]
+    return local or [transport.local_connect_endpoint(endpoint) for endpoint in listen]
 
 
-def _zenoh_configs(arguments: argparse.Namespace) -> tuple[zenoh.Config, str | None]:
+def _plant_socket(arguments: argparse.Namespace) -> Path | None:
+    """Where this firmware listens for its plant-sim child: a Unix-domain socket in a fresh
+    folder only its user may enter, when it starts a plant in lockstep on the built-in zenoh
+    settings (a config file chooses its own transports: a secured one has TLS on every
+    link). A lockstep tick is about 9 % shorter than over loopback TCP (DESIGN.md, the plant
+    link); observers still reach the vehicle on the TCP endpoint. Realtime keeps TCP: a
+    plant that stops reading fills a Unix socket's small buffer within seconds, and zenoh's
+    put then blocks the loop instead of dropping the command (measured), so the plant-loss
+    failsafe would never run."""
+    if arguments.no_plant or arguments.plant == "inproc" or arguments.zenoh_config is not None:
+        return None
+    return _new_plant_socket() if arguments.lockstep else None
+
+
+def _new_plant_socket() -> Path:
+    """A Unix-domain socket's path in a fresh folder only this user may enter."""
+    return Path(tempfile.mkdtemp(prefix="fcsim-plant-")) / PLANT_SOCKET_NAME
+
+
+def _zenoh_configs(
+    arguments: argparse.Namespace, plant_socket: Path | None = None
+) -> tuple[zenoh.Config, str | None]:
     """This process's zenoh config, checked, and the config file of a plant-sim child (also
     checked here, with the endpoints the child will get, so that a bad one is named before
-    the child starts). Raises FcsimError (WireConfigError or ConfigError)."""
+    the child starts); ``plant_socket``: a Unix-domain socket to listen on as well, for the
+    child. Raises FcsimError (WireConfigError or ConfigError)."""
+    listen = arguments.zenoh_listen
+    if plant_socket is not None:
+        listen = [*(listen or [DEFAULT_LISTEN]), transport.unix_socket_endpoint(plant_socket)]
     config = transport.build_config(
-        arguments.zenoh_listen,
+        listen,
         arguments.zenoh_connect,
         arguments.zenoh_config,
         default_listen=[DEFAULT_LISTEN] if arguments.instance is None else [],
@@ -1006,6 +1037,11 @@ def _supervise(
     sim_rate = arguments.sim_rate_hz or int(defaults["SIM_RATE_HZ"])
     listen = arguments.zenoh_listen or [DEFAULT_PLANT_ENDPOINT]
     plant_config = arguments.plant_zenoh_config or arguments.zenoh_config
+    # In lockstep the instances reach the plant of this host through a Unix-domain socket
+    # (as a single vehicle's plant child does, see _plant_socket); other hosts, and realtime
+    # swarms, through ``listen``.
+    plant_socket = _new_plant_socket() if arguments.lockstep and not plant_config else None
+    local = [transport.unix_socket_endpoint(plant_socket)] if plant_socket else []
     plant = [
         "--vehicles", str(count),
         "--sim-rate-hz", str(sim_rate),
@@ -1020,7 +1056,7 @@ def _supervise(
         *[option for start in starts
           for option in ("--initial-position", format_position(np.asarray(start)))],
         *(["--lockstep"] if arguments.lockstep else []),
-        *[option for endpoint in listen for option in ("--zenoh-listen", endpoint)],
+        *[option for endpoint in [*listen, *local] for option in ("--zenoh-listen", endpoint)],
         # Connected to its own endpoints, so that it connects nowhere else: plant-sim's
         # default would join a single vehicle's network on 7447 (two vehicle 1s).
         *[option for endpoint in listen
@@ -1029,13 +1065,16 @@ def _supervise(
         "--log-level", arguments.log_level,
     ]  # fmt: skip
     instance = [
-        *[option for endpoint in listen
-          for option in ("--zenoh-connect", transport.local_connect_endpoint(endpoint))],
+        *[option for endpoint in local or map(transport.local_connect_endpoint, listen)
+          for option in ("--zenoh-connect", endpoint)],
         *without_options(argv, SUPERVISOR_ONLY, _option_flags(parser)),
     ]  # fmt: skip
     stop = StopFlag()
     stop.install()
-    return run_supervisor(SwarmPlan(plant, instance, count), stop)
+    try:
+        return run_supervisor(SwarmPlan(plant, instance, count), stop)
+    finally:
+        _remove_plant_socket(plant_socket)
 
 
 def _who(arguments: argparse.Namespace) -> str:
@@ -1114,11 +1153,13 @@ def main(argv: list[str] | None = None) -> int:
     hosted: HostedPlant | None = None
     links: MavlinkLinks | None = None
     boot: Boot | None = None
+    plant_socket = _plant_socket(arguments)
     try:
-        zenoh_config, plant_config = _zenoh_configs(arguments)
+        zenoh_config, plant_config = _zenoh_configs(arguments, plant_socket)
         session = transport.open_config(zenoh_config, arguments.zenoh_config)
     except FcsimError as error:
         store.close()
+        _remove_plant_socket(plant_socket)
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 2
     link = PlantLink(
@@ -1229,7 +1270,14 @@ def main(argv: list[str] | None = None) -> int:
         if plant is not None:
             stop_process(plant)
         transport.close_session(session)
+        _remove_plant_socket(plant_socket)
     return 0
+
+
+def _remove_plant_socket(plant_socket: Path | None) -> None:
+    """Remove the plant socket's folder (zenoh leaves the socket and its lock file)."""
+    if plant_socket is not None:
+        shutil.rmtree(plant_socket.parent, ignore_errors=True)
 
 
 if __name__ == "__main__":

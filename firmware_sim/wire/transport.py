@@ -40,6 +40,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Final
 
 import zenoh
@@ -208,6 +209,21 @@ def build_config(
 
 
 _UNSPECIFIED_HOSTS: Final = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+
+UNIX_SOCKET_SCHEME: Final = "unixsock-stream"
+"""zenoh's Unix-domain stream sockets: between two processes of one host, a round trip costs
+about two thirds of loopback TCP's (``benchmarks/zenoh_roundtrip.py --unix``), as the kernel
+runs no TCP for it."""
+
+
+def unix_socket_endpoint(path: Path) -> str:
+    """The zenoh endpoint of a Unix-domain socket at ``path``."""
+    return f"{UNIX_SOCKET_SCHEME}/{path}"
+
+
+def is_unix_socket(endpoint: str) -> bool:
+    """Whether ``endpoint`` is a Unix-domain socket's (reachable from this host only)."""
+    return endpoint.startswith(UNIX_SOCKET_SCHEME + "/")
 
 
 def local_connect_endpoint(listen_endpoint: str) -> str:

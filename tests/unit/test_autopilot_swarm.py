@@ -222,13 +222,17 @@ def test_an_instance_beyond_the_home_file_exits_2(
     assert f"--home-file {path}: 1 home lines for 2 instances" in capsys.readouterr().err
 
 
-def test_a_listener_on_port_0_with_a_plant_child_exits_2_naming_it(
-    capsys: pytest.CaptureFixture[str],
+def test_a_listener_on_port_0_with_a_plant_child_on_a_config_file_exits_2_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Port 0 lets the system choose, and the plant-sim child would be told to connect to
-    port 0: refused at once, naming the endpoint (it waited 60 s for a plant before). The
-    plant in process needs no endpoint of its own, so there port 0 is fine."""
-    assert firmware.main(["--lockstep", "--zenoh-listen", "tcp/127.0.0.1:0"]) == 2
+    """Port 0 lets the system choose. On the built-in settings the plant-sim child connects
+    through the firmware's Unix-domain socket, so port 0 is fine there; a config file names
+    the transports, the child is told the listening endpoints, and port 0 is none it could
+    connect to: refused at once, naming the endpoint (it waited 60 s for a plant before)."""
+    file = tmp_path / "zenoh.json5"
+    file.write_text("{}\n")
+    options = ["--lockstep", "--zenoh-config", str(file), "--zenoh-listen", "tcp/127.0.0.1:0"]
+    assert firmware.main(options) == 2
     error = capsys.readouterr().err
     assert "zenoh endpoint tcp/127.0.0.1:0: port 0" in error and "--plant inproc" in error, error
 
