@@ -892,11 +892,8 @@ def _plant_socket(arguments: argparse.Namespace) -> Path | None:
     failsafe would never run."""
     if arguments.no_plant or arguments.plant == "inproc" or arguments.zenoh_config is not None:
         return None
-    return _new_plant_socket() if arguments.lockstep else None
-
-
-def _new_plant_socket() -> Path:
-    """A Unix-domain socket's path in a fresh folder only this user may enter."""
+    if not arguments.lockstep:
+        return None
     return Path(tempfile.mkdtemp(prefix="fcsim-plant-")) / PLANT_SOCKET_NAME
 
 
@@ -1037,11 +1034,6 @@ def _supervise(
     sim_rate = arguments.sim_rate_hz or int(defaults["SIM_RATE_HZ"])
     listen = arguments.zenoh_listen or [DEFAULT_PLANT_ENDPOINT]
     plant_config = arguments.plant_zenoh_config or arguments.zenoh_config
-    # In lockstep the instances reach the plant of this host through a Unix-domain socket
-    # (as a single vehicle's plant child does, see _plant_socket); other hosts, and realtime
-    # swarms, through ``listen``.
-    plant_socket = _new_plant_socket() if arguments.lockstep and not plant_config else None
-    local = [transport.unix_socket_endpoint(plant_socket)] if plant_socket else []
     plant = [
         "--vehicles", str(count),
         "--sim-rate-hz", str(sim_rate),
@@ -1056,7 +1048,7 @@ def _supervise(
         *[option for start in starts
           for option in ("--initial-position", format_position(np.asarray(start)))],
         *(["--lockstep"] if arguments.lockstep else []),
-        *[option for endpoint in [*listen, *local] for option in ("--zenoh-listen", endpoint)],
+        *[option for endpoint in listen for option in ("--zenoh-listen", endpoint)],
         # Connected to its own endpoints, so that it connects nowhere else: plant-sim's
         # default would join a single vehicle's network on 7447 (two vehicle 1s).
         *[option for endpoint in listen
@@ -1064,17 +1056,17 @@ def _supervise(
         *(["--zenoh-config", str(Path(plant_config).resolve())] if plant_config else []),
         "--log-level", arguments.log_level,
     ]  # fmt: skip
+    # Over ``listen``, not a Unix-domain socket as a single vehicle's plant child: 64
+    # instances on one (lockstep) froze the plant in its declarations (zenoh blocked on the
+    # socket), where loopback TCP runs (DESIGN.md, the plant link).
     instance = [
-        *[option for endpoint in local or map(transport.local_connect_endpoint, listen)
-          for option in ("--zenoh-connect", endpoint)],
+        *[option for endpoint in listen
+          for option in ("--zenoh-connect", transport.local_connect_endpoint(endpoint))],
         *without_options(argv, SUPERVISOR_ONLY, _option_flags(parser)),
     ]  # fmt: skip
     stop = StopFlag()
     stop.install()
-    try:
-        return run_supervisor(SwarmPlan(plant, instance, count), stop)
-    finally:
-        _remove_plant_socket(plant_socket)
+    return run_supervisor(SwarmPlan(plant, instance, count), stop)
 
 
 def _who(arguments: argparse.Namespace) -> str:
