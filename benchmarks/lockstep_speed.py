@@ -117,18 +117,22 @@ def main() -> int:
         speed = statistics.median(runs)
         tick_us = 1e6 / (speed * LOOP_RATE_HZ)
         placement = name.split(",")[0]
-        floor = statistics.median(floors[placement])
+        # The secured link is TLS over TCP, whose round trip is its floor.
+        floor = statistics.median(floors["tcp" if name == SECURED else placement])
         if placement == "inproc":
             verdict = f"goal ≥ {SPEED_GOAL:g}x: {'met' if speed >= SPEED_GOAL else 'NOT met'}"
         else:
             ratio_met = tick_us / floor <= TICK_RATIO_GOAL
             verdict = f"goal tick ≤ {TICK_RATIO_GOAL}x floor: {'met' if ratio_met else 'NOT met'}"
-        link = (
-            "in-process zenoh round trip"
-            if placement == "inproc"
-            else "two-process zenoh round trip, Unix-domain socket; loopback TCP "
-            f"{statistics.median(floors['tcp']):.1f} µs"
-        )
+        if placement == "inproc":
+            link = "in-process zenoh round trip"
+        elif name == SECURED:
+            link = "two-process zenoh round trip, loopback TCP"
+        else:
+            link = (
+                "two-process zenoh round trip, Unix-domain socket; loopback TCP "
+                f"{statistics.median(floors['tcp']):.1f} µs"
+            )
         print(
             f"  {name:47s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
             f"{floor:6.1f} µs ({link}), ratio {tick_us / floor:5.2f}; {verdict}"

@@ -890,9 +890,8 @@ def _plant_socket(arguments: argparse.Namespace) -> Path | None:
     plant that stops reading fills a Unix socket's small buffer within seconds, and zenoh's
     put then blocks the loop instead of dropping the command (measured), so the plant-loss
     failsafe would never run."""
-    if arguments.no_plant or arguments.plant == "inproc" or arguments.zenoh_config is not None:
-        return None
-    if not arguments.lockstep:
+    child = not (arguments.no_plant or arguments.plant == "inproc")
+    if not (child and arguments.lockstep and arguments.zenoh_config is None):
         return None
     return Path(tempfile.mkdtemp(prefix="fcsim-plant-")) / PLANT_SOCKET_NAME
 

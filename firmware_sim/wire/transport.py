@@ -212,8 +212,9 @@ _UNSPECIFIED_HOSTS: Final = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
 
 UNIX_SOCKET_SCHEME: Final = "unixsock-stream"
 """zenoh's Unix-domain stream sockets: between two processes of one host, a round trip costs
-about two thirds of loopback TCP's (``benchmarks/zenoh_roundtrip.py --unix``), as the kernel
-runs no TCP for it."""
+about three fifths of loopback TCP's (``benchmarks/zenoh_roundtrip.py --unix``), as the
+kernel runs no TCP for it. zenoh blocks on a full one where over TCP it drops or waits (see
+DESIGN.md, the plant link), so only a lockstep plant child uses one."""
 
 
 def unix_socket_endpoint(path: Path) -> str:
