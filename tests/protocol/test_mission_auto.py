@@ -36,8 +36,6 @@ GUIDED, AUTO = 4, 3
 POSITION_RATE_HZ = 50.0
 STAMP_SLACK_MS = 25
 """One LOCAL_POSITION_NED period (20 ms at 50 Hz) and one control tick (2.5 ms at 400 Hz)."""
-TICK_SLACK_MS = 5
-"""One control tick (2.5 ms) and the rounding of two whole-ms stamps."""
 FLIGHT_BOUND_S = 120.0
 """Wall-clock bound of a whole flight (about 85 vehicle s, 17 wall s at 5x): a broken build."""
 
@@ -283,14 +281,9 @@ def assert_held(
         f"at least {hold_s * 1000:.0f} ms (then {away[left] if left < len(away) else 0:.3f} m)"
     )
     held_ms = flight.ms_after(done) - entered_ms
-    # The vehicle came within the radius after the sample before the first one inside: on a
-    # loaded machine a sample the reader lost, or the vehicle deferred, widens that window
-    # past one period (seen: 35 ms in a suite at load 2).
-    before_ms = samples[first - 1].time_boot_ms if first > 0 else entered_ms
-    slack_ms = max(STAMP_SLACK_MS, entered_ms - before_ms + TICK_SLACK_MS)
-    assert held_ms >= hold_s * 1000 - slack_ms, (
+    assert held_ms >= hold_s * 1000 - STAMP_SLACK_MS, (
         f"{what}: MISSION_ITEM_REACHED {held_ms} vehicle ms after the vehicle came within "
-        f"{ARRIVAL_M} m, expected {hold_s * 1000:.0f} ms (less {slack_ms} ms sampling)"
+        f"{ARRIVAL_M} m, expected {hold_s * 1000:.0f} ms (less {STAMP_SLACK_MS} ms sampling)"
     )
     assert samples[left - 1].time_boot_ms >= flight.ms_after(done) - STAMP_SLACK_MS, (
         f"{what}: the vehicle left the {ARRIVAL_M} m radius before MISSION_ITEM_REACHED"
