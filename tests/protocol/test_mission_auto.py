@@ -27,6 +27,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from firmware_sim.mavlink import frames
 from tests.mavlink_client import ARMED, Gcs, Item, home_item, offset, waypoint
 from tests.support import Processes, VehicleProcess, start_vehicle
 
@@ -83,6 +84,8 @@ class Flight:
     """STATUSTEXT of the flight, reassembled."""
     params: dict[str, Any]
     """PARAM_VALUE read before the flight (by name) and ``after:NAME`` after it."""
+    written_from: tuple[float, float]
+    """HOME_POSITION (lat, lon) the mission was written from."""
 
     def of(self, *types: str) -> list[tuple[int, Any]]:
         """(index, message) of every message of ``types``."""
@@ -116,6 +119,19 @@ class Flight:
         """GLOBAL_POSITION_INT from index ``start`` to ``end``."""
         return [m for i, m in self.of("GLOBAL_POSITION_INT") if start <= i < self._upto(end)]
 
+    def as_held(self, point: tuple[float, float]) -> tuple[float, float]:
+        """``point`` (m north, east of home) as the vehicle holds it: written from
+        :attr:`written_from` (whole 1e-7°), carried in whole 1e-7°, and flown from the
+        vehicle's own home (HOME_LAT, HOME_LON: float32) by its own conversion. Up to 1 cm
+        from ``point``, which at the 0.45 m/s the vehicle comes in at is 20 ms of a hold's
+        start."""
+        home = frames.Home(
+            self.params["HOME_LAT"].param_value, self.params["HOME_LON"].param_value, 0.0
+        )
+        lat, lon = (frames.deg_from_e7(frames.deg_e7(v)) for v in offset(self.written_from, *point))
+        north, east, _down = frames.ned_from_global(home, lat, lon, 0.0)
+        return float(north), float(east)
+
     def _upto(self, end: int | None) -> int:
         return len(self.messages) if end is None else end
 
@@ -135,15 +151,17 @@ def fly(
             gcs = Gcs(vehicle, vehicle.tcp_url)
             try:
                 gcs.stream(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, POSITION_RATE_HZ)
-                params = {name: gcs.read_param(name) for name in ("RTL_ALT", "WPNAV_SPEED")}
-                gcs.accept(mission(gcs.home(), params))
+                names = ("RTL_ALT", "WPNAV_SPEED", "HOME_LAT", "HOME_LON")
+                params = {name: gcs.read_param(name) for name in names}
+                home = gcs.home()
+                gcs.accept(mission(home, params))
                 gcs.set_mode(GUIDED)
                 gcs.arm()
                 begin, texts = gcs.mark(), len(gcs.texts)
                 start(gcs)
                 gcs.wait("a disarmed heartbeat: the end of the flight", "HEARTBEAT",
                          lambda m: not m.base_mode & ARMED, bound_s=FLIGHT_BOUND_S)  # fmt: skip
-                flight = Flight(gcs.history[begin:], gcs.texts[texts:], params)
+                flight = Flight(gcs.history[begin:], gcs.texts[texts:], params, home)
                 params["after:RTL_ALT"] = gcs.read_param("RTL_ALT")
                 return flight
             finally:
@@ -267,7 +285,7 @@ def assert_held(
     done = flight.reached_at(seq, occurrence)
     before = [i for i, _ in flight.reached() if i < done]
     begin = before[-1] if before else 0
-    target = (*point, -ALTITUDE_M)
+    target = (*flight.as_held(point), -ALTITUDE_M)
     samples = flight.positions(begin)
     away = [math.dist((m.x, m.y, m.z), target) for m in samples]
     first = next((k for k, d in enumerate(away) if d <= ARRIVAL_M), None)
@@ -487,7 +505,7 @@ def test_dense_waypoints_are_flown_without_stop_and_go(gcs: Gcs) -> None:
     last = len(items) - 1
     gcs.wait(f"MISSION_ITEM_REACHED {last}", "MISSION_ITEM_REACHED", lambda m: m.seq == last,
              bound_s=FLIGHT_BOUND_S)  # fmt: skip
-    flight = Flight(gcs.history[start:], [], {})
+    flight = Flight(gcs.history[start:], [], {}, home)
     assert_order(flight, list(range(1, len(items))), "dense circle")
     # From the first waypoint of the circle to the second-to-last: then the reference point
     # is on the last leg and the vehicle rightly slows for the final stop.
