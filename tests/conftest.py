@@ -1,6 +1,9 @@
-"""Shared pytest configuration: every test gets the marker of the folder it lives in, and the
-``processes`` fixture stops every process a test started, pass or fail."""
+"""Shared pytest configuration: every test gets the marker of the folder it lives in, the
+``processes`` fixture stops every process a test started, pass or fail, and
+``short_temporary`` gives a TMPDIR where a Unix-domain socket's path fits."""
 
+import shutil
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -31,3 +34,14 @@ def processes() -> Iterator[Processes]:
         yield tracker
     finally:
         tracker.stop_all()
+
+
+@pytest.fixture
+def short_temporary(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """A fresh TMPDIR, for this process and the ones it starts, short enough for a socket
+    address (pytest's own folders may not be); removed after the test."""
+    folder = Path(tempfile.mkdtemp(prefix="fcsim-t-", dir="/tmp"))
+    monkeypatch.setenv("TMPDIR", str(folder))
+    monkeypatch.setattr("tempfile.tempdir", None)  # tempfile reads TMPDIR once, then caches
+    yield folder
+    shutil.rmtree(folder)

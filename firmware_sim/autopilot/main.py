@@ -21,6 +21,7 @@ import functools
 import gc
 import logging
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -115,6 +116,10 @@ from firmware_sim.wire.records import PlantInfo
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 PLANT_SOCKET_NAME = "plant.sock"
 """The Unix-domain socket a plant-sim child connects to, in a folder of its own."""
+PLANT_SOCKET_PREFIX = "fcsim-plant-"
+"""That folder's name in the temporary directory: this, the firmware's pid, ``-``, random."""
+SOCKET_PATH_BYTES = 107
+"""The longest Unix-domain socket path Linux takes: ``sun_path`` is 108 bytes with its NUL."""
 DEFAULT_PLANT_ENDPOINT = "tcp/127.0.0.1:7448"
 """Where a plant started on its own (``plant-sim --zenoh-listen``) is looked for with
 ``--no-plant``, besides this firmware's own listening endpoint."""
@@ -889,11 +894,46 @@ def _plant_socket(arguments: argparse.Namespace) -> Path | None:
     link); observers still reach the vehicle on the TCP endpoint. Realtime keeps TCP: a
     plant that stops reading fills a Unix socket's small buffer within seconds, and zenoh's
     put then blocks the loop instead of dropping the command (measured), so the plant-loss
-    failsafe would never run."""
+    failsafe would never run.
+
+    The folder is in the temporary directory (``TMPDIR``), or in ``/tmp`` when the socket's
+    path would not fit a socket address there (``SOCKET_PATH_BYTES``), or nowhere: then
+    None, and the child connects over TCP."""
     child = not (arguments.no_plant or arguments.plant == "inproc")
     if not (child and arguments.lockstep and arguments.zenoh_config is None):
         return None
-    return Path(tempfile.mkdtemp(prefix="fcsim-plant-")) / PLANT_SOCKET_NAME
+    for parent in dict.fromkeys([tempfile.gettempdir(), "/tmp"]):
+        try:
+            _remove_orphan_plant_sockets(Path(parent))
+            folder = Path(
+                tempfile.mkdtemp(prefix=f"{PLANT_SOCKET_PREFIX}{os.getpid()}-", dir=parent)
+            )
+        except OSError:
+            continue  # no such directory, or not ours to write
+        if len(os.fsencode(folder / PLANT_SOCKET_NAME)) <= SOCKET_PATH_BYTES:
+            return folder / PLANT_SOCKET_NAME
+        folder.rmdir()
+    log.info("no folder for the plant's Unix-domain socket fits a socket address: over TCP")
+    return None
+
+
+def _remove_orphan_plant_sockets(temporary: Path) -> None:
+    """Remove the socket folders of firmwares of this user that are gone: a SIGKILLed
+    firmware cannot remove its own, so the next one to make a socket does. The folder is
+    named after its firmware's pid; one whose pid is alive (or cannot be asked about) stays,
+    and so does one being made right now, whose firmware is alive by definition."""
+    for folder in temporary.glob(f"{PLANT_SOCKET_PREFIX}*-*"):
+        pid_text = folder.name.removeprefix(PLANT_SOCKET_PREFIX).partition("-")[0]
+        if not pid_text.isdigit():
+            continue  # not ours: the naming of an older release, or someone else's
+        try:
+            if folder.lstat().st_uid != os.getuid() or not folder.is_dir():
+                continue
+            os.kill(int(pid_text), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except OSError:
+            continue  # alive under another user (EPERM), or the folder went meanwhile
 
 
 def _zenoh_configs(

@@ -1,7 +1,6 @@
 """A firmware and its plant-sim child over the Unix-domain socket the firmware listens on
 (``firmware_sim.autopilot.main._plant_socket``): the flight, and the folder gone after it."""
 
-import os
 import subprocess
 from pathlib import Path
 
@@ -13,15 +12,15 @@ pytestmark = pytest.mark.protocol
 
 
 def test_a_plant_child_on_a_port_0_listener_flies_over_the_socket_and_its_folder_goes(
-    tmp_path: Path,
+    short_temporary: Path,
 ) -> None:
     # Port 0 is no endpoint a child could be told: the flight ends only if the plant came in
-    # through the socket. TMPDIR puts the socket's folder where the test can look.
+    # through the socket. The firmware's TMPDIR puts the socket's folder where the test can
+    # look.
     flight = ["--lockstep", "--trajectory", "hover", "--duration", "0.5", "--mavlink", "none",
               "--log-dir", "none", "--zenoh-listen", "tcp/127.0.0.1:0"]  # fmt: skip
     finished = subprocess.run(
         [*fresh_command("firmware-sim"), *flight],
-        env={**os.environ, "TMPDIR": str(tmp_path)},
         capture_output=True,
         text=True,
         timeout=120,
@@ -29,4 +28,4 @@ def test_a_plant_child_on_a_port_0_listener_flies_over_the_socket_and_its_folder
     )
     assert finished.returncode == 0, finished.stderr
     assert "flew 0.5 s (200 ticks at 400 Hz)" in finished.stdout, finished.stdout
-    assert list(tmp_path.iterdir()) == []
+    assert list(short_temporary.iterdir()) == []

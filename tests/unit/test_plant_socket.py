@@ -3,7 +3,10 @@
 the child connects, and who may enter its folder."""
 
 import argparse
+import os
 import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -34,19 +37,50 @@ def test_a_plant_child_connects_to_the_unix_socket_only_when_there_is_one(
     assert firmware._plant_connect(tcp_only) == ["tcp/127.0.0.1:7447"]
 
 
-def test_the_socket_lies_in_a_fresh_folder_only_its_user_may_enter(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setenv("TMPDIR", str(tmp_path))
-    monkeypatch.setattr("tempfile.tempdir", None)  # tempfile reads TMPDIR once, then caches
+def test_the_socket_lies_in_a_fresh_folder_only_its_user_may_enter(short_temporary: Path) -> None:
     first = firmware._plant_socket(_arguments())
     second = firmware._plant_socket(_arguments())
     assert first is not None and second is not None
-    assert first.parent.parent == tmp_path and first.parent != second.parent
+    assert first.parent.parent == short_temporary and first.parent != second.parent
     assert first.name == firmware.PLANT_SOCKET_NAME and not first.exists()
     assert stat.S_IMODE(first.parent.stat().st_mode) == 0o700
+    assert first.parent.name.startswith(f"{firmware.PLANT_SOCKET_PREFIX}{os.getpid()}-")
     firmware._remove_plant_socket(first)
     assert not first.parent.exists() and second.parent.exists()
+
+
+def test_a_new_socket_removes_the_folders_of_firmwares_that_are_gone(short_temporary: Path) -> None:
+    # A SIGKILLed firmware leaves its folder; the next one that makes a socket removes it.
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True)  # fmt: skip
+    prefix = firmware.PLANT_SOCKET_PREFIX
+    gone = short_temporary / f"{prefix}{int(ended.stdout)}-abc"
+    alive = short_temporary / f"{prefix}{os.getppid()}-def"
+    unnamed = short_temporary / f"{prefix}xyz123"  # not a name of ours: left alone
+    for folder in (gone, alive, unnamed):
+        folder.mkdir()
+        (folder / firmware.PLANT_SOCKET_NAME).touch()
+    made = firmware._plant_socket(_arguments())
+    assert made is not None
+    assert not gone.exists()
+    assert alive.exists() and unnamed.exists() and made.parent.exists()
+
+
+def test_a_temporary_directory_too_deep_for_a_socket_address_gives_a_folder_in_tmp(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    deep = tmp_path / ("d" * 100)
+    deep.mkdir()
+    monkeypatch.setenv("TMPDIR", str(deep))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    made = firmware._plant_socket(_arguments())
+    assert made is not None
+    try:
+        assert made.parent.parent == Path("/tmp"), made
+        assert len(os.fsencode(made)) <= firmware.SOCKET_PATH_BYTES
+        assert list(deep.iterdir()) == []  # nothing left where it did not fit
+    finally:
+        firmware._remove_plant_socket(made)
 
 
 @pytest.mark.parametrize(
