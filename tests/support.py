@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from firmware_sim.testing import (
     ProcessHandle,
@@ -17,6 +18,7 @@ from firmware_sim.testing import (
     launch_vehicle,
     run_program,
 )
+from firmware_sim.wire import security
 from firmware_sim.wire.dataflash import read_log
 from gcs_tools.client import Vehicle
 from gcs_tools.errors import GcsTimeoutError
@@ -255,3 +257,11 @@ def batch_helix(
         sensor_noise=None if sensor_noise is None else sensor_noise[None],
     )
     return sim.split_record(records[0])
+
+
+def transport_settings(config: zenoh.Config) -> list[object]:
+    """A zenoh config's unicast transport: [lowlatency, qos enabled]."""
+    return [
+        security.config_value(config, f"transport/unicast/{key}")
+        for key in ("lowlatency", "qos/enabled")
+    ]

@@ -953,6 +953,9 @@ def _zenoh_configs(
         default_listen=[DEFAULT_LISTEN] if arguments.instance is None else [],
         default_connect=[DEFAULT_PLANT_ENDPOINT] if arguments.no_plant else [],
         vehicle=arguments.vehicle,
+        # A swarm's plant world takes the queued transport (transport.QUEUED_TUNING); its
+        # instances ask for it too rather than rely on zenoh settling a mismatch.
+        tuning=transport.DEFAULT_TUNING if arguments.instance is None else transport.QUEUED_TUNING,
     )
     if arguments.no_plant or arguments.plant == "inproc":
         return config, None

@@ -246,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             # The access-control check names one vehicle: a world of several is checked by
             # zenoh's own rules alone.
             vehicle=vehicles[0] if len(vehicles) == 1 else None,
+            tuning=transport.DEFAULT_TUNING if len(vehicles) == 1 else transport.QUEUED_TUNING,
         )
     except FcsimError as error:
         print(f"plant-sim: {error}", file=sys.stderr)

@@ -87,6 +87,14 @@ class TransportTuning:
 
 DEFAULT_TUNING: Final = TransportTuning()
 
+QUEUED_TUNING: Final = TransportTuning(lowlatency=False, qos=True)
+"""zenoh's own transport (a TX queue and task per link, priorities), for a session that many
+peers join while it publishes: a plant world of several vehicles, and the instances that join
+it. On the lowlatency transport, eclipse-zenoh 1.10.2 froze a realtime world of 32 in about
+one start in five while its instances joined: the plant's put waited for the routing tables,
+and the accepting thread, inside the lowlatency transport's ``block_in_place``, for the
+gateway lock (DESIGN.md, the plant link, with the figures)."""
+
 
 def _endpoint_list(value: Any, mode: str) -> list[str]:
     """An endpoints value of a config (a list, or a per-mode dict) as the list for ``mode``."""
@@ -160,6 +168,11 @@ def build_config(
         elif value(config, "mode") is None:
             insert(config, "mode", "peer")
         mode = str(value(config, "mode"))  # zenoh refuses a mode it has not, naming it
+        if mode != "peer":
+            # Every client joins one router: the case of QUEUED_TUNING, on both ends of each
+            # link (a lowlatency router's clients on the queued one stayed lost after a
+            # router restart in 2 of 3 runs of tests/e2e/test_across_hosts.py).
+            tuning = QUEUED_TUNING
         if value(config, "scouting/multicast/enabled") is None:
             insert(config, "scouting/multicast/enabled", False)
         if value(config, "scouting/gossip/enabled") is None:
@@ -270,7 +283,8 @@ def open_session(
     vehicle this process serves, whose keys an access control must allow).
     ``tuning`` always sets ``transport/unicast/lowlatency`` and ``qos/enabled`` (pass
     ``TransportTuning(lowlatency=False, qos=True, runtime=None)`` for zenoh's own defaults)
-    and ``ZENOH_RUNTIME`` unless the environment already does.
+    and ``ZENOH_RUNTIME`` unless the environment already does; a client or router session
+    takes ``QUEUED_TUNING`` whatever it asks for.
     Raises WireConfigError for an unreadable file, a setting that cannot work (naming the
     file and the setting), a bad endpoint or a port already in use.
     """

@@ -21,6 +21,7 @@ from firmware_sim.core.errors import ConfigError
 from firmware_sim.mavlink import frames
 from firmware_sim.parameters.definitions import PARAMETERS
 from firmware_sim.parameters.store import ParameterStore
+from tests.support import transport_settings
 
 pytestmark = pytest.mark.unit
 
@@ -254,3 +255,20 @@ def test_an_instance_of_a_swarm_sleeps_unless_told_a_vehicle_of_its_own_spins_la
     arguments = firmware.build_parser().parse_args(["--trajectory", "hover", *options])
     config = firmware._flight_config(arguments, ParameterStore(PARAMETERS, None))
     assert config.wait_method == method
+
+
+@pytest.mark.parametrize(
+    ("options", "lowlatency"),
+    [([], True), (["--no-plant"], True), (["--instance", "2"], False)],
+)
+def test_an_instance_asks_for_the_queued_transport_of_its_world(
+    options: list[str], lowlatency: bool
+) -> None:
+    # A world of several vehicles takes zenoh's queued transport (transport.QUEUED_TUNING);
+    # an instance asks for the same rather than leave zenoh to settle a mismatch.
+    parser = firmware.build_parser()
+    arguments = parser.parse_args(["--lockstep", *options])
+    firmware._check_swarm_options(parser, arguments)
+    config, _plant_config = firmware._zenoh_configs(arguments)
+    settings = transport_settings(config)
+    assert settings == [lowlatency, not lowlatency], settings

@@ -15,6 +15,8 @@ from firmware_sim.core.model import PELICAN
 from firmware_sim.plant import main as plant_main
 from firmware_sim.plant.barrier import LockstepBarrier, Offer, Presence
 from firmware_sim.plant.simulator import PlantWorld
+from firmware_sim.wire.errors import WireConfigError
+from firmware_sim.wire.transport import DEFAULT_TUNING, QUEUED_TUNING, TransportTuning
 
 pytestmark = pytest.mark.unit
 
@@ -237,3 +239,24 @@ def test_plant_sim_lays_vehicles_out_on_the_offset_line_or_as_given() -> None:
     assert positions == [(1.0, 2.0, 0.0), (3.0, 4.0, 0.0)], positions
     vehicles, positions = plant_main.world_layout(parser.parse_args(["--vehicle", "hosted"]))
     assert (vehicles, positions) == (["hosted"], [(0.0, 0.0, 0.0)])
+
+
+def test_a_world_of_several_vehicles_takes_the_queued_transport(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # zenoh 1.10's lowlatency transport froze a world of 32 that instances were joining
+    # (transport.QUEUED_TUNING); one vehicle keeps the faster round trip.
+    asked: list[TransportTuning] = []
+
+    def open_nothing(*args: object, tuning: TransportTuning, **options: object) -> None:
+        asked.append(tuning)
+        raise WireConfigError("no session in this test")
+
+    monkeypatch.setattr(plant_main.transport, "open_session", open_nothing)
+    # main installs its SIGTERM and SIGINT handlers before it opens the session: not in the
+    # test runner's process.
+    monkeypatch.setattr(plant_main.signal, "signal", lambda *handler: None)
+    assert plant_main.main(["--vehicles", "3"]) == 2
+    assert plant_main.main(["--vehicle", "7"]) == 2
+    assert asked == [QUEUED_TUNING, DEFAULT_TUNING]
+    assert (QUEUED_TUNING.lowlatency, QUEUED_TUNING.qos) == (False, True)

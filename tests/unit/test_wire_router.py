@@ -15,6 +15,7 @@ import zenoh
 from firmware_sim.wire import certs, router, security
 from firmware_sim.wire.errors import WireConfigError
 from firmware_sim.wire.transport import CLIENT_CONNECT_TIMEOUT_MS, build_config, endpoints
+from tests.support import transport_settings
 
 SHIPPED = Path(__file__).resolve().parents[2] / "config" / "zenoh"
 ROUTER = ["tls/127.0.0.1:7447"]
@@ -80,6 +81,19 @@ def test_a_client_listens_nowhere_by_default_waits_for_its_router_and_needs_its_
     assert security.config_value(config, "connect/timeout_ms") == CLIENT_CONNECT_TIMEOUT_MS
     with pytest.raises(WireConfigError, match="mode client: no connect endpoint"):
         build_config((), (), file)
+
+
+def test_a_router_and_its_clients_take_the_queued_transport_whatever_they_ask(
+    fleet: Path,
+) -> None:
+    # Both ends of a link must ask for the same: a lowlatency router's queued clients stayed
+    # lost after a router restart (tests/e2e/test_across_hosts.py), and a router is joined by
+    # every client, the case of QUEUED_TUNING.
+    client = build_config((), ROUTER, str(fleet / "firmware-1-client.json5"), vehicle="1")
+    routing = build_config(["tcp/127.0.0.1:0"], (), None, mode="router")
+    peer = build_config(["tcp/127.0.0.1:0"], (), None)
+    settings = [transport_settings(config) for config in (client, routing, peer)]
+    assert settings == [[False, True], [False, True], [True, False]], settings
 
 
 def test_a_mode_that_zenoh_has_not_is_refused_naming_it(tmp_path: Path) -> None:
