@@ -24,26 +24,48 @@ under the same load. Printed per N:
 Goal (issue 15): 32 vehicles with per-vehicle overruns ≤ the bare loop's (compared per
 minute, and met only if the flights kept real time).
 
+Beside each swarm, the bare swarm of the same N (the floor of the architecture): a hub process
+that does what the realtime plant does minus its physics (at 400 Hz: the latest command of every
+vehicle, then every vehicle's state put) and N instance processes that do what a firmware does
+minus its tick and its MAVLink (the same ``Pacer`` and waiting method: at each tick the latest
+state, a command put), on the same keys, QoS, payload sizes and transport (queued), the
+instances connect-only (no listener, so no gossip among them; the real swarm's cost of that is
+its own); the bare loop runs beside it likewise. Its overruns are what N one-process-per-vehicle
+firmwares on this machine would have with a controller and a MAVLink endpoint of zero cost.
+
     .venv/bin/python -m benchmarks.swarm_realtime [--counts 1,4,8,16,32] [--seconds 30]
         [--wait sleep]
 """
 
 import argparse
 import contextlib
+import multiprocessing as mp
+import queue
 import resource
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
+from multiprocessing.synchronize import Event
 from pathlib import Path
 
 import numpy as np
 from pymavlink import mavutil
 
-from benchmarks._firmware_run import FLEW, JITTER, figures_of
+from benchmarks._firmware_run import FLEW, JITTER, figures_of, free_endpoint
 from benchmarks.realtime_jitter import RATE_HZ
+from benchmarks.swarm_lockstep import NO_LISTENER
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
 from firmware_sim.autopilot.main import default_wait_method
 from firmware_sim.testing import SwarmProcess, launch_swarm
+from firmware_sim.wire import keys, records
+from firmware_sim.wire.transport import (
+    QUEUED_TUNING,
+    Inbox,
+    Outbox,
+    close_session,
+    open_session,
+)
 
 START_BOUND_S = 600.0
 """How long N instances may take to start on a busy machine (imports of 32 interpreters)."""
@@ -80,15 +102,15 @@ def _rss_mb(swarm: SwarmProcess) -> float:
     return total_kb / 1024.0
 
 
-def _bare_loop_until(swarm: SwarmProcess, method: str) -> dict[str, float]:
-    """The bare loop until the swarm's supervisor has ended (looked at once a second)."""
+def _bare_loop_until(finished: Callable[[], bool], method: str) -> dict[str, float]:
+    """The bare loop until ``finished()`` (asked once a second)."""
     pacer = Pacer(1_000_000 // RATE_HZ, method)
     wall = time.perf_counter()
     ticks = 0
     while True:
         pacer.wait()
         ticks += 1
-        if ticks % RATE_HZ == 0 and swarm.process.poll() is not None:
+        if ticks % RATE_HZ == 0 and finished():
             break
     seconds = time.perf_counter() - wall
     errors = np.asarray(pacer.stats.start_errors_us)
@@ -118,7 +140,7 @@ def measure(count: int, seconds: float, method: str) -> dict[str, float]:
     try:
         up_s = _wait_all_up(swarm)
         rss = _rss_mb(swarm)
-        bare = _bare_loop_until(swarm, method)
+        bare = _bare_loop_until(lambda: swarm.process.poll() is not None, method)
         status = swarm.process.wait()
         wall_s = time.perf_counter() - wall
         output = swarm.log_path.read_text()
@@ -151,6 +173,137 @@ def measure(count: int, seconds: float, method: str) -> dict[str, float]:
         "overruns_per_min": float(np.median(overruns)) / flight_s * 60.0,
         "speed": float(np.median([f["speed"] for f in flights])),
         "flight_s": flight_s,
+        "bare_p99": bare["p99"],
+        "bare_overruns": bare["overruns"],
+        "bare_per_min": bare["overruns"] / bare["seconds"] * 60.0,
+        "bare_s": bare["seconds"],
+    }
+
+
+BARE_JOIN_S = 300.0
+"""How long the bare swarm's processes may take to start (N = 32 on two cores: a minute)."""
+
+
+def _bare_hub(endpoint: str, config_file: str, count: int, ready: Event, stop: Event) -> None:
+    """The realtime plant without its physics (module docstring), until ``stop``."""
+    session = open_session([endpoint], [], config_file, tuning=QUEUED_TUNING)
+    vehicles = [str(vehicle) for vehicle in range(1, count + 1)]
+    motors = [Inbox(session, keys.motors_key(vehicle)) for vehicle in vehicles]
+    states = [Outbox(session, keys.state_key(vehicle), lockstep=False) for vehicle in vehicles]
+    state = bytes(records.PlantState.SIZE)
+    period_ns = 1_000_000_000 // RATE_HZ
+    next_ns = time.monotonic_ns()
+    ready.set()
+    try:
+        while not stop.is_set():
+            next_ns += period_ns
+            delay = (next_ns - time.monotonic_ns()) / 1e9
+            if delay > 0:
+                time.sleep(delay)
+            for inbox in motors:
+                inbox.latest()
+            for outbox in states:
+                outbox.put(state)
+    finally:
+        close_session(session)
+
+
+def _bare_instance(
+    endpoint: str,
+    config_file: str,
+    vehicle: str,
+    seconds: float,
+    method: str,
+    up: "mp.Queue[str]",
+    go: Event,
+    results: "mp.Queue[dict[str, float]]",
+) -> None:
+    """A firmware instance without its tick and MAVLink (module docstring): ``seconds`` of
+    ticks once ``go`` is set; its tick-start p99, overruns, wall time and CPU (% of a core, as
+    the firmware's summary counts it: every thread of the process) go to ``results``."""
+    session = open_session([], [endpoint], config_file, tuning=QUEUED_TUNING)
+    inbox = Inbox(session, keys.state_key(vehicle))
+    motors = Outbox(session, keys.motors_key(vehicle), lockstep=False)
+    command = bytes(records.MotorCommand.SIZE)
+    try:
+        up.put(vehicle)
+        go.wait()
+        pacer = Pacer(1_000_000 // RATE_HZ, method)
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(round(seconds * RATE_HZ)):
+            pacer.wait()
+            inbox.latest()
+            motors.put(command)
+        errors = np.asarray(pacer.stats.start_errors_us)
+        results.put(
+            {
+                "p99": float(np.percentile(errors, 99)),
+                "overruns": float(pacer.stats.overruns),
+                "seconds": time.perf_counter() - wall,
+                "cpu": 100.0 * (time.process_time() - cpu) / (time.perf_counter() - wall),
+            }
+        )
+    finally:
+        close_session(session)
+
+
+def measure_bare_swarm(count: int, seconds: float, method: str) -> dict[str, float]:
+    """The bare swarm of ``count`` (module docstring) and the bare loop beside it."""
+    folder = Path(tempfile.mkdtemp(prefix="fcsim-bare-swarm-"))
+    no_listener = folder / "no-listener.json5"
+    no_listener.write_text(NO_LISTENER)
+    endpoint = free_endpoint()
+    context = mp.get_context("spawn")  # fresh processes, as the swarm's are
+    hub_ready, stop, go = context.Event(), context.Event(), context.Event()
+    up: mp.Queue[str] = context.Queue()
+    results: mp.Queue[dict[str, float]] = context.Queue()
+    hub = context.Process(
+        target=_bare_hub, args=(endpoint, str(no_listener), count, hub_ready, stop)
+    )
+    instances = [
+        context.Process(
+            target=_bare_instance,
+            args=(endpoint, str(no_listener), str(v), seconds, method, up, go, results),
+        )
+        for v in range(1, count + 1)
+    ]
+    try:
+        hub.start()
+        if not hub_ready.wait(BARE_JOIN_S):
+            raise RuntimeError(f"bare swarm of {count}: the hub did not start")
+        for instance in instances:
+            instance.start()
+        for _ in instances:
+            up.get(timeout=BARE_JOIN_S)
+        go.set()
+        done: list[dict[str, float]] = []
+
+        def all_done() -> bool:
+            with contextlib.suppress(queue.Empty):
+                while True:
+                    done.append(results.get_nowait())
+            if any(i.exitcode not in (None, 0) for i in instances):
+                raise RuntimeError(f"bare swarm of {count}: an instance failed")
+            return len(done) == count
+
+        bare = _bare_loop_until(all_done, method)
+    finally:
+        stop.set()
+        for process in [*instances, hub]:
+            process.join(timeout=10.0)
+            if process.is_alive():
+                process.kill()
+                process.join()
+        shutil.rmtree(folder, ignore_errors=True)
+    overruns = np.array([result["overruns"] for result in done])
+    flight_s = float(np.median([result["seconds"] for result in done]))
+    return {
+        "p99_median": float(np.median([result["p99"] for result in done])),
+        "overruns_median": float(np.median(overruns)),
+        "overruns_worst": float(overruns.max()),
+        "overruns_per_min": float(np.median(overruns)) / flight_s * 60.0,
+        "speed": seconds / flight_s,
+        "instance_cpu": float(np.mean([result["cpu"] for result in done])),
         "bare_p99": bare["p99"],
         "bare_overruns": bare["overruns"],
         "bare_per_min": bare["overruns"] / bare["seconds"] * 60.0,
@@ -194,6 +347,17 @@ def main() -> int:
             f"({row['speed']:.2f}x real time) | bare loop ({row['bare_s']:.0f} s): p99 "
             f"{row['bare_p99']:.0f} µs, overruns {row['bare_overruns']:.0f} "
             f"({row['bare_per_min']:.0f}/min) | per-vehicle overruns ≤ bare loop's: {verdict}",
+            flush=True,
+        )
+        floor = measure_bare_swarm(count, arguments.seconds, arguments.wait)
+        print(
+            f"      the bare swarm of {count} (no tick, no MAVLink, no physics): p99 "
+            f"{floor['p99_median']:.0f} µs, overruns {floor['overruns_median']:.0f} / "
+            f"{floor['overruns_worst']:.0f} ({floor['overruns_per_min']:.0f}/min), "
+            f"{floor['speed']:.2f}x real time, instance CPU {floor['instance_cpu']:.0f} % "
+            f"| bare loop ({floor['bare_s']:.0f} s): p99 "
+            f"{floor['bare_p99']:.0f} µs, overruns {floor['bare_overruns']:.0f} "
+            f"({floor['bare_per_min']:.0f}/min)",
             flush=True,
         )
     return 0
