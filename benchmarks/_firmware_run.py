@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 from pymavlink import mavutil
 
@@ -102,8 +102,18 @@ def run_firmware(
     return figures_of(result.stdout)
 
 
+@overload
+def connect_retrying(url: str, timeout_s: float = ...) -> Any: ...
+
+
+@overload
 def connect_retrying(
-    url: str, timeout_s: float = 60.0, give_up: Callable[[], bool] = lambda: False
+    url: str, timeout_s: float = ..., *, give_up: Callable[[], bool]
+) -> Any | None: ...
+
+
+def connect_retrying(
+    url: str, timeout_s: float = 60.0, *, give_up: Callable[[], bool] = lambda: False
 ) -> Any | None:
     """A pymavlink ground-station connection to ``url``, retried while the vehicle is still
     starting (a ``tcp:`` connection refused) for up to ``timeout_s``; None if ``give_up()``

@@ -31,7 +31,7 @@ RATE_HZ = 1000.0
 
 
 @numba.njit(parallel=True, cache=True)
-def floor_loop(states: np.ndarray, ticks: int) -> np.ndarray:  # type: ignore[type-arg]
+def floor_loop(states: np.ndarray, ticks: int) -> np.ndarray:
     """One multiply-add per state element per tick, vehicles in parallel."""
     for vehicle in numba.prange(states.shape[0]):
         for _ in range(ticks):

@@ -96,8 +96,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="lockstep-speed-") as temporary:
         logs = Path(temporary)
         if arguments.secure:
-            link = secured_link(logs / "zenoh")
-            setups[SECURED] = ["--plant", "process", *BARE, *link.firmware_arguments()]
+            secured = secured_link(logs / "zenoh")
+            setups[SECURED] = ["--plant", "process", *BARE, *secured.firmware_arguments()]
             speeds[SECURED] = []
         for _ in range(arguments.repeats):  # interleaved: slow drifts of the host hit them all
             floors["inproc"].append(measure_inprocess_roundtrip_us()["median"])

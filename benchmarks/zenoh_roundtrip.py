@@ -61,6 +61,7 @@ from firmware_sim.wire.transport import (
     Inbox,
     TransportTuning,
     build_config,
+    undeclare,
     unix_socket_endpoint,
 )
 
@@ -298,8 +299,8 @@ def _inprocess_pinger(n: int, warmup: int, result: Connection) -> None:
                 raise RuntimeError("no pong queued when the ping's put returned")
             sample.payload.to_bytes()
             samples.append(clock() - start)
-        ponger.undeclare()
-        pongs.undeclare()
+        undeclare(ponger)
+        undeclare(pongs)
         result.send(samples[warmup:])
     finally:
         session.close()  # type: ignore[no-untyped-call]  # zenoh stub lacks -> None
