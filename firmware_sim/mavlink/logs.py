@@ -4,7 +4,8 @@ LOG_DATA, LOG_ERASE, LOG_REQUEST_END (MAVLink dev guide, "Log Files (ArduPilot)"
 - **Ids** are 1..N, contiguous, oldest first, over the logs on disk now (the log being written
   included, with its size at the moment of asking). LOG_ENTRY carries N as ``num_logs`` and
   ``last_log_num``, the exact size and ``time_utc`` (the file's last write). With no logs, one
-  LOG_ENTRY with id 0 and num_logs 0 answers, as the spec says.
+  LOG_ENTRY with id 0 and num_logs 0 answers, as the spec says; so does a vehicle that keeps
+  none (:class:`NoLogs`).
 - **Data.** Any offset and count; count 0xFFFFFFFF reads to the end (of a log being written:
   to its end when the reader catches up with the writer). The last packet of a request is
   short (fewer than 90 bytes, possibly 0) unless the count ends on a 90-byte boundary inside
@@ -255,6 +256,22 @@ class LogStorage(Protocol):
 
     def erase(self) -> int:
         """Remove every log but the one being written."""
+
+
+class NoLogs:
+    """The storage of a vehicle that keeps no logs (``firmware-sim --log-dir none``): a ground
+    station that asks gets the answer for none (one LOG_ENTRY with id 0 and num_logs 0, a
+    STATUSTEXT for a log id), as from a vehicle whose logs were erased, not the silence that
+    left MAVProxy's ``log list`` and ``gcs logs list`` waiting for their timeouts."""
+
+    def logs(self) -> Sequence[StoredLog]:
+        return ()
+
+    def read(self, number: int, offset: int, count: int) -> bytes | None:
+        return None
+
+    def erase(self) -> int:
+        return 0
 
 
 @dataclass

@@ -80,7 +80,7 @@ from firmware_sim.mavlink.interface import (
     VehicleView,
 )
 from firmware_sim.mavlink.link import MavlinkLinks, Peer
-from firmware_sim.mavlink.logs import FRAMES_PER_DATAGRAM, LogService, LogStorage
+from firmware_sim.mavlink.logs import FRAMES_PER_DATAGRAM, LogService, LogStorage, NoLogs
 from firmware_sim.mavlink.missions import MissionItem, MissionProtocol
 from firmware_sim.mavlink.params import ParameterService
 from firmware_sim.mavlink.signing import SigningService
@@ -228,15 +228,15 @@ class MavlinkServer:
         self._statustext_id = 0
         self.text_listeners: list[Callable[[int, str], None]] = []
         """Called with (severity, text) of every STATUSTEXT sent (the onboard log)."""
-        self.logs: LogService | None = None
-        if log_storage is not None:
-            self.logs = LogService(log_storage, links, self.send, self.statustext)
+        self.logs = LogService(
+            log_storage if log_storage is not None else NoLogs(), links, self.send, self.statustext
+        )
         self.signing = SigningService(links.signing, self.statustext, lambda: self.system_id)
         """SETUP_SIGNING, and the STATUSTEXT of what signing dropped."""
         self._handlers: dict[str, Callable[[Peer, Any], None]] = {}
-        services: list[object] = [self.params, self.commands, self.missions, self.signing]
-        if self.logs is not None:
-            services.append(self.logs)
+        services: list[object] = [
+            self.params, self.commands, self.missions, self.signing, self.logs
+        ]  # fmt: skip
         for service in services:
             for attribute in dir(service):
                 if attribute.startswith("handle_"):
@@ -268,8 +268,7 @@ class MavlinkServer:
         """Vehicle time of the last tick served (the clock of the per-peer text limit)."""
         self._allowances: dict[Peer, _TextAllowance] = {}
         self.add_pump(self.params.pump, PARAM_BUDGET_PER_TICK)
-        if self.logs is not None:
-            self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE, LOG_IDLE_BATCH)
+        self.add_pump(self.logs.pump, LOG_BUDGET_PER_SERVICE, LOG_IDLE_BATCH)
 
     def add_pump(self, pump: OutputPump, per_tick: int, idle_batch: int = IDLE_PUMP_BATCH) -> None:
         """Run ``pump`` with ``per_tick`` messages each tick, and in rounds of ``idle_batch``

@@ -149,6 +149,22 @@ def test_mavproxy_lists_and_downloads_logs_byte_identical(
         gcs.close()
 
 
+def test_mavproxy_hears_no_logs_from_a_vehicle_that_keeps_none(
+    processes: Processes, tmp_path: Path
+) -> None:
+    # --log-dir none: the spec's answer for no logs (LOG_ENTRY id 0, num_logs 0), which
+    # MAVProxy prints as "No logs", instead of no answer at all.
+    vehicle = start_vehicle(
+        processes, tmp_path / "vehicle.parm", ["--lockstep", "--log-dir", "none"]
+    )
+    mavproxy = MavProxy(processes, vehicle.tcp_url, tmp_path / "mavproxy", "log")
+    mavproxy.wait_printed(r"online system 1", "the vehicle heard")
+    mavproxy.send("log list")
+    mavproxy.wait_printed(r"No logs", "the answer to log list")
+    assert not _log_dir(tmp_path).exists()
+    mavproxy.stop()
+
+
 def test_download_while_armed_and_a_kill_loses_at_most_the_last_second(
     processes: Processes, tmp_path: Path
 ) -> None:

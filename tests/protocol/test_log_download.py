@@ -39,7 +39,7 @@ BOUND_S = 10.0
 class Harness:
     """A vehicle's log service and a pymavlink ground station, stepped by the test."""
 
-    def __init__(self, directory: LogDirectory) -> None:
+    def __init__(self, directory: LogDirectory | None) -> None:
         port = free_port(socket.SOCK_DGRAM)
         self.directory = directory
         self.links = MavlinkLinks([f"udpin:127.0.0.1:{port}"], 1)
@@ -67,7 +67,6 @@ class Harness:
                 self.server.dispatch(peer, message)
             if received or time.monotonic() > deadline:
                 break
-        assert self.server.logs is not None
         self.server.logs.pump(32)
 
     def dispatch(self, kind: str, count: int) -> None:
@@ -147,6 +146,26 @@ def harness(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Harness
 def test_no_logs_is_one_entry_with_id_0(harness: Harness) -> None:
     (entry,) = _listing(harness)
     assert (entry.id, entry.num_logs, entry.last_log_num, entry.size) == (0, 0, 0, 0)
+
+
+def test_a_vehicle_that_keeps_no_logs_answers_as_one_without_logs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # firmware-sim --log-dir none gives the server no storage: still the spec's answer for no
+    # logs, not silence (a ground station would wait for its timeout).
+    monkeypatch.setenv("MAVLINK20", "1")
+    harness = Harness(None)
+    try:
+        (entry,) = _listing(harness)
+        assert (entry.id, entry.num_logs, entry.last_log_num, entry.size) == (0, 0, 0, 0)
+        harness.request(1, 0, TO_THE_END)
+        (text,) = harness.receive("STATUSTEXT", lambda found: len(found) > 0)
+        assert "no log 1" in text.text
+        harness.gcs.mav.log_erase_send(1, 1)
+        (entry,) = _listing(harness)
+        assert entry.num_logs == 0
+    finally:
+        harness.close()
 
 
 def test_one_log_is_listed_with_its_exact_size_and_time(harness: Harness) -> None:
@@ -282,7 +301,6 @@ def test_a_datagram_carries_a_dozen_log_data_and_pymavlink_parses_them_all(
             station.sendto(bytes(message.pack(encoder)), address)
             encoder.seq += 1
         harness.dispatch("LOG_REQUEST_DATA", 1)
-        assert harness.server.logs is not None
         harness.server.logs.pump(FRAMES_PER_DATAGRAM)
         datagram = station.recv(65536)
     frames = mavlink.MAVLink(None).parse_buffer(datagram) or []
@@ -324,7 +342,7 @@ def test_request_end_drops_the_queued_requests(harness: Harness) -> None:
     harness.receive("LOG_DATA", lambda found: len(found) > 0)
     harness.gcs.mav.log_request_end_send(1, 1)
     harness.step()
-    assert harness.server.logs is not None and not harness.server.logs.pending
+    assert not harness.server.logs.pending
 
 
 def test_an_unknown_log_id_is_told_in_statustext(harness: Harness) -> None:
