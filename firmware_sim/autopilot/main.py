@@ -61,6 +61,7 @@ from firmware_sim.autopilot.swarm import (
     DEFAULT_API_BASE,
     DEFAULT_GCS_PORT,
     DEFAULT_TCP_BASE,
+    FIRMWARE_KERNELS,
     MAX_COUNT,
     MAX_INSTANCE,
     Numbering,
@@ -73,6 +74,7 @@ from firmware_sim.autopilot.swarm import (
     vehicle_id,
     without_options,
 )
+from firmware_sim.core._jit import mark_warm
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.delay import MAX_DELAY_TICKS, check_delay_ticks
 from firmware_sim.core.errors import ConfigError, FcsimError, StorageError, storage_reason
@@ -1229,6 +1231,9 @@ def main(argv: list[str] | None = None) -> int:
             _check_hosted(session, arguments)
         # The first boot is built while a plant process starts (its kernels warm up meanwhile).
         boot = _boot(arguments, store, config, links, link, start, kind, params)
+        # Its kernels are in the compile cache now: a swarm's supervisor starts the other
+        # instances on a cold cache once they are (core._jit).
+        mark_warm(FIRMWARE_KERNELS)
         info = link.wait_for_plant(arguments.startup_timeout)
         if bool(info.lockstep) != config.lockstep or info.loop_rate_hz != config.loop_rate_hz:
             raise ConfigError(

@@ -15,7 +15,9 @@ every instance. A home file gives each instance's home instead, one ``LAT,LON,AL
 instance; the offset is then line i's position seen from line 0.
 
 ``firmware-sim --count N`` is a supervisor (:func:`run_supervisor`): one ``plant-sim
---vehicles N`` child and N ``firmware-sim --instance i`` children. Ctrl-C or SIGTERM stops them
+--vehicles N`` child and N ``firmware-sim --instance i`` children (on a cold compile cache,
+instance 0 first and the others once it has put the firmware's kernels in the cache,
+``core._jit``). Ctrl-C or SIGTERM stops them
 all; an instance that ends (crash, ``--duration``) is logged and the others fly on (the plant
 handles its vehicle as a lost controller); when every instance has ended the plant is
 stopped.
@@ -37,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_sim.autopilot.processes import STOP_GRACE_S, StopFlag, start_plant, stop_process
+from firmware_sim.core._jit import is_warm
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.formation import offset_line, parse_offset_line
@@ -54,6 +57,11 @@ TCP_STRIDE = 10
 """Instance i's TCP port is ``TCP_BASE + TCP_STRIDE * i`` (ArduPilot SITL's ``-I``)."""
 SUPERVISOR_POLL_S = 0.1
 """How often the supervisor looks at its children (it does nothing else)."""
+FIRMWARE_KERNELS = "firmware"
+"""The compile-cache mark of a firmware whose kernels are in the cache (``core._jit``)."""
+COLD_CACHE_BOUND_S = 600.0
+"""How long the other instances wait for the first to fill a cold compile cache; then they
+start anyway (a cache that cannot be marked, or a machine slower than any seen)."""
 
 log = logging.getLogger("firmware.swarm")
 
@@ -275,7 +283,10 @@ def run_supervisor(plan: SwarmPlan, stop: StopFlag) -> int:
     instances: dict[int, subprocess.Popen[bytes]] = {}
     statuses: dict[int, int] = {}
     try:
-        for instance in range(plan.count):
+        if not is_warm(FIRMWARE_KERNELS) and plan.count > 1:
+            instances[0] = _start_instance(0, plan.instance)
+            _wait_for_warm_kernels(instances[0], stop)
+        for instance in range(len(instances), plan.count):
             instances[instance] = _start_instance(instance, plan.instance)
         log.info(
             "swarm of %d: plant pid %d, instances %s",
@@ -317,6 +328,28 @@ def run_supervisor(plan: SwarmPlan, stop: StopFlag) -> int:
     if stop():
         return 0
     return 0 if all(status == 0 for status in statuses.values()) else 1
+
+
+def _wait_for_warm_kernels(first: subprocess.Popen[bytes], stop: StopFlag) -> None:
+    """On a cold compile cache: wait while ``first`` compiles the firmware's kernels into it,
+    so that the other instances load them instead of compiling them all at once on the same
+    cores (``core._jit``), until it has, has ended, ``stop`` is set or COLD_CACHE_BOUND_S."""
+    log.info(
+        "the compile cache is cold: instance 0 compiles the firmware's kernels, the other "
+        "instances start once they are in it"
+    )
+    began = time.monotonic()
+    while not is_warm(FIRMWARE_KERNELS):
+        if first.poll() is not None or stop():
+            return
+        if time.monotonic() - began > COLD_CACHE_BOUND_S:
+            log.warning(
+                "instance 0 filled no compile cache in %.0f s: starting the others",
+                COLD_CACHE_BOUND_S,
+            )
+            return
+        time.sleep(SUPERVISOR_POLL_S)
+    log.info("the firmware's kernels are in the cache after %.1f s", time.monotonic() - began)
 
 
 def without_options(argv: Sequence[str], drop: set[str], flags: dict[str, bool]) -> list[str]:

@@ -11,9 +11,17 @@ running stale machine code. So the cache lives in a directory named after a hash
 source file of ``firmware_sim.core``: any edit starts a fresh cache. ``FCSIM_JIT_CACHE``
 overrides the parent directory (default ``~/.cache/fcsim``).
 
+A cold cache costs each process that finds it cold the whole compile (16 s for a short
+lockstep flight's firmware and plant on 2026-12-24): N processes started at once on it
+compile the same kernels N times over, on the same cores (a swarm of 32 took 479 s to come
+up on two). So a program marks the cache once its kernels are in it (:func:`mark_warm`),
+and ``firmware-sim --count`` starts one instance first on an unmarked cache and the rest
+once it is marked.
+
 Must not import: anything of the project.
 """
 
+import contextlib
 import hashlib
 import os
 from collections.abc import Callable
@@ -40,7 +48,26 @@ def _cache_directory() -> Path:
     return parent / f"jit-{digest.hexdigest()[:16]}"
 
 
-numba.config.CACHE_DIR = str(_cache_directory())  # type: ignore[attr-defined]
+CACHE_DIRECTORY = _cache_directory()
+numba.config.CACHE_DIR = str(CACHE_DIRECTORY)  # type: ignore[attr-defined]
+
+
+def _warm_mark(program: str) -> Path:
+    return CACHE_DIRECTORY / f"{program}.warm"
+
+
+def mark_warm(program: str) -> None:
+    """Note in the cache that ``program`` has run each of its kernels once, so that they are
+    in it: who starts many copies of ``program`` at once can then start them all
+    (:func:`is_warm`). A cache that cannot be written is left unmarked."""
+    with contextlib.suppress(OSError):
+        CACHE_DIRECTORY.mkdir(parents=True, exist_ok=True)
+        _warm_mark(program).touch()
+
+
+def is_warm(program: str) -> bool:
+    """Whether :func:`mark_warm` was called for ``program`` on this cache (these sources)."""
+    return _warm_mark(program).exists()
 
 
 def kernel(function: F) -> F:

@@ -2,11 +2,14 @@
 (``firmware_sim.autopilot.swarm``), and the options ``firmware-sim`` refuses with them."""
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from firmware_sim.autopilot import main as firmware
+from firmware_sim.autopilot import swarm
+from firmware_sim.autopilot.processes import StopFlag
 from firmware_sim.autopilot.swarm import (
     Numbering,
     Placement,
@@ -272,3 +275,81 @@ def test_an_instance_asks_for_the_queued_transport_of_its_world(
     config, _plant_config = firmware._zenoh_configs(arguments)
     settings = transport_settings(config)
     assert settings == [lowlatency, not lowlatency], settings
+
+
+class _Child:
+    """What the supervisor asks of a child process: it runs until told to end."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        return self.returncode
+
+    def terminate(self) -> None:
+        self.returncode = -15
+
+    kill = terminate
+
+
+class _ColdStart:
+    """A supervisor's world on a compile cache that instance 0 fills after a few polls (or
+    never, when it ends first), each event in order."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, warm: bool, first_ends: bool) -> None:
+        self.warm = warm
+        self.first_ends = first_ends
+        self.events: list[str] = []
+        self.children: dict[int, _Child] = {}
+        self.polls = 0
+        monkeypatch.setattr(swarm, "is_warm", self.is_warm)
+        monkeypatch.setattr(swarm, "start_plant", lambda *args, **options: _Child(1))
+        monkeypatch.setattr(swarm, "stop_process", lambda process: 0)
+        monkeypatch.setattr(swarm, "_start_instance", self.start)
+        monkeypatch.setattr(swarm.time, "sleep", self.sleep)
+
+    def is_warm(self, program: str) -> bool:
+        assert program == swarm.FIRMWARE_KERNELS
+        return self.warm
+
+    def start(self, instance: int, arguments: list[str]) -> Any:
+        self.events.append(f"start {instance}")
+        self.children[instance] = _Child(100 + instance)
+        return self.children[instance]
+
+    def sleep(self, seconds: float) -> None:
+        self.polls += 1
+        if self.polls == 3 and not self.warm:
+            if self.first_ends:
+                self.children[0].returncode = 1
+                self.events.append("0 ended")
+            else:
+                self.warm = True
+                self.events.append("warm")
+        if len(self.children) == 3:  # all started: the flight ends
+            for child in self.children.values():
+                child.returncode = 0 if child.returncode is None else child.returncode
+
+
+@pytest.mark.parametrize(
+    ("warm", "first_ends", "events"),
+    [
+        (False, False, ["start 0", "warm", "start 1", "start 2"]),
+        (True, False, ["start 0", "start 1", "start 2"]),
+        (False, True, ["start 0", "0 ended", "start 1", "start 2"]),
+    ],
+)
+def test_on_a_cold_compile_cache_the_other_instances_start_once_the_first_filled_it(
+    monkeypatch: pytest.MonkeyPatch, warm: bool, first_ends: bool, events: list[str]
+) -> None:
+    # 32 instances compiling the same kernels at once on two cores took 479 s to come up;
+    # one compiles, the rest load (core._jit). An instance 0 that ends first (its own error)
+    # does not hold the others back.
+    world = _ColdStart(monkeypatch, warm, first_ends)
+    status = swarm.run_supervisor(swarm.SwarmPlan([], [], 3), StopFlag())
+    assert world.events == events
+    assert status == (1 if first_ends else 0)
