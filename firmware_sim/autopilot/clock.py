@@ -101,6 +101,7 @@ class Pacer:
         spin_margin_us: int = 300,
         keep_samples: int = 1_000_000,
         idle_margin_us: int = IDLE_MARGIN_US,
+        burst_us: int = 0,
     ) -> None:
         if method not in WAIT_METHODS:
             raise ValueError(f"wait method {method!r} is not one of {', '.join(WAIT_METHODS)}")
@@ -111,6 +112,8 @@ class Pacer:
         self.spin_margin_ns = spin_margin_us * 1000
         self.idle_margin_ns = idle_margin_us * 1000
         self.keep_samples = keep_samples
+        self.burst_ns = burst_us * 1000
+        """Ahead of the deadline by at most this, the loop runs on instead of waiting."""
         self.stats = PacerStats()
         self._next_ns = time.monotonic_ns() + self.period_ns
 
@@ -120,7 +123,11 @@ class Pacer:
 
         Call it once per tick, after the tick's work. A tick whose work overran the next
         deadline counts as an overrun (and gets no idle work); if it overran by whole periods,
-        those deadlines are skipped (counted) rather than run back to back.
+        those deadlines are skipped (counted) rather than run back to back. With a burst, a
+        loop ahead of its deadline by at most ``burst_us`` runs on (it returns at once, with
+        the tick's start error negative): the ticks of a burst run back to back and the wait
+        comes once the lead exceeds it, one wake-up a burst instead of one a tick, and the
+        same pace on average (for a lockstep cap, whose ticks need no start on time).
         """
         now = time.monotonic_ns()
         if now > self._next_ns:
@@ -129,7 +136,7 @@ class Pacer:
             if behind > 0:
                 self.stats.skipped += behind
                 self._next_ns += behind * self.period_ns
-        else:
+        elif self._next_ns - now > self.burst_ns:
             if idle is not None:
                 self._serve_until(idle, self._next_ns)
             self._sleep_until(self._next_ns)

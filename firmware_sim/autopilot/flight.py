@@ -104,6 +104,13 @@ service (about half a lockstep tick), so that a flood of requests slows simulate
 most that much per tick."""
 
 
+LOCKSTEP_PACE_BURST_US = 2000
+"""Lockstep under ``--speedup``: ticks run back to back until they are this far ahead of the
+cap, then the loop waits (``Pacer``'s burst). A wait per tick cost more than the tick on this
+VM (a sleeping thread's wake-up): an idle vehicle at ``--speedup 10`` took 53 % of a core for
+4000 ticks a second, against 98 % for 22 000 uncapped."""
+
+
 FTC_MODE_NAMES = {number: name for name, number in FTC_MODES.items()}
 """FTC_MODE number → name (``core.ftc.FTC_MODES``)."""
 _REACTIONS = {
@@ -394,7 +401,8 @@ class FlightLoop:
         limit = self._ticks_limit()
         pacer = None
         if self.config.speedup is not None:
-            pacer = Pacer(max(1, round(self.config.period_us / self.config.speedup)), "sleep")
+            period_us = max(1, round(self.config.period_us / self.config.speedup))
+            pacer = Pacer(period_us, "sleep", burst_us=LOCKSTEP_PACE_BURST_US)
         started = time.perf_counter()
         cpu_started = time.process_time()
         sample = self.link.initial_sample()

@@ -4,8 +4,10 @@ A fake :class:`IdleWork` records every call. Checked: idle work is served once a
 of the idle window whatever the input (output queued by the tick, a log download, goes out
 without waiting for input), input that is there is served with the deadline
 ``IDLE_MARGIN_US`` before the tick's, pending output is served again without waiting for
-input, a wait for input never reaches past the point where the pacer would stop sleeping, and
-a tick that overran gets no idle work at all. No assertion is on how long anything took.
+input, a wait for input never reaches past the point where the pacer would stop sleeping, a
+tick that overran gets no idle work at all, and a pacer with a burst (a lockstep cap) runs on
+until it is that far ahead, then waits the lead out once (on a fake clock). No assertion is
+on how long anything took.
 """
 
 from __future__ import annotations
@@ -113,3 +115,33 @@ def test_a_tick_that_overran_gets_no_idle_work() -> None:
     assert idle.serves == [] and idle.waits == [], (
         f"an overrun tick still did idle work: {len(idle.waits)} waits, {len(idle.serves)} serves"
     )
+
+
+class FakeTime:
+    """The clock module's ``time``: a monotonic clock that only sleeps move."""
+
+    def __init__(self) -> None:
+        self.now_ns = 1_000_000_000
+        self.sleeps: list[float] = []
+
+    def monotonic_ns(self) -> int:
+        return self.now_ns
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.now_ns += round(seconds * 1e9)
+
+
+def test_a_pacer_with_a_burst_runs_on_until_it_is_that_far_ahead_then_waits_it_out(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A lockstep cap (--speedup) paces the average: ticks run back to back while the loop is
+    # at most a burst ahead, and one wait then takes the lead, not one wait a tick.
+    fake = FakeTime()
+    monkeypatch.setattr("firmware_sim.autopilot.clock.time", fake)
+    pacer = Pacer(1000, "sleep", burst_us=2500)
+    leads = [pacer.wait() for _ in range(6)]
+    # Instant ticks: 1 and 2 ms ahead run on, 3 ms ahead waits to its deadline; and again.
+    assert fake.sleeps == [0.003, 0.003], fake.sleeps
+    assert leads == [-1000, -2000, 0, -1000, -2000, 0], leads
+    assert pacer.stats.overruns == 0
