@@ -108,7 +108,8 @@ LOCKSTEP_PACE_BURST_US = 2000
 """Lockstep under ``--speedup``: ticks run back to back until they are this far ahead of the
 cap, then the loop waits (``Pacer``'s burst). A wait per tick cost more than the tick on this
 VM (a sleeping thread's wake-up): an idle vehicle at ``--speedup 10`` took 53 % of a core for
-4000 ticks a second, against 98 % for 22 000 uncapped."""
+4000 ticks a second, against 98 % for 22 000 uncapped; in bursts of 2 ms, 33 % (of 10 ms,
+30 %)."""
 
 
 FTC_MODE_NAMES = {number: name for name, number in FTC_MODES.items()}

@@ -17,10 +17,9 @@ instance; the offset is then line i's position seen from line 0.
 ``firmware-sim --count N`` is a supervisor (:func:`run_supervisor`): one ``plant-sim
 --vehicles N`` child and N ``firmware-sim --instance i`` children (on a cold compile cache,
 instance 0 first and the others once it has put the firmware's kernels in the cache,
-``core._jit``). Ctrl-C or SIGTERM stops them
-all; an instance that ends (crash, ``--duration``) is logged and the others fly on (the plant
-handles its vehicle as a lost controller); when every instance has ended the plant is
-stopped.
+``core._jit``). Ctrl-C or SIGTERM stops them all; an instance that ends (crash,
+``--duration``) is logged and the others fly on (the plant handles its vehicle as a lost
+controller); when every instance has ended the plant is stopped.
 
 Must not import: ``firmware_sim.plant`` (the plant is another program), ``gcs_tools``.
 """
@@ -286,8 +285,9 @@ def run_supervisor(plan: SwarmPlan, stop: StopFlag) -> int:
         if not is_warm(FIRMWARE_KERNELS) and plan.count > 1:
             instances[0] = _start_instance(0, plan.instance)
             _wait_for_warm_kernels(instances[0], stop)
-        for instance in range(len(instances), plan.count):
-            instances[instance] = _start_instance(instance, plan.instance)
+        if not stop():  # a Ctrl-C while instance 0 compiled starts no others
+            for instance in range(len(instances), plan.count):
+                instances[instance] = _start_instance(instance, plan.instance)
         log.info(
             "swarm of %d: plant pid %d, instances %s",
             plan.count,

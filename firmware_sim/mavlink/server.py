@@ -234,9 +234,7 @@ class MavlinkServer:
         self.signing = SigningService(links.signing, self.statustext, lambda: self.system_id)
         """SETUP_SIGNING, and the STATUSTEXT of what signing dropped."""
         self._handlers: dict[str, Callable[[Peer, Any], None]] = {}
-        services: list[object] = [
-            self.params, self.commands, self.missions, self.signing, self.logs
-        ]  # fmt: skip
+        services = [self.params, self.commands, self.missions, self.signing, self.logs]
         for service in services:
             for attribute in dir(service):
                 if attribute.startswith("handle_"):

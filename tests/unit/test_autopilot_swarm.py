@@ -297,12 +297,14 @@ class _Child:
 
 
 class _ColdStart:
-    """A supervisor's world on a compile cache that instance 0 fills after a few polls (or
-    never, when it ends first), each event in order."""
+    """A supervisor's world on a compile cache where, at the supervisor's third poll, instance
+    0 has filled it ("warm"), has ended ("0 ended") or a Ctrl-C came ("stopped"), each event
+    in order."""
 
-    def __init__(self, monkeypatch: pytest.MonkeyPatch, warm: bool, first_ends: bool) -> None:
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, warm: bool, third_poll: str) -> None:
         self.warm = warm
-        self.first_ends = first_ends
+        self.third_poll = third_poll
+        self.stop = StopFlag()
         self.events: list[str] = []
         self.children: dict[int, _Child] = {}
         self.polls = 0
@@ -324,32 +326,33 @@ class _ColdStart:
     def sleep(self, seconds: float) -> None:
         self.polls += 1
         if self.polls == 3 and not self.warm:
-            if self.first_ends:
-                self.children[0].returncode = 1
-                self.events.append("0 ended")
-            else:
+            self.events.append(self.third_poll)
+            if self.third_poll == "warm":
                 self.warm = True
-                self.events.append("warm")
+            elif self.third_poll == "0 ended":
+                self.children[0].returncode = 1
+            else:
+                self.stop.set()
         if len(self.children) == 3:  # all started: the flight ends
             for child in self.children.values():
                 child.returncode = 0 if child.returncode is None else child.returncode
 
 
 @pytest.mark.parametrize(
-    ("warm", "first_ends", "events"),
+    ("warm", "third_poll", "events", "status"),
     [
-        (False, False, ["start 0", "warm", "start 1", "start 2"]),
-        (True, False, ["start 0", "start 1", "start 2"]),
-        (False, True, ["start 0", "0 ended", "start 1", "start 2"]),
+        (False, "warm", ["start 0", "warm", "start 1", "start 2"], 0),
+        (True, "warm", ["start 0", "start 1", "start 2"], 0),
+        (False, "0 ended", ["start 0", "0 ended", "start 1", "start 2"], 1),
+        (False, "stopped", ["start 0", "stopped"], 0),
     ],
 )
 def test_on_a_cold_compile_cache_the_other_instances_start_once_the_first_filled_it(
-    monkeypatch: pytest.MonkeyPatch, warm: bool, first_ends: bool, events: list[str]
+    monkeypatch: pytest.MonkeyPatch, warm: bool, third_poll: str, events: list[str], status: int
 ) -> None:
     # 32 instances compiling the same kernels at once on two cores took 479 s to come up;
     # one compiles, the rest load (core._jit). An instance 0 that ends first (its own error)
-    # does not hold the others back.
-    world = _ColdStart(monkeypatch, warm, first_ends)
-    status = swarm.run_supervisor(swarm.SwarmPlan([], [], 3), StopFlag())
+    # does not hold the others back; a Ctrl-C meanwhile starts none of them.
+    world = _ColdStart(monkeypatch, warm, third_poll)
+    assert swarm.run_supervisor(swarm.SwarmPlan([], [], 3), world.stop) == status
     assert world.events == events
-    assert status == (1 if first_ends else 0)
