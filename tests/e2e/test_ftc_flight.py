@@ -105,8 +105,11 @@ def test_reallocate_detects_tells_streams_and_logs_a_motor_fault(
         while gcs_.vehicle_ms < settled_ms + 1000:
             assert time.monotonic() < deadline, f"vehicle time stuck at {gcs_.vehicle_ms} ms"
             gcs_.receive()
+        # Before the onset, which the detection follows by up to DETECTION_LIMIT_S (checked in
+        # the log below): from the onset on, the estimate is on its way to the fault's.
+        healthy_until_ms = detected_ms - DETECTION_LIMIT_S * 1000
         for name in ("FTC_E1", "FTC_E2", "FTC_E3", "FTC_E4", "FTC_DET", "FTC_MOT"):
-            before = [v for t, v in _named(gcs_, flying_from, name) if t < detected_ms - 200]
+            before = [v for t, v in _named(gcs_, flying_from, name) if t < healthy_until_ms]
             after = [v for t, v in _named(gcs_, flying_from, name) if t >= settled_ms]
             assert before and after, f"{name}: {len(before)} values before, {len(after)} after"
             truth = {"FTC_E2": TRUE_ETA, "FTC_DET": 1.0, "FTC_MOT": float(FAULT_MOTOR)}
