@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 BENCHMARKS := $(sort $(basename $(notdir $(filter-out benchmarks/_%,$(wildcard benchmarks/[a-z]*.py)))))
 
-.PHONY: install run test lint format typecheck bench clean
+.PHONY: install bytecode run test lint format typecheck bench clean
 
 # The stamp is rebuilt whenever pyproject.toml changes, so dependency edits reach the venv.
 $(STAMP): pyproject.toml
@@ -21,10 +21,16 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-run: install
+# The project's bytecode, where Python looks for it: an editable install leaves the sources
+# uncompiled, and where PYTHONDONTWRITEBYTECODE is set (as on CI images) every fresh process
+# compiled them again, 0.14 s of CPU a start (a suite starts hundreds). Up to date: a stat each.
+bytecode: install
+	@$(BIN)/python -m compileall -q -j 0 firmware_sim gcs_tools tests examples benchmarks >/dev/null
+
+run: bytecode
 	$(BIN)/firmware-sim $(ARGS)
 
-test: install
+test: bytecode
 	$(MAKE) --no-print-directory lint
 	$(MAKE) --no-print-directory typecheck
 	$(BIN)/python -m pytest -n auto --dist loadfile
