@@ -2,7 +2,8 @@
 
 Clones the repository's committed HEAD into a temporary directory and runs there what
 ``make test`` runs, timing each phase: install (``make install``: the venv and the package
-with its dev dependencies, from the package registry), lint (ruff check and format check),
+with its dev dependencies, from the package registry), bytecode (``make bytecode``: the
+project's own, compiled), lint (ruff check and format check),
 types (mypy), then pytest as ``make test`` runs it (on every core, ``-n auto --dist
 loadfile``), and, from its JUnit report, the test time of each directory (``tests/unit``,
 ``tests/protocol``, ``tests/e2e``, ``examples``: the sum over its tests, which run side by
@@ -76,6 +77,7 @@ def main() -> int:
         results: list[tuple[str, float]] = []
         python = str(clone / ".venv" / "bin" / "python")
         timed("install", ["make", "--no-print-directory", "install"], clone, results)
+        timed("bytecode", ["make", "--no-print-directory", "bytecode"], clone, results)
         timed("lint", ["make", "--no-print-directory", "lint"], clone, results)
         timed("types", ["make", "--no-print-directory", "typecheck"], clone, results)
         report = workdir / "junit.xml"
