@@ -16,7 +16,10 @@ BENCHMARKS := $(sort $(basename $(notdir $(filter-out benchmarks/_%,$(wildcard b
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: neither python3.11 nor python3 found" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q -e '.[dev]'
+	# pip compiles what it installs one file at a time; compileall on every core instead
+	# (a fresh venv: 33-38 s with pip's own, 27-28 s so, on 2 cores).
+	$(BIN)/pip install -q --no-compile -e '.[dev]'
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib >/dev/null
 	@touch $@
 
 install: $(STAMP)
