@@ -13,11 +13,11 @@ BENCHMARKS := $(sort $(basename $(notdir $(filter-out benchmarks/_%,$(wildcard b
 .PHONY: install bytecode run test lint format typecheck bench clean
 
 # The stamp is rebuilt whenever pyproject.toml changes, so dependency edits reach the venv.
+# pip compiles what it installs one file at a time; compileall does it on every core instead
+# (a fresh venv: 33-38 s with pip's own, 27-28 s so, on 2 cores).
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: neither python3.11 nor python3 found" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
-	# pip compiles what it installs one file at a time; compileall on every core instead
-	# (a fresh venv: 33-38 s with pip's own, 27-28 s so, on 2 cores).
 	$(BIN)/pip install -q --no-compile -e '.[dev]'
 	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib >/dev/null
 	@touch $@
