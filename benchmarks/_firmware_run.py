@@ -10,6 +10,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any, overload
 
@@ -128,3 +129,13 @@ def connect_retrying(
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
+
+
+def join_or_kill(processes: Sequence[BaseProcess], grace_s: float = 10.0) -> None:
+    """Wait up to ``grace_s`` for each of ``processes`` (multiprocessing children told to end)
+    to end; kill the ones that do not."""
+    for process in processes:
+        process.join(timeout=grace_s)
+        if process.is_alive():
+            process.kill()
+            process.join()

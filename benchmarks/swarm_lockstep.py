@@ -51,7 +51,7 @@ from pathlib import Path
 
 import zenoh
 
-from benchmarks._firmware_run import free_endpoint
+from benchmarks._firmware_run import free_endpoint, join_or_kill
 from benchmarks.fuzz_campaign import resident_mb
 from firmware_sim.core.guidance import PAPER_HELIX, REF_HELIX, reference
 from firmware_sim.wire import keys, records
@@ -243,11 +243,7 @@ def measure_bare(
         last_round, last_wall = hub.round, time.monotonic()
         hub.quit()
     finally:
-        for echo in echoes:
-            echo.join(timeout=10.0)
-            if echo.is_alive():
-                echo.kill()
-                echo.join()
+        join_or_kill(echoes)
         close_session(session)
     return (last_round - first_round) / (last_wall - first_wall) / LOOP_RATE_HZ
 

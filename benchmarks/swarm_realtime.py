@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from benchmarks._firmware_run import FLEW, JITTER, figures_of, free_endpoint
+from benchmarks._firmware_run import FLEW, JITTER, figures_of, free_endpoint, join_or_kill
 from benchmarks.realtime_jitter import RATE_HZ
 from benchmarks.swarm_lockstep import NO_LISTENER
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
@@ -289,11 +289,7 @@ def measure_bare_swarm(count: int, seconds: float, method: str) -> dict[str, flo
         bare = _bare_loop_until(all_done, method)
     finally:
         stop.set()
-        for process in [*instances, hub]:
-            process.join(timeout=10.0)
-            if process.is_alive():
-                process.kill()
-                process.join()
+        join_or_kill([*instances, hub])
         shutil.rmtree(folder, ignore_errors=True)
     overruns = np.array([result["overruns"] for result in done])
     flight_s = float(np.median([result["seconds"] for result in done]))
