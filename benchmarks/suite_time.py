@@ -3,11 +3,12 @@
 Clones the repository's committed HEAD into a temporary directory and runs there what
 ``make test`` runs, timing each phase: install (``make install``: the venv and the package
 with its dev dependencies, from the package registry), bytecode (``make bytecode``: the
-project's own, compiled), lint (ruff check and format check),
-types (mypy), then pytest as ``make test`` runs it (on every core, ``-n auto --dist
-loadfile``), and, from its JUnit report, the test time of each directory (``tests/unit``,
-``tests/protocol``, ``tests/e2e``, ``examples``: the sum over its tests, which run side by
-side on the workers, so the sums add up to more than the wall time). Goal: the whole ≤ 300 s
+project's own, compiled), lint (ruff check and format check), types (mypy), then pytest as
+``make test`` runs it (``-n auto --dist loadfile``: one and a half workers a core,
+``tests/conftest.py``), and, from its JUnit report, the test time of each directory
+(``tests/unit``, ``tests/protocol``, ``tests/e2e``, ``examples``: the sum over its tests, which
+run side by side on the workers, so the sums add up to more than the wall time). Goal: the
+whole ≤ 300 s
 on an otherwise idle 2-core machine.
 
 Floor, measured in the same clone: ``pytest --collect-only`` of the whole suite, what running
