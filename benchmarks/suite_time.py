@@ -8,8 +8,7 @@ project's own, compiled), lint (ruff check and format check), types (mypy), then
 ``tests/conftest.py``), and, from its JUnit report, the test time of each directory
 (``tests/unit``, ``tests/protocol``, ``tests/e2e``, ``examples``: the sum over its tests, which
 run side by side on the workers, so the sums add up to more than the wall time). Goal: the
-whole ≤ 300 s
-on an otherwise idle 2-core machine.
+whole ≤ 300 s on an otherwise idle 2-core machine.
 
 Floor, measured in the same clone: ``pytest --collect-only`` of the whole suite, what running
 no test at all costs (interpreter start-up, imports, collection); the ratio says how much of
