@@ -11,6 +11,14 @@ running stale machine code. So the cache lives in a directory named after a hash
 source file of ``firmware_sim.core``: any edit starts a fresh cache. ``FCSIM_JIT_CACHE``
 overrides the parent directory (default ``~/.cache/fcsim``).
 
+Within it, a kernel is cached under its package's name (``firmware_sim.core``,
+``benchmarks``), not under a hash of the folder it lies in, as numba's own locator for a cache
+directory does (``ProjectCacheLocator``): numba already checks each file's content (its stamp
+is a hash of the source), so a second clone of the same sources, or CI's fresh checkout on a
+machine that ran the suite before, finds its kernels compiled. With numba's locator every
+clone compiled them all again: a fresh clone's ``make test`` ran pytest in 242-251 s where the
+checkout it came from took 205-216 s (2026-12-25).
+
 A cold cache costs each process that finds it cold the whole compile (16 s for a short
 lockstep flight's firmware and plant on 2026-12-24): N processes started at once on it
 compile the same kernels N times over, on the same cores (a swarm of 32 took 479 s to come
@@ -29,6 +37,7 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+from numba.core import caching
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -50,6 +59,36 @@ def _cache_directory() -> Path:
 
 CACHE_DIRECTORY = _cache_directory()
 numba.config.CACHE_DIR = str(CACHE_DIRECTORY)  # type: ignore[attr-defined]
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+"""The folder that holds the ``firmware_sim`` package (the checkout, or site-packages)."""
+
+
+class ProjectCacheLocator(caching.UserProvidedCacheLocator):
+    """numba's locator for ``CACHE_DIR``, with the subfolder named after the kernel's package
+    (its folder relative to PROJECT_ROOT) instead of a hash of its absolute path; files
+    outside PROJECT_ROOT are left to numba's own locators."""
+
+    def __init__(self, py_func: Callable[..., Any], py_file: str) -> None:
+        super().__init__(py_func, py_file)  # type: ignore[no-untyped-call]
+        package = Path(py_file).resolve().parent.relative_to(PROJECT_ROOT)
+        self._cache_path = str(CACHE_DIRECTORY / ".".join(package.parts))
+
+    @classmethod
+    def from_function(cls, py_func: Callable[..., Any], py_file: str) -> Any:
+        if not Path(py_file).resolve().is_relative_to(PROJECT_ROOT):
+            return None
+        return super().from_function(py_func, py_file)  # type: ignore[no-untyped-call]
+
+
+NUMBA_LOCATORS = (
+    "UserProvidedCacheLocator,InTreeCacheLocator,UserWideCacheLocator,IPythonCacheLocator,"
+    "ZipCacheLocator"
+)
+"""numba's own locators, in its order (``numba.core.caching``), for NUMBA_CACHE_LOCATOR_CLASSES."""
+_numba_config: Any = numba.config  # sets its settings from the environment: no attributes typed
+_numba_config.CACHE_LOCATOR_CLASSES = ",".join(
+    (f"{__name__}.ProjectCacheLocator", _numba_config.CACHE_LOCATOR_CLASSES or NUMBA_LOCATORS)
+)
 
 
 def _warm_mark(program: str) -> Path:
