@@ -17,7 +17,8 @@ directory does (``ProjectCacheLocator``): numba already checks each file's conte
 is a hash of the source), so a second clone of the same sources, or CI's fresh checkout on a
 machine that ran the suite before, finds its kernels compiled. With numba's locator every
 clone compiled them all again: a fresh clone's ``make test`` ran pytest in 242-251 s where the
-checkout it came from took 205-216 s (2026-12-25).
+checkout it came from took 205-216 s; so, on a cache an earlier clone had filled, 216 s, its
+unit tests 24 s of test time instead of 60-70 s (2026-12-25, ``benchmarks/suite_time.py``).
 
 A cold cache costs each process that finds it cold the whole compile (16 s for a short
 lockstep flight's firmware and plant on 2026-12-24): N processes started at once on it
