@@ -4,6 +4,8 @@ lies in, so that another clone of the same sources finds them compiled."""
 
 from pathlib import Path
 
+import pytest
+
 from firmware_sim.core import _jit, dynamics
 
 
@@ -18,9 +20,13 @@ def test_a_core_kernel_is_cached_under_its_package_name_in_the_sources_folder() 
     assert _jit.CACHE_DIRECTORY.name.startswith("jit-")
 
 
-def test_the_folder_is_the_package_relative_to_the_project_not_the_checkout_path() -> None:
+def test_the_folder_is_the_package_relative_to_the_project_not_the_checkout_path(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(_jit, "CACHE_DIRECTORY", tmp_path)  # the locator makes its folder
     locator = _jit.ProjectCacheLocator.from_function(module_kernel, __file__)
-    assert Path(locator.get_cache_path()) == _jit.CACHE_DIRECTORY / "tests.unit"
+    assert Path(locator.get_cache_path()) == tmp_path / "tests.unit"
+    assert (tmp_path / "tests.unit").is_dir()
 
 
 def test_a_file_outside_the_project_is_left_to_numbas_own_locators(tmp_path: Path) -> None:
