@@ -53,7 +53,7 @@ from firmware_sim.autopilot.ground import GroundStations, MissionEvents, Scripte
 from firmware_sim.autopilot.link_impairment import Impairment, parse_impairment
 from firmware_sim.autopilot.logger import LogDirectory, LogHeader, OnboardLogger
 from firmware_sim.autopilot.mission import load_mission, save_mission
-from firmware_sim.autopilot.plant_link import PlantLink, hosted_vehicles
+from firmware_sim.autopilot.plant_link import PlantLink, hosted_vehicles, state_spin_s
 from firmware_sim.autopilot.processes import StopFlag, start_plant, stop_process
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.autopilot.signing_file import SigningFile, close_signing, open_signing
@@ -176,9 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait",
         choices=WAIT_METHODS,
         default=None,
-        help="realtime waiting method (default hybrid: sleep, then spin the last 300 µs; "
-        "sleep for an instance of a swarm, whose spins would take the cores its neighbours "
-        "need)",
+        help="waiting method (default hybrid: in realtime sleep, then spin the last 300 µs of "
+        "a tick; in lockstep poll 100 µs for the plant's state, then block, as spin does "
+        "there; sleep never spins, the default for an instance of a swarm, whose spins would "
+        "take the cores its neighbours need)",
     )
     mode.add_argument(
         "--realtime-priority",
@@ -665,11 +666,12 @@ def _mission_keeper(
 
 
 def default_wait_method(instance: int | None) -> str:
-    """The realtime waiting method when ``--wait`` is not given: ``hybrid`` for a vehicle of
-    its own, ``sleep`` for an instance of a swarm, whose spins would take the time its
-    neighbours need. Measured with ``benchmarks.swarm_realtime`` (2026-12-24 16:13, one
-    instance at 400 Hz): 24 % of a core hybrid, 18 % asleep. A saturated swarm spins little
-    (its ticks start late anyway): 32 instances flew at 0.50x real time either way that hour."""
+    """The waiting method when ``--wait`` is not given: ``hybrid`` for a vehicle of its own,
+    ``sleep`` for an instance of a swarm, whose spins would take the time its neighbours need
+    (in lockstep too: ``plant_link.state_spin_s``). Measured with ``benchmarks.swarm_realtime``
+    (2026-12-24 16:13, one instance at 400 Hz): 24 % of a core hybrid, 18 % asleep. A
+    saturated swarm spins little (its ticks start late anyway): 32 instances flew at 0.50x
+    real time either way that hour."""
     return "hybrid" if instance is None else "sleep"
 
 
@@ -1199,7 +1201,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"firmware-sim: {error}", file=sys.stderr)
         return 2
     link = PlantLink(
-        session, arguments.vehicle, lockstep=config.lockstep, impairment=arguments.link_impair
+        session,
+        arguments.vehicle,
+        lockstep=config.lockstep,
+        impairment=arguments.link_impair,
+        spin_s=state_spin_s(config.lockstep, config.wait_method),
     )
     try:
         if specs:

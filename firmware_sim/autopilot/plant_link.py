@@ -37,6 +37,25 @@ from firmware_sim.wire.transport import Inbox, Outbox
 
 RETRY_S = 0.05
 """Pause between queries nobody answered."""
+LOCKSTEP_SPIN_US = 100
+"""How long a lockstep firmware that waits ``hybrid`` (or ``spin``) polls for the plant's state
+before it blocks (:func:`state_spin_s`). A plant process answers within one round trip and its
+step, about 90-140 µs here, so most states arrive inside the poll and the firmware's thread
+needs no wake-up; a longer poll catches the few late ones and takes the cores they are late
+for. The 40 s helix with both faults, ``--plant process --mavlink none --log-dir none``, two
+runs each, interleaved, 2026-12-25 01:40, load 0.8-1.5 (tick median / p99 µs, speed): no
+poll 137.3 / 255.8 and 146.9 / 306.1, 18.0x and 16.2x; 100 µs 95.6 / 253.3 and 95.0 / 302.6,
+22.5x and 20.6x, at a whole core instead of 47 %; 300 µs 91.6 / 454.2 and 95.4 / 417.5."""
+
+
+def state_spin_s(lockstep: bool, wait_method: str) -> float:
+    """Seconds a firmware polls for each plant state before it blocks: LOCKSTEP_SPIN_US in
+    lockstep unless it waits ``sleep`` (an instance of a swarm, by default, whose poll would
+    take the cores its neighbours need), none in realtime (it takes the newest state without
+    waiting). A plant in the same process has the state queued before the firmware asks."""
+    if not lockstep or wait_method == "sleep":
+        return 0.0
+    return LOCKSTEP_SPIN_US * 1e-6
 
 
 ZENOH_QUERY_TIMEOUT = "Timeout"
@@ -115,7 +134,10 @@ class PlantLink:
         lockstep: bool,
         impairment: Impairment | None = None,
         clock: Callable[[], float] = time.monotonic,
+        spin_s: float = 0.0,
     ) -> None:
+        """``spin_s``: how long :meth:`receive_state` polls before it blocks
+        (:func:`state_spin_s`)."""
         if impairment is not None and lockstep:
             raise ConfigError(
                 "--link-impair works on the wall clock (realtime); in lockstep use "
@@ -129,7 +151,7 @@ class PlantLink:
         self.info_key = keys.info_key(vehicle)
         self.reset_key = keys.reset_key(vehicle)
         self.info: records.PlantInfo | None = None
-        self._inbox = Inbox(session, self.state_key)
+        self._inbox = Inbox(session, self.state_key, spin_s=spin_s)
         self._motors = Outbox(session, self.motors_key, lockstep=lockstep)
         self._fault_sequence = 0
         self._reset_sequence = 0

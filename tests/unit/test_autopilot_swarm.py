@@ -9,6 +9,7 @@ import pytest
 
 from firmware_sim.autopilot import main as firmware
 from firmware_sim.autopilot import swarm
+from firmware_sim.autopilot.plant_link import LOCKSTEP_SPIN_US, state_spin_s
 from firmware_sim.autopilot.processes import StopFlag
 from firmware_sim.autopilot.swarm import (
     Numbering,
@@ -258,6 +259,28 @@ def test_an_instance_of_a_swarm_sleeps_unless_told_a_vehicle_of_its_own_spins_la
     arguments = firmware.build_parser().parse_args(["--trajectory", "hover", *options])
     config = firmware._flight_config(arguments, ParameterStore(PARAMETERS, None))
     assert config.wait_method == method
+
+
+@pytest.mark.parametrize(
+    ("options", "spin_us"),
+    [
+        (["--lockstep"], LOCKSTEP_SPIN_US),
+        (["--lockstep", "--wait", "spin"], LOCKSTEP_SPIN_US),
+        (["--lockstep", "--wait", "sleep"], 0),
+        (["--lockstep", "--instance", "3"], 0),
+        (["--lockstep", "--instance", "3", "--wait", "hybrid"], LOCKSTEP_SPIN_US),
+        ([], 0),
+        (["--wait", "spin"], 0),
+    ],
+)
+def test_a_lockstep_vehicle_of_its_own_polls_for_the_plants_state_before_it_blocks(
+    options: list[str], spin_us: int
+) -> None:
+    # The poll spares the firmware's thread a wake-up per tick (plant_link.LOCKSTEP_SPIN_US);
+    # an instance does not take its neighbours' cores for it, and realtime never waits.
+    arguments = firmware.build_parser().parse_args(["--trajectory", "hover", *options])
+    config = firmware._flight_config(arguments, ParameterStore(PARAMETERS, None))
+    assert state_spin_s(config.lockstep, config.wait_method) == spin_us * 1e-6
 
 
 @pytest.mark.parametrize(
