@@ -13,7 +13,9 @@ run:
 - ``--plant process`` (a ``plant-sim`` child), bare: the floor is the bare two-process zenoh
   round trip with the same payloads over the link's transport, a Unix-domain socket
   (``zenoh_roundtrip.measure_roundtrip_us(unix=True)``); loopback TCP's is printed beside it.
-  Goal: a tick ≤ 1.5x that round trip.
+  Goal: a tick ≤ 1.5x that round trip. The firmware polls 100 µs for each state before it
+  blocks (``plant_link.LOCKSTEP_SPIN_US``); with ``--wait sleep`` beside it, it blocks at once,
+  as the floor's ends do.
 
 With ``--secure``, also ``--plant process`` bare over the shipped secured link
 (``config/zenoh``: mutual TLS and access control, fresh throwaway certificates), beside the
@@ -51,6 +53,7 @@ SPEED_GOAL = 50.0
 TICK_RATIO_GOAL = 1.5
 END_TO_END_GOAL_S = 3.0
 PLAIN_PROCESS = "process, bare"
+BLOCKING_PROCESS = "process, bare, --wait sleep (no poll)"
 SECURED = "process, bare, secured link (mTLS, ACL)"
 
 
@@ -89,6 +92,7 @@ def main() -> int:
         "inproc, 3 MAVLink links, onboard log": ["--plant", "inproc", *default_links()],
         "inproc, bare": ["--plant", "inproc", *BARE],
         PLAIN_PROCESS: ["--plant", "process", *BARE],
+        BLOCKING_PROCESS: ["--plant", "process", *BARE, "--wait", "sleep"],
     }
     speeds: dict[str, list[float]] = {name: [] for name in setups}
     floors: dict[str, list[float]] = {"inproc": [], "process": [], "tcp": []}
@@ -134,7 +138,7 @@ def main() -> int:
                 f"{statistics.median(floors['tcp']):.1f} µs"
             )
         print(
-            f"  {name:47s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
+            f"  {name:49s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
             f"{floor:6.1f} µs ({link}), ratio {tick_us / floor:5.2f}; {verdict}"
         )
     if arguments.secure:
