@@ -91,6 +91,11 @@ class PacerStats:
     """Deadlines dropped to catch up after an overrun longer than a whole period."""
 
 
+KEEP_SAMPLES = 1_000_000
+"""Per-tick timings a flight keeps for its summary's percentiles (about 40 minutes at 400 Hz;
+8 MB): the first ones, so that a long flight's memory stays bounded."""
+
+
 class Pacer:
     """Waits for absolute deadlines of a fixed-rate loop and measures its punctuality."""
 
@@ -99,7 +104,7 @@ class Pacer:
         period_us: int,
         method: str = "hybrid",
         spin_margin_us: int = 300,
-        keep_samples: int = 1_000_000,
+        keep_samples: int = KEEP_SAMPLES,
         idle_margin_us: int = IDLE_MARGIN_US,
         burst_us: int = 0,
     ) -> None:

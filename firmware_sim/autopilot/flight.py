@@ -57,7 +57,7 @@ from typing import Protocol
 
 import numpy as np
 
-from firmware_sim.autopilot.clock import Clock, IdleWork, Pacer
+from firmware_sim.autopilot.clock import KEEP_SAMPLES, Clock, IdleWork, Pacer
 from firmware_sim.autopilot.commander import Motors
 from firmware_sim.autopilot.logger import OnboardLogger
 from firmware_sim.autopilot.plant_link import PlantLink, PlantSample
@@ -253,6 +253,9 @@ class FlightSummary:
     cpu_s: float
     """CPU time of the whole firmware process (all threads) during the flight."""
     start_errors_us: list[int] = field(default_factory=list)
+    tick_wall_us: list[int] = field(default_factory=list)
+    """Lockstep: the wall time of each tick after the first (its start to the next one's), in
+    µs, the first ``clock.KEEP_SAMPLES``: how steady the loop ran, beside its average speed."""
     overruns: int = 0
     skipped: int = 0
     stale_ticks: int = 0
@@ -409,7 +412,16 @@ class FlightLoop:
         sample = self.link.initial_sample()
         tick = 0
         timeout_s = max(self.config.plant_timeout_s, self.config.first_answer_timeout_s)
+        tick_wall_us: list[int] = []
+        clock_ns = time.perf_counter_ns
+        tick_started_ns = 0
         while (limit is None or tick < limit) and not should_stop():
+            if tick > 1 and len(tick_wall_us) < KEEP_SAMPLES:  # tick 0 waited for the plant
+                now_ns = clock_ns()
+                tick_wall_us.append((now_ns - tick_started_ns) // 1000)
+                tick_started_ns = now_ns
+            elif tick == 1:
+                tick_started_ns = clock_ns()
             time_us = tick * self.config.period_us
             self.clock.advance_to(time_us)
             command = self.tick(sample, time_us, plant_fresh=True)
@@ -438,6 +450,7 @@ class FlightLoop:
             tick,
             time.perf_counter() - started,
             time.process_time() - cpu_started,
+            tick_wall_us=tick_wall_us,
             ftc_mode=int(self.store.get("FTC_MODE")),
             detections=list(self.detections),
         )

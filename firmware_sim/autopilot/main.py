@@ -505,6 +505,12 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
             for d in summary.detections
         )
         print(f"fault detection (FTC_MODE {mode}): {told or 'none'}")
+    if config.lockstep and summary.tick_wall_us:
+        walls = np.asarray(summary.tick_wall_us)
+        print(
+            f"tick wall time: p50 {np.percentile(walls, 50):.0f} µs, p99 "
+            f"{np.percentile(walls, 99):.0f} µs, max {walls.max()} µs"
+        )
     if not config.lockstep and summary.start_errors_us:
         errors = np.asarray(summary.start_errors_us)
         print(

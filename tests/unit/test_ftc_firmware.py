@@ -214,6 +214,18 @@ def test_the_summary_has_a_detection_line_only_off_passive_or_after_a_detection(
     )
 
 
+def test_a_lockstep_summary_gives_the_spread_of_its_ticks_a_realtime_one_does_not(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    summary = _summary(0, [])
+    summary.tick_wall_us = [100] * 98 + [300, 5000]
+    firmware._print_summary(summary, FlightConfig(model=PELICAN, lockstep=True), scripted=False)
+    # numpy's linear percentile: p99 lies 0.01 of the way from 300 to 5000.
+    assert "tick wall time: p50 100 µs, p99 347 µs, max 5000 µs\n" in capsys.readouterr().out
+    firmware._print_summary(summary, FlightConfig(model=PELICAN, lockstep=False), scripted=False)
+    assert "tick wall time" not in capsys.readouterr().out
+
+
 def test_a_detection_tells_motor_magnitude_time_and_reaction() -> None:
     text = FtcDetection(20.0325, 2, 0.412, "reallocate").describe()
     assert text == "FTC: motor 2 fault, speed loss 41% at 20.03 s, reallocating"
