@@ -31,6 +31,9 @@ LINK = re.compile(
     r"(?P<budget_spent>\d+) ticks; (?P<texts_held>\d+) refusal texts held; "
     r"(?P<streams_deferred>\d+) stream messages deferred"
 )
+TICK_SPREAD = re.compile(
+    r"tick wall time: p50 (?P<tick_p50>\d+) µs, p99 (?P<tick_p99>\d+) µs, max (?P<tick_max>\d+) µs"
+)
 JITTER = re.compile(
     r"tick start error: p50 (?P<p50>-?\d+) µs, p99 (?P<p99>-?\d+) µs, max (?P<max>-?\d+) µs; "
     r"overruns (?P<overruns>\d+), skipped (?P<skipped>\d+), stale (?P<stale>\d+)"
@@ -82,7 +85,7 @@ def secured_link(folder: Path, names: Sequence[str] = ()) -> SecuredLink:
 def figures_of(stdout: str) -> dict[str, float]:
     """The figures of firmware-sim's summary lines."""
     figures: dict[str, float] = {}
-    for pattern in (FLEW, JITTER, LINK):
+    for pattern in (FLEW, TICK_SPREAD, JITTER, LINK):
         match = pattern.search(stdout)
         if match is not None:
             figures.update({name: float(value) for name, value in match.groupdict().items()})

@@ -22,7 +22,9 @@ With ``--secure``, also ``--plant process`` bare over the shipped secured link
 plain one in the same run: the ratio of the two ticks is the cost of the security. (With
 ``--plant inproc`` no message crosses a link, so TLS and the access control cost nothing.)
 
-Speeds are the firmware's own steady-state figure (first tick to last, start-up excluded).
+Speeds are the firmware's own steady-state figure (first tick to last, start-up excluded),
+with the median and p99 of its ticks' wall times (its ``tick wall time`` line; medians over
+the runs), so that a wait that lowers the average can be seen not to lengthen the tail.
 Then that command with its three links and ``--plant inproc``, start-up included, as wall
 time of the whole process (MAVLink on free loopback ports, logs in a temporary directory).
 Goal < 3 s.
@@ -95,6 +97,7 @@ def main() -> int:
         BLOCKING_PROCESS: ["--plant", "process", *BARE, "--wait", "sleep"],
     }
     speeds: dict[str, list[float]] = {name: [] for name in setups}
+    spreads: dict[str, list[tuple[float, float]]] = {name: [] for name in setups}
     floors: dict[str, list[float]] = {"inproc": [], "process": [], "tcp": []}
     walls: list[float] = []
     with tempfile.TemporaryDirectory(prefix="lockstep-speed-") as temporary:
@@ -103,6 +106,7 @@ def main() -> int:
             secured = secured_link(logs / "zenoh")
             setups[SECURED] = ["--plant", "process", *BARE, *secured.firmware_arguments()]
             speeds[SECURED] = []
+            spreads[SECURED] = []
         for _ in range(arguments.repeats):  # interleaved: slow drifts of the host hit them all
             floors["inproc"].append(measure_inprocess_roundtrip_us()["median"])
             floors["process"].append(measure_roundtrip_us(5000, unix=True)["median"])
@@ -112,6 +116,7 @@ def main() -> int:
                 scheme = "tls" if name == SECURED else "tcp"
                 run = run_firmware([*PAPER_FLIGHT, *duration, *options, *log_dir], scheme=scheme)
                 speeds[name].append(run["speed"])
+                spreads[name].append((run["tick_p50"], run["tick_p99"]))
             walls.append(end_to_end_s(arguments.seconds, logs))
     print(
         f"lockstep, the paper's helix with two faults, 400 Hz loop / 1200 Hz RK4, "
@@ -137,9 +142,12 @@ def main() -> int:
                 "two-process zenoh round trip, Unix-domain socket; loopback TCP "
                 f"{statistics.median(floors['tcp']):.1f} µs"
             )
+        p50 = statistics.median(spread[0] for spread in spreads[name])
+        p99 = statistics.median(spread[1] for spread in spreads[name])
         print(
-            f"  {name:49s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick; floor "
-            f"{floor:6.1f} µs ({link}), ratio {tick_us / floor:5.2f}; {verdict}"
+            f"  {name:49s} {speed:6.1f}x real time, {tick_us:6.1f} µs per tick (p50 {p50:.0f}, "
+            f"p99 {p99:.0f}); floor {floor:6.1f} µs ({link}), ratio {tick_us / floor:5.2f}; "
+            f"{verdict}"
         )
     if arguments.secure:
         plain_tick = 1e6 / (statistics.median(speeds[PLAIN_PROCESS]) * LOOP_RATE_HZ)
