@@ -42,10 +42,12 @@ LOCKSTEP_SPIN_US = 100
 before it blocks (:func:`state_spin_s`). A plant process answers within one round trip and its
 step, about 90-140 µs here, so most states arrive inside the poll and the firmware's thread
 needs no wake-up; a longer poll catches the few late ones and takes the cores they are late
-for. The 40 s helix with both faults, ``--plant process --mavlink none --log-dir none``, two
-runs each, interleaved, 2026-12-25 01:40, load 0.8-1.5 (tick median / p99 µs, speed): no
-poll 137.3 / 255.8 and 146.9 / 306.1, 18.0x and 16.2x; 100 µs 95.6 / 253.3 and 95.0 / 302.6,
-22.5x and 20.6x, at a whole core instead of 47 %; 300 µs 91.6 / 454.2 and 95.4 / 417.5."""
+for. The 40 s helix with both faults, ``--plant process --mavlink none --log-dir none``,
+interleaved, 2026-12-25, load 0.8-1.5 (the flight's ``tick wall time`` line, p50 / p99 µs):
+100 µs 80 / 235, 75 / 240 and 91 / 234 (28.5x, 27.2x, 25.0x real time), at a whole core;
+no poll 129 / 284, 125 / 261 and 124 / 273 (18.4x, 19.5x, 19.4x), at 47 % of one. A 300 µs
+poll (the loop timed in a scratch copy, two runs) gave p99 454 and 418 µs against 256 and
+306 µs without one."""
 
 
 def state_spin_s(lockstep: bool, wait_method: str) -> float:
