@@ -92,8 +92,8 @@ class PacerStats:
 
 
 KEEP_SAMPLES = 1_000_000
-"""Per-tick timings a flight keeps for its summary's percentiles (about 40 minutes at 400 Hz;
-8 MB): the first ones, so that a long flight's memory stays bounded."""
+"""Per-tick timings a flight keeps for its summary's percentiles (about 40 minutes at 400 Hz):
+the first ones, so that a long flight's memory stays bounded."""
 
 
 class Pacer:
