@@ -416,12 +416,10 @@ class FlightLoop:
         clock_ns = time.perf_counter_ns
         tick_started_ns = 0
         while (limit is None or tick < limit) and not should_stop():
+            now_ns = clock_ns()
             if tick > 1 and len(tick_wall_us) < KEEP_SAMPLES:  # tick 0 waited for the plant
-                now_ns = clock_ns()
                 tick_wall_us.append((now_ns - tick_started_ns) // 1000)
-                tick_started_ns = now_ns
-            elif tick == 1:
-                tick_started_ns = clock_ns()
+            tick_started_ns = now_ns
             time_us = tick * self.config.period_us
             self.clock.advance_to(time_us)
             command = self.tick(sample, time_us, plant_fresh=True)

@@ -506,18 +506,21 @@ def _print_summary(summary: FlightSummary, config: FlightConfig, scripted: bool)
         )
         print(f"fault detection (FTC_MODE {mode}): {told or 'none'}")
     if config.lockstep and summary.tick_wall_us:
-        walls = np.asarray(summary.tick_wall_us)
-        print(
-            f"tick wall time: p50 {np.percentile(walls, 50):.0f} µs, p99 "
-            f"{np.percentile(walls, 99):.0f} µs, max {walls.max()} µs"
-        )
+        print(f"tick wall time: {_spread_us(summary.tick_wall_us)}")
     if not config.lockstep and summary.start_errors_us:
-        errors = np.asarray(summary.start_errors_us)
         print(
-            f"tick start error: p50 {np.percentile(errors, 50):.0f} µs, p99 "
-            f"{np.percentile(errors, 99):.0f} µs, max {errors.max()} µs; overruns "
+            f"tick start error: {_spread_us(summary.start_errors_us)}; overruns "
             f"{summary.overruns}, skipped {summary.skipped}, stale {summary.stale_ticks}"
         )
+
+
+def _spread_us(samples_us: list[int]) -> str:
+    """``p50 … µs, p99 … µs, max … µs`` of per-tick timings, as the summary prints them."""
+    values = np.asarray(samples_us)
+    return (
+        f"p50 {np.percentile(values, 50):.0f} µs, p99 {np.percentile(values, 99):.0f} µs, "
+        f"max {values.max()} µs"
+    )
 
 
 def _print_impairment_summary(link: PlantLink) -> None:
