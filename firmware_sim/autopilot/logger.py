@@ -349,7 +349,8 @@ def pack_tick_one(
     scratch = work[at : at + 4 * (count + 2)].view(np.float32)
     at = header[WH_TEMPLATE]
     out = work[WORK_HEADER_BYTES + start : WORK_HEADER_BYTES + start + size]
-    out[:] = work[at : at + size]
+    for i in range(size):  # a slice assignment would need numba's runtime (core._jit)
+        out[i] = work[at + i]
     fill_record_one(inputs[:RECORD_SIZE], time_us * 1e-6, state, setpoint, control, plant, faults)
     for i in range(MEMORY_SIZE):
         inputs[TI_MEMORY + i] = memory[i]

@@ -20,6 +20,17 @@ clone compiled them all again: a fresh clone's ``make test`` ran pytest in 242-2
 checkout it came from took 205-216 s; so, on a cache an earlier clone had filled, 216 s, its
 unit tests 24 s of test time instead of 60-70 s (2026-12-25, ``benchmarks/suite_time.py``).
 
+Kernels run without numba's runtime (NRT) unless they allocate (:func:`allocating_kernel`).
+With it, every view a kernel takes of an array (a row, a slice: the project's kernels take
+many, so that each names what it reads) counts a reference up on the array's owner and down
+again when the view dies, and each count is an atomic add on memory: a locked instruction,
+which also holds back the core's other loads and stores. A batch tick made so many that they
+were 40 % of it (``sim.simulate``, B = 1: 569 ns a vehicle-tick; 338 ns with numba's own
+switch that makes the counts plain adds, for measurement only: threads share the owners).
+Without the runtime there are none, and none is needed: a kernel's views die before it
+returns, while its caller holds the arrays they view. numba refuses to compile such a kernel
+if it allocates or returns an array, so the rule cannot be broken by accident.
+
 A cold cache costs each process that finds it cold the whole compile (16 s for a short
 lockstep flight's firmware and plant on 2026-12-24): N processes started at once on it
 compile the same kernels N times over, on the same cores (a swarm of 32 took 479 s to come
@@ -110,28 +121,41 @@ def is_warm(program: str) -> bool:
     return _warm_mark(program).exists()
 
 
+_COMPILE_OPTIONS: dict[str, Any] = {
+    "cache": True,
+    "nogil": True,
+    "error_model": "numpy",
+    "fastmath": FAST_MATH,
+}
+_WITHOUT_RUNTIME: dict[str, Any] = {"_nrt": False}
+"""numba's (private) switch of its runtime, which its own tests use: see the module docstring."""
+
+
 def kernel(function: F) -> F:
-    """Compile ``function`` in nopython mode; the result is callable from Python and kernels."""
-    compiled = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH)
-    return cast(F, compiled(function))
+    """Compile ``function`` in nopython mode, without numba's runtime; the result is callable
+    from Python and kernels. It may not allocate or return an array (numba refuses to compile
+    it: "NRT required but not enabled", or "Only accept returning of array passed into the
+    function as argument"): :func:`allocating_kernel` may."""
+    return cast(F, numba.njit(**_COMPILE_OPTIONS, **_WITHOUT_RUNTIME)(function))
+
+
+def allocating_kernel(function: F) -> F:
+    """Like :func:`kernel`, with numba's runtime: for a kernel that allocates an array or
+    returns one (the batch forms, the simulation's driver), never one on a per-tick path."""
+    return cast(F, numba.njit(**_COMPILE_OPTIONS)(function))
 
 
 def inline_kernel(function: F) -> F:
     """Like :func:`kernel`, and inlined into the kernels that call it (numba inlines it before
     compiling them): for a small kernel on a hot path, where a call between compiled
     functions, each array passed as its seven fields, costs more than the body."""
-    compiled = numba.njit(
-        cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH, inline="always"
-    )
+    compiled = numba.njit(**_COMPILE_OPTIONS, **_WITHOUT_RUNTIME, inline="always")
     return cast(F, compiled(function))
 
 
 def parallel_kernel(function: F) -> F:
-    """Like :func:`kernel`, with ``numba.prange`` loops spread over the machine's cores."""
-    compiled = numba.njit(
-        cache=True, nogil=True, error_model="numpy", fastmath=FAST_MATH, parallel=True
-    )
-    return cast(F, compiled(function))
+    """Like :func:`allocating_kernel`, with ``numba.prange`` loops spread over the cores."""
+    return cast(F, numba.njit(**_COMPILE_OPTIONS, parallel=True)(function))
 
 
 prange = numba.prange

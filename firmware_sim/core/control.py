@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel
+from firmware_sim.core._jit import allocating_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.guidance import (
     P_VZ,
@@ -139,7 +139,7 @@ def bumpless_memory_one(
     )
 
 
-@kernel
+@allocating_kernel
 def controller_tick_one(
     state: FloatArray,
     setpoint: FloatArray,
@@ -241,7 +241,7 @@ def controller_tick_effective_one(
             memory[MEMORY_INNER_INTEGRAL + i] += increment[1, i]
 
 
-@kernel
+@allocating_kernel
 def controller_tick(
     states: FloatArray,
     setpoints: FloatArray,

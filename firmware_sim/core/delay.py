@@ -21,7 +21,7 @@ Must not import: anything of the project outside ``firmware_sim.core``.
 import numpy as np
 import numpy.typing as npt
 
-from firmware_sim.core._jit import kernel
+from firmware_sim.core._jit import allocating_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.errors import ConfigError
 
@@ -76,7 +76,7 @@ def delay_one(
         row[i] = sample[i]
 
 
-@kernel
+@allocating_kernel
 def delay(
     buffers: FloatArray, delay_ticks: IntArray, tick: int, samples: FloatArray
 ) -> tuple[FloatArray, FloatArray]:

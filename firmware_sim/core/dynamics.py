@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel
+from firmware_sim.core._jit import allocating_kernel, kernel
 from firmware_sim.core.arrays import FloatArray, IntArray
 from firmware_sim.core.faults import faulted_speeds_one
 from firmware_sim.core.mixer import MOTOR_COUNT, rotor_controls_one
@@ -153,7 +153,7 @@ def rotate_trig_one(
         trig_out[2 * axis + 1] = cos_a * cos_d - sin_a * sin_d
 
 
-@kernel
+@allocating_kernel
 def derivative_one(
     state: FloatArray, controls: FloatArray, gamma: float, model: FloatArray, out: FloatArray
 ) -> None:
@@ -243,7 +243,7 @@ def plant_tick_one(
     output[2 * MOTOR_COUNT] = 1.0 if on_ground else 0.0
 
 
-@kernel
+@allocating_kernel
 def plant_tick(
     states: FloatArray,
     motor_command: FloatArray,

@@ -501,14 +501,13 @@ def pairing_delay_one(config: FloatArray, ftc_memory: FloatArray) -> int:
 
 
 @kernel
-def paired_command_one(config: FloatArray, ftc_memory: FloatArray) -> FloatArray:
-    """The speeds (4,) commanded at the tick that drove the transition seen now: tick
-    n − 1 − D (``pairing_delay_one``), a row of the history."""
+def paired_command_slot_one(config: FloatArray, ftc_memory: FloatArray) -> int:
+    """Where in ``ftc_memory`` the speeds (4,) commanded at the tick that drove the transition
+    seen now begin: tick n − 1 − D (``pairing_delay_one``), a row of the history. (A slot,
+    not the view: a kernel that returns an array needs numba's runtime, ``core._jit``.)"""
     delay = pairing_delay_one(config, ftc_memory)
     row = (int(ftc_memory[FM_TICKS]) - 1 - delay) % COMMAND_HISTORY_ROWS
-    history = FM_COMMAND_HISTORY + MOTOR_COUNT * row
-    command: FloatArray = ftc_memory[history : history + MOTOR_COUNT]
-    return command
+    return FM_COMMAND_HISTORY + MOTOR_COUNT * row
 
 
 @kernel
@@ -521,7 +520,7 @@ def informative_tick_one(
     ftc_memory: FloatArray,
 ) -> bool:
     """Whether this tick's rows may be used: the previous state exists and so does the command
-    that drove it to this one (``paired_command_one``) is still in the history, the caller
+    that drove it to this one (``paired_command_slot_one``) is still in the history, the caller
     saw no gap between the two (``FM_GAP``), and, where the world has a ground, neither end
     may have touched it (within one tick's travel and a band of z = 0)."""
     delay = pairing_delay_one(config, ftc_memory)
@@ -562,7 +561,8 @@ def estimate_one(
     information = ftc_memory[FM_INFORMATION : FM_INFORMATION + MOTOR_COUNT * MOTOR_COUNT]
     moment = ftc_memory[FM_MOMENT : FM_MOMENT + MOTOR_COUNT]
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
-    command = paired_command_one(config, ftc_memory)
+    command_slot = paired_command_slot_one(config, ftc_memory)
+    command = ftc_memory[command_slot : command_slot + MOTOR_COUNT]
     if informative_tick_one(previous, state, model, config, dt, ftc_memory):
         gamma = believed_gamma_one(command, ftc_memory)
         tilt = regression_one(previous, state, command, gamma, model, dt, regressor, measurement)
@@ -624,7 +624,8 @@ def total_loss_one(
     if ftc_memory[FM_RELAXED_MOTOR] != 0.0:
         return
     previous = ftc_memory[FM_PREVIOUS_STATE : FM_PREVIOUS_STATE + STATE_SIZE]
-    command = paired_command_one(config, ftc_memory)
+    command_slot = paired_command_slot_one(config, ftc_memory)
+    command = ftc_memory[command_slot : command_slot + MOTOR_COUNT]
     if not informative_tick_one(previous, state, model, config, dt, ftc_memory):
         return
     regressor = scratch[_SR_SOLVE : _SR_SOLVE + MOTOR_COUNT]

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel
+from firmware_sim.core._jit import allocating_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
 
@@ -132,7 +132,7 @@ def attitude_target_one(
     attitude_out[1] = min(max(pitch, -tilt), tilt)
 
 
-@kernel
+@allocating_kernel
 def reference(kind: int, params: FloatArray, time_s: float) -> FloatArray:
     """Batch form of :func:`reference_one`: parameters (B, 8) to setpoints (B, 10)."""
     setpoints = np.empty((params.shape[0], SETPOINT_SIZE))

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel
+from firmware_sim.core._jit import allocating_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.model import (
     M_DRAG_FACTOR,
@@ -150,7 +150,7 @@ def rotor_controls_one(
     return gamma
 
 
-@kernel
+@allocating_kernel
 def mix(controls: FloatArray, model: FloatArray) -> FloatArray:
     """Batch form of :func:`mix_one`: controls (B, 4) to rotor speeds (B, 4) rad/s."""
     speeds = np.empty_like(controls)
@@ -160,7 +160,7 @@ def mix(controls: FloatArray, model: FloatArray) -> FloatArray:
     return speeds
 
 
-@kernel
+@allocating_kernel
 def rotor_controls(speed: FloatArray, model: FloatArray) -> FloatArray:
     """Batch form of :func:`rotor_controls_one` for healthy rotors: (B, 4) speeds to controls."""
     controls = np.empty_like(speed)

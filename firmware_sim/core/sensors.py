@@ -119,7 +119,8 @@ def sense_one(config: FloatArray, tick: int, state: FloatArray, measured: FloatA
     """``measured`` (12,) = ``state`` (12,) plus tick ``tick``'s noise of ``config``; a plain
     copy when ``config`` has no noise. ``tick`` counts from the flight's first tick."""
     if not is_noisy(config):
-        measured[:] = state
+        for slot in range(STATE_SIZE):
+            measured[slot] = state[slot]
         return
     key = _mix(np.uint64(config[SN_SEED]) * _GOLDEN + np.uint64(tick))
     for pair in range(STATE_SIZE // 2):
