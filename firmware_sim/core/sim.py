@@ -304,114 +304,174 @@ def _simulate_kernel(
     ftc_configs: FloatArray,
     sensor_noise: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """The compiled body of :func:`simulate_ftc`."""
+    """The compiled body of :func:`simulate_ftc`: each vehicle's memory and scratch, then
+    :func:`_fly_one`, vehicles spread over the cores."""
     batch = initial_states.shape[0]
-    dt = 1.0 / loop_rate_hz
-    sim_rate_hz = loop_rate_hz * substeps
     rows = (ticks + record_every - 1) // record_every if record_every > 0 else 0
     states = initial_states.copy()
     metrics = np.zeros((batch, METRIC_SIZE))
     records = np.zeros((batch, rows, RECORD_SIZE))
     ftc_records = np.zeros((batch, rows, FTC_OUTPUT_SIZE))
     for vehicle in prange(batch):
-        state = states[vehicle]
-        vehicle_gains = gains[vehicle]
-        vehicle_faults = faults[vehicle]
-        vehicle_params = reference_params[vehicle]
-        vehicle_model = model
-        vehicle_fault_gains = fault_gains[vehicle]
         vehicle_ftc_config = ftc_configs[vehicle].copy()
         # The estimator pairs states with the commands that drove them across the delays.
         vehicle_ftc_config[FC_LOOP_DELAY_TICKS] = (
             state_delay_ticks[vehicle] + command_delay_ticks[vehicle]
         )
-        memory = np.zeros(MEMORY_SIZE)
-        ftc_memory = np.zeros(FTC_MEMORY_SIZE)
-        ftc_output = np.empty(FTC_OUTPUT_SIZE)
-        ftc_scratch = np.zeros(FTC_SCRATCH_SHAPE)
-        setpoint = np.empty(SETPOINT_SIZE)
-        control = np.empty(CONTROL_OUTPUT_SIZE)
-        plant = np.zeros(PLANT_OUTPUT_SIZE)
-        active = np.zeros(ACTIVE_SIZE)
-        plant_scratch = np.empty((8, STATE_SIZE))
-        metric = metrics[vehicle]
-        metric[MT_MIN_HEIGHT] = math.inf
-        metric[MT_UPRIGHT] = 1.0
-        metric[MT_THRUST_UPRIGHT] = 1.0
-        state_delay = state_delay_ticks[vehicle]
-        command_delay = command_delay_ticks[vehicle]
-        # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
-        state_line = np.empty((line_rows(state_delay), STATE_SIZE))
-        for row in range(state_line.shape[0]):
-            state_line[row] = state
-        command_line = np.zeros((line_rows(command_delay), MOTOR_COUNT))
-        vehicle_noise = sensor_noise[vehicle]
-        noisy = is_noisy(vehicle_noise)  # without noise the measurement is the state itself
-        measured_state = np.empty(STATE_SIZE) if noisy else state
-        seen_state = np.empty(STATE_SIZE)
-        command = np.empty(MOTOR_COUNT)
-        # A vehicle without the estimator flies passive_tick_one on every tick, and the "no
-        # estimate" fill of its FTC output, made once, serves throughout (ftc_tick_one would
-        # make it on every tick: the same values).
-        passive = vehicle_ftc_config[FC_ESTIMATE] == 0.0
-        healthy = np.ones(MOTOR_COUNT)
-        no_estimate_one(ftc_output)
-        for tick in range(ticks):
-            time_s = tick * dt
-            reference_one(reference_kind, vehicle_params, time_s, setpoint)
-            if noisy:
-                sense_one(vehicle_noise, tick, state, measured_state)
-            # No delay is the identity: the lines' copies are skipped (51 ns of a 581 ns tick).
-            seen = measured_state
-            if state_delay > 0:
-                delay_one(state_line, state_delay, tick, measured_state, seen_state)
-                seen = seen_state
-            if passive:
-                passive_tick_one(seen, setpoint, vehicle_gains, vehicle_model, dt, memory,
-                                 control, healthy, ftc_scratch)  # fmt: skip
-            else:
-                ftc_tick_one(
-                    seen,
-                    setpoint,
-                    vehicle_gains,
-                    vehicle_fault_gains,
-                    vehicle_ftc_config,
-                    vehicle_model,
-                    dt,
-                    time_s,
-                    memory,
-                    ftc_memory,
-                    control,
-                    ftc_output,
-                    ftc_scratch,
-                )
-            applied = control[0:MOTOR_COUNT]
-            if command_delay > 0:
-                delay_one(command_line, command_delay, tick, applied, command)
-                applied = command
-            # Metrics and record describe the tick's start: state, targets, fresh command.
-            update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
-            if record_every > 0 and tick % record_every == 0:
-                active_faults_one(vehicle_faults, time_s, active)
-                fill_record_one(
-                    records[vehicle, tick // record_every],
-                    time_s,
-                    state,
-                    setpoint,
-                    control,
-                    plant,
-                    active,
-                )
-                ftc_records[vehicle, tick // record_every] = ftc_output
-            plant_tick_one(
-                state,
-                applied,
-                vehicle_faults,
-                vehicle_model,
-                tick * substeps,
-                sim_rate_hz,
-                substeps,
-                plant_scratch,
-                plant,
-            )
+        _fly_one(
+            states[vehicle],
+            gains[vehicle],
+            model,
+            faults[vehicle],
+            reference_kind,
+            reference_params[vehicle],
+            loop_rate_hz,
+            substeps,
+            ticks,
+            settle_s,
+            record_every,
+            state_delay_ticks[vehicle],
+            command_delay_ticks[vehicle],
+            fault_gains[vehicle],
+            vehicle_ftc_config,
+            sensor_noise[vehicle],
+            metrics[vehicle],
+            records[vehicle],
+            ftc_records[vehicle],
+            np.zeros(MEMORY_SIZE),
+            np.zeros(FTC_MEMORY_SIZE),
+            np.zeros(FTC_SCRATCH_SHAPE),
+            np.empty((line_rows(state_delay_ticks[vehicle]), STATE_SIZE)),
+            np.zeros((line_rows(command_delay_ticks[vehicle]), MOTOR_COUNT)),
+            np.empty((_FLY_VECTORS, _FLY_VECTOR_WIDTH)),
+            np.empty((8, STATE_SIZE)),
+        )
     return states, metrics, records, ftc_records
+
+
+_FLY_VECTORS = 9
+"""Rows of :func:`_fly_one`'s vector scratch, one per vector it keeps between its calls."""
+_FLY_VECTOR_WIDTH = max(
+    FTC_OUTPUT_SIZE, SETPOINT_SIZE, CONTROL_OUTPUT_SIZE, PLANT_OUTPUT_SIZE, ACTIVE_SIZE, STATE_SIZE
+)
+
+
+@kernel
+def _fly_one(
+    state: FloatArray,
+    gains: FloatArray,
+    model: FloatArray,
+    faults: FloatArray,
+    reference_kind: int,
+    reference_params: FloatArray,
+    loop_rate_hz: float,
+    substeps: int,
+    ticks: int,
+    settle_s: float,
+    record_every: int,
+    state_delay: int,
+    command_delay: int,
+    fault_gains: FloatArray,
+    ftc_config: FloatArray,
+    sensor_noise: FloatArray,
+    metric: FloatArray,
+    records: FloatArray,
+    ftc_records: FloatArray,
+    memory: FloatArray,
+    ftc_memory: FloatArray,
+    ftc_scratch: FloatArray,
+    state_line: FloatArray,
+    command_line: FloatArray,
+    vectors: FloatArray,
+    plant_scratch: FloatArray,
+) -> None:
+    """One vehicle's whole flight, in place: ``state`` (12,), ``metric``, its ``records`` and
+    ``ftc_records`` rows, from zeroed memories and the scratch the driver made.
+
+    A kernel of its own, without numba's runtime (``core._jit``), so that the array
+    variables its ticks rebind (the state the controller sees, the command the plant gets)
+    and the rows it records into cost no reference counts: in the parallel driver, which
+    needs the runtime to allocate, they did (B = 4096 gained about 10 %, 2026-12-25).
+    """
+    dt = 1.0 / loop_rate_hz
+    sim_rate_hz = loop_rate_hz * substeps
+    ftc_output = vectors[0, 0:FTC_OUTPUT_SIZE]
+    setpoint = vectors[1, 0:SETPOINT_SIZE]
+    control = vectors[2, 0:CONTROL_OUTPUT_SIZE]
+    plant = vectors[3, 0:PLANT_OUTPUT_SIZE]
+    active = vectors[4, 0:ACTIVE_SIZE]
+    measured_state = vectors[5, 0:STATE_SIZE]
+    seen_state = vectors[6, 0:STATE_SIZE]
+    command = vectors[7, 0:MOTOR_COUNT]
+    healthy = vectors[8, 0:MOTOR_COUNT]
+    for i in range(PLANT_OUTPUT_SIZE):
+        plant[i] = 0.0
+    for i in range(MOTOR_COUNT):
+        healthy[i] = 1.0
+    metric[MT_MIN_HEIGHT] = math.inf
+    metric[MT_UPRIGHT] = 1.0
+    metric[MT_THRUST_UPRIGHT] = 1.0
+    # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
+    for row in range(state_line.shape[0]):
+        for i in range(STATE_SIZE):
+            state_line[row, i] = state[i]
+    noisy = is_noisy(sensor_noise)  # without noise the measurement is the state itself
+    if not noisy:
+        measured_state = state
+    # A vehicle without the estimator flies passive_tick_one on every tick, and the "no
+    # estimate" fill of its FTC output, made once, serves throughout (ftc_tick_one would
+    # make it on every tick: the same values).
+    passive = ftc_config[FC_ESTIMATE] == 0.0
+    no_estimate_one(ftc_output)
+    for tick in range(ticks):
+        time_s = tick * dt
+        reference_one(reference_kind, reference_params, time_s, setpoint)
+        if noisy:
+            sense_one(sensor_noise, tick, state, measured_state)
+        # No delay is the identity: the lines' copies are skipped (51 ns of a 581 ns tick).
+        seen = measured_state
+        if state_delay > 0:
+            delay_one(state_line, state_delay, tick, measured_state, seen_state)
+            seen = seen_state
+        if passive:
+            passive_tick_one(seen, setpoint, gains, model, dt, memory, control, healthy,
+                             ftc_scratch)  # fmt: skip
+        else:
+            ftc_tick_one(
+                seen,
+                setpoint,
+                gains,
+                fault_gains,
+                ftc_config,
+                model,
+                dt,
+                time_s,
+                memory,
+                ftc_memory,
+                control,
+                ftc_output,
+                ftc_scratch,
+            )
+        applied = control[0:MOTOR_COUNT]
+        if command_delay > 0:
+            delay_one(command_line, command_delay, tick, applied, command)
+            applied = command
+        # Metrics and record describe the tick's start: state, targets, fresh command.
+        update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
+        if record_every > 0 and tick % record_every == 0:
+            active_faults_one(faults, time_s, active)
+            row = tick // record_every
+            fill_record_one(records[row], time_s, state, setpoint, control, plant, active)
+            for i in range(FTC_OUTPUT_SIZE):
+                ftc_records[row, i] = ftc_output[i]
+        plant_tick_one(
+            state,
+            applied,
+            faults,
+            model,
+            tick * substeps,
+            sim_rate_hz,
+            substeps,
+            plant_scratch,
+            plant,
+        )
