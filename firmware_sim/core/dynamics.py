@@ -63,6 +63,8 @@ from firmware_sim.core.state import (
 
 PLANT_OUTPUT_SIZE = 9
 """Per-vehicle plant output: delivered speeds (4), delivered controls (4), on-ground flag (1)."""
+PLANT_SCRATCH_SHAPE = (8, STATE_SIZE)
+"""The scratch :func:`plant_tick_one` and :func:`plant_tick` take: RK4's stages and probes."""
 
 
 @kernel
@@ -227,7 +229,7 @@ def plant_tick_one(
     motor command (4,) rad/s; ``start_step`` counts sub-steps since t = 0 (faults use it).
 
     ``output`` (9,) receives the speeds and controls delivered in the last sub-step and the
-    on-ground flag. ``scratch`` is (8, 12).
+    on-ground flag. ``scratch`` is ``PLANT_SCRATCH_SHAPE``.
     """
     dt = 1.0 / sim_rate_hz
     speed = output[0:MOTOR_COUNT]
@@ -243,7 +245,7 @@ def plant_tick_one(
     output[2 * MOTOR_COUNT] = 1.0 if on_ground else 0.0
 
 
-@allocating_kernel
+@kernel
 def plant_tick(
     states: FloatArray,
     motor_command: FloatArray,
@@ -253,16 +255,19 @@ def plant_tick(
     sim_rate_hz: float,
     substeps: int,
     outputs: FloatArray,
+    scratch: FloatArray,
 ) -> None:
     """Batch form of :func:`plant_tick_one`, all in place: advances states (B, 12) under motor
     commands (B, 4) and faults (B, 18), each row from its own sub-step count ``steps`` (B,)
     (vehicles of one world start and reset at different times), which it then advances by
-    ``substeps``; fills the plant outputs (B, 9).
+    ``substeps``; fills the plant outputs (B, 9). ``scratch`` is ``PLANT_SCRATCH_SHAPE``.
 
-    Nothing is returned: a plant world calls this once per lockstep tick, and boxing a fresh
-    (B, 9) array for Python cost more than the N = 1 integration itself.
+    Nothing is returned and nothing allocated: a plant world calls this once per lockstep
+    tick, and boxing a fresh (B, 9) array for Python cost more than the N = 1 integration
+    itself. Without an allocation it runs without numba's runtime (``core._jit``): a step of
+    64 vehicles took 58 µs with the runtime in every kernel, 27 µs with it off in
+    :func:`plant_tick_one`, 24 µs with it off here too (2026-12-25).
     """
-    scratch = np.empty((8, STATE_SIZE))
     for row in range(states.shape[0]):
         plant_tick_one(
             states[row],

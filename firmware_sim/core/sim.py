@@ -28,7 +28,7 @@ from firmware_sim.core._jit import kernel, parallel_kernel, prange
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_ATTITUDE_TARGET
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
-from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_one
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
 from firmware_sim.core.ftc import (
     FC_ESTIMATE,
@@ -344,7 +344,7 @@ def _simulate_kernel(
             np.empty((line_rows(state_delay_ticks[vehicle]), STATE_SIZE)),
             np.zeros((line_rows(command_delay_ticks[vehicle]), MOTOR_COUNT)),
             np.empty((_FLY_VECTORS, _FLY_VECTOR_WIDTH)),
-            np.empty((8, STATE_SIZE)),
+            np.empty(PLANT_SCRATCH_SHAPE),
         )
     return states, metrics, records, ftc_records
 

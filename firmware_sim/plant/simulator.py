@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from firmware_sim.core.arrays import FloatArray, IntArray
-from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one, no_faults
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import QuadrotorModel
@@ -63,6 +63,7 @@ class PlantWorld:
         self._faults = no_faults(self.count)
         self._faults_lock = threading.Lock()
         self._active = np.zeros(ACTIVE_SIZE)
+        self._scratch = np.empty(PLANT_SCRATCH_SHAPE)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -108,6 +109,7 @@ class PlantWorld:
             self._sim_rate,
             substeps,
             self.outputs,
+            self._scratch,
         )
 
     def time_us(self, row: int) -> int:

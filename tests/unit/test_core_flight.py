@@ -192,7 +192,10 @@ def test_plant_tick_batch_equals_one_row_at_a_time() -> None:
     batched = states.copy()
     outputs = np.zeros((batch, dynamics.PLANT_OUTPUT_SIZE))
     batch_steps = start_steps.copy()
-    dynamics.plant_tick(batched, commands, fault_rows, MODEL, batch_steps, 1200.0, 3, outputs)
+    scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
+    dynamics.plant_tick(
+        batched, commands, fault_rows, MODEL, batch_steps, 1200.0, 3, outputs, scratch
+    )
     assert (batch_steps == start_steps + 3).all(), "each row's sub-step count advances by 3"
     moved = np.abs(batched - states).max()
     assert moved > 1e-3, f"plant tick moved the states by only {moved:.3e}"
@@ -208,6 +211,7 @@ def test_plant_tick_batch_equals_one_row_at_a_time() -> None:
             1200.0,
             3,
             out1,
+            scratch,
         )
         diff = max(np.abs(single[0] - batched[row]).max(), np.abs(out1[0] - outputs[row]).max())
         assert diff <= 1e-12, f"row {row}: batch vs single plant tick differ by {diff:.3e}"

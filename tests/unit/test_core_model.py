@@ -248,8 +248,11 @@ def fly_plant(command: np.ndarray, seconds: float) -> tuple[np.ndarray, np.ndarr
     cmd = np.ascontiguousarray(command, dtype=np.float64)[None]
     steps = np.zeros(1, dtype=np.int64)
     out = np.zeros((1, dynamics.PLANT_OUTPUT_SIZE))
+    scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
     for tick in range(ticks):
-        dynamics.plant_tick(state, cmd, healthy, MODEL, steps, LOOP_HZ * SUBSTEPS, SUBSTEPS, out)
+        dynamics.plant_tick(
+            state, cmd, healthy, MODEL, steps, LOOP_HZ * SUBSTEPS, SUBSTEPS, out, scratch
+        )
         heights[tick] = state[0, S_Z]
         grounded[tick] = out[0, 8]
     return heights, grounded
