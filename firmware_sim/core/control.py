@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import allocating_kernel, kernel
+from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.guidance import (
     P_VZ,
@@ -77,7 +77,7 @@ O_DIAGNOSTICS = O_ATTITUDE_TARGET + 3
 CONTROL_OUTPUT_SIZE = O_DIAGNOSTICS + DIAGNOSTIC_SIZE
 
 
-@kernel
+@inline_kernel
 def smc_targets_one(
     state: FloatArray,
     setpoint: FloatArray,

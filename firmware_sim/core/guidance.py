@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import allocating_kernel, kernel
+from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
 
@@ -105,7 +105,7 @@ def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: Fl
         setpoint_out[P_YAW] = tilted * params[4]
 
 
-@kernel
+@inline_kernel
 def attitude_target_one(
     state: FloatArray,
     setpoint: FloatArray,

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import allocating_kernel, kernel
+from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.model import (
     M_DRAG_FACTOR,
@@ -33,7 +33,7 @@ EFFECTIVENESS_FLOOR = 1e-3
 """Smallest effectiveness the mixer divides by (see :func:`mix_one`)."""
 
 
-@kernel
+@inline_kernel
 def mix_one(
     controls: FloatArray, effectiveness: FloatArray, model: FloatArray, speed_out: FloatArray
 ) -> None:
@@ -123,7 +123,7 @@ def prioritise_controls_one(
     controls_out[3] = d * yaw
 
 
-@kernel
+@inline_kernel
 def rotor_controls_one(
     speed: FloatArray,
     effectiveness: FloatArray,

@@ -47,7 +47,7 @@ Must not import: anything of the project outside ``firmware_sim.core``.
 
 import math
 
-from firmware_sim.core._jit import kernel
+from firmware_sim.core._jit import inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.model import (
     M_ARM_LENGTH,
@@ -153,7 +153,7 @@ def tracking_errors_one(
     rate_error_out[3] = target_rate[3] - state[S_YAW_RATE]
 
 
-@kernel
+@inline_kernel
 def regular_smc_one(
     state: FloatArray,
     target: FloatArray,
@@ -192,7 +192,7 @@ def regular_smc_one(
         increment_out[1, i] = 0.0
 
 
-@kernel
+@inline_kernel
 def cascaded_smc_one(
     state: FloatArray,
     target: FloatArray,
