@@ -178,8 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="waiting method (default hybrid: in realtime sleep, then spin the last 300 µs of "
         "a tick; in lockstep poll 100 µs for the plant's state, then block, as spin does "
-        "there; sleep never spins, the default for an instance of a swarm, whose spins would "
-        "take the cores its neighbours need)",
+        "there, unless the plant steps a world of several vehicles; sleep never spins, the "
+        "default for an instance of a swarm, whose spins would take the cores its neighbours "
+        "need)",
     )
     mode.add_argument(
         "--realtime-priority",
@@ -1255,6 +1256,16 @@ def main(argv: list[str] | None = None) -> int:
                 f"the plant runs {'lockstep' if info.lockstep else 'realtime'} at loop rate "
                 f"{info.loop_rate_hz} Hz, this firmware "
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
+            )
+        if plant is None and hosted is None and link.state_spin_s > 0.0:
+            # A plant started elsewhere may step a world of several vehicles, where a poll for
+            # the state takes the cores the others need (plant_link.state_spin_s).
+            world, _ = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
+            link.state_spin_s = state_spin_s(config.lockstep, config.wait_method, len(world))
+            log.info(
+                "the plant hosts %d vehicle(s): %s for each state",
+                len(world),
+                "polling" if link.state_spin_s > 0.0 else "blocking",
             )
         if arguments.realtime_priority is not None:
             # Now: the zenoh session's threads and the plant process keep the normal

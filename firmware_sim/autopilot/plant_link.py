@@ -50,12 +50,21 @@ poll (the loop timed in a scratch copy, two runs) gave p99 454 and 418 µs again
 306 µs without one."""
 
 
-def state_spin_s(lockstep: bool, wait_method: str) -> float:
+def state_spin_s(lockstep: bool, wait_method: str, world_vehicles: int = 1) -> float:
     """Seconds a firmware polls for each plant state before it blocks: LOCKSTEP_SPIN_US in
-    lockstep unless it waits ``sleep`` (an instance of a swarm, by default, whose poll would
-    take the cores its neighbours need), none in realtime (it takes the newest state without
-    waiting). A plant in the same process has the state queued before the firmware asks."""
+    lockstep when it waits ``spin``, or ``hybrid`` in a world of one vehicle; none when it waits
+    ``sleep`` (an instance of a swarm, by default) or ``hybrid`` in a world of
+    ``world_vehicles`` > 1, where the state comes only once every vehicle's command is in and
+    the poll takes the cores the others need for theirs; none in realtime (it takes the newest
+    state without waiting). A plant in the same process has the state queued before the
+    firmware asks.
+
+    ``benchmarks.swarm_lockstep --counts 1,4`` with ``firmware-sim --no-plant``, two rounds,
+    2026-12-25 03:51-03:54: one vehicle 16.4x and 18.5x real time polling against 8.9x and
+    10.8x blocking; a world of four 3.4x and 3.3x polling against 4.4x and 4.5x blocking."""
     if not lockstep or wait_method == "sleep":
+        return 0.0
+    if wait_method == "hybrid" and world_vehicles > 1:
         return 0.0
     return LOCKSTEP_SPIN_US * 1e-6
 
@@ -168,6 +177,15 @@ class PlantLink:
         """Undeclare everything this link declared (the session stays open)."""
         self._inbox.close()
         self._motors.close()
+
+    @property
+    def state_spin_s(self) -> float:
+        """How long :meth:`receive_state` polls before it blocks, s (:func:`state_spin_s`)."""
+        return self._inbox.spin_s
+
+    @state_spin_s.setter
+    def state_spin_s(self, spin_s: float) -> None:
+        self._inbox.spin_s = spin_s
 
     def wait_for_plant(self, timeout_s: float) -> records.PlantInfo:
         """Query the plant's info until it answers; PlantTimeoutError after ``timeout_s``."""

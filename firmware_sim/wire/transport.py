@@ -377,9 +377,8 @@ class Inbox:
     ) -> None:
         if capacity < 1:
             raise ValueError(f"Inbox capacity must be at least 1, got {capacity}")
-        if not 0.0 <= spin_s < 1.0:
-            raise ValueError(f"Inbox spin_s must be in [0, 1) s, got {spin_s}")
-        self._spin_s = spin_s
+        self._spin_s = 0.0
+        self.spin_s = spin_s
         self._session = session
         self._key = key
         self._subscriber = session.declare_subscriber(
@@ -404,6 +403,17 @@ class Inbox:
     def key(self) -> str:
         """The key this inbox receives."""
         return self._key
+
+    @property
+    def spin_s(self) -> float:
+        """How long :meth:`receive` polls before it blocks, s (0: it blocks at once)."""
+        return self._spin_s
+
+    @spin_s.setter
+    def spin_s(self, spin_s: float) -> None:
+        if not 0.0 <= spin_s < 1.0:
+            raise ValueError(f"Inbox spin_s must be in [0, 1) s, got {spin_s}")
+        self._spin_s = spin_s
 
     def receive(self, timeout_s: float) -> bytes:
         """The payload of the next sample, waiting at most ``timeout_s`` of wall-clock time.

@@ -104,12 +104,15 @@ def test_each_vehicle_of_a_world_flies_the_run_of_its_own_plant_bit_for_bit(
     for vehicle in FAULTS:
         with (tmp_path / f"firmware-{vehicle}.log").open("w") as stderr:
             firmwares[vehicle] = start_firmware(
-                processes, tmp_path, endpoint, vehicle, stderr=stderr, stdout=subprocess.DEVNULL
-            )
+                processes, tmp_path, endpoint, vehicle, "--log-level", "INFO",
+                stderr=stderr, stdout=subprocess.DEVNULL,
+            )  # fmt: skip
     for vehicle, firmware in firmwares.items():
         status = firmware.wait(RUN_BOUND_S)
         log = (tmp_path / f"firmware-{vehicle}.log").read_text()
         assert status == 0, f"firmware of vehicle {vehicle} exited {status}:\n{log}"
+        # In a world of several, a firmware's poll for its state would take the others' cores.
+        assert "the plant hosts 3 vehicle(s): blocking for each state" in log, log
     for vehicle in FAULTS:
         alone = tmp_path / f"alone-{vehicle}.npz"
         result = run_firmware(
@@ -178,3 +181,22 @@ def test_a_killed_firmware_is_named_lost_and_the_others_finish(
         assert ticks == expected, f"vehicle {vehicle} flew {ticks} ticks, expected {expected}"
     text = plant_log.read_text()
     assert "lost controller: vehicle 2 (fcsim/v1/2/fc/motors)" in text, text
+
+
+def test_a_firmware_polls_for_the_state_of_a_plant_of_one_vehicle_started_elsewhere(
+    processes: Processes, tmp_path: Path
+) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    processes.start(
+        [*PLANT, "--lockstep", "--zenoh-listen", endpoint, "--initial-position", helix_start()],
+        stderr=subprocess.DEVNULL,
+    )
+    log = tmp_path / "firmware-1.log"
+    with log.open("w") as stderr:
+        firmware = start_firmware(
+            processes, tmp_path, endpoint, "1", "--log-level", "INFO", duration_s=1,
+            stderr=stderr, stdout=subprocess.DEVNULL,
+        )  # fmt: skip
+    status = firmware.wait(RUN_BOUND_S)
+    assert status == 0, f"firmware exited {status}:\n{log.read_text()}"
+    assert "the plant hosts 1 vehicle(s): polling for each state" in log.read_text()

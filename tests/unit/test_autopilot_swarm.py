@@ -284,6 +284,20 @@ def test_a_lockstep_vehicle_of_its_own_polls_for_the_plants_state_before_it_bloc
 
 
 @pytest.mark.parametrize(
+    ("wait_method", "world_vehicles", "spin_us"),
+    [("hybrid", 1, LOCKSTEP_SPIN_US), ("hybrid", 4, 0), ("spin", 4, LOCKSTEP_SPIN_US),
+     ("sleep", 1, 0)],
+)  # fmt: skip
+def test_a_hybrid_firmware_blocks_at_once_in_a_world_of_several_vehicles(
+    wait_method: str, world_vehicles: int, spin_us: int
+) -> None:
+    # The world steps once every vehicle's command is in: a firmware that polls meanwhile
+    # takes the cores the others need (swarm_lockstep: 4 vehicles 3.3-3.4x polling, 4.4-4.5x
+    # blocking); told to spin, it still does.
+    assert state_spin_s(True, wait_method, world_vehicles) == spin_us * 1e-6
+
+
+@pytest.mark.parametrize(
     ("options", "lowlatency"),
     [([], True), (["--no-plant"], True), (["--instance", "2"], False)],
 )
