@@ -1137,12 +1137,12 @@ class NotHostedError(FcsimError, LookupError):
     """The plant this instance reached hosts other vehicles (or none answered)."""
 
 
-def _check_hosted(session: zenoh.Session, arguments: argparse.Namespace) -> None:
+def _check_hosted(session: zenoh.Session, arguments: argparse.Namespace) -> list[str]:
     """An instance whose vehicle the plant does not host fails now, naming the vehicles that
-    answered, instead of waiting for an answer that never comes."""
+    answered, instead of waiting for an answer that never comes; else the vehicles hosted."""
     answered, key = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
     if arguments.vehicle in answered:
-        return
+        return answered
     if not answered:
         raise NotHostedError(
             f"no plant answered on {key} within {arguments.startup_timeout:g} s (is plant-sim "
@@ -1243,8 +1243,9 @@ def main(argv: list[str] | None = None) -> int:
                     "--log-level", arguments.log_level,
                 ]
             )  # fmt: skip
+        world: list[str] | None = None
         if arguments.instance is not None:
-            _check_hosted(session, arguments)
+            world = _check_hosted(session, arguments)
         # The first boot is built while a plant process starts (its kernels warm up meanwhile).
         boot = _boot(arguments, store, config, links, link, start, kind, params)
         # Its kernels are in the compile cache now: a swarm's supervisor starts the other
@@ -1260,7 +1261,8 @@ def main(argv: list[str] | None = None) -> int:
         if plant is None and hosted is None and link.state_spin_s > 0.0:
             # A plant started elsewhere may step a world of several vehicles, where a poll for
             # the state takes the cores the others need (plant_link.state_spin_s).
-            world, _ = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
+            if world is None:
+                world, _ = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
             link.state_spin_s = state_spin_s(config.lockstep, config.wait_method, len(world))
             log.info(
                 "the plant hosts %d vehicle(s): %s for each state",
