@@ -1215,7 +1215,6 @@ def main(argv: list[str] | None = None) -> int:
         arguments.vehicle,
         lockstep=config.lockstep,
         impairment=arguments.link_impair,
-        spin_s=state_spin_s(config.lockstep, config.wait_method),
     )
     try:
         if specs:
@@ -1258,15 +1257,17 @@ def main(argv: list[str] | None = None) -> int:
                 f"{info.loop_rate_hz} Hz, this firmware "
                 f"{'lockstep' if config.lockstep else 'realtime'} at {config.loop_rate_hz} Hz"
             )
-        if plant is None and hosted is None and link.state_spin_s > 0.0:
+        if state_spin_s(config.lockstep, config.wait_method) > 0.0:
             # A plant started elsewhere may step a world of several vehicles, where a poll for
-            # the state takes the cores the others need (plant_link.state_spin_s).
-            if world is None:
+            # the state takes the cores the others need (plant_link.state_spin_s); a plant
+            # child or the plant in process hosts this vehicle alone.
+            if world is None and plant is None and hosted is None:
                 world, _ = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
-            link.state_spin_s = state_spin_s(config.lockstep, config.wait_method, len(world))
+            vehicles = 1 if world is None else len(world)
+            link.state_spin_s = state_spin_s(config.lockstep, config.wait_method, vehicles)
             log.info(
                 "the plant hosts %d vehicle(s): %s for each state",
-                len(world),
+                vehicles,
                 "polling" if link.state_spin_s > 0.0 else "blocking",
             )
         if arguments.realtime_priority is not None:

@@ -145,10 +145,7 @@ class PlantLink:
         lockstep: bool,
         impairment: Impairment | None = None,
         clock: Callable[[], float] = time.monotonic,
-        spin_s: float = 0.0,
     ) -> None:
-        """``spin_s``: how long :meth:`receive_state` polls before it blocks
-        (:func:`state_spin_s`)."""
         if impairment is not None and lockstep:
             raise ConfigError(
                 "--link-impair works on the wall clock (realtime); in lockstep use "
@@ -162,7 +159,7 @@ class PlantLink:
         self.info_key = keys.info_key(vehicle)
         self.reset_key = keys.reset_key(vehicle)
         self.info: records.PlantInfo | None = None
-        self._inbox = Inbox(session, self.state_key, spin_s=spin_s)
+        self._inbox = Inbox(session, self.state_key)
         self._motors = Outbox(session, self.motors_key, lockstep=lockstep)
         self._fault_sequence = 0
         self._reset_sequence = 0

@@ -282,6 +282,7 @@ def simulate_ftc(
         np.ascontiguousarray(fault_gains, dtype=np.float64),
         np.ascontiguousarray(ftc_configs, dtype=np.float64),
         np.ascontiguousarray(sensor_noise, dtype=np.float64),
+        new_metrics(batch),
     )
 
 
@@ -303,13 +304,14 @@ def _simulate_kernel(
     fault_gains: FloatArray,
     ftc_configs: FloatArray,
     sensor_noise: FloatArray,
+    metrics: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """The compiled body of :func:`simulate_ftc`: each vehicle's memory and scratch, then
-    :func:`_fly_one`, vehicles spread over the cores."""
+    :func:`_fly_one`, vehicles spread over the cores; ``metrics`` (B, METRIC_SIZE), from
+    :func:`new_metrics`, is folded into in place and returned."""
     batch = initial_states.shape[0]
     rows = (ticks + record_every - 1) // record_every if record_every > 0 else 0
     states = initial_states.copy()
-    metrics = np.zeros((batch, METRIC_SIZE))
     records = np.zeros((batch, rows, RECORD_SIZE))
     ftc_records = np.zeros((batch, rows, FTC_OUTPUT_SIZE))
     for vehicle in prange(batch):
@@ -385,8 +387,9 @@ def _fly_one(
     vectors: FloatArray,
     plant_scratch: FloatArray,
 ) -> None:
-    """One vehicle's whole flight, in place: ``state`` (12,), ``metric``, its ``records`` and
-    ``ftc_records`` rows, from zeroed memories and the scratch the driver made.
+    """One vehicle's whole flight, in place: ``state`` (12,), ``metric`` (a row of
+    :func:`new_metrics`), its ``records`` and ``ftc_records`` rows, from zeroed memories and
+    the scratch the driver made.
 
     A kernel of its own, without numba's runtime (``core._jit``), so that the array
     variables its ticks rebind (the state the controller sees, the command the plant gets)
@@ -408,9 +411,6 @@ def _fly_one(
         plant[i] = 0.0
     for i in range(MOTOR_COUNT):
         healthy[i] = 1.0
-    metric[MT_MIN_HEIGHT] = math.inf
-    metric[MT_UPRIGHT] = 1.0
-    metric[MT_THRUST_UPRIGHT] = 1.0
     # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
     for row in range(state_line.shape[0]):
         for i in range(STATE_SIZE):
