@@ -16,6 +16,7 @@ import socket
 import struct
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -30,7 +31,7 @@ from tests.mavlink_client import (
     Gcs,
     log_tail,
 )
-from tests.support import VehicleProcess
+from tests.support import Processes, VehicleProcess, start_vehicle
 
 pytestmark = pytest.mark.usefixtures("mavlink2_clients")
 
@@ -49,8 +50,9 @@ id would apply the payload."""
 # --- a ground station -----------------------------------------------------------------------
 
 
-@pytest.fixture
-def gcs_factory(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
+def _ground_stations(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
+    """Make ground stations ("tcp" or "udp") on ``vehicle``, each its own component, and close
+    them all at the end."""
     made: list[Gcs] = []
 
     def make(transport: str) -> Gcs:
@@ -63,6 +65,25 @@ def gcs_factory(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
     yield make
     for gcs in made:
         gcs.close()
+
+
+@pytest.fixture
+def gcs_factory(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
+    """Ground stations on the module's vehicle."""
+    yield from _ground_stations(vehicle)
+
+
+@pytest.fixture
+def capped_gcs_factory(processes: Processes, tmp_path: Path) -> Iterator[Callable[[str], Gcs]]:
+    """Ground stations on a vehicle of their own, capped at ``--speedup 5``.
+
+    Two stations read in turn, and while one waits for its answer the other's datagrams queue
+    in its socket. An uncapped lockstep vehicle streams telemetry in vehicle time, about 2000
+    messages a wall second on this machine (43x real time), and a loaded machine's reader
+    fell behind that: the kernel dropped the UDP station's one PARAM_VALUE broadcast (seen
+    once in a fresh-clone suite). At 5x it is about 250 a second, well inside a reader."""
+    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "5"])
+    yield from _ground_stations(vehicle)
 
 
 # --- hostile bytes --------------------------------------------------------------------------
@@ -227,9 +248,9 @@ def test_a_mavlink1_peer_is_answered_in_mavlink1(vehicle: VehicleProcess, transp
 
 @pytest.mark.parametrize("pair", [("tcp", "udp"), ("tcp", "tcp"), ("udp", "udp")])
 def test_two_ground_stations_both_get_heartbeats_and_both_set(
-    gcs_factory: Callable[[str], Gcs], pair: tuple[str, str]
+    capped_gcs_factory: Callable[[str], Gcs], pair: tuple[str, str]
 ) -> None:
-    first, second = gcs_factory(pair[0]), gcs_factory(pair[1])
+    first, second = capped_gcs_factory(pair[0]), capped_gcs_factory(pair[1])
     for gcs in (first, second):
         start = gcs.mark()
         gcs.wait(
