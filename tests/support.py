@@ -110,6 +110,24 @@ def start_vehicle(
     return vehicle
 
 
+TWO_STATION_SPEEDUP = 5
+"""The lockstep cap of a vehicle that two ground stations read in turn, one of them on UDP,
+where a test waits on the other for a message sent once (a parameter change broadcast).
+
+While one station waits for its own answer, the other's datagrams queue in its socket. An
+uncapped lockstep vehicle streams telemetry in vehicle time, about 2000 messages a wall
+second at its 46x here, and each station gets all of them: one thread reading two stations
+cannot keep up, and on a loaded machine the kernel dropped the one broadcast (seen once in a
+fresh-clone suite). At 5x a station gets about 250 a second."""
+
+
+def start_two_station_vehicle(processes: Processes, params_file: Path) -> VehicleProcess:
+    """A lockstep vehicle capped at :data:`TWO_STATION_SPEEDUP`, its plant in process."""
+    return start_vehicle(
+        processes, params_file, ["--lockstep", "--speedup", str(TWO_STATION_SPEEDUP)]
+    )
+
+
 GCS_BOUND_S = 90.0
 """Bound on one ``gcs`` CLI run, so that a hang fails the test instead of the suite."""
 REPO_ROOT = Path(__file__).resolve().parents[1]

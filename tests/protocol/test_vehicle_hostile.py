@@ -31,7 +31,7 @@ from tests.mavlink_client import (
     Gcs,
     log_tail,
 )
-from tests.support import Processes, VehicleProcess, start_vehicle
+from tests.support import Processes, VehicleProcess, start_two_station_vehicle
 
 pytestmark = pytest.mark.usefixtures("mavlink2_clients")
 
@@ -75,14 +75,8 @@ def gcs_factory(vehicle: VehicleProcess) -> Iterator[Callable[[str], Gcs]]:
 
 @pytest.fixture
 def capped_gcs_factory(processes: Processes, tmp_path: Path) -> Iterator[Callable[[str], Gcs]]:
-    """Ground stations on a vehicle of their own, capped at ``--speedup 5``.
-
-    Two stations read in turn, and while one waits for its answer the other's datagrams queue
-    in its socket. An uncapped lockstep vehicle streams telemetry in vehicle time, about 2000
-    messages a wall second on this machine (43x real time), and a loaded machine's reader
-    fell behind that: the kernel dropped the UDP station's one PARAM_VALUE broadcast (seen
-    once in a fresh-clone suite). At 5x it is about 250 a second, well inside a reader."""
-    vehicle = start_vehicle(processes, tmp_path / "vehicle.parm", ["--lockstep", "--speedup", "5"])
+    """Ground stations on a vehicle of their own, capped (``start_two_station_vehicle``)."""
+    vehicle = start_two_station_vehicle(processes, tmp_path / "vehicle.parm")
     yield from _ground_stations(vehicle)
 
 

@@ -44,7 +44,14 @@ from tests.mavlink_client import (
     Gcs,
     float32,
 )
-from tests.support import Processes, VehicleProcess, alive, child_pids, start_vehicle
+from tests.support import (
+    Processes,
+    VehicleProcess,
+    alive,
+    child_pids,
+    start_two_station_vehicle,
+    start_vehicle,
+)
 
 pytestmark = pytest.mark.usefixtures("mavlink2_clients")
 
@@ -214,9 +221,13 @@ def test_param_request_read_by_name_and_by_index(shared: Callable[[str], Gcs]) -
 
 
 def test_accepted_set_is_echoed_and_broadcast_to_a_second_ground_station(
-    shared: Callable[[str], Gcs],
+    processes: Processes, tmp_path: Path
 ) -> None:
-    setter, watcher = shared("tcp"), shared("udp")
+    vehicle = start_two_station_vehicle(processes, tmp_path / "vehicle.parm")
+    setter = Gcs(vehicle, vehicle.tcp_url, bound_s=BOUND_S, standby=False)
+    watcher = Gcs(
+        vehicle, vehicle.udp_url, component=GCS_COMPONENT + 1, bound_s=BOUND_S, standby=False
+    )
     watched = watcher.mark()
     try:
         echo = setter.set_param("SMC_Z_K", 150.0)
@@ -231,7 +242,8 @@ def test_accepted_set_is_echoed_and_broadcast_to_a_second_ground_station(
         assert seen.param_count == len(PARAMETERS)
         assert watcher.value("SMC_Z_K") == 150.0, "SMC_Z_K read back by the second GCS"
     finally:
-        setter.set_param("SMC_Z_K", DEFAULTS["SMC_Z_K"])
+        setter.close()
+        watcher.close()
 
 
 def test_stored_type_wins_over_the_type_sent(shared: Callable[[str], Gcs]) -> None:
