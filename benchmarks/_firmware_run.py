@@ -1,7 +1,15 @@
 """Shared by the benchmarks that run ``firmware-sim``: start it on a free loopback endpoint and
 read the figures it prints; the shipped secured zenoh configuration beside fresh certificates
-(also used by the tests)."""
+(also used by the tests); a process's memory.
 
+Memory is read two ways. The resident set (RSS) counts every page a process maps, shared or
+not: numba's LLVM, numpy and zenoh are file pages that N processes share, so N times one
+process's RSS overstates what N cost. The proportional set (PSS) divides each shared page by
+the number of processes that map it, so the PSS of N processes adds up to what they hold
+together (one firmware alone on 2026-12-25: RSS 169 MB, PSS 120 MB, of which 71 MB its own
+heap)."""
+
+import math
 import re
 import shutil
 import socket
@@ -38,6 +46,27 @@ JITTER = re.compile(
     r"tick start error: p50 (?P<p50>-?\d+) µs, p99 (?P<p99>-?\d+) µs, max (?P<max>-?\d+) µs; "
     r"overruns (?P<overruns>\d+), skipped (?P<skipped>\d+), stale (?P<stale>\d+)"
 )
+
+
+def resident_mb(pid: int) -> float:
+    """The resident set of process ``pid``, MB (NaN once it has gone)."""
+    return _memory_mb(pid, "Rss:")
+
+
+def proportional_mb(pid: int) -> float:
+    """The proportional set of process ``pid`` (module docstring), MB (NaN once it has gone)."""
+    return _memory_mb(pid, "Pss:")
+
+
+def _memory_mb(pid: int, field: str) -> float:
+    try:
+        rollup = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return math.nan
+    for line in rollup.splitlines():
+        if line.startswith(field):
+            return int(line.split()[1]) / 1024
+    return math.nan
 
 
 def free_endpoint(scheme: str = "tcp") -> str:

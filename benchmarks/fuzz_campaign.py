@@ -52,6 +52,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from benchmarks._firmware_run import resident_mb
 from firmware_sim.mavlink.commands import CommandService
 from firmware_sim.mavlink.link import pack_frame
 from firmware_sim.mavlink.logs import LogService
@@ -322,13 +323,6 @@ class Checker:
             items.append((item.seq, item.frame, item.command, item.x, item.y, item.z))
         mav.mission_ack_send(VEHICLE_SYSTEM, 1, mavlink.MAV_MISSION_ACCEPTED)
         return items
-
-
-def resident_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return math.nan
 
 
 @dataclass

@@ -51,8 +51,7 @@ from pathlib import Path
 
 import zenoh
 
-from benchmarks._firmware_run import free_endpoint, join_or_kill
-from benchmarks.fuzz_campaign import resident_mb
+from benchmarks._firmware_run import free_endpoint, join_or_kill, proportional_mb, resident_mb
 from firmware_sim.core.guidance import PAPER_HELIX, REF_HELIX, reference
 from firmware_sim.wire import keys, records
 from firmware_sim.wire.errors import WireTimeoutError
@@ -85,6 +84,8 @@ class WorldFigures:
     """Wall seconds from the first process start to the world's first step."""
     firmware_rss_mb: float
     """Mean resident set of one firmware process."""
+    firmware_pss_mb: float
+    """Mean proportional set of one firmware process (``_firmware_run``: what it adds)."""
     plant_rss_mb: float
     plant_cpu_percent: float
     """Plant CPU over the window, % of one core."""
@@ -314,11 +315,13 @@ def measure(count: int, settle_s: float, window_s: float, folder: Path) -> World
             raise RuntimeError(f"N = {count}: the plant stopped answering its info")
         wall = last_wall - first_wall
         firmware_rss = [resident_mb(process.pid) for process in processes[1:]]
+        firmware_pss = [proportional_mb(process.pid) for process in processes[1:]]
         return WorldFigures(
             count,
             (last_sim - first_sim) / wall,
             join_s,
             sum(firmware_rss) / len(firmware_rss),
+            sum(firmware_pss) / len(firmware_pss),
             resident_mb(plant.pid),
             100.0 * (last_cpu - first_cpu) / wall,
         )
@@ -391,14 +394,15 @@ def main() -> int:
     )
     print(
         "      N   x real time   world tick µs   per-vehicle tick µs   / floor   join s   "
-        "firmware RSS MB   plant RSS MB (per vehicle)   plant CPU %   bare world x   "
+        "firmware RSS / PSS MB   plant RSS MB (per vehicle)   plant CPU %   bare world x   "
         "bare per-vehicle µs   / bare"
     )
     for figures in results:
         print(
             f"  {figures.count:5d}   {figures.speed:11.2f}   {figures.tick_us:13.1f}   "
             f"{figures.vehicle_tick_us:19.1f}   {figures.vehicle_tick_us / floor:7.2f}   "
-            f"{figures.join_s:6.1f}   {figures.firmware_rss_mb:15.1f}   "
+            f"{figures.join_s:6.1f}   "
+            f"{figures.firmware_rss_mb:9.1f} / {figures.firmware_pss_mb:7.1f}   "
             f"{figures.plant_rss_mb:12.1f} ({figures.plant_rss_mb / figures.count:6.2f})   "
             f"{figures.plant_cpu_percent:11.0f}   {figures.bare_speed:12.2f}   "
             f"{figures.bare_vehicle_tick_us:19.1f}   "

@@ -12,8 +12,9 @@ under the same load. Printed per N:
 - CPU per vehicle: the whole swarm's CPU (plant, instances, supervisor: the rusage of this
   process's waited-for descendants) over its wall time, divided by N; and the instances' own
   CPU (each one's summary) on average;
-- RSS per vehicle: the resident memory of every process of the swarm (read from /proc once,
-  when all instances are up), divided by N;
+- RSS and PSS per vehicle: the resident and the proportional memory of every process of the
+  swarm (read from /proc once, when all instances are up), divided by N; the PSS counts each
+  page the processes share once among them, so it is what a vehicle adds (``_firmware_run``);
 - tick start error p99 and overruns per vehicle (each instance's printed summary at exit):
   the median and the worst instance;
 - the bare loop's p99 and overruns, over its own window; and overruns per minute of both,
@@ -39,6 +40,7 @@ firmwares on this machine would have with a controller and a MAVLink endpoint of
 
 import argparse
 import contextlib
+import math
 import multiprocessing as mp
 import queue
 import resource
@@ -52,7 +54,15 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from benchmarks._firmware_run import FLEW, JITTER, figures_of, free_endpoint, join_or_kill
+from benchmarks._firmware_run import (
+    FLEW,
+    JITTER,
+    figures_of,
+    free_endpoint,
+    join_or_kill,
+    proportional_mb,
+    resident_mb,
+)
 from benchmarks.realtime_jitter import RATE_HZ
 from benchmarks.swarm_lockstep import NO_LISTENER
 from firmware_sim.autopilot.clock import WAIT_METHODS, Pacer
@@ -91,15 +101,16 @@ def _wait_all_up(swarm: SwarmProcess) -> float:
     return time.monotonic() - started
 
 
-def _rss_mb(swarm: SwarmProcess) -> float:
-    """Resident memory of every process of the swarm, MB."""
-    total_kb = 0
-    for pid in [swarm.process.pid, *swarm.children().values()]:
-        with contextlib.suppress(OSError):
-            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    total_kb += int(line.split()[1])
-    return total_kb / 1024.0
+def _memory_mb(swarm: SwarmProcess) -> tuple[float, float]:
+    """Resident and proportional memory of every process of the swarm, MB (``_firmware_run``;
+    a process that has gone counts nothing)."""
+    pids = [swarm.process.pid, *swarm.children().values()]
+    resident = [resident_mb(pid) for pid in pids]
+    proportional = [proportional_mb(pid) for pid in pids]
+    return (
+        sum(m for m in resident if not math.isnan(m)),
+        sum(m for m in proportional if not math.isnan(m)),
+    )
 
 
 def _bare_loop_until(finished: Callable[[], bool], method: str) -> dict[str, float]:
@@ -139,7 +150,7 @@ def measure(count: int, seconds: float, method: str) -> dict[str, float]:
     )  # fmt: skip
     try:
         up_s = _wait_all_up(swarm)
-        rss = _rss_mb(swarm)
+        rss, pss = _memory_mb(swarm)
         bare = _bare_loop_until(lambda: swarm.process.poll() is not None, method)
         status = swarm.process.wait()
         wall_s = time.perf_counter() - wall
@@ -166,6 +177,7 @@ def measure(count: int, seconds: float, method: str) -> dict[str, float]:
         "cpu_per_vehicle": 100.0 * cpu_s / wall_s / count,
         "instance_cpu": float(np.mean([f["cpu"] for f in flights])),
         "rss_per_vehicle": rss / count,
+        "pss_per_vehicle": pss / count,
         "p99_median": float(np.median(p99)),
         "p99_worst": float(p99.max()),
         "overruns_median": float(np.median(overruns)),
@@ -336,7 +348,8 @@ def main() -> int:
         verdict = "met" if met else "NOT met" + ("" if kept_up else " (behind real time)")
         print(
             f"N={count:3d} (all up in {row['up_s']:.0f} s): CPU {row['cpu_per_vehicle']:.0f} % "
-            f"(instance {row['instance_cpu']:.0f} %), RSS {row['rss_per_vehicle']:.0f} MB; "
+            f"(instance {row['instance_cpu']:.0f} %), RSS {row['rss_per_vehicle']:.0f} MB "
+            f"(PSS {row['pss_per_vehicle']:.0f} MB); "
             f"p99 {row['p99_median']:.0f} / {row['p99_worst']:.0f} µs, overruns "
             f"{row['overruns_median']:.0f} / {row['overruns_worst']:.0f} "
             f"({row['overruns_per_min']:.0f}/min), flights {row['flight_s']:.0f} s wall "
