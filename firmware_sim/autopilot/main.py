@@ -18,7 +18,6 @@ the plant over zenoh only).
 
 import argparse
 import functools
-import gc
 import logging
 import math
 import os
@@ -34,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from firmware_sim import __version__
+from firmware_sim import __version__, startup
 from firmware_sim.autopilot.clock import (
     WAIT_METHODS,
     check_realtime_priority,
@@ -1122,6 +1121,7 @@ def _supervise(
     ]  # fmt: skip
     stop = StopFlag()
     stop.install()
+    startup.ready()  # the supervisor runs as long as the swarm, with the collector on
     return run_supervisor(SwarmPlan(plant, instance, count), stop)
 
 
@@ -1278,12 +1278,10 @@ def main(argv: list[str] | None = None) -> int:
             except ConfigError as error:
                 print(f"firmware-sim: --realtime-priority: {error}", file=sys.stderr)
                 return 2
-        # What is built by now lives as long as the process (modules, numba's kernels and
-        # type registries, the boot): frozen out of the collector, a full collection walks
-        # only what the flight allocates since, 1-2 ms instead of 76-117 ms, which would
-        # stall the loop 30-47 ticks (docs/reliability.md). No collection first: it would
-        # free 58 objects of 146 000, for 84 ms of start-up.
-        gc.freeze()
+        # What is built by now lives as long as the process: frozen out of the collector,
+        # which is then on (off since the first import: firmware_sim.startup). No collection
+        # first: it would free 58 objects of 146 000, for 84 ms of start-up.
+        startup.ready()
         boots = 1
         spent_s = 0.0
         while True:

@@ -46,7 +46,7 @@ def start_plant(arguments: list[str], *, own_group: bool = False) -> subprocess.
     process, which stops its children in its own order."""
     import os
 
-    command = [sys.executable, "-m", "firmware_sim.plant.main", *arguments]
+    command = [sys.executable, "-m", "firmware_sim.plant", *arguments]
     command += ["--parent-pid", str(os.getpid())]
     return subprocess.Popen(
         command, stdin=subprocess.DEVNULL, process_group=0 if own_group else None

@@ -246,7 +246,7 @@ def placement(offset_line_text: str | None, home_file: Path | None) -> Placement
 
 # --- the supervisor --------------------------------------------------------------------------
 
-FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot.main"]
+FIRMWARE = [sys.executable, "-m", "firmware_sim.autopilot"]
 
 
 def _die_with_parent() -> None:

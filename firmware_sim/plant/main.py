@@ -21,6 +21,7 @@ import threading
 import time
 from types import FrameType
 
+from firmware_sim import startup
 from firmware_sim.core.errors import ConfigError, FcsimError
 from firmware_sim.core.formation import offset_line, parse_offset_line
 from firmware_sim.core.model import PELICAN
@@ -267,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
             ",".join(vehicles),
             "lockstep" if arguments.lockstep else "realtime",
         )
+        startup.ready()  # what the start built, frozen out of the collector, which is then on
         try:
             server.serve(stop.is_set)
         finally:

@@ -62,7 +62,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_sim.testing.zygote import PROGRAMS, ForkedProcess, shared_zygote
+from firmware_sim.testing.zygote import ForkedProcess, shared_zygote
 from gcs_tools.client import Vehicle
 from gcs_tools.errors import GcsTimeoutError
 
@@ -122,10 +122,19 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return int(probe.getsockname()[1])
 
 
+FRESH_MODULES = {
+    "firmware-sim": "firmware_sim.autopilot",
+    "plant-sim": "firmware_sim.plant",
+    "gcs": "gcs_tools.cli",
+}
+"""What ``python -m`` runs for each program of ``zygote.PROGRAMS`` in a fresh interpreter: the
+firmware and the plant as their console scripts start them (``firmware_sim.startup``)."""
+
+
 def fresh_command(program: str) -> list[str]:
     """The command line that starts ``program`` (a key of ``zygote.PROGRAMS``) as a fresh
-    interpreter: ``python -m`` of its module."""
-    return [sys.executable, "-m", PROGRAMS[program]]
+    interpreter: ``python -m`` of its module (:data:`FRESH_MODULES`)."""
+    return [sys.executable, "-m", FRESH_MODULES[program]]
 
 
 ProcessHandle = subprocess.Popen[str] | ForkedProcess
@@ -227,7 +236,7 @@ def launch_vehicle(
 
     Forked from this process's zygote (``zygote``: the same program, without its second or two
     of imports and kernel loads) unless forking is off (:func:`set_forking`, pytest's
-    ``--fcsim-exec``), when it is a fresh ``python -m firmware_sim.autopilot.main``."""
+    ``--fcsim-exec``), when it is a fresh ``python -m firmware_sim.autopilot``."""
     tcp_port, udp_port, zenoh_port = ports or (
         free_port(),
         free_port(socket.SOCK_DGRAM),
@@ -390,7 +399,7 @@ class SwarmProcess:
             for pid in (int(p) for p in path.read_text().split()):
                 with contextlib.suppress(OSError):
                     argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-                    if b"firmware_sim.plant.main" in argv:
+                    if b"firmware_sim.plant" in argv:
                         roles["plant"] = pid
                     elif b"--instance" in argv:
                         roles[f"instance {int(argv[argv.index(b'--instance') + 1])}"] = pid
