@@ -77,9 +77,10 @@ def free_endpoint(scheme: str = "tcp") -> str:
 
 
 def firmware_command(arguments: list[str], scheme: str = "tcp") -> list[str]:
-    """The command line of firmware-sim on a fresh zenoh endpoint."""
+    """The command line of firmware-sim on a fresh zenoh endpoint (as its console script starts:
+    ``firmware_sim.startup``)."""
     return [
-        sys.executable, "-m", "firmware_sim.autopilot.main", "--zenoh-listen",
+        sys.executable, "-m", "firmware_sim.autopilot", "--zenoh-listen",
         free_endpoint(scheme), *arguments,
     ]  # fmt: skip
 

@@ -260,7 +260,7 @@ def measure(count: int, settle_s: float, window_s: float, folder: Path) -> World
     try:
         with (folder / f"plant-{count}.log").open("w") as plant_log:
             plant = subprocess.Popen(
-                [python, "-m", "firmware_sim.plant.main", "--vehicles", str(count), "--lockstep",
+                [python, "-m", "firmware_sim.plant", "--vehicles", str(count), "--lockstep",
                  "--zenoh-listen", endpoint, "--initial-position", helix_start(),
                  "--join-timeout", str(JOIN_BOUND_S), "--controller-timeout", "60"],
                 stdin=subprocess.DEVNULL, stderr=plant_log,
@@ -270,7 +270,7 @@ def measure(count: int, settle_s: float, window_s: float, folder: Path) -> World
             params = folder / f"params-{vehicle}.parm"
             params.touch()
             firmware = [
-                python, "-m", "firmware_sim.autopilot.main", "--no-plant",
+                python, "-m", "firmware_sim.autopilot", "--no-plant",
                 "--vehicle", str(vehicle), "--zenoh-connect", endpoint,
                 "--zenoh-config", str(no_listener), "--lockstep", "--trajectory", "helix",
                 "--duration", "1000000", "--mavlink", "none", "--log-dir", "none",

@@ -174,12 +174,12 @@ class Fleet:
         self.start_router()
         client = ["--zenoh-connect", ROUTER_ENDPOINT, "--offset-line", "90,5"]
         self.start("plant", "plant", [
-            "firmware_sim.plant.main", "--vehicles", "2", *self.clock, *client,
+            "firmware_sim.plant", "--vehicles", "2", *self.clock, *client,
             "--zenoh-config", str(self.hosts.folder / "plant-world-client.json5")])  # fmt: skip
         for instance in (0, 1):
             host = f"fc{instance}"
             self.firmware.append(self.start(host, host, [
-                "firmware_sim.autopilot.main", "--instance", str(instance), *self.clock, *client,
+                "firmware_sim.autopilot", "--instance", str(instance), *self.clock, *client,
                 "--zenoh-config", str(self.hosts.folder / f"firmware-{instance + 1}-client.json5"),
                 "--mavlink", f"tcpin:{ADDRESSES[host]}:{MAVLINK_PORT}", "--log-dir", "none",
             ]))  # fmt: skip
