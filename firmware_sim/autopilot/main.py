@@ -1259,11 +1259,18 @@ def main(argv: list[str] | None = None) -> int:
             )
         if state_spin_s(config.lockstep, config.wait_method) > 0.0:
             # A plant started elsewhere may step a world of several vehicles, where a poll for
-            # the state takes the cores the others need (plant_link.state_spin_s); a plant
-            # child or the plant in process hosts this vehicle alone.
-            if world is None and plant is None and hosted is None:
-                world, _ = hosted_vehicles(session, arguments.vehicle, arguments.startup_timeout)
-            vehicles = 1 if world is None else len(world)
+            # the state takes the cores the others need (plant_link.state_spin_s). The plant
+            # says how many in its info. For a plant before wire 1.3, the vehicles that answer
+            # a query of every vehicle's info are a guess: a session that has not yet learned
+            # the other vehicles' queryables hears its own alone (seen in a world of three). A
+            # plant child or the plant in process hosts this vehicle alone.
+            vehicles = info.world_vehicles
+            if not vehicles:
+                if world is None and plant is None and hosted is None:
+                    world, _ = hosted_vehicles(
+                        session, arguments.vehicle, arguments.startup_timeout
+                    )
+                vehicles = 1 if world is None else len(world)
             link.state_spin_s = state_spin_s(config.lockstep, config.wait_method, vehicles)
             log.info(
                 "the plant hosts %d vehicle(s): %s for each state",

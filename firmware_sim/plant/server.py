@@ -407,6 +407,7 @@ class WorldServer:
             plant_version=__version__,
             position=world.initial[row, 0:3].copy(),
             attitude=world.initial[row, 6:9].copy(),
+            world_vehicles=len(self.vehicles),
         )
         # On its own key, not the query's: a query of every vehicle's info
         # (``fcsim/v1/*/plant/info``) learns from the reply which vehicle answered.

@@ -5,7 +5,7 @@ Every message is one fixed-size little-endian record behind a 24-byte header::
     offset  type     field
     0       4s       magic b"FCSM"
     4       u8       major version (1): a different major is never decoded
-    5       u8       minor version (2): a higher minor may append fields or define flag bits
+    5       u8       minor version (3): a higher minor may append fields or define flag bits
                      and reserved words; read the known prefix
     6       u16      kind (1 MotorCommand, 2 PlantState, 3 FaultCommand, 4 PlantInfo,
                      5 ResetCommand)
@@ -47,9 +47,10 @@ IntArray = npt.NDArray[np.int64]
 
 MAGIC: Final = b"FCSM"
 WIRE_MAJOR: Final = 1
-WIRE_MINOR: Final = 2
+WIRE_MINOR: Final = 3
 """1: FaultCommand carries fault shapes (ramps, intermittent periods) after its step faults.
-2: PlantState names the motor command its step integrated (flags bit 1, the reserved word)."""
+2: PlantState names the motor command its step integrated (flags bit 1, the reserved word).
+3: PlantInfo says how many vehicles the plant steps in one world (the reserved word)."""
 HEADER_SIZE: Final = 24
 
 KIND_MOTOR_COMMAND: Final = 1
@@ -80,7 +81,7 @@ _MC_BODY = struct.Struct("<4dII")  # MotorCommand: motor_speed, flags, reserved
 _FC_SEQ = struct.Struct("<II")  # FaultCommand: sequence, reserved
 _FC_TAIL = struct.Struct("<dq")  # FaultCommand: supply_drop, supply_drop_start_us
 _RC_BODY = struct.Struct("<II")  # ResetCommand: sequence, reserved
-_PI_HEAD = struct.Struct("<IIII16s")  # PlantInfo: sim, loop rates, flags, reserved, version
+_PI_HEAD = struct.Struct("<IIII16s")  # PlantInfo: sim, loop rates, flags, world size, version
 
 
 class Header(NamedTuple):
@@ -526,8 +527,8 @@ class PlantInfo(Record):
     """Plant -> anyone, on ``plant/info`` (kind 4, 104 bytes): how the plant runs.
 
     Body: 24 ``sim_rate_hz`` u32; 28 ``loop_rate_hz`` u32; 32 flags u32 (bit 0 ``lockstep``);
-    36 reserved u32; 40 ``plant_version`` 16 bytes NUL-padded ASCII; 56 ``position`` 3 x f64;
-    80 ``attitude`` 3 x f64.
+    36 ``world_vehicles`` u32 (since wire 1.3; reserved, zero, before); 40 ``plant_version`` 16
+    bytes NUL-padded ASCII; 56 ``position`` 3 x f64; 80 ``attitude`` 3 x f64.
     """
 
     KIND: ClassVar[int] = KIND_PLANT_INFO
@@ -546,9 +547,13 @@ class PlantInfo(Record):
     """(3,) m: initial position in the world frame, z up."""
     attitude: FloatArray
     """(3,) rad: initial roll φ, pitch θ, yaw ψ."""
+    world_vehicles: int = 0
+    """u32: how many vehicles the plant steps in one world (a lockstep world steps once every
+    vehicle's command is in); 0 from a plant before wire 1.3, which did not say."""
 
     def __post_init__(self) -> None:
         _scalar(self, "sim_rate_hz", int)
+        _scalar(self, "world_vehicles", int)
         _scalar(self, "loop_rate_hz", int)
         _scalar(self, "lockstep", bool)
         version = self.plant_version
@@ -570,7 +575,7 @@ class PlantInfo(Record):
                 self.sim_rate_hz,
                 self.loop_rate_hz,
                 _FLAG0 if self.lockstep else 0,
-                0,
+                self.world_vehicles,
                 self.plant_version.encode(),
             ),
             self.position.tobytes(),
@@ -579,7 +584,9 @@ class PlantInfo(Record):
 
     @classmethod
     def _from_payload(cls, key: str, payload: bytes) -> "PlantInfo":
-        sim_rate_hz, loop_rate_hz, flags, _reserved, raw_version = _PI_HEAD.unpack_from(payload, 24)
+        sim_rate_hz, loop_rate_hz, flags, world_vehicles, raw_version = _PI_HEAD.unpack_from(
+            payload, 24
+        )
         try:
             version = raw_version.rstrip(b"\0").decode("ascii")
         except UnicodeDecodeError as err:
@@ -595,6 +602,7 @@ class PlantInfo(Record):
                 "plant_version": version,
                 "position": np.frombuffer(payload, _F64, 3, 56),
                 "attitude": np.frombuffer(payload, _F64, 3, 80),
+                "world_vehicles": world_vehicles,
             },
         )
 

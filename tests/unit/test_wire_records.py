@@ -86,11 +86,12 @@ def plant_info() -> PlantInfo:
         plant_version="plant-0.1.0",
         position=np.array([0.0, 0.0, 0.05]),
         attitude=np.array([0.0, 0.0, 1.5]),
+        world_vehicles=3,
     )
 
 
 MOTOR_GOLDEN = bytes.fromhex(
-    "4643534d 01 02 0100"  # magic FCSM, major 1, minor 2, kind 1
+    "4643534d 01 03 0100"  # magic FCSM, major 1, minor 3, kind 1
     "0100000000000000"  # frame 1
     "c409000000000000"  # time_us 2500
     "0000000000005940 0000000000106940 000000000000f0bf 000000000000d03f"  # motor_speed
@@ -98,7 +99,7 @@ MOTOR_GOLDEN = bytes.fromhex(
 )
 
 STATE_GOLDEN = bytes.fromhex(
-    "4643534d 01 02 0200"  # magic, major 1, minor 2, kind 2
+    "4643534d 01 03 0200"  # magic, major 1, minor 3, kind 2
     "0200000000000000"  # frame 2
     "8813000000000000"  # time_us 5000
     "000000000000f03f 0000000000000040 0000000000000840"  # position 1, 2, 3
@@ -114,7 +115,7 @@ STATE_GOLDEN = bytes.fromhex(
 )
 
 FAULT_GOLDEN = bytes.fromhex(
-    "4643534d 01 02 0300"  # magic, major 1, minor 2, kind 3
+    "4643534d 01 03 0300"  # magic, major 1, minor 3, kind 3
     "0300000000000000"  # frame 3
     "002d310100000000"  # time_us 20 000 000
     "07000000 00000000"  # sequence 7, reserved
@@ -133,18 +134,18 @@ FAULT_GOLDEN = bytes.fromhex(
 )
 
 INFO_GOLDEN = bytes.fromhex(
-    "4643534d 01 02 0400"  # magic, major 1, minor 2, kind 4
+    "4643534d 01 03 0400"  # magic, major 1, minor 3, kind 4
     "0000000000000000"  # frame 0
     "0000000000000000"  # time_us 0
     "e8030000 90010000"  # sim_rate_hz 1000, loop_rate_hz 400
-    "01000000 00000000"  # flags (lockstep), reserved
+    "01000000 03000000"  # flags (lockstep), world_vehicles 3
     "706c616e742d302e312e300000000000"  # plant_version "plant-0.1.0", NUL padded to 16
     "0000000000000000 0000000000000000 9a9999999999a93f"  # position 0, 0, 0.05
     "0000000000000000 0000000000000000 000000000000f83f"  # attitude 0, 0, 1.5
 )
 
 RESET_GOLDEN = bytes.fromhex(
-    "4643534d 01 02 0500"  # magic, major 1, minor 2, kind 5
+    "4643534d 01 03 0500"  # magic, major 1, minor 3, kind 5
     "0000000000000000"  # frame 0
     "0000000000000000"  # time_us 0
     "03000000 00000000"  # sequence 3, reserved
@@ -257,14 +258,14 @@ def with_version(payload: bytes, major: int, minor: int) -> bytes:
 def test_decode_rejects_another_major_naming_key_and_both_versions():
     with pytest.raises(WireFormatError) as info:
         decode(KEY, with_version(STATE_GOLDEN, 2, 0), PlantState)
-    assert str(info.value) == f"{KEY}: wire version 2.0 received, this build speaks 1.2"
+    assert str(info.value) == f"{KEY}: wire version 2.0 received, this build speaks 1.3"
 
 
 def test_major_is_checked_before_size_and_kind():
     # A major-2 record may have any size and kind: the version is what the reader must hear.
     payload = with_version(MOTOR_GOLDEN, 2, 3) + bytes(8)
     with pytest.raises(
-        WireFormatError, match=r"wire version 2\.3 received, this build speaks 1\.2"
+        WireFormatError, match=r"wire version 2\.3 received, this build speaks 1\.3"
     ):
         decode(KEY, payload, PlantState)
 
@@ -284,7 +285,7 @@ def test_decode_rejects_a_wrong_size_of_our_minor_naming_key_and_both_sizes(size
     with pytest.raises(WireFormatError) as info:
         decode(KEY, payload, PlantState)
     message = str(info.value)
-    assert message.startswith(f"{KEY}: {size}-byte PlantState received (wire version 1.2)")
+    assert message.startswith(f"{KEY}: {size}-byte PlantState received (wire version 1.3)")
     assert "expects 264 bytes" in message, message
 
 
@@ -301,7 +302,7 @@ def test_a_higher_minor_with_a_shorter_payload_is_an_error_naming_both_sizes():
         decode(KEY, payload, PlantState)
     message = str(info.value)
     assert message.startswith(f"{KEY}: 256-byte PlantState received (wire version 1.4)")
-    assert "this build (wire version 1.2) expects 264 bytes or more" in message, message
+    assert "this build (wire version 1.3) expects 264 bytes or more" in message, message
 
 
 def test_decode_any_and_decode_header_dispatch_on_kind():
@@ -416,4 +417,18 @@ def test_a_fault_command_of_wire_1_0_is_refused_naming_its_version_and_size():
         decode(KEY, payload, FaultCommand)
     message = str(info.value)
     assert "176-byte FaultCommand received (wire version 1.0)" in message, message
-    assert "this build (wire version 1.2) expects 392 bytes or more" in message, message
+    assert "this build (wire version 1.3) expects 392 bytes or more" in message, message
+
+
+def test_the_world_size_is_unknown_from_an_older_plant_and_refused_when_not_an_integer():
+    """A wire 1.2 plant wrote the PlantInfo word after the flags as zero: it did not say how
+    many vehicles its world steps (the firmware then asks who answers)."""
+    _, record = decode(KEY, with_version(INFO_GOLDEN, 1, 3), PlantInfo)
+    assert record.world_vehicles == 3
+    older = bytearray(with_version(INFO_GOLDEN, 1, 2))
+    older[36:40] = bytes(4)
+    _, record = decode(KEY, bytes(older), PlantInfo)
+    assert record.world_vehicles == 0 and record.lockstep and record.loop_rate_hz == 400
+    assert PlantInfo(100, 100, False, "x", np.zeros(3), np.zeros(3)).world_vehicles == 0
+    with pytest.raises(WireFormatError, match=r"PlantInfo\.world_vehicles must be an integer"):
+        dataclasses.replace(plant_info(), world_vehicles=1.5)
