@@ -553,9 +553,9 @@ class PlantInfo(Record):
 
     def __post_init__(self) -> None:
         _scalar(self, "sim_rate_hz", int)
-        _scalar(self, "world_vehicles", int)
         _scalar(self, "loop_rate_hz", int)
         _scalar(self, "lockstep", bool)
+        _scalar(self, "world_vehicles", int)
         version = self.plant_version
         if (
             not isinstance(version, str)
