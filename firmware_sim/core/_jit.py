@@ -153,6 +153,18 @@ def inline_kernel(function: F) -> F:
     return cast(F, compiled(function))
 
 
+ORDERED_MATH = FAST_MATH - {"reassoc"}
+"""FAST_MATH without reassociation: for arithmetic whose order is its precision (a constant
+split in parts so that each product is exact, a polynomial in Horner's form)."""
+
+
+def ordered_kernel(function: F) -> F:
+    """Like :func:`kernel`, with ``ORDERED_MATH``: LLVM may still inline it into a caller of
+    the full ``FAST_MATH``, and its own instructions keep their order there."""
+    options = {**_COMPILE_OPTIONS, "fastmath": ORDERED_MATH}
+    return cast(F, numba.njit(**options, **_WITHOUT_RUNTIME)(function))
+
+
 def parallel_kernel(function: F) -> F:
     """Like :func:`allocating_kernel`, with ``numba.prange`` loops spread over the cores."""
     return cast(F, numba.njit(**_COMPILE_OPTIONS, parallel=True)(function))

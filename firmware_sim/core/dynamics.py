@@ -17,16 +17,27 @@ Resolved ambiguities:
   downward or horizontal velocity, level with no rotation. It lifts off as soon as the
   delivered thrust exceeds its weight.
 
+Vehicles are integrated in blocks (``core.lanes``): :func:`plant_tick_lanes` takes up to
+``LANES`` of them, works out each one's faulted rotors in turn (a few branches each), then
+runs RK4 on the block's lanes at once, each equation a loop over the lanes that the compiler
+turns into vector instructions. A world (:func:`plant_tick`) is blocks of ``LANES``; one
+vehicle is a block of one lane, the loops' scalar remainder of the same source. A vehicle's
+result depends on its own state alone: the same bits in any block, in any lane, or alone
+(``tests/unit/test_core_lanes.py``). One thread, a world of 1024 vehicles at one sub-step a
+tick (2026-12-25): 119-123 ns a vehicle-tick with a row per vehicle and libm's sine, 51-60
+ns in blocks; a world of 64 at three sub-steps, 23.0-24.8 µs a step against 7.9-9.5 µs; one
+vehicle, 367-373 ns against 445-474 ns (its nine sines a step are the polynomial's, not
+libm's).
+
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 
-import math
-
 import numpy as np
 
-from firmware_sim.core._jit import allocating_kernel, kernel
+from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray, IntArray
 from firmware_sim.core.faults import faulted_speeds_one
+from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
 from firmware_sim.core.mixer import MOTOR_COUNT, rotor_controls_one
 from firmware_sim.core.model import (
     M_ANG_DRAG_X,
@@ -63,157 +74,274 @@ from firmware_sim.core.state import (
 
 PLANT_OUTPUT_SIZE = 9
 """Per-vehicle plant output: delivered speeds (4), delivered controls (4), on-ground flag (1)."""
-PLANT_SCRATCH_SHAPE = (8, STATE_SIZE)
-"""The scratch :func:`plant_tick_one` and :func:`plant_tick` take: RK4's stages and probes."""
+
+# The plant's block (``core.lanes``): each slot holds one component of every lane.
+_B_STATE = 0
+_B_K1 = _B_STATE + STATE_SIZE
+"""RK4's four stages, then its probe state."""
+_B_K2 = _B_K1 + STATE_SIZE
+_B_K3 = _B_K2 + STATE_SIZE
+_B_K4 = _B_K3 + STATE_SIZE
+_B_PROBE = _B_K4 + STATE_SIZE
+_B_TRIG = _B_PROBE + STATE_SIZE
+"""sin and cos of roll, pitch and yaw (6) of the step's start, then of the probe (6)."""
+_B_PROBE_TRIG = _B_TRIG + 6
+_B_CONTROLS = _B_PROBE_TRIG + 6
+"""The delivered controls (4), then γ: the sub-step's inputs of the derivative."""
+_B_GAMMA = _B_CONTROLS + MOTOR_COUNT
+_B_ON_GROUND = _B_GAMMA + 1
+"""1.0 where the lane rests on the ground after the sub-step, else 0.0."""
+_B_SLOTS = _B_ON_GROUND + 1
+_BLOCK_SIZE = _B_SLOTS * LANES
+PLANT_SCRATCH_SHAPE = (_BLOCK_SIZE + MOTOR_COUNT,)
+"""The scratch :func:`plant_tick_lanes` and the forms that call it take: a block of the
+plant's slots, and one vehicle's thrust effectiveness (4)."""
 
 
-@kernel
-def derivative_trig_one(
-    state: FloatArray,
-    trig: FloatArray,
-    controls: FloatArray,
-    gamma: float,
+@inline_kernel
+def _derivative_lanes(
+    block: FloatArray,
+    state_slot: int,
+    trig_slot: int,
+    out_slot: int,
     model: FloatArray,
-    out: FloatArray,
+    lanes: int,
 ) -> None:
-    """ẋ (12,) of eqs (1)-(6) given trig (6,) = sin φ, cos φ, sin θ, cos θ, sin ψ, cos ψ."""
+    """ẋ of eqs (1)-(6) of every lane of a plant block, from the 12 slots at ``state_slot``
+    and their trig at ``trig_slot`` (sin φ, cos φ, sin θ, cos θ, sin ψ, cos ψ) under the
+    block's inputs, into the 12 slots at ``out_slot``.
+
+    Inlined with constant slots, so that every access is the one buffer at a known offset:
+    LLVM then sees that the loop's stores cannot overlap its loads, and needs no run-time
+    check (or separate arrays) to vectorize it."""
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
     iy = model[M_INERTIA_Y]
     iz = model[M_INERTIA_Z]
     ir = model[M_ROTOR_INERTIA]
     arm = model[M_ARM_LENGTH]
-    p = state[S_ROLL_RATE]
-    q = state[S_PITCH_RATE]
-    r = state[S_YAW_RATE]
-    sr, cr, sp, cp, sy, cy = trig[0], trig[1], trig[2], trig[3], trig[4], trig[5]
-    thrust = controls[0] / m
-    out[S_X] = state[S_VX]
-    out[S_Y] = state[S_VY]
-    out[S_Z] = state[S_VZ]
-    out[S_VX] = thrust * (sy * sr + cy * sp * cr) - model[M_DRAG_X] / m * state[S_VX]
-    out[S_VY] = thrust * (-cy * sr + sy * sp * cr) - model[M_DRAG_Y] / m * state[S_VY]
-    out[S_VZ] = thrust * cp * cr - model[M_DRAG_Z] / m * state[S_VZ] - model[M_GRAVITY]
-    out[S_ROLL] = p
-    out[S_PITCH] = q
-    out[S_YAW] = r
-    out[S_ROLL_RATE] = (
-        (iy - iz) / ix * q * r
-        + ir / ix * q * gamma
-        - model[M_ANG_DRAG_X] / ix * p * abs(p)
-        + arm * controls[1] / ix
-    )
-    out[S_PITCH_RATE] = (
-        (iz - ix) / iy * p * r
-        - ir / iy * p * gamma
-        - model[M_ANG_DRAG_Y] / iy * q * abs(q)
-        + arm * controls[2] / iy
-    )
-    out[S_YAW_RATE] = (
-        (ix - iy) / iz * p * q - model[M_ANG_DRAG_Z] / iz * r * abs(r) + (controls[3] / iz)
-    )
+    drag_x = model[M_DRAG_X] / m
+    drag_y = model[M_DRAG_Y] / m
+    drag_z = model[M_DRAG_Z] / m
+    gravity = model[M_GRAVITY]
+    ang_drag_x = model[M_ANG_DRAG_X] / ix
+    ang_drag_y = model[M_ANG_DRAG_Y] / iy
+    ang_drag_z = model[M_ANG_DRAG_Z] / iz
+    x = state_slot * LANES
+    t = trig_slot * LANES
+    o = out_slot * LANES
+    u = _B_CONTROLS * LANES
+    for lane in range(lanes):
+        sr = block[t + 0 * LANES + lane]
+        cr = block[t + 1 * LANES + lane]
+        sp = block[t + 2 * LANES + lane]
+        cp = block[t + 3 * LANES + lane]
+        sy = block[t + 4 * LANES + lane]
+        cy = block[t + 5 * LANES + lane]
+        vx = block[x + S_VX * LANES + lane]
+        vy = block[x + S_VY * LANES + lane]
+        vz = block[x + S_VZ * LANES + lane]
+        p = block[x + S_ROLL_RATE * LANES + lane]
+        q = block[x + S_PITCH_RATE * LANES + lane]
+        r = block[x + S_YAW_RATE * LANES + lane]
+        thrust = block[u + 0 * LANES + lane] / m
+        gamma = block[u + MOTOR_COUNT * LANES + lane]
+        block[o + S_X * LANES + lane] = vx
+        block[o + S_Y * LANES + lane] = vy
+        block[o + S_Z * LANES + lane] = vz
+        block[o + S_VX * LANES + lane] = thrust * (sy * sr + cy * sp * cr) - drag_x * vx
+        block[o + S_VY * LANES + lane] = thrust * (-cy * sr + sy * sp * cr) - drag_y * vy
+        block[o + S_VZ * LANES + lane] = thrust * cp * cr - drag_z * vz - gravity
+        block[o + S_ROLL * LANES + lane] = p
+        block[o + S_PITCH * LANES + lane] = q
+        block[o + S_YAW * LANES + lane] = r
+        block[o + S_ROLL_RATE * LANES + lane] = (
+            (iy - iz) / ix * q * r
+            + ir / ix * q * gamma
+            - ang_drag_x * p * abs(p)
+            + arm * block[u + 1 * LANES + lane] / ix
+        )
+        block[o + S_PITCH_RATE * LANES + lane] = (
+            (iz - ix) / iy * p * r
+            - ir / iy * p * gamma
+            - ang_drag_y * q * abs(q)
+            + arm * block[u + 2 * LANES + lane] / iy
+        )
+        block[o + S_YAW_RATE * LANES + lane] = (
+            (ix - iy) / iz * p * q - ang_drag_z * r * abs(r) + block[u + 3 * LANES + lane] / iz
+        )
 
 
-@kernel
-def attitude_trig_one(state: FloatArray, trig_out: FloatArray) -> None:
-    """sin and cos of roll, pitch and yaw of ``state`` into ``trig_out`` (6,)."""
+@inline_kernel
+def _attitude_trig_lanes(block: FloatArray, state_slot: int, trig_slot: int, lanes: int) -> None:
+    """sin and cos of roll, pitch and yaw of every lane's state at ``state_slot`` into the 6
+    slots at ``trig_slot``."""
     for axis in range(3):
-        angle = state[S_ROLL + axis]
-        trig_out[2 * axis] = math.sin(angle)
-        trig_out[2 * axis + 1] = math.cos(angle)
+        angle = (state_slot + S_ROLL + axis) * LANES
+        sine = (trig_slot + 2 * axis) * LANES
+        cosine = (trig_slot + 2 * axis + 1) * LANES
+        for lane in range(lanes):
+            block[sine + lane], block[cosine + lane] = sincos(block[angle + lane])
 
 
 SERIES_LIMIT = 0.1
 """rad: below this angle increment the sine and cosine series below are exact to 1e-16."""
 
 
-@kernel
-def rotate_trig_one(
-    base: FloatArray, state: FloatArray, increment: FloatArray, scale: float, trig_out: FloatArray
-) -> None:
-    """Trig of the angles ``base angles + scale·increment[angles]`` from the base trig (6,).
+@inline_kernel
+def _probe_lanes(block: FloatArray, stage_slot: int, h: float, lanes: int) -> None:
+    """The probe state (state + h·stage, the stage's 12 slots at ``stage_slot``) of every
+    lane, and its trig from the trig of the state.
 
-    RK4 evaluates the model at three probe states a fraction of a step from the start; their
-    angles differ from the start's by δ = scale·(angle rate), which is small, so sin(a + δ) =
-    sin a cos δ + cos a sin δ with δ's sine and cosine from their Taylor series (truncation
-    δ⁹/9! < 1e-16 for |δ| < 0.1) costs far less than six calls to libm. Larger increments
-    fall back to libm on the probe state.
+    The probe's angles differ from the start's by δ = h·(angle rate), which is small, so
+    sin(a + δ) = sin a cos δ + cos a sin δ with δ's sine and cosine from their Taylor series
+    (truncation δ⁹/9! < 1e-16 for |δ| < ``SERIES_LIMIT``) costs far less than a sine and a
+    cosine. A lane whose increment is larger (a vehicle turning over 100 rad/s at 1200 Hz)
+    takes :func:`~firmware_sim.core.lanes.sincos` of its probe's angle instead: each lane's
+    result depends on its own state only, whichever lanes share its block.
     """
+    for component in range(STATE_SIZE):
+        state = (_B_STATE + component) * LANES
+        stage = (stage_slot + component) * LANES
+        probe = (_B_PROBE + component) * LANES
+        for lane in range(lanes):
+            block[probe + lane] = block[state + lane] + h * block[stage + lane]
+    large = False
     for axis in range(3):
-        delta = scale * increment[S_ROLL + axis]
-        if abs(delta) >= SERIES_LIMIT:
-            angle = state[S_ROLL + axis]
-            trig_out[2 * axis] = math.sin(angle)
-            trig_out[2 * axis + 1] = math.cos(angle)
-            continue
-        d2 = delta * delta
-        sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
-        cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
-        sin_a = base[2 * axis]
-        cos_a = base[2 * axis + 1]
-        trig_out[2 * axis] = sin_a * cos_d + cos_a * sin_d
-        trig_out[2 * axis + 1] = cos_a * cos_d - sin_a * sin_d
+        rate = (stage_slot + S_ROLL + axis) * LANES
+        sine = 2 * axis * LANES
+        cosine = (2 * axis + 1) * LANES
+        base = _B_TRIG * LANES
+        probe = _B_PROBE_TRIG * LANES
+        for lane in range(lanes):
+            delta = h * block[rate + lane]
+            large = large | (abs(delta) >= SERIES_LIMIT)
+            d2 = delta * delta
+            sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+            cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
+            sin_a = block[base + sine + lane]
+            cos_a = block[base + cosine + lane]
+            block[probe + sine + lane] = sin_a * cos_d + cos_a * sin_d
+            block[probe + cosine + lane] = cos_a * cos_d - sin_a * sin_d
+    if large:
+        for axis in range(3):
+            angle = (_B_PROBE + S_ROLL + axis) * LANES
+            rate = (stage_slot + S_ROLL + axis) * LANES
+            probe = _B_PROBE_TRIG * LANES
+            for lane in range(lanes):
+                if abs(h * block[rate + lane]) >= SERIES_LIMIT:
+                    sin_probe, cos_probe = sincos(block[angle + lane])
+                    block[probe + 2 * axis * LANES + lane] = sin_probe
+                    block[probe + (2 * axis + 1) * LANES + lane] = cos_probe
+
+
+@kernel
+def _rk4_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float) -> None:
+    """Advance the state slots of a plant block by one RK4 step of ``dt`` s under its inputs."""
+    _attitude_trig_lanes(block, _B_STATE, _B_TRIG, lanes)
+    _derivative_lanes(block, _B_STATE, _B_TRIG, _B_K1, model, lanes)
+    _probe_lanes(block, _B_K1, 0.5 * dt, lanes)
+    _derivative_lanes(block, _B_PROBE, _B_PROBE_TRIG, _B_K2, model, lanes)
+    _probe_lanes(block, _B_K2, 0.5 * dt, lanes)
+    _derivative_lanes(block, _B_PROBE, _B_PROBE_TRIG, _B_K3, model, lanes)
+    _probe_lanes(block, _B_K3, dt, lanes)
+    _derivative_lanes(block, _B_PROBE, _B_PROBE_TRIG, _B_K4, model, lanes)
+    for component in range(STATE_SIZE):
+        state = (_B_STATE + component) * LANES
+        k1 = (_B_K1 + component) * LANES
+        k2 = (_B_K2 + component) * LANES
+        k3 = (_B_K3 + component) * LANES
+        k4 = (_B_K4 + component) * LANES
+        for lane in range(lanes):
+            block[state + lane] += (
+                dt / 6.0
+                * (block[k1 + lane] + 2.0 * block[k2 + lane] + 2.0 * block[k3 + lane]
+                   + block[k4 + lane])
+            )  # fmt: skip
+
+
+@kernel
+def _ground_contact_lanes(block: FloatArray, lanes: int, has_ground: bool) -> None:
+    """Rest every lane that has reached the ground on it: z = 0, no downward or horizontal
+    velocity, level with no rotation; its on-ground slot says which lanes rest there."""
+    state = block[_B_STATE * LANES : (_B_STATE + STATE_SIZE) * LANES]
+    on_ground = block[_B_ON_GROUND * LANES : (_B_ON_GROUND + 1) * LANES]
+    for lane in range(lanes):
+        z = state[S_Z * LANES + lane]
+        grounded = has_ground and z <= 0.0
+        on_ground[lane] = 1.0 if grounded else 0.0
+        state[S_Z * LANES + lane] = 0.0 if grounded else z
+        vz = state[S_VZ * LANES + lane]
+        state[S_VZ * LANES + lane] = max(vz, 0.0) if grounded else vz
+    for slot in (S_VX, S_VY, S_ROLL, S_PITCH, S_ROLL_RATE, S_PITCH_RATE, S_YAW_RATE):
+        for lane in range(lanes):
+            value = state[slot * LANES + lane]
+            state[slot * LANES + lane] = 0.0 if on_ground[lane] != 0.0 else value
 
 
 @allocating_kernel
 def derivative_one(
     state: FloatArray, controls: FloatArray, gamma: float, model: FloatArray, out: FloatArray
 ) -> None:
-    """ẋ (12,) of eqs (1)-(6) for one vehicle under delivered controls (4,) and imbalance γ."""
-    trig = np.empty(6)
-    attitude_trig_one(state, trig)
-    derivative_trig_one(state, trig, controls, gamma, model, out)
+    """ẋ (12,) of eqs (1)-(6) for one vehicle under delivered controls (4,) and imbalance γ:
+    the plant's own equation, on a block of one lane."""
+    block = np.zeros(_BLOCK_SIZE)
+    to_lane(state, block, _B_STATE, 0)
+    to_lane(controls, block, _B_CONTROLS, 0)
+    block[_B_GAMMA * LANES] = gamma
+    _attitude_trig_lanes(block, _B_STATE, _B_TRIG, 1)
+    _derivative_lanes(block, _B_STATE, _B_TRIG, _B_K1, model, 1)
+    from_lane(block, _B_K1, 0, out)
 
 
 @kernel
-def rk4_step_one(
-    state: FloatArray,
-    controls: FloatArray,
-    gamma: float,
+def plant_tick_lanes(
+    states: FloatArray,
+    motor_command: FloatArray,
+    faults: FloatArray,
     model: FloatArray,
-    dt: float,
+    steps: IntArray,
+    sim_rate_hz: float,
+    substeps: int,
+    outputs: FloatArray,
     scratch: FloatArray,
 ) -> None:
-    """Advance one vehicle's ``state`` (12,) in place by ``dt`` s; ``scratch`` is (7, 12)."""
-    k1, k2, k3, k4, probe = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    base, trig = scratch[5, 0:6], scratch[6, 0:6]
-    attitude_trig_one(state, base)
-    derivative_trig_one(state, base, controls, gamma, model, k1)
-    for i in range(STATE_SIZE):
-        probe[i] = state[i] + 0.5 * dt * k1[i]
-    rotate_trig_one(base, probe, k1, 0.5 * dt, trig)
-    derivative_trig_one(probe, trig, controls, gamma, model, k2)
-    for i in range(STATE_SIZE):
-        probe[i] = state[i] + 0.5 * dt * k2[i]
-    rotate_trig_one(base, probe, k2, 0.5 * dt, trig)
-    derivative_trig_one(probe, trig, controls, gamma, model, k3)
-    for i in range(STATE_SIZE):
-        probe[i] = state[i] + dt * k3[i]
-    rotate_trig_one(base, probe, k3, dt, trig)
-    derivative_trig_one(probe, trig, controls, gamma, model, k4)
-    for i in range(STATE_SIZE):
-        state[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    """Advance up to ``LANES`` vehicles, one block, by ``substeps`` RK4 steps of
+    1/``sim_rate_hz`` s each under a held motor command, all in place: states (n, 12) under
+    motor commands (n, 4) rad/s and faults (n, 18), each row from its own sub-step count
+    ``steps`` (n,) (faults use it), which it then advances by ``substeps``.
+
+    ``outputs`` (n, 9) receive the speeds and controls delivered in the last sub-step and the
+    on-ground flag; ``scratch`` is ``PLANT_SCRATCH_SHAPE``. Faults and rotors are one vehicle
+    at a time (a few branches each); the integration, where the work is, is the block's lanes
+    at once (``core.lanes``).
+    """
+    lanes = states.shape[0]
+    block = scratch[0:_BLOCK_SIZE]
+    effectiveness = scratch[_BLOCK_SIZE : _BLOCK_SIZE + MOTOR_COUNT]
+    dt = 1.0 / sim_rate_hz
+    thrust_max = model[M_THRUST_MAX]
+    has_ground = model[M_GROUND] != 0.0
+    for lane in range(lanes):
+        to_lane(states[lane], block, _B_STATE, lane)
+    for step in range(substeps):
+        for lane in range(lanes):
+            time_s = (steps[lane] + step) / sim_rate_hz
+            speed = outputs[lane, 0:MOTOR_COUNT]
+            controls = outputs[lane, MOTOR_COUNT : 2 * MOTOR_COUNT]
+            faulted_speeds_one(motor_command[lane], faults[lane], time_s, speed, effectiveness)
+            gamma = rotor_controls_one(speed, effectiveness, model, thrust_max, controls)
+            to_lane(controls, block, _B_CONTROLS, lane)
+            block[_B_GAMMA * LANES + lane] = gamma
+        _rk4_lanes(block, lanes, model, dt)
+        _ground_contact_lanes(block, lanes, has_ground)
+    for lane in range(lanes):
+        from_lane(block, _B_STATE, lane, states[lane])
+        outputs[lane, 2 * MOTOR_COUNT] = block[_B_ON_GROUND * LANES + lane]
+        steps[lane] += substeps
 
 
-@kernel
-def ground_contact_one(state: FloatArray, model: FloatArray) -> bool:
-    """Rest the vehicle on the ground if it has reached it; True when it is resting there."""
-    if model[M_GROUND] == 0.0 or state[S_Z] > 0.0:
-        return False
-    state[S_Z] = 0.0
-    if state[S_VZ] < 0.0:
-        state[S_VZ] = 0.0
-    state[S_VX] = 0.0
-    state[S_VY] = 0.0
-    state[S_ROLL] = 0.0
-    state[S_PITCH] = 0.0
-    state[S_ROLL_RATE] = 0.0
-    state[S_PITCH_RATE] = 0.0
-    state[S_YAW_RATE] = 0.0
-    return True
-
-
-@kernel
+@allocating_kernel
 def plant_tick_one(
     state: FloatArray,
     motor_command: FloatArray,
@@ -225,24 +353,21 @@ def plant_tick_one(
     scratch: FloatArray,
     output: FloatArray,
 ) -> None:
-    """Advance one vehicle by ``substeps`` RK4 steps of 1/``sim_rate_hz`` s under a held
-    motor command (4,) rad/s; ``start_step`` counts sub-steps since t = 0 (faults use it).
-
-    ``output`` (9,) receives the speeds and controls delivered in the last sub-step and the
-    on-ground flag. ``scratch`` is ``PLANT_SCRATCH_SHAPE``.
-    """
-    dt = 1.0 / sim_rate_hz
-    speed = output[0:MOTOR_COUNT]
-    controls = output[MOTOR_COUNT : 2 * MOTOR_COUNT]
-    effectiveness = scratch[7, 0:MOTOR_COUNT]
-    on_ground = False
-    for step in range(substeps):
-        time_s = (start_step + step) / sim_rate_hz
-        faulted_speeds_one(motor_command, faults, time_s, speed, effectiveness)
-        gamma = rotor_controls_one(speed, effectiveness, model, model[M_THRUST_MAX], controls)
-        rk4_step_one(state, controls, gamma, model, dt, scratch)
-        on_ground = ground_contact_one(state, model)
-    output[2 * MOTOR_COUNT] = 1.0 if on_ground else 0.0
+    """One vehicle's :func:`plant_tick_lanes`, a block of one lane: ``state`` (12,), its
+    command (4,), faults (18,) and output (9,), from sub-step ``start_step`` (a form for tests
+    and scripts: flights step blocks)."""
+    steps = np.full(1, start_step)
+    plant_tick_lanes(
+        state.reshape((1, STATE_SIZE)),
+        motor_command.reshape((1, MOTOR_COUNT)),
+        faults.reshape((1, faults.shape[0])),
+        model,
+        steps,
+        sim_rate_hz,
+        substeps,
+        output.reshape((1, PLANT_OUTPUT_SIZE)),
+        scratch,
+    )
 
 
 @kernel
@@ -257,27 +382,28 @@ def plant_tick(
     outputs: FloatArray,
     scratch: FloatArray,
 ) -> None:
-    """Batch form of :func:`plant_tick_one`, all in place: advances states (B, 12) under motor
-    commands (B, 4) and faults (B, 18), each row from its own sub-step count ``steps`` (B,)
-    (vehicles of one world start and reset at different times), which it then advances by
-    ``substeps``; fills the plant outputs (B, 9). ``scratch`` is ``PLANT_SCRATCH_SHAPE``.
+    """:func:`plant_tick_lanes` of any number of vehicles, a block of ``LANES`` at a time, all
+    in place: advances states (B, 12) under motor commands (B, 4) and faults (B, 18), each row
+    from its own sub-step count ``steps`` (B,) (vehicles of one world start and reset at
+    different times), which it then advances by ``substeps``; fills the plant outputs (B, 9).
+    ``scratch`` is ``PLANT_SCRATCH_SHAPE``.
 
     Nothing is returned and nothing allocated: a plant world calls this once per lockstep
     tick, and boxing a fresh (B, 9) array for Python cost more than the N = 1 integration
     itself. Without an allocation it runs without numba's runtime (``core._jit``): a step of
-    64 vehicles took 58 µs with the runtime in every kernel, 27 µs with it off in
-    :func:`plant_tick_one`, 24 µs with it off here too (2026-12-25).
+    64 vehicles took 58 µs with the runtime in every kernel, 27 µs with it off in the
+    per-vehicle kernel, 24 µs with it off here too (2026-12-25).
     """
-    for row in range(states.shape[0]):
-        plant_tick_one(
-            states[row],
-            motor_command[row],
-            faults[row],
+    for first in range(0, states.shape[0], LANES):
+        last = min(first + LANES, states.shape[0])
+        plant_tick_lanes(
+            states[first:last],
+            motor_command[first:last],
+            faults[first:last],
             model,
-            steps[row],
+            steps[first:last],
             sim_rate_hz,
             substeps,
+            outputs[first:last],
             scratch,
-            outputs[row],
         )
-        steps[row] += substeps

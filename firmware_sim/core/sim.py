@@ -5,14 +5,16 @@ reads the state, evaluates the reference at the tick's time, runs the controller
 fault-tolerance kernel ``ftc.ftc_tick_one`` (mode ``passive`` by default: the paper's
 controller bit for bit, with the estimator reporting; a vehicle whose estimator is off,
 :func:`simulate`'s default, flies its passive tick ``ftc.passive_tick_one`` directly), holds
-its motor command over
-``substeps`` RK4 steps of :func:`plant_tick_one`. A control-loop
+its motor command over ``substeps`` RK4 steps of the plant. A control-loop
 delay per vehicle (``core.delay``: the controller sees the state K ticks late, the plant gets
 the command K' ticks late) goes through the same delay line the firmware's loop uses, and
 sensor noise per vehicle (``core.sensors``, seeded, none by default) is added to the state the
 controller sees before that line. The
 firmware and the plant processes call the same kernels in the same order, so a batch run and a
-flight agree. Vehicles are independent and simulated in parallel over the machine's cores.
+flight agree. Vehicles fly in blocks of ``lanes.LANES``: each tick, the block's controllers one
+vehicle at a time, then its plant in one call that integrates the vehicles side by side
+(``dynamics.plant_tick_lanes``); blocks are independent and simulated in parallel over the
+machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
@@ -28,7 +30,7 @@ from firmware_sim.core._jit import kernel, parallel_kernel, prange
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_ATTITUDE_TARGET
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
-from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_one
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_lanes
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
 from firmware_sim.core.ftc import (
     FC_ESTIMATE,
@@ -42,6 +44,7 @@ from firmware_sim.core.ftc import (
     passive_tick_one,
 )
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
+from firmware_sim.core.lanes import LANES
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.sensors import is_noisy, no_noise, sense_one
 from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
@@ -306,61 +309,73 @@ def _simulate_kernel(
     sensor_noise: FloatArray,
     metrics: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """The compiled body of :func:`simulate_ftc`: each vehicle's memory and scratch, then
-    :func:`_fly_one`, vehicles spread over the cores; ``metrics`` (B, METRIC_SIZE), from
+    """The compiled body of :func:`simulate_ftc`: each block's memories and scratch, then
+    :func:`_fly_block`, blocks spread over the cores; ``metrics`` (B, METRIC_SIZE), from
     :func:`new_metrics`, is folded into in place and returned."""
     batch = initial_states.shape[0]
     rows = (ticks + record_every - 1) // record_every if record_every > 0 else 0
     states = initial_states.copy()
     records = np.zeros((batch, rows, RECORD_SIZE))
     ftc_records = np.zeros((batch, rows, FTC_OUTPUT_SIZE))
-    for vehicle in prange(batch):
-        vehicle_ftc_config = ftc_configs[vehicle].copy()
-        # The estimator pairs states with the commands that drove them across the delays.
-        vehicle_ftc_config[FC_LOOP_DELAY_TICKS] = (
-            state_delay_ticks[vehicle] + command_delay_ticks[vehicle]
-        )
-        _fly_one(
-            states[vehicle],
-            gains[vehicle],
+    for block in prange((batch + LANES - 1) // LANES):
+        first = block * LANES
+        last = min(first + LANES, batch)
+        lanes = last - first
+        block_ftc_configs = ftc_configs[first:last].copy()
+        state_rows = 1
+        command_rows = 1
+        for lane in range(lanes):
+            vehicle = first + lane
+            # The estimator pairs states with the commands that drove them across the delays.
+            block_ftc_configs[lane, FC_LOOP_DELAY_TICKS] = (
+                state_delay_ticks[vehicle] + command_delay_ticks[vehicle]
+            )
+            state_rows = max(state_rows, line_rows(state_delay_ticks[vehicle]))
+            command_rows = max(command_rows, line_rows(command_delay_ticks[vehicle]))
+        _fly_block(
+            states[first:last],
+            gains[first:last],
             model,
-            faults[vehicle],
+            faults[first:last],
             reference_kind,
-            reference_params[vehicle],
+            reference_params[first:last],
             loop_rate_hz,
             substeps,
             ticks,
             settle_s,
             record_every,
-            state_delay_ticks[vehicle],
-            command_delay_ticks[vehicle],
-            fault_gains[vehicle],
-            vehicle_ftc_config,
-            sensor_noise[vehicle],
-            metrics[vehicle],
-            records[vehicle],
-            ftc_records[vehicle],
-            np.zeros(MEMORY_SIZE),
-            np.zeros(FTC_MEMORY_SIZE),
-            np.zeros(FTC_SCRATCH_SHAPE),
-            np.empty((line_rows(state_delay_ticks[vehicle]), STATE_SIZE)),
-            np.zeros((line_rows(command_delay_ticks[vehicle]), MOTOR_COUNT)),
-            np.empty((_FLY_VECTORS, _FLY_VECTOR_WIDTH)),
+            state_delay_ticks[first:last],
+            command_delay_ticks[first:last],
+            fault_gains[first:last],
+            block_ftc_configs,
+            sensor_noise[first:last],
+            metrics[first:last],
+            records[first:last],
+            ftc_records[first:last],
+            np.zeros((lanes, MEMORY_SIZE)),
+            np.zeros((lanes, FTC_MEMORY_SIZE)),
+            np.zeros((lanes, FTC_SCRATCH_SHAPE[0], FTC_SCRATCH_SHAPE[1])),
+            np.empty((lanes, state_rows, STATE_SIZE)),
+            np.zeros((lanes, command_rows, MOTOR_COUNT)),
+            np.empty((lanes, _FLY_VECTORS, _FLY_VECTOR_WIDTH)),
+            np.zeros((lanes, PLANT_OUTPUT_SIZE)),
+            np.zeros((lanes, MOTOR_COUNT)),
+            np.zeros(lanes, dtype=np.int64),
             np.empty(PLANT_SCRATCH_SHAPE),
         )
     return states, metrics, records, ftc_records
 
 
-_FLY_VECTORS = 9
-"""Rows of :func:`_fly_one`'s vector scratch, one per vector it keeps between its calls."""
+_FLY_VECTORS = 8
+"""Rows of :func:`_fly_block`'s vector scratch per lane, one per vector it keeps between ticks."""
 _FLY_VECTOR_WIDTH = max(
-    FTC_OUTPUT_SIZE, SETPOINT_SIZE, CONTROL_OUTPUT_SIZE, PLANT_OUTPUT_SIZE, ACTIVE_SIZE, STATE_SIZE
+    FTC_OUTPUT_SIZE, SETPOINT_SIZE, CONTROL_OUTPUT_SIZE, ACTIVE_SIZE, STATE_SIZE
 )
 
 
 @kernel
-def _fly_one(
-    state: FloatArray,
+def _fly_block(
+    states: FloatArray,
     gains: FloatArray,
     model: FloatArray,
     faults: FloatArray,
@@ -371,107 +386,107 @@ def _fly_one(
     ticks: int,
     settle_s: float,
     record_every: int,
-    state_delay: int,
-    command_delay: int,
+    state_delays: IntArray,
+    command_delays: IntArray,
     fault_gains: FloatArray,
-    ftc_config: FloatArray,
+    ftc_configs: FloatArray,
     sensor_noise: FloatArray,
-    metric: FloatArray,
+    metrics: FloatArray,
     records: FloatArray,
     ftc_records: FloatArray,
-    memory: FloatArray,
-    ftc_memory: FloatArray,
-    ftc_scratch: FloatArray,
-    state_line: FloatArray,
-    command_line: FloatArray,
+    memories: FloatArray,
+    ftc_memories: FloatArray,
+    ftc_scratches: FloatArray,
+    state_lines: FloatArray,
+    command_lines: FloatArray,
     vectors: FloatArray,
+    plant_outputs: FloatArray,
+    commands: FloatArray,
+    steps: IntArray,
     plant_scratch: FloatArray,
 ) -> None:
-    """One vehicle's whole flight, in place: ``state`` (12,), ``metric`` (a row of
-    :func:`new_metrics`), its ``records`` and ``ftc_records`` rows, from zeroed memories and
-    the scratch the driver made.
+    """The whole flight of one block of up to ``LANES`` vehicles (``core.lanes``), in place:
+    ``states`` (n, 12), each vehicle's ``metrics`` row (of :func:`new_metrics`), its
+    ``records`` and ``ftc_records`` rows, from zeroed memories and the scratch the driver made
+    (one row per vehicle; the delay lines as long as the block's longest).
 
-    A kernel of its own, without numba's runtime (``core._jit``), so that the array
-    variables its ticks rebind (the state the controller sees, the command the plant gets)
-    and the rows it records into cost no reference counts: in the parallel driver, which
-    needs the runtime to allocate, they did (B = 4096 gained about 10 %, 2026-12-25).
+    Each tick flies every vehicle's controller in turn, then the block's plant in one call
+    (``dynamics.plant_tick_lanes``), which integrates the vehicles side by side. A kernel of
+    its own, without numba's runtime (``core._jit``), so that the array variables its ticks
+    rebind and the rows it records into cost no reference counts: in the parallel driver,
+    which needs the runtime to allocate, they did (B = 4096 gained about 10 %, 2026-12-25).
     """
+    lanes = states.shape[0]
     dt = 1.0 / loop_rate_hz
     sim_rate_hz = loop_rate_hz * substeps
-    ftc_output = vectors[0, 0:FTC_OUTPUT_SIZE]
-    setpoint = vectors[1, 0:SETPOINT_SIZE]
-    control = vectors[2, 0:CONTROL_OUTPUT_SIZE]
-    plant = vectors[3, 0:PLANT_OUTPUT_SIZE]
-    active = vectors[4, 0:ACTIVE_SIZE]
-    measured_state = vectors[5, 0:STATE_SIZE]
-    seen_state = vectors[6, 0:STATE_SIZE]
-    command = vectors[7, 0:MOTOR_COUNT]
-    healthy = vectors[8, 0:MOTOR_COUNT]
-    for i in range(PLANT_OUTPUT_SIZE):
-        plant[i] = 0.0
-    for i in range(MOTOR_COUNT):
-        healthy[i] = 1.0
-    # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
-    for row in range(state_line.shape[0]):
-        for i in range(STATE_SIZE):
-            state_line[row, i] = state[i]
-    noisy = is_noisy(sensor_noise)  # without noise the measurement is the state itself
-    if not noisy:
-        measured_state = state
-    # A vehicle without the estimator flies passive_tick_one on every tick, and the "no
-    # estimate" fill of its FTC output, made once, serves throughout (ftc_tick_one would
-    # make it on every tick: the same values).
-    passive = ftc_config[FC_ESTIMATE] == 0.0
-    no_estimate_one(ftc_output)
+    for lane in range(lanes):
+        for i in range(MOTOR_COUNT):
+            vectors[lane, 7, i] = 1.0  # healthy: the passive controller's rotors
+        # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
+        for row in range(state_lines.shape[1]):
+            for i in range(STATE_SIZE):
+                state_lines[lane, row, i] = states[lane, i]
+        # A vehicle without the estimator flies passive_tick_one on every tick, and the "no
+        # estimate" fill of its FTC output, made once, serves throughout (ftc_tick_one would
+        # make it on every tick: the same values).
+        no_estimate_one(vectors[lane, 0, 0:FTC_OUTPUT_SIZE])
     for tick in range(ticks):
         time_s = tick * dt
-        reference_one(reference_kind, reference_params, time_s, setpoint)
-        if noisy:
-            sense_one(sensor_noise, tick, state, measured_state)
-        # No delay is the identity: the lines' copies are skipped (51 ns of a 581 ns tick).
-        seen = measured_state
-        if state_delay > 0:
-            delay_one(state_line, state_delay, tick, measured_state, seen_state)
-            seen = seen_state
-        if passive:
-            passive_tick_one(seen, setpoint, gains, model, dt, memory, control, healthy,
-                             ftc_scratch)  # fmt: skip
-        else:
-            ftc_tick_one(
-                seen,
-                setpoint,
-                gains,
-                fault_gains,
-                ftc_config,
-                model,
-                dt,
-                time_s,
-                memory,
-                ftc_memory,
-                control,
-                ftc_output,
-                ftc_scratch,
-            )
-        applied = control[0:MOTOR_COUNT]
-        if command_delay > 0:
-            delay_one(command_line, command_delay, tick, applied, command)
-            applied = command
-        # Metrics and record describe the tick's start: state, targets, fresh command.
-        update_metrics_one(metric, time_s, settle_s, state, setpoint, control)
-        if record_every > 0 and tick % record_every == 0:
-            active_faults_one(faults, time_s, active)
-            row = tick // record_every
-            fill_record_one(records[row], time_s, state, setpoint, control, plant, active)
-            for i in range(FTC_OUTPUT_SIZE):
-                ftc_records[row, i] = ftc_output[i]
-        plant_tick_one(
-            state,
-            applied,
-            faults,
-            model,
-            tick * substeps,
-            sim_rate_hz,
-            substeps,
+        for lane in range(lanes):
+            state = states[lane]
+            ftc_output = vectors[lane, 0, 0:FTC_OUTPUT_SIZE]
+            setpoint = vectors[lane, 1, 0:SETPOINT_SIZE]
+            control = vectors[lane, 2, 0:CONTROL_OUTPUT_SIZE]
+            active = vectors[lane, 3, 0:ACTIVE_SIZE]
+            measured_state = vectors[lane, 4, 0:STATE_SIZE]
+            seen_state = vectors[lane, 5, 0:STATE_SIZE]
+            healthy = vectors[lane, 7, 0:MOTOR_COUNT]
+            reference_one(reference_kind, reference_params[lane], time_s, setpoint)
+            # Without noise the measurement is the state itself.
+            if is_noisy(sensor_noise[lane]):
+                sense_one(sensor_noise[lane], tick, state, measured_state)
+            else:
+                measured_state = state
+            # No delay is the identity: the lines' copies are skipped (51 ns of a 581 ns tick).
+            seen = measured_state
+            if state_delays[lane] > 0:
+                delay_one(state_lines[lane], state_delays[lane], tick, measured_state, seen_state)
+                seen = seen_state
+            if ftc_configs[lane, FC_ESTIMATE] == 0.0:
+                passive_tick_one(seen, setpoint, gains[lane], model, dt, memories[lane], control,
+                                 healthy, ftc_scratches[lane])  # fmt: skip
+            else:
+                ftc_tick_one(
+                    seen,
+                    setpoint,
+                    gains[lane],
+                    fault_gains[lane],
+                    ftc_configs[lane],
+                    model,
+                    dt,
+                    time_s,
+                    memories[lane],
+                    ftc_memories[lane],
+                    control,
+                    ftc_output,
+                    ftc_scratches[lane],
+                )
+            applied = control[0:MOTOR_COUNT]
+            if command_delays[lane] > 0:
+                delay_one(command_lines[lane], command_delays[lane], tick, applied, commands[lane])
+            else:
+                for i in range(MOTOR_COUNT):
+                    commands[lane, i] = applied[i]
+            # Metrics and record describe the tick's start: state, targets, fresh command.
+            update_metrics_one(metrics[lane], time_s, settle_s, state, setpoint, control)
+            if record_every > 0 and tick % record_every == 0:
+                active_faults_one(faults[lane], time_s, active)
+                row = tick // record_every
+                fill_record_one(records[lane, row], time_s, state, setpoint, control,
+                                plant_outputs[lane], active)  # fmt: skip
+                for i in range(FTC_OUTPUT_SIZE):
+                    ftc_records[lane, row, i] = ftc_output[i]
+        plant_tick_lanes(
+            states, commands, faults, model, steps, sim_rate_hz, substeps, plant_outputs,
             plant_scratch,
-            plant,
-        )
+        )  # fmt: skip

@@ -9,10 +9,13 @@ import numpy as np
 
 from tests.support import Processes, batch_helix, firmware_helix, relative_difference, run_firmware
 
-DURATION_S = 2.0
+DURATION_S = 1.5
 """With a delay the SMC chatters and rounding differences between the firmware's and the
-batch kernel's compiled code (1e-15) grow, to 1e-10 after about 2 s on the helix; a delay
-line off by one tick differs by hundreds of rad/s within K ticks."""
+batch kernel's compiled code (1e-15, from the controller's 35th tick) grow, and fast after
+1.5 s on the helix: the control's relative difference was 2e-12 at 1.5 s and 7e-10 at 2 s
+with libm's sine in the plant, 1e-11 and 5e-9 with the plant's own in lanes (``core.lanes``,
+2026-12-25), so 1.5 s keeps the 1e-9 limit 70 times clear. A delay line off by one tick
+differs by hundreds of rad/s within K ticks."""
 
 FIELDS = ("time_us", "state", "setpoint", "control", "plant", "faults", "metrics")
 

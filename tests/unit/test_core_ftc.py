@@ -14,7 +14,7 @@ from firmware_sim.core import control, dynamics, faults, ftc, gains, guidance, s
 from firmware_sim.core.delay import no_delays
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.model import PELICAN
-from firmware_sim.core.state import STATE_SIZE, VehicleState
+from firmware_sim.core.state import VehicleState
 
 MODEL = PELICAN.to_vector()
 LOOP_HZ = 400.0
@@ -43,7 +43,7 @@ def test_passive_tick_is_the_paper_controller_bit_for_bit(kind: str) -> None:
     ftc_out = np.empty(ftc.FTC_OUTPUT_SIZE)
     scratch = ftc.new_ftc_scratch()
     reference_scratch = np.empty((9, 4))
-    plant_scratch = np.empty((8, STATE_SIZE))
+    plant_scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
     plant_out = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
     dt = 1.0 / LOOP_HZ
     ticks = round(45.0 * LOOP_HZ)  # past both faults
@@ -97,7 +97,7 @@ def test_simulate_flies_the_paper_controller_bit_for_bit(kind: str, estimate: bo
     setpoint = np.empty(guidance.SETPOINT_SIZE)
     output = np.empty(control.CONTROL_OUTPUT_SIZE)
     scratch = np.empty((9, 4))
-    plant_scratch = np.empty((8, STATE_SIZE))
+    plant_scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
     plant_out = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
     dt = 1.0 / LOOP_HZ
     for tick in range(ticks):
@@ -221,7 +221,7 @@ def test_bank_switch_is_bumpless(kind: str) -> None:
     out = np.empty(control.CONTROL_OUTPUT_SIZE)
     ftc_out = np.empty(ftc.FTC_OUTPUT_SIZE)
     scratch = ftc.new_ftc_scratch()
-    plant_scratch = np.empty((8, STATE_SIZE))
+    plant_scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
     plant_out = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
     dt = 1.0 / LOOP_HZ
     jumps = None

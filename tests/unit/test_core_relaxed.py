@@ -18,7 +18,7 @@ import pytest
 from firmware_sim.core import faults, ftc, gains, relaxed, sim
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE
 from firmware_sim.core.delay import no_delays
-from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_one
 from firmware_sim.core.guidance import PAPER_HELIX, REF_HELIX, REF_STEP, SETPOINT_SIZE
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.state import (
@@ -148,7 +148,7 @@ def test_oracle_law_recovers_position_from_an_offset_with_motor_1_dead() -> None
     law_gains = relaxed.relaxed_gains(MODEL)
     memory = relaxed.new_relaxed_memory()[0]
     control = np.zeros(CONTROL_OUTPUT_SIZE)
-    scratch = np.empty((8, STATE_SIZE))
+    scratch = np.empty(PLANT_SCRATCH_SHAPE)
     plant = np.zeros(PLANT_OUTPUT_SIZE)
     worst_tilt, lowest, late_error = 0.0, math.inf, 0.0
     for tick in range(round(15.0 * LOOP_HZ)):

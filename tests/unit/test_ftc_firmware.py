@@ -25,7 +25,7 @@ from firmware_sim.autopilot.flight import (
 from firmware_sim.autopilot.plant_link import PlantSample
 from firmware_sim.autopilot.recorder import RunRecorder
 from firmware_sim.core.control import O_MOTOR
-from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, plant_tick_one
+from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_one
 from firmware_sim.core.errors import ConfigError
 from firmware_sim.core.faults import ACTIVE_SIZE, FaultSpec, active_faults_one, fault_vector
 from firmware_sim.core.ftc import (
@@ -278,8 +278,9 @@ def test_the_ftc_array_follows_smc_in_the_same_stream_with_its_own_array_id() ->
 
 
 class CorePlantLink:
-    """The plant as the plant process runs it (``core.dynamics.plant_tick_one`` with the
-    fault schedule), called in process, lockstep: the state of tick n+1 answers tick n."""
+    """The plant as the plant process runs it (``core.dynamics.plant_tick_one``, a block of one
+    lane, with the fault schedule), called in process, lockstep: the state of tick n+1 answers
+    tick n."""
 
     def __init__(self, start: tuple[float, float, float]) -> None:
         self.state = np.zeros(12)
@@ -288,7 +289,7 @@ class CorePlantLink:
         self.model = PELICAN.to_vector()
         self.output = np.zeros(PLANT_OUTPUT_SIZE)
         self.active = np.zeros(ACTIVE_SIZE)
-        self.scratch = np.zeros((8, 12))
+        self.scratch = np.zeros(PLANT_SCRATCH_SHAPE)
         self.substeps = 3
 
     def send_faults(self, faults: Any) -> Any:

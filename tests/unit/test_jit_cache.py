@@ -14,7 +14,7 @@ def module_kernel() -> None:
 
 
 def test_a_core_kernel_is_cached_under_its_package_name_in_the_sources_folder() -> None:
-    locator = dynamics.attitude_trig_one._cache._impl.locator
+    locator = dynamics.plant_tick_lanes._cache._impl.locator
     assert isinstance(locator, _jit.ProjectCacheLocator)
     assert Path(locator.get_cache_path()) == _jit.CACHE_DIRECTORY / "firmware_sim.core"
     assert _jit.CACHE_DIRECTORY.name.startswith("jit-")

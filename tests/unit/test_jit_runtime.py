@@ -14,10 +14,11 @@ import firmware_sim.core
 from firmware_sim.autopilot import logger
 from firmware_sim.core import _jit
 
-ALLOCATING_PER_VEHICLE = {"derivative_one", "controller_tick_one"}
-"""``_one`` kernels that allocate: ``dynamics.derivative_one`` makes its trig (tests call it;
-RK4 calls ``derivative_trig_one``), ``controller_tick_one`` its healthy rotors (the batch form
-``controller_tick`` calls it; flights call ``controller_tick_effective_one``)."""
+ALLOCATING_PER_VEHICLE = {"derivative_one", "plant_tick_one", "controller_tick_one"}
+"""``_one`` kernels that allocate: ``dynamics.derivative_one`` and ``plant_tick_one`` make a
+block of one lane (tests call them; flights step blocks, ``plant_tick_lanes``),
+``controller_tick_one`` its healthy rotors (the batch form ``controller_tick`` calls it;
+flights call ``controller_tick_effective_one``)."""
 
 
 def per_vehicle_kernels() -> dict[str, numba.core.registry.CPUDispatcher]:
@@ -31,7 +32,7 @@ def per_vehicle_kernels() -> dict[str, numba.core.registry.CPUDispatcher]:
         for name, value in vars(module).items()
         if isinstance(value, numba.core.registry.CPUDispatcher)
         and value.py_func.__module__ == module.__name__
-        and (name.endswith("_one") or name == "_fly_one")
+        and (name.endswith(("_one", "_lanes")) or name == "_fly_block")
     }
 
 
@@ -42,7 +43,8 @@ def test_every_per_vehicle_kernel_but_the_declared_ones_runs_without_the_runtime
         name for name, kernel in kernels.items() if kernel.targetoptions.get("_nrt", True)
     )
     assert [name.rsplit(".", 1)[1] for name in with_runtime] == sorted(ALLOCATING_PER_VEHICLE)
-    assert "firmware_sim.core.sim._fly_one" in kernels
+    assert "firmware_sim.core.sim._fly_block" in kernels
+    assert "firmware_sim.core.dynamics.plant_tick_lanes" in kernels
     assert "firmware_sim.autopilot.logger.pack_tick_one" in kernels
 
 

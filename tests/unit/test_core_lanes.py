@@ -1,0 +1,103 @@
+"""The block layout (``firmware_sim.core.lanes``): its sine and cosine against libm's, and the
+plant's blocks: a vehicle integrates to the same bits whatever block it shares and wherever in
+it, and a block of one lane is the batch's equation (``dynamics.plant_tick_lanes``)."""
+
+import numba
+import numpy as np
+
+from firmware_sim.core import dynamics, faults
+from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
+from firmware_sim.core.model import PELICAN
+from firmware_sim.core.state import STATE_SIZE
+
+MODEL = PELICAN.to_vector()
+
+
+@numba.njit(cache=False)
+def sincos_of(angles: np.ndarray, sines: np.ndarray, cosines: np.ndarray) -> None:
+    for i in range(angles.shape[0]):
+        sines[i], cosines[i] = sincos(angles[i])
+
+
+def ulps(value: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    return np.asarray(np.abs(value - reference) / np.spacing(np.abs(reference)))
+
+
+def test_sincos_is_within_one_ulp_for_sine_and_two_for_cosine_of_libm() -> None:
+    angles = np.random.default_rng(3).uniform(-30.0, 30.0, 400_000)
+    special = [0.0, -0.0, np.pi / 4, np.pi / 2, np.pi, -np.pi, 1e-300, 2.0 * np.pi * 1e4]
+    angles = np.concatenate([angles, special])
+    sines, cosines = np.empty_like(angles), np.empty_like(angles)
+    sincos_of(angles, sines, cosines)
+    worst_sine = float(ulps(sines, np.sin(angles)).max())
+    worst_cosine = float(ulps(cosines, np.cos(angles)).max())
+    assert worst_sine <= 1.0, f"sin is {worst_sine} ulp from libm's"
+    assert worst_cosine <= 2.0, f"cos is {worst_cosine} ulp from libm's"
+    assert sines[len(angles) - len(special)] == 0.0 and cosines[len(angles) - len(special)] == 1.0
+
+
+def test_a_lane_round_trips_through_its_block() -> None:
+    row = np.arange(5.0) + 1.0
+    block = np.zeros(8 * LANES)
+    to_lane(row, block, 2, 3)
+    assert [block[(2 + c) * LANES + 3] for c in range(5)] == list(row)
+    assert np.count_nonzero(block) == 5, "only the lane's five components are written"
+    back = np.zeros(5)
+    from_lane(block, 2, 3, back)
+    assert np.array_equal(back, row)
+
+
+def wild_world(count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """States tumbling (rates up to 300 rad/s, so that some probes leave the series), some on
+    the ground, commands and faults of their own, each at its own sub-step count."""
+    rng = np.random.default_rng(11)
+    states = np.zeros((count, STATE_SIZE))
+    states[:, 0:3] = rng.uniform(-5.0, 20.0, (count, 3))
+    states[: count // 4, 2] = 0.0  # on the ground
+    states[:, 3:6] = rng.uniform(-3.0, 3.0, (count, 3))
+    states[:, 6:9] = rng.uniform(-3.0, 3.0, (count, 3))
+    states[:, 9:12] = rng.uniform(-300.0, 300.0, (count, 3))
+    commands = rng.uniform(0.0, 600.0, (count, 4))
+    schedules = [
+        faults.fault_vector([faults.parse_fault(f"motor{1 + row % 4}:speed:0.5@0.01")])
+        if row % 3
+        else faults.no_faults(1)[0]
+        for row in range(count)
+    ]
+    steps = rng.integers(0, 50_000, count).astype(np.int64)
+    return states, commands, np.array(schedules), steps
+
+
+def test_a_vehicle_integrates_to_the_same_bits_in_any_block_and_alone() -> None:
+    count = 2 * LANES + 3  # two full blocks and a remainder of three
+    states, commands, fault_rows, steps = wild_world(count)
+    scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
+    batched, batch_steps = states.copy(), steps.copy()
+    outputs = np.zeros((count, dynamics.PLANT_OUTPUT_SIZE))
+    for _ in range(5):
+        dynamics.plant_tick(
+            batched, commands, fault_rows, MODEL, batch_steps, 1200.0, 3, outputs, scratch
+        )
+    assert np.abs(batched - states).max() > 1e-2, "the world moved"
+    assert (batch_steps == steps + 15).all()
+    # The same vehicles in reverse order: each lands in another block and lane.
+    order = np.arange(count)[::-1].copy()
+    reversed_states, reversed_steps = states[order].copy(), steps[order].copy()
+    reversed_outputs = np.zeros_like(outputs)
+    for _ in range(5):
+        dynamics.plant_tick(
+            reversed_states, commands[order].copy(), fault_rows[order].copy(), MODEL,
+            reversed_steps, 1200.0, 3, reversed_outputs, scratch,
+        )  # fmt: skip
+    assert np.array_equal(reversed_states[order], batched)
+    assert np.array_equal(reversed_outputs[order], outputs)
+    for row in (0, LANES - 1, LANES, count - 1):
+        alone = states[row].copy()
+        output = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
+        for tick in range(5):
+            dynamics.plant_tick_one(
+                alone, commands[row], fault_rows[row], MODEL, int(steps[row]) + 3 * tick,
+                1200.0, 3, scratch, output,
+            )  # fmt: skip
+        assert np.array_equal(alone, batched[row]), f"vehicle {row} alone differs"
+        assert np.array_equal(output, outputs[row])
