@@ -264,19 +264,19 @@ def _rk4_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float) -> N
 def _ground_contact_lanes(block: FloatArray, lanes: int, has_ground: bool) -> None:
     """Rest every lane that has reached the ground on it: z = 0, no downward or horizontal
     velocity, level with no rotation; its on-ground slot says which lanes rest there."""
-    state = block[_B_STATE * LANES : (_B_STATE + STATE_SIZE) * LANES]
-    on_ground = block[_B_ON_GROUND * LANES : (_B_ON_GROUND + 1) * LANES]
+    on_ground = _B_ON_GROUND * LANES
+    z = (_B_STATE + S_Z) * LANES
+    vz = (_B_STATE + S_VZ) * LANES
     for lane in range(lanes):
-        z = state[S_Z * LANES + lane]
-        grounded = has_ground and z <= 0.0
-        on_ground[lane] = 1.0 if grounded else 0.0
-        state[S_Z * LANES + lane] = 0.0 if grounded else z
-        vz = state[S_VZ * LANES + lane]
-        state[S_VZ * LANES + lane] = max(vz, 0.0) if grounded else vz
-    for slot in (S_VX, S_VY, S_ROLL, S_PITCH, S_ROLL_RATE, S_PITCH_RATE, S_YAW_RATE):
+        grounded = has_ground and block[z + lane] <= 0.0
+        block[on_ground + lane] = 1.0 if grounded else 0.0
+        block[z + lane] = 0.0 if grounded else block[z + lane]
+        block[vz + lane] = max(block[vz + lane], 0.0) if grounded else block[vz + lane]
+    for component in (S_VX, S_VY, S_ROLL, S_PITCH, S_ROLL_RATE, S_PITCH_RATE, S_YAW_RATE):
+        slot = (_B_STATE + component) * LANES
         for lane in range(lanes):
-            value = state[slot * LANES + lane]
-            state[slot * LANES + lane] = 0.0 if on_ground[lane] != 0.0 else value
+            resting = block[on_ground + lane] != 0.0
+            block[slot + lane] = 0.0 if resting else block[slot + lane]
 
 
 @allocating_kernel
