@@ -98,7 +98,7 @@ PLANT_SCRATCH_SHAPE = (_BLOCK_SIZE + MOTOR_COUNT,)
 plant's slots, and one vehicle's thrust effectiveness (4)."""
 
 
-@inline_kernel
+@kernel
 def _derivative_lanes(
     block: FloatArray,
     state_slot: int,
@@ -111,9 +111,11 @@ def _derivative_lanes(
     and their trig at ``trig_slot`` (sin φ, cos φ, sin θ, cos θ, sin ψ, cos ψ) under the
     block's inputs, into the 12 slots at ``out_slot``.
 
-    Inlined with constant slots, so that every access is the one buffer at a known offset:
-    LLVM then sees that the loop's stores cannot overlap its loads, and needs no run-time
-    check (or separate arrays) to vectorize it."""
+    Called with constant slots, which numba types as literals and compiles a version for
+    each set of: every access is then the one buffer at a known offset, and LLVM sees that
+    the loop's stores cannot overlap its loads, with no run-time check (or separate arrays)
+    to vectorize it. (Inlined into RK4 instead, the four copies compiled no faster and ran
+    58 ns a vehicle-tick against 49, a world of 1024.)"""
     m = model[M_MASS]
     ix = model[M_INERTIA_X]
     iy = model[M_INERTIA_Y]
@@ -235,7 +237,7 @@ def _probe_lanes(block: FloatArray, stage_slot: int, h: float, lanes: int) -> No
                     block[probe + (2 * axis + 1) * LANES + lane] = cos_probe
 
 
-@kernel
+@inline_kernel
 def _rk4_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float) -> None:
     """Advance the state slots of a plant block by one RK4 step of ``dt`` s under its inputs."""
     _attitude_trig_lanes(block, _B_STATE, _B_TRIG, lanes)
@@ -260,7 +262,7 @@ def _rk4_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float) -> N
             )  # fmt: skip
 
 
-@kernel
+@inline_kernel
 def _ground_contact_lanes(block: FloatArray, lanes: int, has_ground: bool) -> None:
     """Rest every lane that has reached the ground on it: z = 0, no downward or horizontal
     velocity, level with no rotation; its on-ground slot says which lanes rest there."""
