@@ -23,11 +23,11 @@ runs RK4 on the block's lanes at once, each equation a loop over the lanes that 
 turns into vector instructions. A world (:func:`plant_tick`) is blocks of ``LANES``; one
 vehicle is a block of one lane, the loops' scalar remainder of the same source. A vehicle's
 result depends on its own state alone: the same bits in any block, in any lane, or alone
-(``tests/unit/test_core_lanes.py``). One thread, a world of 1024 vehicles at one sub-step a
-tick (2026-12-25): 119-123 ns a vehicle-tick with a row per vehicle and libm's sine, 51-60
-ns in blocks; a world of 64 at three sub-steps, 23.0-24.8 µs a step against 7.9-9.5 µs; one
-vehicle, 367-373 ns against 445-474 ns (its nine sines a step are the polynomial's, not
-libm's).
+(``tests/unit/test_core_lanes.py``). One thread, 2026-12-25, against a row per vehicle and
+libm's sine: a world of 1024 vehicles at one sub-step a tick, 48-51 ns a vehicle-tick against
+132-136 ns; a world of 64 at three sub-steps, 6.4-8.0 µs a step against 24.0-24.4 µs; one
+vehicle at three sub-steps, 419 ns against 373 ns at best (its nine sines a step are the
+polynomial's, which costs more than libm's one vehicle at a time).
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
