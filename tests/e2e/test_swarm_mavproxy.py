@@ -30,8 +30,10 @@ def test_mavproxy_on_the_shared_port_lists_and_switches_vehicles(
             mavproxy.send(f"vehicle {system_id}")
             mavproxy.wait_printed(rf"Set vehicle {system_id} \(link 1\)", f"vehicle {system_id}")
             mavproxy.send("param fetch SYSID_THISMAV")
+            # The answer may follow MAVProxy's prompt on its line ("LOITER> SYSID_THISMAV
+            # = 1.0000000"), as the link lines do (mavproxy_client.LINK_LINE).
             fetched = mavproxy.wait_printed(
-                re.compile(r"^SYSID_THISMAV = (\S+)\s*$", re.MULTILINE),
+                re.compile(r"(?:^|> )SYSID_THISMAV = (\S+)\s*$", re.MULTILINE),
                 f"SYSID_THISMAV of vehicle {system_id}",
             )
             assert float(fetched.group(1)) == system_id, (
