@@ -72,7 +72,11 @@ thrust axis (relaxed hover, ``core.relaxed``) sweeps φ and θ through ±tilt at
 MT_THRUST_UPRIGHT = 11
 """1.0 if the thrust axis' tilt < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every
 tick, else 0.0: the fall test of a flight that gives up yaw."""
-METRIC_SIZE = 12
+MT_MIN_THRUST_COSINE = 12
+"""min cos φ cos θ over all ticks: the cosine of ``MT_MAX_THRUST_TILT``. acos decreases, so
+the largest tilt is the acos of the smallest cosine, taken on the ticks the cosine falls
+instead of on every tick (libm's acos was about 5 % of a batch tick, 2026-12-25)."""
+METRIC_SIZE = 13
 
 UPRIGHT_TILT = 1.2
 """rad: beyond this roll or pitch the vehicle counts as fallen."""
@@ -109,9 +113,11 @@ def split_record(record: FloatArray) -> dict[str, FloatArray]:
 
 
 def new_metrics(batch: int = 1) -> FloatArray:
-    """(B, METRIC_SIZE) metrics before the first tick: sums zero, minimum height +inf, upright."""
+    """(B, METRIC_SIZE) metrics before the first tick: sums zero, minimum height +inf, upright
+    (a thrust tilt of 0, whose cosine is 1)."""
     metrics = np.zeros((batch, METRIC_SIZE))
     metrics[:, MT_MIN_HEIGHT] = math.inf
+    metrics[:, MT_MIN_THRUST_COSINE] = 1.0
     metrics[:, MT_UPRIGHT] = 1.0
     metrics[:, MT_THRUST_UPRIGHT] = 1.0
     return metrics
@@ -126,7 +132,8 @@ def update_metrics_one(
     setpoint: FloatArray,
     control: FloatArray,
 ) -> None:
-    """Fold one tick into ``metric`` (10,): the state at the tick's start against its targets."""
+    """Fold one tick into ``metric`` (METRIC_SIZE,): the state at the tick's start against its
+    targets."""
     attitude_target = control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
     errors = (
         setpoint[P_Z] - state[S_Z],
@@ -150,9 +157,11 @@ def update_metrics_one(
     if tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
         metric[MT_UPRIGHT] = 0.0
     cosine = min(max(math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]), -1.0), 1.0)
-    thrust_tilt = math.acos(cosine)
-    metric[MT_MAX_THRUST_TILT] = max(metric[MT_MAX_THRUST_TILT], thrust_tilt)
-    if thrust_tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
+    if cosine < metric[MT_MIN_THRUST_COSINE]:
+        metric[MT_MIN_THRUST_COSINE] = cosine
+        metric[MT_MAX_THRUST_TILT] = math.acos(cosine)
+    # The largest tilt so far reaches the limit on the tick the tilt does.
+    if metric[MT_MAX_THRUST_TILT] >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
         metric[MT_THRUST_UPRIGHT] = 0.0
 
 
