@@ -171,3 +171,5 @@ def parallel_kernel(function: F) -> F:
 
 
 prange = numba.prange
+thread_count = numba.get_num_threads
+"""The threads a :func:`parallel_kernel` spreads its ``prange`` over (callable in kernels)."""

@@ -11,10 +11,10 @@ the command K' ticks late) goes through the same delay line the firmware's loop 
 sensor noise per vehicle (``core.sensors``, seeded, none by default) is added to the state the
 controller sees before that line. The
 firmware and the plant processes call the same kernels in the same order, so a batch run and a
-flight agree. Vehicles fly in blocks of ``lanes.LANES``: each tick, the block's controllers one
-vehicle at a time, then its plant in one call that integrates the vehicles side by side
-(``dynamics.plant_tick_lanes``); blocks are independent and simulated in parallel over the
-machine's cores.
+flight agree. Vehicles fly in blocks of up to ``lanes.LANES`` (:func:`block_width`): each tick,
+the block's controllers one vehicle at a time, then its plant in one call that integrates the
+vehicles side by side (``dynamics.plant_tick_lanes``); blocks are independent and simulated in
+parallel over the machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel, parallel_kernel, prange
+from firmware_sim.core._jit import kernel, parallel_kernel, prange, thread_count
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_ATTITUDE_TARGET
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
@@ -295,7 +295,17 @@ def simulate_ftc(
         np.ascontiguousarray(ftc_configs, dtype=np.float64),
         np.ascontiguousarray(sensor_noise, dtype=np.float64),
         new_metrics(batch),
+        block_width(batch),
     )
+
+
+def block_width(batch: int) -> int:
+    """Vehicles a block of a batch of ``batch`` flies: ``LANES``, but no more than makes as many
+    blocks as the cores' threads, so that a small batch still uses them all (a batch of 16 in
+    one block left a core idle: 354-398 ns a vehicle-tick against 180-196 in two blocks of
+    eight, 2026-12-25). A vehicle's result is the same in a block of any width."""
+    threads = thread_count()
+    return min(LANES, max(1, (batch + threads - 1) // threads))
 
 
 @parallel_kernel
@@ -317,18 +327,19 @@ def _simulate_kernel(
     ftc_configs: FloatArray,
     sensor_noise: FloatArray,
     metrics: FloatArray,
+    width: int,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """The compiled body of :func:`simulate_ftc`: each block's memories and scratch, then
-    :func:`_fly_block`, blocks spread over the cores; ``metrics`` (B, METRIC_SIZE), from
-    :func:`new_metrics`, is folded into in place and returned."""
+    :func:`_fly_block`, blocks of ``width`` vehicles spread over the cores; ``metrics``
+    (B, METRIC_SIZE), from :func:`new_metrics`, is folded into in place and returned."""
     batch = initial_states.shape[0]
     rows = (ticks + record_every - 1) // record_every if record_every > 0 else 0
     states = initial_states.copy()
     records = np.zeros((batch, rows, RECORD_SIZE))
     ftc_records = np.zeros((batch, rows, FTC_OUTPUT_SIZE))
-    for block in prange((batch + LANES - 1) // LANES):
-        first = block * LANES
-        last = min(first + LANES, batch)
+    for block in prange((batch + width - 1) // width):
+        first = block * width
+        last = min(first + width, batch)
         lanes = last - first
         block_ftc_configs = ftc_configs[first:last].copy()
         state_rows = 1

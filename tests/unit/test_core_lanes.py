@@ -1,14 +1,17 @@
 """The block layout (``firmware_sim.core.lanes``): its sine and cosine against libm's, and the
 plant's blocks: a vehicle integrates to the same bits whatever block it shares and wherever in
-it, and a block of one lane is the batch's equation (``dynamics.plant_tick_lanes``)."""
+it, and a block of one lane is the batch's equation (``dynamics.plant_tick_lanes``); a small
+batch is split over the threads (``sim.block_width``) and flies the same bits."""
 
 import numba
 import numpy as np
+import pytest
 
-from firmware_sim.core import dynamics, faults
+from firmware_sim.core import dynamics, faults, gains, guidance, sim
+from firmware_sim.core.delay import no_delays
 from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
 from firmware_sim.core.model import PELICAN
-from firmware_sim.core.state import STATE_SIZE
+from firmware_sim.core.state import STATE_SIZE, VehicleState
 
 MODEL = PELICAN.to_vector()
 
@@ -101,3 +104,35 @@ def test_a_vehicle_integrates_to_the_same_bits_in_any_block_and_alone() -> None:
             )  # fmt: skip
         assert np.array_equal(alone, batched[row]), f"vehicle {row} alone differs"
         assert np.array_equal(output, outputs[row])
+
+
+def test_a_small_batch_is_split_over_the_threads_and_flies_the_same_bits() -> None:
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread on this machine: no split to compare")
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        assert [sim.block_width(b) for b in (1, 16, 17, 4096)] == [1, LANES, LANES, LANES]
+        batch = 16
+        flights = [helix_flight(batch)]
+        numba.set_num_threads(2)
+        assert [sim.block_width(b) for b in (1, 16, 17, 4096)] == [1, 8, 9, LANES]
+        flights.append(helix_flight(batch))  # two blocks of 8 instead of one of 16
+    finally:
+        numba.set_num_threads(threads)
+    for one, two in zip(*flights, strict=True):
+        assert np.array_equal(one, two)
+
+
+def helix_flight(batch: int) -> tuple[np.ndarray, ...]:
+    """Final states, metrics and records of 2 s of the helix with a motor fault, the gains
+    spread so that every vehicle flies its own flight."""
+    spread = np.linspace(0.9, 1.1, batch)[:, None]
+    schedule = faults.fault_vector([faults.parse_fault("motor2:speed:0.54@1")])
+    return sim.simulate(
+        np.tile(VehicleState.at_rest((20.0, 10.0, 0.0)).vector, (batch, 1)),
+        np.tile(gains.preset("table2", "cascaded").to_vector(), (batch, 1)) * spread,
+        MODEL, np.tile(schedule, (batch, 1)), guidance.REF_HELIX,
+        np.tile(guidance.PAPER_HELIX, (batch, 1)), 400.0, 3, 800, 0.0, 10,
+        no_delays(batch), no_delays(batch),
+    )  # fmt: skip
