@@ -175,15 +175,25 @@ def _derivative_lanes(
 
 
 @inline_kernel
+def _trig_of(block: FloatArray, state_slot: int, trig_slot: int, axis: int, lane: int) -> None:
+    """sin and cos of one angle (``axis``: roll, pitch, yaw) of one lane."""
+    sine, cosine = sincos(block[(state_slot + S_ROLL + axis) * LANES + lane])
+    block[(trig_slot + 2 * axis) * LANES + lane] = sine
+    block[(trig_slot + 2 * axis + 1) * LANES + lane] = cosine
+
+
+@inline_kernel
 def _attitude_trig_lanes(block: FloatArray, state_slot: int, trig_slot: int, lanes: int) -> None:
     """sin and cos of roll, pitch and yaw of every lane's state at ``state_slot`` into the 6
-    slots at ``trig_slot``."""
-    for axis in range(3):
-        angle = (state_slot + S_ROLL + axis) * LANES
-        sine = (trig_slot + 2 * axis) * LANES
-        cosine = (trig_slot + 2 * axis + 1) * LANES
-        for lane in range(lanes):
-            block[sine + lane], block[cosine + lane] = sincos(block[angle + lane])
+    slots at ``trig_slot``.
+
+    Each lane kernel is one loop over the lanes with a straight-line body (its statements
+    written out, not a loop over components inside): a vehicle alone runs each loop once, and
+    the RK4 step that took 72 loops a sub-step takes 10, each with its set-up."""
+    for lane in range(lanes):
+        _trig_of(block, state_slot, trig_slot, 0, lane)
+        _trig_of(block, state_slot, trig_slot, 1, lane)
+        _trig_of(block, state_slot, trig_slot, 2, lane)
 
 
 SERIES_LIMIT = 0.1
@@ -191,9 +201,35 @@ SERIES_LIMIT = 0.1
 
 
 @inline_kernel
+def _probe_of(block: FloatArray, stage_slot: int, component: int, h: float, lane: int) -> None:
+    """One component of one lane's probe state: state + h·stage."""
+    block[(_B_PROBE + component) * LANES + lane] = (
+        block[(_B_STATE + component) * LANES + lane]
+        + h * block[(stage_slot + component) * LANES + lane]
+    )
+
+
+@inline_kernel
+def _rotate_trig_of(block: FloatArray, stage_slot: int, axis: int, h: float, lane: int) -> bool:
+    """The probe's sin and cos of one angle of one lane by the series; True if its increment is
+    too large for it (the caller then takes the probe's own sincos)."""
+    delta = h * block[(stage_slot + S_ROLL + axis) * LANES + lane]
+    d2 = delta * delta
+    sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+    cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
+    sin_a = block[(_B_TRIG + 2 * axis) * LANES + lane]
+    cos_a = block[(_B_TRIG + 2 * axis + 1) * LANES + lane]
+    block[(_B_PROBE_TRIG + 2 * axis) * LANES + lane] = sin_a * cos_d + cos_a * sin_d
+    block[(_B_PROBE_TRIG + 2 * axis + 1) * LANES + lane] = cos_a * cos_d - sin_a * sin_d
+    large: bool = abs(delta) >= SERIES_LIMIT
+    return large
+
+
+@inline_kernel
 def _probe_lanes(block: FloatArray, stage_slot: int, h: float, lanes: int) -> None:
     """The probe state (state + h·stage, the stage's 12 slots at ``stage_slot``) of every
-    lane, and its trig from the trig of the state.
+    lane, as far as the derivative reads it (velocities and rates), and its trig from the
+    trig of the state.
 
     The probe's angles differ from the start's by δ = h·(angle rate), which is small, so
     sin(a + δ) = sin a cos δ + cos a sin δ with δ's sine and cosine from their Taylor series
@@ -202,39 +238,38 @@ def _probe_lanes(block: FloatArray, stage_slot: int, h: float, lanes: int) -> No
     takes :func:`~firmware_sim.core.lanes.sincos` of its probe's angle instead: each lane's
     result depends on its own state only, whichever lanes share its block.
     """
-    for component in range(STATE_SIZE):
-        state = (_B_STATE + component) * LANES
-        stage = (stage_slot + component) * LANES
-        probe = (_B_PROBE + component) * LANES
-        for lane in range(lanes):
-            block[probe + lane] = block[state + lane] + h * block[stage + lane]
     large = False
-    for axis in range(3):
-        rate = (stage_slot + S_ROLL + axis) * LANES
-        sine = 2 * axis * LANES
-        cosine = (2 * axis + 1) * LANES
-        base = _B_TRIG * LANES
-        probe = _B_PROBE_TRIG * LANES
-        for lane in range(lanes):
-            delta = h * block[rate + lane]
-            large = large | (abs(delta) >= SERIES_LIMIT)
-            d2 = delta * delta
-            sin_d = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
-            cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
-            sin_a = block[base + sine + lane]
-            cos_a = block[base + cosine + lane]
-            block[probe + sine + lane] = sin_a * cos_d + cos_a * sin_d
-            block[probe + cosine + lane] = cos_a * cos_d - sin_a * sin_d
+    for lane in range(lanes):
+        _probe_of(block, stage_slot, S_VX, h, lane)
+        _probe_of(block, stage_slot, S_VY, h, lane)
+        _probe_of(block, stage_slot, S_VZ, h, lane)
+        _probe_of(block, stage_slot, S_ROLL_RATE, h, lane)
+        _probe_of(block, stage_slot, S_PITCH_RATE, h, lane)
+        _probe_of(block, stage_slot, S_YAW_RATE, h, lane)
+        large_roll = _rotate_trig_of(block, stage_slot, 0, h, lane)
+        large_pitch = _rotate_trig_of(block, stage_slot, 1, h, lane)
+        large_yaw = _rotate_trig_of(block, stage_slot, 2, h, lane)
+        large = large | large_roll | large_pitch | large_yaw
     if large:
         for axis in range(3):
-            angle = (_B_PROBE + S_ROLL + axis) * LANES
+            angle = (_B_STATE + S_ROLL + axis) * LANES
             rate = (stage_slot + S_ROLL + axis) * LANES
             probe = _B_PROBE_TRIG * LANES
             for lane in range(lanes):
                 if abs(h * block[rate + lane]) >= SERIES_LIMIT:
-                    sin_probe, cos_probe = sincos(block[angle + lane])
+                    sin_probe, cos_probe = sincos(block[angle + lane] + h * block[rate + lane])
                     block[probe + 2 * axis * LANES + lane] = sin_probe
                     block[probe + (2 * axis + 1) * LANES + lane] = cos_probe
+
+
+@inline_kernel
+def _advance_of(block: FloatArray, component: int, dt: float, lane: int) -> None:
+    """One component of one lane's state after the RK4 step: its four stages combined."""
+    k1 = block[(_B_K1 + component) * LANES + lane]
+    k2 = block[(_B_K2 + component) * LANES + lane]
+    k3 = block[(_B_K3 + component) * LANES + lane]
+    k4 = block[(_B_K4 + component) * LANES + lane]
+    block[(_B_STATE + component) * LANES + lane] += dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 @inline_kernel
@@ -248,18 +283,26 @@ def _rk4_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float) -> N
     _derivative_lanes(block, _B_PROBE, _B_PROBE_TRIG, _B_K3, model, lanes)
     _probe_lanes(block, _B_K3, dt, lanes)
     _derivative_lanes(block, _B_PROBE, _B_PROBE_TRIG, _B_K4, model, lanes)
-    for component in range(STATE_SIZE):
-        state = (_B_STATE + component) * LANES
-        k1 = (_B_K1 + component) * LANES
-        k2 = (_B_K2 + component) * LANES
-        k3 = (_B_K3 + component) * LANES
-        k4 = (_B_K4 + component) * LANES
-        for lane in range(lanes):
-            block[state + lane] += (
-                dt / 6.0
-                * (block[k1 + lane] + 2.0 * block[k2 + lane] + 2.0 * block[k3 + lane]
-                   + block[k4 + lane])
-            )  # fmt: skip
+    for lane in range(lanes):
+        _advance_of(block, S_X, dt, lane)
+        _advance_of(block, S_Y, dt, lane)
+        _advance_of(block, S_Z, dt, lane)
+        _advance_of(block, S_VX, dt, lane)
+        _advance_of(block, S_VY, dt, lane)
+        _advance_of(block, S_VZ, dt, lane)
+        _advance_of(block, S_ROLL, dt, lane)
+        _advance_of(block, S_PITCH, dt, lane)
+        _advance_of(block, S_YAW, dt, lane)
+        _advance_of(block, S_ROLL_RATE, dt, lane)
+        _advance_of(block, S_PITCH_RATE, dt, lane)
+        _advance_of(block, S_YAW_RATE, dt, lane)
+
+
+@inline_kernel
+def _rest_of(block: FloatArray, component: int, grounded: bool, lane: int) -> None:
+    """One component of one lane's state zeroed if the lane rests on the ground."""
+    slot = (_B_STATE + component) * LANES + lane
+    block[slot] = 0.0 if grounded else block[slot]
 
 
 @inline_kernel
@@ -272,13 +315,15 @@ def _ground_contact_lanes(block: FloatArray, lanes: int, has_ground: bool) -> No
     for lane in range(lanes):
         grounded = has_ground and block[z + lane] <= 0.0
         block[on_ground + lane] = 1.0 if grounded else 0.0
-        block[z + lane] = 0.0 if grounded else block[z + lane]
         block[vz + lane] = max(block[vz + lane], 0.0) if grounded else block[vz + lane]
-    for component in (S_VX, S_VY, S_ROLL, S_PITCH, S_ROLL_RATE, S_PITCH_RATE, S_YAW_RATE):
-        slot = (_B_STATE + component) * LANES
-        for lane in range(lanes):
-            resting = block[on_ground + lane] != 0.0
-            block[slot + lane] = 0.0 if resting else block[slot + lane]
+        _rest_of(block, S_Z, grounded, lane)
+        _rest_of(block, S_VX, grounded, lane)
+        _rest_of(block, S_VY, grounded, lane)
+        _rest_of(block, S_ROLL, grounded, lane)
+        _rest_of(block, S_PITCH, grounded, lane)
+        _rest_of(block, S_ROLL_RATE, grounded, lane)
+        _rest_of(block, S_PITCH_RATE, grounded, lane)
+        _rest_of(block, S_YAW_RATE, grounded, lane)
 
 
 @allocating_kernel
