@@ -1,9 +1,10 @@
 """A plant world's step: ``dynamics.plant_tick`` of N vehicles, as a plant process calls it.
 
 For each N of ``--counts`` (default 1, 16, 64, 1024): N vehicles in flight (rates of a few
-rad/s, motors near hover, no faults), stepped ``--steps`` times at three RK4 sub-steps of a
-1200 Hz plant under a 400 Hz loop, from a compiled loop (no Python between steps), on one
-thread as a plant process runs it. Printed: µs per world step and ns per vehicle sub-step
+rad/s, motors near hover, no faults), stepped ``--steps`` times (a world of more than 64, as
+many vehicle sub-steps as 64 take) at three RK4 sub-steps of a 1200 Hz plant under a 400 Hz
+loop, from a compiled loop (no Python between steps), on one thread as a plant process runs
+it. Printed: µs per world step and ns per vehicle sub-step
 (medians of ``--repeats``), beside the floor measured in the same run: the compiled
 multiply-add loop of ``batch_throughput`` over the same vehicle sub-steps on one thread, what
 any compiled loop over the vehicles' states costs before it computes anything. A vehicle

@@ -11,3 +11,6 @@ FloatArray = npt.NDArray[np.float64]
 
 IntArray = npt.NDArray[np.int64]
 """int64 array."""
+
+BoolArray = npt.NDArray[np.bool_]
+"""bool array."""

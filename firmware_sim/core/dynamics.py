@@ -26,8 +26,15 @@ result depends on its own state alone: the same bits in any block, in any lane, 
 (``tests/unit/test_core_lanes.py``). One thread, 2026-12-25, against a row per vehicle and
 libm's sine: a world of 1024 vehicles at one sub-step a tick, 48-51 ns a vehicle-tick against
 132-136 ns; a world of 64 at three sub-steps, 6.4-8.0 µs a step against 24.0-24.4 µs; one
-vehicle at three sub-steps, 419 ns against 373 ns at best (its nine sines a step are the
+vehicle at three sub-steps, 384 ns against 373 ns at best (its nine sines a step are the
 polynomial's, which costs more than libm's one vehicle at a time).
+
+Each lane kernel is one loop over the lanes with a straight-line body, its statements written
+out through small inlined helpers (``_advance_of``, ``_rest_of``, ...) rather than a loop over
+the components inside: LLVM vectorizes only an innermost loop, and an inner loop over
+components kept the code scalar (a world of 64: 18.7-32.4 µs a step against 9.6-11.6 µs).
+A vehicle alone runs each loop once, with its set-up: an RK4 step is 10 such loops (72 with a
+loop per component: 384 against 426 ns at best).
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
@@ -78,7 +85,8 @@ PLANT_OUTPUT_SIZE = 9
 # The plant's block (``core.lanes``): each slot holds one component of every lane.
 _B_STATE = 0
 _B_K1 = _B_STATE + STATE_SIZE
-"""RK4's four stages, then its probe state."""
+"""RK4's four stages, then its probe state (only its velocities and rates are written: all
+that the derivative reads)."""
 _B_K2 = _B_K1 + STATE_SIZE
 _B_K3 = _B_K2 + STATE_SIZE
 _B_K4 = _B_K3 + STATE_SIZE
@@ -185,11 +193,7 @@ def _trig_of(block: FloatArray, state_slot: int, trig_slot: int, axis: int, lane
 @inline_kernel
 def _attitude_trig_lanes(block: FloatArray, state_slot: int, trig_slot: int, lanes: int) -> None:
     """sin and cos of roll, pitch and yaw of every lane's state at ``state_slot`` into the 6
-    slots at ``trig_slot``.
-
-    Each lane kernel is one loop over the lanes with a straight-line body (its statements
-    written out, not a loop over components inside): a vehicle alone runs each loop once, and
-    the RK4 step that took 72 loops a sub-step takes 10, each with its set-up."""
+    slots at ``trig_slot``."""
     for lane in range(lanes):
         _trig_of(block, state_slot, trig_slot, 0, lane)
         _trig_of(block, state_slot, trig_slot, 1, lane)

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from firmware_sim.core._jit import kernel, parallel_kernel, prange, thread_count
-from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.arrays import BoolArray, FloatArray
 from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_ATTITUDE_TARGET
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_lanes
@@ -344,8 +344,10 @@ def _simulate_kernel(
         block_ftc_configs = ftc_configs[first:last].copy()
         state_rows = 1
         command_rows = 1
+        noisy = np.empty(lanes, dtype=np.bool_)
         for lane in range(lanes):
             vehicle = first + lane
+            noisy[lane] = is_noisy(sensor_noise[vehicle])
             # The estimator pairs states with the commands that drove them across the delays.
             block_ftc_configs[lane, FC_LOOP_DELAY_TICKS] = (
                 state_delay_ticks[vehicle] + command_delay_ticks[vehicle]
@@ -369,6 +371,7 @@ def _simulate_kernel(
             fault_gains[first:last],
             block_ftc_configs,
             sensor_noise[first:last],
+            noisy,
             metrics[first:last],
             records[first:last],
             ftc_records[first:last],
@@ -386,7 +389,7 @@ def _simulate_kernel(
     return states, metrics, records, ftc_records
 
 
-_FLY_VECTORS = 8
+_FLY_VECTORS = 7
 """Rows of :func:`_fly_block`'s vector scratch per lane, one per vector it keeps between ticks."""
 _FLY_VECTOR_WIDTH = max(
     FTC_OUTPUT_SIZE, SETPOINT_SIZE, CONTROL_OUTPUT_SIZE, ACTIVE_SIZE, STATE_SIZE
@@ -411,6 +414,7 @@ def _fly_block(
     fault_gains: FloatArray,
     ftc_configs: FloatArray,
     sensor_noise: FloatArray,
+    noisy: BoolArray,
     metrics: FloatArray,
     records: FloatArray,
     ftc_records: FloatArray,
@@ -426,7 +430,8 @@ def _fly_block(
     plant_scratch: FloatArray,
 ) -> None:
     """The whole flight of one block of up to ``LANES`` vehicles (``core.lanes``), in place:
-    ``states`` (n, 12), each vehicle's ``metrics`` row (of :func:`new_metrics`), its
+    ``states`` (n, 12), whether each vehicle's sensors are ``noisy`` (n,), each vehicle's
+    ``metrics`` row (of :func:`new_metrics`), its
     ``records`` and ``ftc_records`` rows, from zeroed memories and the scratch the driver made
     (one row per vehicle; the delay lines as long as the block's longest).
 
@@ -441,7 +446,7 @@ def _fly_block(
     sim_rate_hz = loop_rate_hz * substeps
     for lane in range(lanes):
         for i in range(MOTOR_COUNT):
-            vectors[lane, 7, i] = 1.0  # healthy: the passive controller's rotors
+            vectors[lane, 6, i] = 1.0  # healthy: the passive controller's rotors
         # The lines' initial fill: at rest before t = 0, motors stopped (``core.delay``).
         for row in range(state_lines.shape[1]):
             for i in range(STATE_SIZE):
@@ -460,10 +465,10 @@ def _fly_block(
             active = vectors[lane, 3, 0:ACTIVE_SIZE]
             measured_state = vectors[lane, 4, 0:STATE_SIZE]
             seen_state = vectors[lane, 5, 0:STATE_SIZE]
-            healthy = vectors[lane, 7, 0:MOTOR_COUNT]
+            healthy = vectors[lane, 6, 0:MOTOR_COUNT]
             reference_one(reference_kind, reference_params[lane], time_s, setpoint)
             # Without noise the measurement is the state itself.
-            if is_noisy(sensor_noise[lane]):
+            if noisy[lane]:
                 sense_one(sensor_noise[lane], tick, state, measured_state)
             else:
                 measured_state = state
