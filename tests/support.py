@@ -5,6 +5,7 @@ import contextlib
 import os
 import signal
 import subprocess
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -235,10 +236,25 @@ def firmware_helix(
         return {field: np.asarray(run[field]) for field in run.files}
 
 
-def relative_difference(flown: np.ndarray, batched: np.ndarray) -> float:
-    """max |flown − batched| / (1 + |batched|): how far a firmware run's array is from the
-    batch core's (the e2e tests that pin firmware against ``simulate`` allow 1e-9)."""
-    return float(np.max(np.abs(flown - batched) / (1.0 + np.abs(batched))))
+def first_difference(
+    flown: Mapping[str, np.ndarray], other: Mapping[str, np.ndarray], fields: Iterable[str]
+) -> str | None:
+    """Where two runs' arrays of ``fields`` first differ, bit for bit (a firmware run file
+    against another, or against :func:`batch_helix`: the batch core computes what the
+    firmware computes, ``core._jit``), as a message naming the field, the row and both
+    rows; None if they are equal."""
+    for field in fields:
+        first = np.ascontiguousarray(flown[field])
+        second = np.ascontiguousarray(other[field])
+        if first.shape != second.shape:
+            return f"{field}: shape {first.shape} against {second.shape}"
+        rows = first.reshape(len(first), -1)
+        other_rows = second.reshape(rows.shape)
+        differing = (rows.view(np.uint8) != other_rows.view(np.uint8)).any(axis=1)
+        if differing.any():
+            row = int(np.flatnonzero(differing)[0])
+            return f"{field} differs from row {row}: {rows[row]} against {other_rows[row]}"
+    return None
 
 
 def batch_helix(

@@ -31,6 +31,21 @@ Without the runtime there are none, and none is needed: a kernel's views die bef
 returns, while its caller holds the arrays they view. numba refuses to compile such a kernel
 if it allocates or returns an array, so the rule cannot be broken by accident.
 
+Kernels compute in IEEE arithmetic: no LLVM fast-math flag. With them (contraction into
+fused multiply-adds, reciprocals for divisions, reassociation, approximate functions) a
+result depends on what LLVM inlined where, and numba compiles one kernel several times in
+several contexts: each callee into its own library and again, re-optimized, into each
+caller's (as ``linkonce_odr`` copies), and which copy runs depends on what the process had
+compiled or loaded before. A process that compiled the kernels ran the callees' own copies;
+one that loaded ``sim.simulate`` from the cache ran the copies inside it. So the same
+``simulate`` call gave other bits on a cold cache than on a warm one: a noisy vehicle on the
+100 s helix ended 36 m apart (2026-12-25). Without the flags every copy computes what the
+source says, in its order, so every copy gives the same bits; so does the source run as
+Python (``NUMBA_DISABLE_JIT``; ``tests/unit/test_core_sim_exact.py``), and so does a firmware
+flight against ``simulate`` of the same flight (``tests/e2e/test_link_delay.py``). They cost
+one vehicle in ``simulate`` about a fifth of its tick (the controller's, one vehicle at a
+time) and nothing measurable in the plant, whose lane loops vectorize without them.
+
 A cold cache costs each process that finds it cold the whole compile (16 s for a short
 lockstep flight's firmware and plant on 2026-12-24): N processes started at once on it
 compile the same kernels N times over, on the same cores (a swarm of 32 took 479 s to come
@@ -53,14 +68,9 @@ from numba.core import caching
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-FAST_MATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
-"""LLVM fast-math flags: every one but 'nnan' and 'ninf', because fault start times use inf
-for "never" and a NaN must stay visible. Results stay bit-identical from run to run."""
-
 
 def _cache_directory() -> Path:
     digest = hashlib.sha256()
-    digest.update(repr(sorted(FAST_MATH)).encode())
     digest.update(numba.__version__.encode())
     for source in sorted(Path(__file__).parent.glob("*.py")):
         digest.update(source.name.encode())
@@ -125,7 +135,6 @@ _COMPILE_OPTIONS: dict[str, Any] = {
     "cache": True,
     "nogil": True,
     "error_model": "numpy",
-    "fastmath": FAST_MATH,
 }
 _WITHOUT_RUNTIME: dict[str, Any] = {"_nrt": False}
 """numba's (private) switch of its runtime, which its own tests use: see the module docstring."""
@@ -151,18 +160,6 @@ def inline_kernel(function: F) -> F:
     functions, each array passed as its seven fields, costs more than the body."""
     compiled = numba.njit(**_COMPILE_OPTIONS, **_WITHOUT_RUNTIME, inline="always")
     return cast(F, compiled(function))
-
-
-ORDERED_MATH = FAST_MATH - {"reassoc"}
-"""FAST_MATH without reassociation: for arithmetic whose order is its precision (a constant
-split in parts so that each product is exact, a polynomial in Horner's form)."""
-
-
-def ordered_kernel(function: F) -> F:
-    """Like :func:`kernel`, with ``ORDERED_MATH``: LLVM may still inline it into a caller of
-    the full ``FAST_MATH``, and its own instructions keep their order there."""
-    options = {**_COMPILE_OPTIONS, "fastmath": ORDERED_MATH}
-    return cast(F, numba.njit(**options, **_WITHOUT_RUNTIME)(function))
 
 
 def parallel_kernel(function: F) -> F:

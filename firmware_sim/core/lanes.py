@@ -28,16 +28,16 @@ for |q| < 2²⁰ and the subtractions lose nothing), then fdlibm's minimax polyn
 and cos on |r| ≤ π/4 (error below one ulp there); the quadrant q mod 4 picks the pair and
 the signs, computed in floating point (an int64 ``q & 3`` has no AVX2 vector form, and keeps
 the loop scalar). Against numpy on angles in ±30 rad: at most 1 ulp (sin) and 2 ulp (cos)
-(``tests/unit/test_core_lanes.py``). It is an :func:`_jit.ordered_kernel`: reassociation would
-fold the split constants of the reduction back into one and lose the bits they keep. LLVM
-inlines it into the lane loops, keeping its own instructions' flags.
+(``tests/unit/test_core_lanes.py``). It relies on IEEE arithmetic (``core._jit``):
+reassociation would fold the split constants of the reduction back into one and lose the
+bits they keep.
 
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
 
 import numpy as np
 
-from firmware_sim.core._jit import inline_kernel, ordered_kernel
+from firmware_sim.core._jit import inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 
 LANES = 16
@@ -64,7 +64,7 @@ _C5 = 2.08757232129817482790e-09
 _C6 = -1.13596475577881948265e-11
 
 
-@ordered_kernel
+@kernel
 def sincos(angle: float) -> tuple[float, float]:
     """(sin angle, cos angle), in arithmetic the lane loops vectorize (module docstring)."""
     quadrant = np.floor(angle * _TWO_OVER_PI + 0.5)

@@ -9,12 +9,13 @@ its motor command over ``substeps`` RK4 steps of the plant. A control-loop
 delay per vehicle (``core.delay``: the controller sees the state K ticks late, the plant gets
 the command K' ticks late) goes through the same delay line the firmware's loop uses, and
 sensor noise per vehicle (``core.sensors``, seeded, none by default) is added to the state the
-controller sees before that line. The
-firmware and the plant processes call the same kernels in the same order, so a batch run and a
-flight agree. Vehicles fly in blocks of up to ``lanes.LANES`` (:func:`block_width`): each tick,
-the block's controllers one vehicle at a time, then its plant in one call that integrates the
-vehicles side by side (``dynamics.plant_tick_lanes``); blocks are independent and simulated in
-parallel over the machine's cores.
+controller sees before that line. The firmware and the plant processes call the same
+kernels in the same order, on the same tick times (tick / rate: the firmware's whole µs /
+10⁶, the same number), so a batch run and a flight agree bit for bit (``core._jit``: IEEE
+arithmetic). Vehicles fly in blocks of up to ``lanes.LANES`` (:func:`block_width`): each
+tick, the block's controllers one vehicle at a time, then its plant in one call that
+integrates the vehicles side by side (``dynamics.plant_tick_lanes``); blocks are independent
+and simulated in parallel over the machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
@@ -456,7 +457,7 @@ def _fly_block(
         # make it on every tick: the same values).
         no_estimate_one(vectors[lane, 0, 0:FTC_OUTPUT_SIZE])
     for tick in range(ticks):
-        time_s = tick * dt
+        time_s = tick / loop_rate_hz  # as the firmware: tick · whole µs / 10⁶, rounded once
         for lane in range(lanes):
             state = states[lane]
             ftc_output = vectors[lane, 0, 0:FTC_OUTPUT_SIZE]

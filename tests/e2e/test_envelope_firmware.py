@@ -1,6 +1,6 @@
 """The envelope of ``gcs envelope`` against the firmware (``firmware-sim`` in lockstep, its
 plant in process over zenoh), flown at the found magnitude (passes) and 1 % above it (fails),
-with the same metrics as the batched search to rounding: one code path for flight and
+with the same metrics as the batched search, bit for bit: one code path for flight and
 search."""
 
 from pathlib import Path
@@ -18,7 +18,7 @@ from gcs_tools.envelope import (
     fly_case,
     scenario,
 )
-from tests.support import Processes, relative_difference, run_firmware
+from tests.support import Processes, first_difference, run_firmware
 
 DURATION_S = 30.0
 """Motor 2 fails at 20 s; a regular SMC that loses it has fallen well before 30 s."""
@@ -57,8 +57,5 @@ def test_firmware_agrees_with_the_envelope_at_and_above_the_found_magnitude(
             f"expected {expected}; max error {flown[MT_MAX_POSITION_ERROR]:.3f} m"
         )
         _, batched = fly_case(case, loss, flight, criterion)
-        difference = relative_difference(flown, batched)
-        assert difference < 1e-9, (
-            f"firmware and batched metrics at loss {loss:.4f} differ by {difference:.2e} "
-            f"(relative), limit 1e-9:\nfirmware {flown}\nbatched  {batched}"
-        )
+        difference = first_difference({"metrics": flown}, {"metrics": batched}, ["metrics"])
+        assert difference is None, f"firmware and batched at loss {loss:.4f}: {difference}"

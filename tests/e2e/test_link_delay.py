@@ -7,15 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.support import Processes, batch_helix, firmware_helix, relative_difference, run_firmware
+from tests.support import Processes, batch_helix, firmware_helix, first_difference, run_firmware
 
-DURATION_S = 1.5
-"""With a delay the SMC chatters and rounding differences between the firmware's and the
-batch kernel's compiled code (1e-15, from the controller's 35th tick) grow, and fast after
-1.5 s on the helix: the control's relative difference was 2e-12 at 1.5 s and 7e-10 at 2 s
-with libm's sine in the plant, 1e-11 and 5e-9 with the plant's own in lanes (``core.lanes``,
-2026-12-25), so 1.5 s keeps the 1e-9 limit 70 times clear. A delay line off by one tick
-differs by hundreds of rad/s within K ticks."""
+DURATION_S = 10.0
+"""The firmware's flight and the batch core's are the same bit for bit however long (the 100 s
+helix with both faults, delays and noise, 2026-12-25); 10 s is 4000 ticks of a chattering
+SMC, which would have spread any rounding difference to the whole state within 2 s. A delay
+line off by one tick differs by hundreds of rad/s within K ticks."""
 
 FIELDS = ("time_us", "state", "setpoint", "control", "plant", "faults", "metrics")
 
@@ -28,25 +26,18 @@ def fly(
     return {field: run[field] for field in FIELDS}
 
 
-def first_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> str | None:
-    for field in FIELDS:
-        same = a[field] == b[field]
-        if not same.all():
-            row = int(np.flatnonzero(~same.reshape(len(same), -1).all(axis=1))[0])
-            return f"{field} differs from row {row}: {a[field][row]} vs {b[field][row]}"
-    return None
-
-
 def test_delayed_lockstep_runs_are_bit_reproducible_and_zero_is_the_undelayed_run(
     processes: Processes, tmp_path: Path
 ) -> None:
     undelayed = fly(processes, tmp_path, "plain", [])
     zero = fly(processes, tmp_path, "zero", ["--link-delay-ticks", "0"])
-    assert first_difference(undelayed, zero) is None, first_difference(undelayed, zero)
+    difference = first_difference(undelayed, zero, FIELDS)
+    assert difference is None, difference
     three = ["--link-delay-ticks", "3", "--command-delay-ticks", "3"]
     first = fly(processes, tmp_path, "first", three)
     second = fly(processes, tmp_path, "second", three)
-    assert first_difference(first, second) is None, first_difference(first, second)
+    difference = first_difference(first, second, FIELDS)
+    assert difference is None, difference
     moved = float(np.abs(first["state"] - undelayed["state"]).max())
     assert moved > 1e-3, f"3 + 3 ticks of delay moved the flight by only {moved:.2e}"
 
@@ -63,12 +54,10 @@ def test_the_firmware_flies_the_delay_the_batch_simulation_flies(
         seconds=DURATION_S,
     )
     batched = batch_helix(DURATION_S, (), state_delay, command_delay)
-    for field in ("state", "control", "plant"):
-        difference = relative_difference(flown[field], batched[field])
-        assert difference < 1e-9, (
-            f"{field}: firmware and simulate with delays {state_delay}/{command_delay} ticks "
-            f"differ by {difference:.2e} (relative) over {DURATION_S:g} s, limit 1e-9"
-        )
+    difference = first_difference(flown, batched, ("state", "setpoint", "control", "plant"))
+    assert difference is None, (
+        f"firmware and simulate with delays {state_delay}/{command_delay} ticks: {difference}"
+    )
 
 
 def test_a_realtime_flight_through_the_impairment_stage_drops_its_share_of_states(

@@ -8,11 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from firmware_sim.core.sensors import sensor_noise
-from tests.support import REPO_ROOT, Processes, batch_helix, firmware_helix, relative_difference
+from tests.support import REPO_ROOT, Processes, batch_helix, firmware_helix, first_difference
 
-DURATION_S = 2.0
-"""As in ``test_link_delay``: short enough that the compiled codes' rounding (1e-15) has not
-grown past 1e-9 on a chattering flight."""
+DURATION_S = 10.0
+"""As in ``test_link_delay``: the firmware and the batch core fly the same bits."""
 
 NOISE = {
     "SIM_NOISE_POS": 0.02,
@@ -43,12 +42,8 @@ def test_a_seed_repeats_bit_for_bit_and_the_firmware_flies_the_batch_simulations
     assert moved > 1e-3, f"seeds 3 and 4 gave controls within {moved:.1e} of each other"
 
     batched = batch_helix(DURATION_S, sensor_noise=sensor_noise(3, *NOISE.values()))
-    for field in ("state", "control", "plant"):
-        difference = relative_difference(first[field], batched[field])
-        assert difference < 1e-9, (
-            f"{field}: firmware and simulate with noise seed 3 differ by {difference:.2e} "
-            f"(relative) over {DURATION_S:g} s, limit 1e-9"
-        )
+    difference = first_difference(first, batched, ("state", "control", "plant"))
+    assert difference is None, f"firmware and simulate with noise seed 3: {difference}"
     # The run file holds the plant's state: continuous, not the noisy measurement.
     step = float(np.abs(np.diff(first["state"][:, :3], axis=0)).max())
     assert step < 0.02, f"the recorded position jumped {step:.3f} m in one tick"

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.support import Processes, batch_helix, firmware_helix, relative_difference
+from tests.support import Processes, batch_helix, firmware_helix, first_difference
 
 DURATION_S = 2.0
-"""As in ``test_link_delay``: short enough that the compiled codes' rounding has not grown."""
+"""Four of motor 3's periods, and motor 1's whole ramp."""
 FAULTS = ("motor1:speed:0.5@0.5,ramp=1", "motor3:thrust:0.4@0.2512,period=0.5,on=0.2")
-"""Motor 3's edges fall between ticks: at an edge on a tick the run file's level (the plant's
-time, µs / 1e6) and the batch record's (tick · dt) may be one ulp on either side of it."""
+"""Motor 3's edges fall between ticks, and the plant's time (sub-steps / its rate) is the same
+number in both runs, so both see an edge on the same tick."""
 
 
 def test_the_firmware_flies_ramp_and_intermittent_faults_as_the_batch_simulation(
@@ -39,7 +39,5 @@ def test_the_firmware_flies_ramp_and_intermittent_faults_as_the_batch_simulation
         f"motor 3 switched {switches} times in 2 s, want 8 (on at 0.2512 s, off 0.2 s "
         "later, every 0.5 s)"
     )
-    # The same levels tick for tick; the plant's time is µs / 1e6, the batch's tick · dt (1e-17).
-    np.testing.assert_allclose(flown["faults"], batched["faults"], rtol=0.0, atol=1e-12)
-    difference = relative_difference(flown["state"], batched["state"])
-    assert difference < 1e-9, f"state differs from simulate by {difference:.2e}, limit 1e-9"
+    difference = first_difference(flown, batched, ("faults", "state", "control", "plant"))
+    assert difference is None, f"firmware and simulate: {difference}"

@@ -49,7 +49,7 @@ def test_passive_tick_is_the_paper_controller_bit_for_bit(kind: str) -> None:
     ticks = round(45.0 * LOOP_HZ)  # past both faults
     mismatches = 0
     for tick in range(ticks):
-        time_s = tick * dt
+        time_s = tick / LOOP_HZ
         guidance.reference_one(guidance.REF_HELIX, guidance.PAPER_HELIX, time_s, setpoint)
         control.controller_tick_one(
             state, setpoint, gain_vector, MODEL, dt, reference_memory, reference_out,
@@ -101,7 +101,7 @@ def test_simulate_flies_the_paper_controller_bit_for_bit(kind: str, estimate: bo
     plant_out = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
     dt = 1.0 / LOOP_HZ
     for tick in range(ticks):
-        guidance.reference_one(guidance.REF_HELIX, guidance.PAPER_HELIX, tick * dt, setpoint)
+        guidance.reference_one(guidance.REF_HELIX, guidance.PAPER_HELIX, tick / LOOP_HZ, setpoint)
         control.controller_tick_one(
             state, setpoint, gain_vector, MODEL, dt, memory, output, scratch
         )
@@ -226,7 +226,7 @@ def test_bank_switch_is_bumpless(kind: str) -> None:
     dt = 1.0 / LOOP_HZ
     jumps = None
     for tick in range(round(21.0 * LOOP_HZ)):
-        time_s = tick * dt
+        time_s = tick / LOOP_HZ
         guidance.reference_one(guidance.REF_HELIX, guidance.PAPER_HELIX, time_s, setpoint)
         before = memory.copy()
         switched = ftc_memory[ftc.FM_SWITCHED]
