@@ -214,8 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--gains",
         choices=tuple(PRESETS),
         default=None,
-        help="with --trajectory: the paper's gain table (default table2, or the gains of "
-        "--params-file when given); otherwise parameters",
+        help="with --trajectory: the paper's gain table, over --params-file's values when both "
+        "are given (default table2, or the gains of --params-file); otherwise parameters",
     )
     flight.add_argument(
         "--fault",
@@ -595,26 +595,29 @@ def _parameters_file(arguments: argparse.Namespace) -> Path:
 
 def _store(arguments: argparse.Namespace) -> ParameterStore:
     """The parameter store: persisted for an interactive vehicle (read from its file at every
-    boot); for a scripted flight the defaults with the chosen gain table on top, or the values
-    of ``--params-file`` (e.g. a ``gcs tune`` result) when no table is named, not persisted (a
-    run must not change the next one, nor the file)."""
+    boot); for a scripted flight the defaults, then the values of ``--params-file`` (e.g. a
+    ``gcs tune`` result, or noise and seed settings) when given, then the gain table of
+    ``--gains`` over them when named (Table 2 when neither names gains), not persisted (a run
+    must not change the next one, nor the file). ``--gains`` once made the file be ignored
+    without a word, its noise and seed with it."""
     if arguments.trajectory != "none":
         store = ParameterStore(_registry(arguments), None)
-        if arguments.params_file is not None and arguments.gains is None:
+        if arguments.params_file is not None:
             try:
                 entries = read_parm(arguments.params_file)
             except OSError as error:
                 raise ConfigError(f"--params-file {arguments.params_file}: {error}") from None
             for entry in entries:
                 store.set(entry.name, entry.value)
-            if arguments.controller is not None:
-                numbers = {label: number for number, label in SMC_TYPE_VALUES.items()}
-                store.set("SMC_TYPE", numbers[arguments.controller])
-            _set_ftc_mode(store, arguments)
-            return store
-        gains = preset(arguments.gains or "table2", arguments.controller or "cascaded")
-        for name, value in parameter_values(gains).items():
-            store.set(name, value)
+        # The controller flown: --controller's, else the file's (the default: cascaded).
+        controller = arguments.controller or SMC_TYPE_VALUES[int(store.get("SMC_TYPE"))]
+        if arguments.gains is not None or arguments.params_file is None:
+            gains = preset(arguments.gains or "table2", controller)
+            for name, value in parameter_values(gains).items():
+                store.set(name, value)
+        else:
+            numbers = {label: number for number, label in SMC_TYPE_VALUES.items()}
+            store.set("SMC_TYPE", numbers[controller])
         _set_ftc_mode(store, arguments)
         return store
     store = ParameterStore(_registry(arguments), _parameters_file(arguments))

@@ -21,7 +21,7 @@ FIELDS = ("time_us", "state", "setpoint", "control", "plant", "faults", "metrics
 def fly(
     processes: Processes, tmp_path: Path, name: str, delays: list[str], seconds: float = 5.0
 ) -> dict[str, np.ndarray]:
-    options = ["--gains", "table2", "--params-file", str(tmp_path / "p.parm"), *delays]
+    options = ["--gains", "table2", *delays]
     run = firmware_helix(processes, tmp_path, name, options, seconds)
     return {field: run[field] for field in FIELDS}
 

@@ -42,7 +42,7 @@ from firmware_sim.core.ftc import (
     FTC_OUTPUT_SIZE,
     ftc_config,
 )
-from firmware_sim.core.gains import PRESETS
+from firmware_sim.core.gains import PRESETS, preset
 from firmware_sim.core.guidance import REF_HOVER, REF_STEP, REFERENCE_PARAM_SIZE
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.sim import MT_UPRIGHT
@@ -58,6 +58,7 @@ from firmware_sim.parameters.controller import (
     bank_parameters,
     controller_gains,
     ftc_configuration,
+    parameter_values,
 )
 from firmware_sim.parameters.definitions import FTC_MODE_VALUES, PARAMETERS
 from firmware_sim.parameters.errors import ParameterRangeError
@@ -639,3 +640,38 @@ def test_realtime_gaps_in_the_plant_s_states_are_no_rows_of_the_estimator() -> N
     assert gaps == expected
     assert summary.detections == [], summary.detections
     assert summary.metrics[MT_UPRIGHT] == 1.0
+
+
+def test_a_scripted_flight_reads_its_params_file_and_flies_a_named_table_over_it(
+    tmp_path: Path,
+) -> None:
+    """``--params-file`` and ``--gains`` together: the file's values (noise, seed, the
+    controller), then the table's gains over them; the file was once ignored without a word."""
+    path = tmp_path / "noisy.parm"
+    path.write_text("SIM_SEED 7\nSIM_NOISE_POS 0.25\nSMC_TYPE 0\nSMC_Z_C 1.5\n")
+    table6 = parameter_values(preset("table6", "regular"))
+    for options, controller, z_c in (
+        ([], 0, 1.5),
+        (["--gains", "table6"], 0, table6["SMC_Z_C"]),
+        (["--gains", "table6", "--controller", "cascaded"], 1, table6["SMC_Z_C"]),
+    ):
+        arguments = firmware.build_parser().parse_args(
+            ["--trajectory", "helix", "--params-file", str(path), *options]
+        )
+        arguments.vehicle = "1"
+        store = firmware._store(arguments)
+        flown = (store.get("SIM_SEED"), store.get("SIM_NOISE_POS"), store.get("SMC_TYPE"))
+        assert flown == (7, 0.25, controller), f"{options}: {flown}"
+        # Parameters hold float32, as on the wire.
+        assert store.get("SMC_Z_C") == np.float32(z_c), f"{options}: {store.get('SMC_Z_C')}"
+
+
+def test_a_missing_params_file_exits_2_naming_it_with_or_without_a_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "missing.parm"
+    for options in ([], ["--gains", "table2"]):
+        with pytest.raises(SystemExit) as exited:
+            firmware.main(["--trajectory", "hover", "--params-file", str(missing), *options])
+        assert exited.value.code == 2
+        assert f"--params-file {missing}" in capsys.readouterr().err
