@@ -48,9 +48,10 @@ def mix_one(
     """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
-    total = controls[0] / b  # Σ Ω²
-    roll = controls[1] / b  # Ω4² − Ω2²
-    pitch = controls[2] / b  # Ω3² − Ω1²
+    inverse_b = 1.0 / b  # one division for three (a division costs several multiplications)
+    total = controls[0] * inverse_b  # Σ Ω²
+    roll = controls[1] * inverse_b  # Ω4² − Ω2²
+    pitch = controls[2] * inverse_b  # Ω3² − Ω1²
     yaw = controls[3] / d  # (Ω1² + Ω3²) − (Ω2² + Ω4²)
     odd = 0.5 * (total + yaw)  # Ω1² + Ω3²
     even = 0.5 * (total - yaw)  # Ω2² + Ω4²
@@ -80,9 +81,10 @@ def prioritise_controls_one(
     """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
-    total = controls[0] / b
-    roll = controls[1] / b
-    pitch = controls[2] / b
+    inverse_b = 1.0 / b  # as in mix_one
+    total = controls[0] * inverse_b
+    roll = controls[1] * inverse_b
+    pitch = controls[2] * inverse_b
     yaw = controls[3] / d
     low = model[M_SPEED_MIN] * model[M_SPEED_MIN]
     high = model[M_SPEED_MAX] * model[M_SPEED_MAX]

@@ -110,7 +110,8 @@ def saturate(value: float) -> float:
 @kernel
 def wrap_angle(angle: float) -> float:
     """``angle`` wrapped to (−π, π]."""
-    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+    # Times the reciprocal of 2π: a division costs several multiplications (``core._jit``).
+    return angle - 2.0 * math.pi * math.floor((angle + math.pi) * (0.5 / math.pi))
 
 
 @kernel
@@ -129,8 +130,9 @@ def model_terms_one(
     f_out[2] = (iz - ix) / iy * p * r
     f_out[3] = (ix - iy) / iz * p * q
     g_inverse_out[0] = model[M_MASS] / (math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]))
-    g_inverse_out[1] = ix / model[M_ARM_LENGTH]
-    g_inverse_out[2] = iy / model[M_ARM_LENGTH]
+    inverse_arm = 1.0 / model[M_ARM_LENGTH]
+    g_inverse_out[1] = ix * inverse_arm
+    g_inverse_out[2] = iy * inverse_arm
     g_inverse_out[3] = iz
 
 
