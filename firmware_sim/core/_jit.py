@@ -42,9 +42,12 @@ one that loaded ``sim.simulate`` from the cache ran the copies inside it. So the
 100 s helix ended 36 m apart (2026-12-25). Without the flags every copy computes what the
 source says, in its order, so every copy gives the same bits; so does the source run as
 Python (``NUMBA_DISABLE_JIT``; ``tests/unit/test_core_sim_exact.py``), and so does a firmware
-flight against ``simulate`` of the same flight (``tests/e2e/test_link_delay.py``). They cost
-one vehicle in ``simulate`` about a fifth of its tick (the controller's, one vehicle at a
-time) and nothing measurable in the plant, whose lane loops vectorize without them.
+flight against ``simulate`` of the same flight (``tests/e2e/test_link_delay.py``). The cost,
+once the divisions LLVM had turned into multiplications were written as multiplications
+(2026-12-25, best of 3 of 5-6 rounds against the flags): the plant's sub-step 174 against 128
+ns for one vehicle, 38-40 against 33-34 in blocks; ``simulate`` one vehicle 509-543 against
+408-525 ns a tick, 16 vehicles 203-211 against 220-224. Fused multiply-adds written out
+(``llvm.fma``) in the RK4 steps and the sine's polynomials did not win it back.
 
 A cold cache costs each process that finds it cold the whole compile (16 s for a short
 lockstep flight's firmware and plant on 2026-12-24): N processes started at once on it
