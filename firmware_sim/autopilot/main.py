@@ -598,8 +598,7 @@ def _store(arguments: argparse.Namespace) -> ParameterStore:
     boot); for a scripted flight the defaults, then the values of ``--params-file`` (e.g. a
     ``gcs tune`` result, or noise and seed settings) when given, then the gain table of
     ``--gains`` over them when named (Table 2 when neither names gains), not persisted (a run
-    must not change the next one, nor the file). ``--gains`` once made the file be ignored
-    without a word, its noise and seed with it."""
+    must not change the next one, nor the file)."""
     if arguments.trajectory != "none":
         store = ParameterStore(_registry(arguments), None)
         if arguments.params_file is not None:

@@ -34,7 +34,7 @@ s_i = e_v + c_i ∫e_v: ṡ_i = u̇_o + c_i e_v − f − g u, so u = g⁻¹(c_i
 with u̇_o taken as zero (the paper's "Ẍ_d = 0" in eq. 23). The printed −k_i sat(s_i) of eq. (18)
 has the same sign defect as the regular controller.
 
-Yaw errors are wrapped to (−π, π]. Integrals advance by forward Euler over one control tick,
+Yaw errors are wrapped to [−π, π). Integrals advance by forward Euler over one control tick,
 after the control of the tick has been computed from the integral at its start; the caller
 applies the increment, so that it can hold a channel's integrals while the mixer cannot
 deliver that channel's control (anti-windup, in ``control``).
@@ -109,7 +109,7 @@ def saturate(value: float) -> float:
 
 @kernel
 def wrap_angle(angle: float) -> float:
-    """``angle`` wrapped to (−π, π]."""
+    """``angle`` wrapped to [−π, π)."""
     # Times the reciprocal of 2π: a division costs several multiplications (``core._jit``).
     return angle - 2.0 * math.pi * math.floor((angle + math.pi) * (0.5 / math.pi))
 

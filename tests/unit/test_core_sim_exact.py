@@ -5,9 +5,10 @@ noisy vehicle's helix ended 36 m apart), and the same as a firmware flight
 (``tests/e2e/test_link_delay.py``).
 
 The flight here runs twice: compiled, and in a child interpreter with ``NUMBA_DISABLE_JIT``,
-where every kernel is the plain Python function. It is short (Python runs it at about 10⁴
-vehicle-ticks a second) and covers every path a tick takes: five vehicles in two blocks,
-sensor noise, state and command delays, a motor fault from the fourth tick, and the
+where every kernel is the plain Python function (numpy warns there that the noise's hash
+overflows: it wraps, as intended and as compiled). It is short (Python flies its 300
+vehicle-ticks in about 0.2 s) and covers every path a tick takes: five vehicles in blocks,
+sensor noise, state and command delays, a motor fault from tick 4 (0.01 s), and the
 estimator's modes (passive with and without the estimator, reallocation, bank, relaxed).
 """
 
@@ -29,8 +30,8 @@ from firmware_sim.core.state import VehicleState
 from tests.support import REPO_ROOT
 
 TICKS = 60
-"""At 400 Hz the fault (from 0.01 s) acts for 56 ticks, long enough for the estimator's
-regression to move and for the delays' lines to wrap."""
+"""At 400 Hz the fault acts for 56 ticks, long enough for the estimator's regression to move
+and for the delays' lines to wrap."""
 
 VEHICLES = 5
 
