@@ -258,8 +258,9 @@ def render(
         "behind the reference: the lag k_d·v/k_p of the position PD of eq. (37), which feeds "
         "back velocity rather than velocity error. `tests/e2e/test_envelope_firmware.py` checks "
         "that the same flight run as two processes in lockstep (`firmware-sim --lockstep`) "
-        "gives the same metrics to 1e-9. Anti-windup (`SMC_ANTIWINDUP`, not in the paper) is on "
-        "unless said otherwise; speed loss means Ω ← (1 − f)·Ω (thrust falls with (1 − f)²)."
+        "gives the same metrics, bit for bit. Anti-windup (`SMC_ANTIWINDUP`, not in the paper) "
+        "is on unless said otherwise; speed loss means Ω ← (1 − f)·Ω (thrust falls with "
+        "(1 − f)²)."
     )
     add("")
     add("## 1. The claims of section 5.3, flown as stated")

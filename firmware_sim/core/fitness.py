@@ -10,8 +10,8 @@ height by 1 m and φ, θ, ψ by 0.3 rad at t = 0 (``guidance.REF_ATTITUDE_STEP``
 commanded directly, the position loop is bypassed). Every gain set is flown by one call of
 ``sim.simulate``, the kernels the firmware flies, so the fitness of a gain set here equals the
 fitness of the same set flown by ``firmware-sim --lockstep --trajectory attitude-step`` (the
-simultaneous reading) to rounding (``fitness_from_metrics`` turns the run file's metrics into
-the same numbers).
+simultaneous reading) bit for bit, for the float32 values parameters hold
+(``fitness_from_metrics`` turns the run file's metrics into the same numbers).
 
 **A fall is a failure.** A channel scored on a flight that fell (``sim.MT_UPRIGHT`` 0: a tilt
 past 1.2 rad) scores 0, the least any flight can score (1/(MSE + 0.1) > 0), so a fallen set
