@@ -86,7 +86,12 @@ from firmware_sim.core.guidance import SETPOINT_SIZE, reference_one
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.model import QuadrotorModel
 from firmware_sim.core.sensors import is_noisy, sense_one
-from firmware_sim.core.sim import fill_record_one, new_metrics, update_metrics_one
+from firmware_sim.core.sim import (
+    fill_record_one,
+    finish_metrics_one,
+    new_metrics,
+    update_metrics_one,
+)
 from firmware_sim.core.smc import MEMORY_SIZE
 from firmware_sim.parameters.controller import (
     bank_gains,
@@ -264,6 +269,14 @@ class FlightSummary:
     """FTC_MODE at the end of the flight."""
     detections: list[FtcDetection] = field(default_factory=list)
     """Every fault detection of the flight (one per flight from arming, at most)."""
+
+
+def finished_metrics(metrics: FloatArray) -> FloatArray:
+    """A copy of a flight's folded metrics with their flags and thrust tilt derived
+    (``core.sim.finish_metrics_one``)."""
+    finished = metrics.copy()
+    finish_metrics_one(finished)
+    return finished
 
 
 def link_lag(tick: int, command_frame: int | None) -> int:
@@ -444,7 +457,7 @@ class FlightLoop:
             if pacer is not None:
                 pacer.wait(self.idle)
         return FlightSummary(
-            self.metrics,
+            finished_metrics(self.metrics),
             tick,
             time.perf_counter() - started,
             time.process_time() - cpu_started,
@@ -488,7 +501,7 @@ class FlightLoop:
                 self._log_announcements()
             tick += 1
         return FlightSummary(
-            self.metrics,
+            finished_metrics(self.metrics),
             tick,
             time.perf_counter() - started,
             time.process_time() - cpu_started,

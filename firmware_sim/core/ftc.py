@@ -96,6 +96,7 @@ import numpy as np
 from firmware_sim.core._jit import inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import (
+    CONTROLLER_SCRATCH_SHAPE,
     O_MOTOR,
     bumpless_memory_one,
     controller_tick_effective_one,
@@ -266,8 +267,6 @@ MOTOR_ALL = 5.0
 
 # --- scratch ---------------------------------------------------------------------------------
 
-_SR_CONTROL = 0
-"""Rows 0..8: the controller's scratch (``controller_tick_one``'s (9, 4))."""
 _SR_REGRESSOR = 9
 """Rows 9..12: Φ, one row per equation."""
 _SR_MEASUREMENT = 13
@@ -282,7 +281,11 @@ _SR_MEMORY = 20
 """Rows 20..21: a copy of the controller memory (8) for the bumpless switch."""
 _SR_RELAXED_READ = 22
 """Each rotor's one-tick effectiveness, as the total-loss test reads it."""
-FTC_SCRATCH_SHAPE = (23, MOTOR_COUNT)
+_SR_CONTROL = 23
+"""Then the controller's scratch (``control.CONTROLLER_SCRATCH_SHAPE``), whose first 9 rows
+are also the bumpless switch's."""
+_SR_CONTROL_END = _SR_CONTROL + CONTROLLER_SCRATCH_SHAPE[0]
+FTC_SCRATCH_SHAPE = (_SR_CONTROL_END, MOTOR_COUNT)
 
 GROUND_BAND = 0.01
 """m: a tick this close to the ground (plus a tick's travel) may have touched it."""
@@ -725,7 +728,7 @@ def passive_tick_one(
         dt,
         memory,
         control,
-        scratch[_SR_CONTROL : _SR_CONTROL + 9],
+        scratch[_SR_CONTROL:_SR_CONTROL_END],
         healthy,
         False,
     )
@@ -820,10 +823,16 @@ def ftc_tick_one(
             # The switch tick: integrals re-initialised so that the bank's set commands what
             # the flight set would have commanded now (``control.bumpless_memory_one``).
             bumpless_memory_one(
-                state, setpoint, gains, fault_gains, model, memory, scratch[_SR_CONTROL:9]
+                state,
+                setpoint,
+                gains,
+                fault_gains,
+                model,
+                memory,
+                scratch[_SR_CONTROL : _SR_CONTROL + 9],
             )
             ftc_memory[FM_SWITCHED] = 1.0
-    control_scratch = scratch[_SR_CONTROL : _SR_CONTROL + 9]
+    control_scratch = scratch[_SR_CONTROL:_SR_CONTROL_END]
     prioritise = reallocating and config[FC_ATTITUDE_PRIORITY] != 0.0
     if relaxed_motor != 0:
         relaxed_tick_one(

@@ -28,6 +28,7 @@ import numpy as np
 
 from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.lanes import atan
 from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
 
 P_X, P_Y, P_Z = 0, 1, 2
@@ -106,6 +107,35 @@ def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: Fl
 
 
 @inline_kernel
+def attitude_target(
+    offset_x: float,
+    offset_y: float,
+    offset_z: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    kp_x: float,
+    kp_y: float,
+    kp_z: float,
+    kd_x: float,
+    kd_y: float,
+    kd_z: float,
+    tilt: float,
+    gravity: float,
+) -> tuple[float, float]:
+    """Desired roll and pitch (rad) of the position PD loop of eqs (34)-(37), from the offset
+    setpoint − position (m), the velocity (m/s), the gains and the tilt limit (rad); the
+    arctangents are ``lanes.atan``'s (the controller's block is vectorized, ``control``)."""
+    ax = kp_x * offset_x - kd_x * vx
+    ay = kp_y * offset_y - kd_y * vy
+    az = kp_z * offset_z - kd_z * vz
+    lift = max(az + gravity, 0.5 * gravity)
+    roll = atan(-ay / math.sqrt(ax * ax + lift * lift))
+    pitch = atan(ax / lift)
+    return min(max(roll, -tilt), tilt), min(max(pitch, -tilt), tilt)
+
+
+@inline_kernel
 def attitude_target_one(
     state: FloatArray,
     setpoint: FloatArray,
@@ -113,23 +143,29 @@ def attitude_target_one(
     gravity: float,
     attitude_out: FloatArray,
 ) -> None:
-    """Desired roll, pitch, yaw (3,) rad from the position PD loop of eqs (34)-(37)."""
+    """Desired roll, pitch, yaw (3,) rad: the setpoint's own attitude where it gives one
+    (``P_DIRECT``), else :func:`attitude_target`'s."""
     attitude_out[2] = setpoint[P_YAW]
     if setpoint[P_DIRECT] != 0.0:
         attitude_out[0] = setpoint[P_ROLL]
         attitude_out[1] = setpoint[P_PITCH]
         return
-    kp = position_gains[G_POSITION_KP : G_POSITION_KP + 3]
-    kd = position_gains[G_POSITION_KD : G_POSITION_KD + 3]
-    ax = kp[0] * (setpoint[P_X] - state[S_X]) - kd[0] * state[S_VX]
-    ay = kp[1] * (setpoint[P_Y] - state[S_Y]) - kd[1] * state[S_VY]
-    az = kp[2] * (setpoint[P_Z] - state[S_Z]) - kd[2] * state[S_VZ]
-    lift = max(az + gravity, 0.5 * gravity)
-    tilt = position_gains[G_TILT_MAX]
-    roll = math.atan(-ay / math.sqrt(ax * ax + lift * lift))
-    pitch = math.atan(ax / lift)
-    attitude_out[0] = min(max(roll, -tilt), tilt)
-    attitude_out[1] = min(max(pitch, -tilt), tilt)
+    attitude_out[0], attitude_out[1] = attitude_target(
+        setpoint[P_X] - state[S_X],
+        setpoint[P_Y] - state[S_Y],
+        setpoint[P_Z] - state[S_Z],
+        state[S_VX],
+        state[S_VY],
+        state[S_VZ],
+        position_gains[G_POSITION_KP],
+        position_gains[G_POSITION_KP + 1],
+        position_gains[G_POSITION_KP + 2],
+        position_gains[G_POSITION_KD],
+        position_gains[G_POSITION_KD + 1],
+        position_gains[G_POSITION_KD + 2],
+        position_gains[G_TILT_MAX],
+        gravity,
+    )
 
 
 @allocating_kernel

@@ -32,8 +32,16 @@ the loop scalar). Against numpy on angles in ±30 rad: at most 1 ulp (sin) and 2
 reassociation would fold the split constants of the reduction back into one and lose the
 bits they keep.
 
+**atan** (:func:`atan`): fdlibm's. |x| is reduced by atan x = atan c + atan((x − c)/(1 + c·x))
+to |t| ≤ 7/16 about one of c = 0, 1/2, 1, 3/2, ∞ (the last: atan x = π/2 + atan(−1/x)),
+chosen by selects on |x|; every lane computes the one quotient its interval needs, then
+fdlibm's odd polynomial of degree 23 on t, and adds atan c split in a high and a low part.
+Against numpy on ±20: at most 1 ulp (``tests/unit/test_core_lanes.py``).
+
 Must not import: anything of the project outside ``firmware_sim.core``.
 """
+
+import math
 
 import numpy as np
 
@@ -81,6 +89,72 @@ def sincos(angle: float) -> tuple[float, float]:
     sine = -sin_base if m >= 2.0 else sin_base
     cosine = -cos_base if (m == 1.0) | (m == 2.0) else cos_base
     return sine, cosine
+
+
+_ATAN_HIGH = (
+    4.63647609000806093515e-01,
+    7.85398163397448278999e-01,
+    9.82793723247329054082e-01,
+    1.57079632679489655800e00,
+)
+"""atan(1/2), atan(1), atan(3/2), atan(∞), their high parts (fdlibm's atanhi)."""
+_ATAN_LOW = (
+    2.26987774529616870924e-17,
+    3.06161699786838301793e-17,
+    1.39033110312309984516e-17,
+    6.12323399573676603587e-17,
+)
+"""The rest of each (fdlibm's atanlo)."""
+_AT = (
+    3.33333333333329318027e-01,
+    -1.99999999998764832476e-01,
+    1.42857142725034663711e-01,
+    -1.11111104054623557880e-01,
+    9.09088713343650656196e-02,
+    -7.69187620504482999495e-02,
+    6.66107313738753120669e-02,
+    -5.83357013379057348645e-02,
+    4.97687799461593236017e-02,
+    -3.65315727442169155270e-02,
+    1.62858201153657823623e-02,
+)
+
+
+@inline_kernel
+def atan(x: float) -> float:
+    """atan x, in arithmetic the lane loops vectorize (module docstring)."""
+    magnitude = abs(x)
+    above_half = magnitude >= 0.4375
+    above_one = magnitude >= 0.6875
+    above_one_half = magnitude >= 1.1875
+    above_far = magnitude >= 2.4375
+    numerator = magnitude
+    denominator = 1.0
+    numerator = 2.0 * magnitude - 1.0 if above_half else numerator
+    denominator = 2.0 + magnitude if above_half else denominator
+    numerator = magnitude - 1.0 if above_one else numerator
+    denominator = magnitude + 1.0 if above_one else denominator
+    numerator = magnitude - 1.5 if above_one_half else numerator
+    denominator = 1.0 + 1.5 * magnitude if above_one_half else denominator
+    numerator = -1.0 if above_far else numerator
+    denominator = magnitude if above_far else denominator
+    t = numerator / denominator
+    high = 0.0
+    low = 0.0
+    high = _ATAN_HIGH[0] if above_half else high
+    low = _ATAN_LOW[0] if above_half else low
+    high = _ATAN_HIGH[1] if above_one else high
+    low = _ATAN_LOW[1] if above_one else low
+    high = _ATAN_HIGH[2] if above_one_half else high
+    low = _ATAN_LOW[2] if above_one_half else low
+    high = _ATAN_HIGH[3] if above_far else high
+    low = _ATAN_LOW[3] if above_far else low
+    z = t * t
+    w = z * z
+    odd = z * (_AT[0] + w * (_AT[2] + w * (_AT[4] + w * (_AT[6] + w * (_AT[8] + w * _AT[10])))))
+    even = w * (_AT[1] + w * (_AT[3] + w * (_AT[5] + w * (_AT[7] + w * _AT[9]))))
+    result = high - ((t * (odd + even) - low) - t) if above_half else t - t * (odd + even)
+    return math.copysign(result, x)
 
 
 @inline_kernel

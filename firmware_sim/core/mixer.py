@@ -34,33 +34,73 @@ EFFECTIVENESS_FLOOR = 1e-3
 
 
 @inline_kernel
-def mix_one(
-    controls: FloatArray, effectiveness: FloatArray, model: FloatArray, speed_out: FloatArray
-) -> None:
-    """Rotor speeds (4,) rad/s for controls (4,) [U1 N, U2 N, U3 N, U4 N·m], clamped.
+def rotor_speeds(
+    u1: float,
+    u2: float,
+    u3: float,
+    u4: float,
+    eta1: float,
+    eta2: float,
+    eta3: float,
+    eta4: float,
+    model: FloatArray,
+) -> tuple[float, float, float, float]:
+    """Rotor speeds Ω1..Ω4 rad/s for controls [U1 N, U2 N, U3 N, U4 N·m], clamped.
 
-    ``effectiveness`` (4,) is each rotor's thrust effectiveness η_i as the caller believes it
-    (ones: healthy, the paper's mixer). Eq. (8) with η is linear in η_i·Ω_i², so the same
-    closed form solves for η_i·Ω_i² and each square is divided by its η_i before the clamp
-    (an active controller's reallocation, ``core.ftc``); dividing by 1.0 is exact, so ones
-    give the healthy mixer bit for bit. η_i is floored at ``EFFECTIVENESS_FLOOR``: a dead
-    rotor is commanded to Ω_max rather than to infinity.
+    η1..η4 are the rotors' thrust effectiveness as the caller believes it (ones: healthy, the
+    paper's mixer). Eq. (8) with η is linear in η_i·Ω_i², so the same closed form solves for
+    η_i·Ω_i² and each square is divided by its η_i before the clamp (an active controller's
+    reallocation, ``core.ftc``); dividing by 1.0 is exact, so ones give the healthy mixer bit
+    for bit. η_i is floored at ``EFFECTIVENESS_FLOOR``: a dead rotor is commanded to Ω_max
+    rather than to infinity.
     """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
     inverse_b = 1.0 / b  # one division for three (a division costs several multiplications)
-    total = controls[0] * inverse_b  # Σ Ω²
-    roll = controls[1] * inverse_b  # Ω4² − Ω2²
-    pitch = controls[2] * inverse_b  # Ω3² − Ω1²
-    yaw = controls[3] / d  # (Ω1² + Ω3²) − (Ω2² + Ω4²)
+    total = u1 * inverse_b  # Σ Ω²
+    roll = u2 * inverse_b  # Ω4² − Ω2²
+    pitch = u3 * inverse_b  # Ω3² − Ω1²
+    yaw = u4 / d  # (Ω1² + Ω3²) − (Ω2² + Ω4²)
     odd = 0.5 * (total + yaw)  # Ω1² + Ω3²
     even = 0.5 * (total - yaw)  # Ω2² + Ω4²
+    return (
+        _clamped_speed(0.5 * (odd - pitch), eta1, model),
+        _clamped_speed(0.5 * (even - roll), eta2, model),
+        _clamped_speed(0.5 * (odd + pitch), eta3, model),
+        _clamped_speed(0.5 * (even + roll), eta4, model),
+    )
+
+
+@inline_kernel
+def _clamped_speed(weighted_square: float, eta: float, model: FloatArray) -> float:
+    """Ω from η·Ω², clamped to [Ω_min, Ω_max]."""
     low = model[M_SPEED_MIN] * model[M_SPEED_MIN]
     high = model[M_SPEED_MAX] * model[M_SPEED_MAX]
-    squares = (0.5 * (odd - pitch), 0.5 * (even - roll), 0.5 * (odd + pitch), 0.5 * (even + roll))
+    square = min(max(weighted_square / max(eta, EFFECTIVENESS_FLOOR), low), high)
+    # The clamp is at least Ω_min² ≥ 0 already; abs tells LLVM so, and it then computes the
+    # root with the vector instruction instead of calling libm's sqrt, which it must keep
+    # for a negative argument (errno) and which keeps the controller's lane loop scalar.
+    return math.sqrt(abs(square))
+
+
+@inline_kernel
+def mix_one(
+    controls: FloatArray, effectiveness: FloatArray, model: FloatArray, speed_out: FloatArray
+) -> None:
+    """:func:`rotor_speeds` (4,) rad/s for controls (4,) and ``effectiveness`` (4,)."""
+    speeds = rotor_speeds(
+        controls[0],
+        controls[1],
+        controls[2],
+        controls[3],
+        effectiveness[0],
+        effectiveness[1],
+        effectiveness[2],
+        effectiveness[3],
+        model,
+    )
     for i in range(MOTOR_COUNT):
-        square = squares[i] / max(effectiveness[i], EFFECTIVENESS_FLOOR)
-        speed_out[i] = math.sqrt(min(max(square, low), high))
+        speed_out[i] = speeds[i]
 
 
 @kernel
@@ -126,6 +166,39 @@ def prioritise_controls_one(
 
 
 @inline_kernel
+def delivered_controls(
+    speed1: float,
+    speed2: float,
+    speed3: float,
+    speed4: float,
+    eta1: float,
+    eta2: float,
+    eta3: float,
+    eta4: float,
+    model: FloatArray,
+    thrust_max: float,
+) -> tuple[float, float, float, float, float]:
+    """Controls U1..U4 that rotors at these speeds (rad/s) deliver, then γ = Ω1 − Ω2 + Ω3 − Ω4.
+
+    η1..η4 in [0, 1] scale each rotor's thrust and reaction torque (eq. 9). Collective thrust
+    is bounded to ``thrust_max`` N (the plant passes the model's 15.7 N).
+    """
+    b = model[M_THRUST_FACTOR]
+    d = model[M_DRAG_FACTOR]
+    t1 = eta1 * speed1 * speed1
+    t2 = eta2 * speed2 * speed2
+    t3 = eta3 * speed3 * speed3
+    t4 = eta4 * speed4 * speed4
+    return (
+        min(b * (t1 + t2 + t3 + t4), thrust_max),
+        b * (t4 - t2),
+        b * (t3 - t1),
+        d * (t1 - t2 + t3 - t4),
+        speed1 - speed2 + speed3 - speed4,
+    )
+
+
+@inline_kernel
 def rotor_controls_one(
     speed: FloatArray,
     effectiveness: FloatArray,
@@ -133,22 +206,23 @@ def rotor_controls_one(
     thrust_max: float,
     controls_out: FloatArray,
 ) -> float:
-    """Controls (4,) that rotors at ``speed`` (4,) rad/s deliver; returns γ = Ω1 − Ω2 + Ω3 − Ω4.
-
-    ``effectiveness`` (4,) in [0, 1] scales each rotor's thrust and reaction torque (eq. 9).
-    Collective thrust is bounded to ``thrust_max`` N (the plant passes the model's 15.7 N).
-    """
-    b = model[M_THRUST_FACTOR]
-    d = model[M_DRAG_FACTOR]
-    t1 = effectiveness[0] * speed[0] * speed[0]
-    t2 = effectiveness[1] * speed[1] * speed[1]
-    t3 = effectiveness[2] * speed[2] * speed[2]
-    t4 = effectiveness[3] * speed[3] * speed[3]
-    controls_out[0] = min(b * (t1 + t2 + t3 + t4), thrust_max)
-    controls_out[1] = b * (t4 - t2)
-    controls_out[2] = b * (t3 - t1)
-    controls_out[3] = d * (t1 - t2 + t3 - t4)
-    gamma: float = speed[0] - speed[1] + speed[2] - speed[3]
+    """:func:`delivered_controls` of rotors at ``speed`` (4,) rad/s and ``effectiveness`` (4,)
+    into ``controls_out`` (4,); returns γ."""
+    delivered = delivered_controls(
+        speed[0],
+        speed[1],
+        speed[2],
+        speed[3],
+        effectiveness[0],
+        effectiveness[1],
+        effectiveness[2],
+        effectiveness[3],
+        model,
+        thrust_max,
+    )
+    for i in range(MOTOR_COUNT):
+        controls_out[i] = delivered[i]
+    gamma: float = delivered[MOTOR_COUNT]
     return gamma
 
 

@@ -13,9 +13,11 @@ controller sees before that line. The firmware and the plant processes call the 
 kernels in the same order, on the same tick times (tick / rate: the firmware's whole µs /
 10⁶, the same number), so a batch run and a flight agree bit for bit (``core._jit``: IEEE
 arithmetic). Vehicles fly in blocks of up to ``lanes.LANES`` (:func:`block_width`): each
-tick, the block's controllers one vehicle at a time, then its plant in one call that
-integrates the vehicles side by side (``dynamics.plant_tick_lanes``); blocks are independent
-and simulated in parallel over the machine's cores.
+tick, each vehicle's reference, sensors and delay line in turn, then the block's controllers
+side by side (``control.controller_tick_lanes``) when none of its vehicles runs the
+estimator (else each vehicle's FTC tick in turn), its metrics side by side, and its plant in
+one call that integrates the vehicles side by side (``dynamics.plant_tick_lanes``); blocks
+are independent and simulated in parallel over the machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
@@ -27,9 +29,22 @@ import math
 
 import numpy as np
 
-from firmware_sim.core._jit import kernel, parallel_kernel, prange, thread_count
+from firmware_sim.core._jit import inline_kernel, kernel, parallel_kernel, prange, thread_count
 from firmware_sim.core.arrays import BoolArray, FloatArray
-from firmware_sim.core.control import CONTROL_OUTPUT_SIZE, O_ATTITUDE_TARGET
+from firmware_sim.core.control import (
+    CB_EFFECTIVENESS,
+    CB_GAINS,
+    CB_MEMORY,
+    CB_OUTPUT,
+    CB_SETPOINT,
+    CB_STATE,
+    CONTROL_OUTPUT_SIZE,
+    CONTROLLER_BLOCK_SIZE,
+    CONTROLLER_SLOTS,
+    O_ATTITUDE_TARGET,
+    O_MOTOR,
+    controller_tick_lanes,
+)
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
 from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_lanes
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
@@ -45,10 +60,10 @@ from firmware_sim.core.ftc import (
     passive_tick_one,
 )
 from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
-from firmware_sim.core.lanes import LANES
+from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.sensors import is_noisy, no_noise, sense_one
-from firmware_sim.core.smc import CHANNEL_COUNT, MEMORY_SIZE, wrap_angle
+from firmware_sim.core.smc import MEMORY_SIZE, wrap_angle
 from firmware_sim.core.state import S_PITCH, S_ROLL, S_X, S_Y, S_YAW, S_Z, STATE_SIZE
 
 MT_SQUARED_ERROR = 0
@@ -64,19 +79,24 @@ MT_MAX_TILT = 7
 MT_MIN_HEIGHT = 8
 """min z (m) over all ticks."""
 MT_UPRIGHT = 9
-"""1.0 if |φ|, |θ| < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every tick, else 0.0."""
+"""1.0 if |φ|, |θ| < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every tick, else 0.0.
+
+Derived from the extremes once the ticks are folded (:func:`finish_metrics_one`): a tick
+beyond a limit is one that takes ``MT_MAX_TILT`` or ``MT_MIN_HEIGHT`` beyond it."""
 MT_MAX_THRUST_TILT = 10
-"""max acos(cos φ cos θ) (rad) over all ticks: the thrust axis' angle from the vertical.
+"""max acos(cos φ cos θ) (rad) over all ticks: the thrust axis' angle from the vertical, the
+acos of ``MT_MIN_THRUST_COSINE`` (:func:`finish_metrics_one`).
 
 Unlike ``MT_MAX_TILT`` it does not depend on the heading: a vehicle spinning about a tilted
 thrust axis (relaxed hover, ``core.relaxed``) sweeps φ and θ through ±tilt at the spin rate."""
 MT_THRUST_UPRIGHT = 11
 """1.0 if the thrust axis' tilt < ``UPRIGHT_TILT`` and z > ``UPRIGHT_MIN_HEIGHT`` at every
-tick, else 0.0: the fall test of a flight that gives up yaw."""
+tick, else 0.0: the fall test of a flight that gives up yaw (derived as ``MT_UPRIGHT``)."""
 MT_MIN_THRUST_COSINE = 12
-"""min cos φ cos θ over all ticks: the cosine of ``MT_MAX_THRUST_TILT``. acos decreases, so
-the largest tilt is the acos of the smallest cosine, taken on the ticks the cosine falls
-instead of on every tick (libm's acos was about 5 % of a batch tick, 2026-12-25)."""
+"""min cos φ cos θ over all ticks (``lanes.sincos``' cosines): the cosine of
+``MT_MAX_THRUST_TILT``. acos decreases, so the largest tilt is the acos of the smallest
+cosine, taken once at the end instead of on every tick (libm's acos was about 5 % of a batch
+tick, 2026-12-25)."""
 METRIC_SIZE = 13
 
 UPRIGHT_TILT = 1.2
@@ -124,6 +144,62 @@ def new_metrics(batch: int = 1) -> FloatArray:
     return metrics
 
 
+@inline_kernel
+def _fold_metrics(
+    metric: FloatArray,
+    m: int,
+    m_step: int,
+    state: FloatArray,
+    s: int,
+    s_step: int,
+    setpoint: FloatArray,
+    p: int,
+    p_step: int,
+    target: FloatArray,
+    a: int,
+    a_step: int,
+    settled: bool,
+) -> None:
+    """Fold one tick into one vehicle's metrics: the state at the tick's start against its
+    targets (the setpoint, and the attitude targets of the tick's control).
+
+    Each vector is a buffer, the index of its first component and the step between two: a row
+    (step 1) or a lane of a block (step ``LANES``), so that the row form and the block's lane
+    loop are this one body; the block's loop vectorizes (``core.lanes``), so every update is
+    a select, and the settle time's test (``settled``) is the same for the whole block. The
+    limits' flags are :func:`finish_metrics_one`'s.
+    """
+    z = state[s + S_Z * s_step]
+    roll = state[s + S_ROLL * s_step]
+    pitch = state[s + S_PITCH * s_step]
+    target_z = setpoint[p + P_Z * p_step]
+    e0 = target_z - z
+    e1 = target[a] - roll
+    e2 = target[a + a_step] - pitch
+    e3 = wrap_angle(target[a + 2 * a_step] - state[s + S_YAW * s_step])
+    metric[m + MT_SQUARED_ERROR * m_step] += e0 * e0
+    metric[m + (MT_SQUARED_ERROR + 1) * m_step] += e1 * e1
+    metric[m + (MT_SQUARED_ERROR + 2) * m_step] += e2 * e2
+    metric[m + (MT_SQUARED_ERROR + 3) * m_step] += e3 * e3
+    dx = setpoint[p + P_X * p_step] - state[s + S_X * s_step]
+    dy = setpoint[p + P_Y * p_step] - state[s + S_Y * s_step]
+    dz = target_z - z
+    distance_sq = dx * dx + dy * dy + dz * dz
+    squared = metric[m + MT_SQUARED_POSITION_ERROR * m_step]
+    metric[m + MT_SQUARED_POSITION_ERROR * m_step] = squared + distance_sq if settled else squared
+    largest = metric[m + MT_MAX_POSITION_ERROR * m_step]
+    farther = max(largest, math.sqrt(distance_sq))
+    metric[m + MT_MAX_POSITION_ERROR * m_step] = farther if settled else largest
+    count = metric[m + MT_SETTLED_TICKS * m_step]
+    metric[m + MT_SETTLED_TICKS * m_step] = count + 1.0 if settled else count
+    tilt = max(abs(roll), abs(pitch))
+    metric[m + MT_MAX_TILT * m_step] = max(metric[m + MT_MAX_TILT * m_step], tilt)
+    metric[m + MT_MIN_HEIGHT * m_step] = min(metric[m + MT_MIN_HEIGHT * m_step], z)
+    cosine = min(max(sincos(roll)[1] * sincos(pitch)[1], -1.0), 1.0)
+    smallest = metric[m + MT_MIN_THRUST_COSINE * m_step]
+    metric[m + MT_MIN_THRUST_COSINE * m_step] = cosine if cosine < smallest else smallest
+
+
 @kernel
 def update_metrics_one(
     metric: FloatArray,
@@ -134,36 +210,52 @@ def update_metrics_one(
     control: FloatArray,
 ) -> None:
     """Fold one tick into ``metric`` (METRIC_SIZE,): the state at the tick's start against its
-    targets."""
-    attitude_target = control[O_ATTITUDE_TARGET : O_ATTITUDE_TARGET + 3]
-    errors = (
-        setpoint[P_Z] - state[S_Z],
-        attitude_target[0] - state[S_ROLL],
-        attitude_target[1] - state[S_PITCH],
-        wrap_angle(attitude_target[2] - state[S_YAW]),
-    )
-    for channel in range(CHANNEL_COUNT):
-        metric[MT_SQUARED_ERROR + channel] += errors[channel] * errors[channel]
-    if time_s >= settle_s:
-        dx = setpoint[P_X] - state[S_X]
-        dy = setpoint[P_Y] - state[S_Y]
-        dz = setpoint[P_Z] - state[S_Z]
-        distance_sq = dx * dx + dy * dy + dz * dz
-        metric[MT_SQUARED_POSITION_ERROR] += distance_sq
-        metric[MT_MAX_POSITION_ERROR] = max(metric[MT_MAX_POSITION_ERROR], math.sqrt(distance_sq))
-        metric[MT_SETTLED_TICKS] += 1.0
-    tilt = max(abs(state[S_ROLL]), abs(state[S_PITCH]))
-    metric[MT_MAX_TILT] = max(metric[MT_MAX_TILT], tilt)
-    metric[MT_MIN_HEIGHT] = min(metric[MT_MIN_HEIGHT], state[S_Z])
-    if tilt >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
-        metric[MT_UPRIGHT] = 0.0
-    cosine = min(max(math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]), -1.0), 1.0)
-    if cosine < metric[MT_MIN_THRUST_COSINE]:
-        metric[MT_MIN_THRUST_COSINE] = cosine
-        metric[MT_MAX_THRUST_TILT] = math.acos(cosine)
-    # The largest tilt so far reaches the limit on the tick the tilt does.
-    if metric[MT_MAX_THRUST_TILT] >= UPRIGHT_TILT or state[S_Z] <= UPRIGHT_MIN_HEIGHT:
-        metric[MT_THRUST_UPRIGHT] = 0.0
+    targets. Its flags and thrust tilt are :func:`finish_metrics_one`'s."""
+    _fold_metrics(metric, 0, 1, state, 0, 1, setpoint, 0, 1, control, O_ATTITUDE_TARGET, 1,
+                  time_s >= settle_s)  # fmt: skip
+
+
+@kernel
+def finish_metrics_one(metric: FloatArray) -> None:
+    """Derive from the folded extremes of ``metric`` (METRIC_SIZE,) the largest thrust tilt
+    and the two upright flags, as if each tick had set them. Exact: the smallest cosine is
+    the largest tilt's, and a tick beyond a limit is one that takes an extreme beyond it.
+    Idempotent."""
+    metric[MT_MAX_THRUST_TILT] = math.acos(metric[MT_MIN_THRUST_COSINE])
+    fell_through = metric[MT_MIN_HEIGHT] <= UPRIGHT_MIN_HEIGHT
+    tilted = metric[MT_MAX_TILT] >= UPRIGHT_TILT
+    thrust_tilted = metric[MT_MAX_THRUST_TILT] >= UPRIGHT_TILT
+    metric[MT_UPRIGHT] = 0.0 if tilted or fell_through else 1.0
+    metric[MT_THRUST_UPRIGHT] = 0.0 if thrust_tilted or fell_through else 1.0
+
+
+@kernel
+def _fold_metrics_lanes(block: FloatArray, lanes: int, settled: bool) -> None:
+    """:func:`_fold_metrics` of every lane of a flight block (``_FB_*`` slots): the true
+    state, the controller's setpoint and attitude targets, the metrics."""
+    for lane in range(lanes):
+        _fold_metrics(
+            block,
+            _FB_METRICS * LANES + lane,
+            LANES,
+            block,
+            _FB_TRUTH * LANES + lane,
+            LANES,
+            block,
+            CB_SETPOINT * LANES + lane,
+            LANES,
+            block,
+            (CB_OUTPUT + O_ATTITUDE_TARGET) * LANES + lane,
+            LANES,
+            settled,
+        )
+
+
+_FB_TRUTH = CONTROLLER_SLOTS
+"""A flight block is a controller block (``control.CB_*``), then the true state at the
+tick's start (12), then the metrics (METRIC_SIZE)."""
+_FB_METRICS = _FB_TRUTH + STATE_SIZE
+FLIGHT_BLOCK_SIZE = (_FB_METRICS + METRIC_SIZE) * LANES
 
 
 @kernel
@@ -386,7 +478,10 @@ def _simulate_kernel(
             np.zeros((lanes, MOTOR_COUNT)),
             np.zeros(lanes, dtype=np.int64),
             np.empty(PLANT_SCRATCH_SHAPE),
+            np.zeros(FLIGHT_BLOCK_SIZE),
         )
+    for vehicle in range(batch):
+        finish_metrics_one(metrics[vehicle])
     return states, metrics, records, ftc_records
 
 
@@ -429,6 +524,7 @@ def _fly_block(
     commands: FloatArray,
     steps: IntArray,
     plant_scratch: FloatArray,
+    block: FloatArray,
 ) -> None:
     """The whole flight of one block of up to ``LANES`` vehicles (``core.lanes``), in place:
     ``states`` (n, 12), whether each vehicle's sensors are ``noisy`` (n,), each vehicle's
@@ -436,7 +532,9 @@ def _fly_block(
     ``records`` and ``ftc_records`` rows, from zeroed memories and the scratch the driver made
     (one row per vehicle; the delay lines as long as the block's longest).
 
-    Each tick flies every vehicle's controller in turn, then the block's plant in one call
+    Each tick flies the block's controllers and folds its metrics side by side in ``block``
+    (``FLIGHT_BLOCK_SIZE``, zeros; ``_FB_*`` slots) when no vehicle runs the estimator, else
+    each vehicle's tick in turn; then the block's plant in one call
     (``dynamics.plant_tick_lanes``), which integrates the vehicles side by side. A kernel of
     its own, without numba's runtime (``core._jit``), so that the array variables its ticks
     rebind and the rows it records into cost no reference counts: in the parallel driver,
@@ -456,6 +554,18 @@ def _fly_block(
         # estimate" fill of its FTC output, made once, serves throughout (ftc_tick_one would
         # make it on every tick: the same values).
         no_estimate_one(vectors[lane, 0, 0:FTC_OUTPUT_SIZE])
+    # A block of vehicles that all fly without the estimator flies their controllers side by
+    # side (``control.controller_tick_lanes``), each its gains, healthy rotors and memory in
+    # the controller's block; a block with any other flies each vehicle's tick in turn.
+    in_lanes = True
+    for lane in range(lanes):
+        in_lanes = in_lanes and ftc_configs[lane, FC_ESTIMATE] == 0.0
+    if in_lanes:
+        for lane in range(lanes):
+            to_lane(gains[lane], block, CB_GAINS, lane)
+            to_lane(vectors[lane, 6, 0:MOTOR_COUNT], block, CB_EFFECTIVENESS, lane)
+            to_lane(memories[lane], block, CB_MEMORY, lane)
+            to_lane(metrics[lane], block, _FB_METRICS, lane)
     for tick in range(ticks):
         time_s = tick / loop_rate_hz  # as the firmware: tick · whole µs / 10⁶, rounded once
         for lane in range(lanes):
@@ -463,7 +573,6 @@ def _fly_block(
             ftc_output = vectors[lane, 0, 0:FTC_OUTPUT_SIZE]
             setpoint = vectors[lane, 1, 0:SETPOINT_SIZE]
             control = vectors[lane, 2, 0:CONTROL_OUTPUT_SIZE]
-            active = vectors[lane, 3, 0:ACTIVE_SIZE]
             measured_state = vectors[lane, 4, 0:STATE_SIZE]
             seen_state = vectors[lane, 5, 0:STATE_SIZE]
             healthy = vectors[lane, 6, 0:MOTOR_COUNT]
@@ -478,7 +587,11 @@ def _fly_block(
             if state_delays[lane] > 0:
                 delay_one(state_lines[lane], state_delays[lane], tick, measured_state, seen_state)
                 seen = seen_state
-            if ftc_configs[lane, FC_ESTIMATE] == 0.0:
+            if in_lanes:
+                to_lane(seen, block, CB_STATE, lane)
+                to_lane(setpoint, block, CB_SETPOINT, lane)
+                to_lane(state, block, _FB_TRUTH, lane)
+            elif ftc_configs[lane, FC_ESTIMATE] == 0.0:
                 passive_tick_one(seen, setpoint, gains[lane], model, dt, memories[lane], control,
                                  healthy, ftc_scratches[lane])  # fmt: skip
             else:
@@ -497,6 +610,20 @@ def _fly_block(
                     ftc_output,
                     ftc_scratches[lane],
                 )
+        if in_lanes:
+            controller_tick_lanes(block[0:CONTROLLER_BLOCK_SIZE], lanes, model, dt)
+            _fold_metrics_lanes(block, lanes, time_s >= settle_s)
+        for lane in range(lanes):
+            state = states[lane]
+            ftc_output = vectors[lane, 0, 0:FTC_OUTPUT_SIZE]
+            setpoint = vectors[lane, 1, 0:SETPOINT_SIZE]
+            control = vectors[lane, 2, 0:CONTROL_OUTPUT_SIZE]
+            active = vectors[lane, 3, 0:ACTIVE_SIZE]
+            recording = record_every > 0 and tick % record_every == 0
+            if in_lanes and recording:
+                from_lane(block, CB_OUTPUT, lane, control)
+            elif in_lanes:  # what the command reads
+                from_lane(block, CB_OUTPUT + O_MOTOR, lane, control[O_MOTOR:MOTOR_COUNT])
             applied = control[0:MOTOR_COUNT]
             if command_delays[lane] > 0:
                 delay_one(command_lines[lane], command_delays[lane], tick, applied, commands[lane])
@@ -504,8 +631,9 @@ def _fly_block(
                 for i in range(MOTOR_COUNT):
                     commands[lane, i] = applied[i]
             # Metrics and record describe the tick's start: state, targets, fresh command.
-            update_metrics_one(metrics[lane], time_s, settle_s, state, setpoint, control)
-            if record_every > 0 and tick % record_every == 0:
+            if not in_lanes:
+                update_metrics_one(metrics[lane], time_s, settle_s, state, setpoint, control)
+            if recording:
                 active_faults_one(faults[lane], time_s, active)
                 row = tick // record_every
                 fill_record_one(records[lane, row], time_s, state, setpoint, control,
@@ -516,3 +644,6 @@ def _fly_block(
             states, commands, faults, model, steps, sim_rate_hz, substeps, plant_outputs,
             plant_scratch,
         )  # fmt: skip
+    if in_lanes:
+        for lane in range(lanes):
+            from_lane(block, _FB_METRICS, lane, metrics[lane])

@@ -47,8 +47,11 @@ Must not import: anything of the project outside ``firmware_sim.core``.
 
 import math
 
+import numpy as np
+
 from firmware_sim.core._jit import inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
+from firmware_sim.core.lanes import sincos
 from firmware_sim.core.model import (
     M_ARM_LENGTH,
     M_GRAVITY,
@@ -111,29 +114,88 @@ def saturate(value: float) -> float:
 def wrap_angle(angle: float) -> float:
     """``angle`` wrapped to [−π, π)."""
     # Times the reciprocal of 2π: a division costs several multiplications (``core._jit``).
-    return angle - 2.0 * math.pi * math.floor((angle + math.pi) * (0.5 / math.pi))
+    # np.floor, a float, where math.floor is an integer: the lane loops vectorize it.
+    turns: float = np.floor((angle + math.pi) * (0.5 / math.pi))
+    return angle - 2.0 * math.pi * turns
+
+
+@inline_kernel
+def model_terms(
+    roll: float,
+    pitch: float,
+    roll_rate: float,
+    pitch_rate: float,
+    yaw_rate: float,
+    model: FloatArray,
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """f̃(X) (4) and g(X)⁻¹ (4) of the controllers' model, in that order.
+
+    cos φ and cos θ are ``lanes.sincos``' (the controller's block is vectorized, ``control``).
+    """
+    ix = model[M_INERTIA_X]
+    iy = model[M_INERTIA_Y]
+    iz = model[M_INERTIA_Z]
+    inverse_arm = 1.0 / model[M_ARM_LENGTH]
+    cos_roll = sincos(roll)[1]
+    cos_pitch = sincos(pitch)[1]
+    return (
+        -model[M_GRAVITY],
+        (iy - iz) / ix * pitch_rate * yaw_rate,
+        (iz - ix) / iy * roll_rate * yaw_rate,
+        (ix - iy) / iz * roll_rate * pitch_rate,
+        model[M_MASS] / (cos_roll * cos_pitch),
+        ix * inverse_arm,
+        iy * inverse_arm,
+        iz,
+    )
 
 
 @kernel
 def model_terms_one(
     state: FloatArray, model: FloatArray, f_out: FloatArray, g_inverse_out: FloatArray
 ) -> None:
-    """f̃(X) (4,) and g(X)⁻¹ (4,) of the controllers' model at ``state``."""
-    ix = model[M_INERTIA_X]
-    iy = model[M_INERTIA_Y]
-    iz = model[M_INERTIA_Z]
-    p = state[S_ROLL_RATE]
-    q = state[S_PITCH_RATE]
-    r = state[S_YAW_RATE]
-    f_out[0] = -model[M_GRAVITY]
-    f_out[1] = (iy - iz) / ix * q * r
-    f_out[2] = (iz - ix) / iy * p * r
-    f_out[3] = (ix - iy) / iz * p * q
-    g_inverse_out[0] = model[M_MASS] / (math.cos(state[S_ROLL]) * math.cos(state[S_PITCH]))
-    inverse_arm = 1.0 / model[M_ARM_LENGTH]
-    g_inverse_out[1] = ix * inverse_arm
-    g_inverse_out[2] = iy * inverse_arm
-    g_inverse_out[3] = iz
+    """:func:`model_terms` at ``state`` into f̃ (4,) and g⁻¹ (4,)."""
+    terms = model_terms(
+        state[S_ROLL],
+        state[S_PITCH],
+        state[S_ROLL_RATE],
+        state[S_PITCH_RATE],
+        state[S_YAW_RATE],
+        model,
+    )
+    for i in range(CHANNEL_COUNT):
+        f_out[i] = terms[i]
+        g_inverse_out[i] = terms[CHANNEL_COUNT + i]
+
+
+@inline_kernel
+def tracking_errors(
+    target_z: float,
+    target_roll: float,
+    target_pitch: float,
+    target_yaw: float,
+    target_climb: float,
+    state_z: float,
+    roll: float,
+    pitch: float,
+    yaw: float,
+    climb: float,
+    roll_rate: float,
+    pitch_rate: float,
+    yaw_rate: float,
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """e = X_d − X (4) and ė = Ẋ_d − Ẋ (4) over [z, φ, θ, ψ], yaw wrapped, for the targets
+    the controllers have: the attitude's rates are zero (slowly varying references)."""
+    return (
+        target_z - state_z,
+        target_roll - roll,
+        target_pitch - pitch,
+        wrap_angle(target_yaw - yaw),
+        target_climb - climb,
+        0.0 - roll_rate,
+        0.0 - pitch_rate,
+        0.0 - yaw_rate,
+    )
 
 
 @kernel
@@ -156,6 +218,71 @@ def tracking_errors_one(
 
 
 @inline_kernel
+def regular_law(
+    error: float,
+    rate_error: float,
+    integral: float,
+    c: float,
+    k: float,
+    k_integral: float,
+    f: float,
+    g_inverse: float,
+    dt: float,
+) -> tuple[float, float, float, float, float, float]:
+    """Eq. (15) with derived signs for one channel, from ∫e at the tick's start: (control,
+    surface s, equivalent part, switching part k·sat(s), integrator part k_i ∫e, this tick's
+    ∫e increment e·dt)."""
+    surface = rate_error + c * error
+    equivalent = g_inverse * (c * rate_error - f)
+    switching = k * saturate(surface)
+    integral_part = k_integral * integral
+    return (
+        equivalent + switching + integral_part,
+        surface,
+        equivalent,
+        switching,
+        integral_part,
+        error * dt,
+    )
+
+
+@inline_kernel
+def cascaded_law(
+    error: float,
+    rate_error: float,
+    target_rate: float,
+    integral: float,
+    inner_integral: float,
+    c_outer: float,
+    k_outer: float,
+    c_inner: float,
+    k_inner: float,
+    f: float,
+    g_inverse: float,
+    dt: float,
+) -> tuple[float, float, float, float, float, float, float]:
+    """Eqs (16)-(23) with derived signs for one channel, from ∫e and ∫e_v at the tick's start:
+    (control, inner surface s_i, outer surface s_o, equivalent part, switching part
+    k_i·sat(s_i), this tick's ∫e increment e·dt, its ∫e_v increment e_v·dt)."""
+    surface_outer = error + c_outer * integral
+    desired_rate = target_rate + c_outer * error + k_outer * saturate(surface_outer)
+    # e_v = u_outer − Ẋ; rate_error holds Ẋ_d − Ẋ, so Ẋ = Ẋ_d − rate_error.
+    velocity_error = desired_rate - (target_rate - rate_error)
+    surface_inner = velocity_error + c_inner * inner_integral
+    equivalent = g_inverse * (c_inner * velocity_error - f)
+    switching = k_inner * saturate(surface_inner)
+    return (
+        equivalent + switching,
+        surface_inner,
+        surface_outer,
+        equivalent,
+        switching,
+        error * dt,
+        velocity_error * dt,
+    )
+
+
+@inline_kernel
 def regular_smc_one(
     state: FloatArray,
     target: FloatArray,
@@ -169,7 +296,8 @@ def regular_smc_one(
     increment_out: FloatArray,
     scratch: FloatArray,
 ) -> None:
-    """Eq. (15) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
+    """:func:`regular_law` on the four channels: controls (4,) for target X_d (4,) and Ẋ_d
+    (4,).
 
     Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
     what this tick adds to it (e·dt), which the caller applies (see ``control``'s
@@ -179,18 +307,24 @@ def regular_smc_one(
     model_terms_one(state, model, f, g_inverse)
     tracking_errors_one(state, target, target_rate, error, rate_error)
     for i in range(CHANNEL_COUNT):
-        c = gains[G_C + i]
-        surface = rate_error[i] + c * error[i]
-        equivalent = g_inverse[i] * (c * rate_error[i] - f[i])
-        switching = gains[G_K + i] * saturate(surface)
-        integral = gains[G_KI + i] * memory[MEMORY_INTEGRAL + i]
-        controls_out[i] = equivalent + switching + integral
-        diagnostics_out[D_SURFACE + i] = surface
+        law = regular_law(
+            error[i],
+            rate_error[i],
+            memory[MEMORY_INTEGRAL + i],
+            gains[G_C + i],
+            gains[G_K + i],
+            gains[G_KI + i],
+            f[i],
+            g_inverse[i],
+            dt,
+        )
+        controls_out[i] = law[0]
+        diagnostics_out[D_SURFACE + i] = law[1]
         diagnostics_out[D_SURFACE_OUTER + i] = 0.0
-        diagnostics_out[D_EQUIVALENT + i] = equivalent
-        diagnostics_out[D_SWITCHING + i] = switching
-        diagnostics_out[D_INTEGRAL + i] = integral
-        increment_out[0, i] = error[i] * dt
+        diagnostics_out[D_EQUIVALENT + i] = law[2]
+        diagnostics_out[D_SWITCHING + i] = law[3]
+        diagnostics_out[D_INTEGRAL + i] = law[4]
+        increment_out[0, i] = law[5]
         increment_out[1, i] = 0.0
 
 
@@ -208,7 +342,8 @@ def cascaded_smc_one(
     increment_out: FloatArray,
     scratch: FloatArray,
 ) -> None:
-    """Eqs (16)-(23) with derived signs: controls (4,) for target X_d (4,) and Ẋ_d (4,).
+    """:func:`cascaded_law` on the four channels: controls (4,) for target X_d (4,) and Ẋ_d
+    (4,).
 
     Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
     what this tick adds to it: row 0 e·dt, row 1 e_v·dt, (2, 4). ``scratch`` is (4, 4).
@@ -217,25 +352,28 @@ def cascaded_smc_one(
     model_terms_one(state, model, f, g_inverse)
     tracking_errors_one(state, target, target_rate, error, rate_error)
     for i in range(CHANNEL_COUNT):
-        c_outer = gains[G_C_OUTER + i]
-        c_inner = gains[G_C_INNER + i]
-        surface_outer = error[i] + c_outer * memory[MEMORY_INTEGRAL + i]
-        desired_rate = (
-            target_rate[i] + c_outer * error[i] + gains[G_K_OUTER + i] * saturate(surface_outer)
+        law = cascaded_law(
+            error[i],
+            rate_error[i],
+            target_rate[i],
+            memory[MEMORY_INTEGRAL + i],
+            memory[MEMORY_INNER_INTEGRAL + i],
+            gains[G_C_OUTER + i],
+            gains[G_K_OUTER + i],
+            gains[G_C_INNER + i],
+            gains[G_K_INNER + i],
+            f[i],
+            g_inverse[i],
+            dt,
         )
-        # e_v = u_outer − Ẋ; rate_error holds Ẋ_d − Ẋ, so Ẋ = Ẋ_d − rate_error.
-        velocity_error = desired_rate - (target_rate[i] - rate_error[i])
-        surface_inner = velocity_error + c_inner * memory[MEMORY_INNER_INTEGRAL + i]
-        equivalent = g_inverse[i] * (c_inner * velocity_error - f[i])
-        switching = gains[G_K_INNER + i] * saturate(surface_inner)
-        controls_out[i] = equivalent + switching
-        diagnostics_out[D_SURFACE + i] = surface_inner
-        diagnostics_out[D_SURFACE_OUTER + i] = surface_outer
-        diagnostics_out[D_EQUIVALENT + i] = equivalent
-        diagnostics_out[D_SWITCHING + i] = switching
+        controls_out[i] = law[0]
+        diagnostics_out[D_SURFACE + i] = law[1]
+        diagnostics_out[D_SURFACE_OUTER + i] = law[2]
+        diagnostics_out[D_EQUIVALENT + i] = law[3]
+        diagnostics_out[D_SWITCHING + i] = law[4]
         diagnostics_out[D_INTEGRAL + i] = 0.0
-        increment_out[0, i] = error[i] * dt
-        increment_out[1, i] = velocity_error * dt
+        increment_out[0, i] = law[5]
+        increment_out[1, i] = law[6]
 
 
 @kernel

@@ -42,7 +42,7 @@ def test_passive_tick_is_the_paper_controller_bit_for_bit(kind: str) -> None:
     reference_out = np.empty(control.CONTROL_OUTPUT_SIZE)
     ftc_out = np.empty(ftc.FTC_OUTPUT_SIZE)
     scratch = ftc.new_ftc_scratch()
-    reference_scratch = np.empty((9, 4))
+    reference_scratch = np.empty(control.CONTROLLER_SCRATCH_SHAPE)
     plant_scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
     plant_out = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
     dt = 1.0 / LOOP_HZ
@@ -96,7 +96,7 @@ def test_simulate_flies_the_paper_controller_bit_for_bit(kind: str, estimate: bo
     memory = np.zeros(8)
     setpoint = np.empty(guidance.SETPOINT_SIZE)
     output = np.empty(control.CONTROL_OUTPUT_SIZE)
-    scratch = np.empty((9, 4))
+    scratch = np.empty(control.CONTROLLER_SCRATCH_SHAPE)
     plant_scratch = np.empty(dynamics.PLANT_SCRATCH_SHAPE)
     plant_out = np.zeros(dynamics.PLANT_OUTPUT_SIZE)
     dt = 1.0 / LOOP_HZ
@@ -241,7 +241,7 @@ def test_bank_switch_is_bumpless(kind: str) -> None:
             for gain_vector, target in ((flight_set, old), (bank_set, raw)):
                 control.controller_tick_effective_one(
                     state, setpoint, gain_vector, MODEL, dt, before.copy(), target,
-                    np.empty((9, 4)), effectiveness, True,
+                    np.empty(control.CONTROLLER_SCRATCH_SHAPE), effectiveness, True,
                 )  # fmt: skip
             controls = slice(control.O_CONTROLS, control.O_CONTROLS + 4)
             jumps = (

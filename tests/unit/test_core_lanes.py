@@ -1,4 +1,5 @@
-"""The block layout (``firmware_sim.core.lanes``): its sine and cosine against libm's, and the
+"""The block layout (``firmware_sim.core.lanes``): its sine, cosine and arctangent against libm's,
+and the
 plant's blocks: a vehicle integrates to the same bits whatever block it shares and wherever in
 it, and a block of one lane is the batch's equation (``dynamics.plant_tick_lanes``); a small
 batch is split over the threads (``sim.block_width``) and flies the same bits."""
@@ -9,7 +10,7 @@ import pytest
 
 from firmware_sim.core import dynamics, faults, gains, guidance, sim
 from firmware_sim.core.delay import no_delays
-from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
+from firmware_sim.core.lanes import LANES, atan, from_lane, sincos, to_lane
 from firmware_sim.core.model import PELICAN
 from firmware_sim.core.state import STATE_SIZE, VehicleState
 
@@ -37,6 +38,30 @@ def test_sincos_is_within_one_ulp_for_sine_and_two_for_cosine_of_libm() -> None:
     assert worst_sine <= 1.0, f"sin is {worst_sine} ulp from libm's"
     assert worst_cosine <= 2.0, f"cos is {worst_cosine} ulp from libm's"
     assert sines[len(angles) - len(special)] == 0.0 and cosines[len(angles) - len(special)] == 1.0
+
+
+@numba.njit(cache=False)
+def atan_of(values: np.ndarray, out: np.ndarray) -> None:
+    for i in range(values.shape[0]):
+        out[i] = atan(values[i])
+
+
+def test_atan_is_within_one_ulp_of_libm_and_odd() -> None:
+    values = np.random.default_rng(5).uniform(-20.0, 20.0, 400_000)
+    # Each interval's edges (7/16, 11/16, 19/16, 39/16), tiny and huge values.
+    edges = np.array([0.4375, 0.6875, 1.1875, 2.4375])
+    special = np.concatenate([edges, np.nextafter(edges, 0.0), [1e-300, 1e300, np.inf, 0.5]])
+    values = np.concatenate([values, special, -special])
+    out = np.empty_like(values)
+    atan_of(values, out)
+    worst = float(ulps(out, np.arctan(values)).max())
+    assert worst <= 1.0, f"atan is {worst} ulp from libm's"
+    half = len(special)
+    assert np.array_equal(out[-half:], -out[-2 * half : -half])
+    assert out[-half - 2] == np.pi / 2  # atan(+inf)
+    zero = np.zeros(2)
+    atan_of(np.array([0.0, -0.0]), zero)
+    assert zero[0] == 0.0 and np.signbit(zero[1])
 
 
 def test_a_lane_round_trips_through_its_block() -> None:
