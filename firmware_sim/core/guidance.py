@@ -28,7 +28,7 @@ import numpy as np
 
 from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
-from firmware_sim.core.lanes import atan
+from firmware_sim.core.lanes import atan, sincos
 from firmware_sim.core.state import S_VX, S_VY, S_VZ, S_X, S_Y, S_Z
 
 P_X, P_Y, P_Z = 0, 1, 2
@@ -69,41 +69,75 @@ G_TILT_MAX = 6
 POSITION_GAIN_SIZE = 7
 
 
+@inline_kernel
+def setpoint_at(
+    kind: int,
+    p0: float,
+    p1: float,
+    p2: float,
+    p3: float,
+    p4: float,
+    p5: float,
+    p6: float,
+    p7: float,
+    time_s: float,
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """The setpoint (10, ``P_*`` order) of reference ``kind`` with parameters p0..p7 at
+    ``time_s``.
+
+    Every kind is computed and ``kind`` selects one, component by component: straight-line
+    code, so that a loop over a block of vehicles vectorizes (``core.lanes``; the helix' sine
+    and cosine are ``lanes.sincos``'); the others cost a few flops.
+    """
+    # hover: x, y, z, yaw
+    # step: start x, y, z, offset x, y, z, step time, yaw
+    stepped = 1.0 if time_s >= p6 else 0.0
+    # helix: centre x, y, radius, angular rate, climb rate, start height, yaw
+    sine, cosine = sincos(p3 * time_s)
+    # attitude step: height, height step, roll, pitch, yaw steps, step time, delay
+    climbed = 1.0 if time_s >= p5 else 0.0
+    tilted = 1.0 if time_s >= p5 + p6 else 0.0
+    hover = kind == REF_HOVER
+    step = kind == REF_STEP
+    helix = kind == REF_HELIX
+    attitude = not (hover or step or helix)
+    x = p0 if hover else (p0 + stepped * p3 if step else (p0 + p2 * cosine if helix else 0.0))
+    y = p1 if hover else (p1 + stepped * p4 if step else (p1 + p2 * sine if helix else 0.0))
+    z = p2 if hover else (p2 + stepped * p5 if step else (p5 + p4 * time_s if helix else 0.0))
+    z = p0 + climbed * p1 if attitude else z
+    yaw = p3 if hover else (p7 if step else (p6 if helix else tilted * p4))
+    return (
+        x,
+        y,
+        z,
+        -p2 * p3 * sine if helix else 0.0,
+        p2 * p3 * cosine if helix else 0.0,
+        p4 if helix else 0.0,
+        yaw,
+        1.0 if attitude else 0.0,
+        tilted * p2 if attitude else 0.0,
+        tilted * p3 if attitude else 0.0,
+    )
+
+
 @kernel
 def reference_one(kind: int, params: FloatArray, time_s: float, setpoint_out: FloatArray) -> None:
-    """Fill ``setpoint_out`` (10,) with reference ``kind`` at ``time_s``."""
+    """Fill ``setpoint_out`` (10,) with reference ``kind`` at ``time_s``
+    (:func:`setpoint_at`)."""
+    setpoint = setpoint_at(
+        kind,
+        params[0],
+        params[1],
+        params[2],
+        params[3],
+        params[4],
+        params[5],
+        params[6],
+        params[7],
+        time_s,
+    )
     for i in range(SETPOINT_SIZE):
-        setpoint_out[i] = 0.0
-    if kind == REF_HOVER:
-        setpoint_out[P_X] = params[0]
-        setpoint_out[P_Y] = params[1]
-        setpoint_out[P_Z] = params[2]
-        setpoint_out[P_YAW] = params[3]
-    elif kind == REF_STEP:
-        stepped = 1.0 if time_s >= params[6] else 0.0
-        setpoint_out[P_X] = params[0] + stepped * params[3]
-        setpoint_out[P_Y] = params[1] + stepped * params[4]
-        setpoint_out[P_Z] = params[2] + stepped * params[5]
-        setpoint_out[P_YAW] = params[7]
-    elif kind == REF_HELIX:
-        radius = params[2]
-        rate = params[3]
-        angle = rate * time_s
-        setpoint_out[P_X] = params[0] + radius * math.cos(angle)
-        setpoint_out[P_Y] = params[1] + radius * math.sin(angle)
-        setpoint_out[P_Z] = params[5] + params[4] * time_s
-        setpoint_out[P_VX] = -radius * rate * math.sin(angle)
-        setpoint_out[P_VY] = radius * rate * math.cos(angle)
-        setpoint_out[P_VZ] = params[4]
-        setpoint_out[P_YAW] = params[6]
-    else:  # REF_ATTITUDE_STEP
-        climbed = 1.0 if time_s >= params[5] else 0.0
-        tilted = 1.0 if time_s >= params[5] + params[6] else 0.0
-        setpoint_out[P_Z] = params[0] + climbed * params[1]
-        setpoint_out[P_DIRECT] = 1.0
-        setpoint_out[P_ROLL] = tilted * params[2]
-        setpoint_out[P_PITCH] = tilted * params[3]
-        setpoint_out[P_YAW] = tilted * params[4]
+        setpoint_out[i] = setpoint[i]
 
 
 @inline_kernel

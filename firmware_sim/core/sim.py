@@ -13,11 +13,12 @@ controller sees before that line. The firmware and the plant processes call the 
 kernels in the same order, on the same tick times (tick / rate: the firmware's whole µs /
 10⁶, the same number), so a batch run and a flight agree bit for bit (``core._jit``: IEEE
 arithmetic). Vehicles fly in blocks of up to ``lanes.LANES`` (:func:`block_width`): each
-tick, each vehicle's reference, sensors and delay line in turn, then the block's controllers
-side by side (``control.controller_tick_lanes``) when none of its vehicles runs the
-estimator (else each vehicle's FTC tick in turn), its metrics side by side, and its plant in
-one call that integrates the vehicles side by side (``dynamics.plant_tick_lanes``); blocks
-are independent and simulated in parallel over the machine's cores.
+tick, when none of the block's vehicles runs the estimator, the block's references side by
+side, each noisy or delayed vehicle's sensors and delay line in turn, the block's controllers
+side by side (``control.controller_tick_lanes``), its metrics side by side, and its plant in
+one call that integrates the vehicles side by side (``dynamics.plant_tick_lanes``); a block
+with the estimator flies each vehicle's reference, sensors, line and FTC tick in turn.
+Blocks are independent and simulated in parallel over the machine's cores.
 
 It returns per-vehicle metrics (``MT_*``) and, when asked, a per-tick record (``RECORD_LAYOUT``)
 every ``record_every`` ticks.
@@ -59,7 +60,15 @@ from firmware_sim.core.ftc import (
     no_estimate_one,
     passive_tick_one,
 )
-from firmware_sim.core.guidance import P_X, P_Y, P_Z, SETPOINT_SIZE, reference_one
+from firmware_sim.core.guidance import (
+    P_X,
+    P_Y,
+    P_Z,
+    REFERENCE_PARAM_SIZE,
+    SETPOINT_SIZE,
+    reference_one,
+    setpoint_at,
+)
 from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
 from firmware_sim.core.mixer import MOTOR_COUNT
 from firmware_sim.core.sensors import is_noisy, no_noise, sense_one
@@ -253,9 +262,40 @@ def _fold_metrics_lanes(block: FloatArray, lanes: int, settled: bool) -> None:
 
 _FB_TRUTH = CONTROLLER_SLOTS
 """A flight block is a controller block (``control.CB_*``), then the true state at the
-tick's start (12), then the metrics (METRIC_SIZE)."""
+tick's start (12), the metrics (METRIC_SIZE) and the reference's parameters (8)."""
 _FB_METRICS = _FB_TRUTH + STATE_SIZE
-FLIGHT_BLOCK_SIZE = (_FB_METRICS + METRIC_SIZE) * LANES
+_FB_REFERENCE = _FB_METRICS + METRIC_SIZE
+FLIGHT_BLOCK_SIZE = (_FB_REFERENCE + REFERENCE_PARAM_SIZE) * LANES
+
+
+@kernel
+def _reference_lanes(block: FloatArray, lanes: int, kind: int, time_s: float) -> None:
+    """Every lane's setpoint of reference ``kind`` at ``time_s`` (``guidance.setpoint_at``)
+    from its parameters into the controller's setpoint slots of a flight block."""
+    for lane in range(lanes):
+        setpoint = setpoint_at(
+            kind,
+            block[_FB_REFERENCE * LANES + lane],
+            block[(_FB_REFERENCE + 1) * LANES + lane],
+            block[(_FB_REFERENCE + 2) * LANES + lane],
+            block[(_FB_REFERENCE + 3) * LANES + lane],
+            block[(_FB_REFERENCE + 4) * LANES + lane],
+            block[(_FB_REFERENCE + 5) * LANES + lane],
+            block[(_FB_REFERENCE + 6) * LANES + lane],
+            block[(_FB_REFERENCE + 7) * LANES + lane],
+            time_s,
+        )
+        # Written out: a tuple indexed by a loop's counter keeps the loop scalar.
+        block[(CB_SETPOINT + 0) * LANES + lane] = setpoint[0]
+        block[(CB_SETPOINT + 1) * LANES + lane] = setpoint[1]
+        block[(CB_SETPOINT + 2) * LANES + lane] = setpoint[2]
+        block[(CB_SETPOINT + 3) * LANES + lane] = setpoint[3]
+        block[(CB_SETPOINT + 4) * LANES + lane] = setpoint[4]
+        block[(CB_SETPOINT + 5) * LANES + lane] = setpoint[5]
+        block[(CB_SETPOINT + 6) * LANES + lane] = setpoint[6]
+        block[(CB_SETPOINT + 7) * LANES + lane] = setpoint[7]
+        block[(CB_SETPOINT + 8) * LANES + lane] = setpoint[8]
+        block[(CB_SETPOINT + 9) * LANES + lane] = setpoint[9]
 
 
 @kernel
@@ -566,8 +606,11 @@ def _fly_block(
             to_lane(vectors[lane, 6, 0:MOTOR_COUNT], block, CB_EFFECTIVENESS, lane)
             to_lane(memories[lane], block, CB_MEMORY, lane)
             to_lane(metrics[lane], block, _FB_METRICS, lane)
+            to_lane(reference_params[lane], block, _FB_REFERENCE, lane)
     for tick in range(ticks):
         time_s = tick / loop_rate_hz  # as the firmware: tick · whole µs / 10⁶, rounded once
+        if in_lanes:
+            _reference_lanes(block, lanes, reference_kind, time_s)
         for lane in range(lanes):
             state = states[lane]
             ftc_output = vectors[lane, 0, 0:FTC_OUTPUT_SIZE]
@@ -576,7 +619,8 @@ def _fly_block(
             measured_state = vectors[lane, 4, 0:STATE_SIZE]
             seen_state = vectors[lane, 5, 0:STATE_SIZE]
             healthy = vectors[lane, 6, 0:MOTOR_COUNT]
-            reference_one(reference_kind, reference_params[lane], time_s, setpoint)
+            if not in_lanes:
+                reference_one(reference_kind, reference_params[lane], time_s, setpoint)
             # Without noise the measurement is the state itself.
             if noisy[lane]:
                 sense_one(sensor_noise[lane], tick, state, measured_state)
@@ -589,7 +633,6 @@ def _fly_block(
                 seen = seen_state
             if in_lanes:
                 to_lane(seen, block, CB_STATE, lane)
-                to_lane(setpoint, block, CB_SETPOINT, lane)
                 to_lane(state, block, _FB_TRUTH, lane)
             elif ftc_configs[lane, FC_ESTIMATE] == 0.0:
                 passive_tick_one(seen, setpoint, gains[lane], model, dt, memories[lane], control,
@@ -622,6 +665,7 @@ def _fly_block(
             recording = record_every > 0 and tick % record_every == 0
             if in_lanes and recording:
                 from_lane(block, CB_OUTPUT, lane, control)
+                from_lane(block, CB_SETPOINT, lane, setpoint)
             elif in_lanes:  # what the command reads
                 from_lane(block, CB_OUTPUT + O_MOTOR, lane, control[O_MOTOR:MOTOR_COUNT])
             applied = control[0:MOTOR_COUNT]
