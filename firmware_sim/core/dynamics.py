@@ -100,8 +100,10 @@ _B_GAMMA = _B_CONTROLS + MOTOR_COUNT
 _B_ON_GROUND = _B_GAMMA + 1
 """1.0 where the lane rests on the ground after the sub-step, else 0.0."""
 _B_SLOTS = _B_ON_GROUND + 1
-_BLOCK_SIZE = _B_SLOTS * LANES
-PLANT_SCRATCH_SHAPE = (_BLOCK_SIZE + MOTOR_COUNT,)
+PLANT_BLOCK_SIZE = _B_SLOTS * LANES
+PLANT_STATE_SLOT = _B_STATE
+"""The first of a plant block's 12 state slots."""
+PLANT_SCRATCH_SHAPE = (PLANT_BLOCK_SIZE + MOTOR_COUNT,)
 """The scratch :func:`plant_tick_lanes` and the forms that call it take: a block of the
 plant's slots, and one vehicle's thrust effectiveness (4)."""
 
@@ -348,7 +350,7 @@ def derivative_one(
 ) -> None:
     """ẋ (12,) of eqs (1)-(6) for one vehicle under delivered controls (4,) and imbalance γ:
     the plant's own equation, on a block of one lane."""
-    block = np.zeros(_BLOCK_SIZE)
+    block = np.zeros(PLANT_BLOCK_SIZE)
     to_lane(state, block, _B_STATE, 0)
     to_lane(controls, block, _B_CONTROLS, 0)
     block[_B_GAMMA * LANES] = gamma
@@ -375,18 +377,43 @@ def plant_tick_lanes(
     ``steps`` (n,) (faults use it), which it then advances by ``substeps``.
 
     ``outputs`` (n, 9) receive the speeds and controls delivered in the last sub-step and the
-    on-ground flag; ``scratch`` is ``PLANT_SCRATCH_SHAPE``. Faults and rotors are one vehicle
-    at a time (a few branches each); the integration, where the work is, is the block's lanes
-    at once (``core.lanes``).
+    on-ground flag; ``scratch`` is ``PLANT_SCRATCH_SHAPE``: the states go into its block for
+    :func:`plant_steps_lanes` and back.
     """
     lanes = states.shape[0]
-    block = scratch[0:_BLOCK_SIZE]
-    effectiveness = scratch[_BLOCK_SIZE : _BLOCK_SIZE + MOTOR_COUNT]
+    block = scratch[0:PLANT_BLOCK_SIZE]
+    for lane in range(lanes):
+        to_lane(states[lane], block, _B_STATE, lane)
+    effectiveness = scratch[PLANT_BLOCK_SIZE : PLANT_BLOCK_SIZE + MOTOR_COUNT]
+    plant_steps_lanes(block, lanes, motor_command, faults, model, steps, sim_rate_hz, substeps,
+                      outputs, effectiveness)  # fmt: skip
+    for lane in range(lanes):
+        from_lane(block, _B_STATE, lane, states[lane])
+
+
+@kernel
+def plant_steps_lanes(
+    block: FloatArray,
+    lanes: int,
+    motor_command: FloatArray,
+    faults: FloatArray,
+    model: FloatArray,
+    steps: IntArray,
+    sim_rate_hz: float,
+    substeps: int,
+    outputs: FloatArray,
+    effectiveness: FloatArray,
+) -> None:
+    """:func:`plant_tick_lanes` on a plant block (``PLANT_BLOCK_SIZE``) whose state slots
+    (``PLANT_STATE_SLOT``) hold its lanes' states, as the last step left them: a flight that
+    keeps its vehicles in the block across ticks copies no state in and out (``core.sim``).
+    ``effectiveness`` (4,) is scratch. Faults and rotors are one vehicle at a time (a few
+    branches each); the integration, where the work is, is the block's lanes at once
+    (``core.lanes``).
+    """
     dt = 1.0 / sim_rate_hz
     thrust_max = model[M_THRUST_MAX]
     has_ground = model[M_GROUND] != 0.0
-    for lane in range(lanes):
-        to_lane(states[lane], block, _B_STATE, lane)
     for step in range(substeps):
         for lane in range(lanes):
             time_s = (steps[lane] + step) / sim_rate_hz
@@ -399,7 +426,6 @@ def plant_tick_lanes(
         _rk4_lanes(block, lanes, model, dt)
         _ground_contact_lanes(block, lanes, has_ground)
     for lane in range(lanes):
-        from_lane(block, _B_STATE, lane, states[lane])
         outputs[lane, 2 * MOTOR_COUNT] = block[_B_ON_GROUND * LANES + lane]
         steps[lane] += substeps
 

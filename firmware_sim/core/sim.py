@@ -47,7 +47,14 @@ from firmware_sim.core.control import (
     controller_tick_lanes,
 )
 from firmware_sim.core.delay import IntArray, delay_one, line_rows
-from firmware_sim.core.dynamics import PLANT_OUTPUT_SIZE, PLANT_SCRATCH_SHAPE, plant_tick_lanes
+from firmware_sim.core.dynamics import (
+    PLANT_BLOCK_SIZE,
+    PLANT_OUTPUT_SIZE,
+    PLANT_SCRATCH_SHAPE,
+    PLANT_STATE_SLOT,
+    plant_steps_lanes,
+    plant_tick_lanes,
+)
 from firmware_sim.core.faults import ACTIVE_SIZE, active_faults_one
 from firmware_sim.core.ftc import (
     FC_ESTIMATE,
@@ -260,12 +267,23 @@ def _fold_metrics_lanes(block: FloatArray, lanes: int, settled: bool) -> None:
         )
 
 
-_FB_TRUTH = CONTROLLER_SLOTS
-"""A flight block is a controller block (``control.CB_*``), then the true state at the
-tick's start (12), the metrics (METRIC_SIZE) and the reference's parameters (8)."""
-_FB_METRICS = _FB_TRUTH + STATE_SIZE
+_FB_METRICS = CONTROLLER_SLOTS
+"""A flight block is a controller block (``control.CB_*``), then the metrics (METRIC_SIZE),
+the reference's parameters (8) and the plant's scratch (``dynamics.PLANT_SCRATCH_SHAPE``),
+whose block holds the vehicles' true states across the ticks."""
 _FB_REFERENCE = _FB_METRICS + METRIC_SIZE
-FLIGHT_BLOCK_SIZE = (_FB_REFERENCE + REFERENCE_PARAM_SIZE) * LANES
+_FB_PLANT = _FB_REFERENCE + REFERENCE_PARAM_SIZE
+_FB_TRUTH = _FB_PLANT + PLANT_STATE_SLOT
+"""The true state at the tick's start (12): the plant block's."""
+FLIGHT_BLOCK_SIZE = _FB_PLANT * LANES + PLANT_SCRATCH_SHAPE[0]
+
+
+@kernel
+def _copy_lanes(block: FloatArray, source: int, target: int, count: int, lanes: int) -> None:
+    """``count`` slots of every lane from slot ``source`` on to slot ``target`` on."""
+    for component in range(count):
+        for lane in range(lanes):
+            block[(target + component) * LANES + lane] = block[(source + component) * LANES + lane]
 
 
 @kernel
@@ -607,12 +625,22 @@ def _fly_block(
             to_lane(memories[lane], block, CB_MEMORY, lane)
             to_lane(metrics[lane], block, _FB_METRICS, lane)
             to_lane(reference_params[lane], block, _FB_REFERENCE, lane)
+            to_lane(states[lane], block, _FB_TRUTH, lane)
+    plant_block = block[_FB_PLANT * LANES : _FB_PLANT * LANES + PLANT_BLOCK_SIZE]
+    plant_effectiveness = block[_FB_PLANT * LANES + PLANT_BLOCK_SIZE :]
     for tick in range(ticks):
         time_s = tick / loop_rate_hz  # as the firmware: tick · whole µs / 10⁶, rounded once
         if in_lanes:
             _reference_lanes(block, lanes, reference_kind, time_s)
+            # The true state, which the controller sees but where a vehicle has sensors or a
+            # delay (their rows below).
+            _copy_lanes(block, _FB_TRUTH, CB_STATE, STATE_SIZE, lanes)
         for lane in range(lanes):
+            if in_lanes and not (noisy[lane] or state_delays[lane] > 0):
+                continue
             state = states[lane]
+            if in_lanes:  # the row the sensors and the line read
+                from_lane(block, _FB_TRUTH, lane, state)
             ftc_output = vectors[lane, 0, 0:FTC_OUTPUT_SIZE]
             setpoint = vectors[lane, 1, 0:SETPOINT_SIZE]
             control = vectors[lane, 2, 0:CONTROL_OUTPUT_SIZE]
@@ -633,7 +661,6 @@ def _fly_block(
                 seen = seen_state
             if in_lanes:
                 to_lane(seen, block, CB_STATE, lane)
-                to_lane(state, block, _FB_TRUTH, lane)
             elif ftc_configs[lane, FC_ESTIMATE] == 0.0:
                 passive_tick_one(seen, setpoint, gains[lane], model, dt, memories[lane], control,
                                  healthy, ftc_scratches[lane])  # fmt: skip
@@ -666,6 +693,7 @@ def _fly_block(
             if in_lanes and recording:
                 from_lane(block, CB_OUTPUT, lane, control)
                 from_lane(block, CB_SETPOINT, lane, setpoint)
+                from_lane(block, _FB_TRUTH, lane, state)
             elif in_lanes:  # what the command reads
                 from_lane(block, CB_OUTPUT + O_MOTOR, lane, control[O_MOTOR:MOTOR_COUNT])
             applied = control[0:MOTOR_COUNT]
@@ -684,10 +712,15 @@ def _fly_block(
                                 plant_outputs[lane], active)  # fmt: skip
                 for i in range(FTC_OUTPUT_SIZE):
                     ftc_records[lane, row, i] = ftc_output[i]
-        plant_tick_lanes(
-            states, commands, faults, model, steps, sim_rate_hz, substeps, plant_outputs,
-            plant_scratch,
-        )  # fmt: skip
+        if in_lanes:
+            plant_steps_lanes(plant_block, lanes, commands, faults, model, steps, sim_rate_hz,
+                              substeps, plant_outputs, plant_effectiveness)  # fmt: skip
+        else:
+            plant_tick_lanes(
+                states, commands, faults, model, steps, sim_rate_hz, substeps, plant_outputs,
+                plant_scratch,
+            )  # fmt: skip
     if in_lanes:
         for lane in range(lanes):
             from_lane(block, _FB_METRICS, lane, metrics[lane])
+            from_lane(block, _FB_TRUTH, lane, states[lane])
