@@ -18,9 +18,9 @@ Resolved ambiguities:
   delivered thrust exceeds its weight.
 
 Vehicles are integrated in blocks (``core.lanes``): :func:`plant_tick_lanes` takes up to
-``LANES`` of them, works out each one's faulted rotors in turn (a few branches each), then
-runs RK4 on the block's lanes at once, each equation a loop over the lanes that the compiler
-turns into vector instructions. A world (:func:`plant_tick`) is blocks of ``LANES``; one
+``LANES`` of them, works out each one's faulted rotors in turn (a few branches each; side by
+side while no fault of the block has begun), then runs RK4 on the block's lanes at once,
+each equation a loop over the lanes that the compiler turns into vector instructions. A world (:func:`plant_tick`) is blocks of ``LANES``; one
 vehicle is a block of one lane, the loops' scalar remainder of the same source. A vehicle's
 result depends on its own state alone: the same bits in any block, in any lane, or alone
 (``tests/unit/test_core_lanes.py``). One thread, 2026-12-25, against a row per vehicle and
@@ -43,9 +43,14 @@ import numpy as np
 
 from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray, IntArray
-from firmware_sim.core.faults import faulted_speeds_one
+from firmware_sim.core.faults import (
+    F_SPEED_START,
+    F_SUPPLY_START,
+    F_THRUST_START,
+    faulted_speeds_one,
+)
 from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
-from firmware_sim.core.mixer import MOTOR_COUNT, rotor_controls_one
+from firmware_sim.core.mixer import MOTOR_COUNT, delivered_controls, rotor_controls_one
 from firmware_sim.core.model import (
     M_ANG_DRAG_X,
     M_ANG_DRAG_Y,
@@ -99,7 +104,9 @@ _B_CONTROLS = _B_PROBE_TRIG + 6
 _B_GAMMA = _B_CONTROLS + MOTOR_COUNT
 _B_ON_GROUND = _B_GAMMA + 1
 """1.0 where the lane rests on the ground after the sub-step, else 0.0."""
-_B_SLOTS = _B_ON_GROUND + 1
+_B_COMMAND = _B_ON_GROUND + 1
+"""The motor command (4), where every rotor of the block is healthy (:func:`plant_steps_lanes`)."""
+_B_SLOTS = _B_COMMAND + MOTOR_COUNT
 PLANT_BLOCK_SIZE = _B_SLOTS * LANES
 PLANT_STATE_SLOT = _B_STATE
 """The first of a plant block's 12 state slots."""
@@ -407,13 +414,36 @@ def plant_steps_lanes(
     """:func:`plant_tick_lanes` on a plant block (``PLANT_BLOCK_SIZE``) whose state slots
     (``PLANT_STATE_SLOT``) hold its lanes' states, as the last step left them: a flight that
     keeps its vehicles in the block across ticks copies no state in and out (``core.sim``).
-    ``effectiveness`` (4,) is scratch. Faults and rotors are one vehicle at a time (a few
-    branches each); the integration, where the work is, is the block's lanes at once
-    (``core.lanes``).
+    ``effectiveness`` (4,) is scratch. The integration, where the work is, is the block's lanes
+    at once (``core.lanes``). Faults and rotors are one vehicle at a time (a few branches
+    each), unless no fault of the block has begun by the call's last sub-step: then every
+    rotor turns at its command with its whole thrust (what the faults give before their start,
+    bit for bit), and the block's rotors are computed side by side too.
     """
     dt = 1.0 / sim_rate_hz
     thrust_max = model[M_THRUST_MAX]
     has_ground = model[M_GROUND] != 0.0
+    healthy = True
+    for lane in range(lanes):
+        last_time = (steps[lane] + substeps - 1) / sim_rate_hz  # as the sub-steps' time below
+        begins = faults[lane, F_SUPPLY_START]
+        for i in range(MOTOR_COUNT):
+            begins = min(begins, faults[lane, F_SPEED_START + i], faults[lane, F_THRUST_START + i])
+        healthy = healthy and last_time < begins
+    if healthy:
+        for lane in range(lanes):
+            to_lane(motor_command[lane], block, _B_COMMAND, lane)
+        _healthy_rotors_lanes(block, lanes, model, thrust_max)  # the same in every sub-step
+        for _ in range(substeps):
+            _rk4_lanes(block, lanes, model, dt)
+            _ground_contact_lanes(block, lanes, has_ground)
+        for lane in range(lanes):
+            for i in range(MOTOR_COUNT):
+                outputs[lane, i] = motor_command[lane, i]
+            from_lane(block, _B_CONTROLS, lane, outputs[lane, MOTOR_COUNT : 2 * MOTOR_COUNT])
+            outputs[lane, 2 * MOTOR_COUNT] = block[_B_ON_GROUND * LANES + lane]
+            steps[lane] += substeps
+        return
     for step in range(substeps):
         for lane in range(lanes):
             time_s = (steps[lane] + step) / sim_rate_hz
@@ -428,6 +458,32 @@ def plant_steps_lanes(
     for lane in range(lanes):
         outputs[lane, 2 * MOTOR_COUNT] = block[_B_ON_GROUND * LANES + lane]
         steps[lane] += substeps
+
+
+@inline_kernel
+def _healthy_rotors_lanes(
+    block: FloatArray, lanes: int, model: FloatArray, thrust_max: float
+) -> None:
+    """The controls and γ every lane's rotors deliver turning at its command (``_B_COMMAND``)
+    with their whole thrust: the sub-step's inputs of the derivative."""
+    for lane in range(lanes):
+        delivered = delivered_controls(
+            block[_B_COMMAND * LANES + lane],
+            block[(_B_COMMAND + 1) * LANES + lane],
+            block[(_B_COMMAND + 2) * LANES + lane],
+            block[(_B_COMMAND + 3) * LANES + lane],
+            1.0,
+            1.0,
+            1.0,
+            1.0,
+            model,
+            thrust_max,
+        )
+        block[_B_CONTROLS * LANES + lane] = delivered[0]
+        block[(_B_CONTROLS + 1) * LANES + lane] = delivered[1]
+        block[(_B_CONTROLS + 2) * LANES + lane] = delivered[2]
+        block[(_B_CONTROLS + 3) * LANES + lane] = delivered[3]
+        block[_B_GAMMA * LANES + lane] = delivered[4]
 
 
 @allocating_kernel
