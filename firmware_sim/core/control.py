@@ -343,6 +343,9 @@ def _controls_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float)
             target_pitch,
             target_yaw,
             target_climb,
+            0.0,  # the attitude references' rates: zero (``smc``: slowly varying)
+            0.0,
+            0.0,
             _slot(block, state + S_Z, lane),
             _slot(block, state + S_ROLL, lane),
             _slot(block, state + S_PITCH, lane),

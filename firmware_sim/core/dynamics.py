@@ -20,8 +20,9 @@ Resolved ambiguities:
 Vehicles are integrated in blocks (``core.lanes``): :func:`plant_tick_lanes` takes up to
 ``LANES`` of them, works out each one's faulted rotors in turn (a few branches each; side by
 side while no fault of the block has begun), then runs RK4 on the block's lanes at once,
-each equation a loop over the lanes that the compiler turns into vector instructions. A world (:func:`plant_tick`) is blocks of ``LANES``; one
-vehicle is a block of one lane, the loops' scalar remainder of the same source. A vehicle's
+each equation a loop over the lanes that the compiler turns into vector instructions. A
+world (:func:`plant_tick`) is blocks of ``LANES``; one vehicle is a block of one lane, the
+loops' scalar remainder of the same source. A vehicle's
 result depends on its own state alone: the same bits in any block, in any lane, or alone
 (``tests/unit/test_core_lanes.py``). One thread, 2026-12-25, against a row per vehicle and
 libm's sine: a world of 1024 vehicles at one sub-step a tick, 48-51 ns a vehicle-tick against

@@ -175,6 +175,9 @@ def tracking_errors(
     target_pitch: float,
     target_yaw: float,
     target_climb: float,
+    target_roll_rate: float,
+    target_pitch_rate: float,
+    target_yaw_rate: float,
     state_z: float,
     roll: float,
     pitch: float,
@@ -184,17 +187,16 @@ def tracking_errors(
     pitch_rate: float,
     yaw_rate: float,
 ) -> tuple[float, float, float, float, float, float, float, float]:
-    """e = X_d − X (4) and ė = Ẋ_d − Ẋ (4) over [z, φ, θ, ψ], yaw wrapped, for the targets
-    the controllers have: the attitude's rates are zero (slowly varying references)."""
+    """e = X_d − X (4) and ė = Ẋ_d − Ẋ (4) over [z, φ, θ, ψ], yaw wrapped."""
     return (
         target_z - state_z,
         target_roll - roll,
         target_pitch - pitch,
         wrap_angle(target_yaw - yaw),
         target_climb - climb,
-        0.0 - roll_rate,
-        0.0 - pitch_rate,
-        0.0 - yaw_rate,
+        target_roll_rate - roll_rate,
+        target_pitch_rate - pitch_rate,
+        target_yaw_rate - yaw_rate,
     )
 
 
@@ -206,15 +208,29 @@ def tracking_errors_one(
     error_out: FloatArray,
     rate_error_out: FloatArray,
 ) -> None:
-    """e = X_d − X and ė = Ẋ_d − Ẋ over [z, φ, θ, ψ]; yaw wrapped."""
-    error_out[0] = target[0] - state[S_Z]
-    error_out[1] = target[1] - state[S_ROLL]
-    error_out[2] = target[2] - state[S_PITCH]
-    error_out[3] = wrap_angle(target[3] - state[S_YAW])
-    rate_error_out[0] = target_rate[0] - state[S_VZ]
-    rate_error_out[1] = target_rate[1] - state[S_ROLL_RATE]
-    rate_error_out[2] = target_rate[2] - state[S_PITCH_RATE]
-    rate_error_out[3] = target_rate[3] - state[S_YAW_RATE]
+    """:func:`tracking_errors` of ``state`` against X_d (4,) and Ẋ_d (4,) into e (4,) and
+    ė (4,)."""
+    errors = tracking_errors(
+        target[0],
+        target[1],
+        target[2],
+        target[3],
+        target_rate[0],
+        target_rate[1],
+        target_rate[2],
+        target_rate[3],
+        state[S_Z],
+        state[S_ROLL],
+        state[S_PITCH],
+        state[S_YAW],
+        state[S_VZ],
+        state[S_ROLL_RATE],
+        state[S_PITCH_RATE],
+        state[S_YAW_RATE],
+    )
+    for i in range(CHANNEL_COUNT):
+        error_out[i] = errors[i]
+        rate_error_out[i] = errors[CHANNEL_COUNT + i]
 
 
 @inline_kernel
