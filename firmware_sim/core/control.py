@@ -309,7 +309,7 @@ def _controls_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float)
         state = CB_STATE
         setpoint = CB_SETPOINT
         position = CB_GAINS + CG_POSITION
-        loop_roll, loop_pitch = attitude_target(
+        target_roll, target_pitch = attitude_target(
             _slot(block, setpoint + P_X, lane) - _slot(block, state + S_X, lane),
             _slot(block, setpoint + P_Y, lane) - _slot(block, state + S_Y, lane),
             _slot(block, setpoint + P_Z, lane) - _slot(block, state + S_Z, lane),
@@ -324,14 +324,10 @@ def _controls_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float)
             _slot(block, position + G_POSITION_KD + 2, lane),
             _slot(block, position + G_TILT_MAX, lane),
             gravity,
+            _slot(block, setpoint + P_DIRECT, lane) != 0.0,
+            _slot(block, setpoint + P_ROLL, lane),
+            _slot(block, setpoint + P_PITCH, lane),
         )
-        # A setpoint that gives the attitude directly bypasses the position loop.
-        # Both loaded, then selected: a load under a condition is a masked one.
-        direct = _slot(block, setpoint + P_DIRECT, lane) != 0.0
-        direct_roll = _slot(block, setpoint + P_ROLL, lane)
-        direct_pitch = _slot(block, setpoint + P_PITCH, lane)
-        target_roll = direct_roll if direct else loop_roll
-        target_pitch = direct_pitch if direct else loop_pitch
         target_yaw = _slot(block, setpoint + P_YAW, lane)
         target_climb = _slot(block, setpoint + P_VZ, lane)
         _set(block, CB_OUTPUT + O_ATTITUDE_TARGET, lane, target_roll)
@@ -364,7 +360,6 @@ def _controls_lanes(block: FloatArray, lanes: int, model: FloatArray, dt: float)
             model,
         )
         cascaded = _slot(block, CB_GAINS + CG_KIND, lane) == CONTROLLER_CASCADED
-        # The attitude references' rates are zero (``smc``: slowly varying).
         _channel_of(block, lane, 0, errors[0], errors[4], target_climb, terms[0], terms[4],
                     cascaded, dt)  # fmt: skip
         _channel_of(block, lane, 1, errors[1], errors[5], 0.0, terms[1], terms[5], cascaded, dt)

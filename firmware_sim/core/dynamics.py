@@ -44,12 +44,7 @@ import numpy as np
 
 from firmware_sim.core._jit import allocating_kernel, inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray, IntArray
-from firmware_sim.core.faults import (
-    F_SPEED_START,
-    F_SUPPLY_START,
-    F_THRUST_START,
-    faulted_speeds_one,
-)
+from firmware_sim.core.faults import faulted_speeds_one, first_start_one
 from firmware_sim.core.lanes import LANES, from_lane, sincos, to_lane
 from firmware_sim.core.mixer import MOTOR_COUNT, delivered_controls, rotor_controls_one
 from firmware_sim.core.model import (
@@ -427,26 +422,13 @@ def plant_steps_lanes(
     healthy = True
     for lane in range(lanes):
         last_time = (steps[lane] + substeps - 1) / sim_rate_hz  # as the sub-steps' time below
-        begins = faults[lane, F_SUPPLY_START]
-        for i in range(MOTOR_COUNT):
-            begins = min(begins, faults[lane, F_SPEED_START + i], faults[lane, F_THRUST_START + i])
-        healthy = healthy and last_time < begins
+        healthy = healthy and last_time < first_start_one(faults[lane])
     if healthy:
         for lane in range(lanes):
             to_lane(motor_command[lane], block, _B_COMMAND, lane)
         _healthy_rotors_lanes(block, lanes, model, thrust_max)  # the same in every sub-step
-        for _ in range(substeps):
-            _rk4_lanes(block, lanes, model, dt)
-            _ground_contact_lanes(block, lanes, has_ground)
-        for lane in range(lanes):
-            for i in range(MOTOR_COUNT):
-                outputs[lane, i] = motor_command[lane, i]
-            from_lane(block, _B_CONTROLS, lane, outputs[lane, MOTOR_COUNT : 2 * MOTOR_COUNT])
-            outputs[lane, 2 * MOTOR_COUNT] = block[_B_ON_GROUND * LANES + lane]
-            steps[lane] += substeps
-        return
     for step in range(substeps):
-        for lane in range(lanes):
+        for lane in range(0 if healthy else lanes):
             time_s = (steps[lane] + step) / sim_rate_hz
             speed = outputs[lane, 0:MOTOR_COUNT]
             controls = outputs[lane, MOTOR_COUNT : 2 * MOTOR_COUNT]
@@ -457,6 +439,10 @@ def plant_steps_lanes(
         _rk4_lanes(block, lanes, model, dt)
         _ground_contact_lanes(block, lanes, has_ground)
     for lane in range(lanes):
+        if healthy:  # the rows of what the rotors delivered, as the other path leaves them
+            for i in range(MOTOR_COUNT):
+                outputs[lane, i] = motor_command[lane, i]
+            from_lane(block, _B_CONTROLS, lane, outputs[lane, MOTOR_COUNT : 2 * MOTOR_COUNT])
         outputs[lane, 2 * MOTOR_COUNT] = block[_B_ON_GROUND * LANES + lane]
         steps[lane] += substeps
 

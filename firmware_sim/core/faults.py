@@ -81,6 +81,16 @@ def fault_level_one(
 
 
 @kernel
+def first_start_one(faults: FloatArray) -> float:
+    """The earliest start (s) of any slot of a fault vector (45,): before it no fault is in
+    force (:func:`fault_level_one` is 0 before its start), ``NEVER`` for none."""
+    first: float = faults[F_SUPPLY_START]
+    for i in range(MOTOR_COUNT):
+        first = min(first, faults[F_SPEED_START + i], faults[F_THRUST_START + i])
+    return first
+
+
+@kernel
 def _slot_level(faults: FloatArray, loss: int, start: int, ramp: int, period: int, on: int,
                 index: int, time_s: float) -> float:  # fmt: skip
     return fault_level_one(

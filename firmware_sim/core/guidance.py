@@ -156,17 +156,25 @@ def attitude_target(
     kd_z: float,
     tilt: float,
     gravity: float,
+    direct: bool,
+    direct_roll: float,
+    direct_pitch: float,
 ) -> tuple[float, float]:
     """Desired roll and pitch (rad) of the position PD loop of eqs (34)-(37), from the offset
-    setpoint − position (m), the velocity (m/s), the gains and the tilt limit (rad); the
-    arctangents are ``lanes.atan``'s (the controller's block is vectorized, ``control``)."""
+    setpoint − position (m), the velocity (m/s), the gains and the tilt limit (rad); or, for
+    a setpoint that gives the attitude directly (``direct``: its ``P_DIRECT``), its roll and
+    pitch.
+
+    The loop is computed either way and the attitude selected, so that a lane loop over it
+    vectorizes (``control``); its arctangents are ``lanes.atan``'s for the same reason.
+    """
     ax = kp_x * offset_x - kd_x * vx
     ay = kp_y * offset_y - kd_y * vy
     az = kp_z * offset_z - kd_z * vz
     lift = max(az + gravity, 0.5 * gravity)
-    roll = atan(-ay / math.sqrt(ax * ax + lift * lift))
-    pitch = atan(ax / lift)
-    return min(max(roll, -tilt), tilt), min(max(pitch, -tilt), tilt)
+    roll = min(max(atan(-ay / math.sqrt(ax * ax + lift * lift)), -tilt), tilt)
+    pitch = min(max(atan(ax / lift), -tilt), tilt)
+    return (direct_roll if direct else roll), (direct_pitch if direct else pitch)
 
 
 @inline_kernel
@@ -177,13 +185,8 @@ def attitude_target_one(
     gravity: float,
     attitude_out: FloatArray,
 ) -> None:
-    """Desired roll, pitch, yaw (3,) rad: the setpoint's own attitude where it gives one
-    (``P_DIRECT``), else :func:`attitude_target`'s."""
+    """Desired roll, pitch, yaw (3,) rad: :func:`attitude_target` and the setpoint's yaw."""
     attitude_out[2] = setpoint[P_YAW]
-    if setpoint[P_DIRECT] != 0.0:
-        attitude_out[0] = setpoint[P_ROLL]
-        attitude_out[1] = setpoint[P_PITCH]
-        return
     attitude_out[0], attitude_out[1] = attitude_target(
         setpoint[P_X] - state[S_X],
         setpoint[P_Y] - state[S_Y],
@@ -199,6 +202,9 @@ def attitude_target_one(
         position_gains[G_POSITION_KD + 2],
         position_gains[G_TILT_MAX],
         gravity,
+        setpoint[P_DIRECT] != 0.0,
+        setpoint[P_ROLL],
+        setpoint[P_PITCH],
     )
 
 

@@ -535,7 +535,6 @@ def _simulate_kernel(
             np.zeros((lanes, PLANT_OUTPUT_SIZE)),
             np.zeros((lanes, MOTOR_COUNT)),
             np.zeros(lanes, dtype=np.int64),
-            np.empty(PLANT_SCRATCH_SHAPE),
             np.zeros(FLIGHT_BLOCK_SIZE),
         )
     for vehicle in range(batch):
@@ -581,7 +580,6 @@ def _fly_block(
     plant_outputs: FloatArray,
     commands: FloatArray,
     steps: IntArray,
-    plant_scratch: FloatArray,
     block: FloatArray,
 ) -> None:
     """The whole flight of one block of up to ``LANES`` vehicles (``core.lanes``), in place:
@@ -626,8 +624,10 @@ def _fly_block(
             to_lane(metrics[lane], block, _FB_METRICS, lane)
             to_lane(reference_params[lane], block, _FB_REFERENCE, lane)
             to_lane(states[lane], block, _FB_TRUTH, lane)
-    plant_block = block[_FB_PLANT * LANES : _FB_PLANT * LANES + PLANT_BLOCK_SIZE]
-    plant_effectiveness = block[_FB_PLANT * LANES + PLANT_BLOCK_SIZE :]
+    # The plant's scratch (``dynamics.PLANT_SCRATCH_SHAPE``), for either path.
+    plant_scratch = block[_FB_PLANT * LANES :]
+    plant_block = plant_scratch[0:PLANT_BLOCK_SIZE]
+    plant_effectiveness = plant_scratch[PLANT_BLOCK_SIZE:]
     for tick in range(ticks):
         time_s = tick / loop_rate_hz  # as the firmware: tick · whole µs / 10⁶, rounded once
         if in_lanes:

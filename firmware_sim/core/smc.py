@@ -313,7 +313,8 @@ def regular_smc_one(
     scratch: FloatArray,
 ) -> None:
     """:func:`regular_law` on the four channels: controls (4,) for target X_d (4,) and Ẋ_d
-    (4,).
+    (4,). The laws' row form, for tests and scripts: a flight calls :func:`regular_law` from
+    the controller's lane loop (``control``).
 
     Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
     what this tick adds to it (e·dt), which the caller applies (see ``control``'s
@@ -359,7 +360,8 @@ def cascaded_smc_one(
     scratch: FloatArray,
 ) -> None:
     """:func:`cascaded_law` on the four channels: controls (4,) for target X_d (4,) and Ẋ_d
-    (4,).
+    (4,). The laws' row form, for tests and scripts: a flight calls :func:`cascaded_law` from
+    the controller's lane loop (``control``).
 
     Reads ``memory`` (8,) as it stands at the tick's start; ``increment_out`` receives
     what this tick adds to it: row 0 e·dt, row 1 e_v·dt, (2, 4). ``scratch`` is (4, 4).
