@@ -4,8 +4,8 @@ in 0.04 s of wall time forked against 1.2-1.8 s as a fresh interpreter (measured
 A fresh ``firmware-sim`` spends about 1.3 s of CPU importing (numpy, numba, pymavlink,
 zenoh) and about a second loading its compiled kernels from numba's cache; a ``gcs`` command
 that talks MAVLink pays the pymavlink part of that. A test suite that starts hundreds of
-vehicles and tools spends most of its time there. The *zygote*, ``python -m
-firmware_sim.testing.zygote``, pays it once per test process: it imports the firmware, the
+vehicles and tools spends most of its time there. The *zygote*, a fresh
+interpreter running :func:`serve`, pays it once per test process: it imports the firmware, the
 plant and the ground-station CLI, builds one boot without links or plant (which runs every
 tick kernel once; see :func:`warm_up`), then forks a child per request. The child runs the
 program's ``main(argv)``, which is what ``firmware-sim``, ``plant-sim`` and ``gcs`` run, with
@@ -107,13 +107,16 @@ class Zygote:
     """The requester's side of a running zygote (see the module docstring); a context
     manager. Safe to use from several threads."""
 
-    def __init__(self, stderr_path: Path) -> None:
+    def __init__(self) -> None:
         environment = dict(os.environ, OPENBLAS_NUM_THREADS="1")
         self._lock = threading.Lock()
-        self._stderr = stderr_path.open("w")
-        self._stderr_path = stderr_path
+        # The zygote's stderr, read back only to say why it failed: a file without a name,
+        # so that nothing is left behind however this process ends.
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115
+        # Not ``-m``: the package's ``__init__`` imports this module first, and runpy would
+        # warn of running it a second time as ``__main__``.
         self._process = subprocess.Popen(
-            [sys.executable, "-m", __name__],
+            [sys.executable, "-c", f"import sys; from {__name__} import serve; sys.exit(serve())"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
@@ -125,9 +128,16 @@ class Zygote:
         if line != READY:
             self.close()
             raise RuntimeError(
-                f"the zygote did not start (said {line!r}); its stderr:\n"
-                f"{stderr_path.read_text()[-3000:]}"
+                f"the zygote did not start (said {line!r}); its stderr:\n{self._stderr_tail()}"
             )
+
+    def _stderr_tail(self, characters: int = 3000) -> str:
+        """The end of what the zygote wrote to its stderr (read without moving the offset the
+        zygote writes at)."""
+        size = os.fstat(self._stderr.fileno()).st_size
+        start = max(0, size - 4 * characters)
+        data = os.pread(self._stderr.fileno(), size - start, start)
+        return data.decode(errors="replace")[-characters:]
 
     def _ask(self, request: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
@@ -137,9 +147,7 @@ class Zygote:
             self._process.stdin.flush()
             line = self._process.stdout.readline()
         if not line:
-            raise RuntimeError(
-                f"the zygote has exited; its stderr:\n{self._stderr_path.read_text()[-3000:]}"
-            )
+            raise RuntimeError(f"the zygote has exited; its stderr:\n{self._stderr_tail()}")
         answer: dict[str, Any] = json.loads(line)
         return answer
 
@@ -232,8 +240,7 @@ def shared_zygote() -> Zygote:
     global _shared
     with _shared_lock:
         if _shared is None:
-            folder = Path(tempfile.mkdtemp(prefix="fcsim-zygote-"))
-            _shared = Zygote(folder / "zygote.log")
+            _shared = Zygote()
             atexit.register(_shared.close)
         return _shared
 
@@ -317,7 +324,7 @@ def _status(wait_status: int) -> int:
 
 
 def serve() -> int:
-    """The zygote's loop (``python -m firmware_sim.testing.zygote``)."""
+    """The zygote's loop, which :class:`Zygote` starts in a fresh interpreter."""
     warm_up()
     # Frozen out of the collector, as a firmware freezes what its start built: a child's
     # collections then walk only what the child built, and the zygote's pages stay shared
@@ -348,7 +355,3 @@ def serve() -> int:
             with contextlib.suppress(ChildProcessError):
                 os.waitpid(pid, 0)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(serve())
