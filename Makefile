@@ -13,12 +13,18 @@ BENCHMARKS := $(sort $(basename $(notdir $(filter-out benchmarks/_%,$(wildcard b
 .PHONY: install bytecode run test lint format typecheck bench clean
 
 # The stamp is rebuilt whenever pyproject.toml changes, so dependency edits reach the venv.
-# pip compiles what it installs one file at a time; compileall does it on every core instead
-# (a fresh venv: 33-38 s with pip's own, 27-28 s so, on 2 cores).
+# uv (from the registry, into the venv) installs the same packages as pip, downloading and
+# unpacking them side by side: 14-16 s for the fresh venv against pip's 30 s with a warm pip
+# cache (2026-12-25); with the system's certificates (--native-tls), as pip is given them.
+# Where uv cannot be had or fails, pip does it. Both leave the bytecode to compileall, which
+# compiles on every core (33-38 s with pip's own compilation, 27-28 s so).
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: neither python3.11 nor python3 found" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --no-compile -e '.[dev]'
+	if $(BIN)/pip install -q uv && $(BIN)/uv pip install -q --native-tls \
+			--python $(BIN)/python -e '.[dev]'; then :; else \
+		echo "uv unavailable or failed: installing with pip" >&2; \
+		$(BIN)/pip install -q --no-compile -e '.[dev]'; fi
 	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib >/dev/null
 	@touch $@
 
