@@ -4,10 +4,10 @@ in 0.04 s of wall time forked against 1.2-1.8 s as a fresh interpreter (measured
 A fresh ``firmware-sim`` spends about 1.3 s of CPU importing (numpy, numba, pymavlink,
 zenoh) and about a second loading its compiled kernels from numba's cache; a ``gcs`` command
 that talks MAVLink pays the pymavlink part of that. A test suite that starts hundreds of
-vehicles and tools spends most of its time there. The *zygote*, a fresh
-interpreter running :func:`serve`, pays it once per test process: it imports the firmware, the
-plant and the ground-station CLI, builds one boot without links or plant (which runs every
-tick kernel once; see :func:`warm_up`), then forks a child per request. The child runs the
+vehicles and tools spends most of its time there. The *zygote*, a fresh interpreter running
+:func:`serve`, pays it once per test process: it imports the firmware, the plant and the
+ground-station CLI, builds one boot without links or plant (which runs every tick kernel once;
+see :func:`warm_up`), then forks a child per request. The child runs the
 program's ``main(argv)``, which is what ``firmware-sim``, ``plant-sim`` and ``gcs`` run, with
 the requester's working directory and environment and its standard streams on the files it
 asked for. It opens its own zenoh session and sockets, so it is a process like any other: a
@@ -126,10 +126,9 @@ class Zygote:
         assert self._process.stdout is not None
         line = self._process.stdout.readline().strip()
         if line != READY:
+            said = self._stderr_tail()  # before close() closes the file
             self.close()
-            raise RuntimeError(
-                f"the zygote did not start (said {line!r}); its stderr:\n{self._stderr_tail()}"
-            )
+            raise RuntimeError(f"the zygote did not start (said {line!r}); its stderr:\n{said}")
 
     def _stderr_tail(self, characters: int = 3000) -> str:
         """The end of what the zygote wrote to its stderr (read without moving the offset the

@@ -3,13 +3,14 @@ the same output and exit status, the requester's working directory and environme
 SIGKILL reported as -9 (``firmware_sim/testing/zygote.py``)."""
 
 import signal
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from firmware_sim.testing import forking, launch_vehicle, run_program, set_forking
-from firmware_sim.testing.zygote import shared_zygote
+from firmware_sim.testing.zygote import Zygote, shared_zygote
 from gcs_tools.client import Vehicle
 from tests.support import zenoh_endpoint
 
@@ -93,3 +94,15 @@ def test_a_forked_vehicle_serves_mavlink_and_a_sigkill_reads_as_minus_nine(
 def test_the_zygote_refuses_a_program_it_does_not_run(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="'mavproxy'"):
         shared_zygote().spawn("mavproxy", [], stderr=tmp_path / "err.txt")
+
+
+def test_a_zygote_that_cannot_start_says_what_its_interpreter_said(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A shell for an interpreter: it cannot run the zygote's Python, and says so on stderr,
+    # which the zygote keeps in a file without a name (nothing is left behind in /tmp).
+    monkeypatch.setattr(sys, "executable", "/bin/sh")
+    with pytest.raises(RuntimeError, match="the zygote did not start") as raised:
+        Zygote()
+    message = str(raised.value)
+    assert "/bin/sh: " in message, message  # the shell's own complaint, read back
