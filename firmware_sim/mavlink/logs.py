@@ -477,6 +477,8 @@ class LogService:
     def pump(self, budget: int) -> bool:
         """Send at most ``budget`` LOG_DATA; True if more could go now (see the module
         docstring: a peer waiting for its pace or for its socket is not counted)."""
+        if not self.outputs:
+            return False  # no download: nothing to forget or send (most ticks, twice each)
         now = self._clock()
         self._forget_gone()
         waiting = [output for output in self.outputs.values() if output.queue]

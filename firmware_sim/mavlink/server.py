@@ -331,9 +331,17 @@ class MavlinkServer:
         left input waiting."""
         clock = self._budget_clock_ns
         started = clock()
+        backlog = self._backlog
+        # Most calls: nothing read and waiting, and the last poll too recent to poll again
+        # (the loop below would return at its first poll; two calls a tick).
+        if (
+            not backlog
+            and not self._input_waiting
+            and started - self._polled_ns < (INPUT_POLL_INTERVAL_NS)
+        ):
+            return
         budget_ends = started + self._input_left_ns
         links = self.links
-        backlog = self._backlog
 
         def over() -> bool:
             now = clock()
