@@ -149,6 +149,8 @@ CONTROLLER_BLOCK_SIZE = CONTROLLER_SLOTS * LANES
 CONTROLLER_SCRATCH_SHAPE = (CONTROLLER_BLOCK_SIZE // MOTOR_COUNT + 1, MOTOR_COUNT)
 """The scratch :func:`controller_tick_effective_one` takes: a block of one lane, then a row
 for the prioritised controls."""
+BUMPLESS_SCRATCH_SHAPE = (9, MOTOR_COUNT)
+"""The scratch :func:`bumpless_memory_one` takes."""
 
 
 @inline_kernel
@@ -187,7 +189,7 @@ def bumpless_memory_one(
     that ``new_gains`` command the same controls at ``state`` (``smc.bumpless_integrals_one``).
 
     Both sets must be of the same controller kind (else the memory is left as it is: the two
-    controllers' integrals mean different things). ``scratch`` is (9, 4).
+    controllers' integrals mean different things). ``scratch`` is ``BUMPLESS_SCRATCH_SHAPE``.
     """
     if old_gains[CG_KIND] != new_gains[CG_KIND]:
         return

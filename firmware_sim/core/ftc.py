@@ -96,6 +96,7 @@ import numpy as np
 from firmware_sim.core._jit import inline_kernel, kernel
 from firmware_sim.core.arrays import FloatArray
 from firmware_sim.core.control import (
+    BUMPLESS_SCRATCH_SHAPE,
     CONTROLLER_SCRATCH_SHAPE,
     O_MOTOR,
     bumpless_memory_one,
@@ -282,8 +283,8 @@ _SR_MEMORY = 20
 _SR_RELAXED_READ = 22
 """Each rotor's one-tick effectiveness, as the total-loss test reads it."""
 _SR_CONTROL = 23
-"""Then the controller's scratch (``control.CONTROLLER_SCRATCH_SHAPE``), whose first 9 rows
-are also the bumpless switch's."""
+"""Then the controller's scratch (``control.CONTROLLER_SCRATCH_SHAPE``), whose first rows are
+also the bumpless switch's (``control.BUMPLESS_SCRATCH_SHAPE``)."""
 _SR_CONTROL_END = _SR_CONTROL + CONTROLLER_SCRATCH_SHAPE[0]
 FTC_SCRATCH_SHAPE = (_SR_CONTROL_END, MOTOR_COUNT)
 
@@ -829,7 +830,7 @@ def ftc_tick_one(
                 fault_gains,
                 model,
                 memory,
-                scratch[_SR_CONTROL : _SR_CONTROL + 9],
+                scratch[_SR_CONTROL : _SR_CONTROL + BUMPLESS_SCRATCH_SHAPE[0]],
             )
             ftc_memory[FM_SWITCHED] = 1.0
     control_scratch = scratch[_SR_CONTROL:_SR_CONTROL_END]

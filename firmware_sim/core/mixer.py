@@ -121,7 +121,7 @@ def prioritise_controls_one(
     """
     b = model[M_THRUST_FACTOR]
     d = model[M_DRAG_FACTOR]
-    inverse_b = 1.0 / b  # as in mix_one
+    inverse_b = 1.0 / b  # as in rotor_speeds
     total = controls[0] * inverse_b
     roll = controls[1] * inverse_b
     pitch = controls[2] * inverse_b

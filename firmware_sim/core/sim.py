@@ -199,8 +199,7 @@ def _fold_metrics(
     metric[m + (MT_SQUARED_ERROR + 3) * m_step] += e3 * e3
     dx = setpoint[p + P_X * p_step] - state[s + S_X * s_step]
     dy = setpoint[p + P_Y * p_step] - state[s + S_Y * s_step]
-    dz = target_z - z
-    distance_sq = dx * dx + dy * dy + dz * dz
+    distance_sq = dx * dx + dy * dy + e0 * e0  # e0: the height's offset, dz
     squared = metric[m + MT_SQUARED_POSITION_ERROR * m_step]
     metric[m + MT_SQUARED_POSITION_ERROR * m_step] = squared + distance_sq if settled else squared
     largest = metric[m + MT_MAX_POSITION_ERROR * m_step]

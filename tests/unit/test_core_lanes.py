@@ -1,8 +1,8 @@
-"""The block layout (``firmware_sim.core.lanes``): its sine, cosine and arctangent against libm's,
-and the
-plant's blocks: a vehicle integrates to the same bits whatever block it shares and wherever in
-it, and a block of one lane is the batch's equation (``dynamics.plant_tick_lanes``); a small
-batch is split over the threads (``sim.block_width``) and flies the same bits."""
+"""The block layout (``firmware_sim.core.lanes``): its sine, cosine and arctangent against
+libm's, and the plant's blocks: a vehicle integrates to the same bits whatever block it shares
+and wherever in it, and a block of one lane is the batch's equation
+(``dynamics.plant_tick_lanes``); a small batch is split over the threads (``sim.block_width``)
+and flies the same bits."""
 
 import numba
 import numpy as np
