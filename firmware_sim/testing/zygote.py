@@ -26,10 +26,10 @@ opens a zenoh session (zenoh's runtime threads would not survive a fork).
 
 The requester talks to the zygote over its stdin and stdout, one JSON object per line:
 ``spawn`` (program, argv, working directory, environment, the paths of the child's stdout and
-stderr; answered with the child's pid) and ``poll`` (a pid; answered with its exit status once
-it has ended, reaped there, or null). A SIGKILLed child reports -9, as ``subprocess`` reports
-it. When the requester closes the zygote's stdin (or dies), the zygote SIGKILLs every child
-still running, reaps them and exits.
+stderr, the niceness it adds; answered with the child's pid) and ``poll`` (a pid; answered
+with its exit status once it has ended, reaped there, or null). A SIGKILLed child reports -9,
+as ``subprocess`` reports it. When the requester closes the zygote's stdin (or dies), the
+zygote SIGKILLs every child still running, reaps them and exits.
 
 :class:`ForkedProcess` answers the part of ``subprocess.Popen`` that the plugin and tests use
 (``pid``, ``args``, ``poll``, ``wait``, ``kill``, ``terminate``, ``send_signal``,
@@ -158,11 +158,13 @@ class Zygote:
         stderr: Path,
         stdout: Path | None = None,
         cwd: Path | None = None,
+        nice: int = 0,
     ) -> ForkedProcess:
         """Fork ``program`` (a key of :data:`PROGRAMS`) running ``main(argv)`` in ``cwd``
         (this process's working directory by default) with this process's environment, its
         stdout written to ``stdout`` (discarded if None) and its stderr appended to
-        ``stderr``."""
+        ``stderr``, ``nice`` added to its niceness (``os.nice``) before it runs anything, so
+        that every thread it starts has it."""
         if program not in PROGRAMS:
             raise ValueError(f"program {program!r}: the zygote runs {sorted(PROGRAMS)}")
         answer = self._ask(
@@ -174,6 +176,7 @@ class Zygote:
                 "env": dict(os.environ),
                 "stdout": None if stdout is None else str(stdout),
                 "stderr": str(stderr),
+                "nice": nice,
             }
         )
         return ForkedProcess(self, int(answer["pid"]), [program, *argv])
@@ -294,6 +297,8 @@ def _child(request: dict[str, Any]) -> None:
             2, "w", encoding="utf-8", errors="backslashreplace", buffering=1, closefd=False
         )
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        if request["nice"]:
+            os.nice(request["nice"])
         os.chdir(request["cwd"])
         os.environ.clear()
         os.environ.update(request["env"])

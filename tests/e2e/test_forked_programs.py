@@ -2,6 +2,7 @@
 the same output and exit status, the requester's working directory and environment, and a
 SIGKILL reported as -9 (``firmware_sim/testing/zygote.py``)."""
 
+import os
 import signal
 import sys
 from collections.abc import Iterator
@@ -9,7 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from firmware_sim.testing import forking, launch_vehicle, run_program, set_forking
+from firmware_sim.testing import (
+    LOCKSTEP_VEHICLE_NICE,
+    forking,
+    launch_vehicle,
+    run_program,
+    set_forking,
+)
 from firmware_sim.testing.zygote import Zygote, shared_zygote
 from gcs_tools.client import Vehicle
 from tests.support import zenoh_endpoint
@@ -89,6 +96,42 @@ def test_a_forked_vehicle_serves_mavlink_and_a_sigkill_reads_as_minus_nine(
     finally:
         vehicle.stop()
     assert vehicle.process.returncode == -signal.SIGKILL
+
+
+def thread_niceness(pid: int) -> dict[int, int]:
+    """Each thread's niceness, by thread id (field 19 of ``/proc/PID/task/TID/stat``, counted
+    after the parenthesised name, which may hold spaces)."""
+    niceness = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        niceness[int(task.name)] = int(fields[19 - 3])
+    return niceness
+
+
+@pytest.mark.usefixtures("both_ways")
+@pytest.mark.parametrize(
+    ("fork", "arguments", "added"),
+    [
+        (True, None, LOCKSTEP_VEHICLE_NICE),
+        (False, None, LOCKSTEP_VEHICLE_NICE),
+        (True, [], 0),  # realtime
+    ],
+)
+def test_a_lockstep_vehicle_runs_every_thread_at_a_lower_priority(
+    fork: bool, arguments: list[str] | None, added: int, tmp_path: Path
+) -> None:
+    set_forking(fork)
+    vehicle = launch_vehicle(tmp_path / "vehicle.parm", arguments)
+    try:
+        # Connected: its zenoh session and MAVLink endpoint, and their threads, are up.
+        with Vehicle.connect(vehicle.tcp_url, timeout_s=BOUND_S) as client:
+            assert client.params.get("SYSID_THISMAV") == 1.0
+            niceness = thread_niceness(vehicle.process.pid)
+    finally:
+        vehicle.stop()
+    expected = min(19, os.getpriority(os.PRIO_PROCESS, 0) + added)
+    assert len(niceness) > 1, niceness
+    assert set(niceness.values()) == {expected}, niceness
 
 
 def test_the_zygote_refuses_a_program_it_does_not_run(tmp_path: Path) -> None:
