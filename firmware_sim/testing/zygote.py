@@ -31,6 +31,13 @@ with its exit status once it has ended, reaped there, or null). A SIGKILLed chil
 as ``subprocess`` reports it. When the requester closes the zygote's stdin (or dies), the
 zygote SIGKILLs every child still running, reaps them and exits.
 
+A command a shell runs reaches the zygote through its *door*, which it opens on the
+requester's ``door`` request (:meth:`Zygote.door_command`): a Unix socket on which
+``door.py`` hands over its standard streams and waits for the program's exit status (the
+protocol is in ``door.py``). So the zygote's loop waits on stdin, the door, the door
+commands' connections and a SIGCHLD wake-up pipe at once; a door command's child is reaped
+when it ends and answered then, the requester's children when the requester polls them.
+
 :class:`ForkedProcess` answers the part of ``subprocess.Popen`` that the plugin and tests use
 (``pid``, ``args``, ``poll``, ``wait``, ``kill``, ``terminate``, ``send_signal``,
 ``returncode``).
@@ -44,7 +51,10 @@ import gc
 import importlib
 import json
 import os
+import secrets
+import selectors
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -52,6 +62,9 @@ import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from firmware_sim.testing import door
+from firmware_sim.testing.door import LOST_STATUS, socket_address
 
 READY = "ready"
 START_BOUND_S = 180.0
@@ -129,6 +142,11 @@ class Zygote:
             said = self._stderr_tail()  # before close() closes the file
             self.close()
             raise RuntimeError(f"the zygote did not start (said {line!r}); its stderr:\n{said}")
+
+    @property
+    def pid(self) -> int:
+        """The zygote's process id: its children's parent."""
+        return self._process.pid
 
     def _stderr_tail(self, characters: int = 3000) -> str:
         """The end of what the zygote wrote to its stderr (read without moving the offset the
@@ -208,6 +226,16 @@ class Zygote:
                 process.args, code, out.read_text(errors="replace"), err.read_text(errors="replace")
             )
 
+    def door_command(self, program: str) -> list[str]:
+        """The command line that runs ``program`` (a key of :data:`PROGRAMS`) forked from this
+        zygote as if it were the program itself, for a shell to run (``door.py``): this
+        interpreter without ``site`` running the door script on the zygote's door, which the
+        zygote opens on the first call."""
+        if program not in PROGRAMS:
+            raise ValueError(f"program {program!r}: the zygote runs {sorted(PROGRAMS)}")
+        address = str(self._ask({"op": "door"})["address"])
+        return [sys.executable, "-S", door.__file__, address, program]
+
     def poll(self, pid: int) -> int | None:
         code = self._ask({"op": "poll", "pid": pid})["code"]
         return None if code is None else int(code)
@@ -274,20 +302,27 @@ def warm_up() -> None:
         PlantWorld(PELICAN, config.sim_rate_hz, [start])
 
 
-def _child(request: dict[str, Any]) -> None:
-    """In the forked child: detach from the zygote's pipes, take the requester's working
-    directory, environment and streams, run the program, exit."""
+def _child(request: dict[str, Any], streams: list[int] | None, inherited: list[int]) -> None:
+    """In the forked child: let go of the zygote's descriptors (``inherited``: its door, its
+    wake-up pipe; its pipes to the requester are replaced below), take the requester's working
+    directory, environment and standard streams (``streams``, a door command's descriptors 0
+    to 2, or else the request's files), run the program, exit."""
     code = 1
     try:
-        null = os.open(os.devnull, os.O_RDWR)
-        out = null
-        if request["stdout"] is not None:
-            out = os.open(request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-        errors = os.open(request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-        os.dup2(null, 0)
-        os.dup2(out, 1)
-        os.dup2(errors, 2)
-        for descriptor in {null, out, errors}:
+        signal.set_wakeup_fd(-1)
+        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        for descriptor in inherited:
+            os.close(descriptor)
+        if streams is None:
+            null = os.open(os.devnull, os.O_RDWR)
+            out = null
+            if request["stdout"] is not None:
+                out = os.open(request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+            errors = os.open(request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+            streams = [null, out, errors]
+        for target, descriptor in enumerate(streams):
+            os.dup2(descriptor, target)
+        for descriptor in set(streams) - {0, 1, 2}:
             os.close(descriptor)
         # The zygote's streams hold its pipes' buffers: fresh ones on the new descriptors,
         # as a fresh interpreter has (stderr line-buffered, the others by block).
@@ -296,8 +331,7 @@ def _child(request: dict[str, Any]) -> None:
         sys.stderr = open(  # noqa: SIM115
             2, "w", encoding="utf-8", errors="backslashreplace", buffering=1, closefd=False
         )
-        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
-        if request["nice"]:
+        if request.get("nice"):
             os.nice(request["nice"])
         os.chdir(request["cwd"])
         os.environ.clear()
@@ -327,6 +361,148 @@ def _status(wait_status: int) -> int:
     return os.WEXITSTATUS(wait_status)
 
 
+DOOR_REQUEST_BYTES = 1 << 20
+"""The largest door request the zygote reads (its environment is most of it)."""
+
+
+class _Server:
+    """The zygote's loop: the requester's requests on stdin, answered on stdout, and, once the
+    requester has asked for the door (``door`` op), door commands (``door.py``) on a Unix
+    socket, answered when their program ends; a SIGCHLD wakes the loop for that."""
+
+    def __init__(self) -> None:
+        self.children: dict[int, int | None] = {}
+        """The requester's children: pid -> exit status once polled after it ended."""
+        self.door_children: dict[int, socket.socket | None] = {}
+        """Door commands' children: pid -> the connection to answer (None once it closed)."""
+        self.selector = selectors.DefaultSelector()
+        self.door: socket.socket | None = None
+        self.door_name = ""
+        self.wake_read, self.wake_write = os.pipe()
+        os.set_blocking(self.wake_read, False)
+        os.set_blocking(self.wake_write, False)
+        self.pending = b""
+
+    def inherited(self) -> list[int]:
+        """What a child must close: every descriptor of the loop's besides stdin and stdout."""
+        open_ = [self.wake_read, self.wake_write, self.selector.fileno()]
+        if self.door is not None:
+            open_.append(self.door.fileno())
+        open_ += [c.fileno() for c in self.door_children.values() if c is not None]
+        return open_
+
+    def run(self) -> None:
+        # A handler, not SIG_DFL, so that the wake-up descriptor is written on SIGCHLD.
+        signal.signal(signal.SIGCHLD, lambda number, frame: None)
+        signal.set_wakeup_fd(self.wake_write)
+        self.selector.register(0, selectors.EVENT_READ, self._read_requests)
+        self.selector.register(self.wake_read, selectors.EVENT_READ, self._reap_door_children)
+        print(READY, flush=True)
+        while self.selector.get_map().get(0) is not None:
+            for key, _ in self.selector.select():
+                key.data(key.fileobj)
+        self._stop()
+
+    def _answer(self, answer: dict[str, Any]) -> None:
+        os.write(1, (json.dumps(answer) + "\n").encode())
+
+    def _read_requests(self, _: object) -> None:
+        data = os.read(0, 1 << 16)
+        if not data:  # the requester closed stdin, or died
+            self.selector.unregister(0)
+            return
+        self.pending += data
+        *lines, self.pending = self.pending.split(b"\n")
+        for line in lines:
+            self._request(json.loads(line))
+
+    def _request(self, request: dict[str, Any]) -> None:
+        if request["op"] == "spawn":
+            pid = self._fork(request, None, [])
+            self.children[pid] = None
+            self._answer({"pid": pid})
+        elif request["op"] == "poll":
+            pid = int(request["pid"])
+            if self.children.get(pid) is None:
+                done, status = os.waitpid(pid, os.WNOHANG)
+                if done == pid:
+                    self.children[pid] = _status(status)
+            self._answer({"code": self.children.get(pid)})
+        elif request["op"] == "door":
+            if self.door is None:
+                self.door = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+                name = f"@fcsim-zygote-{os.getpid()}-{secrets.token_hex(8)}"
+                self.door.bind(socket_address(name))
+                self.door.listen(16)
+                self.door.setblocking(False)
+                self.door_name = name
+                self.selector.register(self.door, selectors.EVENT_READ, self._open_door)
+            self._answer({"address": self.door_name})
+
+    def _fork(self, request: dict[str, Any], streams: list[int] | None, also: list[int]) -> int:
+        """Fork the child of ``request``; it closes the loop's descriptors and ``also``."""
+        pid = os.fork()
+        if pid == 0:
+            _child(request, streams, [*self.inherited(), *also])
+        return pid
+
+    def _open_door(self, door: socket.socket) -> None:
+        connection, _ = door.accept()
+        connection.settimeout(5.0)  # a command sends its request as soon as it connects
+        try:
+            message, streams, _, _ = socket.recv_fds(connection, DOOR_REQUEST_BYTES, 3)
+        except OSError:
+            connection.close()
+            return
+        try:
+            request = json.loads(message)
+            if len(streams) != 3 or request.get("program") not in PROGRAMS:
+                connection.sendall(json.dumps({"code": LOST_STATUS}).encode())
+                connection.close()
+                return
+            pid = self._fork(request, streams, [connection.fileno()])
+        finally:
+            for descriptor in streams:
+                os.close(descriptor)
+        connection.setblocking(False)
+        self.door_children[pid] = connection
+        self.selector.register(connection, selectors.EVENT_READ, self._door_closed)
+
+    def _door_closed(self, connection: socket.socket) -> None:
+        """A door command's connection is readable only when the command has gone: its
+        program is killed (and answered to no one when it is reaped)."""
+        self.selector.unregister(connection)
+        connection.close()
+        for pid, open_ in self.door_children.items():
+            if open_ is connection:
+                self.door_children[pid] = None
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+
+    def _reap_door_children(self, _: object) -> None:
+        with contextlib.suppress(BlockingIOError):
+            while os.read(self.wake_read, 512):
+                pass
+        for pid, connection in list(self.door_children.items()):
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done != pid:
+                continue
+            del self.door_children[pid]
+            if connection is not None:
+                self.selector.unregister(connection)
+                with contextlib.suppress(OSError):
+                    connection.sendall(json.dumps({"code": _status(status)}).encode())
+                connection.close()
+
+    def _stop(self) -> None:
+        running = [pid for pid, code in self.children.items() if code is None]
+        for pid in [*running, *self.door_children]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+
+
 def serve() -> int:
     """The zygote's loop, which :class:`Zygote` starts in a fresh interpreter."""
     warm_up()
@@ -334,28 +510,5 @@ def serve() -> int:
     # collections then walk only what the child built, and the zygote's pages stay shared
     # with it instead of being copied when the collector would write to them.
     gc.freeze()
-    requests, answers = sys.stdin, sys.stdout
-    children: dict[int, int | None] = {}
-    print(READY, file=answers, flush=True)
-    for line in requests:
-        request = json.loads(line)
-        if request["op"] == "spawn":
-            pid = os.fork()
-            if pid == 0:
-                _child(request)
-            children[pid] = None
-            print(json.dumps({"pid": pid}), file=answers, flush=True)
-        elif request["op"] == "poll":
-            pid = int(request["pid"])
-            if children.get(pid) is None:
-                done, status = os.waitpid(pid, os.WNOHANG)
-                if done == pid:
-                    children[pid] = _status(status)
-            print(json.dumps({"code": children.get(pid)}), file=answers, flush=True)
-    for pid, code in children.items():
-        if code is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-            with contextlib.suppress(ChildProcessError):
-                os.waitpid(pid, 0)
+    _Server().run()
     return 0

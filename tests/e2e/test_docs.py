@@ -9,7 +9,10 @@ The convention is in docs/README.md ("Runnable examples"); the reader of the mar
   ports), made fresh (``rebooted_vehicle``: defaults, no mission, no logs, rebooted in place)
   before each doc, so every doc starts from the vehicle ``make run`` gives a new reader;
 - **the commands**: a folder put first on PATH holds ``gcs``, which adds ``--connect`` for that
-  vehicle, and ``firmware-sim``, which adds a free ``--zenoh-listen`` port (a block may start
+  vehicle, and ``firmware-sim``, which adds a free ``--zenoh-listen`` port, both forked from the
+  test process's zygote through its door (``firmware_sim/testing/door.py``: the program on the
+  command's streams, its exit status the command's, killed with it; a fresh ``gcs`` costs
+  0.35-0.40 s of CPU in imports, and the docs run about 90) (a block may start
   ``firmware-sim`` only with ``--mavlink none``: the vehicle to talk to is the test's, and the
   default ports are a user's; ``tls/`` when the block gives a ``--zenoh-config``, as the
   shipped secured configurations allow only TLS). So a block says ``gcs params get
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -37,6 +41,7 @@ from pathlib import Path
 import pytest
 
 from firmware_sim.testing import VehicleProcess
+from firmware_sim.testing.zygote import shared_zygote
 from gcs_tools.client import Vehicle
 from tests.markdown_docs import (
     REPO_ROOT,
@@ -63,10 +68,10 @@ def write_commands(folder: Path, vehicle: VehicleProcess) -> None:
     """``gcs`` and ``firmware-sim`` for the blocks (see the module docstring)."""
     folder.mkdir()
     python = sys.executable
+    zygote = shared_zygote()
     gcs = folder / "gcs"
-    gcs.write_text(
-        f'#!/bin/sh\nexec "{python}" -m gcs_tools.cli --connect {vehicle.tcp_url} "$@"\n'
-    )
+    gcs_command = shlex.join([*zygote.door_command("gcs"), "--connect", vehicle.tcp_url])
+    gcs.write_text(f'#!/bin/sh\nexec {gcs_command} "$@"\n')
     firmware = folder / "firmware-sim"
     firmware.write_text(
         f"#!{python}\n"
@@ -77,8 +82,9 @@ def write_commands(folder: Path, vehicle: VehicleProcess) -> None:
         "port = free_port()\n"
         # The shipped zenoh configurations (config/zenoh) allow only tls/ endpoints.
         "scheme = 'tls' if '--zenoh-config' in sys.argv else 'tcp'\n"
-        f"os.execv({python!r}, [{python!r}, '-m', 'firmware_sim.autopilot.main',\n"
-        "         '--zenoh-listen', f'{scheme}/127.0.0.1:{port}', *sys.argv[1:]])\n"
+        f"command = {zygote.door_command('firmware-sim')!r}\n"
+        "os.execv(command[0], [*command, '--zenoh-listen', f'{scheme}/127.0.0.1:{port}',\n"
+        "         *sys.argv[1:]])\n"
     )
     for script in (gcs, firmware):
         script.chmod(0o755)

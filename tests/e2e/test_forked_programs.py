@@ -4,7 +4,9 @@ SIGKILL reported as -9 (``firmware_sim/testing/zygote.py``)."""
 
 import os
 import signal
+import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,7 +21,7 @@ from firmware_sim.testing import (
 )
 from firmware_sim.testing.zygote import Zygote, shared_zygote
 from gcs_tools.client import Vehicle
-from tests.support import zenoh_endpoint
+from tests.support import child_pids, zenoh_endpoint
 
 BOUND_S = 120.0
 
@@ -149,3 +151,52 @@ def test_a_zygote_that_cannot_start_says_what_its_interpreter_said(
         Zygote()
     message = str(raised.value)
     assert "/bin/sh: " in message, message  # the shell's own complaint, read back
+
+
+HOVER = ["--lockstep", "--mavlink", "none", "--log-dir", "none", "--plant", "inproc",
+         "--trajectory", "hover"]  # fmt: skip
+
+
+def test_a_door_command_is_the_program_to_a_shell(tmp_path: Path) -> None:
+    zygote = shared_zygote()
+    forked = zygote.run("gcs", ["--bogus-option"], timeout_s=BOUND_S)
+    gcs = " ".join(zygote.door_command("gcs"))
+    firmware = " ".join(zygote.door_command("firmware-sim"))
+    flight = " ".join([*HOVER, "--zenoh-listen", zenoh_endpoint(), "--duration", "0.5"])
+    script = (
+        f"{gcs} --bogus-option 2>bogus.txt || echo gcs exited $?\n"
+        f"{gcs} --help | head -n 1\n"
+        f"mkdir flights && cd flights && {firmware} {flight} --out hover.npz\n"
+    )
+    result = subprocess.run(
+        ["bash", "-e", "-c", script], cwd=tmp_path, capture_output=True, text=True,
+        timeout=BOUND_S, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[:2] == ["gcs exited 2", forked.stderr.splitlines()[0]]
+    assert (tmp_path / "bogus.txt").read_text() == forked.stderr
+    assert (tmp_path / "flights" / "hover.npz").is_file(), result.stdout
+
+
+def test_a_killed_door_command_takes_its_program_with_it(tmp_path: Path) -> None:
+    zygote = shared_zygote()
+    before = set(child_pids(zygote.pid))
+    argv = [*HOVER, "--zenoh-listen", zenoh_endpoint(), "--duration", "100000"]
+    command = subprocess.Popen(
+        [*zygote.door_command("firmware-sim"), *argv], cwd=tmp_path,
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + BOUND_S
+        while not (program := set(child_pids(zygote.pid)) - before):
+            assert command.poll() is None, f"the door command exited {command.returncode}"
+            assert time.monotonic() < deadline, "the zygote forked no program"
+            time.sleep(0.01)
+    finally:
+        command.kill()
+        command.wait()
+    (pid,) = program
+    deadline = time.monotonic() + BOUND_S
+    while pid in child_pids(zygote.pid):
+        assert time.monotonic() < deadline, f"program {pid} outlived its door command"
+        time.sleep(0.01)
