@@ -17,7 +17,8 @@ The protocol, over a Unix socket in the abstract namespace (Linux; no file to re
   and 2 attached (``SCM_RIGHTS``); the zygote forks the program onto them;
 - the zygote answers one message, ``{"code": N}``, once the program has ended: its exit status,
   or -N for signal N (as ``subprocess`` reports it), which the command exits with as a shell
-  does, 128 + N;
+  does, 128 + N; or at once ``{"error": "..."}`` for a request it cannot run (a program it
+  does not run, say), which the command prints and exits with :data:`REFUSED_STATUS`;
 - if the command goes away first (killed with its shell's process group, say), the zygote
   sees the connection close and SIGKILLs the program.
 
@@ -34,6 +35,9 @@ import sys
 
 LOST_STATUS = 125
 """What the command exits with when the zygote does not answer (it has gone away)."""
+REFUSED_STATUS = 126
+"""What the command exits with when the zygote refuses its request (a shell's "cannot
+execute")."""
 
 
 def socket_address(address: str) -> str:
@@ -62,7 +66,11 @@ def run(address: str, program: str, argv: list[str]) -> int:
     if not answer:
         print(f"door {address}: the zygote went away before {program} ended", file=sys.stderr)
         return LOST_STATUS
-    return shell_status(int(json.loads(answer)["code"]))
+    reply = json.loads(answer)
+    if "error" in reply:
+        print(f"door {address}: {reply['error']}", file=sys.stderr)
+        return REFUSED_STATUS
+    return shell_status(int(reply["code"]))
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.testing import door
-from firmware_sim.testing.door import LOST_STATUS, socket_address
+from firmware_sim.testing.door import socket_address
 
 READY = "ready"
 START_BOUND_S = 180.0
@@ -365,6 +365,22 @@ DOOR_REQUEST_BYTES = 1 << 20
 """The largest door request the zygote reads (its environment is most of it)."""
 
 
+def _door_refusal(message: bytes, streams: list[int]) -> str | None:
+    """Why a door request cannot run (None if it can): the loop must not fall over a bad one."""
+    if len(streams) != 3:
+        return f"a door request carries descriptors 0, 1 and 2, not {len(streams)} descriptors"
+    try:
+        request = json.loads(message)
+    except ValueError as error:
+        return f"a door request is JSON: {error}"
+    missing = {"program", "argv", "cwd", "env"} - set(request if isinstance(request, dict) else ())
+    if missing:
+        return f"a door request lacks {sorted(missing)}"
+    if request["program"] not in PROGRAMS:
+        return f"program {request['program']!r}: the zygote runs {sorted(PROGRAMS)}"
+    return None
+
+
 class _Server:
     """The zygote's loop: the requester's requests on stdin, answered on stdout, and, once the
     requester has asked for the door (``door`` op), door commands (``door.py``) on a Unix
@@ -455,12 +471,13 @@ class _Server:
             connection.close()
             return
         try:
-            request = json.loads(message)
-            if len(streams) != 3 or request.get("program") not in PROGRAMS:
-                connection.sendall(json.dumps({"code": LOST_STATUS}).encode())
+            refusal = _door_refusal(message, streams)
+            if refusal is not None:
+                with contextlib.suppress(OSError):
+                    connection.sendall(json.dumps({"error": refusal}).encode())
                 connection.close()
                 return
-            pid = self._fork(request, streams, [connection.fileno()])
+            pid = self._fork(json.loads(message), streams, [connection.fileno()])
         finally:
             for descriptor in streams:
                 os.close(descriptor)

@@ -19,6 +19,7 @@ from firmware_sim.testing import (
     run_program,
     set_forking,
 )
+from firmware_sim.testing.door import REFUSED_STATUS
 from firmware_sim.testing.zygote import Zygote, shared_zygote
 from gcs_tools.client import Vehicle
 from tests.support import child_pids, zenoh_endpoint
@@ -176,6 +177,18 @@ def test_a_door_command_is_the_program_to_a_shell(tmp_path: Path) -> None:
     assert result.stdout.splitlines()[:2] == ["gcs exited 2", forked.stderr.splitlines()[0]]
     assert (tmp_path / "bogus.txt").read_text() == forked.stderr
     assert (tmp_path / "flights" / "hover.npz").is_file(), result.stdout
+
+
+def test_the_door_refuses_a_program_the_zygote_does_not_run_naming_it() -> None:
+    command = shared_zygote().door_command("gcs")
+    command[-1] = "mavproxy"
+    result = subprocess.run(
+        command, capture_output=True, text=True, timeout=BOUND_S, stdin=subprocess.DEVNULL
+    )
+    assert result.returncode == REFUSED_STATUS, result
+    assert "program 'mavproxy': the zygote runs" in result.stderr, result.stderr
+    # The zygote still serves.
+    assert shared_zygote().run("gcs", ["--help"], timeout_s=BOUND_S).returncode == 0
 
 
 def test_a_killed_door_command_takes_its_program_with_it(tmp_path: Path) -> None:
