@@ -80,6 +80,13 @@ PROGRAMS = {
 """The programs a zygote forks, by command name: the module whose ``main(argv)`` runs."""
 
 
+def program_refusal(program: object) -> str | None:
+    """Why the zygote cannot run ``program`` (None if it is one of :data:`PROGRAMS`)."""
+    if program in PROGRAMS:
+        return None
+    return f"program {program!r}: the zygote runs {sorted(PROGRAMS)}"
+
+
 class ForkedProcess:
     """One child of a zygote, seen as much like a ``subprocess.Popen`` as tests need."""
 
@@ -183,8 +190,8 @@ class Zygote:
         stdout written to ``stdout`` (discarded if None) and its stderr appended to
         ``stderr``, ``nice`` added to its niceness (``os.nice``) before it runs anything, so
         that every thread it starts has it."""
-        if program not in PROGRAMS:
-            raise ValueError(f"program {program!r}: the zygote runs {sorted(PROGRAMS)}")
+        if (refusal := program_refusal(program)) is not None:
+            raise ValueError(refusal)
         answer = self._ask(
             {
                 "op": "spawn",
@@ -231,8 +238,8 @@ class Zygote:
         zygote as if it were the program itself, for a shell to run (``door.py``): this
         interpreter without ``site`` running the door script on the zygote's door, which the
         zygote opens on the first call."""
-        if program not in PROGRAMS:
-            raise ValueError(f"program {program!r}: the zygote runs {sorted(PROGRAMS)}")
+        if (refusal := program_refusal(program)) is not None:
+            raise ValueError(refusal)
         address = str(self._ask({"op": "door"})["address"])
         return [sys.executable, "-S", door.__file__, address, program]
 
@@ -376,9 +383,7 @@ def _door_refusal(message: bytes, streams: list[int]) -> str | None:
     missing = {"program", "argv", "cwd", "env"} - set(request if isinstance(request, dict) else ())
     if missing:
         return f"a door request lacks {sorted(missing)}"
-    if request["program"] not in PROGRAMS:
-        return f"program {request['program']!r}: the zygote runs {sorted(PROGRAMS)}"
-    return None
+    return program_refusal(request["program"])
 
 
 class _Server:
