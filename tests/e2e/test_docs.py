@@ -9,14 +9,14 @@ The convention is in docs/README.md ("Runnable examples"); the reader of the mar
   ports), made fresh (``rebooted_vehicle``: defaults, no mission, no logs, rebooted in place)
   before each doc, so every doc starts from the vehicle ``make run`` gives a new reader;
 - **the commands**: a folder put first on PATH holds ``gcs``, which adds ``--connect`` for that
-  vehicle, and ``firmware-sim``, which adds a free ``--zenoh-listen`` port, both forked from the
-  test process's zygote through its door (``firmware_sim/testing/door.py``: the program on the
-  command's streams, its exit status the command's, killed with it; a fresh ``gcs`` costs
-  0.35-0.40 s of CPU in imports, and the docs run about 90) (a block may start
+  vehicle, and ``firmware-sim``, which adds a free ``--zenoh-listen`` port (a block may start
   ``firmware-sim`` only with ``--mavlink none``: the vehicle to talk to is the test's, and the
   default ports are a user's; ``tls/`` when the block gives a ``--zenoh-config``, as the
   shipped secured configurations allow only TLS). So a block says ``gcs params get
-  SMC_PIT_K``, as a reader types it with ``make run`` going. The venv's own programs
+  SMC_PIT_K``, as a reader types it with ``make run`` going. Both are forked from the test
+  process's zygote through its door (``firmware_sim/testing/door.py``: the program runs on
+  the command's streams, exits with its status and is killed with it), since a fresh ``gcs``
+  costs 0.35-0.40 s of CPU in imports and the docs run about 90. The venv's own programs
   (``python``, ``mavproxy.py``) follow; imports come from this checkout (PYTHONPATH);
 - **the folder**: each doc's blocks run in a fresh folder holding a copy of ``params/`` and
   ``config/`` (the files blocks read; no certificates) and an empty ``logs/``, one folder
