@@ -337,7 +337,7 @@ class MavlinkServer:
         if (
             not backlog
             and not self._input_waiting
-            and started - self._polled_ns < (INPUT_POLL_INTERVAL_NS)
+            and started - self._polled_ns < INPUT_POLL_INTERVAL_NS
         ):
             return
         budget_ends = started + self._input_left_ns
